@@ -1,0 +1,69 @@
+"""The constraint matrix A(q) and its null space S(q) (Eqs. 4-9)."""
+
+from __future__ import annotations
+
+import random
+
+import sympy as sp
+
+from .algebra import normal_matrix
+from .errors import BhqError
+from .kinematics import Q, QD, Shell
+from .model import ModelSpec
+
+__all__ = ["constraint_matrix", "null_space_basis"]
+
+
+def constraint_matrix(model: ModelSpec, k: Shell) -> sp.Matrix:
+    """A(q): the Jacobian of the constraint expressions with respect to q̇.
+
+    The constraints must be linear in q̇ (Pfaffian form A(q) q̇ = 0, Eq. 5).
+    """
+    c = model.constraints(k)
+    A = c.jacobian(QD)
+    residual = normal_matrix(c - A * sp.Matrix(QD))
+    if any(v != 0 for v in residual):
+        raise BhqError(f"model '{model.name}': constraints are not linear in the velocities")
+    return normal_matrix(A)
+
+
+def null_space_basis(model: ModelSpec, A: sp.Matrix) -> sp.Matrix:
+    """S(q), a basis of the null space of A(q) with v = q̇[independent] (Eqs. 7-9).
+
+    With the independent velocities v chosen (β̇, φ̇ by default) the null space
+    is unique: writing A = [A_d | A_i] over the dependent and independent
+    columns, A q̇ = 0 gives q̇_d = −A_d⁻¹ A_i v, so S stacks −A_d⁻¹ A_i and the
+    identity.  This is the parametrisation the paper prints (Eq. 9).
+
+    Raises
+    ------
+    BhqError
+        If the null space is not ``len(independent)``-dimensional at a random
+        configuration, or the dependent block is singular there.
+    """
+    n = len(Q)
+    ind = list(model.independent)
+    dep = [i for i in range(n) if i not in ind]
+    rng = random.Random(12345)
+    subs = {q: sp.Float(rng.uniform(-1.3, 1.3)) for q in Q}
+    subs.update({p.symbol: sp.Float(p.default) for p in model.parameters})
+    An = A.subs(subs).evalf()
+    nullity = n - An.rank(iszerofunc=lambda e: abs(e) < 1e-12)
+    if nullity != len(ind):
+        raise BhqError(
+            f"model '{model.name}': the constraints leave a {nullity}-dimensional null space "
+            f"(need {len(ind)}: one dimension per input velocity)"
+        )
+    Ad, Ai = A[:, dep], A[:, ind]
+    if abs(Ad.subs(subs).evalf().det()) < 1e-12:
+        raise BhqError(
+            f"model '{model.name}': the constraints do not determine the dependent velocities "
+            "from the chosen independent ones"
+        )
+    Sd = -Ad.LUsolve(Ai)
+    S = sp.zeros(n, len(ind))
+    for r, i in enumerate(dep):
+        S[i, :] = Sd[r, :]
+    for r, i in enumerate(ind):
+        S[i, r] = 1
+    return normal_matrix(S)

@@ -1,0 +1,293 @@
+"""Code emission: SymPy expressions → plain NumPy/``math`` Python modules.
+
+Every generated function is emitted twice from one common-subexpression
+elimination (CSE) of its outputs:
+
+* a batch version on NumPy arrays, where each argument may carry leading batch
+  dimensions (``q`` of shape ``(5,)`` or ``(N, 5)``) that broadcast against each
+  other, and
+* a scalar version on Python floats with :mod:`math`, which the batch version
+  dispatches to when every argument is one-dimensional: for a single state the
+  per-call cost of NumPy ufuncs on 0-d arrays dominates, and ``math`` is several
+  times faster.
+
+The emitted text is deterministic: CSE symbols are numbered in order, outputs
+are emitted in row-major order and nothing depends on hash order.  Files are
+written atomically (all files are first written to temporary names in the
+target directory, then renamed), so a failure halfway through leaves the
+previous files in place.
+"""
+
+from __future__ import annotations
+
+import difflib
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import sympy as sp
+from sympy.printing.numpy import NumPyPrinter
+from sympy.printing.pycode import PythonCodePrinter
+
+__all__ = [
+    "Arg",
+    "Function",
+    "header",
+    "render_function",
+    "render_module",
+    "write_atomic",
+    "diff_files",
+    "count_ops",
+]
+
+
+@dataclass(frozen=True)
+class Arg:
+    """One argument of a generated function: a vector of scalar symbols.
+
+    Parameters
+    ----------
+    name : str
+        Argument name in the generated signature (``"q"``).
+    symbols : sequence of sympy.Symbol
+        The symbols the vector holds, in order; ``q[..., i]`` is ``symbols[i]``.
+    doc : str
+        One line for the docstring (units, meaning).
+    """
+
+    name: str
+    symbols: tuple[sp.Symbol, ...]
+    doc: str = ""
+
+
+@dataclass(frozen=True)
+class Function:
+    """A function to generate.
+
+    Parameters
+    ----------
+    name : str
+        Public name.
+    args : sequence of Arg
+        Arguments, in signature order.
+    expr : sympy.Matrix or sympy.Expr
+        Output.  A scalar expression gives a scalar (or batch of scalars); a
+        column matrix ``(n, 1)`` gives a vector of shape ``(..., n)``; any other
+        matrix gives an array of shape ``(..., rows, cols)``.
+    doc : str
+        Docstring body (the mathematics, with the paper's equation numbers).
+    """
+
+    name: str
+    args: tuple[Arg, ...]
+    expr: sp.Basic
+    doc: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+def count_ops(exprs: Iterable[sp.Basic]) -> int:
+    """Number of arithmetic operations and function calls (``sympy.count_ops``)."""
+    return int(sum(sp.count_ops(e) for e in exprs))
+
+
+class _MathPrinter(PythonCodePrinter):
+    """Prints ``math.sin(x)`` etc.; integer powers as repeated products are left to Python."""
+
+    def _print_Pow(self, expr, rational=False):
+        # sqrt via math.sqrt is faster and exact-rounded; x**-1 as 1/x.
+        if expr.exp == sp.S.Half:
+            return f"math.sqrt({self._print(expr.base)})"
+        return super()._print_Pow(expr, rational=rational)
+
+
+class _NumpyPrinter(NumPyPrinter):
+    def __init__(self, settings=None):
+        super().__init__(settings={"fully_qualified_modules": True, **(settings or {})})
+
+
+def _shape(expr: sp.Basic) -> tuple[int, ...]:
+    if isinstance(expr, sp.MatrixBase):
+        if expr.cols == 1:
+            return (expr.rows,)
+        return (expr.rows, expr.cols)
+    return ()
+
+
+def _entries(expr: sp.Basic) -> list[sp.Expr]:
+    if isinstance(expr, sp.MatrixBase):
+        return list(expr)  # row-major
+    return [sp.sympify(expr)]
+
+
+def _index(shape: tuple[int, ...], k: int) -> tuple[int, ...]:
+    if len(shape) == 0:
+        return ()
+    if len(shape) == 1:
+        return (k,)
+    return divmod(k, shape[1])
+
+
+def _cse(entries: list[sp.Expr]):
+    syms = sp.numbered_symbols("_x")
+    repl, reduced = sp.cse(entries, symbols=syms, optimizations="basic", order="canonical")
+    return repl, reduced
+
+
+def _used(exprs: Sequence[sp.Basic]) -> set[sp.Symbol]:
+    out: set[sp.Symbol] = set()
+    for e in exprs:
+        out |= e.free_symbols
+    return out
+
+
+def render_function(fn: Function) -> str:
+    """Return the source text of ``fn`` (batch version and scalar version)."""
+    entries = _entries(fn.expr)
+    shape = _shape(fn.expr)
+    repl, reduced = _cse(entries)
+    ops = count_ops([r for _, r in repl]) + count_ops(reduced)
+    used = _used([r for _, r in repl] + list(reduced))
+    argnames = ", ".join(a.name for a in fn.args)
+    mp, npp = _MathPrinter(), _NumpyPrinter()
+
+    def unpack(printer_is_np: bool) -> list[str]:
+        lines = []
+        for a in fn.args:
+            for i, s in enumerate(a.symbols):
+                if s in used:
+                    src = f"{a.name}[..., {i}]" if printer_is_np else f"{a.name}[{i}]"
+                    lines.append(f"    {s} = {src}")
+        return lines
+
+    # --- scalar version -------------------------------------------------
+    s_lines = [f"def _{fn.name}_1({argnames}):"]
+    for a in fn.args:
+        if any(s in used for s in a.symbols):
+            s_lines.append(f"    {a.name} = {a.name}.tolist()")
+    s_lines += unpack(False)
+    for sym, val in repl:
+        s_lines.append(f"    {sym} = {mp.doprint(val)}")
+    if shape == ():
+        s_lines.append(f"    return {mp.doprint(reduced[0])}")
+    elif len(shape) == 1:
+        items = ", ".join(mp.doprint(r) for r in reduced)
+        s_lines.append(f"    return numpy.array([{items}], dtype=float)")
+    else:
+        rows = []
+        for r in range(shape[0]):
+            items = ", ".join(mp.doprint(reduced[r * shape[1] + c]) for c in range(shape[1]))
+            rows.append(f"        [{items}],")
+        s_lines.append("    return numpy.array([")
+        s_lines += rows
+        s_lines.append("    ], dtype=float)")
+
+    # --- batch version ---------------------------------------------------
+    doc = fn.doc.strip("\n")
+    argdoc = "\n".join(
+        f"    {a.name} : array_like, shape (..., {len(a.symbols)})\n"
+        f"        [{', '.join(str(s) for s in a.symbols)}]{'; ' + a.doc if a.doc else ''}"
+        for a in fn.args
+    )
+    out_shape = "(...)" if shape == () else "(..., " + ", ".join(str(n) for n in shape) + ")"
+    b_lines = [f"def {fn.name}({argnames}):"]
+    doc_lines = [("    " + ln).rstrip() for ln in doc.split("\n")] if doc else [""]
+    doc_lines[0] = '    """' + doc_lines[0].strip()
+    b_lines += doc_lines
+    b_lines.append("")
+    b_lines.append("    Parameters")
+    b_lines.append("    ----------")
+    b_lines += argdoc.split("\n")
+    b_lines.append("")
+    b_lines.append("    Returns")
+    b_lines.append("    -------")
+    b_lines.append(f"    numpy.ndarray, shape {out_shape}")
+    b_lines.append('    """')
+    b_lines.append(f"    # Total ops: {ops}")
+    for a in fn.args:
+        b_lines.append(f"    {a.name} = numpy.asarray({a.name}, dtype=float)")
+    cond = " and ".join(f"{a.name}.ndim == 1" for a in fn.args)
+    b_lines.append(f"    if {cond}:")
+    b_lines.append(f"        return _{fn.name}_1({argnames})")
+    bshape = ", ".join(f"{a.name}.shape[:-1]" for a in fn.args)
+    b_lines.append(f"    _shape = numpy.broadcast_shapes({bshape})")
+    b_lines += unpack(True)
+    for sym, val in repl:
+        b_lines.append(f"    {sym} = {npp.doprint(val)}")
+    if shape == ():
+        b_lines.append(f"    return numpy.broadcast_to({npp.doprint(reduced[0])}, _shape).astype(float)")
+    else:
+        b_lines.append(f"    _out = numpy.zeros(_shape + {shape!r})")
+        for k, r in enumerate(reduced):
+            if r == 0:
+                continue
+            idx = ", ".join(str(i) for i in _index(shape, k))
+            b_lines.append(f"    _out[..., {idx}] = {npp.doprint(r)}")
+        b_lines.append("    return _out")
+    return "\n".join(b_lines) + "\n\n\n" + "\n".join(s_lines) + "\n"
+
+
+def header(source: str, command: str, sympy_version: str, source_hash: str, title: str) -> str:
+    """The "generated — do not edit" header put at the top of every generated file."""
+    return (
+        "# " + "-" * 76 + "\n"
+        f"# generated by `bhq generate` from {source} — do not edit.\n"
+        f"# Regenerate with: {command}\n"
+        f"# SymPy {sympy_version}; source sha256 {source_hash}\n"
+        "# " + "-" * 76 + "\n"
+        f'"""{title}"""\n'
+    )
+
+
+def render_module(head: str, preamble: str, functions: Sequence[Function], epilogue: str = "") -> str:
+    """Assemble a module: header, imports/constants (``preamble``), functions."""
+    parts = [head, "\nimport math  # noqa: F401\n\nimport numpy\n"]
+    if preamble.strip():
+        parts.append("\n" + preamble.strip("\n") + "\n")
+    for fn in functions:
+        parts.append("\n\n" + render_function(fn))
+    if epilogue:
+        parts.append("\n\n" + epilogue.strip("\n") + "\n")
+    return "".join(parts)
+
+
+def write_atomic(files: dict[Path, str]) -> list[Path]:
+    """Write every file or none; return the files whose contents changed.
+
+    All new contents are first written to temporary files beside their targets
+    (same file system, so the rename is atomic); only when every temporary
+    file is complete are they renamed over the targets.
+    """
+    changed = [p for p, text in files.items() if not p.exists() or p.read_text() != text]
+    tmps: list[tuple[Path, Path]] = []
+    try:
+        for p in changed:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(files[p])
+            tmps.append((Path(tmp), p))
+        for tmp, p in tmps:
+            os.replace(tmp, p)
+    finally:
+        for tmp, _ in tmps:
+            if tmp.exists():
+                tmp.unlink()
+    return changed
+
+
+def diff_files(files: dict[Path, str]) -> dict[Path, str]:
+    """Unified diffs between the files on disk and the expected texts (only differing ones)."""
+    out: dict[Path, str] = {}
+    for p, text in files.items():
+        old = p.read_text(encoding="utf-8", errors="replace") if p.exists() else ""
+        if old != text:
+            d = difflib.unified_diff(
+                old.splitlines(keepends=True),
+                text.splitlines(keepends=True),
+                fromfile=f"{p} (on disk)",
+                tofile=f"{p} (derived now)",
+            )
+            out[p] = "".join(d)
+    return out

@@ -1,0 +1,1 @@
+"""bhq command-line interface and the run-time it drives."""

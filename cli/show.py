@@ -1,0 +1,54 @@
+"""``bhq show``: the derived objects of a model, readably or as LaTeX."""
+
+from __future__ import annotations
+
+__all__ = ["show_model", "identifiability_note"]
+
+
+def identifiability_note(d) -> str:
+    """One paragraph on which combinations of P the dynamics identifies."""
+    rg = d.regressor
+    L = rg.phi.cols
+    names = ", ".join(str(e) for e in rg.P)
+    if rg.rank == L:
+        return f"regressor rank {rg.rank} of {L}: every entry of P = [{names}] is identifiable."
+    lines = [f"regressor rank {rg.rank} of {L}: P = [{names}] is not fully identifiable."]
+    for rel in rg.relations:
+        nz = [(c, e) for c, e in zip(rel, rg.P, strict=True) if c != 0]
+        if len(nz) == 2 and nz[0][0] == -nz[1][0]:
+            i = list(rg.P).index(nz[0][1]) + 1
+            j = list(rg.P).index(nz[1][1]) + 1
+            lines.append(f"  the columns for {nz[0][1]} (column {i}) and {nz[1][1]} (column {j}) coincide;")
+        else:
+            lines.append("  φ·k = 0 for k = [" + ", ".join(str(c) for c in rel) + "];")
+    lines.append("  identifiable combinations: " + ", ".join(str(e) for e in rg.identifiable))
+    return "\n".join(lines)
+
+
+def show_model(model: str, latex: bool = False) -> str:
+    """Text of A, S, M̄, V̄, B̄, Ḡ, φ and P for ``model`` (a name or a path)."""
+    import sympy as sp
+
+    from bhq_codegen.pipeline import derive
+
+    d = derive(model)
+    items = [
+        ("A(q)  (constraints, Eqs. 4, 6)", d.A),
+        ("S(q)  (null space, q̇ = S v, Eq. 9)", d.S),
+        ("M̄ = SᵀMS  (Eq. 15)", d.Mbar),
+        ("V̄ = Sᵀ(MṠ + VS)  (Eq. 15)", d.Vbar),
+        ("B̄ = SᵀB  (Eq. 15)", d.Bbar),
+        ("Ḡ = SᵀG", d.Gbar),
+        ("φ(q, q̇, z_r, ż_r)  (Eq. 44)", d.regressor.phi),
+        ("P  (Eq. 43)", d.regressor.P),
+    ]
+    out = [f"model '{d.model.name}': {d.model.description}", ""]
+    for title, expr in items:
+        out.append(title)
+        if latex:
+            out.append(sp.latex(expr))
+        else:
+            out.append(sp.pretty(expr, use_unicode=True, wrap_line=False))
+        out.append("")
+    out.append(identifiability_note(d))
+    return "\n".join(out)
