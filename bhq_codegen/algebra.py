@@ -21,12 +21,7 @@ __all__ = ["trig_normal", "is_zero", "normal_matrix"]
 
 def _reduce_sin_powers(e: sp.Expr) -> sp.Expr:
     def is_sin_pow(a: sp.Basic) -> bool:
-        return (
-            a.is_Pow
-            and isinstance(a.base, sp.sin)
-            and a.exp.is_Integer
-            and a.exp >= 2
-        )
+        return a.is_Pow and isinstance(a.base, sp.sin) and a.exp.is_Integer and a.exp >= 2
 
     def rewrite(a: sp.Pow) -> sp.Expr:
         k = int(a.exp)
@@ -43,9 +38,7 @@ def trig_normal(e: sp.Expr) -> sp.Expr:
     form depends only on the single angles.
     """
     e = sp.sympify(e)
-    if e.has(sp.sin, sp.cos) and any(
-        not (a.args[0].is_Symbol) for a in e.atoms(sp.sin, sp.cos)
-    ):
+    if e.has(sp.sin, sp.cos) and any(not (a.args[0].is_Symbol) for a in e.atoms(sp.sin, sp.cos)):
         e = sp.expand_trig(e)
     num, den = sp.fraction(sp.together(e)) if _has_denominator(e) else (e, sp.S.One)
     num = sp.expand(_reduce_sin_powers(sp.expand(num)))

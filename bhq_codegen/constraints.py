@@ -8,7 +8,7 @@ import sympy as sp
 
 from .algebra import normal_matrix
 from .errors import BhqError
-from .kinematics import Q, QD, Shell
+from .kinematics import QD, Q, Shell
 from .model import ModelSpec
 
 __all__ = ["constraint_matrix", "null_space_basis"]

@@ -216,7 +216,9 @@ def render_function(fn: Function) -> str:
     for sym, val in repl:
         b_lines.append(f"    {sym} = {npp.doprint(val)}")
     if shape == ():
-        b_lines.append(f"    return numpy.broadcast_to({npp.doprint(reduced[0])}, _shape).astype(float)")
+        b_lines.append(
+            f"    return numpy.broadcast_to({npp.doprint(reduced[0])}, _shape).astype(float)"
+        )
     else:
         b_lines.append(f"    _out = numpy.zeros(_shape + {shape!r})")
         for k, r in enumerate(reduced):
@@ -240,7 +242,9 @@ def header(source: str, command: str, sympy_version: str, source_hash: str, titl
     )
 
 
-def render_module(head: str, preamble: str, functions: Sequence[Function], epilogue: str = "") -> str:
+def render_module(
+    head: str, preamble: str, functions: Sequence[Function], epilogue: str = ""
+) -> str:
     """Assemble a module: header, imports/constants (``preamble``), functions."""
     parts = [head, "\nimport math  # noqa: F401\n\nimport numpy\n"]
     if preamble.strip():
@@ -256,11 +260,15 @@ def write_atomic(files: dict[Path, str]) -> list[Path]:
     """Write every file or none; return the files whose contents changed.
 
     All new contents are first written to temporary files beside their targets
-    (same file system, so the rename is atomic); only when every temporary
-    file is complete are they renamed over the targets.
+    (same file system, so each rename is atomic).  Only when every temporary
+    file is complete are they renamed over the targets; if a rename fails, the
+    files already replaced are restored from their previous contents, so the
+    directory is left exactly as it was.
     """
     changed = [p for p, text in files.items() if not p.exists() or p.read_text() != text]
+    previous = {p: (p.read_bytes() if p.exists() else None) for p in changed}
     tmps: list[tuple[Path, Path]] = []
+    done: list[Path] = []
     try:
         for p in changed:
             p.parent.mkdir(parents=True, exist_ok=True)
@@ -270,6 +278,15 @@ def write_atomic(files: dict[Path, str]) -> list[Path]:
             tmps.append((Path(tmp), p))
         for tmp, p in tmps:
             os.replace(tmp, p)
+            done.append(p)
+    except BaseException:
+        for p in done:
+            old = previous[p]
+            if old is None:
+                p.unlink(missing_ok=True)
+            else:
+                p.write_bytes(old)
+        raise
     finally:
         for tmp, _ in tmps:
             if tmp.exists():

@@ -74,7 +74,9 @@ def time_derivative(expr: sp.Basic, qd_values: sp.Matrix | None = None) -> sp.Ba
     """
     rates = list(QD) if qd_values is None else list(qd_values)
     if isinstance(expr, sp.MatrixBase):
-        return sum((expr.diff(qi) * ri for qi, ri in zip(Q, rates, strict=True)), sp.zeros(*expr.shape))
+        return sum(
+            (expr.diff(qi) * ri for qi, ri in zip(Q, rates, strict=True)), sp.zeros(*expr.shape)
+        )
     return sum(sp.diff(expr, qi) * ri for qi, ri in zip(Q, rates, strict=True))
 
 

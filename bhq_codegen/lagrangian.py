@@ -13,10 +13,17 @@ from __future__ import annotations
 import sympy as sp
 
 from .algebra import normal_matrix, trig_normal
-from .kinematics import Q, QD, Shell
+from .kinematics import QD, Q, Shell
 from .model import ModelSpec
 
-__all__ = ["kinetic_energy", "potential_energy", "lagrangian", "mass_matrix", "coriolis_matrix", "gravity_vector"]
+__all__ = [
+    "kinetic_energy",
+    "potential_energy",
+    "lagrangian",
+    "mass_matrix",
+    "coriolis_matrix",
+    "gravity_vector",
+]
 
 
 def kinetic_energy(model: ModelSpec, k: Shell) -> sp.Expr:
@@ -30,7 +37,10 @@ def kinetic_energy(model: ModelSpec, k: Shell) -> sp.Expr:
     for b in model.bodies:
         vG = k.point_velocity(b.offset)
         w = k.omega_body
-        T += sp.Rational(1, 2) * b.mass * (vG.T * vG)[0] + sp.Rational(1, 2) * (w.T * b.inertia * w)[0]
+        T += (
+            sp.Rational(1, 2) * b.mass * (vG.T * vG)[0]
+            + sp.Rational(1, 2) * (w.T * b.inertia * w)[0]
+        )
     if model.kinetic_energy is not None:
         T += model.kinetic_energy(k)
     return trig_normal(T)
@@ -64,7 +74,8 @@ def coriolis_matrix(M: sp.Matrix) -> sp.Matrix:
     for kk in range(n):
         for j in range(n):
             V[kk, j] = sum(
-                sp.Rational(1, 2) * (dM[i][kk, j] + dM[j][kk, i] - dM[kk][i, j]) * QD[i] for i in range(n)
+                sp.Rational(1, 2) * (dM[i][kk, j] + dM[j][kk, i] - dM[kk][i, j]) * QD[i]
+                for i in range(n)
             )
     return normal_matrix(V)
 

@@ -24,7 +24,7 @@ import sympy as sp
 from . import constraints, lagrangian, reduction
 from . import regressor as regressor_mod
 from .emit import Arg, Function, header, render_module
-from .kinematics import Q, V, Shell, shell
+from .kinematics import Q, Shell, V, shell
 from .model import ModelSpec
 from .models import BUILTIN, load_model, model_source
 from .regressor import DZR, ZR, Regressor
@@ -162,7 +162,9 @@ def module_text(d: Derivation, command: str | None = None) -> str:
         shown = d.source.resolve().relative_to(Path(__file__).resolve().parent.parent)
     except ValueError:
         shown = d.source.name
-    cmd = command or (f"bhq generate --model {m.name}" if m.name in BUILTIN else f"bhq generate --model {shown}")
+    cmd = command or (
+        f"bhq generate --model {m.name}" if m.name in BUILTIN else f"bhq generate --model {shown}"
+    )
     head = header(
         source=f"{shown} (model '{m.name}')",
         command=cmd,
@@ -171,7 +173,8 @@ def module_text(d: Derivation, command: str | None = None) -> str:
         title=f"BHQ-1 model '{m.name}': kinematics, reduced dynamics and regressor.\n\n{m.description}\n",
     )
     params = "\n".join(
-        f"    Parameter({p.name!r}, {p.default!r}, {p.unit!r}, {p.description!r})," for p in m.parameters
+        f"    Parameter({p.name!r}, {p.default!r}, {p.unit!r}, {p.description!r}),"
+        for p in m.parameters
     )
     rg = d.regressor
     pre = _PREAMBLE.format(

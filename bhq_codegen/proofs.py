@@ -56,7 +56,9 @@ def symbolic_proofs(d: Derivation) -> list[Proof]:
     return out
 
 
-def random_states(n: int, n_params: int, defaults: np.ndarray, seed: int = 0) -> dict[str, np.ndarray]:
+def random_states(
+    n: int, n_params: int, defaults: np.ndarray, seed: int = 0
+) -> dict[str, np.ndarray]:
     """Random q, v, z_r, ż_r and parameters (defaults × U(0.5, 2)) for numeric checks."""
     rng = np.random.default_rng(seed)
     return {

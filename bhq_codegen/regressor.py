@@ -21,7 +21,6 @@ from dataclasses import dataclass
 import sympy as sp
 
 from .algebra import is_zero, trig_normal
-from .kinematics import Q, V
 
 __all__ = ["ZR", "DZR", "Regressor", "regressor"]
 
@@ -54,7 +53,9 @@ class Regressor:
     relations: tuple[tuple[sp.Rational, ...], ...]
 
 
-def regressor(Mbar: sp.Matrix, Vbar: sp.Matrix, Gbar: sp.Matrix, params: tuple[sp.Symbol, ...]) -> Regressor:
+def regressor(
+    Mbar: sp.Matrix, Vbar: sp.Matrix, Gbar: sp.Matrix, params: tuple[sp.Symbol, ...]
+) -> Regressor:
     """Factor M̄ ż_r + V̄ z_r + Ḡ into φ P (Property 3)."""
     lhs = Mbar * sp.Matrix(DZR) + Vbar * sp.Matrix(ZR) + Gbar
     pset = set(params)
@@ -70,6 +71,7 @@ def regressor(Mbar: sp.Matrix, Vbar: sp.Matrix, Gbar: sp.Matrix, params: tuple[s
                 raise ValueError(f"term {term} of the reduced dynamics has no parameter factor")
             columns.setdefault(par, [sp.S.Zero] * rows)
             columns[par][r] += state
+
     # Order P like the paper (mR² before I): by the exponents of the declared
     # parameters, highest first; the declared order breaks ties.
     def order(mono: sp.Expr):
@@ -91,19 +93,25 @@ def _identifiability(phi: sp.Matrix, P: sp.Matrix):
         subs = {s: sp.Rational(rng.randint(-900, 900), 301) for s in syms}
         stack.append(phi.xreplace(subs).evalf(30))
     Phi = sp.Matrix.vstack(*stack)
-    # Exact null space from a rationalised numeric basis, then proved symbolically.
     import numpy as np
+    import scipy.linalg
 
     A = np.array(Phi.tolist(), dtype=float)
-    s = np.linalg.svd(A, compute_uv=False)
+    _, s, vt = np.linalg.svd(A)
     rank = int((s > s[0] * 1e-10).sum()) if s.size and s[0] > 0 else 0
-    null = Phi.applyfunc(lambda e: sp.nsimplify(e, rational=True, tolerance=1e-20)).nullspace()
     rel = []
-    for k in null:
-        k = k / max(k, key=abs)
-        k = k.applyfunc(lambda e: sp.nsimplify(e, tolerance=1e-9, rational=True))
-        if is_zero(phi * k):
-            rel.append(tuple(k))
+    k = phi.cols - rank
+    if k:
+        # Numeric null space, brought to a canonical basis (identity on k pivot
+        # entries) so that its entries are small rationals; each relation is then
+        # proved exactly.
+        N = vt[rank:].T
+        piv = scipy.linalg.qr(N.T, pivoting=True)[2][:k]
+        K = N @ np.linalg.inv(N[piv])
+        for j in range(k):
+            kv = sp.Matrix([sp.nsimplify(float(c), tolerance=1e-9, rational=True) for c in K[:, j]])
+            if is_zero(phi * kv):
+                rel.append(tuple(kv))
     if len(rel) != phi.cols - rank:
         raise ValueError("could not prove the regressor's column relations exactly")
     if rel:

@@ -80,9 +80,15 @@ def check(
         typer.echo(f"{mark} {name}: {pr.name}{detail}")
     for path, diff in rep.stale.items():
         typer.echo(diff, nl=False)
-        typer.echo(f"STALE {path}: differs from a fresh derivation (stale or hand-edited)", err=True)
+        typer.echo(
+            f"STALE {path}: differs from a fresh derivation (stale or hand-edited)", err=True
+        )
     if rep.stale:
-        cmd = "bhq generate" + (f" --model {model}" if model else "") + (f" --out {out}" if out else "")
+        cmd = (
+            "bhq generate"
+            + (f" --model {model}" if model else "")
+            + (f" --out {out}" if out else "")
+        )
         typer.echo(f"generated code is out of date; fix with: {cmd}", err=True)
     if not rep.ok:
         raise typer.Exit(1)
@@ -116,7 +122,6 @@ def _register_optional() -> None:
                 app.command(cmd)(getattr(module, fn))
 
 
-import importlib  # noqa: E402
 
 _register_optional()
 

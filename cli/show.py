@@ -18,7 +18,9 @@ def identifiability_note(d) -> str:
         if len(nz) == 2 and nz[0][0] == -nz[1][0]:
             i = list(rg.P).index(nz[0][1]) + 1
             j = list(rg.P).index(nz[1][1]) + 1
-            lines.append(f"  the columns for {nz[0][1]} (column {i}) and {nz[1][1]} (column {j}) coincide;")
+            lines.append(
+                f"  the columns for {nz[0][1]} (column {i}) and {nz[1][1]} (column {j}) coincide;"
+            )
         else:
             lines.append("  φ·k = 0 for k = [" + ", ".join(str(c) for c in rel) + "];")
     lines.append("  identifiable combinations: " + ", ".join(str(e) for e in rg.identifiable))

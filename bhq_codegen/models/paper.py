@@ -19,7 +19,7 @@ V̄ is consistent with Property 2; the velocity terms of the printed φ22 are no
 
 import sympy as sp
 
-from bhq_codegen.kinematics import Q, QD
+from bhq_codegen.kinematics import QD, Q
 from bhq_codegen.model import ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)
@@ -30,7 +30,9 @@ def kinetic_energy(shell):
     """T of EQUATIONS.md §3.2: translation of the centre plus the proper-Euler form."""
     beta = Q[2]
     translation = sp.Rational(1, 2) * m * (dx**2 + dy**2)
-    rotation = sp.Rational(1, 2) * I * (dpsi**2 + dbeta**2 + dphi**2 - 2 * dpsi * dphi * sp.cos(beta))
+    rotation = (
+        sp.Rational(1, 2) * I * (dpsi**2 + dbeta**2 + dphi**2 - 2 * dpsi * dphi * sp.cos(beta))
+    )
     return translation + rotation
 
 

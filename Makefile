@@ -1,0 +1,45 @@
+# bhq — every target installs what it needs into .venv first (Python ≥ 3.11 and pip only).
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+BHQ    := $(VENV)/bin/bhq
+PATH_  ?= parabola
+
+.PHONY: install generate check test lint format bench sim paper clean
+
+install: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	touch $@
+
+generate: install        ## derive the equations and rewrite generated/
+	$(BHQ) generate
+
+check: install           ## regenerate in memory, diff against generated/, run the proofs
+	$(BHQ) check
+
+test: install            ## the proofs and the whole test suite (what CI runs)
+	MPLBACKEND=Agg $(BHQ) check
+	MPLBACKEND=Agg $(PY) -m pytest -q
+
+lint: install
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: install
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+bench: install           ## speed figures, each beside a baseline measured in the same run
+	MPLBACKEND=Agg $(PY) bench/run.py
+
+sim: install             ## the main job: path following on the parabola, with figures
+	MPLBACKEND=Agg $(BHQ) sim --path $(PATH_)
+
+paper: install           ## the paper's simulated figures 5-10 and REPORT.md
+	MPLBACKEND=Agg $(BHQ) paper
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .ruff_cache

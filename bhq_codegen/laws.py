@@ -1,0 +1,295 @@
+"""The kinematic path-following law (Eqs. 20-26) for a general path, and its time derivative.
+
+Notation: ``q = [x, y, β, φ, ψ]``, ``v = [β̇, φ̇]``, ``q̇ = S(q) v`` (Eqs. 2, 9);
+the path ``f(x, y) = 0`` (Eq. 19) enters only through the symbols
+
+    fv = [f, f_x, f_y, f_xx, f_xy, f_yy]
+
+(evaluated at ``(x, y)`` by ``generated/paths.py`` or a user formula), the gains
+are ``[C, k, eps]`` and ``R`` is the radius.
+
+Derivation
+----------
+Error ``e_p = f(x, y)`` (Eq. 20), so ``ė_p = f_x ẋ + f_y ẏ`` (Eq. 21).  With the
+rows x, y of ``S`` (derived here from the rolling and no-spin constraints of
+:mod:`bhq_codegen.kinematics`, not typed in),
+
+    ẋ = R cos ψ β̇ + R sin ψ cos β φ̇,    ẏ = R sin ψ β̇ − R cos ψ cos β φ̇,
+
+this is linear in ``v`` (Eq. 22):
+
+    ė_p = β̇ R D + φ̇ R cos β (f_x sin ψ − f_y cos ψ),   D = f_x cos ψ + f_y sin ψ.
+
+Choosing ``ė_p = −k e_p`` and ``φ̇ = C`` (Eq. 23) gives ``β̇ R D = N`` with
+
+    N = −k f − C R cos β (f_x sin ψ − f_y cos ψ),
+
+whose exact solution is ``β̇_c = N / (R D)``; for the circle ``f = x² + y² − r_c²``
+this is Eq. (26).  Eq. (25) as printed carries a spurious factor R (dimensionally
+wrong); Eq. (26) is the consistent one, and it is what the general law reduces to.
+
+Singular set and the damped inverse (a deliberate regularisation)
+-----------------------------------------------------------------
+The law is singular on ``D = 0``: the sideways rolling direction ``(cos ψ, sin ψ)``
+is tangent to the level set of ``f``, so β̇ cannot change ``f``.  Dividing by ``D``
+there is never done.  Instead the scalar equation ``R D β̇ = N`` is solved in the
+damped least-squares (Tikhonov) sense,
+
+    β̇_c = argmin (R D β̇ − N)² + (R δ β̇)² = N D / (R (D² + δ²)),
+    δ = eps · |∇f|,   |∇f| = sqrt(f_x² + f_y²),
+
+which equals the exact law up to a relative ``δ²/D²`` when ``|D| ≫ δ`` and is
+bounded by ``|N| / (2 R δ)`` everywhere (``|D|/(D²+δ²) ≤ 1/(2δ)``).  Scaling δ with
+``|∇f|`` makes ``eps`` dimensionless and independent of how ``f`` is scaled
+(``D/|∇f|`` is the cosine of the angle between the sideways direction and the
+path normal).  ``eps = 0`` recovers the exact law (and 0/0 on ``D = 0``); the
+default ``eps = 1e-3`` is the runtime's choice.  Only ``δ²`` appears, so no
+square root is evaluated in ``v_c``.  At a critical point of ``f`` (``∇f = 0``)
+the law is undefined whatever the regularisation.
+
+Time derivative (needed by Eq. 28)
+----------------------------------
+``v_c = [β̇_c, C]`` depends on ``q`` directly (β, ψ) and through ``f, f_x, f_y``;
+by the chain rule along ``q̇ = S(q) v`` with the actual ``v``,
+
+    d/dt β̇_c = ∇_q β̇_c · S v + ∂β̇_c/∂f ḟ + ∂β̇_c/∂f_x ḟ_x + ∂β̇_c/∂f_y ḟ_y,
+    ḟ = f_x ẋ + f_y ẏ,  ḟ_x = f_xx ẋ + f_xy ẏ,  ḟ_y = f_xy ẋ + f_yy ẏ,
+
+taken of the damped form, so ``v̇_c`` is exactly the derivative of the ``v_c``
+that is used.  ``d/dt C = 0``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import sympy as sp
+
+from bhq_codegen import emit
+from bhq_codegen import paths as _paths
+from bhq_codegen.kinematics import QD, Q, V, shell, time_derivative
+
+__all__ = [
+    "R",
+    "FV",
+    "GAINS",
+    "KinematicLaw",
+    "rolling_S",
+    "derive_law",
+    "law_functions",
+    "render",
+    "generated_files",
+    "SOURCE",
+    "COMMAND",
+]
+
+#: The radius (m).
+R = sp.Symbol("R", positive=True)
+#: fv = [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y).
+FV: tuple[sp.Symbol, ...] = sp.symbols("f fx fy fxx fxy fyy", real=True)
+#: gains = [C, k, eps]: rolling rate φ̇_c (rad/s), error decay rate (1/s), damping (-).
+GAINS: tuple[sp.Symbol, ...] = sp.symbols("C k eps", real=True)
+
+#: Source file named in the generated header.
+SOURCE = "bhq_codegen/laws.py"
+#: Command named in the generated header.
+COMMAND = "bhq generate"
+# Files whose bytes are hashed into the header of generated/laws.py: this file and
+# the kinematics S is derived from.
+_HASHED = ("bhq_codegen/laws.py", "bhq_codegen/kinematics.py")
+
+
+def rolling_S(radius: sp.Symbol = R) -> sp.Matrix:
+    """``S(q)`` with ``q̇ = S(q) v`` (Eqs. 2, 9), solved from the constraints.
+
+    The rolling rows (Eq. 4) and the no-spin row (Eq. 6) of
+    :func:`bhq_codegen.kinematics.shell` are linear in ``q̇``; solving them for
+    ``ẋ, ẏ, ψ̇`` in terms of ``v = [β̇, φ̇]`` and taking the Jacobian with respect
+    to ``v`` gives the 5×2 matrix ``S``.
+    """
+    sh = shell(radius)
+    dx, dy, _, _, dpsi = QD
+    eqs = list(sh.rolling) + list(sh.no_spin)
+    sol = sp.solve(eqs, [dx, dy, dpsi], dict=True)
+    if len(sol) != 1:
+        raise RuntimeError("the rolling and no-spin constraints do not determine (dx, dy, dpsi)")
+    qdot = sp.Matrix([sol[0][dx], sol[0][dy], QD[2], QD[3], sol[0][dpsi]])
+    return qdot.jacobian(sp.Matrix(V)).applyfunc(sp.simplify)
+
+
+@dataclass(frozen=True)
+class KinematicLaw:
+    """The symbolic law and its pieces.
+
+    Attributes
+    ----------
+    de_p : sympy.Expr
+        ``ė_p`` along ``q̇ = S v`` (Eq. 22), in ``q, v, fv, R``.
+    D : sympy.Expr
+        ``∂ė_p/∂β̇ / R = f_x cos ψ + f_y sin ψ``, the singular-set function.
+    N : sympy.Expr
+        ``−k f − C ∂ė_p/∂φ̇``: the right-hand side of ``R D β̇ = N`` (Eq. 23).
+    delta2 : sympy.Expr
+        ``δ² = eps² (f_x² + f_y²)``.
+    beta_c : sympy.Expr
+        The damped law ``N D / (R (D² + δ²))``.
+    vc, dvc : sympy.Matrix
+        ``[β̇_c, C]`` and its time derivative along ``q̇ = S v`` (Eq. 28).
+    denominator : sympy.Expr
+        ``D / |∇f|``.
+    """
+
+    S: sp.Matrix
+    R: sp.Symbol
+    de_p: sp.Expr
+    D: sp.Expr
+    N: sp.Expr
+    delta2: sp.Expr
+    beta_c: sp.Expr
+    vc: sp.Matrix
+    dvc: sp.Matrix
+    denominator: sp.Expr
+
+
+def _radius_of(S: sp.Matrix) -> sp.Symbol:
+    named = [s for s in S.free_symbols if s.name == "R"]
+    if len(named) != 1:
+        raise ValueError("S must contain exactly one symbol named 'R' (pass R explicitly)")
+    return named[0]
+
+
+def derive_law(S: sp.Matrix | None = None, radius: sp.Symbol | None = None) -> KinematicLaw:
+    """Derive the kinematic law for a general path (Eqs. 20-23, 26, 28).
+
+    Parameters
+    ----------
+    S : sympy.Matrix 5×2, optional
+        ``q̇ = S(q) v`` in the symbols of :data:`bhq_codegen.kinematics.Q` and a
+        radius symbol; by default :func:`rolling_S`.  The model pipeline may
+        pass its own.
+    radius : sympy.Symbol, optional
+        The radius symbol used in ``S``; by default the symbol named ``R`` in
+        ``S`` (or :data:`R`).
+
+    Returns
+    -------
+    KinematicLaw
+    """
+    if S is None:
+        radius = R if radius is None else radius
+        S = rolling_S(radius)
+    elif radius is None:
+        radius = _radius_of(S)
+    f, fx, fy, fxx, fxy, fyy = FV
+    C, k, eps = GAINS
+    v = sp.Matrix(V)
+    qdot = S * v
+    xdot, ydot = qdot[0], qdot[1]
+
+    # Eq. (21)-(22): ė_p = f_x ẋ + f_y ẏ, linear in v.
+    de_p = sp.expand(fx * xdot + fy * ydot)
+    a = sp.diff(de_p, V[0])  # coefficient of β̇ = R D
+    b = sp.diff(de_p, V[1])  # coefficient of φ̇
+    if sp.expand(de_p - a * V[0] - b * V[1]) != 0 or (a.free_symbols | b.free_symbols) & set(V):
+        raise ValueError("ė_p is not linear in v: S must not depend on v")
+    D = sp.factor_terms(sp.simplify(a / radius))
+    if radius in D.free_symbols:
+        raise ValueError("∂ė_p/∂β̇ is not R times a function of q and fv")
+    # Eq. (23): ė_p = −k e_p with φ̇ = C  ⇒  R D β̇ = −k f − C b.
+    N = -k * f - C * sp.factor_terms(b)
+    delta2 = eps**2 * (fx**2 + fy**2)
+    # Damped least-squares solution of R D β̇ = N (see the module docstring).
+    beta_c = N * D / (radius * (D**2 + delta2))
+    vc = sp.Matrix([beta_c, C])
+
+    # Eq. (28) needs v̇_c: chain rule along q̇ = S v, through q and through fv.
+    fdot = {f: fx * xdot + fy * ydot, fx: fxx * xdot + fxy * ydot, fy: fxy * xdot + fyy * ydot}
+    dbeta_c = time_derivative(beta_c, qdot) + sum(sp.diff(beta_c, s) * r for s, r in fdot.items())
+    dvc = sp.Matrix([dbeta_c, 0])
+
+    denominator = D / sp.sqrt(fx**2 + fy**2)
+    return KinematicLaw(S, radius, de_p, D, N, delta2, beta_c, vc, dvc, denominator)
+
+
+_VC_DOC = """\
+Desired velocity v_c = [beta_c, C] of the kinematic law (Eqs. 22, 23, 26), any path f.
+
+With D = fx cos(psi) + fy sin(psi) and
+N = -k f - C R cos(beta) (fx sin(psi) - fy cos(psi)), the law R D beta_c = N
+(from de_p/dt = -k e_p, Eq. 23, with de_p/dt of Eq. 22) is solved in the damped
+least-squares sense: beta_c = N D / (R (D^2 + delta^2)), delta = eps |grad f|.
+This equals N / (R D) (Eq. 26 for the circle) when |D| >> delta and is bounded by
+|N| / (2 R delta) near the singular set D = 0; eps = 0 gives the exact law.
+(Eq. 25 as printed has a spurious factor R; Eq. 26 is the consistent form.)"""
+
+_DVC_DOC = """\
+Time derivative of v_c along q' = S(q) v with the actual v (needed by Eq. 28).
+
+Chain rule of the damped law beta_c(beta, psi, f, fx, fy) of vc(): through q, and
+through fv with f' = fx x' + fy y', fx' = fxx x' + fxy y', fy' = fxy x' + fyy y';
+the second component (d/dt C) is zero."""
+
+_DEN_DOC = """\
+Normalised singular-set measure D / |grad f| = (fx cos(psi) + fy sin(psi)) / |grad f|.
+
+The cosine of the angle between the sideways rolling direction (cos psi, sin psi)
+and the path normal; the law of Eq. (26) is singular where it vanishes."""
+
+
+def law_functions(
+    S: sp.Matrix | None = None, radius: sp.Symbol | None = None
+) -> list[emit.Function]:
+    """``vc(q, fv, gains, R)``, ``dvc(q, v, fv, gains, R)``, ``denominator(q, fv)``.
+
+    Arguments as in ``docs/generated-api.md``; ``R`` is a one-element vector
+    (an :class:`emit.Arg` of the single radius symbol).  See :func:`derive_law`.
+    """
+    law = derive_law(S, radius)
+    q = emit.Arg("q", tuple(Q), "x, y (m), beta, phi, psi (rad)")
+    v = emit.Arg("v", tuple(V), "dbeta, dphi (rad/s)")
+    fv = emit.Arg("fv", tuple(FV), "the path f and its derivatives at (x, y)")
+    gains = emit.Arg("gains", tuple(GAINS), "C (rad/s), k (1/s), eps (-)")
+    rad = emit.Arg("R", (law.R,), "radius (m)")
+    return [
+        emit.Function("vc", (q, fv, gains, rad), law.vc, _VC_DOC),
+        emit.Function("dvc", (q, v, fv, gains, rad), law.dvc, _DVC_DOC),
+        emit.Function("denominator", (q, fv), law.denominator, _DEN_DOC),
+    ]
+
+
+def _source_hash(root: Path) -> str:
+    h = hashlib.sha256()
+    for rel in _HASHED:
+        h.update((root / rel).read_bytes())
+    return h.hexdigest()
+
+
+def render(sympy_version: str, root: Path | None = None) -> str:
+    """The full text of ``generated/laws.py`` (default ``S``)."""
+    root = Path(__file__).resolve().parent.parent if root is None else root
+    head = emit.header(
+        SOURCE,
+        COMMAND,
+        sympy_version,
+        _source_hash(root),
+        "The kinematic law of BHQ-1 (Eqs. 20-26, 28) for any path f(x, y) = 0.",
+    )
+    preamble = '__all__ = ["vc", "dvc", "denominator"]'
+    return emit.render_module(head, preamble, law_functions())
+
+
+def generated_files(outdir: Path, sympy_version: str) -> dict[Path, str]:
+    """Texts of ``generated/laws.py`` and ``generated/paths.py``: ``{path: text}``.
+
+    ``generated/laws.py`` hashes ``bhq_codegen/laws.py`` and
+    ``bhq_codegen/kinematics.py`` (sha256 over their bytes, in that order);
+    ``generated/paths.py`` comes from :func:`bhq_codegen.paths.generated_files`.
+    Deterministic: two calls give identical text.  Write with
+    :func:`bhq_codegen.emit.write_atomic`.
+    """
+    outdir = Path(outdir)
+    files = {outdir / "laws.py": render(sympy_version)}
+    files.update(_paths.generated_files(outdir, sympy_version))
+    return files

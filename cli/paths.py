@@ -1,0 +1,154 @@
+"""Run-time paths: a built-in path of Eq. (36) or a user formula ``f(x, y)``.
+
+A path is the zero set ``f(x, y) = 0`` (Eq. 19) and is handed to the kinematic law
+(``generated/laws.py``, Eqs. 22-26, 28) as
+
+    fv = [f, f_x, f_y, f_xx, f_xy, f_yy]   at (x, y).
+
+Built-in paths come from ``generated/paths.py`` only, so loading one does not
+import SymPy.  A formula is parsed safely by :mod:`bhq_codegen.formula` (imported
+lazily: only then is SymPy loaded), differentiated symbolically and lambdified.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+
+import numpy as np
+
+from bhq_codegen.errors import BhqError
+from generated import paths as _gen
+
+__all__ = ["PathFunction", "load_path", "describe_paths", "format_paths_table", "builtin_names"]
+
+# A spec made only of letters, digits, '-' and '_' that is not a formula variable
+# is taken to be a (mistyped) path name rather than a formula.
+_NAME_LIKE = re.compile(r"[A-Za-z][A-Za-z0-9_-]*")
+_FORMULA_NAMES = {"x", "y"}
+
+
+class PathFunction:
+    """A path ``f(x, y) = 0`` with its first and second derivatives.
+
+    Attributes
+    ----------
+    name : str
+        The built-in name, or the formula text for a user formula.
+    formula : str
+        ``f`` for display.
+    description : str
+        One line.
+    builtin : bool
+        Whether it is one of the built-in paths of Eq. (36).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        formula: str,
+        builtin: bool,
+        fv: Callable[[np.ndarray], np.ndarray],
+        description: str = "",
+    ) -> None:
+        self.name = name
+        self.formula = formula
+        self.builtin = builtin
+        self.description = description
+        self._fv = fv
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        """``fv = [f, f_x, f_y, f_xx, f_xy, f_yy]`` at ``xy`` of shape ``(..., 2)`` → ``(..., 6)``."""
+        return self._fv(np.asarray(xy, dtype=float))
+
+    def f(self, xy: np.ndarray) -> np.ndarray:
+        """The path function ``f`` (the tracking error ``e_p``, Eq. 20) at ``xy``: shape ``(...)``."""
+        return self(xy)[..., 0]
+
+    def __repr__(self) -> str:
+        kind = "built-in" if self.builtin else "formula"
+        return f"PathFunction({self.name!r}, {kind}: f = {self.formula})"
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in paths, in display order."""
+    return list(_gen.PATHS)
+
+
+def _unknown(spec: str) -> BhqError:
+    names = ", ".join(builtin_names())
+    return BhqError(
+        f"unknown path {spec!r}; built-in paths: {names} (or give a formula in x and y)"
+    )
+
+
+def _formula_path(text: str) -> PathFunction:
+    # Lazy: SymPy is loaded only for user formulas.
+    import sympy as sp
+
+    from bhq_codegen.formula import parse_formula
+    from bhq_codegen.kinematics import Q
+    from bhq_codegen.paths import derivatives
+
+    expr = parse_formula(text)
+    exprs = derivatives(expr)
+    x, y = Q[0], Q[1]
+    # lambdify on SymPy-built expressions (not on user text): the printed code holds
+    # only whitelisted functions of x and y.
+    fn = sp.lambdify((x, y), exprs, modules="numpy", cse=True)
+
+    def fv(xy: np.ndarray) -> np.ndarray:
+        if xy.shape[-1:] != (2,):
+            raise ValueError(f"xy must have shape (..., 2), got {xy.shape}")
+        with np.errstate(all="ignore"):  # nan/inf off the formula's domain, as numpy does
+            cols = fn(xy[..., 0], xy[..., 1])
+        # Constant derivatives (e.g. f_xx = 0) come back as Python scalars.
+        shape = xy.shape[:-1]
+        return np.stack([np.broadcast_to(np.asarray(c, dtype=float), shape) for c in cols], axis=-1)
+
+    return PathFunction(text, text, False, fv, "user formula")
+
+
+def load_path(spec: str) -> PathFunction:
+    """A built-in path by name, or a formula ``f(x, y)``.
+
+    Parameters
+    ----------
+    spec : str
+        ``circle``, ``line``, ``parabola``, ``circle-line`` (also with ``_``), or a
+        formula such as ``"x**2/25 + y**2/9 - 1"`` (see :mod:`bhq_codegen.formula`).
+
+    Returns
+    -------
+    PathFunction
+
+    Raises
+    ------
+    BhqError
+        For an unknown name or a formula that is rejected.
+    """
+    text = spec.strip()
+    key = text.lower().replace("_", "-")
+    if key in _gen.PATHS:
+        formula, description = _gen.PATHS[key]
+        return PathFunction(key, formula, True, _gen.FUNCTIONS[key], description)
+    if _NAME_LIKE.fullmatch(text) and text not in _FORMULA_NAMES:
+        raise _unknown(text)
+    return _formula_path(text)
+
+
+def describe_paths() -> list[tuple[str, str, str]]:
+    """``(name, formula, description)`` of every built-in path (Eq. 36)."""
+    return [(name, formula, desc) for name, (formula, desc) in _gen.PATHS.items()]
+
+
+def format_paths_table() -> str:
+    """The built-in paths as an aligned plain-text table (for ``bhq paths``)."""
+    rows = [("name", "f(x, y)", "description"), *describe_paths()]
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len(r[1]) for r in rows)
+    lines = [f"{a:<{w0}}  {b:<{w1}}  {c}".rstrip() for a, b, c in rows]
+    lines.insert(1, f"{'-' * w0}  {'-' * w1}  {'-' * len(rows[0][2])}")
+    lines.append("")
+    lines.append("Any other argument is read as a formula f(x, y); the path is f(x, y) = 0.")
+    return "\n".join(lines)

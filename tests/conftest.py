@@ -1,0 +1,66 @@
+"""Shared fixtures: derivations are slow-ish (≈1 s each), so derive once per session."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+ANISO_MODEL = '''
+"""Edited model: the shell's central inertia made anisotropic, diag(Ix, Iy, Iz) in the shell frame."""
+import sympy as sp
+from bhq_codegen.model import Body, ModelSpec, Parameter
+
+R, m, Ix, Iy, Iz = sp.symbols("R m Ix Iy Iz", positive=True)
+MODEL = ModelSpec(
+    name="aniso",
+    description="ball with anisotropic shell inertia diag(Ix, Iy, Iz)",
+    parameters=(
+        Parameter(R, 0.1, "m", "shell radius"),
+        Parameter(m, 2.0, "kg", "mass"),
+        Parameter(Ix, 6.0e-4, "kg m^2", "inertia about the shaft Xb"),
+        Parameter(Iy, 7.0e-4, "kg m^2", "inertia about Yb"),
+        Parameter(Iz, 8.0e-4, "kg m^2", "inertia about Zb"),
+    ),
+    radius=R,
+    bodies=(Body("shell", m, sp.diag(Ix, Iy, Iz)),),
+)
+'''
+
+
+@pytest.fixture(scope="session")
+def derivations():
+    from bhq_codegen.pipeline import derive
+
+    return {name: derive(name) for name in ("ball", "paper")}
+
+
+@pytest.fixture(scope="session")
+def aniso_file(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("aniso")
+    p = d / "aniso.py"
+    p.write_text(ANISO_MODEL)
+    return p
+
+
+def run_bhq(
+    *args: str, env: dict | None = None, cwd: Path | None = None
+) -> subprocess.CompletedProcess:
+    """Run the ``bhq`` command in a fresh process."""
+    e = dict(os.environ)
+    e.pop("PYTHONHASHSEED", None)
+    if env:
+        e.update(env)
+    return subprocess.run(
+        [sys.executable, "-m", "cli.app", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd or ROOT,
+        env=e,
+        timeout=600,
+    )

@@ -1,0 +1,44 @@
+"""A model edit: the shell's inertia made anisotropic, generated in a temporary directory."""
+
+from __future__ import annotations
+
+import importlib.util
+
+from bhq_codegen.generate import check, expected_files
+
+from .conftest import run_bhq
+
+
+def _load(path):
+    spec = importlib.util.spec_from_file_location("aniso_gen", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_edited_model_generates_and_passes_every_proof(aniso_file, tmp_path):
+    out = tmp_path / "gen"
+    r = run_bhq("generate", "--model", str(aniso_file), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert (out / "aniso.py").exists()
+    rep = check(out, str(aniso_file), n_states=200)
+    assert not rep.stale
+    names = {p.name for _, p in rep.proofs}
+    assert any("Property 2" in n for n in names) and any("SymPy" in n for n in names)
+    assert all(p.passed for _, p in rep.proofs), [
+        (p.name, p.detail) for _, p in rep.proofs if not p.passed
+    ]
+    mod = _load(out / "aniso.py")
+    assert [p.name for p in mod.PARAMETERS] == ["R", "m", "Ix", "Iy", "Iz"]
+    # the regressor has more columns than the isotropic ball's two
+    assert len(mod.P_NAMES) == 4
+    assert mod.regressor(
+        [0, 0, 0.3, 0.1, 0.2], [0.1, 0.2], [1, 2], [3, 4], mod.parameters()
+    ).shape == (2, 4)
+    assert mod.REGRESSOR_RANK == 3
+
+
+def test_edited_model_text_does_not_depend_on_where_it_is_written(aniso_file, tmp_path):
+    a, _ = expected_files(tmp_path / "a", str(aniso_file))
+    b, _ = expected_files(tmp_path / "b", str(aniso_file))
+    assert list(a.values()) == list(b.values())
