@@ -106,13 +106,20 @@ def show(
     typer.echo(show_model(model, latex=latex))
 
 
+@app.command()
+def paths() -> None:
+    """List the built-in reference paths f(x, y) = 0 (Eq. 36) with their formulas."""
+    from cli.paths import format_paths_table
+
+    typer.echo(format_paths_table())
+
+
 def _register_optional() -> None:
     """Commands whose modules are owned elsewhere; registered only if present."""
     import importlib.util
 
     for mod, cmd, fn in (
         ("cli.sim", "sim", "sim_command"),
-        ("cli.paths", "paths", "paths_command"),
         ("cli.paper", "paper", "paper_command"),
         ("cli.sweep", "sweep", "sweep_command"),
     ):
@@ -120,7 +127,6 @@ def _register_optional() -> None:
             module = importlib.import_module(mod)
             if hasattr(module, fn):
                 app.command(cmd)(getattr(module, fn))
-
 
 
 _register_optional()

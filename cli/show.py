@@ -31,9 +31,22 @@ def show_model(model: str, latex: bool = False) -> str:
     """Text of A, S, M̄, V̄, B̄, Ḡ, φ and P for ``model`` (a name or a path)."""
     import sympy as sp
 
+    from bhq_codegen.kinematics import QD
     from bhq_codegen.pipeline import derive
+    from bhq_codegen.regressor import DZR, ZR
 
     d = derive(model)
+    # Display names: dots for time derivatives, subscripts for z_r.
+    uni = dict(zip(QD, ["ẋ", "ẏ", "β̇", "φ̇", "ψ̇"], strict=True))
+    uni |= dict(zip(ZR, ["z_r1", "z_r2"], strict=True)) | dict(
+        zip(DZR, ["ż_r1", "ż_r2"], strict=True)
+    )
+    tex = dict(
+        zip(QD, [r"\dot{x}", r"\dot{y}", r"\dot{\beta}", r"\dot{\phi}", r"\dot{\psi}"], strict=True)
+    )
+    tex |= dict(zip(ZR, ["z_{r1}", "z_{r2}"], strict=True))
+    tex |= dict(zip(DZR, [r"\dot{z}_{r1}", r"\dot{z}_{r2}"], strict=True))
+    disp = {k: sp.Symbol(v) for k, v in uni.items()}
     items = [
         ("A(q)  (constraints, Eqs. 4, 6)", d.A),
         ("S(q)  (null space, q̇ = S v, Eq. 9)", d.S),
@@ -48,9 +61,9 @@ def show_model(model: str, latex: bool = False) -> str:
     for title, expr in items:
         out.append(title)
         if latex:
-            out.append(sp.latex(expr))
+            out.append(sp.latex(expr, symbol_names=tex))
         else:
-            out.append(sp.pretty(expr, use_unicode=True, wrap_line=False))
+            out.append(sp.pretty(expr.xreplace(disp), use_unicode=True, wrap_line=False))
         out.append("")
     out.append(identifiability_note(d))
     return "\n".join(out)
