@@ -87,9 +87,26 @@ class Plant:
     """
 
     def __init__(self, model: Any, p: np.ndarray, tau_d: Callable[[float], Any] | None = None):
+        from cli.controllers import ReducedTerms
+
         self.model = model
         self.p = np.asarray(p, dtype=float)
         self.tau_d = tau_d
+        self.terms = ReducedTerms(model, self.p)
+
+    def share_terms(self, controller: Any) -> None:
+        """Reuse the controller's memoised M̄, V̄, B̄, Ḡ if its model and parameters are ours.
+
+        An optimisation only: the values are the same either way.
+        """
+        terms = getattr(controller, "terms", None)
+        if (
+            terms is not None
+            and terms.model is self.model
+            and terms.p.shape == self.p.shape
+            and bool(np.all(terms.p == self.p))
+        ):
+            self.terms = terms
 
     def qdot(self, q: np.ndarray, v0: float, v1: float) -> list[float]:
         """q̇ = S(q) v (Eq. 9) for one state."""
@@ -102,12 +119,7 @@ class Plant:
         ``anorm = max|aᵢ|`` (``inf`` where M̄ is numerically singular and r ≠ 0);
         ``rzero``: r is zero to round-off, and then a = 0.
         """
-        md = self.model
-        p = self.p
-        (a, b), (c, d) = md.Mbar(q, p).tolist()
-        (V00, V01), (V10, V11) = md.Vbar(q, v, p).tolist()
-        (B00, B01), (B10, B11) = md.Bbar(q, p).tolist()
-        G0, G1 = md.Gbar(q, p).tolist()
+        a, b, c, d, V00, V01, V10, V11, B00, B01, B10, B11, G0, G1 = self.terms(q, v)
         v0, v1 = v.tolist()
         t0, t1 = tau
         u0, u1 = u
@@ -175,6 +187,8 @@ class SimResult:
         Wall time of the integration (s).
     metrics : dict
         Filled by :func:`compute_metrics`.
+    path : PathFunction or None
+        The reference path (set by :func:`cli.sim.run_sim`).
     """
 
     t: np.ndarray
@@ -197,6 +211,7 @@ class SimResult:
     dynamic: bool = True
     settings: dict[str, Any] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
+    path: Any = None  # the PathFunction, set by cli.sim.run_sim (for the figures)
 
 
 def _region(beta: float) -> int:
@@ -259,6 +274,8 @@ def simulate(
     ix = slice(nq + nv, nq + nv + xc0.size)
     y0 = np.concatenate([q0, v0 if dynamic else np.zeros(0), xc0])
     check_lock = dynamic and lock_capable(plant.model, plant.p)
+    if dynamic:
+        plant.share_terms(controller)
 
     nfev = 0
     # The last right-hand side evaluation: RK45 and DOP853 evaluate the accepted step's
