@@ -382,11 +382,7 @@ def simulate(
         msg = solver.step()
         if solver.status == "failed":
             y_l = y_last_good
-            if (
-                check_lock
-                and abs(math.cos(y_l[2])) < 1e-3
-                and not probe(t_last_good, y_l)[2]
-            ):
+            if check_lock and abs(math.cos(y_l[2])) < 1e-3 and not probe(t_last_good, y_l)[2]:
                 status = "gimbal_lock"
                 t_stop = t_last_good
             else:

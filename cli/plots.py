@@ -1,0 +1,158 @@
+"""Figures of a run, like the paper's Figs. 5-8: PNG files rendered with Matplotlib's Agg.
+
+Matplotlib is imported lazily (inside :func:`render_plots`) and without ``pyplot``
+(a bare :class:`~matplotlib.figure.Figure` on an Agg canvas): it is the slowest
+import of a run and no GUI backend is ever needed.  Files are written atomically by
+:func:`cli.outputs.write_files`.
+
+Figures
+-------
+``path.png``
+    The robot's (x, y) in the plane, the reference curve f(x, y) = 0 (the zero contour
+    of f over the plot window) and the start marked.
+``error.png``
+    e_p(t) = f(x, y) (Eq. 20), with |e_p| on a log scale in a second panel.
+``velocity.png``
+    v = [β̇, φ̇] against v_c = [β̇_c, C] (Eq. 26).
+``torque.png``
+    τ(t) (dynamic controllers only).
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+__all__ = ["render_plots", "write_plots", "FIGURES"]
+
+#: File names of the figures.
+FIGURES = ("path.png", "error.png", "velocity.png", "torque.png")
+_DPI = 100
+
+
+def _new_figure(w: float = 6.4, h: float = 4.8):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    # No constrained layout: it costs ~50 ms a figure; fixed margins suffice here.
+    fig = Figure(figsize=(w, h), dpi=_DPI)
+    fig.subplots_adjust(left=0.13, right=0.97, bottom=0.1, top=0.93, hspace=0.12)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=_DPI)
+    return buf.getvalue()
+
+
+def _title(res: Any) -> str:
+    mt = res.metrics
+    name = mt.get("path", "")
+    ctrl = mt.get("controller", "")
+    model = mt.get("model", "")
+    st = "" if res.status == "ok" else f" [{res.status} at t = {res.t_stop:.3g} s]"
+    return f"{name} — {ctrl}, model {model}{st}"
+
+
+def _path_figure(res: Any) -> bytes:
+    import numpy as np
+
+    x, y = res.q[:, 0], res.q[:, 1]
+    fig = _new_figure(6.4, 6.0)
+    ax = fig.add_subplot()
+    # Window: the trajectory with a margin, so the reference curve is seen around it.
+    xmin, xmax, ymin, ymax = x.min(), x.max(), y.min(), y.max()
+    span = max(xmax - xmin, ymax - ymin, 1.0)
+    cx, cy = 0.5 * (xmin + xmax), 0.5 * (ymin + ymax)
+    half = 0.6 * span + 0.5
+    X, Y = np.meshgrid(
+        np.linspace(cx - half, cx + half, 241), np.linspace(cy - half, cy + half, 241)
+    )
+    if res.path is not None:
+        with np.errstate(all="ignore"):
+            F = res.path.f(np.stack([X, Y], axis=-1))
+        if np.isfinite(F).any() and np.nanmin(F) < 0 < np.nanmax(F):
+            ax.contour(X, Y, F, levels=[0.0], colors="tab:gray", linestyles="--", linewidths=1.2)
+            ax.plot([], [], "--", color="tab:gray", label=f"path f = 0: {res.path.formula}")
+    ax.plot(x, y, color="tab:blue", lw=1.5, label="robot (x, y)")
+    ax.plot(x[0], y[0], "o", color="tab:green", ms=7, label=f"start ({x[0]:g}, {y[0]:g})")
+    ax.plot(x[-1], y[-1], "s", color="tab:red", ms=6, label=f"end, t = {res.t[-1]:.3g} s")
+    ax.set_xlim(cx - half, cx + half)
+    ax.set_ylim(cy - half, cy + half)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)  # "best" scans the data: slow
+    ax.set_title(_title(res), fontsize=10)
+    return _png(fig)
+
+
+def _error_figure(res: Any) -> bytes:
+    import numpy as np
+
+    fig = _new_figure(6.4, 5.6)
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    ax1.plot(res.t, res.e_p, color="tab:blue")
+    ax1.set_ylabel("e_p = f(x, y)")
+    ax1.grid(True, alpha=0.3)
+    ax1.set_title(_title(res), fontsize=10)
+    ae = np.abs(res.e_p)
+    pos = ae > 0
+    ax2.semilogy(res.t[pos], ae[pos], color="tab:blue", label="|e_p|")
+    if ae[0] > 0:
+        ax2.axhline(0.01 * ae[0], color="tab:gray", ls=":", label="1 % of |e_p(0)|")
+    ax2.set_xlabel("t (s)")
+    ax2.set_ylabel("|e_p| (log)")
+    ax2.grid(True, alpha=0.3)  # major lines only: minor log grid lines are slow to draw
+    ax2.legend(loc="upper right", fontsize=8)
+    return _png(fig)
+
+
+def _velocity_figure(res: Any) -> bytes:
+    fig = _new_figure(6.4, 5.6)
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    for ax, i, name in ((ax1, 0, "dbeta"), (ax2, 1, "dphi")):
+        ax.plot(res.t, res.v[:, i], color="tab:blue", label=f"{name} (v)")
+        ax.plot(res.t, res.vc[:, i], color="tab:orange", ls="--", label=f"{name}_c (v_c)")
+        ax.set_ylabel(f"{name} (rad/s)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)  # "best" scans the data: slow
+    ax1.set_title(_title(res), fontsize=10)
+    ax2.set_xlabel("t (s)")
+    return _png(fig)
+
+
+def _torque_figure(res: Any) -> bytes:
+    fig = _new_figure(6.4, 4.2)
+    ax = fig.add_subplot()
+    ax.plot(res.t, res.tau[:, 0], label="tau1 (on beta)")
+    ax.plot(res.t, res.tau[:, 1], label="tau2 (on phi)")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("tau (N m)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)  # "best" scans the data: slow
+    ax.set_title(_title(res), fontsize=10)
+    return _png(fig)
+
+
+def render_plots(res: Any) -> dict[str, bytes]:
+    """The figures of a run as PNG bytes, by file name (no torque figure if kinematic)."""
+    out = {
+        "path.png": _path_figure(res),
+        "error.png": _error_figure(res),
+        "velocity.png": _velocity_figure(res),
+    }
+    if res.dynamic:
+        out["torque.png"] = _torque_figure(res)
+    return out
+
+
+def write_plots(res: Any, outdir: str | Path) -> list[Path]:
+    """Render and write the figures into ``outdir`` (atomically)."""
+    from cli.outputs import write_files
+
+    return write_files(outdir, render_plots(res))

@@ -1,0 +1,215 @@
+"""Acceptance tests of `bhq sim`: convergence and following, gimbal lock, bad input."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bhq_codegen.errors import BhqError
+from cli.config import SimConfig, merge
+from cli.sim import build, run_sim
+
+ROOT = Path(__file__).resolve().parents[1]
+BUILTIN = ["circle", "line", "parabola", "circle-line"]
+# An ellipse no built-in has; from q(0) = [3, 3, 0, 0, 0] it is reached away from the
+# singular set of the law.
+FORMULA = "x**2/36 + y**2/16 - 1"
+
+
+def _run(**kw):
+    return run_sim(merge(SimConfig(), kw))
+
+
+def _advance(res, t_from: float) -> float:
+    """Distance travelled in the plane after t_from (m)."""
+    sel = res.t >= t_from
+    return float(np.sum(np.hypot(*np.diff(res.q[sel, :2], axis=0).T)))
+
+
+@pytest.mark.parametrize("controller", ["kinematic", "pd"])
+@pytest.mark.parametrize("path", [*BUILTIN, FORMULA])
+def test_converges_then_follows(path, controller):
+    res = _run(path=path, controller=controller)
+    assert res.status == "ok", res.message
+    e0 = abs(res.e_p[0])
+    # Converged: final |e_p| <= 1e-3 |e_p(0)| (the floor of the damped law,
+    # |e_p| ~ C R |grad f| eps^2 / (k D^2), is far below that).
+    assert abs(res.e_p[-1]) <= 1e-3 * e0
+    late = res.t >= 30.0
+    assert np.max(np.abs(res.e_p[late])) <= 1e-3 * e0
+    # Then it advances along the path: at about R C cos(beta) (5 mm/s at most) for 30 s.
+    assert _advance(res, 30.0) >= 0.05
+    assert res.metrics["t_1pct"] is not None and res.metrics["t_1pct"] < 10.0
+    assert res.metrics["max_constraint_residual"] < 1e-12
+
+
+@pytest.mark.parametrize("controller", ["kinematic", "pd"])
+def test_formula_of_the_issue_converges(controller):
+    # x^2/25 + y^2/9 = 1 is reached near its top (0, 3), where f_x = 0: the singular
+    # set of the law with psi = 0.  The damped law passes it (one singular event) and
+    # e_p still converges; the robot then rolls very slowly (cos(beta) ~ 0.04).
+    res = _run(path="x**2/25 + y**2/9 - 1", controller=controller)
+    assert res.status == "ok", res.message
+    assert abs(res.e_p[-1]) <= 1e-3 * abs(res.e_p[0])
+    assert res.metrics["singular_events"] >= 1
+
+
+def test_kinematic_velocity_is_vc():
+    res = _run(path="circle", controller="kinematic", t_end=5.0)
+    np.testing.assert_array_equal(res.v, res.vc)
+    assert np.all(np.isnan(res.tau))
+    assert res.metrics["max_abs_tau"] is None
+
+
+@pytest.mark.parametrize("torque", ["filter", "direct"])
+def test_exact_pd_passes_through_gimbal_lock(torque):
+    res = _run(path="circle", controller="pd", model="ball", torque=torque, t_end=10.0)
+    assert res.status == "ok", res.message
+    # beta crosses -pi/2 within the first second (EQUATIONS.md section 6).
+    i = np.nonzero(res.q[:, 2] < -math.pi / 2)[0]
+    assert i.size and res.t[i[0]] < 1.5
+    assert abs(res.e_p[-1]) < 1e-3 * abs(res.e_p[0])
+    assert res.metrics["max_abs_tau"] < 1.0
+
+
+def test_mismatched_plant_stops_at_gimbal_lock():
+    res = _run(path="circle", controller="pd", model="ball", plant_m=2.4)
+    assert res.status == "gimbal_lock"
+    assert "\n" not in res.message
+    assert "gimbal lock" in res.message and "t = " in res.message and "beta = " in res.message
+    assert res.t_stop < 2.0 and res.t[-1] == pytest.approx(res.t_stop)
+    assert abs(math.cos(res.beta_stop)) < 1e-2
+    assert res.metrics["status"] == "gimbal_lock"
+    assert np.all(np.isfinite(res.q)) and np.all(np.isfinite(res.v))
+
+
+def test_nonzero_initial_filter_error_stops_at_gimbal_lock():
+    # tau(0) = 0 != tau_c(0): eps(0) != 0 is not cancelled; at the lock Mbar^-1 B eps -> inf.
+    res = _run(path="circle", controller="pd", model="ball", tau0=(0.0, 0.0))
+    assert res.status == "gimbal_lock"
+
+
+def test_paper_model_has_no_lock():
+    res = _run(path="circle", controller="pd", model="paper", plant_m=2.4, t_end=20.0)
+    assert res.status == "ok", res.message
+    assert abs(res.e_p[-1]) < 1e-3 * abs(res.e_p[0])
+
+
+def test_disturbance_hook():
+    cfg = merge(SimConfig(), {"path": "circle", "model": "ball", "t_end": 5.0})
+    res = run_sim(cfg, tau_d=lambda t: (5 * math.sin(t), 5 * math.sin(t)))
+    # EQUATIONS.md section 6: with the 5 sin t disturbance the ball model fails near t = 0.35 s.
+    assert res.status == "gimbal_lock"
+    assert res.t_stop < 1.0
+
+
+def test_record_matches_command():
+    parts = build(merge(SimConfig(), {"path": "parabola", "tau0": (0.1, -0.2)}))
+    ctrl = parts["controller"]
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-1, 1, (20, 5)) + np.array([3, 3, 0, 0, 0])
+    v = rng.uniform(-1, 1, (20, 2))
+    xc = rng.uniform(-1, 1, (20, 2))
+    rec = ctrl.record(np.zeros(20), q, v, xc)
+    for i in range(20):
+        tau, u, dxc, vc = ctrl.command(0.0, q[i], v[i], xc[i])
+        np.testing.assert_allclose(rec["tau"][i], tau, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(rec["vc"][i], vc, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(dxc, -np.array(ctrl.Ktau) * xc[i])
+
+
+def test_filter_state_starts_from_tau0():
+    res = _run(path="circle", controller="pd", model="paper", tau0=(0.0, 0.0), t_end=2.0)
+    np.testing.assert_allclose(res.tau[0], [0.0, 0.0], atol=1e-12)
+    assert res.state_names == ("eps1", "eps2")
+    # eps decays as exp(-K_tau t).
+    np.testing.assert_allclose(
+        res.xc[-1], res.xc[0] * np.exp(-np.array([10.0, 20.0]) * 2.0), rtol=1e-5, atol=1e-12
+    )
+
+
+def test_metrics_keys():
+    res = _run(path="line", controller="pd", t_end=5.0)
+    for key in (
+        "final_abs_e_p",
+        "rms_e_p",
+        "t_1pct",
+        "max_abs_tau",
+        "max_constraint_residual",
+        "singular_events",
+        "wall_time_integration",
+        "rhs_evaluations",
+        "status",
+        "message",
+    ):
+        assert key in res.metrics
+
+
+def test_builtin_run_does_not_import_sympy():
+    code = textwrap.dedent(
+        """
+        import sys
+        from cli.config import SimConfig, merge
+        from cli.sim import run_sim
+        for ctrl in ("kinematic", "pd"):
+            res = run_sim(merge(SimConfig(), {"path": "parabola", "controller": ctrl, "t_end": 2.0}))
+            assert res.status == "ok"
+        bad = sorted(m for m in sys.modules if m == "sympy" or m.startswith("sympy."))
+        assert not bad, bad
+        assert "bhq_codegen.formula" not in sys.modules
+        print("ok")
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
+
+
+def test_sim_help_is_light():
+    code = textwrap.dedent(
+        """
+        import sys
+        import cli.sim
+        heavy = [m for m in ("numpy", "scipy", "matplotlib", "sympy") if m in sys.modules]
+        assert not heavy, heavy
+        print("ok")
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0, out.stderr
+
+
+@pytest.mark.parametrize(
+    "kw, fragment",
+    [
+        ({"t_end": 0.0}, "t_end"),
+        ({"t_end": -1.0}, "t_end"),
+        ({"m": 0.0}, "m must be"),
+        ({"m": -2.0}, "m must be"),
+        ({"R": 0.0}, "R must be"),
+        ({"I": -1.0}, "I must be"),
+        ({"plant_m": 0.0}, "plant_m"),
+        ({"controller": "smc-typo"}, "unknown controller"),
+        ({"model": "nope"}, "unknown model"),
+        ({"torque": "half"}, "torque"),
+        ({"path": "spiral"}, "unknown path"),
+        # On the circle at (3, 0) with psi = pi/2: f_x cos(psi) + f_y sin(psi) = 0.
+        ({"path": "circle", "q0": (3.0, 0.0, 0.0, 0.0, math.pi / 2)}, "singular set"),
+    ],
+)
+def test_bad_input(kw, fragment):
+    with pytest.raises(BhqError) as exc:
+        _run(**kw)
+    msg = str(exc.value)
+    assert fragment in msg
+    assert "\n" not in msg
