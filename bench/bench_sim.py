@@ -78,9 +78,8 @@ def _lambdified_laws():
     import numpy as np
     import sympy as sp
 
-    from bhq_codegen import laws as laws_sym
-
     import generated.laws as gen
+    from bhq_codegen import laws as laws_sym
 
     mod = types.ModuleType("lambdified_laws")
     for fn in laws_sym.law_functions():
