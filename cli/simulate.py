@@ -342,7 +342,10 @@ def simulate(
     if bad(0.0, y0) is not None:
         raise ValueError(f"initial state beyond the divergence bounds: {bad(0.0, y0)}")
 
-    solver_cls = getattr(si, method)
+    # ``method`` may also be an OdeSolver subclass (e.g. the SMC's set-valued Euler,
+    # :func:`cli.smc.sgn_solver`); it is recorded by its class name.
+    solver_cls = method if isinstance(method, type) else getattr(si, method)
+    method = getattr(method, "__name__", method)
     kwargs: dict[str, Any] = {"rtol": rtol, "atol": atol}
     if max_step is not None:
         kwargs["max_step"] = max_step
