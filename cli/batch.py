@@ -1,0 +1,676 @@
+"""Batch engine: N robots integrated together by a fixed-step Runge-Kutta method.
+
+State array
+-----------
+``Y`` has shape ``(N, n_state)``, one row per robot, with the layout of
+:mod:`cli.simulate`:
+
+- kinematic loop: ``[q (5)]``, q̇ = S(q) v_c (Eqs. 9, 26);
+- PD (computed torque, Eqs. 27-29): ``[q (5) | v (2) | ε (2)]``;
+- SMC (adaptive sliding mode, Eqs. 41-52): ``[q (5) | v (2) | z_d (2) | P̂ (L)]``.
+
+Every right-hand-side evaluation calls each generated function (``generated.<model>``,
+``generated.laws``, ``generated.paths``) once on the whole (active) batch; nothing
+loops over robots in Python.
+
+Plant
+-----
+Each robot has its own plant parameters ``p_plant[i] = [R, m, I]`` and disturbance
+amplitude ``a[i]``; the controller uses the nominal parameters of the spec (so a
+spread in m and I is a model error the controller has to be robust to).  As in
+:mod:`cli.simulate` the reduced dynamics M̄ v̇ + V̄ v + Ḡ + τ_d = B̄ τ (Eq. 38) is
+integrated as
+
+    v̇ = u + M̄⁻¹ r,   r = B̄ τ − M̄ u − V̄ v − Ḡ − τ_d(t),   τ_d(t) = a sin(ω t) [1, 1]
+
+(Eq. 68 is a = 5 N m, ω = 1 rad/s) with u the acceleration the controller means to
+impose (u = 0 for the SMC); an r below 64 machine epsilons of the forces involved is
+taken as zero, so an exactly cancelling controller passes the ``ball`` model's gimbal
+lock (M̄₂₂ = θ cos²β = 0, EQUATIONS.md 3.1) without forming 0/0.
+
+Integrator
+----------
+Classical RK4 with a fixed step ``dt`` for the whole batch.  ``dt`` is not set by hand:
+:func:`choose_dt` runs a small pilot batch at dt₀, dt₀/2, dt₀/4, … (step doubling)
+until the final states of two successive resolutions differ by less than ``tol``
+(for RK4 the error of the coarser one is then ≈ 16/15 of that difference), and the
+statuses agree.
+
+Divergence and freezing
+-----------------------
+After every stage and step, a robot is stopped and frozen at the start of the step
+(its state no longer changes; it leaves the active batch) when
+
+- ``"diverged"``: a non-finite derivative or state, |v| > ``v_max`` or |τ| > ``tau_max``;
+- ``"gimbal_lock"`` (only for a model whose M̄ is singular at β = ±π/2): the
+  uncancelled acceleration ‖M̄⁻¹ r‖∞ exceeds ``accel_max`` at a stage, M̄ is
+  numerically singular with r ≠ 0, or β crosses ±π/2 within the step while r ≠ 0
+  (M̄⁻¹ r ~ r / cos²β is unbounded there: the same rule as :mod:`cli.simulate`).
+
+All arithmetic is row-wise, so a NaN in one row cannot reach another; the active set
+is compacted whenever a robot stops, so a stopped robot also costs nothing.
+
+Metrics per robot (:class:`BatchResult`)
+----------------------------------------
+``e_p0`` = f(x(0), y(0)); ``final_abs_e_p`` = |e_p| at ``t_stop``; ``rms_e_p`` =
+sqrt((1/t_stop) ∫₀^t_stop e_p² dt) (trapezoid rule on the step grid); ``max_abs_tau``
+= max |τᵢ| over the step grid up to ``t_stop`` (NaN for the kinematic loop);
+``status``; ``t_stop``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from bhq_codegen.errors import BhqError
+from cli import smc as _smc
+from cli.config import SimConfig
+
+__all__ = [
+    "BatchSpec",
+    "BatchResult",
+    "BatchSystem",
+    "STATUS_NAMES",
+    "CONTROLLERS",
+    "integrate",
+    "choose_dt",
+    "smc_law",
+    "sat",
+]
+
+#: Status codes of :class:`BatchResult` (index = code).
+STATUS_NAMES = ("ok", "diverged", "gimbal_lock")
+OK, DIVERGED, GIMBAL_LOCK = 0, 1, 2
+#: Controllers of the batch engine.
+CONTROLLERS = ("kinematic", "pd", "smc")
+
+_TINY_R = 64 * 2.220446049250313e-16  # as cli.simulate: relative size of r taken as round-off
+_SING_DET = 1e-15  # |det M̄| / max|M̄ij|² below which M̄ is numerically singular
+
+
+# The defaults are those of `bhq sim` (cli.config) and of the SMC (cli.smc), so that a
+# batch of one robot is the same case as `bhq sim` with default options.
+_SIM = SimConfig()
+
+
+@dataclass(frozen=True)
+class BatchSpec:
+    """Everything the robots of a batch share (picklable; defaults from the paper).
+
+    Defaults: those of :class:`cli.config.SimConfig` and :mod:`cli.smc` (Eq. 66).
+
+    Attributes
+    ----------
+    path : str
+        Built-in path name (Eq. 36) or formula f(x, y).
+    controller : str
+        ``"kinematic"``, ``"pd"`` (Eqs. 27-29) or ``"smc"`` (Eqs. 41-52).
+    model : str
+        Generated model for controller and plant (``ball`` or ``paper``).
+    R, m, I : float
+        The controller's nominal parameters (m, kg, kg m²).
+    C, k, eps : float
+        Law gains (rad/s, 1/s, -), Eq. 23, and the damping of the law's inverse.
+    Kv, Ktau : tuple of 2 float
+        PD gains diag(K_v) (Eq. 28) and the torque-filter rates diag(K_τ) (Eq. 29), 1/s.
+    torque : str
+        PD: ``"filter"`` (ε = τ − τ_c, ε̇ = −K_τ ε, ε(0) = 0) or ``"direct"`` (τ = τ_c).
+    smc_r, smc_K : tuple of 2 float
+        SMC sliding-surface slope r (1/s, s = ė + r e, Eq. 41) and gain K (N m s), Eq. 50.
+    smc_gamma : float
+        Adaptation gain γ, dP̂/dt = −γ φᵀ s (Eq. 51).
+    smc_d : tuple of 3 float
+        η = d1 + d2‖e‖ + d3‖ė‖ (Eq. 58), N m.
+    smc_phi : float
+        Boundary layer: sgn(s) is replaced by sat(s / smc_phi) (rad/s); 0 = exact sgn.
+    smc_phat0 : str
+        P̂(0): ``"zero"`` or ``"nominal"`` (P of the nominal parameters).
+    omega : float
+        Disturbance frequency ω (rad/s) of τ_d = a sin(ω t) [1, 1] (Eq. 68: ω = 1).
+    accel_max, v_max, tau_max : float
+        Bounds of the gimbal-lock and divergence tests (rad/s², rad/s, N m), as in
+        :mod:`cli.simulate`.
+    """
+
+    path: str = "circle"
+    controller: str = _SIM.controller
+    model: str = _SIM.model
+    R: float = _SIM.R
+    m: float = _SIM.m
+    I: float = _SIM.I
+    C: float = _SIM.C
+    k: float = _SIM.k
+    eps: float = _SIM.eps
+    Kv: tuple[float, float] = _SIM.Kv
+    Ktau: tuple[float, float] = _SIM.Ktau
+    torque: str = _SIM.torque
+    smc_r: tuple[float, float] = _smc.DEFAULT_R
+    smc_K: tuple[float, float] = _smc.DEFAULT_K
+    smc_gamma: float = _smc.DEFAULT_GAMMA
+    smc_d: tuple[float, float, float] = _smc.DEFAULT_D
+    smc_phi: float = 0.1
+    smc_phat0: str = "zero"
+    omega: float = 1.0
+    accel_max: float = _SIM.accel_max
+    v_max: float = _SIM.v_max
+    tau_max: float = _SIM.tau_max
+
+
+@dataclass
+class BatchResult:
+    """Per-robot outcome of :func:`integrate` (arrays of length N).
+
+    Attributes
+    ----------
+    status : ndarray of int
+        Index into :data:`STATUS_NAMES`.
+    t_stop : ndarray
+        Time the robot stopped (t_end if ok), s.
+    y : ndarray (N, n_state)
+        State at ``t_stop``.
+    e_p0, final_abs_e_p, rms_e_p, max_abs_tau : ndarray
+        See the module docstring.
+    dt : float
+        The step used.
+    n_steps, n_rhs : int
+        Steps taken and right-hand-side evaluations (batch calls).
+    """
+
+    status: np.ndarray
+    t_stop: np.ndarray
+    y: np.ndarray
+    e_p0: np.ndarray
+    final_abs_e_p: np.ndarray
+    rms_e_p: np.ndarray
+    max_abs_tau: np.ndarray
+    dt: float
+    n_steps: int
+    n_rhs: int
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def status_names(self) -> list[str]:
+        """Statuses as strings."""
+        return [STATUS_NAMES[int(s)] for s in self.status]
+
+
+def sat(x: np.ndarray, width: float) -> np.ndarray:
+    """sat(x / width), clipped to [−1, 1]; ``width = 0`` gives sgn(x).
+
+    The boundary-layer replacement of sgn(s) in Eq. (50).
+    """
+    if width <= 0:
+        return np.sign(x)
+    return np.clip(x / width, -1.0, 1.0)
+
+
+def smc_law(
+    model: Any,
+    p: np.ndarray,
+    q: np.ndarray,
+    v: np.ndarray,
+    vc: np.ndarray,
+    dvc: np.ndarray,
+    zd: np.ndarray,
+    phat: np.ndarray,
+    r: np.ndarray,
+    K: np.ndarray,
+    gamma: float,
+    d: tuple[float, float, float],
+    phi_bl: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Adaptive sliding-mode law of Eqs. (41)-(52), on a batch.
+
+    With z = [β, φ], ż_d = v_c (z_d a state, z_d(0) = z(0)):
+
+        e = z − z_d,   ė = v − v_c,   s = ė + r e                    (Eq. 41)
+        z_r = v_c − r e,   ż_r = v̇_c − r ė
+        φ = regressor(q, v, z_r, ż_r)  (M̄ ż_r + V̄ z_r + Ḡ = φ P, Eqs. 43-44)
+        η = d1 + d2 ‖e‖ + d3 ‖ė‖                                    (Eq. 58)
+        τ = B̄⁻¹ (φ P̂ − K s − η sat(s / Φ))                          (Eq. 50)
+        dP̂/dt = −γ φᵀ s                                             (Eq. 51)
+
+    Parameters
+    ----------
+    model : module
+        Generated model (the controller's: ``regressor``, ``Bbar``).
+    p : ndarray (3,)
+        The controller's nominal parameters.
+    q, v, vc, dvc, zd : ndarray (n, 5), (n, 2), (n, 2), (n, 2), (n, 2)
+    phat : ndarray (n, L)
+    r, K : ndarray (2,)
+        Diagonals.
+    gamma : float
+    d : tuple of 3 float
+    phi_bl : float
+        Boundary layer width (0: sgn).
+
+    Returns
+    -------
+    tau : ndarray (n, 2)
+    dzd : ndarray (n, 2)
+        = v_c.
+    dphat : ndarray (n, L)
+    """
+    e = q[:, 2:4] - zd
+    ed = v - vc
+    s = ed + r * e
+    zr = vc - r * e
+    dzr = dvc - r * ed
+    phi = model.regressor(q, v, zr, dzr, p)  # (n, 2, L)
+    w = np.einsum("nij,nj->ni", phi, phat)
+    eta = d[0] + d[1] * np.hypot(e[:, 0], e[:, 1]) + d[2] * np.hypot(ed[:, 0], ed[:, 1])
+    rhs = w - K * s - eta[:, None] * sat(s, phi_bl)
+    B = model.Bbar(q, p)
+    det = B[:, 0, 0] * B[:, 1, 1] - B[:, 0, 1] * B[:, 1, 0]
+    t0 = (B[:, 1, 1] * rhs[:, 0] - B[:, 0, 1] * rhs[:, 1]) / det
+    t1 = (B[:, 0, 0] * rhs[:, 1] - B[:, 1, 0] * rhs[:, 0]) / det
+    tau = np.stack([t0, t1], axis=-1)
+    dphat = -gamma * np.einsum("nij,ni->nj", phi, s)
+    return tau, vc, dphat
+
+
+class BatchSystem:
+    """The closed loop of one :class:`BatchSpec` as a batch right-hand side.
+
+    Built inside a worker (it holds modules and the path function, which are not
+    pickled); reuses :class:`cli.controllers.KinematicLaw` and the PD law
+    :meth:`cli.controllers.PDController._tau_c`, which accept batch arrays.
+
+    Parameters
+    ----------
+    spec : BatchSpec
+    """
+
+    def __init__(self, spec: BatchSpec) -> None:
+        from cli.controllers import KinematicLaw, PDController
+        from cli.paths import load_path
+        from cli.simulate import lock_capable
+
+        if spec.controller not in CONTROLLERS:
+            raise BhqError(
+                f"unknown controller {spec.controller!r}; valid: {', '.join(CONTROLLERS)}"
+            )
+        try:
+            self.model = importlib.import_module(f"generated.{spec.model}")
+        except ImportError:
+            raise BhqError(f"unknown model {spec.model!r}; valid: ball, paper") from None
+        self.spec = spec
+        self.path = load_path(spec.path)
+        self.p = self.model.parameters({"R": spec.R, "m": spec.m, "I": spec.I})
+        self.law = KinematicLaw(self.path, spec.C, spec.k, spec.eps, spec.R)
+        self.dynamic = spec.controller != "kinematic"
+        self.lock = self.dynamic and lock_capable(self.model, self.p)
+        self.L = len(self.model.P_NAMES)
+        if spec.controller == "pd":
+            self.pd = PDController(self.law, self.model, self.p, spec.Kv, spec.Ktau, spec.torque)
+            self.nx = 2 if spec.torque == "filter" else 0
+        elif spec.controller == "smc":
+            self.nx = 2 + self.L
+            self.r = np.asarray(spec.smc_r, dtype=float)
+            self.K = np.asarray(spec.smc_K, dtype=float)
+        else:
+            self.nx = 0
+        self.nv = 2 if self.dynamic else 0
+        self.n_state = 5 + self.nv + self.nx
+
+    # -- initial state -------------------------------------------------------------
+    def initial_state(self, q0: np.ndarray, v0: np.ndarray) -> np.ndarray:
+        """``Y0`` (N, n_state): ε(0) = 0 (τ(0) = τ_c(0)); z_d(0) = z(0), P̂(0) per spec."""
+        n = q0.shape[0]
+        parts = [q0]
+        if self.dynamic:
+            parts.append(v0)
+        if self.spec.controller == "pd" and self.nx:
+            parts.append(np.zeros((n, 2)))
+        elif self.spec.controller == "smc":
+            parts.append(q0[:, 2:4])
+            if self.spec.smc_phat0 == "nominal":
+                parts.append(np.broadcast_to(self.model.P(self.p), (n, self.L)))
+            else:
+                parts.append(np.zeros((n, self.L)))
+        return np.ascontiguousarray(np.concatenate(parts, axis=1), dtype=float)
+
+    # -- right-hand side ----------------------------------------------------------
+    def rhs(
+        self, t: float, Y: np.ndarray, pp: np.ndarray, amp: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(dY, tau, anorm, rzero, e_p)`` for the batch ``Y`` (n, n_state) at time t.
+
+        ``pp`` (n, 3) are the plants' parameters, ``amp`` (n,) the disturbance
+        amplitudes (N m).  ``anorm`` = ‖M̄⁻¹ r‖∞ (0 where r = 0, inf where M̄ is
+        singular and r ≠ 0); ``tau`` is NaN for the kinematic loop.
+        """
+        md = self.model
+        q = Y[:, :5]
+        n = Y.shape[0]
+        if not self.dynamic:
+            vc, fv = self.law.vc(q)
+            S = md.S(q, pp)
+            qd = S[:, :, 0] * vc[:, :1] + S[:, :, 1] * vc[:, 1:2]
+            nan = np.full((n, 2), np.nan)
+            return qd, nan, np.zeros(n), np.ones(n, dtype=bool), fv[:, 0]
+        v = Y[:, 5:7]
+        vc, dvc, fv = self.law.vc_dvc(q, v)
+        dY = np.empty_like(Y)
+        spec = self.spec
+        if spec.controller == "pd":
+            (t0, t1), (u0, u1) = self.pd._tau_c(q, v, vc, dvc)
+            if self.nx:
+                e0, e1 = Y[:, 7], Y[:, 8]
+                t0, t1 = t0 + e0, t1 + e1
+                dY[:, 7] = -spec.Ktau[0] * e0
+                dY[:, 8] = -spec.Ktau[1] * e1
+        else:
+            tau, dzd, dph = smc_law(
+                md, self.p, q, v, vc, dvc, Y[:, 7:9], Y[:, 9 : 9 + self.L],
+                self.r, self.K, spec.smc_gamma, spec.smc_d, spec.smc_phi,
+            )  # fmt: skip
+            t0, t1 = tau[:, 0], tau[:, 1]
+            u0 = u1 = 0.0
+            dY[:, 7:9] = dzd
+            dY[:, 9 : 9 + self.L] = dph
+        a0, a1, anorm, rzero = self.uncancelled(t, q, v, pp, amp, t0, t1, u0, u1)
+        S = md.S(q, pp)
+        dY[:, :5] = S[:, :, 0] * v[:, :1] + S[:, :, 1] * v[:, 1:2]
+        dY[:, 5] = u0 + a0
+        dY[:, 6] = u1 + a1
+        tau = np.stack([np.broadcast_to(t0, (n,)), np.broadcast_to(t1, (n,))], axis=-1)
+        return dY, tau, anorm, rzero, fv[:, 0]
+
+    def uncancelled(self, t, q, v, pp, amp, t0, t1, u0, u1):
+        """Batch form of :meth:`cli.simulate.Plant.uncancelled`: a = M̄⁻¹ r (Eq. 38).
+
+        The same expression order as the PD law, so that an exact model cancels to the
+        last bit (r = 0) and a = 0 even where M̄ is singular.
+        """
+        md = self.model
+        M = md.Mbar(q, pp)
+        V = md.Vbar(q, v, pp)
+        B = md.Bbar(q, pp)
+        G = md.Gbar(q, pp)
+        a, b, c, d = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
+        v0, v1 = v[:, 0], v[:, 1]
+        dist = amp * math.sin(self.spec.omega * t)
+        bt0 = B[:, 0, 0] * t0 + B[:, 0, 1] * t1
+        bt1 = B[:, 1, 0] * t0 + B[:, 1, 1] * t1
+        w0 = (a * u0 + b * u1) + (V[:, 0, 0] * v0 + V[:, 0, 1] * v1) + G[:, 0]
+        w1 = (c * u0 + d * u1) + (V[:, 1, 0] * v0 + V[:, 1, 1] * v1) + G[:, 1]
+        r0 = bt0 - w0 - dist
+        r1 = bt1 - w1 - dist
+        ad = np.abs(dist)
+        scale = np.abs(bt0) + np.abs(bt1) + np.abs(w0) + np.abs(w1) + ad + ad
+        rzero = np.abs(r0) + np.abs(r1) <= _TINY_R * scale
+        det = a * d - b * c
+        mmax = np.maximum(np.maximum(np.abs(a), np.abs(b)), np.maximum(np.abs(c), np.abs(d)))
+        sing = ~(np.abs(det) > _SING_DET * mmax * mmax)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a0 = (d * r0 - b * r1) / det
+            a1 = (a * r1 - c * r0) / det
+        a0 = np.where(rzero, 0.0, a0)
+        a1 = np.where(rzero, 0.0, a1)
+        anorm = np.where(rzero, 0.0, np.where(sing, np.inf, np.maximum(np.abs(a0), np.abs(a1))))
+        return a0, a1, anorm, rzero
+
+
+def _region(beta: np.ndarray) -> np.ndarray:
+    """Index of the interval between consecutive gimbal locks β = π/2 + kπ."""
+    return np.floor((beta + np.pi / 2) / np.pi)
+
+
+def integrate(
+    system: BatchSystem,
+    p_plant: np.ndarray,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    amp: np.ndarray,
+    t_end: float,
+    dt: float,
+    progress: Callable[[float], None] | None = None,
+) -> BatchResult:
+    """Integrate N robots from 0 to ``t_end`` with RK4 at the fixed step ``dt``.
+
+    Parameters
+    ----------
+    system : BatchSystem
+    p_plant : ndarray (N, 3)
+        Plant parameters [R, m, I] per robot.
+    q0, v0 : ndarray (N, 5), (N, 2)
+        Initial states (v0 ignored for the kinematic loop).
+    amp : ndarray (N,)
+        Disturbance amplitude a (N m) of τ_d = a sin(ω t) [1, 1].
+    t_end, dt : float
+        End time (s) and the nominal step (s); the step used is t_end / ceil(t_end / dt).
+    progress : callable or None
+        Called with the simulated time after each step.
+
+    Returns
+    -------
+    BatchResult
+    """
+    sp = system.spec
+    p_plant = np.ascontiguousarray(p_plant, dtype=float)
+    q0 = np.ascontiguousarray(q0, dtype=float)
+    n = q0.shape[0]
+    v0 = np.zeros((n, 2)) if v0 is None else np.ascontiguousarray(v0, dtype=float)
+    amp = np.ascontiguousarray(amp, dtype=float).reshape(n)
+    n_steps = max(1, int(math.ceil(t_end / dt - 1e-9)))
+    h = t_end / n_steps
+
+    Yall = system.initial_state(q0, v0)
+    status = np.zeros(n, dtype=np.int8)
+    t_stop = np.full(n, float(t_end))
+    max_tau = np.zeros(n) if system.dynamic else np.full(n, np.nan)
+    acc = np.zeros(n)  # ∫ e_p² dt
+    e_p0 = np.full(n, np.nan)
+    ep_last = np.full(n, np.nan)
+
+    act = np.arange(n)  # rows of the active (not stopped) robots
+    Y, pp, aa = Yall.copy(), p_plant, amp
+    dyn = system.dynamic
+    iv = slice(5, 7)
+    n_rhs = 0
+
+    def stop(mask: np.ndarray, code: int, t: float) -> None:
+        """Freeze the active rows ``mask`` with status ``code`` at time t."""
+        rows = act[mask]
+        status[rows] = code
+        t_stop[rows] = t
+        Yall[rows] = Y[mask]
+
+    with np.errstate(all="ignore"):  # non-finite rows are detected and frozen below
+        k1, tau1, an1, rz1, ep = system.rhs(0.0, Y, pp, aa)
+        n_rhs += 1
+        e_p0[:] = ep
+        bad0 = ~np.isfinite(k1).all(axis=1)
+        if bad0.any():
+            raise BhqError(f"{int(bad0.sum())} robot(s) have a non-finite derivative at t = 0")
+        ep_prev = ep
+        for j in range(n_steps):
+            t = j * h
+            if act.size == 0:
+                break
+            # Checks on the step-start state (stage 1): torque bound, lock, divergence.
+            if dyn:
+                tn = np.max(np.abs(tau1), axis=1)
+                mt = max_tau[act]
+                max_tau[act] = np.where(tn > mt, tn, mt)
+            k2, tau2, an2, rz2, _ = system.rhs(t + 0.5 * h, Y + (0.5 * h) * k1, pp, aa)
+            k3, tau3, an3, rz3, _ = system.rhs(t + 0.5 * h, Y + (0.5 * h) * k2, pp, aa)
+            k4, tau4, an4, rz4, _ = system.rhs(t + h, Y + h * k3, pp, aa)
+            n_rhs += 3
+            Yn = Y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            bad = ~np.isfinite(Yn).all(axis=1)
+            lock = np.zeros(act.size, dtype=bool)
+            if dyn:
+                for tau_s in (tau2, tau3, tau4):
+                    bad |= ~(np.max(np.abs(tau_s), axis=1) <= sp.tau_max)
+                bad |= ~(np.max(np.abs(Yn[:, iv]), axis=1) <= sp.v_max)
+                if system.lock:
+                    lock = ~((an1 <= sp.accel_max) & (an2 <= sp.accel_max))
+                    lock |= ~((an3 <= sp.accel_max) & (an4 <= sp.accel_max))
+            # The stage-1 evaluation of the next step is the step-end check of this one.
+            t_new = (j + 1) * h
+            k1n, tau1n, an1n, rz1n, epn = system.rhs(t_new, Yn, pp, aa)
+            n_rhs += 1
+            bad |= ~np.isfinite(k1n).all(axis=1)
+            if dyn:
+                bad |= ~(np.max(np.abs(tau1n), axis=1) <= sp.tau_max)
+                if system.lock:
+                    lock |= ~(an1n <= sp.accel_max)
+                    cross = _region(Yn[:, 2]) != _region(Y[:, 2])
+                    lock |= cross & ~(rz1 & rz2 & rz3 & rz4 & rz1n)
+            lock &= ~bad
+            # Trapezoid rule for ∫ e_p² dt on the robots that completed the step.
+            acc_step = 0.5 * h * (ep_prev * ep_prev + epn * epn)
+            stopped = bad | lock
+            if stopped.any():
+                ok = ~stopped
+                stop(bad, DIVERGED, t)
+                stop(lock, GIMBAL_LOCK, t)
+                ep_last[act[stopped]] = ep_prev[stopped]
+                acc[act[ok]] += acc_step[ok]
+                act = act[ok]
+                Y, pp, aa = Yn[ok], pp[ok], aa[ok]
+                k1, tau1, an1, rz1, ep_prev = k1n[ok], tau1n[ok], an1n[ok], rz1n[ok], epn[ok]
+            else:
+                acc[act] += acc_step
+                Y, k1, tau1, an1, rz1, ep_prev = Yn, k1n, tau1n, an1n, rz1n, epn
+            if progress is not None:
+                progress(t_new)
+        if act.size:
+            Yall[act] = Y
+            ep_last[act] = ep_prev
+            if dyn:
+                tn = np.max(np.abs(tau1), axis=1)
+                max_tau[act] = np.maximum(max_tau[act], tn)
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rms = np.where(t_stop > 0, np.sqrt(acc / t_stop), np.abs(e_p0))
+    return BatchResult(
+        status=status,
+        t_stop=t_stop,
+        y=Yall,
+        e_p0=e_p0,
+        final_abs_e_p=np.abs(ep_last),
+        rms_e_p=rms,
+        max_abs_tau=max_tau,
+        dt=h,
+        n_steps=n_steps,
+        n_rhs=n_rhs,
+    )
+
+
+def choose_dt(
+    system: BatchSystem,
+    p_plant: np.ndarray,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    amp: np.ndarray,
+    t_end: float,
+    *,
+    tol: float = 1e-6,
+    dt0: float | None = None,
+    dt_min: float = 1e-4,
+    max_steps: int = 200_000,
+) -> tuple[float, dict[str, Any]]:
+    """The RK4 step by step doubling on a pilot batch.
+
+    The pilot batch is run at dt₀, dt₀/2, dt₀/4, …; the first step dt whose run
+    agrees with the run at dt/2 is returned, where *agrees* means: the same status
+    for every pilot robot; for the robots stopped in both, a stop after at least ten
+    steps and a median ratio t_stop(dt/2) / t_stop(dt) in [3/4, 4/3] (an instability of
+    the step shifts the stop time with dt, a physical divergence does not; single stop
+    times are not compared, past the law's singular set they are chaotic); and for the
+    robots that are ok in both
+    max ‖(q, v)(t_end; dt) − (q, v)(t_end; dt/2)‖∞ < ``tol`` (m, rad, rad/s), together
+    with the same bound on the change of |e_p(t_end)| (the reported error, in the
+    units of f).  RK4's error at dt is then about 16/15 of this difference.
+
+    Parameters
+    ----------
+    system : BatchSystem
+    p_plant, q0, v0, amp
+        The pilot robots (as for :func:`integrate`).
+    t_end : float
+    tol : float
+        Accuracy required of the final state.
+    dt0 : float or None
+        First step tried; default min(0.05, t_end / 20) s.
+    dt_min : float
+        Smallest step tried; if the check has not passed by then, dt_min is used and
+        ``info["converged"]`` is False.
+    max_steps : int
+        Refuse (BhqError) to halve dt beyond t_end / max_steps: the loop is then too
+        stiff for an explicit fixed step (the SMC with a thin boundary layer, whose
+        rates η/(Φ M̄) reach 1e5-1e6 1/s, EQUATIONS.md section 6).
+
+    Returns
+    -------
+    dt : float
+    info : dict
+        ``levels`` (list of (dt, error, status agreement)), ``converged``, ``tol``,
+        ``pilot_n``.
+    """
+    if dt0 is None:
+        dt0 = min(0.05, t_end / 20.0)
+    nq = 5 + system.nv
+    levels: list[dict[str, Any]] = []
+    dt = dt0
+    prev = integrate(system, p_plant, q0, v0, amp, t_end, dt)
+    while True:
+        fine = integrate(system, p_plant, q0, v0, amp, t_end, dt / 2)
+        # Statuses must agree (a premature divergence is a step-size effect).  The stop
+        # times of stopped robots are not compared: past the law's singular set the PD
+        # runs are chaotic (EQUATIONS.md section 6) and their stop time does not settle.
+        same = bool(np.array_equal(prev.status, fine.status))
+        # A numerical instability of the explicit step stops a robot after a number of
+        # steps, i.e. at a time that shifts systematically with dt, while a physical
+        # divergence keeps its time.  Past the law's singular set the PD runs are
+        # chaotic and single stop times scatter (EQUATIONS.md section 6), so the test
+        # is on the median ratio t_stop(dt/2) / t_stop(dt) of the stopped robots, and a
+        # stop within the first ten steps counts as unresolved.
+        stopped = (prev.status != OK) & (fine.status != OK)
+        if stopped.any():
+            ts_c, ts_f = prev.t_stop[stopped], fine.t_stop[stopped]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = float(np.median(ts_f / ts_c))
+            same &= bool(np.all(ts_c >= 10 * prev.dt)) and 0.75 <= ratio <= 4 / 3
+        both = (prev.status == OK) & (fine.status == OK)
+        if both.any():
+            dq = np.max(np.abs(prev.y[both, :nq] - fine.y[both, :nq]))
+            de = np.max(np.abs(prev.final_abs_e_p[both] - fine.final_abs_e_p[both]))
+            err = float(max(dq, de))
+        else:
+            err = 0.0
+        levels.append({"dt": prev.dt, "error": err, "same_status": same})
+        if same and err < tol:
+            return prev.dt, {"levels": levels, "converged": True, "tol": tol, "pilot_n": len(amp)}
+        if dt / 2 < dt_min * (1 - 1e-12):
+            return fine.dt, {
+                "levels": levels,
+                "converged": False,
+                "tol": tol,
+                "pilot_n": len(amp),
+            }
+        if t_end / (dt / 4) > max_steps:
+            raise BhqError(
+                f"{system.spec.controller}: the RK4 accuracy check has not settled at "
+                f"dt = {fine.dt:.3g} s (error {err:.3g}, statuses "
+                f"{'agree' if same else 'differ'}) and a smaller step needs more than "
+                f"{max_steps} steps for t_end = {t_end:g} s: the loop is too stiff for an "
+                "explicit fixed step; shorten --t-end, widen --boundary-layer (smc) or "
+                "loosen --tol"
+            )
+        dt /= 2
+        prev = fine
+
+
+def with_controller(spec: BatchSpec, controller: str) -> BatchSpec:
+    """``spec`` with another controller (helper for sweeps over several controllers)."""
+    return replace(spec, controller=controller)
