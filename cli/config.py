@@ -31,6 +31,7 @@ __all__ = [
     "CONTROLLERS",
     "TORQUE_MODES",
     "METHODS",
+    "resolve_method",
     "load_toml",
     "merge",
     "validate",
@@ -39,17 +40,35 @@ __all__ = [
 ]
 
 #: Controllers of ``--controller``: the kinematic loop alone (q̇ = S(q) v_c, the paper's
-#: Step 1) and the computed-torque "PD" controller (Eqs. 27-29).
-CONTROLLERS = ("kinematic", "pd")
+#: Step 1), the computed-torque "PD" controller (Eqs. 27-29) and the adaptive
+#: sliding-mode controller (Eqs. 41-52, 57-58; :mod:`cli.smc`).
+CONTROLLERS = ("kinematic", "pd", "smc")
 #: ``--torque``: the first-order torque filter of Eq. (29) or τ = τ_c.
 TORQUE_MODES = ("filter", "direct")
 #: scipy.integrate solver classes accepted as ``method``.
-METHODS = ("RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA")
+#: ``auto`` chooses per controller (:func:`resolve_method`); ``set-valued`` is the SMC's
+#: implicit scheme for the exact sgn (:func:`cli.smc.sgn_solver`).
+METHODS = ("auto", "RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA", "set-valued")
+
+
+def resolve_method(cfg: SimConfig) -> str:
+    """The integrator of a run: ``cfg.method`` with ``auto`` resolved.
+
+    ``auto``: DOP853 for the kinematic and PD loops (smooth, not stiff); for the SMC
+    the set-valued implicit Euler with the exact sgn (the discontinuous switching,
+    handled exactly) and Radau with a boundary layer (smooth but stiff, rates up to
+    η/(ε M̄) ~ 1e6 1/s); see :mod:`cli.smc`.
+    """
+    if cfg.method != "auto":
+        return cfg.method
+    if cfg.controller != "smc":
+        return "DOP853"
+    return "set-valued" if cfg.boundary_layer is None else "Radau"
 
 # The meaning and unit of every key, for the TOML output and --help texts.
 _DOC: dict[str, str] = {
     "path": "reference path: built-in name or formula f(x, y) (Eq. 19)",
-    "controller": "kinematic | pd",
+    "controller": "kinematic | pd | smc",
     "model": "dynamic model: ball | paper (generated/<model>.py)",
     "torque": "filter (Eq. 29, eps form) | direct (tau = tau_c)",
     "t_end": "end time (s)",
@@ -77,6 +96,17 @@ _DOC: dict[str, str] = {
     "v_max": "divergence bound on |v| (rad/s)",
     "tau_max": "divergence bound on |tau| (N m)",
     "out": "output directory; absent = out/<path>-<controller>/",
+    "disturbance": "tau_d of Eq. (38): none | sin:AMPLITUDE:FREQUENCY (N m, rad/s) | constant 'a' or 'a,b' (N m)",
+    "boundary_layer": "SMC: replace sgn(s) by sat(s/EPS) (rad/s); absent = exact sgn",
+    "gamma": "SMC adaptation gain gamma (Eq. 51)",
+    "smc_K": "SMC gain diag(K) (Eq. 50)",
+    "smc_r": "SMC sliding-surface slope diag(r) (1/s), s = de + r e (Eq. 41)",
+    "d1": "SMC eta = d1 + d2|e| + d3|de| (N m), Eqs. (57-58)",
+    "d2": "SMC eta coefficient of |e| (N m / rad)",
+    "d3": "SMC eta coefficient of |de| (N m s / rad)",
+    "P0": "SMC initial estimate P_hat(0), one value per P_NAMES of the model; absent = zeros",
+    "smc_h": "set-valued scheme: step while sliding (s)",
+    "smc_h_reach": "set-valued scheme: step while reaching the sliding surface (s)",
     "plot": "write the PNG figures (true | false)",
 }
 
@@ -120,6 +150,12 @@ class SimConfig:
         Output directory (``None``: ``out/<path>-<controller>/``).
     plot : bool
         Write the figures.
+    disturbance : str
+        τ_d of Eq. (38), see :func:`cli.disturbance.parse_disturbance`.
+    boundary_layer, gamma, smc_K, smc_r, d1, d2, d3, P0 : SMC settings
+        Eqs. (41)-(51), (57)-(58); defaults of Eq. (66) (EQUATIONS.md section 5).
+    smc_h, smc_h_reach : float
+        Steps of the set-valued scheme (:func:`cli.smc.sgn_solver`).
     """
 
     path: str = "parabola"
@@ -143,7 +179,7 @@ class SimConfig:
     q0: tuple[float, float, float, float, float] = (3.0, 3.0, 0.0, 0.0, 0.0)
     v0: tuple[float, float] = (0.0, 0.0)
     tau0: tuple[float, float] | None = None
-    method: str = "DOP853"
+    method: str = "auto"
     rtol: float = 1e-8
     atol: float = 1e-10
     max_step: float | None = None
@@ -152,6 +188,17 @@ class SimConfig:
     tau_max: float = 1e3
     out: str | None = None
     plot: bool = True
+    disturbance: str = "none"
+    boundary_layer: float | None = None
+    gamma: float = 1.0
+    smc_K: tuple[float, float] = (1.0, 1.0)
+    smc_r: tuple[float, float] = (1.0, 1.0)
+    d1: float = 10.0
+    d2: float = 10.0
+    d3: float = 10.0
+    P0: tuple[float, ...] | None = None
+    smc_h: float = 1e-2
+    smc_h_reach: float = 2e-5
 
     # -- derived -------------------------------------------------------------------
     def controller_params(self) -> dict[str, float]:
@@ -227,6 +274,10 @@ _KIND: dict[str, Any] = {
     "q0": ("vec", 5),
     "v0": ("vec", 2),
     "tau0": ("vec", 2),
+    "disturbance": "str",
+    "smc_K": ("vec", 2),
+    "smc_r": ("vec", 2),
+    "P0": ("vec", None),
 }
 
 
@@ -248,17 +299,21 @@ def _coerce(key: str, val: Any, source: str) -> Any:
             raise BhqError(f"{source}: {key} must be a number, got {val!r}")
         return float(val)
     n = kind[1]
+    if isinstance(val, (int, float)) and not isinstance(val, bool) and n is None:
+        val = [val]
     if isinstance(val, str):  # "3,3,0,0,0" from a flag
         try:
             val = [float(s) for s in val.replace(";", ",").split(",") if s.strip()]
         except ValueError:
-            raise BhqError(f"{source}: {key} must be {n} comma-separated numbers") from None
+            what = "comma-separated numbers" if n is None else f"{n} comma-separated numbers"
+            raise BhqError(f"{source}: {key} must be {what}") from None
     if (
         not isinstance(val, (list, tuple))
-        or len(val) != n
+        or (n is not None and len(val) != n)
         or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in val)
     ):
-        raise BhqError(f"{source}: {key} must be a list of {n} numbers, got {val!r}")
+        what = "a list of numbers" if n is None else f"a list of {n} numbers"
+        raise BhqError(f"{source}: {key} must be {what}, got {val!r}")
     return tuple(float(x) for x in val)
 
 
@@ -340,7 +395,7 @@ def validate(cfg: SimConfig) -> SimConfig:
         val = getattr(cfg, key)
         if not _finite(val) or val <= 0:
             raise BhqError(f"{key} must be a positive finite number, got {val!r}")
-    for key in ("plant_R", "plant_m", "plant_I", "max_step"):
+    for key in ("plant_R", "plant_m", "plant_I", "max_step", "boundary_layer"):
         val = getattr(cfg, key)
         if val is not None and (not _finite(val) or val <= 0):
             raise BhqError(f"{key} must be a positive finite number, got {val!r}")
@@ -358,6 +413,7 @@ def validate(cfg: SimConfig) -> SimConfig:
         val = getattr(cfg, key)
         if val is not None and any(not _finite(x) for x in val):
             raise BhqError(f"{key} must be finite numbers, got {list(val)}")
+    _validate_smc(cfg)
     if cfg.dt_out > cfg.t_end:
         raise BhqError(f"dt_out ({cfg.dt_out} s) must not exceed t_end ({cfg.t_end} s)")
     if cfg.t_end / cfg.dt_out > 2e6:
@@ -365,3 +421,38 @@ def validate(cfg: SimConfig) -> SimConfig:
             f"t_end / dt_out = {cfg.t_end / cfg.dt_out:.3g} samples is too many (max 2e6)"
         )
     return cfg
+
+
+def _validate_smc(cfg: SimConfig) -> None:
+    """The SMC and disturbance keys (checked for every controller: a bad value is an
+    error even where it is unused, so that a typo never passes silently)."""
+    from cli.disturbance import parse_disturbance
+
+    parse_disturbance(cfg.disturbance)
+    if not _finite(cfg.gamma) or cfg.gamma <= 0:
+        raise BhqError(f"gamma must be a positive finite number, got {cfg.gamma!r}")
+    for key in ("smc_K", "smc_r"):
+        val = getattr(cfg, key)
+        if any(not _finite(x) or x <= 0 for x in val):
+            raise BhqError(f"{key} must be positive finite numbers, got {list(val)}")
+    for key in ("d1", "d2", "d3"):
+        val = getattr(cfg, key)
+        if not _finite(val) or val < 0:
+            raise BhqError(
+                f"{key} must be a finite number >= 0 (eta = d1 + d2|e| + d3|de| >= 0, "
+                f"Eqs. 57-58), got {val!r}"
+            )
+    if not cfg.d1 > 0:
+        raise BhqError(f"d1 must be > 0 (eta > 0 on the sliding surface, Eqs. 57-58), got {cfg.d1!r}")
+    if cfg.P0 is not None and any(not _finite(x) for x in cfg.P0):
+        raise BhqError(f"P0 must be finite numbers, got {list(cfg.P0)}")
+    for key in ("smc_h", "smc_h_reach"):
+        val = getattr(cfg, key)
+        if not _finite(val) or val <= 0:
+            raise BhqError(f"{key} must be a positive finite number, got {val!r}")
+    method = resolve_method(cfg)
+    if method == "set-valued" and (cfg.controller != "smc" or cfg.boundary_layer is not None):
+        raise BhqError(
+            "method set-valued is the SMC's scheme for the exact sgn: it needs --controller smc "
+            "and no --boundary-layer"
+        )

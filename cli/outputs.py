@@ -80,8 +80,14 @@ def render_csv(res: Any) -> bytes:
         res.vc,
         res.xc,
     ]
+    names = [*CSV_COLUMNS, *res.state_names]
+    # Further recorded arrays (the SMC's sliding variable s -> columns s1, s2).
+    for key, arr in getattr(res, "extra", {}).items():
+        arr = np.asarray(arr, dtype=float).reshape(len(res.t), -1)
+        cols.append(arr)
+        names += [f"{key}{j + 1}" for j in range(arr.shape[1])]
     data = np.hstack(cols)
-    header = ",".join([*CSV_COLUMNS, *res.state_names])
+    header = ",".join(names)
     buf = io.StringIO()
     np.savetxt(buf, data, fmt="%.12g", delimiter=",", header=header, comments="")
     return buf.getvalue().encode()

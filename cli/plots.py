@@ -16,6 +16,9 @@ Figures
     v = [β̇, φ̇] against v_c = [β̇_c, C] (Eq. 26).
 ``torque.png``
     τ(t) (dynamic controllers only).
+``P_hat.png``
+    The adaptive controller's estimate P̂(t) (Eq. 51) against the plant's true P
+    (dashed), and the sliding variable s(t) (Eq. 41) on a log scale (SMC only).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from typing import Any
 __all__ = ["render_plots", "write_plots", "FIGURES"]
 
 #: File names of the figures.
-FIGURES = ("path.png", "error.png", "velocity.png", "torque.png")
+FIGURES = ("path.png", "error.png", "velocity.png", "torque.png", "P_hat.png")
 _DPI = 100
 
 
@@ -139,6 +142,34 @@ def _torque_figure(res: Any) -> bytes:
     return _png(fig)
 
 
+def _p_hat_figure(res: Any) -> bytes:
+    import numpy as np
+
+    idx = [j for j, n in enumerate(res.state_names) if n.startswith("P_hat_")]
+    names = res.metrics.get("P_names") or [res.state_names[j][6:] for j in idx]
+    P_true = res.metrics.get("P_true_plant")
+    fig = _new_figure(6.4, 6.0)
+    ax = fig.add_subplot(2, 1, 1)
+    for k, j in enumerate(idx):
+        (line,) = ax.plot(res.t, res.xc[:, j], label=f"P_hat {names[k]}")
+        if P_true is not None:
+            ax.axhline(P_true[k], ls="--", color=line.get_color(), lw=1, label=f"true {names[k]}")
+    ax.set_ylabel("P (kg m^2)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(_title(res), fontsize=10)
+    ax2 = fig.add_subplot(2, 1, 2, sharex=ax)
+    s = res.extra.get("s") if getattr(res, "extra", None) else None
+    if s is not None:
+        for j in range(s.shape[1]):
+            ax2.semilogy(res.t, np.maximum(np.abs(s[:, j]), 1e-18), label=f"|s{j + 1}|")
+        ax2.legend(loc="upper right", fontsize=8)
+    ax2.set_xlabel("t (s)")
+    ax2.set_ylabel("|s| (rad/s)")
+    ax2.grid(True, alpha=0.3)
+    return _png(fig)
+
+
 def render_plots(res: Any) -> dict[str, bytes]:
     """The figures of a run as PNG bytes, by file name (no torque figure if kinematic)."""
     out = {
@@ -148,6 +179,8 @@ def render_plots(res: Any) -> dict[str, bytes]:
     }
     if res.dynamic:
         out["torque.png"] = _torque_figure(res)
+    if any(n.startswith("P_hat_") for n in res.state_names):
+        out["P_hat.png"] = _p_hat_figure(res)
     return out
 
 

@@ -90,8 +90,19 @@ def build(cfg: SimConfig, tau_d: Any = None) -> dict[str, Any]:
         )
     if cfg.controller == "kinematic":
         ctrl: Any = KinematicController(law)
+    elif cfg.controller == "smc":
+        from cli.smc import SMCController, SMCGains
+
+        gains = SMCGains(
+            cfg.gamma, cfg.smc_K, cfg.smc_r, (cfg.d1, cfg.d2, cfg.d3), cfg.boundary_layer
+        )
+        ctrl = SMCController(law, model, p, gains, cfg.P0)
     else:
         ctrl = PDController(law, model, p, cfg.Kv, cfg.Ktau, cfg.torque, cfg.tau0)
+    if tau_d is None:
+        from cli.disturbance import parse_disturbance
+
+        tau_d = parse_disturbance(cfg.disturbance).callable_or_none()
     plant = Plant(model, p_plant, tau_d)
     return {
         "path": path,
@@ -112,7 +123,8 @@ def run_sim(cfg: SimConfig, *, tau_d: Any = None, progress: bool | None = False)
     cfg : SimConfig
         The run (validated here).
     tau_d : callable or None
-        Disturbance τ_d(t) -> 2 floats (N m) on the plant (Eq. 38); library use only.
+        Disturbance τ_d(t) -> 2 floats (N m) on the plant (Eq. 38); library use; ``None``
+        takes ``cfg.disturbance``.
     progress : bool or None
         ``None``: a progress bar on stderr if it is a terminal (see :mod:`cli.progress`).
 
@@ -126,7 +138,14 @@ def run_sim(cfg: SimConfig, *, tau_d: Any = None, progress: bool | None = False)
     from cli.progress import Progress
     from cli.simulate import compute_metrics, simulate
 
+    from cli.config import resolve_method
+
     parts = build(cfg, tau_d)
+    method: Any = resolve_method(cfg)
+    if method == "set-valued":
+        from cli.smc import sgn_solver
+
+        method = sgn_solver(parts["controller"], parts["plant"], cfg.smc_h, cfg.smc_h_reach)
     bar = Progress(cfg.t_end, enabled=progress)
     try:
         res = simulate(
@@ -136,7 +155,7 @@ def run_sim(cfg: SimConfig, *, tau_d: Any = None, progress: bool | None = False)
             np.asarray(cfg.v0, dtype=float),
             cfg.t_end,
             dt_out=cfg.dt_out,
-            method=cfg.method,
+            method=method,
             rtol=cfg.rtol,
             atol=cfg.atol,
             max_step=cfg.max_step,
@@ -159,8 +178,25 @@ def run_sim(cfg: SimConfig, *, tau_d: Any = None, progress: bool | None = False)
             "controller": cfg.controller,
             "model": cfg.model,
             "torque": cfg.torque if cfg.controller == "pd" else None,
+            "disturbance": cfg.disturbance,
+            "plant_parameters": cfg.plant_params(),
         }
     )
+    ctrl = parts["controller"]
+    if cfg.controller == "smc":
+        P_true = np.asarray(parts["model"].P(parts["p_plant"]), dtype=float)
+        res.metrics.update(
+            {
+                "boundary_layer": cfg.boundary_layer,
+                "P_names": list(ctrl.P_names),
+                "P_true_plant": P_true.tolist(),
+                "P_hat_final": res.xc[-1, 2:].tolist(),
+                "max_abs_P_hat": float(np.max(np.abs(res.xc[:, 2:]))),
+            }
+        )
+        if cfg.boundary_layer is None and cfg.method in ("auto", "set-valued"):
+            res.metrics["integrator_h"] = cfg.smc_h
+            res.metrics["integrator_h_reach"] = cfg.smc_h_reach
     return res
 
 
@@ -275,7 +311,58 @@ def sim_command(
     method: Annotated[
         str | None,
         typer.Option(
-            "--method", help="scipy.integrate solver: DOP853, RK45, LSODA, ... Default: DOP853."
+            "--method",
+            help="Integrator: auto, a scipy.integrate solver (DOP853, Radau, LSODA, ...) or "
+            "set-valued (SMC with exact sgn). Default: auto = DOP853 for kinematic/pd; for smc "
+            "set-valued with sgn, Radau with --boundary-layer.",
+        ),
+    ] = None,
+    plant_R: Annotated[
+        float | None,
+        typer.Option("--plant-R", help="Plant radius (m) if it differs from the controller's."),
+    ] = None,
+    plant_I: Annotated[
+        float | None,
+        typer.Option(
+            "--plant-I", help="Plant moment of inertia (kg m^2) if it differs from the controller's."
+        ),
+    ] = None,
+    disturbance: Annotated[
+        str | None,
+        typer.Option(
+            "--disturbance",
+            help="Disturbance tau_d (Eq. 38) on both channels: none, sin:AMPLITUDE:FREQUENCY "
+            "(N m, rad/s; the paper's is sin:5:1) or a constant 'a' or 'a,b' (N m). Default: none.",
+        ),
+    ] = None,
+    boundary_layer: Annotated[
+        float | None,
+        typer.Option(
+            "--boundary-layer",
+            help="SMC: replace sgn(s) by sat(s/EPS) (EPS in rad/s). Default: exact sgn.",
+        ),
+    ] = None,
+    gamma: Annotated[
+        float | None, typer.Option("--gamma", help="SMC adaptation gain (Eq. 51). Default: 1.")
+    ] = None,
+    smc_K: Annotated[
+        str | None, typer.Option("--smc-K", help="SMC gain diag(K) as 'a,b' (Eq. 50). Default: 1,1.")
+    ] = None,
+    smc_r: Annotated[
+        str | None,
+        typer.Option("--smc-r", help="SMC surface slope diag(r) as 'a,b' (1/s), Eq. 41. Default: 1,1."),
+    ] = None,
+    d1: Annotated[
+        float | None, typer.Option("--d1", help="SMC eta = d1 + d2|e| + d3|de| (Eq. 58). Default: 10.")
+    ] = None,
+    d2: Annotated[float | None, typer.Option("--d2", help="SMC eta coefficient d2. Default: 10.")] = None,
+    d3: Annotated[float | None, typer.Option("--d3", help="SMC eta coefficient d3. Default: 10.")] = None,
+    P0: Annotated[
+        str | None,
+        typer.Option(
+            "--P0",
+            help="SMC initial estimate P_hat(0), comma-separated, one per P_NAMES of the model "
+            "(R**2*m, I for ball and paper). Default: zeros.",
         ),
     ] = None,
 ) -> None:
@@ -307,6 +394,17 @@ def sim_command(
             "atol": atol,
             "method": method,
             "plot": False if no_plot else None,
+            "plant_R": plant_R,
+            "plant_I": plant_I,
+            "disturbance": disturbance,
+            "boundary_layer": boundary_layer,
+            "gamma": gamma,
+            "smc_K": smc_K,
+            "smc_r": smc_r,
+            "d1": d1,
+            "d2": d2,
+            "d3": d3,
+            "P0": P0,
         },
         source="options",
     )

@@ -211,6 +211,8 @@ class SimResult:
     dynamic: bool = True
     settings: dict[str, Any] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
+    #: Further per-sample arrays a controller records (e.g. the SMC's ``s`` (N, 2)).
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
     path: Any = None  # the PathFunction, set by cli.sim.run_sim (for the figures)
 
 
@@ -471,6 +473,7 @@ def simulate(
         state_names=tuple(controller.state_names),
         dynamic=dynamic,
         settings={"method": method, "rtol": rtol, "atol": atol, "max_step": max_step},
+        extra={k: val for k, val in rec.items() if k not in ("tau", "vc", "e_p", "den")},
     )
 
 
@@ -532,6 +535,18 @@ def _find_lock(sol, t_old, t_new, y_new, anorm_n, rzero_n, prev_rzero, accel_max
     return None
 
 
+def _total_variation(tau: np.ndarray) -> float | None:
+    """Σ_k ‖τ_{k+1} − τ_k‖₁ over the output samples (N m): a chattering measure.
+
+    Taken on the output grid (``dt_out``), so it measures the torque the sampled
+    record shows; for a chattering sgn it grows as the sampling gets finer.
+    """
+    ok = np.isfinite(tau).all(axis=1)
+    if ok.sum() < 2:
+        return None
+    return float(np.sum(np.abs(np.diff(tau[ok], axis=0))))
+
+
 def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str, Any]:
     """The run's metrics (written to ``metrics.json``).
 
@@ -539,6 +554,8 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
     time |e_p| < 1 % of |e_p(0)|, None if never), ``max_abs_tau`` (None for the
     kinematic loop), ``max_constraint_residual`` (max |A(q) q̇| with the generated A,
     Eqs. 4, 6, and q̇ = S(q) v), ``singular_events`` and ``singular_times``,
+    ``torque_total_variation`` (Σ‖Δτ‖₁ over the output samples, a chattering
+    measure; None for the kinematic loop),
     ``wall_time_integration``, ``rhs_evaluations``, ``steps``, ``status``,
     ``message``, ``t_stop``, ``beta_stop``.
     """
@@ -565,6 +582,7 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
         "rms_e_p": rms,
         "t_1pct": t1,
         "max_abs_tau": max_tau if res.dynamic else None,
+        "torque_total_variation": _total_variation(res.tau) if res.dynamic else None,
         "max_constraint_residual": float(np.max(resid)) if resid.size else 0.0,
         "singular_events": len(res.singular_times),
         "singular_times": [float(x) for x in res.singular_times],
