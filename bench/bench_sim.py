@@ -37,64 +37,48 @@ def _wall(*args: str, repeat: int = 3) -> float:
     return best
 
 
-def _lambdified_module(name: str):
-    """A stand-in for ``generated.<name>`` built from plain lambdify (no CSE)."""
+def _lambdified(functions, gen, name: str, copy: tuple[str, ...] = ()) -> types.ModuleType:
+    """A stand-in for the generated module ``gen``: each function a plain lambdify (no CSE).
+
+    Batch calls (made only by the post-run recording, which is not timed) go to
+    the generated function.
+    """
     import numpy as np
     import sympy as sp
 
-    import generated
-    from bhq_codegen.pipeline import derive, functions
-
-    gen = __import__(f"generated.{name}", fromlist=["x"])
-    d = derive(name)
-    mod = types.ModuleType(f"lambdified_{name}")
-    for attr in (
-        "PARAMETERS",
-        "parameters",
-        "P_NAMES",
-        "Q_NAMES",
-        "V_NAMES",
-        "IDENTIFIABLE",
-        "NAME",
-    ):
+    mod = types.ModuleType(name)
+    for attr in copy:
         setattr(mod, attr, getattr(gen, attr))
-    for fn in functions(d):
+    for fn in functions:
         syms = [s for a in fn.args for s in a.symbols]
         f = sp.lambdify(syms, fn.expr, modules="numpy", cse=False)
 
         def call(*arrays, _f=f, _g=getattr(gen, fn.name)):
-            if any(np.ndim(a) > 1 for a in arrays):  # post-run recording only, not timed
+            if any(np.ndim(a) > 1 for a in arrays):
                 return _g(*arrays)
             flat = [x for a in arrays for x in np.asarray(a, dtype=float)]
             out = np.asarray(_f(*flat), dtype=float)
             return out[:, 0] if out.ndim == 2 and out.shape[1] == 1 else out
 
         setattr(mod, fn.name, call)
-    del generated
     return mod
 
 
-def _lambdified_laws():
-    import numpy as np
-    import sympy as sp
+def _lambdified_module(model: str) -> types.ModuleType:
+    import importlib
 
+    from bhq_codegen.pipeline import derive, functions
+
+    gen = importlib.import_module(f"generated.{model}")
+    copy = ("PARAMETERS", "parameters", "P_NAMES", "Q_NAMES", "V_NAMES", "IDENTIFIABLE", "NAME")
+    return _lambdified(functions(derive(model)), gen, f"lambdified_{model}", copy)
+
+
+def _lambdified_laws() -> types.ModuleType:
     import generated.laws as gen
     from bhq_codegen import laws as laws_sym
 
-    mod = types.ModuleType("lambdified_laws")
-    for fn in laws_sym.law_functions():
-        syms = [s for a in fn.args for s in a.symbols]
-        f = sp.lambdify(syms, fn.expr, modules="numpy", cse=False)
-
-        def call(*arrays, _f=f, _g=getattr(gen, fn.name)):
-            if any(np.ndim(a) > 1 for a in arrays):  # post-run recording only, not timed
-                return _g(*arrays)
-            flat = [x for a in arrays for x in np.asarray(a, dtype=float)]
-            out = np.asarray(_f(*flat), dtype=float)
-            return out[:, 0] if out.ndim == 2 and out.shape[1] == 1 else out
-
-        setattr(mod, fn.name, call)
-    return mod
+    return _lambdified(laws_sym.law_functions(), gen, "lambdified_laws")
 
 
 def bench_sim() -> list[tuple[str, float, str, str]]:
