@@ -65,6 +65,7 @@ def resolve_method(cfg: SimConfig) -> str:
         return "DOP853"
     return "set-valued" if cfg.boundary_layer is None else "Radau"
 
+
 # The meaning and unit of every key, for the TOML output and --help texts.
 _DOC: dict[str, str] = {
     "path": "reference path: built-in name or formula f(x, y) (Eq. 19)",
@@ -443,7 +444,9 @@ def _validate_smc(cfg: SimConfig) -> None:
                 f"Eqs. 57-58), got {val!r}"
             )
     if not cfg.d1 > 0:
-        raise BhqError(f"d1 must be > 0 (eta > 0 on the sliding surface, Eqs. 57-58), got {cfg.d1!r}")
+        raise BhqError(
+            f"d1 must be > 0 (eta > 0 on the sliding surface, Eqs. 57-58), got {cfg.d1!r}"
+        )
     if cfg.P0 is not None and any(not _finite(x) for x in cfg.P0):
         raise BhqError(f"P0 must be finite numbers, got {list(cfg.P0)}")
     for key in ("smc_h", "smc_h_reach"):
@@ -451,6 +454,14 @@ def _validate_smc(cfg: SimConfig) -> None:
         if not _finite(val) or val <= 0:
             raise BhqError(f"{key} must be a positive finite number, got {val!r}")
     method = resolve_method(cfg)
+    if cfg.controller == "smc" and cfg.boundary_layer is None and method != "set-valued":
+        # Measured: DOP853 does not finish 0.1 s in 2 minutes, Radau and LSODA stall,
+        # BDF fails at t = 3e-5 s: once the loop slides, sgn(s) switches at every step.
+        raise BhqError(
+            f"method {method} cannot integrate the exact sgn(s) of the SMC (it switches "
+            "infinitely often once the loop slides and adaptive steps collapse); use --method "
+            "auto or set-valued, or give --boundary-layer EPS"
+        )
     if method == "set-valued" and (cfg.controller != "smc" or cfg.boundary_layer is not None):
         raise BhqError(
             "method set-valued is the SMC's scheme for the exact sgn: it needs --controller smc "

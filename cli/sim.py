@@ -135,10 +135,9 @@ def run_sim(cfg: SimConfig, *, tau_d: Any = None, progress: bool | None = False)
     """
     import numpy as np
 
+    from cli.config import resolve_method
     from cli.progress import Progress
     from cli.simulate import compute_metrics, simulate
-
-    from cli.config import resolve_method
 
     parts = build(cfg, tau_d)
     method: Any = resolve_method(cfg)
@@ -221,8 +220,8 @@ def sim_command(
         str | None,
         typer.Option(
             "--controller",
-            help="kinematic (q' = S(q) v_c, the paper's Step 1) or pd (computed torque, "
-            "Eqs. 27-29). Default: pd.",
+            help="kinematic (q' = S(q) v_c, the paper's Step 1), pd (computed torque, "
+            "Eqs. 27-29) or smc (adaptive sliding mode, Eqs. 41-52). Default: pd.",
         ),
     ] = None,
     model: Annotated[
@@ -324,7 +323,8 @@ def sim_command(
     plant_I: Annotated[
         float | None,
         typer.Option(
-            "--plant-I", help="Plant moment of inertia (kg m^2) if it differs from the controller's."
+            "--plant-I",
+            help="Plant moment of inertia (kg m^2) if it differs from the controller's.",
         ),
     ] = None,
     disturbance: Annotated[
@@ -346,17 +346,25 @@ def sim_command(
         float | None, typer.Option("--gamma", help="SMC adaptation gain (Eq. 51). Default: 1.")
     ] = None,
     smc_K: Annotated[
-        str | None, typer.Option("--smc-K", help="SMC gain diag(K) as 'a,b' (Eq. 50). Default: 1,1.")
+        str | None,
+        typer.Option("--smc-K", help="SMC gain diag(K) as 'a,b' (Eq. 50). Default: 1,1."),
     ] = None,
     smc_r: Annotated[
         str | None,
-        typer.Option("--smc-r", help="SMC surface slope diag(r) as 'a,b' (1/s), Eq. 41. Default: 1,1."),
+        typer.Option(
+            "--smc-r", help="SMC surface slope diag(r) as 'a,b' (1/s), Eq. 41. Default: 1,1."
+        ),
     ] = None,
     d1: Annotated[
-        float | None, typer.Option("--d1", help="SMC eta = d1 + d2|e| + d3|de| (Eq. 58). Default: 10.")
+        float | None,
+        typer.Option("--d1", help="SMC eta = d1 + d2|e| + d3|de| (Eq. 58). Default: 10."),
     ] = None,
-    d2: Annotated[float | None, typer.Option("--d2", help="SMC eta coefficient d2. Default: 10.")] = None,
-    d3: Annotated[float | None, typer.Option("--d3", help="SMC eta coefficient d3. Default: 10.")] = None,
+    d2: Annotated[
+        float | None, typer.Option("--d2", help="SMC eta coefficient d2. Default: 10.")
+    ] = None,
+    d3: Annotated[
+        float | None, typer.Option("--d3", help="SMC eta coefficient d3. Default: 10.")
+    ] = None,
     P0: Annotated[
         str | None,
         typer.Option(

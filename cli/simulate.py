@@ -406,6 +406,14 @@ def simulate(
         if why is not None:
             status, t_stop = "diverged", t_old
             message = f"diverged in the step ending at t = {t_new:.6g} s: {why}"
+            # Say so when the cause is the kinematic law's singular set (its damped
+            # inverse is bounded, but v̇_c and hence the torque grow without bound there).
+            den_l = abs(den_of(y_last_good))
+            if den_l < 0.1:
+                message += (
+                    f"; the kinematic law is near its singular set there "
+                    f"(|f_x cos psi + f_y sin psi| / |grad f| = {den_l:.2g})"
+                )
             break
         lock_t = None
         if check_lock:
