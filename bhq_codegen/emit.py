@@ -21,6 +21,7 @@ previous files in place.
 from __future__ import annotations
 
 import difflib
+import hashlib
 import os
 import tempfile
 from collections.abc import Iterable, Sequence
@@ -40,6 +41,7 @@ __all__ = [
     "write_atomic",
     "diff_files",
     "count_ops",
+    "source_hash",
 ]
 
 
@@ -228,6 +230,14 @@ def render_function(fn: Function) -> str:
             b_lines.append(f"    _out[..., {idx}] = {npp.doprint(r)}")
         b_lines.append("    return _out")
     return "\n".join(b_lines) + "\n\n\n" + "\n".join(s_lines) + "\n"
+
+
+def source_hash(*files: Path) -> str:
+    """First 16 hex digits of the sha256 over the files' bytes, in order (for headers)."""
+    h = hashlib.sha256()
+    for f in files:
+        h.update(Path(f).read_bytes())
+    return h.hexdigest()[:16]
 
 
 def header(source: str, command: str, sympy_version: str, source_hash: str, title: str) -> str:

@@ -61,14 +61,12 @@ that is used.  ``d/dt C = 0``.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import sympy as sp
 
 from bhq_codegen import emit
-from bhq_codegen import paths as _paths
 from bhq_codegen.kinematics import QD, Q, V, shell, time_derivative
 
 __all__ = [
@@ -259,13 +257,6 @@ def law_functions(
     ]
 
 
-def _source_hash(root: Path) -> str:
-    h = hashlib.sha256()
-    for rel in _HASHED:
-        h.update((root / rel).read_bytes())
-    return h.hexdigest()
-
-
 def render(sympy_version: str, root: Path | None = None) -> str:
     """The full text of ``generated/laws.py`` (default ``S``)."""
     root = Path(__file__).resolve().parent.parent if root is None else root
@@ -273,7 +264,7 @@ def render(sympy_version: str, root: Path | None = None) -> str:
         SOURCE,
         COMMAND,
         sympy_version,
-        _source_hash(root),
+        emit.source_hash(*(root / rel for rel in _HASHED)),
         "The kinematic law of BHQ-1 (Eqs. 20-26, 28) for any path f(x, y) = 0.",
     )
     preamble = '__all__ = ["vc", "dvc", "denominator"]'
@@ -281,15 +272,10 @@ def render(sympy_version: str, root: Path | None = None) -> str:
 
 
 def generated_files(outdir: Path, sympy_version: str) -> dict[Path, str]:
-    """Texts of ``generated/laws.py`` and ``generated/paths.py``: ``{path: text}``.
+    """``{outdir / "laws.py": text}``: the generated kinematic law.
 
-    ``generated/laws.py`` hashes ``bhq_codegen/laws.py`` and
-    ``bhq_codegen/kinematics.py`` (sha256 over their bytes, in that order);
-    ``generated/paths.py`` comes from :func:`bhq_codegen.paths.generated_files`.
-    Deterministic: two calls give identical text.  Write with
-    :func:`bhq_codegen.emit.write_atomic`.
+    Its header hashes ``bhq_codegen/laws.py`` and ``bhq_codegen/kinematics.py``
+    (sha256 over their bytes, in that order).  Deterministic: two calls give
+    identical text.  Write with :func:`bhq_codegen.emit.write_atomic`.
     """
-    outdir = Path(outdir)
-    files = {outdir / "laws.py": render(sympy_version)}
-    files.update(_paths.generated_files(outdir, sympy_version))
-    return files
+    return {Path(outdir) / "laws.py": render(sympy_version)}

@@ -27,7 +27,6 @@ scalar ``math`` version.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -165,13 +164,6 @@ def path_functions() -> list[emit.Function]:
     return fns
 
 
-def _source_hash(files: list[Path]) -> str:
-    h = hashlib.sha256()
-    for f in files:
-        h.update(f.read_bytes())
-    return h.hexdigest()
-
-
 def _preamble() -> str:
     lines = [
         '__all__ = ["PATHS", "FUNCTIONS", "evaluate", '
@@ -228,7 +220,7 @@ def render(sympy_version: str, root: Path | None = None) -> str:
         SOURCE,
         COMMAND,
         sympy_version,
-        _source_hash([root / SOURCE]),
+        emit.source_hash(root / SOURCE),
         "The built-in paths of BHQ-1 (Eq. 36): xy -> fv = [f, f_x, f_y, f_xx, f_xy, f_yy].",
     )
     return emit.render_module(head, _preamble(), path_functions(), _epilogue())
@@ -238,7 +230,6 @@ def generated_files(outdir: Path, sympy_version: str) -> dict[Path, str]:
     """``{outdir / "paths.py": text}``: the generated built-in paths module.
 
     The header's hash is the sha256 of this source file's bytes.  Deterministic:
-    two calls give identical text.  (:func:`bhq_codegen.laws.generated_files`
-    returns this file together with ``generated/laws.py``.)
+    two calls give identical text.
     """
     return {Path(outdir) / "paths.py": render(sympy_version)}

@@ -15,7 +15,6 @@ function of the derivation, the model's source bytes and the SymPy version.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,13 +22,13 @@ import sympy as sp
 
 from . import constraints, lagrangian, reduction
 from . import regressor as regressor_mod
-from .emit import Arg, Function, header, render_module
+from .emit import Arg, Function, header, render_module, source_hash
 from .kinematics import Q, Shell, V, shell
 from .model import ModelSpec
 from .models import BUILTIN, load_model, model_source
 from .regressor import DZR, ZR, Regressor
 
-__all__ = ["Derivation", "derive", "module_text", "model_files", "source_hash"]
+__all__ = ["Derivation", "derive", "module_text", "model_files"]
 
 
 @dataclass(frozen=True)
@@ -81,11 +80,6 @@ def derive(model: ModelSpec | str) -> Derivation:
         model, src, k, T, U, M, Vc, G, B, A, S, red["Sdot"], red["Mbar"], red["Vbar"],
         red["Bbar"], red["Gbar"], rg, energy,
     )  # fmt: skip
-
-
-def source_hash(path: Path) -> str:
-    """sha256 of a source file's bytes (first 16 hex digits)."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 def _args(d: Derivation):

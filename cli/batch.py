@@ -566,6 +566,331 @@ def integrate(
     )
 
 
+# -- the SMC: set-valued / linear-implicit Euler on the batch ------------------------------
+#: Sign patterns of :func:`solve_switch`, tried in this order: 0 = on the surface (exact
+#: sgn) or inside the boundary layer (sat), ±1 = saturated with that sign.
+_PATTERNS = ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def solve_switch(
+    g00: np.ndarray,
+    g01: np.ndarray,
+    g10: np.ndarray,
+    g11: np.ndarray,
+    eta: np.ndarray,
+    c0: np.ndarray,
+    c1: np.ndarray,
+    width: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Solve G s + η ς = c with ς = Sgn(s) (``width`` 0) or ς = sat(s / width), row-wise.
+
+    The batch form of :func:`cli.smc._solve_sgn`, extended to the boundary layer.  Per
+    component the unknown is ς ∈ [−1, 1] with s = width·ς (on the surface / in the
+    layer) or s with ς = ±1 (saturated); each of the nine patterns is a 2×2 linear
+    system.  For G positive definite the inclusion is strongly monotone and exactly
+    one pattern is consistent; it is found row-wise (the on-surface pattern first, and
+    only the rows it does not solve go on).  Where round-off leaves no pattern exactly
+    consistent the least inconsistent one is taken.
+
+    Returns
+    -------
+    s0, s1, z0, z1 : ndarray
+        s⁺ and ς⁺.
+    inside : ndarray of bool
+        Both components on the surface (sgn: s⁺ = 0 exactly, sliding) or inside the
+        boundary layer (sat: the loop is on its fast linear part).
+    """
+    n = c0.shape[0]
+    s0 = np.zeros(n)
+    s1 = np.zeros(n)
+    z0 = np.zeros(n)
+    z1 = np.zeros(n)
+    inside = np.zeros(n, dtype=bool)
+    best = np.full(n, np.inf)
+    rows = np.arange(n)
+    G = (g00, g01, g10, g11)
+    sc = None
+    for m0, m1 in _PATTERNS:
+        if rows.size == 0:
+            break
+        a00, a01, a10, a11 = (x[rows] for x in G)
+        e = eta[rows]
+        b0 = c0[rows] - e * m0
+        b1 = c1[rows] - e * m1
+        # columns of the unknown x: ς (s = width ς) on the surface, s when saturated
+        if m0 == 0:
+            a00, a10 = width * a00 + e, width * a10
+        if m1 == 0:
+            a01, a11 = width * a01, width * a11 + e
+        det = a00 * a11 - a01 * a10
+        x0 = (a11 * b0 - a01 * b1) / det
+        x1 = (a00 * b1 - a10 * b0) / det
+        if sc is None:  # a size of s for the consistency test of the saturated patterns
+            sc = width + (np.abs(c0) + np.abs(c1) + eta) / np.minimum(np.abs(g00), np.abs(g11))
+        scr = sc[rows]
+        v0 = np.abs(x0) - 1.0 if m0 == 0 else (width - m0 * x0) / scr
+        v1 = np.abs(x1) - 1.0 if m1 == 0 else (width - m1 * x1) / scr
+        viol = np.maximum(v0, v1)
+        viol = np.where(np.isnan(viol), np.inf, viol)
+        take = viol < best[rows]
+        tr = rows[take]
+        best[tr] = viol[take]
+        s0[tr] = width * x0[take] if m0 == 0 else x0[take]
+        s1[tr] = width * x1[take] if m1 == 0 else x1[take]
+        z0[tr] = x0[take] if m0 == 0 else float(m0)
+        z1[tr] = x1[take] if m1 == 0 else float(m1)
+        inside[tr] = m0 == 0 and m1 == 0
+        rows = rows[best[rows] > 1e-13]
+    return s0, s1, z0, z1, inside
+
+
+def _sv_step(
+    system: BatchSystem, t: float, Y: np.ndarray, pp: np.ndarray, amp: np.ndarray, h: float
+) -> dict[str, np.ndarray]:
+    """One step of the SMC scheme (see :func:`integrate_smc`) for the rows ``Y`` at time t.
+
+    Returns ``Yn`` (the state at t + h), ``tau`` (the torque applied over the step),
+    ``inside`` (the step ended on the surface / in the layer), ``ep`` and ``epn`` (e_p
+    at t and t + h), ``bad`` (diverged in the step) and ``lock`` (gimbal lock in the
+    step; all False for a model without one).
+    """
+    md = system.model
+    sp = system.spec
+    L = system.L
+    r = system.r
+    K0, K1 = system.K
+    q = Y[:, :5]
+    v = Y[:, 5:7]
+    zd = Y[:, 7:9]
+    ph = Y[:, 9 : 9 + L]
+    vc, dvc, fv = system.law.vc_dvc(q, v)
+    e = q[:, 2:4] - zd
+    ed = v - vc
+    s = ed + r * e
+    zr = vc - r * e
+    dzr = dvc - r * ed
+    phi = md.regressor(q, v, zr, dzr, system.p)  # (n, 2, L)
+    fP = np.einsum("nij,nj->ni", phi, ph)
+    sp_d = sp.smc_d
+    eta = sp_d[0] + sp_d[1] * np.hypot(e[:, 0], e[:, 1]) + sp_d[2] * np.hypot(ed[:, 0], ed[:, 1])
+    M = md.Mbar(q, pp)
+    V = md.Vbar(q, v, pp)
+    Bp = md.Bbar(q, pp)
+    Gp = md.Gbar(q, pp)
+    Bc = md.Bbar(q, system.p)
+    # T = B̄c B̄p⁻¹ (the identity for equal B̄'s)
+    P00, P01, P10, P11 = Bp[:, 0, 0], Bp[:, 0, 1], Bp[:, 1, 0], Bp[:, 1, 1]
+    dp = P00 * P11 - P01 * P10
+    i00, i01, i10, i11 = P11 / dp, -P01 / dp, -P10 / dp, P00 / dp
+    C00, C01, C10, C11 = Bc[:, 0, 0], Bc[:, 0, 1], Bc[:, 1, 0], Bc[:, 1, 1]
+    T00 = C00 * i00 + C01 * i10
+    T01 = C00 * i01 + C01 * i11
+    T10 = C10 * i00 + C11 * i10
+    T11 = C10 * i01 + C11 * i11
+    a, b, c, d = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
+    A00 = (T00 * a + T01 * c) / h
+    A01 = (T00 * b + T01 * d) / h
+    A10 = (T10 * a + T11 * c) / h
+    A11 = (T10 * b + T11 * d) / h
+    v0, v1 = v[:, 0], v[:, 1]
+    s0, s1 = s[:, 0], s[:, 1]
+    dist = amp * math.sin(sp.omega * t)
+    f0 = -(V[:, 0, 0] * v0 + V[:, 0, 1] * v1) - Gp[:, 0] - dist
+    f1 = -(V[:, 1, 0] * v0 + V[:, 1, 1] * v1) - Gp[:, 1] - dist
+    c0 = A00 * s0 + A01 * s1 + fP[:, 0] + T00 * f0 + T01 * f1
+    c1 = A10 * s0 + A11 * s1 + fP[:, 1] + T10 * f0 + T11 * f1
+    n0, n1, z0, z1, inside = solve_switch(A00 + K0, A01, A10, A11 + K1, eta, c0, c1, sp.smc_phi)
+    w0 = fP[:, 0] - K0 * n0 - eta * z0
+    w1 = fP[:, 1] - K1 * n1 - eta * z1
+    dc = C00 * C11 - C01 * C10
+    tau = np.stack([(C11 * w0 - C01 * w1) / dc, (C00 * w1 - C10 * w0) / dc], axis=-1)
+    vn0 = v0 + (n0 - s0)
+    vn1 = v1 + (n1 - s1)
+    S = md.S(q, pp)
+    Yn = np.empty_like(Y)
+    Yn[:, :5] = q + h * (S[:, :, 0] * vn0[:, None] + S[:, :, 1] * vn1[:, None])
+    Yn[:, 5] = vn0
+    Yn[:, 6] = vn1
+    Yn[:, 7:9] = zd + h * vc
+    sn = np.stack([n0, n1], axis=-1)
+    Yn[:, 9 : 9 + L] = ph - (h * sp.smc_gamma) * np.einsum("nij,ni->nj", phi, sn)
+    epn = system.path(Yn[:, :2])[:, 0]
+    bad = ~np.isfinite(Yn).all(axis=1) | ~np.isfinite(epn)
+    bad |= ~(np.maximum(np.abs(vn0), np.abs(vn1)) <= sp.v_max)
+    bad |= ~(np.max(np.abs(tau), axis=1) <= sp.tau_max)
+    lock = np.zeros(Y.shape[0], dtype=bool)
+    if system.lock:
+        # As cli.simulate does with the scheme's zero-order hold: the torque applied over
+        # the step, held at the step's end state, against the plant's M̄ there; and a
+        # crossing of β = ±π/2 (mod π) within the step with r ≠ 0.
+        qn = Yn[:, :5]
+        _, _, an, rz = system.uncancelled(
+            t + h, qn, Yn[:, 5:7], pp, amp, tau[:, 0], tau[:, 1], 0.0, 0.0
+        )
+        lock = ~(an <= sp.accel_max)
+        lock |= (_region(qn[:, 2]) != _region(q[:, 2])) & ~rz
+        lock &= ~bad
+    return {
+        "Yn": Yn,
+        "tau": tau,
+        "inside": inside,
+        "ep": fv[:, 0],
+        "epn": epn,
+        "bad": bad,
+        "lock": lock,
+    }
+
+
+def integrate_smc(
+    system: BatchSystem,
+    p_plant: np.ndarray,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    amp: np.ndarray,
+    t_end: float,
+    dt: float,
+    dt_reach: float | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> BatchResult:
+    """Integrate N SMC robots with the set-valued (sgn) / linear-implicit (sat) Euler scheme.
+
+    The scheme is :func:`cli.smc.sgn_solver`'s, vectorised over the robots: per step h,
+
+        T M̄ₚ (v⁺ − v)/h = T (B̄ₚ τ⁺ − V̄ₚ v − Ḡₚ − τ_d(t)),   T = B̄꜀ B̄ₚ⁻¹,
+        τ⁺ = B̄꜀⁻¹ (φ P̂ − K s⁺ − η ς⁺),   s⁺ = s + (v⁺ − v),
+        ς⁺ ∈ Sgn(s⁺) (exact sgn)  or  ς⁺ = sat(s⁺/Φ) (boundary layer Φ),
+
+    i.e. (T M̄ₚ/h + K) s⁺ + η ς⁺ = c, solved exactly (:func:`solve_switch`); then
+    q⁺ = q + h S(q) v⁺, z_d⁺ = z_d + h v_c, P̂⁺ = P̂ − h γ φᵀ s⁺.  The fast part (the
+    switching, K/M̄ and the layer's η/(Φ M̄) ~ 1e5-1e6 1/s) is implicit, hence stable at
+    any h: with sgn the sliding robots get s⁺ = 0 exactly (no chattering), with sat the
+    layer's stiff linear dynamics is damped (L-stable) instead of resolved.
+
+    Steps.  A common grid of macro steps ``dt`` (the step of the sliding phase, the slow
+    motion along the path); a robot whose last step did *not* end on the surface (sgn:
+    s⁺ ≠ 0; sat: outside the layer) is *reaching*, and its next macro step is taken as
+    substeps of ``dt_reach`` (= dt / round(dt / dt_reach)) until a substep ends on the
+    surface, then one step to the end of the macro step.  This is run_sim's rule (h while
+    sliding, h_reach otherwise), per robot: every decision is made on the robot's own
+    row, so a robot's result does not depend on the others in the batch (chunking
+    invariance), and the reaching phase (a few ms, where P̂ adapts and τ peaks) is
+    resolved for each robot whenever it occurs, while the sliding robots (almost all,
+    almost always) take the large step.  Each substep calls the generated functions
+    once on the robots that are reaching at that instant.
+
+    Stops, as :func:`integrate`: ``diverged`` (non-finite state, |v| > v_max,
+    |τ| > tau_max) and, for a model with a gimbal lock, ``gimbal_lock`` (the torque
+    applied over a step, held at its end state, gives ‖M̄ₚ⁻¹ r‖∞ > accel_max, or β
+    crosses ±π/2 in the step with r ≠ 0); the robot is frozen at the start of that step.
+    ``max_abs_tau`` is over the applied torques, ``rms_e_p`` the trapezoid rule on each
+    robot's own steps.
+
+    Parameters
+    ----------
+    dt : float
+        Macro (sliding) step; the step used is t_end / ceil(t_end / dt).
+    dt_reach : float or None
+        Reaching substep; ``None``: dt (no substeps).
+    """
+    sp = system.spec
+    if sp.controller != "smc":
+        raise BhqError("integrate_smc is the SMC's scheme; use integrate()")
+    p_plant = np.ascontiguousarray(p_plant, dtype=float)
+    q0 = np.ascontiguousarray(q0, dtype=float)
+    n = q0.shape[0]
+    v0 = np.zeros((n, 2)) if v0 is None else np.ascontiguousarray(v0, dtype=float)
+    amp = np.ascontiguousarray(amp, dtype=float).reshape(n)
+    n_steps = max(1, int(math.ceil(t_end / dt - 1e-9)))
+    H = t_end / n_steps
+    n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
+    hr = H / n_sub
+
+    Y = system.initial_state(q0, v0)
+    status = np.zeros(n, dtype=np.int8)
+    t_stop = np.full(n, float(t_end))
+    max_tau = np.zeros(n)
+    acc = np.zeros(n)
+    ep_last = np.full(n, np.nan)
+    reach = np.ones(n, dtype=bool)  # every robot starts off the surface (s(0) ≠ 0 in general)
+    alive = np.ones(n, dtype=bool)
+    n_calls = 0
+    n_sub_steps = 0
+
+    with np.errstate(all="ignore"):
+        e_p0 = system.path(q0[:, :2])[:, 0].copy()
+        if not np.all(np.isfinite(e_p0)):
+            raise BhqError(
+                f"{int((~np.isfinite(e_p0)).sum())} robot(s) start off the path's domain"
+            )
+        ep_last[:] = e_p0
+
+        def advance(rows: np.ndarray, t: float, h: float) -> np.ndarray:
+            """One step of the robots ``rows`` from t; returns the rows still running."""
+            nonlocal n_calls
+            out = _sv_step(system, t, Y[rows], p_plant[rows], amp[rows], h)
+            n_calls += 1
+            bad, lock = out["bad"], out["lock"]
+            stopped = bad | lock
+            if stopped.any():
+                rb = rows[bad]
+                rl = rows[lock]
+                status[rb] = DIVERGED
+                status[rl] = GIMBAL_LOCK
+                t_stop[rows[stopped]] = t
+                alive[rows[stopped]] = False
+            ok = ~stopped
+            ro = rows[ok]
+            Y[ro] = out["Yn"][ok]
+            ep, epn = out["ep"][ok], out["epn"][ok]
+            acc[ro] += 0.5 * h * (ep * ep + epn * epn)
+            ep_last[ro] = epn
+            tn = np.max(np.abs(out["tau"][ok]), axis=1)
+            max_tau[ro] = np.maximum(max_tau[ro], tn)
+            reach[ro] = ~out["inside"][ok]
+            return ro
+
+        for j in range(n_steps):
+            t = j * H
+            act = np.flatnonzero(alive)
+            if act.size == 0:
+                break
+            slide = act[~reach[act]]
+            if slide.size:
+                advance(slide, t, H)
+            cur = act[reach[act]]
+            if cur.size and n_sub == 1:
+                advance(cur, t, H)
+            elif cur.size:
+                for k in range(n_sub):
+                    ro = advance(cur, t + k * hr, hr)
+                    n_sub_steps += 1
+                    on = ~reach[ro]
+                    landed, cur = ro[on], ro[~on]
+                    if landed.size and k + 1 < n_sub:
+                        # on the surface: one step to the end of the macro step
+                        advance(landed, t + (k + 1) * hr, H - (k + 1) * hr)
+                    if cur.size == 0:
+                        break
+            if progress is not None:
+                progress((j + 1) * H)
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rms = np.where(t_stop > 0, np.sqrt(acc / t_stop), np.abs(e_p0))
+    return BatchResult(
+        status=status,
+        t_stop=t_stop,
+        y=Y,
+        e_p0=e_p0,
+        final_abs_e_p=np.abs(ep_last),
+        rms_e_p=rms,
+        max_abs_tau=max_tau,
+        dt=H,
+        n_steps=n_steps,
+        n_rhs=n_calls,
+        info={"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": n_sub_steps},
+    )
+
+
 def choose_dt(
     system: BatchSystem,
     p_plant: np.ndarray,

@@ -203,7 +203,7 @@ def test_generated_laws_file_is_deterministic_and_matches_the_committed_one():
     a = laws.generated_files(ROOT / "generated", sp.__version__)
     b = laws.generated_files(ROOT / "generated", sp.__version__)
     assert a == b
-    assert set(a) == {ROOT / "generated" / "laws.py", ROOT / "generated" / "paths.py"}
+    assert set(a) == {ROOT / "generated" / "laws.py"}
     text = a[ROOT / "generated" / "laws.py"]
     assert "import sympy" not in text and "from sympy" not in text
     assert text.startswith("# ")
