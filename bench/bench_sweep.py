@@ -5,6 +5,12 @@ and 10,000 robots in one process (one core), beside a loop of single `bhq sim`
 solve_ivp runs (cli.sim.run_sim, DOP853) of the same case measured in the same run.
 Case: circle, PD (Eqs. 27-29), paper model, m ~ N(2, 0.2), I ~ N(6.67e-4, 1e-4),
 no disturbance (every robot stays in the batch for the whole run), t_end = 20 s.
+
+SMC rows (Eqs. 41-52): the same plants with τ_d = a sin t, a on 11 levels in [0, 10] N m,
+integrated by the batch's set-valued implicit Euler (exact sgn) and its linear-implicit
+form for sat(s/0.01), at the macro step and reaching substep chosen by the SMC step
+check, N = 1,000, one core; beside a loop of single `bhq sim` SMC runs (set-valued Euler,
+resp. Radau).
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ def bench_sweep() -> list[tuple[str, float, str]]:
         w = time.perf_counter() - t
         assert np.all(res.status == 0)
         rows.append((f"sweep: NumPy batch N={n}, 1 core", n * T_END / w, "robot-s/s"))
+    _bench_smc(rows)
     # Baseline: single solve_ivp runs, in a loop.
     s = sample(spec, range(5))
     t = time.perf_counter()
@@ -59,6 +66,49 @@ def bench_sweep() -> list[tuple[str, float, str]]:
     for r in rows:
         print(f"  {r[0]:<58s} {r[1]:>12.4g} {r[2]}")
     return rows
+
+
+def _bench_smc(rows: list[tuple[str, float, str]]) -> None:
+    import numpy as np
+
+    from cli.batch import integrate
+    from cli.config import SimConfig
+    from cli.sim import run_sim
+    from cli.sweep import _arrays, _system, build_specs, plan, sample
+
+    n = 1_000
+    for bl, tag in ((0.0, "sgn"), (0.01, "sat(s/0.01)")):
+        spec = build_specs(
+            path="circle", controllers=("smc",), model="paper", n=n,
+            vary=("m=2:0.2", "I=6.67e-4:1e-4"), disturbance_amplitude="0:10",
+            t_end=T_END, seed=1, boundary_layer=bl,
+        )[0]  # fmt: skip
+        t = time.perf_counter()
+        spec = plan(spec)
+        rows.append((f"sweep smc {tag}: step check (pilot batch)", time.perf_counter() - t, "s"))
+        rows.append((f"sweep smc {tag}: macro step chosen", spec.dt, "s"))
+        rows.append((f"sweep smc {tag}: reaching substep chosen", spec.dt_reach, "s"))
+        pp, q0, v0, amp = _arrays(sample(spec, range(n)))
+        t = time.perf_counter()
+        res = integrate(
+            _system(spec.batch), pp, q0, v0, amp, T_END, spec.dt, dt_reach=spec.dt_reach
+        )
+        w = time.perf_counter() - t
+        assert np.all(res.status == 0)
+        rows.append((f"sweep smc {tag}: NumPy batch N={n}, 1 core", n * T_END / w, "robot-s/s"))
+        s = sample(spec, range(3))
+        t = time.perf_counter()
+        for i in range(3):
+            run_sim(
+                SimConfig(path="circle", controller="smc", model="paper", t_end=T_END,
+                          plant_m=float(s["m"][i]), plant_I=float(s["I"][i]),
+                          disturbance=f"sin:{float(s['amplitude'][i])}:1",
+                          boundary_layer=bl or None)
+            )  # fmt: skip
+        w = time.perf_counter() - t
+        rows.append(
+            (f"sweep smc {tag}: loop of single bhq sim runs, 1 core", 3 * T_END / w, "robot-s/s")
+        )
 
 
 if __name__ == "__main__":

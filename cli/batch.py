@@ -36,6 +36,13 @@ until the final states of two successive resolutions differ by less than ``tol``
 (for RK4 the error of the coarser one is then ≈ 16/15 of that difference), and the
 statuses agree.
 
+The SMC is not integrated by RK4 (its exact sgn switches infinitely often once the
+loop slides, and sat(s/Φ) is stiff, rates up to ~1e6 1/s): :func:`integrate_smc` runs
+the set-valued implicit Euler of :func:`cli.smc.sgn_solver` (and its linear-implicit
+form for sat) on the batch, a common macro step while sliding and per-robot reaching
+substeps; :func:`choose_dt_smc` chooses both by step doubling (first-order check).
+:func:`integrate` and :func:`choose_dt` dispatch by controller.
+
 Divergence and freezing
 -----------------------
 After every stage and step, a robot is stopped and frozen at the start of the step
@@ -79,7 +86,12 @@ __all__ = [
     "STATUS_NAMES",
     "CONTROLLERS",
     "integrate",
+    "integrate_rk4",
+    "integrate_smc",
     "choose_dt",
+    "choose_dt_rk4",
+    "choose_dt_smc",
+    "solve_switch",
     "smc_law",
     "sat",
 ]
@@ -423,7 +435,7 @@ def _region(beta: np.ndarray) -> np.ndarray:
     return np.floor((beta + np.pi / 2) / np.pi)
 
 
-def integrate(
+def integrate_rk4(
     system: BatchSystem,
     p_plant: np.ndarray,
     q0: np.ndarray,
@@ -891,7 +903,7 @@ def integrate_smc(
     )
 
 
-def choose_dt(
+def choose_dt_rk4(
     system: BatchSystem,
     p_plant: np.ndarray,
     q0: np.ndarray,
@@ -953,19 +965,7 @@ def choose_dt(
         # Statuses must agree (a premature divergence is a step-size effect).  The stop
         # times of stopped robots are not compared: past the law's singular set the PD
         # runs are chaotic (EQUATIONS.md section 6) and their stop time does not settle.
-        same = bool(np.array_equal(prev.status, fine.status))
-        # A numerical instability of the explicit step stops a robot after a number of
-        # steps, i.e. at a time that shifts systematically with dt, while a physical
-        # divergence keeps its time.  Past the law's singular set the PD runs are
-        # chaotic and single stop times scatter (EQUATIONS.md section 6), so the test
-        # is on the median ratio t_stop(dt/2) / t_stop(dt) of the stopped robots, and a
-        # stop within the first ten steps counts as unresolved.
-        stopped = (prev.status != OK) & (fine.status != OK)
-        if stopped.any():
-            ts_c, ts_f = prev.t_stop[stopped], fine.t_stop[stopped]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ratio = float(np.median(ts_f / ts_c))
-            same &= bool(np.all(ts_c >= 10 * prev.dt)) and 0.75 <= ratio <= 4 / 3
+        same = _stops_agree(prev, fine)
         both = (prev.status == OK) & (fine.status == OK)
         if both.any():
             dq = np.max(np.abs(prev.y[both, :nq] - fine.y[both, :nq]))
@@ -989,11 +989,227 @@ def choose_dt(
                 f"dt = {fine.dt:.3g} s (error {err:.3g}, statuses "
                 f"{'agree' if same else 'differ'}) and a smaller step needs more than "
                 f"{max_steps} steps for t_end = {t_end:g} s: the loop is too stiff for an "
-                "explicit fixed step; shorten --t-end, widen --boundary-layer (smc) or "
-                "loosen --tol"
+                "explicit fixed step; shorten --t-end"
+                + (", widen --boundary-layer" if system.spec.controller == "smc" else "")
+                + " or loosen --tol"
             )
         dt /= 2
         prev = fine
+
+
+def _stops_agree(prev: BatchResult, fine: BatchResult) -> bool:
+    """The status part of the step check: equal statuses, and plausible stop times.
+
+    A numerical instability of a step stops a robot after a number of steps, i.e. at a
+    time that shifts systematically with dt, while a physical divergence keeps its
+    time.  Past the law's singular set the PD runs are chaotic and single stop times
+    scatter (EQUATIONS.md section 6), so the test is on the median ratio
+    t_stop(dt/2) / t_stop(dt) of the stopped robots, and a stop within the first ten
+    steps counts as unresolved.
+    """
+    same = bool(np.array_equal(prev.status, fine.status))
+    stopped = (prev.status != OK) & (fine.status != OK)
+    if stopped.any():
+        ts_c, ts_f = prev.t_stop[stopped], fine.t_stop[stopped]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = float(np.median(ts_f / ts_c))
+        same &= bool(np.all(ts_c >= 10 * prev.dt)) and 0.75 <= ratio <= 4 / 3
+    return same
+
+
+def integrate(
+    system: BatchSystem,
+    p_plant: np.ndarray,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    amp: np.ndarray,
+    t_end: float,
+    dt: float,
+    progress: Callable[[float], None] | None = None,
+    *,
+    dt_reach: float | None = None,
+    scheme: str = "auto",
+) -> BatchResult:
+    """Integrate N robots from 0 to ``t_end`` with the batch scheme of the controller.
+
+    ``scheme="auto"``: the SMC with the set-valued / linear-implicit Euler scheme
+    (:func:`integrate_smc`, macro step ``dt`` and reaching substep ``dt_reach``), the
+    other controllers with RK4 at the fixed step ``dt`` (:func:`integrate_rk4`).
+    ``scheme="rk4"`` forces RK4 (the SMC's sgn then chatters: for comparison only).
+    """
+    if scheme not in ("auto", "rk4"):
+        raise BhqError(f"unknown scheme {scheme!r}; valid: auto, rk4")
+    if system.spec.controller == "smc" and scheme == "auto":
+        return integrate_smc(system, p_plant, q0, v0, amp, t_end, dt, dt_reach, progress)
+    return integrate_rk4(system, p_plant, q0, v0, amp, t_end, dt, progress)
+
+
+def choose_dt(
+    system: BatchSystem,
+    p_plant: np.ndarray,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    amp: np.ndarray,
+    t_end: float,
+    *,
+    tol: float = 1e-6,
+    dt0: float | None = None,
+    dt_min: float = 1e-4,
+    max_steps: int = 200_000,
+    smc_tol: float = 1e-3,
+    smc_rtol: float = 2e-2,
+    scheme: str = "auto",
+) -> tuple[float, dict[str, Any]]:
+    """The step of a batch by step doubling on a pilot batch (the scheme's own check).
+
+    RK4 (kinematic, PD): :func:`choose_dt_rk4` with ``tol``.  SMC:
+    :func:`choose_dt_smc` with ``smc_tol`` and ``smc_rtol``; its ``info`` carries the
+    reaching substep as ``info["dt_reach"]``, to be passed to :func:`integrate`.
+    """
+    if system.spec.controller == "smc" and scheme == "auto":
+        return choose_dt_smc(
+            system, p_plant, q0, v0, amp, t_end, tol=smc_tol, rtol=smc_rtol, dt0=dt0,
+            max_steps=max_steps,
+        )  # fmt: skip
+    return choose_dt_rk4(
+        system, p_plant, q0, v0, amp, t_end, tol=tol, dt0=dt0, dt_min=dt_min,
+        max_steps=max_steps,
+    )  # fmt: skip
+
+
+def _smc_differences(system: BatchSystem, prev: BatchResult, fine: BatchResult) -> dict:
+    """What the SMC step check compares between two resolutions.
+
+    ``abs``: ‖Δ(q, v)(t_end)‖∞ and |Δ|e_p(t_end)|| over the robots ok in both.
+    ``rel``: the largest relative change of P̂ (at t_stop), max |τ| (robots ok or at
+    the gimbal lock in both), RMS e_p (ok in both) and t_stop (at the gimbal lock in
+    both: the lock is a physical event whose time must settle, unlike a divergence past
+    the law's singular set).
+    """
+    same = prev.status == fine.status
+    both = same & (prev.status == OK)
+    cmp_ = same & ((prev.status == OK) | (prev.status == GIMBAL_LOCK))
+    lk = same & (prev.status == GIMBAL_LOCK)
+    a, b = prev, fine
+    out = {"abs": 0.0, "rel": 0.0, "P_hat": 0.0, "max_abs_tau": 0.0, "rms_e_p": 0.0, "t_stop": 0.0}
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if both.any():
+            dq = np.max(np.abs(a.y[both, :7] - b.y[both, :7]))
+            de = np.max(np.abs(a.final_abs_e_p[both] - b.final_abs_e_p[both]))
+            out["abs"] = float(max(dq, de))
+            drms = np.abs(a.rms_e_p[both] - b.rms_e_p[both]) / b.rms_e_p[both]
+            out["rms_e_p"] = float(np.nanmax(drms))
+        if cmp_.any():
+            L = system.L
+            ph_a, ph_b = a.y[cmp_, 9 : 9 + L], b.y[cmp_, 9 : 9 + L]
+            p_nom = float(np.max(np.abs(system.model.P(system.p))))
+            scale = np.maximum(np.max(np.abs(ph_b), axis=1), 1e-3 * p_nom)
+            out["P_hat"] = float(np.max(np.max(np.abs(ph_a - ph_b), axis=1) / scale))
+            dtau = np.abs(a.max_abs_tau[cmp_] - b.max_abs_tau[cmp_]) / b.max_abs_tau[cmp_]
+            out["max_abs_tau"] = float(np.nanmax(dtau))
+        if lk.any():
+            out["t_stop"] = float(np.max(np.abs(a.t_stop[lk] - b.t_stop[lk]) / b.t_stop[lk]))
+    out["rel"] = max(out["P_hat"], out["max_abs_tau"], out["rms_e_p"], out["t_stop"])
+    return out
+
+
+def choose_dt_smc(
+    system: BatchSystem,
+    p_plant: np.ndarray,
+    q0: np.ndarray,
+    v0: np.ndarray,
+    amp: np.ndarray,
+    t_end: float,
+    *,
+    tol: float = 1e-3,
+    rtol: float = 2e-2,
+    dt0: float | None = None,
+    dt_reach_min: float = 1e-7,
+    max_steps: int = 200_000,
+) -> tuple[float, dict[str, Any]]:
+    """Macro step and reaching substep of :func:`integrate_smc` by step doubling.
+
+    The scheme is first order, so the change between dt and dt/2 is itself the
+    error estimate of the coarser run (err(dt) ≈ 2 (y_dt − y_dt/2) − … ≈ the
+    difference).  Two stages on the pilot batch:
+
+    1. the reaching substep: at the macro step dt₀ (default min(0.05, t_end/20) s),
+       dt_reach = dt₀/16, dt₀/32, … until two successive ones agree;
+    2. the macro step, with that dt_reach: dt₀, dt₀/2, … until two successive agree.
+
+    *Agree*: the statuses and stop times as :func:`choose_dt_rk4`, and for the robots
+    ok in both ‖Δ(q, v)(t_end)‖∞ and |Δ|e_p(t_end)|| below ``tol`` (m, rad, rad/s;
+    units of f), and the relative changes of P̂ (set in the reaching phase, where
+    the scheme is first order in dt_reach), of max |τ|, of the RMS e_p and of the
+    gimbal-lock times below ``rtol`` (see :func:`_smc_differences`).  The coarser of
+    the two agreeing resolutions is returned; for a first-order scheme its error is
+    about twice the measured difference (y_dt − y* ≈ c dt, y_dt − y_dt/2 ≈ c dt/2).
+
+    Returns
+    -------
+    dt : float
+    info : dict
+        ``dt_reach``, ``levels`` (stage, dt, dt_reach, differences, agreement),
+        ``converged``, ``tol``, ``rtol``, ``pilot_n``, ``scheme``.
+    """
+    if dt0 is None:
+        dt0 = min(0.05, t_end / 20.0)
+    levels: list[dict[str, Any]] = []
+
+    def run(dt: float, hr: float) -> BatchResult:
+        return integrate_smc(system, p_plant, q0, v0, amp, t_end, dt, hr)
+
+    def agree(stage: str, prev: BatchResult, fine: BatchResult) -> bool:
+        same = _stops_agree(prev, fine)
+        d = _smc_differences(system, prev, fine)
+        ok = same and d["abs"] < tol and d["rel"] < rtol
+        levels.append(
+            {"stage": stage, "dt": prev.dt, "dt_reach": prev.info["dt_reach"],
+             "same_status": same, **d, "agree": ok}
+        )  # fmt: skip
+        return ok
+
+    converged = True
+    hr = dt0 / 16
+    prev = run(dt0, hr)
+    while True:
+        fine = run(dt0, hr / 2)
+        if agree("reach", prev, fine):
+            break
+        if hr / 2 < dt_reach_min:
+            converged = False
+            prev = fine
+            break
+        hr /= 2
+        prev = fine
+    hr = prev.info["dt_reach"]
+    dt = dt0
+    while True:
+        if t_end / (dt / 2) > max_steps:
+            d = levels[-1]
+            raise BhqError(
+                f"smc: the step check of the implicit scheme has not settled at "
+                f"dt = {prev.dt:.3g} s (differences {d['abs']:.3g} absolute, {d['rel']:.3g} "
+                f"relative; statuses {'agree' if d['same_status'] else 'differ'}) and a "
+                f"smaller step needs more than {max_steps} steps for t_end = {t_end:g} s; "
+                "shorten --t-end or loosen --smc-tol / --smc-rtol"
+            )
+        fine = run(dt / 2, hr)
+        if agree("macro", prev, fine):
+            break
+        dt /= 2
+        prev = fine
+    info = {
+        "scheme": "set-valued implicit Euler" if system.spec.smc_phi <= 0 else
+        "linear-implicit Euler (boundary layer)",
+        "dt_reach": prev.info["dt_reach"],
+        "levels": levels,
+        "converged": converged,
+        "tol": tol,
+        "rtol": rtol,
+        "pilot_n": len(amp),
+    }  # fmt: skip
+    return prev.dt, info
 
 
 def with_controller(spec: BatchSpec, controller: str) -> BatchSpec:

@@ -185,7 +185,8 @@ class SweepSpec:
     t_end : float
         End time (s).
     dt : float
-        RK4 step (s), from :func:`cli.batch.choose_dt` (:func:`plan`).
+        Step (s), from :func:`cli.batch.choose_dt` (:func:`plan`): the RK4 step, or for
+        the SMC the macro (sliding) step of the implicit scheme.
     vary : tuple of Vary
     amplitudes : tuple of float
         Disturbance levels (N m).
@@ -193,6 +194,8 @@ class SweepSpec:
         Start where not varied.
     success_tol : float
         Success: ok and |e_p(t_end)| ≤ success_tol |e_p(0)|.
+    dt_reach : float
+        SMC: the reaching substep of the implicit scheme (0: none), from :func:`plan`.
     """
 
     batch: Any
@@ -205,6 +208,7 @@ class SweepSpec:
     q0: tuple[float, float, float, float, float] = (3.0, 3.0, 0.0, 0.0, 0.0)
     success_tol: float = 1e-2
     dt_info: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
+    dt_reach: float = 0.0
 
 
 def sample(spec: SweepSpec, indices: Any = None) -> dict[str, Any]:
@@ -279,7 +283,10 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
         raise BhqError("run_chunk needs spec.dt > 0 (use plan() to choose the step)")
     s = sample(spec, indices)
     pp, q0, v0, amp = _arrays(s)
-    res = integrate(_system(spec.batch), pp, q0, v0, amp, spec.t_end, spec.dt)
+    res = integrate(
+        _system(spec.batch), pp, q0, v0, amp, spec.t_end, spec.dt,
+        dt_reach=spec.dt_reach if spec.dt_reach > 0 else None,
+    )  # fmt: skip
     recs = []
     for j in range(len(s["index"])):
         st = STATUS_NAMES[int(res.status[j])]
@@ -317,15 +324,26 @@ def pilot_indices(spec: SweepSpec, size: int = 8) -> list[int]:
     return sorted(idx)
 
 
-def plan(spec: SweepSpec, tol: float = 1e-6, dt0: float | None = None) -> SweepSpec:
-    """``spec`` with ``dt`` chosen by step doubling on the pilot robots (cli.batch.choose_dt)."""
+def plan(
+    spec: SweepSpec,
+    tol: float = 1e-6,
+    dt0: float | None = None,
+    smc_tol: float = 1e-3,
+    smc_rtol: float = 2e-2,
+) -> SweepSpec:
+    """``spec`` with ``dt`` (and for the SMC ``dt_reach``) chosen by step doubling on the
+    pilot robots (cli.batch.choose_dt: ``tol`` for RK4, ``smc_tol``/``smc_rtol`` for the
+    SMC's implicit scheme)."""
     from cli.batch import choose_dt
 
     idx = pilot_indices(spec)
     s = sample(spec, idx)
     pp, q0, v0, amp = _arrays(s)
-    dt, info = choose_dt(_system(spec.batch), pp, q0, v0, amp, spec.t_end, tol=tol, dt0=dt0)
-    return replace(spec, dt=dt, dt_info=info)
+    dt, info = choose_dt(
+        _system(spec.batch), pp, q0, v0, amp, spec.t_end, tol=tol, dt0=dt0,
+        smc_tol=smc_tol, smc_rtol=smc_rtol,
+    )  # fmt: skip
+    return replace(spec, dt=dt, dt_info=info, dt_reach=float(info.get("dt_reach", 0.0)))
 
 
 def _chunks(n: int, size: int) -> list[tuple[int, ...]]:
@@ -477,6 +495,8 @@ def summarize(records: list[dict[str, Any]], specs: list[SweepSpec]) -> dict[str
             ),
             "by_amplitude": per_amp,
             "dt": spec.dt,
+            "dt_reach": spec.dt_reach if spec.batch.controller == "smc" else None,
+            "boundary_layer": spec.batch.smc_phi if spec.batch.controller == "smc" else None,
             "dt_check": spec.dt_info,
         }
     return out
@@ -586,7 +606,7 @@ def build_specs(
     seed: int = 1,
     q0: tuple[float, ...] = (3.0, 3.0, 0.0, 0.0, 0.0),
     success_tol: float = 1e-2,
-    boundary_layer: float = 0.1,
+    boundary_layer: float = 0.0,
 ) -> list[SweepSpec]:
     """Validate the options and build one (unplanned) :class:`SweepSpec` per controller."""
     from cli.batch import CONTROLLERS, BatchSpec
@@ -688,22 +708,36 @@ def sweep_command(
         float,
         typer.Option(
             "--boundary-layer",
-            help="SMC: sgn(s) replaced by sat(s/width), width in rad/s; 0 = exact sgn (chatters with a fixed step).",
+            help="SMC: sgn(s) replaced by sat(s/width), width in rad/s; 0 = the exact sgn (as bhq sim). Both are integrated by an implicit Euler scheme (set-valued for sgn).",
         ),
-    ] = 0.1,
+    ] = 0.0,
     tol: Annotated[
         float,
         typer.Option(
             "--tol",
-            help="Accuracy check of the RK4 step: final states (m, rad, rad/s) of dt and dt/2 agree within tol on the pilot robots.",
+            help="Accuracy check of the RK4 step (kinematic, pd): final states (m, rad, rad/s) of dt and dt/2 agree within tol on the pilot robots.",
         ),
     ] = 1e-6,
+    smc_tol: Annotated[
+        float,
+        typer.Option(
+            "--smc-tol",
+            help="Accuracy check of the SMC's first-order implicit scheme: final states (m, rad, rad/s) and |e_p(t_end)| of dt and dt/2 agree within this on the pilot robots.",
+        ),
+    ] = 1e-3,
+    smc_rtol: Annotated[
+        float,
+        typer.Option(
+            "--smc-rtol",
+            help="SMC step check: relative change of P-hat(t_end), max |tau| and RMS e_p between dt and dt/2 below this.",
+        ),
+    ] = 2e-2,
     workers: Annotated[int, typer.Option("--workers", help="Processes (default: all cores).")] = 0,
     no_plot: Annotated[
         bool, typer.Option("--no-plot", help="Do not write the PNG figures.")
     ] = False,
 ) -> None:
-    """Monte-Carlo robustness sweep: N robots per controller integrated as one batch (RK4, step chosen by step doubling); writes runs.csv, summary.json and figures."""
+    """Monte-Carlo robustness sweep: N robots per controller integrated as one batch (RK4 for kinematic/pd, an implicit Euler scheme for smc; steps chosen by step doubling); writes runs.csv, summary.json and figures."""
     ctrls = tuple(
         c.strip() for item in (controller or ["pd"]) for c in item.split(",") if c.strip()
     )
@@ -717,10 +751,11 @@ def sweep_command(
         omega=omega, t_end=t_end, seed=seed, q0=q, success_tol=success_tol,
         boundary_layer=boundary_layer,
     )  # fmt: skip
-    if not (math.isfinite(tol) and tol > 0):
-        raise BhqError(f"--tol must be positive, got {tol!r}")
+    for name, val in (("--tol", tol), ("--smc-tol", smc_tol), ("--smc-rtol", smc_rtol)):
+        if not (math.isfinite(val) and val > 0):
+            raise BhqError(f"{name} must be positive, got {val!r}")
     t0 = time.perf_counter()
-    specs = [plan(s, tol=tol) for s in specs]
+    specs = [plan(s, tol=tol, smc_tol=smc_tol, smc_rtol=smc_rtol) for s in specs]
     for s in specs:
         if not s.dt_info.get("converged", True):
             print(
@@ -735,9 +770,10 @@ def sweep_command(
     summ = json.loads((out / "summary.json").read_text())
     for c, d in summ["controllers"].items():
         lo, hi = d["success_rate_ci95"]
+        reach = f", reaching substep {d['dt_reach']:.3g} s" if d.get("dt_reach") else ""
         typer.echo(
             f"{c}: success {d['success']}/{d['n']} = {d['success_rate']:.3f} "
-            f"(95 % CI {lo:.3f}-{hi:.3f}), dt = {d['dt']:.3g} s"
+            f"(95 % CI {lo:.3f}-{hi:.3f}), dt = {d['dt']:.3g} s{reach}"
         )
     typer.echo(
         f"step check {t1 - t0:.2f} s, integration {t2 - t1:.2f} s; wrote {len(files)} files to {out}"

@@ -241,3 +241,143 @@ def test_cli_bad_input_exit_2():
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "valid: m, I, R" in lines[0]
+
+
+# -- the SMC in the batch: set-valued / linear-implicit Euler (cli.batch.integrate_smc) -----
+SMC_CASE = {"path": "circle", "plant_m": 2.4, "disturbance": "sin:5:1"}
+
+
+def _smc_one(model, bl, t_end, amp=5.0, halve=False):
+    """A planned batch of one SMC robot (plant m = 2.4, 5 sin t); also at dt/2 if asked."""
+    spec = BatchSpec(path="circle", controller="smc", model=model, smc_phi=bl or 0.0)
+    sysm = BatchSystem(spec)
+    pp = np.array([[spec.R, 2.4, spec.I]])
+    a = np.array([amp])
+    dt, info = choose_dt(sysm, pp, Q0, None, a, t_end)
+    res = integrate(sysm, pp, Q0, None, a, t_end, dt, dt_reach=info["dt_reach"])
+    half = None
+    if halve:
+        half = integrate(sysm, pp, Q0, None, a, t_end, dt / 2, dt_reach=info["dt_reach"] / 2)
+    return res, half, info
+
+
+def _dist(y):
+    return abs(float(np.hypot(y[0], y[1])) - 4.0)
+
+
+@pytest.mark.parametrize("bl", [None, 0.1])
+def test_smc_batch_of_one_agrees_with_bhq_sim_and_with_half_the_step(bl):
+    """Paper model, circle, 5 sin t, plant m = 2.4, 10 s: batch against `bhq sim`.
+
+    `bhq sim` integrates the exact sgn with its set-valued Euler (h = 1e-2 sliding,
+    2e-5 reaching) and sat(s/0.1) with Radau (rtol 1e-8).  Stated tolerances (measured
+    in brackets, sgn / sat): distance to the circle at t_end within 1e-6 m + 1 %
+    (1.3e-7 / 8.5e-6 m, of 1.1e-5 / 1.5e-3 m); final (q, v) within 5e-3 (3.4e-4 /
+    1.1e-3); P̂ within 5 % (0.6 % / 2.5 %); max |τ| within 5 % (0.02 % / 3 %: the
+    reaching substep of sat is coarser); RMS e_p within 1 % (0.06 % / 0.3 %).
+    Halving both steps changes the final (q, v) by < 2e-3, the distance by < 1e-6 m +
+    1 % and P̂ by < 4 % (twice the check's tolerances: the scheme is first order).
+    """
+    from cli.config import SimConfig
+    from cli.sim import run_sim
+
+    res, half, info = _smc_one("paper", bl, 10.0, halve=True)
+    ref = run_sim(
+        SimConfig(controller="smc", model="paper", t_end=10.0, boundary_layer=bl, **SMC_CASE)
+    )
+    assert info["converged"]
+    assert ref.status == "ok" and res.status_names() == ["ok"] and half.status_names() == ["ok"]
+    y, yh = res.y[0], half.y[0]
+    yref = np.r_[ref.q[-1], ref.v[-1]]
+    d_ref = _dist(yref)
+    assert abs(_dist(y) - d_ref) < 1e-6 + 0.01 * d_ref
+    assert np.max(np.abs(y[:7] - yref)) < 5e-3
+    np.testing.assert_allclose(y[9:], ref.xc[-1, 2:], rtol=0.05)
+    mt = ref.metrics
+    assert res.max_abs_tau[0] == pytest.approx(mt["max_abs_tau"], rel=0.05)
+    assert res.rms_e_p[0] == pytest.approx(mt["rms_e_p"], rel=0.01)
+    # step halving
+    assert np.max(np.abs(y[:7] - yh[:7])) < 2e-3
+    assert abs(_dist(y) - _dist(yh)) < 1e-6 + 0.01 * _dist(yh)
+    np.testing.assert_allclose(y[9:], yh[9:], rtol=0.04)
+
+
+@pytest.mark.parametrize("bl", [None, 0.01])
+def test_smc_batch_stops_at_the_gimbal_lock_like_bhq_sim(bl):
+    """Ball model: batch and `bhq sim` both stop with gimbal_lock (t ≈ 0.61 s), the batch
+    within one macro step before the sim (it freezes the robot at the step's start)."""
+    from cli.config import SimConfig
+    from cli.sim import run_sim
+
+    res, _, _ = _smc_one("ball", bl, 2.0)
+    ref = run_sim(
+        SimConfig(controller="smc", model="ball", t_end=2.0, boundary_layer=bl, **SMC_CASE)
+    )
+    assert ref.status == "gimbal_lock" and res.status_names() == ["gimbal_lock"]
+    assert 0 <= ref.t_stop - res.t_stop[0] <= res.dt + 1e-9
+    assert np.all(np.isfinite(res.y))
+
+
+def test_smc_diverging_robot_does_not_poison_others():
+    sysm = BatchSystem(BatchSpec(path="circle", controller="smc", model="paper"))
+    pp = np.tile([0.1, 2.4, 6.67e-4], (3, 1))
+    q0 = np.tile(Q0, (3, 1))
+    amp = np.array([5.0, 5e4, 0.0])
+    res = integrate(sysm, pp, q0, None, amp, 2.0, 0.02, dt_reach=1e-4)
+    assert res.status_names() == ["ok", "diverged", "ok"]
+    assert np.all(np.isfinite(res.y))
+    for i in (0, 2):
+        solo = integrate(
+            sysm, pp[i : i + 1], q0[:1], None, amp[i : i + 1], 2.0, 0.02, dt_reach=1e-4
+        )
+        np.testing.assert_array_equal(res.y[i], solo.y[0])
+        assert res.rms_e_p[i] == solo.rms_e_p[0] and res.max_abs_tau[i] == solo.max_abs_tau[0]
+
+
+def test_smc_sweep_chunking_invariance(tmp_path):
+    specs = _specs(n=12, controllers=("smc",), t_end=2.0)
+    assert specs[0].dt_reach > 0 and specs[0].dt_info["converged"]
+    a = run_sweep(specs, workers=1)
+    b = run_sweep(specs, workers=1, chunk_size=5)
+    write_outputs(a, specs, tmp_path / "a", plot=False)
+    write_outputs(b, specs, tmp_path / "b", plot=False)
+    assert (tmp_path / "a" / "runs.csv").read_text() == (tmp_path / "b" / "runs.csv").read_text()
+    assert all(r["status"] == "ok" for r in a)
+
+
+def test_solve_switch_matches_the_single_state_solver():
+    from cli.batch import solve_switch
+    from cli.smc import _solve_sgn
+
+    rng = np.random.default_rng(5)
+    n = 400
+    L = rng.normal(size=(n, 2, 2))
+    G = np.einsum("nij,nkj->nik", L, L) + 0.1 * np.eye(2)
+    G[:, 0, 1] *= 0.7  # not symmetric (B̄c B̄p⁻¹ M̄ may not be)
+    eta = rng.uniform(0.5, 5, n)
+    c = rng.normal(size=(n, 2)) * rng.choice([0.3, 3.0, 30.0], size=(n, 1))
+    g = (G[:, 0, 0], G[:, 0, 1], G[:, 1, 0], G[:, 1, 1])
+    s0, s1, z0, z1, inside = solve_switch(*g, eta, c[:, 0], c[:, 1], 0.0)
+    for i in range(n):
+        (r0, r1), (w0, w1) = _solve_sgn(G[i].tolist(), eta[i], c[i, 0], c[i, 1])
+        np.testing.assert_allclose([s0[i], s1[i], z0[i], z1[i]], [r0, r1, w0, w1], atol=1e-12)
+        assert inside[i] == (r0 == 0.0 and r1 == 0.0)
+    for width in (0.01, 1.0):
+        s0, s1, z0, z1, _ = solve_switch(*g, eta, c[:, 0], c[:, 1], width)
+        np.testing.assert_allclose(z0, np.clip(s0 / width, -1, 1), atol=1e-12)
+        np.testing.assert_allclose(z1, np.clip(s1 / width, -1, 1), atol=1e-12)
+        res0 = g[0] * s0 + g[1] * s1 + eta * z0 - c[:, 0]
+        res1 = g[2] * s0 + g[3] * s1 + eta * z1 - c[:, 1]
+        assert np.max(np.abs(np.r_[res0, res1])) < 1e-10 * np.max(np.abs(c))
+
+
+@pytest.mark.parametrize("controller", ["pd", "smc"])
+def test_too_stiff_message_mentions_the_boundary_layer_only_for_smc(controller):
+    from cli.batch import choose_dt_rk4
+
+    sysm = BatchSystem(BatchSpec(path="circle", controller=controller, model="paper"))
+    pp = np.array([[0.1, 2.0, 6.67e-4]])
+    with pytest.raises(BhqError, match="too stiff") as ei:
+        choose_dt_rk4(sysm, pp, Q0, np.zeros((1, 2)), np.array([0.0]), 1.0, tol=1e-300, dt_min=1e-12,
+                      max_steps=100)  # fmt: skip
+    assert ("boundary-layer" in str(ei.value)) == (controller == "smc")
