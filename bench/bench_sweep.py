@@ -22,8 +22,8 @@ __all__ = ["bench_sweep"]
 T_END = 20.0
 
 
-def bench_sweep() -> list[tuple[str, float, str]]:
-    """Rows ``(name, value, unit)``; also printed."""
+def bench_sweep() -> list[tuple[str, float, str, str]]:
+    """Rows ``(name, value, unit, note)`` for ``bench/run.py``."""
     import numpy as np
 
     from cli.batch import integrate
@@ -63,9 +63,20 @@ def bench_sweep() -> list[tuple[str, float, str]]:
     rows.append(
         ("sweep: loop of single solve_ivp runs (bhq sim), 1 core", 5 * T_END / w, "robot-s/s")
     )
-    for r in rows:
-        print(f"  {r[0]:<58s} {r[1]:>12.4g} {r[2]}")
-    return rows
+    return _with_ratios(rows)
+
+
+def _with_ratios(rows: list[tuple[str, float, str]]) -> list[tuple[str, float, str, str]]:
+    """Add to each batch-throughput row its ratio to the loop of single runs of the same case."""
+    loops = {r[0].split(":")[0]: r[1] for r in rows if "loop of single" in r[0]}
+    out = []
+    for name, value, unit in rows:
+        note = ""
+        if "NumPy batch" in name:
+            base = loops.get(name.split(":")[0])
+            note = "target ≥ 1,000" + (f"; ratio {value / base:.0f}× vs the loop" if base else "")
+        out.append((name, value, unit, note))
+    return out
 
 
 def _bench_smc(rows: list[tuple[str, float, str]]) -> None:
@@ -112,4 +123,5 @@ def _bench_smc(rows: list[tuple[str, float, str]]) -> None:
 
 
 if __name__ == "__main__":
-    bench_sweep()
+    for row in bench_sweep():
+        print(row)
