@@ -19,7 +19,14 @@ from .emit import diff_files, write_atomic
 from .errors import BhqError
 from .models import BUILTIN
 from .pipeline import Derivation, derive, module_text
-from .proofs import Proof, load_generated, numeric_proofs, symbolic_proofs
+from .proofs import (
+    Proof,
+    energy_proof,
+    lagrange_multiplier_proof,
+    load_generated,
+    numeric_proofs,
+    symbolic_proofs,
+)
 
 __all__ = ["GENERATED_DIR", "expected_files", "generate", "check", "CheckReport"]
 
@@ -117,6 +124,7 @@ def check(
     for path, d in derivs.items():
         for pr in symbolic_proofs(d):
             rep.proofs.append((d.model.name, pr))
+        rep.proofs.append((d.model.name, lagrange_multiplier_proof(d)))
         if path.exists() and path not in rep.stale:
             try:
                 mod = load_generated(path)
@@ -126,4 +134,5 @@ def check(
                 ) from None
             for pr in numeric_proofs(d, mod, n=n_states):
                 rep.proofs.append((d.model.name, pr))
+            rep.proofs.append((d.model.name, energy_proof(mod)))
     return rep

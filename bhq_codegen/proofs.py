@@ -13,6 +13,17 @@ Numeric, at random states:
 * every generated function, on its batch path and its scalar path, equals the
   SymPy expression (evaluated by a plain ``lambdify``) to 1e-12 relative.
 
+Independent cross-derivation (:func:`lagrange_multiplier_proof`): the full
+Euler-Lagrange equations of the same Lagrangian with Lagrange multipliers for the
+three nonholonomic constraints, formed by ``sympy.physics.mechanics.LagrangesMethod``
+and solved for (q̇, q̈, λ) at random states and torques, give the same q̈ as the
+reduced model v̇ = M̄⁻¹(B̄τ − V̄v − Ḡ), q̈ = Ṡv + Sv̇ (Eqs. 12-16).  Only the
+Lagrangian and the constraint expressions are shared with the first derivation.
+
+Energy and constraints (:func:`energy_proof`): with τ = 0 the generated reduced
+dynamics conserve T + U (relative drift ≤ 1e-8 over 10 s, DOP853 at rtol 1e-12)
+and the trajectory satisfies A(q) q̇ = 0.
+
 Each proof returns a :class:`Proof` (name, passed, detail) so that ``bhq check``
 and pytest report the same things.
 """
@@ -28,11 +39,19 @@ import numpy as np
 import sympy as sp
 
 from .algebra import is_zero, normal_matrix
-from .kinematics import V, time_derivative
+from .kinematics import QD, Q, V, time_derivative
 from .pipeline import Derivation, functions
 from .regressor import DZR, ZR
 
-__all__ = ["Proof", "symbolic_proofs", "numeric_proofs", "load_generated", "random_states"]
+__all__ = [
+    "Proof",
+    "symbolic_proofs",
+    "numeric_proofs",
+    "lagrange_multiplier_proof",
+    "energy_proof",
+    "load_generated",
+    "random_states",
+]
 
 
 @dataclass(frozen=True)
@@ -118,3 +137,89 @@ def numeric_proofs(d: Derivation, module: ModuleType, n: int = 300, seed: int = 
         )
     )
     return out
+
+
+def lagrange_multiplier_proof(
+    d: Derivation, n: int = 20, seed: int = 7, tol: float = 1e-9
+) -> Proof:
+    """Reduced dynamics == Lagrange-multiplier dynamics at ``n`` random states and torques."""
+    from sympy.physics.mechanics import LagrangesMethod, dynamicsymbols
+
+    qs = dynamicsymbols("x y beta phi psi")
+    qds = [q.diff(dynamicsymbols._t) for q in qs]
+    sub = dict(zip(Q, qs, strict=True)) | dict(zip(QD, qds, strict=True))
+    rev = {v: k for k, v in sub.items()}
+    lm = LagrangesMethod(
+        (d.T - d.U).xreplace(sub),
+        qs,
+        nonhol_coneqs=list(d.model.constraints(d.shell).xreplace(sub)),
+    )
+    lm.form_lagranges_equations()
+    tau = sp.Matrix(sp.symbols("tau1 tau2"))
+    forcing = lm.forcing_full.xreplace(rev).copy()
+    Btau = d.B * tau
+    for i in range(len(Q)):  # rows 5..9 of the full system are the dynamic equations
+        forcing[len(Q) + i] += Btau[i]
+    par = list(d.model.symbols)
+    full = list(Q) + list(QD) + par + list(tau)
+    fM = sp.lambdify(full, lm.mass_matrix_full.xreplace(rev), "numpy")
+    fF = sp.lambdify(full, forcing, "numpy")
+    vdot = d.Mbar.LUsolve(d.Bbar * tau - d.Vbar * sp.Matrix(V) - d.Gbar)
+    red = list(Q) + list(V) + par + list(tau)
+    f_qdd = sp.lambdify(red, d.Sdot * sp.Matrix(V) + d.S * vdot, "numpy")
+    f_qd = sp.lambdify(red, d.S * sp.Matrix(V), "numpy")
+    rng = np.random.default_rng(seed)
+    defaults = np.array([p.default for p in d.model.parameters])
+    worst = 0.0
+    for _ in range(n):
+        args = [
+            *rng.uniform(-1.2, 1.2, 5),
+            *rng.normal(0, 1.5, 2),
+            *(defaults * rng.uniform(0.5, 2, defaults.size)),
+            *rng.normal(0, 0.3, 2),
+        ]
+        qd = np.asarray(f_qd(*args), dtype=float).ravel()
+        q, rest = args[:5], args[7:]
+        sol = np.linalg.solve(
+            np.asarray(fM(*q, *qd, *rest), dtype=float),
+            np.asarray(fF(*q, *qd, *rest), dtype=float).ravel(),
+        )
+        qdd_lm = sol[len(Q) : 2 * len(Q)]
+        qdd_red = np.asarray(f_qdd(*args), dtype=float).ravel()
+        worst = max(
+            worst, float(np.max(np.abs(qdd_lm - qdd_red)) / max(1.0, np.max(np.abs(qdd_lm))))
+        )
+    return Proof(
+        "reduced dynamics = Lagrange-multiplier dynamics (LagrangesMethod, independent)",
+        worst < tol,
+        f"largest relative difference in q̈ {worst:.1e} at {n} random states",
+    )
+
+
+def energy_proof(module: ModuleType, t_end: float = 10.0) -> Proof:
+    """Passive (τ = 0) generated dynamics conserve energy and keep A(q) q̇ = 0."""
+    from scipy.integrate import solve_ivp
+
+    p = module.parameters()
+
+    def rhs(t, s):
+        q, v = s[:5], s[5:]
+        acc = np.linalg.solve(module.Mbar(q, p), -module.Vbar(q, v, p) @ v - module.Gbar(q, p))
+        return np.concatenate([module.S(q, p) @ v, acc])
+
+    s0 = np.array([3.0, 3.0, 0.3, 0.0, 0.2, 0.4, -0.7])
+    sol = solve_ivp(
+        rhs, (0.0, t_end), s0, method="DOP853", rtol=1e-12, atol=1e-12, dense_output=True
+    )
+    Y = sol.sol(np.linspace(0.0, t_end, 400)).T
+    q, v = Y[:, :5], Y[:, 5:]
+    E = module.energy(q, v, p)
+    drift = float(np.max(np.abs(E - E[0])) / abs(E[0]))
+    qd = np.einsum("nij,nj->ni", module.S(q, p), v)
+    residual = float(np.max(np.abs(np.einsum("nij,nj->ni", module.A(q, p), qd))))
+    moved = float(np.ptp(q[:, 0])) > 1e-2 and float(np.ptp(q[:, 4])) > 1e-2
+    return Proof(
+        f"passive dynamics conserve energy and satisfy A q̇ = 0 over {t_end:g} s",
+        bool(sol.success and drift <= 1e-8 and residual <= 1e-12 and moved),
+        f"energy drift {drift:.1e} (≤ 1e-8), max |A q̇| {residual:.1e}",
+    )
