@@ -365,7 +365,8 @@ def load_toml(path: str | Path, base: SimConfig | None = None) -> SimConfig:
 
 
 def _finite(x: float) -> bool:
-    return isinstance(x, float) and math.isfinite(x)
+    # ints are fine for the library API (SimConfig(t_end=500)); bools are not numbers here.
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def validate(cfg: SimConfig) -> SimConfig:

@@ -49,6 +49,15 @@ far below the 1e-3 |e_p(0)| convergence criterion, at a cost of a few hundred st
 for 60 s.  Divergence (a non-finite state, |v| > ``v_max`` or |τ| > ``tau_max``)
 stops the run with status ``"diverged"``, keeping the data up to the last good step.
 
+Stalls
+------
+Where the closed loop switches back and forth faster than any step can resolve (the
+switch of a piecewise path such as ``circle-line`` at x = 1, where f jumps and the law
+pushes the robot back across the switching line), an adaptive step shrinks to
+microseconds and the run would crawl for hours.  Every :data:`STALL_WINDOW` steps the
+simulator checks how far they got; if they covered less than :data:`STALL_FRACTION`
+of ``t_end`` the run stops with status ``"stalled"``, keeping the data, and says where.
+
 Singular set of the law
 -----------------------
 After each step the normalised denominator D/|∇f| (see
@@ -57,6 +66,10 @@ After each step the normalised denominator D/|∇f| (see
 """
 
 from __future__ import annotations
+
+#: Steps per stall check, and the least fraction of t_end that many steps must cover.
+STALL_WINDOW = 5000
+STALL_FRACTION = 1e-4
 
 import math
 import time
@@ -171,7 +184,7 @@ class SimResult:
     e_p, den : ndarray (N,)
         Path error f(x, y) (Eq. 20) and the law's normalised denominator.
     status : str
-        ``"ok"``, ``"gimbal_lock"``, ``"diverged"`` or ``"failed"``.
+        ``"ok"``, ``"gimbal_lock"``, ``"diverged"``, ``"stalled"`` or ``"failed"``.
     message : str
         One line.
     t_stop : float
@@ -362,6 +375,7 @@ def simulate(
     singular_times: list[float] = []
     in_band = abs(den_of(y0)) < eps_sing
     n_steps = 0
+    t_window = 0.0
 
     wall0 = time.perf_counter()
     solver = solver_cls(rhs, 0.0, y0, t_end, **kwargs)
@@ -434,9 +448,20 @@ def simulate(
         y_last_good, t_last_good = y_new, t_new
         if progress is not None:
             progress(t_new)
+        if n_steps % STALL_WINDOW == 0:
+            if t_new - t_window < STALL_FRACTION * t_end:
+                status, t_stop = "stalled", t_new
+                message = (
+                    f"integrator stalled at t = {t_new:.6g} s, (x, y) = ({y_new[0]:.4g}, "
+                    f"{y_new[1]:.4g}): the last {STALL_WINDOW} steps advanced only "
+                    f"{t_new - t_window:.2g} s; the closed loop switches back and forth there "
+                    "(e.g. at the switch of a piecewise path); the data end there"
+                )
+                break
+            t_window = t_new
     wall = time.perf_counter() - wall0
 
-    if status in ("gimbal_lock", "diverged", "failed"):
+    if status in ("gimbal_lock", "diverged", "failed", "stalled"):
         # Samples up to the stop time, and the stop state itself.
         if status == "gimbal_lock" and t_stop > t_last_good:
             emit(sol, t_stop, include_end=True)

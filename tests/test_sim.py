@@ -213,3 +213,26 @@ def test_bad_input(kw, fragment):
     msg = str(exc.value)
     assert fragment in msg
     assert "\n" not in msg
+
+
+def test_run_stalled_at_the_switch_of_a_piecewise_path_stops_cleanly(monkeypatch):
+    """circle-line: at x = 1 f jumps, the law chatters across the switch, the run stops as stalled.
+
+    Without the stall check the adaptive steps shrink to ~1e-6 s and the run crawls for
+    hours; with it the run stops where the robot reaches the switch (≈ 376 s: it rolls
+    along the circle at R C ≈ 5 mm/s) and keeps its data.
+    """
+    import cli.simulate
+
+    monkeypatch.setattr(cli.simulate, "STALL_WINDOW", 1000)
+    res = run_sim(SimConfig(path="circle-line", controller="kinematic", t_end=500))
+    assert res.status == "stalled"
+    assert 300 < res.t_stop < 500 and res.t[-1] == pytest.approx(res.t_stop)
+    assert abs(res.q[-1, 0] - 1.0) < 1e-2  # at the switch x = 1
+    assert "\n" not in res.message and "stalled" in res.message
+    assert abs(res.e_p[-2]) < 1e-2  # it followed the circle until then
+
+
+def test_config_accepts_integers_for_float_settings():
+    res = run_sim(SimConfig(path="circle", controller="kinematic", t_end=2))
+    assert res.status == "ok"
