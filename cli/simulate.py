@@ -67,10 +67,6 @@ After each step the normalised denominator D/|∇f| (see
 
 from __future__ import annotations
 
-#: Steps per stall check, and the least fraction of t_end that many steps must cover.
-STALL_WINDOW = 5000
-STALL_FRACTION = 1e-4
-
 import math
 import time
 from collections.abc import Callable
@@ -80,6 +76,10 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Plant", "SimResult", "simulate", "compute_metrics", "lock_capable"]
+
+#: Steps per stall check, and the least fraction of t_end that many steps must cover.
+STALL_WINDOW = 5000
+STALL_FRACTION = 1e-4
 
 _TINY_R = 64 * 2.220446049250313e-16  # relative size of r taken as round-off
 _SING_DET = 1e-15  # |det M̄| / max|M̄ij|² below which M̄ is numerically singular
