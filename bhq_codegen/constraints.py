@@ -11,7 +11,7 @@ from .errors import BhqError
 from .kinematics import QD, Q, Shell
 from .model import ModelSpec
 
-__all__ = ["constraint_matrix", "null_space_basis"]
+__all__ = ["constraint_matrix", "null_space_basis", "solve_null_space"]
 
 
 def constraint_matrix(model: ModelSpec, k: Shell) -> sp.Matrix:
@@ -41,23 +41,35 @@ def null_space_basis(model: ModelSpec, A: sp.Matrix) -> sp.Matrix:
         If the null space is not ``len(independent)``-dimensional at a random
         configuration, or the dependent block is singular there.
     """
+    values = {p.symbol: p.default for p in model.parameters}
+    return solve_null_space(A, model.independent, values, f"model '{model.name}'")
+
+
+def solve_null_space(
+    A: sp.Matrix, independent: tuple[int, ...], values: dict, label: str = "constraints"
+) -> sp.Matrix:
+    """The null-space basis of :func:`null_space_basis` for a bare A(q).
+
+    ``values`` gives numbers for the parameters in A, used only for the rank
+    check at a random configuration; ``label`` names the source in errors.
+    """
     n = len(Q)
-    ind = list(model.independent)
+    ind = list(independent)
     dep = [i for i in range(n) if i not in ind]
     rng = random.Random(12345)
     subs = {q: sp.Float(rng.uniform(-1.3, 1.3)) for q in Q}
-    subs.update({p.symbol: sp.Float(p.default) for p in model.parameters})
+    subs.update({k: sp.Float(v) for k, v in values.items()})
     An = A.subs(subs).evalf()
     nullity = n - An.rank(iszerofunc=lambda e: abs(e) < 1e-12)
     if nullity != len(ind):
         raise BhqError(
-            f"model '{model.name}': the constraints leave a {nullity}-dimensional null space "
+            f"{label}: the constraints leave a {nullity}-dimensional null space "
             f"(need {len(ind)}: one dimension per input velocity)"
         )
     Ad, Ai = A[:, dep], A[:, ind]
     if abs(Ad.subs(subs).evalf().det()) < 1e-12:
         raise BhqError(
-            f"model '{model.name}': the constraints do not determine the dependent velocities "
+            f"{label}: the constraints do not determine the dependent velocities "
             "from the chosen independent ones"
         )
     Sd = -Ad.LUsolve(Ai)

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import sympy as sp
 
+from .algebra import normal_matrix
+
 __all__ = [
     "Q",
     "QD",
@@ -124,7 +126,7 @@ def shell(R: sp.Symbol) -> Shell:
     xb = rot_z(psi) * rot_y(beta) * sp.Matrix([1, 0, 0])  # shaft X_b
     rotation = rot_z(psi) * rot_y(beta) * rot_x(phi)
     omega = dpsi * ez + dbeta * n_axis + dphi * xb
-    omega_body = (rotation.T * omega).applyfunc(lambda e: sp.expand(sp.trigsimp(e)))
+    omega_body = normal_matrix(rotation.T * omega)
     centre = sp.Matrix([x, y, R])
     pdot = sp.Matrix([dx, dy, 0])
     slip = pdot - omega.cross(R * ez)

@@ -67,7 +67,9 @@ from pathlib import Path
 import sympy as sp
 
 from bhq_codegen import emit
+from bhq_codegen.constraints import solve_null_space
 from bhq_codegen.kinematics import QD, Q, V, shell, time_derivative
+from bhq_codegen.model import default_constraints
 
 __all__ = [
     "R",
@@ -94,27 +96,21 @@ GAINS: tuple[sp.Symbol, ...] = sp.symbols("C k eps", real=True)
 SOURCE = "bhq_codegen/laws.py"
 #: Command named in the generated header.
 COMMAND = "bhq generate"
-# Files whose bytes are hashed into the header of generated/laws.py: this file and
-# the kinematics S is derived from.
-_HASHED = ("bhq_codegen/laws.py", "bhq_codegen/kinematics.py")
+# Files whose bytes are hashed into the header of generated/laws.py: this file, and
+# the kinematics and null-space routine S is derived from.
+_HASHED = ("bhq_codegen/laws.py", "bhq_codegen/kinematics.py", "bhq_codegen/constraints.py")
 
 
 def rolling_S(radius: sp.Symbol = R) -> sp.Matrix:
-    """``S(q)`` with ``q̇ = S(q) v`` (Eqs. 2, 9), solved from the constraints.
+    """``S(q)`` with ``q̇ = S(q) v`` (Eqs. 2, 9), from the shell's constraints.
 
     The rolling rows (Eq. 4) and the no-spin row (Eq. 6) of
-    :func:`bhq_codegen.kinematics.shell` are linear in ``q̇``; solving them for
-    ``ẋ, ẏ, ψ̇`` in terms of ``v = [β̇, φ̇]`` and taking the Jacobian with respect
-    to ``v`` gives the 5×2 matrix ``S``.
+    :func:`bhq_codegen.kinematics.shell` are the default constraints of every
+    model; their null space with ``v = [β̇, φ̇]`` is found by the same routine
+    the model pipeline uses (:func:`bhq_codegen.constraints.solve_null_space`).
     """
-    sh = shell(radius)
-    dx, dy, _, _, dpsi = QD
-    eqs = list(sh.rolling) + list(sh.no_spin)
-    sol = sp.solve(eqs, [dx, dy, dpsi], dict=True)
-    if len(sol) != 1:
-        raise RuntimeError("the rolling and no-spin constraints do not determine (dx, dy, dpsi)")
-    qdot = sp.Matrix([sol[0][dx], sol[0][dy], QD[2], QD[3], sol[0][dpsi]])
-    return qdot.jacobian(sp.Matrix(V)).applyfunc(sp.simplify)
+    A = default_constraints(shell(radius)).jacobian(QD)
+    return solve_null_space(A, (2, 3), {radius: 0.1}, "shell kinematics")
 
 
 @dataclass(frozen=True)
@@ -192,7 +188,7 @@ def derive_law(S: sp.Matrix | None = None, radius: sp.Symbol | None = None) -> K
     b = sp.diff(de_p, V[1])  # coefficient of φ̇
     if sp.expand(de_p - a * V[0] - b * V[1]) != 0 or (a.free_symbols | b.free_symbols) & set(V):
         raise ValueError("ė_p is not linear in v: S must not depend on v")
-    D = sp.factor_terms(sp.simplify(a / radius))
+    D = sp.factor_terms(sp.expand(a / radius))
     if radius in D.free_symbols:
         raise ValueError("∂ė_p/∂β̇ is not R times a function of q and fv")
     # Eq. (23): ė_p = −k e_p with φ̇ = C  ⇒  R D β̇ = −k f − C b.
@@ -274,8 +270,8 @@ def render(sympy_version: str, root: Path | None = None) -> str:
 def generated_files(outdir: Path, sympy_version: str) -> dict[Path, str]:
     """``{outdir / "laws.py": text}``: the generated kinematic law.
 
-    Its header hashes ``bhq_codegen/laws.py`` and ``bhq_codegen/kinematics.py``
-    (sha256 over their bytes, in that order).  Deterministic: two calls give
+    Its header hashes ``bhq_codegen/laws.py``, ``kinematics.py`` and
+    ``constraints.py`` (sha256 over their bytes, in that order).  Deterministic: two calls give
     identical text.  Write with :func:`bhq_codegen.emit.write_atomic`.
     """
     return {Path(outdir) / "laws.py": render(sympy_version)}
