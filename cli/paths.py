@@ -87,24 +87,33 @@ def _formula_path(text: str) -> PathFunction:
     import sympy as sp
 
     from bhq_codegen.formula import parse_formula
-    from bhq_codegen.kinematics import Q
-    from bhq_codegen.paths import derivatives
+    from bhq_codegen.paths import XY, derivatives
 
     expr = parse_formula(text)
-    exprs = derivatives(expr)
-    x, y = Q[0], Q[1]
-    # lambdify on SymPy-built expressions (not on user text): the printed code holds
-    # only whitelisted functions of x and y.
-    fn = sp.lambdify((x, y), exprs, modules="numpy", cse=True)
+    # The derivatives go through the same emitter as the built-in paths (CSE, a batch
+    # NumPy version and a scalar ``math`` version).  The code it execs is printed from
+    # SymPy expressions built by the whitelisting parser, never from the user's text.
+    from bhq_codegen import emit
+
+    func = emit.Function("formula_path", (XY,), sp.Matrix(derivatives(expr)))
+    namespace: dict = {}
+    exec(compile(emit.render_module("", "", [func]), "<bhq formula path>", "exec"), namespace)
+    gen = namespace["formula_path"]
 
     def fv(xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, dtype=float)
         if xy.shape[-1:] != (2,):
             raise ValueError(f"xy must have shape (..., 2), got {xy.shape}")
+        if xy.ndim == 1:
+            try:
+                return gen(xy)
+            except (ValueError, ZeroDivisionError, OverflowError):
+                pass  # off the formula's domain: the NumPy path gives nan/inf instead
+            xy = xy[None]
+            with np.errstate(all="ignore"):
+                return gen(xy)[0]
         with np.errstate(all="ignore"):  # nan/inf off the formula's domain, as numpy does
-            cols = fn(xy[..., 0], xy[..., 1])
-        # Constant derivatives (e.g. f_xx = 0) come back as Python scalars.
-        shape = xy.shape[:-1]
-        return np.stack([np.broadcast_to(np.asarray(c, dtype=float), shape) for c in cols], axis=-1)
+            return gen(xy)
 
     return PathFunction(text, text, False, fv, "user formula")
 
