@@ -181,3 +181,13 @@ def test_loading_a_builtin_path_does_not_import_sympy_in_a_fresh_process():
         [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True
     )
     assert res.returncode == 0, res.stderr
+
+
+def test_formula_path_off_its_domain_gives_nan_not_an_exception():
+    """The scalar math path raises on sqrt(-1); the loader falls back to NumPy's nan."""
+    from cli.paths import load_path
+
+    p = load_path("sqrt(x) - y")
+    fv = p(np.array([-1.0, 0.0]))
+    assert fv.shape == (6,) and np.isnan(fv[0])
+    np.testing.assert_allclose(p(np.array([4.0, 1.0]))[:3], [1.0, 0.25, -1.0])
