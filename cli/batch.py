@@ -435,6 +435,40 @@ def _region(beta: np.ndarray) -> np.ndarray:
     return np.floor((beta + np.pi / 2) / np.pi)
 
 
+def _prepare(p_plant, q0, v0, amp, t_end: float, dt: float):
+    """Inputs of the integrators as contiguous float arrays, and the fixed step grid.
+
+    Returns ``(p_plant, q0, v0, amp, n, n_steps, h)`` with h = t_end / ceil(t_end / dt).
+    """
+    p_plant = np.ascontiguousarray(p_plant, dtype=float)
+    q0 = np.ascontiguousarray(q0, dtype=float)
+    n = q0.shape[0]
+    v0 = np.zeros((n, 2)) if v0 is None else np.ascontiguousarray(v0, dtype=float)
+    amp = np.ascontiguousarray(amp, dtype=float).reshape(n)
+    n_steps = max(1, int(math.ceil(t_end / dt - 1e-9)))
+    return p_plant, q0, v0, amp, n, n_steps, t_end / n_steps
+
+
+def _result(status, t_stop, y, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs, info=None):
+    """The :class:`BatchResult`; RMS e_p = sqrt(∫ e_p² dt / t_stop) (|e_p(0)| if t_stop = 0)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rms = np.where(t_stop > 0, np.sqrt(acc / t_stop), np.abs(e_p0))
+    extra = {} if info is None else {"info": info}
+    return BatchResult(
+        status=status,
+        t_stop=t_stop,
+        y=y,
+        e_p0=e_p0,
+        final_abs_e_p=np.abs(ep_last),
+        rms_e_p=rms,
+        max_abs_tau=max_tau,
+        dt=h,
+        n_steps=n_steps,
+        n_rhs=n_rhs,
+        **extra,
+    )
+
+
 def integrate_rk4(
     system: BatchSystem,
     p_plant: np.ndarray,
@@ -466,13 +500,7 @@ def integrate_rk4(
     BatchResult
     """
     sp = system.spec
-    p_plant = np.ascontiguousarray(p_plant, dtype=float)
-    q0 = np.ascontiguousarray(q0, dtype=float)
-    n = q0.shape[0]
-    v0 = np.zeros((n, 2)) if v0 is None else np.ascontiguousarray(v0, dtype=float)
-    amp = np.ascontiguousarray(amp, dtype=float).reshape(n)
-    n_steps = max(1, int(math.ceil(t_end / dt - 1e-9)))
-    h = t_end / n_steps
+    p_plant, q0, v0, amp, n, n_steps, h = _prepare(p_plant, q0, v0, amp, t_end, dt)
 
     Yall = system.initial_state(q0, v0)
     status = np.zeros(n, dtype=np.int8)
@@ -562,20 +590,7 @@ def integrate_rk4(
                 tn = np.max(np.abs(tau1), axis=1)
                 max_tau[act] = np.maximum(max_tau[act], tn)
 
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rms = np.where(t_stop > 0, np.sqrt(acc / t_stop), np.abs(e_p0))
-    return BatchResult(
-        status=status,
-        t_stop=t_stop,
-        y=Yall,
-        e_p0=e_p0,
-        final_abs_e_p=np.abs(ep_last),
-        rms_e_p=rms,
-        max_abs_tau=max_tau,
-        dt=h,
-        n_steps=n_steps,
-        n_rhs=n_rhs,
-    )
+    return _result(status, t_stop, Yall, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs)
 
 
 # -- the SMC: set-valued / linear-implicit Euler on the batch ------------------------------
@@ -807,13 +822,7 @@ def integrate_smc(
     sp = system.spec
     if sp.controller != "smc":
         raise BhqError("integrate_smc is the SMC's scheme; use integrate()")
-    p_plant = np.ascontiguousarray(p_plant, dtype=float)
-    q0 = np.ascontiguousarray(q0, dtype=float)
-    n = q0.shape[0]
-    v0 = np.zeros((n, 2)) if v0 is None else np.ascontiguousarray(v0, dtype=float)
-    amp = np.ascontiguousarray(amp, dtype=float).reshape(n)
-    n_steps = max(1, int(math.ceil(t_end / dt - 1e-9)))
-    H = t_end / n_steps
+    p_plant, q0, v0, amp, n, n_steps, H = _prepare(p_plant, q0, v0, amp, t_end, dt)
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
     hr = H / n_sub
 
@@ -886,21 +895,8 @@ def integrate_smc(
             if progress is not None:
                 progress((j + 1) * H)
 
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rms = np.where(t_stop > 0, np.sqrt(acc / t_stop), np.abs(e_p0))
-    return BatchResult(
-        status=status,
-        t_stop=t_stop,
-        y=Y,
-        e_p0=e_p0,
-        final_abs_e_p=np.abs(ep_last),
-        rms_e_p=rms,
-        max_abs_tau=max_tau,
-        dt=H,
-        n_steps=n_steps,
-        n_rhs=n_calls,
-        info={"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": n_sub_steps},
-    )
+    info = {"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": n_sub_steps}
+    return _result(status, t_stop, Y, e_p0, ep_last, acc, max_tau, H, n_steps, n_calls, info)
 
 
 def choose_dt_rk4(
