@@ -369,6 +369,24 @@ def _finite(x: float) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
 
 
+def _require_positive(cfg: SimConfig, keys, optional: bool = False) -> None:
+    """Each setting is a positive finite number (``None`` allowed if ``optional``)."""
+    for key in keys:
+        val = getattr(cfg, key)
+        if optional and val is None:
+            continue
+        if not _finite(val) or val <= 0:
+            raise BhqError(f"{key} must be a positive finite number, got {val!r}")
+
+
+def _require_positive_vectors(cfg: SimConfig, keys) -> None:
+    """Each setting is a sequence of positive finite numbers (gain diagonals)."""
+    for key in keys:
+        val = getattr(cfg, key)
+        if any(not _finite(x) or x <= 0 for x in val):
+            raise BhqError(f"{key} must be positive finite numbers, got {list(val)}")
+
+
 def validate(cfg: SimConfig) -> SimConfig:
     """Check every value; return ``cfg`` unchanged.
 
@@ -393,24 +411,15 @@ def validate(cfg: SimConfig) -> SimConfig:
 
     positive = ["t_end", "dt_out", "R", "m", "I", "k", "eps_sing", "rtol", "atol"]
     positive += ["accel_max", "v_max", "tau_max"]
-    for key in positive:
-        val = getattr(cfg, key)
-        if not _finite(val) or val <= 0:
-            raise BhqError(f"{key} must be a positive finite number, got {val!r}")
-    for key in ("plant_R", "plant_m", "plant_I", "max_step", "boundary_layer"):
-        val = getattr(cfg, key)
-        if val is not None and (not _finite(val) or val <= 0):
-            raise BhqError(f"{key} must be a positive finite number, got {val!r}")
+    _require_positive(cfg, positive)
+    _require_positive(cfg, ("plant_R", "plant_m", "plant_I", "max_step", "boundary_layer"), True)
     for key in ("C", "eps"):
         val = getattr(cfg, key)
         if not _finite(val):
             raise BhqError(f"{key} must be a finite number, got {val!r}")
     if cfg.eps < 0:
         raise BhqError(f"eps must be >= 0, got {cfg.eps!r}")
-    for key in ("Kv", "Ktau"):
-        val = getattr(cfg, key)
-        if any(not _finite(x) or x <= 0 for x in val):
-            raise BhqError(f"{key} must be positive finite numbers, got {list(val)}")
+    _require_positive_vectors(cfg, ("Kv", "Ktau"))
     for key in ("q0", "v0", "tau0"):
         val = getattr(cfg, key)
         if val is not None and any(not _finite(x) for x in val):
@@ -431,12 +440,8 @@ def _validate_smc(cfg: SimConfig) -> None:
     from cli.disturbance import parse_disturbance
 
     parse_disturbance(cfg.disturbance)
-    if not _finite(cfg.gamma) or cfg.gamma <= 0:
-        raise BhqError(f"gamma must be a positive finite number, got {cfg.gamma!r}")
-    for key in ("smc_K", "smc_r"):
-        val = getattr(cfg, key)
-        if any(not _finite(x) or x <= 0 for x in val):
-            raise BhqError(f"{key} must be positive finite numbers, got {list(val)}")
+    _require_positive(cfg, ("gamma",))
+    _require_positive_vectors(cfg, ("smc_K", "smc_r"))
     for key in ("d1", "d2", "d3"):
         val = getattr(cfg, key)
         if not _finite(val) or val < 0:
