@@ -185,13 +185,19 @@ def main(argv: list[str] | None = None) -> int:
             typer.echo(f"bhq: error: {msg} (see '{ctx} --help')", err=True)
             return 2
         except typer.Exit as exc:
-            return exc.exit_code
+            if not stop.code:
+                return exc.exit_code
         except (typer.Abort, KeyboardInterrupt):
-            typer.echo(
-                f"bhq: {stop.reason or 'interrupted'}; nothing of this run was written", err=True
-            )
-            return stop.code or 130
-    return rv if isinstance(rv, int) else 0
+            pass
+        else:
+            if not stop.code:  # Typer returns 130 for an interrupt: the handler's record says
+                return rv if isinstance(rv, int) else 0
+        # A command may say what it kept (a sweep: its chunks on disk, for --resume).
+        typer.echo(
+            f"bhq: {stop.reason or 'interrupted'}; {stop.kept or 'nothing of this run was written'}",
+            err=True,
+        )
+        return stop.code or 130
 
 
 if __name__ == "__main__":

@@ -14,15 +14,26 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-__all__ = ["interruptible", "Stop"]
+__all__ = ["interruptible", "Stop", "keep"]
 
 
 @dataclass
 class Stop:
-    """Which signal ended the command (empty while none did)."""
+    """Which signal ended the command (empty while none did), and what it kept."""
 
     reason: str = ""
     code: int = 0
+    kept: str = ""
+
+
+_ACTIVE: list[Stop] = []
+
+
+def keep(text: str) -> None:
+    """Say what an interrupted command leaves behind (printed instead of "nothing of this
+    run was written")."""
+    if _ACTIVE:
+        _ACTIVE[-1].kept = text
 
 
 @contextlib.contextmanager
@@ -41,10 +52,12 @@ def interruptible() -> Iterator[Stop]:
             previous[sig] = signal.signal(sig, handler)
         except ValueError:  # not the main thread (a test calling main())
             pass
+    _ACTIVE.append(stop)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             yield stop
     finally:
+        _ACTIVE.remove(stop)
         for sig, old in previous.items():
             signal.signal(sig, old)

@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import typer
-
-from bhq.errors import BhqError
 
 __all__ = ["sweep_body", "SWEEP_DOC"]
 
@@ -19,18 +16,50 @@ SWEEP_DOC = (
 )
 
 
+class _Terminal:
+    """The phase, the progress bar and one-line notes on stderr (phase and bar on a terminal
+    only, from the first second: the step check's phase, then the bar redrawn every 0.25 s)."""
+
+    def __init__(self) -> None:
+        try:
+            self.tty = sys.stderr.isatty()
+        except (AttributeError, ValueError):
+            self.tty = False
+        self.bar = None
+
+    def phase(self, msg: str) -> None:
+        if self.tty:
+            sys.stderr.write(f"\r\033[K{msg} ...")
+            sys.stderr.flush()
+
+    def note(self, msg: str) -> None:
+        if self.tty:
+            sys.stderr.write("\r\033[K")
+        print(f"bhq sweep: {msg}", file=sys.stderr, flush=True)
+
+    def progress(self, total: int, done: int):
+        from bhq.engine.progress import Counter
+
+        self.phase("")
+        self.bar = Counter(total, "robots")
+        self.bar.add(done)
+        return self.bar.add
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        elif self.tty:
+            sys.stderr.write("\r\033[K")
+            sys.stderr.flush()
+
+
 def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
-    from bhq.engine.progress import Counter
-    from bhq.engine.rundir import check_writable, write_folder
+    from dataclasses import replace
+
+    from bhq.engine.rundir import check_writable
     from bhq.engine.settings import to_toml, validate
-    from bhq.engine.sweep import (
-        build_specs,
-        default_sweep_dir,
-        estimate,
-        plan,
-        render_sweep,
-        run_sweep,
-    )
+    from bhq.engine.sweep import _loop, build_specs, default_sweep_dir, estimate
+    from bhq.engine.sweepstore import sweep_to_folder
 
     from .options import config_from_options
     from .sim import check_shorthands
@@ -39,47 +68,57 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
     validate(cfg, "sweep")
     controllers = tuple(c.strip() for c in (cfg.controller or "").split(",") if c.strip())
     specs = build_specs(cfg, controllers)
-    from bhq.engine.sweep import _loop
-
     check_shorthands(shorthands, _loop(specs[0]).model)
     if print_config:
         typer.echo(to_toml(cfg, "sweep"), nl=False)
         return
+    if cfg.scheduler:
+        from bhq.engine.executors import parse_scheduler
+
+        parse_scheduler(cfg.scheduler)
     estimate(specs, cfg.budget)
     out = Path(cfg.out) if cfg.out else default_sweep_dir(cfg, specs)
     check_writable(out)
-    t0 = time.perf_counter()
-    specs = [plan(s) for s in specs]
-    for s in specs:
-        if not s.dt_info.get("converged", True):
-            print(
-                f"bhq sweep: warning: {s.controller}: the step check did not settle down to "
-                f"dt = {s.dt:g} s; results may be step-dependent",
-                file=sys.stderr,
-            )
-    t1 = time.perf_counter()
-    bar = Counter(sum(s.n for s in specs), "robots")
+    term = _Terminal()
+    extra = {
+        # The sweep's configuration; --resume is how it was started, not what it is.
+        "config.toml": to_toml(replace(cfg, resume=False), "sweep").encode(),
+        "command.txt": (" ".join(["bhq", *sys.argv[1:]]) + "\n").encode(),
+    }
     try:
-        records = run_sweep(specs, workers=cfg.workers or None, progress=bar.add)
-    finally:
-        bar.close()
-    t2 = time.perf_counter()
-    files = render_sweep(records, specs, plot=cfg.plot)
-    files["config.toml"] = to_toml(cfg, "sweep").encode()
-    files["command.txt"] = (" ".join(["bhq", *sys.argv[1:]]) + "\n").encode()
-    written = write_folder(out, files)
-    import json
+        res = sweep_to_folder(
+            specs, out, resume=bool(cfg.resume), scheduler=cfg.scheduler,
+            scheduler_timeout=cfg.scheduler_timeout, workers=cfg.workers or None,
+            chunk_size=cfg.chunk_size or None, plot=cfg.plot, extra_files=extra,
+            progress=term.progress, note=term.note, phase=term.phase,
+        )  # fmt: skip
+    except KeyboardInterrupt as exc:
+        if exc.args:
+            from .signals import keep
 
-    summ = json.loads(files["summary.json"])
-    for c, d in summ["controllers"].items():
+            keep(str(exc.args[0]))
+        raise
+    finally:
+        term.close()
+    for s in res.summary.get("controllers", {}).values():
+        check = s.get("dt_check") or {}
+        if not check.get("converged", True):
+            term.note(
+                "warning: the step check did not settle down to "
+                f"dt = {s['dt']:g} s; results may be step-dependent"
+            )
+    for c, d in res.summary["controllers"].items():
         lo, hi = d["success_rate_ci95"]
         reach = f", reaching substep {d['dt_reach']:.3g} s" if d.get("dt_reach") else ""
         typer.echo(
             f"{c}: success {d['success']}/{d['n']} = {d['success_rate']:.3f} "
             f"(95 % CI {lo:.3f}-{hi:.3f}), dt = {d['dt']:.3g} s{reach}"
         )
-    typer.echo(
-        f"step check {t1 - t0:.2f} s, integration {t2 - t1:.2f} s; wrote {len(written)} files to {out}"
-    )
-    if not records:
-        raise BhqError("no robot was run")
+    if res.errors:
+        typer.echo(f"{len(res.errors)} chunk(s) failed; their robots have status error in runs.csv")
+    if res.written:
+        typer.echo(
+            f"step check {res.seconds_plan:.2f} s, integration {res.seconds_run:.2f} s "
+            f"({res.computed} robots run, {res.reused} resumed from disk); "
+            f"wrote {len(res.written)} files to {out}"
+        )

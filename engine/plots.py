@@ -181,6 +181,13 @@ def render_plots(res: Any) -> dict[str, bytes]:
     return out
 
 
+def _edges(lo: float, hi: float, n: int = 40) -> np.ndarray:
+    if hi - lo < 0.5:
+        mid = 0.5 * (lo + hi)
+        lo, hi = mid - 0.25, mid + 0.25
+    return np.linspace(lo, hi, n + 1)
+
+
 def _bins(values: list[np.ndarray], n: int = 40) -> np.ndarray:
     """Common histogram edges for several samples, from the data.
 
@@ -192,15 +199,28 @@ def _bins(values: list[np.ndarray], n: int = 40) -> np.ndarray:
         if any(v.size for v in values)
         else np.zeros(1)
     )
-    lo, hi = float(np.min(allv)), float(np.max(allv))
-    if hi - lo < 0.5:
-        mid = 0.5 * (lo + hi)
-        lo, hi = mid - 0.25, mid + 0.25
-    return np.linspace(lo, hi, n + 1)
+    return _edges(float(np.min(allv)), float(np.max(allv)), n)
 
 
-def sweep_figures(records: list[dict[str, Any]], summary: dict[str, Any]) -> dict[str, bytes]:
-    """``success_vs_amplitude.png`` and ``final_error_hist.png`` of a sweep, as PNG bytes."""
+def hist_edges(tallies: list[Any], n: int = 40) -> np.ndarray:
+    """The edges :func:`_bins` gives, from the streamed range of log10 |e_p| of each
+    controller (:class:`bhq.engine.sweepstats.Tally`: ``lg_lo``, ``lg_hi``, ``finite``)."""
+    seen = [t for t in tallies if t.finite]
+    if not seen:
+        return _edges(0.0, 0.0, n)
+    return _edges(min(t.lg_lo for t in seen), max(t.lg_hi for t in seen), n)
+
+
+def sweep_figures(
+    records: list[dict[str, Any]] | None,
+    summary: dict[str, Any],
+    hist: tuple[np.ndarray, dict[str, np.ndarray]] | None = None,
+) -> dict[str, bytes]:
+    """``success_vs_amplitude.png`` and ``final_error_hist.png`` of a sweep, as PNG bytes.
+
+    ``hist`` = (edges, counts by controller) of log10 |e_p| when the records are not in
+    memory (a streamed sweep counts them chunk by chunk); otherwise from ``records``.
+    """
     out = {}
     fig = _new_figure(6.4, 4.4)
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.14, top=0.92)
@@ -221,15 +241,20 @@ def sweep_figures(records: list[dict[str, Any]], summary: dict[str, Any]) -> dic
     fig = _new_figure(6.4, 4.4)
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.14, top=0.92)
     ax = fig.add_subplot()
-    logs = {}
-    for c in summary["controllers"]:
-        e = np.array([r["final_abs_e_p"] for r in records if r["controller"] == c], dtype=float)
-        e = e[np.isfinite(e)]
-        logs[c] = np.log10(np.maximum(e, 1e-300))
-    edges = _bins(list(logs.values()))
-    for c, lg in logs.items():
-        if lg.size:
-            ax.hist(lg, bins=edges, alpha=0.6, label=f"{c} ({lg.size} robots)")
+    if hist is None:
+        logs = {}
+        for c in summary["controllers"]:
+            e = np.array([r["final_abs_e_p"] for r in records or [] if r["controller"] == c])
+            e = e[np.isfinite(e)]
+            logs[c] = np.log10(np.maximum(e, 1e-300))
+        edges = _bins(list(logs.values()))
+        hist = (edges, {c: np.histogram(lg, bins=edges)[0] for c, lg in logs.items()})
+    edges, counts = hist
+    for c, h in counts.items():
+        if h.sum():  # the bars matplotlib's hist(data, bins=edges) draws, from the counts
+            ax.hist(
+                edges[:-1], bins=edges, weights=h, alpha=0.6, label=f"{c} ({int(h.sum())} robots)"
+            )
     ax.set_xlabel("log10 |e_p(t_stop)| (units of f)")
     ax.set_ylabel("robots")
     ax.set_title("final path error", fontsize=10)

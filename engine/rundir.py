@@ -96,8 +96,10 @@ def _umask() -> int:
     return mask
 
 
-def write_folder(out: str | Path, files: Mapping[str, bytes]) -> list[Path]:
-    """Replace the folder ``out`` by one holding exactly ``files`` (name → bytes), atomically.
+def write_folder(out: str | Path, files: Mapping[str, Any]) -> list[Path]:
+    """Replace the folder ``out`` by one holding exactly ``files`` (name → bytes, or a
+    function that writes the file at the path it is given: a file too big to hold in
+    memory is streamed), atomically.
 
     Raises
     ------
@@ -115,7 +117,10 @@ def write_folder(out: str | Path, files: Mapping[str, bytes]) -> list[Path]:
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
         os.chmod(tmp, 0o777 & ~_umask())
         for name, data in files.items():
-            (tmp / name).write_bytes(data)
+            if callable(data):
+                data(tmp / name)
+            else:
+                (tmp / name).write_bytes(data)
         with _locked(parent):
             if out.exists():
                 old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))

@@ -220,6 +220,15 @@ SETTINGS: tuple[Setting, ...] = (
     _S("smc_rtol", 2e-2, "float", "-", "SMC step check: relative change of P_hat, max|tau|, RMS e_p",
        positive, SWEEP),
     _S("workers", 0, "int", "", "processes (0: all cores)", None, SWEEP),
+    _S("scheduler", None, "str", "", "run the chunks on a Dask cluster: the scheduler's address "
+       "tcp://HOST:PORT (see `dask scheduler`, `dask worker`), or local:N for N worker processes "
+       "here; needs pip install 'bhq[cluster]'. Default: local processes (--workers)", None, SWEEP),
+    _S("scheduler_timeout", 10.0, "float", "s", "give up reaching the --scheduler after this long",
+       positive, SWEEP),
+    _S("chunk_size", 0, "int", "", "robots per chunk (0: n / workers, at most 2500); chunks are "
+       "streamed to disk as they finish", nonneg, SWEEP),
+    _S("resume", False, "bool", "", "continue the interrupted sweep of the same arguments in "
+       "--out: only the chunks not yet on disk are run", None, SWEEP),
 )  # fmt: skip
 
 _BY_NAME = {s.name: s for s in SETTINGS}

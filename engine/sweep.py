@@ -29,7 +29,9 @@ Distribution
 :func:`run_chunk` is a pure top-level function of picklable inputs (a :class:`SweepSpec`
 and a tuple of robot indices) returning plain records; a spec carries its model by
 built-in name or by the generated module's source text, so a worker needs bhq but never
-SymPy.  :func:`run_sweep` maps the chunks over local processes.
+SymPy.  :func:`run_sweep` maps the chunks over an executor (:mod:`bhq.engine.executors`:
+this process, local processes or a Dask cluster) and keeps the records in memory;
+``bhq sweep`` streams them to disk, resumably (:mod:`bhq.engine.sweepstore`).
 """
 
 from __future__ import annotations
@@ -37,7 +39,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import zlib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -59,6 +60,7 @@ __all__ = [
     "plan",
     "run_sweep",
     "summarize",
+    "summary_doc",
     "wilson",
     "render_sweep",
     "build_specs",
@@ -349,60 +351,45 @@ def plan(spec: SweepSpec) -> SweepSpec:
     return replace(spec, dt=dt, dt_info=info, dt_reach=float(info.get("dt_reach", 0.0)))
 
 
-def _chunks(n: int, size: int) -> list[tuple[int, ...]]:
-    return [tuple(range(i, min(n, i + size))) for i in range(0, n, size)]
-
-
 def run_sweep(
     specs: list[SweepSpec],
     *,
     workers: int | None = None,
     chunk_size: int | None = None,
     progress: Any = None,
+    scheduler: str | None = None,
+    on_error: Any = None,
 ) -> list[dict[str, Any]]:
-    """Run every robot of every (planned) spec; records sorted by (spec order, index).
+    """Run every robot of every (planned) spec; records sorted by (spec order, index), in
+    memory (``bhq sweep`` streams them to disk instead: :mod:`bhq.engine.sweepstore`).
 
-    ``workers`` processes (default: the machine's cores; 1 runs in this process) map
-    :func:`run_chunk` over chunks of ``chunk_size`` robots (default n / workers, at most
-    2500).  ``progress(k)`` is called with the number of robots each finished chunk had.
-    On an interrupt the worker processes are terminated before the exception goes on.
+    ``workers`` processes (default: the machine's cores; 1 runs in this process), or the
+    Dask cluster ``scheduler`` (:mod:`bhq.engine.executors`), map :func:`run_chunk` over
+    chunks of ``chunk_size`` robots (default n / workers, at most 2500).  ``progress(k)`` is
+    called with the number of robots of each finished chunk; a chunk that raises gives
+    records of status ``error`` and ``on_error(controller, lo, hi, message)``.  On an
+    interrupt the worker processes are ended before the exception goes on.
     """
-    import concurrent.futures as cf
+    from .executors import default_chunk, open_executor
+    from .sweepstore import chunk_records, error_records
 
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise BhqError(f"workers must be >= 1, got {workers}")
-    tasks = []
-    for k, spec in enumerate(specs):
-        size = chunk_size or max(1, min(2500, math.ceil(spec.n / workers)))
-        tasks += [(k, spec, c) for c in _chunks(spec.n, size)]
     results: dict[tuple[int, int], list[dict[str, Any]]] = {}
-    if workers == 1 or len(tasks) == 1:
-        for k, spec, c in tasks:
-            results[(k, c[0])] = run_chunk(spec, c)
+    with open_executor(scheduler, workers) as ex:
+        tasks = [
+            (k, i, min(s.n, i + (chunk_size or default_chunk(s.n, ex.slots))))
+            for k, s in enumerate(specs)
+            for i in range(0, s.n, chunk_size or default_chunk(s.n, ex.slots))
+        ]
+        for item in ex.map(chunk_records, specs, tasks):
+            if item is None:
+                continue
+            (k, lo, hi), value, failure = item
+            recs, err = value if value is not None else (error_records(specs[k], lo, hi), failure)
+            if err and on_error is not None:
+                on_error(specs[k].controller, lo, hi, err)
+            results[(k, lo)] = recs
             if progress is not None:
-                progress(len(c))
-    else:
-        import multiprocessing as mp
-
-        try:
-            ctx = mp.get_context("fork")
-        except ValueError:  # pragma: no cover
-            ctx = mp.get_context()
-        ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-        try:
-            futs = {ex.submit(run_chunk, spec, c): (k, c) for k, spec, c in tasks}
-            for fut in cf.as_completed(futs):
-                k, c = futs[fut]
-                results[(k, c[0])] = fut.result()
-                if progress is not None:
-                    progress(len(c))
-        except BaseException:
-            for p in list(getattr(ex, "_processes", {}).values()):
-                p.terminate()
-            ex.shutdown(wait=False, cancel_futures=True)
-            raise
-        ex.shutdown()
+                progress(hi - lo)
     return [r for key in sorted(results) for r in results[key]]
 
 
@@ -418,9 +405,18 @@ def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
     return (0.0 if k == 0 else max(0.0, c - h), 1.0 if k == n else min(1.0, c + h))
 
 
-def summarize(records: list[dict[str, Any]], specs: list[SweepSpec]) -> dict[str, Any]:
-    """summary.json's content: per controller success rate (Wilson 95 %), per-amplitude
-    rates, status counts, quantiles of final |e_p| (over the ``ok`` robots), the step."""
+def summary_doc(
+    specs: list[SweepSpec],
+    tallies: list[Any],
+    quants: list[dict[str, float] | None],
+    errors: list[dict[str, Any]] = (),  # type: ignore[assignment]
+) -> dict[str, Any]:
+    """summary.json's content from the per-controller counts
+    (:class:`bhq.engine.sweepstats.Tally`) and quantiles of final |e_p| over the ``ok``
+    robots: per controller success rate (Wilson 95 %), per-amplitude rates, status counts,
+    the step; the failed chunks; the sweep's identity (what ``--resume`` compares)."""
+    from .sweepstore import identity, identity_id
+
     s0 = specs[0]
     out: dict[str, Any] = {
         "success_definition": (
@@ -437,40 +433,68 @@ def summarize(records: list[dict[str, Any]], specs: list[SweepSpec]) -> dict[str
         "amplitudes": list(s0.amplitudes),
         "controllers": {},
     }
-    for spec in specs:
+    for spec, t, qs in zip(specs, tallies, quants, strict=True):
         c = spec.controller
-        rs = [r for r in records if r["controller"] == c]
-        n = len(rs)
-        k = sum(r["success"] for r in rs)
+        n, k = t.n, t.success
         lo, hi = wilson(k, n)
-        ok = np.array([r["final_abs_e_p"] for r in rs if r["status"] == "ok"])
-        qs = (0.05, 0.25, 0.5, 0.75, 0.95)
         per_amp = []
-        for a in spec.amplitudes:
-            ra = [r for r in rs if r["amplitude"] == a]
-            ka = sum(r["success"] for r in ra)
-            la, ha = wilson(ka, len(ra))
-            per_amp.append({"amplitude": a, "n": len(ra), "success": ka,
-                            "rate": ka / len(ra) if ra else None, "ci95": [la, ha]})  # fmt: skip
-        statuses: dict[str, int] = {}
-        for r in rs:
-            statuses[r["status"]] = statuses.get(r["status"], 0) + 1
+        for j, a in enumerate(spec.amplitudes):
+            na, ka = int(t.level_n[j]), int(t.level_success[j])
+            la, ha = wilson(ka, na)
+            per_amp.append({"amplitude": a, "n": na, "success": ka,
+                            "rate": ka / na if na else None, "ci95": [la, ha]})  # fmt: skip
         out["controllers"][c] = {
             "n": n,
             "success": k,
             "success_rate": k / n if n else None,
             "success_rate_ci95": [lo, hi],
-            "status_counts": statuses,
-            "final_abs_e_p_quantiles_ok": (
-                {str(q): float(np.quantile(ok, q)) for q in qs} if ok.size else None
-            ),
+            "status_counts": dict(t.statuses),
+            "final_abs_e_p_quantiles_ok": qs,
             "by_amplitude": per_amp,
             "dt": spec.dt,
             "dt_reach": spec.dt_reach if c == "smc" else None,
             "boundary_layer": spec.cfg.boundary_layer if c == "smc" else None,
             "dt_check": spec.dt_info,
         }
+    out["errors"] = list(errors)
+    ident = identity(specs)
+    out["sweep_id"] = identity_id(ident)
+    out["identity"] = ident
     return out
+
+
+def _arrays(records: list[dict[str, Any]], c: str) -> tuple[np.ndarray, ...]:
+    rs = [r for r in records if r["controller"] == c]
+    return (
+        np.array([r["index"] for r in rs], dtype=np.int64),
+        np.array([r["status"] for r in rs], dtype=str),
+        np.array([r["success"] for r in rs], dtype=bool),
+        np.array([r["final_abs_e_p"] for r in rs], dtype=float),
+    )
+
+
+def _tallies(records: list[dict[str, Any]], specs: list[SweepSpec]) -> tuple[list, list]:
+    from .sweepstats import QUANTILES, Tally, quantiles
+
+    tallies, quants = [], []
+    for spec in specs:
+        idx, st, su, e = _arrays(records, spec.controller)
+        t = Tally(len(spec.amplitudes))
+        t.add(idx, st, su, e)
+        ok = e[st == "ok"]
+        if t.ok_nan:
+            q = {str(x): float("nan") for x in QUANTILES}
+        else:
+            q = quantiles(lambda ok=ok: [ok], t.ok, QUANTILES)
+        tallies.append(t)
+        quants.append(q)
+    return tallies, quants
+
+
+def summarize(records: list[dict[str, Any]], specs: list[SweepSpec]) -> dict[str, Any]:
+    """summary.json's content from records in memory (:func:`summary_doc`)."""
+    tallies, quants = _tallies(records, specs)
+    return summary_doc(specs, tallies, quants)
 
 
 def _fmt(v: Any) -> str:
@@ -484,18 +508,23 @@ def _fmt(v: Any) -> str:
 def render_sweep(
     records: list[dict[str, Any]], specs: list[SweepSpec], plot: bool = True
 ) -> dict[str, bytes]:
-    """runs.csv, summary.json and (if ``plot``) the two figures, by file name."""
+    """runs.csv, summary.json and (if ``plot``) the two figures, by file name, from records
+    in memory (``bhq sweep`` streams the same files: :func:`bhq.engine.sweepstore.assemble`)."""
     cols = list(records[0]) if records else ["index", "controller", *COLUMNS]
     lines = [",".join(cols)] + [",".join(_fmt(r[c]) for c in cols) for r in records]
-    summary = summarize(records, specs)
+    tallies, quants = _tallies(records, specs)
+    summary = summary_doc(specs, tallies, quants)
     files = {
         "runs.csv": ("\n".join(lines) + "\n").encode(),
         "summary.json": (json.dumps(summary, indent=2) + "\n").encode(),
     }
     if plot:
-        from .plots import sweep_figures
+        from .plots import hist_edges, sweep_figures
+        from .sweepstats import histogram
 
-        files.update(sweep_figures(records, summary))
+        edges = hist_edges(tallies)
+        hist = {s.controller: histogram([_arrays(records, s.controller)[3]], edges) for s in specs}
+        files.update(sweep_figures(records, summary, hist=(edges, hist)))
     return files
 
 
@@ -559,8 +588,12 @@ def estimate(specs: list[SweepSpec], budget: float) -> dict[str, float]:
 def default_sweep_dir(cfg: Any, specs: list[SweepSpec], root: str | Path = "out") -> Path:
     """``<root>/sweep-<path>-<controllers>-<hash>``: a hash of the whole configuration."""
     from .rundir import path_slug
+    from .sweepstore import EXECUTION_SETTINGS
 
-    key = repr(cfg) + "|" + ",".join(s.controller for s in specs)
+    # How or where a sweep runs does not name it: --resume, --workers or --scheduler
+    # must find the same folder.
+    kept = replace(cfg, **{k: getattr(type(cfg)(), k) for k in EXECUTION_SETTINGS if k != "out"})
+    key = repr(kept) + "|" + ",".join(s.controller for s in specs)
     h = hashlib.sha256(key.encode()).hexdigest()[:8]
     ctrls = "-".join(s.controller for s in specs)
     return Path(root) / f"sweep-{path_slug(cfg.path)}-{ctrls}-{h}"

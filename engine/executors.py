@@ -1,0 +1,451 @@
+"""Where a sweep's chunks run: this process, a local process pool, or a Dask cluster.
+
+Every executor maps a top-level function ``fn(spec, lo, hi)`` over tasks ``(k, lo, hi)``
+(robots ``lo ≤ i < hi`` of spec ``k``) and yields each result as it finishes, in whatever
+order the chunks finish.  The specs go to the workers once (a pool's initializer, a Dask
+``scatter``), a task carries three integers, and at most a bounded window of tasks is in
+flight, so the client's memory does not grow with the number of chunks.
+
+Faults
+------
+A worker process that dies (killed, out of memory) loses nothing: the chunks it was running
+are run again on a fresh process (the local pool) or on another worker (Dask's scheduler
+does this itself).  A chunk whose worker dies :data:`MAX_ATTEMPTS` times is given up and
+reported as a failure, so one chunk that kills its worker cannot stop a sweep.
+
+Interrupts
+----------
+Leaving the executor's ``with`` block on an exception (SIGINT / SIGTERM arrive as
+:class:`KeyboardInterrupt`) ends every worker process it started at once: the pool's
+processes and a ``local:N`` cluster's worker processes are killed, not waited for.  Worker
+processes ignore SIGINT (a Ctrl-C on the terminal reaches the whole process group; the
+client decides) and die with their parent (Linux ``PR_SET_PDEATHSIG``), so a client that
+is itself killed leaves no worker behind.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures as cf
+import contextlib
+import logging
+import math
+import os
+import re
+import shutil
+import signal
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+from bhq.errors import BhqError
+
+__all__ = [
+    "Task",
+    "Item",
+    "InProcess",
+    "LocalPool",
+    "DaskExecutor",
+    "open_executor",
+    "parse_scheduler",
+    "MAX_ATTEMPTS",
+    "TICK",
+    "INSTALL_HINT",
+    "default_chunk",
+]
+
+#: A chunk: (spec number, first robot, one past the last robot).
+Task = tuple[int, int, int]
+#: What an executor yields: ``None`` (nothing finished within :data:`TICK` s: a chance to
+#: redraw the progress), or ``(task, value, failure)`` with exactly one of value / failure.
+Item = tuple[Task, Any, str | None] | None
+
+#: Times a chunk may lose its worker process before it is given up (Dask's default too).
+MAX_ATTEMPTS = 3
+#: Longest wait (s) for a chunk before the executor yields control back.
+TICK = 0.25
+INSTALL_HINT = "--scheduler needs Dask distributed: pip install 'bhq[cluster]'"
+
+
+def _describe(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+# -- worker-process side ------------------------------------------------------------------
+_WORKER_SPECS: Sequence[Any] = ()
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (no orphans; elsewhere no-op)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
+
+
+def _pool_init(specs: Sequence[Any]) -> None:
+    global _WORKER_SPECS
+    _WORKER_SPECS = specs
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent()
+
+
+def _pool_call(fn: Callable[..., Any], k: int, lo: int, hi: int) -> Any:
+    return fn(_WORKER_SPECS[k], lo, hi)
+
+
+def _dask_call(fn: Callable[..., Any], specs: Sequence[Any], k: int, lo: int, hi: int) -> Any:
+    return fn(specs[k], lo, hi)
+
+
+# -- executors ----------------------------------------------------------------------------
+class InProcess:
+    """Every chunk in this process, one after the other (``--workers 1``)."""
+
+    slots = 1
+    name = "this process"
+
+    def __enter__(self) -> InProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def map(
+        self,
+        fn: Callable[..., Any],
+        specs: Sequence[Any],
+        tasks: Sequence[Task],
+        note: Callable[[str], None] | None = None,
+    ) -> Iterator[Item]:
+        for k, lo, hi in tasks:
+            try:
+                value = fn(specs[k], lo, hi)
+            except Exception as exc:  # a raising chunk is reported, the sweep goes on
+                yield (k, lo, hi), None, _describe(exc)
+            else:
+                yield (k, lo, hi), value, None
+
+
+class LocalPool:
+    """``workers`` forked processes of this machine (:class:`concurrent.futures.ProcessPoolExecutor`).
+
+    A pool whose process died is replaced by a new one and the chunks that were running
+    are submitted again (each at most :data:`MAX_ATTEMPTS` times).
+    """
+
+    def __init__(self, workers: int) -> None:
+        if workers < 1:
+            raise BhqError(f"workers must be >= 1, got {workers}")
+        self.slots = workers
+        self.name = f"{workers} local processes"
+        self._pool: cf.ProcessPoolExecutor | None = None
+        self._specs: Sequence[Any] = ()
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        self._close(kill=exc_type is not None)
+
+    def _start(self) -> cf.ProcessPoolExecutor:
+        import multiprocessing as mp
+
+        try:
+            ctx = mp.get_context("fork")  # the workers inherit the built loops: no warm-up
+        except ValueError:  # pragma: no cover - no fork on this platform
+            ctx = mp.get_context()
+        self._pool = cf.ProcessPoolExecutor(
+            max_workers=self.slots, mp_context=ctx, initializer=_pool_init,
+            initargs=(self._specs,),
+        )  # fmt: skip
+        return self._pool
+
+    def _close(self, kill: bool) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        if not kill:
+            pool.shutdown(wait=True)
+            return
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.kill()
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.join(1.0)
+
+    def map(
+        self,
+        fn: Callable[..., Any],
+        specs: Sequence[Any],
+        tasks: Sequence[Task],
+        note: Callable[[str], None] | None = None,
+    ) -> Iterator[Item]:
+        self._specs = specs
+        pool = self._start()
+        queue = collections.deque(tasks)
+        window = 2 * self.slots
+        inflight: dict[cf.Future, Task] = {}
+        started: set[cf.Future] = set()
+        attempts: collections.Counter[Task] = collections.Counter()
+        while queue or inflight:
+            while queue and len(inflight) < window:
+                t = queue.popleft()
+                inflight[pool.submit(_pool_call, fn, *t)] = t
+            done, _ = cf.wait(inflight, timeout=TICK, return_when=cf.FIRST_COMPLETED)
+            started.update(f for f in inflight if f.running())
+            if not done:
+                yield None
+                continue
+            broken = False
+            for f in done:
+                t = inflight.pop(f)
+                try:
+                    value = f.result()
+                except cf.process.BrokenProcessPool:
+                    broken = True
+                    inflight[f] = t  # handled below with the rest of the broken pool
+                except Exception as exc:
+                    started.discard(f)
+                    yield t, None, _describe(exc)
+                else:
+                    started.discard(f)
+                    yield t, value, None
+            if not broken:
+                continue
+            # A worker process died: every chunk in flight is lost; those that were
+            # running are charged an attempt, the rest go back unchanged.
+            lost = [(f in started, t) for f, t in inflight.items()]
+            inflight.clear()
+            started.clear()
+            self._close(kill=True)
+            retry = []
+            for was_running, t in sorted(lost, key=lambda x: x[1]):
+                if was_running:
+                    attempts[t] += 1
+                if attempts[t] >= MAX_ATTEMPTS:
+                    yield (
+                        t,
+                        None,
+                        f"its worker process died {attempts[t]} times (killed? out of memory?)",
+                    )
+                else:
+                    retry.append(t)
+            if note is not None:
+                note(f"a worker process died; {len(retry)} chunk(s) run again on a new process")
+            queue.extendleft(reversed(retry))
+            pool = self._start()
+
+
+_LOCAL = re.compile(r"local:(\d+)$")
+
+
+def parse_scheduler(text: str) -> tuple[str, int | str]:
+    """``local:N`` → ("local", N); ``tcp://host:port`` (any ``scheme://``, or ``host:port``)
+    → ("address", text).
+
+    Raises
+    ------
+    BhqError
+        ``local:`` without a positive whole number, or an empty address.
+    """
+    text = text.strip()
+    if text.startswith("local"):
+        m = _LOCAL.match(text)
+        if not m or int(m.group(1)) < 1:
+            raise BhqError(
+                f"--scheduler {text!r}: expected local:N with N >= 1 worker processes, "
+                "or a scheduler address tcp://HOST:PORT"
+            )
+        return "local", int(m.group(1))
+    if not text or ("://" not in text and ":" not in text):
+        raise BhqError(
+            f"--scheduler {text!r}: expected a scheduler address tcp://HOST:PORT or local:N"
+        )
+    return "address", text
+
+
+class DaskExecutor:
+    """Chunks on a Dask distributed cluster: a running one (``tcp://host:port``) or a
+    ``LocalCluster`` of N worker processes started here (``local:N``, one thread each).
+
+    The specs are scattered to every worker once; a worker builds each spec's closed loop
+    once (the generated model comes by name or as source text: bhq, never SymPy).
+    """
+
+    def __init__(self, scheduler: str, timeout: float = 10.0) -> None:
+        self.kind, self.target = parse_scheduler(scheduler)
+        self.timeout = float(timeout)
+        self.address = scheduler
+        self.client: Any = None
+        self.cluster: Any = None
+        self._scratch: str | None = None
+        self._config: Any = None
+        self._futures: list[Any] = []
+        self.slots = 0
+        self.name = scheduler
+
+    def __enter__(self) -> DaskExecutor:
+        try:
+            import distributed
+        except ImportError:
+            raise BhqError(INSTALL_HINT) from None
+        for name in ("distributed", "tornado", "asyncio"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+        try:
+            if self.kind == "local":
+                self._start_local(distributed, int(self.target))
+            else:
+                self._connect(distributed, str(self.target))
+        except BaseException:
+            self._close(kill=True)
+            raise
+        return self
+
+    def _start_local(self, distributed: Any, n: int) -> None:
+        import dask
+
+        # Every scratch file of the cluster (worker spaces, their locks) in one folder
+        # that is removed with the cluster.
+        self._scratch = tempfile.mkdtemp(prefix="bhq-dask-")
+        self._config = dask.config.set({"temporary-directory": self._scratch})
+        self.cluster = distributed.LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+            local_directory=self._scratch, silence_logs=logging.CRITICAL,
+        )  # fmt: skip
+        self.client = distributed.Client(self.cluster, timeout=self.timeout)
+        self.name = f"a local Dask cluster of {n} worker processes"
+        self.slots = n
+
+    def _connect(self, distributed: Any, address: str) -> None:
+        try:
+            self.client = distributed.Client(address, timeout=self.timeout)
+        except (OSError, TimeoutError) as exc:
+            raise BhqError(
+                f"cannot reach the Dask scheduler at {address} within {self.timeout:g} s "
+                f"({_describe(exc)}); start one with `dask scheduler` and give its address"
+            ) from None
+        except ValueError as exc:
+            raise BhqError(f"--scheduler {address!r}: {_describe(exc)}") from None
+        try:
+            self.client.wait_for_workers(1, timeout=self.timeout)
+        except (OSError, TimeoutError):
+            raise BhqError(
+                f"the Dask scheduler at {address} has no worker after {self.timeout:g} s; "
+                f"start some with `dask worker {address}`"
+            ) from None
+        self.slots = max(1, sum(self.client.nthreads().values()))
+        self.name = f"the Dask cluster at {address} ({self.slots} worker threads)"
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        self._close(kill=exc_type is not None)
+
+    def _kill_local_workers(self) -> None:
+        for nanny in list(getattr(self.cluster, "workers", {}).values()):
+            pid = getattr(nanny, "pid", None)
+            if pid:
+                with contextlib.suppress(OSError):
+                    os.kill(pid, signal.SIGKILL)
+
+    def _close(self, kill: bool) -> None:
+        client, cluster = self.client, self.cluster
+        self.client = self.cluster = None
+        if kill and cluster is not None:
+            self._kill_local_workers()  # now: they may be busy for seconds in a chunk
+        if client is not None:
+            with contextlib.suppress(Exception):
+                if self._futures:
+                    client.cancel(self._futures, force=True)
+            with contextlib.suppress(Exception):
+                client.close(timeout=1 if kill else 10)
+        self._futures = []
+        if cluster is not None:
+            with contextlib.suppress(Exception):
+                cluster.close(timeout=1 if kill else 10)
+        if self._config is not None:
+            self._config.__exit__(None, None, None)  # the caller's Dask settings back
+            self._config = None
+        if self._scratch is not None:
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = None
+
+    def map(
+        self,
+        fn: Callable[..., Any],
+        specs: Sequence[Any],
+        tasks: Sequence[Task],
+        note: Callable[[str], None] | None = None,
+    ) -> Iterator[Item]:
+        import distributed
+
+        client = self.client
+        shared = client.scatter(list(specs), broadcast=True, hash=False)
+        self._futures = [shared]
+        queue = collections.deque(tasks)
+        window = max(2 * self.slots, 4)
+        inflight: dict[Any, Task] = {}
+        workers = set(client.scheduler_info().get("workers", {}))
+        while queue or inflight:
+            while queue and len(inflight) < window:
+                t = queue.popleft()
+                f = client.submit(
+                    _dask_call, fn, shared, *t, pure=False, key=f"bhq-chunk-{t[0]}-{t[1]}-{t[2]}"
+                )
+                inflight[f] = t
+                self._futures.append(f)
+            try:
+                done, _ = distributed.wait(
+                    list(inflight), timeout=TICK, return_when="FIRST_COMPLETED"
+                )
+            except TimeoutError:
+                done = set()
+            now = set(client.scheduler_info().get("workers", {}))
+            if note is not None and workers - now:
+                note(
+                    f"{len(workers - now)} Dask worker(s) left the cluster; their chunks run "
+                    "again on the others"
+                )
+            workers = now
+            if not done:
+                yield None
+                continue
+            for f in done:
+                t = inflight.pop(f)
+                self._futures.remove(f)
+                if f.status == "finished":
+                    try:
+                        value = f.result()
+                    except Exception as exc:  # pragma: no cover - lost between status and fetch
+                        yield t, None, _describe(exc)
+                    else:
+                        yield t, value, None
+                elif f.status == "cancelled":  # the scheduler forgot it (restart): again
+                    queue.appendleft(t)
+                else:
+                    yield t, None, _describe(f.exception())
+                f.release()
+
+
+def open_executor(scheduler: str | None, workers: int | None, timeout: float = 10.0) -> Any:
+    """The executor of a sweep: Dask for ``scheduler``, else ``workers`` local processes
+    (``None`` / 0: the machine's cores; 1: this process)."""
+    if scheduler:
+        return DaskExecutor(scheduler, timeout)
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise BhqError(f"workers must be >= 1, got {workers}")
+    return InProcess() if workers == 1 else LocalPool(workers)
+
+
+def default_chunk(n: int, slots: int, limit: int = 2500) -> int:
+    """Robots per chunk: n / slots, at most ``limit`` (a batch of fewer than a few hundred
+    robots pays NumPy's per-call overhead on every step; see ``bench/bench_cluster.py``)."""
+    return max(1, min(limit, math.ceil(n / max(1, slots))))
