@@ -192,14 +192,22 @@ class LocalPool:
         self._specs = specs
         pool = self._start()
         queue = collections.deque(tasks)
+        suspects: collections.deque[Task] = collections.deque()
         window = 2 * self.slots
         inflight: dict[cf.Future, Task] = {}
         started: set[cf.Future] = set()
         attempts: collections.Counter[Task] = collections.Counter()
-        while queue or inflight:
-            while queue and len(inflight) < window:
-                t = queue.popleft()
-                inflight[pool.submit(_pool_call, fn, *t)] = t
+        while queue or suspects or inflight:
+            # A chunk that was running when a worker died runs alone, so that a second
+            # death is its own and charges no other chunk.
+            if suspects:
+                if not inflight:
+                    t = suspects.popleft()
+                    inflight[pool.submit(_pool_call, fn, *t)] = t
+            else:
+                while queue and len(inflight) < window:
+                    t = queue.popleft()
+                    inflight[pool.submit(_pool_call, fn, *t)] = t
             done, _ = cf.wait(inflight, timeout=TICK, return_when=cf.FIRST_COMPLETED)
             started.update(f for f in inflight if f.running())
             if not done:
@@ -214,23 +222,23 @@ class LocalPool:
                     broken = True
                     inflight[f] = t  # handled below with the rest of the broken pool
                 except Exception as exc:
-                    started.discard(f)
                     yield t, None, _describe(exc)
                 else:
-                    started.discard(f)
                     yield t, value, None
+                started.discard(f)
             if not broken:
                 continue
-            # A worker process died: every chunk in flight is lost; those that were
-            # running are charged an attempt, the rest go back unchanged.
-            lost = [(f in started, t) for f, t in inflight.items()]
+            # A worker process died: every chunk in flight is lost.  Those seen running
+            # (all, if none was seen) are charged an attempt and become suspects; the
+            # others go back to the queue as they were.
+            lost = sorted(inflight.items(), key=lambda x: x[1])
+            charged = [t for f, t in lost if f in started] or [t for _, t in lost]
             inflight.clear()
             started.clear()
             self._close(kill=True)
-            retry = []
-            for was_running, t in sorted(lost, key=lambda x: x[1]):
-                if was_running:
-                    attempts[t] += 1
+            queue.extendleft(reversed([t for _, t in lost if t not in charged]))
+            for t in charged:
+                attempts[t] += 1
                 if attempts[t] >= MAX_ATTEMPTS:
                     yield (
                         t,
@@ -238,10 +246,9 @@ class LocalPool:
                         f"its worker process died {attempts[t]} times (killed? out of memory?)",
                     )
                 else:
-                    retry.append(t)
+                    suspects.append(t)
             if note is not None:
-                note(f"a worker process died; {len(retry)} chunk(s) run again on a new process")
-            queue.extendleft(reversed(retry))
+                note(f"a worker process died; {len(lost)} chunk(s) in flight run again")
             pool = self._start()
 
 
@@ -318,8 +325,10 @@ class DaskExecutor:
         self._scratch = tempfile.mkdtemp(prefix="bhq-dask-")
         self._config = dask.config.set({"temporary-directory": self._scratch})
         self.cluster = distributed.LocalCluster(
-            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-            local_directory=self._scratch, silence_logs=logging.CRITICAL,
+            n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address=None, local_directory=self._scratch, silence_logs=logging.CRITICAL,
+            # No dashboard; the scheduler's HTTP endpoint on a free port, not on 8787.
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
         )  # fmt: skip
         self.client = distributed.Client(self.cluster, timeout=self.timeout)
         self.name = f"a local Dask cluster of {n} worker processes"
@@ -392,7 +401,7 @@ class DaskExecutor:
         queue = collections.deque(tasks)
         window = max(2 * self.slots, 4)
         inflight: dict[Any, Task] = {}
-        workers = set(client.scheduler_info().get("workers", {}))
+        workers = set(client.nthreads())
         while queue or inflight:
             while queue and len(inflight) < window:
                 t = queue.popleft()
@@ -407,7 +416,7 @@ class DaskExecutor:
                 )
             except TimeoutError:
                 done = set()
-            now = set(client.scheduler_info().get("workers", {}))
+            now = set(client.nthreads())
             if note is not None and workers - now:
                 note(
                     f"{len(workers - now)} Dask worker(s) left the cluster; their chunks run "
