@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SECTIONS = (
     ("bench_models", "a user's model against a built-in one"),
     ("bench_bhq1", "the physical model bhq1"),
+    ("bench_cluster", "a sweep on a Dask LocalCluster against the local pool; memory against n"),
 )
 
 

@@ -28,8 +28,11 @@ class _Terminal:
         self.bar = None
 
     def phase(self, msg: str) -> None:
+        if self.bar is not None:  # the bar's line is finished, the phase goes below it
+            self.bar.close()
+            self.bar = None
         if self.tty:
-            sys.stderr.write(f"\r\033[K{msg} ...")
+            sys.stderr.write(f"\r\033[K{msg} ..." if msg else "\r\033[K")
             sys.stderr.flush()
 
     def note(self, msg: str) -> None:
@@ -46,11 +49,7 @@ class _Terminal:
         return self.bar.add
 
     def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-        elif self.tty:
-            sys.stderr.write("\r\033[K")
-            sys.stderr.flush()
+        self.phase("")
 
 
 def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
@@ -117,8 +116,9 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
     if res.errors:
         typer.echo(f"{len(res.errors)} chunk(s) failed; their robots have status error in runs.csv")
     if res.written:
+        start = "steps from the work folder" if res.steps_from_disk else "step check"
         typer.echo(
-            f"step check {res.seconds_plan:.2f} s, integration {res.seconds_run:.2f} s "
+            f"start-up and {start} {res.seconds_plan:.2f} s, integration {res.seconds_run:.2f} s "
             f"({res.computed} robots run, {res.reused} resumed from disk); "
             f"wrote {len(res.written)} files to {out}"
         )

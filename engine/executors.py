@@ -393,6 +393,8 @@ class DaskExecutor:
         tasks: Sequence[Task],
         note: Callable[[str], None] | None = None,
     ) -> Iterator[Item]:
+        import time
+
         import distributed
 
         client = self.client
@@ -401,7 +403,7 @@ class DaskExecutor:
         queue = collections.deque(tasks)
         window = max(2 * self.slots, 4)
         inflight: dict[Any, Task] = {}
-        workers = set(client.nthreads())
+        workers, checked = set(client.nthreads()), time.monotonic()
         while queue or inflight:
             while queue and len(inflight) < window:
                 t = queue.popleft()
@@ -411,35 +413,40 @@ class DaskExecutor:
                 inflight[f] = t
                 self._futures.append(f)
             try:
-                done, _ = distributed.wait(
+                done = distributed.wait(
                     list(inflight), timeout=TICK, return_when="FIRST_COMPLETED"
-                )
+                ).done
             except TimeoutError:
                 done = set()
-            now = set(client.nthreads())
-            if note is not None and workers - now:
-                note(
-                    f"{len(workers - now)} Dask worker(s) left the cluster; their chunks run "
-                    "again on the others"
-                )
-            workers = now
+            if note is not None and time.monotonic() - checked > 1.0:
+                now, checked = set(client.nthreads()), time.monotonic()
+                if workers - now:
+                    note(
+                        f"{len(workers - now)} Dask worker(s) left the cluster; their chunks "
+                        "run again on the others"
+                    )
+                workers = now
             if not done:
                 yield None
                 continue
+            finished = [f for f in done if f.status == "finished"]
+            try:  # one round trip for every finished chunk
+                values = dict(zip(finished, client.gather(finished), strict=True))
+            except Exception:  # pragma: no cover - a result lost between status and fetch
+                values = {}
             for f in done:
                 t = inflight.pop(f)
                 self._futures.remove(f)
-                if f.status == "finished":
-                    try:
-                        value = f.result()
-                    except Exception as exc:  # pragma: no cover - lost between status and fetch
-                        yield t, None, _describe(exc)
-                    else:
-                        yield t, value, None
-                elif f.status == "cancelled":  # the scheduler forgot it (restart): again
+                if f.status == "cancelled":  # the scheduler forgot it (a restart): again
                     queue.appendleft(t)
+                elif f in values:
+                    yield t, values[f], None
                 else:
-                    yield t, None, _describe(f.exception())
+                    try:
+                        item: Item = (t, f.result(), None)
+                    except Exception as exc:  # the chunk raised, or KilledWorker
+                        item = (t, None, _describe(exc))
+                    yield item
                 f.release()
 
 

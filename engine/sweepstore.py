@@ -363,6 +363,7 @@ class Outcome:
     reused: int
     seconds_plan: float
     seconds_run: float
+    steps_from_disk: bool = False
 
 
 def _planned(specs: list[Any], manifest: dict[str, Any]) -> list[Any]:
@@ -589,4 +590,6 @@ def sweep_to_folder(
     written = write_folder(out, files)
     shutil.rmtree(work.path, ignore_errors=True)
     work.unlock()
-    return Outcome(files, written, summary, errors, computed, reused, t1 - t0, t2 - t1)
+    return Outcome(
+        files, written, summary, errors, computed, reused, t1 - t0, t2 - t1, manifest is not None
+    )

@@ -181,7 +181,8 @@ def test_killed_worker_loses_nothing(reference, tmp_path):
 
 
 def _die_once(marker: str):
-    """A run_chunk that kills its own worker process the first time it runs robot 40."""
+    """A run_chunk that kills its own worker process the first time it runs robot 40
+    (every time, for a marker named ``always``)."""
     from bhq.engine import sweep
 
     real = sweep.run_chunk
@@ -205,17 +206,17 @@ def test_local_pool_replaces_a_dead_worker(planned, reference, tmp_path, monkeyp
 
     notes = []
     monkeypatch.setattr(sweep, "run_chunk", _die_once(str(tmp_path / "once")))
-    sweep_to_folder(planned, tmp_path / "a", workers=2, chunk_size=20, plot=False,
+    sweep_to_folder(planned, tmp_path / "a", workers=2, chunk_size=50, plot=False,
                     plan=lambda s: s, note=notes.append)  # fmt: skip
     assert (tmp_path / "a" / "runs.csv").read_bytes() == reference
     assert any("worker process died" in n for n in notes)
 
     monkeypatch.setattr(sweep, "run_chunk", _die_once(str(tmp_path / "always")))
-    res = sweep_to_folder(planned, tmp_path / "b", workers=2, chunk_size=20, plot=False,
+    res = sweep_to_folder(planned, tmp_path / "b", workers=2, chunk_size=50, plot=False,
                           plan=lambda s: s, note=notes.append)  # fmt: skip
-    assert [e["robots"] for e in res.errors] == [[40, 60], [40, 60]]  # pd and smc
+    assert [e["robots"] for e in res.errors] == [[0, 50], [0, 50]]  # pd and smc
     assert "died 3 times" in res.errors[0]["error"]
-    _compare_with_errors(tmp_path / "b" / "runs.csv", reference, range(40, 60))
+    _compare_with_errors(tmp_path / "b" / "runs.csv", reference, range(0, 50))
 
 
 def _compare_with_errors(path: Path, reference: bytes, bad: range) -> None:
@@ -253,7 +254,7 @@ def test_chunk_that_raises_is_reported_and_the_sweep_goes_on(
 ):
     from bhq.engine import sweep
 
-    kw: dict = {"chunk_size": 10}
+    kw: dict = {"chunk_size": 50}
     if where == "cluster":
         c, client = request.getfixturevalue("cluster")
         client.run(_raise_on_robot_5)
