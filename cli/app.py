@@ -162,6 +162,26 @@ def _register() -> None:
 _register()
 
 
+def _exit_soon(code: int, delay: float = 0.25) -> None:
+    """After an interrupt, end the process within ``delay`` s even if a library's exit hooks
+    hang (Dask's cluster shutdown can wait for seconds): everything of the command has been
+    cleaned up or kept by then, and the line has been printed."""
+    import os
+    import threading
+
+    def end() -> None:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+
+    t = threading.Timer(delay, end)
+    t.daemon = True
+    t.start()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: run the app, turning user errors into one line and exit 2."""
     from bhq.cli.signals import interruptible
@@ -197,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
             f"bhq: {stop.reason or 'interrupted'}; {stop.kept or 'nothing of this run was written'}",
             err=True,
         )
+        if stop.code:  # a signal asked the process to end: it does, promptly
+            _exit_soon(stop.code)
         return stop.code or 130
 
 

@@ -15,7 +15,9 @@ Modules: ``settings`` (every setting, one table), ``models`` (loading, the model
 ``paths``, ``disturbance``, ``formulas``, ``loop`` (a closed loop), ``adaptive`` (one run,
 adaptive SciPy solver), ``batch`` (N robots, fixed-step RK4), ``setvalued`` (the SMC's
 set-valued implicit Euler), ``run`` (a run from a configuration), ``metrics``, ``result``,
-``outputs``, ``rundir`` (run folders), ``plots``, ``sweep``, ``paper``, ``progress``.
+``outputs``, ``rundir`` (run folders), ``plots``, ``sweep``, ``executors`` (where a sweep's
+chunks run), ``sweepstore`` (a sweep streamed to a resumable work folder), ``sweepstats``,
+``paper``, ``progress``.
 The names below are imported on first use, so ``import bhq.engine`` stays cheap.
 """
 
@@ -43,6 +45,7 @@ __all__ = [
     "run_chunk",
     "run_sweep",
     "render_sweep",
+    "sweep_to_folder",
     "run_paper",
 ]
 
@@ -65,6 +68,7 @@ _WHERE = {
     "run_chunk": "sweep",
     "run_sweep": "sweep",
     "render_sweep": "sweep",
+    "sweep_to_folder": "sweepstore",
     "run_paper": "paper",
 }
 

@@ -103,6 +103,19 @@ def _dask_call(fn: Callable[..., Any], specs: Sequence[Any], k: int, lo: int, hi
     return fn(specs[k], lo, hi)
 
 
+class _LocalWorkerSetup:
+    """A Dask worker plugin for the workers of a ``local:N`` cluster (also those the nanny
+    restarts): ignore SIGINT like the pool's workers (a Ctrl-C reaches the whole process
+    group; the client ends them) and die with this process."""
+
+    name = "bhq-local-worker"
+
+    def setup(self, worker: Any) -> None:
+        with contextlib.suppress(ValueError):  # not the worker's main thread
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        _die_with_parent()
+
+
 # -- executors ----------------------------------------------------------------------------
 class InProcess:
     """Every chunk in this process, one after the other (``--workers 1``)."""
@@ -317,8 +330,27 @@ class DaskExecutor:
             raise
         return self
 
+    @staticmethod
+    def _quiet_resource_tracker() -> None:
+        """Start multiprocessing's resource tracker with its stderr on /dev/null.  After an
+        interrupt the cluster's worker processes are killed and the process ends without
+        unregistering their semaphores; the tracker unlinks them then and would say so
+        on the terminal, below the one line of the interrupt."""
+        from multiprocessing import resource_tracker
+
+        saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 2)
+            resource_tracker.ensure_running()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            os.close(devnull)
+
     def _start_local(self, distributed: Any, n: int) -> None:
         import dask
+
+        self._quiet_resource_tracker()
 
         # Every scratch file of the cluster (worker spaces, their locks) in one folder
         # that is removed with the cluster.
@@ -331,6 +363,8 @@ class DaskExecutor:
             scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
         )  # fmt: skip
         self.client = distributed.Client(self.cluster, timeout=self.timeout)
+        plugin = type("Plugin", (_LocalWorkerSetup, distributed.WorkerPlugin), {})
+        self.client.register_plugin(plugin())
         self.name = f"a local Dask cluster of {n} worker processes"
         self.slots = n
 
@@ -374,11 +408,11 @@ class DaskExecutor:
                 if self._futures:
                     client.cancel(self._futures, force=True)
             with contextlib.suppress(Exception):
-                client.close(timeout=1 if kill else 10)
+                client.close(timeout=0.5 if kill else 10)
         self._futures = []
         if cluster is not None:
             with contextlib.suppress(Exception):
-                cluster.close(timeout=1 if kill else 10)
+                cluster.close(timeout=0.5 if kill else 10)
         if self._config is not None:
             self._config.__exit__(None, None, None)  # the caller's Dask settings back
             self._config = None

@@ -184,6 +184,7 @@ def identity(specs: list[Any]) -> dict[str, str]:
         for s in SETTINGS
         if s.name not in EXECUTION_SETTINGS
     }
+    out.pop("controller")  # as given ("pd,smc" or none: the model's); resolved below
     out["controllers"] = ",".join(s.controller for s in specs)
     out["model source"] = _model_digest(specs[0])
     out["bhq"] = __version__
@@ -522,74 +523,92 @@ def sweep_to_folder(
     elif work.exists():
         work.lock()  # refuses if a sweep is running into it
         work.unlock()
-    t0 = time.perf_counter()
-    with open_executor(scheduler, workers, scheduler_timeout) as ex:
-        if manifest is not None:
-            specs = _planned(specs, manifest)
-        else:
-            from . import sweep
+    try:
+        t0 = time.perf_counter()
+        with open_executor(scheduler, workers, scheduler_timeout) as ex:
+            if manifest is not None:
+                specs = _planned(specs, manifest)
+            else:
+                from . import sweep
 
-            plan = plan or sweep.plan
-            planned = []
-            for s in specs:
-                phase(f"step check: {s.controller}")
-                planned.append(plan(s))
-            specs = planned
-            if work.exists():
-                note(
-                    f"discarding the unfinished sweep in {work.path} (use --resume to continue one)"
-                )
-            work.create({
-                "format": _FORMAT, "identity": ident, "id": identity_id(ident),
-                "planned": [{"controller": s.controller, "dt": s.dt, "dt_reach": s.dt_reach,
-                             "dt_info": s.dt_info} for s in specs],
-                "columns": columns(specs[0]),
-            })  # fmt: skip
-        t1 = time.perf_counter()
-        work.clean_temporaries()
-        retried = work.failed()
-        for k, lo, hi, _err in retried:
-            work.drop(k, lo, hi)
-        ns = [s.n for s in specs]
-        gaps = work.missing(ns)
-        sizes = [chunk_size or default_chunk(s.n, ex.slots) for s in specs]
-        tasks = _tasks(gaps, sizes)
-        total = sum(ns)
-        todo = sum(hi - lo for _k, lo, hi in tasks)
-        reused = total - todo
-        if reused:
-            note(f"resuming: {reused} of {total} robots are on disk, {todo} to run on {ex.name}")
-        add = progress(total, reused) if progress else (lambda k: None)
-        computed = 0
-        try:
-            for item in ex.map(compute_chunk, specs, tasks, note=note):
-                if item is None:
-                    add(0)
-                    continue
-                (k, lo, hi), chunk, failure = item
-                if chunk is None:
-                    chunk = pack(error_records(specs[k], lo, hi), lo, hi, failure)
-                if chunk.error:
+                plan = plan or sweep.plan
+                planned = []
+                for s in specs:
+                    phase(f"step check: {s.controller}")
+                    planned.append(plan(s))
+                specs = planned
+                if work.exists():
                     note(
-                        f"chunk {specs[k].controller} robots {lo}-{hi - 1} failed "
-                        f"({chunk.error}); marked status error, the sweep goes on"
+                        f"discarding the unfinished sweep in {work.path} (use --resume to continue one)"
                     )
-                work.write_chunk(k, chunk)
-                computed += hi - lo
-                add(hi - lo)
+                work.create({
+                    "format": _FORMAT, "identity": ident, "id": identity_id(ident),
+                    "planned": [{"controller": s.controller, "dt": s.dt, "dt_reach": s.dt_reach,
+                                 "dt_info": s.dt_info} for s in specs],
+                    "columns": columns(specs[0]),
+                })  # fmt: skip
+            t1 = time.perf_counter()
+            work.clean_temporaries()
+            retried = work.failed()
+            for k, lo, hi, _err in retried:
+                work.drop(k, lo, hi)
+            ns = [s.n for s in specs]
+            gaps = work.missing(ns)
+            sizes = [chunk_size or default_chunk(s.n, ex.slots) for s in specs]
+            tasks = _tasks(gaps, sizes)
+            total = sum(ns)
+            todo = sum(hi - lo for _k, lo, hi in tasks)
+            reused = total - todo
+            if reused:
+                note(
+                    f"resuming: {reused} of {total} robots are on disk, {todo} to run on {ex.name}"
+                )
+            add = progress(total, reused) if progress else (lambda k: None)
+            computed = 0
+            try:
+                for item in ex.map(compute_chunk, specs, tasks, note=note):
+                    if item is None:
+                        add(0)
+                        continue
+                    (k, lo, hi), chunk, failure = item
+                    if chunk is None:
+                        chunk = pack(error_records(specs[k], lo, hi), lo, hi, failure)
+                    if chunk.error:
+                        note(
+                            f"chunk {specs[k].controller} robots {lo}-{hi - 1} failed "
+                            f"({chunk.error}); marked status error, the sweep goes on"
+                        )
+                    work.write_chunk(k, chunk)
+                    computed += hi - lo
+                    add(hi - lo)
+            except KeyboardInterrupt as exc:
+                kept = reused + computed
+                raise KeyboardInterrupt(
+                    f"{kept} of {total} robots are kept in {work.path}; the same command with "
+                    "--resume finishes the sweep"
+                ) from exc
+        t2 = time.perf_counter()
+        phase("writing the results")
+        try:
+            files, summary, errors = assemble(work, specs, plot)
+            files.update(extra_files or {})
+            written = write_folder(out, files)
         except KeyboardInterrupt as exc:
-            kept = reused + computed
             raise KeyboardInterrupt(
-                f"{kept} of {total} robots are kept in {work.path}; the same command with "
-                "--resume finishes the sweep"
+                f"all {total} robots are kept in {work.path}; the same command with --resume "
+                "writes the results"
             ) from exc
-    t2 = time.perf_counter()
-    phase("writing the results")
-    files, summary, errors = assemble(work, specs, plot)
-    files.update(extra_files or {})
-    written = write_folder(out, files)
-    shutil.rmtree(work.path, ignore_errors=True)
-    work.unlock()
-    return Outcome(
-        files, written, summary, errors, computed, reused, t1 - t0, t2 - t1, manifest is not None
-    )
+        shutil.rmtree(work.path, ignore_errors=True)
+        return Outcome(
+            files,
+            written,
+            summary,
+            errors,
+            computed,
+            reused,
+            t1 - t0,
+            t2 - t1,
+            manifest is not None,
+        )
+    finally:
+        work.unlock()  # the kernel would drop it at exit; a library caller goes on

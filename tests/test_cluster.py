@@ -2,7 +2,7 @@
 resumable work folder (--resume), faults (a killed worker, a chunk that raises), interrupts,
 bad input.  Tests that need Dask are skipped cleanly when `distributed` is not installed.
 
-Every sweep is small (200 robots per controller, t_end 1 s, chunks of 10 robots so that a
+Every sweep is small (200 robots per controller, t_end 1 s, chunks of 20 robots so that a
 sweep is still running when it is interrupted or loses a worker).
 """
 
@@ -33,7 +33,7 @@ SETTINGS = {
 ARGS = [
     "--path", "circle", "--model", "paper", "--controller", "pd,smc", "--n", "200",
     "--t-end", "1", "--vary", "m=2:0.2", "--disturbance-amplitude", "0:5", "--seed", "3",
-    "--chunk-size", "10", "--no-plot",
+    "--chunk-size", "20", "--no-plot",
 ]  # fmt: skip
 
 
@@ -271,14 +271,14 @@ def test_chunk_that_raises_is_reported_and_the_sweep_goes_on(
         if where == "cluster":
             client.restart()  # fresh workers for the other tests
     assert [(e["controller"], e["robots"]) for e in res.errors] == [
-        ("pd", [0, 10]),
-        ("smc", [0, 10]),
+        ("pd", [0, 50]),
+        ("smc", [0, 50]),
     ]
     assert all("FloatingPointError: injected fault" in e["error"] for e in res.errors)
-    assert sum("robots 0-9 failed (FloatingPointError: injected fault)" in n for n in notes) == 2
-    _compare_with_errors(tmp_path / "o" / "runs.csv", reference, range(0, 10))
+    assert sum("robots 0-49 failed (FloatingPointError: injected fault)" in n for n in notes) == 2
+    _compare_with_errors(tmp_path / "o" / "runs.csv", reference, range(0, 50))
     summ = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert summ["controllers"]["pd"]["status_counts"]["error"] == 10
+    assert summ["controllers"]["pd"]["status_counts"]["error"] == 50
     assert summ["errors"] == res.errors
 
 
@@ -305,7 +305,7 @@ def test_interrupted_sweep_resumes_to_the_same_runs_csv(executor, reference, tmp
     proc = _sweep(tmp_path, *executor, "--resume")
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
-    assert f"resuming: {10 * kept} of 400 robots are on disk" in err
+    assert f"resuming: {20 * kept} of 400 robots are on disk" in err
     assert (tmp_path / "out" / "runs.csv").read_bytes() == reference
     assert not (tmp_path / ".out.work").exists()
     _no_temporaries(tmp_path)
