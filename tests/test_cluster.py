@@ -435,3 +435,43 @@ def test_summary_statistics_are_streamed_exactly(planned, tmp_path):
     assert {p.name for p in (tmp_path / "s").iterdir()} == {
         "runs.csv", "summary.json", "success_vs_amplitude.png", "final_error_hist.png"
     }  # fmt: skip
+
+
+def test_resume_reruns_failed_chunks_and_reuses_the_steps(
+    planned, reference, tmp_path, monkeypatch
+):
+    """In this process: a sweep whose chunk 0-49 raises is interrupted after 4 chunks; the
+    work folder keeps the failed chunk (status error) and the planned steps.  --resume
+    without the fault runs the failed chunk again and the missing ones, without a second
+    step check, and ends with the reference runs.csv."""
+    from bhq.engine import sweep
+
+    monkeypatch.setattr(sweep, "run_chunk", sweep.run_chunk)
+    _raise_on_robot_5()
+    done = []
+
+    def progress(total, already):
+        def add(k):
+            done.append(k)
+            if sum(done) >= 200:
+                raise KeyboardInterrupt
+
+        return add
+
+    with pytest.raises(KeyboardInterrupt, match="200 of 400 robots are kept"):
+        sweep_to_folder(planned, tmp_path / "out", workers=1, chunk_size=50, plot=False,
+                        plan=lambda s: s, progress=progress)  # fmt: skip
+    work = WorkFolder(tmp_path / "out")
+    assert [f[:3] for f in work.failed()] == [(0, 0, 50)]
+    monkeypatch.undo()
+
+    def no_plan(s):
+        raise AssertionError("the step check ran again")
+
+    notes = []
+    res = sweep_to_folder(_specs(), tmp_path / "out", resume=True, workers=1, chunk_size=50,
+                          plot=False, plan=no_plan, note=notes.append)  # fmt: skip
+    assert (res.computed, res.reused, res.errors) == (250, 150, [])
+    assert "resuming: 150 of 400 robots are on disk" in notes[0]
+    assert (tmp_path / "out" / "runs.csv").read_bytes() == reference
+    assert not work.path.exists()
