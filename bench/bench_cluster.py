@@ -9,7 +9,8 @@ Rows
   baseline, what ``bhq sweep`` does without ``--scheduler``) and on a LocalCluster of 2
   worker processes that is already running and has run one sweep before (a user's cluster);
   target: within 10 % of the pool.  The step check is done once beforehand and not timed.
-  Best of 3, interleaved (other work on the machine slows both alike).  The cluster's start
+  Best of 5, interleaved (other work on the machine slows both alike; the section
+  gives the load average it started under).  The cluster's start
   and its first sweep (workers import bhq and build the loop) are given apart.
 - Per-chunk overhead: 200 chunks of one robot over 0.01 s through each executor's ``map``
   with one worker, per chunk, minus the same chunks run in this process.
@@ -101,7 +102,7 @@ def _overhead(distributed) -> list[tuple[str, float, str, str]]:
         ("per-chunk overhead, local pool (1 process, 200 chunks of 1 robot)", 1e3 * (pool - base),
          "ms", f"a one-robot chunk takes {1e3 * base:.1f} ms in this process"),
         ("per-chunk overhead, LocalCluster (1 worker, 200 chunks of 1 robot)", 1e3 * (dask - base),
-         "ms", f"{(dask - base) / 2.0:.2%} of a default 1,000-robot chunk of 2 s"),
+         "ms", ""),
     ]  # fmt: skip
 
 
@@ -109,7 +110,8 @@ def bench_cluster() -> list[tuple[str, float, str, str]]:
     import distributed
     from bhq.engine.sweepstore import sweep_to_folder
 
-    rows = []
+    load = os.getloadavg()[0]
+    rows = [("load average (1 min) at the start: other work on this machine", load, "", "")]
     vary = {"vary": ("m=2:0.2", "I=6.67e-4:1e-4"), "disturbance_amplitude": "0:10"}
     specs = _specs(2000, "smc", 10.0, **vary)
     with tempfile.TemporaryDirectory() as d:
@@ -131,7 +133,7 @@ def bench_cluster() -> list[tuple[str, float, str, str]]:
 
             cold = run("cold", scheduler=addr)
             pool, dask = [], []
-            for _ in range(3):
+            for _ in range(5):
                 pool.append(run("pool", workers=2))
                 dask.append(run("dask", scheduler=addr))
             same = (d / "pool" / "runs.csv").read_bytes() == (d / "dask" / "runs.csv").read_bytes()
@@ -147,7 +149,13 @@ def bench_cluster() -> list[tuple[str, float, str, str]]:
                 ("LocalCluster start (2 worker processes)", t_start, "s", "once per cluster"),
             ]  # fmt: skip
 
-            rows += _overhead(distributed)
+            over = _overhead(distributed)
+            # One default chunk (1,000 robots) per worker: the pool's wall time is one chunk's.
+            over[-1] = (
+                *over[-1][:3],
+                f"{over[-1][1] / 1e3 / tp:.2%} of a default chunk ({tp:.1f} s)",
+            )
+            rows += over
         finally:
             client.close()
             cluster.close()

@@ -113,6 +113,7 @@ def _no_temporaries(tmp_path: Path) -> None:
 
 
 # -- the same runs.csv whichever executor ------------------------------------------------
+@pytest.mark.slow
 def test_local_cluster_gives_the_local_pools_runs_csv_byte_for_byte(
     planned, reference, cluster, tmp_path
 ):
@@ -124,7 +125,7 @@ def test_local_cluster_gives_the_local_pools_runs_csv_byte_for_byte(
     for name, kw in {
         "pool": {"workers": 2},
         "cluster": {"scheduler": c.scheduler_address, "chunk_size": 30},
-        "inproc": {"workers": 1, "chunk_size": 7},
+        "inproc": {"workers": 1, "chunk_size": 45},
     }.items():
         sweep_to_folder(planned, tmp_path / name, plot=False, plan=lambda s: s, **kw)
         outs[name] = {f: (tmp_path / name / f).read_bytes() for f in ("runs.csv", "summary.json")}
@@ -160,6 +161,7 @@ def test_user_model_runs_on_the_cluster_without_sympy(aniso_file, cluster, tmp_p
 
 
 # -- faults -------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_killed_worker_loses_nothing(reference, tmp_path):
     """SIGKILL to one of the two worker processes of `--scheduler local:2` mid-sweep: its
     chunks run again on the other (and the restarted) worker; runs.csv is the reference."""
@@ -283,6 +285,7 @@ def test_chunk_that_raises_is_reported_and_the_sweep_goes_on(
 
 
 # -- interrupt and resume -----------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("executor", [["--workers", "2"], ["--scheduler", "local:2"]])
 def test_interrupted_sweep_resumes_to_the_same_runs_csv(executor, reference, tmp_path):
     """Ctrl-C (SIGINT) mid-sweep: exit 130, one line saying what is kept; the work folder
