@@ -501,7 +501,11 @@ def sweep_to_folder(
     if resume:
         if work.exists():
             work.lock()
-            manifest = work.manifest()
+            try:
+                manifest = work.manifest()
+            except BhqError:
+                work.unlock()
+                raise
             diff = identity_difference(manifest["identity"], ident)
             if diff:
                 work.unlock()
@@ -511,7 +515,12 @@ def sweep_to_folder(
                 )
         elif (out / "summary.json").exists():
             done = _finished_identity(out)
-            diff = identity_difference(done or {}, ident)
+            if not done:
+                raise BhqError(
+                    f"--resume: {out} holds no sweep this bhq can resume (no identity in its "
+                    "summary.json); run without --resume to replace it, or choose another --out"
+                )
+            diff = identity_difference(done, ident)
             if diff:
                 raise BhqError(
                     f"--resume: {out} holds another sweep: {diff}; run without --resume to "
