@@ -162,6 +162,26 @@ def _register() -> None:
 _register()
 
 
+def _exit_soon(code: int, delay: float = 0.25) -> None:
+    """After an interrupt, end the process within ``delay`` s even if a library's exit hooks
+    hang (Dask's cluster shutdown can wait for seconds): everything of the command has been
+    cleaned up or kept by then, and the line has been printed."""
+    import os
+    import threading
+
+    def end() -> None:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
+
+    t = threading.Timer(delay, end)
+    t.daemon = True
+    t.start()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: run the app, turning user errors into one line and exit 2."""
     from bhq.cli.signals import interruptible
@@ -185,13 +205,21 @@ def main(argv: list[str] | None = None) -> int:
             typer.echo(f"bhq: error: {msg} (see '{ctx} --help')", err=True)
             return 2
         except typer.Exit as exc:
-            return exc.exit_code
+            if not stop.code:
+                return exc.exit_code
         except (typer.Abort, KeyboardInterrupt):
-            typer.echo(
-                f"bhq: {stop.reason or 'interrupted'}; nothing of this run was written", err=True
-            )
-            return stop.code or 130
-    return rv if isinstance(rv, int) else 0
+            pass
+        else:
+            if not stop.code:  # Typer returns 130 for an interrupt: the handler's record says
+                return rv if isinstance(rv, int) else 0
+        # A command may say what it kept (a sweep: its chunks on disk, for --resume).
+        typer.echo(
+            f"bhq: {stop.reason or 'interrupted'}; {stop.kept or 'nothing of this run was written'}",
+            err=True,
+        )
+        if stop.code:  # a signal asked the process to end: it does, promptly
+            _exit_soon(stop.code)
+        return stop.code or 130
 
 
 if __name__ == "__main__":
