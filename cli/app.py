@@ -60,6 +60,27 @@ ModelOpt = Annotated[
     ),
 ]
 _EXTRA = {"allow_extra_args": True, "ignore_unknown_options": True}
+#: The wall-clock bound on a derivation (s): the ``derive_time_limit`` setting's default.
+_DERIVE_LIMIT = 600.0
+TimeLimitOpt = Annotated[
+    float,
+    typer.Option(
+        "--time-limit",
+        help="Wall-clock limit of the derivation (s); beyond it nothing is written.",
+        min=0.001,
+    ),
+]
+
+
+def _bounded(time_limit: float, what: str):
+    """The derivation of ``what`` under a wall-clock bound (one line beyond it)."""
+    from bhq.engine.limits import wall_clock_limit
+
+    return wall_clock_limit(
+        time_limit,
+        f"{what} took longer than --time-limit {time_limit:g} s and was abandoned (nothing "
+        "was written); raise it with --time-limit SECONDS, or simplify the model",
+    )
 
 
 @app.command(short_help="Derive the equations and write the generated modules.")
@@ -69,6 +90,7 @@ def generate(
         Path | None,
         typer.Option("--out", help="Output directory. Default: the package's generated/."),
     ] = None,
+    time_limit: TimeLimitOpt = _DERIVE_LIMIT,
 ) -> None:
     """Derive the equations with SymPy and write the generated modules; print which files changed."""
     from bhq.codegen.generate import GENERATED_DIR
@@ -79,7 +101,8 @@ def generate(
     outdir = out or GENERATED_DIR
     if outdir.exists() and not outdir.is_dir():
         raise BhqError(f"--out {outdir} exists and is not a directory")
-    changed = run(model, outdir)
+    with _bounded(time_limit, f"deriving {model or 'the built-in models'}"):
+        changed = run(model, outdir)
     if changed:
         for p in changed:
             typer.echo(f"wrote {p}")
@@ -96,13 +119,15 @@ def check(
     states: Annotated[
         int, typer.Option("--states", help="Random states for the numeric proofs.", min=1)
     ] = 300,
+    time_limit: TimeLimitOpt = _DERIVE_LIMIT,
 ) -> None:
     """Re-derive in memory, compare byte for byte with the generated files, and run the proofs."""
     from bhq.codegen.generate import GENERATED_DIR
     from bhq.codegen.generate import check as run
 
     where = out or GENERATED_DIR
-    rep = run(where, model, n_states=states)
+    with _bounded(time_limit, f"checking {model or 'the built-in models'}"):
+        rep = run(where, model, n_states=states)
     for name, pr in rep.proofs:
         mark = "ok  " if pr.passed else "FAIL"
         detail = f"  [{pr.detail}]" if pr.detail else ""
@@ -128,11 +153,14 @@ def check(
 def show(
     model: Annotated[str, typer.Option("--model", help="Model name or source file.")] = "ball",
     latex: Annotated[bool, typer.Option("--latex", help="Print LaTeX instead of Unicode.")] = False,
+    time_limit: TimeLimitOpt = _DERIVE_LIMIT,
 ) -> None:
     """Print A, S, M̄, V̄, Ḡ, B̄, φ and P of a model, readably (Unicode) or as LaTeX."""
     from bhq.cli.show import show_model
 
-    typer.echo(show_model(model, latex=latex))
+    with _bounded(time_limit, f"deriving {model}"):
+        text = show_model(model, latex=latex)
+    typer.echo(text)
 
 
 @app.command(short_help="List the built-in reference paths (Eq. 36).")
@@ -185,12 +213,17 @@ def main(argv: list[str] | None = None) -> int:
             typer.echo(f"bhq: error: {msg} (see '{ctx} --help')", err=True)
             return 2
         except typer.Exit as exc:
-            return exc.exit_code
+            rv = exc.exit_code
         except (typer.Abort, KeyboardInterrupt):
-            typer.echo(
-                f"bhq: {stop.reason or 'interrupted'}; nothing of this run was written", err=True
-            )
-            return stop.code or 130
+            rv = 130
+    # Typer turns KeyboardInterrupt into a silent exit code 130: say what happened.
+    if stop.reason or rv == 130:
+        typer.echo(
+            f"bhq: {stop.reason or 'interrupted'}; no partial output was written "
+            "(earlier outputs are intact)",
+            err=True,
+        )
+        return stop.code or 130
     return rv if isinstance(rv, int) else 0
 
 

@@ -2,7 +2,9 @@
 
 Both signals raise :class:`KeyboardInterrupt` in the main thread, so every ``finally``
 block runs (a run folder being written is abandoned and its temporary folder removed;
-a sweep's worker processes are terminated).  NumPy's floating-point warnings are
+a sweep's worker processes are terminated); a further signal while that clean-up runs
+is ignored.  The few steps that must not be cut in two (swapping a run folder in) block
+both signals meanwhile (:mod:`bhq.engine.rundir`).  NumPy's floating-point warnings are
 silenced: the engine checks every non-finite value itself and says what happened.
 """
 
@@ -31,6 +33,8 @@ def interruptible() -> Iterator[Stop]:
     stop = Stop()
 
     def handler(signum, frame):  # noqa: ARG001
+        if stop.reason:  # a second signal (Ctrl-C pressed again) must not break the clean-up
+            return
         name = signal.Signals(signum).name
         stop.reason, stop.code = f"interrupted by {name}", 128 + signum
         raise KeyboardInterrupt

@@ -40,7 +40,7 @@ def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config
 
     cfg, shorthands = config_from_options(ctx, values, config, "sim")
     validate(cfg)
-    model = load_model(cfg.model)
+    model = load_model(cfg.model, time_limit=cfg.derive_time_limit)
     check_shorthands(shorthands, model)
     if print_config:
         typer.echo(to_toml(cfg, "sim"), nl=False)

@@ -38,6 +38,9 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
     cfg, shorthands = config_from_options(ctx, values, config, "sweep")
     validate(cfg, "sweep")
     controllers = tuple(c.strip() for c in (cfg.controller or "").split(",") if c.strip())
+    from bhq.engine.models import load_model
+
+    load_model(cfg.model, time_limit=cfg.derive_time_limit)  # a source file: derived (bounded) now
     specs = build_specs(cfg, controllers)
     from bhq.engine.sweep import _loop
 

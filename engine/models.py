@@ -278,8 +278,19 @@ def _source_key(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def _generate_into_cache(path: Path, quiet: bool) -> Path:
-    """The cached generated module of a model source file (generated now if missing)."""
+def default_derive_time_limit() -> float:
+    """The settings' default ``derive_time_limit`` (s)."""
+    from .settings import SimConfig
+
+    return float(SimConfig().derive_time_limit)
+
+
+def _generate_into_cache(path: Path, quiet: bool, time_limit: float | None = None) -> Path:
+    """The cached generated module of a model source file (generated now if missing).
+
+    Importing the file (user code) and the SymPy derivation run under a wall-clock bound
+    (:func:`bhq.engine.limits.wall_clock_limit`); beyond it nothing is cached.
+    """
     key = _source_key(path)
     target = cache_dir() / "models" / f"{path.stem}-{key}.py"
     if target.is_file():
@@ -289,12 +300,21 @@ def _generate_into_cache(path: Path, quiet: bool) -> Path:
     from bhq.codegen.models import load_model as load_source
     from bhq.codegen.pipeline import derive, module_text
 
-    spec = load_source(str(path))  # a file that fails to import or has no MODEL stops here,
-    kinematics(spec)  # and one whose joints hang on unknown bodies, before the notice
-    if not quiet:
-        print(f"bhq: generating {path} into {target} (first use)", file=sys.stderr)
-    d = derive(spec, source=path)
-    text = module_text(d, command=f"bhq generate --model {path}")
+    from .limits import wall_clock_limit
+
+    limit = default_derive_time_limit() if time_limit is None else float(time_limit)
+    why = (
+        f"deriving model {path} took longer than derive_time_limit = {limit:g} s and was "
+        "abandoned (nothing was cached); raise the limit with --derive-time-limit SECONDS "
+        "(or derive_time_limit in the config file), or simplify the model"
+    )
+    with wall_clock_limit(limit, why):
+        spec = load_source(str(path))  # a file that fails to import or has no MODEL stops here,
+        kinematics(spec)  # and one whose joints hang on unknown bodies, before the notice
+        if not quiet:
+            print(f"bhq: generating {path} into {target} (first use)", file=sys.stderr)
+        d = derive(spec, source=path)
+        text = module_text(d, command=f"bhq generate --model {path}")
     try:
         write_atomic({target: text})
     except OSError as exc:
@@ -309,15 +329,18 @@ def _looks_generated(path: Path) -> bool:
         return _HEADER in fh.read(400)
 
 
-def load_model(spec: str, *, quiet: bool = False) -> Model:
+def load_model(spec: str, *, quiet: bool = False, time_limit: float | None = None) -> Model:
     """The model a run names (see the module docstring).
+
+    ``time_limit``: the wall-clock bound (s) on generating a model source file on first
+    use (default: the ``derive_time_limit`` setting's default).
 
     Raises
     ------
     BhqError
         One line: an unknown name, a missing file, a model file that fails (or exits) at
         import or has no valid ``MODEL``, a corrupted generated file or one of another
-        interface version.
+        interface version, a derivation beyond ``time_limit``.
     """
     if not isinstance(spec, str) or not spec.strip():
         raise BhqError("model must be a built-in name or the path of a model file")
@@ -342,7 +365,7 @@ def load_model(spec: str, *, quiet: bool = False) -> Model:
         mod = _import_file(path, f"_bhq_model_{path.stem}_{key}")
         _check_api(mod, path)
         return Model(mod, spec, "generated file")
-    target = _generate_into_cache(path, quiet)
+    target = _generate_into_cache(path, quiet, time_limit)
     mod = _import_file(target, f"_bhq_model_{target.stem.replace('-', '_')}")
     _check_api(mod, target)
     return Model(mod, spec, f"source (generated into {target})")

@@ -79,6 +79,18 @@ def builtin_names() -> list[str]:
     return list(_gen.PATHS)
 
 
+#: Wall-clock bound (s) on differentiating a path formula (the size bound MAX_OPS is checked
+#: on the derivatives, so without it a formula whose derivatives explode would be refused
+#: only after they are built: 10-20 s for a 480-character product of powers).
+FORMULA_TIME_LIMIT = 5.0
+
+
+def _max_ops() -> int:
+    from bhq.codegen.formula import MAX_OPS
+
+    return MAX_OPS
+
+
 def _unknown(spec: str) -> BhqError:
     names = ", ".join(builtin_names())
     return BhqError(
@@ -93,9 +105,17 @@ def _formula_path(text: str) -> PathFunction:
     from bhq.codegen.formula import check_size, parse_formula
     from bhq.codegen.paths import XY, derivatives
 
+    from .limits import wall_clock_limit
+
     expr = parse_formula(text)
-    fvs = derivatives(expr)
-    check_size(fvs)
+    with wall_clock_limit(
+        FORMULA_TIME_LIMIT,
+        f"path formula: differentiating it took longer than {FORMULA_TIME_LIMIT:g} s and was "
+        "abandoned; simplify it (f and its derivatives may have at most "
+        f"{_max_ops()} operations)",
+    ):
+        fvs = derivatives(expr)
+        check_size(fvs)
     # The code exec'd is printed from SymPy expressions built by the whitelisting
     # parser, never from the user's text.
     func = emit.Function("formula_path", (XY,), sp.Matrix(fvs), flat=True)

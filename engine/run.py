@@ -101,7 +101,7 @@ def build(
         a start on the singular set of the law (or off the formula's domain).
     """
     validate(cfg, command)
-    model = model or load_model(cfg.model, quiet=quiet)
+    model = model or load_model(cfg.model, quiet=quiet, time_limit=cfg.derive_time_limit)
     controller = controller_of(cfg, model)
     if controller != OPEN_LOOP and controller not in model.controllers:
         raise BhqError(
@@ -202,7 +202,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
         ``None``: a progress bar on stderr if it is a terminal (:mod:`bhq.engine.progress`).
     deadline : float or None
         A ``time.monotonic()`` value at which the integration stops (status
-        ``"interrupted"``).
+        ``"interrupted"``, the data kept); default: ``cfg.time_limit`` seconds from now.
     model : Model, optional
         An already loaded model (else ``cfg.model`` is loaded).
 
@@ -219,6 +219,11 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
         cfg.method if cfg.method not in ("auto", "set-valued") else "DOP853"
     )  # fmt: skip
     bar = Progress(cfg.t_end, enabled=progress)
+    limit = getattr(cfg, "time_limit", None) if deadline is None else None
+    if limit is not None:  # the run's wall-clock bound, from the start of the integration
+        if method != "set-valued":
+            import scipy.integrate  # noqa: F401  (a one-time import is not the run's time)
+        deadline = time.monotonic() + float(limit)
     info: dict[str, Any] = {}
     try:
         if method == "set-valued":
@@ -245,6 +250,16 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     message = integ.message
     if integ.status == "gimbal_lock":
         message = _lock_message(m, integ.t_stop, beta_stop, cfg.accel_max)
+    elif integ.status == "interrupted":
+        message = (
+            f"stopped at t = {integ.t_stop:.6g} s of t_end = {cfg.t_end:g} s: the wall-clock "
+            + (
+                f"limit time_limit = {limit:g} s was reached (raise it with --time-limit SECONDS)"
+                if limit is not None
+                else "deadline was reached"
+            )
+            + "; the data end there"
+        )
     extra = {"s": rec["s"]} if "s" in rec else {}
     res = SimResult(
         t=integ.t, q=q, v=loop.velocities(integ.Y, rec["vc"]), xc=xc, tau=tau, vc=rec["vc"],

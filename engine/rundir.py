@@ -4,8 +4,9 @@ Every file of a run (data, figures, ``config.toml`` with the effective configura
 ``command.txt`` with the exact command) is written into a sibling temporary folder
 ``.<name>.tmp-…``; only when all are complete is it swapped in: under an exclusive lock
 on the parent folder (so runs into the same folder at once take turns), the old folder
-is renamed aside, the new one renamed into place and the old one removed.  A run that
-fails or is interrupted leaves the previous folder as it was and no temporary folder.
+is renamed aside, the new one renamed into place and the old one removed, with SIGINT
+and SIGTERM held back meanwhile.  A run that fails or is interrupted leaves the previous
+folder as it was and no temporary folder.
 
 Default folder names (:func:`default_run_dir`) cannot collide: ``out/<path>-<controller>``
 for the defaults (``bhq sim --path parabola`` → ``out/parabola-pd``), and a short hash
@@ -21,6 +22,7 @@ import hashlib
 import os
 import re
 import shutil
+import signal
 import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -90,6 +92,22 @@ def _locked(directory: Path) -> Iterator[None]:
         os.close(fd)
 
 
+@contextlib.contextmanager
+def _uninterrupted() -> Iterator[None]:
+    """SIGINT and SIGTERM held back meanwhile (delivered afterwards): a swap of run folders
+    cut in two would lose the previous run; a clean-up cut short would leave a temporary."""
+    sigs = {signal.SIGINT, signal.SIGTERM}
+    try:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    except (AttributeError, OSError, ValueError):  # pragma: no cover (no POSIX signals)
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -116,7 +134,7 @@ def write_folder(out: str | Path, files: Mapping[str, bytes]) -> list[Path]:
         os.chmod(tmp, 0o777 & ~_umask())
         for name, data in files.items():
             (tmp / name).write_bytes(data)
-        with _locked(parent):
+        with _uninterrupted(), _locked(parent):
             if out.exists():
                 old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
                 os.rmdir(old)
@@ -134,10 +152,11 @@ def write_folder(out: str | Path, files: Mapping[str, bytes]) -> list[Path]:
             f"cannot write to output directory {str(out)!r}: {exc.strerror or exc}"
         ) from None
     finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        with _uninterrupted():
+            if tmp is not None:
+                shutil.rmtree(tmp, ignore_errors=True)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
     return [out / name for name in files]
 
 

@@ -195,6 +195,10 @@ SETTINGS: tuple[Setting, ...] = (
        "(gimbal lock)", positive),
     _S("v_max", 1e3, "float", "rad/s", "divergence bound on |v|", positive),
     _S("tau_max", 1e3, "float", "N m", "divergence bound on |tau|", positive),
+    _S("time_limit", 600.0, "float", "s", "wall-clock limit of a run: the integration stops there "
+       "with status interrupted, keeping the data up to that instant", positive, SIM),
+    _S("derive_time_limit", 600.0, "float", "s", "wall-clock limit for deriving a model source "
+       "file on first use (importing it and the SymPy derivation)", positive),
     _S("out", None, "str", "", "output folder (replaced as a whole); default: out/<path>-<controller>"
        " plus the model and a hash of the other non-default settings", None, ("sim", "sweep", "paper")),
     _S("plot", True, "bool", "", "write the PNG figures", None, ("sim", "sweep", "paper")),
