@@ -203,7 +203,9 @@ def main(argv: list[str] | None = None) -> int:
 
     with interruptible() as stop:
         try:
-            rv = app(args=argv, standalone_mode=False, prog_name="bhq")
+            args = list(sys.argv[1:] if argv is None else argv)
+            # ctx.obj["argv"]: the exact command, recorded in a run's command.txt
+            rv = app(args=args, standalone_mode=False, prog_name="bhq", obj={"argv": args})
         except BhqError as exc:
             typer.echo(f"bhq: error: {exc}", err=True)
             return 2

@@ -50,7 +50,8 @@ def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config
 
     check_writable(out)
     res = run_sim(cfg, progress=None, model=model)
-    files = write_run(res, out, command=["bhq", *sys.argv[1:]], plot=cfg.plot)
+    argv = (ctx.obj or {}).get("argv", sys.argv[1:])
+    files = write_run(res, out, command=["bhq", *argv], plot=cfg.plot)
     mt = res.metrics
     typer.echo(
         f"{mt['path']} / {mt['controller']} / {mt['model']}: status {res.status}; "

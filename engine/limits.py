@@ -7,8 +7,9 @@ it with ``SIGALRM``: when the time is up the work is abandoned by an exception r
 in the main thread, wherever the interpreter is, and the caller gets one line naming the
 limit and how to raise it.
 
-The exception that unwinds the work derives from :class:`BaseException` (like
-:class:`KeyboardInterrupt`), so that a library's ``except Exception`` cannot swallow it.
+The exception that unwinds the work is a :class:`KeyboardInterrupt`, so that neither a
+library's ``except Exception`` nor a loader that turns every other failure of user code
+into an error message (:func:`bhq.codegen.models.load_model`) can swallow it.
 Outside the main thread, or where ``setitimer`` does not exist, there is no bound (a
 signal can be delivered only to the main thread).
 """
@@ -29,7 +30,7 @@ class TimeLimitError(BhqError):
     """Work abandoned at its wall-clock limit."""
 
 
-class _Expired(BaseException):
+class _Expired(KeyboardInterrupt):
     """Raised by the alarm inside the bounded work (never seen by the caller)."""
 
 
