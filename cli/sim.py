@@ -31,15 +31,28 @@ def check_shorthands(shorthands: dict[str, str], model: Any) -> None:
 
 
 def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
-    from bhq.engine.models import load_model
-    from bhq.engine.run import run_sim
-    from bhq.engine.rundir import default_run_dir, write_run
-    from bhq.engine.settings import to_toml, validate
+    from bhq.engine.settings import validate
 
     from .options import config_from_options
 
     cfg, shorthands = config_from_options(ctx, values, config, "sim")
     validate(cfg)
+    if print_config or not cfg.plot:
+        return _sim(ctx, cfg, shorthands, print_config, None)
+    from bhq.engine.figworker import FigureWorker
+
+    # Forked before NumPy is imported: the child imports Matplotlib while this process
+    # imports SciPy and integrates, then draws the figures (bhq.engine.figworker).
+    with FigureWorker() as worker:
+        _sim(ctx, cfg, shorthands, print_config, worker)
+
+
+def _sim(ctx: typer.Context, cfg: Any, shorthands: dict, print_config: bool, worker: Any) -> None:
+    from bhq.engine.models import load_model
+    from bhq.engine.run import run_sim
+    from bhq.engine.rundir import default_run_dir, write_run
+    from bhq.engine.settings import to_toml
+
     model = load_model(cfg.model, time_limit=cfg.derive_time_limit)
     check_shorthands(shorthands, model)
     if print_config:
@@ -51,7 +64,7 @@ def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config
     check_writable(out)
     res = run_sim(cfg, progress=None, model=model)
     argv = (ctx.obj or {}).get("argv", sys.argv[1:])
-    files = write_run(res, out, command=["bhq", *argv], plot=cfg.plot)
+    files = write_run(res, out, command=["bhq", *argv], plot=cfg.plot, worker=worker)
     mt = res.metrics
     typer.echo(
         f"{mt['path']} / {mt['controller']} / {mt['model']}: status {res.status}; "

@@ -10,8 +10,9 @@ limit and how to raise it.
 The exception that unwinds the work is a :class:`KeyboardInterrupt`, so that neither a
 library's ``except Exception`` nor a loader that turns every other failure of user code
 into an error message (:func:`bhq.codegen.models.load_model`) can swallow it.
-Outside the main thread, or where ``setitimer`` does not exist, there is no bound (a
-signal can be delivered only to the main thread).
+The alarm repeats every 50 ms until the work is left (one that lands in a finaliser is
+swallowed by Python).  Outside the main thread, or where ``setitimer`` does not exist,
+there is no bound (a signal can be delivered only to the main thread).
 """
 
 from __future__ import annotations
@@ -64,6 +65,9 @@ def wall_clock_limit(seconds: float | None, message: str) -> Iterator[None]:
         return
 
     def expire(signum, frame):  # noqa: ARG001
+        # Re-armed first: an alarm that lands in a finaliser (__del__, a weakref callback)
+        # is swallowed there as "unraisable", so it must come again until it lands.
+        signal.setitimer(signal.ITIMER_REAL, 0.05)
         raise _Expired
 
     previous = signal.signal(signal.SIGALRM, expire)

@@ -224,18 +224,24 @@ def run_paper(
     BhqError
         If ``outdir`` cannot be written.
     """
+    from .figworker import FigureWorker  # before NumPy: the child imports Matplotlib meanwhile
+
+    with FigureWorker(enabled=plot) as worker:
+        return _run_paper(Path(outdir), plot, only, progress, worker)
+
+
+def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, PaperRun]:
     from .outputs import check_writable
     from .run import run_sim
     from .rundir import write_folder
     from .settings import SimConfig, merge
 
-    out = Path(outdir)
     check_writable(out)
+    chosen = [sc for sc in SCENARIOS if only is None or sc.key in only]
+    left = {fig: sum(sc.fig == fig for sc in chosen) for fig in {sc.fig for sc in chosen}}
     runs: dict[str, PaperRun] = {}
     t0 = time.perf_counter()
-    for sc in SCENARIOS:
-        if only is not None and sc.key not in only:
-            continue
+    for sc in chosen:
         cfg = merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key)
         res = run_sim(cfg, progress=False)
         runs[sc.key] = PaperRun(sc, res, _summarise(sc, res))
@@ -245,13 +251,15 @@ def run_paper(
                 f"{sc.key}: {s['status']} at t = {s['t_stop']:.3g} s, "
                 f"integration {s['wall']:.3f} s, {s['nfev']} RHS evaluations"
             )
+        left[sc.fig] -= 1
+        if plot and not left[sc.fig]:  # the figure's runs are done: drawn while the rest run
+            mine = [r for r in runs.values() if r.scenario.fig == sc.fig]
+            worker.submit(f"fig{sc.fig}", "paper", figure_data(sc.fig, mine))
     wall_runs = time.perf_counter() - t0
     files: dict[str, bytes] = {}
     if plot:
-        for fig in sorted({r.scenario.fig for r in runs.values()}):
-            files[f"fig{fig}.png"] = _figure(
-                fig, [r for r in runs.values() if r.scenario.fig == fig]
-            )
+        for fig in sorted(left):
+            files.update(worker.result(f"fig{fig}"))
     wall_total = time.perf_counter() - t0
     files["REPORT.md"] = render_report(runs, wall_runs, wall_total).encode()
     write_folder(out, files)
@@ -259,74 +267,180 @@ def run_paper(
 
 
 # -- figures -----------------------------------------------------------------------------
-def _figure(fig_no: int, runs: list[PaperRun]) -> bytes:
-    """One figure: the paths in the plane (left), the distance to the path (right, log)
-    and, for Figs. 9-10, the torque (below)."""
+def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
+    """What one figure shows, as plain data (:mod:`bhq.engine.plots` rules; picklable, so
+    the figure child of :mod:`bhq.engine.figworker` can draw it)."""
     import numpy as np
 
-    from .plots import _new_figure, _png
+    from .plots import decimate, disturbance_text, model_error_text, path_view, startup_split
 
-    robust = fig_no >= 9
-    fig = _new_figure(12.0, 8.0 if robust else 5.0)
-    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.08, top=0.92, wspace=0.25, hspace=0.3)
-    if robust:
-        ax_xy = fig.add_subplot(2, 2, 1)
-        ax_d = fig.add_subplot(2, 2, 2)
-        ax_tau = fig.add_subplot(2, 1, 2)
-    else:
-        ax_xy = fig.add_subplot(1, 2, 1)
-        ax_d = fig.add_subplot(1, 2, 2)
-        ax_tau = None
     res0 = runs[0].res
-    xs = np.concatenate([r.res.q[:, 0] for r in runs])
-    ys = np.concatenate([r.res.q[:, 1] for r in runs])
-    cx, cy = 0.5 * (xs.min() + xs.max()), 0.5 * (ys.min() + ys.max())
-    half = 0.6 * max(xs.max() - xs.min(), ys.max() - ys.min(), 1.0) + 0.5
-    X, Y = np.meshgrid(
-        np.linspace(cx - half, cx + half, 241), np.linspace(cy - half, cy + half, 241)
-    )
-    with np.errstate(all="ignore"):
-        F = res0.path.f(np.stack([X, Y], axis=-1))
-    if np.isfinite(F).any() and np.nanmin(F) < 0 < np.nanmax(F):
-        ax_xy.contour(X, Y, F, levels=[0.0], colors="tab:gray", linestyles="--", linewidths=1.2)
-    ax_xy.plot([], [], "--", color="tab:gray", label=f"f = 0: {res0.path.formula}")
-    styles = ["-", "--", "-.", ":"]
-    for i, r in enumerate(runs):
+    xy_all = np.concatenate([r.res.q[:, :2] for r in runs])
+    rows = []
+    for r in runs:
         res = r.res
-        ls = styles[i % len(styles)]
-        (ln,) = ax_xy.plot(res.q[:, 0], res.q[:, 1], ls, lw=1.4, label=r.scenario.label)
-        if res.status != "ok":
-            ax_xy.plot(res.q[-1, 0], res.q[-1, 1], "x", color=ln.get_color(), ms=9, mew=2)
-        d = path_distance(res)
+        stopped = res.status not in ("ok", "not_converged")
         lab = r.scenario.label
         if res.status != "ok":
             lab += f" — {res.status} at t = {res.t_stop:.3g} s"
-        ax_d.semilogy(res.t, np.maximum(d, 1e-12), ls, color=ln.get_color(), lw=1.2, label=lab)
-        if ax_tau is not None:
-            ax_tau.plot(
-                res.t, res.tau[:, 0], ls, color=ln.get_color(), lw=0.9, label=f"tau1, {lab}"
-            )
-            ax_tau.plot(res.t, res.tau[:, 1], ls, color=ln.get_color(), lw=0.9, alpha=0.5)
-    ax_xy.plot(res0.q[0, 0], res0.q[0, 1], "o", color="tab:green", ms=7, label="start")
-    ax_xy.set_xlim(cx - half, cx + half)
-    ax_xy.set_ylim(cy - half, cy + half)
-    ax_xy.set_aspect("equal")
-    ax_xy.set_xlabel("x (m)")
+        xy = np.asarray(res.q[:, :2], dtype=float)
+        d = np.maximum(path_distance(res), 1e-12)
+        i_xy, i_d = decimate(xy), decimate(np.log10(d))
+        row: dict[str, Any] = {
+            "label": lab,
+            "xy": xy[i_xy],
+            "end": xy[-1].tolist(),
+            "t_d": res.t[i_d],
+            "d": d[i_d],
+            "stopped": stopped,
+        }
+        if fig_no >= 9 and res.dynamic:
+            tau = np.asarray(res.tau, dtype=float)
+            i_t = decimate(tau)
+            row["t_tau"], row["tau"] = res.t[i_t], tau[i_t]
+            row["t_full"], row["tau_full"] = res.t, tau  # for the start-up decision only
+        rows.append(row)
+    split = None
+    if fig_no >= 9:
+        have = [r for r in rows if "tau" in r]
+        split = startup_split([r["t_full"] for r in have], [r["tau_full"] for r in have])
+        for r in have:
+            del r["t_full"], r["tau_full"]
+    mt = res0.metrics
+    return {
+        "fig": fig_no,
+        "title": f"Fig. {fig_no} (regenerated): {_CLAIMS[fig_no]}",
+        "subtitle": [
+            f"path f = {res0.path.formula} = 0",
+            f"start q(0) = ({', '.join(f'{v:g}' for v in res0.q[0])}) at rest",
+            disturbance_text(mt.get("disturbance")),
+            model_error_text(mt),
+        ],
+        "formula": res0.path.formula,
+        "start": res0.q[0, :2].tolist(),
+        "view": path_view(res0.path, xy_all),
+        "runs": rows,
+        "split": split,
+        "inputs": list(res0.names["inputs"]),
+    }
+
+
+def _draw_figure(d: dict[str, Any]):
+    """One of Figs. 5-10: the whole path near the runs, a zoom on the runs and the distance
+    to the path (log), and for Figs. 9-10 the torques with the start-up at full scale."""
+    from matplotlib.patches import Patch, Rectangle
+
+    from . import plots as P
+
+    robust = d["split"] is not None or any("tau" in r for r in d["runs"])
+    side, gap, left = 3.9, 0.85, 0.8
+    width = left + 3 * side + 2 * gap + 0.35
+    labels, handles = [], []
+    for i, r in enumerate(d["runs"]):
+        ls, lw = P.STYLES[i % len(P.STYLES)]
+        labels.append(r["label"])
+        handles.append(P._handle(color=P.COLORS[i], ls=ls, lw=lw))
+    labels += [P.fit(f"path f = 0: {d['formula']}", 5.0, 8), "start"]
+    handles += [P._handle(**P.PATH_STYLE), P._handle(marker="o", color=P.COLORS[2], ms=7, ls="")]
+    if any(r["stopped"] for r in d["runs"]):
+        labels.append("× where a run stopped (its status in its entry)")
+        handles.append(P._handle(marker="x", color="k", ms=8, mew=2, ls=""))
+    zoom = d["view"]["zoom"] is not None
+    if zoom:
+        labels.append("zoom window (middle panel)")
+        handles.append(Patch(fill=False, ec="k", lw=0.9, ls=":"))
+    if robust:
+        for j, name in enumerate(d["inputs"]):
+            st = P.tau_style(j)
+            labels.append(f"{name} (torque panels)")
+            handles.append(P._handle(color="k", **st))
+    ncol, band = P.legend_layout(labels, width - 0.4)
+    top = P.title_height(width, d["title"], d["subtitle"]) + P.PANEL_TITLE
+    tau_h = 2.6
+    height = top + side + 0.5 + band + ((tau_h + 0.5 + P.PANEL_TITLE) if robust else 0.0)
+    fig = P.new_figure(width, height)
+    P.titles(fig, d["title"], d["subtitle"])
+    y_row = band + 0.5 + ((tau_h + 0.5 + P.PANEL_TITLE) if robust else 0.0)
+    ax_xy = P.add_axes(fig, left, y_row, side, side)
+    ax_z = P.add_axes(fig, left + side + gap, y_row, side, side)
+    ax_d = P.add_axes(fig, left + 2 * (side + gap), y_row, side, side)
+    v = d["view"]
+    for ax, window, lines in (
+        (ax_xy, v["window"], v["lines"]),
+        (ax_z, v["zoom"] or v["window"], v["zoom_lines"] if zoom else v["lines"]),
+    ):
+        for seg in lines:
+            ax.plot(seg[:, 0], seg[:, 1], **P.PATH_STYLE)
+        for i, r in enumerate(d["runs"]):
+            ls, lw = P.STYLES[i % len(P.STYLES)]
+            ax.plot(r["xy"][:, 0], r["xy"][:, 1], color=P.COLORS[i], ls=ls, lw=lw)
+            if r["stopped"]:
+                ax.plot(*r["end"], "x", color=P.COLORS[i], ms=9, mew=2.2)
+        ax.plot(*d["start"], "o", color=P.COLORS[2], ms=7, zorder=5)
+        P.square_limits(ax, window, side, side)
+        ax.set_xlabel("x (m)")
     ax_xy.set_ylabel("y (m)")
-    ax_xy.grid(True, alpha=0.3)
-    ax_xy.legend(loc="upper right", fontsize=7)
+    ax_xy.set_title("the path near the runs")
+    ax_z.set_title("zoom on the runs" if zoom else "the runs")
+    if zoom:
+        z = v["zoom"]
+        ax_xy.add_patch(Rectangle((z[0], z[2]), z[1] - z[0], z[3] - z[2], fill=False, ec="k",
+                                  lw=0.9, ls=":"))  # fmt: skip
+    for i, r in enumerate(d["runs"]):
+        ls, lw = P.STYLES[i % len(P.STYLES)]
+        ax_d.plot(r["t_d"], r["d"], color=P.COLORS[i], ls=ls, lw=lw)
+        if r["stopped"]:
+            ax_d.plot(r["t_d"][-1], r["d"][-1], "x", color=P.COLORS[i], ms=8, mew=2)
+    P.log_axis(ax_d)
     ax_d.set_xlabel("t (s)")
     ax_d.set_ylabel("distance to the path (m)")
-    ax_d.grid(True, alpha=0.3)
-    ax_d.legend(loc="upper right", fontsize=7)
-    if ax_tau is not None:
-        ax_tau.set_xlabel("t (s)")
-        ax_tau.set_ylabel("tau (N m) (tau2 faint)")
-        ax_tau.set_ylim(-50, 50)
-        ax_tau.grid(True, alpha=0.3)
-        ax_tau.legend(loc="upper right", fontsize=7)
-    fig.suptitle(f"Fig. {fig_no} (regenerated): {_CLAIMS[fig_no]}", fontsize=9)
-    return _png(fig)
+    ax_d.set_title("distance to the path")
+    if robust:
+        split = d["split"]
+        main_w = 2 * side + gap
+        ax_t = P.add_axes(fig, left, band + 0.5, main_w, tau_h)
+        axes = [ax_t]
+        if split:
+            axes.append(P.add_axes(fig, left + 2 * (side + gap), band + 0.5, side, tau_h))
+        for i, r in enumerate(d["runs"]):
+            if "tau" not in r:
+                continue
+            for j in range(r["tau"].shape[1]):
+                # colour: the run; style: the input; earlier runs wider, so that runs
+                # whose torques coincide (sgn and sat) both stay visible
+                st = {"ls": P.tau_style(j)["ls"], "lw": max(2.8 - 0.55 * i, 0.8) * (1 - 0.3 * j)}
+                for k, a in enumerate(axes):
+                    a.plot(r["t_tau"], r["tau"][:, j], color=P.COLORS[i],
+                           marker="." if k else None, ms=3, **st)  # fmt: skip
+                    if r["stopped"]:
+                        a.plot(r["t_tau"][-1], r["tau"][-1, j], "x", color=P.COLORS[i], ms=7,
+                               mew=1.8)  # fmt: skip
+        ax_t.set_xlabel("t (s)")
+        ax_t.set_ylabel("tau (N m)")
+        if split:
+            ax_t.set_ylim(*split["ylim"])
+            ax_t.set_title(f"torques; the start-up (peak {split['peak']:.3g} N m) is clipped here")
+            a = axes[1]
+            a.set_xlim(0.0, split["t_window"])
+            a.set_xlabel("t (s)")
+            a.set_title(f"start-up, first {split['t_window']:.3g} s, full scale")
+        else:
+            ax_t.set_title("torques")
+    P.legend_below(fig, handles, labels, band, ncol)
+    return fig
+
+
+def render_figure(d: dict[str, Any]) -> dict[str, bytes]:
+    """``{"figN.png": PNG bytes}`` of :func:`figure_data`'s ``d``."""
+    from .plots import png, rc
+
+    with rc():
+        return {f"fig{d['fig']}.png": png(_draw_figure(d))}
+
+
+def _figure(fig_no: int, runs: list[PaperRun]) -> bytes:
+    """One figure as PNG bytes (drawn in this process)."""
+    return render_figure(figure_data(fig_no, runs))[f"fig{fig_no}.png"]
 
 
 # -- report ------------------------------------------------------------------------------

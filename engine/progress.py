@@ -55,9 +55,9 @@ class Progress:
         width = 30
         fill = int(round(frac * width))
         bar = "#" * fill + "-" * (width - fill)
+        self._drawn = True  # first: an interrupt during the write still ends the line
         self.stream.write(f"\r[{bar}] {100 * frac:5.1f}%  t = {t:.3g} / {self.total:g} s")
         self.stream.flush()
-        self._drawn = True
 
     def close(self) -> None:
         """End the bar's line (only if one was drawn)."""
@@ -95,12 +95,12 @@ class Counter:
         frac = self.done / self.total if self.total else 1.0
         fill = int(round(30 * frac))
         el = time.perf_counter() - self.t0
+        self._drawn = True  # first: an interrupt during the write still ends the line
         self.stream.write(
             f"\r[{'#' * fill}{'-' * (30 - fill)}] {100 * frac:5.1f}%  {self.done}/{self.total} "
             f"{self.unit}  {el:.0f} s"
         )
         self.stream.flush()
-        self._drawn = True
 
     def close(self) -> None:
         if self._drawn:

@@ -218,11 +218,11 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     method = resolve_method(cfg) if loop.controller != OPEN_LOOP else (
         cfg.method if cfg.method not in ("auto", "set-valued") else "DOP853"
     )  # fmt: skip
+    if method != "set-valued":
+        import scipy.integrate  # noqa: F401  (a one-time import is not the run's time)
     bar = Progress(cfg.t_end, enabled=progress)
     limit = getattr(cfg, "time_limit", None) if deadline is None else None
     if limit is not None:  # the run's wall-clock bound, from the start of the integration
-        if method != "set-valued":
-            import scipy.integrate  # noqa: F401  (a one-time import is not the run's time)
         deadline = time.monotonic() + float(limit)
     info: dict[str, Any] = {}
     try:

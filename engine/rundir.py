@@ -161,18 +161,33 @@ def write_folder(out: str | Path, files: Mapping[str, bytes]) -> list[Path]:
 
 
 def write_run(
-    res: Any, out: str | Path, command: list[str] | None = None, plot: bool = True
+    res: Any,
+    out: str | Path,
+    command: list[str] | None = None,
+    plot: bool = True,
+    worker: Any = None,
 ) -> list[Path]:
-    """Write one run (data, figures, ``config.toml``, ``command.txt``) as its own folder."""
+    """Write one run (data, figures, ``config.toml``, ``command.txt``) as its own folder.
+
+    ``worker``: a :class:`bhq.engine.figworker.FigureWorker` that draws the figures while
+    the data files are rendered here (default: drawn here).
+    """
     import shlex
 
     from .settings import to_toml
 
+    data = None
+    if plot:
+        from .plots import figure_data
+
+        data = figure_data(res)
+        if worker is not None:
+            worker.submit("run", "run", data)
     files = dict(render_outputs(res))
     if plot:
-        from .plots import render_plots
+        from .plots import render_run
 
-        files.update(render_plots(res))
+        files.update(worker.result("run") if worker is not None else render_run(data))
     if res.config is not None:
         files["config.toml"] = to_toml(res.config, "sim").encode()
     if command is not None:

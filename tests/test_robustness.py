@@ -670,3 +670,330 @@ def test_default_sweep_folder_is_ignored_by_git():
     d = default_sweep_dir(cfg, build_specs(cfg, ("pd",)))
     assert d.parts[0] == "out"
     assert "/out/" in (ROOT / ".gitignore").read_text().split()
+
+
+# == Figures =============================================================================
+def _layout_problems(fig) -> list[str]:
+    """What a reader would object to in a drawn figure: text outside the canvas, panels
+    (with their tick labels, axis labels and titles) overlapping each other or the titles,
+    a legend over a panel, a point mark or a frame in a panel without a legend entry."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Rectangle
+
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    W, H = fig.canvas.get_width_height()
+    out = []
+
+    def cut(bb) -> bool:
+        return bb.x0 < -0.5 or bb.y0 < -0.5 or bb.x1 > W + 0.5 or bb.y1 > H + 0.5
+
+    # What is drawn: the figure's own texts, the legends, and each panel with its tick
+    # labels, axis labels and title (a panel's tight box; unused tick labels excluded).
+    for t in fig.texts:
+        if t.get_text().strip() and cut(t.get_window_extent(r)):
+            out.append(f"text {t.get_text()!r} is cut off")
+    for ax in fig.axes:
+        for t in (ax.xaxis.label, ax.yaxis.label, ax.title):
+            if t.get_text().strip() and cut(t.get_window_extent(r)):
+                out.append(f"text {t.get_text()!r} is cut off")
+    boxes = [ax.get_tightbbox(r) for ax in fig.axes]
+    for k, b in enumerate(boxes):
+        if cut(b):
+            out.append(f"panel {k} (with its labels) is cut off: {b.bounds} in {W}x{H}")
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            if boxes[i].overlaps(boxes[j]):
+                out.append(f"panels {i} and {j} overlap")
+    legends = list(fig.legends) + [ax.get_legend() for ax in fig.axes if ax.get_legend()]
+    for leg in legends:
+        lb = leg.get_window_extent(r)
+        if cut(lb):
+            out.append("a legend is cut off")
+        for k, ax in enumerate(fig.axes):
+            if lb.overlaps(ax.get_window_extent(r)):
+                out.append(f"a legend covers panel {k}")
+    for t in fig.texts:
+        tb = t.get_window_extent(r)
+        for k, b in enumerate(boxes):
+            if t.get_text().strip() and tb.overlaps(b):
+                out.append(f"title {t.get_text()!r} overlaps panel {k}")
+    explained = set()
+    frame = False
+    for leg in legends:  # what the legend draws (an errorbar's marker is drawn, not a handle)
+        for h in leg.findobj(Line2D):
+            if h.get_marker() not in (None, "None", ""):
+                explained.add(h.get_marker())
+        for h in leg.legend_handles:
+            if not isinstance(h, Line2D) and hasattr(h, "get_fill") and not h.get_fill():
+                frame = True
+    for k, ax in enumerate(fig.axes):
+        for ln in ax.lines:
+            mk = ln.get_marker()
+            if mk not in (None, "None", "", ".") and len(ln.get_xdata()) <= 2:
+                if mk not in explained:
+                    out.append(f"mark {mk!r} in panel {k} has no legend entry")
+        for p in ax.patches:
+            if isinstance(p, Rectangle) and not p.get_fill() and not frame:
+                out.append(f"a frame in panel {k} has no legend entry")
+    return out
+
+
+_FIG_RUNS = {
+    "pd-parabola": {"path": "parabola"},
+    "smc-disturbed": {"path": "circle", "controller": "smc", "model": "paper",
+                      "disturbance": "sin:5:1", "plant": {"m": 2.4}, "t_end": 30.0},
+    "gimbal-lock": {"path": "circle", "t_end": 3.0, "plant": {"m": 2.4}},
+    "kinematic-line": {"path": "line", "controller": "kinematic", "t_end": 20.0},
+    "formula": {"path": "x**2/36 + y**2/16 - 1", "t_end": 20.0},
+}  # fmt: skip
+_RESULTS: dict[str, object] = {}
+
+
+def _res(key: str):
+    from bhq.engine.run import run_sim
+
+    if key not in _RESULTS:
+        _RESULTS[key] = run_sim(merge(SimConfig(), _FIG_RUNS[key]))
+    return _RESULTS[key]
+
+
+def _run_figs(key: str) -> dict:
+    from bhq.engine import plots
+
+    return plots.draw_run(plots.figure_data(_res(key)))
+
+
+@pytest.mark.parametrize("key", list(_FIG_RUNS))
+def test_run_figures_nothing_cut_off_covered_or_unexplained(key):
+    """Items "axis labels cut off at the bottom; legends cover the path and the first
+    seconds of the curves; the stop markers (x) are not in the legend" for every figure of
+    a run (engine/plots.py): no text off the canvas, no panel over another or under a
+    legend, every point mark and frame in a legend."""
+    figs = _run_figs(key)
+    assert {"path.png", "error.png", "velocity.png"} <= set(figs)
+    for name, fig in figs.items():
+        assert _layout_problems(fig) == [], name
+
+
+def test_layout_check_companion_flags_a_bad_figure():
+    """Companion: the checker above flags a label off the canvas, a legend over the data
+    and an unexplained stop marker (it can fail)."""
+    from bhq.engine.plots import new_figure
+
+    fig = new_figure(4.0, 3.0)
+    ax = fig.add_axes((0.15, 0.02, 0.8, 0.9))  # no room for the x label
+    ax.plot([0, 1], [0, 1], label="data")
+    ax.plot([1], [1], "x")
+    ax.set_xlabel("t (s)")
+    ax.legend(loc="center")
+    problems = " | ".join(_layout_problems(fig))
+    assert "'t (s)' is cut off" in problems
+    assert "legend covers panel 0" in problems
+    assert "mark 'x' in panel 0 has no legend entry" in problems
+
+
+def test_stop_marker_is_in_every_figure_and_legend():
+    """Item "the stop markers (x) are not in the legend": a run that stops early marks its
+    last point with x in each figure, and each legend says so with its status and time."""
+    figs = _run_figs("gimbal-lock")
+    for name, fig in figs.items():
+        marks = [ln for ax in fig.axes for ln in ax.lines if ln.get_marker() == "x"]
+        assert marks, name
+        texts = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+        assert any("gimbal_lock at t = " in t for t in texts), (name, texts)
+
+
+def test_smc_torque_start_up_has_its_own_panel_and_tau1_tau2_differ():
+    """Items "in SMC runs tau1 lies under tau2 and the start-up spike sets the scale": the
+    torque figure has a start-up panel at full scale and a main panel scaled to the rest
+    of the run; tau1 and tau2 differ in style (they coincide under the common 5 sin t)."""
+    res = _res("smc-disturbed")
+    fig = _run_figs("smc-disturbed")["torque.png"]
+    main, side = fig.axes
+    peak = float(np.nanmax(np.abs(res.tau)))
+    late = float(np.nanmax(np.abs(res.tau[res.t > 3.0])))
+    lo, hi = main.get_ylim()
+    assert hi < 0.5 * peak and hi >= late  # the rest of the run fills the main panel
+    slo, shi = side.get_ylim()
+    assert shi >= peak * 0.99 or slo <= -peak * 0.99
+    assert side.get_xlim()[1] < 0.1 * res.t[-1]
+    t1, t2 = main.lines[0], main.lines[1]
+    assert (t1.get_linestyle(), t1.get_color()) != (t2.get_linestyle(), t2.get_color())
+    assert t1.get_linestyle() != t2.get_linestyle() and t1.get_linewidth() > t2.get_linewidth()
+
+
+def test_start_up_split_companion_no_spike_no_panel():
+    """Companion: a torque without a start-up spike keeps one panel (the rule can say no)."""
+    from bhq.engine.plots import startup_split
+
+    t = np.linspace(0, 30, 1501)
+    assert startup_split([t], [np.column_stack([5 * np.sin(t), 5 * np.cos(t)])]) is None
+    spiky = np.column_stack([5 * np.sin(t), 5 * np.sin(t)])
+    spiky[0] = (-46.0, 43.0)
+    sp = startup_split([t], [spiky])
+    assert sp is not None and sp["peak"] == 46.0 and sp["ylim"][1] < 6.0
+
+
+def test_path_figure_shows_the_whole_path_and_names_disturbance_and_model_error():
+    """Item "path.png zooms to 2.5 m so only a short arc of the path shows, and the title
+    omits disturbance and model error": the circle is shown whole beside a zoom on the
+    run, and the titles name the disturbance and the model error."""
+    from matplotlib.text import Text
+
+    res = _res("smc-disturbed")
+    fig = _run_figs("smc-disturbed")["path.png"]
+    whole, zoom = fig.axes
+    x0, x1 = whole.get_xlim()
+    y0, y1 = whole.get_ylim()
+    assert x0 < -4 and x1 > 4 and y0 < -4 and y1 > 4  # the circle of radius 4, all of it
+    drawn = np.concatenate([ln.get_xydata() for ln in whole.lines if len(ln.get_xdata()) > 50])
+    r = np.hypot(drawn[:, 0], drawn[:, 1])
+    assert np.sum(np.abs(r - 4) < 0.05) > 200 and drawn[:, 0].min() < -3.9
+    zx = zoom.get_xlim()
+    run = res.q[:, 0]
+    assert zx[0] <= run.min() and zx[1] >= run.max() and zx[1] - zx[0] < 1.5
+    texts = " ".join(t.get_text() for t in fig.findobj(Text))
+    assert "d = 5 sin(1 t) N m" in texts and "model error: plant m = 2.4 (controller 2)" in texts
+
+
+def test_whole_path_companion_unbounded_paths_and_jumps():
+    """Companion: an unbounded path is shown over the square near the run, not its whole
+    length; the jump of circle-line at x = 1 is not drawn as a piece of the path."""
+    from bhq.engine.paths import load_path
+    from bhq.engine.plots import SEARCH_HALF, path_view
+
+    xy = np.array([[3.0, 3.0], [2.6, 3.05]])
+    v = path_view(load_path("line"), xy)
+    assert v["window"][1] - v["window"][0] <= 2 * SEARCH_HALF * 1.2
+    v = path_view(load_path("circle-line"), xy)
+    pts = np.concatenate(v["lines"])
+    on_line = pts[np.abs(pts[:, 1] - 5) < 1e-6]
+    assert on_line.size and on_line[:, 0].max() <= 1.0 + 0.1
+    jump = pts[(np.abs(pts[:, 0] - 1) < 0.06) & (pts[:, 1] > 4.1) & (pts[:, 1] < 4.8)]
+    assert jump.size == 0, jump
+
+
+def _paper_runs(keys: tuple[str, ...]):
+    from bhq.engine.paper import SCENARIOS, PaperRun, _summarise
+    from bhq.engine.run import run_sim
+
+    out = []
+    for sc in SCENARIOS:
+        if sc.key in keys:
+            res = run_sim(merge(SimConfig(), {**sc.settings, "plot": False}))
+            out.append(PaperRun(sc, res, _summarise(sc, res)))
+    return out
+
+
+_FIG9 = ("fig9-smc-paper", "fig9-smc-sat-paper", "fig9-smc-ball", "fig9-smc-sat-ball",
+         "fig9-smc-ball-nodist")  # fmt: skip
+
+
+def test_paper_figures_nothing_cut_off_covered_or_unexplained():
+    """Items "Paper Figs 5-10: axis labels cut off at the bottom; legends cover the path and
+    the first seconds of the curves; the stop markers (x) are not in the legend; in SMC
+    runs tau1 lies under tau2 and the start-up spike sets the scale" for Fig. 9 (five runs,
+    three of them stopped) and Fig. 5 (engine/paper.py)."""
+    from bhq.engine import paper
+    from bhq.engine.plots import rc
+
+    runs9 = _paper_runs(_FIG9)
+    with rc():
+        fig9 = paper._draw_figure(paper.figure_data(9, runs9))
+    assert _layout_problems(fig9) == []
+    texts = [t.get_text() for t in fig9.legends[0].get_texts()]
+    assert (
+        any(t.startswith("×") for t in texts) and sum("gimbal_lock at t" in t for t in texts) == 3
+    )
+    assert len(fig9.axes) == 5  # path, zoom, distance, torques, start-up
+    tau_axes = fig9.axes[3]
+    peak = max(float(np.nanmax(np.abs(r.res.tau))) for r in runs9)
+    assert tau_axes.get_ylim()[1] < 0.5 * peak
+    styles = {ln.get_linestyle() for ln in tau_axes.lines if len(ln.get_xdata()) > 2}
+    assert len(styles) >= 2  # tau1 and tau2 drawn differently
+    with rc():
+        fig5 = paper._draw_figure(
+            paper.figure_data(5, _paper_runs(("fig5-pd-paper", "fig5-pd-ball")))
+        )
+    assert _layout_problems(fig5) == []
+
+
+def test_fig5_and_fig8_do_not_look_the_same():
+    """Item "Figs 5 and 8 look the same": each shows its whole path near the runs; Fig. 5
+    the whole circle, Fig. 8 the circle's arc and the line y = 5 (and not the circle's far
+    side, which is not part of f4)."""
+    from bhq.engine import paper
+
+    d5 = paper.figure_data(5, _paper_runs(("fig5-pd-paper",)))
+    d8 = paper.figure_data(8, _paper_runs(("fig8-pd-paper",)))
+    p5, p8 = np.concatenate(d5["view"]["lines"]), np.concatenate(d8["view"]["lines"])
+    assert p5[:, 0].min() < -3.9  # the whole circle
+    assert np.any(np.abs(p8[:, 1] - 5.0) < 1e-6)  # the line y = 5
+    assert not np.any((p8[:, 0] < 0.9) & (np.abs(np.hypot(p8[:, 0], p8[:, 1]) - 4) < 0.05))
+
+
+def _hist_inputs(samples: dict[str, np.ndarray]):
+    records, ctrl = [], {}
+    for c, e in samples.items():
+        records += [{"controller": c, "final_abs_e_p": float(v), "status": "ok"} for v in e]
+        ctrl[c] = {"by_amplitude": [{"amplitude": 0.0, "n": len(e), "rate": 1.0,
+                                     "ci95": [0.8, 1.0]}]}  # fmt: skip
+    summary = {"path": "circle", "model": "paper", "n": 30, "t_end": 10.0, "controllers": ctrl}
+    return records, summary
+
+
+def _bar_widths(fig, color_index: int) -> list[float]:
+    from bhq.engine.plots import COLORS
+    from matplotlib.colors import to_rgb
+
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    want = to_rgb(COLORS[color_index])
+    return [p.get_window_extent(r).width for p in ax.patches
+            if p.get_height() > 0 and np.allclose(p.get_facecolor()[:3], want)]  # fmt: skip
+
+
+def test_histogram_bins_come_from_the_data():
+    """Item "final_error_hist.png shows no SMC bars when all values lie within 1e-9 of each
+    other (bins thinner than a pixel): choose bins from the data, log-scaled where the
+    values span decades"."""
+    from bhq.engine.plots import draw_sweep, hist_bins, sweep_data
+
+    rng = np.random.default_rng(1)
+    pd_e = 10.0 ** rng.uniform(-4, 1.7, 30)  # spans decades
+    smc_e = 8.8e-5 + 1e-10 * rng.uniform(0, 1, 30)  # within 1e-9 of each other
+    edges, log = hist_bins([pd_e, smc_e])
+    assert log and edges[0] <= smc_e.min() and edges[-1] >= pd_e.max()
+    for samples in ({"pd": pd_e, "smc": smc_e}, {"smc": smc_e}):
+        fig = draw_sweep(sweep_data(*_hist_inputs(samples)))["final_error_hist.png"]
+        assert _layout_problems(fig) == []
+        k = list(samples).index("smc")
+        widths = _bar_widths(fig, k)
+        assert widths and max(widths) >= 3.0, widths  # a bar a reader sees
+    fig = draw_sweep(sweep_data(*_hist_inputs({"pd": pd_e, "smc": smc_e})))
+    assert fig["final_error_hist.png"].axes[0].get_xscale() == "log"
+    assert _layout_problems(fig["success_vs_amplitude.png"]) == []
+
+
+def test_histogram_bins_companion_linear_when_no_decades():
+    """Companion: values within one decade get linear bins spanning them."""
+    from bhq.engine.plots import hist_bins
+
+    e = np.linspace(1.0, 3.0, 50)
+    edges, log = hist_bins([e])
+    assert not log and edges[0] <= 1.0 and edges[-1] >= 3.0 and 5 <= len(edges) - 1 <= 40
+
+
+def test_decimation_keeps_every_peak():
+    """Same figures item ("scales that show the part that matters", kept cheap): the
+    decimated series keep each bucket's minimum and maximum, so a one-sample spike stays."""
+    from bhq.engine.plots import decimate
+
+    t = np.linspace(0, 1, 200001)
+    y = np.sin(40 * t)
+    y[12345] = 50.0
+    i = decimate(y)
+    assert len(i) < 5000 and 12345 in i and i[0] == 0 and i[-1] == len(t) - 1
+    assert y[i].max() == 50.0 and y[i].min() == y.min()
