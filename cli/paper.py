@@ -20,6 +20,10 @@ def paper_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
     from .options import config_from_options
 
     cfg, _ = config_from_options(ctx, values, config, "paper")
+    if cfg.out is not None and not cfg.out.strip():
+        from bhq.errors import BhqError
+
+        raise BhqError("--out must not be empty (omit it for the default folder)")
     if print_config:
         typer.echo(to_toml(cfg, "paper"), nl=False)
         return

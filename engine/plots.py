@@ -226,15 +226,18 @@ def path_view(path: Any, xy: np.ndarray) -> dict[str, Any]:
     span = max(run[1] - run[0], run[3] - run[2])
     search = _square(run, 0.0, max(SEARCH_HALF, 2.5 * span))
     lines = zero_lines(path, search)
-    if _touches(lines, search):
+    open_ends = _touches(lines, search)
+    if open_ends:
         wide = _square(run, 0.0, 2.0 * (search[1] - search[0]) / 2)
         wide_lines = zero_lines(path, wide, 301)
         if wide_lines and not _touches(wide_lines, wide):  # closed: show all of it
-            lines = wide_lines
+            lines, open_ends = wide_lines, False
     pts = np.concatenate([xy, *lines]) if lines else xy
     window = _square(_bbox(pts), 0.08, 0.5)
     wspan = window[1] - window[0]
-    if lines and wspan < 0.25 * (search[1] - search[0]):  # a small closed path: finer grid
+    if open_ends or (lines and wspan < 0.25 * (search[1] - search[0])):
+        # an open path is drawn to the window's edges (it does not end where the search
+        # did); a small closed one on a finer grid
         lines = zero_lines(path, window)
     zoom, zoom_lines = None, []
     if span < 0.3 * wspan:

@@ -440,6 +440,8 @@ def validate(cfg: Any, command: str = "sim") -> Any:
             raise BhqError(f"{s.name} {msg}, got {shown!r}")
     if not str(cfg.path).strip():
         raise BhqError("path must not be empty")
+    if cfg.out is not None and not str(cfg.out).strip():
+        raise BhqError("--out must not be empty (omit it for the default folder)")
     if command == "sim":
         if cfg.dt_out > cfg.t_end:
             raise BhqError(f"dt_out ({cfg.dt_out} s) must not exceed t_end ({cfg.t_end} s)")
@@ -448,8 +450,6 @@ def validate(cfg: Any, command: str = "sim") -> Any:
                 f"t_end / dt_out = {cfg.t_end / cfg.dt_out:.3g} samples is too many (max 2e6); "
                 "raise --dt-out"
             )
-        if cfg.out is not None and not str(cfg.out).strip():
-            raise BhqError("--out must not be empty (omit it for the default folder)")
         method = resolve_method(cfg)
         exact_sgn = not cfg.boundary_layer
         if cfg.controller == "smc" and exact_sgn and method != "set-valued":

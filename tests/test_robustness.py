@@ -312,11 +312,28 @@ def test_sim_shows_progress_on_a_terminal(tmp_path):
         os.close(master)
 
 
+def _group_members(pgid: int) -> list[int]:
+    """Live processes of the process group ``pgid`` (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if fields[0] != "Z" and int(fields[2]) == pgid:
+            out.append(int(d.name))
+    return out
+
+
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_ends_sim_with_one_line(tmp_path, sig, code):
     """Items "Ctrl-C on bhq sim prints nothing (exit 130)" and "SIGINT and SIGTERM end the
-    command ... within 2 s, printing one line, leaving finished outputs intact and no
-    temporary files": the signal is sent mid-run (once its progress bar shows)."""
+    command and every child within 2 s, printing one line, leaving finished outputs intact
+    and no temporary files": the signal is sent mid-run (once its progress bar shows); no
+    process of the run's group (its figure child) is left."""
     out = tmp_path / "r"
     first = run_bhq("sim", "--path", "circle", "--t-end", "3", "--k", "3", "--no-plot",
                     "--out", str(out))  # fmt: skip
@@ -329,6 +346,8 @@ def test_signal_ends_sim_with_one_line(tmp_path, sig, code):
     )  # fmt: skip
     try:
         assert seen is not None, "the run did not start: " + buf.decode(errors="replace")
+        # the check below can fail: the run and its figure child are in the group now
+        assert len(_group_members(proc.pid)) >= 2
         proc.send_signal(sig)
         rest, waited = _drain(master, proc, 2.0)
     finally:
@@ -337,6 +356,7 @@ def test_signal_ends_sim_with_one_line(tmp_path, sig, code):
             proc.wait()
         os.close(master)
     assert proc.returncode == code and waited < 2.0
+    assert _group_members(proc.pid) == [], "a process of the run is left (its figure child?)"
     text = (buf + rest).decode(errors="replace").replace("\r", "\n")
     lines = [ln for ln in text.splitlines() if ln.startswith("bhq")]
     assert lines == [
@@ -510,6 +530,14 @@ def test_former_tracebacks_are_one_line(capsys, tmp_path, args, fragment):
     line = _one_line(capsys, 2, *base, *args)
     assert line.startswith("bhq: error: ") and fragment in line
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("command", ["sweep", "paper"])
+def test_empty_out_is_refused_by_every_command(capsys, tmp_path, command, monkeypatch):
+    """Item "--out "" writes into the current folder", for sweep and paper too."""
+    monkeypatch.chdir(tmp_path)
+    line = _one_line(capsys, 2, command, "--out", "")
+    assert "--out must not be empty" in line and not list(tmp_path.iterdir())
 
 
 def test_config_not_utf8_is_one_line(capsys, tmp_path):
