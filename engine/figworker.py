@@ -8,10 +8,12 @@ plain data (:func:`bhq.engine.plots.figure_data`, pickled through a pipe) and ge
 bytes back.  ``bhq paper`` hands it each figure as soon as that figure's runs are done,
 so that drawing overlaps the remaining runs.
 
-The child never writes a file, never prints and ignores SIGINT and SIGTERM: it is
-ended by its parent (killed in :meth:`FigureWorker.close`, which every command reaches
-through ``finally``), and it ends by itself when the parent's end of the pipe closes
-(the parent died).  If the child fails for any reason the figures are drawn in the
+The child never writes a file, never prints and ignores SIGINT: it is ended by its
+parent (killed in :meth:`FigureWorker.close`, which every command reaches through
+``finally``), and it dies with its parent however the parent dies (Linux's
+``PR_SET_PDEATHSIG``; elsewhere it ends when the parent's end of the pipe closes).  For
+the figures of a run it forks a second drawer for the job, so that the two cores draw at
+once; that one dies with it likewise.  If the child fails for any reason the figures are drawn in the
 parent instead (:meth:`FigureWorker.result` falls back), so a figure is never lost.
 
 Where ``os.fork`` is missing (or on macOS, where forking a process that may have
@@ -67,11 +69,19 @@ def _read_exact(fd: int, n: int) -> bytes | None:
     return b"".join(chunks)
 
 
-def _draw(kind: str, data: Any) -> dict[str, bytes]:
-    """Draw one job: ``run`` (the figures of a run) or ``paper`` (one paper figure)."""
-    if kind == "run":
-        from .plots import render_run
+def _draw(kind: str, data: Any, split: bool = False) -> dict[str, bytes]:
+    """Draw one job: ``run`` (the figures of a run) or ``paper`` (one paper figure).
 
+    ``split`` (in the figure child only): the figures of a run are shared with a second
+    process forked from this one for the job (Matplotlib is loaded and warm here, so the
+    fork costs a few milliseconds), each drawing about half: the two cores draw at once.
+    """
+    if kind == "run":
+        from .plots import figure_names, render_run
+
+        names = figure_names(data)
+        if split and len(names) > 1:
+            return _render_split(data, names)
         return render_run(data)
     if kind == "paper":
         from .paper import render_figure
@@ -80,10 +90,52 @@ def _draw(kind: str, data: Any) -> dict[str, bytes]:
     raise ValueError(f"unknown figure job {kind!r}")
 
 
+def _die_with_parent() -> None:  # pragma: no cover (runs in a fork)
+    """Linux: be killed when the parent dies (however it dies); elsewhere: nothing."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except Exception:  # noqa: BLE001  (the pipe's end-of-file still ends the child)
+        pass
+    if os.getppid() == 1:  # the parent died before the call above
+        os._exit(0)
+
+
+def _render_split(data: Any, names: list[str]) -> dict[str, bytes]:  # pragma: no cover
+    from .plots import render_run
+
+    theirs, mine = names[0::2], names[1::2]
+    r, w = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        os.close(r)
+        os.close(w)
+        return render_run(data, names)
+    if pid == 0:
+        try:
+            _die_with_parent()
+            os.close(r)
+            _send(w, render_run(data, theirs))
+        finally:
+            os._exit(0)
+    os.close(w)
+    out = render_run(data, mine)
+    try:
+        got = _recv(r)
+    finally:
+        os.close(r)
+        os.waitpid(pid, 0)
+    out.update(got if got is not None else render_run(data, theirs))
+    return {n: out[n] for n in names}
+
+
 def _child(jobs: int, results: int) -> None:  # pragma: no cover (runs in the fork)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
+        _die_with_parent()
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, 1)
         os.dup2(devnull, 2)
@@ -116,7 +168,7 @@ def _child(jobs: int, results: int) -> None:  # pragma: no cover (runs in the fo
                 break
             key, kind, data = job
             try:
-                out: Any = ("ok", _draw(kind, data))
+                out: Any = ("ok", _draw(kind, data, split=True))
             except BaseException as exc:  # noqa: BLE001  (reported to the parent, which redraws)
                 out = ("error", f"{type(exc).__name__}: {exc}")
             _send(results, (key, out))

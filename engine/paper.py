@@ -339,12 +339,15 @@ def _draw_figure(d: dict[str, Any]):
     for i, r in enumerate(d["runs"]):
         ls, lw = P.STYLES[i % len(P.STYLES)]
         labels.append(r["label"])
-        handles.append(P._handle(color=P.COLORS[i], ls=ls, lw=lw))
+        handles.append(P.legend_handle(color=P.COLORS[i], ls=ls, lw=lw))
     labels += [P.fit(f"path f = 0: {d['formula']}", 5.0, 8), "start"]
-    handles += [P._handle(**P.PATH_STYLE), P._handle(marker="o", color=P.COLORS[2], ms=7, ls="")]
+    handles += [
+        P.legend_handle(**P.PATH_STYLE),
+        P.legend_handle(marker="o", color=P.COLORS[2], ms=7, ls=""),
+    ]
     if any(r["stopped"] for r in d["runs"]):
         labels.append("× where a run stopped (its status in its entry)")
-        handles.append(P._handle(marker="x", color="k", ms=8, mew=2, ls=""))
+        handles.append(P.legend_handle(marker="x", color="k", ms=8, mew=2, ls=""))
     zoom = d["view"]["zoom"] is not None
     if zoom:
         labels.append("zoom window (middle panel)")
@@ -353,7 +356,7 @@ def _draw_figure(d: dict[str, Any]):
         for j, name in enumerate(d["inputs"]):
             st = P.tau_style(j)
             labels.append(f"{name} (torque panels)")
-            handles.append(P._handle(color="k", **st))
+            handles.append(P.legend_handle(color="k", **st))
     ncol, band = P.legend_layout(labels, width - 0.4)
     top = P.title_height(width, d["title"], d["subtitle"]) + P.PANEL_TITLE
     tau_h = 2.6

@@ -109,10 +109,10 @@ def decimate(y: np.ndarray, n: int = N_BUCKETS) -> np.ndarray:
     ``y``: (m,) or (m, k).  Short series are kept whole.
     """
     y = np.asarray(y, dtype=float)
-    y = y.reshape(len(y), -1)
-    m = y.shape[0]
+    m = len(y)
     if m <= 4 * n:
         return np.arange(m)
+    y = y.reshape(m, -1)
     b = int(math.ceil(m / n))
     rows = int(math.ceil(m / b))
     pad = rows * b - m
@@ -539,7 +539,8 @@ def titles(fig, title: str, sub: list[str] | None = None) -> None:
                  fontsize=8.5, color="0.25")  # fmt: skip
 
 
-def _handle(**kw):
+def legend_handle(**kw):
+    """A legend entry's line or marker (drawn in the legend only)."""
     from matplotlib.lines import Line2D
 
     return Line2D([], [], **kw)
@@ -609,12 +610,12 @@ def _draw_path(d: dict[str, Any]):
             Rectangle((z[0], z[2]), z[1] - z[0], z[3] - z[2], fill=False, ec="k", lw=0.9, ls=":")
         )
     handles = [
-        _handle(**PATH_STYLE),
-        _handle(color=COLORS[0], lw=1.6),
-        _handle(marker="o", color=COLORS[2], ms=7, ls=""),
-        _handle(marker="x", color=COLORS[3], ms=9, mew=2.2, ls="")
+        legend_handle(**PATH_STYLE),
+        legend_handle(color=COLORS[0], lw=1.6),
+        legend_handle(marker="o", color=COLORS[2], ms=7, ls=""),
+        legend_handle(marker="x", color=COLORS[3], ms=9, mew=2.2, ls="")
         if stop
-        else _handle(marker="s", color=COLORS[3], ms=6, ls=""),
+        else legend_handle(marker="s", color=COLORS[3], ms=6, ls=""),
     ]
     if zoom:
         from matplotlib.patches import Patch
@@ -665,16 +666,21 @@ def _draw_error(d: dict[str, Any]):
     ax1.set_ylabel("e_p (units of f)")
     ta, ae = er["abs"]
     ax2.plot(ta, ae, color=COLORS[1])
-    log_axis(ax2)
-    handles = [_handle(color=COLORS[0]), _handle(color=COLORS[1])]
+    if len(ae):
+        log_axis(ax2)
+    else:  # a run on the path from start to end: nothing to show on a log scale
+        ax2.text(0.5, 0.5, "e_p = 0 exactly at every sample", transform=ax2.transAxes,
+                 ha="center", va="center")  # fmt: skip
+        ax2.set_yticks([])
+    handles = [legend_handle(color=COLORS[0]), legend_handle(color=COLORS[1])]
     if er["e0"] > 0:
         ax2.axhline(0.01 * er["e0"], color="0.3", ls=":", lw=1.2)
-        handles.append(_handle(color="0.3", ls=":", lw=1.2))
+        handles.append(legend_handle(color="0.3", ls=":", lw=1.2))
     ax2.set_ylabel("|e_p|")
     if stop:
         _mark_stop(ax1, t, e, "k")
         _mark_stop(ax2, ta, ae, "k")
-        handles.append(_handle(marker="x", color="k", ms=8, mew=2, ls=""))
+        handles.append(legend_handle(marker="x", color="k", ms=8, mew=2, ls=""))
     legend_below(fig, handles, labels, band, ncol)
     return fig
 
@@ -695,9 +701,12 @@ def _draw_velocity(d: dict[str, Any]):
         ax.set_ylabel(f"{v['name']} (rad/s)")
         if stop:
             _mark_stop(ax, v["t"], v["v"], "k")
-    handles = [_handle(color=COLORS[0], lw=2.2), _handle(color=COLORS[1], ls="--", lw=1.4)]
+    handles = [
+        legend_handle(color=COLORS[0], lw=2.2),
+        legend_handle(color=COLORS[1], ls="--", lw=1.4),
+    ]
     if stop:
-        handles.append(_handle(marker="x", color="k", ms=8, mew=2, ls=""))
+        handles.append(legend_handle(marker="x", color="k", ms=8, mew=2, ls=""))
     legend_below(fig, handles, labels, band, ncol)
     return fig
 
@@ -737,7 +746,7 @@ def _draw_torque(d: dict[str, Any]):
                    ms=4, **st)  # fmt: skip
             if stop:
                 _mark_stop(a, t, tau[:, j], "k")
-        handles.append(_handle(color=COLORS[j % len(COLORS)], **st))
+        handles.append(legend_handle(color=COLORS[j % len(COLORS)], **st))
     ax.set_xlabel("t (s)")
     ax.set_ylabel("tau (N m)")
     if split:
@@ -750,7 +759,7 @@ def _draw_torque(d: dict[str, Any]):
     else:
         ax.set_title("whole run")
     if stop:
-        handles.append(_handle(marker="x", color="k", ms=8, mew=2, ls=""))
+        handles.append(legend_handle(marker="x", color="k", ms=8, mew=2, ls=""))
     legend_below(fig, handles, labels, band, ncol)
     return fig
 
@@ -762,10 +771,10 @@ def _draw_p_hat(d: dict[str, Any]):
     for k, n in enumerate(names):
         ls, lw = STYLES[k % len(STYLES)]
         labels.append(f"P_hat {n}")
-        handles.append(_handle(color=COLORS[k], ls=ls, lw=lw))
+        handles.append(legend_handle(color=COLORS[k], ls=ls, lw=lw))
         if true is not None:
             labels.append(f"true {n} (plant)")
-            handles.append(_handle(color=COLORS[k], ls=":", lw=1.2))
+            handles.append(legend_handle(color=COLORS[k], ls=":", lw=1.2))
     s = ph.get("s")
     if s is not None:
         for j in range(s["abs"].shape[1]):
@@ -773,11 +782,11 @@ def _draw_p_hat(d: dict[str, Any]):
             labels.append(
                 f"|s{j + 1}|" + (f" (s = 0 exactly drawn at {s['floor']:.0e})" if zero else "")
             )
-            handles.append(_handle(color=COLORS[4 + j], ls=STYLES[j][0], lw=STYLES[j][1]))
+            handles.append(legend_handle(color=COLORS[4 + j], ls=STYLES[j][0], lw=STYLES[j][1]))
     stop = d["stop"]
     if stop:
         labels.append(_stop_label(stop))
-        handles.append(_handle(marker="x", color="k", ms=8, mew=2, ls=""))
+        handles.append(legend_handle(marker="x", color="k", ms=8, mew=2, ls=""))
     ncol, band = legend_layout(labels, 6.0)
     top = title_height(6.4, d["title"], d["subtitle"])
     fig, axes = _stacked(2 if s is not None else 1, 6.4, band, 2.1, top)
@@ -949,7 +958,7 @@ def _draw_hist(d: dict[str, Any]):
     for i, v in enumerate(ctrl.values()):
         e = v["e"][np.isfinite(v["e"])]
         _, _, patches = ax.hist(e, bins=edges, color=COLORS[i], alpha=0.55, ec=COLORS[i], lw=1.0)
-        handles.append(patches[0] if len(patches) else _handle(color=COLORS[i]))
+        handles.append(patches[0] if len(patches) else legend_handle(color=COLORS[i]))
     if log:
         log_axis(ax, "x")
     ax.set_xlim(edges[0], edges[-1])

@@ -804,6 +804,31 @@ def test_run_figures_nothing_cut_off_covered_or_unexplained(key):
         assert _layout_problems(fig) == [], name
 
 
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"path": "x-3", "controller": "kinematic", "t_end": 2.0},  # e_p = 0 throughout
+        {"path": "circle", "disturbance": "900", "t_end": 3.0},  # stops at t = 0
+        {"path": "circle", "controller": "open-loop", "inputs": "0.01, 0", "t_end": 5.0},
+    ],
+    ids=["on-the-path", "stopped-at-0", "open-loop"],
+)
+def test_degenerate_runs_still_get_their_figures(kw):
+    """Item "nothing crashes" for the figures: a run that never leaves its path, one whose
+    data end at t = 0 and an open loop are drawn without an error, and readably."""
+    from bhq.engine import plots
+    from bhq.engine.run import run_sim
+
+    res = run_sim(merge(SimConfig(), kw))
+    figs = plots.draw_run(plots.figure_data(res))
+    assert "path.png" in figs
+    for name, fig in figs.items():
+        assert _layout_problems(fig) == [], name
+    assert all(
+        b[:8] == b"\x89PNG\r\n\x1a\n" for b in plots.render_run(plots.figure_data(res)).values()
+    )
+
+
 def test_layout_check_companion_flags_a_bad_figure():
     """Companion: the checker above flags a label off the canvas, a legend over the data
     and an unexplained stop marker (it can fail)."""
