@@ -1,24 +1,33 @@
-"""Figures drawn by a forked helper process while the run is still being computed.
+"""Figures drawn by forked helper processes while the run is still being computed.
 
 Importing Matplotlib and drawing the figures is most of what ``bhq sim`` costs after
 NumPy and SciPy are loaded.  :class:`FigureWorker` forks, before NumPy is imported, a
 child that imports Matplotlib and warms its font cache at once, on the second core,
-while the parent imports SciPy and integrates; the parent then hands it the figures'
-plain data (:func:`bhq.engine.plots.figure_data`, pickled through a pipe) and gets PNG
-bytes back.  ``bhq paper`` hands it each figure as soon as that figure's runs are done,
-so that drawing overlaps the remaining runs.
+while the parent imports NumPy and SciPy and integrates.  The parent then hands
+it jobs — one figure each, as plain data (:func:`bhq.engine.plots.figure_data`, pickled
+through a pipe) — and gets PNG bytes back.  ``bhq sim`` hands over every figure of the
+run at once; ``bhq paper`` each figure as soon as that figure's runs are done, so that
+drawing overlaps the remaining runs.
 
-The child never writes a file, never prints and ignores SIGINT: it is ended by its
-parent (killed in :meth:`FigureWorker.close`, which every command reaches through
-``finally``), and it dies with its parent however the parent dies (Linux's
-``PR_SET_PDEATHSIG``; elsewhere it ends when the parent's end of the pipe closes).  For
-the figures of a run it forks a second drawer for the job, so that the two cores draw at
-once; that one dies with it likewise.  If the child fails for any reason the figures are drawn in the
-parent instead (:meth:`FigureWorker.result` falls back), so a figure is never lost.
+Two drawers
+-----------
+Once warm, the child forks a second drawer (a copy with Matplotlib loaded: a few
+milliseconds).  The child dispatches: a job goes to the second drawer when it is idle
+and is drawn by the child itself otherwise, so that both cores draw once the parent
+waits.  Results come back to the parent through the child alone.
 
-Where ``os.fork`` is missing (or on macOS, where forking a process that may have
-loaded system frameworks is unsafe) no child is started and everything is drawn in
-the calling process.
+Ending
+------
+The drawers never write a file, never print and ignore SIGINT.  The parent kills the
+child in :meth:`FigureWorker.close` (every command reaches it through ``finally``); each
+drawer dies with its parent however that one dies (Linux's ``PR_SET_PDEATHSIG``;
+elsewhere the end-of-file of its pipe ends it).  If the child fails for any reason the
+figures are drawn in the parent instead (:meth:`FigureWorker.result` falls back), so a
+figure is never lost.
+
+Where ``os.fork`` is missing (or on macOS, where forking a process that may have loaded
+system frameworks is unsafe), or ``BHQ_NO_FORK`` is set, no child is started and
+everything is drawn in the calling process.
 """
 
 from __future__ import annotations
@@ -69,25 +78,26 @@ def _read_exact(fd: int, n: int) -> bytes | None:
     return b"".join(chunks)
 
 
-def _draw(kind: str, data: Any, split: bool = False) -> dict[str, bytes]:
-    """Draw one job: ``run`` (the figures of a run) or ``paper`` (one paper figure).
-
-    ``split`` (in the figure child only): the figures of a run are shared with a second
-    process forked from this one for the job (Matplotlib is loaded and warm here, so the
-    fork costs a few milliseconds), each drawing about half: the two cores draw at once.
-    """
+def _draw(kind: str, data: Any) -> dict[str, bytes]:
+    """Draw one job: ``run`` (``(figure_data, names)``: figures of a run) or ``paper``
+    (one paper figure's data)."""
     if kind == "run":
-        from .plots import figure_names, render_run
+        from .plots import render_run
 
-        names = figure_names(data)
-        if split and len(names) > 1:
-            return _render_split(data, names)
-        return render_run(data)
+        d, names = data
+        return render_run(d, names)
     if kind == "paper":
         from .paper import render_figure
 
         return render_figure(data)
     raise ValueError(f"unknown figure job {kind!r}")
+
+
+def _attempt(kind: str, data: Any) -> tuple[str, Any]:
+    try:
+        return ("ok", _draw(kind, data))
+    except BaseException as exc:  # noqa: BLE001  (reported to the parent, which redraws)
+        return ("error", f"{type(exc).__name__}: {exc}")
 
 
 def _die_with_parent() -> None:  # pragma: no cover (runs in a fork)
@@ -96,88 +106,115 @@ def _die_with_parent() -> None:  # pragma: no cover (runs in a fork)
         import ctypes
 
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except Exception:  # noqa: BLE001  (the pipe's end-of-file still ends the child)
+    except Exception:  # noqa: BLE001  (the pipe's end-of-file still ends the drawer)
         pass
     if os.getppid() == 1:  # the parent died before the call above
         os._exit(0)
 
 
-def _render_split(data: Any, names: list[str]) -> dict[str, bytes]:  # pragma: no cover
-    from .plots import render_run
-
-    theirs, mine = names[0::2], names[1::2]
-    r, w = os.pipe()
-    try:
-        pid = os.fork()
-    except OSError:
-        os.close(r)
-        os.close(w)
-        return render_run(data, names)
-    if pid == 0:
-        try:
-            _die_with_parent()
-            os.close(r)
-            _send(w, render_run(data, theirs))
-        finally:
-            os._exit(0)
-    os.close(w)
-    out = render_run(data, mine)
-    try:
-        got = _recv(r)
-    finally:
-        os.close(r)
-        os.waitpid(pid, 0)
-    out.update(got if got is not None else render_run(data, theirs))
-    return {n: out[n] for n in names}
-
-
-def _child(jobs: int, results: int) -> None:  # pragma: no cover (runs in the fork)
+def _quiet() -> None:  # pragma: no cover (runs in a fork)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent()
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    import warnings
+
+    warnings.simplefilter("ignore")
+
+
+def _second(jobs: int, results: int) -> None:  # pragma: no cover (runs in a fork)
+    """The second drawer: one job at a time from the child, each result back to it."""
     try:
         _die_with_parent()
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, 1)
-        os.dup2(devnull, 2)
-        import queue
-        import threading
-        import warnings
-
-        warnings.simplefilter("ignore")
-        # A reader thread drains the job pipe at once, so the parent never blocks on
-        # handing over a job, even while this process draws or waits to send a result.
-        q: queue.Queue = queue.Queue()
-
-        def reader() -> None:
-            while True:
-                try:
-                    job = _recv(jobs)
-                except Exception:  # noqa: BLE001  (a broken pipe: the parent is gone)
-                    job = None
-                q.put(job)
-                if job is None:
-                    return
-
-        threading.Thread(target=reader, daemon=True).start()
-        from . import plots
-
-        plots.warm_up()
         while True:
-            job = q.get()
+            job = _recv(jobs)
             if job is None:
                 break
             key, kind, data = job
-            try:
-                out: Any = ("ok", _draw(kind, data, split=True))
-            except BaseException as exc:  # noqa: BLE001  (reported to the parent, which redraws)
-                out = ("error", f"{type(exc).__name__}: {exc}")
-            _send(results, (key, out))
+            _send(results, (key, _attempt(kind, data)))
+    finally:
+        os._exit(0)
+
+
+def _fork_second() -> tuple[int, int, int] | None:  # pragma: no cover (runs in a fork)
+    jr, jw = os.pipe()
+    rr, rw = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        for fd in (jr, jw, rr, rw):
+            os.close(fd)
+        return None
+    if pid == 0:
+        os.close(jw)
+        os.close(rr)
+        _second(jr, rw)
+    os.close(jr)
+    os.close(rw)
+    return pid, jw, rr
+
+
+def _child(jobs: int, results: int) -> None:  # pragma: no cover (runs in the fork)
+    try:
+        _quiet()
+        import queue
+        import threading
+
+        from . import plots
+
+        plots.warm_up()
+        second = _fork_second()  # before any thread is started here
+        # Reader threads drain the parent's job pipe and the second drawer's results at
+        # once, so that neither side ever blocks on handing something over.
+        q: queue.Queue = queue.Queue()
+
+        def pump(fd: int, tag: str) -> None:
+            while True:
+                try:
+                    item = _recv(fd)
+                except Exception:  # noqa: BLE001  (a broken pipe: the other side is gone)
+                    item = None
+                q.put((tag, item))
+                if item is None:
+                    return
+
+        threading.Thread(target=pump, args=(jobs, "job"), daemon=True).start()
+        if second is not None:
+            threading.Thread(target=pump, args=(second[2], "done"), daemon=True).start()
+        lent: tuple | None = None  # the job the second drawer has
+        eof = False
+        while not (eof and lent is None):
+            tag, item = q.get()
+            if tag == "done":
+                if item is None:  # the second drawer is gone: draw its job here
+                    second = None
+                    if lent is not None:
+                        key, kind, data = lent
+                        _send(results, (key, _attempt(kind, data)))
+                else:
+                    _send(results, item)
+                lent = None
+            elif item is None:
+                eof = True
+            elif second is not None and lent is None:
+                lent = item
+                try:
+                    _send(second[1], item)
+                except OSError:
+                    second, lent = None, None
+                    key, kind, data = item
+                    _send(results, (key, _attempt(kind, data)))
+            else:
+                key, kind, data = item
+                _send(results, (key, _attempt(kind, data)))
     finally:
         os._exit(0)
 
 
 class FigureWorker:
-    """A forked figure-drawing process (or, where none can be forked, this process).
+    """Forked figure-drawing processes (or, where none can be forked, this process).
 
     Use as a context manager; :meth:`submit` a job, :meth:`result` to get its PNGs.
     """
@@ -191,6 +228,9 @@ class FigureWorker:
             self._start()
 
     def _start(self) -> None:
+        # Before NumPy is imported here: a child forked after NumPy has loaded OpenBLAS
+        # (and started its thread pool) draws ten times slower (measured: 0.9 s a figure
+        # against 0.1 s), so the child imports NumPy itself.
         jr, jw = os.pipe()
         rr, rw = os.pipe()
         try:
@@ -218,7 +258,7 @@ class FigureWorker:
         return self.pid is not None
 
     def submit(self, key: str, kind: str, data: Any) -> None:
-        """Queue a job; drawn in the child if there is one (else at :meth:`result`)."""
+        """Queue a job; drawn by the drawers if there are any (else at :meth:`result`)."""
         self._pending[key] = (kind, data)
         if self.pid is not None:
             try:
@@ -227,7 +267,7 @@ class FigureWorker:
                 self._stop()
 
     def result(self, key: str, fallback: Callable[[], dict[str, bytes]] | None = None):
-        """The PNGs of job ``key`` (drawn here if the child failed or there is none)."""
+        """The PNGs of job ``key`` (drawn here if the drawers failed or there are none)."""
         while key not in self._done and self.pid is not None:
             try:
                 got = _recv(self._results)
@@ -239,6 +279,8 @@ class FigureWorker:
             k, (state, value) = got
             if state == "ok":
                 self._done[k] = value
+            else:  # drawn here instead (the drawer said why it failed)
+                self._done[k] = _draw(*self._pending[k])
         if key in self._done:
             self._pending.pop(key, None)
             return self._done.pop(key)
@@ -264,5 +306,5 @@ class FigureWorker:
         self.pid = None
 
     def close(self) -> None:
-        """End the child (at once: it holds nothing worth waiting for)."""
+        """End the drawers (at once: they hold nothing worth waiting for)."""
         self._stop()

@@ -176,18 +176,23 @@ def write_run(
 
     from .settings import to_toml
 
-    data = None
+    data, names = None, []
     if plot:
-        from .plots import figure_data
+        from .plots import figure_data, figure_names
 
         data = figure_data(res)
-        if worker is not None:
-            worker.submit("run", "run", data)
+        names = figure_names(data)
+        if worker is not None:  # one job a figure: the two drawers share them
+            for n in names:
+                worker.submit(n, "run", (data, [n]))
     files = dict(render_outputs(res))
     if plot:
         from .plots import render_run
 
-        files.update(worker.result("run") if worker is not None else render_run(data))
+        if worker is None:
+            files.update(render_run(data))
+        for n in names if worker is not None else ():
+            files.update(worker.result(n))
     if res.config is not None:
         files["config.toml"] = to_toml(res.config, "sim").encode()
     if command is not None:
