@@ -414,7 +414,7 @@ def _draw_figure(d: dict[str, Any]):
                 st = {"ls": P.tau_style(j)["ls"], "lw": max(2.8 - 0.55 * i, 0.8) * (1 - 0.3 * j)}
                 for k, a in enumerate(axes):
                     a.plot(r["t_tau"], r["tau"][:, j], color=P.COLORS[i],
-                           marker="." if k else None, ms=3, **st)  # fmt: skip
+                           marker="." if k and split["marks"] else None, ms=5, **st)  # fmt: skip
                     if r["stopped"]:
                         a.plot(r["t_tau"][-1], r["tau"][-1, j], "x", color=P.COLORS[i], ms=7,
                                mew=1.8)  # fmt: skip
@@ -426,7 +426,8 @@ def _draw_figure(d: dict[str, Any]):
             a = axes[1]
             a.set_xlim(0.0, split["t_window"])
             a.set_xlabel("t (s)")
-            a.set_title(f"start-up, first {split['t_window']:.3g} s, full scale")
+            dots = "; dots: samples" if split["marks"] else ""
+            a.set_title(f"start-up: first {split['t_window']:.3g} s at full scale{dots}")
         else:
             ax_t.set_title("torques")
     P.legend_below(fig, handles, labels, band, ncol)

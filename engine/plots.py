@@ -256,7 +256,8 @@ def startup_split(ts: list[np.ndarray], ys: list[np.ndarray]) -> dict[str, Any] 
     Returns
     -------
     dict or None
-        ``ylim`` (main panel), ``t_window``, ``peak`` (largest magnitude); None if no spike.
+        ``ylim`` (main panel), ``t_window``, ``peak`` (largest magnitude), ``marks`` (mark
+        the samples: few in the window); None if no spike.
     """
     duration = max((float(t[-1]) for t in ts if len(t)), default=0.0)
     if not duration > 0:
@@ -282,7 +283,9 @@ def startup_split(ts: list[np.ndarray], ys: list[np.ndarray]) -> dict[str, Any] 
     pad = 0.1 * max(hi - lo, late_max)
     dt = min((float(np.median(np.diff(t))) for t in ts if len(t) > 1), default=duration / 100)
     window = min(duration, max(2.5 * t_last, 20 * dt))
-    return {"ylim": (lo - pad, hi + pad), "t_window": window, "peak": peak}
+    # the samples themselves are marked where there are few (a spike may be one sample)
+    few = window / dt <= 80
+    return {"ylim": (lo - pad, hi + pad), "t_window": window, "peak": peak, "marks": few}
 
 
 def disturbance_text(spec: str | None) -> str:
@@ -742,8 +745,8 @@ def _draw_torque(d: dict[str, Any]):
         st = tau_style(j)
         for k, a in enumerate(axes):
             # the start-up panel shows the samples themselves (a spike may be one sample)
-            a.plot(t, tau[:, j], color=COLORS[j % len(COLORS)], marker="." if k else None,
-                   ms=4, **st)  # fmt: skip
+            a.plot(t, tau[:, j], color=COLORS[j % len(COLORS)],
+                   marker="." if k and split["marks"] else None, ms=6, **st)  # fmt: skip
             if stop:
                 _mark_stop(a, t, tau[:, j], "k")
         handles.append(legend_handle(color=COLORS[j % len(COLORS)], **st))
@@ -755,7 +758,10 @@ def _draw_torque(d: dict[str, Any]):
         side = axes[1]
         side.set_xlim(0.0, split["t_window"])
         side.set_xlabel("t (s)")
-        side.set_title(f"start-up, first {split['t_window']:.3g} s, full scale")
+        dots = "; dots: samples" if split["marks"] else ""
+        side.set_title(
+            f"start-up: first {split['t_window']:.3g} s at full scale{dots}", fontsize=8.5
+        )
     else:
         ax.set_title("whole run")
     if stop:
