@@ -22,6 +22,7 @@ SECTIONS = (
     ("bench_models", "a user's model against a built-in one"),
     ("bench_bhq1", "the physical model bhq1"),
     ("bench_cluster", "a sweep on a Dask LocalCluster against the local pool; memory against n"),
+    ("bench_figures", "end to end with figures, against the import floor"),
 )
 
 

@@ -195,6 +195,10 @@ SETTINGS: tuple[Setting, ...] = (
        "(gimbal lock)", positive),
     _S("v_max", 1e3, "float", "rad/s", "divergence bound on |v|", positive),
     _S("tau_max", 1e3, "float", "N m", "divergence bound on |tau|", positive),
+    _S("time_limit", 600.0, "float", "s", "wall-clock limit of a run: the integration stops there "
+       "with status interrupted, keeping the data up to that instant", positive, SIM),
+    _S("derive_time_limit", 600.0, "float", "s", "wall-clock limit for deriving a model source "
+       "file on first use (importing it and the SymPy derivation)", positive),
     _S("out", None, "str", "", "output folder (replaced as a whole); default: out/<path>-<controller>"
        " plus the model and a hash of the other non-default settings", None, ("sim", "sweep", "paper")),
     _S("plot", True, "bool", "", "write the PNG figures", None, ("sim", "sweep", "paper")),
@@ -445,6 +449,8 @@ def validate(cfg: Any, command: str = "sim") -> Any:
             raise BhqError(f"{s.name} {msg}, got {shown!r}")
     if not str(cfg.path).strip():
         raise BhqError("path must not be empty")
+    if cfg.out is not None and not str(cfg.out).strip():
+        raise BhqError("--out must not be empty (omit it for the default folder)")
     if command == "sim":
         if cfg.dt_out > cfg.t_end:
             raise BhqError(f"dt_out ({cfg.dt_out} s) must not exceed t_end ({cfg.t_end} s)")
@@ -453,8 +459,6 @@ def validate(cfg: Any, command: str = "sim") -> Any:
                 f"t_end / dt_out = {cfg.t_end / cfg.dt_out:.3g} samples is too many (max 2e6); "
                 "raise --dt-out"
             )
-        if cfg.out is not None and not str(cfg.out).strip():
-            raise BhqError("--out must not be empty (omit it for the default folder)")
         method = resolve_method(cfg)
         exact_sgn = not cfg.boundary_layer
         if cfg.controller == "smc" and exact_sgn and method != "set-valued":

@@ -519,12 +519,12 @@ def render_sweep(
         "summary.json": (json.dumps(summary, indent=2) + "\n").encode(),
     }
     if plot:
-        from .plots import hist_edges, sweep_figures
+        from .plots import sweep_bins, sweep_figures
         from .sweepstats import histogram
 
-        edges = hist_edges(tallies)
+        edges, log = sweep_bins(tallies, quants)
         hist = {s.controller: histogram([_arrays(records, s.controller)[3]], edges) for s in specs}
-        files.update(sweep_figures(records, summary, hist=(edges, hist)))
+        files.update(sweep_figures(records, summary, hist=(edges, log, hist)))
     return files
 
 

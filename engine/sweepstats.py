@@ -24,7 +24,6 @@ __all__ = [
     "Tally",
     "order_statistics",
     "quantiles",
-    "log_errors",
     "histogram",
     "QUANTILES",
 ]
@@ -127,19 +126,13 @@ def quantiles(
     return out
 
 
-def log_errors(e: np.ndarray) -> np.ndarray:
-    """log10 of the finite final errors (0 stands for 1e-300): the histogram's variable."""
-    e = np.asarray(e, dtype=float)
-    e = e[np.isfinite(e)]
-    return np.log10(np.maximum(e, 1e-300))
-
-
 def histogram(chunks: Iterable[np.ndarray], edges: np.ndarray) -> np.ndarray:
-    """Counts of log10 |e_p| in the bins ``edges``, summed over chunks (as ``numpy.histogram``
-    of the whole column, which is what matplotlib's ``hist`` draws)."""
+    """Counts of the finite final |e_p| in the bins ``edges``, summed over chunks (as
+    ``numpy.histogram`` of the whole column, which is what matplotlib's ``hist`` draws)."""
     counts = np.zeros(len(edges) - 1, dtype=np.int64)
     for e in chunks:
-        counts += np.histogram(log_errors(e), bins=edges)[0]
+        e = np.asarray(e, dtype=float)
+        counts += np.histogram(e[np.isfinite(e)], bins=edges)[0]
     return counts
 
 
@@ -162,8 +155,8 @@ class Tally:
         self.ok = 0
         self.ok_nan = False
         self.finite = 0
-        self.lg_lo = math.inf
-        self.lg_hi = -math.inf
+        self.lo = math.inf  # finite final |e_p|: range (the histogram's bins)
+        self.hi = -math.inf
 
     def add(self, index: Any, status: Any, success: Any, e: Any) -> None:
         """One chunk: robot numbers, status names, success flags and final |e_p|."""
@@ -184,8 +177,8 @@ class Tally:
         ok = e[status == "ok"]
         self.ok += int(ok.size)
         self.ok_nan |= bool(np.isnan(ok).any())
-        lg = log_errors(e)
-        self.finite += int(lg.size)
-        if lg.size:
-            self.lg_lo = min(self.lg_lo, float(lg.min()))
-            self.lg_hi = max(self.lg_hi, float(lg.max()))
+        fin = e[np.isfinite(e)]
+        self.finite += int(fin.size)
+        if fin.size:
+            self.lo = min(self.lo, float(fin.min()))
+            self.hi = max(self.hi, float(fin.max()))

@@ -433,14 +433,14 @@ def assemble(
         "summary.json": (json.dumps(summary, indent=2) + "\n").encode(),
     }
     if plot:
-        from .plots import hist_edges, sweep_figures
+        from .plots import sweep_bins, sweep_figures
 
-        edges = hist_edges(tallies)
+        edges, log = sweep_bins(tallies, quants)
         hist = {}
         for k, spec in enumerate(specs):
             data = (z["e"] for _lo, _hi, z in _iter_chunk_data(work, k, spans.get(k, [])))
             hist[spec.controller] = histogram(data, edges)
-        files.update(sweep_figures(None, summary, hist=(edges, hist)))
+        files.update(sweep_figures(None, summary, hist=(edges, log, hist)))
     return files, summary, errors
 
 

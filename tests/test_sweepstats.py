@@ -71,8 +71,8 @@ def test_tally_counts_like_one_robot_at_a_time():
     for j in range(levels):
         assert t.level_n[j] == np.sum(np.arange(n) % levels == j)
         assert t.level_success[j] == np.sum(success[np.arange(n) % levels == j])
-    lg = np.log10(e[np.isfinite(e)])
-    assert (t.lg_lo, t.lg_hi, t.finite) == (lg.min(), lg.max(), lg.size)
+    fin = e[np.isfinite(e)]
+    assert (t.lo, t.hi, t.finite) == (fin.min(), fin.max(), fin.size)
 
 
 def test_sweep_shows_progress_on_a_terminal_from_the_first_second(tmp_path):
