@@ -159,6 +159,20 @@ class _NumpyPrinter(NumPyPrinter):
     def _print_Switch(self, expr):
         return f"_switch_np({self._print(expr.args[0])}, {self._print(expr.args[1])})"
 
+    # SymPy prints Min/Max as functools.reduce(numpy.minimum, [...]), which needs an import the
+    # generated modules do not have; nested numpy.minimum/maximum broadcast the same way.
+    def _nested(self, fn: str, args) -> str:
+        out = self._print(args[-1])
+        for a in reversed(args[:-1]):
+            out = f"numpy.{fn}({self._print(a)}, {out})"
+        return out
+
+    def _print_Min(self, expr):
+        return self._nested("minimum", expr.args)
+
+    def _print_Max(self, expr):
+        return self._nested("maximum", expr.args)
+
 
 def _shape(expr: sp.Basic) -> tuple[int, ...]:
     if isinstance(expr, sp.MatrixBase):

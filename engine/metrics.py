@@ -8,7 +8,13 @@ import numpy as np
 
 from .result import SimResult
 
-__all__ = ["compute_metrics", "converged", "CONVERGENCE_FRACTION", "CONVERGENCE_DISTANCE"]
+__all__ = [
+    "compute_metrics",
+    "converged",
+    "saturation_metrics",
+    "CONVERGENCE_FRACTION",
+    "CONVERGENCE_DISTANCE",
+]
 
 #: A path-following run has converged when |e_p(t_end)| ≤ this fraction of |e_p(0)| …
 CONVERGENCE_FRACTION = 1e-2
@@ -85,4 +91,24 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
         "steps": res.n_steps,
         "distance_travelled": float(np.sum(np.hypot(*np.diff(res.q[:, :2], axis=0).T))),
         **{f"integrator_{k}": v for k, v in res.settings.items()},
+    }
+
+
+def saturation_metrics(tau: np.ndarray, limit: float, names: tuple[str, ...]) -> dict[str, Any]:
+    """How much a saturating controller used its torque limit (``metrics.json``).
+
+    ``motor_saturation``: per input, the fraction of the output samples (``dt_out`` apart) at
+    which |τ| is at the limit (within 1e-9 of it, relative); ``max_abs_tau_per_input``: per
+    input, max |τ| (N m); ``torque_limit``: the limit (N m).
+    """
+    ok = np.isfinite(tau).all(axis=1)
+    t = np.abs(tau[ok])
+    at = t >= limit * (1.0 - 1e-9)
+    n = max(int(ok.sum()), 1)
+    return {
+        "torque_limit": float(limit),
+        "motor_saturation": {u: float(at[:, j].sum() / n) for j, u in enumerate(names)},
+        "max_abs_tau_per_input": {
+            u: (float(t[:, j].max()) if t.size else None) for j, u in enumerate(names)
+        },
     }

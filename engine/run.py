@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -215,7 +215,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
 
     b = build(cfg, model=model)
     m, loop = b.model, b.loop
-    method = resolve_method(cfg) if loop.controller != OPEN_LOOP else (
+    method = resolve_method(replace(cfg, controller=loop.controller)) if loop.controller != OPEN_LOOP else (
         cfg.method if cfg.method not in ("auto", "set-valued") else "DOP853"
     )  # fmt: skip
     bar = Progress(cfg.t_end, enabled=progress)
@@ -283,6 +283,10 @@ def _run_metrics(cfg: Any, b: Built, loop: Loop, res: SimResult, info: dict) -> 
         "plant_parameters": dict(zip(m.parameter_names, b.pp.tolist(), strict=True)),
         "inputs": cfg.inputs,
     }
+    if loop.controller != OPEN_LOOP and "tau_sat" in m.gains(loop.controller):
+        from .metrics import saturation_metrics
+
+        out.update(saturation_metrics(res.tau, cfg.torque_limit, m.input_names))
     if loop.controller == "smc":
         P_true = m.P(b.pp)
         out.update(

@@ -183,6 +183,18 @@ SETTINGS: tuple[Setting, ...] = (
     _S("d3", 10.0, "float", "N m s/rad", "SMC eta coefficient of |de|", nonneg),
     _S("P0", None, "vec", "", "SMC initial estimate P_hat(0), one value per P_NAMES of the model; "
        "default: zeros", finite_all, SIM),
+    # -- the pendulum controller (bhq1; bhq.codegen.controllers.pendulum) --------------------
+    _S("torque_limit", 1.0, "float", "N m", "pendulum controller: motor torque saturation, each "
+       "motor (counted in metrics.json: motor_saturation)", positive),
+    _S("angle_limit", math.pi / 3, "float", "rad", "pendulum controller: limit of the pendulum's "
+       "angles, its pitch in space and its tilt alpha (default 60 deg)", at_most(math.pi / 2)),
+    _S("lean_limit", 0.5, "float", "rad", "pendulum controller: largest lean beta it commands to "
+       "turn (turning radius R/(kappa0 sin lean_limit))", at_most(math.pi / 3)),
+    _S("steer_rate", 0.75, "float", "1/s", "pendulum controller: heading loop rate K_h", positive),
+    _S("lean_rate", 3.0, "float", "1/s", "pendulum controller: lean and drive loop rate w_l",
+       positive),
+    _S("joint_rate", 40.0, "float", "1/s", "pendulum controller: joint PD bandwidth w_j",
+       positive),
     _S("method", "auto", "str", "", "integrator: auto, a scipy.integrate solver (DOP853, Radau, "
        "LSODA, ...) or set-valued (SMC, exact sgn)", choice(*METHODS), SIM),
     _S("rtol", 1e-8, "float", "-", "integrator relative tolerance", positive, SIM),
@@ -467,13 +479,20 @@ def validate(cfg: Any, command: str = "sim") -> Any:
 def resolve_method(cfg: Any) -> str:
     """The integrator of a run: ``cfg.method`` with ``auto`` resolved.
 
-    ``auto``: DOP853 for smooth loops (kinematic, PD, open loop: not stiff); for the
+    ``auto``: DOP853 for smooth loops (kinematic, PD, open loop: not stiff); LSODA for the
+    pendulum controller (stiff joint loops under a slow path loop); for the
     SMC the set-valued implicit Euler with the exact sgn (the discontinuous switching,
     handled exactly) and Radau with a boundary layer (smooth but stiff, rates up to
     η/(ε M̄) ~ 1e6 1/s); see :mod:`bhq.engine.setvalued`.
     """
     if cfg.method != "auto":
         return cfg.method
+    if cfg.controller == "pendulum":
+        # Joint-level PD (40 1/s) under a path loop of ~0.1 1/s is stiff: DOP853's steps are
+        # held near 0.02 s while the robot turns (measured 3-6x LSODA's time on a 60 s run, the
+        # same trajectory to 3e-9); BDF is as fast on the circle but stalls at 1e-4 s steps
+        # with the lean at its limit (C = 0.05); LSODA switches between the two regimes.
+        return "LSODA"
     if cfg.controller != "smc":
         return "DOP853"
     return "set-valued" if not cfg.boundary_layer else "Radau"
@@ -498,6 +517,12 @@ _GAIN_SOURCES: dict[str, tuple[str, int | None]] = {
     "d2": ("d2", None),
     "d3": ("d3", None),
     "width": ("boundary_layer", None),
+    "K_h": ("steer_rate", None),
+    "w_l": ("lean_rate", None),
+    "w_j": ("joint_rate", None),
+    "lean_max": ("lean_limit", None),
+    "angle_max": ("angle_limit", None),
+    "tau_sat": ("torque_limit", None),
 }
 
 

@@ -124,9 +124,11 @@ def test_which_model_carries_which_controller():
     assert _mod("ball").CONTROLLERS == ("kinematic", "pd", "smc")
     assert _mod("paper").CONTROLLERS == ("kinematic", "pd", "smc")
     assert _mod("ball").DEFAULT_CONTROLLER == "pd"
-    # bhq1 is underactuated (5 reduced velocities, 2 motors): the kinematic loop only.
-    assert _mod("bhq1").CONTROLLERS == ("kinematic",)
-    assert _mod("bhq1").DEFAULT_CONTROLLER == "kinematic"
+    # bhq1 is underactuated (5 reduced velocities, 2 motors): not the paper's PD/SMC, but the
+    # kinematic loop and the pendulum controller (its default).
+    assert _mod("bhq1").CONTROLLERS == ("kinematic", "pendulum")
+    assert _mod("bhq1").DEFAULT_CONTROLLER == "pendulum"
+    assert _mod("bhq1").STATES["pendulum"] == ("w_lean",)
     assert _mod("ball").STATES["pd"] == ("eps1", "eps2")
     assert _mod("ball").STATES["smc"][:2] == ("zd1", "zd2")
 

@@ -9,9 +9,9 @@ the run time learns about it from the generated module (``CONTROLLERS``, ``GAINS
 
 from __future__ import annotations
 
-from . import kinematic, pd, smc
+from . import kinematic, pd, pendulum, smc
 
 __all__ = ["REGISTRY"]
 
 #: Every controller, in order.
-REGISTRY = (kinematic.CONTROLLER, pd.CONTROLLER, smc.CONTROLLER)
+REGISTRY = (kinematic.CONTROLLER, pd.CONTROLLER, smc.CONTROLLER, pendulum.CONTROLLER)

@@ -50,6 +50,8 @@ J_p            1.7e-4   a 5 × 5 × 3 cm block of 0.6 kg: (1/12) m (a² + b²)
 Inputs: τ1 = motor 1 (on the shaft about −X_b, reaction on the shell), τ2 = motor 2 (on
 the pendulum about the shaft's y axis, reaction on the shaft).  The dynamics come from
 the bodies' energies through the same pipeline as every model (docs/derivation.md §8).
+Its default controller is ``pendulum`` (the paper's law steered by the pendulum,
+docs/pendulum-control.md).
 """
 
 import sympy as sp
@@ -89,4 +91,5 @@ MODEL = ModelSpec(
         Joint("motor2", "shaft", pendulum, sp.Matrix([0, 1, 0]), alpha),
     ),
     no_spin=False,
+    default_controller="pendulum",
 )

@@ -1,0 +1,304 @@
+"""Path following for a pendulum-driven ball (``bhq1``): the paper's kinematic law steered by the
+pendulum, written once here and generated as ``rhs_pendulum`` (docs/pendulum-control.md).
+
+On the physical robot no motor acts on the shell's β, φ or ψ (B̄ has zero rows there,
+docs/derivation.md §8.4): the paper's PD and SMC, which apply τ = B̄⁻¹(…), do not exist for it.
+The shell moves only because the motors displace the mass, whose weight then rolls it.  This
+controller keeps the paper's law (Eqs. 20-26) as its outer loop and realises it with the two
+motors through a cascade of four loops, each slower than the one inside it.
+
+Notation: q = [x, y, β, φ, ψ, θ, α], v = [β̇, φ̇, ψ̇, θ̇, α̇]; the drive joint (motor 1, about
+s₁X_b on the shell) and the tilt joint (motor 2, about s₂y of the shaft); the pitch of the mass
+about X_b in space γ = φ + s₁θ (bhq1: s₁ = −1, γ = φ − θ), its sideways angle in space
+σ = β + s₂α (bhq1: s₂ = +1).  Subscript c: the controller's parameters.
+
+1. **Outer loop, the paper's law** (generated ``vc``, Eqs. 22-26): v_c = [β̇_c, C] with the
+   decay rate k_eff = min(k, ½ κ₀ |C| sin β_max, K_h/4) (below).  The law asks for the sideways
+   roll β̇_c beside the forward roll C.  A ball that steers by leaning cannot roll sideways for
+   long (a sideways roll of R·π/2 is the gimbal lock, §8.2); it turns instead.  The law's request
+   is read as a *heading error*: turning the heading ψ by Δψ changes the drive coefficient
+   ∂ė_p/∂φ̇ = R cos β (f_x sin ψ − f_y cos ψ) by R cos β D Δψ, so Δψ = β̇_c / (C cos β) is the
+   Newton step that makes forward rolling alone satisfy Eq. (23), N = 0.  Its bounded form is
+
+       δ = atan(β̇_c / (C cos β))        (printed as atan2(β̇_c C, C² cos β): 0 for C = 0).
+
+2. **Heading loop**: the robot turns by leaning.  Spin about the vertical is free (§8.3) and
+   nothing exerts a torque about the vertical through the centre but the floor's friction
+   force; to first order the vertical angular momentum stays zero, ψ̇ = ν(q) φ̇ with
+   ν = −(M̄_ψφ − s₁ M̄_ψθ)/M̄_ψψ ≈ κ₀ sin β and, from the generated M̄,
+
+       κ₀ = ∂ν/∂β at rest with the mass hanging = I_s / (I_s + J_fz + J_p)   (bhq1: 0.667).
+
+   A lean β therefore turns the heading at ψ̇ = κ₀ φ̇ sin β: the turning radius R/(κ₀ sin β) is
+   geometric (BHQ-1's designers relate the turning radius to the pendulum's geometry the same
+   way, see the docs page).  The lean set-point is a PI law on δ with a curvature feed-forward:
+
+       β_d = clip(β_ff + K_s δ + w, ±β_max),  K_s = K_h C / (κ₀ (C² + c₀²)),
+       ẇ = K_i (K_s δ s − w (1 − s)),   s = max(0, 1 − (u/β_max)²),   u = β_ff + K_s δ + w
+       (conditional integration: w integrates below the lean limit and bleeds off at it, so it
+       cannot wind up),
+       sin β_ff = clip(−R cos β (tᵀ H t) D / (κ₀ (D² + δ_l²)), ±sin β_max),
+
+   K_i = K_h/4, c₀ = 10⁻³ rad/s, t = (sin ψ, −cos ψ) the direction of forward rolling, H the
+   Hessian of f, D and δ_l² = eps²|∇f|² the law's own (§2.1): −(tᵀHt)/D is the curvature of the
+   level set of f seen along t, damped like the law at D = 0.  The integrator w is the
+   controller's only state (``w_lean``); it removes the steady lean error a constant curvature,
+   a model error or the spin's small deviations from ν would leave.
+
+3. **Lean and drive loops** (the shell's reduced dynamics, generated M̄ and Ḡ): the mass's
+   angles in space are set so that its weight gives the shell a desired acceleration.
+   Holding σ (γ) constant, the β (φ) row of M̄ v̇ + V̄ v + Ḡ = 0 reads a_β β̈ = −Ḡ_β (a_φ φ̈ =
+   −Ḡ_φ) with a_β = M̄_ββ − s₂ M̄_βα, a_φ = M̄_φφ − s₁ M̄_φθ, and Ḡ_β ≈ A_β sin σ, Ḡ_φ = A_φ sin γ
+   (A from the generated Ḡ: bhq1 A_φ = m_p g l cos α cos β, A_β = m_p g l at σ = 0).  So
+
+       β̈_d = ω_l² (β_d − β) − 2 ω_l β̇,       sin σ_d = clip(−a_β β̈_d / A_β, ±sin α_max),
+       φ̈_d = ω_l (C − φ̇),                    sin γ_d = clip(−a_φ φ̈_d / A_φ, ±sin α_max),
+
+   the feed-forward of the gravity torque a desired acceleration needs; α_max is the pendulum
+   angle limit, applied to the pitch γ_d, to σ_d and to the joint set-point α_d.
+
+4. **Joint loops**: θ_d = s₁(γ_d − φ), θ̇_d = −s₁ φ̇ (the mass held still in pitch while the
+   shell rolls), α_d = clip(s₂(σ_d − β), ±α_max), tracked by PD with gravity compensation,
+   critically damped on the joint inertia:
+
+       τ_θ = Ḡ_θ + J_θ ω_j² (θ_d − θ) + 2 J_θ ω_j (θ̇_d − θ̇),   J_θ = M̄_θθ,
+       τ_α = Ḡ_α + J_α ω_j² (α_d − α) − 2 J_α ω_j α̇,          J_α = M̄_αα,
+
+   then saturated at ±τ_max each (the motors' limit).
+
+The plant is not cancelled: v̇ = a = M̄ₚ⁻¹ (B̄ₚ(τ − d) − V̄ₚ v − Ḡₚ) with the plant's parameters
+(as for the SMC).  Cascade rates (defaults): joints ω_j = 40 1/s, lean/drive ω_l = 3 1/s,
+heading K_h = 0.75 1/s, path k_eff ≤ K_h/4.  The cap ½ κ₀ |C| sin β_max on k keeps the law's
+approach length R|C|/k_eff at least twice the smallest turning radius R/(κ₀ sin β_max): a robot
+that turns no tighter cannot follow an approach that bends sooner.  With the paper's C = 0.05
+rad/s (5 mm/s) it is 0.0080 1/s: convergence then takes minutes, the turning geometry's, not
+the controller's.  Where it converges and why, and its limits: docs/pendulum-control.md.
+
+Gains ``g`` (settings in :mod:`bhq.engine.settings`): C, k, eps (the law), K_h (``steer_rate``),
+w_l (``lean_rate``), w_j (``joint_rate``), lean_max (``lean_limit``), angle_max
+(``angle_limit``), tau_sat (``torque_limit``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import sympy as sp
+
+from ..emit import Function
+from ..loops import Controller, Ctx, closed_loop, flat, named, plant_stage
+
+__all__ = ["CONTROLLER", "structure", "pendulum_function", "spin_ratio"]
+
+#: Gain names of the generated loop (the first three are the law's, Eq. 23).
+GAINS = ("C", "k", "K_h", "w_l", "w_j", "lean_max", "angle_max", "tau_sat")
+#: C below which the steering gain K_s fades out (rad/s): no speed, no steering.
+C_FLOOR = 1e-3
+#: The largest steering gain K_s (rad of lean per rad of heading error): at low speed the
+#: heading loop slows down with C instead of turning the lean into a relay.
+KS_MAX = 3
+#: The damping of the law's inverse the heading loop uses, δ = 1·|∇f| (docs/derivation.md §2.1):
+#: β̇_c = N D / (R (D² + |∇f|²)) is smooth through the head-on heading D = 0.
+STEER_DAMPING = 1
+
+
+@dataclass(frozen=True)
+class Structure:
+    """Where the pendulum's pieces are: indices into q and v, joint axis signs, input columns."""
+
+    iq: dict[str, int]  # beta, phi, psi, theta, alpha → index into q
+    iv: dict[str, int]  # the same → index into v
+    s1: int  # drive joint axis s1·X_b
+    s2: int  # tilt joint axis s2·y
+    u_drive: int  # input column of the drive joint
+    u_tilt: int
+
+
+def _axis_sign(axis: sp.Matrix, k: int) -> int | None:
+    a = [sp.nsimplify(x) for x in axis]
+    if all(a[i] == 0 for i in range(3) if i != k) and a[k] in (1, -1):
+        return int(a[k])
+    return None
+
+
+def structure(d) -> Structure | None:
+    """The pendulum topology of a model, or None if it has not got it.
+
+    Needed: the inputs are joint torques and none acts on the law's two velocities (the rows
+    LAW_V of B̄ are zero: the paper's PD/SMC cannot apply); the spin ψ̇ is a reduced velocity
+    (no no-spin constraint); exactly two actuated revolute joints — a drive joint on the shell
+    about ±X_b and, on its child, a tilt joint about ±y carrying a body whose centre of mass is
+    off the joint axis (the pendulum); and each input acts on its own joint only (B̄ is the
+    selection of the two joint rows).
+    """
+    m = d.model
+    if m.inputs is not None or d.Bbar.cols != 2:
+        return None
+    if any(d.Bbar[i, j] != 0 for i in d.law_v for j in range(2)):
+        return None
+    names = [str(c) for c in d.coordinates]
+    act = [j for j in m.joints if j.actuated]
+    if len(act) != 2 or any(j.kind != "revolute" for j in act):
+        return None
+    drive = next((j for j in act if j.parent == "shell" and _axis_sign(j.axis, 0)), None)
+    if drive is None:
+        return None
+    tilt = next((j for j in act if j is not drive and j.parent == drive.child.name), None)
+    if tilt is None or _axis_sign(tilt.axis, 1) is None:
+        return None
+    if all(sp.simplify(c) == 0 for c in tilt.child.offset[[0, 2], 0]):
+        return None  # no lever arm: no gravity torque to steer with
+    rates = [str(r) for r in d.v]
+    want = {
+        "beta": names[2], "phi": names[3], "psi": names[4],
+        "theta": str(drive.coordinate), "alpha": str(tilt.coordinate),
+    }  # fmt: skip
+    try:
+        iq = {k: names.index(n) for k, n in want.items()}
+        iv = {k: rates.index(f"d{n}") for k, n in want.items()}
+    except ValueError:
+        return None
+    if (iv["beta"], iv["phi"]) != tuple(d.law_v):
+        return None
+    cols = []
+    for key in ("theta", "alpha"):
+        col = [j for j in range(2) if d.Bbar[iv[key], j] == 1]
+        if len(col) != 1:
+            return None
+        cols.append(col[0])
+    sel = sp.zeros(d.Bbar.rows, 2)
+    sel[iv["theta"], cols[0]] = sel[iv["alpha"], cols[1]] = 1
+    if cols[0] == cols[1] or d.Bbar != sel:
+        return None
+    return Structure(iq, iv, _axis_sign(drive.axis, 0), _axis_sign(tilt.axis, 1), *cols)
+
+
+def applies(d) -> bool:
+    """Models with joint inputs whose law velocities are not directly actuated and the
+    pendulum topology (:func:`structure`)."""
+    return structure(d) is not None
+
+
+def spin_ratio(d, st: Structure) -> sp.Expr:
+    """κ₀ = ∂ν/∂β at rest with the mass hanging, ν = −(M̄_ψφ − s₁ M̄_ψθ)/M̄_ψψ (ψ̇ = ν φ̇ with
+    the shaft still in pitch).  bhq1: I_s/(I_s + J_fz + J_p)."""
+    M, iv, iq = d.Mbar, st.iv, st.iq
+    nu = -(M[iv["psi"], iv["phi"]] - st.s1 * M[iv["psi"], iv["theta"]]) / M[iv["psi"], iv["psi"]]
+    q = d.coordinates
+    beta = q[iq["beta"]]
+    rest = {q[iq["phi"]]: 0, q[iq["psi"]]: 0, q[iq["theta"]]: 0, q[iq["alpha"]]: -st.s2 * beta}
+    k0 = sp.diff(nu.xreplace(rest), beta).xreplace({beta: 0})
+    return sp.factor_terms(sp.cancel(sp.together(k0)))
+
+
+def _clip(x: sp.Expr, a: sp.Expr) -> sp.Expr:
+    return sp.Min(sp.Max(x, -a), a)
+
+
+def pendulum_function(cx: Ctx) -> Function:
+    """``rhs_pendulum(y, fv, d, g, pc, pp)``: the cascade of the module docstring and the plant."""
+    d = cx.d
+    st = structure(d)
+    iq, iv, s1, s2 = st.iq, st.iv, st.s1, st.s2
+    g = cx.gains("pendulum")
+    C, k, K_h, w_l, w_j, lean_max, ang_max, tau_sat = g
+    q, v = cx.q, cx.v
+    beta, phi, psi, theta, alpha = (q[iq[n]] for n in ("beta", "phi", "psi", "theta", "alpha"))
+    db, dphi, dth, dal = (v[iv[n]] for n in ("beta", "phi", "theta", "alpha"))
+    f, fx, fy, fxx, fxy, fyy = cx.fv
+    R = cx.c(d.model.radius)
+    w = cx.states(1)[0]
+
+    # -- 1. the paper's law, with the decay rate the turning allows ------------------------
+    k0_named, (k0,) = named("kappa0", sp.Matrix([cx.c(spin_ratio(d, st))]))
+    ks_named, (Ks,) = named(
+        "Ks", sp.Matrix([_clip(2 * K_h * C / (k0 * (C**2 + C_FLOOR**2)), KS_MAX)])
+    )
+    K_he = k0 * sp.Abs(C * Ks) / 2  # the heading loop's rate near the path (1/s)
+    keff = sp.Min(k, k0 * sp.Abs(C) * sp.sin(lean_max) / 2, K_he / 4)
+    ke_named, (ke,) = named("keff", sp.Matrix([keff]))
+    vc, _, den = cx.law(sp.Matrix([C, ke, STEER_DAMPING]))
+    vc_named, vcs = named("vc", vc)
+    cb = sp.cos(beta)
+    delta = sp.atan2(vcs[0] * C, C**2 * cb)
+
+    # -- 2. heading: the lean set-point (PI on δ, curvature feed-forward) ------------------
+    sps, cps = sp.sin(psi), sp.cos(psi)
+    D = fx * cps + fy * sps
+    tHt = fxx * sps**2 - 2 * fxy * sps * cps + fyy * cps**2
+    s_ff = _clip(-R * cb * tHt * D / (k0 * (fx**2 + fy**2)), sp.sin(lean_max))
+    h_named, (bff, ksd) = named("head", sp.Matrix([sp.asin(s_ff), Ks * delta]))
+    u_raw = bff + ksd + w
+    bd_named, (bd,) = named("beta_d", sp.Matrix([_clip(u_raw, lean_max)]))
+    # Conditional integration: w integrates only while the lean is below its limit and bleeds
+    # off at it (a wound-up integrator would hold the full lean after the heading error has
+    # gone; the bleed also keeps ∂ẇ/∂w ≠ 0 for the implicit integrator's Jacobian).
+    free = sp.Max(0, 1 - (u_raw / lean_max) ** 2)
+    dw = (K_he / 4) * (ksd * free - w * (1 - free))
+
+    # -- 3. lean and drive: the mass's angles in space from the shell's reduced dynamics ----
+    Mc = cx.c(d.Mbar)
+    Gc = cx.c(d.Gbar)
+    a_b = Mc[iv["beta"], iv["beta"]] - s2 * Mc[iv["beta"], iv["alpha"]]
+    a_f = Mc[iv["phi"], iv["phi"]] - s1 * Mc[iv["phi"], iv["theta"]]
+    G_b, G_f = d.Gbar[iv["beta"]], d.Gbar[iv["phi"]]
+    A_b = cx.c(s2 * sp.diff(G_b, alpha).xreplace({alpha: -s2 * beta}))
+    A_f = cx.c(sp.diff(G_f, phi).xreplace({phi: -s1 * theta}))
+    bdd = w_l**2 * (bd - beta) - 2 * w_l * db
+    pdd = w_l * (C - dphi)
+    smax = sp.sin(ang_max)
+    ang_named, (sig_d, gam_d) = named("ang", sp.Matrix([
+        sp.asin(_clip(-a_b * bdd / A_b, smax)),
+        sp.asin(_clip(-a_f * pdd / A_f, smax)),
+    ]))  # fmt: skip
+
+    # -- 4. joint loops, saturated ---------------------------------------------------------
+    th_d = s1 * (gam_d - phi)
+    dth_d = -s1 * dphi
+    al_d = _clip(s2 * (sig_d - beta), ang_max)
+    J_t, J_a = Mc[iv["theta"], iv["theta"]], Mc[iv["alpha"], iv["alpha"]]
+    t_th = Gc[iv["theta"]] + J_t * w_j**2 * (th_d - theta) + 2 * J_t * w_j * (dth_d - dth)
+    t_al = Gc[iv["alpha"]] + J_a * w_j**2 * (al_d - alpha) - 2 * J_a * w_j * dal
+    raw = [sp.S.Zero, sp.S.Zero]
+    raw[st.u_drive], raw[st.u_tilt] = t_th, t_al
+    tau_named, tau = named("tau", sp.Matrix([_clip(t, tau_sat) for t in raw]))
+
+    # -- the plant, not cancelled -----------------------------------------------------------
+    r = cx.p(d.Bbar) * (tau - cx.d_sym) - cx.p(d.Vbar) * v - cx.p(d.Gbar)
+    solve_named, prog, a = plant_stage(cx, r)
+    dq_named, dq = named("dq", cx.p(d.S) * v)
+    out = flat(dq, a, sp.Matrix([dw]), tau, a, vcs, sp.Matrix([den]))
+    args = cx.args("y", "fv", "d", "g", "pc", "pp", ctrl="pendulum", n_states=1)
+    doc = (
+        "Path following by the pendulum (bhq.codegen.controllers.pendulum): the paper's law\n"
+        "v_c = [beta_c, C] (Eqs. 22-26) with k_eff = min(k, kappa0 |C| sin(lean_max)/2, K_h/4);\n"
+        "heading error delta = atan(beta_c / (C cos beta)); lean set-point\n"
+        "beta_d = clip(beta_ff + K_s delta + w, lean_max), K_s = K_h C / (kappa0 (C^2 + c0^2)),\n"
+        "w' = (K_h/4)(K_s delta s - w (1 - s)), s = max(0, 1 - (raw/lean_max)^2); the mass's angles in space sigma_d, gamma_d from\n"
+        "a_beta beta'' = -A_beta sin(sigma), a_phi phi'' = -A_phi sin(gamma) with\n"
+        "beta''_d = w_l^2 (beta_d - beta) - 2 w_l beta', phi''_d = w_l (C - phi'), limited to\n"
+        "angle_max; joint PD with gravity compensation at w_j, saturated at tau_sat.  The plant is\n"
+        "not cancelled: v' = a = Mbar_p^-1 (Bbar_p (tau - d) - Vbar_p v - Gbar_p).\n"
+        "State y = [q | v | w_lean]. Returns [dy | tau | a | vc | den]."
+    )
+    stages = (
+        k0_named
+        + ks_named
+        + ke_named
+        + vc_named
+        + h_named
+        + bd_named
+        + ang_named
+        + tau_named
+        + dq_named
+    )
+    return closed_loop("rhs_pendulum", args, stages, solve_named, prog, out, doc)
+
+
+CONTROLLER = Controller(
+    name="pendulum",
+    gains=GAINS,
+    states=lambda d: ("w_lean",),
+    applies=applies,
+    functions=lambda cx: [pendulum_function(cx)],
+)
