@@ -143,6 +143,34 @@ def paths() -> None:
     typer.echo(format_paths_table())
 
 
+@app.command(short_help="Animate a run folder: GIF (and MP4 where ffmpeg exists).")
+def animate(
+    run_dir: Annotated[Path, typer.Argument(help="A run folder written by bhq sim.")],
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="The GIF to write. Default: RUN_DIR/animation.gif."),
+    ] = None,
+    frames: Annotated[
+        int, typer.Option("--frames", help="Frames, evenly spaced in time over the run.", min=1)
+    ] = 200,
+    fps: Annotated[float, typer.Option("--fps", help="Frames per second.", min=0.1)] = 12.0,
+    mp4: Annotated[
+        bool, typer.Option("--mp4/--no-mp4", help="Also write an MP4 where ffmpeg exists.")
+    ] = True,
+) -> None:
+    """Animate a run: the plane with the path and the trace, and the robot (shell, meridian,
+    shaft and pendulum) seen from above, from the side and from behind, with the time."""
+    from bhq.engine.animate import animate_run
+
+    info = animate_run(run_dir, out, frames=frames, fps=fps, mp4=mp4)
+    w, h = info["size"]
+    extra = "" if info["mp4"] or not mp4 else " (no MP4: ffmpeg not found)"
+    typer.echo(
+        f"wrote {', '.join(str(f) for f in info['files'])}: {info['frames']} frames, {w}x{h} px, "
+        f"{info['fps']:g} fps, rendered in {info['seconds']:.2f} s{extra}"
+    )
+
+
 def _register() -> None:
     from bhq.cli.options import options_command
     from bhq.cli.paper import PAPER_DOC, paper_body

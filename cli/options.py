@@ -36,6 +36,11 @@ def _help(s) -> str:
 
 
 def _parameter(s) -> inspect.Parameter:
+    if s.kind == "bool" and s.default is False:  # an opt-in flag: --NAME sets it
+        ann = Annotated[bool, typer.Option(s.option, help=_help(s))]
+        return inspect.Parameter(
+            s.name, inspect.Parameter.KEYWORD_ONLY, default=False, annotation=ann
+        )
     if s.kind == "bool":
         flag = f"--no-{s.name.replace('_', '-')}"
         ann = Annotated[
@@ -67,7 +72,7 @@ def options_command(command: str, body: Callable[..., Any], doc: str) -> Callabl
         for s in settings:
             val = kw.get(s.name)
             if s.kind == "bool":
-                values[s.name] = False if val else None
+                values[s.name] = (not s.default) if val else None
             else:
                 values[s.name] = val
         return body(ctx, values, config, print_config)

@@ -51,6 +51,11 @@ def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config
     check_writable(out)
     res = run_sim(cfg, progress=None, model=model)
     files = write_run(res, out, command=["bhq", *sys.argv[1:]], plot=cfg.plot)
+    if cfg.animate:
+        from bhq.engine.animate import animate_run
+
+        info = animate_run(out)
+        files += info["files"]
     mt = res.metrics
     typer.echo(
         f"{mt['path']} / {mt['controller']} / {mt['model']}: status {res.status}; "

@@ -54,7 +54,7 @@ def _non_defaults(cfg: Any) -> dict[str, Any]:
     from .settings import SETTINGS, SimConfig
 
     base = SimConfig()
-    skip = {"path", "controller", "out", "plot", "model"}
+    skip = {"path", "controller", "out", "plot", "animate", "model"}
     return {
         s.name: getattr(cfg, s.name)
         for s in SETTINGS

@@ -210,6 +210,8 @@ SETTINGS: tuple[Setting, ...] = (
     _S("out", None, "str", "", "output folder (replaced as a whole); default: out/<path>-<controller>"
        " plus the model and a hash of the other non-default settings", None, ("sim", "sweep", "paper")),
     _S("plot", True, "bool", "", "write the PNG figures", None, ("sim", "sweep", "paper")),
+    _S("animate", False, "bool", "", "write animation.gif (and .mp4 where ffmpeg exists) into the "
+       "run folder at the end, as bhq animate does", None, SIM),
     _S("budget", 2e7, "float", "robot-s", "largest sweep accepted: robots x simulated seconds per "
        "controller (about 1000 s of work on 2 cores); raise it for a bigger study", positive, SWEEP),
     # -- sweep ------------------------------------------------------------------------------

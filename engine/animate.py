@@ -1,0 +1,533 @@
+"""Animations of a run folder: ``bhq animate RUN_DIR`` (and ``bhq sim --animate``).
+
+A run folder (:mod:`bhq.engine.rundir`) holds ``trajectory.csv``, ``config.toml`` and
+``metrics.json``; the animation is drawn from them alone.  ``config.toml`` names the model
+and the path; ``trajectory.csv`` has q at every output sample; ``metrics.json`` the plant's
+parameters (the radius, the lengths of the internal bodies), its status and title.
+
+What is drawn (one figure per frame, four panels):
+
+* **the plane**, from above: the reference path f(x, y) = 0 (the zero contour of f over the
+  window), the trace of the contact point up to the frame's time, the robot and its
+  direction of forward rolling; the time in the title;
+* **close-ups** following the robot, ±1.6 R about its centre: from **above** (ground x, y),
+  from the **side** (the vertical plane of forward rolling, t = (sin ψ, −cos ψ, 0) to the right)
+  and from **behind** (the vertical plane of the shaft's heading n = (cos ψ, sin ψ, 0): the
+  lean β and the tilt α).  Each shows the shell, a **marked meridian** (the great circle of
+  the shell frame's x-z plane, with a dot at its +z pole; it shows the shell's orientation for
+  every model, a ball without internals too), the ground and, for a model with joints, every
+  body on them: a joint on the shell is drawn as the shaft along its axis, a body whose centre
+  of mass is off its joint as a link and a mass.
+
+Orientations are rebuilt from the columns of ``trajectory.csv``: the shell's Z-Y-X angles,
+R_shell = R_z(ψ) R_y(β) R_x(φ) (docs/derivation.md §1), and each joint's rotation about its
+axis by its coordinate, R_child = R_parent Rot(axis, q_j) (Rodrigues, §8.1), the joint axes,
+origins and offsets from the model's source (:mod:`bhq.codegen.models`; a model given only as
+a generated module has no joint description: its shell is drawn alone).
+
+Output: ``RUN_DIR/animation.gif`` (matplotlib's Pillow writer) and, where ffmpeg exists,
+``animation.mp4``; written atomically (a temporary file renamed into place).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bhq.errors import BhqError
+
+__all__ = [
+    "Joint3D",
+    "RunData",
+    "load_run",
+    "shell_rotation",
+    "rotation_about",
+    "body_frames",
+    "frame_indices",
+    "animate_run",
+    "DEFAULT_FRAMES",
+    "DEFAULT_FPS",
+]
+
+#: Frames of an animation (evenly spaced in time over the run) and its frame rate.
+DEFAULT_FRAMES = 200
+DEFAULT_FPS = 12.0
+_DPI = 80
+_CLOSE = 1.6  # half-width of the close-ups, in radii
+
+
+@dataclass(frozen=True)
+class Joint3D:
+    """A joint of the model, numeric: ``parent``/``child`` body names, unit ``axis``, ``origin``
+    (parent frame), the child's centre-of-mass ``offset`` (child frame), its ``coordinate``
+    (a column of trajectory.csv) and ``kind``; ``mass`` of the child (kg)."""
+
+    name: str
+    parent: str
+    child: str
+    axis: np.ndarray
+    origin: np.ndarray
+    offset: np.ndarray
+    coordinate: str
+    kind: str
+    mass: float
+
+
+@dataclass
+class RunData:
+    """What an animation needs from a run folder."""
+
+    folder: Path
+    t: np.ndarray
+    columns: dict[str, np.ndarray]
+    model: str
+    radius: float
+    path: Any
+    joints: list[Joint3D] = field(default_factory=list)
+    fixed: list[tuple[str, np.ndarray, float]] = field(default_factory=list)  # shell bodies
+    title: str = ""
+    note: str = ""
+
+    @property
+    def n(self) -> int:
+        return int(self.t.size)
+
+
+# -- reading a run folder ------------------------------------------------------------------
+def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    try:
+        with open(path, encoding="utf-8") as fh:
+            header = fh.readline().strip()
+            rows = [ln for ln in fh if ln.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BhqError(f"cannot read {path}: {getattr(exc, 'strerror', None) or exc}") from None
+    names = [c.strip() for c in header.split(",")] if header else []
+    if not rows:
+        return names, np.zeros((0, len(names)))
+    try:
+        data = np.array([[float(x) for x in ln.split(",")] for ln in rows], dtype=float)
+    except ValueError:
+        raise BhqError(f"{path} is not a bhq trajectory (a row is not numbers)") from None
+    if data.shape[1] != len(names):
+        raise BhqError(
+            f"{path} is not a bhq trajectory ({data.shape[1]} values, {len(names)} columns)"
+        )
+    return names, data
+
+
+def _model_joints(model: str, values: dict[str, float]):
+    """The joints and shell-fixed bodies of a model source, numeric (or ``None`` if the
+    model has no source to read: a generated module file)."""
+    import sympy as sp
+    from bhq.codegen.models import load_model as load_source
+
+    spec = load_source(model)
+    sub = {p.symbol: values.get(p.name, p.default) for p in spec.parameters}
+
+    def num(m) -> np.ndarray:
+        return np.array([float(sp.sympify(e).xreplace(sub)) for e in m], dtype=float)
+
+    joints = []
+    for j in spec.joints:
+        axis = num(j.axis)
+        nrm = float(np.linalg.norm(axis))
+        joints.append(
+            Joint3D(
+                j.name, j.parent, j.child.name, axis / (nrm or 1.0), num(j.origin),
+                num(j.child.offset), str(j.coordinate), j.kind,
+                float(sp.sympify(j.child.mass).xreplace(sub)),
+            )
+        )  # fmt: skip
+    fixed = [(b.name, num(b.offset), float(sp.sympify(b.mass).xreplace(sub))) for b in spec.bodies]
+    return joints, fixed
+
+
+def load_run(folder: str | Path) -> RunData:
+    """Read a run folder (see the module docstring).
+
+    Raises
+    ------
+    BhqError
+        One line: not a folder, not a run (no trajectory.csv or config.toml), a trajectory
+        without the shell's columns, or one with no rows (no frames).
+    """
+    from .models import load_model
+    from .paths import load_path
+    from .settings import load_toml
+
+    d = Path(folder)
+    if not d.is_dir():
+        raise BhqError(f"{str(d)!r} is not a directory (bhq animate needs a run folder)")
+    missing = [f for f in ("trajectory.csv", "config.toml") if not (d / f).is_file()]
+    if missing:
+        raise BhqError(
+            f"{str(d)!r} is not a run folder: it has no {' and no '.join(missing)} "
+            "(bhq sim writes one)"
+        )
+    names, data = _read_csv(d / "trajectory.csv")
+    need = ("t", "x", "y", "beta", "phi", "psi")
+    lacking = [c for c in need if c not in names]
+    if lacking:
+        raise BhqError(f"{d / 'trajectory.csv'} has no column {', '.join(lacking)}: not a bhq run")
+    if data.shape[0] == 0:
+        raise BhqError(f"the run in {str(d)!r} has no frames: trajectory.csv has no rows")
+    cols = {n: data[:, i] for i, n in enumerate(names)}
+    cfg = load_toml(d / "config.toml")
+    metrics: dict[str, Any] = {}
+    if (d / "metrics.json").is_file():
+        try:
+            metrics = json.loads((d / "metrics.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError, UnicodeDecodeError):
+            metrics = {}
+    values = dict(metrics.get("plant_parameters") or {})
+    note = ""
+    try:
+        mod = load_model(cfg.model, quiet=True).module
+        pnames = [p.name for p in mod.PARAMETERS]
+        defaults = {p.name: p.default for p in mod.PARAMETERS}
+        radius = float(values.get(pnames[mod.RADIUS], defaults[pnames[mod.RADIUS]]))
+        model_name = mod.NAME
+    except BhqError:
+        radius = float(values.get("R", 0.1))
+        model_name = str(cfg.model)
+        note = f"model {cfg.model!r} not loadable: shell drawn with R = {radius:g} m"
+    joints, fixed = [], []
+    try:
+        joints, fixed = _model_joints(cfg.model, values)
+    except BhqError:
+        if any(c not in need and c in names for c in ("theta", "alpha")):
+            note = note or "no model source: internal bodies not drawn"
+    joints = [j for j in joints if j.coordinate in cols]
+    try:
+        path = load_path(cfg.path)
+    except BhqError:
+        path = None
+    ctrl = metrics.get("controller") or cfg.controller or ""
+    status = metrics.get("status", "")
+    title = f"{metrics.get('path', cfg.path)} — {ctrl}, model {model_name}"
+    if status and status != "ok":
+        title += f" [{status}]"
+    return RunData(d, cols["t"], cols, model_name, radius, path, joints, fixed, title, note)
+
+
+# -- orientations --------------------------------------------------------------------------
+def shell_rotation(beta: np.ndarray, phi: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """R_shell = R_z(ψ) R_y(β) R_x(φ), shape (N, 3, 3) (docs/derivation.md §1)."""
+    cb, sb, cf, sf, cp, sp_ = (np.cos(beta), np.sin(beta), np.cos(phi), np.sin(phi),
+                               np.cos(psi), np.sin(psi))  # fmt: skip
+    R = np.empty(beta.shape + (3, 3))
+    R[..., 0, 0] = cp * cb
+    R[..., 0, 1] = cp * sb * sf - sp_ * cf
+    R[..., 0, 2] = cp * sb * cf + sp_ * sf
+    R[..., 1, 0] = sp_ * cb
+    R[..., 1, 1] = sp_ * sb * sf + cp * cf
+    R[..., 1, 2] = sp_ * sb * cf - cp * sf
+    R[..., 2, 0] = -sb
+    R[..., 2, 1] = cb * sf
+    R[..., 2, 2] = cb * cf
+    return R
+
+
+def rotation_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rot(axis, angle) = I + sin a K + (1 − cos a) K² (Rodrigues), shape (N, 3, 3)."""
+    u = np.asarray(axis, dtype=float)
+    K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
+    a = np.asarray(angle, dtype=float)[..., None, None]
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * (K @ K)
+
+
+def body_frames(run: RunData) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every body's rotation (N, 3, 3) and origin (N, 3) relative to the shell's centre."""
+    c = run.columns
+    R = shell_rotation(c["beta"], c["phi"], c["psi"])
+    frames = {"shell": (R, np.zeros((run.n, 3)))}
+    for j in run.joints:
+        Rp, op = frames[j.parent]
+        q = c[j.coordinate]
+        if j.kind == "revolute":
+            rel, off = rotation_about(j.axis, q), np.broadcast_to(j.origin, (run.n, 3))
+        else:  # prismatic: a slide along the axis
+            rel, off = np.broadcast_to(np.eye(3), (run.n, 3, 3)), j.origin + q[:, None] * j.axis
+        frames[j.child] = (Rp @ rel, op + np.einsum("nij,nj->ni", Rp, off))
+    return frames
+
+
+def frame_indices(n_rows: int, frames: int) -> np.ndarray:
+    """Rows of trajectory.csv drawn: ``frames`` rows evenly spaced in time (all if fewer)."""
+    if frames < 1:
+        raise BhqError(f"--frames must be >= 1, got {frames}")
+    return np.unique(np.round(np.linspace(0, n_rows - 1, min(frames, n_rows))).astype(int))
+
+
+# -- drawing -------------------------------------------------------------------------------
+def _window(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    span = max(float(np.ptp(x)), float(np.ptp(y)), 1.0)
+    return 0.5 * (x.min() + x.max()), 0.5 * (y.min() + y.max()), 0.6 * span + 0.5
+
+
+def _figure(run: RunData):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10.0, 6.0), dpi=_DPI)
+    FigureCanvasAgg(fig)
+    gs = fig.add_gridspec(3, 2, width_ratios=(2.3, 1.0), left=0.07, right=0.99, bottom=0.08,
+                          top=0.92, wspace=0.08, hspace=0.3)  # fmt: skip
+    plane = fig.add_subplot(gs[:, 0])
+    views = [fig.add_subplot(gs[k, 1]) for k in range(3)]
+    return fig, plane, views
+
+
+class _Scene:
+    """The artists of the four panels, created once and updated per frame."""
+
+    VIEWS = ("from above (x, y)", "from the side (forward, up)", "from behind (shaft, up)")
+
+    def __init__(self, run: RunData) -> None:
+        self.run = run
+        self.fig, self.plane, self.views = _figure(run)
+        c, R = run.columns, run.radius
+        x, y = c["x"], c["y"]
+        self.frames = body_frames(run)
+        cx, cy, half = _window(x, y)
+        ax = self.plane
+        if run.path is not None:
+            X, Y = np.meshgrid(np.linspace(cx - half, cx + half, 161),
+                               np.linspace(cy - half, cy + half, 161))  # fmt: skip
+            with np.errstate(all="ignore"):
+                F = run.path.f(np.stack([X, Y], axis=-1))
+            if np.isfinite(F).any() and np.nanmin(F) < 0 < np.nanmax(F):
+                ax.contour(X, Y, F, levels=[0.0], colors="tab:gray", linestyles="--",
+                           linewidths=1.2)  # fmt: skip
+                ax.plot([], [], "--", color="tab:gray", label=f"path f = 0: {run.path.formula}")
+        ax.plot(x, y, color="tab:blue", lw=0.6, alpha=0.25)
+        (self.trace,) = ax.plot([], [], color="tab:blue", lw=1.6, label="trace")
+        (self.dot,) = ax.plot([], [], "o", color="tab:red", ms=7, label="robot")
+        (self.arrow,) = ax.plot([], [], "-", color="tab:red", lw=2)
+        ax.set_xlim(cx - half, cx + half)
+        ax.set_ylim(cy - half, cy + half)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+        self.arrow_len = 0.08 * half
+        self.title = ax.set_title("", fontsize=10)
+        s = np.linspace(0, 2 * np.pi, 73)
+        self.meridian = R * np.stack([np.cos(s), np.zeros_like(s), np.sin(s)], axis=-1)
+        self.pole = np.array([0.0, 0.0, R])
+        self.art = []
+        for k, v in enumerate(self.views):
+            v.set_xlim(-_CLOSE * R, _CLOSE * R)
+            v.set_ylim(-_CLOSE * R, _CLOSE * R)
+            v.set_aspect("equal")
+            v.set_xticks([])
+            v.set_yticks([])
+            v.set_title(self.VIEWS[k], fontsize=8)
+            circ = np.stack([np.cos(s), np.sin(s)], axis=-1) * R
+            v.plot(circ[:, 0], circ[:, 1], color="0.35", lw=1.2)
+            if k > 0:
+                v.axhline(-R, color="tab:brown", lw=1.5)
+            a = {
+                "meridian": v.plot([], [], color="tab:orange", lw=1.2)[0],
+                "pole": v.plot([], [], "o", color="tab:orange", ms=4)[0],
+                "shafts": [v.plot([], [], color="0.2", lw=3)[0] for j in run.joints
+                           if j.parent == "shell"],
+                "links": [v.plot([], [], color="tab:purple", lw=1.5)[0] for _ in self._masses()],
+                "masses": [v.plot([], [], "o", color="tab:purple", ms=8)[0] for _ in self._masses()],
+            }  # fmt: skip
+            if k == 0:
+                a["trail"] = v.plot([], [], color="tab:blue", lw=1.0, alpha=0.7)[0]
+            self.art.append(a)
+        if run.note:
+            self.fig.text(0.01, 0.01, run.note, fontsize=7, color="0.4")
+        # Blitting: the static figure is drawn once; a frame redraws only what moves.
+        self.dynamic = [self.trace, self.dot, self.arrow, self.title]
+        for a in self.art:
+            self.dynamic += [a["meridian"], a["pole"], *a["shafts"], *a["links"], *a["masses"]]
+            self.dynamic += [a["trail"]] if "trail" in a else []
+        for art in self.dynamic:
+            art.set_animated(True)
+        self.fig.canvas.draw()
+        self.background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
+
+    def blit(self, i: int) -> None:
+        """Draw frame ``i`` onto the canvas (the background restored, the moving artists drawn)."""
+        self.draw(i)
+        canvas = self.fig.canvas
+        canvas.restore_region(self.background)
+        for art in self.dynamic:
+            art.axes.draw_artist(art)
+
+    def _masses(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """(body, joint origin in its parent frame, centre-of-mass offset) of every body drawn
+        as a link and a mass (an offset centre of mass)."""
+        out = [(j.child, j.origin, j.offset) for j in self.run.joints
+               if np.linalg.norm(j.offset) > 1e-12]  # fmt: skip
+        out += [("shell", np.zeros(3), off) for _, off, _ in self.run.fixed
+                if np.linalg.norm(off) > 1e-12]  # fmt: skip
+        return out
+
+    def _project(self, p: np.ndarray, k: int, t: np.ndarray, n: np.ndarray) -> tuple:
+        """Points p (…, 3) relative to the centre in view k: (horizontal, vertical)."""
+        if k == 0:
+            return p[..., 0], p[..., 1]
+        axis = t if k == 1 else n
+        return p @ axis, p[..., 2]
+
+    def draw(self, i: int) -> None:
+        run, c, R = self.run, self.run.columns, self.run.radius
+        x, y, psi = c["x"][i], c["y"][i], c["psi"][i]
+        t = np.array([math.sin(psi), -math.cos(psi), 0.0])
+        n = np.array([math.cos(psi), math.sin(psi), 0.0])
+        self.trace.set_data(c["x"][: i + 1], c["y"][: i + 1])
+        self.dot.set_data([x], [y])
+        self.arrow.set_data([x, x + self.arrow_len * t[0]], [y, y + self.arrow_len * t[1]])
+        self.title.set_text(f"{run.title}\nt = {run.t[i]:7.2f} s")
+        Rs = self.frames["shell"][0][i]
+        mer = self.meridian @ Rs.T
+        pole = Rs @ self.pole
+        shafts = [
+            np.stack([-0.95 * R * (Rs @ j.axis), 0.95 * R * (Rs @ j.axis)])
+            for j in run.joints if j.parent == "shell"
+        ]  # fmt: skip
+        links = []
+        for body, origin, off in self._masses():
+            Rb, ob = self.frames[body][0][i], self.frames[body][1][i]
+            parent = next((j.parent for j in run.joints if j.child == body), "shell")
+            o = self.frames[parent][1][i] + self.frames[parent][0][i] @ origin
+            if body == "shell":
+                o, ob = np.zeros(3), np.zeros(3)
+            links.append(np.stack([o, ob + Rb @ off]))
+        lo = max(0, i - 400)
+        for k, a in enumerate(self.art):
+            a["meridian"].set_data(*self._project(mer, k, t, n))
+            a["pole"].set_data(*[[v] for v in self._project(pole, k, t, n)])
+            for art, seg in zip(a["shafts"], shafts, strict=True):
+                art.set_data(*self._project(seg, k, t, n))
+            for art, m, seg in zip(a["links"], a["masses"], links, strict=True):
+                art.set_data(*self._project(seg, k, t, n))
+                m.set_data(*[[v] for v in self._project(seg[1], k, t, n)])
+            if k == 0:
+                a["trail"].set_data(c["x"][lo : i + 1] - x, c["y"][lo : i + 1] - y)
+
+
+def _writers(gif: Path, mp4: Path | None, fps: float):
+    """matplotlib's Pillow writer (and FFmpeg writer) taking each frame from the canvas the
+    scene has blitted (their own ``grab_frame`` would redraw the whole figure: ~10x slower)."""
+    from matplotlib.animation import FFMpegWriter, PillowWriter
+    from PIL import Image
+
+    class BlitPillowWriter(PillowWriter):
+        def grab_frame(self, **savefig_kwargs):
+            canvas = self.fig.canvas
+            size = canvas.get_width_height()
+            im = Image.frombuffer("RGBA", size, bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1)
+            im = im.convert("RGB")
+            # One palette for the whole animation, from the first frame (every artist is in
+            # it): no colour flicker, and mapping to it costs a fifth of Pillow's own
+            # median-cut quantisation of every frame at save time.
+            if not self._frames:
+                self._palette = im.quantize(128, method=Image.Quantize.FASTOCTREE,
+                                            dither=Image.Dither.NONE)  # fmt: skip
+            self._frames.append(im.quantize(palette=self._palette, dither=Image.Dither.NONE))
+
+    class BlitFFMpegWriter(FFMpegWriter):
+        def grab_frame(self, **savefig_kwargs):
+            self._proc.stdin.write(bytes(self.fig.canvas.buffer_rgba()))
+
+    out = [(BlitPillowWriter(fps=fps), gif)]
+    if mp4 is not None and FFMpegWriter.isAvailable():
+        w = BlitFFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
+        out.append((w, mp4))
+    return out
+
+
+def animate_run(
+    folder: str | Path,
+    out: str | Path | None = None,
+    *,
+    frames: int = DEFAULT_FRAMES,
+    fps: float = DEFAULT_FPS,
+    mp4: bool = True,
+) -> dict[str, Any]:
+    """Write the animation of the run in ``folder``; return what was written.
+
+    Parameters
+    ----------
+    folder : path
+        A run folder (trajectory.csv, config.toml, metrics.json).
+    out : path, optional
+        The GIF (default ``folder/animation.gif``); the MP4 goes beside it (same stem).
+    frames, fps : int, float
+        Frames (evenly spaced in time over the run; all rows if fewer) and frames per second.
+    mp4 : bool
+        Also write an MP4 where ffmpeg exists.
+
+    Returns
+    -------
+    dict
+        ``files`` (paths written), ``frames``, ``size`` (width, height in pixels), ``fps``,
+        ``seconds`` (render time), ``mp4`` (whether one was written; ``"no ffmpeg"`` otherwise).
+
+    Raises
+    ------
+    BhqError
+        A folder that is no run, a run with no frames, bad ``frames``/``fps``, an output
+        that cannot be written (nothing is left behind then).
+    """
+    if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
+        raise BhqError(f"--fps must be a positive number, got {fps!r}")
+    t0 = time.perf_counter()
+    run = load_run(folder)
+    rows = frame_indices(run.n, frames)
+    gif = Path(out) if out is not None else run.folder / "animation.gif"
+    if gif.suffix.lower() != ".gif":
+        raise BhqError(f"the animation is a GIF: --out must end in .gif, got {str(gif)!r}")
+    if gif.exists() and gif.is_dir():
+        raise BhqError(f"{str(gif)!r} is a directory")
+    mp4_path = gif.with_suffix(".mp4") if mp4 else None
+    scene = _Scene(run)
+    writers = _writers(gif, mp4_path, fps)
+    tmps: list[tuple[Path, Path]] = []
+    try:
+        for _, target in writers:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}-", suffix=target.suffix,
+                                       dir=target.parent)  # fmt: skip
+            os.close(fd)
+            tmps.append((Path(tmp), target))
+        for (w, _), (tmp, _) in zip(writers, tmps, strict=True):
+            w.setup(scene.fig, str(tmp), dpi=_DPI)
+        for i in rows:
+            scene.blit(int(i))
+            for w, _ in writers:
+                w.grab_frame()
+        for w, _ in writers:
+            w.finish()
+        for tmp, target in tmps:
+            os.replace(tmp, target)
+    except OSError as exc:
+        raise BhqError(f"cannot write the animation: {exc.strerror or exc}") from None
+    finally:
+        for tmp, _ in tmps:
+            if tmp.exists():
+                tmp.unlink()
+    w_px, h_px = (int(round(v * _DPI)) for v in scene.fig.get_size_inches())
+    return {
+        "files": [target for _, target in tmps],
+        "frames": int(rows.size),
+        "size": (w_px, h_px),
+        "fps": float(fps),
+        "seconds": time.perf_counter() - t0,
+        "mp4": len(writers) > 1 if mp4 else False,
+        "note": run.note,
+    }
