@@ -476,7 +476,8 @@ def animate_run(
     -------
     dict
         ``files`` (paths written), ``frames``, ``size`` (width, height in pixels), ``fps``,
-        ``seconds`` (render time), ``mp4`` (whether one was written; ``"no ffmpeg"`` otherwise).
+        ``seconds`` (the whole call), ``frame_seconds`` (drawing and encoding the frames),
+        ``mp4`` (whether one was written), ``note``.
 
     Raises
     ------
@@ -507,12 +508,14 @@ def animate_run(
             tmps.append((Path(tmp), target))
         for (w, _), (tmp, _) in zip(writers, tmps, strict=True):
             w.setup(scene.fig, str(tmp), dpi=_DPI)
+        t_frames = time.perf_counter()
         for i in rows:
             scene.blit(int(i))
             for w, _ in writers:
                 w.grab_frame()
         for w, _ in writers:
             w.finish()
+        t_frames = time.perf_counter() - t_frames
         for tmp, target in tmps:
             os.replace(tmp, target)
     except OSError as exc:
@@ -528,6 +531,7 @@ def animate_run(
         "size": (w_px, h_px),
         "fps": float(fps),
         "seconds": time.perf_counter() - t0,
+        "frame_seconds": t_frames,
         "mp4": len(writers) > 1 if mp4 else False,
         "note": run.note,
     }

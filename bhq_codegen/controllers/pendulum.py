@@ -201,7 +201,10 @@ def pendulum_function(cx: Ctx) -> Function:
     st = structure(d)
     iq, iv, s1, s2 = st.iq, st.iv, st.s1, st.s2
     g = cx.gains("pendulum")
-    C, k, K_h, w_l, w_j, lean_max, ang_max, tau_sat = g
+    C, k, K_h, w_l, w_j, lean_lim, ang_max, tau_sat = g
+    # The lean needs the mass's angle in space near 0 (α ≈ −β): never more than half the
+    # pendulum's range, the other half is what accelerates the lean.
+    lean_max = sp.Min(lean_lim, ang_max / 2)
     q, v = cx.q, cx.v
     beta, phi, psi, theta, alpha = (q[iq[n]] for n in ("beta", "phi", "psi", "theta", "alpha"))
     db, dphi, dth, dal = (v[iv[n]] for n in ("beta", "phi", "theta", "alpha"))
