@@ -34,7 +34,7 @@ RUNS = {
 }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _folder(model: str, controller: str, root: str) -> str:
     kw = dict(
         model=model, controller=controller, t_end=4.0, dt_out=0.1, **RUNS[(model, controller)]

@@ -45,7 +45,7 @@ WINDOW = 20.0  # s: the end of the run over which "advances along the path" is c
 ELLIPSE = "x**2/25 + y**2/9 - 1"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _run(path: str, disturbance: str = "none", plant: tuple = (), **kw):
     cfg = merge(
         SimConfig(),
