@@ -11,6 +11,10 @@ elimination (CSE) of its outputs:
   per-call cost of NumPy ufuncs on 0-d arrays dominates, and ``math`` is several
   times faster.
 
+``Min``/``Max`` (the saturations of a law) print as Python's ``min``/``max`` in the scalar
+version and as nested ``numpy.minimum``/``numpy.maximum`` (which broadcast) in the batch
+version; on finite inputs both give the same numbers.
+
 The emitted text is deterministic: CSE symbols are numbered in order, outputs
 are emitted in row-major order and nothing depends on hash order.  Files are
 written atomically (all files are first written to temporary names in the

@@ -4783,14 +4783,16 @@ def rhs_kinematic_1(y, fv, g, pc, pp):
 
 def rhs_pendulum(y, fv, d, g, pc, pp):
     """Path following by the pendulum (bhq.codegen.controllers.pendulum): the paper's law
-    v_c = [beta_c, C] (Eqs. 22-26) with k_eff = min(k, kappa0 |C| sin(lean_max)/2, K_h/4);
-    heading error delta = atan(beta_c / (C cos beta)); lean set-point
-    beta_d = clip(beta_ff + K_s delta + w, lean_max), K_s = K_h C / (kappa0 (C^2 + c0^2)),
-    w' = (K_h/4)(K_s delta s - w (1 - s)), s = max(0, 1 - (raw/lean_max)^2); the mass's angles in space sigma_d, gamma_d from
-    a_beta beta'' = -A_beta sin(sigma), a_phi phi'' = -A_phi sin(gamma) with
-    beta''_d = w_l^2 (beta_d - beta) - 2 w_l beta', phi''_d = w_l (C - phi'), limited to
-    angle_max; joint PD with gravity compensation at w_j, saturated at tau_sat.  The plant is
-    not cancelled: v' = a = Mbar_p^-1 (Bbar_p (tau - d) - Vbar_p v - Gbar_p).
+    v_c = [beta_c, C] (Eqs. 22-26, inverse damped by |grad f|) with
+    k_eff = min(k, kappa0 |C| sin(lean_max)/2, K_he/4); heading error
+    delta = atan(beta_c / (C cos beta)); lean set-point
+    beta_d = clip(beta_ff + K_s delta + w, lean_max), K_s = clip(2 K_h C / (kappa0 (C^2 +
+    c0^2)), 3), w' = (K_he/4)(K_s delta s - w (1 - s)), s = max(0, 1 - (raw/lean_max)^2);
+    the mass's angles in space sigma_d, gamma_d from a_beta beta'' = -A_beta sin(sigma),
+    a_phi phi'' = -A_phi sin(gamma), beta''_d = w_l^2 (beta_d - beta) - 2 w_l beta',
+    phi''_d = w_l (C - phi'), limited to angle_max; joint PD with gravity compensation at
+    w_j, saturated at tau_sat.  The plant is not cancelled:
+    v' = a = Mbar_p^-1 (Bbar_p (tau - d) - Vbar_p v - Gbar_p).
     State y = [q | v | w_lean]. Returns [dy | tau | a | vc | den].
 
     Parameters

@@ -12,38 +12,44 @@ s₁X_b on the shell) and the tilt joint (motor 2, about s₂y of the shaft); th
 about X_b in space γ = φ + s₁θ (bhq1: s₁ = −1, γ = φ − θ), its sideways angle in space
 σ = β + s₂α (bhq1: s₂ = +1).  Subscript c: the controller's parameters.
 
-1. **Outer loop, the paper's law** (generated ``vc``, Eqs. 22-26): v_c = [β̇_c, C] with the
-   decay rate k_eff = min(k, ½ κ₀ |C| sin β_max, K_h/4) (below).  The law asks for the sideways
-   roll β̇_c beside the forward roll C.  A ball that steers by leaning cannot roll sideways for
-   long (a sideways roll of R·π/2 is the gimbal lock, §8.2); it turns instead.  The law's request
-   is read as a *heading error*: turning the heading ψ by Δψ changes the drive coefficient
-   ∂ė_p/∂φ̇ = R cos β (f_x sin ψ − f_y cos ψ) by R cos β D Δψ, so Δψ = β̇_c / (C cos β) is the
-   Newton step that makes forward rolling alone satisfy Eq. (23), N = 0.  Its bounded form is
+1. **Outer loop, the paper's law** (generated ``vc``, Eqs. 22-26): v_c = [β̇_c, C], the law
+   evaluated with the decay rate k_eff (below) and its inverse damped by δ = |∇f| (§2.1: eps
+   = 1), so that β̇_c = N D / (R (D² + |∇f|²)) is smooth through the head-on heading D = 0.
+   The law asks for the sideways roll β̇_c beside the forward roll C.  A ball that steers by
+   leaning cannot roll sideways for long (a sideways roll of R·π/2 is the gimbal lock, §8.2);
+   it turns instead.  The law's request is read as a *heading error*: turning the heading ψ
+   by Δψ changes the drive coefficient ∂ė_p/∂φ̇ = R cos β (f_x sin ψ − f_y cos ψ) by
+   R cos β D Δψ, so N/(C R cos β D) is the Newton step that makes forward rolling alone
+   satisfy Eq. (23) (N = 0); β̇_c/(C cos β) is that step times D²/(D² + |∇f|²) (½ on the path,
+   a descent on |N| towards the head-on heading far from it).  Its bounded form is
 
        δ = atan(β̇_c / (C cos β))        (printed as atan2(β̇_c C, C² cos β): 0 for C = 0).
 
 2. **Heading loop**: the robot turns by leaning.  Spin about the vertical is free (§8.3) and
-   nothing exerts a torque about the vertical through the centre but the floor's friction
-   force; to first order the vertical angular momentum stays zero, ψ̇ = ν(q) φ̇ with
+   only the floor's friction force acts on the robot off the vertical through the contact;
+   to first order the vertical angular momentum stays zero, ψ̇ = ν(q) φ̇ with
    ν = −(M̄_ψφ − s₁ M̄_ψθ)/M̄_ψψ ≈ κ₀ sin β and, from the generated M̄,
 
        κ₀ = ∂ν/∂β at rest with the mass hanging = I_s / (I_s + J_fz + J_p)   (bhq1: 0.667).
 
-   A lean β therefore turns the heading at ψ̇ = κ₀ φ̇ sin β: the turning radius R/(κ₀ sin β) is
-   geometric (BHQ-1's designers relate the turning radius to the pendulum's geometry the same
-   way, see the docs page).  The lean set-point is a PI law on δ with a curvature feed-forward:
+   A lean β therefore turns the heading at ψ̇ = κ₀ φ̇ sin β: the turning radius R/(κ₀ sin β)
+   is geometric.  The lean set-point is a PI law on δ with a curvature feed-forward:
 
-       β_d = clip(β_ff + K_s δ + w, ±β_max),  K_s = K_h C / (κ₀ (C² + c₀²)),
-       ẇ = K_i (K_s δ s − w (1 − s)),   s = max(0, 1 − (u/β_max)²),   u = β_ff + K_s δ + w
-       (conditional integration: w integrates below the lean limit and bleeds off at it, so it
-       cannot wind up),
-       sin β_ff = clip(−R cos β (tᵀ H t) D / (κ₀ (D² + δ_l²)), ±sin β_max),
+       β_d = clip(u, ±β_max),   u = β_ff + K_s δ + w,   β_max = min(lean_limit, α_max/2),
+       K_s = clip(2 K_h C / (κ₀ (C² + c₀²)), ±3),     K_he = κ₀ |C K_s| / 2,
+       ẇ = (K_he/4) (K_s δ s − w (1 − s)),   s = max(0, 1 − (u/β_max)²),
+       sin β_ff = clip(−R cos β (tᵀ H t) D / (κ₀ |∇f|²), ±sin β_max),
 
-   K_i = K_h/4, c₀ = 10⁻³ rad/s, t = (sin ψ, −cos ψ) the direction of forward rolling, H the
-   Hessian of f, D and δ_l² = eps²|∇f|² the law's own (§2.1): −(tᵀHt)/D is the curvature of the
-   level set of f seen along t, damped like the law at D = 0.  The integrator w is the
-   controller's only state (``w_lean``); it removes the steady lean error a constant curvature,
-   a model error or the spin's small deviations from ν would leave.
+   c₀ = 10⁻³ rad/s, t = (sin ψ, −cos ψ) the direction of forward rolling, H the Hessian of f.
+   K_he is the heading loop's rate near the path (ψ̇ ≈ −K_he × heading error, = K_h while
+   K_s is not clipped: at low speed K_s ≤ 3 keeps the lean from acting as a relay).
+   −(tᵀHt)/D is the curvature of the level set of f along t when t is tangent to it; the
+   factor D²/|∇f|² makes the feed-forward exact on the path and fade where the heading
+   crosses the level set.  The integrator w (conditional integration: it integrates below
+   the lean limit and bleeds off at it, so it cannot wind up) is the controller's only state
+   (``w_lean``); it removes the steady lean error a constant curvature, a model error or the
+   spin's deviations from ν would leave.  β_max ≤ α_max/2: a steady lean needs the mass's
+   sideways angle in space σ ≈ 0 (α ≈ −β), the other half of the range accelerates the lean.
 
 3. **Lean and drive loops** (the shell's reduced dynamics, generated M̄ and Ḡ): the mass's
    angles in space are set so that its weight gives the shell a desired acceleration.
@@ -68,15 +74,17 @@ about X_b in space γ = φ + s₁θ (bhq1: s₁ = −1, γ = φ − θ), its sid
 
 The plant is not cancelled: v̇ = a = M̄ₚ⁻¹ (B̄ₚ(τ − d) − V̄ₚ v − Ḡₚ) with the plant's parameters
 (as for the SMC).  Cascade rates (defaults): joints ω_j = 40 1/s, lean/drive ω_l = 3 1/s,
-heading K_h = 0.75 1/s, path k_eff ≤ K_h/4.  The cap ½ κ₀ |C| sin β_max on k keeps the law's
-approach length R|C|/k_eff at least twice the smallest turning radius R/(κ₀ sin β_max): a robot
-that turns no tighter cannot follow an approach that bends sooner.  With the paper's C = 0.05
-rad/s (5 mm/s) it is 0.0080 1/s: convergence then takes minutes, the turning geometry's, not
-the controller's.  Where it converges and why, and its limits: docs/pendulum-control.md.
+heading K_he = 0.75 1/s, path k_eff = min(k, ½ κ₀ |C| sin β_max, K_he/4).  The cap
+½ κ₀ |C| sin β_max keeps the law's approach length R|C|/k_eff at least twice the smallest
+turning radius R/(κ₀ sin β_max): a robot that turns no tighter cannot follow an approach that
+bends sooner.  With the paper's C = 0.05 rad/s (5 mm/s) k_eff = 0.0080 1/s: convergence then
+takes minutes, the turning geometry's time, not the controller's.  Where it converges and
+why, its limits and the literature it follows: docs/pendulum-control.md.
 
-Gains ``g`` (settings in :mod:`bhq.engine.settings`): C, k, eps (the law), K_h (``steer_rate``),
-w_l (``lean_rate``), w_j (``joint_rate``), lean_max (``lean_limit``), angle_max
-(``angle_limit``), tau_sat (``torque_limit``).
+Gains ``g`` (settings in :mod:`bhq.engine.settings`): C, k (the law; its eps is not used, the
+heading loop damps with |∇f|), K_h (``steer_rate``), w_l (``lean_rate``), w_j
+(``joint_rate``), lean_max (``lean_limit``), angle_max (``angle_limit``), tau_sat
+(``torque_limit``).
 """
 
 from __future__ import annotations
@@ -274,14 +282,16 @@ def pendulum_function(cx: Ctx) -> Function:
     args = cx.args("y", "fv", "d", "g", "pc", "pp", ctrl="pendulum", n_states=1)
     doc = (
         "Path following by the pendulum (bhq.codegen.controllers.pendulum): the paper's law\n"
-        "v_c = [beta_c, C] (Eqs. 22-26) with k_eff = min(k, kappa0 |C| sin(lean_max)/2, K_h/4);\n"
-        "heading error delta = atan(beta_c / (C cos beta)); lean set-point\n"
-        "beta_d = clip(beta_ff + K_s delta + w, lean_max), K_s = K_h C / (kappa0 (C^2 + c0^2)),\n"
-        "w' = (K_h/4)(K_s delta s - w (1 - s)), s = max(0, 1 - (raw/lean_max)^2); the mass's angles in space sigma_d, gamma_d from\n"
-        "a_beta beta'' = -A_beta sin(sigma), a_phi phi'' = -A_phi sin(gamma) with\n"
-        "beta''_d = w_l^2 (beta_d - beta) - 2 w_l beta', phi''_d = w_l (C - phi'), limited to\n"
-        "angle_max; joint PD with gravity compensation at w_j, saturated at tau_sat.  The plant is\n"
-        "not cancelled: v' = a = Mbar_p^-1 (Bbar_p (tau - d) - Vbar_p v - Gbar_p).\n"
+        "v_c = [beta_c, C] (Eqs. 22-26, inverse damped by |grad f|) with\n"
+        "k_eff = min(k, kappa0 |C| sin(lean_max)/2, K_he/4); heading error\n"
+        "delta = atan(beta_c / (C cos beta)); lean set-point\n"
+        "beta_d = clip(beta_ff + K_s delta + w, lean_max), K_s = clip(2 K_h C / (kappa0 (C^2 +\n"
+        "c0^2)), 3), w' = (K_he/4)(K_s delta s - w (1 - s)), s = max(0, 1 - (raw/lean_max)^2);\n"
+        "the mass's angles in space sigma_d, gamma_d from a_beta beta'' = -A_beta sin(sigma),\n"
+        "a_phi phi'' = -A_phi sin(gamma), beta''_d = w_l^2 (beta_d - beta) - 2 w_l beta',\n"
+        "phi''_d = w_l (C - phi'), limited to angle_max; joint PD with gravity compensation at\n"
+        "w_j, saturated at tau_sat.  The plant is not cancelled:\n"
+        "v' = a = Mbar_p^-1 (Bbar_p (tau - d) - Vbar_p v - Gbar_p).\n"
         "State y = [q | v | w_lean]. Returns [dy | tau | a | vc | den]."
     )
     stages = (
