@@ -492,7 +492,7 @@ def resolve_method(cfg: Any) -> str:
     if cfg.controller == "pendulum":
         # Joint-level PD (40 1/s) under a path loop of ~0.1 1/s is stiff: DOP853's steps are
         # held near 0.02 s while the robot turns (measured 3-6x LSODA's time on a 60 s run, the
-        # same trajectory to 3e-9); BDF is as fast on the circle but stalls at 1e-4 s steps
+        # same trajectory to 4e-9); BDF is as fast on the circle but stalls at 1e-4 s steps
         # with the lean at its limit (C = 0.05); LSODA switches between the two regimes.
         return "LSODA"
     if cfg.controller != "smc":
