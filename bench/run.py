@@ -23,6 +23,7 @@ SECTIONS = (
     ("bench_bhq1", "the physical model bhq1"),
     ("bench_cluster", "a sweep on a Dask LocalCluster against the local pool; memory against n"),
     ("bench_figures", "end to end with figures, against the import floor"),
+    ("bench_bhq1_control", "bhq1 path following (pendulum controller) and its animation"),
 )
 
 

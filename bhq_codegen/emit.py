@@ -11,6 +11,10 @@ elimination (CSE) of its outputs:
   per-call cost of NumPy ufuncs on 0-d arrays dominates, and ``math`` is several
   times faster.
 
+``Min``/``Max`` (the saturations of a law) print as Python's ``min``/``max`` in the scalar
+version and as nested ``numpy.minimum``/``numpy.maximum`` (which broadcast) in the batch
+version; on finite inputs both give the same numbers.
+
 The emitted text is deterministic: CSE symbols are numbered in order, outputs
 are emitted in row-major order and nothing depends on hash order.  Files are
 written atomically (all files are first written to temporary names in the
@@ -158,6 +162,20 @@ class _NumpyPrinter(NumPyPrinter):
 
     def _print_Switch(self, expr):
         return f"_switch_np({self._print(expr.args[0])}, {self._print(expr.args[1])})"
+
+    # SymPy prints Min/Max as functools.reduce(numpy.minimum, [...]), which needs an import the
+    # generated modules do not have; nested numpy.minimum/maximum broadcast the same way.
+    def _nested(self, fn: str, args) -> str:
+        out = self._print(args[-1])
+        for a in reversed(args[:-1]):
+            out = f"numpy.{fn}({self._print(a)}, {out})"
+        return out
+
+    def _print_Min(self, expr):
+        return self._nested("minimum", expr.args)
+
+    def _print_Max(self, expr):
+        return self._nested("maximum", expr.args)
 
 
 def _shape(expr: sp.Basic) -> tuple[int, ...]:

@@ -65,6 +65,11 @@ def _sim(ctx: typer.Context, cfg: Any, shorthands: dict, print_config: bool, wor
     res = run_sim(cfg, progress=None, model=model)
     argv = (ctx.obj or {}).get("argv", sys.argv[1:])
     files = write_run(res, out, command=["bhq", *argv], plot=cfg.plot, worker=worker)
+    if cfg.animate:
+        from bhq.engine.animate import animate_run
+
+        info = animate_run(out)
+        files += info["files"]
     mt = res.metrics
     typer.echo(
         f"{mt['path']} / {mt['controller']} / {mt['model']}: status {res.status}; "
