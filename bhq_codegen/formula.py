@@ -28,7 +28,15 @@ import sympy as sp
 from bhq.codegen.errors import BhqError
 from bhq.codegen.kinematics import Q
 
-__all__ = ["MAX_LENGTH", "MAX_OPS", "FUNCTIONS", "parse_formula", "parse_formulas", "check_size"]
+__all__ = [
+    "MAX_LENGTH",
+    "MAX_OPS",
+    "FUNCTIONS",
+    "parse_formula",
+    "parse_formulas",
+    "parse_condition",
+    "check_size",
+]
 
 #: Longest accepted formula, in characters.
 MAX_LENGTH = 500
@@ -299,6 +307,56 @@ def parse_formulas(
             out.append(_Parser({**variables, "pi": sp.pi, "e": sp.E}, label).build(
                 ast.parse(part.strip().replace("^", "**"), mode="eval").body))  # fmt: skip
     return out
+
+
+_COMPARE = {ast.Lt: "<", ast.LtE: "<=", ast.Gt: ">", ast.GtE: ">="}
+
+
+def parse_condition(
+    text: str, variables: dict[str, sp.Expr] | None = None, what: str = "switching condition"
+) -> tuple[sp.Expr, str]:
+    """Parse a switching condition ``A < B`` (or ``<=``, ``>``, ``>=``) into ``(g, text)``.
+
+    The condition holds where ``g < 0`` (``g = A − B`` for ``<``/``<=``, ``B − A`` for
+    ``>``/``>=``; on ``g = 0`` itself, a set of measure zero a trajectory crosses, the two
+    readings agree).  Both sides are formulas as :func:`parse_formula` accepts them (in
+    ``x``, ``y`` by default); together they must use a variable.  ``text`` is the
+    condition as normalised for display (``"x < 1"``).
+
+    Raises
+    ------
+    BhqError
+        Not exactly one comparison of the four kinds, or a side that is rejected.
+    """
+    variables = {"x": _X, "y": _Y} if variables is None else dict(variables)
+    parser = _Parser({**variables, "pi": sp.pi, "e": sp.E}, what)
+    if not isinstance(text, str) or not text.strip():
+        raise parser.fail("is empty")
+    if len(text) > MAX_LENGTH:
+        raise parser.fail(f"too long ({len(text)} characters, at most {MAX_LENGTH})")
+    source = text.strip().replace("^", "**")
+    try:
+        tree = ast.parse(source, mode="eval")
+    except SyntaxError as exc:
+        msg = " ".join(str(exc.msg).split())
+        raise BhqError(f"{what} {text.strip()!r} does not parse: {msg}") from None
+    except (ValueError, RecursionError, MemoryError) as exc:
+        raise BhqError(f"{what} does not parse: {type(exc).__name__}") from None
+    node = tree.body
+    if not isinstance(node, ast.Compare) or len(node.ops) != 1 or type(node.ops[0]) not in _COMPARE:
+        raise parser.fail(
+            f"{text.strip()!r} must be one comparison A < B, A <= B, A > B or A >= B (e.g. 'x < 1')"
+        )
+    try:
+        left, right = parser.build(node.left), parser.build(node.comparators[0])
+    except RecursionError:
+        raise parser.fail("nested too deeply") from None
+    g = left - right if isinstance(node.ops[0], ast.Lt | ast.LtE) else right - left
+    if g.has(sp.zoo, sp.oo, -sp.oo, sp.nan, sp.I):
+        raise parser.fail("is undefined or not real")
+    if not (g.free_symbols & set(variables.values())):
+        raise parser.fail(f"must depend on {' or '.join(variables)}")
+    return g, " ".join(text.split())
 
 
 def check_size(exprs, what: str = _PREFIX) -> None:

@@ -70,16 +70,32 @@ from dataclasses import dataclass
 
 import sympy as sp
 from bhq.codegen import emit
+from bhq.codegen.algebra import normal_matrix, trig_normal
 from bhq.codegen.constraints import solve_null_space
 from bhq.codegen.kinematics import QD, Q, V, shell, time_derivative
 from bhq.codegen.model import default_constraints
 
-__all__ = ["R", "FV", "GAINS", "KinematicLaw", "rolling_S", "derive_law", "law_functions"]
+__all__ = [
+    "R",
+    "FV",
+    "REF",
+    "GAINS",
+    "KinematicLaw",
+    "TrackingLaw",
+    "rolling_S",
+    "derive_law",
+    "derive_tracking_law",
+    "law_functions",
+    "tracking_functions",
+]
 
 #: The radius (m).
 R = sp.Symbol("R", positive=True)
 #: fv = [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y).
 FV: tuple[sp.Symbol, ...] = sp.symbols("f fx fy fxx fxy fyy", real=True)
+#: ref = [x_d, y_d, ẋ_d, ẏ_d, ẍ_d, ÿ_d]: a timed reference for the contact point at t
+#: (trajectory tracking, :func:`derive_tracking_law`).
+REF: tuple[sp.Symbol, ...] = sp.symbols("xd yd dxd dyd ddxd ddyd", real=True)
 #: gains = [C, k, eps]: rolling rate φ̇_c (rad/s), error decay rate (1/s), damping (-).
 GAINS: tuple[sp.Symbol, ...] = sp.symbols("C k eps", real=True)
 
@@ -244,4 +260,128 @@ def law_functions(law: KinematicLaw, q, v, p) -> list[emit.Function]:
         emit.Function("vc", (q, fv, gains, p), law.vc, _VC_DOC),
         emit.Function("dvc", (q, v, fv, gains, p), law.dvc, _DVC_DOC),
         emit.Function("denominator", (q, fv), law.denominator, _DEN_DOC),
+    ]
+
+
+# -- trajectory tracking ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrackingLaw:
+    """The kinematic trajectory-tracking law (docs/tracking.md §2) and its pieces.
+
+    Attributes
+    ----------
+    J : sympy.Matrix 2×2
+        ``∂(ẋ, ẏ)/∂(w_steer, w_drive)``: the contact point's velocity is ``ṗ = J(q) w``.
+    u : sympy.Matrix 2×1
+        The desired contact-point velocity ``ṗ_d − k (p − p_d)``.
+    vc, dvc : sympy.Matrix 2×1
+        ``w_c = (JᵀJ + δ² I)⁻¹ Jᵀ u`` and its time derivative along ``q̇ = S v`` and the
+        reference.
+    denominator : sympy.Expr
+        ``2 det J / ‖J‖_F²``, the normalised singular-set measure (±1 where J is R times
+        a rotation or reflection, 0 where J is singular).
+    """
+
+    J: sp.Matrix
+    u: sp.Matrix
+    delta2: sp.Expr
+    vc: sp.Matrix
+    dvc: sp.Matrix
+    denominator: sp.Expr
+
+
+def derive_tracking_law(
+    S: sp.Matrix | None = None,
+    radius: sp.Symbol | None = None,
+    coordinates=None,
+    v=None,
+    law_v: tuple[int, int] = (0, 1),
+) -> TrackingLaw:
+    """Derive the kinematic trajectory-tracking law for a model's S (docs/tracking.md §2).
+
+    The contact point ``p = (x, y)`` (rows 0 and 1 of ``q``) moves with
+    ``ṗ = J(q) w``, ``w`` the law's two velocities (the steer and drive rates, the other
+    reduced velocities zero; they do not move p).  Asking for ``ė = −k e`` with
+    ``e = p − p_d(t)`` (the paper's Eq. 23, for a position instead of f) means
+    ``J w = u = ṗ_d − k (p − p_d)``.  ``J`` is singular where the model's angles are
+    (``det J = −R² cos β`` for the paper's shell: the gimbal lock, docs/derivation.md §1),
+    so the equation is solved in the damped least-squares sense, like the path law's
+    (docs/derivation.md §2.1),
+
+        w_c = argmin ‖J w − u‖² + δ² ‖w‖² = (JᵀJ + δ² I)⁻¹ Jᵀ u,   δ = eps · R,
+
+    which is the exact inverse up to a relative δ²/σ² on each singular value σ of J and
+    bounded by ‖u‖ / (2δ) everywhere.  For the shell JᵀJ = R² diag(1, cos² β): the
+    sideways rate β̇_c = (cos ψ, sin ψ)·u / (R (1 + eps²)) is always available, the
+    forward rate φ̇_c = cos β (sin ψ, −cos ψ)·u / (R (cos² β + eps²)) fades out within
+    |cos β| ≲ eps.
+
+    ``v̇_c`` (for the dynamic layers, Eq. 28) is the chain rule along ``q̇ = S v`` (the
+    actual v) and along the reference: ``x_d' = ẋ_d``, ``ẋ_d' = ẍ_d`` (likewise y), so
+    the reference enters as ``ref = [x_d, y_d, ẋ_d, ẏ_d, ẍ_d, ÿ_d]``.
+
+    Raises
+    ------
+    ValueError
+        If ṗ depends on v other than linearly, or on entries of v besides the law's two.
+    """
+    coords = list(Q if coordinates is None else coordinates)
+    vs = list(V if v is None else v)
+    if S is None:
+        radius = R if radius is None else radius
+        S = rolling_S(radius)
+    elif radius is None:
+        radius = _radius_of(S)
+    C, k, eps = GAINS
+    xd, yd, dxd, dyd, ddxd, ddyd = REF
+    steer, drive = vs[law_v[0]], vs[law_v[1]]
+    qdot = S * sp.Matrix(vs)
+    rows = [sp.expand(qdot[0]), sp.expand(qdot[1])]
+    J = sp.Matrix([[sp.diff(r, steer), sp.diff(r, drive)] for r in rows])
+    for r, (a, b) in zip(rows, J.tolist(), strict=True):
+        rest = sp.expand(r - a * steer - b * drive)
+        if rest != 0 or (a.free_symbols | b.free_symbols) & set(vs):
+            raise ValueError("ṗ must be linear in the law's two velocities and free of the others")
+    x, y = coords[0], coords[1]
+    u = sp.Matrix([dxd - k * (x - xd), dyd - k * (y - yd)])
+    delta2 = eps**2 * radius**2
+    A = normal_matrix(J.T * J) + delta2 * sp.eye(2)
+    det_a = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    adj = sp.Matrix([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]])
+    Jtu = J.T * u
+    vc = sp.Matrix([sp.cancel((adj[i, :] * Jtu)[0] / det_a) for i in range(2)])
+    refdot = {xd: dxd, yd: dyd, dxd: ddxd, dyd: ddyd}
+    dvc = sp.Matrix(
+        [
+            time_derivative(e, qdot, coords) + sum(sp.diff(e, s) * r for s, r in refdot.items())
+            for e in vc
+        ]
+    )
+    det_j = trig_normal(J.det())
+    denominator = sp.cancel(2 * det_j / trig_normal(sum(e**2 for e in J)))
+    return TrackingLaw(J, u, delta2, vc, dvc, denominator)
+
+
+_VC_TRAJ_DOC = """\
+Desired velocity w_c of the trajectory-tracking law (docs/tracking.md §2), any reference.
+
+The contact point moves with p' = J(q) w; asking for e' = -k e, e = p - p_d(t) (Eq. 23 for
+a position), gives J w = u = p_d' - k (p - p_d), solved in the damped least-squares sense
+w_c = (J^T J + delta^2 I)^-1 J^T u, delta = eps R (bounded where det J = -R^2 cos(beta) -> 0,
+docs/derivation.md §2.1).  ref = [xd, yd, xd', yd', xd'', yd''] at t; gains as vc() (C unused)."""
+
+_DVC_TRAJ_DOC = """\
+Time derivative of vc_traj along q' = S(q) v with the actual v and along the reference
+(xd' = dxd, dxd' = ddxd, likewise y): what the dynamic layers need (Eq. 28)."""
+
+
+def tracking_functions(law: TrackingLaw, q, v, p) -> list[emit.Function]:
+    """``vc_traj(q, ref, gains, p)``, ``dvc_traj(q, v, ref, gains, p)``."""
+    ref = emit.Arg(
+        "ref", tuple(REF), "the reference [xd, yd, dxd, dyd, ddxd, ddyd] at t (m, m/s, m/s^2)"
+    )
+    gains = emit.Arg("gains", tuple(GAINS), "C (rad/s, unused), k (1/s), eps (-)")
+    return [
+        emit.Function("vc_traj", (q, ref, gains, p), law.vc, _VC_TRAJ_DOC),
+        emit.Function("dvc_traj", (q, v, ref, gains, p), law.dvc, _DVC_TRAJ_DOC),
     ]

@@ -10,7 +10,9 @@ State and arguments (n_q coordinates, n_v reduced velocities, n_u inputs, L regr
 parameters):
 
 ``y``   the state: ``[q | v | controller states]`` (kinematic loop: ``[q]``);
-``fv``  the path at the contact point, ``[f, f_x, f_y, f_xx, f_xy, f_yy]`` (Eq. 19);
+``fv``  the path at the contact point, ``[f, f_x, f_y, f_xx, f_xy, f_yy]`` (Eq. 19); in the
+        trajectory-tracking variants (``<name>_traj``) the reference at t,
+        ``ref = [x_d, y_d, ẋ_d, ẏ_d, ẍ_d, ÿ_d]`` (docs/tracking.md);
 ``d``   a disturbance on the inputs (N m): the plant sees B̄ (τ − d), so for the
         paper's models (B̄ = I₂) it is the τ_d of Eq. (38);
 ``g``   the controller's gains (names in ``GAINS[controller]`` of the module);
@@ -51,6 +53,8 @@ __all__ = [
     "controllers_of",
     "gain_names",
     "state_names",
+    "task_names",
+    "TASKS",
     "loop_functions",
     "ldl_solve",
     "plant_stage",
@@ -100,11 +104,24 @@ def p_hat_name(name: str) -> str:
     return f"P_hat_{slug or 'p'}"
 
 
-class Ctx:
-    """The model's objects with the controller's and the plant's parameter symbols."""
+#: The tasks a closed loop can be generated for: the paper's path following (the law of
+#: Eqs. 20-26 on fv) and trajectory tracking (:func:`bhq.codegen.laws.derive_tracking_law`
+#: on ref); the latter's functions are named ``<name>_traj``.
+TASKS = ("path", "trajectory")
 
-    def __init__(self, d) -> None:
+
+class Ctx:
+    """The model's objects with the controller's and the plant's parameter symbols.
+
+    ``task``: ``"path"`` (the law's input is fv) or ``"trajectory"`` (ref): a controller
+    written on :meth:`law` and ``args("fv", ...)`` serves both unchanged.
+    """
+
+    def __init__(self, d, task: str = "path") -> None:
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}; tasks: {', '.join(TASKS)}")
         self.d = d
+        self.task = task
         par = d.model.symbols
         self.pc = tuple(sp.Symbol(f"{s.name}_c", real=True) for s in par)
         self.pp = tuple(sp.Symbol(f"{s.name}_p", real=True) for s in par)
@@ -113,9 +130,9 @@ class Ctx:
         self.q = sp.Matrix(d.coordinates)
         self.v = sp.Matrix(d.v)
         self.nq, self.nv, self.nu = len(d.coordinates), len(d.v), d.Bbar.cols
-        from .laws import FV
+        from .laws import FV, REF
 
-        self.fv = FV
+        self.fv = FV if task == "path" else REF
         self.d_sym = sp.Matrix(sp.symbols(f"dist1:{self.nu + 1}", real=True))
 
     def c(self, e):
@@ -134,19 +151,25 @@ class Ctx:
         return d.regressor.phi.xreplace(sub)
 
     def law(self, g) -> tuple[sp.Matrix, sp.Matrix, sp.Expr]:
-        """v_c, v̇_c (controller's parameters) and the denominator."""
-        law = self.d.law
+        """v_c, v̇_c (controller's parameters) and the denominator, of the task's law."""
+        law = self.d.law if self.task == "path" else self.d.tracking
         from .laws import GAINS
 
         sub = dict(zip(GAINS, g[:3], strict=True))
-        return self.c(law.vc.xreplace(sub)), self.c(law.dvc.xreplace(sub)), law.denominator
+        return (
+            self.c(law.vc.xreplace(sub)),
+            self.c(law.dvc.xreplace(sub)),
+            self.c(law.denominator),
+        )
 
     def args(self, *names: str, ctrl: str | None = None, n_states: int = 0) -> tuple[Arg, ...]:
         ys = tuple(self.q) + tuple(self.v)
         extra = tuple(sp.Symbol(f"xc{i}", real=True) for i in range(n_states))
         table = {
             "y": Arg("y", ys + extra if ctrl != "kinematic" else tuple(self.q), "state"),
-            "fv": Arg("fv", self.fv, "path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)"),
+            "fv": Arg("fv", self.fv, "path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)")
+            if self.task == "path"
+            else Arg("ref", self.fv, "reference [xd, yd, dxd, dyd, ddxd, ddyd] at t"),
             "d": Arg("d", tuple(self.d_sym), "disturbance on the inputs (N m)"),
             "g": Arg("g", tuple(self.gains(ctrl)) if ctrl else (), "gains, see GAINS"),
             "pc": Arg("pc", self.pc, "the controller's parameters"),
@@ -230,6 +253,9 @@ class Controller:
         Whether the model can carry it (e.g. the PD law needs a fully actuated model).
     functions : callable(Ctx) -> list of Function
         The generated functions: ``rhs_<name>`` first, then any helpers.
+    tasks : tuple of str
+        The tasks of :data:`TASKS` it is generated for; for ``"trajectory"`` its
+        functions are generated again from a ``Ctx(d, "trajectory")``, named ``<name>_traj``.
     """
 
     name: str
@@ -237,6 +263,7 @@ class Controller:
     states: Callable[[Any], tuple[str, ...]]
     applies: Callable[[Any], bool]
     functions: Callable[[Ctx], list[Function]]
+    tasks: tuple[str, ...] = ("path",)
 
 
 def _registry() -> tuple[Controller, ...]:
@@ -260,11 +287,38 @@ def state_names(d) -> dict[str, tuple[str, ...]]:
     return {c.name: tuple(c.states(d)) for c in _registry() if c.applies(d)}
 
 
+def task_names(d) -> dict[str, tuple[str, ...]]:
+    """Each carried controller's tasks (``trajectory`` only where the model has the law)."""
+    return {
+        c.name: tuple(t for t in c.tasks if t == "path" or d.tracking is not None)
+        for c in _registry()
+        if c.applies(d)
+    }
+
+
+_TRAJ_NOTE = (
+    "Trajectory-tracking variant (docs/tracking.md): the law's input is ref = [xd, yd, dxd,\n"
+    "dyd, ddxd, ddyd] at t and vc is the tracking law vc_traj; den is 2 det J / |J|_F^2.\n\n"
+)
+
+
+def _traj_variant(fn: Function) -> Function:
+    from dataclasses import replace
+
+    return replace(fn, name=f"{fn.name}_traj", doc=_TRAJ_NOTE + fn.doc)
+
+
 def loop_functions(d) -> list[Function]:
-    """Every closed-loop function of the model: the open loop, then each carried controller's."""
+    """Every closed-loop function of the model: the open loop, then each carried controller's,
+    then the trajectory-tracking variants (the same controller code on the other law)."""
     cx = Ctx(d)
     fns = [plant_function(cx)]
     for c in _registry():
         if c.applies(d):
             fns += c.functions(cx)
+    tasks = task_names(d)
+    ct = Ctx(d, "trajectory")
+    for c in _registry():
+        if "trajectory" in tasks.get(c.name, ()):
+            fns += [_traj_variant(f) for f in c.functions(ct)]
     return fns

@@ -73,6 +73,9 @@ class Derivation:
     v: tuple[sp.Symbol, ...]
     law_v: tuple[int, int]
     input_names: tuple[str, ...]
+    #: The trajectory-tracking law on this model's S (None if ṗ is not linear in the law's
+    #: two velocities alone).
+    tracking: laws_mod.TrackingLaw | None = None
 
     @property
     def shell(self):
@@ -149,12 +152,16 @@ def derive(model: ModelSpec | str, source: Path | None = None) -> Derivation:
             f"model '{model.name}': the law's coordinates {model.law} must be independent"
         ) from None
     law = laws_mod.derive_law(S, model.radius, q, v, law_v)
+    try:
+        tracking = laws_mod.derive_tracking_law(S, model.radius, q, v, law_v)
+    except ValueError:
+        tracking = None
     energy = trig_normal(reduction.on_manifold(T + U, S, qd, v))
     kinetic = trig_normal(reduction.on_manifold(T, S, qd, v))
     return Derivation(
         model, src, kin, T, U, M, Vc, G, B, A, S, red["Sdot"], red["Mbar"], red["Vbar"],
         red["Bbar"], red["Gbar"], rg, energy, kinetic, law, v, law_v,
-        _input_names(model, B.cols),
+        _input_names(model, B.cols), tracking,
     )  # fmt: skip
 
 
@@ -190,8 +197,11 @@ def functions(d: Derivation) -> list[Function]:
         Function("energy", (q, v, p), d.energy, "Total energy T + U on q̇ = S v."),
         Function("kinetic_energy", (q, v, p), d.kinetic, "Kinetic energy T on q̇ = S v."),
         Function("singular_margin", (q,), sp.Matrix([sp.cos(beta)]), "cos β: zero on the singular set of the Z-Y-X angles (the shaft vertical,\nthe gimbal lock); its sign changes where a trajectory crosses it.", flat=True),
+        Function("attitude", (q,), sp.Matrix(list(d.shell.rotation)), "The shell's attitude R = Rz(psi) Ry(beta) Rx(phi) (shell frame -> ground, docs/derivation.md §1),\nrow-major: [R11, R12, R13, R21, ..., R33].", flat=True),
     ]  # fmt: skip
     fns += laws_mod.law_functions(d.law, q, v, p)
+    if d.tracking is not None:
+        fns += laws_mod.tracking_functions(d.tracking, q, v, p)
     from . import loops
 
     fns += loops.loop_functions(d)
@@ -244,6 +254,10 @@ CONTROLLERS = {controllers!r}
 DEFAULT_CONTROLLER = {default!r}
 GAINS = {gains!r}
 STATES = {states!r}
+#: The tasks each controller's closed loop is generated for: ``path`` (``rhs_<controller>``,
+#: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
+#: trajectory-tracking law on ref, docs/tracking.md).
+TASKS = {tasks!r}
 
 
 def parameters(overrides=None, **kwargs):
@@ -305,6 +319,7 @@ def module_text(d: Derivation, command: str | None = None) -> str:
         default=m.default_controller or ("pd" if "pd" in ctrls else ctrls[0]),
         gains=loops.gain_names(d),
         states=loops.state_names(d),
+        tasks=loops.task_names(d),
     )
     return render_module(head, pre, functions(d))
 

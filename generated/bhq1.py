@@ -66,6 +66,10 @@ CONTROLLERS = ('kinematic',)
 DEFAULT_CONTROLLER = 'kinematic'
 GAINS = {'kinematic': ('C', 'k', 'eps')}
 STATES = {'kinematic': ()}
+#: The tasks each controller's closed loop is generated for: ``path`` (``rhs_<controller>``,
+#: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
+#: trajectory-tracking law on ref, docs/tracking.md).
+TASKS = {'kinematic': ('path', 'trajectory')}
 
 
 def parameters(overrides=None, **kwargs):
@@ -3378,6 +3382,66 @@ def singular_margin_1(q):
     return (math.cos(beta),)
 
 
+def attitude(q):
+    """The shell's attitude R = Rz(psi) Ry(beta) Rx(phi) (shell frame -> ground, docs/derivation.md §1),
+    row-major: [R11, R12, R13, R21, ..., R33].
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 7)
+        [x, y, beta, phi, psi, theta, alpha]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad), theta (rad), alpha (rad)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 9)
+    """
+    # Total ops: 23
+    _in_q = numpy.asarray(q, dtype=float)
+    if _in_q.ndim == 1:
+        return numpy.array(attitude_1(_in_q.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1])
+    beta = _in_q[..., 2]
+    phi = _in_q[..., 3]
+    psi = _in_q[..., 4]
+    _x0 = numpy.cos(beta)
+    _x1 = numpy.cos(psi)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(phi)
+    _x4 = _x2*_x3
+    _x5 = numpy.sin(beta)
+    _x6 = numpy.sin(phi)
+    _x7 = _x1*_x6
+    _x8 = _x2*_x6
+    _x9 = _x1*_x3
+    _out = numpy.zeros(_shape + (9,))
+    _out[..., 0] = _x0*_x1
+    _out[..., 1] = -_x4 + _x5*_x7
+    _out[..., 2] = _x5*_x9 + _x8
+    _out[..., 3] = _x0*_x2
+    _out[..., 4] = _x5*_x8 + _x9
+    _out[..., 5] = _x4*_x5 - _x7
+    _out[..., 6] = -_x5
+    _out[..., 7] = _x0*_x6
+    _out[..., 8] = _x0*_x3
+    return _out
+
+
+def attitude_1(q):
+    """Scalar form of :func:`attitude`: sequences of floats in, a tuple out."""
+    _, _, beta, phi, psi, _, _ = q
+    _x0 = math.cos(beta)
+    _x1 = math.cos(psi)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(phi)
+    _x4 = _x2*_x3
+    _x5 = math.sin(beta)
+    _x6 = math.sin(phi)
+    _x7 = _x1*_x6
+    _x8 = _x2*_x6
+    _x9 = _x1*_x3
+    return (_x0*_x1, -_x4 + _x5*_x7, _x5*_x9 + _x8, _x0*_x2, _x5*_x8 + _x9, _x4*_x5 - _x7, -_x5, _x0*_x6, _x0*_x3)
+
+
 def vc(q, fv, gains, p):
     """Desired velocity v_c = [beta_c, C] of the kinematic law (Eqs. 22, 23, 26), any path f.
 
@@ -3599,6 +3663,208 @@ def _denominator_1(q, fv):
     fx = _in_fv[1]
     fy = _in_fv[2]
     return (fx*math.cos(psi) + fy*math.sin(psi))/math.sqrt(fx**2 + fy**2)
+
+
+def vc_traj(q, ref, gains, p):
+    """Desired velocity w_c of the trajectory-tracking law (docs/tracking.md §2), any reference.
+
+    The contact point moves with p' = J(q) w; asking for e' = -k e, e = p - p_d(t) (Eq. 23 for
+    a position), gives J w = u = p_d' - k (p - p_d), solved in the damped least-squares sense
+    w_c = (J^T J + delta^2 I)^-1 J^T u, delta = eps R (bounded where det J = -R^2 cos(beta) -> 0,
+    docs/derivation.md §2.1).  ref = [xd, yd, xd', yd', xd'', yd''] at t; gains as vc() (C unused).
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 7)
+        [x, y, beta, phi, psi, theta, alpha]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad), theta (rad), alpha (rad)
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; the reference [xd, yd, dxd, dyd, ddxd, ddyd] at t (m, m/s, m/s^2)
+    gains : array_like, shape (..., 3)
+        [C, k, eps]; C (rad/s, unused), k (1/s), eps (-)
+    p : array_like, shape (..., 10)
+        [R, m_s, m_f, m_p, l, I_s, J_fx, J_fy, J_fz, J_p]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 2)
+    """
+    # Total ops: 37
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_gains = numpy.asarray(gains, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_ref.ndim == 1 and _in_gains.ndim == 1 and _in_p.ndim == 1:
+        return _vc_traj_1(_in_q, _in_ref, _in_gains, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_ref.shape[:-1], _in_gains.shape[:-1], _in_p.shape[:-1])
+    x = _in_q[..., 0]
+    y = _in_q[..., 1]
+    beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    k = _in_gains[..., 1]
+    eps = _in_gains[..., 2]
+    R = _in_p[..., 0]
+    _x0 = R**(-1.0)
+    _x1 = eps**2
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*k
+    _x5 = _x3*k
+    _x6 = numpy.cos(beta)
+    _out = numpy.zeros(_shape + (2,))
+    _out[..., 0] = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
+    _out[..., 1] = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x6**2)
+    return _out
+
+
+def _vc_traj_1(q, ref, gains, p):
+    _in_q = q.tolist()
+    _in_ref = ref.tolist()
+    _in_gains = gains.tolist()
+    _in_p = p.tolist()
+    x = _in_q[0]
+    y = _in_q[1]
+    beta = _in_q[2]
+    psi = _in_q[4]
+    xd = _in_ref[0]
+    yd = _in_ref[1]
+    dxd = _in_ref[2]
+    dyd = _in_ref[3]
+    k = _in_gains[1]
+    eps = _in_gains[2]
+    R = _in_p[0]
+    _x0 = 1/R
+    _x1 = eps**2
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*k
+    _x5 = _x3*k
+    _x6 = math.cos(beta)
+    return numpy.array([_x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1), _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x6**2)], dtype=float)
+
+
+def dvc_traj(q, v, ref, gains, p):
+    """Time derivative of vc_traj along q' = S(q) v with the actual v and along the reference
+    (xd' = dxd, dxd' = ddxd, likewise y): what the dynamic layers need (Eq. 28).
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 7)
+        [x, y, beta, phi, psi, theta, alpha]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad), theta (rad), alpha (rad)
+    v : array_like, shape (..., 5)
+        [dbeta, dphi, dpsi, dtheta, dalpha]; reduced velocity, the rates of the independent coordinates
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; the reference [xd, yd, dxd, dyd, ddxd, ddyd] at t (m, m/s, m/s^2)
+    gains : array_like, shape (..., 3)
+        [C, k, eps]; C (rad/s, unused), k (1/s), eps (-)
+    p : array_like, shape (..., 10)
+        [R, m_s, m_f, m_p, l, I_s, J_fx, J_fy, J_fz, J_p]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 2)
+    """
+    # Total ops: 87
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_v = numpy.asarray(v, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_gains = numpy.asarray(gains, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_v.ndim == 1 and _in_ref.ndim == 1 and _in_gains.ndim == 1 and _in_p.ndim == 1:
+        return _dvc_traj_1(_in_q, _in_v, _in_ref, _in_gains, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_v.shape[:-1], _in_ref.shape[:-1], _in_gains.shape[:-1], _in_p.shape[:-1])
+    x = _in_q[..., 0]
+    y = _in_q[..., 1]
+    beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
+    dbeta = _in_v[..., 0]
+    dphi = _in_v[..., 1]
+    dpsi = _in_v[..., 2]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    ddxd = _in_ref[..., 4]
+    ddyd = _in_ref[..., 5]
+    k = _in_gains[..., 1]
+    eps = _in_gains[..., 2]
+    R = _in_p[..., 0]
+    _x0 = eps**2
+    _x1 = numpy.cos(psi)
+    _x2 = R**(-1.0)
+    _x3 = _x2*ddxd
+    _x4 = numpy.sin(psi)
+    _x5 = _x2*ddyd
+    _x6 = _x1*dxd
+    _x7 = _x2*k
+    _x8 = _x4*dyd
+    _x9 = numpy.cos(beta)
+    _x10 = _x9*dphi
+    _x11 = _x1*dbeta + _x10*_x4
+    _x12 = _x1*k
+    _x13 = -_x1*_x10 + _x4*dbeta
+    _x14 = _x4*k
+    _x15 = _x4*dxd
+    _x16 = _x1*dyd
+    _x17 = _x12*y - _x12*yd - _x14*x + _x14*xd + _x15 - _x16
+    _x18 = _x2*dpsi
+    _x19 = _x9**2
+    _x20 = (_x0 + _x19)**(-1.0)
+    _x21 = _x7*_x9
+    _out = numpy.zeros(_shape + (2,))
+    _out[..., 0] = (_x1*_x3 - _x11*_x12 - _x13*_x14 - _x17*_x18 + _x4*_x5 + _x6*_x7 + _x7*_x8)/(_x0 + 1)
+    _out[..., 1] = _x20*(-_x1*_x5*_x9 - _x11*_x14*_x9 + _x12*_x13*_x9 + _x15*_x21 - _x16*_x21 + _x17*_x2*dbeta*(2*_x19*_x20 - 1)*numpy.sin(beta) + _x18*_x9*(-_x12*x + _x12*xd - _x14*y + _x14*yd + _x6 + _x8) + _x3*_x4*_x9)
+    return _out
+
+
+def _dvc_traj_1(q, v, ref, gains, p):
+    _in_q = q.tolist()
+    _in_v = v.tolist()
+    _in_ref = ref.tolist()
+    _in_gains = gains.tolist()
+    _in_p = p.tolist()
+    x = _in_q[0]
+    y = _in_q[1]
+    beta = _in_q[2]
+    psi = _in_q[4]
+    dbeta = _in_v[0]
+    dphi = _in_v[1]
+    dpsi = _in_v[2]
+    xd = _in_ref[0]
+    yd = _in_ref[1]
+    dxd = _in_ref[2]
+    dyd = _in_ref[3]
+    ddxd = _in_ref[4]
+    ddyd = _in_ref[5]
+    k = _in_gains[1]
+    eps = _in_gains[2]
+    R = _in_p[0]
+    _x0 = eps**2
+    _x1 = math.cos(psi)
+    _x2 = 1/R
+    _x3 = _x2*ddxd
+    _x4 = math.sin(psi)
+    _x5 = _x2*ddyd
+    _x6 = _x1*dxd
+    _x7 = _x2*k
+    _x8 = _x4*dyd
+    _x9 = math.cos(beta)
+    _x10 = _x9*dphi
+    _x11 = _x1*dbeta + _x10*_x4
+    _x12 = _x1*k
+    _x13 = -_x1*_x10 + _x4*dbeta
+    _x14 = _x4*k
+    _x15 = _x4*dxd
+    _x16 = _x1*dyd
+    _x17 = _x12*y - _x12*yd - _x14*x + _x14*xd + _x15 - _x16
+    _x18 = _x2*dpsi
+    _x19 = _x9**2
+    _x20 = 1/(_x0 + _x19)
+    _x21 = _x7*_x9
+    return numpy.array([(_x1*_x3 - _x11*_x12 - _x13*_x14 - _x17*_x18 + _x4*_x5 + _x6*_x7 + _x7*_x8)/(_x0 + 1), _x20*(-_x1*_x5*_x9 - _x11*_x14*_x9 + _x12*_x13*_x9 + _x15*_x21 - _x16*_x21 + _x17*_x2*dbeta*(2*_x19*_x20 - 1)*math.sin(beta) + _x18*_x9*(-_x12*x + _x12*xd - _x14*y + _x14*yd + _x6 + _x8) + _x3*_x4*_x9)], dtype=float)
 
 
 def plant(y, tau, d, pp):
@@ -4779,3 +5045,111 @@ def rhs_kinematic_1(y, fv, g, pc, pp):
     _dq0 = R_p*(_vc0*_x0 + _x1*_x5)
     _dq1 = R_p*(_vc0*_x1 - _x0*_x5)
     return (_dq0, _dq1, _dq2, _dq3, _dq4, _dq5, _dq6, math.nan, math.nan, 0, 0, 0, 0, 0, _vc0, _vc1, _x2/math.sqrt(_x4))
+
+
+def rhs_kinematic_traj(y, ref, g, pc, pp):
+    """Trajectory-tracking variant (docs/tracking.md): the law's input is ref = [xd, yd, dxd,
+    dyd, ddxd, ddyd] at t and vc is the tracking law vc_traj; den is 2 det J / |J|_F^2.
+
+    The kinematic loop alone, q' = S(q) v with the law's two velocities v_c (Eq. 26) and
+    the other reduced velocities zero (the paper's Step 1).
+    Returns [dy | tau (nan) | a (0) | vc | den].
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 7)
+        [x, y, beta, phi, psi, theta, alpha]; state
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 10)
+        [R_c, m_s_c, m_f_c, m_p_c, l_c, I_s_c, J_fx_c, J_fy_c, J_fz_c, J_p_c]; the controller's parameters
+    pp : array_like, shape (..., 10)
+        [R_p, m_s_p, m_f_p, m_p_p, l_p, I_s_p, J_fx_p, J_fy_p, J_fz_p, J_p_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 17)
+    """
+    # Total ops: 50
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_ref.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic_traj_1(_in_y.tolist(), _in_ref.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_ref.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = R_c**(-1.0)
+    _x1 = g_eps**2
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*g_k
+    _x5 = _x3*g_k
+    _x6 = numpy.cos(beta)
+    _x7 = _x6**2
+    _vc0 = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
+    _vc1 = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x7)
+    _dq2 = _vc0
+    _dq3 = _vc1
+    _dq4 = 0
+    _dq5 = 0
+    _dq6 = 0
+    _x8 = _vc1*_x6
+    _dq0 = R_p*(_vc0*_x2 + _x3*_x8)
+    _dq1 = R_p*(_vc0*_x3 - _x2*_x8)
+    _out = numpy.zeros(_shape + (17,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _dq2
+    _out[..., 3] = _dq3
+    _out[..., 4] = _dq4
+    _out[..., 5] = _dq5
+    _out[..., 6] = _dq6
+    _out[..., 7] = numpy.nan
+    _out[..., 8] = numpy.nan
+    _out[..., 14] = _vc0
+    _out[..., 15] = _vc1
+    _out[..., 16] = -2*_x6/(_x7 + 1)
+    return _out
+
+
+def rhs_kinematic_traj_1(y, ref, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic_traj`: sequences of floats in, a tuple out."""
+    x, y, beta, _, psi, _, _ = y
+    xd, yd, dxd, dyd, _, _ = ref
+    _, g_k, g_eps = g
+    R_c, _, _, _, _, _, _, _, _, _ = pc
+    R_p, _, _, _, _, _, _, _, _, _ = pp
+    _x0 = 1/R_c
+    _x1 = g_eps**2
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*g_k
+    _x5 = _x3*g_k
+    _x6 = math.cos(beta)
+    _x7 = _x6**2
+    _vc0 = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
+    _vc1 = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x7)
+    _dq2 = _vc0
+    _dq3 = _vc1
+    _dq4 = 0
+    _dq5 = 0
+    _dq6 = 0
+    _x8 = _vc1*_x6
+    _dq0 = R_p*(_vc0*_x2 + _x3*_x8)
+    _dq1 = R_p*(_vc0*_x3 - _x2*_x8)
+    return (_dq0, _dq1, _dq2, _dq3, _dq4, _dq5, _dq6, math.nan, math.nan, 0, 0, 0, 0, 0, _vc0, _vc1, -2*_x6/(_x7 + 1))

@@ -59,6 +59,10 @@ CONTROLLERS = ('kinematic', 'pd', 'smc')
 DEFAULT_CONTROLLER = 'pd'
 GAINS = {'kinematic': ('C', 'k', 'eps'), 'pd': ('C', 'k', 'eps', 'Kv1', 'Kv2', 'Ktau1', 'Ktau2'), 'smc': ('C', 'k', 'eps', 'r1', 'r2', 'K1', 'K2', 'gamma', 'd1', 'd2', 'd3', 'width')}
 STATES = {'kinematic': (), 'pd': ('eps1', 'eps2'), 'smc': ('zd1', 'zd2', 'P_hat_R2_m', 'P_hat_I')}
+#: The tasks each controller's closed loop is generated for: ``path`` (``rhs_<controller>``,
+#: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
+#: trajectory-tracking law on ref, docs/tracking.md).
+TASKS = {'kinematic': ('path', 'trajectory'), 'pd': ('path', 'trajectory'), 'smc': ('path', 'trajectory')}
 
 
 def parameters(overrides=None, **kwargs):
@@ -742,6 +746,66 @@ def singular_margin_1(q):
     return (math.cos(beta),)
 
 
+def attitude(q):
+    """The shell's attitude R = Rz(psi) Ry(beta) Rx(phi) (shell frame -> ground, docs/derivation.md §1),
+    row-major: [R11, R12, R13, R21, ..., R33].
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 9)
+    """
+    # Total ops: 23
+    _in_q = numpy.asarray(q, dtype=float)
+    if _in_q.ndim == 1:
+        return numpy.array(attitude_1(_in_q.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1])
+    beta = _in_q[..., 2]
+    phi = _in_q[..., 3]
+    psi = _in_q[..., 4]
+    _x0 = numpy.cos(beta)
+    _x1 = numpy.cos(psi)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(phi)
+    _x4 = _x2*_x3
+    _x5 = numpy.sin(beta)
+    _x6 = numpy.sin(phi)
+    _x7 = _x1*_x6
+    _x8 = _x2*_x6
+    _x9 = _x1*_x3
+    _out = numpy.zeros(_shape + (9,))
+    _out[..., 0] = _x0*_x1
+    _out[..., 1] = -_x4 + _x5*_x7
+    _out[..., 2] = _x5*_x9 + _x8
+    _out[..., 3] = _x0*_x2
+    _out[..., 4] = _x5*_x8 + _x9
+    _out[..., 5] = _x4*_x5 - _x7
+    _out[..., 6] = -_x5
+    _out[..., 7] = _x0*_x6
+    _out[..., 8] = _x0*_x3
+    return _out
+
+
+def attitude_1(q):
+    """Scalar form of :func:`attitude`: sequences of floats in, a tuple out."""
+    _, _, beta, phi, psi = q
+    _x0 = math.cos(beta)
+    _x1 = math.cos(psi)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(phi)
+    _x4 = _x2*_x3
+    _x5 = math.sin(beta)
+    _x6 = math.sin(phi)
+    _x7 = _x1*_x6
+    _x8 = _x2*_x6
+    _x9 = _x1*_x3
+    return (_x0*_x1, -_x4 + _x5*_x7, _x5*_x9 + _x8, _x0*_x2, _x5*_x8 + _x9, _x4*_x5 - _x7, -_x5, _x0*_x6, _x0*_x3)
+
+
 def vc(q, fv, gains, p):
     """Desired velocity v_c = [beta_c, C] of the kinematic law (Eqs. 22, 23, 26), any path f.
 
@@ -963,6 +1027,206 @@ def _denominator_1(q, fv):
     fx = _in_fv[1]
     fy = _in_fv[2]
     return (fx*math.cos(psi) + fy*math.sin(psi))/math.sqrt(fx**2 + fy**2)
+
+
+def vc_traj(q, ref, gains, p):
+    """Desired velocity w_c of the trajectory-tracking law (docs/tracking.md §2), any reference.
+
+    The contact point moves with p' = J(q) w; asking for e' = -k e, e = p - p_d(t) (Eq. 23 for
+    a position), gives J w = u = p_d' - k (p - p_d), solved in the damped least-squares sense
+    w_c = (J^T J + delta^2 I)^-1 J^T u, delta = eps R (bounded where det J = -R^2 cos(beta) -> 0,
+    docs/derivation.md §2.1).  ref = [xd, yd, xd', yd', xd'', yd''] at t; gains as vc() (C unused).
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; the reference [xd, yd, dxd, dyd, ddxd, ddyd] at t (m, m/s, m/s^2)
+    gains : array_like, shape (..., 3)
+        [C, k, eps]; C (rad/s, unused), k (1/s), eps (-)
+    p : array_like, shape (..., 3)
+        [R, m, I]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 2)
+    """
+    # Total ops: 37
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_gains = numpy.asarray(gains, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_ref.ndim == 1 and _in_gains.ndim == 1 and _in_p.ndim == 1:
+        return _vc_traj_1(_in_q, _in_ref, _in_gains, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_ref.shape[:-1], _in_gains.shape[:-1], _in_p.shape[:-1])
+    x = _in_q[..., 0]
+    y = _in_q[..., 1]
+    beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    k = _in_gains[..., 1]
+    eps = _in_gains[..., 2]
+    R = _in_p[..., 0]
+    _x0 = R**(-1.0)
+    _x1 = eps**2
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*k
+    _x5 = _x3*k
+    _x6 = numpy.cos(beta)
+    _out = numpy.zeros(_shape + (2,))
+    _out[..., 0] = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
+    _out[..., 1] = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x6**2)
+    return _out
+
+
+def _vc_traj_1(q, ref, gains, p):
+    _in_q = q.tolist()
+    _in_ref = ref.tolist()
+    _in_gains = gains.tolist()
+    _in_p = p.tolist()
+    x = _in_q[0]
+    y = _in_q[1]
+    beta = _in_q[2]
+    psi = _in_q[4]
+    xd = _in_ref[0]
+    yd = _in_ref[1]
+    dxd = _in_ref[2]
+    dyd = _in_ref[3]
+    k = _in_gains[1]
+    eps = _in_gains[2]
+    R = _in_p[0]
+    _x0 = 1/R
+    _x1 = eps**2
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*k
+    _x5 = _x3*k
+    _x6 = math.cos(beta)
+    return numpy.array([_x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1), _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x6**2)], dtype=float)
+
+
+def dvc_traj(q, v, ref, gains, p):
+    """Time derivative of vc_traj along q' = S(q) v with the actual v and along the reference
+    (xd' = dxd, dxd' = ddxd, likewise y): what the dynamic layers need (Eq. 28).
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    v : array_like, shape (..., 2)
+        [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; the reference [xd, yd, dxd, dyd, ddxd, ddyd] at t (m, m/s, m/s^2)
+    gains : array_like, shape (..., 3)
+        [C, k, eps]; C (rad/s, unused), k (1/s), eps (-)
+    p : array_like, shape (..., 3)
+        [R, m, I]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 2)
+    """
+    # Total ops: 86
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_v = numpy.asarray(v, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_gains = numpy.asarray(gains, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_v.ndim == 1 and _in_ref.ndim == 1 and _in_gains.ndim == 1 and _in_p.ndim == 1:
+        return _dvc_traj_1(_in_q, _in_v, _in_ref, _in_gains, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_v.shape[:-1], _in_ref.shape[:-1], _in_gains.shape[:-1], _in_p.shape[:-1])
+    x = _in_q[..., 0]
+    y = _in_q[..., 1]
+    beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
+    dbeta = _in_v[..., 0]
+    dphi = _in_v[..., 1]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    ddxd = _in_ref[..., 4]
+    ddyd = _in_ref[..., 5]
+    k = _in_gains[..., 1]
+    eps = _in_gains[..., 2]
+    R = _in_p[..., 0]
+    _x0 = eps**2
+    _x1 = numpy.cos(psi)
+    _x2 = R**(-1.0)
+    _x3 = _x2*ddxd
+    _x4 = numpy.sin(psi)
+    _x5 = _x2*ddyd
+    _x6 = _x1*dxd
+    _x7 = _x2*k
+    _x8 = _x4*dyd
+    _x9 = numpy.cos(beta)
+    _x10 = _x9*dphi
+    _x11 = _x1*dbeta + _x10*_x4
+    _x12 = _x1*k
+    _x13 = -_x1*_x10 + _x4*dbeta
+    _x14 = _x4*k
+    _x15 = _x4*dxd
+    _x16 = _x1*dyd
+    _x17 = _x2*numpy.sin(beta)
+    _x18 = _x17*(_x12*y - _x12*yd - _x14*x + _x14*xd + _x15 - _x16)
+    _x19 = _x9**2
+    _x20 = (_x0 + _x19)**(-1.0)
+    _x21 = _x7*_x9
+    _out = numpy.zeros(_shape + (2,))
+    _out[..., 0] = (_x1*_x3 - _x11*_x12 - _x13*_x14 - _x18*dphi + _x4*_x5 + _x6*_x7 + _x7*_x8)/(_x0 + 1)
+    _out[..., 1] = _x20*(-_x1*_x5*_x9 + _x10*_x17*(-_x12*x + _x12*xd - _x14*y + _x14*yd + _x6 + _x8) - _x11*_x14*_x9 + _x12*_x13*_x9 + _x15*_x21 - _x16*_x21 + _x18*dbeta*(2*_x19*_x20 - 1) + _x3*_x4*_x9)
+    return _out
+
+
+def _dvc_traj_1(q, v, ref, gains, p):
+    _in_q = q.tolist()
+    _in_v = v.tolist()
+    _in_ref = ref.tolist()
+    _in_gains = gains.tolist()
+    _in_p = p.tolist()
+    x = _in_q[0]
+    y = _in_q[1]
+    beta = _in_q[2]
+    psi = _in_q[4]
+    dbeta = _in_v[0]
+    dphi = _in_v[1]
+    xd = _in_ref[0]
+    yd = _in_ref[1]
+    dxd = _in_ref[2]
+    dyd = _in_ref[3]
+    ddxd = _in_ref[4]
+    ddyd = _in_ref[5]
+    k = _in_gains[1]
+    eps = _in_gains[2]
+    R = _in_p[0]
+    _x0 = eps**2
+    _x1 = math.cos(psi)
+    _x2 = 1/R
+    _x3 = _x2*ddxd
+    _x4 = math.sin(psi)
+    _x5 = _x2*ddyd
+    _x6 = _x1*dxd
+    _x7 = _x2*k
+    _x8 = _x4*dyd
+    _x9 = math.cos(beta)
+    _x10 = _x9*dphi
+    _x11 = _x1*dbeta + _x10*_x4
+    _x12 = _x1*k
+    _x13 = -_x1*_x10 + _x4*dbeta
+    _x14 = _x4*k
+    _x15 = _x4*dxd
+    _x16 = _x1*dyd
+    _x17 = _x2*math.sin(beta)
+    _x18 = _x17*(_x12*y - _x12*yd - _x14*x + _x14*xd + _x15 - _x16)
+    _x19 = _x9**2
+    _x20 = 1/(_x0 + _x19)
+    _x21 = _x7*_x9
+    return numpy.array([(_x1*_x3 - _x11*_x12 - _x13*_x14 - _x18*dphi + _x4*_x5 + _x6*_x7 + _x7*_x8)/(_x0 + 1), _x20*(-_x1*_x5*_x9 + _x10*_x17*(-_x12*x + _x12*xd - _x14*y + _x14*yd + _x6 + _x8) - _x11*_x14*_x9 + _x12*_x13*_x9 + _x15*_x21 - _x16*_x21 + _x18*dbeta*(2*_x19*_x20 - 1) + _x3*_x4*_x9)], dtype=float)
 
 
 def plant(y, tau, d, pp):
@@ -2083,3 +2347,1060 @@ def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     _fP1 = _phi2*xc2 + _phi3*xc3
     _eta0 = g_d1 + g_d2*math.sqrt(_x19**2 + _x21**2) + g_d3*math.sqrt(_x25**2 + _x28**2)
     return (_x0*_x35 + _x1*_x37 + x, -_x0*_x37 + _x1*_x35 + y, _x34 + beta, _x36 + phi, _x11*_x36 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x39 - _phi2*_x40 + xc2, -_phi1*_x39 - _phi3*_x40 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+
+
+def rhs_kinematic_traj(y, ref, g, pc, pp):
+    """Trajectory-tracking variant (docs/tracking.md): the law's input is ref = [xd, yd, dxd,
+    dyd, ddxd, ddyd] at t and vc is the tracking law vc_traj; den is 2 det J / |J|_F^2.
+
+    The kinematic loop alone, q' = S(q) v with the law's two velocities v_c (Eq. 26) and
+    the other reduced velocities zero (the paper's Step 1).
+    Returns [dy | tau (nan) | a (0) | vc | den].
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; state
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 12)
+    """
+    # Total ops: 52
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_ref.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic_traj_1(_in_y.tolist(), _in_ref.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_ref.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = R_c**(-1.0)
+    _x1 = g_eps**2
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*g_k
+    _x5 = _x3*g_k
+    _x6 = numpy.cos(beta)
+    _x7 = _x6**2
+    _vc0 = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
+    _vc1 = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x7)
+    _dq2 = _vc0
+    _dq3 = _vc1
+    _dq4 = _vc1*numpy.sin(beta)
+    _x8 = _vc1*_x6
+    _dq0 = R_p*(_vc0*_x2 + _x3*_x8)
+    _dq1 = R_p*(_vc0*_x3 - _x2*_x8)
+    _out = numpy.zeros(_shape + (12,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _dq2
+    _out[..., 3] = _dq3
+    _out[..., 4] = _dq4
+    _out[..., 5] = numpy.nan
+    _out[..., 6] = numpy.nan
+    _out[..., 9] = _vc0
+    _out[..., 10] = _vc1
+    _out[..., 11] = -2*_x6/(_x7 + 1)
+    return _out
+
+
+def rhs_kinematic_traj_1(y, ref, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic_traj`: sequences of floats in, a tuple out."""
+    x, y, beta, _, psi = y
+    xd, yd, dxd, dyd, _, _ = ref
+    _, g_k, g_eps = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    _x0 = 1/R_c
+    _x1 = g_eps**2
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*g_k
+    _x5 = _x3*g_k
+    _x6 = math.cos(beta)
+    _x7 = _x6**2
+    _vc0 = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
+    _vc1 = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x7)
+    _dq2 = _vc0
+    _dq3 = _vc1
+    _dq4 = _vc1*math.sin(beta)
+    _x8 = _vc1*_x6
+    _dq0 = R_p*(_vc0*_x2 + _x3*_x8)
+    _dq1 = R_p*(_vc0*_x3 - _x2*_x8)
+    return (_dq0, _dq1, _dq2, _dq3, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, -2*_x6/(_x7 + 1))
+
+
+def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
+    """Trajectory-tracking variant (docs/tracking.md): the law's input is ref = [xd, yd, dxd,
+    dyd, ddxd, ddyd] at t and vc is the tracking law vc_traj; den is 2 det J / |J|_F^2.
+
+    Computed torque (the paper's PD, Eqs. 27-29) on the plant.  u = vc' + Kv (vc - v),
+    tau_c = Bbar_c^-1 (Mbar_c u + Vbar_c v + Gbar_c), tau = tau_c + eps, eps' = -Ktau eps
+    (Eq. 29 in the eps = tau - tau_c form); v' = u + a, a = Mbar_p^-1 r with
+    r = phi(q, v, v, u) dP + Bbar (eps - d) (zero for an exact model).
+    State y = [q | v | eps]. Returns [dy | tau | a | vc | den].
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 9)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 7)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    dP : array_like, shape (..., 2)
+        [dP1, dP2]; P(pc) - P(pp)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 16)
+    """
+    # Total ops: 197
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_dP = numpy.asarray(dP, dtype=float)
+    if _in_y.ndim == 1 and _in_ref.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_dP.ndim == 1:
+        return numpy.array(rhs_pd_traj_1(_in_y.tolist(), _in_ref.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_dP.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_ref.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_dP.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    ddxd = _in_ref[..., 4]
+    ddyd = _in_ref[..., 5]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_Kv1 = _in_g[..., 3]
+    g_Kv2 = _in_g[..., 4]
+    g_Ktau1 = _in_g[..., 5]
+    g_Ktau2 = _in_g[..., 6]
+    R_c = _in_pc[..., 0]
+    m_c = _in_pc[..., 1]
+    I_c = _in_pc[..., 2]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    dP1 = _in_dP[..., 0]
+    dP2 = _in_dP[..., 1]
+    _x0 = g_eps**2
+    _x1 = (_x0 + 1)**(-1.0)
+    _x2 = R_c**(-1.0)
+    _x3 = numpy.cos(psi)
+    _x4 = _x3*dxd
+    _x5 = numpy.sin(psi)
+    _x6 = _x5*dyd
+    _x7 = _x3*g_k
+    _x8 = _x5*g_k
+    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10**2
+    _x12 = (_x0 + _x11)**(-1.0)
+    _x13 = _x5*dxd
+    _x14 = _x3*dyd
+    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
+    _x16 = _x2*ddxd
+    _x17 = _x2*ddyd
+    _x18 = _x2*g_k
+    _x19 = _x10*dphi
+    _x20 = _x19*_x5 + _x3*dbeta
+    _x21 = -_x19*_x3 + _x5*dbeta
+    _x22 = numpy.sin(beta)
+    _x23 = _x22*dphi
+    _x24 = _x10*_x18
+    _x25 = R_c**2*m_c
+    _x26 = dphi**2
+    _x27 = I_c*_x11
+    _x28 = _x10*_x22
+    _x29 = _x25*_x28
+    _x30 = -I_c + _x27 + _x29
+    _x31 = dbeta*dphi
+    _x32 = 2*I_c
+    _x33 = R_p**2
+    _x34 = _x23*dbeta
+    _vc0 = _x1*_x9
+    _vc1 = _x10*_x12*_x15
+    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
+    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x25) + _x26*_x30
+    _tc1 = -_u1*(-_x11*_x25 + _x27 + _x28*_x32 - _x32) - _x30*_x31 + dbeta*dphi*(I_c*_x28 + I_c - 2*_x27 - _x29)
+    _dq0 = R_p*_x20
+    _dq1 = R_p*_x21
+    _dq2 = dbeta
+    _dq3 = dphi
+    _dq4 = _x23
+    _m00 = I_p + _x33*m_p
+    _m01 = 0
+    _m11 = -I_p*_x11 - 2*I_p*_x28 + 2*I_p + _x11*_x33*m_p
+    _r0 = dP1*(_u0 + _x26*_x28) + dP2*(_u0 + _x11*_x26 - _x26) - dist1 + xc0
+    _ldl_d0 = _m00
+    _ldl_z0 = _r0
+    _x35 = 2*_u1
+    _x36 = _ldl_d0**(-1.0)
+    _r1 = _x10*dP1*(_u1*_x10 - 2*_x34) - dP2*(_u1*_x11 - _x10*_x34 + 3*_x11*_x31 + _x28*_x35 - 2*_x31 - _x35) - dist2 + xc1
+    _ldl_l10 = _m01*_x36
+    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
+    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
+    _ldl_x1 = _ldl_z1/_ldl_d1
+    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x36
+    _out = numpy.zeros(_shape + (16,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _dq2
+    _out[..., 3] = _dq3
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0 + _u0
+    _out[..., 6] = _ldl_x1 + _u1
+    _out[..., 7] = -g_Ktau1*xc0
+    _out[..., 8] = -g_Ktau2*xc1
+    _out[..., 9] = _tc0 + xc0
+    _out[..., 10] = _tc1 + xc1
+    _out[..., 11] = _ldl_x0
+    _out[..., 12] = _ldl_x1
+    _out[..., 13] = _vc0
+    _out[..., 14] = _vc1
+    _out[..., 15] = -2*_x10/(_x11 + 1)
+    return _out
+
+
+def rhs_pd_traj_1(y, ref, d, g, pc, pp, dP):
+    """Scalar form of :func:`rhs_pd_traj`: sequences of floats in, a tuple out."""
+    x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = y
+    xd, yd, dxd, dyd, ddxd, ddyd = ref
+    dist1, dist2 = d
+    _, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    R_c, m_c, I_c = pc
+    R_p, m_p, I_p = pp
+    dP1, dP2 = dP
+    _x0 = g_eps**2
+    _x1 = 1/(_x0 + 1)
+    _x2 = 1/R_c
+    _x3 = math.cos(psi)
+    _x4 = _x3*dxd
+    _x5 = math.sin(psi)
+    _x6 = _x5*dyd
+    _x7 = _x3*g_k
+    _x8 = _x5*g_k
+    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
+    _x10 = math.cos(beta)
+    _x11 = _x10**2
+    _x12 = 1/(_x0 + _x11)
+    _x13 = _x5*dxd
+    _x14 = _x3*dyd
+    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
+    _x16 = _x2*ddxd
+    _x17 = _x2*ddyd
+    _x18 = _x2*g_k
+    _x19 = _x10*dphi
+    _x20 = _x19*_x5 + _x3*dbeta
+    _x21 = -_x19*_x3 + _x5*dbeta
+    _x22 = math.sin(beta)
+    _x23 = _x22*dphi
+    _x24 = _x10*_x18
+    _x25 = R_c**2*m_c
+    _x26 = dphi**2
+    _x27 = I_c*_x11
+    _x28 = _x10*_x22
+    _x29 = _x25*_x28
+    _x30 = -I_c + _x27 + _x29
+    _x31 = dbeta*dphi
+    _x32 = 2*I_c
+    _x33 = R_p**2
+    _x34 = _x23*dbeta
+    _vc0 = _x1*_x9
+    _vc1 = _x10*_x12*_x15
+    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
+    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x25) + _x26*_x30
+    _tc1 = -_u1*(-_x11*_x25 + _x27 + _x28*_x32 - _x32) - _x30*_x31 + dbeta*dphi*(I_c*_x28 + I_c - 2*_x27 - _x29)
+    _dq0 = R_p*_x20
+    _dq1 = R_p*_x21
+    _dq2 = dbeta
+    _dq3 = dphi
+    _dq4 = _x23
+    _m00 = I_p + _x33*m_p
+    _m01 = 0
+    _m11 = -I_p*_x11 - 2*I_p*_x28 + 2*I_p + _x11*_x33*m_p
+    _r0 = dP1*(_u0 + _x26*_x28) + dP2*(_u0 + _x11*_x26 - _x26) - dist1 + xc0
+    _ldl_d0 = _m00
+    _ldl_z0 = _r0
+    _x35 = 2*_u1
+    _x36 = 1/_ldl_d0
+    _r1 = _x10*dP1*(_u1*_x10 - 2*_x34) - dP2*(_u1*_x11 - _x10*_x34 + 3*_x11*_x31 + _x28*_x35 - 2*_x31 - _x35) - dist2 + xc1
+    _ldl_l10 = _m01*_x36
+    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
+    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
+    _ldl_x1 = _ldl_z1/_ldl_d1
+    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x36
+    return (_dq0, _dq1, _dq2, _dq3, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x10/(_x11 + 1))
+
+
+def rhs_smc_traj(y, ref, d, g, pc, pp):
+    """Trajectory-tracking variant (docs/tracking.md): the law's input is ref = [xd, yd, dxd,
+    dyd, ddxd, ddyd] at t and vc is the tracking law vc_traj; den is 2 det J / |J|_F^2.
+
+    Adaptive sliding mode (Eqs. 41-52, 57-58) on the plant.  z = [beta, phi], z_d' = vc,
+    e = z - z_d, s = (v - vc) + r e, z_r = vc - r e, z_r' = vc' - r (v - vc),
+    tau = Bbar_c^-1 (phi(q, v, z_r, z_r') P_hat - K s - eta switch(s, width)),
+    eta = d1 + d2 |e| + d3 |e'|, P_hat' = -gamma phi^T s; switch = sat(s/width), or sgn(s)
+    for width = 0.  v' = a = Mbar_p^-1 (Bbar_p (tau - d) - Vbar_p v - Gbar_p) (no
+    cancellation).  State y = [q | v | z_d | P_hat].  Returns [dy | tau | a | vc | den | s].
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 20)
+    """
+    # Total ops: 228
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_ref.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_smc_traj_1(_in_y.tolist(), _in_ref.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_ref.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    ddxd = _in_ref[..., 4]
+    ddyd = _in_ref[..., 5]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    g_width = _in_g[..., 11]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    _x0 = g_eps**2
+    _x1 = (_x0 + 1)**(-1.0)
+    _x2 = R_c**(-1.0)
+    _x3 = numpy.cos(psi)
+    _x4 = _x3*dxd
+    _x5 = numpy.sin(psi)
+    _x6 = _x5*dyd
+    _x7 = _x3*g_k
+    _x8 = _x5*g_k
+    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10**2
+    _x12 = (_x0 + _x11)**(-1.0)
+    _x13 = _x5*dxd
+    _x14 = _x3*dyd
+    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
+    _x16 = _x2*ddxd
+    _x17 = _x2*ddyd
+    _x18 = _x2*g_k
+    _x19 = _x10*dphi
+    _x20 = _x19*_x5 + _x3*dbeta
+    _x21 = -_x19*_x3 + _x5*dbeta
+    _x22 = numpy.sin(beta)
+    _x23 = _x22*dphi
+    _x24 = _x10*_x18
+    _x25 = beta - xc0
+    _x26 = _x25*g_r1
+    _x27 = phi - xc1
+    _x28 = _x27*g_r2
+    _x31 = _x10*_x22
+    _x40 = R_p**2
+    _x41 = _x40*m_p
+    _x42 = I_p*_x11
+    _x43 = 2*I_p
+    _x44 = _x31*_x41
+    _x45 = -I_p + _x42 + _x44
+    _x46 = dbeta*dphi
+    _vc0 = _x1*_x9
+    _vc1 = _x10*_x12*_x15
+    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
+    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
+    _s0 = -_vc0 + _x26 + dbeta
+    _s1 = -_vc1 + _x28 + dphi
+    _dq0 = R_p*_x20
+    _dq1 = R_p*_x21
+    _dq2 = dbeta
+    _dq3 = dphi
+    _dq4 = _x23
+    _m00 = I_p + _x41
+    _m01 = 0
+    _m11 = 2*I_p + _x11*_x40*m_p - _x31*_x43 - _x42
+    _ldl_d0 = _m00
+    _x29 = _vc1 - _x28
+    _x30 = _x29*dphi
+    _x32 = _vc0 - dbeta
+    _x33 = _dvc0 + _x32*g_r1
+    _x34 = _vc1 - dphi
+    _x35 = _x34*g_r2
+    _x36 = _dvc1 + _x35
+    _x37 = _x29*dbeta
+    _x38 = _x22*_x37
+    _x39 = dphi*(_vc0 - _x26)
+    _x47 = _ldl_d0**(-1.0)
+    _phi0 = _x30*_x31 + _x33
+    _phi1 = _x11*_x30 - _x30 + _x33
+    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
+    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x32**2 + _x34**2)
+    _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x45*dphi**2 - dist1
+    _r1 = _tau1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x43 - _x44) - dist2
+    _ldl_l10 = _m01*_x47
+    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
+    _ldl_z0 = _r0
+    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
+    _ldl_x1 = _ldl_z1/_ldl_d1
+    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x47
+    _out = numpy.zeros(_shape + (20,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _dq2
+    _out[..., 3] = _dq3
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0
+    _out[..., 6] = _ldl_x1
+    _out[..., 7] = _vc0
+    _out[..., 8] = _vc1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
+    _out[..., 11] = _tau0
+    _out[..., 12] = _tau1
+    _out[..., 13] = _ldl_x0
+    _out[..., 14] = _ldl_x1
+    _out[..., 15] = _vc0
+    _out[..., 16] = _vc1
+    _out[..., 17] = -2*_x10/(_x11 + 1)
+    _out[..., 18] = _s0
+    _out[..., 19] = _s1
+    return _out
+
+
+def rhs_smc_traj_1(y, ref, d, g, pc, pp):
+    """Scalar form of :func:`rhs_smc_traj`: sequences of floats in, a tuple out."""
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
+    xd, yd, dxd, dyd, ddxd, ddyd = ref
+    dist1, dist2 = d
+    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    _x0 = g_eps**2
+    _x1 = 1/(_x0 + 1)
+    _x2 = 1/R_c
+    _x3 = math.cos(psi)
+    _x4 = _x3*dxd
+    _x5 = math.sin(psi)
+    _x6 = _x5*dyd
+    _x7 = _x3*g_k
+    _x8 = _x5*g_k
+    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
+    _x10 = math.cos(beta)
+    _x11 = _x10**2
+    _x12 = 1/(_x0 + _x11)
+    _x13 = _x5*dxd
+    _x14 = _x3*dyd
+    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
+    _x16 = _x2*ddxd
+    _x17 = _x2*ddyd
+    _x18 = _x2*g_k
+    _x19 = _x10*dphi
+    _x20 = _x19*_x5 + _x3*dbeta
+    _x21 = -_x19*_x3 + _x5*dbeta
+    _x22 = math.sin(beta)
+    _x23 = _x22*dphi
+    _x24 = _x10*_x18
+    _x25 = beta - xc0
+    _x26 = _x25*g_r1
+    _x27 = phi - xc1
+    _x28 = _x27*g_r2
+    _x31 = _x10*_x22
+    _x40 = R_p**2
+    _x41 = _x40*m_p
+    _x42 = I_p*_x11
+    _x43 = 2*I_p
+    _x44 = _x31*_x41
+    _x45 = -I_p + _x42 + _x44
+    _x46 = dbeta*dphi
+    _vc0 = _x1*_x9
+    _vc1 = _x10*_x12*_x15
+    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
+    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
+    _s0 = -_vc0 + _x26 + dbeta
+    _s1 = -_vc1 + _x28 + dphi
+    _dq0 = R_p*_x20
+    _dq1 = R_p*_x21
+    _dq2 = dbeta
+    _dq3 = dphi
+    _dq4 = _x23
+    _m00 = I_p + _x41
+    _m01 = 0
+    _m11 = 2*I_p + _x11*_x40*m_p - _x31*_x43 - _x42
+    _ldl_d0 = _m00
+    _x29 = _vc1 - _x28
+    _x30 = _x29*dphi
+    _x32 = _vc0 - dbeta
+    _x33 = _dvc0 + _x32*g_r1
+    _x34 = _vc1 - dphi
+    _x35 = _x34*g_r2
+    _x36 = _dvc1 + _x35
+    _x37 = _x29*dbeta
+    _x38 = _x22*_x37
+    _x39 = dphi*(_vc0 - _x26)
+    _x47 = 1/_ldl_d0
+    _phi0 = _x30*_x31 + _x33
+    _phi1 = _x11*_x30 - _x30 + _x33
+    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
+    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt(_x25**2 + _x27**2) + g_d3*math.sqrt(_x32**2 + _x34**2)
+    _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x45*dphi**2 - dist1
+    _r1 = _tau1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x43 - _x44) - dist2
+    _ldl_l10 = _m01*_x47
+    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
+    _ldl_z0 = _r0
+    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
+    _ldl_x1 = _ldl_z1/_ldl_d1
+    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x47
+    return (_dq0, _dq1, _dq2, _dq3, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x10/(_x11 + 1), _s0, _s1)
+
+
+def smc_implicit_traj(y, ref, d, g, pc, pp, h):
+    """Trajectory-tracking variant (docs/tracking.md): the law's input is ref = [xd, yd, dxd,
+    dyd, ddxd, ddyd] at t and vc is the tracking law vc_traj; den is 2 det J / |J|_F^2.
+
+    The set-valued implicit Euler step of the SMC (bhq.engine.setvalued): with
+    T = Bbar_c Bbar_p^-1 and f = -Vbar_p v - Gbar_p - Bbar_p d, the step's inclusion is
+    G s+ + eta zeta+ = c, G = T Mbar_p / h + K, c = T Mbar_p s / h + phi P_hat + T f,
+    zeta+ in Sgn(s+) (or sat(s+/width)).  Returns [G (4, row-major) | c (2) | eta].
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 7)
+    """
+    # Total ops: 202
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    if _in_y.ndim == 1 and _in_ref.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1:
+        return numpy.array(smc_implicit_traj_1(_in_y.tolist(), _in_ref.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_ref.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    ddxd = _in_ref[..., 4]
+    ddyd = _in_ref[..., 5]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    h_step = _in_h[..., 0]
+    _x0 = g_eps**2
+    _x1 = (_x0 + 1)**(-1.0)
+    _x2 = R_c**(-1.0)
+    _x3 = numpy.cos(psi)
+    _x4 = _x3*dxd
+    _x5 = numpy.sin(psi)
+    _x6 = _x5*dyd
+    _x7 = _x3*g_k
+    _x8 = _x5*g_k
+    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10**2
+    _x12 = (_x0 + _x11)**(-1.0)
+    _x13 = _x5*dxd
+    _x14 = _x3*dyd
+    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
+    _x16 = _x2*ddxd
+    _x17 = _x2*ddyd
+    _x18 = _x2*g_k
+    _x19 = _x10*dphi
+    _x20 = _x19*_x5 + _x3*dbeta
+    _x21 = -_x19*_x3 + _x5*dbeta
+    _x22 = numpy.sin(beta)
+    _x23 = _x15*_x22
+    _x24 = _x10*_x18
+    _x25 = beta - xc0
+    _x26 = _x25*g_r1
+    _x27 = phi - xc1
+    _x28 = _x27*g_r2
+    _x31 = _x10*_x22
+    _x40 = h_step**(-1.0)
+    _x41 = R_p**2*m_p
+    _x42 = 2*I_p
+    _x43 = I_p*_x11
+    _x44 = _x31*_x41
+    _x45 = -I_p + _x43 + _x44
+    _x46 = dbeta*dphi
+    _vc0 = _x1*_x9
+    _vc1 = _x10*_x12*_x15
+    _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
+    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
+    _s0 = -_vc0 + _x26 + dbeta
+    _s1 = -_vc1 + _x28 + dphi
+    _A0 = _x40*(I_p + _x41)
+    _A1 = 0
+    _A2 = 0
+    _A3 = -_x40*(-_x11*_x41 + _x31*_x42 - _x42 + _x43)
+    _x29 = _vc1 - _x28
+    _x30 = _x29*dphi
+    _x32 = _vc0 - dbeta
+    _x33 = _dvc0 + _x32*g_r1
+    _x34 = _vc1 - dphi
+    _x35 = _x34*g_r2
+    _x36 = _dvc1 + _x35
+    _x37 = _x29*dbeta
+    _x38 = _x22*_x37
+    _x39 = dphi*(_vc0 - _x26)
+    _phi0 = _x30*_x31 + _x33
+    _phi1 = _x11*_x30 - _x30 + _x33
+    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
+    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x32**2 + _x34**2)
+    _out = numpy.zeros(_shape + (7,))
+    _out[..., 0] = _A0 + g_K1
+    _out[..., 1] = _A1
+    _out[..., 2] = _A2
+    _out[..., 3] = _A3 + g_K2
+    _out[..., 4] = _A0*_s0 + _A1*_s1 + _fP0 - _x45*dphi**2 - dist1
+    _out[..., 5] = _A2*_s0 + _A3*_s1 + _fP1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x42 - _x44) - dist2
+    _out[..., 6] = _eta0
+    return _out
+
+
+def smc_implicit_traj_1(y, ref, d, g, pc, pp, h):
+    """Scalar form of :func:`smc_implicit_traj`: sequences of floats in, a tuple out."""
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
+    xd, yd, dxd, dyd, ddxd, ddyd = ref
+    dist1, dist2 = d
+    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    h_step, = h
+    _x0 = g_eps**2
+    _x1 = 1/(_x0 + 1)
+    _x2 = 1/R_c
+    _x3 = math.cos(psi)
+    _x4 = _x3*dxd
+    _x5 = math.sin(psi)
+    _x6 = _x5*dyd
+    _x7 = _x3*g_k
+    _x8 = _x5*g_k
+    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
+    _x10 = math.cos(beta)
+    _x11 = _x10**2
+    _x12 = 1/(_x0 + _x11)
+    _x13 = _x5*dxd
+    _x14 = _x3*dyd
+    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
+    _x16 = _x2*ddxd
+    _x17 = _x2*ddyd
+    _x18 = _x2*g_k
+    _x19 = _x10*dphi
+    _x20 = _x19*_x5 + _x3*dbeta
+    _x21 = -_x19*_x3 + _x5*dbeta
+    _x22 = math.sin(beta)
+    _x23 = _x15*_x22
+    _x24 = _x10*_x18
+    _x25 = beta - xc0
+    _x26 = _x25*g_r1
+    _x27 = phi - xc1
+    _x28 = _x27*g_r2
+    _x31 = _x10*_x22
+    _x40 = 1/h_step
+    _x41 = R_p**2*m_p
+    _x42 = 2*I_p
+    _x43 = I_p*_x11
+    _x44 = _x31*_x41
+    _x45 = -I_p + _x43 + _x44
+    _x46 = dbeta*dphi
+    _vc0 = _x1*_x9
+    _vc1 = _x10*_x12*_x15
+    _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
+    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
+    _s0 = -_vc0 + _x26 + dbeta
+    _s1 = -_vc1 + _x28 + dphi
+    _A0 = _x40*(I_p + _x41)
+    _A1 = 0
+    _A2 = 0
+    _A3 = -_x40*(-_x11*_x41 + _x31*_x42 - _x42 + _x43)
+    _x29 = _vc1 - _x28
+    _x30 = _x29*dphi
+    _x32 = _vc0 - dbeta
+    _x33 = _dvc0 + _x32*g_r1
+    _x34 = _vc1 - dphi
+    _x35 = _x34*g_r2
+    _x36 = _dvc1 + _x35
+    _x37 = _x29*dbeta
+    _x38 = _x22*_x37
+    _x39 = dphi*(_vc0 - _x26)
+    _phi0 = _x30*_x31 + _x33
+    _phi1 = _x11*_x30 - _x30 + _x33
+    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
+    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt(_x25**2 + _x27**2) + g_d3*math.sqrt(_x32**2 + _x34**2)
+    return (_A0 + g_K1, _A1, _A2, _A3 + g_K2, _A0*_s0 + _A1*_s1 + _fP0 - _x45*dphi**2 - dist1, _A2*_s0 + _A3*_s1 + _fP1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x42 - _x44) - dist2, _eta0)
+
+
+def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
+    """Trajectory-tracking variant (docs/tracking.md): the law's input is ref = [xd, yd, dxd,
+    dyd, ddxd, ddyd] at t and vc is the tracking law vc_traj; den is 2 det J / |J|_F^2.
+
+    The state after the SMC's implicit step, given its s+ and zeta+: v+ = v + s+ - s,
+    q+ = q + h S_p(q) v+, z_d+ = z_d + h vc, P_hat+ = P_hat - h gamma phi^T s+, and the
+    torque applied over the step tau = Bbar_c^-1 (phi P_hat - K s+ - eta zeta+).
+    Returns [y+ | tau].
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    ref : array_like, shape (..., 6)
+        [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+    sz : array_like, shape (..., 4)
+        [sp1, sp2, zeta1, zeta2]; s+ and zeta+ of the step
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 13)
+    """
+    # Total ops: 203
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_ref = numpy.asarray(ref, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    _in_sz = numpy.asarray(sz, dtype=float)
+    if _in_y.ndim == 1 and _in_ref.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1 and _in_sz.ndim == 1:
+        return numpy.array(smc_advance_traj_1(_in_y.tolist(), _in_ref.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist(), _in_sz.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_ref.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1], _in_sz.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    xd = _in_ref[..., 0]
+    yd = _in_ref[..., 1]
+    dxd = _in_ref[..., 2]
+    dyd = _in_ref[..., 3]
+    ddxd = _in_ref[..., 4]
+    ddyd = _in_ref[..., 5]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    h_step = _in_h[..., 0]
+    sp1 = _in_sz[..., 0]
+    sp2 = _in_sz[..., 1]
+    zeta1 = _in_sz[..., 2]
+    zeta2 = _in_sz[..., 3]
+    _x0 = g_eps**2
+    _x1 = (_x0 + 1)**(-1.0)
+    _x2 = R_c**(-1.0)
+    _x3 = numpy.cos(psi)
+    _x4 = _x3*dxd
+    _x5 = numpy.sin(psi)
+    _x6 = _x5*dyd
+    _x7 = _x3*g_k
+    _x8 = _x5*g_k
+    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10**2
+    _x12 = (_x0 + _x11)**(-1.0)
+    _x13 = _x5*dxd
+    _x14 = _x3*dyd
+    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
+    _x16 = _x2*ddxd
+    _x17 = _x2*ddyd
+    _x18 = _x2*g_k
+    _x19 = _x10*dphi
+    _x20 = _x19*_x5 + _x3*dbeta
+    _x21 = -_x19*_x3 + _x5*dbeta
+    _x22 = numpy.sin(beta)
+    _x23 = _x15*_x22
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = beta - xc0
+    _x28 = _x27*g_r1
+    _x29 = phi - xc1
+    _x30 = _x29*g_r2
+    _x45 = g_gamma*h_step
+    _x46 = _x45*sp1
+    _x47 = _x45*sp2
+    _vc0 = _x1*_x9
+    _vc1 = _x10*_x12*_x15
+    _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
+    _s0 = -_vc0 + _x28 + dbeta
+    _s1 = -_vc1 + _x30 + dphi
+    _vn0 = -_s0 + dbeta + sp1
+    _vn1 = -_s1 + dphi + sp2
+    _x31 = _vc1 - _x30
+    _x32 = _x31*dphi
+    _x33 = _vc0 - dbeta
+    _x34 = _dvc0 + _x33*g_r1
+    _x35 = _vc1 - dphi
+    _x36 = _x35*g_r2
+    _x37 = _dvc1 + _x36
+    _x38 = _x31*dbeta
+    _x39 = _x22*_x38
+    _x40 = dphi*(_vc0 - _x28)
+    _x41 = _vn0*h_step
+    _x42 = R_p*_x41
+    _x43 = _vn1*h_step
+    _x44 = R_p*_x43
+    _phi0 = _x10*_x22*_x32 + _x34
+    _phi1 = _x11*_x32 - _x32 + _x34
+    _phi2 = _x10*(_x10*_x37 - _x22*_x40 - _x39)
+    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x37 + _x10*_x39 - _x11*_x37 - 2*_x11*_x38 - _x11*_x40 + 2*_x36 + _x38 + _x40
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x33**2 + _x35**2)
+    _out = numpy.zeros(_shape + (13,))
+    _out[..., 0] = _x24*_x44 + _x3*_x42 + x
+    _out[..., 1] = -_x25*_x44 + _x42*_x5 + y
+    _out[..., 2] = _x41 + beta
+    _out[..., 3] = _x43 + phi
+    _out[..., 4] = _x22*_x43 + psi
+    _out[..., 5] = _vn0
+    _out[..., 6] = _vn1
+    _out[..., 7] = _vc0*h_step + xc0
+    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 9] = -_phi0*_x46 - _phi2*_x47 + xc2
+    _out[..., 10] = -_phi1*_x46 - _phi3*_x47 + xc3
+    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    return _out
+
+
+def smc_advance_traj_1(y, ref, d, g, pc, pp, h, sz):
+    """Scalar form of :func:`smc_advance_traj`: sequences of floats in, a tuple out."""
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
+    xd, yd, dxd, dyd, ddxd, ddyd = ref
+    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    h_step, = h
+    sp1, sp2, zeta1, zeta2 = sz
+    _x0 = g_eps**2
+    _x1 = 1/(_x0 + 1)
+    _x2 = 1/R_c
+    _x3 = math.cos(psi)
+    _x4 = _x3*dxd
+    _x5 = math.sin(psi)
+    _x6 = _x5*dyd
+    _x7 = _x3*g_k
+    _x8 = _x5*g_k
+    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
+    _x10 = math.cos(beta)
+    _x11 = _x10**2
+    _x12 = 1/(_x0 + _x11)
+    _x13 = _x5*dxd
+    _x14 = _x3*dyd
+    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
+    _x16 = _x2*ddxd
+    _x17 = _x2*ddyd
+    _x18 = _x2*g_k
+    _x19 = _x10*dphi
+    _x20 = _x19*_x5 + _x3*dbeta
+    _x21 = -_x19*_x3 + _x5*dbeta
+    _x22 = math.sin(beta)
+    _x23 = _x15*_x22
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = beta - xc0
+    _x28 = _x27*g_r1
+    _x29 = phi - xc1
+    _x30 = _x29*g_r2
+    _x45 = g_gamma*h_step
+    _x46 = _x45*sp1
+    _x47 = _x45*sp2
+    _vc0 = _x1*_x9
+    _vc1 = _x10*_x12*_x15
+    _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
+    _s0 = -_vc0 + _x28 + dbeta
+    _s1 = -_vc1 + _x30 + dphi
+    _vn0 = -_s0 + dbeta + sp1
+    _vn1 = -_s1 + dphi + sp2
+    _x31 = _vc1 - _x30
+    _x32 = _x31*dphi
+    _x33 = _vc0 - dbeta
+    _x34 = _dvc0 + _x33*g_r1
+    _x35 = _vc1 - dphi
+    _x36 = _x35*g_r2
+    _x37 = _dvc1 + _x36
+    _x38 = _x31*dbeta
+    _x39 = _x22*_x38
+    _x40 = dphi*(_vc0 - _x28)
+    _x41 = _vn0*h_step
+    _x42 = R_p*_x41
+    _x43 = _vn1*h_step
+    _x44 = R_p*_x43
+    _phi0 = _x10*_x22*_x32 + _x34
+    _phi1 = _x11*_x32 - _x32 + _x34
+    _phi2 = _x10*(_x10*_x37 - _x22*_x40 - _x39)
+    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x37 + _x10*_x39 - _x11*_x37 - 2*_x11*_x38 - _x11*_x40 + 2*_x36 + _x38 + _x40
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt(_x27**2 + _x29**2) + g_d3*math.sqrt(_x33**2 + _x35**2)
+    return (_x24*_x44 + _x3*_x42 + x, -_x25*_x44 + _x42*_x5 + y, _x41 + beta, _x43 + phi, _x22*_x43 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x46 - _phi2*_x47 + xc2, -_phi1*_x46 - _phi3*_x47 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)

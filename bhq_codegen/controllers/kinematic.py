@@ -35,4 +35,5 @@ CONTROLLER = Controller(
     states=lambda d: (),
     applies=lambda d: True,
     functions=lambda cx: [kinematic_function(cx)],
+    tasks=("path", "trajectory"),
 )

@@ -51,4 +51,5 @@ CONTROLLER = Controller(
     states=lambda d: ("eps1", "eps2"),
     applies=fully_actuated,
     functions=lambda cx: [pd_function(cx)],
+    tasks=("path", "trajectory"),
 )

@@ -153,4 +153,5 @@ CONTROLLER = Controller(
     states=lambda d: ("zd1", "zd2", *(p_hat_name(str(e)) for e in d.regressor.P)),
     applies=fully_actuated,
     functions=lambda cx: [smc_function(cx), smc_implicit_function(cx), smc_advance_function(cx)],
+    tasks=("path", "trajectory"),
 )
