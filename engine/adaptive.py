@@ -38,6 +38,16 @@ microseconds and the run would crawl for hours.  Every :data:`STALL_WINDOW` step
 run checks how far they got; if they covered less than :data:`STALL_FRACTION` of
 ``t_end`` it stops with status ``"stalled"`` and says where.
 
+Events: paths made of pieces, plans (:mod:`bhq.engine.tasks`)
+--------------------------------------------------------------
+The run's discrete state (the active segment or plan) changes only at events.  After each
+accepted step the active segment's switching function g is evaluated at the step's end;
+if g < 0 there, its first crossing g = 0 is located on the step's dense output by
+bisection, the output is emitted up to that time, the segment switches and the solver is
+*restarted* there with the next segment's closed loop (an adaptive step must not straddle
+the switch: the right-hand side jumps).  A time event (the end of a plan) is the solver's
+``t_bound``: it stops exactly there, the event is applied, and it restarts.
+
 Singular set of the law
 -----------------------
 After each step the law's normalised denominator D/|∇f| is read from the loop's output;
@@ -101,11 +111,12 @@ class Integration:
     wall_time: float
     method: str
     tau: np.ndarray | None = None  # the applied inputs where the integrator knows them
+    state: Any = None  # the task's discrete state (bhq.engine.tasks.TaskState)
 
 
-def _probe_factory(loop: Loop):
+def _probe_factory(loop: Loop, inp=None, counter: dict | None = None):
     """A cached evaluation of the loop at one state: (tau, anorm, rzero, den, vnorm)."""
-    f = loop.scalar()
+    f = loop.scalar(inp)
     sl = loop.slices
     m = loop.model
     ia = sl["a"]
@@ -116,7 +127,7 @@ def _probe_factory(loop: Loop):
     kin = loop.kinematic
     ivc = sl.get("vc")
     cache: dict[str, Any] = {"y": None, "t": None}
-    counter = {"n": 0}
+    counter = {"n": 0} if counter is None else counter
 
     n_out = max(sl.stop for sl in loop.slices.values())
     nans = (math.nan,) * n_out
@@ -154,11 +165,13 @@ def integrate_adaptive(
     st: AdaptiveSettings,
     progress: Callable[[float], None] | None = None,
     deadline: float | None = None,
+    state: Any = None,
 ) -> Integration:
     """Integrate ``loop`` from ``y0`` over [0, st.t_end] (see the module docstring).
 
     ``deadline``: a ``time.monotonic()`` value after which the run stops with status
-    ``"interrupted"`` (the wall-clock bound of a run), keeping its data.
+    ``"interrupted"`` (the wall-clock bound of a run), keeping its data.  ``state``: the
+    task's discrete state of this robot (default ``loop.task.start(0, y0)``).
 
     Raises
     ------
@@ -167,7 +180,10 @@ def integrate_adaptive(
     """
     import scipy.integrate as si
 
-    rhs, probe, counter = _probe_factory(loop)
+    y0 = np.asarray(y0, dtype=float)
+    ts_state = loop.task.start(0.0, y0[None, :]) if state is None else state
+    rhs, probe, counter = _probe_factory(loop, ts_state.scalar_input(0))
+    g_fn = ts_state.switch_scalar(0)
     m = loop.model
     check_lock = loop.dynamic and m.lock_capable(loop.pp)
     margin = m.module.singular_margin
@@ -185,7 +201,6 @@ def integrate_adaptive(
                 return f"|tau| = {tn:.3g} N m exceeds tau_max = {st.tau_max:g}"
         return None
 
-    y0 = np.asarray(y0, dtype=float)
     why0 = bad(0.0, y0)
     if why0 is not None:
         raise ValueError(f"initial state beyond the divergence bounds: {why0}")
@@ -208,10 +223,26 @@ def integrate_adaptive(
     n_steps = 0
     t_window = 0.0
     wall0 = time.perf_counter()
-    solver = solver_cls(rhs, 0.0, y0, t_end, **kwargs)
+
+    def new_solver(t: float, y: np.ndarray):
+        t_ev = float(ts_state.next_time(np.zeros(1, dtype=np.int64))[0])
+        bound = t_ev if t < t_ev < t_end else t_end
+        return solver_cls(rhs, t, y, bound, **kwargs)
+
+    solver = new_solver(0.0, y0)
     prev_rzero = probe(0.0, y0)[2]
     y_last, t_last = y0, 0.0
     sol = None
+    rows0 = np.zeros(1, dtype=np.int64)
+
+    def restart(t: float, y: np.ndarray) -> None:
+        """Apply the events due at (t, y) and restart the solver with the new mode's loop."""
+        nonlocal rhs, probe, g_fn, solver, prev_rzero
+        ts_state.fire(t, y[None, :], rows0)
+        rhs, probe, _ = _probe_factory(loop, ts_state.scalar_input(0), counter)
+        g_fn = ts_state.switch_scalar(0)
+        solver = new_solver(t, y)
+        prev_rzero = probe(t, y)[2]
 
     def emit(sol, t_hi: float, include_end: bool) -> None:
         nonlocal k_next
@@ -226,7 +257,12 @@ def integrate_adaptive(
             ys.append(sol(tt))
         k_next = k_hi
 
-    while solver.status == "running":
+    while True:
+        if solver.status == "finished":
+            if solver.t >= t_end * (1 - 1e-15):
+                break
+            restart(float(solver.t), np.array(solver.y))  # a time event (the end of a plan)
+            continue
         msg = solver.step()
         if solver.status == "failed":
             if (
@@ -252,9 +288,13 @@ def integrate_adaptive(
             message = f"diverged in the step ending at t = {t_new:.6g} s: {why}"
             den_l = abs(probe(t_last, y_last)[3])
             if den_l < 0.1:
+                measure = (
+                    "|f_x cos psi + f_y sin psi| / |grad f|"
+                    if loop.task.kind == "path"
+                    else "2 |det J| / |J|^2, J = d(x, y)/d(v_law)"
+                )
                 message += (
-                    "; the kinematic law is near its singular set there "
-                    f"(|f_x cos psi + f_y sin psi| / |grad f| = {den_l:.2g})"
+                    f"; the kinematic law is near its singular set there ({measure} = {den_l:.2g})"
                 )
             break
         lock_t = None
@@ -295,6 +335,16 @@ def integrate_adaptive(
         else:
             in_band = False
         prev_rzero = rzero_n
+        if g_fn is not None and not g_fn(y_new) >= 0:
+            # A state event within the step: stop at its first crossing and restart there.
+            t_sw = _first_crossing(sol, t_old, t_new, g_fn)
+            y_sw = np.array(sol(t_sw))
+            emit(sol, t_sw, include_end=False)
+            y_last, t_last = y_sw, t_sw
+            restart(t_sw, y_sw)
+            if progress is not None:
+                progress(t_sw)
+            continue
         emit(sol, t_new, include_end=False)
         y_last, t_last = y_new, t_new
         if progress is not None:
@@ -328,8 +378,23 @@ def integrate_adaptive(
     Y = np.concatenate(ys, axis=1).T
     return Integration(
         t, Y, status, message, float(t[-1]) if status != "ok" else float(t_end),
-        singular_times, counter["n"], n_steps, wall, method,
+        singular_times, counter["n"], n_steps, wall, method, state=ts_state,
     )  # fmt: skip
+
+
+def _first_crossing(sol, t_old: float, t_new: float, g_fn) -> float:
+    """The first time in (t_old, t_new] where g < 0 on the dense output (bisection; g ≥ 0 at
+    t_old).  Returns a time on the g < 0 side (within rounding of the crossing)."""
+    lo, hi = t_old, t_new
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        if g_fn(sol(mid)) >= 0:
+            lo = mid
+        else:
+            hi = mid
+    return hi
 
 
 def _find_lock(

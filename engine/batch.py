@@ -201,6 +201,7 @@ class BatchResult:
     info: dict[str, Any] = field(default_factory=dict)
     record: dict[str, np.ndarray] | None = None
     reason: np.ndarray | None = None
+    state: Any = None  # the task's discrete state of the N robots (bhq.engine.tasks.TaskState)
 
     def status_names(self) -> list[str]:
         """Statuses as strings."""
@@ -214,22 +215,23 @@ def _prepare(robots: Robots, t_end: float, dt: float):
 
 
 def _result(status, t_stop, y, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs, info=None,
-            record=None, reason=None):  # fmt: skip
+            record=None, reason=None, state=None):  # fmt: skip
     """The :class:`BatchResult`; RMS e_p = sqrt(∫ e_p² dt / t_stop) (|e_p(0)| if t_stop = 0)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         rms = np.where(t_stop > 0, np.sqrt(acc / t_stop), np.abs(e_p0))
     return BatchResult(
         status=status, t_stop=t_stop, y=y, e_p0=e_p0, final_abs_e_p=np.abs(ep_last),
         rms_e_p=rms, max_abs_tau=max_tau, dt=h, n_steps=n_steps, n_rhs=n_rhs,
-        info=info or {}, record=record, reason=reason,
+        info=info or {}, record=record, reason=reason, state=state,
     )  # fmt: skip
 
 
 class _Stages:
     """The loop's outputs sliced for the RK4 driver."""
 
-    def __init__(self, loop: Loop, robots: Robots) -> None:
+    def __init__(self, loop: Loop, robots: Robots, state: Any) -> None:
         self.loop = loop
+        self.state = state
         sl = loop.slices
         self.dy, self.tau, self.a = sl["dy"], sl.get("tau"), sl["a"]
         self.d = robots.disturbance(loop)
@@ -240,7 +242,9 @@ class _Stages:
 
     def __call__(self, t: float, Y: np.ndarray, pp: np.ndarray, rows: np.ndarray):
         """(dY, tau, anorm, rzero, e_p, vnorm) for the rows."""
-        out = self.loop.batch(t, Y, pp, self.d(t, rows))
+        open_loop = self.loop.controller == "open-loop"
+        inp = None if open_loop else self.state.input(t, Y, rows)
+        out = self.loop.batch(t, Y, pp, self.d(t, rows), inp)
         a = out[:, self.a]
         anorm = np.max(np.abs(a), axis=1) if a.shape[1] else np.zeros(len(rows))
         anorm = np.where(np.isnan(anorm), np.inf, anorm)
@@ -254,7 +258,7 @@ class _Stages:
             else:
                 tau = out[:, self.tau]
             vn = np.max(np.abs(Y[:, self.iv]), axis=1)
-        ep = self.loop.path(Y[:, :2])[:, 0]
+        ep = self.loop.path(Y[:, :2])[:, 0] if open_loop else self.loop.task.error(Y, inp)
         return out[:, self.dy], tau, anorm, rzero, ep, vn
 
 
@@ -273,8 +277,9 @@ def integrate_rk4(
     simulated time after each step.
     """
     n, n_steps, h = _prepare(robots, t_end, dt)
-    rhs = _Stages(loop, robots)
     Yall = np.array(robots.y0, dtype=float)
+    state = loop.task.start(0.0, Yall)
+    rhs = _Stages(loop, robots, state)
     status = np.zeros(n, dtype=np.int8)
     reason = np.zeros(n, dtype=np.int8)
     t_stop = np.full(n, float(t_end))
@@ -321,6 +326,12 @@ def integrate_rk4(
             Yn = Y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
             nonfinite = ~np.isfinite(Yn).all(axis=1)
             t_new = (j + 1) * h
+            # Events (a switching condition holding, a plan's end) at the end of the step.
+            if state is not None and loop.controller != "open-loop":
+                with np.errstate(all="ignore"):
+                    due = state.due(t_new, Yn, act) & ~nonfinite
+                if due.any():
+                    state.fire(t_new, Yn[due], act[due])
             k1n, tau1n, an1n, rz1n, epn, vn = rhs(t_new, Yn, pp, act)
             n_rhs += 1
             nonfinite |= ~np.isfinite(k1n).all(axis=1)
@@ -368,7 +379,7 @@ def integrate_rk4(
     if record:
         rec = {"t": np.array(rec_t), "Y": np.array(rec_Y), "tau": np.array(rec_tau)}
     return _result(status, t_stop, Yall, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs, record=rec,
-                   reason=reason)  # fmt: skip
+                   reason=reason, state=state)  # fmt: skip
 
 
 def integrate(

@@ -1,5 +1,10 @@
-"""A closed loop ready to integrate: a model's generated ``rhs_<controller>`` with its path,
+"""A closed loop ready to integrate: a model's generated ``rhs_<controller>`` with its task,
 gains, parameters and disturbance bound.
+
+The task (:mod:`bhq.engine.tasks`) says which loop — ``rhs_<controller>`` (path following,
+fed fv) or ``rhs_<controller>_traj`` (trajectory tracking and goals, fed ref) — and what its
+input is; the input is computed by the run's :class:`bhq.engine.tasks.TaskState` (the
+active segment or plan) and passed in.
 
 Every law is generated (:mod:`bhq.codegen.loops`); this module only binds arguments.  The
 state is ``y = [q | v | controller states]`` (the kinematic loop: ``[q]``; the open loop:
@@ -27,6 +32,7 @@ from bhq.errors import BhqError
 from .disturbance import Disturbance
 from .models import Model
 from .paths import PathFunction
+from .tasks import PathTask, Task
 
 __all__ = ["Loop", "OPEN_LOOP", "rows_call", "Gen"]
 
@@ -91,8 +97,9 @@ class Loop:
     model : Model
     controller : str
         One of ``model.controllers`` or :data:`OPEN_LOOP`.
-    path : PathFunction
-        The reference path (for the open loop: only for e_p in the records).
+    path : PathFunction or None
+        The reference path (for the open loop: only for e_p in the records); None for a
+        trajectory or goal task.
     g : list of float
         The controller's gains, in ``model.gains(controller)`` order.
     pc, pp : ndarray
@@ -100,29 +107,45 @@ class Loop:
     disturbance : Disturbance
     inputs : callable or None
         Open loop: ``inputs(t) -> tuple of n_u floats`` (N m).
+    task : Task or None
+        What the loop controls; default ``PathTask(path)``.
     """
 
     model: Model
     controller: str
-    path: PathFunction
+    path: PathFunction | None
     g: list[float]
     pc: np.ndarray
     pp: np.ndarray
     disturbance: Disturbance
     inputs: Callable[[float], tuple] | None = None
+    task: Task | None = None
     _fn1: Any = field(init=False, repr=False)
     _fnb: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         mod = self.model.module
-        name = "plant" if self.controller == OPEN_LOOP else f"rhs_{self.controller}"
+        if self.task is None:
+            self.task = PathTask(self.path)
+        suffix = self.task.suffix
+        name = "plant" if self.controller == OPEN_LOOP else f"rhs_{self.controller}{suffix}"
         if self.controller != OPEN_LOOP and self.controller not in self.model.controllers:
             raise BhqError(
                 f"model {self.model.name} has no controller {self.controller!r}; it carries: "
                 f"{', '.join(self.model.controllers)}, {OPEN_LOOP}"
             )
+        if self.controller == OPEN_LOOP and self.task.kind != "path":
+            raise BhqError(
+                f"--controller {OPEN_LOOP} follows no {self.task.kind}; give a controller"
+            )
+        if not hasattr(mod, name):
+            raise BhqError(
+                f"model {self.model.name} has no {self.task.kind} closed loop for controller "
+                f"{self.controller!r} ({name}); regenerate it with bhq generate"
+            )
         self._fn1 = getattr(mod, f"{name}_1")
         self._fnb = getattr(mod, name)
+        self.suffix = suffix
         self.pc = np.asarray(self.pc, dtype=float)
         self.pp = np.asarray(self.pp, dtype=float)
         self.dP = self.model.P(self.pc) - self.model.P(self.pp)
@@ -187,22 +210,31 @@ class Loop:
         return y
 
     # -- one state: the adaptive integrator's hot path -------------------------------------
-    def scalar(self) -> Callable[[float, list], tuple]:
+    def scalar(
+        self, inp: Callable[[float, list], tuple] | None = None
+    ) -> Callable[[float, list], tuple]:
         """``f(t, y) -> tuple``: the loop's flat output column at one state.
 
-        ``y`` is a list of floats; nothing is packed into arrays.
+        ``y`` is a list of floats; nothing is packed into arrays.  ``inp(t, y)``: the law's
+        input (a :meth:`bhq.engine.tasks.TaskState.scalar_input`); default the path's fv.
         """
-        fn, path, d1 = self._fn1, self.path.scalar, self._d1
+        fn, d1 = self._fn1, self._d1
+        if inp is None:
+            path = self.path.scalar
+
+            def inp(t, y):
+                return path(y[:2])
+
         g, pc, pp, dP = list(self.g), self.pc.tolist(), self.pp.tolist(), self.dP.tolist()
         ctrl = self.controller
         if ctrl == OPEN_LOOP:
             inputs = self.inputs
             return lambda t, y: fn(y, inputs(t), d1(t), pp)
         if ctrl == "kinematic":
-            return lambda t, y: fn(y, path(y[:2]), g, pc, pp)
+            return lambda t, y: fn(y, inp(t, y), g, pc, pp)
         if ctrl == "pd":
-            return lambda t, y: fn(y, path(y[:2]), d1(t), g, pc, pp, dP)
-        return lambda t, y: fn(y, path(y[:2]), d1(t), g, pc, pp)
+            return lambda t, y: fn(y, inp(t, y), d1(t), g, pc, pp, dP)
+        return lambda t, y: fn(y, inp(t, y), d1(t), g, pc, pp)
 
     # -- a batch: records and sweeps --------------------------------------------------------
     def batch(
@@ -211,11 +243,14 @@ class Loop:
         Y: np.ndarray,
         pp: np.ndarray | None = None,
         d: np.ndarray | None = None,
+        inp: np.ndarray | None = None,
     ) -> np.ndarray:
         """The flat output column for a batch ``Y`` (N, n_y): (N, n_out).
 
         ``pp`` (N, n_p) are per-robot plant parameters (default this loop's), ``d``
-        (N, n_u) the disturbance (default this loop's at ``t``; ``t`` may be (N,) then).
+        (N, n_u) the disturbance (default this loop's at ``t``; ``t`` may be (N,) then),
+        ``inp`` (N, 6) the law's input (default the task's without a run's discrete state,
+        :meth:`bhq.engine.tasks.Task.input_static`).
         """
         fn = self._fnb
         pp = self.pp if pp is None else pp
@@ -226,7 +261,7 @@ class Loop:
             tt = np.broadcast_to(np.asarray(t, dtype=float), (Y.shape[0],))
             u = np.array([self.inputs(float(ti)) for ti in tt], dtype=float).reshape(Y.shape[0], -1)
             return rows_call(fn, Y, u, d, pp)
-        fv = rows_call(self.path, Y[:, :2])
+        fv = self.task.input_static(t, Y) if inp is None else inp
         if self.controller == "kinematic":
             return rows_call(fn, Y, fv, self.g, self.pc, pp)
         if self.controller == "pd":
@@ -236,7 +271,10 @@ class Loop:
 
     def evaluate(self, t: float | np.ndarray, Y: np.ndarray, **kw) -> dict[str, np.ndarray]:
         """The named outputs for a batch (``dy``, ``tau``, ``a``, ``vc``, ``den``, ``s``,
-        and ``e_p``); the open loop's ``tau`` are its inputs, ``vc``/``den`` NaN."""
+        and ``e_p``, the task's error); the open loop's ``tau`` are its inputs, ``vc``/``den``
+        NaN.  ``inp`` (N, 6): the law's input (see :meth:`batch`)."""
+        if kw.get("inp") is None and self.controller != OPEN_LOOP:
+            kw["inp"] = self.task.input_static(t, Y)
         with np.errstate(all="ignore"):
             out = self.batch(t, Y, **kw)
         res = {k: out[:, s] for k, s in self.slices.items()}
@@ -252,7 +290,10 @@ class Loop:
                     self.model.module.denominator(Y[:, : self.model.n_q], self.path(Y[:, :2]))
                 )
         with np.errstate(all="ignore"):
-            res["e_p"] = self.path(Y[:, :2])[:, 0]
+            if self.controller == OPEN_LOOP:
+                res["e_p"] = self.path(Y[:, :2])[:, 0]
+            else:
+                res["e_p"] = self.task.error(Y, kw["inp"])
         return res
 
     def velocities(self, Y: np.ndarray, vc: np.ndarray) -> np.ndarray:

@@ -30,7 +30,16 @@ def _total_variation(tau: np.ndarray) -> float | None:
 
 
 def converged(res: SimResult) -> bool:
-    """|e_p(t_end)| ≤ 1 % of |e_p(0)|, or the end within 1 mm of the path (|e_p|/|∇f|)."""
+    """|e_p(t_end)| ≤ 1 % of |e_p(0)|, or the end within 1 mm of the path (|e_p|/|∇f|).
+
+    A run with a task state asks its task (:meth:`bhq.engine.tasks.TaskState.converged`):
+    for a path made of pieces the last segment must be reached and the criterion holds
+    from the entry into it; a trajectory within 1 mm (or 1 % of its start) at the end; a
+    goal within its tolerances.
+    """
+    if getattr(res, "state", None) is not None:
+        Y = res.q
+        return bool(res.state.converged(res.t, Y, res.e_p))
     e0, e1 = abs(float(res.e_p[0])), abs(float(res.e_p[-1]))
     if not np.isfinite(e1):
         return False
@@ -65,7 +74,7 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
     resid = np.abs(np.einsum("nij,nj->ni", mod.A(res.q, p_plant), qd))
     finite_tau = np.isfinite(res.tau).all(axis=1)
     max_tau = float(np.max(np.abs(res.tau[finite_tau]))) if finite_tau.any() else None
-    return {
+    out = {
         "status": res.status,
         "message": res.message,
         "t_stop": res.t_stop,
@@ -86,3 +95,6 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
         "distance_travelled": float(np.sum(np.hypot(*np.diff(res.q[:, :2], axis=0).T))),
         **{f"integrator_{k}": v for k, v in res.settings.items()},
     }
+    if getattr(res, "state", None) is not None:
+        out.update(res.state.summary(res.t, res.q, res.e_p))
+    return out

@@ -33,13 +33,19 @@ def input_column(name: str) -> str:
 
 
 def csv_columns(res: Any) -> list[str]:
-    """Columns of trajectory.csv: t, the model's q and v, its inputs, e_p, the law's v_c, the
-    controller's own states, and further recorded arrays (the SMC's s1, s2)."""
+    """Columns of trajectory.csv: t, the model's q and v, its inputs, e_p (the task's error),
+    the law's v_c, the controller's own states, and further recorded arrays (the SMC's s1, s2;
+    then the task's: ``segment``; ``xd, yd``; a goal's ``xd, yd, e_track, plan,
+    attitude_error_deg``), always after the columns every run has."""
     n = res.names
     cols = ["t", *n["q"], *n["v"], *(input_column(u) for u in n["inputs"]), "e_p", *n["vc"]]
     cols += list(n["states"])
     for key, arr in getattr(res, "extra", {}).items():
-        k = np.asarray(arr).reshape(len(res.t), -1).shape[1]
+        a = np.asarray(arr)
+        if a.ndim == 1:  # one column, named by its key (segment, xd, yd, ...)
+            cols.append(key)
+            continue
+        k = a.reshape(len(res.t), -1).shape[1]
         cols += [f"{key}{j + 1}" for j in range(k)]
     return cols
 

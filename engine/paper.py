@@ -4,7 +4,8 @@ The scenarios (docs/derivation.md §§5-6; all from q(0) = [3, 3, 0, 0, 0], v(0)
 the paper's R, m, I, C, k, K_v, K_τ):
 
 * Figs. 5-8: the PD controller (Eqs. 27-29) on f1-f4 (circle, line, parabola,
-  circle-line; Eq. 36) with the exact model and no disturbance, 60 s — for both
+  circle-line; Eq. 36) with the exact model and no disturbance, 60 s (Fig. 8: 450 s, so
+  that the switch of the path made of pieces is reached) — for both
   models (``paper`` and ``ball``; they should agree, the robot never needs the
   uncancelled dynamics there).
 * Fig. 9: the adaptive sliding-mode controller (Eqs. 41-52) on the circle with
@@ -38,6 +39,8 @@ __all__ = ["Scenario", "SCENARIOS", "run_paper", "path_distance", "render_report
 #: The disturbance and model error of Figs. 9-10 (Eq. 68; the error is not given).
 DISTURBANCE = "sin:5:1"
 PLANT_M = 2.4
+#: Fig. 8's horizon (s): the circle-line switch is reached at t ≈ 376 s at the paper's C.
+FIG8_T_END = 450.0
 
 
 @dataclass(frozen=True)
@@ -66,11 +69,15 @@ def _scenarios() -> list[Scenario]:
     out: list[Scenario] = []
     for fig, path in zip((5, 6, 7, 8), ("circle", "line", "parabola", "circle-line"), strict=True):
         for model in ("paper", "ball"):
+            # Fig. 8: circle-line is a path made of pieces (circle until x < 1, then y = 5).
+            # At the paper's R C = 5 mm/s the switch is reached at t ≈ 376 s, so the run is
+            # 450 s long (the paper's gains unchanged): it shows the switch and the line.
+            t_end = FIG8_T_END if fig == 8 else 60.0
             out.append(
                 Scenario(
                     f"fig{fig}-pd-{model}",
                     fig,
-                    {"path": path, "controller": "pd", "model": model, "t_end": 60.0},
+                    {"path": path, "controller": "pd", "model": model, "t_end": t_end},
                     f"PD, model {model}",
                 )
             )
@@ -141,8 +148,22 @@ def path_distance(res: SimResult) -> Any:
     x, y = res.q[:, 0], res.q[:, 1]
     if res.path is not None and res.path.name == "circle":
         return np.abs(np.hypot(x, y) - 4.0)
-    fv = res.path(res.q[:, :2])
-    return np.abs(fv[:, 0]) / np.maximum(np.hypot(fv[:, 1], fv[:, 2]), 1e-300)
+    segs = res.path.segments
+    if len(segs) == 1 or getattr(res, "state", None) is None:
+        fv = res.path(res.q[:, :2])
+        return np.abs(fv[:, 0]) / np.maximum(np.hypot(fv[:, 1], fv[:, 2]), 1e-300)
+    # A path made of pieces: the distance to the segment the robot follows at each sample.
+    m = res.state.modes_along(res.t)
+    out = np.empty(len(res.t))
+    for i in np.unique(m):
+        sel = m == i
+        p = segs[int(i)].path
+        if p.formula == "x**2 + y**2 - 16":
+            out[sel] = np.abs(np.hypot(x[sel], y[sel]) - 4.0)
+        else:
+            fv = p(res.q[sel, :2])
+            out[sel] = np.abs(fv[:, 0]) / np.maximum(np.hypot(fv[:, 1], fv[:, 2]), 1e-300)
+    return out
 
 
 @dataclass
@@ -177,6 +198,12 @@ def _summarise(sc: Scenario, res: SimResult) -> dict[str, Any]:
     }
     t_end = float(sc.settings["t_end"])
     lo = t_end - 10.0 if t_end <= 30.0 else 30.0
+    switches = mt.get("switch_times") or []
+    if switches and switches[-1] + 30.0 < t_end:
+        lo = switches[-1] + 30.0  # the last segment, once reached and converged
+    out["switch_times"] = list(switches)
+    out["switch_points"] = mt.get("switch_points") or []
+    out["segments"] = mt.get("segments") or []
     sel = t >= lo
     out["window"] = (lo, t_end)
     out["max_distance_window"] = float(np.max(d[sel])) if sel.any() and res.status == "ok" else None
@@ -392,15 +419,7 @@ def render_report(runs: dict[str, PaperRun], wall_runs: float, wall_total: float
                     f"max |P̂| = {s['max_abs_P_hat']:.3g} (bounded)."
                 )
         if fig == 8:
-            lines += [
-                "",
-                "Within 60 s the robot does not reach the switch at x = 1: it rolls along the "
-                "circle at only R C ≈ 5 mm/s, and the switch is about 2 m of arc away (~400 s). "
-                "Fig. 8 therefore shows the circle part only; docs/derivation.md §6 found that a longer "
-                "run stalls the adaptive integrator at the switch (f jumps by 1.13 m there) and "
-                "then drives ψ toward the singular set of the law: the paper's 'well followed' "
-                "could not be confirmed.",
-            ]
+            lines += ["", *_fig8_text([r for r in runs.values() if r.scenario.fig == 8])]
         lines.append("")
     lines += _verdicts(runs)
     lines += [
@@ -437,6 +456,42 @@ def render_report(runs: dict[str, PaperRun], wall_runs: float, wall_total: float
     return "\n".join(lines)
 
 
+def _fig8_text(runs: list[PaperRun]) -> list[str]:
+    """What Fig. 8 changed and why, with the measured switch and per-segment numbers."""
+    out = [
+        "What changed: `circle-line` is now a *path made of pieces* — the circle **until "
+        "x < 1**, then the line y = 5 — followed one segment at a time, switching once and "
+        "never back (docs/tracking.md §1). Before, f4 was one discontinuous f: its zero set "
+        "included the jump segment x = 1, √15 < y < 5, so the law pushed the robot back and "
+        "forth across x = 1 and the adaptive integrator stalled there. The paper's gains are "
+        f"unchanged; the horizon is {FIG8_T_END:g} s instead of 60 s because at R C = 5 mm/s "
+        "the switch is about 1.9 m of arc (≈ 376 s) from where the robot meets the circle. "
+        "The distance window is [last switch + 30 s, end].",
+        "",
+    ]
+    for r in runs:
+        s = r.summary
+        if s["status"] != "ok":
+            out.append(f"- {r.scenario.label}: {_outcome(s)}.")
+            continue
+        if not s["switch_times"]:
+            out.append(f"- {r.scenario.label}: the switch was not reached in {FIG8_T_END:g} s.")
+            continue
+        ts, (xs, ys) = s["switch_times"][0], s["switch_points"][0]
+        segs = s["segments"]
+        conv = "; ".join(
+            f"segment {g['index'] + 1} ({g['formula']}) converged at t = {_g(g['t_converged'], '.4g')} s"
+            for g in segs
+            if g.get("converged")
+        )
+        out.append(
+            f"- {r.scenario.label}: switched at t = {ts:.4g} s at (x, y) = ({xs:.4g}, {ys:.4g}); "
+            f"{conv}; on the line the distance is ≤ {_g(s['max_distance_window'])} m over "
+            f"[{s['window'][0]:.4g}, {s['window'][1]:.4g}] s. No stall."
+        )
+    return out
+
+
 def _verdicts(runs: dict[str, PaperRun]) -> list[str]:
     """One line per claim: reproduced or not, by the measured numbers."""
     out = ["## Verdicts", ""]
@@ -448,10 +503,11 @@ def _verdicts(runs: dict[str, PaperRun]) -> list[str]:
         for r in rs:
             s = r.summary
             ok = s["status"] == "ok" and s["max_distance_window"] is not None
+            lo, hi = s["window"]
             parts.append(
                 f"{r.scenario.label}: "
                 + (
-                    f"max distance {s['max_distance_window']:.2g} m over [30, 60] s"
+                    f"max distance {s['max_distance_window']:.2g} m over [{lo:.4g}, {hi:.4g}] s"
                     if ok
                     else _outcome(s)
                 )

@@ -9,9 +9,14 @@ Figures
 -------
 ``path.png``
     The robot's (x, y) in the plane, the reference curve f(x, y) = 0 (the zero contour
-    of f over the plot window) and the start marked.
+    of f over the plot window) and the start marked.  A path made of pieces: each
+    segment's curve in its own colour (a polyline: its waypoints), the trace coloured by
+    the segment followed, and the switch points marked; a trajectory: the reference
+    p_d(t) over the run; a goal: the goal, the planned rolls and the trace.
 ``error.png``
-    e_p(t) = f(x, y) (Eq. 20), with |e_p| on a log scale in a second panel.
+    e_p(t) = f(x, y) (Eq. 20), with |e_p| on a log scale in a second panel (a trajectory:
+    the position error |p − p_d|; a goal: the distance to the goal and the attitude error);
+    switch times and re-plans as vertical lines.
 ``velocity.png``
     v = [β̇, φ̇] against v_c = [β̇_c, C] (Eq. 26).
 ``torque.png``
@@ -73,13 +78,24 @@ def _path_figure(res: Any) -> bytes:
     X, Y = np.meshgrid(
         np.linspace(cx - half, cx + half, 241), np.linspace(cy - half, cy + half, 241)
     )
-    if res.path is not None:
+    kind = getattr(res.task, "kind", "path")
+    segs = res.path.segments if res.path is not None else ()
+    if res.path is not None and len(segs) > 1:
+        _segments_on(ax, res, X, Y)
+    elif res.path is not None:
         with np.errstate(all="ignore"):
             F = res.path.f(np.stack([X, Y], axis=-1))
         if np.isfinite(F).any() and np.nanmin(F) < 0 < np.nanmax(F):
             ax.contour(X, Y, F, levels=[0.0], colors="tab:gray", linestyles="--", linewidths=1.2)
             ax.plot([], [], "--", color="tab:gray", label=f"path f = 0: {res.path.formula}")
-    ax.plot(x, y, color="tab:blue", lw=1.5, label="robot (x, y)")
+    if kind in ("trajectory", "goal") and "xd" in res.extra:
+        lab = f"reference p_d(t): {res.task.formula}" if kind == "trajectory" else "planned rolls"
+        ax.plot(res.extra["xd"], res.extra["yd"], "--", color="tab:gray", lw=1.2, label=lab)
+    if kind == "goal":
+        g = res.task.goal.position
+        ax.plot(g[0], g[1], "*", color="tab:orange", ms=14, label=f"goal ({g[0]:g}, {g[1]:g})")
+    if len(segs) <= 1:
+        ax.plot(x, y, color="tab:blue", lw=1.5, label="robot (x, y)")
     ax.plot(x[0], y[0], "o", color="tab:green", ms=7, label=f"start ({x[0]:g}, {y[0]:g})")
     ax.plot(x[-1], y[-1], "s", color="tab:red", ms=6, label=f"end, t = {res.t[-1]:.3g} s")
     ax.set_xlim(cx - half, cx + half)
@@ -93,16 +109,79 @@ def _path_figure(res: Any) -> bytes:
     return _png(fig)
 
 
+_SEG_COLOURS = ("tab:blue", "tab:purple", "tab:brown", "tab:olive", "tab:cyan", "tab:pink")
+
+
+def _segments_on(ax, res: Any, X: np.ndarray, Y: np.ndarray) -> None:
+    """A path made of pieces: its segments, the trace by segment, the switch points."""
+    segs = res.path.segments
+    wp = getattr(res.path, "waypoints", None)
+    if wp is not None:
+        ax.plot(wp[:, 0], wp[:, 1], "--", color="tab:gray", lw=1.2, label="waypoints (polyline)")
+        ax.plot(wp[:, 0], wp[:, 1], "D", color="tab:gray", ms=5)
+    else:
+        for i, seg in enumerate(segs):
+            with np.errstate(all="ignore"):
+                F = seg.path.f(np.stack([X, Y], axis=-1))
+            c = _SEG_COLOURS[i % len(_SEG_COLOURS)]
+            if np.isfinite(F).any() and np.nanmin(F) < 0 < np.nanmax(F):
+                ax.contour(X, Y, F, levels=[0.0], colors=c, linestyles="--", linewidths=1.0,
+                           alpha=0.6)  # fmt: skip
+            until = f" until {seg.until}" if seg.until else ""
+            ax.plot(
+                [],
+                [],
+                "--",
+                color=c,
+                alpha=0.6,
+                label=f"segment {i + 1}: {seg.path.formula}{until}",
+            )
+    m = res.state.modes_along(res.t) if res.state is not None else np.zeros(len(res.t), int)
+    for i in np.unique(m):
+        sel = np.flatnonzero(m == i)
+        lo, hi = sel[0], min(sel[-1] + 2, len(res.t))  # join the pieces of the trace
+        c = _SEG_COLOURS[int(i) % len(_SEG_COLOURS)]
+        ax.plot(res.q[lo:hi, 0], res.q[lo:hi, 1], color=c, lw=1.5,
+                label=f"robot on segment {int(i) + 1}")  # fmt: skip
+    for k, (ts, pt) in enumerate(
+        zip(res.metrics.get("switch_times", []), res.metrics.get("switch_points", []), strict=False)
+    ):
+        ax.plot(pt[0], pt[1], "X", color="black", ms=8, label="switch" if k == 0 else None)
+        ax.annotate(f"t = {ts:.4g} s", (pt[0], pt[1]), textcoords="offset points", xytext=(6, -12),
+                    fontsize=7)  # fmt: skip
+
+
+_ERROR_LABELS = {
+    "path": "e_p = f(x, y)",
+    "trajectory": "|p - p_d| (m)",
+    "goal": "distance to goal (m)",
+}
+
+
 def _error_figure(res: Any) -> bytes:
     fig = _new_figure(6.4, 5.6)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    kind = getattr(res.task, "kind", "path")
     ax1.plot(res.t, res.e_p, color="tab:blue")
-    ax1.set_ylabel("e_p = f(x, y)")
+    ax1.set_ylabel(_ERROR_LABELS.get(kind, "e_p"))
     ax1.grid(True, alpha=0.3)
+    if kind == "goal" and "attitude_error_deg" in res.extra:
+        fig.subplots_adjust(right=0.86)
+        axa = ax1.twinx()
+        axa.plot(res.t, res.extra["attitude_error_deg"], color="tab:orange", lw=1.0)
+        axa.set_ylabel("attitude error (deg)", color="tab:orange")
+    for ev in getattr(res.state, "events", []) if res.state is not None else []:
+        for ax in (ax1, ax2):
+            ax.axvline(ev.t, color="tab:gray", ls="--", lw=0.8)
     ax1.set_title(_title(res), fontsize=10)
     ae = np.abs(res.e_p)
     pos = ae > 0
-    ax2.semilogy(res.t[pos], ae[pos], color="tab:blue", label="|e_p|")
+    ax2.semilogy(
+        res.t[pos], ae[pos], color="tab:blue", label="|e_p|" if kind == "path" else "error"
+    )
+    if kind == "goal" and "e_track" in res.extra:
+        et = res.extra["e_track"]
+        ax2.semilogy(res.t[et > 0], et[et > 0], color="tab:green", lw=0.8, label="|p - p_d| (m)")
     if ae[0] > 0:
         ax2.axhline(0.01 * ae[0], color="tab:gray", ls=":", label="1 % of |e_p(0)|")
     ax2.set_xlabel("t (s)")
@@ -213,7 +292,8 @@ def sweep_figures(records: list[dict[str, Any]], summary: dict[str, Any]) -> dic
     ax.set_xlabel("disturbance amplitude a (N m), d = a sin(omega t)")
     ax.set_ylabel("success rate (95 % Wilson CI)")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title(f"{summary['path']}, model {summary['model']}, n = {summary['n']}", fontsize=10)
+    what = summary.get("trajectory") or summary.get("goal") or summary["path"]
+    ax.set_title(f"{what}, model {summary['model']}, n = {summary['n']}", fontsize=10)
     ax.legend(loc="best", fontsize=8)
     ax.grid(alpha=0.3)
     out["success_vs_amplitude.png"] = _png(fig)

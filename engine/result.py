@@ -45,7 +45,12 @@ class SimResult:
     names : dict
         ``q``, ``v``, ``inputs``, ``states``, ``vc`` column names.
     extra : dict
-        Further arrays a controller records (the SMC's ``s`` (N, 2)).
+        Further arrays a controller or task records (the SMC's ``s`` (N, 2); a path made
+        of pieces' ``segment``; a trajectory's ``xd``, ``yd``; a goal's plan columns).
+    path : PathFunction or None
+        The path (None for a trajectory or goal run).
+    task, state : Task, TaskState
+        What the run controlled and its discrete state (:mod:`bhq.engine.tasks`).
     """
 
     t: np.ndarray
@@ -71,6 +76,8 @@ class SimResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     path: Any = None
     config: Any = None
+    task: Any = None
+    state: Any = None
 
     @property
     def state_names(self) -> tuple[str, ...]:

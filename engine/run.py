@@ -29,9 +29,10 @@ from .disturbance import parse_disturbance
 from .loop import OPEN_LOOP, Loop
 from .metrics import compute_metrics
 from .models import Model, load_model
-from .paths import PathFunction, load_path
+from .paths import PathFunction
 from .result import SimResult
 from .settings import gain_vector, resolve_method, validate
+from .tasks import PathTask, Task, make_task
 
 __all__ = ["Built", "build", "run_sim", "controller_of"]
 
@@ -42,11 +43,12 @@ class Built:
 
     cfg: Any
     model: Model
-    path: PathFunction
+    path: PathFunction | None
     loop: Loop
     y0: np.ndarray
     pc: np.ndarray
     pp: np.ndarray
+    task: Task | None = None
 
 
 def controller_of(cfg: Any, model: Model) -> str:
@@ -110,7 +112,10 @@ def build(
         )
     pc = model.parameter_vector(cfg.param)
     pp = model.parameter_vector({**cfg.param, **cfg.plant}, what="plant")
-    path = load_path(cfg.path)
+    task = make_task(cfg, model, pc)
+    path = task.path if isinstance(task, PathTask) else None
+    if controller == OPEN_LOOP and path is None:
+        raise BhqError(f"--controller {OPEN_LOOP} follows no {task.kind}; give a controller")
     q0 = _vector(cfg, "q0", model.n_q, model.q_names)
     q0 = np.asarray(model.default_q0(), dtype=float) if q0 is None else q0
     v0 = _vector(cfg, "v0", model.n_v, model.v_names)
@@ -128,14 +133,14 @@ def build(
         inputs = time_functions(cfg.inputs, model.n_u)
     elif cfg.inputs is not None:
         raise BhqError(f"--inputs is for --controller {OPEN_LOOP}, not {controller}")
-    if controller != OPEN_LOOP:
+    if controller != OPEN_LOOP and path is not None:
         _start_checks(cfg, model, path, q0)
     g = gain_vector(cfg, model.gains(controller)) if controller != OPEN_LOOP else []
     dist = parse_disturbance(cfg.disturbance)
     dist.channels(model.n_u)  # checks the number of values against the model's inputs
-    loop = Loop(model, controller, path, g, pc, pp, dist, inputs)
+    loop = Loop(model, controller, path, g, pc, pp, dist, inputs, task)
     y0 = loop.initial_state(q0, v0, tau0 if cfg.torque == "filter" else None, P0)
-    return Built(cfg, model, path, loop, y0, pc, pp)
+    return Built(cfg, model, path, loop, y0, pc, pp, task)
 
 
 def _integrate_setvalued(b: Built, progress, deadline) -> tuple[Integration, np.ndarray]:
@@ -179,6 +184,7 @@ def _integrate_setvalued(b: Built, progress, deadline) -> tuple[Integration, np.
         t, Y, status, message, t_stop, [], res.n_rhs, res.n_steps, wall, "set-valued"
     )
     integ.tau = tau
+    integ.state = res.state
     return integ, res.info
 
 
@@ -235,7 +241,14 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
         raise BhqError(str(exc)) from None
     finally:
         bar.close()
-    rec = loop.evaluate(integ.t, integ.Y)
+    state = integ.state
+    if loop.controller == OPEN_LOOP or state is None:
+        rec = loop.evaluate(integ.t, integ.Y)
+        extra_task: dict[str, np.ndarray] = {}
+    else:
+        inp = state.inputs_along(integ.t, integ.Y)
+        rec = loop.evaluate(integ.t, integ.Y, inp=inp)
+        extra_task = state.extra(integ.t, integ.Y, inp)
     q = integ.Y[:, : m.n_q]
     tau = integ.tau if integ.tau is not None else rec.get("tau")
     if tau is None or loop.kinematic:
@@ -246,6 +259,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     if integ.status == "gimbal_lock":
         message = _lock_message(m, integ.t_stop, beta_stop, cfg.accel_max)
     extra = {"s": rec["s"]} if "s" in rec else {}
+    extra.update(extra_task)
     res = SimResult(
         t=integ.t, q=q, v=loop.velocities(integ.Y, rec["vc"]), xc=xc, tau=tau, vc=rec["vc"],
         e_p=rec["e_p"], den=rec["den"], status=integ.status, message=message,
@@ -255,24 +269,60 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
                "states": loop.state_names, "vc": m.law_names},
         dynamic=loop.dynamic,
         settings={"method": integ.method, "rtol": cfg.rtol, "atol": cfg.atol, "max_step": cfg.max_step},
-        extra=extra, path=b.path, config=cfg,
+        extra=extra, path=b.path, config=cfg, task=loop.task, state=state,
     )  # fmt: skip
     res.metrics = compute_metrics(res, m, b.pp)
     if res.status == "ok" and loop.controller != OPEN_LOOP and not res.metrics["converged"]:
         res.status = res.metrics["status"] = "not_converged"
-        res.message = res.metrics["message"] = (
-            f"did not converge: |e_p| went from {abs(res.e_p[0]):.3g} to {abs(res.e_p[-1]):.3g} "
-            f"in {cfg.t_end:g} s (converged: |e_p| <= 1 % of its start, or within 1 mm of the path)"
-        )
+        res.message = res.metrics["message"] = _not_converged(res, cfg)
     res.metrics.update(_run_metrics(cfg, b, loop, res, info))
     return res
 
 
+def _not_converged(res: SimResult, cfg: Any) -> str:
+    """The one-line message of a run that ended without converging (by task)."""
+    kind = res.task.kind if res.task is not None else "path"
+    mt = res.metrics
+    if kind == "trajectory":
+        return (
+            f"did not converge: the position error went from {abs(res.e_p[0]):.3g} m to "
+            f"{abs(res.e_p[-1]):.3g} m in {cfg.t_end:g} s (converged: at most 1 mm, or 1 % "
+            "of its start, at the end)"
+        )
+    if kind == "goal":
+        plans = mt.get("plans") or []
+        need = max((p["t_check"] for p in plans), default=0.0)
+        att = mt.get("final_attitude_error_deg")
+        att_txt = f", attitude error {att:.3g} deg" if att is not None else ""
+        hint = f"; the plan needs t_end >= {need:.4g} s" if need > cfg.t_end else ""
+        return (
+            f"did not reach the goal: position error {mt['final_position_error']:.3g} m"
+            f"{att_txt} at t = {cfg.t_end:g} s (tolerances {mt['tolerance_position']:g} m"
+            + (f", {mt['tolerance_attitude_deg']:g} deg" if att is not None else "")
+            + f"){hint}"
+        )
+    segs = mt.get("segments")
+    if segs:
+        k = mt["segment_final"]
+        s = segs[k]
+        return (
+            f"did not converge on segment {k + 1} of {len(segs)} ({s['formula']}): |e_p| went "
+            f"from {abs(s['e_p_enter'] or 0):.3g} on entry to {abs(res.e_p[-1]):.3g} by "
+            f"t = {cfg.t_end:g} s (converged: |e_p| <= 1 % of its entry value, or within 1 mm)"
+        )
+    return (
+        f"did not converge: |e_p| went from {abs(res.e_p[0]):.3g} to {abs(res.e_p[-1]):.3g} "
+        f"in {cfg.t_end:g} s (converged: |e_p| <= 1 % of its start, or within 1 mm of the path)"
+    )
+
+
 def _run_metrics(cfg: Any, b: Built, loop: Loop, res: SimResult, info: dict) -> dict[str, Any]:
     m = b.model
+    task = loop.task
     out: dict[str, Any] = {
-        "path": b.path.name,
-        "formula": b.path.formula,
+        "task": task.kind,
+        "path": task.name,
+        "formula": task.formula,
         "controller": loop.controller,
         "model": m.name,
         "model_spec": cfg.model,
@@ -283,6 +333,10 @@ def _run_metrics(cfg: Any, b: Built, loop: Loop, res: SimResult, info: dict) -> 
         "plant_parameters": dict(zip(m.parameter_names, b.pp.tolist(), strict=True)),
         "inputs": cfg.inputs,
     }
+    if task.kind == "trajectory":
+        out["trajectory"] = task.name
+    elif task.kind == "goal":
+        out["goal_spec"] = task.goal.text
     if loop.controller == "smc":
         P_true = m.P(b.pp)
         out.update(

@@ -8,9 +8,10 @@ is renamed aside, the new one renamed into place and the old one removed.  A run
 fails or is interrupted leaves the previous folder as it was and no temporary folder.
 
 Default folder names (:func:`default_run_dir`) cannot collide: ``out/<path>-<controller>``
-for the defaults (``bhq sim --path parabola`` → ``out/parabola-pd``), and a short hash
-of every setting that differs from its default (and of a formula's exact text) appended
-otherwise.
+for the defaults (``bhq sim --path parabola`` → ``out/parabola-pd``; a trajectory or a goal:
+``out/trajectory-<name>-<controller>``, ``out/goal-<x-y…>-<controller>-<hash>``), and a short
+hash of every setting that differs from its default (and of a formula's exact text)
+appended otherwise.
 """
 
 from __future__ import annotations
@@ -67,13 +68,28 @@ def default_run_dir(cfg: Any, model: Any, root: str | Path = "out") -> Path:
     from .paths import builtin_names
 
     controller = cfg.controller or model.default_controller
-    parts = [path_slug(cfg.path), controller]
+    traj, goal = getattr(cfg, "trajectory", None), getattr(cfg, "goal", None)
+    if traj is not None:
+        from .references import trajectory_names
+
+        what = traj
+        parts = ["trajectory-" + path_slug(traj), controller]
+        formula = traj.strip().lower().replace("_", "-") not in trajectory_names()
+    elif goal is not None:
+        what = goal
+        parts = ["goal-" + path_slug(goal), controller]
+        formula = True  # numbers: the slug alone may collide ("1,1" and "1.1")
+    else:
+        what = cfg.path
+        parts = [path_slug(cfg.path), controller]
+        formula = cfg.path.strip().lower().replace("_", "-") not in builtin_names()
     if cfg.model != "ball":
         parts.append(path_slug(model.name))
     extra = _non_defaults(cfg)
-    formula = cfg.path.strip().lower().replace("_", "-") not in builtin_names()
+    if traj is not None or goal is not None:
+        extra.pop("trajectory", None), extra.pop("goal", None)
     if extra or formula or cfg.model not in ("ball", model.name):
-        key = repr(sorted(extra.items())) + "|" + cfg.path + "|" + cfg.model
+        key = repr(sorted(extra.items())) + "|" + what + "|" + cfg.path + "|" + cfg.model
         parts.append(hashlib.sha256(key.encode()).hexdigest()[:8])
     return Path(root) / "-".join(parts)
 

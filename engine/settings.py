@@ -48,6 +48,7 @@ __all__ = [
     "to_toml",
     "gain_vector",
     "resolve_method",
+    "path_from_tables",
 ]
 
 #: ``torque``: the first-order torque filter of Eq. (29) or τ = τ_c.
@@ -143,7 +144,13 @@ SETTINGS: tuple[Setting, ...] = (
     _S("model", "ball", "str", "", "model: a built-in name (ball, paper, bhq1), a model source file "
        "(.py defining MODEL; generated on first use into the cache) or a generated module file"),
     _S("path", "parabola", "str", "", "reference path f(x, y) = 0: a built-in name (circle, line, "
-       "parabola, circle-line; see `bhq paths`) or a formula in x and y (m), e.g. 'x**2/36 + y**2/16 - 1'"),
+       "parabola, circle-line; see `bhq paths`) or a formula in x and y (m), e.g. 'x**2/36 + y**2/16 - 1'; "
+       "or segments 'circle until x < 1; y - 5' (a path made of pieces; in TOML also [[path]] "
+       "tables with f and until); or a .csv file of waypoints x, y (a polyline)"),
+    _S("trajectory", None, "str", "m", "trajectory tracking instead of a path: a timed reference "
+       "'XD(t), YD(t)' (formulas in t) or a built-in name (circle, figure-eight)", None),
+    _S("goal", None, "str", "m, deg", "point stabilisation instead of a path: 'x,y' or "
+       "'x,y,psi,beta,phi' (the target position and the shell's Z-Y-X angles in degrees)", None),
     _S("controller", None, "str", "", "controller: kinematic (q' = S(q) v_c, the paper's Step 1), "
        "pd (computed torque, Eqs. 27-29), smc (adaptive sliding mode, Eqs. 41-52), or another the "
        "model carries (its CONTROLLERS); default: the model's"),
@@ -160,6 +167,11 @@ SETTINGS: tuple[Setting, ...] = (
     _S("eps", 1e-2, "float", "-", "damping of the law's inverse, delta = eps |grad f| (§2.1)", nonneg),
     _S("eps_sing", 1e-2, "float", "-", "band |D|/|grad f| < eps_sing counted as a singular event",
        positive, SIM),
+    _S("goal_speed", 0.1, "float", "m/s", "goal: peak speed of the planned rolls", positive),
+    _S("goal_tol", 1e-2, "float", "m", "goal: position tolerance (plan again above half of it)",
+       positive),
+    _S("goal_tol_attitude", 2.0, "float", "deg", "goal: attitude tolerance, the angle of the "
+       "relative rotation (plan again above half of it)", positive),
     _S("Kv", (5.0, 5.0), "vec", "1/s", "PD velocity gains diag(K_v), Eq. (28)", positive_all, length=2),
     _S("Ktau", (10.0, 20.0), "vec", "1/s", "PD torque filter rates diag(K_tau), Eq. (29)",
        positive_all, length=2),
@@ -369,6 +381,8 @@ def load_toml(path: str | Path, base: Any = None) -> Any:
         raise BhqError(f"{p}: not UTF-8 text (byte {exc.start}); a config file is TOML") from None
     except tomllib.TOMLDecodeError as exc:
         raise BhqError(f"{p}: invalid TOML: {str(exc).splitlines()[0]}") from None
+    if isinstance(data.get("path"), list):
+        data["path"] = path_from_tables(data["path"], str(p))
     for key, val in data.items():
         if isinstance(val, dict) and key not in ("param", "plant"):
             raise BhqError(
@@ -376,6 +390,42 @@ def load_toml(path: str | Path, base: Any = None) -> Any:
                 "level; valid keys: " + ", ".join(valid_keys())
             )
     return merge(base or SimConfig(), data, source=str(p))
+
+
+def path_from_tables(tables: Any, source: str) -> str:
+    """A path made of pieces given in TOML as an array of tables, as its one-line form.
+
+    ::
+
+        [[path]]
+        f = "circle"          # a built-in name or a formula in x and y
+        until = "x < 1"       # every segment but the last
+        [[path]]
+        f = "y - 5"
+
+    is ``"circle until x < 1; y - 5"`` (:mod:`bhq.engine.paths`).
+
+    Raises
+    ------
+    BhqError
+        An entry that is not a table of ``f`` (and ``until``), or text with a ``;``.
+    """
+    parts = []
+    for i, tab in enumerate(tables):
+        if not isinstance(tab, Mapping) or "f" not in tab or set(tab) - {"f", "until"}:
+            raise BhqError(
+                f"{source}: [[path]] entry {i + 1} must be a table with f (and until), got {tab!r}"
+            )
+        f, until = tab["f"], tab.get("until")
+        for what, v in (("f", f), ("until", until)):
+            if v is not None and (not isinstance(v, str) or ";" in v or "until" in v.split()):
+                raise BhqError(
+                    f"{source}: [[path]] entry {i + 1}: {what} must be one formula, got {v!r}"
+                )
+        parts.append(f"{f} until {until}" if until is not None else str(f))
+    if not parts:
+        raise BhqError(f"{source}: [[path]] has no segments")
+    return "; ".join(parts)
 
 
 def _toml_value(val: Any) -> str:

@@ -142,14 +142,18 @@ class SMCStep:
     solve between them is :func:`solve_switch`.
     """
 
-    def __init__(self, loop: Loop, robots: Robots, bounds: Bounds) -> None:
+    def __init__(self, loop: Loop, robots: Robots, bounds: Bounds, state=None) -> None:
         if loop.controller != "smc":
             raise BhqError("the set-valued scheme is the SMC's; use bhq.engine.batch.integrate")
         m = loop.model.module
         self.loop, self.bounds = loop, bounds
-        self.implicit, self.advance = Gen.of(m, "smc_implicit"), Gen.of(m, "smc_advance")
+        sfx = loop.suffix
+        self.implicit = Gen.of(m, f"smc_implicit{sfx}")
+        self.advance = Gen.of(m, f"smc_advance{sfx}")
         self.plant, self.margin = Gen.of(m, "plant"), Gen.of(m, "singular_margin")
-        self.path = Gen(loop.path, loop.path.scalar)
+        self.state = (
+            loop.task.start(0.0, np.asarray(robots.y0, dtype=float)) if state is None else state
+        )
         self.g, self.pc = list(loop.g), loop.pc.tolist()
         self.nq, self.nv, self.ny = loop.model.n_q, loop.model.n_v, loop.n_y
         gi = dict(zip(loop.model.gains("smc"), loop.g, strict=True))
@@ -162,7 +166,7 @@ class SMCStep:
         ``bad`` (diverged) and ``lock`` (gimbal lock in the step)."""
         nq, nv, ny, g, pc = self.nq, self.nv, self.ny, self.g, self.pc
         d = self.d(t, rows)
-        fv = self.path(Y[:, :2])
+        fv = self.state.input(t, Y, rows)
         G = self.implicit(Y, fv, d, g, pc, pp, [h])
         n0, n1, z0, z1, inside = solve_switch(
             G[:, 0], G[:, 1], G[:, 2], G[:, 3], G[:, 6], G[:, 4], G[:, 5], self.width
@@ -170,7 +174,8 @@ class SMCStep:
         sz = np.stack([n0, n1, z0, z1], -1)
         out = self.advance(Y, fv, d, g, pc, pp, [h], sz)
         Yn, tau = out[:, :ny], out[:, ny:]
-        epn = self.path(Yn[:, :2])[:, 0]
+        task = self.loop.task
+        epn = task.error(Yn, self.state.input(t + h, Yn, rows))
         n = Y.shape[0]
         nonfinite = ~np.isfinite(Yn).all(axis=1) | ~np.isfinite(epn)
         vbad = ~(np.max(np.abs(Yn[:, nq : nq + nv]), axis=1) <= self.bounds.v_max)
@@ -186,8 +191,8 @@ class SMCStep:
             cross = (mg > 0) != (self.margin(Y[:, :nq])[:, 0] > 0)
         status, why = classify(nonfinite, vbad, taubad, accel, cross, mg)
         bad, lock = status == DIVERGED, status == GIMBAL_LOCK
-        return {"Yn": Yn, "tau": tau, "inside": inside, "ep": fv[:, 0], "epn": epn, "bad": bad,
-                "lock": lock, "why": why}  # fmt: skip
+        return {"Yn": Yn, "tau": tau, "inside": inside, "ep": task.error(Y, fv), "epn": epn,
+                "bad": bad, "lock": lock, "why": why}  # fmt: skip
 
 
 def integrate_smc(
@@ -215,6 +220,7 @@ def integrate_smc(
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
     hr = H / n_sub
     step = SMCStep(loop, robots, bounds)
+    state = step.state
     Y = np.array(robots.y0, dtype=float)
     pp = np.asarray(robots.pp, dtype=float)
     status = np.zeros(n, dtype=np.int8)
@@ -229,7 +235,7 @@ def integrate_smc(
     rec: dict[str, list] | None = {"t": [0.0], "Y": [Y[0].copy()], "tau": []} if record else None
 
     with np.errstate(all="ignore"):
-        e_p0 = loop.path(Y[:, :2])[:, 0].copy()
+        e_p0 = loop.task.error(Y, state.input(0.0, Y, np.arange(n))).copy()
         if not np.all(np.isfinite(e_p0)):
             raise BhqError(
                 f"{int((~np.isfinite(e_p0)).sum())} robot(s) start off the path's domain"
@@ -285,6 +291,16 @@ def integrate_smc(
                         advance(landed, t + (k + 1) * hr, H - (k + 1) * hr)
                     if cur.size == 0:
                         break
+            # Events (a switching condition holding, a plan's end) at the end of the macro step.
+            act = np.flatnonzero(alive)
+            if act.size:
+                tn = (j + 1) * H
+                due = state.due(tn, Y[act], act)
+                if due.any():
+                    state.fire(tn, Y[act[due]], act[due])
+                    ep_last[act[due]] = loop.task.error(
+                        Y[act[due]], state.input(tn, Y[act[due]], act[due])
+                    )
             if progress is not None:
                 progress((j + 1) * H)
             if deadline is not None and time.monotonic() > deadline:
@@ -299,7 +315,7 @@ def integrate_smc(
     if rec is not None:
         record_out = {k: np.array(v) for k, v in rec.items()}
     return _result(status, t_stop, Y, e_p0, ep_last, acc, max_tau, H, n_steps, n_calls, info,
-                   record_out, reason)  # fmt: skip
+                   record_out, reason, state)  # fmt: skip
 
 
 def _differences(loop: Loop, prev: BatchResult, fine: BatchResult) -> dict:

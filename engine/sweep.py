@@ -21,7 +21,9 @@ d = a sin(ω t) on every input (Eq. 68: a = 5 N m, ω = 1 rad/s for the paper's 
 Success
 -------
 A robot *succeeds* when its status is ``ok`` (no divergence, no gimbal lock) and
-|e_p(t_end)| ≤ ``success_tol`` · |e_p(0)|.  The success rate is given with a Wilson score
+|e_p(t_end)| ≤ ``success_tol`` · |e_p(0)| (e_p is the task's error: f of the segment
+followed, or the distance to a trajectory's reference); a goal's robot when it ends within
+the goal's tolerances (``goal_tol``, ``goal_tol_attitude``).  The success rate is given with a Wilson score
 interval (95 %).
 
 Distribution
@@ -302,10 +304,13 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
     )  # fmt: skip
     names = [k for k in s if k != "index"]
     tol = spec.cfg.success_tol
+    task_cols = _task_columns(_loop(spec).task, res)
     recs = []
     for j in range(len(s["index"])):
         st = STATUS_NAMES[int(res.status[j])]
         fe, e0 = float(res.final_abs_e_p[j]), float(res.e_p0[j])
+        extra = {k: v[j] for k, v in task_cols.items() if k != "success"}
+        ok = task_cols["success"][j] if "success" in task_cols else fe <= tol * abs(e0)
         recs.append(
             {
                 "index": int(s["index"][j]),
@@ -317,10 +322,33 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
                 "max_abs_tau": float(res.max_abs_tau[j]),
                 "t_stop": float(res.t_stop[j]),
                 "status": st,
-                "success": bool(st == "ok" and fe <= tol * abs(e0)),
+                **extra,
+                "success": bool(st == "ok" and ok),
             }
         )
     return recs
+
+
+def _task_columns(task: Any, res: Any) -> dict[str, Any]:
+    """Per-robot columns a task adds to runs.csv, and its success rule where it has its own.
+
+    A path made of pieces: ``segment_final`` (index reached); a goal: the final attitude
+    error, and success = within the goal's position and attitude tolerances.
+    """
+    st = res.state
+    if st is None or task.kind == "trajectory":
+        return {}
+    if task.kind == "path":
+        return {"segment_final": [int(m) for m in st.modes]} if len(task.segments) > 1 else {}
+    dp, da = task.errors(res.y)
+    s = task.settings
+    ok = dp <= s.tol
+    out: dict[str, Any] = {}
+    if task.goal.attitude is not None:
+        ok &= da <= s.tol_attitude
+        out["final_attitude_error_deg"] = [float(math.degrees(a)) for a in da]
+    out["success"] = [bool(v) for v in ok]
+    return out
 
 
 def pilot_indices(spec: SweepSpec, size: int = 8) -> list[int]:
@@ -432,6 +460,8 @@ def summarize(records: list[dict[str, Any]], specs: list[SweepSpec]) -> dict[str
         "seed": s0.seed,
         "t_end": s0.cfg.t_end,
         "path": s0.cfg.path,
+        "trajectory": getattr(s0.cfg, "trajectory", None),
+        "goal": getattr(s0.cfg, "goal", None),
         "model": s0.cfg.model,
         "vary": [asdict(v) for v in s0.vary],
         "amplitudes": list(s0.amplitudes),

@@ -61,11 +61,24 @@ def test_derivatives_of_abs_drop_the_dirac_delta():
     assert fv[3] == 0
 
 
-@pytest.mark.parametrize("path", bp.BUILTIN_PATHS, ids=lambda p: p.name)
-def test_generated_path_derivatives_equal_sympys_at_random_points(path):
+def _pieces():
+    """(id, expr, batch fn, scalar fn) of every single path and every segment."""
+    out = []
+    for p in bp.BUILTIN_PATHS:
+        if not p.segments:
+            out.append((p.name, p.expr, gp.FUNCTIONS[p.name], gp.SCALAR[p.name]))
+        for i, seg in enumerate(p.segments):
+            _, fb, f1, *_ = gp.SEGMENTS[p.name][i]
+            out.append((f"{p.name}-seg{i}", seg.expr, fb, f1))
+    return out
+
+
+@pytest.mark.parametrize(
+    "name, expr, fn, fn1", _pieces(), ids=lambda v: v if isinstance(v, str) else ""
+)
+def test_generated_path_derivatives_equal_sympys_at_random_points(name, expr, fn, fn1):
     rng = np.random.default_rng(36)
-    exprs = bp.derivatives(path.expr)
-    fn = gp.FUNCTIONS[path.name]
+    exprs = bp.derivatives(expr)
     pts = _points(rng)
     batch = fn(pts)
     assert batch.shape == (len(pts), 6)
@@ -74,14 +87,20 @@ def test_generated_path_derivatives_equal_sympys_at_random_points(path):
         scalar = fn(pt)  # the math fast path
         np.testing.assert_allclose(row, ref, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(scalar, ref, rtol=1e-12, atol=1e-12)
-        tup = gp.SCALAR[path.name](pt.tolist())  # the closed loop's form: a tuple of floats
+        tup = fn1(pt.tolist())  # the closed loop's form: a tuple of floats
         assert isinstance(tup, tuple) and len(tup) == 6
         np.testing.assert_allclose(tup, ref, rtol=1e-12, atol=1e-12)
 
 
 def test_generated_paths_module_has_paths_functions_and_evaluate():
     assert list(gp.PATHS) == ["circle", "line", "parabola", "circle-line"]
-    assert set(gp.FUNCTIONS) == set(gp.PATHS) == set(gp.SCALAR)
+    assert set(gp.FUNCTIONS) == set(gp.SCALAR) == {"circle", "line", "parabola"}
+    assert set(gp.FUNCTIONS) | set(gp.SEGMENTS) == set(gp.PATHS)
+    # circle-line: the circle until x < 1 (g = x - 1 < 0), then y - 5.
+    (f0, _, _, until0, g0, g01), (f1, _, _, until1, g1, g11) = gp.SEGMENTS["circle-line"]
+    assert (f0, until0, f1, until1, g1) == ("x**2 + y**2 - 16", "x < 1", "y - 5", None, None)
+    np.testing.assert_allclose(g0(np.array([[0.5, 2.0], [2.0, 0.0]]))[:, 0], [-0.5, 1.0])
+    assert g01([0.25, 7.0]) == (-0.75,)
     for formula, desc in gp.PATHS.values():
         assert isinstance(formula, str) and isinstance(desc, str) and "Eq. (36)" in desc
     np.testing.assert_array_equal(gp.evaluate("circle", [3.0, 4.0]), [9.0, 6.0, 8.0, 2.0, 0.0, 2.0])

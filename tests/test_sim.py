@@ -310,17 +310,24 @@ def test_bad_input(kw, fragment):
     assert "\n" not in msg
 
 
+#: f4 of Eq. (36) as one discontinuous f (what circle-line was before it became a path made of
+#: pieces): the circle for x > 1, the line y - 5 for x < 1.
+_JUMP = "(x - 1)/abs(x - 1)"
+F4_ONE_F = f"(1 + {_JUMP})/2*(x**2 + y**2 - 16) + (1 - {_JUMP})/2*(y - 5)"
+
+
 def test_run_stalled_at_the_switch_of_a_piecewise_path_stops_cleanly(monkeypatch):
-    """circle-line: at x = 1 f jumps, the law chatters across the switch, the run stops as stalled.
+    """One f with a jump at x = 1: the law chatters across the switch, the run stops as stalled.
 
     Without the stall check the adaptive steps shrink to ~1e-6 s and the run crawls for
     hours; with it the run stops where the robot reaches the switch (≈ 376 s: it rolls
-    along the circle at R C ≈ 5 mm/s) and keeps its data.
+    along the circle at R C ≈ 5 mm/s) and keeps its data.  (The built-in circle-line is a
+    path made of pieces and does not stall: tests/test_tracking.py.)
     """
     import bhq.engine.adaptive
 
     monkeypatch.setattr(bhq.engine.adaptive, "STALL_WINDOW", 1000)
-    res = run_sim(SimConfig(path="circle-line", controller="kinematic", t_end=500))
+    res = run_sim(SimConfig(path=F4_ONE_F, controller="kinematic", t_end=500))
     _one_line_stop(res, "stalled")
     assert 300 < res.t_stop < 500
     assert abs(res.q[-1, 0] - 1.0) < 1e-2  # at the switch x = 1
