@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SECTIONS = (
     ("bench_models", "a user's model against a built-in one"),
     ("bench_bhq1", "the physical model bhq1"),
+    ("bench_tracking", "trajectory tracking and point stabilisation against path following"),
 )
 
 

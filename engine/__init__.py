@@ -12,7 +12,9 @@ Everything a run knows about a model it learns from the model's generated module
     write_run(res, "out/my-run")
 
 Modules: ``settings`` (every setting, one table), ``models`` (loading, the model cache),
-``paths``, ``disturbance``, ``formulas``, ``loop`` (a closed loop), ``adaptive`` (one run,
+``paths`` (also paths made of pieces and waypoint polylines), ``references`` (timed
+references), ``planner`` (point stabilisation), ``tasks`` (what a run controls and its
+discrete state), ``disturbance``, ``formulas``, ``loop`` (a closed loop), ``adaptive`` (one run,
 adaptive SciPy solver), ``batch`` (N robots, fixed-step RK4), ``setvalued`` (the SMC's
 set-valued implicit Euler), ``run`` (a run from a configuration), ``metrics``, ``result``,
 ``outputs``, ``rundir`` (run folders), ``plots``, ``sweep``, ``paper``, ``progress``.
@@ -31,6 +33,8 @@ __all__ = [
     "merge",
     "load_model",
     "load_path",
+    "load_reference",
+    "parse_goal",
     "build",
     "run_sim",
     "SimResult",
@@ -53,6 +57,8 @@ _WHERE = {
     "merge": "settings",
     "load_model": "models",
     "load_path": "paths",
+    "load_reference": "references",
+    "parse_goal": "planner",
     "build": "run",
     "run_sim": "run",
     "SimResult": "result",

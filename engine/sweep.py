@@ -593,4 +593,10 @@ def default_sweep_dir(cfg: Any, specs: list[SweepSpec], root: str | Path = "out"
     key = repr(cfg) + "|" + ",".join(s.controller for s in specs)
     h = hashlib.sha256(key.encode()).hexdigest()[:8]
     ctrls = "-".join(s.controller for s in specs)
-    return Path(root) / f"sweep-{path_slug(cfg.path)}-{ctrls}-{h}"
+    traj, goal = getattr(cfg, "trajectory", None), getattr(cfg, "goal", None)
+    what = (
+        f"trajectory-{path_slug(traj)}" if traj is not None
+        else f"goal-{path_slug(goal)}" if goal is not None
+        else path_slug(cfg.path)
+    )  # fmt: skip
+    return Path(root) / f"sweep-{what}-{ctrls}-{h}"

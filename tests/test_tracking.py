@@ -364,6 +364,22 @@ def test_goal_from_ten_seeded_random_starts_within_1_cm_and_2_degrees(controller
     assert worst_t <= GOAL_TIME
 
 
+def test_planning_again_is_the_feedback_that_removes_a_model_error():
+    """The plant's radius 1 % larger than the controller's: the first plan ends far off the
+    attitude (each roll turns the ball by L/R_plant, not L/R); measured there, planned again
+    from where the robot is, the error shrinks plan by plan into the tolerance."""
+    res = _run(goal=GOAL, controller="pd", plant={"R": 0.101}, t_end=260)
+    assert res.status == "ok", res.message
+    errs = [c["attitude_error_deg"] for c in res.metrics["checks"]]
+    assert errs[0] > 10.0  # without planning again the goal would be missed
+    assert len(res.metrics["plans"]) >= 2 and all(
+        b < a for a, b in zip(errs[:-1], errs[1:], strict=True)
+    )
+    assert res.metrics["final_attitude_error_deg"] <= 2.0
+    assert res.metrics["final_position_error"] <= 0.01
+    assert {ev.what for ev in res.state.events} == {"plan again"}
+
+
 def test_goal_not_reached_in_time_is_not_converged_and_says_how_long_the_plan_is():
     res = _run(goal=GOAL, controller="kinematic", t_end=20)
     assert res.status == "not_converged"
@@ -430,3 +446,36 @@ def test_sim_command_writes_a_trajectory_run(tmp_path):
     mt = json.loads((tmp_path / "tr" / "metrics.json").read_text())
     assert mt["task"] == "trajectory" and mt["decay_rate"] == pytest.approx(1.0, rel=0.05)
     assert (tmp_path / "tr" / "path.png").stat().st_size > 10_000
+
+
+# -- 5. sweeps ----------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "kw, vary, column",
+    [
+        # The plant's radius sets the rolling speed (the direction of travel along the circle
+        # depends on the start, so the start is kept): each robot switches at its own time.
+        ({"path": "circle until x < 2.55; y - 3.6", "controller": "kinematic", "t_end": 40.0},
+         "R=0.098..0.102", "segment_final"),
+        ({"trajectory": "circle", "controller": "pd", "t_end": 30.0}, "x0=2.8..3.2", None),
+        ({"goal": GOAL, "controller": "kinematic", "t_end": GOAL_TIME}, "x0=2.8..3.2",
+         "final_attitude_error_deg"),
+    ],
+    ids=["pieces", "trajectory", "goal"],
+)  # fmt: skip
+def test_a_sweep_runs_each_task_per_robot(kw, vary, column):
+    """The batch engine (RK4 at a fixed step here, no step check) on three different robots:
+    each switches / tracks / plans on its own, and succeeds by its task's rule."""
+    from dataclasses import replace
+
+    from bhq.engine.sweep import build_specs, run_chunk
+
+    cfg = merge(SimConfig(), {**kw, "n": 3, "vary": (vary,), "seed": 4})
+    spec = replace(build_specs(cfg, (kw["controller"],))[0], dt=0.01)
+    recs = run_chunk(spec, (0, 1, 2))
+    name = vary.split("=")[0]
+    assert len({r[name] for r in recs}) == 3
+    assert all(r["status"] == "ok" and r["success"] for r in recs), recs
+    if column == "segment_final":
+        assert all(r[column] == 1 for r in recs)
+    elif column is not None:
+        assert all(r[column] <= 2.0 for r in recs)
