@@ -327,7 +327,7 @@ def integrate_rk4(
             nonfinite = ~np.isfinite(Yn).all(axis=1)
             t_new = (j + 1) * h
             # Events (a switching condition holding, a plan's end) at the end of the step.
-            if state is not None and loop.controller != "open-loop":
+            if state.has_events and loop.controller != "open-loop":
                 with np.errstate(all="ignore"):
                     due = state.due(t_new, Yn, act) & ~nonfinite
                 if due.any():

@@ -292,7 +292,7 @@ def integrate_smc(
                     if cur.size == 0:
                         break
             # Events (a switching condition holding, a plan's end) at the end of the macro step.
-            act = np.flatnonzero(alive)
+            act = np.flatnonzero(alive) if state.has_events else act[:0]
             if act.size:
                 tn = (j + 1) * H
                 due = state.due(tn, Y[act], act)

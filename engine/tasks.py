@@ -114,6 +114,10 @@ class TaskState:
     events : list of Event
     """
 
+    #: Whether this task has events at all (a single path and a trajectory have none: the
+    #: integrators then skip the per-step checks).
+    has_events = False
+
     def __init__(self, task: Task, n: int) -> None:
         self.task = task
         self.modes = np.zeros(n, dtype=np.int64)
@@ -204,6 +208,10 @@ class PathState(TaskState):
     """The active segment of each robot."""
 
     task: PathTask
+
+    @property
+    def has_events(self) -> bool:
+        return len(self.task.segments) > 1
 
     def input(self, t, Y, rows):
         segs = self.task.segments
@@ -507,6 +515,7 @@ class GoalState(TaskState):
     """Each robot's plans; the active one is ``plans[row][modes[row]]``."""
 
     task: GoalTask
+    has_events = True
 
     def __init__(self, task: GoalTask, t0: float, Y0: np.ndarray) -> None:
         super().__init__(task, Y0.shape[0])
