@@ -32,6 +32,11 @@ Figures of a run
     disturbance and the model error.
 ``error.png``
     e_p(t) = f(x, y) (Eq. 20), and |e_p| on a log scale with 1 % of |e_p(0)|.
+    A path made of pieces: each segment's curve in its own colour (a polyline: its
+    waypoints), the trace coloured by the segment followed, the switch points marked; a
+    trajectory: the reference p_d(t) over the run; a goal: the goal, the planned rolls.
+    In ``error.png`` a trajectory shows |p − p_d|, a goal the distance to it (and the
+    attitude error in a third panel); switch times and re-plans are vertical lines.
 ``velocity.png``
     v = [β̇, φ̇] against the law's v_c = [β̇_c, C] (Eq. 26).
 ``torque.png``
@@ -84,6 +89,8 @@ COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e3
 #: Line styles and widths that keep coinciding curves apart (the later one dashed on top).
 STYLES = (("-", 2.4), ("--", 1.5), ("-.", 1.4), (":", 1.8), ("-", 0.9))
 PATH_STYLE = {"color": "0.35", "ls": (0, (5, 3)), "lw": 1.1}
+#: The segments of a path made of pieces (the start and stop marks keep green and red).
+SEG_COLORS = (COLORS[0], COLORS[4], COLORS[5], COLORS[7], COLORS[6])
 _RC = {
     "font.size": 9.0,
     "axes.titlesize": 9.0,
@@ -321,12 +328,71 @@ def _stop(res: Any) -> dict[str, Any] | None:
     return {"status": res.status, "t": float(res.t_stop)}
 
 
+class _InRegion:
+    """Segment ``k`` of a path made of pieces where it is the one followed (its region:
+    the earlier segments' conditions hold there, its own does not), for :func:`zero_lines`:
+    outside its region it has no zero."""
+
+    def __init__(self, path: Any, k: int) -> None:
+        self.path, self.k, self.seg = path, k, path.segments[k].path
+
+    def f(self, xy: np.ndarray) -> np.ndarray:
+        return self.seg.f(xy)
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        fv = np.array(self.seg(xy), dtype=float)
+        fv[self.path.region(xy) != self.k, 0] = np.inf
+        return fv
+
+
+def _task_marks(res: Any, t: np.ndarray, xy: np.ndarray, i: np.ndarray, view: dict) -> dict:
+    """What path.png shows of a task (docs/tracking.md): the segments of a path made of
+    pieces (their curves or waypoints, the mode of each drawn sample, the switches), the
+    reference of a trajectory or the planned rolls of a goal, and the goal."""
+    out: dict[str, Any] = {"segments": [], "modes": None, "switches": [], "reference": None,
+                           "goal": None}  # fmt: skip
+    task = getattr(res, "task", None)
+    kind = getattr(task, "kind", "path")
+    extra = getattr(res, "extra", None) or {}
+    segs = getattr(res.path, "segments", ()) if res.path is not None else ()
+    if len(segs) > 1:
+        wp = getattr(res.path, "waypoints", None)
+        if wp is not None:
+            out["waypoints"] = np.asarray(wp, dtype=float)
+        else:
+            for k, seg in enumerate(segs):
+                until = f" until {seg.until}" if seg.until else ""
+                own = _InRegion(res.path, k)
+                out["segments"].append({
+                    "label": f"segment {k + 1}: {seg.path.formula}{until}",
+                    "lines": zero_lines(own, view["window"]),
+                    "zoom_lines": zero_lines(own, view["zoom"], 121) if view["zoom"] else [],
+                })  # fmt: skip
+        state = getattr(res, "state", None)
+        m = state.modes_along(t) if state is not None else np.zeros(len(t), dtype=np.int64)
+        out["modes"] = m[i]
+        mt = res.metrics
+        out["switches"] = [
+            (float(ts), [float(v) for v in pt])
+            for ts, pt in zip(mt.get("switch_times", []), mt.get("switch_points", []), strict=False)
+        ]
+    if kind in ("trajectory", "goal") and "xd" in extra:
+        ref = np.column_stack([extra["xd"], extra["yd"]]).astype(float)
+        lab = f"reference p_d(t): {task.formula}" if kind == "trajectory" else "planned rolls"
+        out["reference"] = {"xy": ref[decimate(ref)], "label": lab}
+    if kind == "goal":
+        out["goal"] = [float(v) for v in task.goal.position[:2]]
+    return out
+
+
 def figure_data(res: Any) -> dict[str, Any]:
     """Everything the figures of a run show, as plain arrays and strings (picklable)."""
     mt = res.metrics
     formula = mt.get("formula") or (res.path.formula if res.path is not None else "")
     name = mt.get("path", "")
     path_txt = f"f = {formula}" if name == formula else f"{name}, f = {formula}"
+    if getattr(getattr(res, "task", None), "kind", "path") != "path":
+        path_txt = name  # a trajectory or a goal: its name says it (no f)
     status = "" if res.status == "ok" else f" [{res.status} at t = {res.t_stop:.3g} s]"
     title = f"{path_txt} — {mt.get('controller', '')}, model {mt.get('model', '')}{status}"
     subtitle = [disturbance_text(mt.get("disturbance")), model_error_text(mt)]
@@ -347,14 +413,25 @@ def figure_data(res: Any) -> dict[str, Any]:
             "view": path_view(res.path, xy),
         },
     }
+    d["path"].update(_task_marks(res, t, xy, i, d["path"]["view"]))
     e = np.asarray(res.e_p, dtype=float)
     ae = np.abs(e)
     pos = ae > 0
+    kind = getattr(getattr(res, "task", None), "kind", "path")
+    extra = getattr(res, "extra", None) or {}
+    state = getattr(res, "state", None)
     d["error"] = {
+        "kind": kind,
         "e": _series(t, e),
         "abs": _series(t[pos], ae[pos]),
         "e0": float(ae[0]) if ae.size else 0.0,
+        "events": [float(ev.t) for ev in state.events] if state is not None else [],
     }
+    if kind == "goal" and "attitude_error_deg" in extra:
+        d["error"]["attitude"] = _series(t, np.asarray(extra["attitude_error_deg"], dtype=float))
+    if kind == "goal" and "e_track" in extra:
+        et = np.asarray(extra["e_track"], dtype=float)
+        d["error"]["track"] = _series(t[et > 0], et[et > 0])
     vel = []
     for k, cname in enumerate(res.names["vc"]):
         vname = cname[:-2]
@@ -566,19 +643,38 @@ def square_limits(ax, window, width_in: float, height_in: float) -> None:
     ax.set_ylim(cy - hy, cy + hy)
 
 
+def _seg_style(j: int) -> dict[str, Any]:
+    """Segment j's curve: dashed, in the colour its part of the trace has."""
+    return {"color": SEG_COLORS[j % len(SEG_COLORS)], "ls": "--", "lw": 1.1, "alpha": 0.7}
+
+
 def _draw_path(d: dict[str, Any]):
     p = d["path"]
     view = p["view"]
     zoom = view["zoom"] is not None
     side = 4.2
-    labels = [fit(f"path f = 0: {p['formula']}", 5.5, 8), "robot (x, y)",
-              f"start ({p['start'][0]:.3g}, {p['start'][1]:.3g})"]  # fmt: skip
+    segs, modes = p.get("segments", []), p.get("modes")
+    labels = [] if (segs or "waypoints" in p) else [fit(f"path f = 0: {p['formula']}", 5.5, 8)]
+    labels += [fit(sg["label"], 5.5, 8) for sg in segs]
+    if "waypoints" in p:
+        labels.append("waypoints (polyline)")
+    if modes is None:
+        labels.append("robot (x, y)")
+    else:
+        labels += [f"robot on segment {int(k) + 1}" for k in np.unique(modes)]
+    labels.append(f"start ({p['start'][0]:.3g}, {p['start'][1]:.3g})")
     stop = d["stop"]
     labels.append(
         f"stop: {stop['status']} at t = {stop['t']:.3g} s"
         if stop
         else f"end, t = {p['t_end']:.3g} s"
     )
+    if p.get("switches"):
+        labels.append("switch (its time beside it)")
+    if p.get("reference"):
+        labels.append(fit(p["reference"]["label"], 5.5, 8))
+    if p.get("goal"):
+        labels.append(f"goal ({p['goal'][0]:g}, {p['goal'][1]:g})")
     if zoom:
         labels.append("zoom window (right)")
     width = 0.8 + side + (0.8 + side if zoom else 0.0) + 0.35
@@ -588,16 +684,39 @@ def _draw_path(d: dict[str, Any]):
     fig = new_figure(width, height)
     titles(fig, d["title"], d["subtitle"])
     bottom = band + 0.5
-    panels = [(add_axes(fig, 0.8, bottom, side, side), view["window"], view["lines"])]
+    panels = [(add_axes(fig, 0.8, bottom, side, side), view["window"], view["lines"], "lines")]
     if zoom:
-        panels.append(
-            (add_axes(fig, 0.8 + side + 0.8, bottom, side, side), view["zoom"], view["zoom_lines"])
-        )
+        panels.append((add_axes(fig, 0.8 + side + 0.8, bottom, side, side), view["zoom"],
+                       view["zoom_lines"], "zoom_lines"))  # fmt: skip
     xy = p["xy"]
-    for k, (ax, window, lines) in enumerate(panels):
-        for seg in lines:
+    pieces = bool(segs) or "waypoints" in p  # drawn piece by piece instead of as one f
+    for k, (ax, window, lines, which) in enumerate(panels):
+        for seg in [] if pieces else lines:
             ax.plot(seg[:, 0], seg[:, 1], **PATH_STYLE)
-        ax.plot(xy[:, 0], xy[:, 1], color=COLORS[0], lw=1.6)
+        for j, sg in enumerate(segs):
+            for ln in sg[which]:
+                ax.plot(ln[:, 0], ln[:, 1], **_seg_style(j))
+        if "waypoints" in p:
+            w = p["waypoints"]
+            ax.plot(w[:, 0], w[:, 1], marker="D", ms=4, **PATH_STYLE)
+        if p.get("reference"):
+            r = p["reference"]["xy"]
+            ax.plot(r[:, 0], r[:, 1], **PATH_STYLE)
+        if modes is None:
+            ax.plot(xy[:, 0], xy[:, 1], color=COLORS[0], lw=1.6)
+        else:
+            for m in np.unique(modes):
+                sel = np.flatnonzero(modes == m)
+                lo, hi = sel[0], min(sel[-1] + 2, len(xy))  # join the pieces of the trace
+                ax.plot(
+                    xy[lo:hi, 0], xy[lo:hi, 1], color=SEG_COLORS[int(m) % len(SEG_COLORS)], lw=1.6
+                )
+        for ts, pt in p.get("switches", []):
+            ax.plot(*pt, "X", color="k", ms=8)
+            ax.annotate(f"t = {ts:.4g} s", pt, textcoords="offset points", xytext=(6, -12),
+                        fontsize=7)  # fmt: skip
+        if p.get("goal"):
+            ax.plot(*p["goal"], "*", color=COLORS[1], ms=14)
         ax.plot(*p["start"], "o", color=COLORS[2], ms=7)
         if stop:
             ax.plot(*p["end"], "x", color=COLORS[3], ms=9, mew=2.2)
@@ -615,14 +734,27 @@ def _draw_path(d: dict[str, Any]):
         panels[0][0].add_patch(
             Rectangle((z[0], z[2]), z[1] - z[0], z[3] - z[2], fill=False, ec="k", lw=0.9, ls=":")
         )
-    handles = [
-        legend_handle(**PATH_STYLE),
-        legend_handle(color=COLORS[0], lw=1.6),
-        legend_handle(marker="o", color=COLORS[2], ms=7, ls=""),
+    handles = [] if (segs or "waypoints" in p) else [legend_handle(**PATH_STYLE)]
+    handles += [legend_handle(**_seg_style(j)) for j in range(len(segs))]
+    if "waypoints" in p:
+        handles.append(legend_handle(marker="D", ms=4, **PATH_STYLE))
+    if modes is None:
+        handles.append(legend_handle(color=COLORS[0], lw=1.6))
+    else:
+        handles += [legend_handle(color=SEG_COLORS[int(m) % len(SEG_COLORS)], lw=1.6)
+                    for m in np.unique(modes)]  # fmt: skip
+    handles.append(legend_handle(marker="o", color=COLORS[2], ms=7, ls=""))
+    handles += [
         legend_handle(marker="x", color=COLORS[3], ms=9, mew=2.2, ls="")
         if stop
         else legend_handle(marker="s", color=COLORS[3], ms=6, ls=""),
     ]
+    if p.get("switches"):
+        handles.append(legend_handle(marker="X", color="k", ms=8, ls=""))
+    if p.get("reference"):
+        handles.append(legend_handle(**PATH_STYLE))
+    if p.get("goal"):
+        handles.append(legend_handle(marker="*", color=COLORS[1], ms=14, ls=""))
     if zoom:
         from matplotlib.patches import Patch
 
@@ -656,20 +788,37 @@ def _mark_stop(ax, t: np.ndarray, y: np.ndarray, color: str) -> None:
         ax.plot(t[-1], y[-1], "x", color=color, ms=8, mew=2)
 
 
+_ERROR_LABELS = {  # what e_p is for each task (docs/tracking.md)
+    "path": ("e_p = f(x, y)", "e_p (units of f)", "|e_p| (log)", "|e_p|"),
+    "trajectory": ("|p - p_d| (m)", "|p - p_d| (m)", "|p - p_d| (log)", "|p - p_d| (m)"),
+    "goal": ("distance to the goal (m)", "distance (m)", "distance (log)", "distance (m)"),
+}
+
+
 def _draw_error(d: dict[str, Any]):
     er = d["error"]
-    labels = ["e_p = f(x, y)", "|e_p| (log)"]
+    lab, ylab1, lab2, ylab2 = _ERROR_LABELS.get(er.get("kind", "path"), _ERROR_LABELS["path"])
+    labels = [lab, lab2]
     if er["e0"] > 0:
-        labels.append("1 % of |e_p(0)|")
+        labels.append("1 % of the initial value")
+    if er.get("track"):
+        labels.append("|p - p_d| to the planned rolls (m, log)")
+    if er.get("attitude"):
+        labels.append("attitude error (deg)")
+    if er.get("events"):
+        labels.append("switch or re-plan")
     stop = d["stop"]
     if stop:
         labels.append(_stop_label(stop))
     ncol, band = legend_layout(labels, 6.0)
-    fig, (ax1, ax2) = _stacked(2, 6.4, band, 1.95, title_height(6.4, d["title"], d["subtitle"]))
+    n_panels = 3 if er.get("attitude") else 2
+    top = title_height(6.4, d["title"], d["subtitle"])
+    fig, axes = _stacked(n_panels, 6.4, band, 1.95, top)
+    ax1, ax2 = axes[:2]
     titles(fig, d["title"], d["subtitle"])
     t, e = er["e"]
     ax1.plot(t, e, color=COLORS[0])
-    ax1.set_ylabel("e_p (units of f)")
+    ax1.set_ylabel(ylab1)
     ta, ae = er["abs"]
     ax2.plot(ta, ae, color=COLORS[1])
     if len(ae):
@@ -682,7 +831,19 @@ def _draw_error(d: dict[str, Any]):
     if er["e0"] > 0:
         ax2.axhline(0.01 * er["e0"], color="0.3", ls=":", lw=1.2)
         handles.append(legend_handle(color="0.3", ls=":", lw=1.2))
-    ax2.set_ylabel("|e_p|")
+    if er.get("track"):
+        ax2.plot(*er["track"], color=COLORS[2], lw=0.9)
+        handles.append(legend_handle(color=COLORS[2], lw=0.9))
+    if er.get("attitude"):
+        axes[2].plot(*er["attitude"], color=COLORS[4])
+        axes[2].set_ylabel("attitude (deg)")
+        handles.append(legend_handle(color=COLORS[4]))
+    if er.get("events"):
+        for ax in axes:
+            for te in er["events"]:
+                ax.axvline(te, color="0.5", ls="--", lw=0.8)
+        handles.append(legend_handle(color="0.5", ls="--", lw=0.8))
+    ax2.set_ylabel(ylab2)
     if stop:
         _mark_stop(ax1, t, e, "k")
         _mark_stop(ax2, ta, ae, "k")
@@ -964,7 +1125,8 @@ def sweep_data(
             "n_ok": st.get("ok", 0),
             "n": n,
         }
-    title = f"{summary['path']}, model {summary['model']}, n = {summary['n']} robots per controller"
+    what = summary.get("trajectory") or summary.get("goal") or summary["path"]
+    title = f"{what}, model {summary['model']}, n = {summary['n']} robots per controller"
     if summary.get("t_end") is not None:
         title += f", t_end = {summary['t_end']:g} s"
     return {"title": title, "controllers": ctrl, "edges": edges, "log": log}

@@ -919,7 +919,20 @@ def test_whole_path_companion_unbounded_paths_and_jumps():
     xy = np.array([[3.0, 3.0], [2.6, 3.05]])
     v = path_view(load_path("line"), xy)
     assert v["window"][1] - v["window"][0] <= 2 * SEARCH_HALF * 1.2
-    v = path_view(load_path("circle-line"), xy)
+
+    class Jump:  # f = circle for x > 1, line y = 5 for x <= 1: a sign change, no zero, at x = 1
+        def f(self, xy):
+            x, y = xy[..., 0], xy[..., 1]
+            return np.where(x > 1, x**2 + y**2 - 16, y - 5)
+
+        def __call__(self, xy):
+            x, y = xy[:, 0], xy[:, 1]
+            circ = x > 1
+            one = np.ones_like(x)
+            return np.column_stack([self.f(xy), np.where(circ, 2 * x, 0 * one),
+                                    np.where(circ, 2 * y, one)])  # fmt: skip
+
+    v = path_view(Jump(), xy)
     pts = np.concatenate(v["lines"])
     on_line = pts[np.abs(pts[:, 1] - 5) < 1e-6]
     assert on_line.size and on_line[:, 0].max() <= 1.0 + 0.1
@@ -982,7 +995,8 @@ def test_fig5_and_fig8_do_not_look_the_same():
     d8 = paper.figure_data(8, _paper_runs(("fig8-pd-paper",)))
     p5, p8 = np.concatenate(d5["view"]["lines"]), np.concatenate(d8["view"]["lines"])
     assert p5[:, 0].min() < -3.9  # the whole circle
-    assert np.any(np.abs(p8[:, 1] - 5.0) < 1e-6)  # the line y = 5
+    # the line y = 5 (the zero contour of the segments' product: a grid's interpolation off)
+    assert np.any(np.abs(p8[:, 1] - 5.0) < 1e-2)
     assert not np.any((p8[:, 0] < 0.9) & (np.abs(np.hypot(p8[:, 0], p8[:, 1]) - 4) < 0.05))
 
 
