@@ -43,6 +43,7 @@ __all__ = [
     "diff_files",
     "count_ops",
     "source_hash",
+    "fuse",
 ]
 
 
@@ -149,6 +150,12 @@ class _MathPrinter(PythonCodePrinter):
         # sqrt via math.sqrt is faster and exact-rounded; x**-1 as 1/x.
         if expr.exp == sp.S.Half:
             return f"math.sqrt({self._print(expr.base)})"
+        # The square of a name as a product (parenthesised: it may stand in a denominator):
+        # one rounding, like pow, at a third of its cost on floats (the scalar forms' hot
+        # path); other powers stay pow.
+        if isinstance(expr.base, sp.Symbol) and expr.exp == 2:
+            b = self._print(expr.base)
+            return f"({b}*{b})"
         return super()._print_Pow(expr, rational=rational)
 
 
@@ -188,6 +195,27 @@ def _cse(entries: list[sp.Expr], syms=None):
     return repl, reduced
 
 
+def _propagate(named, outputs):
+    """Constants and aliases of a program folded into what uses them.
+
+    A named value that is a number or a bare symbol (``_m01 = 0``, ``_dq2 = dbeta``) is
+    substituted into the later values and the outputs instead of being assigned, so that
+    SymPy drops what it zeroes (an LDLᵀ solve of a diagonal M̄ keeps no off-diagonal work).
+    Values are taken in program order; a stage may only use earlier names.
+    """
+    sub: dict = {}
+    kept = []
+    for a, b in named:
+        b = b.xreplace(sub) if sub else b
+        if b.is_number or isinstance(b, sp.Symbol):
+            sub[a] = b
+        else:
+            kept.append((a, b))
+    if sub:
+        outputs = [e.xreplace(sub) for e in outputs]
+    return kept, outputs
+
+
 def _program(fn: Function):
     """The function as a straight-line program: a list of (symbol, expr) and the outputs.
 
@@ -196,9 +224,10 @@ def _program(fn: Function):
     (stable: CSE's order wherever it is already valid), since a named value may use
     earlier names and a common subexpression may contain a name.
     """
-    named = [(a, b) for stage in fn.stages for (a, b) in stage]
+    named, outputs = _propagate(
+        [(a, b) for stage in fn.stages for (a, b) in stage], _entries(fn.expr)
+    )
     names = [a for a, _ in named]
-    outputs = _entries(fn.expr)
     repl, reduced = _cse([b for _, b in named] + outputs)
     items = list(repl) + list(zip(names, reduced[: len(names)], strict=True))
     keys = {s for s, _ in items}
@@ -235,15 +264,21 @@ def render_function(fn: Function) -> str:
     argnames = ", ".join(a.name for a in fn.args)
     mp, npp = _MathPrinter(), _NumpyPrinter()
 
+    argset = {a.name for a in fn.args}
+    # A symbol may share an argument's name (the coordinate y and the state y): the scalar
+    # form then unpacks from a private alias, so that no name changes its type (numba).
+    clash = {str(s) for s in used} & argset
+
     def unpack(printer_is_np: bool) -> list[str]:
         lines = []
+        if not printer_is_np and fn.flat:
+            lines += [f"    _in_{n} = {n}" for n in (a.name for a in fn.args) if n in clash]
         for a in fn.args:
             if not printer_is_np and fn.flat:
                 if any(s in used for s in a.symbols):
                     names = [str(s) if s in used else "_" for s in a.symbols]
-                    lines.append(
-                        f"    {', '.join(names)}{',' if len(names) == 1 else ''} = {a.name}"
-                    )
+                    src = f"_in_{a.name}" if a.name in clash else a.name
+                    lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = {src}")
                 continue
             for i, s in enumerate(a.symbols):
                 if s in used:
@@ -334,6 +369,30 @@ def render_function(fn: Function) -> str:
             b_lines.append(f"    _out[..., {idx}] = {npp.doprint(r)}")
         b_lines.append("    return _out")
     return "\n".join(b_lines) + "\n\n\n" + "\n".join(s_lines) + "\n"
+
+
+def fuse(fn: Function, arg: str, values: Sequence[sp.Expr], name: str, doc: str = "") -> Function:
+    """``fn`` with the vector argument ``arg`` computed inside it from the other arguments.
+
+    ``values[i]`` (an expression in the other arguments' symbols) replaces ``arg``'s i-th
+    symbol: a constant is substituted into every expression (SymPy drops what it zeroes), any
+    other value becomes a named intermediate of a first stage, so the result is one
+    straight-line program from one CSE over the values, the stages and the outputs (no
+    call, no tuple in between).  Used to fuse a built-in path's derivatives into a closed
+    loop (:mod:`bhq.codegen.loops`).
+    """
+    a = next(x for x in fn.args if x.name == arg)
+    vals = [sp.sympify(v) for v in values]
+    if len(vals) != len(a.symbols):
+        raise ValueError(f"{fn.name}: {len(vals)} values for the {len(a.symbols)} of {arg}")
+    const = {s: v for s, v in zip(a.symbols, vals, strict=True) if v.is_number}
+    first = tuple((s, v) for s, v in zip(a.symbols, vals, strict=True) if not v.is_number)
+    stages = tuple(tuple((k, e.xreplace(const)) for k, e in st) for st in fn.stages)
+    if first:
+        stages = (first + (stages[0] if stages else ()),) + stages[1:]
+    args = tuple(x for x in fn.args if x.name != arg)
+    expr = fn.expr.xreplace(const)
+    return Function(name, args, expr, doc or fn.doc, dict(fn.extra), stages, fn.flat)
 
 
 def source_hash(*files: Path) -> str:

@@ -44,6 +44,7 @@ from typing import Any
 import sympy as sp
 
 from .emit import Arg, Function
+from .emit import fuse as emit_fuse
 
 __all__ = [
     "Controller",
@@ -52,6 +53,8 @@ __all__ = [
     "gain_names",
     "state_names",
     "loop_functions",
+    "fused_functions",
+    "fused_name",
     "ldl_solve",
     "plant_stage",
     "named",
@@ -268,3 +271,35 @@ def loop_functions(d) -> list[Function]:
         if c.applies(d):
             fns += c.functions(cx)
     return fns
+
+
+def fused_name(name: str, path: str) -> str:
+    """Name of the closed loop ``name`` fused with the built-in path ``path``
+    (``rhs_pd__parabola``; ``circle-line`` → ``circle_line``)."""
+    return f"{name}__{path.replace('-', '_')}"
+
+
+def fused_functions(fns: list[Function]) -> list[Function]:
+    """Every closed loop that takes the path (an ``fv`` argument), fused with each built-in path.
+
+    ``<name>__<path>`` takes the arguments of ``<name>`` without ``fv`` and computes the
+    path's derivatives [f, f_x, f_y, f_xx, f_xy, f_yy] (Eq. 19) at the state's (x, y) itself,
+    in one CSE with the plant and the law (:func:`bhq.codegen.emit.fuse`): one function of
+    plain floats per model, controller and path, nothing packed in between.  Any
+    controller's loop gets its fused forms (nothing here names a controller).
+    """
+    from .paths import BUILTIN_PATHS, derivatives
+
+    out = []
+    for p in BUILTIN_PATHS:
+        fv = derivatives(p.expr)
+        for fn in fns:
+            if not fn.flat or all(a.name != "fv" for a in fn.args):
+                continue
+            doc = (
+                f"{fn.name} on the built-in path {p.name!r} (f = {p.formula}, {p.ref}): the\n"
+                "path's derivatives fv are computed inside, from one CSE with the loop.\n"
+                f"Arguments and outputs as {fn.name}, without fv."
+            )
+            out.append(emit_fuse(fn, "fv", fv, fused_name(fn.name, p.name), doc))
+    return out

@@ -31,6 +31,7 @@ from .emit import Arg, Function, header, render_module, source_hash
 from .kinematics import Kinematics, kinematics
 from .model import ModelSpec
 from .models import BUILTIN, load_model, model_source
+from .paths import BUILTIN_PATHS
 from .regressor import Regressor, reference_symbols
 
 __all__ = ["API", "Derivation", "derive", "functions", "module_text", "model_files"]
@@ -194,7 +195,9 @@ def functions(d: Derivation) -> list[Function]:
     fns += laws_mod.law_functions(d.law, q, v, p)
     from . import loops
 
-    fns += loops.loop_functions(d)
+    closed = loops.loop_functions(d)
+    fns += closed
+    fns += loops.fused_functions(closed)
     return fns
 
 
@@ -244,6 +247,10 @@ CONTROLLERS = {controllers!r}
 DEFAULT_CONTROLLER = {default!r}
 GAINS = {gains!r}
 STATES = {states!r}
+
+#: Built-in paths every closed loop with a path argument is also generated fused with:
+#: ``<loop>__<path>`` (e.g. ``rhs_pd__parabola``), the arguments of ``<loop>`` without ``fv``.
+FUSED_PATHS = {fused!r}
 
 
 def parameters(overrides=None, **kwargs):
@@ -305,6 +312,7 @@ def module_text(d: Derivation, command: str | None = None) -> str:
         default=m.default_controller or ("pd" if "pd" in ctrls else ctrls[0]),
         gains=loops.gain_names(d),
         states=loops.state_names(d),
+        fused=tuple(p.name for p in BUILTIN_PATHS),
     )
     return render_module(head, pre, functions(d))
 

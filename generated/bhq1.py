@@ -67,6 +67,10 @@ DEFAULT_CONTROLLER = 'kinematic'
 GAINS = {'kinematic': ('C', 'k', 'eps')}
 STATES = {'kinematic': ()}
 
+#: Built-in paths every closed loop with a path argument is also generated fused with:
+#: ``<loop>__<path>`` (e.g. ``rhs_pd__parabola``), the arguments of ``<loop>`` without ``fv``.
+FUSED_PATHS = ('circle', 'line', 'parabola', 'circle-line')
+
 
 def parameters(overrides=None, **kwargs):
     """Parameter vector ``p`` from the defaults and a mapping (or keywords) of overrides.
@@ -493,15 +497,15 @@ def _M_1(q, p):
     _x41 = -_x23*_x38
     _x42 = _x1*_x2
     _x43 = _x15*(-_x18*_x9 + _x19*_x32 + _x20*_x32 + _x21*_x42 - _x27*_x42)
-    _x44 = _x12**2
+    _x44 = (_x12*_x12)
     _x45 = J_fz*_x44
-    _x46 = _x11**2
+    _x46 = (_x11*_x11)
     _x47 = J_fz*_x46
     _x48 = J_fy*_x44
     _x49 = J_fy*_x46
     _x50 = 2*_x46
-    _x51 = l**2*m_p
-    _x52 = _x51*_x8**2
+    _x51 = (l*l)*m_p
+    _x52 = _x51*(_x8*_x8)
     _x53 = _x44*_x52
     _x54 = _x46*_x52
     _x55 = _x21*_x27
@@ -533,7 +537,7 @@ def _M_1(q, p):
     _x81 = J_fx*_x3 + J_p*_x3 + _x3*_x52 + _x75*_x80 + _x76*_x80
     _x82 = -I_s*_x3 - _x81
     _x83 = -_x78
-    _x84 = _x7**2
+    _x84 = (_x7*_x7)
     _x85 = J_fz*_x84
     _x86 = _x48*_x84
     _x87 = _x45*_x84
@@ -706,12 +710,12 @@ def _Mbar_1(q, p):
     J_fz = _in_p[8]
     J_p = _in_p[9]
     _x0 = math.cos(phi)
-    _x1 = _x0**2
+    _x1 = (_x0*_x0)
     _x2 = J_fz*_x1
     _x3 = math.cos(theta)
-    _x4 = _x3**2
+    _x4 = (_x3*_x3)
     _x5 = J_fz*_x4
-    _x6 = R**2
+    _x6 = (R*R)
     _x7 = _x6*m_f
     _x8 = _x6*m_p
     _x9 = _x6*m_s
@@ -719,8 +723,8 @@ def _Mbar_1(q, p):
     _x11 = J_fy*_x4
     _x12 = 2*_x4
     _x13 = math.cos(alpha)
-    _x14 = l**2*m_p
-    _x15 = _x13**2*_x14
+    _x14 = (l*l)*m_p
+    _x15 = (_x13*_x13)*_x14
     _x16 = _x1*_x15
     _x17 = _x15*_x4
     _x18 = math.sin(phi)
@@ -763,7 +767,7 @@ def _Mbar_1(q, p):
     _x55 = _x14*_x36
     _x56 = _x14*_x31
     _x57 = J_p*_x31 + J_p*_x36 + _x29*_x31 + _x29*_x36 - _x35 + _x55 + _x56
-    _x58 = _x32**2
+    _x58 = (_x32*_x32)
     _x59 = J_fx + J_p + _x15
     _x60 = I_s + _x59
     _x61 = _x32*_x49
@@ -1271,9 +1275,9 @@ def _Vbar_1(q, v, p):
     _x27 = _x26*dbeta
     _x28 = _x25*_x27
     _x29 = _x24*_x28
-    _x30 = _x5**2
+    _x30 = (_x5*_x5)
     _x31 = 2*_x30
-    _x32 = _x0**2
+    _x32 = (_x0*_x0)
     _x33 = 2*_x32
     _x34 = _x1*_x6
     _x35 = _x25*dalpha
@@ -1291,13 +1295,13 @@ def _Vbar_1(q, v, p):
     _x47 = _x26*dtheta
     _x48 = R*_x47
     _x49 = _x22*_x48
-    _x50 = l**2
+    _x50 = (l*l)
     _x51 = _x50*m_p
     _x52 = _x20*_x51
     _x53 = _x35*_x52
     _x54 = _x32*_x53
     _x55 = _x30*_x53
-    _x56 = _x20**2
+    _x56 = (_x20*_x20)
     _x57 = _x51*_x56
     _x58 = _x57*dphi
     _x59 = _x2*_x58
@@ -1352,7 +1356,7 @@ def _Vbar_1(q, v, p):
     _x108 = J_fz*_x98
     _x109 = _x108*_x32
     _x110 = _x108*_x30
-    _x111 = R**2
+    _x111 = (R*R)
     _x112 = _x111*_x98
     _x113 = (1/2)*J_p
     _x114 = _x113*dalpha
@@ -1385,7 +1389,7 @@ def _Vbar_1(q, v, p):
     _x141 = _x131*_x33
     _x142 = _x118*_x67
     _x143 = _x132*_x31
-    _x144 = _x26**2
+    _x144 = (_x26*_x26)
     _x145 = _x144*dpsi
     _x146 = _x145*_x82
     _x147 = _x18*_x51
@@ -2342,16 +2346,16 @@ def _regressor_1(q, v, zr, dzr, p):
     _x67 = _x33*dtheta
     _x68 = dphi*zr4
     _x69 = dtheta*zr2
-    _x70 = _x0**2
+    _x70 = (_x0*_x0)
     _x71 = _x70*_x8
     _x72 = _x1*_x71
     _x73 = _x17*_x6
     _x74 = _x0*_x73
-    _x75 = _x8**2
-    _x76 = _x19**2
+    _x75 = (_x8*_x8)
+    _x76 = (_x19*_x19)
     _x77 = _x76*dzr1
     _x78 = _x75*_x77
-    _x79 = _x23**2
+    _x79 = (_x23*_x23)
     _x80 = _x79*dzr1
     _x81 = _x75*_x80
     _x82 = dalpha*zr2
@@ -2775,9 +2779,9 @@ def _P_1(p):
     J_fy = _in_p[7]
     J_fz = _in_p[8]
     J_p = _in_p[9]
-    _x0 = R**2
+    _x0 = (R*R)
     _x1 = l*m_p
-    return numpy.array([_x0*m_s, _x0*m_f, _x0*m_p, R*_x1, l**2*m_p, _x1, I_s, J_fx, J_fy, J_fz, J_p], dtype=float)
+    return numpy.array([_x0*m_s, _x0*m_f, _x0*m_p, R*_x1, (l*l)*m_p, _x1, I_s, J_fx, J_fy, J_fz, J_p], dtype=float)
 
 
 def energy(q, v, p):
@@ -2958,16 +2962,16 @@ def _energy_1(q, v, p):
     J_p = _in_p[9]
     _x0 = 9.81*R
     _x1 = dphi*dtheta
-    _x2 = dbeta**2
+    _x2 = (dbeta*dbeta)
     _x3 = (1/2)*I_s
-    _x4 = dphi**2
-    _x5 = dpsi**2
+    _x4 = (dphi*dphi)
+    _x5 = (dpsi*dpsi)
     _x6 = (1/2)*J_fx
     _x7 = _x5*_x6
-    _x8 = dtheta**2
+    _x8 = (dtheta*dtheta)
     _x9 = (1/2)*_x2
     _x10 = J_fy*_x9
-    _x11 = dalpha**2
+    _x11 = (dalpha*dalpha)
     _x12 = (1/2)*J_p
     _x13 = math.sin(beta)
     _x14 = _x13*dpsi
@@ -2985,15 +2989,15 @@ def _energy_1(q, v, p):
     _x26 = math.cos(phi)
     _x27 = math.cos(theta)
     _x28 = _x26*_x27
-    _x29 = R**2
+    _x29 = (R*R)
     _x30 = _x29*_x9
-    _x31 = l**2*m_p
+    _x31 = (l*l)*m_p
     _x32 = (1/2)*_x31
     _x33 = _x31*_x9
     _x34 = math.cos(beta)
-    _x35 = _x34**2
-    _x36 = _x26**2
-    _x37 = _x27**2
+    _x35 = (_x34*_x34)
+    _x36 = (_x26*_x26)
+    _x37 = (_x27*_x27)
     _x38 = J_fz*_x9
     _x39 = (1/2)*_x35
     _x40 = _x39*_x5
@@ -3017,7 +3021,7 @@ def _energy_1(q, v, p):
     _x58 = _x34*_x57
     _x59 = _x54*_x58
     _x60 = _x20*_x58
-    _x61 = _x57**2
+    _x61 = (_x57*_x57)
     _x62 = _x31*_x61
     _x63 = _x17*dphi
     _x64 = _x54*dpsi
@@ -3241,16 +3245,16 @@ def _kinetic_energy_1(q, v, p):
     J_fz = _in_p[8]
     J_p = _in_p[9]
     _x0 = dphi*dtheta
-    _x1 = dbeta**2
+    _x1 = (dbeta*dbeta)
     _x2 = (1/2)*I_s
-    _x3 = dphi**2
-    _x4 = dpsi**2
+    _x3 = (dphi*dphi)
+    _x4 = (dpsi*dpsi)
     _x5 = (1/2)*J_fx
     _x6 = _x4*_x5
-    _x7 = dtheta**2
+    _x7 = (dtheta*dtheta)
     _x8 = (1/2)*_x1
     _x9 = J_fy*_x8
-    _x10 = dalpha**2
+    _x10 = (dalpha*dalpha)
     _x11 = (1/2)*J_p
     _x12 = math.sin(beta)
     _x13 = _x12*dpsi
@@ -3264,15 +3268,15 @@ def _kinetic_energy_1(q, v, p):
     _x21 = math.cos(phi)
     _x22 = math.cos(theta)
     _x23 = _x21*_x22
-    _x24 = R**2
+    _x24 = (R*R)
     _x25 = _x24*_x8
-    _x26 = l**2*m_p
+    _x26 = (l*l)*m_p
     _x27 = (1/2)*_x26
     _x28 = _x26*_x8
     _x29 = math.cos(beta)
-    _x30 = _x29**2
-    _x31 = _x21**2
-    _x32 = _x22**2
+    _x30 = (_x29*_x29)
+    _x31 = (_x21*_x21)
+    _x32 = (_x22*_x22)
     _x33 = J_fz*_x8
     _x34 = (1/2)*_x30
     _x35 = _x34*_x4
@@ -3297,7 +3301,7 @@ def _kinetic_energy_1(q, v, p):
     _x54 = math.cos(alpha)
     _x55 = _x29*_x54
     _x56 = _x16*_x51
-    _x57 = _x54**2
+    _x57 = (_x54*_x54)
     _x58 = _x26*_x57
     _x59 = _x49*dphi
     _x60 = _x51*dpsi
@@ -3447,7 +3451,7 @@ def _vc_1(q, fv, gains, p):
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    return numpy.array([-_x2*(C*R*(-_x0*fy + _x1*fx)*math.cos(beta) + f*k)/(R*(_x2**2 + eps**2*(fx**2 + fy**2))), C], dtype=float)
+    return numpy.array([-_x2*(C*R*(-_x0*fy + _x1*fx)*math.cos(beta) + f*k)/(R*((_x2*_x2) + (eps*eps)*((fx*fx) + (fy*fy)))), C], dtype=float)
 
 
 def dvc(q, v, fv, gains, p):
@@ -3542,12 +3546,12 @@ def _dvc_1(q, v, fv, gains, p):
     k = _in_gains[1]
     eps = _in_gains[2]
     R = _in_p[0]
-    _x0 = eps**2
+    _x0 = (eps*eps)
     _x1 = math.cos(psi)
     _x2 = math.sin(psi)
     _x3 = _x1*fx + _x2*fy
-    _x4 = _x3**2
-    _x5 = 1/(_x0*(fx**2 + fy**2) + _x4)
+    _x4 = (_x3*_x3)
+    _x5 = 1/(_x0*((fx*fx) + (fy*fy)) + _x4)
     _x6 = -_x1*fy + _x2*fx
     _x7 = math.cos(beta)
     _x8 = _x7*dphi
@@ -3598,7 +3602,7 @@ def _denominator_1(q, fv):
     psi = _in_q[4]
     fx = _in_fv[1]
     fy = _in_fv[2]
-    return (fx*math.cos(psi) + fy*math.sin(psi))/math.sqrt(fx**2 + fy**2)
+    return (fx*math.cos(psi) + fy*math.sin(psi))/math.sqrt((fx*fx) + (fy*fy))
 
 
 def plant(y, tau, d, pp):
@@ -3620,7 +3624,7 @@ def plant(y, tau, d, pp):
     -------
     numpy.ndarray, shape (..., 17)
     """
-    # Total ops: 1587
+    # Total ops: 1586
     _in_y = numpy.asarray(y, dtype=float)
     _in_tau = numpy.asarray(tau, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -4096,11 +4100,6 @@ def plant(y, tau, d, pp):
     _x441 = _x152*_x35
     _dq0 = R_p*(_x0*dbeta + _x1*_x3)
     _dq1 = R_p*(-_x0*_x3 + _x1*dbeta)
-    _dq2 = dbeta
-    _dq3 = dphi
-    _dq4 = dpsi
-    _dq5 = dtheta
-    _dq6 = dalpha
     _m00 = I_s_p + J_fy_p - J_fz_p*_x29 + _x11 + _x12 + _x13 - _x14 - _x15 - _x17 + _x18 - _x22 - _x23 + _x28*_x38 + _x30 + 2*_x36 + _x37 + _x39 + _x46 + _x6 + _x9
     _m01 = _x42*_x51
     _m02 = _x15*_x59 + _x16*_x67 + _x52*_x53 - _x52*_x54 - _x53*_x55 + _x53*_x62 + _x54*_x55 + _x56 - _x57 - _x58*_x60 + _x58*_x61 - _x58*_x71 - _x59*_x9 + _x66 - _x67 - _x70
@@ -4114,53 +4113,50 @@ def plant(y, tau, d, pp):
     _m23 = _x87
     _m24 = _x2*(-_x100 - _x64 + _x68 + _x99)
     _m33 = _x79
-    _m34 = 0
     _m44 = _x39
     _r0 = -_x102 - _x103*_x40 - _x103*_x45 - _x177*(_x112*_x152 + _x115*_x64 - _x115*_x68 - _x117*_x64 + _x117*_x68 + _x122*_x58 + _x148 + _x149 - _x150 - _x151 - _x153*_x47 + _x153*_x49 + _x154*_x47 - _x154*_x49 + _x155*_x40 + _x155*_x45 + _x157*_x40 + _x157*_x45 + _x176) - _x250*(-_x179 + _x180 - _x182 - _x183 + _x185 + _x186 - _x189 - _x190 - _x194 - _x196 + _x197 + _x198 + _x200 + _x201 + _x245 + _x249) - _x255*(_x179 - _x180 + _x182 + _x183 - _x185 - _x186 + _x189 + _x190 + _x194 + _x196 - _x197 - _x198 - _x200 - _x201 + _x251 + _x254) - _x315*(_x25*_x287 + _x256 + _x257 - _x258 - _x259 - _x261 - _x262 - _x264 - _x265 + _x266 + _x267 + _x268 + _x269 - _x27*_x287 - _x271 - _x273 - _x274 + _x275 + _x276 + _x277 - _x278*_x64 + _x278*_x68 - _x279 - _x280 + _x281 + _x282 - _x283 - _x284 - _x286 - _x288*_x40 - _x288*_x45 - _x290 + _x291*_x40 + _x291*_x45 + _x292 + _x293 + _x294 + _x295 - _x296 - _x298*_x74 - _x298*_x75 + _x299 + _x300*_x74 + _x300*_x75 - _x301 - _x302 + _x303 + _x304 + _x314) - dbeta*(_x105 + _x107 + _x108*_x53 - _x108*_x54 - _x109*_x53 + _x109*_x54 - _x110 - _x111 + _x113 + _x114*_x88 - _x115*_x116 + _x115*_x118 + _x115*_x60 - _x115*_x61 + _x115*_x71 + _x116*_x117 - _x117*_x118 - _x117*_x60 + _x117*_x61 - _x117*_x71 + _x123 + _x125 + _x128 + _x130 + _x131 + _x133 - 2*_x134*_x147*_x19 - _x137*_x16 + _x137 + _x138 - _x140*_x16 + _x140 + _x142 - _x143 - _x144 - _x145 + _x146*_x16 - _x146)
     _r1 = _x177*(-_x25*_x326 + _x27*_x326 - _x327*_x40 - _x327*_x45 + _x328*_x40 + _x328*_x45 + _x330) + _x315*(-_x178*_x252 + _x191*_x336 + _x195*_x336 - _x332 + _x333 + _x334*_x47 - _x334*_x49 - _x335*_x47 + _x335*_x49 + _x386 + _x388) - _x317 + _x318 + _x331*(_x249 + _x254) + _x41*dtheta*(_x119*_x319 - _x120*_x19 + _x124*_x319 + _x19*_x323 - _x19*_x324 + _x25*_x321 - _x25*_x322 - _x27*_x321 + _x27*_x322) + dphi*(_x11*_x325 + _x12*_x325 - _x123 - _x125 - _x128 + _x13*_x325 - _x130 - _x131 - _x133 + _x136 + _x143 + _x144)
     _r2 = _x177*(-_x260*_x74 - _x260*_x75 + _x263*_x74 + _x263*_x75 - _x312 + _x389 - _x391 + _x392 - _x394 - _x395 - _x396 + _x397 + _x398 + _x399 + _x401 + _x402 + _x403 + _x404 - _x405 - _x406 - _x407 - _x409 + _x410 - _x411 + _x412 - _x413 + _x415) + _x250*(-_x338 - _x339 + _x340 - _x343 - _x344 + _x385 + _x417 + _x418 - _x420 - _x422 + _x423 + _x424) + _x255*(_x332 - _x333 + _x345 - _x346 + _x347 + _x348 + _x349 - _x350 - _x351 - _x352 - _x353 + _x354 + _x357 + _x359 - _x360 - _x361 - _x362 + _x364 + _x366 + _x367 + _x368 - _x369 - _x371 + _x372 + _x374 - _x375 - _x376 - _x377 + _x379 - _x380 + _x382 - _x383 - _x384 + _x388 + _x40*_x425 - _x417 - _x418 + _x420 + _x422 - _x423 - _x424 + _x425*_x45) + _x331*(-_x209*_x31 - _x211*_x31 + _x214*_x31 + _x217*_x31 - _x218*_x31 - _x220*_x31 + _x222*_x31 + _x223*_x31 - _x233*_x31 + _x239*_x31 - _x256 - _x257 + _x258 + _x259 + _x261 + _x262 + _x264 + _x265 - _x266 - _x267 - _x268 - _x269 + _x271 + _x273 - _x276 - _x277 + _x279 + _x280 - _x281 - _x282 + _x283 + _x284 + _x286 + _x290 - _x292 - _x293 - _x294 - _x295 + _x296 - _x299 + _x301 + _x302 - _x303 - _x304 + _x314 + _x393*_x53 - _x393*_x54 - _x440*_x64 + _x440*_x68) - dpsi*(-_x105*_x78 - _x107*_x78 + _x110*_x78 + _x111*_x78 + _x114*_x81 - _x115*_x363 + _x115*_x370 - _x115*_x378 + _x115*_x433 - _x115*_x434 + _x117*_x363 - _x117*_x370 + _x117*_x378 - _x117*_x433 + _x117*_x434 - _x132*_x66 + _x132*_x70 - _x136 - _x14*_x325 - _x142*_x78 + _x145*_x78 - _x15*_x325 - _x16*_x435 + _x16*_x436 + _x16*_x437 - _x17*_x325 + _x18*_x325 - _x20*_x325 - _x22*_x325 - _x23*_x325 + _x28*_x346*_x98 + _x28*_x430 - _x29*_x426 + _x29*_x429 + _x3*_x66 - _x3*_x70 + _x325*_x37 + _x325*_x6 + _x325*_x9 + _x40*_x438 + _x40*_x439 - _x426 - _x427*_x53 + _x427*_x54 + _x428*_x53 - _x428*_x54 - _x429*_x8 + 2*_x429 + _x430 - _x431*_x74 - _x431*_x75 - _x432*_x74 - _x432*_x75 + _x435 - _x436 - _x437 + _x438*_x45 + _x439*_x45)
     _r3 = _x136*dtheta - _x177*_x329 + _x192*(-_x120 + _x127 + _x129 - _x323 + _x324) - _x315*_x386 + _x317 - _x318 + _x331*(_x245 + _x251) - dist1 + u1
     _r4 = -_x102*_x40 - _x102*_x45 - _x103 - _x255*(_x330 - _x441*_x47 + _x441*_x49) + (1/2)*_x329*dtheta + (1/2)*dbeta*(-_x148 - _x149 + _x150 + _x151 + _x176) - dist2 + (1/2)*dpsi*(-_x152*_x65 + _x152*_x69 + _x312 - _x389 + _x391 - _x392 + _x394 + _x395 + _x396 - _x397 - _x398 - _x399 - _x401 - _x402 - _x403 - _x404 + _x405 + _x406 + _x407 + _x409 - _x410 + _x411 - _x412 + _x413 + _x415) + u2
-    _ldl_d0 = _m00
-    _ldl_z0 = _r0
-    _x442 = _ldl_d0**(-1.0)
+    _x442 = _m00**(-1.0)
     _ldl_l10 = _m01*_x442
     _ldl_l20 = _m02*_x442
     _ldl_l30 = _m03*_x442
     _ldl_l40 = _m04*_x442
-    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
-    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
+    _ldl_d1 = -_ldl_l10**2*_m00 + _m11
+    _ldl_z1 = -_ldl_l10*_r0 + _r1
     _x443 = _ldl_d1**(-1.0)
-    _x444 = _ldl_d0*_ldl_l10
-    _x446 = _ldl_d0*_ldl_l20
+    _x444 = _ldl_l10*_m00
+    _x447 = _ldl_l20*_m00
     _ldl_l21 = -_x443*(_ldl_l20*_x444 - _m12)
     _ldl_l31 = -_x443*(_ldl_l30*_x444 - _m13)
     _ldl_l41 = -_x443*(_ldl_l40*_x444 - _m14)
-    _ldl_d2 = -_ldl_d0*_ldl_l20**2 - _ldl_d1*_ldl_l21**2 + _m22
-    _ldl_z2 = -_ldl_l20*_ldl_z0 - _ldl_l21*_ldl_z1 + _r2
+    _ldl_d2 = -_ldl_d1*_ldl_l21**2 - _ldl_l20**2*_m00 + _m22
+    _ldl_z2 = -_ldl_l20*_r0 - _ldl_l21*_ldl_z1 + _r2
     _x445 = _ldl_d2**(-1.0)
-    _x447 = _ldl_d1*_ldl_l21
-    _ldl_l32 = -_x445*(_ldl_l30*_x446 + _ldl_l31*_x447 - _m23)
-    _ldl_l42 = -_x445*(_ldl_l40*_x446 + _ldl_l41*_x447 - _m24)
-    _ldl_d3 = -_ldl_d0*_ldl_l30**2 - _ldl_d1*_ldl_l31**2 - _ldl_d2*_ldl_l32**2 + _m33
-    _ldl_z3 = -_ldl_l30*_ldl_z0 - _ldl_l31*_ldl_z1 - _ldl_l32*_ldl_z2 + _r3
+    _x446 = _ldl_d1*_ldl_l21
+    _ldl_l32 = -_x445*(_ldl_l30*_x447 + _ldl_l31*_x446 - _m23)
+    _ldl_l42 = -_x445*(_ldl_l40*_x447 + _ldl_l41*_x446 - _m24)
+    _ldl_d3 = -_ldl_d1*_ldl_l31**2 - _ldl_d2*_ldl_l32**2 - _ldl_l30**2*_m00 + _m33
+    _ldl_z3 = -_ldl_l30*_r0 - _ldl_l31*_ldl_z1 - _ldl_l32*_ldl_z2 + _r3
     _x448 = _ldl_d3**(-1.0)
-    _ldl_l43 = -_x448*(_ldl_d0*_ldl_l30*_ldl_l40 + _ldl_d1*_ldl_l31*_ldl_l41 + _ldl_d2*_ldl_l32*_ldl_l42 - _m34)
-    _ldl_d4 = -_ldl_d0*_ldl_l40**2 - _ldl_d1*_ldl_l41**2 - _ldl_d2*_ldl_l42**2 - _ldl_d3*_ldl_l43**2 + _m44
-    _ldl_z4 = -_ldl_l40*_ldl_z0 - _ldl_l41*_ldl_z1 - _ldl_l42*_ldl_z2 - _ldl_l43*_ldl_z3 + _r4
+    _ldl_l43 = -_x448*(_ldl_d1*_ldl_l31*_ldl_l41 + _ldl_d2*_ldl_l32*_ldl_l42 + _ldl_l30*_ldl_l40*_m00)
+    _ldl_d4 = -_ldl_d1*_ldl_l41**2 - _ldl_d2*_ldl_l42**2 - _ldl_d3*_ldl_l43**2 - _ldl_l40**2*_m00 + _m44
+    _ldl_z4 = -_ldl_l40*_r0 - _ldl_l41*_ldl_z1 - _ldl_l42*_ldl_z2 - _ldl_l43*_ldl_z3 + _r4
     _ldl_x4 = _ldl_z4/_ldl_d4
     _ldl_x3 = -_ldl_l43*_ldl_x4 + _ldl_z3*_x448
     _ldl_x2 = -_ldl_l32*_ldl_x3 - _ldl_l42*_ldl_x4 + _ldl_z2*_x445
     _ldl_x1 = -_ldl_l21*_ldl_x2 - _ldl_l31*_ldl_x3 - _ldl_l41*_ldl_x4 + _ldl_z1*_x443
-    _ldl_x0 = -_ldl_l10*_ldl_x1 - _ldl_l20*_ldl_x2 - _ldl_l30*_ldl_x3 - _ldl_l40*_ldl_x4 + _ldl_z0*_x442
+    _ldl_x0 = -_ldl_l10*_ldl_x1 - _ldl_l20*_ldl_x2 - _ldl_l30*_ldl_x3 - _ldl_l40*_ldl_x4 + _r0*_x442
     _out = numpy.zeros(_shape + (17,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
-    _out[..., 2] = _dq2
-    _out[..., 3] = _dq3
-    _out[..., 4] = _dq4
-    _out[..., 5] = _dq5
-    _out[..., 6] = _dq6
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
+    _out[..., 4] = dpsi
+    _out[..., 5] = dtheta
+    _out[..., 6] = dalpha
     _out[..., 7] = _ldl_x0
     _out[..., 8] = _ldl_x1
     _out[..., 9] = _ldl_x2
@@ -4185,12 +4181,12 @@ def plant_1(y, tau, d, pp):
     _x2 = math.cos(beta)
     _x3 = _x2*dphi
     _x4 = math.cos(phi)
-    _x5 = _x4**2
+    _x5 = (_x4*_x4)
     _x6 = J_fz_p*_x5
     _x7 = math.cos(theta)
-    _x8 = _x7**2
+    _x8 = (_x7*_x7)
     _x9 = J_fz_p*_x8
-    _x10 = R_p**2
+    _x10 = (R_p*R_p)
     _x11 = _x10*m_f_p
     _x12 = _x10*m_p_p
     _x13 = _x10*m_s_p
@@ -4200,8 +4196,8 @@ def plant_1(y, tau, d, pp):
     _x17 = _x16*_x6
     _x18 = _x14*_x16
     _x19 = math.cos(alpha)
-    _x20 = l_p**2*m_p_p
-    _x21 = _x19**2*_x20
+    _x20 = (l_p*l_p)*m_p_p
+    _x21 = (_x19*_x19)*_x20
     _x22 = _x21*_x5
     _x23 = _x21*_x8
     _x24 = math.sin(phi)
@@ -4258,7 +4254,7 @@ def plant_1(y, tau, d, pp):
     _x75 = _x20*_x40
     _x76 = _x36*_x45
     _x77 = _x36*_x40
-    _x78 = _x2**2
+    _x78 = (_x2*_x2)
     _x79 = J_fx_p + J_p_p + _x21
     _x80 = I_s_p + _x79
     _x81 = J_fx_p*_x31
@@ -4624,11 +4620,6 @@ def plant_1(y, tau, d, pp):
     _x441 = _x152*_x35
     _dq0 = R_p*(_x0*dbeta + _x1*_x3)
     _dq1 = R_p*(-_x0*_x3 + _x1*dbeta)
-    _dq2 = dbeta
-    _dq3 = dphi
-    _dq4 = dpsi
-    _dq5 = dtheta
-    _dq6 = dalpha
     _m00 = I_s_p + J_fy_p - J_fz_p*_x29 + _x11 + _x12 + _x13 - _x14 - _x15 - _x17 + _x18 - _x22 - _x23 + _x28*_x38 + _x30 + 2*_x36 + _x37 + _x39 + _x46 + _x6 + _x9
     _m01 = _x42*_x51
     _m02 = _x15*_x59 + _x16*_x67 + _x52*_x53 - _x52*_x54 - _x53*_x55 + _x53*_x62 + _x54*_x55 + _x56 - _x57 - _x58*_x60 + _x58*_x61 - _x58*_x71 - _x59*_x9 + _x66 - _x67 - _x70
@@ -4642,46 +4633,43 @@ def plant_1(y, tau, d, pp):
     _m23 = _x87
     _m24 = _x2*(-_x100 - _x64 + _x68 + _x99)
     _m33 = _x79
-    _m34 = 0
     _m44 = _x39
     _r0 = -_x102 - _x103*_x40 - _x103*_x45 - _x177*(_x112*_x152 + _x115*_x64 - _x115*_x68 - _x117*_x64 + _x117*_x68 + _x122*_x58 + _x148 + _x149 - _x150 - _x151 - _x153*_x47 + _x153*_x49 + _x154*_x47 - _x154*_x49 + _x155*_x40 + _x155*_x45 + _x157*_x40 + _x157*_x45 + _x176) - _x250*(-_x179 + _x180 - _x182 - _x183 + _x185 + _x186 - _x189 - _x190 - _x194 - _x196 + _x197 + _x198 + _x200 + _x201 + _x245 + _x249) - _x255*(_x179 - _x180 + _x182 + _x183 - _x185 - _x186 + _x189 + _x190 + _x194 + _x196 - _x197 - _x198 - _x200 - _x201 + _x251 + _x254) - _x315*(_x25*_x287 + _x256 + _x257 - _x258 - _x259 - _x261 - _x262 - _x264 - _x265 + _x266 + _x267 + _x268 + _x269 - _x27*_x287 - _x271 - _x273 - _x274 + _x275 + _x276 + _x277 - _x278*_x64 + _x278*_x68 - _x279 - _x280 + _x281 + _x282 - _x283 - _x284 - _x286 - _x288*_x40 - _x288*_x45 - _x290 + _x291*_x40 + _x291*_x45 + _x292 + _x293 + _x294 + _x295 - _x296 - _x298*_x74 - _x298*_x75 + _x299 + _x300*_x74 + _x300*_x75 - _x301 - _x302 + _x303 + _x304 + _x314) - dbeta*(_x105 + _x107 + _x108*_x53 - _x108*_x54 - _x109*_x53 + _x109*_x54 - _x110 - _x111 + _x113 + _x114*_x88 - _x115*_x116 + _x115*_x118 + _x115*_x60 - _x115*_x61 + _x115*_x71 + _x116*_x117 - _x117*_x118 - _x117*_x60 + _x117*_x61 - _x117*_x71 + _x123 + _x125 + _x128 + _x130 + _x131 + _x133 - 2*_x134*_x147*_x19 - _x137*_x16 + _x137 + _x138 - _x140*_x16 + _x140 + _x142 - _x143 - _x144 - _x145 + _x146*_x16 - _x146)
     _r1 = _x177*(-_x25*_x326 + _x27*_x326 - _x327*_x40 - _x327*_x45 + _x328*_x40 + _x328*_x45 + _x330) + _x315*(-_x178*_x252 + _x191*_x336 + _x195*_x336 - _x332 + _x333 + _x334*_x47 - _x334*_x49 - _x335*_x47 + _x335*_x49 + _x386 + _x388) - _x317 + _x318 + _x331*(_x249 + _x254) + _x41*dtheta*(_x119*_x319 - _x120*_x19 + _x124*_x319 + _x19*_x323 - _x19*_x324 + _x25*_x321 - _x25*_x322 - _x27*_x321 + _x27*_x322) + dphi*(_x11*_x325 + _x12*_x325 - _x123 - _x125 - _x128 + _x13*_x325 - _x130 - _x131 - _x133 + _x136 + _x143 + _x144)
     _r2 = _x177*(-_x260*_x74 - _x260*_x75 + _x263*_x74 + _x263*_x75 - _x312 + _x389 - _x391 + _x392 - _x394 - _x395 - _x396 + _x397 + _x398 + _x399 + _x401 + _x402 + _x403 + _x404 - _x405 - _x406 - _x407 - _x409 + _x410 - _x411 + _x412 - _x413 + _x415) + _x250*(-_x338 - _x339 + _x340 - _x343 - _x344 + _x385 + _x417 + _x418 - _x420 - _x422 + _x423 + _x424) + _x255*(_x332 - _x333 + _x345 - _x346 + _x347 + _x348 + _x349 - _x350 - _x351 - _x352 - _x353 + _x354 + _x357 + _x359 - _x360 - _x361 - _x362 + _x364 + _x366 + _x367 + _x368 - _x369 - _x371 + _x372 + _x374 - _x375 - _x376 - _x377 + _x379 - _x380 + _x382 - _x383 - _x384 + _x388 + _x40*_x425 - _x417 - _x418 + _x420 + _x422 - _x423 - _x424 + _x425*_x45) + _x331*(-_x209*_x31 - _x211*_x31 + _x214*_x31 + _x217*_x31 - _x218*_x31 - _x220*_x31 + _x222*_x31 + _x223*_x31 - _x233*_x31 + _x239*_x31 - _x256 - _x257 + _x258 + _x259 + _x261 + _x262 + _x264 + _x265 - _x266 - _x267 - _x268 - _x269 + _x271 + _x273 - _x276 - _x277 + _x279 + _x280 - _x281 - _x282 + _x283 + _x284 + _x286 + _x290 - _x292 - _x293 - _x294 - _x295 + _x296 - _x299 + _x301 + _x302 - _x303 - _x304 + _x314 + _x393*_x53 - _x393*_x54 - _x440*_x64 + _x440*_x68) - dpsi*(-_x105*_x78 - _x107*_x78 + _x110*_x78 + _x111*_x78 + _x114*_x81 - _x115*_x363 + _x115*_x370 - _x115*_x378 + _x115*_x433 - _x115*_x434 + _x117*_x363 - _x117*_x370 + _x117*_x378 - _x117*_x433 + _x117*_x434 - _x132*_x66 + _x132*_x70 - _x136 - _x14*_x325 - _x142*_x78 + _x145*_x78 - _x15*_x325 - _x16*_x435 + _x16*_x436 + _x16*_x437 - _x17*_x325 + _x18*_x325 - _x20*_x325 - _x22*_x325 - _x23*_x325 + _x28*_x346*_x98 + _x28*_x430 - _x29*_x426 + _x29*_x429 + _x3*_x66 - _x3*_x70 + _x325*_x37 + _x325*_x6 + _x325*_x9 + _x40*_x438 + _x40*_x439 - _x426 - _x427*_x53 + _x427*_x54 + _x428*_x53 - _x428*_x54 - _x429*_x8 + 2*_x429 + _x430 - _x431*_x74 - _x431*_x75 - _x432*_x74 - _x432*_x75 + _x435 - _x436 - _x437 + _x438*_x45 + _x439*_x45)
     _r3 = _x136*dtheta - _x177*_x329 + _x192*(-_x120 + _x127 + _x129 - _x323 + _x324) - _x315*_x386 + _x317 - _x318 + _x331*(_x245 + _x251) - dist1 + u1
     _r4 = -_x102*_x40 - _x102*_x45 - _x103 - _x255*(_x330 - _x441*_x47 + _x441*_x49) + (1/2)*_x329*dtheta + (1/2)*dbeta*(-_x148 - _x149 + _x150 + _x151 + _x176) - dist2 + (1/2)*dpsi*(-_x152*_x65 + _x152*_x69 + _x312 - _x389 + _x391 - _x392 + _x394 + _x395 + _x396 - _x397 - _x398 - _x399 - _x401 - _x402 - _x403 - _x404 + _x405 + _x406 + _x407 + _x409 - _x410 + _x411 - _x412 + _x413 + _x415) + u2
-    _ldl_d0 = _m00
-    _ldl_z0 = _r0
-    _x442 = 1/_ldl_d0
+    _x442 = 1/_m00
     _ldl_l10 = _m01*_x442
     _ldl_l20 = _m02*_x442
     _ldl_l30 = _m03*_x442
     _ldl_l40 = _m04*_x442
-    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
-    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
+    _ldl_d1 = -(_ldl_l10*_ldl_l10)*_m00 + _m11
+    _ldl_z1 = -_ldl_l10*_r0 + _r1
     _x443 = 1/_ldl_d1
-    _x444 = _ldl_d0*_ldl_l10
-    _x446 = _ldl_d0*_ldl_l20
+    _x444 = _ldl_l10*_m00
+    _x447 = _ldl_l20*_m00
     _ldl_l21 = -_x443*(_ldl_l20*_x444 - _m12)
     _ldl_l31 = -_x443*(_ldl_l30*_x444 - _m13)
     _ldl_l41 = -_x443*(_ldl_l40*_x444 - _m14)
-    _ldl_d2 = -_ldl_d0*_ldl_l20**2 - _ldl_d1*_ldl_l21**2 + _m22
-    _ldl_z2 = -_ldl_l20*_ldl_z0 - _ldl_l21*_ldl_z1 + _r2
+    _ldl_d2 = -_ldl_d1*(_ldl_l21*_ldl_l21) - (_ldl_l20*_ldl_l20)*_m00 + _m22
+    _ldl_z2 = -_ldl_l20*_r0 - _ldl_l21*_ldl_z1 + _r2
     _x445 = 1/_ldl_d2
-    _x447 = _ldl_d1*_ldl_l21
-    _ldl_l32 = -_x445*(_ldl_l30*_x446 + _ldl_l31*_x447 - _m23)
-    _ldl_l42 = -_x445*(_ldl_l40*_x446 + _ldl_l41*_x447 - _m24)
-    _ldl_d3 = -_ldl_d0*_ldl_l30**2 - _ldl_d1*_ldl_l31**2 - _ldl_d2*_ldl_l32**2 + _m33
-    _ldl_z3 = -_ldl_l30*_ldl_z0 - _ldl_l31*_ldl_z1 - _ldl_l32*_ldl_z2 + _r3
+    _x446 = _ldl_d1*_ldl_l21
+    _ldl_l32 = -_x445*(_ldl_l30*_x447 + _ldl_l31*_x446 - _m23)
+    _ldl_l42 = -_x445*(_ldl_l40*_x447 + _ldl_l41*_x446 - _m24)
+    _ldl_d3 = -_ldl_d1*(_ldl_l31*_ldl_l31) - _ldl_d2*(_ldl_l32*_ldl_l32) - (_ldl_l30*_ldl_l30)*_m00 + _m33
+    _ldl_z3 = -_ldl_l30*_r0 - _ldl_l31*_ldl_z1 - _ldl_l32*_ldl_z2 + _r3
     _x448 = 1/_ldl_d3
-    _ldl_l43 = -_x448*(_ldl_d0*_ldl_l30*_ldl_l40 + _ldl_d1*_ldl_l31*_ldl_l41 + _ldl_d2*_ldl_l32*_ldl_l42 - _m34)
-    _ldl_d4 = -_ldl_d0*_ldl_l40**2 - _ldl_d1*_ldl_l41**2 - _ldl_d2*_ldl_l42**2 - _ldl_d3*_ldl_l43**2 + _m44
-    _ldl_z4 = -_ldl_l40*_ldl_z0 - _ldl_l41*_ldl_z1 - _ldl_l42*_ldl_z2 - _ldl_l43*_ldl_z3 + _r4
+    _ldl_l43 = -_x448*(_ldl_d1*_ldl_l31*_ldl_l41 + _ldl_d2*_ldl_l32*_ldl_l42 + _ldl_l30*_ldl_l40*_m00)
+    _ldl_d4 = -_ldl_d1*(_ldl_l41*_ldl_l41) - _ldl_d2*(_ldl_l42*_ldl_l42) - _ldl_d3*(_ldl_l43*_ldl_l43) - (_ldl_l40*_ldl_l40)*_m00 + _m44
+    _ldl_z4 = -_ldl_l40*_r0 - _ldl_l41*_ldl_z1 - _ldl_l42*_ldl_z2 - _ldl_l43*_ldl_z3 + _r4
     _ldl_x4 = _ldl_z4/_ldl_d4
     _ldl_x3 = -_ldl_l43*_ldl_x4 + _ldl_z3*_x448
     _ldl_x2 = -_ldl_l32*_ldl_x3 - _ldl_l42*_ldl_x4 + _ldl_z2*_x445
     _ldl_x1 = -_ldl_l21*_ldl_x2 - _ldl_l31*_ldl_x3 - _ldl_l41*_ldl_x4 + _ldl_z1*_x443
-    _ldl_x0 = -_ldl_l10*_ldl_x1 - _ldl_l20*_ldl_x2 - _ldl_l30*_ldl_x3 - _ldl_l40*_ldl_x4 + _ldl_z0*_x442
-    return (_dq0, _dq1, _dq2, _dq3, _dq4, _dq5, _dq6, _ldl_x0, _ldl_x1, _ldl_x2, _ldl_x3, _ldl_x4, _ldl_x0, _ldl_x1, _ldl_x2, _ldl_x3, _ldl_x4)
+    _ldl_x0 = -_ldl_l10*_ldl_x1 - _ldl_l20*_ldl_x2 - _ldl_l30*_ldl_x3 - _ldl_l40*_ldl_x4 + _r0*_x442
+    return (_dq0, _dq1, dbeta, dphi, dpsi, dtheta, dalpha, _ldl_x0, _ldl_x1, _ldl_x2, _ldl_x3, _ldl_x4, _ldl_x0, _ldl_x1, _ldl_x2, _ldl_x3, _ldl_x4)
 
 
 def rhs_kinematic(y, fv, g, pc, pp):
@@ -4706,7 +4694,7 @@ def rhs_kinematic(y, fv, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 17)
     """
-    # Total ops: 37
+    # Total ops: 36
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4728,30 +4716,20 @@ def rhs_kinematic(y, fv, g, pc, pp):
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = numpy.cos(beta)
+    _x3 = g_C*numpy.cos(beta)
     _x4 = fx**2 + fy**2
-    _vc0 = -_x2*(R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
-    _vc1 = g_C
-    _dq2 = _vc0
-    _dq3 = _vc1
-    _dq4 = 0
-    _dq5 = 0
-    _dq6 = 0
-    _x5 = _vc1*_x3
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x5)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x5)
+    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
     _out = numpy.zeros(_shape + (17,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
-    _out[..., 2] = _dq2
-    _out[..., 3] = _dq3
-    _out[..., 4] = _dq4
-    _out[..., 5] = _dq5
-    _out[..., 6] = _dq6
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
     _out[..., 7] = numpy.nan
     _out[..., 8] = numpy.nan
     _out[..., 14] = _vc0
-    _out[..., 15] = _vc1
+    _out[..., 15] = g_C
     _out[..., 16] = _x2/numpy.sqrt(_x4)
     return _out
 
@@ -4766,16 +4744,339 @@ def rhs_kinematic_1(y, fv, g, pc, pp):
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = math.cos(beta)
+    _x3 = g_C*math.cos(beta)
+    _x4 = (fx*fx) + (fy*fy)
+    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*((_x2*_x2) + _x4*(g_eps*g_eps)))
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
+    return (_dq0, _dq1, _vc0, g_C, 0, 0, 0, math.nan, math.nan, 0, 0, 0, 0, 0, _vc0, g_C, _x2/math.sqrt(_x4))
+
+
+def rhs_kinematic__circle(y, g, pc, pp):
+    """rhs_kinematic on the built-in path 'circle' (f = x**2 + y**2 - 16, Eq. (36) f1): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_kinematic, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 7)
+        [x, y, beta, phi, psi, theta, alpha]; state
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 10)
+        [R_c, m_s_c, m_f_c, m_p_c, l_c, I_s_c, J_fx_c, J_fy_c, J_fz_c, J_p_c]; the controller's parameters
+    pp : array_like, shape (..., 10)
+        [R_p, m_s_p, m_f_p, m_p_p, l_p, I_s_p, J_fx_p, J_fy_p, J_fz_p, J_p_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 17)
+    """
+    # Total ops: 42
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic__circle_1(_in_y.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = numpy.cos(psi)
+    _x1 = numpy.sin(psi)
+    _x3 = g_C*numpy.cos(beta)
+    f = x**2 + y**2 - 16
+    fx = 2*x
+    fy = 2*y
+    _x2 = _x0*fx + _x1*fy
     _x4 = fx**2 + fy**2
-    _vc0 = -_x2*(R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
-    _vc1 = g_C
-    _dq2 = _vc0
-    _dq3 = _vc1
-    _dq4 = 0
-    _dq5 = 0
-    _dq6 = 0
-    _x5 = _vc1*_x3
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x5)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x5)
-    return (_dq0, _dq1, _dq2, _dq3, _dq4, _dq5, _dq6, math.nan, math.nan, 0, 0, 0, 0, 0, _vc0, _vc1, _x2/math.sqrt(_x4))
+    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
+    _out = numpy.zeros(_shape + (17,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
+    _out[..., 7] = numpy.nan
+    _out[..., 8] = numpy.nan
+    _out[..., 14] = _vc0
+    _out[..., 15] = g_C
+    _out[..., 16] = _x2/numpy.sqrt(_x4)
+    return _out
+
+
+def rhs_kinematic__circle_1(y, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic__circle`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi, _, _ = _in_y
+    g_C, g_k, g_eps = g
+    R_c, _, _, _, _, _, _, _, _, _ = pc
+    R_p, _, _, _, _, _, _, _, _, _ = pp
+    _x0 = math.cos(psi)
+    _x1 = math.sin(psi)
+    _x3 = g_C*math.cos(beta)
+    f = (x*x) + (y*y) - 16
+    fx = 2*x
+    fy = 2*y
+    _x2 = _x0*fx + _x1*fy
+    _x4 = (fx*fx) + (fy*fy)
+    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*((_x2*_x2) + _x4*(g_eps*g_eps)))
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
+    return (_dq0, _dq1, _vc0, g_C, 0, 0, 0, math.nan, math.nan, 0, 0, 0, 0, 0, _vc0, g_C, _x2/math.sqrt(_x4))
+
+
+def rhs_kinematic__line(y, g, pc, pp):
+    """rhs_kinematic on the built-in path 'line' (f = x - 0.5*y - 3, Eq. (36) f2): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_kinematic, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 7)
+        [x, y, beta, phi, psi, theta, alpha]; state
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 10)
+        [R_c, m_s_c, m_f_c, m_p_c, l_c, I_s_c, J_fx_c, J_fy_c, J_fz_c, J_p_c]; the controller's parameters
+    pp : array_like, shape (..., 10)
+        [R_p, m_s_p, m_f_p, m_p_p, l_p, I_s_p, J_fx_p, J_fy_p, J_fz_p, J_p_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 17)
+    """
+    # Total ops: 40
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic__line_1(_in_y.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = numpy.sin(psi)
+    _x1 = numpy.cos(psi)
+    _x2 = (1/2)*_x0 - _x1
+    _x3 = g_C*numpy.cos(beta)
+    f = x - 1/2*y - 3
+    _vc0 = 4*_x2*((1/2)*R_c*_x3*(2*_x0 + _x1) + f*g_k)/(R_c*(5*g_eps**2 + (_x0 - 2*_x1)**2))
+    _dq0 = R_p*(_vc0*_x1 + _x0*_x3)
+    _dq1 = R_p*(_vc0*_x0 - _x1*_x3)
+    _out = numpy.zeros(_shape + (17,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
+    _out[..., 7] = numpy.nan
+    _out[..., 8] = numpy.nan
+    _out[..., 14] = _vc0
+    _out[..., 15] = g_C
+    _out[..., 16] = -2/5*numpy.sqrt(5)*_x2
+    return _out
+
+
+def rhs_kinematic__line_1(y, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic__line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi, _, _ = _in_y
+    g_C, g_k, g_eps = g
+    R_c, _, _, _, _, _, _, _, _, _ = pc
+    R_p, _, _, _, _, _, _, _, _, _ = pp
+    _x0 = math.sin(psi)
+    _x1 = math.cos(psi)
+    _x2 = (1/2)*_x0 - _x1
+    _x3 = g_C*math.cos(beta)
+    f = x - 1/2*y - 3
+    _vc0 = 4*_x2*((1/2)*R_c*_x3*(2*_x0 + _x1) + f*g_k)/(R_c*(5*(g_eps*g_eps) + (_x0 - 2*_x1)**2))
+    _dq0 = R_p*(_vc0*_x1 + _x0*_x3)
+    _dq1 = R_p*(_vc0*_x0 - _x1*_x3)
+    return (_dq0, _dq1, _vc0, g_C, 0, 0, 0, math.nan, math.nan, 0, 0, 0, 0, 0, _vc0, g_C, -2/5*math.sqrt(5)*_x2)
+
+
+def rhs_kinematic__parabola(y, g, pc, pp):
+    """rhs_kinematic on the built-in path 'parabola' (f = x**2 - 0.5*y - 16, Eq. (36) f3): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_kinematic, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 7)
+        [x, y, beta, phi, psi, theta, alpha]; state
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 10)
+        [R_c, m_s_c, m_f_c, m_p_c, l_c, I_s_c, J_fx_c, J_fy_c, J_fz_c, J_p_c]; the controller's parameters
+    pp : array_like, shape (..., 10)
+        [R_p, m_s_p, m_f_p, m_p_p, l_p, I_s_p, J_fx_p, J_fy_p, J_fz_p, J_p_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 17)
+    """
+    # Total ops: 47
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic__parabola_1(_in_y.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = numpy.cos(psi)
+    _x2 = numpy.sin(psi)
+    _x4 = g_C*numpy.cos(beta)
+    f = x**2 - 1/2*y - 16
+    fx = 2*x
+    _x1 = _x0*fx
+    _x3 = _x1 - 1/2*_x2
+    _x5 = fx**2
+    _vc0 = -4*_x3*((1/2)*R_c*_x4*(_x0 + 2*_x2*fx) + f*g_k)/(R_c*(g_eps**2*(4*_x5 + 1) + (2*_x1 - _x2)**2))
+    _dq0 = R_p*(_vc0*_x0 + _x2*_x4)
+    _dq1 = R_p*(_vc0*_x2 - _x0*_x4)
+    _out = numpy.zeros(_shape + (17,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
+    _out[..., 7] = numpy.nan
+    _out[..., 8] = numpy.nan
+    _out[..., 14] = _vc0
+    _out[..., 15] = g_C
+    _out[..., 16] = _x3/numpy.sqrt(_x5 + 1/4)
+    return _out
+
+
+def rhs_kinematic__parabola_1(y, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic__parabola`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi, _, _ = _in_y
+    g_C, g_k, g_eps = g
+    R_c, _, _, _, _, _, _, _, _, _ = pc
+    R_p, _, _, _, _, _, _, _, _, _ = pp
+    _x0 = math.cos(psi)
+    _x2 = math.sin(psi)
+    _x4 = g_C*math.cos(beta)
+    f = (x*x) - 1/2*y - 16
+    fx = 2*x
+    _x1 = _x0*fx
+    _x3 = _x1 - 1/2*_x2
+    _x5 = (fx*fx)
+    _vc0 = -4*_x3*((1/2)*R_c*_x4*(_x0 + 2*_x2*fx) + f*g_k)/(R_c*((g_eps*g_eps)*(4*_x5 + 1) + (2*_x1 - _x2)**2))
+    _dq0 = R_p*(_vc0*_x0 + _x2*_x4)
+    _dq1 = R_p*(_vc0*_x2 - _x0*_x4)
+    return (_dq0, _dq1, _vc0, g_C, 0, 0, 0, math.nan, math.nan, 0, 0, 0, 0, 0, _vc0, g_C, _x3/math.sqrt(_x5 + 1/4))
+
+
+def rhs_kinematic__circle_line(y, g, pc, pp):
+    """rhs_kinematic on the built-in path 'circle-line' (f = x**2 + y**2 - 16 if x > 1 else y - 5, Eq. (36) f4): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_kinematic, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 7)
+        [x, y, beta, phi, psi, theta, alpha]; state
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 10)
+        [R_c, m_s_c, m_f_c, m_p_c, l_c, I_s_c, J_fx_c, J_fy_c, J_fz_c, J_p_c]; the controller's parameters
+    pp : array_like, shape (..., 10)
+        [R_p, m_s_p, m_f_p, m_p_p, l_p, I_s_p, J_fx_p, J_fy_p, J_fz_p, J_p_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 17)
+    """
+    # Total ops: 48
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic__circle_line_1(_in_y.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = numpy.greater(x, 1)
+    _x1 = numpy.select([_x0,True], [2,0], default=numpy.nan)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x5 = g_C*numpy.cos(beta)
+    f = numpy.select([_x0,True], [x**2 + y**2 - 16,y - 5], default=numpy.nan)
+    fx = numpy.select([_x0,True], [2*x,0], default=numpy.nan)
+    fy = numpy.select([_x0,True], [2*y,1], default=numpy.nan)
+    fxx = _x1
+    fyy = _x1
+    _x4 = _x2*fx + _x3*fy
+    _x6 = fx**2 + fy**2
+    _vc0 = -_x4*(R_c*_x5*(-_x2*fy + _x3*fx) + f*g_k)/(R_c*(_x4**2 + _x6*g_eps**2))
+    _dq0 = R_p*(_vc0*_x2 + _x3*_x5)
+    _dq1 = R_p*(_vc0*_x3 - _x2*_x5)
+    _out = numpy.zeros(_shape + (17,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
+    _out[..., 7] = numpy.nan
+    _out[..., 8] = numpy.nan
+    _out[..., 14] = _vc0
+    _out[..., 15] = g_C
+    _out[..., 16] = _x4/numpy.sqrt(_x6)
+    return _out
+
+
+def rhs_kinematic__circle_line_1(y, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic__circle_line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi, _, _ = _in_y
+    g_C, g_k, g_eps = g
+    R_c, _, _, _, _, _, _, _, _, _ = pc
+    R_p, _, _, _, _, _, _, _, _, _ = pp
+    _x0 = (x > 1)
+    _x1 = ((2) if _x0 else (0))
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x5 = g_C*math.cos(beta)
+    f = (((x*x) + (y*y) - 16) if _x0 else (y - 5))
+    fx = ((2*x) if _x0 else (0))
+    fy = ((2*y) if _x0 else (1))
+    fxx = _x1
+    fyy = _x1
+    _x4 = _x2*fx + _x3*fy
+    _x6 = (fx*fx) + (fy*fy)
+    _vc0 = -_x4*(R_c*_x5*(-_x2*fy + _x3*fx) + f*g_k)/(R_c*((_x4*_x4) + _x6*(g_eps*g_eps)))
+    _dq0 = R_p*(_vc0*_x2 + _x3*_x5)
+    _dq1 = R_p*(_vc0*_x3 - _x2*_x5)
+    return (_dq0, _dq1, _vc0, g_C, 0, 0, 0, math.nan, math.nan, 0, 0, 0, 0, 0, _vc0, g_C, _x4/math.sqrt(_x6))

@@ -60,6 +60,10 @@ DEFAULT_CONTROLLER = 'pd'
 GAINS = {'kinematic': ('C', 'k', 'eps'), 'pd': ('C', 'k', 'eps', 'Kv1', 'Kv2', 'Ktau1', 'Ktau2'), 'smc': ('C', 'k', 'eps', 'r1', 'r2', 'K1', 'K2', 'gamma', 'd1', 'd2', 'd3', 'width')}
 STATES = {'kinematic': (), 'pd': ('eps1', 'eps2'), 'smc': ('zd1', 'zd2', 'P_hat_R2_m', 'P_hat_I')}
 
+#: Built-in paths every closed loop with a path argument is also generated fused with:
+#: ``<loop>__<path>`` (e.g. ``rhs_pd__parabola``), the arguments of ``<loop>`` without ``fv``.
+FUSED_PATHS = ('circle', 'line', 'parabola', 'circle-line')
+
 
 def parameters(overrides=None, **kwargs):
     """Parameter vector ``p`` from the defaults and a mapping (or keywords) of overrides.
@@ -354,9 +358,9 @@ def _Mbar_1(q, p):
     R = _in_p[0]
     m = _in_p[1]
     I = _in_p[2]
-    _x0 = R**2
+    _x0 = (R*R)
     _x1 = math.cos(beta)
-    _x2 = _x1**2
+    _x2 = (_x1*_x1)
     return numpy.array([
         [I + _x0*m, 0],
         [0, -2*I*_x1*math.sin(beta) - I*_x2 + 2*I + _x0*_x2*m],
@@ -416,9 +420,9 @@ def _Vbar_1(q, v, p):
     m = _in_p[1]
     I = _in_p[2]
     _x0 = math.cos(beta)
-    _x1 = I*_x0**2
+    _x1 = I*(_x0*_x0)
     _x2 = _x0*math.sin(beta)
-    _x3 = R**2*_x2*m
+    _x3 = (R*R)*_x2*m
     _x4 = -I + _x1 + _x3
     return numpy.array([
         [0, _x4*dphi],
@@ -554,7 +558,7 @@ def _regressor_1(q, v, zr, dzr, p):
     _x0 = math.cos(beta)
     _x1 = math.sin(beta)
     _x2 = dphi*zr2
-    _x3 = _x0**2
+    _x3 = (_x0*_x0)
     _x4 = dbeta*zr2
     _x5 = _x1*_x4
     _x6 = dphi*zr1
@@ -595,7 +599,7 @@ def _P_1(p):
     R = _in_p[0]
     m = _in_p[1]
     I = _in_p[2]
-    return numpy.array([R**2*m, I], dtype=float)
+    return numpy.array([(R*R)*m, I], dtype=float)
 
 
 def energy(q, v, p):
@@ -646,12 +650,12 @@ def _energy_1(q, v, p):
     R = _in_p[0]
     m = _in_p[1]
     I = _in_p[2]
-    _x0 = dphi**2
+    _x0 = (dphi*dphi)
     _x1 = I*_x0
-    _x2 = (1/2)*dbeta**2
-    _x3 = R**2*m
+    _x2 = (1/2)*(dbeta*dbeta)
+    _x3 = (R*R)*m
     _x4 = math.cos(beta)
-    _x5 = (1/2)*_x4**2
+    _x5 = (1/2)*(_x4*_x4)
     return I*_x2 + _x0*_x3*_x5 - _x1*_x4*math.sin(beta) - _x1*_x5 + _x1 + _x2*_x3
 
 
@@ -703,12 +707,12 @@ def _kinetic_energy_1(q, v, p):
     R = _in_p[0]
     m = _in_p[1]
     I = _in_p[2]
-    _x0 = dphi**2
+    _x0 = (dphi*dphi)
     _x1 = I*_x0
-    _x2 = (1/2)*dbeta**2
-    _x3 = R**2*m
+    _x2 = (1/2)*(dbeta*dbeta)
+    _x3 = (R*R)*m
     _x4 = math.cos(beta)
-    _x5 = (1/2)*_x4**2
+    _x5 = (1/2)*(_x4*_x4)
     return I*_x2 + _x0*_x3*_x5 - _x1*_x4*math.sin(beta) - _x1*_x5 + _x1 + _x2*_x3
 
 
@@ -811,7 +815,7 @@ def _vc_1(q, fv, gains, p):
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    return numpy.array([-_x2*(C*R*(-_x0*fy + _x1*fx)*math.cos(beta) + f*k)/(R*(_x2**2 + eps**2*(fx**2 + fy**2))), C], dtype=float)
+    return numpy.array([-_x2*(C*R*(-_x0*fy + _x1*fx)*math.cos(beta) + f*k)/(R*((_x2*_x2) + (eps*eps)*((fx*fx) + (fy*fy)))), C], dtype=float)
 
 
 def dvc(q, v, fv, gains, p):
@@ -905,12 +909,12 @@ def _dvc_1(q, v, fv, gains, p):
     k = _in_gains[1]
     eps = _in_gains[2]
     R = _in_p[0]
-    _x0 = eps**2
+    _x0 = (eps*eps)
     _x1 = math.cos(psi)
     _x2 = math.sin(psi)
     _x3 = _x1*fx + _x2*fy
-    _x4 = _x3**2
-    _x5 = 1/(_x0*(fx**2 + fy**2) + _x4)
+    _x4 = (_x3*_x3)
+    _x5 = 1/(_x0*((fx*fx) + (fy*fy)) + _x4)
     _x6 = math.sin(beta)
     _x7 = -_x1*fy + _x2*fx
     _x8 = math.cos(beta)
@@ -962,7 +966,7 @@ def _denominator_1(q, fv):
     psi = _in_q[4]
     fx = _in_fv[1]
     fy = _in_fv[2]
-    return (fx*math.cos(psi) + fy*math.sin(psi))/math.sqrt(fx**2 + fy**2)
+    return (fx*math.cos(psi) + fy*math.sin(psi))/math.sqrt((fx*fx) + (fy*fy))
 
 
 def plant(y, tau, d, pp):
@@ -984,7 +988,7 @@ def plant(y, tau, d, pp):
     -------
     numpy.ndarray, shape (..., 9)
     """
-    # Total ops: 57
+    # Total ops: 48
     _in_y = numpy.asarray(y, dtype=float)
     _in_tau = numpy.asarray(tau, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1019,27 +1023,18 @@ def plant(y, tau, d, pp):
     _x13 = dbeta*dphi
     _dq0 = R_p*(_x0*dbeta + _x1*_x3)
     _dq1 = R_p*(-_x0*_x3 + _x1*dbeta)
-    _dq2 = dbeta
-    _dq3 = dphi
     _dq4 = _x4*dphi
     _m00 = I_p + _x6
-    _m01 = 0
     _m11 = 2*I_p - _x10*_x9 + _x5*_x7*m_p - _x8
     _r0 = -_x12*dphi**2 - dist1 + u1
     _r1 = _x12*_x13 - _x13*(I_p*_x10 + I_p - _x11 - _x7*_x9) - dist2 + u2
-    _ldl_d0 = _m00
-    _ldl_z0 = _r0
-    _x14 = _ldl_d0**(-1.0)
-    _ldl_l10 = _m01*_x14
-    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
-    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
-    _ldl_x1 = _ldl_z1/_ldl_d1
-    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x14
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (9,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
-    _out[..., 2] = _dq2
-    _out[..., 3] = _dq3
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
     _out[..., 4] = _dq4
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
@@ -1059,9 +1054,9 @@ def plant_1(y, tau, d, pp):
     _x2 = math.cos(beta)
     _x3 = _x2*dphi
     _x4 = math.sin(beta)
-    _x5 = R_p**2
+    _x5 = (R_p*R_p)
     _x6 = _x5*m_p
-    _x7 = _x2**2
+    _x7 = (_x2*_x2)
     _x8 = I_p*_x7
     _x9 = 2*I_p
     _x10 = _x2*_x4
@@ -1070,23 +1065,14 @@ def plant_1(y, tau, d, pp):
     _x13 = dbeta*dphi
     _dq0 = R_p*(_x0*dbeta + _x1*_x3)
     _dq1 = R_p*(-_x0*_x3 + _x1*dbeta)
-    _dq2 = dbeta
-    _dq3 = dphi
     _dq4 = _x4*dphi
     _m00 = I_p + _x6
-    _m01 = 0
     _m11 = 2*I_p - _x10*_x9 + _x5*_x7*m_p - _x8
-    _r0 = -_x12*dphi**2 - dist1 + u1
+    _r0 = -_x12*(dphi*dphi) - dist1 + u1
     _r1 = _x12*_x13 - _x13*(I_p*_x10 + I_p - _x11 - _x7*_x9) - dist2 + u2
-    _ldl_d0 = _m00
-    _ldl_z0 = _r0
-    _x14 = 1/_ldl_d0
-    _ldl_l10 = _m01*_x14
-    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
-    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
-    _ldl_x1 = _ldl_z1/_ldl_d1
-    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x14
-    return (_dq0, _dq1, _dq2, _dq3, _dq4, _ldl_x0, _ldl_x1, _ldl_x0, _ldl_x1)
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _ldl_x0, _ldl_x1)
 
 
 def rhs_kinematic(y, fv, g, pc, pp):
@@ -1111,7 +1097,7 @@ def rhs_kinematic(y, fv, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 39
+    # Total ops: 38
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -1133,26 +1119,22 @@ def rhs_kinematic(y, fv, g, pc, pp):
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = numpy.cos(beta)
+    _x3 = g_C*numpy.cos(beta)
     _x4 = fx**2 + fy**2
-    _vc0 = -_x2*(R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
-    _vc1 = g_C
-    _dq2 = _vc0
-    _dq3 = _vc1
-    _dq4 = _vc1*numpy.sin(beta)
-    _x5 = _vc1*_x3
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x5)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x5)
+    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
+    _dq4 = g_C*numpy.sin(beta)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
-    _out[..., 2] = _dq2
-    _out[..., 3] = _dq3
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
     _out[..., 4] = _dq4
     _out[..., 5] = numpy.nan
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
-    _out[..., 10] = _vc1
+    _out[..., 10] = g_C
     _out[..., 11] = _x2/numpy.sqrt(_x4)
     return _out
 
@@ -1167,17 +1149,13 @@ def rhs_kinematic_1(y, fv, g, pc, pp):
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = math.cos(beta)
-    _x4 = fx**2 + fy**2
-    _vc0 = -_x2*(R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
-    _vc1 = g_C
-    _dq2 = _vc0
-    _dq3 = _vc1
-    _dq4 = _vc1*math.sin(beta)
-    _x5 = _vc1*_x3
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x5)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x5)
-    return (_dq0, _dq1, _dq2, _dq3, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, _x2/math.sqrt(_x4))
+    _x3 = g_C*math.cos(beta)
+    _x4 = (fx*fx) + (fy*fy)
+    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*((_x2*_x2) + _x4*(g_eps*g_eps)))
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
+    _dq4 = g_C*math.sin(beta)
+    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x2/math.sqrt(_x4))
 
 
 def rhs_pd(y, fv, d, g, pc, pp, dP):
@@ -1208,7 +1186,7 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 189
+    # Total ops: 180
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1281,37 +1259,26 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     _x30 = R_p**2
     _x31 = _x17*dbeta
     _vc0 = -_x11
-    _vc1 = g_C
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _dvc1 = 0
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _u1 = -g_Kv2*(dphi - g_C)
     _tc0 = _u0*(I_c + _x21) + _x22*_x27
     _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
-    _dq2 = dbeta
-    _dq3 = dphi
     _dq4 = _x17
     _m00 = I_p + _x30*m_p
-    _m01 = 0
     _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
     _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
-    _ldl_d0 = _m00
-    _ldl_z0 = _r0
+    _ldl_x0 = _r0/_m00
     _x32 = 2*_u1
-    _x33 = _ldl_d0**(-1.0)
     _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
-    _ldl_l10 = _m01*_x33
-    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
-    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
-    _ldl_x1 = _ldl_z1/_ldl_d1
-    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x33
+    _ldl_x1 = _r1/_m11
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
-    _out[..., 2] = _dq2
-    _out[..., 3] = _dq3
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
     _out[..., 4] = _dq4
     _out[..., 5] = _ldl_x0 + _u0
     _out[..., 6] = _ldl_x1 + _u1
@@ -1322,7 +1289,7 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     _out[..., 11] = _ldl_x0
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
-    _out[..., 14] = _vc1
+    _out[..., 14] = g_C
     _out[..., 15] = _x2/numpy.sqrt(_x4)
     return _out
 
@@ -1339,9 +1306,9 @@ def rhs_pd_1(y, fv, d, g, pc, pp, dP):
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
+    _x3 = (g_eps*g_eps)
+    _x4 = (fx*fx) + (fy*fy)
+    _x5 = (_x2*_x2)
     _x6 = 1/(_x3*_x4 + _x5)
     _x7 = -_x0*fy + _x1*fx
     _x8 = math.cos(beta)
@@ -1357,45 +1324,34 @@ def rhs_pd_1(y, fv, d, g, pc, pp, dP):
     _x18 = _x1*_x2
     _x19 = _x0*_x2
     _x20 = 2*_x11
-    _x21 = R_c**2*m_c
-    _x22 = dphi**2
-    _x23 = _x8**2
+    _x21 = (R_c*R_c)*m_c
+    _x22 = (dphi*dphi)
+    _x23 = (_x8*_x8)
     _x24 = I_c*_x23
     _x25 = _x12*_x8
     _x26 = _x21*_x25
     _x27 = -I_c + _x24 + _x26
     _x28 = dbeta*dphi
     _x29 = 2*I_c
-    _x30 = R_p**2
+    _x30 = (R_p*R_p)
     _x31 = _x17*dbeta
     _vc0 = -_x11
-    _vc1 = g_C
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _dvc1 = 0
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _u1 = -g_Kv2*(dphi - g_C)
     _tc0 = _u0*(I_c + _x21) + _x22*_x27
     _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
-    _dq2 = dbeta
-    _dq3 = dphi
     _dq4 = _x17
     _m00 = I_p + _x30*m_p
-    _m01 = 0
     _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
     _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
-    _ldl_d0 = _m00
-    _ldl_z0 = _r0
+    _ldl_x0 = _r0/_m00
     _x32 = 2*_u1
-    _x33 = 1/_ldl_d0
     _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
-    _ldl_l10 = _m01*_x33
-    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
-    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
-    _ldl_x1 = _ldl_z1/_ldl_d1
-    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x33
-    return (_dq0, _dq1, _dq2, _dq3, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x2/math.sqrt(_x4))
+    _ldl_x1 = _r1/_m11
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
 
 
 def rhs_smc(y, fv, d, g, pc, pp):
@@ -1425,7 +1381,7 @@ def rhs_smc(y, fv, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 220
+    # Total ops: 207
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1493,68 +1449,57 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _x22 = _x21*g_r1
     _x23 = phi - xc1
     _x24 = _x23*g_r2
-    _x27 = _x12*_x8
-    _x30 = _x8**2
+    _x25 = dphi - g_C
+    _x26 = -_x24 + g_C
+    _x27 = _x26*dphi
+    _x28 = _x12*_x8
+    _x31 = _x8**2
+    _x32 = _x25*g_r2
+    _x33 = _x32*_x8
+    _x34 = _x26*dbeta
+    _x35 = _x12*_x34
     _x37 = R_p**2
     _x38 = _x37*m_p
-    _x39 = I_p*_x30
+    _x39 = I_p*_x31
     _x40 = 2*I_p
-    _x41 = _x27*_x38
+    _x41 = _x28*_x38
     _x42 = -I_p + _x39 + _x41
     _x43 = dbeta*dphi
     _vc0 = -_x11
-    _vc1 = g_C
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _dvc1 = 0
     _s0 = -_vc0 + _x22 + dbeta
-    _s1 = -_vc1 + _x24 + dphi
+    _s1 = _x24 + _x25
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
-    _dq2 = dbeta
-    _dq3 = dphi
     _dq4 = _x17
     _m00 = I_p + _x38
-    _m01 = 0
-    _m11 = 2*I_p - _x27*_x40 + _x30*_x37*m_p - _x39
-    _ldl_d0 = _m00
-    _x25 = _vc1 - _x24
-    _x26 = _x25*dphi
-    _x28 = _vc0 - dbeta
-    _x29 = _dvc0 + _x28*g_r1
-    _x31 = _vc1 - dphi
-    _x32 = _x31*g_r2
-    _x33 = _dvc1 + _x32
-    _x34 = _x25*dbeta
-    _x35 = _x12*_x34
+    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
+    _x29 = _vc0 - dbeta
+    _x30 = _dvc0 + _x29*g_r1
     _x36 = dphi*(_vc0 - _x22)
-    _x44 = _ldl_d0**(-1.0)
-    _phi0 = _x26*_x27 + _x29
-    _phi1 = _x26*_x30 - _x26 + _x29
-    _phi2 = _x8*(-_x12*_x36 + _x33*_x8 - _x35)
-    _phi3 = 2*_dvc1 - 2*_x12*_x33*_x8 - _x30*_x33 - 2*_x30*_x34 - _x30*_x36 + 2*_x32 + _x34 + _x35*_x8 + _x36
+    _phi0 = _x27*_x28 + _x30
+    _phi1 = _x27*_x31 - _x27 + _x30
+    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
+    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x28**2 + _x31**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x29**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
     _r0 = _tau0 - _x42*dphi**2 - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x27 + I_p - _x30*_x40 - _x41) - dist2
-    _ldl_l10 = _m01*_x44
-    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
-    _ldl_z0 = _r0
-    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
-    _ldl_x1 = _ldl_z1/_ldl_d1
-    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x44
+    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
-    _out[..., 2] = _dq2
-    _out[..., 3] = _dq3
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
     _out[..., 4] = _dq4
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
-    _out[..., 8] = _vc1
+    _out[..., 8] = g_C
     _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
     _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
     _out[..., 11] = _tau0
@@ -1562,7 +1507,7 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _out[..., 13] = _ldl_x0
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
-    _out[..., 16] = _vc1
+    _out[..., 16] = g_C
     _out[..., 17] = _x2/numpy.sqrt(_x4)
     _out[..., 18] = _s0
     _out[..., 19] = _s1
@@ -1580,9 +1525,9 @@ def rhs_smc_1(y, fv, d, g, pc, pp):
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
+    _x3 = (g_eps*g_eps)
+    _x4 = (fx*fx) + (fy*fy)
+    _x5 = (_x2*_x2)
     _x6 = 1/(_x3*_x4 + _x5)
     _x7 = -_x0*fy + _x1*fx
     _x8 = math.cos(beta)
@@ -1602,59 +1547,48 @@ def rhs_smc_1(y, fv, d, g, pc, pp):
     _x22 = _x21*g_r1
     _x23 = phi - xc1
     _x24 = _x23*g_r2
-    _x27 = _x12*_x8
-    _x30 = _x8**2
-    _x37 = R_p**2
+    _x25 = dphi - g_C
+    _x26 = -_x24 + g_C
+    _x27 = _x26*dphi
+    _x28 = _x12*_x8
+    _x31 = (_x8*_x8)
+    _x32 = _x25*g_r2
+    _x33 = _x32*_x8
+    _x34 = _x26*dbeta
+    _x35 = _x12*_x34
+    _x37 = (R_p*R_p)
     _x38 = _x37*m_p
-    _x39 = I_p*_x30
+    _x39 = I_p*_x31
     _x40 = 2*I_p
-    _x41 = _x27*_x38
+    _x41 = _x28*_x38
     _x42 = -I_p + _x39 + _x41
     _x43 = dbeta*dphi
     _vc0 = -_x11
-    _vc1 = g_C
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _dvc1 = 0
     _s0 = -_vc0 + _x22 + dbeta
-    _s1 = -_vc1 + _x24 + dphi
+    _s1 = _x24 + _x25
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
-    _dq2 = dbeta
-    _dq3 = dphi
     _dq4 = _x17
     _m00 = I_p + _x38
-    _m01 = 0
-    _m11 = 2*I_p - _x27*_x40 + _x30*_x37*m_p - _x39
-    _ldl_d0 = _m00
-    _x25 = _vc1 - _x24
-    _x26 = _x25*dphi
-    _x28 = _vc0 - dbeta
-    _x29 = _dvc0 + _x28*g_r1
-    _x31 = _vc1 - dphi
-    _x32 = _x31*g_r2
-    _x33 = _dvc1 + _x32
-    _x34 = _x25*dbeta
-    _x35 = _x12*_x34
+    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
+    _x29 = _vc0 - dbeta
+    _x30 = _dvc0 + _x29*g_r1
     _x36 = dphi*(_vc0 - _x22)
-    _x44 = 1/_ldl_d0
-    _phi0 = _x26*_x27 + _x29
-    _phi1 = _x26*_x30 - _x26 + _x29
-    _phi2 = _x8*(-_x12*_x36 + _x33*_x8 - _x35)
-    _phi3 = 2*_dvc1 - 2*_x12*_x33*_x8 - _x30*_x33 - 2*_x30*_x34 - _x30*_x36 + 2*_x32 + _x34 + _x35*_x8 + _x36
+    _phi0 = _x27*_x28 + _x30
+    _phi1 = _x27*_x31 - _x27 + _x30
+    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
+    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt(_x21**2 + _x23**2) + g_d3*math.sqrt(_x28**2 + _x31**2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x29*_x29))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x42*dphi**2 - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x27 + I_p - _x30*_x40 - _x41) - dist2
-    _ldl_l10 = _m01*_x44
-    _ldl_d1 = -_ldl_d0*_ldl_l10**2 + _m11
-    _ldl_z0 = _r0
-    _ldl_z1 = -_ldl_l10*_ldl_z0 + _r1
-    _ldl_x1 = _ldl_z1/_ldl_d1
-    _ldl_x0 = -_ldl_l10*_ldl_x1 + _ldl_z0*_x44
-    return (_dq0, _dq1, _dq2, _dq3, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x2/math.sqrt(_x4), _s0, _s1)
+    _r0 = _tau0 - _x42*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
 
 
 def smc_implicit(y, fv, d, g, pc, pp, h):
@@ -1684,7 +1618,7 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 196
+    # Total ops: 188
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1750,49 +1684,43 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     _x20 = _x19*g_r1
     _x21 = phi - xc1
     _x22 = _x21*g_r2
-    _x25 = _x11*_x7
-    _x28 = _x7**2
+    _x23 = dphi - g_C
+    _x24 = -_x22 + g_C
+    _x25 = _x24*dphi
+    _x26 = _x11*_x7
+    _x29 = _x7**2
+    _x30 = _x23*g_r2
+    _x31 = _x30*_x7
+    _x32 = _x24*dbeta
+    _x33 = _x11*_x32
     _x35 = h_step**(-1.0)
     _x36 = R_p**2*m_p
     _x37 = 2*I_p
-    _x38 = I_p*_x28
-    _x39 = _x25*_x36
+    _x38 = I_p*_x29
+    _x39 = _x26*_x36
     _x40 = -I_p + _x38 + _x39
     _x41 = dbeta*dphi
     _vc0 = -_x10
-    _vc1 = g_C
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _dvc1 = 0
     _s0 = -_vc0 + _x20 + dbeta
-    _s1 = -_vc1 + _x22 + dphi
+    _s1 = _x22 + _x23
     _A0 = _x35*(I_p + _x36)
-    _A1 = 0
-    _A2 = 0
-    _A3 = -_x35*(_x25*_x37 - _x28*_x36 - _x37 + _x38)
-    _x23 = _vc1 - _x22
-    _x24 = _x23*dphi
-    _x26 = _vc0 - dbeta
-    _x27 = _dvc0 + _x26*g_r1
-    _x29 = _vc1 - dphi
-    _x30 = _x29*g_r2
-    _x31 = _dvc1 + _x30
-    _x32 = _x23*dbeta
-    _x33 = _x11*_x32
+    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
+    _x27 = _vc0 - dbeta
+    _x28 = _dvc0 + _x27*g_r1
     _x34 = dphi*(_vc0 - _x20)
-    _phi0 = _x24*_x25 + _x27
-    _phi1 = _x24*_x28 - _x24 + _x27
-    _phi2 = _x7*(-_x11*_x34 + _x31*_x7 - _x33)
-    _phi3 = 2*_dvc1 - 2*_x11*_x31*_x7 - _x28*_x31 - 2*_x28*_x32 - _x28*_x34 + 2*_x30 + _x32 + _x33*_x7 + _x34
+    _phi0 = _x25*_x26 + _x28
+    _phi1 = _x25*_x29 - _x25 + _x28
+    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
+    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x26**2 + _x29**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x27**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
-    _out[..., 1] = _A1
-    _out[..., 2] = _A2
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _A1*_s1 + _fP0 - _x40*dphi**2 - dist1
-    _out[..., 5] = _A2*_s0 + _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x25 + I_p - _x28*_x37 - _x39) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x40*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -1809,9 +1737,9 @@ def smc_implicit_1(y, fv, d, g, pc, pp, h):
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = _x2**2
-    _x5 = 1/(_x3*(fx**2 + fy**2) + _x4)
+    _x3 = (g_eps*g_eps)
+    _x4 = (_x2*_x2)
+    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
     _x6 = -_x0*fy + _x1*fx
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
@@ -1829,43 +1757,39 @@ def smc_implicit_1(y, fv, d, g, pc, pp, h):
     _x20 = _x19*g_r1
     _x21 = phi - xc1
     _x22 = _x21*g_r2
-    _x25 = _x11*_x7
-    _x28 = _x7**2
+    _x23 = dphi - g_C
+    _x24 = -_x22 + g_C
+    _x25 = _x24*dphi
+    _x26 = _x11*_x7
+    _x29 = (_x7*_x7)
+    _x30 = _x23*g_r2
+    _x31 = _x30*_x7
+    _x32 = _x24*dbeta
+    _x33 = _x11*_x32
     _x35 = 1/h_step
-    _x36 = R_p**2*m_p
+    _x36 = (R_p*R_p)*m_p
     _x37 = 2*I_p
-    _x38 = I_p*_x28
-    _x39 = _x25*_x36
+    _x38 = I_p*_x29
+    _x39 = _x26*_x36
     _x40 = -I_p + _x38 + _x39
     _x41 = dbeta*dphi
     _vc0 = -_x10
-    _vc1 = g_C
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _dvc1 = 0
     _s0 = -_vc0 + _x20 + dbeta
-    _s1 = -_vc1 + _x22 + dphi
+    _s1 = _x22 + _x23
     _A0 = _x35*(I_p + _x36)
-    _A1 = 0
-    _A2 = 0
-    _A3 = -_x35*(_x25*_x37 - _x28*_x36 - _x37 + _x38)
-    _x23 = _vc1 - _x22
-    _x24 = _x23*dphi
-    _x26 = _vc0 - dbeta
-    _x27 = _dvc0 + _x26*g_r1
-    _x29 = _vc1 - dphi
-    _x30 = _x29*g_r2
-    _x31 = _dvc1 + _x30
-    _x32 = _x23*dbeta
-    _x33 = _x11*_x32
+    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
+    _x27 = _vc0 - dbeta
+    _x28 = _dvc0 + _x27*g_r1
     _x34 = dphi*(_vc0 - _x20)
-    _phi0 = _x24*_x25 + _x27
-    _phi1 = _x24*_x28 - _x24 + _x27
-    _phi2 = _x7*(-_x11*_x34 + _x31*_x7 - _x33)
-    _phi3 = 2*_dvc1 - 2*_x11*_x31*_x7 - _x28*_x31 - 2*_x28*_x32 - _x28*_x34 + 2*_x30 + _x32 + _x33*_x7 + _x34
+    _phi0 = _x25*_x26 + _x28
+    _phi1 = _x25*_x29 - _x25 + _x28
+    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
+    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt(_x19**2 + _x21**2) + g_d3*math.sqrt(_x26**2 + _x29**2)
-    return (_A0 + g_K1, _A1, _A2, _A3 + g_K2, _A0*_s0 + _A1*_s1 + _fP0 - _x40*dphi**2 - dist1, _A2*_s0 + _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x25 + I_p - _x28*_x37 - _x39) - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x27*_x27))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x40*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2, _eta0)
 
 
 def smc_advance(y, fv, d, g, pc, pp, h, sz):
@@ -1897,7 +1821,7 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 198
+    # Total ops: 194
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1967,39 +1891,37 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     _x20 = _x19*g_r1
     _x21 = phi - xc1
     _x22 = _x21*g_r2
-    _x27 = _x7**2
+    _x23 = dphi - g_C
+    _x24 = -_x22 + g_C
+    _x25 = _x24*dphi
+    _x28 = _x7**2
+    _x29 = _x23*g_r2
+    _x30 = _x29*_x7
+    _x31 = _x24*dbeta
+    _x32 = _x11*_x31
     _x38 = g_gamma*h_step
     _x39 = _x38*sp1
     _x40 = _x38*sp2
     _vc0 = -_x10
-    _vc1 = g_C
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _dvc1 = 0
     _s0 = -_vc0 + _x20 + dbeta
-    _s1 = -_vc1 + _x22 + dphi
+    _s1 = _x22 + _x23
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x23 = _vc1 - _x22
-    _x24 = _x23*dphi
-    _x25 = _vc0 - dbeta
-    _x26 = _dvc0 + _x25*g_r1
-    _x28 = _vc1 - dphi
-    _x29 = _x28*g_r2
-    _x30 = _dvc1 + _x29
-    _x31 = _x23*dbeta
-    _x32 = _x11*_x31
+    _x26 = _vc0 - dbeta
+    _x27 = _dvc0 + _x26*g_r1
     _x33 = dphi*(_vc0 - _x20)
     _x34 = _vn0*h_step
     _x35 = R_p*_x34
     _x36 = _vn1*h_step
     _x37 = R_p*_x36*_x7
-    _phi0 = _x11*_x24*_x7 + _x26
-    _phi1 = _x24*_x27 - _x24 + _x26
-    _phi2 = _x7*(-_x11*_x33 + _x30*_x7 - _x32)
-    _phi3 = 2*_dvc1 - 2*_x11*_x30*_x7 - _x27*_x30 - 2*_x27*_x31 - _x27*_x33 + 2*_x29 + _x31 + _x32*_x7 + _x33
+    _phi0 = _x11*_x25*_x7 + _x27
+    _phi1 = _x25*_x28 - _x25 + _x27
+    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
+    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x25**2 + _x28**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x26**2)
     _out = numpy.zeros(_shape + (13,))
     _out[..., 0] = _x0*_x35 + _x1*_x37 + x
     _out[..., 1] = -_x0*_x37 + _x1*_x35 + y
@@ -2009,7 +1931,7 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
-    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 8] = g_C*h_step + xc1
     _out[..., 9] = -_phi0*_x39 - _phi2*_x40 + xc2
     _out[..., 10] = -_phi1*_x39 - _phi3*_x40 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
@@ -2019,7 +1941,8 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
 
 def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance`: sequences of floats in, a tuple out."""
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     f, fx, fy, fxx, fxy, fyy = fv
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
     R_c, _, _ = pc
@@ -2029,9 +1952,9 @@ def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = _x2**2
-    _x5 = 1/(_x3*(fx**2 + fy**2) + _x4)
+    _x3 = (g_eps*g_eps)
+    _x4 = (_x2*_x2)
+    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
     _x6 = -_x0*fy + _x1*fx
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
@@ -2049,37 +1972,3741 @@ def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     _x20 = _x19*g_r1
     _x21 = phi - xc1
     _x22 = _x21*g_r2
-    _x27 = _x7**2
+    _x23 = dphi - g_C
+    _x24 = -_x22 + g_C
+    _x25 = _x24*dphi
+    _x28 = (_x7*_x7)
+    _x29 = _x23*g_r2
+    _x30 = _x29*_x7
+    _x31 = _x24*dbeta
+    _x32 = _x11*_x31
     _x38 = g_gamma*h_step
     _x39 = _x38*sp1
     _x40 = _x38*sp2
     _vc0 = -_x10
-    _vc1 = g_C
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _dvc1 = 0
     _s0 = -_vc0 + _x20 + dbeta
-    _s1 = -_vc1 + _x22 + dphi
+    _s1 = _x22 + _x23
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x23 = _vc1 - _x22
-    _x24 = _x23*dphi
-    _x25 = _vc0 - dbeta
-    _x26 = _dvc0 + _x25*g_r1
-    _x28 = _vc1 - dphi
-    _x29 = _x28*g_r2
-    _x30 = _dvc1 + _x29
-    _x31 = _x23*dbeta
-    _x32 = _x11*_x31
+    _x26 = _vc0 - dbeta
+    _x27 = _dvc0 + _x26*g_r1
     _x33 = dphi*(_vc0 - _x20)
     _x34 = _vn0*h_step
     _x35 = R_p*_x34
     _x36 = _vn1*h_step
     _x37 = R_p*_x36*_x7
-    _phi0 = _x11*_x24*_x7 + _x26
-    _phi1 = _x24*_x27 - _x24 + _x26
-    _phi2 = _x7*(-_x11*_x33 + _x30*_x7 - _x32)
-    _phi3 = 2*_dvc1 - 2*_x11*_x30*_x7 - _x27*_x30 - 2*_x27*_x31 - _x27*_x33 + 2*_x29 + _x31 + _x32*_x7 + _x33
+    _phi0 = _x11*_x25*_x7 + _x27
+    _phi1 = _x25*_x28 - _x25 + _x27
+    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
+    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt(_x19**2 + _x21**2) + g_d3*math.sqrt(_x25**2 + _x28**2)
-    return (_x0*_x35 + _x1*_x37 + x, -_x0*_x37 + _x1*_x35 + y, _x34 + beta, _x36 + phi, _x11*_x36 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x39 - _phi2*_x40 + xc2, -_phi1*_x39 - _phi3*_x40 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x26*_x26))
+    return (_x0*_x35 + _x1*_x37 + x, -_x0*_x37 + _x1*_x35 + y, _x34 + beta, _x36 + phi, _x11*_x36 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x39 - _phi2*_x40 + xc2, -_phi1*_x39 - _phi3*_x40 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+
+
+def rhs_kinematic__circle(y, g, pc, pp):
+    """rhs_kinematic on the built-in path 'circle' (f = x**2 + y**2 - 16, Eq. (36) f1): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_kinematic, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; state
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 12)
+    """
+    # Total ops: 44
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic__circle_1(_in_y.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = numpy.cos(psi)
+    _x1 = numpy.sin(psi)
+    _x3 = g_C*numpy.cos(beta)
+    f = x**2 + y**2 - 16
+    fx = 2*x
+    fy = 2*y
+    _dq4 = g_C*numpy.sin(beta)
+    _x2 = _x0*fx + _x1*fy
+    _x4 = fx**2 + fy**2
+    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
+    _out = numpy.zeros(_shape + (12,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
+    _out[..., 4] = _dq4
+    _out[..., 5] = numpy.nan
+    _out[..., 6] = numpy.nan
+    _out[..., 9] = _vc0
+    _out[..., 10] = g_C
+    _out[..., 11] = _x2/numpy.sqrt(_x4)
+    return _out
+
+
+def rhs_kinematic__circle_1(y, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic__circle`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi = _in_y
+    g_C, g_k, g_eps = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    _x0 = math.cos(psi)
+    _x1 = math.sin(psi)
+    _x3 = g_C*math.cos(beta)
+    f = (x*x) + (y*y) - 16
+    fx = 2*x
+    fy = 2*y
+    _dq4 = g_C*math.sin(beta)
+    _x2 = _x0*fx + _x1*fy
+    _x4 = (fx*fx) + (fy*fy)
+    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*((_x2*_x2) + _x4*(g_eps*g_eps)))
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
+    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x2/math.sqrt(_x4))
+
+
+def rhs_pd__circle(y, d, g, pc, pp, dP):
+    """rhs_pd on the built-in path 'circle' (f = x**2 + y**2 - 16, Eq. (36) f1): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_pd, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 9)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 7)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    dP : array_like, shape (..., 2)
+        [dP1, dP2]; P(pc) - P(pp)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 16)
+    """
+    # Total ops: 182
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_dP = numpy.asarray(dP, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_dP.ndim == 1:
+        return numpy.array(rhs_pd__circle_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_dP.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_dP.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_Kv1 = _in_g[..., 3]
+    g_Kv2 = _in_g[..., 4]
+    g_Ktau1 = _in_g[..., 5]
+    g_Ktau2 = _in_g[..., 6]
+    R_c = _in_pc[..., 0]
+    m_c = _in_pc[..., 1]
+    I_c = _in_pc[..., 2]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    dP1 = _in_dP[..., 0]
+    dP2 = _in_dP[..., 1]
+    _x0 = numpy.cos(psi)
+    _x1 = numpy.sin(psi)
+    _x3 = g_eps**2
+    _x8 = numpy.cos(beta)
+    _x9 = _x8*g_C
+    _x12 = numpy.sin(beta)
+    _x13 = _x8*dphi
+    _x14 = _x0*dbeta + _x1*_x13
+    _x15 = -_x0*_x13 + _x1*dbeta
+    _x17 = _x12*dphi
+    _x21 = R_c**2*m_c
+    _x22 = dphi**2
+    _x23 = _x8**2
+    _x24 = I_c*_x23
+    _x25 = _x12*_x8
+    _x26 = _x21*_x25
+    _x27 = -I_c + _x24 + _x26
+    _x28 = dbeta*dphi
+    _x29 = 2*I_c
+    _x30 = R_p**2
+    _x31 = _x17*dbeta
+    f = x**2 + y**2 - 16
+    fx = 2*x
+    fy = 2*y
+    _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
+    _dq0 = R_p*_x14
+    _dq1 = R_p*_x15
+    _dq4 = _x17
+    _m00 = I_p + _x30*m_p
+    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
+    _x2 = _x0*fx + _x1*fy
+    _x4 = fx**2 + fy**2
+    _x5 = _x2**2
+    _x6 = (_x3*_x4 + _x5)**(-1.0)
+    _x7 = -_x0*fy + _x1*fx
+    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
+    _x11 = _x10*_x2*_x6
+    _x16 = _x10*_x7
+    _x18 = _x1*_x2
+    _x19 = _x0*_x2
+    _x20 = 2*_x11
+    _x32 = 2*_u1
+    _vc0 = -_x11
+    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _tc0 = _u0*(I_c + _x21) + _x22*_x27
+    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
+    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    _out = numpy.zeros(_shape + (16,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0 + _u0
+    _out[..., 6] = _ldl_x1 + _u1
+    _out[..., 7] = -g_Ktau1*xc0
+    _out[..., 8] = -g_Ktau2*xc1
+    _out[..., 9] = _tc0 + xc0
+    _out[..., 10] = _tc1 + xc1
+    _out[..., 11] = _ldl_x0
+    _out[..., 12] = _ldl_x1
+    _out[..., 13] = _vc0
+    _out[..., 14] = g_C
+    _out[..., 15] = _x2/numpy.sqrt(_x4)
+    return _out
+
+
+def rhs_pd__circle_1(y, d, g, pc, pp, dP):
+    """Scalar form of :func:`rhs_pd__circle`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    R_c, m_c, I_c = pc
+    R_p, m_p, I_p = pp
+    dP1, dP2 = dP
+    _x0 = math.cos(psi)
+    _x1 = math.sin(psi)
+    _x3 = (g_eps*g_eps)
+    _x8 = math.cos(beta)
+    _x9 = _x8*g_C
+    _x12 = math.sin(beta)
+    _x13 = _x8*dphi
+    _x14 = _x0*dbeta + _x1*_x13
+    _x15 = -_x0*_x13 + _x1*dbeta
+    _x17 = _x12*dphi
+    _x21 = (R_c*R_c)*m_c
+    _x22 = (dphi*dphi)
+    _x23 = (_x8*_x8)
+    _x24 = I_c*_x23
+    _x25 = _x12*_x8
+    _x26 = _x21*_x25
+    _x27 = -I_c + _x24 + _x26
+    _x28 = dbeta*dphi
+    _x29 = 2*I_c
+    _x30 = (R_p*R_p)
+    _x31 = _x17*dbeta
+    f = (x*x) + (y*y) - 16
+    fx = 2*x
+    fy = 2*y
+    _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
+    _dq0 = R_p*_x14
+    _dq1 = R_p*_x15
+    _dq4 = _x17
+    _m00 = I_p + _x30*m_p
+    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
+    _x2 = _x0*fx + _x1*fy
+    _x4 = (fx*fx) + (fy*fy)
+    _x5 = (_x2*_x2)
+    _x6 = 1/(_x3*_x4 + _x5)
+    _x7 = -_x0*fy + _x1*fx
+    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
+    _x11 = _x10*_x2*_x6
+    _x16 = _x10*_x7
+    _x18 = _x1*_x2
+    _x19 = _x0*_x2
+    _x20 = 2*_x11
+    _x32 = 2*_u1
+    _vc0 = -_x11
+    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _tc0 = _u0*(I_c + _x21) + _x22*_x27
+    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
+    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
+
+
+def rhs_smc__circle(y, d, g, pc, pp):
+    """rhs_smc on the built-in path 'circle' (f = x**2 + y**2 - 16, Eq. (36) f1): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_smc, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 20)
+    """
+    # Total ops: 209
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_smc__circle_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    g_width = _in_g[..., 11]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    _x0 = numpy.cos(psi)
+    _x1 = numpy.sin(psi)
+    _x3 = g_eps**2
+    _x8 = numpy.cos(beta)
+    _x9 = _x8*g_C
+    _x12 = numpy.sin(beta)
+    _x13 = _x8*dphi
+    _x14 = _x0*dbeta + _x1*_x13
+    _x15 = -_x0*_x13 + _x1*dbeta
+    _x17 = _x12*dphi
+    _x21 = beta - xc0
+    _x22 = _x21*g_r1
+    _x23 = phi - xc1
+    _x24 = _x23*g_r2
+    _x25 = dphi - g_C
+    _x26 = -_x24 + g_C
+    _x27 = _x26*dphi
+    _x28 = _x12*_x8
+    _x31 = _x8**2
+    _x32 = _x25*g_r2
+    _x33 = _x32*_x8
+    _x34 = _x26*dbeta
+    _x35 = _x12*_x34
+    _x37 = R_p**2
+    _x38 = _x37*m_p
+    _x39 = I_p*_x31
+    _x40 = 2*I_p
+    _x41 = _x28*_x38
+    _x42 = -I_p + _x39 + _x41
+    _x43 = dbeta*dphi
+    f = x**2 + y**2 - 16
+    fx = 2*x
+    fy = 2*y
+    _s1 = _x24 + _x25
+    _dq0 = R_p*_x14
+    _dq1 = R_p*_x15
+    _dq4 = _x17
+    _m00 = I_p + _x38
+    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
+    _x2 = _x0*fx + _x1*fy
+    _x4 = fx**2 + fy**2
+    _x5 = _x2**2
+    _x6 = (_x3*_x4 + _x5)**(-1.0)
+    _x7 = -_x0*fy + _x1*fx
+    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
+    _x11 = _x10*_x2*_x6
+    _x16 = _x10*_x7
+    _x18 = _x1*_x2
+    _x19 = _x0*_x2
+    _x20 = 2*_x11
+    _vc0 = -_x11
+    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _s0 = -_vc0 + _x22 + dbeta
+    _x29 = _vc0 - dbeta
+    _x30 = _dvc0 + _x29*g_r1
+    _x36 = dphi*(_vc0 - _x22)
+    _phi0 = _x27*_x28 + _x30
+    _phi1 = _x27*_x31 - _x27 + _x30
+    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
+    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x29**2)
+    _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x42*dphi**2 - dist1
+    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    _out = numpy.zeros(_shape + (20,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0
+    _out[..., 6] = _ldl_x1
+    _out[..., 7] = _vc0
+    _out[..., 8] = g_C
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
+    _out[..., 11] = _tau0
+    _out[..., 12] = _tau1
+    _out[..., 13] = _ldl_x0
+    _out[..., 14] = _ldl_x1
+    _out[..., 15] = _vc0
+    _out[..., 16] = g_C
+    _out[..., 17] = _x2/numpy.sqrt(_x4)
+    _out[..., 18] = _s0
+    _out[..., 19] = _s1
+    return _out
+
+
+def rhs_smc__circle_1(y, d, g, pc, pp):
+    """Scalar form of :func:`rhs_smc__circle`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    _x0 = math.cos(psi)
+    _x1 = math.sin(psi)
+    _x3 = (g_eps*g_eps)
+    _x8 = math.cos(beta)
+    _x9 = _x8*g_C
+    _x12 = math.sin(beta)
+    _x13 = _x8*dphi
+    _x14 = _x0*dbeta + _x1*_x13
+    _x15 = -_x0*_x13 + _x1*dbeta
+    _x17 = _x12*dphi
+    _x21 = beta - xc0
+    _x22 = _x21*g_r1
+    _x23 = phi - xc1
+    _x24 = _x23*g_r2
+    _x25 = dphi - g_C
+    _x26 = -_x24 + g_C
+    _x27 = _x26*dphi
+    _x28 = _x12*_x8
+    _x31 = (_x8*_x8)
+    _x32 = _x25*g_r2
+    _x33 = _x32*_x8
+    _x34 = _x26*dbeta
+    _x35 = _x12*_x34
+    _x37 = (R_p*R_p)
+    _x38 = _x37*m_p
+    _x39 = I_p*_x31
+    _x40 = 2*I_p
+    _x41 = _x28*_x38
+    _x42 = -I_p + _x39 + _x41
+    _x43 = dbeta*dphi
+    f = (x*x) + (y*y) - 16
+    fx = 2*x
+    fy = 2*y
+    _s1 = _x24 + _x25
+    _dq0 = R_p*_x14
+    _dq1 = R_p*_x15
+    _dq4 = _x17
+    _m00 = I_p + _x38
+    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
+    _x2 = _x0*fx + _x1*fy
+    _x4 = (fx*fx) + (fy*fy)
+    _x5 = (_x2*_x2)
+    _x6 = 1/(_x3*_x4 + _x5)
+    _x7 = -_x0*fy + _x1*fx
+    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
+    _x11 = _x10*_x2*_x6
+    _x16 = _x10*_x7
+    _x18 = _x1*_x2
+    _x19 = _x0*_x2
+    _x20 = 2*_x11
+    _vc0 = -_x11
+    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _s0 = -_vc0 + _x22 + dbeta
+    _x29 = _vc0 - dbeta
+    _x30 = _dvc0 + _x29*g_r1
+    _x36 = dphi*(_vc0 - _x22)
+    _phi0 = _x27*_x28 + _x30
+    _phi1 = _x27*_x31 - _x27 + _x30
+    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
+    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x29*_x29))
+    _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x42*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
+
+
+def smc_implicit__circle(y, d, g, pc, pp, h):
+    """smc_implicit on the built-in path 'circle' (f = x**2 + y**2 - 16, Eq. (36) f1): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as smc_implicit, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 7)
+    """
+    # Total ops: 190
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1:
+        return numpy.array(smc_implicit__circle_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    h_step = _in_h[..., 0]
+    _x0 = numpy.cos(psi)
+    _x1 = numpy.sin(psi)
+    _x3 = g_eps**2
+    _x7 = numpy.cos(beta)
+    _x8 = _x7*g_C
+    _x11 = numpy.sin(beta)
+    _x12 = _x7*dphi
+    _x13 = _x0*dbeta + _x1*_x12
+    _x14 = -_x0*_x12 + _x1*dbeta
+    _x19 = beta - xc0
+    _x20 = _x19*g_r1
+    _x21 = phi - xc1
+    _x22 = _x21*g_r2
+    _x23 = dphi - g_C
+    _x24 = -_x22 + g_C
+    _x25 = _x24*dphi
+    _x26 = _x11*_x7
+    _x29 = _x7**2
+    _x30 = _x23*g_r2
+    _x31 = _x30*_x7
+    _x32 = _x24*dbeta
+    _x33 = _x11*_x32
+    _x35 = h_step**(-1.0)
+    _x36 = R_p**2*m_p
+    _x37 = 2*I_p
+    _x38 = I_p*_x29
+    _x39 = _x26*_x36
+    _x40 = -I_p + _x38 + _x39
+    _x41 = dbeta*dphi
+    f = x**2 + y**2 - 16
+    fx = 2*x
+    fy = 2*y
+    _s1 = _x22 + _x23
+    _A0 = _x35*(I_p + _x36)
+    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
+    _x2 = _x0*fx + _x1*fy
+    _x4 = _x2**2
+    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
+    _x6 = -_x0*fy + _x1*fx
+    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
+    _x10 = _x2*_x5*_x9
+    _x15 = _x6*_x9
+    _x16 = _x1*_x2
+    _x17 = _x0*_x2
+    _x18 = 2*_x10
+    _vc0 = -_x10
+    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
+    _s0 = -_vc0 + _x20 + dbeta
+    _x27 = _vc0 - dbeta
+    _x28 = _dvc0 + _x27*g_r1
+    _x34 = dphi*(_vc0 - _x20)
+    _phi0 = _x25*_x26 + _x28
+    _phi1 = _x25*_x29 - _x25 + _x28
+    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
+    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x27**2)
+    _out = numpy.zeros(_shape + (7,))
+    _out[..., 0] = _A0 + g_K1
+    _out[..., 3] = _A3 + g_K2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x40*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2
+    _out[..., 6] = _eta0
+    return _out
+
+
+def smc_implicit__circle_1(y, d, g, pc, pp, h):
+    """Scalar form of :func:`smc_implicit__circle`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    h_step, = h
+    _x0 = math.cos(psi)
+    _x1 = math.sin(psi)
+    _x3 = (g_eps*g_eps)
+    _x7 = math.cos(beta)
+    _x8 = _x7*g_C
+    _x11 = math.sin(beta)
+    _x12 = _x7*dphi
+    _x13 = _x0*dbeta + _x1*_x12
+    _x14 = -_x0*_x12 + _x1*dbeta
+    _x19 = beta - xc0
+    _x20 = _x19*g_r1
+    _x21 = phi - xc1
+    _x22 = _x21*g_r2
+    _x23 = dphi - g_C
+    _x24 = -_x22 + g_C
+    _x25 = _x24*dphi
+    _x26 = _x11*_x7
+    _x29 = (_x7*_x7)
+    _x30 = _x23*g_r2
+    _x31 = _x30*_x7
+    _x32 = _x24*dbeta
+    _x33 = _x11*_x32
+    _x35 = 1/h_step
+    _x36 = (R_p*R_p)*m_p
+    _x37 = 2*I_p
+    _x38 = I_p*_x29
+    _x39 = _x26*_x36
+    _x40 = -I_p + _x38 + _x39
+    _x41 = dbeta*dphi
+    f = (x*x) + (y*y) - 16
+    fx = 2*x
+    fy = 2*y
+    _s1 = _x22 + _x23
+    _A0 = _x35*(I_p + _x36)
+    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
+    _x2 = _x0*fx + _x1*fy
+    _x4 = (_x2*_x2)
+    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
+    _x6 = -_x0*fy + _x1*fx
+    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
+    _x10 = _x2*_x5*_x9
+    _x15 = _x6*_x9
+    _x16 = _x1*_x2
+    _x17 = _x0*_x2
+    _x18 = 2*_x10
+    _vc0 = -_x10
+    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
+    _s0 = -_vc0 + _x20 + dbeta
+    _x27 = _vc0 - dbeta
+    _x28 = _dvc0 + _x27*g_r1
+    _x34 = dphi*(_vc0 - _x20)
+    _phi0 = _x25*_x26 + _x28
+    _phi1 = _x25*_x29 - _x25 + _x28
+    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
+    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x27*_x27))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x40*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2, _eta0)
+
+
+def smc_advance__circle(y, d, g, pc, pp, h, sz):
+    """smc_advance on the built-in path 'circle' (f = x**2 + y**2 - 16, Eq. (36) f1): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as smc_advance, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+    sz : array_like, shape (..., 4)
+        [sp1, sp2, zeta1, zeta2]; s+ and zeta+ of the step
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 13)
+    """
+    # Total ops: 196
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    _in_sz = numpy.asarray(sz, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1 and _in_sz.ndim == 1:
+        return numpy.array(smc_advance__circle_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist(), _in_sz.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1], _in_sz.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    h_step = _in_h[..., 0]
+    sp1 = _in_sz[..., 0]
+    sp2 = _in_sz[..., 1]
+    zeta1 = _in_sz[..., 2]
+    zeta2 = _in_sz[..., 3]
+    _x0 = numpy.cos(psi)
+    _x1 = numpy.sin(psi)
+    _x3 = g_eps**2
+    _x7 = numpy.cos(beta)
+    _x8 = _x7*g_C
+    _x11 = numpy.sin(beta)
+    _x12 = _x7*dphi
+    _x13 = _x0*dbeta + _x1*_x12
+    _x14 = -_x0*_x12 + _x1*dbeta
+    _x19 = beta - xc0
+    _x20 = _x19*g_r1
+    _x21 = phi - xc1
+    _x22 = _x21*g_r2
+    _x23 = dphi - g_C
+    _x24 = -_x22 + g_C
+    _x25 = _x24*dphi
+    _x28 = _x7**2
+    _x29 = _x23*g_r2
+    _x30 = _x29*_x7
+    _x31 = _x24*dbeta
+    _x32 = _x11*_x31
+    _x38 = g_gamma*h_step
+    _x39 = _x38*sp1
+    _x40 = _x38*sp2
+    f = x**2 + y**2 - 16
+    fx = 2*x
+    fy = 2*y
+    _s1 = _x22 + _x23
+    _vn1 = -_s1 + dphi + sp2
+    _x2 = _x0*fx + _x1*fy
+    _x4 = _x2**2
+    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
+    _x6 = -_x0*fy + _x1*fx
+    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
+    _x10 = _x2*_x5*_x9
+    _x15 = _x6*_x9
+    _x16 = _x1*_x2
+    _x17 = _x0*_x2
+    _x18 = 2*_x10
+    _x36 = _vn1*h_step
+    _x37 = R_p*_x36*_x7
+    _vc0 = -_x10
+    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
+    _s0 = -_vc0 + _x20 + dbeta
+    _vn0 = -_s0 + dbeta + sp1
+    _x26 = _vc0 - dbeta
+    _x27 = _dvc0 + _x26*g_r1
+    _x33 = dphi*(_vc0 - _x20)
+    _x34 = _vn0*h_step
+    _x35 = R_p*_x34
+    _phi0 = _x11*_x25*_x7 + _x27
+    _phi1 = _x25*_x28 - _x25 + _x27
+    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
+    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x26**2)
+    _out = numpy.zeros(_shape + (13,))
+    _out[..., 0] = _x0*_x35 + _x1*_x37 + x
+    _out[..., 1] = -_x0*_x37 + _x1*_x35 + y
+    _out[..., 2] = _x34 + beta
+    _out[..., 3] = _x36 + phi
+    _out[..., 4] = _x11*_x36 + psi
+    _out[..., 5] = _vn0
+    _out[..., 6] = _vn1
+    _out[..., 7] = _vc0*h_step + xc0
+    _out[..., 8] = g_C*h_step + xc1
+    _out[..., 9] = -_phi0*_x39 - _phi2*_x40 + xc2
+    _out[..., 10] = -_phi1*_x39 - _phi3*_x40 + xc3
+    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    return _out
+
+
+def smc_advance__circle_1(y, d, g, pc, pp, h, sz):
+    """Scalar form of :func:`smc_advance__circle`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    h_step, = h
+    sp1, sp2, zeta1, zeta2 = sz
+    _x0 = math.cos(psi)
+    _x1 = math.sin(psi)
+    _x3 = (g_eps*g_eps)
+    _x7 = math.cos(beta)
+    _x8 = _x7*g_C
+    _x11 = math.sin(beta)
+    _x12 = _x7*dphi
+    _x13 = _x0*dbeta + _x1*_x12
+    _x14 = -_x0*_x12 + _x1*dbeta
+    _x19 = beta - xc0
+    _x20 = _x19*g_r1
+    _x21 = phi - xc1
+    _x22 = _x21*g_r2
+    _x23 = dphi - g_C
+    _x24 = -_x22 + g_C
+    _x25 = _x24*dphi
+    _x28 = (_x7*_x7)
+    _x29 = _x23*g_r2
+    _x30 = _x29*_x7
+    _x31 = _x24*dbeta
+    _x32 = _x11*_x31
+    _x38 = g_gamma*h_step
+    _x39 = _x38*sp1
+    _x40 = _x38*sp2
+    f = (x*x) + (y*y) - 16
+    fx = 2*x
+    fy = 2*y
+    _s1 = _x22 + _x23
+    _vn1 = -_s1 + dphi + sp2
+    _x2 = _x0*fx + _x1*fy
+    _x4 = (_x2*_x2)
+    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
+    _x6 = -_x0*fy + _x1*fx
+    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
+    _x10 = _x2*_x5*_x9
+    _x15 = _x6*_x9
+    _x16 = _x1*_x2
+    _x17 = _x0*_x2
+    _x18 = 2*_x10
+    _x36 = _vn1*h_step
+    _x37 = R_p*_x36*_x7
+    _vc0 = -_x10
+    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
+    _s0 = -_vc0 + _x20 + dbeta
+    _vn0 = -_s0 + dbeta + sp1
+    _x26 = _vc0 - dbeta
+    _x27 = _dvc0 + _x26*g_r1
+    _x33 = dphi*(_vc0 - _x20)
+    _x34 = _vn0*h_step
+    _x35 = R_p*_x34
+    _phi0 = _x11*_x25*_x7 + _x27
+    _phi1 = _x25*_x28 - _x25 + _x27
+    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
+    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x26*_x26))
+    return (_x0*_x35 + _x1*_x37 + x, -_x0*_x37 + _x1*_x35 + y, _x34 + beta, _x36 + phi, _x11*_x36 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x39 - _phi2*_x40 + xc2, -_phi1*_x39 - _phi3*_x40 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+
+
+def rhs_kinematic__line(y, g, pc, pp):
+    """rhs_kinematic on the built-in path 'line' (f = x - 0.5*y - 3, Eq. (36) f2): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_kinematic, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; state
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 12)
+    """
+    # Total ops: 42
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic__line_1(_in_y.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = numpy.sin(psi)
+    _x1 = numpy.cos(psi)
+    _x2 = (1/2)*_x0 - _x1
+    _x3 = g_C*numpy.cos(beta)
+    f = x - 1/2*y - 3
+    _vc0 = 4*_x2*((1/2)*R_c*_x3*(2*_x0 + _x1) + f*g_k)/(R_c*(5*g_eps**2 + (_x0 - 2*_x1)**2))
+    _dq0 = R_p*(_vc0*_x1 + _x0*_x3)
+    _dq1 = R_p*(_vc0*_x0 - _x1*_x3)
+    _dq4 = g_C*numpy.sin(beta)
+    _out = numpy.zeros(_shape + (12,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
+    _out[..., 4] = _dq4
+    _out[..., 5] = numpy.nan
+    _out[..., 6] = numpy.nan
+    _out[..., 9] = _vc0
+    _out[..., 10] = g_C
+    _out[..., 11] = -2/5*numpy.sqrt(5)*_x2
+    return _out
+
+
+def rhs_kinematic__line_1(y, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic__line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi = _in_y
+    g_C, g_k, g_eps = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    _x0 = math.sin(psi)
+    _x1 = math.cos(psi)
+    _x2 = (1/2)*_x0 - _x1
+    _x3 = g_C*math.cos(beta)
+    f = x - 1/2*y - 3
+    _vc0 = 4*_x2*((1/2)*R_c*_x3*(2*_x0 + _x1) + f*g_k)/(R_c*(5*(g_eps*g_eps) + (_x0 - 2*_x1)**2))
+    _dq0 = R_p*(_vc0*_x1 + _x0*_x3)
+    _dq1 = R_p*(_vc0*_x0 - _x1*_x3)
+    _dq4 = g_C*math.sin(beta)
+    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, -2/5*math.sqrt(5)*_x2)
+
+
+def rhs_pd__line(y, d, g, pc, pp, dP):
+    """rhs_pd on the built-in path 'line' (f = x - 0.5*y - 3, Eq. (36) f2): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_pd, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 9)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 7)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    dP : array_like, shape (..., 2)
+        [dP1, dP2]; P(pc) - P(pp)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 16)
+    """
+    # Total ops: 166
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_dP = numpy.asarray(dP, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_dP.ndim == 1:
+        return numpy.array(rhs_pd__line_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_dP.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_dP.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_Kv1 = _in_g[..., 3]
+    g_Kv2 = _in_g[..., 4]
+    g_Ktau1 = _in_g[..., 5]
+    g_Ktau2 = _in_g[..., 6]
+    R_c = _in_pc[..., 0]
+    m_c = _in_pc[..., 1]
+    I_c = _in_pc[..., 2]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    dP1 = _in_dP[..., 0]
+    dP2 = _in_dP[..., 1]
+    _x0 = R_c**(-1.0)
+    _x1 = numpy.sin(psi)
+    _x2 = numpy.cos(psi)
+    _x3 = (1/2)*_x1 - _x2
+    _x4 = 5*g_eps**2
+    _x5 = 2*_x2
+    _x6 = _x1 - _x5
+    _x7 = (_x4 + _x6**2)**(-1.0)
+    _x9 = 2*_x1
+    _x10 = _x2 + _x9
+    _x11 = numpy.cos(beta)
+    _x12 = _x11*g_C
+    _x13 = R_c*_x10*_x12
+    _x14 = numpy.sin(beta)
+    _x15 = _x1*dbeta
+    _x16 = _x11*dphi
+    _x17 = _x16*_x2
+    _x18 = _x6**2
+    _x19 = (_x18 + _x4)**(-1.0)
+    _x21 = _x14*dphi
+    _x22 = R_c**2*m_c
+    _x23 = dphi**2
+    _x24 = _x11**2
+    _x25 = I_c*_x24
+    _x26 = _x11*_x14
+    _x27 = _x22*_x26
+    _x28 = -I_c + _x25 + _x27
+    _x29 = dbeta*dphi
+    _x30 = 2*I_c
+    _x31 = R_p**2
+    _x32 = _x21*dbeta
+    f = x - 1/2*y - 3
+    _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = -_u1*(-_x22*_x24 + _x25 + _x26*_x30 - _x30) - _x28*_x29 + dbeta*dphi*(I_c*_x26 + I_c - 2*_x25 - _x27)
+    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
+    _dq1 = R_p*(_x15 - _x17)
+    _dq4 = _x21
+    _m00 = I_p + _x31*m_p
+    _m11 = -I_p*_x24 - 2*I_p*_x26 + 2*I_p + _x24*_x31*m_p
+    _x8 = f*g_k
+    _x20 = _x0*_x10*(_x13 + 2*_x8)
+    _x33 = 2*_u1
+    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
+    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _tc0 = _u0*(I_c + _x22) + _x23*_x28
+    _r0 = dP1*(_u0 + _x23*_x26) + dP2*(_u0 + _x23*_x24 - _x23) - dist1 + xc0
+    _r1 = _x11*dP1*(_u1*_x11 - 2*_x32) - dP2*(_u1*_x24 - _x11*_x32 + 3*_x24*_x29 + _x26*_x33 - 2*_x29 - _x33) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    _out = numpy.zeros(_shape + (16,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0 + _u0
+    _out[..., 6] = _ldl_x1 + _u1
+    _out[..., 7] = -g_Ktau1*xc0
+    _out[..., 8] = -g_Ktau2*xc1
+    _out[..., 9] = _tc0 + xc0
+    _out[..., 10] = _tc1 + xc1
+    _out[..., 11] = _ldl_x0
+    _out[..., 12] = _ldl_x1
+    _out[..., 13] = _vc0
+    _out[..., 14] = g_C
+    _out[..., 15] = -2/5*numpy.sqrt(5)*_x3
+    return _out
+
+
+def rhs_pd__line_1(y, d, g, pc, pp, dP):
+    """Scalar form of :func:`rhs_pd__line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    R_c, m_c, I_c = pc
+    R_p, m_p, I_p = pp
+    dP1, dP2 = dP
+    _x0 = 1/R_c
+    _x1 = math.sin(psi)
+    _x2 = math.cos(psi)
+    _x3 = (1/2)*_x1 - _x2
+    _x4 = 5*(g_eps*g_eps)
+    _x5 = 2*_x2
+    _x6 = _x1 - _x5
+    _x7 = 1/(_x4 + (_x6*_x6))
+    _x9 = 2*_x1
+    _x10 = _x2 + _x9
+    _x11 = math.cos(beta)
+    _x12 = _x11*g_C
+    _x13 = R_c*_x10*_x12
+    _x14 = math.sin(beta)
+    _x15 = _x1*dbeta
+    _x16 = _x11*dphi
+    _x17 = _x16*_x2
+    _x18 = (_x6*_x6)
+    _x19 = 1/(_x18 + _x4)
+    _x21 = _x14*dphi
+    _x22 = (R_c*R_c)*m_c
+    _x23 = (dphi*dphi)
+    _x24 = (_x11*_x11)
+    _x25 = I_c*_x24
+    _x26 = _x11*_x14
+    _x27 = _x22*_x26
+    _x28 = -I_c + _x25 + _x27
+    _x29 = dbeta*dphi
+    _x30 = 2*I_c
+    _x31 = (R_p*R_p)
+    _x32 = _x21*dbeta
+    f = x - 1/2*y - 3
+    _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = -_u1*(-_x22*_x24 + _x25 + _x26*_x30 - _x30) - _x28*_x29 + dbeta*dphi*(I_c*_x26 + I_c - 2*_x25 - _x27)
+    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
+    _dq1 = R_p*(_x15 - _x17)
+    _dq4 = _x21
+    _m00 = I_p + _x31*m_p
+    _m11 = -I_p*_x24 - 2*I_p*_x26 + 2*I_p + _x24*_x31*m_p
+    _x8 = f*g_k
+    _x20 = _x0*_x10*(_x13 + 2*_x8)
+    _x33 = 2*_u1
+    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
+    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _tc0 = _u0*(I_c + _x22) + _x23*_x28
+    _r0 = dP1*(_u0 + _x23*_x26) + dP2*(_u0 + _x23*_x24 - _x23) - dist1 + xc0
+    _r1 = _x11*dP1*(_u1*_x11 - 2*_x32) - dP2*(_u1*_x24 - _x11*_x32 + 3*_x24*_x29 + _x26*_x33 - 2*_x29 - _x33) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3)
+
+
+def rhs_smc__line(y, d, g, pc, pp):
+    """rhs_smc on the built-in path 'line' (f = x - 0.5*y - 3, Eq. (36) f2): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_smc, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 20)
+    """
+    # Total ops: 193
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_smc__line_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    g_width = _in_g[..., 11]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    _x0 = R_c**(-1.0)
+    _x1 = numpy.sin(psi)
+    _x2 = numpy.cos(psi)
+    _x3 = (1/2)*_x1 - _x2
+    _x4 = 5*g_eps**2
+    _x5 = 2*_x2
+    _x6 = _x1 - _x5
+    _x7 = (_x4 + _x6**2)**(-1.0)
+    _x9 = 2*_x1
+    _x10 = _x2 + _x9
+    _x11 = numpy.cos(beta)
+    _x12 = _x11*g_C
+    _x13 = R_c*_x10*_x12
+    _x14 = numpy.sin(beta)
+    _x15 = _x1*dbeta
+    _x16 = _x11*dphi
+    _x17 = _x16*_x2
+    _x18 = _x6**2
+    _x19 = (_x18 + _x4)**(-1.0)
+    _x21 = _x14*dphi
+    _x22 = beta - xc0
+    _x23 = _x22*g_r1
+    _x24 = phi - xc1
+    _x25 = _x24*g_r2
+    _x26 = dphi - g_C
+    _x27 = -_x25 + g_C
+    _x28 = _x27*dphi
+    _x29 = _x11*_x14
+    _x32 = _x11**2
+    _x33 = _x26*g_r2
+    _x34 = _x11*_x33
+    _x35 = _x27*dbeta
+    _x36 = _x14*_x35
+    _x38 = R_p**2
+    _x39 = _x38*m_p
+    _x40 = I_p*_x32
+    _x41 = 2*I_p
+    _x42 = _x29*_x39
+    _x43 = -I_p + _x40 + _x42
+    _x44 = dbeta*dphi
+    f = x - 1/2*y - 3
+    _s1 = _x25 + _x26
+    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
+    _dq1 = R_p*(_x15 - _x17)
+    _dq4 = _x21
+    _m00 = I_p + _x39
+    _m11 = 2*I_p - _x29*_x41 + _x32*_x38*m_p - _x40
+    _x8 = f*g_k
+    _x20 = _x0*_x10*(_x13 + 2*_x8)
+    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
+    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
+    _s0 = -_vc0 + _x23 + dbeta
+    _x30 = _vc0 - dbeta
+    _x31 = _dvc0 + _x30*g_r1
+    _x37 = dphi*(_vc0 - _x23)
+    _phi0 = _x28*_x29 + _x31
+    _phi1 = _x28*_x32 - _x28 + _x31
+    _phi2 = -_x11*(_x14*_x37 + _x34 + _x36)
+    _phi3 = _x11*_x36 + 2*_x14*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x22**2 + _x24**2) + g_d3*numpy.sqrt(_x26**2 + _x30**2)
+    _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x43*dphi**2 - dist1
+    _r1 = _tau1 + _x43*_x44 - _x44*(I_p*_x29 + I_p - _x32*_x41 - _x42) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    _out = numpy.zeros(_shape + (20,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0
+    _out[..., 6] = _ldl_x1
+    _out[..., 7] = _vc0
+    _out[..., 8] = g_C
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
+    _out[..., 11] = _tau0
+    _out[..., 12] = _tau1
+    _out[..., 13] = _ldl_x0
+    _out[..., 14] = _ldl_x1
+    _out[..., 15] = _vc0
+    _out[..., 16] = g_C
+    _out[..., 17] = -2/5*numpy.sqrt(5)*_x3
+    _out[..., 18] = _s0
+    _out[..., 19] = _s1
+    return _out
+
+
+def rhs_smc__line_1(y, d, g, pc, pp):
+    """Scalar form of :func:`rhs_smc__line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    _x0 = 1/R_c
+    _x1 = math.sin(psi)
+    _x2 = math.cos(psi)
+    _x3 = (1/2)*_x1 - _x2
+    _x4 = 5*(g_eps*g_eps)
+    _x5 = 2*_x2
+    _x6 = _x1 - _x5
+    _x7 = 1/(_x4 + (_x6*_x6))
+    _x9 = 2*_x1
+    _x10 = _x2 + _x9
+    _x11 = math.cos(beta)
+    _x12 = _x11*g_C
+    _x13 = R_c*_x10*_x12
+    _x14 = math.sin(beta)
+    _x15 = _x1*dbeta
+    _x16 = _x11*dphi
+    _x17 = _x16*_x2
+    _x18 = (_x6*_x6)
+    _x19 = 1/(_x18 + _x4)
+    _x21 = _x14*dphi
+    _x22 = beta - xc0
+    _x23 = _x22*g_r1
+    _x24 = phi - xc1
+    _x25 = _x24*g_r2
+    _x26 = dphi - g_C
+    _x27 = -_x25 + g_C
+    _x28 = _x27*dphi
+    _x29 = _x11*_x14
+    _x32 = (_x11*_x11)
+    _x33 = _x26*g_r2
+    _x34 = _x11*_x33
+    _x35 = _x27*dbeta
+    _x36 = _x14*_x35
+    _x38 = (R_p*R_p)
+    _x39 = _x38*m_p
+    _x40 = I_p*_x32
+    _x41 = 2*I_p
+    _x42 = _x29*_x39
+    _x43 = -I_p + _x40 + _x42
+    _x44 = dbeta*dphi
+    f = x - 1/2*y - 3
+    _s1 = _x25 + _x26
+    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
+    _dq1 = R_p*(_x15 - _x17)
+    _dq4 = _x21
+    _m00 = I_p + _x39
+    _m11 = 2*I_p - _x29*_x41 + _x32*_x38*m_p - _x40
+    _x8 = f*g_k
+    _x20 = _x0*_x10*(_x13 + 2*_x8)
+    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
+    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
+    _s0 = -_vc0 + _x23 + dbeta
+    _x30 = _vc0 - dbeta
+    _x31 = _dvc0 + _x30*g_r1
+    _x37 = dphi*(_vc0 - _x23)
+    _phi0 = _x28*_x29 + _x31
+    _phi1 = _x28*_x32 - _x28 + _x31
+    _phi2 = -_x11*(_x14*_x37 + _x34 + _x36)
+    _phi3 = _x11*_x36 + 2*_x14*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x22*_x22) + (_x24*_x24)) + g_d3*math.sqrt((_x26*_x26) + (_x30*_x30))
+    _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x43*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x43*_x44 - _x44*(I_p*_x29 + I_p - _x32*_x41 - _x42) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3, _s0, _s1)
+
+
+def smc_implicit__line(y, d, g, pc, pp, h):
+    """smc_implicit on the built-in path 'line' (f = x - 0.5*y - 3, Eq. (36) f2): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as smc_implicit, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 7)
+    """
+    # Total ops: 167
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1:
+        return numpy.array(smc_implicit__line_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    h_step = _in_h[..., 0]
+    _x0 = R_c**(-1.0)
+    _x1 = numpy.sin(psi)
+    _x2 = numpy.cos(psi)
+    _x3 = 5*g_eps**2
+    _x4 = 2*_x2
+    _x5 = _x1 - _x4
+    _x6 = (_x3 + _x5**2)**(-1.0)
+    _x8 = 2*_x1
+    _x9 = _x2 + _x8
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x12 = R_c*_x11*_x9
+    _x13 = numpy.sin(beta)
+    _x14 = _x10*dphi
+    _x15 = _x5**2
+    _x16 = (_x15 + _x3)**(-1.0)
+    _x18 = beta - xc0
+    _x19 = _x18*g_r1
+    _x20 = phi - xc1
+    _x21 = _x20*g_r2
+    _x22 = dphi - g_C
+    _x23 = -_x21 + g_C
+    _x24 = _x23*dphi
+    _x25 = _x10*_x13
+    _x28 = _x10**2
+    _x29 = _x22*g_r2
+    _x30 = _x10*_x29
+    _x31 = _x23*dbeta
+    _x32 = _x13*_x31
+    _x34 = h_step**(-1.0)
+    _x35 = R_p**2*m_p
+    _x36 = 2*I_p
+    _x37 = I_p*_x28
+    _x38 = _x25*_x35
+    _x39 = -I_p + _x37 + _x38
+    _x40 = dbeta*dphi
+    f = x - 1/2*y - 3
+    _s1 = _x21 + _x22
+    _A0 = _x34*(I_p + _x35)
+    _A3 = -_x34*(_x25*_x36 - _x28*_x35 - _x36 + _x37)
+    _x7 = f*g_k
+    _x17 = _x0*_x9*(_x12 + 2*_x7)
+    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
+    _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
+    _s0 = -_vc0 + _x19 + dbeta
+    _x26 = _vc0 - dbeta
+    _x27 = _dvc0 + _x26*g_r1
+    _x33 = dphi*(_vc0 - _x19)
+    _phi0 = _x24*_x25 + _x27
+    _phi1 = _x24*_x28 - _x24 + _x27
+    _phi2 = -_x10*(_x13*_x33 + _x30 + _x32)
+    _phi3 = _x10*_x32 + 2*_x13*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x18**2 + _x20**2) + g_d3*numpy.sqrt(_x22**2 + _x26**2)
+    _out = numpy.zeros(_shape + (7,))
+    _out[..., 0] = _A0 + g_K1
+    _out[..., 3] = _A3 + g_K2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x39*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x39*_x40 - _x40*(I_p*_x25 + I_p - _x28*_x36 - _x38) - dist2
+    _out[..., 6] = _eta0
+    return _out
+
+
+def smc_implicit__line_1(y, d, g, pc, pp, h):
+    """Scalar form of :func:`smc_implicit__line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    h_step, = h
+    _x0 = 1/R_c
+    _x1 = math.sin(psi)
+    _x2 = math.cos(psi)
+    _x3 = 5*(g_eps*g_eps)
+    _x4 = 2*_x2
+    _x5 = _x1 - _x4
+    _x6 = 1/(_x3 + (_x5*_x5))
+    _x8 = 2*_x1
+    _x9 = _x2 + _x8
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x12 = R_c*_x11*_x9
+    _x13 = math.sin(beta)
+    _x14 = _x10*dphi
+    _x15 = (_x5*_x5)
+    _x16 = 1/(_x15 + _x3)
+    _x18 = beta - xc0
+    _x19 = _x18*g_r1
+    _x20 = phi - xc1
+    _x21 = _x20*g_r2
+    _x22 = dphi - g_C
+    _x23 = -_x21 + g_C
+    _x24 = _x23*dphi
+    _x25 = _x10*_x13
+    _x28 = (_x10*_x10)
+    _x29 = _x22*g_r2
+    _x30 = _x10*_x29
+    _x31 = _x23*dbeta
+    _x32 = _x13*_x31
+    _x34 = 1/h_step
+    _x35 = (R_p*R_p)*m_p
+    _x36 = 2*I_p
+    _x37 = I_p*_x28
+    _x38 = _x25*_x35
+    _x39 = -I_p + _x37 + _x38
+    _x40 = dbeta*dphi
+    f = x - 1/2*y - 3
+    _s1 = _x21 + _x22
+    _A0 = _x34*(I_p + _x35)
+    _A3 = -_x34*(_x25*_x36 - _x28*_x35 - _x36 + _x37)
+    _x7 = f*g_k
+    _x17 = _x0*_x9*(_x12 + 2*_x7)
+    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
+    _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
+    _s0 = -_vc0 + _x19 + dbeta
+    _x26 = _vc0 - dbeta
+    _x27 = _dvc0 + _x26*g_r1
+    _x33 = dphi*(_vc0 - _x19)
+    _phi0 = _x24*_x25 + _x27
+    _phi1 = _x24*_x28 - _x24 + _x27
+    _phi2 = -_x10*(_x13*_x33 + _x30 + _x32)
+    _phi3 = _x10*_x32 + 2*_x13*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x18*_x18) + (_x20*_x20)) + g_d3*math.sqrt((_x22*_x22) + (_x26*_x26))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x39*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x39*_x40 - _x40*(I_p*_x25 + I_p - _x28*_x36 - _x38) - dist2, _eta0)
+
+
+def smc_advance__line(y, d, g, pc, pp, h, sz):
+    """smc_advance on the built-in path 'line' (f = x - 0.5*y - 3, Eq. (36) f2): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as smc_advance, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+    sz : array_like, shape (..., 4)
+        [sp1, sp2, zeta1, zeta2]; s+ and zeta+ of the step
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 13)
+    """
+    # Total ops: 173
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    _in_sz = numpy.asarray(sz, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1 and _in_sz.ndim == 1:
+        return numpy.array(smc_advance__line_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist(), _in_sz.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1], _in_sz.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    h_step = _in_h[..., 0]
+    sp1 = _in_sz[..., 0]
+    sp2 = _in_sz[..., 1]
+    zeta1 = _in_sz[..., 2]
+    zeta2 = _in_sz[..., 3]
+    _x0 = R_c**(-1.0)
+    _x1 = numpy.sin(psi)
+    _x2 = numpy.cos(psi)
+    _x3 = 5*g_eps**2
+    _x4 = 2*_x2
+    _x5 = _x1 - _x4
+    _x6 = (_x3 + _x5**2)**(-1.0)
+    _x8 = 2*_x1
+    _x9 = _x2 + _x8
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x12 = R_c*_x11*_x9
+    _x13 = numpy.sin(beta)
+    _x14 = _x10*dphi
+    _x15 = _x5**2
+    _x16 = (_x15 + _x3)**(-1.0)
+    _x18 = beta - xc0
+    _x19 = _x18*g_r1
+    _x20 = phi - xc1
+    _x21 = _x20*g_r2
+    _x22 = dphi - g_C
+    _x23 = -_x21 + g_C
+    _x24 = _x23*dphi
+    _x27 = _x10**2
+    _x28 = _x22*g_r2
+    _x29 = _x10*_x28
+    _x30 = _x23*dbeta
+    _x31 = _x13*_x30
+    _x37 = g_gamma*h_step
+    _x38 = _x37*sp1
+    _x39 = _x37*sp2
+    f = x - 1/2*y - 3
+    _s1 = _x21 + _x22
+    _vn1 = -_s1 + dphi + sp2
+    _x7 = f*g_k
+    _x17 = _x0*_x9*(_x12 + 2*_x7)
+    _x35 = _vn1*h_step
+    _x36 = R_p*_x10*_x35
+    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
+    _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
+    _s0 = -_vc0 + _x19 + dbeta
+    _vn0 = -_s0 + dbeta + sp1
+    _x25 = _vc0 - dbeta
+    _x26 = _dvc0 + _x25*g_r1
+    _x32 = dphi*(_vc0 - _x19)
+    _x33 = _vn0*h_step
+    _x34 = R_p*_x33
+    _phi0 = _x10*_x13*_x24 + _x26
+    _phi1 = _x24*_x27 - _x24 + _x26
+    _phi2 = -_x10*(_x13*_x32 + _x29 + _x31)
+    _phi3 = _x10*_x31 + 2*_x13*_x29 + _x27*_x28 - 2*_x27*_x30 - _x27*_x32 - 2*_x28 + _x30 + _x32
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x18**2 + _x20**2) + g_d3*numpy.sqrt(_x22**2 + _x25**2)
+    _out = numpy.zeros(_shape + (13,))
+    _out[..., 0] = _x1*_x36 + _x2*_x34 + x
+    _out[..., 1] = _x1*_x34 - _x2*_x36 + y
+    _out[..., 2] = _x33 + beta
+    _out[..., 3] = _x35 + phi
+    _out[..., 4] = _x13*_x35 + psi
+    _out[..., 5] = _vn0
+    _out[..., 6] = _vn1
+    _out[..., 7] = _vc0*h_step + xc0
+    _out[..., 8] = g_C*h_step + xc1
+    _out[..., 9] = -_phi0*_x38 - _phi2*_x39 + xc2
+    _out[..., 10] = -_phi1*_x38 - _phi3*_x39 + xc3
+    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    return _out
+
+
+def smc_advance__line_1(y, d, g, pc, pp, h, sz):
+    """Scalar form of :func:`smc_advance__line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    h_step, = h
+    sp1, sp2, zeta1, zeta2 = sz
+    _x0 = 1/R_c
+    _x1 = math.sin(psi)
+    _x2 = math.cos(psi)
+    _x3 = 5*(g_eps*g_eps)
+    _x4 = 2*_x2
+    _x5 = _x1 - _x4
+    _x6 = 1/(_x3 + (_x5*_x5))
+    _x8 = 2*_x1
+    _x9 = _x2 + _x8
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x12 = R_c*_x11*_x9
+    _x13 = math.sin(beta)
+    _x14 = _x10*dphi
+    _x15 = (_x5*_x5)
+    _x16 = 1/(_x15 + _x3)
+    _x18 = beta - xc0
+    _x19 = _x18*g_r1
+    _x20 = phi - xc1
+    _x21 = _x20*g_r2
+    _x22 = dphi - g_C
+    _x23 = -_x21 + g_C
+    _x24 = _x23*dphi
+    _x27 = (_x10*_x10)
+    _x28 = _x22*g_r2
+    _x29 = _x10*_x28
+    _x30 = _x23*dbeta
+    _x31 = _x13*_x30
+    _x37 = g_gamma*h_step
+    _x38 = _x37*sp1
+    _x39 = _x37*sp2
+    f = x - 1/2*y - 3
+    _s1 = _x21 + _x22
+    _vn1 = -_s1 + dphi + sp2
+    _x7 = f*g_k
+    _x17 = _x0*_x9*(_x12 + 2*_x7)
+    _x35 = _vn1*h_step
+    _x36 = R_p*_x10*_x35
+    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
+    _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
+    _s0 = -_vc0 + _x19 + dbeta
+    _vn0 = -_s0 + dbeta + sp1
+    _x25 = _vc0 - dbeta
+    _x26 = _dvc0 + _x25*g_r1
+    _x32 = dphi*(_vc0 - _x19)
+    _x33 = _vn0*h_step
+    _x34 = R_p*_x33
+    _phi0 = _x10*_x13*_x24 + _x26
+    _phi1 = _x24*_x27 - _x24 + _x26
+    _phi2 = -_x10*(_x13*_x32 + _x29 + _x31)
+    _phi3 = _x10*_x31 + 2*_x13*_x29 + _x27*_x28 - 2*_x27*_x30 - _x27*_x32 - 2*_x28 + _x30 + _x32
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x18*_x18) + (_x20*_x20)) + g_d3*math.sqrt((_x22*_x22) + (_x25*_x25))
+    return (_x1*_x36 + _x2*_x34 + x, _x1*_x34 - _x2*_x36 + y, _x33 + beta, _x35 + phi, _x13*_x35 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x38 - _phi2*_x39 + xc2, -_phi1*_x38 - _phi3*_x39 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+
+
+def rhs_kinematic__parabola(y, g, pc, pp):
+    """rhs_kinematic on the built-in path 'parabola' (f = x**2 - 0.5*y - 16, Eq. (36) f3): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_kinematic, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; state
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 12)
+    """
+    # Total ops: 49
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic__parabola_1(_in_y.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = numpy.cos(psi)
+    _x2 = numpy.sin(psi)
+    _x4 = g_C*numpy.cos(beta)
+    f = x**2 - 1/2*y - 16
+    fx = 2*x
+    _dq4 = g_C*numpy.sin(beta)
+    _x1 = _x0*fx
+    _x3 = _x1 - 1/2*_x2
+    _x5 = fx**2
+    _vc0 = -4*_x3*((1/2)*R_c*_x4*(_x0 + 2*_x2*fx) + f*g_k)/(R_c*(g_eps**2*(4*_x5 + 1) + (2*_x1 - _x2)**2))
+    _dq0 = R_p*(_vc0*_x0 + _x2*_x4)
+    _dq1 = R_p*(_vc0*_x2 - _x0*_x4)
+    _out = numpy.zeros(_shape + (12,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
+    _out[..., 4] = _dq4
+    _out[..., 5] = numpy.nan
+    _out[..., 6] = numpy.nan
+    _out[..., 9] = _vc0
+    _out[..., 10] = g_C
+    _out[..., 11] = _x3/numpy.sqrt(_x5 + 1/4)
+    return _out
+
+
+def rhs_kinematic__parabola_1(y, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic__parabola`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi = _in_y
+    g_C, g_k, g_eps = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    _x0 = math.cos(psi)
+    _x2 = math.sin(psi)
+    _x4 = g_C*math.cos(beta)
+    f = (x*x) - 1/2*y - 16
+    fx = 2*x
+    _dq4 = g_C*math.sin(beta)
+    _x1 = _x0*fx
+    _x3 = _x1 - 1/2*_x2
+    _x5 = (fx*fx)
+    _vc0 = -4*_x3*((1/2)*R_c*_x4*(_x0 + 2*_x2*fx) + f*g_k)/(R_c*((g_eps*g_eps)*(4*_x5 + 1) + (2*_x1 - _x2)**2))
+    _dq0 = R_p*(_vc0*_x0 + _x2*_x4)
+    _dq1 = R_p*(_vc0*_x2 - _x0*_x4)
+    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x3/math.sqrt(_x5 + 1/4))
+
+
+def rhs_pd__parabola(y, d, g, pc, pp, dP):
+    """rhs_pd on the built-in path 'parabola' (f = x**2 - 0.5*y - 16, Eq. (36) f3): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_pd, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 9)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 7)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    dP : array_like, shape (..., 2)
+        [dP1, dP2]; P(pc) - P(pp)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 16)
+    """
+    # Total ops: 181
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_dP = numpy.asarray(dP, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_dP.ndim == 1:
+        return numpy.array(rhs_pd__parabola_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_dP.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_dP.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_Kv1 = _in_g[..., 3]
+    g_Kv2 = _in_g[..., 4]
+    g_Ktau1 = _in_g[..., 5]
+    g_Ktau2 = _in_g[..., 6]
+    R_c = _in_pc[..., 0]
+    m_c = _in_pc[..., 1]
+    I_c = _in_pc[..., 2]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    dP1 = _in_dP[..., 0]
+    dP2 = _in_dP[..., 1]
+    _x0 = R_c**(-1.0)
+    _x1 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x8 = numpy.cos(beta)
+    _x9 = _x8*g_C
+    _x11 = g_eps**2
+    _x16 = numpy.sin(beta)
+    _x17 = _x3*dbeta
+    _x18 = _x8*dphi
+    _x19 = _x1*_x18
+    _x20 = _x1*dbeta + _x18*_x3
+    _x24 = _x16*dphi
+    _x25 = R_c**2*m_c
+    _x26 = dphi**2
+    _x27 = _x8**2
+    _x28 = I_c*_x27
+    _x29 = _x16*_x8
+    _x30 = _x25*_x29
+    _x31 = -I_c + _x28 + _x30
+    _x32 = dbeta*dphi
+    _x33 = 2*I_c
+    _x34 = R_p**2
+    _x35 = _x24*dbeta
+    f = x**2 - 1/2*y - 16
+    fx = 2*x
+    _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = -_u1*(-_x25*_x27 + _x28 + _x29*_x33 - _x33) - _x31*_x32 + dbeta*dphi*(I_c*_x29 + I_c - 2*_x28 - _x30)
+    _dq0 = R_p*_x20
+    _dq1 = R_p*(_x17 - _x19)
+    _dq4 = _x24
+    _m00 = I_p + _x34*m_p
+    _m11 = -I_p*_x27 - 2*I_p*_x29 + 2*I_p + _x27*_x34*m_p
+    _x2 = _x1*fx
+    _x4 = _x2 - 1/2*_x3
+    _x5 = f*g_k
+    _x6 = 2*fx
+    _x7 = _x1 + _x3*_x6
+    _x10 = R_c*_x7*_x9
+    _x12 = fx**2
+    _x13 = 2*_x2 - _x3
+    _x14 = _x13**2
+    _x15 = (_x11*(4*_x12 + 1) + _x14)**(-1.0)
+    _x21 = _x0*(_x10 + 2*_x5)
+    _x22 = _x21*_x7
+    _x23 = 2*_x15
+    _x36 = 2*_u1
+    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
+    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _tc0 = _u0*(I_c + _x25) + _x26*_x31
+    _r0 = dP1*(_u0 + _x26*_x29) + dP2*(_u0 + _x26*_x27 - _x26) - dist1 + xc0
+    _r1 = _x8*dP1*(_u1*_x8 - 2*_x35) - dP2*(_u1*_x27 + 3*_x27*_x32 + _x29*_x36 - 2*_x32 - _x35*_x8 - _x36) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    _out = numpy.zeros(_shape + (16,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0 + _u0
+    _out[..., 6] = _ldl_x1 + _u1
+    _out[..., 7] = -g_Ktau1*xc0
+    _out[..., 8] = -g_Ktau2*xc1
+    _out[..., 9] = _tc0 + xc0
+    _out[..., 10] = _tc1 + xc1
+    _out[..., 11] = _ldl_x0
+    _out[..., 12] = _ldl_x1
+    _out[..., 13] = _vc0
+    _out[..., 14] = g_C
+    _out[..., 15] = _x4/numpy.sqrt(_x12 + 1/4)
+    return _out
+
+
+def rhs_pd__parabola_1(y, d, g, pc, pp, dP):
+    """Scalar form of :func:`rhs_pd__parabola`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    R_c, m_c, I_c = pc
+    R_p, m_p, I_p = pp
+    dP1, dP2 = dP
+    _x0 = 1/R_c
+    _x1 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x8 = math.cos(beta)
+    _x9 = _x8*g_C
+    _x11 = (g_eps*g_eps)
+    _x16 = math.sin(beta)
+    _x17 = _x3*dbeta
+    _x18 = _x8*dphi
+    _x19 = _x1*_x18
+    _x20 = _x1*dbeta + _x18*_x3
+    _x24 = _x16*dphi
+    _x25 = (R_c*R_c)*m_c
+    _x26 = (dphi*dphi)
+    _x27 = (_x8*_x8)
+    _x28 = I_c*_x27
+    _x29 = _x16*_x8
+    _x30 = _x25*_x29
+    _x31 = -I_c + _x28 + _x30
+    _x32 = dbeta*dphi
+    _x33 = 2*I_c
+    _x34 = (R_p*R_p)
+    _x35 = _x24*dbeta
+    f = (x*x) - 1/2*y - 16
+    fx = 2*x
+    _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = -_u1*(-_x25*_x27 + _x28 + _x29*_x33 - _x33) - _x31*_x32 + dbeta*dphi*(I_c*_x29 + I_c - 2*_x28 - _x30)
+    _dq0 = R_p*_x20
+    _dq1 = R_p*(_x17 - _x19)
+    _dq4 = _x24
+    _m00 = I_p + _x34*m_p
+    _m11 = -I_p*_x27 - 2*I_p*_x29 + 2*I_p + _x27*_x34*m_p
+    _x2 = _x1*fx
+    _x4 = _x2 - 1/2*_x3
+    _x5 = f*g_k
+    _x6 = 2*fx
+    _x7 = _x1 + _x3*_x6
+    _x10 = R_c*_x7*_x9
+    _x12 = (fx*fx)
+    _x13 = 2*_x2 - _x3
+    _x14 = (_x13*_x13)
+    _x15 = 1/(_x11*(4*_x12 + 1) + _x14)
+    _x21 = _x0*(_x10 + 2*_x5)
+    _x22 = _x21*_x7
+    _x23 = 2*_x15
+    _x36 = 2*_u1
+    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
+    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _tc0 = _u0*(I_c + _x25) + _x26*_x31
+    _r0 = dP1*(_u0 + _x26*_x29) + dP2*(_u0 + _x26*_x27 - _x26) - dist1 + xc0
+    _r1 = _x8*dP1*(_u1*_x8 - 2*_x35) - dP2*(_u1*_x27 + 3*_x27*_x32 + _x29*_x36 - 2*_x32 - _x35*_x8 - _x36) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4))
+
+
+def rhs_smc__parabola(y, d, g, pc, pp):
+    """rhs_smc on the built-in path 'parabola' (f = x**2 - 0.5*y - 16, Eq. (36) f3): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_smc, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 20)
+    """
+    # Total ops: 208
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_smc__parabola_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    g_width = _in_g[..., 11]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    _x0 = R_c**(-1.0)
+    _x1 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x8 = numpy.cos(beta)
+    _x9 = _x8*g_C
+    _x11 = g_eps**2
+    _x16 = numpy.sin(beta)
+    _x17 = _x3*dbeta
+    _x18 = _x8*dphi
+    _x19 = _x1*_x18
+    _x20 = _x1*dbeta + _x18*_x3
+    _x24 = _x16*dphi
+    _x25 = beta - xc0
+    _x26 = _x25*g_r1
+    _x27 = phi - xc1
+    _x28 = _x27*g_r2
+    _x29 = dphi - g_C
+    _x30 = -_x28 + g_C
+    _x31 = _x30*dphi
+    _x32 = _x16*_x8
+    _x35 = _x8**2
+    _x36 = _x29*g_r2
+    _x37 = _x36*_x8
+    _x38 = _x30*dbeta
+    _x39 = _x16*_x38
+    _x41 = R_p**2
+    _x42 = _x41*m_p
+    _x43 = I_p*_x35
+    _x44 = 2*I_p
+    _x45 = _x32*_x42
+    _x46 = -I_p + _x43 + _x45
+    _x47 = dbeta*dphi
+    f = x**2 - 1/2*y - 16
+    fx = 2*x
+    _s1 = _x28 + _x29
+    _dq0 = R_p*_x20
+    _dq1 = R_p*(_x17 - _x19)
+    _dq4 = _x24
+    _m00 = I_p + _x42
+    _m11 = 2*I_p - _x32*_x44 + _x35*_x41*m_p - _x43
+    _x2 = _x1*fx
+    _x4 = _x2 - 1/2*_x3
+    _x5 = f*g_k
+    _x6 = 2*fx
+    _x7 = _x1 + _x3*_x6
+    _x10 = R_c*_x7*_x9
+    _x12 = fx**2
+    _x13 = 2*_x2 - _x3
+    _x14 = _x13**2
+    _x15 = (_x11*(4*_x12 + 1) + _x14)**(-1.0)
+    _x21 = _x0*(_x10 + 2*_x5)
+    _x22 = _x21*_x7
+    _x23 = 2*_x15
+    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
+    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
+    _s0 = -_vc0 + _x26 + dbeta
+    _x33 = _vc0 - dbeta
+    _x34 = _dvc0 + _x33*g_r1
+    _x40 = dphi*(_vc0 - _x26)
+    _phi0 = _x31*_x32 + _x34
+    _phi1 = _x31*_x35 - _x31 + _x34
+    _phi2 = -_x8*(_x16*_x40 + _x37 + _x39)
+    _phi3 = 2*_x16*_x37 + _x35*_x36 - 2*_x35*_x38 - _x35*_x40 - 2*_x36 + _x38 + _x39*_x8 + _x40
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x29**2 + _x33**2)
+    _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x46*dphi**2 - dist1
+    _r1 = _tau1 + _x46*_x47 - _x47*(I_p*_x32 + I_p - _x35*_x44 - _x45) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    _out = numpy.zeros(_shape + (20,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0
+    _out[..., 6] = _ldl_x1
+    _out[..., 7] = _vc0
+    _out[..., 8] = g_C
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
+    _out[..., 11] = _tau0
+    _out[..., 12] = _tau1
+    _out[..., 13] = _ldl_x0
+    _out[..., 14] = _ldl_x1
+    _out[..., 15] = _vc0
+    _out[..., 16] = g_C
+    _out[..., 17] = _x4/numpy.sqrt(_x12 + 1/4)
+    _out[..., 18] = _s0
+    _out[..., 19] = _s1
+    return _out
+
+
+def rhs_smc__parabola_1(y, d, g, pc, pp):
+    """Scalar form of :func:`rhs_smc__parabola`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    _x0 = 1/R_c
+    _x1 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x8 = math.cos(beta)
+    _x9 = _x8*g_C
+    _x11 = (g_eps*g_eps)
+    _x16 = math.sin(beta)
+    _x17 = _x3*dbeta
+    _x18 = _x8*dphi
+    _x19 = _x1*_x18
+    _x20 = _x1*dbeta + _x18*_x3
+    _x24 = _x16*dphi
+    _x25 = beta - xc0
+    _x26 = _x25*g_r1
+    _x27 = phi - xc1
+    _x28 = _x27*g_r2
+    _x29 = dphi - g_C
+    _x30 = -_x28 + g_C
+    _x31 = _x30*dphi
+    _x32 = _x16*_x8
+    _x35 = (_x8*_x8)
+    _x36 = _x29*g_r2
+    _x37 = _x36*_x8
+    _x38 = _x30*dbeta
+    _x39 = _x16*_x38
+    _x41 = (R_p*R_p)
+    _x42 = _x41*m_p
+    _x43 = I_p*_x35
+    _x44 = 2*I_p
+    _x45 = _x32*_x42
+    _x46 = -I_p + _x43 + _x45
+    _x47 = dbeta*dphi
+    f = (x*x) - 1/2*y - 16
+    fx = 2*x
+    _s1 = _x28 + _x29
+    _dq0 = R_p*_x20
+    _dq1 = R_p*(_x17 - _x19)
+    _dq4 = _x24
+    _m00 = I_p + _x42
+    _m11 = 2*I_p - _x32*_x44 + _x35*_x41*m_p - _x43
+    _x2 = _x1*fx
+    _x4 = _x2 - 1/2*_x3
+    _x5 = f*g_k
+    _x6 = 2*fx
+    _x7 = _x1 + _x3*_x6
+    _x10 = R_c*_x7*_x9
+    _x12 = (fx*fx)
+    _x13 = 2*_x2 - _x3
+    _x14 = (_x13*_x13)
+    _x15 = 1/(_x11*(4*_x12 + 1) + _x14)
+    _x21 = _x0*(_x10 + 2*_x5)
+    _x22 = _x21*_x7
+    _x23 = 2*_x15
+    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
+    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
+    _s0 = -_vc0 + _x26 + dbeta
+    _x33 = _vc0 - dbeta
+    _x34 = _dvc0 + _x33*g_r1
+    _x40 = dphi*(_vc0 - _x26)
+    _phi0 = _x31*_x32 + _x34
+    _phi1 = _x31*_x35 - _x31 + _x34
+    _phi2 = -_x8*(_x16*_x40 + _x37 + _x39)
+    _phi3 = 2*_x16*_x37 + _x35*_x36 - 2*_x35*_x38 - _x35*_x40 - 2*_x36 + _x38 + _x39*_x8 + _x40
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x29*_x29) + (_x33*_x33))
+    _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x46*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x46*_x47 - _x47*(I_p*_x32 + I_p - _x35*_x44 - _x45) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4), _s0, _s1)
+
+
+def smc_implicit__parabola(y, d, g, pc, pp, h):
+    """smc_implicit on the built-in path 'parabola' (f = x**2 - 0.5*y - 16, Eq. (36) f3): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as smc_implicit, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 7)
+    """
+    # Total ops: 186
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1:
+        return numpy.array(smc_implicit__parabola_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    h_step = _in_h[..., 0]
+    _x0 = R_c**(-1.0)
+    _x1 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x7 = numpy.cos(beta)
+    _x8 = _x7*g_C
+    _x10 = g_eps**2
+    _x14 = numpy.sin(beta)
+    _x15 = _x7*dphi
+    _x16 = _x1*dbeta + _x15*_x3
+    _x20 = beta - xc0
+    _x21 = _x20*g_r1
+    _x22 = phi - xc1
+    _x23 = _x22*g_r2
+    _x24 = dphi - g_C
+    _x25 = -_x23 + g_C
+    _x26 = _x25*dphi
+    _x27 = _x14*_x7
+    _x30 = _x7**2
+    _x31 = _x24*g_r2
+    _x32 = _x31*_x7
+    _x33 = _x25*dbeta
+    _x34 = _x14*_x33
+    _x36 = h_step**(-1.0)
+    _x37 = R_p**2*m_p
+    _x38 = 2*I_p
+    _x39 = I_p*_x30
+    _x40 = _x27*_x37
+    _x41 = -I_p + _x39 + _x40
+    _x42 = dbeta*dphi
+    f = x**2 - 1/2*y - 16
+    fx = 2*x
+    _s1 = _x23 + _x24
+    _A0 = _x36*(I_p + _x37)
+    _A3 = -_x36*(_x27*_x38 - _x30*_x37 - _x38 + _x39)
+    _x2 = _x1*fx
+    _x4 = f*g_k
+    _x5 = 2*fx
+    _x6 = _x1 + _x3*_x5
+    _x9 = R_c*_x6*_x8
+    _x11 = 2*_x2 - _x3
+    _x12 = _x11**2
+    _x13 = (_x10*(4*fx**2 + 1) + _x12)**(-1.0)
+    _x17 = _x0*(2*_x4 + _x9)
+    _x18 = _x17*_x6
+    _x19 = 2*_x13
+    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
+    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
+    _s0 = -_vc0 + _x21 + dbeta
+    _x28 = _vc0 - dbeta
+    _x29 = _dvc0 + _x28*g_r1
+    _x35 = dphi*(_vc0 - _x21)
+    _phi0 = _x26*_x27 + _x29
+    _phi1 = _x26*_x30 - _x26 + _x29
+    _phi2 = -_x7*(_x14*_x35 + _x32 + _x34)
+    _phi3 = 2*_x14*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x34*_x7 + _x35
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x28**2)
+    _out = numpy.zeros(_shape + (7,))
+    _out[..., 0] = _A0 + g_K1
+    _out[..., 3] = _A3 + g_K2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x41*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x41*_x42 - _x42*(I_p*_x27 + I_p - _x30*_x38 - _x40) - dist2
+    _out[..., 6] = _eta0
+    return _out
+
+
+def smc_implicit__parabola_1(y, d, g, pc, pp, h):
+    """Scalar form of :func:`smc_implicit__parabola`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    h_step, = h
+    _x0 = 1/R_c
+    _x1 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x7 = math.cos(beta)
+    _x8 = _x7*g_C
+    _x10 = (g_eps*g_eps)
+    _x14 = math.sin(beta)
+    _x15 = _x7*dphi
+    _x16 = _x1*dbeta + _x15*_x3
+    _x20 = beta - xc0
+    _x21 = _x20*g_r1
+    _x22 = phi - xc1
+    _x23 = _x22*g_r2
+    _x24 = dphi - g_C
+    _x25 = -_x23 + g_C
+    _x26 = _x25*dphi
+    _x27 = _x14*_x7
+    _x30 = (_x7*_x7)
+    _x31 = _x24*g_r2
+    _x32 = _x31*_x7
+    _x33 = _x25*dbeta
+    _x34 = _x14*_x33
+    _x36 = 1/h_step
+    _x37 = (R_p*R_p)*m_p
+    _x38 = 2*I_p
+    _x39 = I_p*_x30
+    _x40 = _x27*_x37
+    _x41 = -I_p + _x39 + _x40
+    _x42 = dbeta*dphi
+    f = (x*x) - 1/2*y - 16
+    fx = 2*x
+    _s1 = _x23 + _x24
+    _A0 = _x36*(I_p + _x37)
+    _A3 = -_x36*(_x27*_x38 - _x30*_x37 - _x38 + _x39)
+    _x2 = _x1*fx
+    _x4 = f*g_k
+    _x5 = 2*fx
+    _x6 = _x1 + _x3*_x5
+    _x9 = R_c*_x6*_x8
+    _x11 = 2*_x2 - _x3
+    _x12 = (_x11*_x11)
+    _x13 = 1/(_x10*(4*(fx*fx) + 1) + _x12)
+    _x17 = _x0*(2*_x4 + _x9)
+    _x18 = _x17*_x6
+    _x19 = 2*_x13
+    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
+    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
+    _s0 = -_vc0 + _x21 + dbeta
+    _x28 = _vc0 - dbeta
+    _x29 = _dvc0 + _x28*g_r1
+    _x35 = dphi*(_vc0 - _x21)
+    _phi0 = _x26*_x27 + _x29
+    _phi1 = _x26*_x30 - _x26 + _x29
+    _phi2 = -_x7*(_x14*_x35 + _x32 + _x34)
+    _phi3 = 2*_x14*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x34*_x7 + _x35
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x28*_x28))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x41*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x41*_x42 - _x42*(I_p*_x27 + I_p - _x30*_x38 - _x40) - dist2, _eta0)
+
+
+def smc_advance__parabola(y, d, g, pc, pp, h, sz):
+    """smc_advance on the built-in path 'parabola' (f = x**2 - 0.5*y - 16, Eq. (36) f3): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as smc_advance, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+    sz : array_like, shape (..., 4)
+        [sp1, sp2, zeta1, zeta2]; s+ and zeta+ of the step
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 13)
+    """
+    # Total ops: 192
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    _in_sz = numpy.asarray(sz, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1 and _in_sz.ndim == 1:
+        return numpy.array(smc_advance__parabola_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist(), _in_sz.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1], _in_sz.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    h_step = _in_h[..., 0]
+    sp1 = _in_sz[..., 0]
+    sp2 = _in_sz[..., 1]
+    zeta1 = _in_sz[..., 2]
+    zeta2 = _in_sz[..., 3]
+    _x0 = R_c**(-1.0)
+    _x1 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x7 = numpy.cos(beta)
+    _x8 = _x7*g_C
+    _x10 = g_eps**2
+    _x14 = numpy.sin(beta)
+    _x15 = _x7*dphi
+    _x16 = _x1*dbeta + _x15*_x3
+    _x20 = beta - xc0
+    _x21 = _x20*g_r1
+    _x22 = phi - xc1
+    _x23 = _x22*g_r2
+    _x24 = dphi - g_C
+    _x25 = -_x23 + g_C
+    _x26 = _x25*dphi
+    _x29 = _x7**2
+    _x30 = _x24*g_r2
+    _x31 = _x30*_x7
+    _x32 = _x25*dbeta
+    _x33 = _x14*_x32
+    _x39 = g_gamma*h_step
+    _x40 = _x39*sp1
+    _x41 = _x39*sp2
+    f = x**2 - 1/2*y - 16
+    fx = 2*x
+    _s1 = _x23 + _x24
+    _vn1 = -_s1 + dphi + sp2
+    _x2 = _x1*fx
+    _x4 = f*g_k
+    _x5 = 2*fx
+    _x6 = _x1 + _x3*_x5
+    _x9 = R_c*_x6*_x8
+    _x11 = 2*_x2 - _x3
+    _x12 = _x11**2
+    _x13 = (_x10*(4*fx**2 + 1) + _x12)**(-1.0)
+    _x17 = _x0*(2*_x4 + _x9)
+    _x18 = _x17*_x6
+    _x19 = 2*_x13
+    _x37 = _vn1*h_step
+    _x38 = R_p*_x37*_x7
+    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
+    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
+    _s0 = -_vc0 + _x21 + dbeta
+    _vn0 = -_s0 + dbeta + sp1
+    _x27 = _vc0 - dbeta
+    _x28 = _dvc0 + _x27*g_r1
+    _x34 = dphi*(_vc0 - _x21)
+    _x35 = _vn0*h_step
+    _x36 = R_p*_x35
+    _phi0 = _x14*_x26*_x7 + _x28
+    _phi1 = _x26*_x29 - _x26 + _x28
+    _phi2 = -_x7*(_x14*_x34 + _x31 + _x33)
+    _phi3 = 2*_x14*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x27**2)
+    _out = numpy.zeros(_shape + (13,))
+    _out[..., 0] = _x1*_x36 + _x3*_x38 + x
+    _out[..., 1] = -_x1*_x38 + _x3*_x36 + y
+    _out[..., 2] = _x35 + beta
+    _out[..., 3] = _x37 + phi
+    _out[..., 4] = _x14*_x37 + psi
+    _out[..., 5] = _vn0
+    _out[..., 6] = _vn1
+    _out[..., 7] = _vc0*h_step + xc0
+    _out[..., 8] = g_C*h_step + xc1
+    _out[..., 9] = -_phi0*_x40 - _phi2*_x41 + xc2
+    _out[..., 10] = -_phi1*_x40 - _phi3*_x41 + xc3
+    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    return _out
+
+
+def smc_advance__parabola_1(y, d, g, pc, pp, h, sz):
+    """Scalar form of :func:`smc_advance__parabola`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    h_step, = h
+    sp1, sp2, zeta1, zeta2 = sz
+    _x0 = 1/R_c
+    _x1 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x7 = math.cos(beta)
+    _x8 = _x7*g_C
+    _x10 = (g_eps*g_eps)
+    _x14 = math.sin(beta)
+    _x15 = _x7*dphi
+    _x16 = _x1*dbeta + _x15*_x3
+    _x20 = beta - xc0
+    _x21 = _x20*g_r1
+    _x22 = phi - xc1
+    _x23 = _x22*g_r2
+    _x24 = dphi - g_C
+    _x25 = -_x23 + g_C
+    _x26 = _x25*dphi
+    _x29 = (_x7*_x7)
+    _x30 = _x24*g_r2
+    _x31 = _x30*_x7
+    _x32 = _x25*dbeta
+    _x33 = _x14*_x32
+    _x39 = g_gamma*h_step
+    _x40 = _x39*sp1
+    _x41 = _x39*sp2
+    f = (x*x) - 1/2*y - 16
+    fx = 2*x
+    _s1 = _x23 + _x24
+    _vn1 = -_s1 + dphi + sp2
+    _x2 = _x1*fx
+    _x4 = f*g_k
+    _x5 = 2*fx
+    _x6 = _x1 + _x3*_x5
+    _x9 = R_c*_x6*_x8
+    _x11 = 2*_x2 - _x3
+    _x12 = (_x11*_x11)
+    _x13 = 1/(_x10*(4*(fx*fx) + 1) + _x12)
+    _x17 = _x0*(2*_x4 + _x9)
+    _x18 = _x17*_x6
+    _x19 = 2*_x13
+    _x37 = _vn1*h_step
+    _x38 = R_p*_x37*_x7
+    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
+    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
+    _s0 = -_vc0 + _x21 + dbeta
+    _vn0 = -_s0 + dbeta + sp1
+    _x27 = _vc0 - dbeta
+    _x28 = _dvc0 + _x27*g_r1
+    _x34 = dphi*(_vc0 - _x21)
+    _x35 = _vn0*h_step
+    _x36 = R_p*_x35
+    _phi0 = _x14*_x26*_x7 + _x28
+    _phi1 = _x26*_x29 - _x26 + _x28
+    _phi2 = -_x7*(_x14*_x34 + _x31 + _x33)
+    _phi3 = 2*_x14*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x27*_x27))
+    return (_x1*_x36 + _x3*_x38 + x, -_x1*_x38 + _x3*_x36 + y, _x35 + beta, _x37 + phi, _x14*_x37 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x40 - _phi2*_x41 + xc2, -_phi1*_x40 - _phi3*_x41 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+
+
+def rhs_kinematic__circle_line(y, g, pc, pp):
+    """rhs_kinematic on the built-in path 'circle-line' (f = x**2 + y**2 - 16 if x > 1 else y - 5, Eq. (36) f4): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_kinematic, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; state
+    g : array_like, shape (..., 3)
+        [g_C, g_k, g_eps]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 12)
+    """
+    # Total ops: 50
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_kinematic__circle_line_1(_in_y.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    _x0 = numpy.greater(x, 1)
+    _x1 = numpy.select([_x0,True], [2,0], default=numpy.nan)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x5 = g_C*numpy.cos(beta)
+    f = numpy.select([_x0,True], [x**2 + y**2 - 16,y - 5], default=numpy.nan)
+    fx = numpy.select([_x0,True], [2*x,0], default=numpy.nan)
+    fy = numpy.select([_x0,True], [2*y,1], default=numpy.nan)
+    fxx = _x1
+    fyy = _x1
+    _dq4 = g_C*numpy.sin(beta)
+    _x4 = _x2*fx + _x3*fy
+    _x6 = fx**2 + fy**2
+    _vc0 = -_x4*(R_c*_x5*(-_x2*fy + _x3*fx) + f*g_k)/(R_c*(_x4**2 + _x6*g_eps**2))
+    _dq0 = R_p*(_vc0*_x2 + _x3*_x5)
+    _dq1 = R_p*(_vc0*_x3 - _x2*_x5)
+    _out = numpy.zeros(_shape + (12,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = _vc0
+    _out[..., 3] = g_C
+    _out[..., 4] = _dq4
+    _out[..., 5] = numpy.nan
+    _out[..., 6] = numpy.nan
+    _out[..., 9] = _vc0
+    _out[..., 10] = g_C
+    _out[..., 11] = _x4/numpy.sqrt(_x6)
+    return _out
+
+
+def rhs_kinematic__circle_line_1(y, g, pc, pp):
+    """Scalar form of :func:`rhs_kinematic__circle_line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi = _in_y
+    g_C, g_k, g_eps = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    _x0 = (x > 1)
+    _x1 = ((2) if _x0 else (0))
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x5 = g_C*math.cos(beta)
+    f = (((x*x) + (y*y) - 16) if _x0 else (y - 5))
+    fx = ((2*x) if _x0 else (0))
+    fy = ((2*y) if _x0 else (1))
+    fxx = _x1
+    fyy = _x1
+    _dq4 = g_C*math.sin(beta)
+    _x4 = _x2*fx + _x3*fy
+    _x6 = (fx*fx) + (fy*fy)
+    _vc0 = -_x4*(R_c*_x5*(-_x2*fy + _x3*fx) + f*g_k)/(R_c*((_x4*_x4) + _x6*(g_eps*g_eps)))
+    _dq0 = R_p*(_vc0*_x2 + _x3*_x5)
+    _dq1 = R_p*(_vc0*_x3 - _x2*_x5)
+    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x4/math.sqrt(_x6))
+
+
+def rhs_pd__circle_line(y, d, g, pc, pp, dP):
+    """rhs_pd on the built-in path 'circle-line' (f = x**2 + y**2 - 16 if x > 1 else y - 5, Eq. (36) f4): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_pd, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 9)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 7)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    dP : array_like, shape (..., 2)
+        [dP1, dP2]; P(pc) - P(pp)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 16)
+    """
+    # Total ops: 188
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_dP = numpy.asarray(dP, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_dP.ndim == 1:
+        return numpy.array(rhs_pd__circle_line_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_dP.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_dP.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_Kv1 = _in_g[..., 3]
+    g_Kv2 = _in_g[..., 4]
+    g_Ktau1 = _in_g[..., 5]
+    g_Ktau2 = _in_g[..., 6]
+    R_c = _in_pc[..., 0]
+    m_c = _in_pc[..., 1]
+    I_c = _in_pc[..., 2]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    dP1 = _in_dP[..., 0]
+    dP2 = _in_dP[..., 1]
+    _x0 = numpy.greater(x, 1)
+    _x1 = numpy.select([_x0,True], [2,0], default=numpy.nan)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x5 = g_eps**2
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = numpy.sin(beta)
+    _x15 = _x10*dphi
+    _x16 = _x15*_x3 + _x2*dbeta
+    _x17 = -_x15*_x2 + _x3*dbeta
+    _x19 = _x14*dphi
+    _x23 = R_c**2*m_c
+    _x24 = dphi**2
+    _x25 = _x10**2
+    _x26 = I_c*_x25
+    _x27 = _x10*_x14
+    _x28 = _x23*_x27
+    _x29 = -I_c + _x26 + _x28
+    _x30 = dbeta*dphi
+    _x31 = 2*I_c
+    _x32 = R_p**2
+    _x33 = _x19*dbeta
+    f = numpy.select([_x0,True], [x**2 + y**2 - 16,y - 5], default=numpy.nan)
+    fx = numpy.select([_x0,True], [2*x,0], default=numpy.nan)
+    fy = numpy.select([_x0,True], [2*y,1], default=numpy.nan)
+    fxx = _x1
+    fyy = _x1
+    _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = -_u1*(-_x23*_x25 + _x26 + _x27*_x31 - _x31) - _x29*_x30 + dbeta*dphi*(I_c*_x27 + I_c - 2*_x26 - _x28)
+    _dq0 = R_p*_x16
+    _dq1 = R_p*_x17
+    _dq4 = _x19
+    _m00 = I_p + _x32*m_p
+    _m11 = -I_p*_x25 - 2*I_p*_x27 + 2*I_p + _x25*_x32*m_p
+    _x4 = _x2*fx + _x3*fy
+    _x6 = fx**2 + fy**2
+    _x7 = _x4**2
+    _x8 = (_x5*_x6 + _x7)**(-1.0)
+    _x9 = -_x2*fy + _x3*fx
+    _x12 = (R_c*_x11*_x9 + f*g_k)/R_c
+    _x13 = _x12*_x4*_x8
+    _x18 = _x12*_x9
+    _x20 = _x3*_x4
+    _x21 = _x2*_x4
+    _x22 = 2*_x13
+    _x34 = 2*_u1
+    _vc0 = -_x13
+    _dvc0 = _x8*(-R_c*_x16*fxx*(_x11*_x20 + _x12*_x2 - _x22*(_x21 + _x5*fx)) + R_c*_x17*fyy*(_x11*_x21 - _x12*_x3 + _x22*(_x20 + _x5*fy)) + _x14*_x4*_x9*dbeta*g_C - _x19*(_x11*_x7 + 2*_x18*_x7*_x8 - _x18) - _x4*g_k*(_x16*fx + _x17*fy))
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _tc0 = _u0*(I_c + _x23) + _x24*_x29
+    _r0 = dP1*(_u0 + _x24*_x27) + dP2*(_u0 + _x24*_x25 - _x24) - dist1 + xc0
+    _r1 = _x10*dP1*(_u1*_x10 - 2*_x33) - dP2*(_u1*_x25 - _x10*_x33 + 3*_x25*_x30 + _x27*_x34 - 2*_x30 - _x34) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    _out = numpy.zeros(_shape + (16,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0 + _u0
+    _out[..., 6] = _ldl_x1 + _u1
+    _out[..., 7] = -g_Ktau1*xc0
+    _out[..., 8] = -g_Ktau2*xc1
+    _out[..., 9] = _tc0 + xc0
+    _out[..., 10] = _tc1 + xc1
+    _out[..., 11] = _ldl_x0
+    _out[..., 12] = _ldl_x1
+    _out[..., 13] = _vc0
+    _out[..., 14] = g_C
+    _out[..., 15] = _x4/numpy.sqrt(_x6)
+    return _out
+
+
+def rhs_pd__circle_line_1(y, d, g, pc, pp, dP):
+    """Scalar form of :func:`rhs_pd__circle_line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    R_c, m_c, I_c = pc
+    R_p, m_p, I_p = pp
+    dP1, dP2 = dP
+    _x0 = (x > 1)
+    _x1 = ((2) if _x0 else (0))
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x5 = (g_eps*g_eps)
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = math.sin(beta)
+    _x15 = _x10*dphi
+    _x16 = _x15*_x3 + _x2*dbeta
+    _x17 = -_x15*_x2 + _x3*dbeta
+    _x19 = _x14*dphi
+    _x23 = (R_c*R_c)*m_c
+    _x24 = (dphi*dphi)
+    _x25 = (_x10*_x10)
+    _x26 = I_c*_x25
+    _x27 = _x10*_x14
+    _x28 = _x23*_x27
+    _x29 = -I_c + _x26 + _x28
+    _x30 = dbeta*dphi
+    _x31 = 2*I_c
+    _x32 = (R_p*R_p)
+    _x33 = _x19*dbeta
+    f = (((x*x) + (y*y) - 16) if _x0 else (y - 5))
+    fx = ((2*x) if _x0 else (0))
+    fy = ((2*y) if _x0 else (1))
+    fxx = _x1
+    fyy = _x1
+    _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = -_u1*(-_x23*_x25 + _x26 + _x27*_x31 - _x31) - _x29*_x30 + dbeta*dphi*(I_c*_x27 + I_c - 2*_x26 - _x28)
+    _dq0 = R_p*_x16
+    _dq1 = R_p*_x17
+    _dq4 = _x19
+    _m00 = I_p + _x32*m_p
+    _m11 = -I_p*_x25 - 2*I_p*_x27 + 2*I_p + _x25*_x32*m_p
+    _x4 = _x2*fx + _x3*fy
+    _x6 = (fx*fx) + (fy*fy)
+    _x7 = (_x4*_x4)
+    _x8 = 1/(_x5*_x6 + _x7)
+    _x9 = -_x2*fy + _x3*fx
+    _x12 = (R_c*_x11*_x9 + f*g_k)/R_c
+    _x13 = _x12*_x4*_x8
+    _x18 = _x12*_x9
+    _x20 = _x3*_x4
+    _x21 = _x2*_x4
+    _x22 = 2*_x13
+    _x34 = 2*_u1
+    _vc0 = -_x13
+    _dvc0 = _x8*(-R_c*_x16*fxx*(_x11*_x20 + _x12*_x2 - _x22*(_x21 + _x5*fx)) + R_c*_x17*fyy*(_x11*_x21 - _x12*_x3 + _x22*(_x20 + _x5*fy)) + _x14*_x4*_x9*dbeta*g_C - _x19*(_x11*_x7 + 2*_x18*_x7*_x8 - _x18) - _x4*g_k*(_x16*fx + _x17*fy))
+    _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
+    _tc0 = _u0*(I_c + _x23) + _x24*_x29
+    _r0 = dP1*(_u0 + _x24*_x27) + dP2*(_u0 + _x24*_x25 - _x24) - dist1 + xc0
+    _r1 = _x10*dP1*(_u1*_x10 - 2*_x33) - dP2*(_u1*_x25 - _x10*_x33 + 3*_x25*_x30 + _x27*_x34 - 2*_x30 - _x34) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x6))
+
+
+def rhs_smc__circle_line(y, d, g, pc, pp):
+    """rhs_smc on the built-in path 'circle-line' (f = x**2 + y**2 - 16 if x > 1 else y - 5, Eq. (36) f4): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as rhs_smc, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 20)
+    """
+    # Total ops: 215
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1:
+        return numpy.array(rhs_smc__circle_line_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    g_width = _in_g[..., 11]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    _x0 = numpy.greater(x, 1)
+    _x1 = numpy.select([_x0,True], [2,0], default=numpy.nan)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x5 = g_eps**2
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = numpy.sin(beta)
+    _x15 = _x10*dphi
+    _x16 = _x15*_x3 + _x2*dbeta
+    _x17 = -_x15*_x2 + _x3*dbeta
+    _x19 = _x14*dphi
+    _x23 = beta - xc0
+    _x24 = _x23*g_r1
+    _x25 = phi - xc1
+    _x26 = _x25*g_r2
+    _x27 = dphi - g_C
+    _x28 = -_x26 + g_C
+    _x29 = _x28*dphi
+    _x30 = _x10*_x14
+    _x33 = _x10**2
+    _x34 = _x27*g_r2
+    _x35 = _x10*_x34
+    _x36 = _x28*dbeta
+    _x37 = _x14*_x36
+    _x39 = R_p**2
+    _x40 = _x39*m_p
+    _x41 = I_p*_x33
+    _x42 = 2*I_p
+    _x43 = _x30*_x40
+    _x44 = -I_p + _x41 + _x43
+    _x45 = dbeta*dphi
+    f = numpy.select([_x0,True], [x**2 + y**2 - 16,y - 5], default=numpy.nan)
+    fx = numpy.select([_x0,True], [2*x,0], default=numpy.nan)
+    fy = numpy.select([_x0,True], [2*y,1], default=numpy.nan)
+    fxx = _x1
+    fyy = _x1
+    _s1 = _x26 + _x27
+    _dq0 = R_p*_x16
+    _dq1 = R_p*_x17
+    _dq4 = _x19
+    _m00 = I_p + _x40
+    _m11 = 2*I_p - _x30*_x42 + _x33*_x39*m_p - _x41
+    _x4 = _x2*fx + _x3*fy
+    _x6 = fx**2 + fy**2
+    _x7 = _x4**2
+    _x8 = (_x5*_x6 + _x7)**(-1.0)
+    _x9 = -_x2*fy + _x3*fx
+    _x12 = (R_c*_x11*_x9 + f*g_k)/R_c
+    _x13 = _x12*_x4*_x8
+    _x18 = _x12*_x9
+    _x20 = _x3*_x4
+    _x21 = _x2*_x4
+    _x22 = 2*_x13
+    _vc0 = -_x13
+    _dvc0 = _x8*(-R_c*_x16*fxx*(_x11*_x20 + _x12*_x2 - _x22*(_x21 + _x5*fx)) + R_c*_x17*fyy*(_x11*_x21 - _x12*_x3 + _x22*(_x20 + _x5*fy)) + _x14*_x4*_x9*dbeta*g_C - _x19*(_x11*_x7 + 2*_x18*_x7*_x8 - _x18) - _x4*g_k*(_x16*fx + _x17*fy))
+    _s0 = -_vc0 + _x24 + dbeta
+    _x31 = _vc0 - dbeta
+    _x32 = _dvc0 + _x31*g_r1
+    _x38 = dphi*(_vc0 - _x24)
+    _phi0 = _x29*_x30 + _x32
+    _phi1 = _x29*_x33 - _x29 + _x32
+    _phi2 = -_x10*(_x14*_x38 + _x35 + _x37)
+    _phi3 = _x10*_x37 + 2*_x14*_x35 + _x33*_x34 - 2*_x33*_x36 - _x33*_x38 - 2*_x34 + _x36 + _x38
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x23**2 + _x25**2) + g_d3*numpy.sqrt(_x27**2 + _x31**2)
+    _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x44*dphi**2 - dist1
+    _r1 = _tau1 + _x44*_x45 - _x45*(I_p*_x30 + I_p - _x33*_x42 - _x43) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    _out = numpy.zeros(_shape + (20,))
+    _out[..., 0] = _dq0
+    _out[..., 1] = _dq1
+    _out[..., 2] = dbeta
+    _out[..., 3] = dphi
+    _out[..., 4] = _dq4
+    _out[..., 5] = _ldl_x0
+    _out[..., 6] = _ldl_x1
+    _out[..., 7] = _vc0
+    _out[..., 8] = g_C
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
+    _out[..., 11] = _tau0
+    _out[..., 12] = _tau1
+    _out[..., 13] = _ldl_x0
+    _out[..., 14] = _ldl_x1
+    _out[..., 15] = _vc0
+    _out[..., 16] = g_C
+    _out[..., 17] = _x4/numpy.sqrt(_x6)
+    _out[..., 18] = _s0
+    _out[..., 19] = _s1
+    return _out
+
+
+def rhs_smc__circle_line_1(y, d, g, pc, pp):
+    """Scalar form of :func:`rhs_smc__circle_line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    _x0 = (x > 1)
+    _x1 = ((2) if _x0 else (0))
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x5 = (g_eps*g_eps)
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = math.sin(beta)
+    _x15 = _x10*dphi
+    _x16 = _x15*_x3 + _x2*dbeta
+    _x17 = -_x15*_x2 + _x3*dbeta
+    _x19 = _x14*dphi
+    _x23 = beta - xc0
+    _x24 = _x23*g_r1
+    _x25 = phi - xc1
+    _x26 = _x25*g_r2
+    _x27 = dphi - g_C
+    _x28 = -_x26 + g_C
+    _x29 = _x28*dphi
+    _x30 = _x10*_x14
+    _x33 = (_x10*_x10)
+    _x34 = _x27*g_r2
+    _x35 = _x10*_x34
+    _x36 = _x28*dbeta
+    _x37 = _x14*_x36
+    _x39 = (R_p*R_p)
+    _x40 = _x39*m_p
+    _x41 = I_p*_x33
+    _x42 = 2*I_p
+    _x43 = _x30*_x40
+    _x44 = -I_p + _x41 + _x43
+    _x45 = dbeta*dphi
+    f = (((x*x) + (y*y) - 16) if _x0 else (y - 5))
+    fx = ((2*x) if _x0 else (0))
+    fy = ((2*y) if _x0 else (1))
+    fxx = _x1
+    fyy = _x1
+    _s1 = _x26 + _x27
+    _dq0 = R_p*_x16
+    _dq1 = R_p*_x17
+    _dq4 = _x19
+    _m00 = I_p + _x40
+    _m11 = 2*I_p - _x30*_x42 + _x33*_x39*m_p - _x41
+    _x4 = _x2*fx + _x3*fy
+    _x6 = (fx*fx) + (fy*fy)
+    _x7 = (_x4*_x4)
+    _x8 = 1/(_x5*_x6 + _x7)
+    _x9 = -_x2*fy + _x3*fx
+    _x12 = (R_c*_x11*_x9 + f*g_k)/R_c
+    _x13 = _x12*_x4*_x8
+    _x18 = _x12*_x9
+    _x20 = _x3*_x4
+    _x21 = _x2*_x4
+    _x22 = 2*_x13
+    _vc0 = -_x13
+    _dvc0 = _x8*(-R_c*_x16*fxx*(_x11*_x20 + _x12*_x2 - _x22*(_x21 + _x5*fx)) + R_c*_x17*fyy*(_x11*_x21 - _x12*_x3 + _x22*(_x20 + _x5*fy)) + _x14*_x4*_x9*dbeta*g_C - _x19*(_x11*_x7 + 2*_x18*_x7*_x8 - _x18) - _x4*g_k*(_x16*fx + _x17*fy))
+    _s0 = -_vc0 + _x24 + dbeta
+    _x31 = _vc0 - dbeta
+    _x32 = _dvc0 + _x31*g_r1
+    _x38 = dphi*(_vc0 - _x24)
+    _phi0 = _x29*_x30 + _x32
+    _phi1 = _x29*_x33 - _x29 + _x32
+    _phi2 = -_x10*(_x14*_x38 + _x35 + _x37)
+    _phi3 = _x10*_x37 + 2*_x14*_x35 + _x33*_x34 - 2*_x33*_x36 - _x33*_x38 - 2*_x34 + _x36 + _x38
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x23*_x23) + (_x25*_x25)) + g_d3*math.sqrt((_x27*_x27) + (_x31*_x31))
+    _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
+    _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
+    _r0 = _tau0 - _x44*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x44*_x45 - _x45*(I_p*_x30 + I_p - _x33*_x42 - _x43) - dist2
+    _ldl_x1 = _r1/_m11
+    _ldl_x0 = _r0/_m00
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x6), _s0, _s1)
+
+
+def smc_implicit__circle_line(y, d, g, pc, pp, h):
+    """smc_implicit on the built-in path 'circle-line' (f = x**2 + y**2 - 16 if x > 1 else y - 5, Eq. (36) f4): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as smc_implicit, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 7)
+    """
+    # Total ops: 196
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1:
+        return numpy.array(smc_implicit__circle_line_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    dist1 = _in_d[..., 0]
+    dist2 = _in_d[..., 1]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    m_p = _in_pp[..., 1]
+    I_p = _in_pp[..., 2]
+    h_step = _in_h[..., 0]
+    _x0 = numpy.greater(x, 1)
+    _x1 = numpy.select([_x0,True], [2,0], default=numpy.nan)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x5 = g_eps**2
+    _x9 = numpy.cos(beta)
+    _x10 = _x9*g_C
+    _x13 = numpy.sin(beta)
+    _x14 = _x9*dphi
+    _x15 = _x14*_x3 + _x2*dbeta
+    _x16 = -_x14*_x2 + _x3*dbeta
+    _x21 = beta - xc0
+    _x22 = _x21*g_r1
+    _x23 = phi - xc1
+    _x24 = _x23*g_r2
+    _x25 = dphi - g_C
+    _x26 = -_x24 + g_C
+    _x27 = _x26*dphi
+    _x28 = _x13*_x9
+    _x31 = _x9**2
+    _x32 = _x25*g_r2
+    _x33 = _x32*_x9
+    _x34 = _x26*dbeta
+    _x35 = _x13*_x34
+    _x37 = h_step**(-1.0)
+    _x38 = R_p**2*m_p
+    _x39 = 2*I_p
+    _x40 = I_p*_x31
+    _x41 = _x28*_x38
+    _x42 = -I_p + _x40 + _x41
+    _x43 = dbeta*dphi
+    f = numpy.select([_x0,True], [x**2 + y**2 - 16,y - 5], default=numpy.nan)
+    fx = numpy.select([_x0,True], [2*x,0], default=numpy.nan)
+    fy = numpy.select([_x0,True], [2*y,1], default=numpy.nan)
+    fxx = _x1
+    fyy = _x1
+    _s1 = _x24 + _x25
+    _A0 = _x37*(I_p + _x38)
+    _A3 = -_x37*(_x28*_x39 - _x31*_x38 - _x39 + _x40)
+    _x4 = _x2*fx + _x3*fy
+    _x6 = _x4**2
+    _x7 = (_x5*(fx**2 + fy**2) + _x6)**(-1.0)
+    _x8 = -_x2*fy + _x3*fx
+    _x11 = (R_c*_x10*_x8 + f*g_k)/R_c
+    _x12 = _x11*_x4*_x7
+    _x17 = _x11*_x8
+    _x18 = _x3*_x4
+    _x19 = _x2*_x4
+    _x20 = 2*_x12
+    _vc0 = -_x12
+    _dvc0 = _x7*(-R_c*_x15*fxx*(_x10*_x18 + _x11*_x2 - _x20*(_x19 + _x5*fx)) + R_c*_x16*fyy*(_x10*_x19 - _x11*_x3 + _x20*(_x18 + _x5*fy)) + _x13*_x4*_x8*dbeta*g_C - _x13*dphi*(_x10*_x6 + 2*_x17*_x6*_x7 - _x17) - _x4*g_k*(_x15*fx + _x16*fy))
+    _s0 = -_vc0 + _x22 + dbeta
+    _x29 = _vc0 - dbeta
+    _x30 = _dvc0 + _x29*g_r1
+    _x36 = dphi*(_vc0 - _x22)
+    _phi0 = _x27*_x28 + _x30
+    _phi1 = _x27*_x31 - _x27 + _x30
+    _phi2 = -_x9*(_x13*_x36 + _x33 + _x35)
+    _phi3 = 2*_x13*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x9 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x29**2)
+    _out = numpy.zeros(_shape + (7,))
+    _out[..., 0] = _A0 + g_K1
+    _out[..., 3] = _A3 + g_K2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x42*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x39 - _x41) - dist2
+    _out[..., 6] = _eta0
+    return _out
+
+
+def smc_implicit__circle_line_1(y, d, g, pc, pp, h):
+    """Scalar form of :func:`smc_implicit__circle_line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    dist1, dist2 = d
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, m_p, I_p = pp
+    h_step, = h
+    _x0 = (x > 1)
+    _x1 = ((2) if _x0 else (0))
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x5 = (g_eps*g_eps)
+    _x9 = math.cos(beta)
+    _x10 = _x9*g_C
+    _x13 = math.sin(beta)
+    _x14 = _x9*dphi
+    _x15 = _x14*_x3 + _x2*dbeta
+    _x16 = -_x14*_x2 + _x3*dbeta
+    _x21 = beta - xc0
+    _x22 = _x21*g_r1
+    _x23 = phi - xc1
+    _x24 = _x23*g_r2
+    _x25 = dphi - g_C
+    _x26 = -_x24 + g_C
+    _x27 = _x26*dphi
+    _x28 = _x13*_x9
+    _x31 = (_x9*_x9)
+    _x32 = _x25*g_r2
+    _x33 = _x32*_x9
+    _x34 = _x26*dbeta
+    _x35 = _x13*_x34
+    _x37 = 1/h_step
+    _x38 = (R_p*R_p)*m_p
+    _x39 = 2*I_p
+    _x40 = I_p*_x31
+    _x41 = _x28*_x38
+    _x42 = -I_p + _x40 + _x41
+    _x43 = dbeta*dphi
+    f = (((x*x) + (y*y) - 16) if _x0 else (y - 5))
+    fx = ((2*x) if _x0 else (0))
+    fy = ((2*y) if _x0 else (1))
+    fxx = _x1
+    fyy = _x1
+    _s1 = _x24 + _x25
+    _A0 = _x37*(I_p + _x38)
+    _A3 = -_x37*(_x28*_x39 - _x31*_x38 - _x39 + _x40)
+    _x4 = _x2*fx + _x3*fy
+    _x6 = (_x4*_x4)
+    _x7 = 1/(_x5*((fx*fx) + (fy*fy)) + _x6)
+    _x8 = -_x2*fy + _x3*fx
+    _x11 = (R_c*_x10*_x8 + f*g_k)/R_c
+    _x12 = _x11*_x4*_x7
+    _x17 = _x11*_x8
+    _x18 = _x3*_x4
+    _x19 = _x2*_x4
+    _x20 = 2*_x12
+    _vc0 = -_x12
+    _dvc0 = _x7*(-R_c*_x15*fxx*(_x10*_x18 + _x11*_x2 - _x20*(_x19 + _x5*fx)) + R_c*_x16*fyy*(_x10*_x19 - _x11*_x3 + _x20*(_x18 + _x5*fy)) + _x13*_x4*_x8*dbeta*g_C - _x13*dphi*(_x10*_x6 + 2*_x17*_x6*_x7 - _x17) - _x4*g_k*(_x15*fx + _x16*fy))
+    _s0 = -_vc0 + _x22 + dbeta
+    _x29 = _vc0 - dbeta
+    _x30 = _dvc0 + _x29*g_r1
+    _x36 = dphi*(_vc0 - _x22)
+    _phi0 = _x27*_x28 + _x30
+    _phi1 = _x27*_x31 - _x27 + _x30
+    _phi2 = -_x9*(_x13*_x36 + _x33 + _x35)
+    _phi3 = 2*_x13*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x9 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x29*_x29))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x42*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x39 - _x41) - dist2, _eta0)
+
+
+def smc_advance__circle_line(y, d, g, pc, pp, h, sz):
+    """smc_advance on the built-in path 'circle-line' (f = x**2 + y**2 - 16 if x > 1 else y - 5, Eq. (36) f4): the
+    path's derivatives fv are computed inside, from one CSE with the loop.
+    Arguments and outputs as smc_advance, without fv.
+
+    Parameters
+    ----------
+    y : array_like, shape (..., 11)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    d : array_like, shape (..., 2)
+        [dist1, dist2]; disturbance on the inputs (N m)
+    g : array_like, shape (..., 12)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    pc : array_like, shape (..., 3)
+        [R_c, m_c, I_c]; the controller's parameters
+    pp : array_like, shape (..., 3)
+        [R_p, m_p, I_p]; the plant's parameters
+    h : array_like, shape (..., 1)
+        [h_step]; the step (s)
+    sz : array_like, shape (..., 4)
+        [sp1, sp2, zeta1, zeta2]; s+ and zeta+ of the step
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 13)
+    """
+    # Total ops: 202
+    _in_y = numpy.asarray(y, dtype=float)
+    _in_d = numpy.asarray(d, dtype=float)
+    _in_g = numpy.asarray(g, dtype=float)
+    _in_pc = numpy.asarray(pc, dtype=float)
+    _in_pp = numpy.asarray(pp, dtype=float)
+    _in_h = numpy.asarray(h, dtype=float)
+    _in_sz = numpy.asarray(sz, dtype=float)
+    if _in_y.ndim == 1 and _in_d.ndim == 1 and _in_g.ndim == 1 and _in_pc.ndim == 1 and _in_pp.ndim == 1 and _in_h.ndim == 1 and _in_sz.ndim == 1:
+        return numpy.array(smc_advance__circle_line_1(_in_y.tolist(), _in_d.tolist(), _in_g.tolist(), _in_pc.tolist(), _in_pp.tolist(), _in_h.tolist(), _in_sz.tolist()), dtype=float)
+    _shape = numpy.broadcast_shapes(_in_y.shape[:-1], _in_d.shape[:-1], _in_g.shape[:-1], _in_pc.shape[:-1], _in_pp.shape[:-1], _in_h.shape[:-1], _in_sz.shape[:-1])
+    x = _in_y[..., 0]
+    y = _in_y[..., 1]
+    beta = _in_y[..., 2]
+    phi = _in_y[..., 3]
+    psi = _in_y[..., 4]
+    dbeta = _in_y[..., 5]
+    dphi = _in_y[..., 6]
+    xc0 = _in_y[..., 7]
+    xc1 = _in_y[..., 8]
+    xc2 = _in_y[..., 9]
+    xc3 = _in_y[..., 10]
+    g_C = _in_g[..., 0]
+    g_k = _in_g[..., 1]
+    g_eps = _in_g[..., 2]
+    g_r1 = _in_g[..., 3]
+    g_r2 = _in_g[..., 4]
+    g_K1 = _in_g[..., 5]
+    g_K2 = _in_g[..., 6]
+    g_gamma = _in_g[..., 7]
+    g_d1 = _in_g[..., 8]
+    g_d2 = _in_g[..., 9]
+    g_d3 = _in_g[..., 10]
+    R_c = _in_pc[..., 0]
+    R_p = _in_pp[..., 0]
+    h_step = _in_h[..., 0]
+    sp1 = _in_sz[..., 0]
+    sp2 = _in_sz[..., 1]
+    zeta1 = _in_sz[..., 2]
+    zeta2 = _in_sz[..., 3]
+    _x0 = numpy.greater(x, 1)
+    _x1 = numpy.select([_x0,True], [2,0], default=numpy.nan)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x5 = g_eps**2
+    _x9 = numpy.cos(beta)
+    _x10 = _x9*g_C
+    _x13 = numpy.sin(beta)
+    _x14 = _x9*dphi
+    _x15 = _x14*_x3 + _x2*dbeta
+    _x16 = -_x14*_x2 + _x3*dbeta
+    _x21 = beta - xc0
+    _x22 = _x21*g_r1
+    _x23 = phi - xc1
+    _x24 = _x23*g_r2
+    _x25 = dphi - g_C
+    _x26 = -_x24 + g_C
+    _x27 = _x26*dphi
+    _x30 = _x9**2
+    _x31 = _x25*g_r2
+    _x32 = _x31*_x9
+    _x33 = _x26*dbeta
+    _x34 = _x13*_x33
+    _x40 = g_gamma*h_step
+    _x41 = _x40*sp1
+    _x42 = _x40*sp2
+    f = numpy.select([_x0,True], [x**2 + y**2 - 16,y - 5], default=numpy.nan)
+    fx = numpy.select([_x0,True], [2*x,0], default=numpy.nan)
+    fy = numpy.select([_x0,True], [2*y,1], default=numpy.nan)
+    fxx = _x1
+    fyy = _x1
+    _s1 = _x24 + _x25
+    _vn1 = -_s1 + dphi + sp2
+    _x4 = _x2*fx + _x3*fy
+    _x6 = _x4**2
+    _x7 = (_x5*(fx**2 + fy**2) + _x6)**(-1.0)
+    _x8 = -_x2*fy + _x3*fx
+    _x11 = (R_c*_x10*_x8 + f*g_k)/R_c
+    _x12 = _x11*_x4*_x7
+    _x17 = _x11*_x8
+    _x18 = _x3*_x4
+    _x19 = _x2*_x4
+    _x20 = 2*_x12
+    _x38 = _vn1*h_step
+    _x39 = R_p*_x38*_x9
+    _vc0 = -_x12
+    _dvc0 = _x7*(-R_c*_x15*fxx*(_x10*_x18 + _x11*_x2 - _x20*(_x19 + _x5*fx)) + R_c*_x16*fyy*(_x10*_x19 - _x11*_x3 + _x20*(_x18 + _x5*fy)) + _x13*_x4*_x8*dbeta*g_C - _x13*dphi*(_x10*_x6 + 2*_x17*_x6*_x7 - _x17) - _x4*g_k*(_x15*fx + _x16*fy))
+    _s0 = -_vc0 + _x22 + dbeta
+    _vn0 = -_s0 + dbeta + sp1
+    _x28 = _vc0 - dbeta
+    _x29 = _dvc0 + _x28*g_r1
+    _x35 = dphi*(_vc0 - _x22)
+    _x36 = _vn0*h_step
+    _x37 = R_p*_x36
+    _phi0 = _x13*_x27*_x9 + _x29
+    _phi1 = _x27*_x30 - _x27 + _x29
+    _phi2 = -_x9*(_x13*_x35 + _x32 + _x34)
+    _phi3 = 2*_x13*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x34*_x9 + _x35
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x28**2)
+    _out = numpy.zeros(_shape + (13,))
+    _out[..., 0] = _x2*_x37 + _x3*_x39 + x
+    _out[..., 1] = -_x2*_x39 + _x3*_x37 + y
+    _out[..., 2] = _x36 + beta
+    _out[..., 3] = _x38 + phi
+    _out[..., 4] = _x13*_x38 + psi
+    _out[..., 5] = _vn0
+    _out[..., 6] = _vn1
+    _out[..., 7] = _vc0*h_step + xc0
+    _out[..., 8] = g_C*h_step + xc1
+    _out[..., 9] = -_phi0*_x41 - _phi2*_x42 + xc2
+    _out[..., 10] = -_phi1*_x41 - _phi3*_x42 + xc3
+    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    return _out
+
+
+def smc_advance__circle_line_1(y, d, g, pc, pp, h, sz):
+    """Scalar form of :func:`smc_advance__circle_line`: sequences of floats in, a tuple out."""
+    _in_y = y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    R_c, _, _ = pc
+    R_p, _, _ = pp
+    h_step, = h
+    sp1, sp2, zeta1, zeta2 = sz
+    _x0 = (x > 1)
+    _x1 = ((2) if _x0 else (0))
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x5 = (g_eps*g_eps)
+    _x9 = math.cos(beta)
+    _x10 = _x9*g_C
+    _x13 = math.sin(beta)
+    _x14 = _x9*dphi
+    _x15 = _x14*_x3 + _x2*dbeta
+    _x16 = -_x14*_x2 + _x3*dbeta
+    _x21 = beta - xc0
+    _x22 = _x21*g_r1
+    _x23 = phi - xc1
+    _x24 = _x23*g_r2
+    _x25 = dphi - g_C
+    _x26 = -_x24 + g_C
+    _x27 = _x26*dphi
+    _x30 = (_x9*_x9)
+    _x31 = _x25*g_r2
+    _x32 = _x31*_x9
+    _x33 = _x26*dbeta
+    _x34 = _x13*_x33
+    _x40 = g_gamma*h_step
+    _x41 = _x40*sp1
+    _x42 = _x40*sp2
+    f = (((x*x) + (y*y) - 16) if _x0 else (y - 5))
+    fx = ((2*x) if _x0 else (0))
+    fy = ((2*y) if _x0 else (1))
+    fxx = _x1
+    fyy = _x1
+    _s1 = _x24 + _x25
+    _vn1 = -_s1 + dphi + sp2
+    _x4 = _x2*fx + _x3*fy
+    _x6 = (_x4*_x4)
+    _x7 = 1/(_x5*((fx*fx) + (fy*fy)) + _x6)
+    _x8 = -_x2*fy + _x3*fx
+    _x11 = (R_c*_x10*_x8 + f*g_k)/R_c
+    _x12 = _x11*_x4*_x7
+    _x17 = _x11*_x8
+    _x18 = _x3*_x4
+    _x19 = _x2*_x4
+    _x20 = 2*_x12
+    _x38 = _vn1*h_step
+    _x39 = R_p*_x38*_x9
+    _vc0 = -_x12
+    _dvc0 = _x7*(-R_c*_x15*fxx*(_x10*_x18 + _x11*_x2 - _x20*(_x19 + _x5*fx)) + R_c*_x16*fyy*(_x10*_x19 - _x11*_x3 + _x20*(_x18 + _x5*fy)) + _x13*_x4*_x8*dbeta*g_C - _x13*dphi*(_x10*_x6 + 2*_x17*_x6*_x7 - _x17) - _x4*g_k*(_x15*fx + _x16*fy))
+    _s0 = -_vc0 + _x22 + dbeta
+    _vn0 = -_s0 + dbeta + sp1
+    _x28 = _vc0 - dbeta
+    _x29 = _dvc0 + _x28*g_r1
+    _x35 = dphi*(_vc0 - _x22)
+    _x36 = _vn0*h_step
+    _x37 = R_p*_x36
+    _phi0 = _x13*_x27*_x9 + _x29
+    _phi1 = _x27*_x30 - _x27 + _x29
+    _phi2 = -_x9*(_x13*_x35 + _x32 + _x34)
+    _phi3 = 2*_x13*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x34*_x9 + _x35
+    _fP0 = _phi0*xc2 + _phi1*xc3
+    _fP1 = _phi2*xc2 + _phi3*xc3
+    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x28*_x28))
+    return (_x2*_x37 + _x3*_x39 + x, -_x2*_x39 + _x3*_x37 + y, _x36 + beta, _x38 + phi, _x13*_x38 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x41 - _phi2*_x42 + xc2, -_phi1*_x41 - _phi3*_x42 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)

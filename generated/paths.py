@@ -55,7 +55,7 @@ def circle(xy):
 def circle_1(xy):
     """Scalar form of :func:`circle`: sequences of floats in, a tuple out."""
     x, y = xy
-    return (x**2 + y**2 - 16, 2*x, 2*y, 2, 0, 2)
+    return ((x*x) + (y*y) - 16, 2*x, 2*y, 2, 0, 2)
 
 
 def line(xy):
@@ -128,7 +128,7 @@ def parabola(xy):
 def parabola_1(xy):
     """Scalar form of :func:`parabola`: sequences of floats in, a tuple out."""
     x, y = xy
-    return (x**2 - 1/2*y - 16, 2*x, -1/2, 2, 0, 0)
+    return ((x*x) - 1/2*y - 16, 2*x, -1/2, 2, 0, 0)
 
 
 def circle_line(xy):
@@ -170,7 +170,7 @@ def circle_line_1(xy):
     x, y = xy
     _x0 = (x > 1)
     _x1 = ((2) if _x0 else (0))
-    return (((x**2 + y**2 - 16) if _x0 else (y - 5)), ((2*x) if _x0 else (0)), ((2*y) if _x0 else (1)), _x1, 0, _x1)
+    return ((((x*x) + (y*y) - 16) if _x0 else (y - 5)), ((2*x) if _x0 else (0)), ((2*y) if _x0 else (1)), _x1, 0, _x1)
 
 
 #: name -> function xy -> fv (batch), and its scalar form (a tuple of floats).
