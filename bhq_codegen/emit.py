@@ -44,6 +44,7 @@ __all__ = [
     "count_ops",
     "source_hash",
     "fuse",
+    "fuse_source",
 ]
 
 
@@ -228,7 +229,8 @@ def _program(fn: Function):
         [(a, b) for stage in fn.stages for (a, b) in stage], _entries(fn.expr)
     )
     names = [a for a, _ in named]
-    repl, reduced = _cse([b for _, b in named] + outputs)
+    prefix = fn.extra.get("cse_prefix", "_x")
+    repl, reduced = _cse([b for _, b in named] + outputs, sp.numbered_symbols(prefix))
     items = list(repl) + list(zip(names, reduced[: len(names)], strict=True))
     keys = {s for s, _ in items}
     order: list[tuple[sp.Symbol, sp.Expr]] = []
@@ -393,6 +395,62 @@ def fuse(fn: Function, arg: str, values: Sequence[sp.Expr], name: str, doc: str 
     args = tuple(x for x in fn.args if x.name != arg)
     expr = fn.expr.xreplace(const)
     return Function(name, args, expr, doc or fn.doc, dict(fn.extra), stages, fn.flat)
+
+
+def fuse_source(loop_source: str, loop_name: str, path: Function, name: str) -> str:
+    """The scalar form of a generated closed loop with a path argument, fused with a path
+    given as a :class:`Function` of ``xy`` (run time: a formula path, SymPy only for it).
+
+    ``loop_source`` is the text of the generated module holding ``<loop_name>_1(y, fv, …)``
+    (flat, :func:`render_function`); the result is the text of ``<name>_1`` taking the same
+    arguments without ``fv``: the path's straight-line program (its own CSE, on private
+    names) at the state's (x, y), then the loop's program.  No call and no tuple in between,
+    the same as the built-in paths' fused forms (:func:`fuse`), whose single CSE the run
+    time cannot redo without the model's derivation.
+    """
+    import ast
+
+    tree = ast.parse(loop_source)
+    node = next(
+        (n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == f"{loop_name}_1"),
+        None,
+    )
+    if node is None:
+        raise ValueError(f"no scalar form {loop_name}_1 in the module")
+    lines = loop_source.splitlines()[node.lineno - 1 : node.end_lineno]
+    argnames = [a.arg for a in node.args.args]
+    if "fv" not in argnames or argnames[0] != "y":
+        raise ValueError(f"{loop_name}_1 has no path argument fv after the state y")
+    unpack = [i for i, ln in enumerate(lines) if ln.endswith(" = fv")]
+    if len(unpack) != 1:
+        raise ValueError(f"{loop_name}_1 does not unpack fv once")
+    targets = lines[unpack[0]].strip()[: -len(" = fv")]
+    (xy,) = path.args
+    priv = tuple(sp.Symbol(f"_p{s.name}", real=True) for s in xy.symbols)
+    pfn = Function(
+        "_path", (Arg("xy", priv),), path.expr.xreplace(dict(zip(xy.symbols, priv, strict=True))),
+        stages=path.stages, flat=True, extra={"cse_prefix": "_pc"},
+    )  # fmt: skip
+    prog, reduced = _program(pfn)
+    mp = _MathPrinter()
+    used = _used([r for _, r in prog] + list(reduced))
+    body = []
+    if any(s in used for s in priv):
+        names = [str(s) if s in used else "_" for s in priv]
+        body.append(f"    {', '.join(names)} = y[0], y[1]")
+    body += [f"    {sym} = {mp.doprint(val)}" for sym, val in prog]
+    body.append(f"    {targets} = {', '.join(mp.doprint(r) for r in reduced)}")
+    rest = [a for a in argnames if a != "fv"]
+    head = [
+        f"def {name}_1({', '.join(rest)}):",
+        f'    """{loop_name}_1 fused with a path: the arguments without fv, a tuple out."""',
+    ]
+    start = 1
+    if len(lines) > 1 and lines[1].lstrip().startswith('"""'):
+        start = 2
+    # The path first: the loop may rebind the name y (a coordinate) when it unpacks the state.
+    out = head + body + lines[start : unpack[0]] + lines[unpack[0] + 1 :]
+    return "\n".join(out) + "\n"
 
 
 def source_hash(*files: Path) -> str:

@@ -16,6 +16,7 @@ and for the records of every run).
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,6 +26,7 @@ import numpy as np
 from bhq.errors import BhqError
 
 from .disturbance import Disturbance
+from .fusion import fused
 from .models import Model
 from .paths import PathFunction
 
@@ -112,6 +114,7 @@ class Loop:
     inputs: Callable[[float], tuple] | None = None
     _fn1: Any = field(init=False, repr=False)
     _fnb: Any = field(init=False, repr=False)
+    fused: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         mod = self.model.module
@@ -121,8 +124,17 @@ class Loop:
                 f"model {self.model.name} has no controller {self.controller!r}; it carries: "
                 f"{', '.join(self.model.controllers)}, {OPEN_LOOP}"
             )
-        self._fn1 = getattr(mod, f"{name}_1")
-        self._fnb = getattr(mod, name)
+        if self.controller == OPEN_LOOP:
+            self.fused = None
+            self._fn1, self._fnb = getattr(mod, f"{name}_1"), getattr(mod, name)
+            self._args = ("y", "tau", "d", "pp")
+        else:
+            # The loop fused with its path (bhq.engine.fusion): fv is computed inside.
+            self.fused = fused(mod, name, self.path)
+            self._fn1, self._fnb = self.fused.scalar, self.fused.batch
+            self._args = tuple(
+                n for n in inspect.signature(getattr(mod, name)).parameters if n != "fv"
+            )
         self.pc = np.asarray(self.pc, dtype=float)
         self.pp = np.asarray(self.pp, dtype=float)
         self.dP = self.model.P(self.pc) - self.model.P(self.pp)
@@ -192,17 +204,22 @@ class Loop:
 
         ``y`` is a list of floats; nothing is packed into arrays.
         """
-        fn, path, d1 = self._fn1, self.path.scalar, self._d1
+        fn, d1 = self._fn1, self._d1
         g, pc, pp, dP = list(self.g), self.pc.tolist(), self.pp.tolist(), self.dP.tolist()
-        ctrl = self.controller
-        if ctrl == OPEN_LOOP:
+        if self.controller == OPEN_LOOP:
             inputs = self.inputs
             return lambda t, y: fn(y, inputs(t), d1(t), pp)
-        if ctrl == "kinematic":
-            return lambda t, y: fn(y, path(y[:2]), g, pc, pp)
-        if ctrl == "pd":
-            return lambda t, y: fn(y, path(y[:2]), d1(t), g, pc, pp, dP)
-        return lambda t, y: fn(y, path(y[:2]), d1(t), g, pc, pp)
+        names = self._args
+        # The common signatures bound directly (a lambda per call costs the least).
+        if names == ("y", "g", "pc", "pp"):
+            return lambda t, y: fn(y, g, pc, pp)
+        if names == ("y", "d", "g", "pc", "pp", "dP"):
+            return lambda t, y: fn(y, d1(t), g, pc, pp, dP)
+        if names == ("y", "d", "g", "pc", "pp"):
+            return lambda t, y: fn(y, d1(t), g, pc, pp)
+        const = {"g": g, "pc": pc, "pp": pp, "dP": dP}
+        rest = names[1:]
+        return lambda t, y: fn(y, *[d1(t) if n == "d" else const[n] for n in rest])
 
     # -- a batch: records and sweeps --------------------------------------------------------
     def batch(
@@ -226,13 +243,10 @@ class Loop:
             tt = np.broadcast_to(np.asarray(t, dtype=float), (Y.shape[0],))
             u = np.array([self.inputs(float(ti)) for ti in tt], dtype=float).reshape(Y.shape[0], -1)
             return rows_call(fn, Y, u, d, pp)
-        fv = rows_call(self.path, Y[:, :2])
-        if self.controller == "kinematic":
-            return rows_call(fn, Y, fv, self.g, self.pc, pp)
-        if self.controller == "pd":
-            dP = self.model.P(self.pc) - self.model.P(pp)
-            return rows_call(fn, Y, fv, d, self.g, self.pc, pp, dP)
-        return rows_call(fn, Y, fv, d, self.g, self.pc, pp)
+        vals = {"d": d, "g": self.g, "pc": self.pc, "pp": pp}
+        if "dP" in self._args:
+            vals["dP"] = self.model.P(self.pc) - self.model.P(pp)
+        return rows_call(fn, Y, *[vals[n] for n in self._args[1:]])
 
     def evaluate(self, t: float | np.ndarray, Y: np.ndarray, **kw) -> dict[str, np.ndarray]:
         """The named outputs for a batch (``dy``, ``tau``, ``a``, ``vc``, ``den``, ``s``,

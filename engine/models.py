@@ -362,6 +362,7 @@ def model_from_text(text: str, spec: str = "<text>") -> Model:
     _check_generated(path, text)
     mod = ModuleType(f"_bhq_model_text_{key}")
     mod.__file__ = str(path)
+    mod.__bhq_source__ = text  # for the run-time fusion and the compiled backend
     try:
         exec(compile(text, str(path), "exec"), mod.__dict__)
     except Exception as exc:

@@ -43,6 +43,9 @@ class PathFunction:
     scalar : callable
         ``scalar([x, y]) -> (f, f_x, f_y, f_xx, f_xy, f_yy)``: plain floats, for the
         closed loop's hot path.
+    function : bhq.codegen.emit.Function or None
+        A formula path's derivatives as the emitter's function of ``xy`` (the closed loops
+        are fused with it at run time, :mod:`bhq.engine.fusion`); ``None`` for a built-in.
     """
 
     def __init__(
@@ -53,6 +56,7 @@ class PathFunction:
         fv: Callable[[np.ndarray], np.ndarray],
         scalar: Callable,
         description: str = "",
+        function: object = None,
     ) -> None:
         self.name = name
         self.formula = formula
@@ -60,6 +64,7 @@ class PathFunction:
         self.description = description
         self._fv = fv
         self.scalar = scalar
+        self.function = function
 
     def __call__(self, xy: np.ndarray) -> np.ndarray:
         """``fv`` at ``xy`` of shape ``(..., 2)`` → ``(..., 6)``."""
@@ -116,7 +121,7 @@ def _formula_path(text: str) -> PathFunction:
         except (ValueError, ZeroDivisionError, OverflowError):
             return tuple(fv(np.asarray(xy, dtype=float)).tolist())  # nan/inf, as numpy gives
 
-    return PathFunction(text, text, False, fv, scalar, "user formula")
+    return PathFunction(text, text, False, fv, scalar, "user formula", func)
 
 
 def load_path(spec: str) -> PathFunction:

@@ -53,6 +53,7 @@ from .batch import (
     classify,
     stops_agree,
 )
+from .fusion import fused
 from .loop import Gen, Loop
 
 __all__ = ["solve_switch", "SMCStep", "integrate_smc", "choose_dt_smc"]
@@ -147,7 +148,9 @@ class SMCStep:
             raise BhqError("the set-valued scheme is the SMC's; use bhq.engine.batch.integrate")
         m = loop.model.module
         self.loop, self.bounds = loop, bounds
-        self.implicit, self.advance = Gen.of(m, "smc_implicit"), Gen.of(m, "smc_advance")
+        # The step's generated pieces fused with the path (bhq.engine.fusion).
+        fi, fa = fused(m, "smc_implicit", loop.path), fused(m, "smc_advance", loop.path)
+        self.implicit, self.advance = Gen(fi.batch, fi.scalar), Gen(fa.batch, fa.scalar)
         self.plant, self.margin = Gen.of(m, "plant"), Gen.of(m, "singular_margin")
         self.path = Gen(loop.path, loop.path.scalar)
         self.g, self.pc = list(loop.g), loop.pc.tolist()
@@ -162,13 +165,13 @@ class SMCStep:
         ``bad`` (diverged) and ``lock`` (gimbal lock in the step)."""
         nq, nv, ny, g, pc = self.nq, self.nv, self.ny, self.g, self.pc
         d = self.d(t, rows)
-        fv = self.path(Y[:, :2])
-        G = self.implicit(Y, fv, d, g, pc, pp, [h])
+        ep = self.path(Y[:, :2])[:, 0]
+        G = self.implicit(Y, d, g, pc, pp, [h])
         n0, n1, z0, z1, inside = solve_switch(
             G[:, 0], G[:, 1], G[:, 2], G[:, 3], G[:, 6], G[:, 4], G[:, 5], self.width
         )
         sz = np.stack([n0, n1, z0, z1], -1)
-        out = self.advance(Y, fv, d, g, pc, pp, [h], sz)
+        out = self.advance(Y, d, g, pc, pp, [h], sz)
         Yn, tau = out[:, :ny], out[:, ny:]
         epn = self.path(Yn[:, :2])[:, 0]
         n = Y.shape[0]
@@ -186,7 +189,7 @@ class SMCStep:
             cross = (mg > 0) != (self.margin(Y[:, :nq])[:, 0] > 0)
         status, why = classify(nonfinite, vbad, taubad, accel, cross, mg)
         bad, lock = status == DIVERGED, status == GIMBAL_LOCK
-        return {"Yn": Yn, "tau": tau, "inside": inside, "ep": fv[:, 0], "epn": epn, "bad": bad,
+        return {"Yn": Yn, "tau": tau, "inside": inside, "ep": ep, "epn": epn, "bad": bad,
                 "lock": lock, "why": why}  # fmt: skip
 
 
