@@ -1,0 +1,697 @@
+"""The optional compiled backend: numba (``pip install bhq[fast]``), cached on disk.
+
+What is compiled
+----------------
+The generated scalar forms (the closed loop fused with its path, :mod:`bhq.engine.fusion`;
+the path itself; ``singular_margin``; for the SMC ``smc_implicit``/``smc_advance`` and
+``plant``) are plain ``math`` and arithmetic, and compile as they are in numba's nopython
+mode.  Around them this module writes the drivers that :mod:`bhq.engine.batch` and
+:mod:`bhq.engine.setvalued` run in NumPy, robot by robot:
+
+* :func:`integrate_rk4` — the RK4 batch loop of :func:`bhq.engine.batch.integrate_rk4`;
+* :func:`integrate_smc` — the set-valued implicit Euler of
+  :func:`bhq.engine.setvalued.integrate_smc`, with its switch solve.
+
+Each driver does the NumPy path's arithmetic in the same order on each robot's row (the
+NumPy path is row-wise too), so the results agree with it to round-off (the tests ask for
+1e-12 relative); a robot's result does not depend on the others in its chunk either.
+
+Cache
+-----
+numba caches compiled code beside the source file it compiled, so the source is a file:
+the text of the needed functions (cut from the generated module, or fused at run time for
+a formula path) and the drivers, written once to ``<bhq cache>/numba/<sha256>.py``
+(:func:`bhq.engine.models.cache_dir`), named by the hash of its text — a regenerated model
+gives a new file, never a stale cache.  ``numba``'s own cache sits in its ``__pycache__``.
+
+Choice
+------
+The setting ``backend`` (``auto`` | ``numpy`` | ``numba``): ``auto`` is numba where it is
+installed and pays (a sweep; a single run only when asked), ``numpy`` never, ``numba``
+always (an error if numba is not installed).  Without numba everything runs as before.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import importlib.util
+import os
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from bhq.errors import BhqError
+
+__all__ = [
+    "BACKENDS",
+    "available",
+    "resolve",
+    "supported",
+    "integrate_rk4",
+    "integrate_smc",
+    "driver_source",
+]
+
+#: Values of the setting ``backend``.
+BACKENDS = ("auto", "numpy", "numba")
+
+_AVAILABLE: bool | None = None
+
+
+def available() -> bool:
+    """Whether numba can be imported (it is imported only when a backend is resolved)."""
+    global _AVAILABLE
+    if _AVAILABLE is None:
+        _AVAILABLE = importlib.util.find_spec("numba") is not None
+    return _AVAILABLE
+
+
+def resolve(backend: str, *, batch: bool) -> str:
+    """``"numpy"`` or ``"numba"`` for a setting value; ``batch``: a sweep (auto → numba).
+
+    Raises
+    ------
+    BhqError
+        ``numba`` asked for where it is not installed.
+    """
+    if backend not in BACKENDS:
+        raise BhqError(f"backend {backend!r}: must be one of {', '.join(BACKENDS)}")
+    if backend == "numpy":
+        return "numpy"
+    if backend == "numba":
+        if not available():
+            raise BhqError(
+                "backend numba: numba is not installed; install the extra with "
+                "pip install 'bhq[fast]' (or use --backend numpy)"
+            )
+        return "numba"
+    return "numba" if batch and available() else "numpy"
+
+
+def supported(loop: Any) -> bool:
+    """Whether the compiled drivers can run ``loop``: a closed loop (not the open loop, whose
+    inputs are Python functions of t) with a disturbance of the kinds none/sin/const."""
+    from .loop import OPEN_LOOP
+
+    return loop.controller != OPEN_LOOP and loop.disturbance.kind in ("none", "sin", "const")
+
+
+# -- sources --------------------------------------------------------------------------------
+def _functions(text: str, names: set[str]) -> dict[str, str]:
+    tree = ast.parse(text)
+    out = {}
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef) and node.name in names:
+            out[node.name] = ast.get_source_segment(text, node)
+    missing = names - set(out)
+    if missing:
+        raise BhqError(f"the generated module has no {', '.join(sorted(missing))}")
+    return out
+
+
+def _path_source(path: Any) -> tuple[str, str]:
+    """(name, text) of the path's scalar form."""
+    if path.builtin:
+        from bhq.generated import paths as gen
+
+        name = f"{path.name.replace('-', '_')}_1"
+        return name, _functions(Path(gen.__file__).read_text(encoding="utf-8"), {name})[name]
+    from bhq.codegen.emit import render_function
+
+    text = render_function(path.function)
+    name = f"{path.function.name}_1"
+    return name, _functions(text, {name})[name]
+
+
+def _loop_source(loop: Any, name: str) -> tuple[str, str]:
+    """(name, text) of the scalar form of the generated loop ``name`` fused with the path."""
+    from .fusion import fused, module_source
+
+    f = fused(loop.model.module, name, loop.path)
+    if f.source is not None:
+        fname = f"{f.name}_1"
+        return fname, _functions(f.source, {fname})[fname]
+    if f.name == name:  # an old module without fused forms
+        raise BhqError("the generated module has no fused loops; regenerate it")
+    fname = f"{f.name}_1"
+    return fname, _functions(module_source(loop.model.module), {fname})[fname]
+
+
+def _call(fn: str, names: tuple[str, ...], y: str, extra: dict[str, str] | None = None) -> str:
+    table = {"y": y, "d": "d", "g": "g", "pc": "pc", "pp": "ppi", "dP": "dPi", **(extra or {})}
+    return f"{fn}({', '.join(table[n] for n in names)})"
+
+
+_HELPERS = '''
+NEAR_SINGULAR = {near!r}
+
+
+@numba.njit(cache=True)
+def _nmax(a, b):
+    """max(a, b), NaN if either is NaN (numpy.maximum)."""
+    if a != a or b != b:
+        return math.nan
+    return a if a >= b else b
+
+
+@numba.njit(cache=True)
+def _classify(nonfinite, vbad, taubad, accel, cross, mg):
+    """(status, reason) of bhq.engine.batch.classify for one robot."""
+    if not (nonfinite or vbad or taubad or accel or cross):
+        return 0, 0
+    near = abs(mg) < NEAR_SINGULAR
+    reason = 0
+    if accel and not near:
+        reason = 4
+    if taubad:
+        reason = 3
+    if vbad:
+        reason = 2
+    if (accel and near) or cross:
+        reason = 5
+    if nonfinite:
+        reason = 1
+    status = 2 if reason == 5 else (1 if reason > 0 else 0)
+    return status, reason
+
+
+@numba.njit(cache=True)
+def _dist(t, dc, dA, dw, ampi, omega, d):
+    """The loop's own disturbance plus a sin(omega t) of the robot (Robots.disturbance)."""
+    s = math.sin(omega * t)
+    own = dA * math.sin(dw * t)
+    for k in range(d.shape[0]):
+        d[k] = (dc[k] + own) + ampi * s
+'''
+
+
+def _rk4_text(loop: Any, rhs: str, path: str, margin: str) -> str:
+    """The RK4 driver of :func:`bhq.engine.batch.integrate_rk4` for one loop (literal indices:
+    the generated tuples may mix floats and integer constants)."""
+    sl = loop.slices
+    m = loop.model
+    ny = loop.n_y
+    kin = loop.kinematic
+    a0, a1 = sl["a"].start, sl["a"].stop
+    call = _call(rhs, loop._args, "y")
+    ev = [
+        "@numba.njit(cache=True)",
+        "def _eval(y, ppi, dPi, g, pc, d, dy, tau):",
+        '    """One stage: dy, tau; returns (|a|max (inf for nan), a == 0, |v|max)."""',
+        f"    o = {call}",
+    ]
+    ev += [f"    dy[{k}] = o[{k}]" for k in range(ny)]
+    if not kin:
+        t0 = sl["tau"].start
+        ev += [f"    tau[{k}] = o[{t0 + k}]" for k in range(m.n_u)]
+    ev += ["    an = 0.0", "    rz = True"]
+    for k in range(a0, a1):
+        ev += [f"    an = _nmax(an, abs(o[{k}]))", f"    rz = rz and o[{k}] == 0.0"]
+    ev += ["    if an != an:", "        an = math.inf", "    vn = 0.0"]
+    if kin:
+        v0 = sl["vc"].start
+        ev += [f"    vn = _nmax(vn, abs(o[{v0 + k}]))" for k in range(2)]
+    else:
+        ev += [f"    vn = _nmax(vn, abs(y[{m.n_q + k}]))" for k in range(m.n_v)]
+    ev += ["    return an, rz, vn"]
+    nq = m.n_q
+    body = f'''
+@numba.njit(cache=True)
+def _ep(y):
+    return {path}(y[:2])[0]
+
+
+@numba.njit(cache=True)
+def _margin(y):
+    return {margin}(y[:{nq}])[0]
+
+
+@numba.njit(cache=True)
+def _tmax(tau):
+    r = 0.0
+    for k in range(tau.shape[0]):
+        r = _nmax(r, abs(tau[k]))
+    return r
+
+
+@numba.njit(cache=True)
+def rk4(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, h, n_steps, v_max, tau_max, accel_max,
+        dyn, lock_on, status, reason, t_stop, Yout, e_p0, ep_last, acc, max_tau, bad0):
+    """bhq.engine.batch.integrate_rk4, robot by robot (see there)."""
+    n, ny = Y0.shape
+    nu = dc.shape[0]
+    d = np.empty(nu)
+    k1 = np.empty(ny)
+    k2 = np.empty(ny)
+    k3 = np.empty(ny)
+    k4 = np.empty(ny)
+    k1n = np.empty(ny)
+    ys = np.empty(ny)
+    Y = np.empty(ny)
+    Yn = np.empty(ny)
+    tau1 = np.empty(nu)
+    tau2 = np.empty(nu)
+    tau3 = np.empty(nu)
+    tau4 = np.empty(nu)
+    tau1n = np.empty(nu)
+    for i in range(n):
+        ppi = PP[i]
+        dPi = DP[i]
+        ampi = AMP[i]
+        for k in range(ny):
+            Y[k] = Y0[i, k]
+        _dist(0.0, dc, dA, dw, ampi, omega, d)
+        an1, rz1, _ = _eval(Y, ppi, dPi, g, pc, d, k1, tau1)
+        ep = _ep(Y)
+        e_p0[i] = ep
+        fin = True
+        for k in range(ny):
+            if not math.isfinite(k1[k]):
+                fin = False
+        if not fin:
+            bad0[i] = True
+            continue
+        ep_prev = ep
+        alive = True
+        for j in range(n_steps):
+            t = j * h
+            if dyn:
+                max_tau[i] = _nmax(max_tau[i], _tmax(tau1))
+            for k in range(ny):
+                ys[k] = Y[k] + (0.5 * h) * k1[k]
+            _dist(t + 0.5 * h, dc, dA, dw, ampi, omega, d)
+            an2, rz2, _ = _eval(ys, ppi, dPi, g, pc, d, k2, tau2)
+            for k in range(ny):
+                ys[k] = Y[k] + (0.5 * h) * k2[k]
+            an3, rz3, _ = _eval(ys, ppi, dPi, g, pc, d, k3, tau3)
+            for k in range(ny):
+                ys[k] = Y[k] + h * k3[k]
+            _dist(t + h, dc, dA, dw, ampi, omega, d)
+            an4, rz4, _ = _eval(ys, ppi, dPi, g, pc, d, k4, tau4)
+            nonfinite = False
+            for k in range(ny):
+                Yn[k] = Y[k] + (h / 6.0) * (((k1[k] + 2.0 * k2[k]) + 2.0 * k3[k]) + k4[k])
+                if not math.isfinite(Yn[k]):
+                    nonfinite = True
+            t_new = (j + 1) * h
+            _dist(t_new, dc, dA, dw, ampi, omega, d)
+            an1n, rz1n, vn = _eval(Yn, ppi, dPi, g, pc, d, k1n, tau1n)
+            epn = _ep(Yn)
+            for k in range(ny):
+                if not math.isfinite(k1n[k]):
+                    nonfinite = True
+            vbad = not (vn <= v_max)
+            taubad = False
+            accel = False
+            cross = False
+            mg = 1.0
+            if dyn:
+                taubad = (not (_tmax(tau2) <= tau_max)) or (not (_tmax(tau3) <= tau_max)) or (
+                    not (_tmax(tau4) <= tau_max)) or (not (_tmax(tau1n) <= tau_max))
+                if lock_on:
+                    accel = (not (an1 <= accel_max)) or (not (an2 <= accel_max)) or (
+                        not (an3 <= accel_max)) or (not (an4 <= accel_max)) or (
+                        not (an1n <= accel_max))
+                    mg = _margin(Yn)
+                    cross = (mg > 0) != (_margin(Y) > 0)
+                    cross = cross and not (rz1 and rz2 and rz3 and rz4 and rz1n)
+            st, why = _classify(nonfinite, vbad, taubad, accel, cross, mg)
+            if st != 0:
+                status[i] = st
+                reason[i] = why
+                t_stop[i] = t
+                for k in range(ny):
+                    Yout[i, k] = Y[k]
+                ep_last[i] = ep_prev
+                alive = False
+                break
+            acc[i] += 0.5 * h * (ep_prev * ep_prev + epn * epn)
+            for k in range(ny):
+                Y[k] = Yn[k]
+                k1[k] = k1n[k]
+            for k in range(nu):
+                tau1[k] = tau1n[k]
+            an1, rz1, ep_prev = an1n, rz1n, epn
+        if alive:
+            for k in range(ny):
+                Yout[i, k] = Y[k]
+            ep_last[i] = ep_prev
+            if dyn:
+                max_tau[i] = _nmax(max_tau[i], _tmax(tau1))
+'''
+    return "\n".join(ev) + "\n\n" + body
+
+
+def _smc_text(loop: Any, implicit: str, advance: str, path: str, margin: str, plant: str) -> str:
+    """The set-valued driver of :func:`bhq.engine.setvalued.integrate_smc` (and its
+    :class:`SMCStep` and :func:`solve_switch`) for one robot at a time."""
+    m = loop.model
+    ny, nq, nv = loop.n_y, m.n_q, m.n_v
+    names = loop._args
+    ci = _call(implicit, (*names, "h"), "y", {"h": "hv"})
+    ca = _call(advance, (*names, "h", "sz"), "y", {"h": "hv", "sz": "sz"})
+    nqv = nq + nv
+    return f'''
+@numba.njit(cache=True)
+def _pattern(g00, g01, g10, g11, eta, c0, c1, w, m0, m1, sc):
+    """One sign pattern of bhq.engine.setvalued.solve_switch for one robot."""
+    a00, a01, a10, a11 = g00, g01, g10, g11
+    e = eta
+    b0, b1 = c0 - e * m0, c1 - e * m1
+    if m0 == 0:
+        a00, a10 = w * a00 + e, w * a10
+    if m1 == 0:
+        a01, a11 = w * a01, w * a11 + e
+    det = a00 * a11 - a01 * a10
+    x0 = (a11 * b0 - a01 * b1) / det
+    x1 = (a00 * b1 - a10 * b0) / det
+    if m0 == 0 and m1 == 0:
+        viol = _nmax(abs(x0), abs(x1)) - 1.0
+    else:
+        v0 = abs(x0) - 1.0 if m0 == 0 else (w - m0 * x0) / sc
+        v1 = abs(x1) - 1.0 if m1 == 0 else (w - m1 * x1) / sc
+        viol = _nmax(v0, v1)
+    if viol != viol:
+        viol = math.inf
+    return x0, x1, viol
+
+
+_P0 = (1.0, -1.0, 0.0, 0.0, 1.0, 1.0, -1.0, -1.0)
+_P1 = (0.0, 0.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
+
+
+@numba.njit(cache=True)
+def _switch_solve(g00, g01, g10, g11, eta, c0, c1, width):
+    """bhq.engine.setvalued.solve_switch for one robot: s0, s1, z0, z1, inside."""
+    x0, x1, best = _pattern(g00, g01, g10, g11, eta, c0, c1, width, 0.0, 0.0, 0.0)
+    s0, s1, z0, z1 = width * x0, width * x1, x0, x1
+    inside = True
+    if best > 1e-13:
+        a, b = abs(g00), abs(g11)
+        mn = math.nan if (a != a or b != b) else (a if a <= b else b)
+        sc = width + ((abs(c0) + abs(c1)) + eta) / mn
+        for p in range(8):
+            if not (best > 1e-13):
+                break
+            m0, m1 = _P0[p], _P1[p]
+            y0, y1, viol = _pattern(g00, g01, g10, g11, eta, c0, c1, width, m0, m1, sc)
+            if viol < best:
+                best = viol
+                s0 = width * y0 if m0 == 0 else y0
+                s1 = width * y1 if m1 == 0 else y1
+                z0 = y0 if m0 == 0 else m0
+                z1 = y1 if m1 == 0 else m1
+                inside = False
+    return s0, s1, z0, z1, inside
+
+
+@numba.njit(cache=True)
+def _ep(y):
+    return {path}(y[:2])[0]
+
+
+@numba.njit(cache=True)
+def _margin(y):
+    return {margin}(y[:{nq}])[0]
+
+
+@numba.njit(cache=True)
+def _step(t, y, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, hh, width, lock, v_max, tau_max,
+          accel_max, d, d2, sz, hv, yn, tau):
+    """SMCStep for one robot: fills yn and tau; returns (ep, epn, inside, status, reason)."""
+    hv[0] = hh
+    _dist(t, dc, dA, dw, ampi, omega, d)
+    ep = _ep(y)
+    G = {ci}
+    s0, s1, z0, z1, inside = _switch_solve(G[0], G[1], G[2], G[3], G[6], G[4], G[5], width)
+    sz[0], sz[1], sz[2], sz[3] = s0, s1, z0, z1
+    o = {ca}
+    nonfinite = False
+    for k in range({ny}):
+        yn[k] = o[k]
+        if not math.isfinite(yn[k]):
+            nonfinite = True
+    for k in range(tau.shape[0]):
+        tau[k] = o[{ny} + k]
+    epn = _ep(yn)
+    if not math.isfinite(epn):
+        nonfinite = True
+    vm = 0.0
+    for k in range({nq}, {nqv}):
+        vm = _nmax(vm, abs(yn[k]))
+    vbad = not (vm <= v_max)
+    tm = 0.0
+    for k in range(tau.shape[0]):
+        tm = _nmax(tm, abs(tau[k]))
+    taubad = not (tm <= tau_max)
+    accel = False
+    cross = False
+    mg = 1.0
+    if lock:
+        _dist(t + hh, dc, dA, dw, ampi, omega, d2)
+        a = {plant}(yn[:{nqv}], tau, d2, ppi)
+        am = 0.0
+        for k in range({nqv}, {nqv + nv}):
+            am = _nmax(am, abs(a[k]))
+        accel = not (am <= accel_max)
+        mg = _margin(yn)
+        cross = (mg > 0) != (_margin(y) > 0)
+    st, why = _classify(nonfinite, vbad, taubad, accel, cross, mg)
+    return ep, epn, inside, st, why, tm
+
+
+@numba.njit(cache=True)
+def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width, lock, v_max,
+        tau_max, accel_max, status, reason, t_stop, Yout, ep_last, acc, max_tau, counts):
+    """bhq.engine.setvalued.integrate_smc, robot by robot (see there)."""
+    n, ny = Y0.shape
+    nu = dc.shape[0]
+    d = np.empty(nu)
+    d2 = np.empty(nu)
+    sz = np.empty(4)
+    hv = np.empty(1)
+    y = np.empty(ny)
+    yn = np.empty(ny)
+    tau = np.empty(nu)
+    for i in range(n):
+        ppi = PP[i]
+        dPi = DP[i]
+        ampi = AMP[i]
+        for k in range(ny):
+            y[k] = Y0[i, k]
+        reach = True
+        alive = True
+        for j in range(n_steps):
+            t = j * H
+            if reach and n_sub > 1:
+                # reaching: substeps until the robot lands, then the rest of the macro step
+                for k in range(n_sub):
+                    hk = hr
+                    tk = t + k * hr
+                    landed = False
+                    for rep in range(2):
+                        ep, epn, inside, st, why, tm = _step(
+                            tk, y, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, hk, width, lock,
+                            v_max, tau_max, accel_max, d, d2, sz, hv, yn, tau)
+                        counts[0] += 1
+                        if rep == 0:
+                            counts[1] += 1
+                        if st != 0:
+                            status[i] = st
+                            reason[i] = why
+                            t_stop[i] = tk
+                            alive = False
+                            break
+                        for q in range(ny):
+                            y[q] = yn[q]
+                        acc[i] += 0.5 * hk * (ep * ep + epn * epn)
+                        ep_last[i] = epn
+                        max_tau[i] = _nmax(max_tau[i], tm)
+                        reach = not inside
+                        if rep == 0 and not reach:
+                            landed = True
+                            if k + 1 < n_sub:
+                                tk = t + (k + 1) * hr
+                                hk = H - (k + 1) * hr
+                                continue
+                        break
+                    if not alive or landed:
+                        break
+            else:
+                ep, epn, inside, st, why, tm = _step(
+                    t, y, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, H, width, lock, v_max,
+                    tau_max, accel_max, d, d2, sz, hv, yn, tau)
+                counts[0] += 1
+                if st != 0:
+                    status[i] = st
+                    reason[i] = why
+                    t_stop[i] = t
+                    alive = False
+                else:
+                    for q in range(ny):
+                        y[q] = yn[q]
+                    acc[i] += 0.5 * H * (ep * ep + epn * epn)
+                    ep_last[i] = epn
+                    max_tau[i] = _nmax(max_tau[i], tm)
+                    reach = not inside
+            if not alive:
+                break
+        for k in range(ny):
+            Yout[i, k] = y[k]
+'''
+
+
+def driver_source(loop: Any) -> str:
+    """The text of the compiled module for ``loop`` (its functions and drivers)."""
+    from .batch import NEAR_SINGULAR
+    from .fusion import module_source
+
+    mod = loop.model.module
+    mtext = module_source(mod)
+    pname, ptext = _path_source(loop.path)
+    parts = ['"""bhq compiled backend (bhq.engine.compiled): generated, do not edit."""', "",
+             "import math", "", "import numba", "import numpy as np", ""]  # fmt: skip
+    base = {"margin": "singular_margin_1"}
+    smc = loop.controller == "smc"
+    loops = {"rhs": f"rhs_{loop.controller}"}
+    if smc:
+        loops |= {"implicit": "smc_implicit", "advance": "smc_advance"}
+        base["plant"] = "plant_1"
+    names = {}
+    texts = {pname: ptext}
+    for key, nm in loops.items():
+        fname, ftext = _loop_source(loop, nm)
+        names[key] = fname
+        texts[fname] = ftext
+    gen = _functions(mtext, set(base.values()) | ({"_switch"} if "_switch(" in mtext else set()))
+    texts |= gen
+    for _name, text in texts.items():
+        parts += ["", "@numba.njit(cache=True, inline=\"always\")", text, ""]
+    parts.append(_HELPERS.format(near=NEAR_SINGULAR))
+    parts.append(_rk4_text(loop, names["rhs"], pname, base["margin"]))
+    if smc:
+        parts.append(
+            _smc_text(loop, names["implicit"], names["advance"], pname, base["margin"],
+                      base["plant"])  # fmt: skip
+        )
+    return "\n".join(parts) + "\n"
+
+
+_MODULES: dict[str, ModuleType] = {}
+
+
+def _module(loop: Any) -> ModuleType:
+    """The compiled module for ``loop``: written to the cache once, imported once per process."""
+    hit = getattr(loop, "_compiled", None)
+    if hit is not None:
+        return hit
+    text = driver_source(loop)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:20]
+    mod = _MODULES.get(digest)
+    if mod is None:
+        from .models import cache_dir
+
+        folder = cache_dir() / "numba"
+        target = folder / f"bhq_{digest}.py"
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            if not target.is_file() or target.read_text(encoding="utf-8") != text:
+                tmp = folder / f".{target.name}.{os.getpid()}.tmp"
+                tmp.write_text(text, encoding="utf-8")
+                os.replace(tmp, target)
+        except OSError as exc:
+            raise BhqError(f"cannot write the compiled cache {folder}: {exc.strerror or exc}") from None
+        spec = importlib.util.spec_from_file_location(f"_bhq_numba_{digest}", target)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        _MODULES[digest] = mod
+    loop._compiled = mod
+    return mod
+
+
+def _common(loop: Any, robots: Any):
+    m = loop.model
+    n = robots.n
+    dist = loop.disturbance
+    nu = m.n_u
+    if dist.kind == "sin":
+        dc, dA, dw = np.zeros(nu), float(dist.values[0]), float(dist.values[1])
+    elif dist.kind == "const":
+        vals = dist.channels(nu)(0.0)
+        dc, dA, dw = np.asarray(vals, dtype=float), 0.0, 0.0
+    else:
+        dc, dA, dw = np.zeros(nu), 0.0, 0.0
+    PP = np.ascontiguousarray(robots.pp, dtype=float)
+    if "dP" in loop._args:
+        DP = np.ascontiguousarray((m.P(loop.pc) - m.P(PP)).reshape(n, -1), dtype=float)
+    else:
+        DP = np.zeros((n, 1))
+    Y0 = np.ascontiguousarray(robots.y0, dtype=float)
+    AMP = np.ascontiguousarray(robots.amp, dtype=float)
+    g = np.asarray(loop.g, dtype=float)
+    return Y0, PP, DP, AMP, g, loop.pc.astype(float), dc, dA, dw, float(robots.omega)
+
+
+def integrate_rk4(loop: Any, robots: Any, t_end: float, dt: float, bounds: Any) -> Any:
+    """:func:`bhq.engine.batch.integrate_rk4` compiled (no progress, no record)."""
+    from .batch import _prepare, _result
+
+    mod = _module(loop)
+    n, n_steps, h = _prepare(robots, t_end, dt)
+    Y0, PP, DP, AMP, g, pc, dc, dA, dw, om = _common(loop, robots)
+    status = np.zeros(n, dtype=np.int8)
+    reason = np.zeros(n, dtype=np.int8)
+    t_stop = np.full(n, float(t_end))
+    Yout = Y0.copy()
+    e_p0 = np.full(n, np.nan)
+    ep_last = np.full(n, np.nan)
+    acc = np.zeros(n)
+    dyn = loop.dynamic
+    max_tau = np.zeros(n) if dyn else np.full(n, np.nan)
+    bad0 = np.zeros(n, dtype=np.bool_)
+    lock_on = dyn and loop.model.lock_capable(loop.pp)
+    mod.rk4(Y0, PP, DP, AMP, g, pc, dc, dA, dw, om, h, n_steps, bounds.v_max, bounds.tau_max,
+            bounds.accel_max, dyn, lock_on, status, reason, t_stop, Yout, e_p0, ep_last, acc,
+            max_tau, bad0)  # fmt: skip
+    if bad0.any():
+        raise BhqError(f"{int(bad0.sum())} robot(s) have a non-finite derivative at t = 0")
+    n_rhs = 1 + 4 * n_steps
+    return _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs,
+                   {"backend": "numba"}, None, reason)  # fmt: skip
+
+
+def integrate_smc(
+    loop: Any, robots: Any, t_end: float, dt: float, dt_reach: float | None, bounds: Any
+) -> Any:
+    """:func:`bhq.engine.setvalued.integrate_smc` compiled (no progress, record, deadline)."""
+    from .batch import _prepare, _result
+
+    mod = _module(loop)
+    n, n_steps, H = _prepare(robots, t_end, dt)
+    n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
+    hr = H / n_sub
+    Y0, PP, DP, AMP, g, pc, dc, dA, dw, om = _common(loop, robots)
+    with np.errstate(all="ignore"):
+        e_p0 = loop.path(Y0[:, :2])[:, 0].copy()
+    if not np.all(np.isfinite(e_p0)):
+        raise BhqError(f"{int((~np.isfinite(e_p0)).sum())} robot(s) start off the path's domain")
+    gi = dict(zip(loop.model.gains("smc"), loop.g, strict=True))
+    status = np.zeros(n, dtype=np.int8)
+    reason = np.zeros(n, dtype=np.int8)
+    t_stop = np.full(n, float(t_end))
+    Yout = Y0.copy()
+    ep_last = e_p0.copy()
+    acc = np.zeros(n)
+    max_tau = np.zeros(n)
+    counts = np.zeros(2, dtype=np.int64)
+    lock = loop.model.lock_capable(loop.pp)
+    mod.smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, om, H, n_steps, n_sub, hr, float(gi["width"]),
+            lock, bounds.v_max, bounds.tau_max, bounds.accel_max, status, reason, t_stop, Yout,
+            ep_last, acc, max_tau, counts)  # fmt: skip
+    info = {"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": int(counts[1]),
+            "backend": "numba"}  # fmt: skip
+    return _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, H, n_steps,
+                   int(counts[0]), info, None, reason)  # fmt: skip
