@@ -76,7 +76,7 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
         reach = f", reaching substep {d['dt_reach']:.3g} s" if d.get("dt_reach") else ""
         typer.echo(
             f"{c}: success {d['success']}/{d['n']} = {d['success_rate']:.3f} "
-            f"(95 % CI {lo:.3f}-{hi:.3f}), dt = {d['dt']:.3g} s{reach}"
+            f"(95 % CI {lo:.3f}-{hi:.3f}), dt = {d['dt']:.3g} s{reach}; backend {d['backend']}"
         )
     typer.echo(
         f"step check {t1 - t0:.2f} s, integration {t2 - t1:.2f} s; wrote {len(written)} files to {out}"

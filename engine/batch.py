@@ -266,12 +266,19 @@ def integrate_rk4(
     bounds: Bounds = DEFAULT_BOUNDS,
     progress: Callable[[float], None] | None = None,
     record: bool = False,
+    *,
+    backend: str = "numpy",
 ) -> BatchResult:
     """Integrate N robots from 0 to ``t_end`` with RK4 at the fixed step ``dt``.
 
     The step used is t_end / ceil(t_end / dt).  ``progress`` is called with the
-    simulated time after each step.
+    simulated time after each step.  ``backend="numba"``: the compiled driver
+    (:func:`bhq.engine.compiled.integrate_rk4`) where :func:`compiled_ok`.
     """
+    if compiled_ok(loop, backend, progress, record):
+        from . import compiled
+
+        return compiled.integrate_rk4(loop, robots, t_end, dt, bounds)
     n, n_steps, h = _prepare(robots, t_end, dt)
     rhs = _Stages(loop, robots)
     Yall = np.array(robots.y0, dtype=float)
@@ -381,18 +388,32 @@ def integrate(
     *,
     dt_reach: float | None = None,
     record: bool = False,
+    backend: str = "numpy",
 ) -> BatchResult:
     """Integrate N robots with the batch scheme of the loop's controller.
 
     The SMC with the set-valued / linear-implicit Euler scheme
     (:func:`bhq.engine.setvalued.integrate_smc`, macro step ``dt``, reaching substep
-    ``dt_reach``), every other loop with RK4 at the fixed step ``dt``.
+    ``dt_reach``), every other loop with RK4 at the fixed step ``dt``.  ``backend``
+    ``"numba"`` runs the compiled drivers (:mod:`bhq.engine.compiled`, the same arithmetic)
+    where they apply.
     """
     if loop.controller == "smc":
         from .setvalued import integrate_smc
 
-        return integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, progress, record)
-    return integrate_rk4(loop, robots, t_end, dt, bounds, progress, record)
+        return integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, progress, record,
+                             backend=backend)  # fmt: skip
+    return integrate_rk4(loop, robots, t_end, dt, bounds, progress, record, backend=backend)
+
+
+def compiled_ok(loop: Loop, backend: str, progress: Any, record: bool) -> bool:
+    """Whether a batch integration runs compiled: ``backend == "numba"``, a loop the compiled
+    drivers take (:func:`bhq.engine.compiled.supported`), no per-step progress or record."""
+    if backend != "numba" or progress is not None or record:
+        return False
+    from .compiled import supported
+
+    return supported(loop)
 
 
 def stops_agree(prev: BatchResult, fine: BatchResult) -> bool:
@@ -425,6 +446,7 @@ def choose_dt_rk4(
     dt_min: float = 1e-4,
     max_steps: int = 200_000,
     bounds: Bounds = DEFAULT_BOUNDS,
+    backend: str = "numpy",
 ) -> tuple[float, dict[str, Any]]:
     """The RK4 step by step doubling on a pilot batch.
 
@@ -451,9 +473,9 @@ def choose_dt_rk4(
     nq = m.n_q + (0 if loop.kinematic else m.n_v)
     levels: list[dict[str, Any]] = []
     dt = dt0
-    prev = integrate_rk4(loop, robots, t_end, dt, bounds)
+    prev = integrate_rk4(loop, robots, t_end, dt, bounds, backend=backend)
     while True:
-        fine = integrate_rk4(loop, robots, t_end, dt / 2, bounds)
+        fine = integrate_rk4(loop, robots, t_end, dt / 2, bounds, backend=backend)
         same = stops_agree(prev, fine)
         both = (prev.status == OK) & (fine.status == OK)
         err = 0.0
@@ -491,8 +513,9 @@ def choose_dt(loop: Loop, robots: Robots, t_end: float, **kw) -> tuple[float, di
         return choose_dt_smc(
             loop, robots, t_end, tol=kw.get("smc_tol", 1e-3), rtol=kw.get("smc_rtol", 2e-2),
             dt0=kw.get("dt0"), bounds=kw.get("bounds", DEFAULT_BOUNDS),
+            backend=kw.get("backend", "numpy"),
         )  # fmt: skip
     return choose_dt_rk4(
         loop, robots, t_end, tol=kw.get("tol", 1e-6), dt0=kw.get("dt0"),
-        bounds=kw.get("bounds", DEFAULT_BOUNDS),
+        bounds=kw.get("bounds", DEFAULT_BOUNDS), backend=kw.get("backend", "numpy"),
     )  # fmt: skip

@@ -37,6 +37,7 @@ import ast
 import hashlib
 import importlib.util
 import os
+import sys
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -604,8 +605,11 @@ def _module(loop: Any) -> ModuleType:
                 os.replace(tmp, target)
         except OSError as exc:
             raise BhqError(f"cannot write the compiled cache {folder}: {exc.strerror or exc}") from None
-        spec = importlib.util.spec_from_file_location(f"_bhq_numba_{digest}", target)
+        name = f"_bhq_numba_{digest}"
+        spec = importlib.util.spec_from_file_location(name, target)
         mod = importlib.util.module_from_spec(spec)
+        # numba's cache rebuilds a function's environment by importing its module by name.
+        sys.modules[name] = mod
         spec.loader.exec_module(mod)
         _MODULES[digest] = mod
     loop._compiled = mod

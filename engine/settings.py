@@ -220,6 +220,11 @@ SETTINGS: tuple[Setting, ...] = (
     _S("smc_rtol", 2e-2, "float", "-", "SMC step check: relative change of P_hat, max|tau|, RMS e_p",
        positive, SWEEP),
     _S("workers", 0, "int", "", "processes (0: all cores)", None, SWEEP),
+    _S("backend", "auto", "str", "", "arithmetic: numpy, numba (the compiled backend, pip install "
+       "'bhq[fast]'; compiled code cached on disk) or auto (numba where installed, for sweeps and "
+       "for sim runs of at least backend_min_t simulated seconds)", choice("auto", "numpy", "numba")),
+    _S("backend_min_t", 600.0, "float", "s", "auto backend: the shortest bhq sim run (t_end) that "
+       "uses numba (its import and cache load cost about 0.5 s)", positive, SIM),
 )  # fmt: skip
 
 _BY_NAME = {s.name: s for s in SETTINGS}

@@ -203,6 +203,8 @@ def integrate_smc(
     progress: Callable[[float], None] | None = None,
     record: bool = False,
     deadline: float | None = None,
+    *,
+    backend: str = "numpy",
 ) -> BatchResult:
     """Integrate N SMC robots with the scheme (macro step ``dt``, reaching substep ``dt_reach``).
 
@@ -212,8 +214,15 @@ def integrate_smc(
     robot's own steps.  With ``record=True`` (a batch of one) every step's end state and
     applied torque of robot 0 are kept: ``record["Y"]`` is (K, n_y).  ``deadline``: a
     ``time.monotonic()`` value after which the integration stops at the end of a macro step
-    (``info["interrupted"]`` is then the time reached).
+    (``info["interrupted"]`` is then the time reached).  ``backend="numba"``: the compiled
+    driver (:func:`bhq.engine.compiled.integrate_smc`; its ``n_rhs`` counts robot-steps).
     """
+    from .batch import compiled_ok
+
+    if deadline is None and compiled_ok(loop, backend, progress, record):
+        from . import compiled
+
+        return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds)
     n, n_steps, H = _prepare(robots, t_end, dt)
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
     hr = H / n_sub
@@ -351,6 +360,7 @@ def choose_dt_smc(
     dt_reach_min: float = 1e-7,
     max_steps: int = 200_000,
     bounds: Bounds = DEFAULT_BOUNDS,
+    backend: str = "numpy",
 ) -> tuple[float, dict[str, Any]]:
     """Macro step and reaching substep of :func:`integrate_smc` by step doubling.
 
@@ -373,7 +383,7 @@ def choose_dt_smc(
     levels: list[dict[str, Any]] = []
 
     def run(dt: float, hr: float) -> BatchResult:
-        return integrate_smc(loop, robots, t_end, dt, hr, bounds)
+        return integrate_smc(loop, robots, t_end, dt, hr, bounds, backend=backend)
 
     def agree(stage: str, prev: BatchResult, fine: BatchResult) -> bool:
         same = stops_agree(prev, fine)

@@ -56,6 +56,7 @@ __all__ = [
     "sample",
     "run_chunk",
     "pilot_indices",
+    "backend_of",
     "plan",
     "run_sweep",
     "summarize",
@@ -298,7 +299,7 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
     s = sample(spec, indices)
     res = integrate(
         _loop(spec), _robots(spec, s), spec.cfg.t_end, spec.dt, _bounds(spec.cfg),
-        dt_reach=spec.dt_reach if spec.dt_reach > 0 else None,
+        dt_reach=spec.dt_reach if spec.dt_reach > 0 else None, backend=backend_of(spec),
     )  # fmt: skip
     names = [k for k in s if k != "index"]
     tol = spec.cfg.success_tol
@@ -323,6 +324,15 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
     return recs
 
 
+def backend_of(spec: SweepSpec) -> str:
+    """The backend a sweep's chunks and step check run on (:func:`bhq.engine.compiled.resolve`:
+    ``auto`` is numba where it is installed and the loop is one the compiled drivers take)."""
+    from .compiled import resolve, supported
+
+    b = resolve(spec.cfg.backend, batch=True)
+    return b if b == "numpy" or supported(_loop(spec)) else "numpy"
+
+
 def pilot_indices(spec: SweepSpec, size: int = 8) -> list[int]:
     """Robots of the accuracy check: the first ``size`` and the extremes of every sampled
     quantity (largest amplitude, smallest and largest of every varied value)."""
@@ -342,10 +352,12 @@ def plan(spec: SweepSpec) -> SweepSpec:
 
     cfg = spec.cfg
     s = sample(spec, pilot_indices(spec))
+    backend = backend_of(spec)
     dt, info = choose_dt(
         _loop(spec), _robots(spec, s), cfg.t_end, tol=cfg.tol, smc_tol=cfg.smc_tol,
-        smc_rtol=cfg.smc_rtol, bounds=_bounds(cfg),
+        smc_rtol=cfg.smc_rtol, bounds=_bounds(cfg), backend=backend,
     )  # fmt: skip
+    info["backend"] = backend
     return replace(spec, dt=dt, dt_info=info, dt_reach=float(info.get("dt_reach", 0.0)))
 
 
@@ -466,6 +478,7 @@ def summarize(records: list[dict[str, Any]], specs: list[SweepSpec]) -> dict[str
             ),
             "by_amplitude": per_amp,
             "dt": spec.dt,
+            "backend": spec.dt_info.get("backend", backend_of(spec)),
             "dt_reach": spec.dt_reach if c == "smc" else None,
             "boundary_layer": spec.cfg.boundary_layer if c == "smc" else None,
             "dt_check": spec.dt_info,
@@ -504,6 +517,9 @@ def build_specs(cfg: Any, controllers: tuple[str, ...]) -> list[SweepSpec]:
     from .models import load_model
     from .run import controller_of
 
+    from .compiled import resolve
+
+    resolve(cfg.backend, batch=True)  # numba asked for but not installed: one line, now
     model = load_model(cfg.model)
     n = cfg.n
     if isinstance(n, bool) or not isinstance(n, int) or n <= 0:
