@@ -56,6 +56,7 @@ __all__ = [
     "sample",
     "run_chunk",
     "pilot_indices",
+    "distinct_pilots",
     "backend_of",
     "plan",
     "run_sweep",
@@ -345,19 +346,33 @@ def pilot_indices(spec: SweepSpec, size: int = 8) -> list[int]:
     return sorted(idx)
 
 
+def distinct_pilots(spec: SweepSpec, indices: list[int]) -> list[int]:
+    """The pilot robots that differ: of robots with equal sampled values (plant, start,
+    amplitude) the first only — identical robots have identical runs (the arithmetic is
+    row-wise), so checking the step on one of them checks it on all."""
+    s = sample(spec, indices)
+    cols = [np.asarray(v, dtype=float) for k, v in s.items() if k != "index"]
+    table = np.stack(cols, axis=-1) if cols else np.zeros((len(indices), 0))
+    _, first = np.unique(table, axis=0, return_index=True)
+    return [indices[i] for i in sorted(first)]
+
+
 def plan(spec: SweepSpec) -> SweepSpec:
     """``spec`` with ``dt`` (and for the SMC ``dt_reach``) chosen by step doubling on the
-    pilot robots (:func:`bhq.engine.batch.choose_dt`)."""
+    distinct pilot robots (:func:`pilot_indices`, :func:`distinct_pilots`;
+    :func:`bhq.engine.batch.choose_dt`), on the sweep's backend."""
     from .batch import choose_dt
 
     cfg = spec.cfg
-    s = sample(spec, pilot_indices(spec))
+    pilots = distinct_pilots(spec, pilot_indices(spec))
+    s = sample(spec, pilots)
     backend = backend_of(spec)
     dt, info = choose_dt(
         _loop(spec), _robots(spec, s), cfg.t_end, tol=cfg.tol, smc_tol=cfg.smc_tol,
         smc_rtol=cfg.smc_rtol, bounds=_bounds(cfg), backend=backend,
     )  # fmt: skip
     info["backend"] = backend
+    info["pilots"] = pilots
     return replace(spec, dt=dt, dt_info=info, dt_reach=float(info.get("dt_reach", 0.0)))
 
 
