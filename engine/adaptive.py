@@ -84,6 +84,7 @@ class AdaptiveSettings:
     v_max: float = 1e3
     tau_max: float = 1e3
     eps_sing: float = 1e-2
+    dense_check: bool = True
 
 
 @dataclass
@@ -135,14 +136,14 @@ def _probe_factory(loop: Loop):
             rhs(t, y)
         out = cache["out"]
         a = out[ia]
-        anorm = max(abs(x) for x in a) if a else 0.0
+        anorm = max(map(abs, a)) if a else 0.0
         if anorm != anorm:  # nan: M̄ singular with r ≠ 0
             anorm = math.inf
         rzero = all(x == 0.0 for x in a)
         tau = out[itau] if itau is not None and not kin else None
         den = out[iden][0] if iden is not None else math.nan
         vv = out[ivc] if kin else y[iv].tolist()
-        vnorm = max((abs(x) for x in vv), default=0.0)
+        vnorm = max(map(abs, vv), default=0.0)
         return tau, anorm, rzero, den, vnorm
 
     return rhs, probe, counter
@@ -180,7 +181,7 @@ def integrate_adaptive(
         if not vn <= st.v_max:
             return f"|v| = {vn:.3g} rad/s exceeds v_max = {st.v_max:g}"
         if tau is not None:
-            tn = max((abs(x) for x in tau), default=0.0)
+            tn = max(map(abs, tau), default=0.0)
             if not tn <= st.tau_max:
                 return f"|tau| = {tn:.3g} N m exceeds tau_max = {st.tau_max:g}"
         return None
@@ -213,7 +214,7 @@ def integrate_adaptive(
     y_last, t_last = y0, 0.0
     sol = None
 
-    def emit(sol, t_hi: float, include_end: bool) -> None:
+    def emit(sol, t_lo: float, y_lo: np.ndarray, t_hi: float, include_end: bool) -> None:
         nonlocal k_next
         k_hi = k_next
         while k_hi <= n_out and t_grid[k_hi] <= t_hi * (1 + 1e-14):
@@ -222,6 +223,8 @@ def integrate_adaptive(
         if include_end and (tt.size == 0 or tt[-1] < t_hi):
             tt = np.append(tt, t_hi)
         if tt.size:
+            if st.dense_check and tt[0] < t_hi:
+                sol = _checked(sol, t_lo, y_lo, t_hi, rhs, solver_cls, kwargs)
             ts.append(tt)
             ys.append(sol(tt))
         k_next = k_hi
@@ -295,7 +298,7 @@ def integrate_adaptive(
         else:
             in_band = False
         prev_rzero = rzero_n
-        emit(sol, t_new, include_end=False)
+        emit(sol, t_old, y_last, t_new, include_end=False)
         y_last, t_last = y_new, t_new
         if progress is not None:
             progress(t_new)
@@ -317,7 +320,7 @@ def integrate_adaptive(
     wall = time.perf_counter() - wall0
 
     if status == "gimbal_lock" and sol is not None and t_stop > t_last:
-        emit(sol, t_stop, include_end=True)
+        emit(sol, t_last, y_last, t_stop, include_end=True)
     elif status != "ok" and ts[-1][-1] < t_last:
         ts.append(np.array([t_last]))
         ys.append(y_last[:, None])
@@ -330,6 +333,57 @@ def integrate_adaptive(
         t, Y, status, message, float(t[-1]) if status != "ok" else float(t_end),
         singular_times, counter["n"], n_steps, wall, method,
     )  # fmt: skip
+
+
+#: Steps whose samples are recomputed: the dense output's estimated error at the step's
+#: middle, in units of the step's tolerance (the solver's RMS norm), above this.
+DENSE_LIMIT = 1.0
+
+
+def _checked(sol, t0: float, y0: np.ndarray, t1: float, rhs, solver_cls, kwargs: dict):
+    """The step's dense output, or a finer one where it is less accurate than the step.
+
+    The solver controls the error of its step ends; its interpolant between them (DOP853:
+    order 7) is not controlled and over long steps is an order of magnitude worse.  Its
+    error is estimated from its defect at the middle t_m: δ = p'(t_m) − f(t_m, p(t_m))
+    (p' by a central difference of p; one evaluation of f), e ≈ h |δ| (in the norm the
+    solver controls, atol + rtol |y|; on the 60 s parabola run it overestimates the true
+    midpoint error by about 1.8×, correlation 0.9 in log).  Where e exceeds
+    :data:`DENSE_LIMIT` the step is integrated again from its start, for its samples
+    only, with steps of h/k (the interpolant's error falls as h⁸: k = 2 gains 256), and the
+    samples are read from that run.  The run itself goes on from the step's own end.
+    """
+    h = t1 - t0
+    tm = t0 + 0.5 * h
+    eps = h * 1e-4
+    p3 = np.asarray(sol(np.array([tm - eps, tm, tm + eps])))
+    pm = p3[:, 1]
+    delta = (p3[:, 2] - p3[:, 0]) / (2 * eps) - np.asarray(rhs(tm, pm), dtype=float)
+    scale = kwargs["atol"] + kwargs["rtol"] * np.abs(pm)
+    est = float(np.sqrt(np.mean((h * delta / scale) ** 2)))
+    if not est > DENSE_LIMIT:  # (a NaN estimate: leave the step as it is)
+        return sol
+    k = 2 if est < 128 else int(math.ceil((2 * est) ** 0.125))
+    kw = {**kwargs, "max_step": h / k, "first_step": h / k}
+    sub = solver_cls(rhs, t0, y0, t1, **kw)
+    pieces = []
+    while sub.status == "running":
+        sub.step()
+        if sub.status == "failed":
+            return sol
+        pieces.append((sub.t, sub.dense_output()))
+    ends = np.array([p[0] for p in pieces])
+
+    def fine(t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        out = np.empty((len(y0), t.size))
+        idx = np.minimum(np.searchsorted(ends, t, side="left"), len(pieces) - 1)
+        for j in np.unique(idx):
+            sel = idx == j
+            out[:, sel] = pieces[j][1](t[sel])
+        return out
+
+    return fine
 
 
 def _find_lock(
