@@ -31,15 +31,30 @@ def check_shorthands(shorthands: dict[str, str], model: Any) -> None:
 
 
 def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
-    from bhq.engine.models import load_model
-    from bhq.engine.run import run_sim
-    from bhq.engine.rundir import default_run_dir, write_run
-    from bhq.engine.settings import to_toml, validate
+    from bhq.engine.settings import validate
 
     from .options import config_from_options
 
     cfg, shorthands = config_from_options(ctx, values, config, "sim")
     validate(cfg)
+    figures = None
+    if cfg.plot and not print_config:
+        from bhq.engine.figproc import start
+
+        figures = start()  # Matplotlib is imported there while the run computes
+    try:
+        _sim(cfg, shorthands, print_config, figures)
+    finally:
+        if figures is not None:
+            figures.close()
+
+
+def _sim(cfg: Any, shorthands: dict, print_config: bool, figures: Any) -> None:
+    from bhq.engine.models import load_model
+    from bhq.engine.run import run_sim
+    from bhq.engine.rundir import default_run_dir, write_run
+    from bhq.engine.settings import to_toml
+
     model = load_model(cfg.model)
     check_shorthands(shorthands, model)
     if print_config:
@@ -50,7 +65,7 @@ def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config
 
     check_writable(out)
     res = run_sim(cfg, progress=None, model=model)
-    files = write_run(res, out, command=["bhq", *sys.argv[1:]], plot=cfg.plot)
+    files = write_run(res, out, command=["bhq", *sys.argv[1:]], plot=cfg.plot, figures=figures)
     mt = res.metrics
     typer.echo(
         f"{mt['path']} / {mt['controller']} / {mt['model']}: status {res.status}; "

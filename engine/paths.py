@@ -65,6 +65,7 @@ class PathFunction:
         self._fv = fv
         self.scalar = scalar
         self.function = function
+        self.source: str | None = None
 
     def __call__(self, xy: np.ndarray) -> np.ndarray:
         """``fv`` at ``xy`` of shape ``(..., 2)`` → ``(..., 6)``."""
@@ -73,6 +74,13 @@ class PathFunction:
     def f(self, xy: np.ndarray) -> np.ndarray:
         """The path function ``f`` (the tracking error ``e_p``, Eq. 20) at ``xy``."""
         return self(xy)[..., 0]
+
+    def __reduce__(self):
+        # Picklable (a figure process gets a run's result): a built-in by its name, a
+        # formula by its generated code, rebuilt without SymPy.
+        if self.builtin:
+            return (load_path, (self.name,))
+        return (_from_source, (self.name, self.source))
 
     def __repr__(self) -> str:
         kind = "built-in" if self.builtin else "formula"
@@ -104,8 +112,13 @@ def _formula_path(text: str) -> PathFunction:
     # The code exec'd is printed from SymPy expressions built by the whitelisting
     # parser, never from the user's text.
     func = emit.Function("formula_path", (XY,), sp.Matrix(fvs), flat=True)
+    return _from_source(text, emit.render_module("", "", [func]), func)
+
+
+def _from_source(text: str, source: str, func: object = None) -> PathFunction:
+    """A formula path from its generated code (no SymPy: how a pickled path is rebuilt)."""
     namespace: dict = {}
-    exec(compile(emit.render_module("", "", [func]), "<bhq formula path>", "exec"), namespace)
+    exec(compile(source, "<bhq formula path>", "exec"), namespace)
     gen, gen1 = namespace["formula_path"], namespace["formula_path_1"]
 
     def fv(xy: np.ndarray) -> np.ndarray:
@@ -121,7 +134,9 @@ def _formula_path(text: str) -> PathFunction:
         except (ValueError, ZeroDivisionError, OverflowError):
             return tuple(fv(np.asarray(xy, dtype=float)).tolist())  # nan/inf, as numpy gives
 
-    return PathFunction(text, text, False, fv, scalar, "user formula", func)
+    path = PathFunction(text, text, False, fv, scalar, "user formula", func)
+    path.source = source
+    return path
 
 
 def load_path(spec: str) -> PathFunction:

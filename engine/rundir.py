@@ -142,18 +142,32 @@ def write_folder(out: str | Path, files: Mapping[str, bytes]) -> list[Path]:
 
 
 def write_run(
-    res: Any, out: str | Path, command: list[str] | None = None, plot: bool = True
+    res: Any,
+    out: str | Path,
+    command: list[str] | None = None,
+    plot: bool = True,
+    figures: Any = None,
 ) -> list[Path]:
-    """Write one run (data, figures, ``config.toml``, ``command.txt``) as its own folder."""
+    """Write one run (data, figures, ``config.toml``, ``command.txt``) as its own folder.
+
+    ``figures``: a :mod:`bhq.engine.figproc` worker; the figures are then rendered there
+    while the data are rendered here (the same figures either way).
+    """
     import shlex
 
     from .settings import to_toml
 
-    files = dict(render_outputs(res))
     if plot:
         from .plots import render_plots
 
-        files.update(render_plots(res))
+        if figures is None:
+            from .figproc import _Inline
+
+            figures = _Inline()
+        figures.submit(render_plots, res)
+    files = dict(render_outputs(res))
+    if plot:
+        files.update(figures.collect()[-1])
     if res.config is not None:
         files["config.toml"] = to_toml(res.config, "sim").encode()
     if command is not None:

@@ -1,0 +1,135 @@
+"""Figures off the critical path: a child process that imports Matplotlib while the run
+computes, then renders the figures while the parent writes the data.
+
+``bhq sim`` spends as long on its figures (Matplotlib's import and the rendering) as on
+everything else together.  On a machine with a second core the two need not wait for each
+other: :func:`start` forks a worker at the start of a command (Matplotlib's import then
+overlaps the run), :meth:`FigureWorker.submit` hands it a rendering task — a module-level
+function and its (picklable) arguments, e.g. ``bhq.engine.plots.render_plots(result)`` —
+and :meth:`FigureWorker.collect` returns the PNG bytes.  What the figures show is exactly
+what the same function renders in the parent: the worker calls it.
+
+Where a worker cannot be had (one core, no ``fork``, ``BHQ_FIGURE_PROCESS=0``) or dies,
+the task runs in the parent, so the figures are always written.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import pickle
+import signal
+import sys
+from typing import Any
+
+__all__ = ["FigureWorker", "start"]
+
+
+def _serve(conn) -> None:  # pragma: no cover - runs in the child
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
+        from matplotlib.figure import Figure  # noqa: F401
+    except Exception:  # noqa: BLE001 - the task will report it
+        pass
+    while True:
+        try:
+            msg = conn.recv_bytes()
+        except (EOFError, OSError):
+            return
+        if not msg:
+            return
+        try:
+            modname, fname, args = pickle.loads(msg)
+            fn = getattr(importlib.import_module(modname), fname)
+            out = (True, fn(*args))
+        except BaseException as exc:  # noqa: BLE001 - sent back, the parent decides
+            out = (False, f"{type(exc).__name__}: {exc}")
+        try:
+            conn.send_bytes(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
+        except (OSError, pickle.PicklingError):
+            return
+
+
+class FigureWorker:
+    """One child process rendering tasks in the order they are submitted."""
+
+    def __init__(self) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child,), daemon=True)
+        self._proc.start()
+        child.close()
+        self._pending: list[tuple[Any, tuple]] = []
+
+    def submit(self, fn: Any, *args: Any) -> int:
+        """Queue ``fn(*args)`` (``fn`` a module-level function); returns a ticket."""
+        task = (fn, args)
+        try:
+            data = pickle.dumps((fn.__module__, fn.__name__, args), pickle.HIGHEST_PROTOCOL)
+            self._conn.send_bytes(data)
+            self._pending.append(task)
+        except Exception:  # noqa: BLE001 - not picklable or the worker is gone: run here
+            self._pending.append((None, task))
+        return len(self._pending) - 1
+
+    def collect(self) -> list[Any]:
+        """The results of every submitted task, in order (a failed one is rerun here, so
+        that its error, if any, is the parent's own)."""
+        out = []
+        for task in self._pending:
+            if task[0] is None:
+                fn, args = task[1]
+                out.append(fn(*args))
+                continue
+            fn, args = task
+            try:
+                ok, value = pickle.loads(self._conn.recv_bytes())
+            except (EOFError, OSError, pickle.UnpicklingError):
+                ok, value = False, "the figure process ended"
+            out.append(value if ok else fn(*args))
+        self._pending = []
+        return out
+
+    def close(self) -> None:
+        try:
+            self._conn.send_bytes(b"")
+        except OSError:
+            pass
+        self._conn.close()
+        self._proc.join(timeout=1.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+
+
+class _Inline:
+    """The same interface, rendering in the parent (no second core or no fork)."""
+
+    def __init__(self) -> None:
+        self._pending: list[tuple[Any, tuple]] = []
+
+    def submit(self, fn: Any, *args: Any) -> int:
+        self._pending.append((fn, args))
+        return len(self._pending) - 1
+
+    def collect(self) -> list[Any]:
+        out = [fn(*args) for fn, args in self._pending]
+        self._pending = []
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+def start() -> FigureWorker | _Inline:
+    """A figure worker, or the inline fallback (one core, no fork, ``BHQ_FIGURE_PROCESS=0``)."""
+    if os.environ.get("BHQ_FIGURE_PROCESS", "1") == "0" or (os.cpu_count() or 1) < 2:
+        return _Inline()
+    if sys.platform == "win32":  # pragma: no cover
+        return _Inline()
+    try:
+        return FigureWorker()
+    except (OSError, ValueError):  # pragma: no cover - no fork here
+        return _Inline()
