@@ -122,18 +122,27 @@ def _probe_factory(loop: Loop):
     n_out = max(sl.stop for sl in loop.slices.values())
     nans = (math.nan,) * n_out
 
-    def rhs(t: float, y: np.ndarray):
+    def rhs_list(t: float, y: list):
+        """The right-hand side on a list (bhq.engine.dop853: nothing is converted)."""
         counter["n"] += 1
         try:
-            out = f(t, y.tolist())
+            out = f(t, y)
         except (ArithmeticError, ValueError):  # exactly singular (a zero pivot of M̄)
             out = nans
         cache["y"], cache["t"], cache["out"] = y, t, out
         return out[:ny]
 
-    def probe(t: float, y: np.ndarray) -> tuple:
+    def rhs(t: float, y: np.ndarray):
+        """The right-hand side on an array (SciPy's solvers)."""
+        out = rhs_list(t, y.tolist())
+        cache["y"] = y
+        return out
+
+    rhs.list = rhs_list  # type: ignore[attr-defined]
+
+    def probe(t: float, y) -> tuple:
         if cache["y"] is not y or cache["t"] != t:
-            rhs(t, y)
+            rhs_list(t, y) if isinstance(y, list) else rhs(t, y)
         out = cache["out"]
         a = out[ia]
         anorm = max(map(abs, a)) if a else 0.0
@@ -142,7 +151,7 @@ def _probe_factory(loop: Loop):
         rzero = all(x == 0.0 for x in a)
         tau = out[itau] if itau is not None and not kin else None
         den = out[iden][0] if iden is not None else math.nan
-        vv = out[ivc] if kin else y[iv].tolist()
+        vv = out[ivc] if kin else (y[iv] if isinstance(y, list) else y[iv].tolist())
         vnorm = max(map(abs, vv), default=0.0)
         return tau, anorm, rzero, den, vnorm
 
@@ -166,8 +175,6 @@ def integrate_adaptive(
     ValueError
         If the initial state is already beyond the divergence bounds.
     """
-    import scipy.integrate as si
-
     rhs, probe, counter = _probe_factory(loop)
     m = loop.model
     check_lock = loop.dynamic and m.lock_capable(loop.pp)
@@ -191,7 +198,16 @@ def integrate_adaptive(
     if why0 is not None:
         raise ValueError(f"initial state beyond the divergence bounds: {why0}")
 
-    solver_cls = st.method if isinstance(st.method, type) else getattr(si, st.method)
+    if st.method == "DOP853":
+        # The same method on lists (bhq.engine.dop853): SciPy is not imported.
+        from .dop853 import DOP853 as solver_cls
+
+        fun = rhs.list
+    else:
+        import scipy.integrate as si
+
+        solver_cls = st.method if isinstance(st.method, type) else getattr(si, st.method)
+        fun = rhs
     method = getattr(st.method, "__name__", st.method)
     kwargs: dict[str, Any] = {"rtol": st.rtol, "atol": st.atol}
     if st.max_step is not None:
@@ -209,7 +225,7 @@ def integrate_adaptive(
     n_steps = 0
     t_window = 0.0
     wall0 = time.perf_counter()
-    solver = solver_cls(rhs, 0.0, y0, t_end, **kwargs)
+    solver = solver_cls(fun, 0.0, y0, t_end, **kwargs)
     prev_rzero = probe(0.0, y0)[2]
     y_last, t_last = y0, 0.0
     sol = None
@@ -224,7 +240,7 @@ def integrate_adaptive(
             tt = np.append(tt, t_hi)
         if tt.size:
             if st.dense_check and tt[0] < t_hi:
-                sol = _checked(sol, t_lo, y_lo, t_hi, rhs, solver_cls, kwargs)
+                sol = _checked(sol, t_lo, y_lo, t_hi, rhs, fun, solver_cls, kwargs)
             ts.append(tt)
             ys.append(sol(tt))
         k_next = k_hi
@@ -245,9 +261,10 @@ def integrate_adaptive(
             break
         n_steps += 1
         t_old, t_new, y_new = solver.t_old, solver.t, solver.y
-        why = bad(t_new, y_new)
+        y_key = getattr(solver, "y_list", y_new)  # what the last evaluation was cached on
+        why = bad(t_new, y_key)
         _, anorm_n, rzero_n, den_n, _ = (
-            probe(t_new, y_new) if why is None else (None, 0, True, 0, 0)
+            probe(t_new, y_key) if why is None else (None, 0, True, 0, 0)
         )
         sol = solver.dense_output()
         if why is not None:
@@ -340,7 +357,7 @@ def integrate_adaptive(
 DENSE_LIMIT = 1.0
 
 
-def _checked(sol, t0: float, y0: np.ndarray, t1: float, rhs, solver_cls, kwargs: dict):
+def _checked(sol, t0: float, y0: np.ndarray, t1: float, rhs, fun, solver_cls, kwargs: dict):
     """The step's dense output, or a finer one where it is less accurate than the step.
 
     The solver controls the error of its step ends; its interpolant between them (DOP853:
@@ -365,7 +382,7 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, rhs, solver_cls, kwargs:
         return sol
     k = 2 if est < 128 else int(math.ceil((2 * est) ** 0.125))
     kw = {**kwargs, "max_step": h / k, "first_step": h / k}
-    sub = solver_cls(rhs, t0, y0, t1, **kw)
+    sub = solver_cls(fun, t0, y0, t1, **kw)
     pieces = []
     while sub.status == "running":
         sub.step()

@@ -1,0 +1,298 @@
+"""DOP853 on plain lists: the explicit Runge-Kutta method of order 8(5, 3) of Dormand and
+Prince with its 7th-order dense output, stepped like :class:`scipy.integrate.DOP853`.
+
+Why not SciPy's class
+---------------------
+For the small closed loops of bhq (5 to 20 states) SciPy's solver spends more time in
+NumPy calls on tiny arrays (a ``numpy.dot`` and a conversion of the right-hand side's
+tuple per stage) than in the right-hand side, and ``import scipy.integrate`` is 0.4 s of
+every ``bhq sim``.  This solver keeps the state as a list, calls the generated closed
+loop's scalar form on lists (it returns a tuple: nothing is converted), and runs the
+stages as straight-line code written from the tableau at import time.
+
+Same method, same control
+-------------------------
+Tableau (``C``, ``A``, ``B``, the error weights ``E3``, ``E5`` and the dense-output
+coefficients ``D``: the method's published coefficients, in SciPy's arrangement), the
+error norm (the 5th- and 3rd-order estimators combined, Hairer, Nørsett & Wanner,
+*Solving Ordinary Differential Equations I*, Sec. II.10), the initial step (ibid.,
+Sec. II.4), the step-size factors (safety 0.9, between 0.2 and 10, no growth right
+after a rejection) and the dense output are those of SciPy's ``DOP853``; the interface is
+the part of :class:`scipy.integrate.OdeSolver` that :mod:`bhq.engine.adaptive` uses
+(``step()``, ``status``, ``t``, ``t_old``, ``y``, ``dense_output()``).  Sums run in
+another order than ``numpy.dot``'s, so the two agree to round-off per step, and over a
+run to well within the tolerance (tests/test_fast.py).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+__all__ = ["DOP853", "DenseOutput"]
+
+SAFETY = 0.9
+MIN_FACTOR = 0.2
+MAX_FACTOR = 10.0
+#: Order of the error estimator (the step-size exponent is -1/(order + 1)).
+ERROR_ORDER = 7
+
+# fmt: off
+N_STAGES = 12
+N_STAGES_EXTENDED = 16
+C = (0.0, 0.05260015195876773, 0.0789002279381516, 0.1183503419072274, 0.2816496580927726, 0.3333333333333333, 0.25, 0.3076923076923077, 0.6512820512820513, 0.6, 0.8571428571428571, 1.0, 1.0, 0.1, 0.2, 0.7777777777777778)
+A = (
+    (),
+    (0.05260015195876773,),
+    (0.0197250569845379, 0.0591751709536137),
+    (0.02958758547680685, 0.0, 0.08876275643042054),
+    (0.2413651341592667, 0.0, -0.8845494793282861, 0.924834003261792),
+    (0.037037037037037035, 0.0, 0.0, 0.17082860872947386, 0.12546768756682242),
+    (0.037109375, 0.0, 0.0, 0.17025221101954405, 0.06021653898045596, -0.017578125),
+    (0.03709200011850479, 0.0, 0.0, 0.17038392571223998, 0.10726203044637328, -0.015319437748624402, 0.008273789163814023),
+    (0.6241109587160757, 0.0, 0.0, -3.3608926294469414, -0.868219346841726, 27.59209969944671, 20.154067550477894, -43.48988418106996),
+    (0.47766253643826434, 0.0, 0.0, -2.4881146199716677, -0.590290826836843, 21.230051448181193, 15.279233632882423, -33.28821096898486, -0.020331201708508627),
+    (-0.9371424300859873, 0.0, 0.0, 5.186372428844064, 1.0914373489967295, -8.149787010746927, -18.52006565999696, 22.739487099350505, 2.4936055526796523, -3.0467644718982196),
+    (2.273310147516538, 0.0, 0.0, -10.53449546673725, -2.0008720582248625, -17.9589318631188, 27.94888452941996, -2.8589982771350235, -8.87285693353063, 12.360567175794303, 0.6433927460157636),
+    (0.054293734116568765, 0.0, 0.0, 0.0, 0.0, 4.450312892752409, 1.8915178993145003, -5.801203960010585, 0.3111643669578199, -0.1521609496625161, 0.20136540080403034, 0.04471061572777259),
+    (0.056167502283047954, 0.0, 0.0, 0.0, 0.0, 0.0, 0.25350021021662483, -0.2462390374708025, -0.12419142326381637, 0.15329179827876568, 0.00820105229563469, 0.007567897660545699, -0.008298),
+    (0.03183464816350214, 0.0, 0.0, 0.0, 0.0, 0.028300909672366776, 0.053541988307438566, -0.05492374857139099, 0.0, 0.0, -0.00010834732869724932, 0.0003825710908356584, -0.00034046500868740456, 0.1413124436746325),
+    (-0.42889630158379194, 0.0, 0.0, 0.0, 0.0, -4.697621415361164, 7.683421196062599, 4.06898981839711, 0.3567271874552811, 0.0, 0.0, 0.0, -0.0013990241651590145, 2.9475147891527724, -9.15095847217987),
+)
+B = (0.054293734116568765, 0.0, 0.0, 0.0, 0.0, 4.450312892752409, 1.8915178993145003, -5.801203960010585, 0.3111643669578199, -0.1521609496625161, 0.20136540080403034, 0.04471061572777259)
+E3 = (-0.18980075407240762, 0.0, 0.0, 0.0, 0.0, 4.450312892752409, 1.8915178993145003, -5.801203960010585, -0.4226823213237919, -0.1521609496625161, 0.20136540080403034, 0.02265179219836082, 0.0)
+E5 = (0.01312004499419488, 0.0, 0.0, 0.0, 0.0, -1.2251564463762044, -0.4957589496572502, 1.6643771824549864, -0.35032884874997366, 0.3341791187130175, 0.08192320648511571, -0.022355307863886294, 0.0)
+D = (
+    (-8.428938276109013, 0.0, 0.0, 0.0, 0.0, 0.5667149535193777, -3.0689499459498917, 2.38466765651207, 2.117034582445028, -0.871391583777973, 2.2404374302607883, 0.6315787787694688, -0.08899033645133331, 18.148505520854727, -9.194632392478356, -4.436036387594894),
+    (10.427508642579134, 0.0, 0.0, 0.0, 0.0, 242.28349177525817, 165.20045171727028, -374.5467547226902, -22.113666853125306, 7.733432668472264, -30.674084731089398, -9.332130526430229, 15.697238121770845, -31.139403219565178, -9.35292435884448, 35.81684148639408),
+    (19.985053242002433, 0.0, 0.0, 0.0, 0.0, -387.0373087493518, -189.17813819516758, 527.8081592054236, -11.57390253995963, 6.8812326946963, -1.0006050966910838, 0.7777137798053443, -2.778205752353508, -60.19669523126412, 84.32040550667716, 11.99229113618279),
+    (-25.69393346270375, 0.0, 0.0, 0.0, 0.0, -154.18974869023643, -231.5293791760455, 357.6391179106141, 93.40532418362432, -37.45832313645163, 104.0996495089623, 29.8402934266605, -43.53345659001114, 96.32455395918828, -39.17726167561544, -149.72683625798564),
+)
+# fmt: on
+
+
+def _stage_source() -> str:
+    """The stages and the error norm as straight-line code over lists (built once)."""
+    n = N_STAGES
+    L = ["def _rk(fun, t, y, f, h):", "    k0 = f"]
+
+    def comb(row, upto):
+        terms = [(j, row[j]) for j in range(upto) if row[j] != 0.0]
+        names = ", ".join(f"q{j}" for j, _ in terms)
+        s = " + ".join(f"{a!r} * q{j}" for j, a in terms)
+        return names, s, ", ".join(f"k{j}" for j, _ in terms)
+
+    for s in range(1, n):
+        names, expr, ks = comb(A[s], s)
+        L.append(
+            f"    k{s} = fun(t + {C[s]!r} * h, [y_ + h * ({expr}) for y_, {names} in zip(y, {ks})])"
+        )
+    names, expr, ks = comb(B, n)
+    L.append(f"    y_new = [y_ + h * ({expr}) for y_, {names} in zip(y, {ks})]")
+    L.append("    f_new = fun(t + h, y_new)")
+    L.append(f"    return y_new, f_new, [{', '.join(f'k{j}' for j in range(n))}, f_new]")
+    L.append("")
+    L.append("")
+    L.append("def _err(K, h, y, y_new, rtol, atol):")
+    L.append('    """SciPy\'s DOP853 error norm (RMS, 5th- and 3rd-order estimators)."""')
+    L.append(f"    {', '.join(f'k{j}' for j in range(n + 1))} = K")
+    e5 = [(j, E5[j]) for j in range(n + 1) if E5[j] != 0.0]
+    e3 = [(j, E3[j]) for j in range(n + 1) if E3[j] != 0.0]
+    qs = sorted({j for j, _ in e5} | {j for j, _ in e3})
+    L.append("    s5 = s3 = 0.0")
+    L.append(
+        f"    for y0_, y1_, {', '.join(f'q{j}' for j in qs)} in zip(y, y_new, "
+        f"{', '.join(f'k{j}' for j in qs)}):"
+    )
+    L.append("        sc = atol + max(abs(y0_), abs(y1_)) * rtol")
+    L.append(f"        a = ({' + '.join(f'{c!r} * q{j}' for j, c in e5)}) / sc")
+    L.append(f"        b = ({' + '.join(f'{c!r} * q{j}' for j, c in e3)}) / sc")
+    L.append("        s5 += a * a")
+    L.append("        s3 += b * b")
+    L.append("    if s5 == 0.0 and s3 == 0.0:")
+    L.append("        return 0.0")
+    L.append("    return abs(h) * s5 / math.sqrt((s5 + 0.01 * s3) * len(y))")
+    return "\n".join(L) + "\n"
+
+
+_NS: dict = {"math": math}
+exec(compile(_stage_source(), "<bhq dop853 stages>", "exec"), _NS)
+_rk, _err = _NS["_rk"], _NS["_err"]
+_A = np.array([list(r) + [0.0] * (N_STAGES_EXTENDED - len(r)) for r in A])
+_D = np.array(D)
+
+
+def _rms(x: Sequence[float]) -> float:
+    return math.sqrt(sum(v * v for v in x) / len(x)) if len(x) else 0.0
+
+
+class DenseOutput:
+    """The step's interpolant of order 7 (SciPy's ``Dop853DenseOutput``): ``sol(t)`` is
+    (n,) for a scalar t and (n, k) for k times."""
+
+    def __init__(self, t_old: float, t: float, y_old: np.ndarray, F: np.ndarray) -> None:
+        self.t_old, self.t, self.h = t_old, t, t - t_old
+        self.y_old, self.F = y_old, F
+
+    def __call__(self, t):
+        t = np.asarray(t, dtype=float)
+        x = (t - self.t_old) / self.h
+        if t.ndim == 0:
+            y = np.zeros_like(self.y_old)
+        else:
+            x = x[:, None]
+            y = np.zeros((len(x), len(self.y_old)))
+        for i, f in enumerate(reversed(self.F)):
+            y += f
+            if i % 2 == 0:
+                y *= x
+            else:
+                y *= 1 - x
+        y += self.y_old
+        return y.T
+
+
+class DOP853:
+    """DOP853 on lists, driven step by step (see the module docstring).
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(t, y)`` with ``y`` a list of floats, returning a sequence of floats.
+    t0, y0, t_bound : the start, the initial state and the end.
+    rtol, atol : float
+    max_step, first_step : float, optional
+    """
+
+    def __init__(
+        self,
+        fun: Callable,
+        t0: float,
+        y0,
+        t_bound: float,
+        *,
+        rtol: float = 1e-3,
+        atol: float = 1e-6,
+        max_step: float = math.inf,
+        first_step: float | None = None,
+    ) -> None:
+        self.fun = fun
+        self.t, self.t_bound = float(t0), float(t_bound)
+        self._y = [float(v) for v in np.asarray(y0, dtype=float).tolist()]
+        self.n = len(self._y)
+        self.rtol, self.atol = float(rtol), float(atol)
+        self.max_step = float(max_step)
+        self.direction = 1.0 if t_bound >= t0 else -1.0
+        self.status = "running"
+        self.t_old: float | None = None
+        self._y_old: list[float] | None = None
+        self.f = list(fun(self.t, self._y))
+        self.h_abs = self._initial_step() if first_step is None else float(first_step)
+        self._K: list | None = None
+        self.h_previous: float | None = None
+
+    @property
+    def y(self) -> np.ndarray:
+        return np.array(self._y)
+
+    @property
+    def y_list(self) -> list[float]:
+        """The state as the list the last evaluation of ``fun`` was given (no copy)."""
+        return self._y
+
+    def _initial_step(self) -> float:
+        """SciPy's ``select_initial_step`` (Hairer, Nørsett & Wanner, Sec. II.4)."""
+        t0, y0, f0 = self.t, self._y, self.f
+        if self.n == 0:
+            return math.inf
+        length = abs(self.t_bound - t0)
+        if length == 0.0:
+            return 0.0
+        scale = [self.atol + abs(v) * self.rtol for v in y0]
+        d0 = _rms([v / s for v, s in zip(y0, scale, strict=True)])
+        d1 = _rms([v / s for v, s in zip(f0, scale, strict=True)])
+        h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+        h0 = min(h0, length)
+        y1 = [v + h0 * self.direction * f for v, f in zip(y0, f0, strict=True)]
+        f1 = self.fun(t0 + h0 * self.direction, y1)
+        d2 = _rms([(a - b) / s for a, b, s in zip(f1, f0, scale, strict=True)]) / h0
+        if d1 <= 1e-15 and d2 <= 1e-15:
+            h1 = max(1e-6, h0 * 1e-3)
+        else:
+            h1 = (0.01 / max(d1, d2)) ** (1 / (ERROR_ORDER + 1))
+        return min(100 * h0, h1, length, self.max_step)
+
+    def step(self) -> str | None:
+        """One accepted step (or ``status = "failed"`` and the reason)."""
+        if self.status != "running":
+            raise RuntimeError("attempt to step on a failed or finished solver")
+        if self.n == 0 or self.t == self.t_bound:
+            self.t_old, self.t, self.status = self.t, self.t_bound, "finished"
+            return None
+        t = self.t
+        ok, message = self._step_impl()
+        if not ok:
+            self.status = "failed"
+            return message
+        self.t_old = t
+        if self.direction * (self.t - self.t_bound) >= 0:
+            self.status = "finished"
+        return None
+
+    def _step_impl(self):
+        t, y, f = self.t, self._y, self.f
+        min_step = 10 * abs(math.nextafter(t, self.direction * math.inf) - t)
+        if self.h_abs > self.max_step:
+            h_abs = self.max_step
+        elif self.h_abs < min_step:
+            h_abs = min_step
+        else:
+            h_abs = self.h_abs
+        rejected = False
+        exponent = -1.0 / (ERROR_ORDER + 1)
+        while True:
+            if h_abs < min_step:
+                return False, "Required step size is less than spacing between numbers."
+            h = h_abs * self.direction
+            t_new = t + h
+            if self.direction * (t_new - self.t_bound) > 0:
+                t_new = self.t_bound
+            h = t_new - t
+            h_abs = abs(h)
+            y_new, f_new, K = _rk(self.fun, t, y, f, h)
+            err = _err(K, h, y, y_new, self.rtol, self.atol)
+            if err < 1:
+                factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, SAFETY * err**exponent)
+                if rejected:
+                    factor = min(1.0, factor)
+                h_abs *= factor
+                break
+            h_abs *= max(MIN_FACTOR, SAFETY * err**exponent)
+            rejected = True
+        self.h_previous = h
+        self._y_old = y
+        self.t, self._y, self.f = t_new, y_new, f_new
+        self.h_abs = h_abs
+        self._K = K
+        return True, None
+
+    def dense_output(self) -> DenseOutput:
+        """The last step's interpolant (three more evaluations, as SciPy's)."""
+        h, t_old = self.h_previous, self.t_old
+        K = np.empty((N_STAGES_EXTENDED, self.n))
+        K[: N_STAGES + 1] = self._K
+        y_old = np.array(self._y_old)
+        for s in range(N_STAGES + 1, N_STAGES_EXTENDED):
+            dy = np.dot(K[:s].T, _A[s, :s]) * h
+            K[s] = self.fun(t_old + C[s] * h, (y_old + dy).tolist())
+        f_old = K[0]
+        y = np.array(self._y)
+        delta = y - y_old
+        F = np.empty((7, self.n))
+        F[0] = delta
+        F[1] = h * f_old - delta
+        F[2] = 2 * delta - h * (np.array(self.f) + f_old)
+        F[3:] = h * np.dot(_D, K)
+        return DenseOutput(t_old, self.t, y_old, F)
