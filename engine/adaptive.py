@@ -240,9 +240,11 @@ def integrate_adaptive(
             tt = np.append(tt, t_hi)
         if tt.size:
             if st.dense_check and tt[0] < t_hi:
-                sol = _checked(sol, t_lo, y_lo, t_hi, rhs, fun, solver_cls, kwargs)
+                yy = _checked(sol, t_lo, y_lo, t_hi, tt, rhs, fun, solver_cls, kwargs)
+            else:
+                yy = sol(tt)
             ts.append(tt)
-            ys.append(sol(tt))
+            ys.append(yy)
         k_next = k_hi
 
     while solver.status == "running":
@@ -353,12 +355,17 @@ def integrate_adaptive(
 
 
 #: Steps whose samples are recomputed: the dense output's estimated error at the step's
-#: middle, in units of the step's tolerance (the solver's RMS norm), above this.
-DENSE_LIMIT = 1.0
+#: middle, in units of the step's tolerance (the solver's RMS norm), above this (the
+#: estimate runs about 1.8x the true error; measured on the 60 s parabola run, the written
+#: samples are then within the step ends' own error of a tight-tolerance run, 18x that
+#: without the check: tests/test_fast.py).
+DENSE_LIMIT = 2.0
 
 
-def _checked(sol, t0: float, y0: np.ndarray, t1: float, rhs, fun, solver_cls, kwargs: dict):
-    """The step's dense output, or a finer one where it is less accurate than the step.
+def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun, solver_cls,
+             kwargs: dict) -> np.ndarray:  # fmt: skip
+    """The samples ``tt`` of a step from its dense output, or from a finer run where the
+    dense output is less accurate than the step.
 
     The solver controls the error of its step ends; its interpolant between them (DOP853:
     order 7) is not controlled and over long steps is an order of magnitude worse.  Its
@@ -373,13 +380,14 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, rhs, fun, solver_cls, kw
     h = t1 - t0
     tm = t0 + 0.5 * h
     eps = h * 1e-4
-    p3 = np.asarray(sol(np.array([tm - eps, tm, tm + eps])))
+    both = np.asarray(sol(np.concatenate([[tm - eps, tm, tm + eps], tt])))
+    p3, samples = both[:, :3], both[:, 3:]
     pm = p3[:, 1]
     delta = (p3[:, 2] - p3[:, 0]) / (2 * eps) - np.asarray(rhs(tm, pm), dtype=float)
     scale = kwargs["atol"] + kwargs["rtol"] * np.abs(pm)
     est = float(np.sqrt(np.mean((h * delta / scale) ** 2)))
     if not est > DENSE_LIMIT:  # (a NaN estimate: leave the step as it is)
-        return sol
+        return samples
     k = 2 if est < 128 else int(math.ceil((2 * est) ** 0.125))
     kw = {**kwargs, "max_step": h / k, "first_step": h / k}
     sub = solver_cls(fun, t0, y0, t1, **kw)
@@ -387,20 +395,15 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, rhs, fun, solver_cls, kw
     while sub.status == "running":
         sub.step()
         if sub.status == "failed":
-            return sol
+            return samples
         pieces.append((sub.t, sub.dense_output()))
     ends = np.array([p[0] for p in pieces])
-
-    def fine(t):
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        out = np.empty((len(y0), t.size))
-        idx = np.minimum(np.searchsorted(ends, t, side="left"), len(pieces) - 1)
-        for j in np.unique(idx):
-            sel = idx == j
-            out[:, sel] = pieces[j][1](t[sel])
-        return out
-
-    return fine
+    out = np.empty((len(y0), tt.size))
+    idx = np.minimum(np.searchsorted(ends, tt, side="left"), len(pieces) - 1)
+    for j in np.unique(idx):
+        sel = idx == j
+        out[:, sel] = pieces[j][1](tt[sel])
+    return out
 
 
 def _find_lock(

@@ -114,13 +114,23 @@ def _stage_source() -> str:
     L.append("    if s5 == 0.0 and s3 == 0.0:")
     L.append("        return 0.0")
     L.append("    return abs(h) * s5 / math.sqrt((s5 + 0.01 * s3) * len(y))")
+    L.append("")
+    L.append("")
+    L.append("def _extra(fun, t, y, h, K):")
+    L.append('    """The dense output\'s three extra stages: K extended to 16 rows."""')
+    L.append(f"    {', '.join(f'k{j}' for j in range(n + 1))} = K")
+    for s in range(n + 1, N_STAGES_EXTENDED):
+        names, expr, ks = comb(A[s], s)
+        L.append(
+            f"    k{s} = fun(t + {C[s]!r} * h, [y_ + h * ({expr}) for y_, {names} in zip(y, {ks})])"
+        )
+    L.append(f"    return [{', '.join(f'k{j}' for j in range(N_STAGES_EXTENDED))}]")
     return "\n".join(L) + "\n"
 
 
 _NS: dict = {"math": math}
 exec(compile(_stage_source(), "<bhq dop853 stages>", "exec"), _NS)
-_rk, _err = _NS["_rk"], _NS["_err"]
-_A = np.array([list(r) + [0.0] * (N_STAGES_EXTENDED - len(r)) for r in A])
+_rk, _err, _extra = _NS["_rk"], _NS["_err"], _NS["_extra"]
 _D = np.array(D)
 
 
@@ -138,20 +148,17 @@ class DenseOutput:
 
     def __call__(self, t):
         t = np.asarray(t, dtype=float)
-        x = (t - self.t_old) / self.h
-        if t.ndim == 0:
-            y = np.zeros_like(self.y_old)
-        else:
-            x = x[:, None]
-            y = np.zeros((len(x), len(self.y_old)))
-        for i, f in enumerate(reversed(self.F)):
-            y += f
-            if i % 2 == 0:
-                y *= x
-            else:
-                y *= 1 - x
-        y += self.y_old
-        return y.T
+        x = np.atleast_1d((t - self.t_old) / self.h)
+        # SciPy's nested form y_old + x(F0 + (1-x)(F1 + x(F2 + (1-x)(F3 + ...)))) as weights
+        # of the rows of F, so that all the times are one product (k, 7) @ (7, n).
+        u = 1.0 - x
+        W = np.empty((x.size, 7))
+        w = x.copy()
+        for i in range(7):
+            W[:, i] = w
+            w = w * (u if i % 2 == 0 else x)
+        y = W @ self.F + self.y_old
+        return y[0] if t.ndim == 0 else y.T
 
 
 class DOP853:
@@ -281,12 +288,9 @@ class DOP853:
     def dense_output(self) -> DenseOutput:
         """The last step's interpolant (three more evaluations, as SciPy's)."""
         h, t_old = self.h_previous, self.t_old
-        K = np.empty((N_STAGES_EXTENDED, self.n))
-        K[: N_STAGES + 1] = self._K
+        Kl = _extra(self.fun, t_old, self._y_old, h, self._K)
+        K = np.array(Kl)
         y_old = np.array(self._y_old)
-        for s in range(N_STAGES + 1, N_STAGES_EXTENDED):
-            dy = np.dot(K[:s].T, _A[s, :s]) * h
-            K[s] = self.fun(t_old + C[s] * h, (y_old + dy).tolist())
         f_old = K[0]
         y = np.array(self._y)
         delta = y - y_old
