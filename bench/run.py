@@ -21,6 +21,10 @@ ROOT = Path(__file__).resolve().parent.parent
 SECTIONS = (
     ("bench_models", "a user's model against a built-in one"),
     ("bench_bhq1", "the physical model bhq1"),
+    ("bench_codegen", "generated code against sympy.lambdify(cse=True), and compiled"),
+    ("bench_sim", "one run: the 60 s parabola integration, bhq sim and bhq paper end to end"),
+    ("bench_smc", "the sliding-mode controller's single runs"),
+    ("bench_sweep", "the sweep: robot-s per s per core and the step check's share"),
 )
 
 

@@ -50,6 +50,7 @@ __all__ = [
     "BACKENDS",
     "available",
     "resolve",
+    "resolve_sim",
     "supported",
     "integrate_rk4",
     "integrate_smc",
@@ -92,6 +93,20 @@ def resolve(backend: str, *, batch: bool) -> str:
     return "numba" if batch and available() else "numpy"
 
 
+def resolve_sim(cfg: Any, method: str) -> str:
+    """The backend of one ``bhq sim`` run: the compiled set-valued scheme for ``numba``, and
+    for ``auto`` where numba is installed and the run is long (``t_end`` at least
+    ``backend_min_t``: numba's import and cache load cost about half a second); the
+    adaptive solvers always run on lists (bhq.engine.dop853) or SciPy."""
+    if method != "set-valued":
+        if cfg.backend == "numba":
+            resolve("numba", batch=True)  # installed? (one line if not)
+        return "numpy"
+    if cfg.backend == "auto":
+        return "numba" if available() and cfg.t_end >= cfg.backend_min_t else "numpy"
+    return resolve(cfg.backend, batch=True)
+
+
 def supported(loop: Any) -> bool:
     """Whether the compiled drivers can run ``loop``: a closed loop (not the open loop, whose
     inputs are Python functions of t) with a disturbance of the kinds none/sin/const."""
@@ -101,12 +116,21 @@ def supported(loop: Any) -> bool:
 
 
 # -- sources --------------------------------------------------------------------------------
+_PARSED: dict[str, dict[str, str]] = {}
+
+
 def _functions(text: str, names: set[str]) -> dict[str, str]:
-    tree = ast.parse(text)
-    out = {}
-    for node in tree.body:
-        if isinstance(node, ast.FunctionDef) and node.name in names:
-            out[node.name] = ast.get_source_segment(text, node)
+    """The source of the top-level functions ``names`` of a module's text (parsed once)."""
+    key = hashlib.sha256(text.encode()).hexdigest()
+    table = _PARSED.get(key)
+    if table is None:
+        tree = ast.parse(text)
+        table = _PARSED[key] = {
+            node.name: ast.get_source_segment(text, node)
+            for node in tree.body
+            if isinstance(node, ast.FunctionDef)
+        }
+    out = {n: table[n] for n in names if n in table}
     missing = names - set(out)
     if missing:
         raise BhqError(f"the generated module has no {', '.join(sorted(missing))}")
@@ -466,8 +490,11 @@ def _step(t, y, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, hh, width, lock, v_max
 
 @numba.njit(cache=True)
 def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width, lock, v_max,
-        tau_max, accel_max, status, reason, t_stop, Yout, ep_last, acc, max_tau, counts):
-    """bhq.engine.setvalued.integrate_smc, robot by robot (see there)."""
+        tau_max, accel_max, status, reason, t_stop, Yout, ep_last, acc, max_tau, counts,
+        rec_t, rec_Y, rec_tau):
+    """bhq.engine.setvalued.integrate_smc, robot by robot (see there); robot 0's steps are
+    recorded while rec_t has room (counts[2] counts them all)."""
+    cap = rec_t.shape[0]
     n, ny = Y0.shape
     nu = dc.shape[0]
     d = np.empty(nu)
@@ -508,6 +535,15 @@ def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width,
                             break
                         for q in range(ny):
                             y[q] = yn[q]
+                        if i == 0 and cap > 0:
+                            r = counts[2]
+                            counts[2] += 1
+                            if r < cap:
+                                rec_t[r] = tk + hk
+                                for q in range(ny):
+                                    rec_Y[r, q] = yn[q]
+                                for q in range(nu):
+                                    rec_tau[r, q] = tau[q]
                         acc[i] += 0.5 * hk * (ep * ep + epn * epn)
                         ep_last[i] = epn
                         max_tau[i] = _nmax(max_tau[i], tm)
@@ -534,6 +570,15 @@ def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width,
                 else:
                     for q in range(ny):
                         y[q] = yn[q]
+                    if i == 0 and cap > 0:
+                        r = counts[2]
+                        counts[2] += 1
+                        if r < cap:
+                            rec_t[r] = t + H
+                            for q in range(ny):
+                                rec_Y[r, q] = yn[q]
+                            for q in range(nu):
+                                rec_tau[r, q] = tau[q]
                     acc[i] += 0.5 * H * (ep * ep + epn * epn)
                     ep_last[i] = epn
                     max_tau[i] = _nmax(max_tau[i], tm)
@@ -668,13 +713,43 @@ def integrate_rk4(loop: Any, robots: Any, t_end: float, dt: float, bounds: Any) 
 
 
 def integrate_smc(
-    loop: Any, robots: Any, t_end: float, dt: float, dt_reach: float | None, bounds: Any
+    loop: Any,
+    robots: Any,
+    t_end: float,
+    dt: float,
+    dt_reach: float | None,
+    bounds: Any,
+    record: bool = False,
 ) -> Any:
-    """:func:`bhq.engine.setvalued.integrate_smc` compiled (no progress, record, deadline)."""
-    from .batch import _prepare, _result
+    """:func:`bhq.engine.setvalued.integrate_smc` compiled (no progress callback and no
+    deadline; ``record``: robot 0's every step, as the NumPy scheme records them)."""
+    from .batch import _prepare
 
     mod = _module(loop)
     n, n_steps, H = _prepare(robots, t_end, dt)
+    cap = 2 * n_steps + 1024 if record else 0
+    while True:
+        out = _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap)
+        needed = int(out[-1][2])
+        if not record or needed <= cap:
+            break
+        cap = needed  # the reaching substeps outnumbered the guess: once more, with room
+    res, rec_t, rec_Y, rec_tau, counts = out
+    if record:
+        k = int(counts[2])
+        t0 = np.array([0.0])
+        res.record = {
+            "t": np.concatenate([t0, rec_t[:k]]),
+            "Y": np.concatenate([np.asarray(robots.y0, dtype=float)[:1], rec_Y[:k]]),
+            "tau": rec_tau[:k].copy(),
+        }
+    return res
+
+
+def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap):
+    from .batch import _result
+
+    n = robots.n
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
     hr = H / n_sub
     Y0, PP, DP, AMP, g, pc, dc, dA, dw, om = _common(loop, robots)
@@ -690,12 +765,15 @@ def integrate_smc(
     ep_last = e_p0.copy()
     acc = np.zeros(n)
     max_tau = np.zeros(n)
-    counts = np.zeros(2, dtype=np.int64)
+    counts = np.zeros(3, dtype=np.int64)
     lock = loop.model.lock_capable(loop.pp)
+    ny, nu = Y0.shape[1], dc.shape[0]
+    rec_t, rec_Y, rec_tau = np.empty(cap), np.empty((cap, ny)), np.empty((cap, nu))
     mod.smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, om, H, n_steps, n_sub, hr, float(gi["width"]),
             lock, bounds.v_max, bounds.tau_max, bounds.accel_max, status, reason, t_stop, Yout,
-            ep_last, acc, max_tau, counts)  # fmt: skip
+            ep_last, acc, max_tau, counts, rec_t, rec_Y, rec_tau)  # fmt: skip
     info = {"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": int(counts[1]),
             "backend": "numba"}  # fmt: skip
-    return _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, H, n_steps,
-                   int(counts[0]), info, None, reason)  # fmt: skip
+    res = _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, H, n_steps,
+                  int(counts[0]), info, None, reason)  # fmt: skip
+    return res, rec_t, rec_Y, rec_tau, counts

@@ -138,7 +138,8 @@ def build(
     return Built(cfg, model, path, loop, y0, pc, pp)
 
 
-def _integrate_setvalued(b: Built, progress, deadline) -> tuple[Integration, np.ndarray]:
+def _integrate_setvalued(b: Built, progress, deadline, backend: str = "numpy"
+                         ) -> tuple[Integration, np.ndarray]:  # fmt: skip
     """The SMC with the exact sgn: the batch scheme on one robot, resampled to the grid."""
     from .batch import STATUS_NAMES, Bounds, Robots
     from .setvalued import integrate_smc
@@ -148,7 +149,8 @@ def _integrate_setvalued(b: Built, progress, deadline) -> tuple[Integration, np.
     bounds = Bounds(cfg.accel_max, cfg.v_max, cfg.tau_max)
     wall0 = time.perf_counter()
     res = integrate_smc(
-        b.loop, robots, cfg.t_end, cfg.smc_h, cfg.smc_h_reach, bounds, progress, True, deadline
+        b.loop, robots, cfg.t_end, cfg.smc_h, cfg.smc_h_reach, bounds, progress, True, deadline,
+        backend=backend,
     )
     wall = time.perf_counter() - wall0
     rec = res.record
@@ -218,11 +220,17 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     method = resolve_method(cfg) if loop.controller != OPEN_LOOP else (
         cfg.method if cfg.method not in ("auto", "set-valued") else "DOP853"
     )  # fmt: skip
-    bar = Progress(cfg.t_end, enabled=progress)
+    from .compiled import resolve_sim
+
+    backend = resolve_sim(cfg, method)
+    bar = Progress(cfg.t_end, enabled=False if backend == "numba" else progress)
     info: dict[str, Any] = {}
     try:
         if method == "set-valued":
-            integ, info = _integrate_setvalued(b, bar.update if bar.enabled else None, deadline)
+            integ, info = _integrate_setvalued(
+                b, bar.update if bar.enabled else None, deadline, backend
+            )
+            backend = info.get("backend", "numpy")
         else:
             st = AdaptiveSettings(
                 cfg.t_end, cfg.dt_out, method, cfg.rtol, cfg.atol, cfg.max_step,
@@ -265,6 +273,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
             f"in {cfg.t_end:g} s (converged: |e_p| <= 1 % of its start, or within 1 mm of the path)"
         )
     res.metrics.update(_run_metrics(cfg, b, loop, res, info))
+    res.metrics["backend"] = backend  # which arithmetic ran: numpy or numba
     return res
 
 

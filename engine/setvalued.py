@@ -219,10 +219,11 @@ def integrate_smc(
     """
     from .batch import compiled_ok
 
-    if deadline is None and compiled_ok(loop, backend, progress, record):
+    # The compiled driver records a batch of one (bhq sim), as this scheme does.
+    if deadline is None and compiled_ok(loop, backend, progress, record and robots.n > 1):
         from . import compiled
 
-        return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds)
+        return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record)
     n, n_steps, H = _prepare(robots, t_end, dt)
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
     hr = H / n_sub

@@ -1,0 +1,61 @@
+"""``make bench``: the sliding-mode controller's single runs.
+
+Rows: the 30 s SMC run on the circle (model paper, τ_d = 5 sin t, plant m = 2.4 kg; the
+paper's Fig. 9) with the exact sgn by the set-valued implicit Euler — ``bhq sim``'s
+integration (NumPy, recorded) and the same scheme on a batch of one by the NumPy engine
+(baseline) and by the compiled backend (after its cache) — and with the boundary layer
+sat(s/0.01) by Radau.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import best, numba_available  # noqa: E402
+
+SETTINGS = {"path": "circle", "controller": "smc", "model": "paper", "t_end": 30.0,
+            "disturbance": "sin:5:1", "plant": {"m": 2.4}}  # fmt: skip
+
+
+def bench_smc() -> list[tuple[str, float, str, str]]:
+    import numpy as np
+
+    from bhq.engine import SimConfig, run_sim
+    from bhq.engine.batch import Bounds, Robots
+    from bhq.engine.run import build
+    from bhq.engine.settings import merge
+    from bhq.engine.setvalued import integrate_smc
+
+    cfg = merge(SimConfig(), SETTINGS)
+    res = run_sim(cfg)
+    walls = [run_sim(cfg).wall_time for _ in range(3)]
+    rows = [(f"SMC 30 s, exact sgn, bhq sim integration (set-valued, NumPy, recorded)",
+             min(walls), "s", f"status {res.status}, {res.n_steps} steps")]  # fmt: skip
+    b = build(cfg)
+    rob = Robots(b.pp[None, :], b.y0[None, :], np.zeros(1))
+    bounds = Bounds(cfg.accel_max, cfg.v_max, cfg.tau_max)
+
+    def run(backend):
+        return integrate_smc(b.loop, rob, cfg.t_end, cfg.smc_h, cfg.smc_h_reach, bounds,
+                             backend=backend)  # fmt: skip
+
+    t_np = best(lambda: run("numpy"), 3)
+    rows.append(("  the same scheme, batch of one, NumPy engine [baseline]", t_np, "s", ""))
+    if numba_available():
+        run("numba")  # compile or load the cache
+        t_nb = best(lambda: run("numba"), 5)
+        a, c = run("numpy"), run("numba")
+        same = float(np.max(np.abs(a.y - c.y) / np.maximum(np.abs(a.y), 1e-300)))
+        rows.append(("  the same scheme, batch of one, compiled (numba, after the cache)", t_nb,
+                     "s", f"{t_np / t_nb:.0f}x NumPy; max relative difference {same:.1g}"))  # fmt: skip
+    cfg_sat = merge(cfg, {"boundary_layer": 0.01})
+    walls = [run_sim(cfg_sat).wall_time for _ in range(3)]
+    rows.append(("SMC 30 s, sat(s/0.01), bhq sim integration (Radau)", min(walls), "s", ""))
+    return rows
+
+
+if __name__ == "__main__":
+    for row in bench_smc():
+        print(row)
