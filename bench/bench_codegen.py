@@ -59,7 +59,7 @@ def _compiled(mod, fname: str, args):
     call = f"{fname}({', '.join(f'a{i}' for i in range(n_in))})"
     parts = ["import math", "import numba", ""]
     parts += [f"@numba.njit(cache=True)\n{s}\n" for s in src.values()]
-    parts.append(f'''
+    parts.append(f"""
 @numba.njit(cache=True)
 def _loop(n, {", ".join(f"a{i}" for i in range(n_in))}):
     acc = 0.0
@@ -69,7 +69,7 @@ def _loop(n, {", ".join(f"a{i}" for i in range(n_in))}):
         for v in o:
             acc += v
     return acc
-''')
+""")
     folder = Path(tempfile.gettempdir()) / "bhq-bench-numba"
     folder.mkdir(exist_ok=True)
     path = folder / f"bench_{fname}.py"

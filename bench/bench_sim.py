@@ -26,11 +26,10 @@ from _timing import best, bhq_cmd, fresh, lambdify_loop  # noqa: E402
 
 
 def _integration_rows() -> list[tuple[str, float, str, str]]:
-    from scipy.integrate import solve_ivp
-
     from bhq.engine import SimConfig
     from bhq.engine.adaptive import AdaptiveSettings, integrate_adaptive
     from bhq.engine.run import build
+    from scipy.integrate import solve_ivp
 
     cfg = SimConfig(path="parabola", controller="pd", model="ball")
     b = build(cfg)

@@ -21,7 +21,6 @@ SETTINGS = {"path": "circle", "controller": "smc", "model": "paper", "t_end": 30
 
 def bench_smc() -> list[tuple[str, float, str, str]]:
     import numpy as np
-
     from bhq.engine import SimConfig, run_sim
     from bhq.engine.batch import Bounds, Robots
     from bhq.engine.run import build
@@ -31,7 +30,7 @@ def bench_smc() -> list[tuple[str, float, str, str]]:
     cfg = merge(SimConfig(), SETTINGS)
     res = run_sim(cfg)
     walls = [run_sim(cfg).wall_time for _ in range(3)]
-    rows = [(f"SMC 30 s, exact sgn, bhq sim integration (set-valued, NumPy, recorded)",
+    rows = [("SMC 30 s, exact sgn, bhq sim integration (set-valued, NumPy, recorded)",
              min(walls), "s", f"status {res.status}, {res.n_steps} steps")]  # fmt: skip
     b = build(cfg)
     rob = Robots(b.pp[None, :], b.y0[None, :], np.zeros(1))

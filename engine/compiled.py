@@ -615,13 +615,14 @@ def driver_source(loop: Any) -> str:
     gen = _functions(mtext, set(base.values()) | ({"_switch"} if "_switch(" in mtext else set()))
     texts |= gen
     for _name, text in texts.items():
-        parts += ["", "@numba.njit(cache=True, inline=\"always\")", text, ""]
+        parts += ["", '@numba.njit(cache=True, inline="always")', text, ""]
     parts.append(_HELPERS.format(near=NEAR_SINGULAR))
     parts.append(_rk4_text(loop, names["rhs"], pname, base["margin"]))
     if smc:
         parts.append(
-            _smc_text(loop, names["implicit"], names["advance"], pname, base["margin"],
-                      base["plant"])  # fmt: skip
+            _smc_text(
+                loop, names["implicit"], names["advance"], pname, base["margin"], base["plant"]
+            )  # fmt: skip
         )
     return "\n".join(parts) + "\n"
 
@@ -649,7 +650,9 @@ def _module(loop: Any) -> ModuleType:
                 tmp.write_text(text, encoding="utf-8")
                 os.replace(tmp, target)
         except OSError as exc:
-            raise BhqError(f"cannot write the compiled cache {folder}: {exc.strerror or exc}") from None
+            raise BhqError(
+                f"cannot write the compiled cache {folder}: {exc.strerror or exc}"
+            ) from None
         name = f"_bhq_numba_{digest}"
         spec = importlib.util.spec_from_file_location(name, target)
         mod = importlib.util.module_from_spec(spec)

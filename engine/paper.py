@@ -233,25 +233,46 @@ def run_paper(
     check_writable(out)
     runs: dict[str, PaperRun] = {}
     t0 = time.perf_counter()
-    for sc in SCENARIOS:
-        if only is not None and sc.key not in only:
-            continue
-        cfg = merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key)
-        res = run_sim(cfg, progress=False)
-        runs[sc.key] = PaperRun(sc, res, _summarise(sc, res))
-        if progress is not None:
-            s = runs[sc.key].summary
-            progress(
-                f"{sc.key}: {s['status']} at t = {s['t_stop']:.3g} s, "
-                f"integration {s['wall']:.3f} s, {s['nfev']} RHS evaluations"
-            )
-    wall_runs = time.perf_counter() - t0
+    # Each figure is rendered in a worker process (bhq.engine.figproc) as soon as its runs
+    # are done, while the next figure's runs compute; the figures are the same.
+    from .figproc import start
+
+    worker = start() if plot else None
+    done: list[int] = []
+
+    def submit(fig: int) -> None:
+        worker.submit(_figure, fig, [r for r in runs.values() if r.scenario.fig == fig])
+        done.append(fig)
+
     files: dict[str, bytes] = {}
-    if plot:
-        for fig in sorted({r.scenario.fig for r in runs.values()}):
-            files[f"fig{fig}.png"] = _figure(
-                fig, [r for r in runs.values() if r.scenario.fig == fig]
-            )
+    try:
+        for sc in SCENARIOS:
+            if only is not None and sc.key not in only:
+                continue
+            if worker is not None and runs and sc.fig not in done:
+                last = list(runs.values())[-1].scenario.fig
+                if last != sc.fig and last not in done:
+                    submit(last)
+            cfg = merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key)
+            res = run_sim(cfg, progress=False)
+            runs[sc.key] = PaperRun(sc, res, _summarise(sc, res))
+            if progress is not None:
+                s = runs[sc.key].summary
+                progress(
+                    f"{sc.key}: {s['status']} at t = {s['t_stop']:.3g} s, "
+                    f"integration {s['wall']:.3f} s, {s['nfev']} RHS evaluations"
+                )
+        wall_runs = time.perf_counter() - t0
+        if worker is not None:
+            for fig in sorted({r.scenario.fig for r in runs.values()}):
+                if fig not in done:
+                    submit(fig)
+            for fig, png in zip(done, worker.collect(), strict=True):
+                files[f"fig{fig}.png"] = png
+            files = dict(sorted(files.items(), key=lambda kv: int(kv[0][3:-4])))
+    finally:
+        if worker is not None:
+            worker.close()
     wall_total = time.perf_counter() - t0
     files["REPORT.md"] = render_report(runs, wall_runs, wall_total).encode()
     write_folder(out, files)

@@ -149,7 +149,15 @@ def _integrate_setvalued(b: Built, progress, deadline, backend: str = "numpy"
     bounds = Bounds(cfg.accel_max, cfg.v_max, cfg.tau_max)
     wall0 = time.perf_counter()
     res = integrate_smc(
-        b.loop, robots, cfg.t_end, cfg.smc_h, cfg.smc_h_reach, bounds, progress, True, deadline,
+        b.loop,
+        robots,
+        cfg.t_end,
+        cfg.smc_h,
+        cfg.smc_h_reach,
+        bounds,
+        progress,
+        True,
+        deadline,
         backend=backend,
     )
     wall = time.perf_counter() - wall0

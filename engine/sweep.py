@@ -529,10 +529,9 @@ def render_sweep(
 
 def build_specs(cfg: Any, controllers: tuple[str, ...]) -> list[SweepSpec]:
     """Validate the sweep settings and build one (unplanned) spec per controller."""
+    from .compiled import resolve
     from .models import load_model
     from .run import controller_of
-
-    from .compiled import resolve
 
     resolve(cfg.backend, batch=True)  # numba asked for but not installed: one line, now
     model = load_model(cfg.model)

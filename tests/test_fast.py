@@ -1,0 +1,378 @@
+"""Issue 12: the fused closed loops, the DOP853 on lists, the checked dense output, the
+compiled backend (where numba is installed), the step check's distinct pilots and the
+figure worker."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import pickle
+
+import numpy as np
+import pytest
+from bhq.engine.adaptive import AdaptiveSettings, integrate_adaptive
+from bhq.engine.run import build, run_sim
+from bhq.engine.settings import SimConfig, merge
+
+from bhq.errors import BhqError
+
+HAS_NUMBA = importlib.util.find_spec("numba") is not None
+needs_numba = pytest.mark.skipif(not HAS_NUMBA, reason="numba not installed (bhq[fast])")
+
+PATHS = ("circle", "line", "parabola", "circle-line")
+
+
+def _cfg(**kw):
+    return merge(SimConfig(), kw)
+
+
+def _states(mod, loop: str, rng, n: int = 5):
+    """Argument lists of the generated loop ``loop`` (without fv) at random states."""
+    nq, nv = len(mod.Q_NAMES), len(mod.V_NAMES)
+    ctrl = loop.split("_", 1)[1] if loop.startswith("rhs_") else "smc"
+    nx = len(mod.STATES[ctrl])
+    p = mod.parameters().tolist()
+    pp = mod.parameters().tolist()
+    pp[1] *= 1.2
+    for _ in range(n):
+        q = [rng.uniform(-4, 4), rng.uniform(-4, 4), *rng.uniform(-1.2, 1.2, nq - 2)]
+        ctrl_nx = 0 if ctrl == "kinematic" else nv + (0 if loop == "plant" else nx)
+        y = q + rng.uniform(-1, 1, ctrl_nx).tolist()
+        g = rng.uniform(0.2, 2.0, len(mod.GAINS[ctrl])).tolist()
+        d = rng.uniform(-1, 1, len(mod.INPUT_NAMES)).tolist()
+        vals = {"y": y, "d": d, "g": g, "pc": p, "pp": pp, "dP": (mod.P(p) - mod.P(pp)).tolist(),
+                "h": [0.01], "sz": rng.uniform(-1, 1, 4).tolist()}  # fmt: skip
+        from bhq.generated import paths as gp
+
+        vals["fv"] = list(gp.parabola_1(y[:2]))
+        yield vals
+
+
+def _loops(mod):
+    import inspect
+
+    return [
+        n for n, f in vars(mod).items()
+        if callable(f) and not n.endswith("_1") and "__" not in n and not n.startswith("_")
+        and "fv" in getattr(inspect.signature(f), "parameters", {}) and hasattr(mod, f"{n}_1")
+        and n not in ("vc", "dvc", "denominator")
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize("model", ["ball", "paper"])
+def test_fused_loops_equal_the_generic_loop_with_the_path(model):
+    """Every generated ``<loop>__<path>`` equals ``<loop>`` given the path's fv, at random
+    states (1e-12 relative); a loop fused with another path differs (the comparison can
+    fail)."""
+    import inspect
+
+    from bhq.generated import paths as gp
+
+    mod = importlib.import_module(f"bhq.generated.{model}")
+    rng = np.random.default_rng(3)
+    loops = _loops(mod)
+    assert {"rhs_kinematic", "rhs_pd", "rhs_smc", "smc_implicit", "smc_advance"} <= set(loops)
+    for loop in loops:
+        names = list(inspect.signature(getattr(mod, loop)).parameters)
+        for vals in _states(mod, loop, rng, 3):
+            for path in PATHS:
+                fv = list(gp.SCALAR[path](vals["y"][:2]))
+                ref = getattr(mod, f"{loop}_1")(*[fv if n == "fv" else vals[n] for n in names])
+                fused = getattr(mod, f"{loop}__{path.replace('-', '_')}_1")
+                got = fused(*[vals[n] for n in names if n != "fv"])
+                np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+            other = mod.rhs_pd__circle_1 if loop == "rhs_pd" else None
+            if other is not None:
+                fv = list(gp.SCALAR["parabola"](vals["y"][:2]))
+                ref = mod.rhs_pd_1(*[fv if n == "fv" else vals[n] for n in names])
+                got = other(*[vals[n] for n in names if n != "fv"])
+                assert not np.allclose(got, ref, rtol=1e-12, atol=1e-12)
+
+
+def test_formula_path_is_fused_at_run_time_and_equals_the_generic_loop():
+    """A formula path's loops are fused by the emitter at run time (no call in between)
+    and equal the generic loop with the path's fv."""
+    b = build(_cfg(path="x**2/36 + y**2/16 - 1", controller="pd", model="paper"))
+    lp = b.loop
+    assert lp.fused.name == "rhs_pd__formula" and lp.fused.source is not None
+    assert "fv" not in lp.fused.source.split("\n")[0]
+    mod = lp.model.module
+    y = b.y0.tolist()
+    y[4] = 0.3
+    ref = mod.rhs_pd_1(y, b.path.scalar(y[:2]), [0.1, -0.1], lp.g, lp.pc.tolist(),
+                       lp.pp.tolist(), lp.dP.tolist())  # fmt: skip
+    got = lp.fused.scalar(y, [0.1, -0.1], lp.g, lp.pc.tolist(), lp.pp.tolist(), lp.dP.tolist())
+    np.testing.assert_allclose(got, ref, rtol=1e-13, atol=1e-13)
+
+
+def test_formula_path_pickles_without_sympy_and_evaluates_the_same():
+    from bhq.engine.paths import load_path
+
+    p = load_path("x**2/25 + y**2/9 - 1")
+    q = pickle.loads(pickle.dumps(p))
+    xy = np.array([[1.0, 2.0], [0.5, -1.0]])
+    np.testing.assert_array_equal(q(xy), p(xy))
+    assert q.scalar([1.0, 2.0]) == p.scalar([1.0, 2.0])
+
+
+# -- DOP853 on lists -----------------------------------------------------------------------
+def test_dop853_tableau_is_scipys():
+    from bhq.engine import dop853 as d
+    from scipy.integrate._ivp import dop853_coefficients as c
+
+    np.testing.assert_array_equal(np.array(d.C), c.C)
+    np.testing.assert_array_equal(np.array(d.B), c.B)
+    np.testing.assert_array_equal(np.array(d.E3), c.E3)
+    np.testing.assert_array_equal(np.array(d.E5), c.E5)
+    np.testing.assert_array_equal(np.array(d.D), c.D)
+    for i, row in enumerate(d.A):
+        np.testing.assert_array_equal(np.array(row), c.A[i, :i])
+        assert not np.any(c.A[i, i:])
+
+
+@pytest.mark.parametrize("rtol,atol,tol", [(1e-8, 1e-10, 1e-9), (1e-12, 1e-14, 1e-11)])
+def test_dop853_on_lists_agrees_with_scipys(rtol, atol, tol):
+    """The list solver against scipy.integrate.DOP853 on the 60 s parabola PD loop: the same
+    steps (±1) and final states within ``tol`` (they differ by the order of the sums only)."""
+    import scipy.integrate as si
+    from bhq.engine.dop853 import DOP853
+
+    b = build(_cfg(path="parabola", controller="pd", model="paper"))
+    f, ny = b.loop.scalar(), b.loop.n_y
+    a = si.DOP853(lambda t, y: f(t, y.tolist())[:ny], 0.0, b.y0, 60.0, rtol=rtol, atol=atol)
+    c = DOP853(lambda t, y: f(t, y)[:ny], 0.0, b.y0, 60.0, rtol=rtol, atol=atol)
+    na = nc = 0
+    while a.status == "running":
+        a.step()
+        na += 1
+    while c.status == "running":
+        c.step()
+        nc += 1
+    assert abs(na - nc) <= 1 and c.status == a.status == "finished"
+    np.testing.assert_allclose(c.y, a.y, rtol=0, atol=tol)
+    sa, sc = a.dense_output(), c.dense_output()
+    tt = np.linspace(a.t_old, a.t, 5) if na == nc else np.array([60.0])
+    np.testing.assert_allclose(sc(tt), sa(tt), rtol=0, atol=10 * tol)
+
+
+def _scaled_errors(dense_check: bool):
+    """(max error of the written samples, max error of the step ends), both against a
+    tight-tolerance run, in the solver's units atol + rtol |y|."""
+    import scipy.integrate as si
+    from bhq.engine.dop853 import DOP853
+
+    cfg = _cfg(path="parabola", controller="pd", model="ball")
+    b = build(cfg)
+
+    def st(rtol, atol, chk):
+        return AdaptiveSettings(cfg.t_end, cfg.dt_out, "DOP853", rtol, atol, None,
+                                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing, chk)  # fmt: skip
+
+    f, ny = b.loop.scalar(), b.loop.n_y
+    ref = si.solve_ivp(lambda t, y: f(t, y.tolist())[:ny], (0, cfg.t_end), b.y0, method="DOP853",
+                       rtol=1e-13, atol=1e-15, dense_output=True)  # fmt: skip
+    run = integrate_adaptive(b.loop, b.y0, st(cfg.rtol, cfg.atol, dense_check))
+    yr = ref.sol(run.t).T
+    grid = np.max(np.abs(run.Y - yr) / (cfg.atol + cfg.rtol * np.abs(yr)))
+    s = DOP853(lambda t, y: f(t, y)[:ny], 0.0, b.y0, cfg.t_end, rtol=cfg.rtol, atol=cfg.atol)
+    ends = 0.0
+    while s.status == "running":
+        s.step()
+        ye = ref.sol(s.t)
+        ends = max(ends, float(np.max(np.abs(s.y - ye) / (cfg.atol + cfg.rtol * np.abs(ye)))))
+    return grid, ends
+
+
+def test_written_samples_are_as_accurate_as_the_step_ends():
+    """60 s parabola: every CSV sample is within 1.5x the step ends' own error (against
+    rtol 1e-13); without the dense-output check the samples are far worse (> 5x), so the
+    test can fail."""
+    grid, ends = _scaled_errors(True)
+    assert grid <= 1.5 * ends
+    grid0, ends0 = _scaled_errors(False)
+    assert grid0 > 5 * ends0
+
+
+def test_bhq_sim_with_dop853_does_not_import_scipy():
+    from tests.conftest import run_bhq
+
+    code = (
+        "import sys; from bhq.engine import SimConfig, run_sim; "
+        "r = run_sim(SimConfig(path='parabola', t_end=5.0)); "
+        "print(r.status, 'scipy.integrate' in sys.modules)"
+    )
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["ok", "False"], out.stderr
+    del run_bhq
+
+
+# -- the compiled backend --------------------------------------------------------------------
+def _sweep(controller: str, model: str, n: int, t_end: float, **kw):
+    from bhq.engine.sweep import _loop, _robots, build_specs, sample
+
+    cfg = _cfg(path="circle", model=model, n=n, vary=("m=2:0.2", "I=6.67e-4:1e-4"),
+               disturbance_amplitude="0:6", amplitude_levels=4, t_end=t_end, seed=2, **kw)  # fmt: skip
+    spec = build_specs(cfg, (controller,))[0]
+    return _loop(spec), _robots(spec, sample(spec))
+
+
+def _same(a, c):
+    assert np.array_equal(a.status, c.status) and np.array_equal(a.reason, c.reason)
+    for k in ("t_stop", "y", "e_p0", "final_abs_e_p", "rms_e_p", "max_abs_tau"):
+        x, y = np.asarray(getattr(a, k)), np.asarray(getattr(c, k))
+        assert np.array_equal(np.isnan(x), np.isnan(y)), k
+        m = ~np.isnan(x)
+        np.testing.assert_allclose(y[m], x[m], rtol=1e-12, atol=1e-300, err_msg=k)
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    "controller,model", [("pd", "paper"), ("kinematic", "paper"), ("pd", "ball")]
+)
+def test_compiled_rk4_equals_the_numpy_engine(controller, model):
+    """The compiled RK4 batch loop against the NumPy engine: statuses and reasons equal,
+    every per-robot figure within 1e-12 relative (diverging and locking robots included)."""
+    from bhq.engine import compiled
+    from bhq.engine.batch import Bounds, integrate_rk4
+
+    lp, rob = _sweep(controller, model, 24, 8.0)
+    a = integrate_rk4(lp, rob, 8.0, 0.025, Bounds(), backend="numpy")
+    c = integrate_rk4(lp, rob, 8.0, 0.025, Bounds(), backend="numba")
+    assert c.info.get("backend") == "numba" and "backend" not in a.info
+    _same(a, c)
+    assert compiled.supported(lp)
+
+
+@needs_numba
+@pytest.mark.parametrize("model,bl", [("paper", None), ("paper", 0.02), ("ball", None)])
+def test_compiled_smc_equals_the_numpy_scheme(model, bl):
+    """The compiled set-valued step (switch solve included) against the NumPy scheme."""
+    from bhq.engine.batch import Bounds
+    from bhq.engine.setvalued import integrate_smc
+
+    lp, rob = _sweep("smc", model, 12, 4.0, boundary_layer=bl)
+    a = integrate_smc(lp, rob, 4.0, 0.0125, 2e-4, Bounds(), backend="numpy")
+    c = integrate_smc(lp, rob, 4.0, 0.0125, 2e-4, Bounds(), backend="numba")
+    assert c.info["backend"] == "numba"
+    _same(a, c)
+
+
+@needs_numba
+def test_compiled_bhq_sim_smc_records_what_the_numpy_scheme_records():
+    base = {"path": "circle", "controller": "smc", "model": "paper", "t_end": 5.0,
+            "disturbance": "sin:5:1", "plant": {"m": 2.4}}  # fmt: skip
+    a = run_sim(_cfg(**base, backend="numpy"))
+    c = run_sim(_cfg(**base, backend="numba"))
+    assert a.metrics["backend"] == "numpy" and c.metrics["backend"] == "numba"
+    assert a.t.shape == c.t.shape
+    for k in ("q", "v", "xc", "tau", "e_p"):
+        np.testing.assert_allclose(getattr(c, k), getattr(a, k), rtol=1e-12, atol=1e-14)
+
+
+@needs_numba
+@pytest.mark.parametrize("model", ["ball", "paper"])
+def test_generated_scalar_forms_compile_in_nopython_mode(model):
+    """Every flat generated function (math.*, arithmetic, _switch with min/max, conditional
+    expressions of the piecewise path) compiles with numba.njit and gives the Python
+    result."""
+    import inspect
+
+    import numba
+
+    mod = importlib.import_module(f"bhq.generated.{model}")
+    rng = np.random.default_rng(5)
+    jit_switch = numba.njit(mod._switch)
+    # What the compiled drivers compile: the loops fused with the piecewise path (conditional
+    # expressions), the generic SMC (_switch), the plant and the singular margin.
+    names = [n for n in vars(mod) if n.endswith("__circle_line_1")]
+    names += ["rhs_smc_1", "plant_1", "singular_margin_1"]
+    assert len(names) == 8
+    for name in names:
+        fn = getattr(mod, name)
+        g = dict(fn.__globals__, _switch=jit_switch)
+        import types
+
+        jf = numba.njit(types.FunctionType(fn.__code__, g, name))
+        params = list(inspect.signature(fn).parameters)
+        base = name[:-2].split("__")[0]
+        vals = next(_states(mod, base, rng, 1))
+        vals["tau"] = [0.1, -0.1]
+        vals["q"] = vals["y"][: len(mod.Q_NAMES)]
+        args = [vals[p] for p in params]
+        got = jf(*[np.array(a, dtype=float) for a in args])
+        np.testing.assert_allclose(got, fn(*args), rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+@needs_numba
+def test_compiled_sweep_writes_the_same_runs_csv(tmp_path):
+    """`bhq sweep` with --backend numba and numpy: byte-identical runs.csv, the backend named
+    in summary.json and on stdout."""
+    from tests.conftest import run_bhq
+
+    args = ["sweep", "--path", "circle", "--model", "paper", "--controller", "pd", "--n",
+            "8", "--vary", "m=2:0.2", "--disturbance-amplitude", "0:4", "--t-end", "1",
+            "--no-plot", "--workers", "2"]  # fmt: skip
+    outs = {}
+    for be in ("numpy", "numba"):
+        r = run_bhq(*args, "--backend", be, "--out", str(tmp_path / be), cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert f"backend {be}" in r.stdout
+        summ = json.loads((tmp_path / be / "summary.json").read_text())
+        assert {c["backend"] for c in summ["controllers"].values()} == {be}
+        outs[be] = (tmp_path / be / "runs.csv").read_bytes()
+    assert outs["numpy"] == outs["numba"]
+
+
+def test_backend_numba_without_numba_is_a_one_line_error(monkeypatch):
+    from bhq.engine import compiled
+
+    monkeypatch.setattr(compiled, "_AVAILABLE", False)
+    with pytest.raises(BhqError, match="numba is not installed"):
+        compiled.resolve("numba", batch=True)
+    assert compiled.resolve("auto", batch=True) == "numpy"
+    with pytest.raises(BhqError, match="backend"):
+        compiled.resolve("fortran", batch=True)
+
+
+def test_auto_backend_of_a_short_sim_is_numpy():
+    """A short `bhq sim` never loads numba under auto (its import would cost more than the
+    run)."""
+    res = run_sim(_cfg(path="circle", controller="smc", model="paper", t_end=2.0))
+    assert res.metrics["backend"] == "numpy"
+
+
+# -- the step check ----------------------------------------------------------------------------
+def test_step_check_runs_identical_pilots_once():
+    """Robots with equal sampled values are one pilot; varied robots stay distinct."""
+    from bhq.engine.sweep import build_specs, distinct_pilots, pilot_indices, plan
+
+    same = build_specs(_cfg(path="circle", model="paper", n=50, t_end=2.0), ("pd",))[0]
+    assert len(pilot_indices(same)) == 8
+    assert distinct_pilots(same, pilot_indices(same)) == [0]
+    assert plan(same).dt_info["pilots"] == [0]
+    varied = build_specs(_cfg(path="circle", model="paper", n=50, t_end=2.0,
+                              vary=("m=2:0.2",)), ("pd",))[0]  # fmt: skip
+    idx = pilot_indices(varied)
+    assert distinct_pilots(varied, idx) == idx
+
+
+# -- figures -------------------------------------------------------------------------------------
+def test_figures_from_the_worker_are_the_inline_figures():
+    from bhq.engine.figproc import FigureWorker, _Inline
+    from bhq.engine.plots import render_plots
+
+    res = run_sim(_cfg(path="x**2/25 + y**2/9 - 1", controller="pd", model="paper", t_end=4.0))
+    w = FigureWorker()
+    try:
+        w.submit(render_plots, res)
+        (got,) = w.collect()
+    finally:
+        w.close()
+    inline = _Inline()
+    inline.submit(render_plots, res)
+    (ref,) = inline.collect()
+    assert set(got) == set(ref) and all(got[k] == ref[k] for k in ref)
