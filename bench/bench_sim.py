@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best, bhq_cmd, fresh, lambdify_loop  # noqa: E402
+from _timing import best, bhq_cmd, fresh, lambdify_loop, numba_available  # noqa: E402
 
 
 def _integration_rows() -> list[tuple[str, float, str, str]]:
@@ -58,6 +58,15 @@ def _integration_rows() -> list[tuple[str, float, str, str]]:
 
     t_lam = best(baseline, 7)
     diff = float(np.max(np.abs(sol[0].y.T - r.Y)))
+    rows = []
+    if numba_available():
+        from dataclasses import replace
+
+        stn = replace(st, backend="numba")
+        integrate_adaptive(b.loop, b.y0, stn)  # compile or load the cache
+        t_nb = best(lambda: integrate_adaptive(b.loop, b.y0, stn), 7)
+        rows.append(("60 s parabola PD: bhq engine integration, compiled (after the cache)",
+                     1e3 * t_nb, "ms", f"{t_lam / t_nb:.2f}x the baseline (target ≤ 10 ms)"))  # fmt: skip
     return [
         ("60 s parabola PD: solve_ivp(DOP853) + lambdify(math, cse) [baseline]", 1e3 * t_lam,
          "ms", f"{sol[0].nfev} RHS evaluations, the same output grid"),
@@ -65,7 +74,7 @@ def _integration_rows() -> list[tuple[str, float, str, str]]:
          f"{t_lam / t_eng:.2f}x the baseline; {r.nfev} RHS evaluations incl. the dense-output "
          f"check (target ≤ 30 ms)"),
         ("  max |y_engine - y_baseline| on the grid", diff, "", "same trajectory within rtol"),
-    ]  # fmt: skip
+    ] + rows  # fmt: skip
 
 
 def _end_to_end_rows() -> list[tuple[str, float, str, str]]:

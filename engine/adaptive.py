@@ -85,6 +85,7 @@ class AdaptiveSettings:
     tau_max: float = 1e3
     eps_sing: float = 1e-2
     dense_check: bool = True
+    backend: str = "numpy"
 
 
 @dataclass
@@ -139,6 +140,12 @@ def _probe_factory(loop: Loop):
         return out
 
     rhs.list = rhs_list  # type: ignore[attr-defined]
+
+    def prime(t: float, y: list, out: tuple) -> None:
+        """Cache an evaluation made elsewhere (the compiled solver's last stage)."""
+        cache["y"], cache["t"], cache["out"] = y, t, out
+
+    rhs.prime = prime  # type: ignore[attr-defined]
 
     def probe(t: float, y) -> tuple:
         if cache["y"] is not y or cache["t"] != t:
@@ -199,10 +206,16 @@ def integrate_adaptive(
         raise ValueError(f"initial state beyond the divergence bounds: {why0}")
 
     if st.method == "DOP853":
-        # The same method on lists (bhq.engine.dop853): SciPy is not imported.
+        # The same method on lists (bhq.engine.dop853): SciPy is not imported; with the
+        # compiled backend its steps run compiled (the same arithmetic).
         from .dop853 import DOP853 as solver_cls
 
         fun = rhs.list
+        if st.backend == "numba":
+            from .compiled import adaptive_solver, supported
+
+            if supported(loop):
+                solver_cls = adaptive_solver(loop, counter, rhs.prime)
     else:
         import scipy.integrate as si
 

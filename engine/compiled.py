@@ -36,6 +36,7 @@ from __future__ import annotations
 import ast
 import hashlib
 import importlib.util
+import math
 import os
 import sys
 from pathlib import Path
@@ -94,11 +95,11 @@ def resolve(backend: str, *, batch: bool) -> str:
 
 
 def resolve_sim(cfg: Any, method: str) -> str:
-    """The backend of one ``bhq sim`` run: the compiled set-valued scheme for ``numba``, and
+    """The backend of one ``bhq sim`` run: compiled for ``numba``, and
     for ``auto`` where numba is installed and the run is long (``t_end`` at least
-    ``backend_min_t``: numba's import and cache load cost about half a second); the
-    adaptive solvers always run on lists (bhq.engine.dop853) or SciPy."""
-    if method != "set-valued":
+    ``backend_min_t``: numba's import and cache load cost about half a second): the
+    set-valued scheme and DOP853 run compiled; SciPy's other solvers never."""
+    if method not in ("set-valued", "DOP853"):
         if cfg.backend == "numba":
             resolve("numba", batch=True)  # installed? (one line if not)
         return "numpy"
@@ -590,6 +591,75 @@ def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width,
 '''
 
 
+def _dop853_text(loop: Any, rhs: str) -> str:
+    """DOP853 of :mod:`bhq.engine.dop853` compiled: the same stages, sums in the same order
+    (the same text generator's terms), the same error norm and step control."""
+    from . import dop853 as D
+
+    ny = loop.n_y
+    call = _call(rhs, loop._args, "y")
+    n = D.N_STAGES
+
+    def comb(row, upto):
+        return " + ".join(f"{a!r} * K[{j}, i]" for j, a in enumerate(row[:upto]) if a != 0.0)
+
+    L = [
+        "@numba.njit(cache=True)",
+        "def _fy(t, y, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d, dy, out):",
+        '    """The loop at one state: dy, and the whole output column in out."""',
+        "    _dist(t, dc, dA, dw, ampi, omega, d)",
+        f"    o = {call}",
+    ]
+    n_out = max(sl.stop for sl in loop.slices.values())
+    L += [f"    out[{k}] = o[{k}]" for k in range(n_out)]
+    L += [f"    dy[{k}] = o[{k}]" for k in range(ny)]
+    L += ["", "", "@numba.njit(cache=True)",
+          "def dop_stages(t, y, h, K, ys, yn, out, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d):",
+          '    """One DOP853 attempt: the stages into K, y_new into yn."""',
+          "    n = y.shape[0]"]  # fmt: skip
+    for st in range(1, n):
+        L += ["    for i in range(n):", f"        ys[i] = y[i] + h * ({comb(D.A[st], st)})",
+              f"    _fy(t + {D.C[st]!r} * h, ys, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d, "
+              f"K[{st}], out)"]  # fmt: skip
+    L += ["    for i in range(n):", f"        yn[i] = y[i] + h * ({comb(D.B, n)})",
+          f"    _fy(t + h, yn, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d, K[{n}], out)"]  # fmt: skip
+    e5 = " + ".join(f"{c!r} * K[{j}, i]" for j, c in enumerate(D.E5) if c != 0.0)
+    e3 = " + ".join(f"{c!r} * K[{j}, i]" for j, c in enumerate(D.E3) if c != 0.0)
+    L += ["", "", "@numba.njit(cache=True)", "def dop_err(K, h, y, yn, rtol, atol):",
+          "    s5 = 0.0", "    s3 = 0.0", "    for i in range(y.shape[0]):",
+          "        sc = atol + max(abs(y[i]), abs(yn[i])) * rtol",
+          f"        a = ({e5}) / sc", f"        b = ({e3}) / sc", "        s5 += a * a",
+          "        s3 += b * b", "    if s5 == 0.0 and s3 == 0.0:", "        return 0.0",
+          "    return abs(h) * s5 / math.sqrt((s5 + 0.01 * s3) * y.shape[0])"]  # fmt: skip
+    L += ["", "", "@numba.njit(cache=True)",
+          "def dop_step(t, y, h_abs, min_step, max_step, t_bound, direction, rtol, atol, K, ys, "
+          "yn, out, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d, nfev):",
+          '    """bhq.engine.dop853.DOP853._step_impl: (ok, t_new, h, h_abs); K[0] = f on entry."""',
+          "    if h_abs > max_step:", "        h_abs = max_step", "    elif h_abs < min_step:",
+          "        h_abs = min_step", "    rejected = False", f"    exponent = -1.0 / {D.ERROR_ORDER + 1}.0",
+          "    while True:", "        if h_abs < min_step:", "            return False, t, 0.0, h_abs",
+          "        h = h_abs * direction", "        t_new = t + h",
+          "        if direction * (t_new - t_bound) > 0:", "            t_new = t_bound",
+          "        h = t_new - t", "        h_abs = abs(h)",
+          "        dop_stages(t, y, h, K, ys, yn, out, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d)",
+          f"        nfev[0] += {n}", "        err = dop_err(K, h, y, yn, rtol, atol)",
+          "        if err < 1:",
+          f"            factor = {D.MAX_FACTOR!r} if err == 0 else min({D.MAX_FACTOR!r}, "
+          f"{D.SAFETY!r} * err**exponent)",
+          "            if rejected:", "                factor = min(1.0, factor)",
+          "            h_abs *= factor", "            return True, t_new, h, h_abs",
+          f"        h_abs *= max({D.MIN_FACTOR!r}, {D.SAFETY!r} * err**exponent)",
+          "        rejected = True"]  # fmt: skip
+    L += ["", "", "@numba.njit(cache=True)",
+          "def dop_extra(t, y, h, K, ys, out, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d):",
+          "    n = y.shape[0]"]  # fmt: skip
+    for st in range(n + 1, D.N_STAGES_EXTENDED):
+        L += ["    for i in range(n):", f"        ys[i] = y[i] + h * ({comb(D.A[st], st)})",
+              f"    _fy(t + {D.C[st]!r} * h, ys, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d, "
+              f"K[{st}], out)"]  # fmt: skip
+    return "\n".join(L) + "\n"
+
+
 def driver_source(loop: Any) -> str:
     """The text of the compiled module for ``loop`` (its functions and drivers)."""
     from .batch import NEAR_SINGULAR
@@ -618,13 +688,16 @@ def driver_source(loop: Any) -> str:
         parts += ["", '@numba.njit(cache=True, inline="always")', text, ""]
     parts.append(_HELPERS.format(near=NEAR_SINGULAR))
     parts.append(_rk4_text(loop, names["rhs"], pname, base["margin"]))
+    parts.append(_dop853_text(loop, names["rhs"]))
     if smc:
         parts.append(
             _smc_text(
                 loop, names["implicit"], names["advance"], pname, base["margin"], base["plant"]
             )  # fmt: skip
         )
-    return "\n".join(parts) + "\n"
+    # NumPy's floating-point rules (inf/nan, no ZeroDivisionError), as the NumPy path.
+    text = "\n".join(parts) + "\n"
+    return text.replace("@numba.njit(cache=True", '@numba.njit(cache=True, error_model="numpy"')
 
 
 _MODULES: dict[str, ModuleType] = {}
@@ -780,3 +853,73 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap):
     res = _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, H, n_steps,
                   int(counts[0]), info, None, reason)  # fmt: skip
     return res, rec_t, rec_Y, rec_tau, counts
+
+
+def adaptive_solver(loop: Any, counter: dict, prime: Any = None) -> Any:
+    """A :class:`bhq.engine.dop853.DOP853` whose steps and dense-output stages run compiled
+    (the same arithmetic: the results equal the list solver's); a factory with the list
+    solver's signature (its ``fun`` is used only for the initial step)."""
+    from .dop853 import _D, DenseOutput
+    from .dop853 import DOP853 as Base
+
+    mod = _module(loop)
+    n = loop.n_y
+    Y0 = np.zeros((1, n))
+    from .batch import Robots
+
+    _, PP, DP, AMP, g, pc, dc, dA, dw, om = _common(
+        loop, Robots(loop.pp[None, :], Y0, np.zeros(1), 1.0)
+    )
+    args = (PP[0], DP[0], 0.0, g, pc, dc, dA, dw, om, np.empty(loop.model.n_u))
+    n_out = max(sl.stop for sl in loop.slices.values())
+
+    class CompiledDOP853(Base):
+        def __init__(self, fun, t0, y0, t_bound, **kw) -> None:
+            super().__init__(fun, t0, y0, t_bound, **kw)
+            self._K = np.empty((16, n))
+            self._ya = np.array(self._y, dtype=float)
+            self._ys, self._yn, self._out = np.empty(n), np.empty(n), np.empty(n_out)
+            self._K[0] = self.f
+            self._nfev = np.zeros(1, dtype=np.int64)
+
+        def _step_impl(self):
+            t = self.t
+            min_step = 10 * abs(math.nextafter(t, self.direction * math.inf) - t)
+            self._nfev[0] = 0
+            ok, t_new, h, h_abs = mod.dop_step(
+                t, self._ya, self.h_abs, min_step, self.max_step, self.t_bound, self.direction,
+                self.rtol, self.atol, self._K, self._ys, self._yn, self._out, *args, self._nfev,
+            )  # fmt: skip
+            counter["n"] += int(self._nfev[0])
+            if not ok:
+                return False, "Required step size is less than spacing between numbers."
+            self.h_previous = h
+            self._y_old = self._ya
+            self._ya = self._yn.copy()
+            self.t, self.h_abs = t_new, h_abs
+            self._y = self._ya.tolist()
+            self.f = self._K[12].tolist()
+            if prime is not None:  # the step end's whole output column, for the run's checks
+                prime(t_new, self._y, tuple(self._out.tolist()))
+            self._Kstep = self._K[:13].copy()
+            self._K[0] = self._K[12]
+            return True, None
+
+        def dense_output(self) -> Any:
+            h, t_old = self.h_previous, self.t_old
+            K = np.empty((16, n))
+            K[:13] = self._Kstep
+            y_old = np.asarray(self._y_old)
+            mod.dop_extra(t_old, y_old, h, K, self._ys, self._out, *args)
+            counter["n"] += 3
+            f_old = K[0]
+            y = self._ya
+            delta = y - y_old
+            F = np.empty((7, n))
+            F[0] = delta
+            F[1] = h * f_old - delta
+            F[2] = 2 * delta - h * (np.array(self.f) + f_old)
+            F[3:] = h * np.dot(_D, K)
+            return DenseOutput(t_old, self.t, y_old, F)
+
+    return CompiledDOP853

@@ -151,13 +151,10 @@ class DenseOutput:
         x = np.atleast_1d((t - self.t_old) / self.h)
         # SciPy's nested form y_old + x(F0 + (1-x)(F1 + x(F2 + (1-x)(F3 + ...)))) as weights
         # of the rows of F, so that all the times are one product (k, 7) @ (7, n).
-        u = 1.0 - x
-        W = np.empty((x.size, 7))
-        w = x.copy()
-        for i in range(7):
-            W[:, i] = w
-            w = w * (u if i % 2 == 0 else x)
-        y = W @ self.F + self.y_old
+        M = np.empty((x.size, 7))
+        M[:, 0::2] = x[:, None]
+        M[:, 1::2] = (1.0 - x)[:, None]
+        y = np.cumprod(M, axis=1) @ self.F + self.y_old
         return y[0] if t.ndim == 0 else y.T
 
 

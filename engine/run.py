@@ -242,7 +242,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
         else:
             st = AdaptiveSettings(
                 cfg.t_end, cfg.dt_out, method, cfg.rtol, cfg.atol, cfg.max_step,
-                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing,
+                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing, backend=backend,
             )  # fmt: skip
             integ = integrate_adaptive(
                 loop, b.y0, st, bar.update if bar.enabled else None, deadline

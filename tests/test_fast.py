@@ -274,6 +274,27 @@ def test_compiled_bhq_sim_smc_records_what_the_numpy_scheme_records():
 
 
 @needs_numba
+@pytest.mark.parametrize("model,path", [("ball", "parabola"), ("paper", "circle")])
+def test_compiled_dop853_equals_the_list_solver(model, path):
+    """The compiled DOP853 steps (bhq sim with the numba backend) against the list solver:
+    the same steps, evaluations and samples (1e-12; the arithmetic is the same)."""
+    cfg = _cfg(path=path, controller="pd", model=model, t_end=20.0, disturbance="sin:0.02:1")
+    b = build(cfg)
+
+    def st(backend):
+        return AdaptiveSettings(cfg.t_end, cfg.dt_out, "DOP853", cfg.rtol, cfg.atol, None,
+                                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing,
+                                backend=backend)  # fmt: skip
+
+    a = integrate_adaptive(b.loop, b.y0, st("numpy"))
+    c = integrate_adaptive(b.loop, b.y0, st("numba"))
+    assert (a.status, a.n_steps, a.nfev) == (c.status, c.n_steps, c.nfev)
+    np.testing.assert_allclose(c.Y, a.Y, rtol=1e-12, atol=1e-14)
+    res = run_sim(merge(cfg, {"backend": "numba"}))
+    assert res.metrics["backend"] == "numba"
+
+
+@needs_numba
 @pytest.mark.parametrize("model", ["ball", "paper"])
 def test_generated_scalar_forms_compile_in_nopython_mode(model):
     """Every flat generated function (math.*, arithmetic, _switch with min/max, conditional
