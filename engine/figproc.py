@@ -18,6 +18,7 @@ from __future__ import annotations
 import importlib
 import os
 import pickle
+import queue
 import signal
 import sys
 from typing import Any
@@ -25,7 +26,7 @@ from typing import Any
 __all__ = ["FigureWorker", "start"]
 
 
-def _serve(conn) -> None:  # pragma: no cover - runs in the child
+def _serve(tasks, results) -> None:  # pragma: no cover - runs in the child
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
@@ -33,11 +34,8 @@ def _serve(conn) -> None:  # pragma: no cover - runs in the child
     except Exception:  # noqa: BLE001 - the task will report it
         pass
     while True:
-        try:
-            msg = conn.recv_bytes()
-        except (EOFError, OSError):
-            return
-        if not msg:
+        msg = tasks.get()
+        if msg is None:
             return
         try:
             modname, fname, args = pickle.loads(msg)
@@ -45,23 +43,24 @@ def _serve(conn) -> None:  # pragma: no cover - runs in the child
             out = (True, fn(*args))
         except BaseException as exc:  # noqa: BLE001 - sent back, the parent decides
             out = (False, f"{type(exc).__name__}: {exc}")
-        try:
-            conn.send_bytes(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
-        except (OSError, pickle.PicklingError):
-            return
+        results.put(pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 class FigureWorker:
-    """One child process rendering tasks in the order they are submitted."""
+    """One child process rendering tasks in the order they are submitted.
+
+    Tasks and results travel by queues, whose feeder threads write the pipes: neither side
+    ever blocks on a full pipe while the other is writing too (a task is large: a run's
+    arrays; a result is the PNG bytes).
+    """
 
     def __init__(self) -> None:
         import multiprocessing as mp
 
         ctx = mp.get_context("fork")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child,), daemon=True)
+        self._tasks, self._results = ctx.Queue(), ctx.Queue()
+        self._proc = ctx.Process(target=_serve, args=(self._tasks, self._results), daemon=True)
         self._proc.start()
-        child.close()
         self._pending: list[tuple[Any, tuple]] = []
 
     def submit(self, fn: Any, *args: Any) -> int:
@@ -69,7 +68,7 @@ class FigureWorker:
         task = (fn, args)
         try:
             data = pickle.dumps((fn.__module__, fn.__name__, args), pickle.HIGHEST_PROTOCOL)
-            self._conn.send_bytes(data)
+            self._tasks.put(data)
             self._pending.append(task)
         except Exception:  # noqa: BLE001 - not picklable or the worker is gone: run here
             self._pending.append((None, task))
@@ -85,23 +84,31 @@ class FigureWorker:
                 out.append(fn(*args))
                 continue
             fn, args = task
-            try:
-                ok, value = pickle.loads(self._conn.recv_bytes())
-            except (EOFError, OSError, pickle.UnpicklingError):
-                ok, value = False, "the figure process ended"
+            ok, value = False, "the figure process ended"
+            while True:
+                try:
+                    ok, value = pickle.loads(self._results.get(timeout=1.0))
+                    break
+                except queue.Empty:
+                    if not self._proc.is_alive():
+                        break
+                except (EOFError, OSError, pickle.UnpicklingError):
+                    break
             out.append(value if ok else fn(*args))
         self._pending = []
         return out
 
     def close(self) -> None:
         try:
-            self._conn.send_bytes(b"")
-        except OSError:
+            self._tasks.put(None)
+        except (OSError, ValueError):
             pass
-        self._conn.close()
         self._proc.join(timeout=1.0)
         if self._proc.is_alive():
             self._proc.terminate()
+        for q in (self._tasks, self._results):
+            q.close()
+            q.cancel_join_thread()
 
 
 class _Inline:
