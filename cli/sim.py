@@ -70,7 +70,8 @@ def _sim(cfg: Any, shorthands: dict, print_config: bool, figures: Any) -> None:
     typer.echo(
         f"{mt['path']} / {mt['controller']} / {mt['model']}: status {res.status}; "
         f"|e_p| {abs(mt['e_p0']):.3g} -> {mt['final_abs_e_p']:.3g}; "
-        f"integration {mt['wall_time_integration']:.3f} s, {mt['rhs_evaluations']} RHS evaluations; "
+        f"integration {mt['wall_time_integration']:.3f} s ({mt.get('backend', 'numpy')}), "
+        f"{mt['rhs_evaluations']} RHS evaluations; "
         f"wrote {len(files)} files to {out}"
     )
     if res.status != "ok":

@@ -68,7 +68,10 @@ def available() -> bool:
     """Whether numba can be imported (it is imported only when a backend is resolved)."""
     global _AVAILABLE
     if _AVAILABLE is None:
-        _AVAILABLE = importlib.util.find_spec("numba") is not None
+        try:
+            _AVAILABLE = importlib.util.find_spec("numba") is not None
+        except (ImportError, ValueError):  # a broken or blocked installation
+            _AVAILABLE = False
     return _AVAILABLE
 
 

@@ -29,8 +29,20 @@ __all__ = ["FigureWorker", "start"]
 def _serve(tasks, results) -> None:  # pragma: no cover - runs in the child
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
     try:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
-        from matplotlib.figure import Figure  # noqa: F401
+        # Import, and draw one small figure with text and a log axis: the font manager, the
+        # Agg renderer and the tick machinery are then ready before the first task comes.
+        import io
+
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(1, 1), dpi=20)
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot(1, 1, 1)
+        ax.semilogy([1.0, 2.0], [1.0, 10.0], label="x")
+        ax.set_title("warm-up")
+        ax.legend()
+        fig.savefig(io.BytesIO(), format="png")
     except Exception:  # noqa: BLE001 - the task will report it
         pass
     while True:
