@@ -7,11 +7,13 @@ state is ``y = [q | v | controller states]`` (the kinematic loop: ``[q]``; the o
 
     [dy | tau (n_u) | a (n_v) | vc (2) | den | s (2, SMC only)]
 
-(see the generated module's docstrings), from which :class:`Loop` slices.  The same
-generated function serves one state (its scalar form ``<name>_1``, plain floats in and
-out, for the adaptive integrator of ``bhq sim``) and a batch (its array form, with a
-leading batch axis and per-robot plant parameters and disturbance, for ``bhq sweep``
-and for the records of every run).
+(see the generated module's docstrings), from which :class:`Loop` slices.  The loop is
+bound fused with its path (:mod:`bhq.engine.fusion`: ``<loop>__<path>``, the path's
+derivatives computed inside), and its arguments by the generated signature, so a
+controller added later binds the same way.  The same generated function serves one state
+(its scalar form, plain floats in and out, for the adaptive integrator of ``bhq sim``) and
+a batch (its array form, with a leading batch axis and per-robot plant parameters and
+disturbance, for ``bhq sweep`` and for the records of every run).
 """
 
 from __future__ import annotations
