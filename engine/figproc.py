@@ -27,7 +27,17 @@ __all__ = ["FigureWorker", "start"]
 
 
 def _serve(tasks, results) -> None:  # pragma: no cover - runs in the child
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops us
+    # The parent handles Ctrl-C and the errors; it stops this process with SIGTERM (the
+    # default action: no handler inherited from the command's signal handling), and nothing
+    # of this process reaches the terminal (a command's error stays one line).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+        os.dup2(devnull, 1)
+    except OSError:
+        pass
     try:
         # Import, and draw one small figure with text and a log axis: the font manager, the
         # Agg renderer and the tick machinery are then ready before the first task comes.
@@ -111,13 +121,10 @@ class FigureWorker:
         return out
 
     def close(self) -> None:
-        try:
-            self._tasks.put(None)
-        except (OSError, ValueError):
-            pass
-        self._proc.join(timeout=1.0)
+        """Stop the worker now (it has no side effects; pending tasks are dropped)."""
         if self._proc.is_alive():
             self._proc.terminate()
+        self._proc.join(timeout=1.0)
         for q in (self._tasks, self._results):
             q.close()
             q.cancel_join_thread()
