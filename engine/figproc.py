@@ -81,6 +81,8 @@ class FigureWorker:
 
         ctx = mp.get_context("fork")
         self._tasks, self._results = ctx.Queue(), ctx.Queue()
+        # A worker stopped while a task is still being written is no error of the command.
+        self._tasks._ignore_epipe = True  # type: ignore[attr-defined]
         self._proc = ctx.Process(target=_serve, args=(self._tasks, self._results), daemon=True)
         self._proc.start()
         self._pending: list[tuple[Any, tuple]] = []
