@@ -45,6 +45,7 @@ __all__ = [
     "source_hash",
     "fuse",
     "fuse_source",
+    "byte_compile",
 ]
 
 
@@ -527,6 +528,23 @@ def write_atomic(files: dict[Path, str]) -> list[Path]:
             if tmp.exists():
                 tmp.unlink()
     return changed
+
+
+def byte_compile(paths: Iterable[Path]) -> None:
+    """Write the bytecode cache of generated modules now (best effort).
+
+    A generated model module is large (its fused closed loops); compiling its source costs
+    a run a tenth of a second each time where Python does not write bytecode by itself
+    (``PYTHONDONTWRITEBYTECODE``, read-only trees), and reading a cached one costs nothing.
+    """
+    import py_compile
+
+    for p in paths:
+        if str(p).endswith(".py"):
+            try:
+                py_compile.compile(str(p), doraise=True)
+            except (OSError, py_compile.PyCompileError):
+                pass
 
 
 def diff_files(files: dict[Path, str]) -> dict[Path, str]:

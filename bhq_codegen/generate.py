@@ -15,7 +15,7 @@ from pathlib import Path
 import sympy as sp
 
 from . import paths
-from .emit import diff_files, write_atomic
+from .emit import byte_compile, diff_files, write_atomic
 from .errors import BhqError
 from .models import BUILTIN
 from .pipeline import Derivation, derive, module_text
@@ -81,7 +81,9 @@ def generate(model: str | None = None, outdir: Path = GENERATED_DIR) -> list[Pat
     written, atomically, so any failure leaves ``outdir`` as it was.
     """
     texts, _ = expected_files(outdir, model)
-    return write_atomic(texts)
+    changed = write_atomic(texts)
+    byte_compile(texts)
+    return changed
 
 
 @dataclass

@@ -33,7 +33,6 @@ always (an error if numba is not installed).  Without numba everything runs as b
 
 from __future__ import annotations
 
-import ast
 import hashlib
 import importlib.util
 import math
@@ -128,13 +127,23 @@ def _functions(text: str, names: set[str]) -> dict[str, str]:
     key = hashlib.sha256(text.encode()).hexdigest()
     table = _PARSED.get(key)
     if table is None:
-        tree = ast.parse(text)
-        table = _PARSED[key] = {
-            node.name: ast.get_source_segment(text, node)
-            for node in tree.body
-            if isinstance(node, ast.FunctionDef)
-        }
-    out = {n: table[n] for n in names if n in table}
+        # Generated text: a top-level function runs from its "def" to the next line that
+        # starts in column 0 (a line scan: ast.parse of a model module takes 0.4 s).
+        lines = text.splitlines()
+        table = _PARSED[key] = {}
+        start = None
+        for i, ln in enumerate([*lines, "#"]):
+            if ln and not ln[0].isspace() and not ln.startswith(")"):
+                if start is not None:
+                    body = lines[start:i]
+                    while body and not body[-1].strip():
+                        body.pop()
+                    name = body[0][4:].split("(", 1)[0]
+                    table[name] = "\n".join(body)
+                    start = None
+                if ln.startswith("def "):
+                    start = i
+    out = {n: table[n] for n in sorted(names) if n in table}  # sorted: the text is stable
     missing = names - set(out)
     if missing:
         raise BhqError(f"the generated module has no {', '.join(sorted(missing))}")

@@ -284,7 +284,7 @@ def _generate_into_cache(path: Path, quiet: bool) -> Path:
     target = cache_dir() / "models" / f"{path.stem}-{key}.py"
     if target.is_file():
         return target
-    from bhq.codegen.emit import write_atomic
+    from bhq.codegen.emit import byte_compile, write_atomic
     from bhq.codegen.kinematics import kinematics
     from bhq.codegen.models import load_model as load_source
     from bhq.codegen.pipeline import derive, module_text
@@ -297,6 +297,7 @@ def _generate_into_cache(path: Path, quiet: bool) -> Path:
     text = module_text(d, command=f"bhq generate --model {path}")
     try:
         write_atomic({target: text})
+        byte_compile([target])
     except OSError as exc:
         raise BhqError(
             f"cannot write the model cache {target.parent}: {exc.strerror or exc}"
