@@ -225,9 +225,7 @@ def run_paper(
         If ``outdir`` cannot be written.
     """
     from .outputs import check_writable
-    from .run import run_sim
     from .rundir import write_folder
-    from .settings import SimConfig, merge
 
     out = Path(outdir)
     check_writable(out)
@@ -245,16 +243,18 @@ def run_paper(
         done.append(fig)
 
     files: dict[str, bytes] = {}
+    todo = [sc for sc in SCENARIOS if only is None or sc.key in only]
+    # The runs are independent: on several cores they run in worker processes, in order of
+    # submission, and are taken in scenario order (the same results as one by one).
+    pool = _pool(len(todo))
     try:
-        for sc in SCENARIOS:
-            if only is not None and sc.key not in only:
-                continue
+        futures = [pool.submit(_run_scenario, sc.key) for sc in todo] if pool else []
+        for i, sc in enumerate(todo):
             if worker is not None and runs and sc.fig not in done:
                 last = list(runs.values())[-1].scenario.fig
                 if last != sc.fig and last not in done:
                     submit(last)
-            cfg = merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key)
-            res = run_sim(cfg, progress=False)
+            res = futures[i].result() if pool else _run_scenario(sc.key)
             runs[sc.key] = PaperRun(sc, res, _summarise(sc, res))
             if progress is not None:
                 s = runs[sc.key].summary
@@ -270,13 +270,48 @@ def run_paper(
             for fig, png in zip(done, worker.collect(), strict=True):
                 files[f"fig{fig}.png"] = png
             files = dict(sorted(files.items(), key=lambda kv: int(kv[0][3:-4])))
+    except BaseException:
+        if pool is not None:
+            for p in list(getattr(pool, "_processes", {}).values()):
+                p.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            pool = None
+        raise
     finally:
+        if pool is not None:
+            pool.shutdown()
         if worker is not None:
             worker.close()
     wall_total = time.perf_counter() - t0
     files["REPORT.md"] = render_report(runs, wall_runs, wall_total).encode()
     write_folder(out, files)
     return runs
+
+
+def _run_scenario(key: str) -> Any:
+    """One scenario's run (a top-level function: the paper's process pool maps it)."""
+    from .run import run_sim
+    from .settings import SimConfig, merge
+
+    sc = next(s for s in SCENARIOS if s.key == key)
+    cfg = merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key)
+    return run_sim(cfg, progress=False)
+
+
+def _pool(n_runs: int) -> Any:
+    """A process pool for the runs (fork), or None on one core / for one run."""
+    import os
+
+    workers = min(os.cpu_count() or 1, n_runs)
+    if workers < 2 or os.environ.get("BHQ_FIGURE_PROCESS", "1") == "0":
+        return None
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    try:
+        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"))
+    except (OSError, ValueError):  # pragma: no cover - no fork here
+        return None
 
 
 # -- figures -----------------------------------------------------------------------------
