@@ -368,11 +368,12 @@ def integrate_adaptive(
 
 
 #: Steps whose samples are recomputed: the dense output's estimated error at the step's
-#: middle, in units of the step's tolerance (the solver's RMS norm), above this (the
-#: estimate runs about 1.8x the true error; measured on the 60 s parabola run, the written
-#: samples are then within the step ends' own error of a tight-tolerance run, 18x that
-#: without the check: tests/test_fast.py).
-DENSE_LIMIT = 2.0
+#: middle, in units of the step's tolerance (the solver's RMS norm), above this.  The
+#: estimate runs about 1.8x the true error, so an accepted interpolant is off by about two
+#: local tolerances at most, below what the step ends accumulate over a run (about ten on
+#: the 60 s parabola run: there the written samples are within the step ends' own error of
+#: a tight-tolerance run, 18x that without the check; tests/test_fast.py).
+DENSE_LIMIT = 4.0
 
 
 def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun, solver_cls,
