@@ -25,6 +25,10 @@ SECTIONS = (
     ("bench_figures", "end to end with figures, against the import floor"),
     ("bench_bhq1_control", "bhq1 path following (pendulum controller) and its animation"),
     ("bench_tracking", "trajectory tracking and point stabilisation against path following"),
+    ("bench_codegen", "generated code against sympy.lambdify(cse=True), and compiled"),
+    ("bench_sim", "one run: the 60 s parabola integration, bhq sim and bhq paper end to end"),
+    ("bench_smc", "the sliding-mode controller's single runs"),
+    ("bench_sweep", "the sweep: robot-s per s per core and the step check's share"),
 )
 
 

@@ -47,6 +47,9 @@ __all__ = [
     "diff_files",
     "count_ops",
     "source_hash",
+    "fuse",
+    "fuse_source",
+    "byte_compile",
 ]
 
 
@@ -153,6 +156,12 @@ class _MathPrinter(PythonCodePrinter):
         # sqrt via math.sqrt is faster and exact-rounded; x**-1 as 1/x.
         if expr.exp == sp.S.Half:
             return f"math.sqrt({self._print(expr.base)})"
+        # The square of a name as a product (parenthesised: it may stand in a denominator):
+        # one rounding, like pow, at a third of its cost on floats (the scalar forms' hot
+        # path); other powers stay pow.
+        if isinstance(expr.base, sp.Symbol) and expr.exp == 2:
+            b = self._print(expr.base)
+            return f"({b}*{b})"
         return super()._print_Pow(expr, rational=rational)
 
 
@@ -206,6 +215,27 @@ def _cse(entries: list[sp.Expr], syms=None):
     return repl, reduced
 
 
+def _propagate(named, outputs):
+    """Constants and aliases of a program folded into what uses them.
+
+    A named value that is a number or a bare symbol (``_m01 = 0``, ``_dq2 = dbeta``) is
+    substituted into the later values and the outputs instead of being assigned, so that
+    SymPy drops what it zeroes (an LDLᵀ solve of a diagonal M̄ keeps no off-diagonal work).
+    Values are taken in program order; a stage may only use earlier names.
+    """
+    sub: dict = {}
+    kept = []
+    for a, b in named:
+        b = b.xreplace(sub) if sub else b
+        if b.is_number or isinstance(b, sp.Symbol):
+            sub[a] = b
+        else:
+            kept.append((a, b))
+    if sub:
+        outputs = [e.xreplace(sub) for e in outputs]
+    return kept, outputs
+
+
 def _program(fn: Function):
     """The function as a straight-line program: a list of (symbol, expr) and the outputs.
 
@@ -214,10 +244,12 @@ def _program(fn: Function):
     (stable: CSE's order wherever it is already valid), since a named value may use
     earlier names and a common subexpression may contain a name.
     """
-    named = [(a, b) for stage in fn.stages for (a, b) in stage]
+    named, outputs = _propagate(
+        [(a, b) for stage in fn.stages for (a, b) in stage], _entries(fn.expr)
+    )
     names = [a for a, _ in named]
-    outputs = _entries(fn.expr)
-    repl, reduced = _cse([b for _, b in named] + outputs)
+    prefix = fn.extra.get("cse_prefix", "_x")
+    repl, reduced = _cse([b for _, b in named] + outputs, sp.numbered_symbols(prefix))
     items = list(repl) + list(zip(names, reduced[: len(names)], strict=True))
     keys = {s for s, _ in items}
     order: list[tuple[sp.Symbol, sp.Expr]] = []
@@ -253,15 +285,21 @@ def render_function(fn: Function) -> str:
     argnames = ", ".join(a.name for a in fn.args)
     mp, npp = _MathPrinter(), _NumpyPrinter()
 
+    argset = {a.name for a in fn.args}
+    # A symbol may share an argument's name (the coordinate y and the state y): the scalar
+    # form then unpacks from a private alias, so that no name changes its type (numba).
+    clash = {str(s) for s in used} & argset
+
     def unpack(printer_is_np: bool) -> list[str]:
         lines = []
+        if not printer_is_np and fn.flat:
+            lines += [f"    _in_{n} = {n}" for n in (a.name for a in fn.args) if n in clash]
         for a in fn.args:
             if not printer_is_np and fn.flat:
                 if any(s in used for s in a.symbols):
                     names = [str(s) if s in used else "_" for s in a.symbols]
-                    lines.append(
-                        f"    {', '.join(names)}{',' if len(names) == 1 else ''} = {a.name}"
-                    )
+                    src = f"_in_{a.name}" if a.name in clash else a.name
+                    lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = {src}")
                 continue
             for i, s in enumerate(a.symbols):
                 if s in used:
@@ -354,6 +392,86 @@ def render_function(fn: Function) -> str:
     return "\n".join(b_lines) + "\n\n\n" + "\n".join(s_lines) + "\n"
 
 
+def fuse(fn: Function, arg: str, values: Sequence[sp.Expr], name: str, doc: str = "") -> Function:
+    """``fn`` with the vector argument ``arg`` computed inside it from the other arguments.
+
+    ``values[i]`` (an expression in the other arguments' symbols) replaces ``arg``'s i-th
+    symbol: a constant is substituted into every expression (SymPy drops what it zeroes), any
+    other value becomes a named intermediate of a first stage, so the result is one
+    straight-line program from one CSE over the values, the stages and the outputs (no
+    call, no tuple in between).  Used to fuse a built-in path's derivatives into a closed
+    loop (:mod:`bhq.codegen.loops`).
+    """
+    a = next(x for x in fn.args if x.name == arg)
+    vals = [sp.sympify(v) for v in values]
+    if len(vals) != len(a.symbols):
+        raise ValueError(f"{fn.name}: {len(vals)} values for the {len(a.symbols)} of {arg}")
+    const = {s: v for s, v in zip(a.symbols, vals, strict=True) if v.is_number}
+    first = tuple((s, v) for s, v in zip(a.symbols, vals, strict=True) if not v.is_number)
+    stages = tuple(tuple((k, e.xreplace(const)) for k, e in st) for st in fn.stages)
+    if first:
+        stages = (first + (stages[0] if stages else ()),) + stages[1:]
+    args = tuple(x for x in fn.args if x.name != arg)
+    expr = fn.expr.xreplace(const)
+    return Function(name, args, expr, doc or fn.doc, dict(fn.extra), stages, fn.flat)
+
+
+def fuse_source(loop_source: str, loop_name: str, path: Function, name: str) -> str:
+    """The scalar form of a generated closed loop with a path argument, fused with a path
+    given as a :class:`Function` of ``xy`` (run time: a formula path, SymPy only for it).
+
+    ``loop_source`` is the text of the generated module holding ``<loop_name>_1(y, fv, …)``
+    (flat, :func:`render_function`); the result is the text of ``<name>_1`` taking the same
+    arguments without ``fv``: the path's straight-line program (its own CSE, on private
+    names) at the state's (x, y), then the loop's program.  No call and no tuple in between,
+    the same as the built-in paths' fused forms (:func:`fuse`), whose single CSE the run
+    time cannot redo without the model's derivation.
+    """
+    import ast
+
+    tree = ast.parse(loop_source)
+    node = next(
+        (n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == f"{loop_name}_1"),
+        None,
+    )
+    if node is None:
+        raise ValueError(f"no scalar form {loop_name}_1 in the module")
+    lines = loop_source.splitlines()[node.lineno - 1 : node.end_lineno]
+    argnames = [a.arg for a in node.args.args]
+    if "fv" not in argnames or argnames[0] != "y":
+        raise ValueError(f"{loop_name}_1 has no path argument fv after the state y")
+    unpack = [i for i, ln in enumerate(lines) if ln.endswith(" = fv")]
+    if len(unpack) != 1:
+        raise ValueError(f"{loop_name}_1 does not unpack fv once")
+    targets = lines[unpack[0]].strip()[: -len(" = fv")]
+    (xy,) = path.args
+    priv = tuple(sp.Symbol(f"_p{s.name}", real=True) for s in xy.symbols)
+    pfn = Function(
+        "_path", (Arg("xy", priv),), path.expr.xreplace(dict(zip(xy.symbols, priv, strict=True))),
+        stages=path.stages, flat=True, extra={"cse_prefix": "_pc"},
+    )  # fmt: skip
+    prog, reduced = _program(pfn)
+    mp = _MathPrinter()
+    used = _used([r for _, r in prog] + list(reduced))
+    body = []
+    if any(s in used for s in priv):
+        names = [str(s) if s in used else "_" for s in priv]
+        body.append(f"    {', '.join(names)} = y[0], y[1]")
+    body += [f"    {sym} = {mp.doprint(val)}" for sym, val in prog]
+    body.append(f"    {targets} = {', '.join(mp.doprint(r) for r in reduced)}")
+    rest = [a for a in argnames if a != "fv"]
+    head = [
+        f"def {name}_1({', '.join(rest)}):",
+        f'    """{loop_name}_1 fused with a path: the arguments without fv, a tuple out."""',
+    ]
+    start = 1
+    if len(lines) > 1 and lines[1].lstrip().startswith('"""'):
+        start = 2
+    # The path first: the loop may rebind the name y (a coordinate) when it unpacks the state.
+    out = head + body + lines[start : unpack[0]] + lines[unpack[0] + 1 :]
+    return "\n".join(out) + "\n"
+
+
 def source_hash(*files: Path) -> str:
     """First 16 hex digits of the sha256 over the files' bytes, in order (for headers)."""
     h = hashlib.sha256()
@@ -428,6 +546,23 @@ def write_atomic(files: dict[Path, str]) -> list[Path]:
             if tmp.exists():
                 tmp.unlink()
     return changed
+
+
+def byte_compile(paths: Iterable[Path]) -> None:
+    """Write the bytecode cache of generated modules now (best effort).
+
+    A generated model module is large (its fused closed loops); compiling its source costs
+    a run a tenth of a second each time where Python does not write bytecode by itself
+    (``PYTHONDONTWRITEBYTECODE``, read-only trees), and reading a cached one costs nothing.
+    """
+    import py_compile
+
+    for p in paths:
+        if str(p).endswith(".py"):
+            try:
+                py_compile.compile(str(p), doraise=True)
+            except (OSError, py_compile.PyCompileError):
+                pass
 
 
 def diff_files(files: dict[Path, str]) -> dict[Path, str]:

@@ -31,6 +31,7 @@ from .emit import Arg, Function, header, render_module, source_hash
 from .kinematics import Kinematics, kinematics
 from .model import ModelSpec
 from .models import BUILTIN, load_model, model_source
+from .paths import BUILTIN_PATHS
 from .regressor import Regressor, reference_symbols
 
 __all__ = ["API", "Derivation", "derive", "functions", "module_text", "model_files"]
@@ -204,7 +205,9 @@ def functions(d: Derivation) -> list[Function]:
         fns += laws_mod.tracking_functions(d.tracking, q, v, p)
     from . import loops
 
-    fns += loops.loop_functions(d)
+    closed = loops.loop_functions(d)
+    fns += closed
+    fns += loops.fused_functions(closed)
     return fns
 
 
@@ -258,6 +261,10 @@ STATES = {states!r}
 #: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
 #: trajectory-tracking law on ref, docs/tracking.md).
 TASKS = {tasks!r}
+
+#: Built-in paths every closed loop with a path argument is also generated fused with:
+#: ``<loop>__<path>`` (e.g. ``rhs_pd__parabola``), the arguments of ``<loop>`` without ``fv``.
+FUSED_PATHS = {fused!r}
 
 
 def parameters(overrides=None, **kwargs):
@@ -320,6 +327,7 @@ def module_text(d: Derivation, command: str | None = None) -> str:
         gains=loops.gain_names(d),
         states=loops.state_names(d),
         tasks=loops.task_names(d),
+        fused=tuple(p.name for p in BUILTIN_PATHS if not p.segments),
     )
     return render_module(head, pre, functions(d))
 

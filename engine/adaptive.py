@@ -94,6 +94,8 @@ class AdaptiveSettings:
     v_max: float = 1e3
     tau_max: float = 1e3
     eps_sing: float = 1e-2
+    dense_check: bool = True
+    backend: str = "numpy"
 
 
 @dataclass
@@ -132,28 +134,43 @@ def _probe_factory(loop: Loop, inp=None, counter: dict | None = None):
     n_out = max(sl.stop for sl in loop.slices.values())
     nans = (math.nan,) * n_out
 
-    def rhs(t: float, y: np.ndarray):
+    def rhs_list(t: float, y: list):
+        """The right-hand side on a list (bhq.engine.dop853: nothing is converted)."""
         counter["n"] += 1
         try:
-            out = f(t, y.tolist())
+            out = f(t, y)
         except (ArithmeticError, ValueError):  # exactly singular (a zero pivot of M̄)
             out = nans
         cache["y"], cache["t"], cache["out"] = y, t, out
         return out[:ny]
 
-    def probe(t: float, y: np.ndarray) -> tuple:
+    def rhs(t: float, y: np.ndarray):
+        """The right-hand side on an array (SciPy's solvers)."""
+        out = rhs_list(t, y.tolist())
+        cache["y"] = y
+        return out
+
+    rhs.list = rhs_list  # type: ignore[attr-defined]
+
+    def prime(t: float, y: list, out: tuple) -> None:
+        """Cache an evaluation made elsewhere (the compiled solver's last stage)."""
+        cache["y"], cache["t"], cache["out"] = y, t, out
+
+    rhs.prime = prime  # type: ignore[attr-defined]
+
+    def probe(t: float, y) -> tuple:
         if cache["y"] is not y or cache["t"] != t:
-            rhs(t, y)
+            rhs_list(t, y) if isinstance(y, list) else rhs(t, y)
         out = cache["out"]
         a = out[ia]
-        anorm = max(abs(x) for x in a) if a else 0.0
+        anorm = max(map(abs, a)) if a else 0.0
         if anorm != anorm:  # nan: M̄ singular with r ≠ 0
             anorm = math.inf
         rzero = all(x == 0.0 for x in a)
         tau = out[itau] if itau is not None and not kin else None
         den = out[iden][0] if iden is not None else math.nan
-        vv = out[ivc] if kin else y[iv].tolist()
-        vnorm = max((abs(x) for x in vv), default=0.0)
+        vv = out[ivc] if kin else (y[iv] if isinstance(y, list) else y[iv].tolist())
+        vnorm = max(map(abs, vv), default=0.0)
         return tau, anorm, rzero, den, vnorm
 
     return rhs, probe, counter
@@ -178,8 +195,6 @@ def integrate_adaptive(
     ValueError
         If the initial state is already beyond the divergence bounds.
     """
-    import scipy.integrate as si
-
     y0 = np.asarray(y0, dtype=float)
     ts_state = loop.task.start(0.0, y0[None, :]) if state is None else state
     rhs, probe, counter = _probe_factory(loop, ts_state.scalar_input(0))
@@ -196,7 +211,7 @@ def integrate_adaptive(
         if not vn <= st.v_max:
             return f"|v| = {vn:.3g} rad/s exceeds v_max = {st.v_max:g}"
         if tau is not None:
-            tn = max((abs(x) for x in tau), default=0.0)
+            tn = max(map(abs, tau), default=0.0)
             if not tn <= st.tau_max:
                 return f"|tau| = {tn:.3g} N m exceeds tau_max = {st.tau_max:g}"
         return None
@@ -205,7 +220,22 @@ def integrate_adaptive(
     if why0 is not None:
         raise ValueError(f"initial state beyond the divergence bounds: {why0}")
 
-    solver_cls = st.method if isinstance(st.method, type) else getattr(si, st.method)
+    if st.method == "DOP853":
+        # The same method on lists (bhq.engine.dop853): SciPy is not imported; with the
+        # compiled backend its steps run compiled (the same arithmetic).
+        from .dop853 import DOP853 as solver_cls
+
+        fun = rhs.list
+        if st.backend == "numba":
+            from .compiled import adaptive_solver, supported
+
+            if supported(loop):
+                solver_cls = adaptive_solver(loop, counter, rhs.prime)
+    else:
+        import scipy.integrate as si
+
+        solver_cls = st.method if isinstance(st.method, type) else getattr(si, st.method)
+        fun = rhs
     method = getattr(st.method, "__name__", st.method)
     kwargs: dict[str, Any] = {"rtol": st.rtol, "atol": st.atol}
     if st.max_step is not None:
@@ -227,7 +257,7 @@ def integrate_adaptive(
     def new_solver(t: float, y: np.ndarray):
         t_ev = float(ts_state.next_time(np.zeros(1, dtype=np.int64))[0])
         bound = t_ev if t < t_ev < t_end else t_end
-        return solver_cls(rhs, t, y, bound, **kwargs)
+        return solver_cls(fun, t, y, bound, **kwargs)
 
     solver = new_solver(0.0, y0)
     prev_rzero = probe(0.0, y0)[2]
@@ -237,14 +267,15 @@ def integrate_adaptive(
 
     def restart(t: float, y: np.ndarray) -> None:
         """Apply the events due at (t, y) and restart the solver with the new mode's loop."""
-        nonlocal rhs, probe, g_fn, solver, prev_rzero
+        nonlocal rhs, fun, probe, g_fn, solver, prev_rzero
         ts_state.fire(t, y[None, :], rows0)
         rhs, probe, _ = _probe_factory(loop, ts_state.scalar_input(0), counter)
+        fun = rhs.list if st.method == "DOP853" else rhs
         g_fn = ts_state.switch_scalar(0)
         solver = new_solver(t, y)
         prev_rzero = probe(t, y)[2]
 
-    def emit(sol, t_hi: float, include_end: bool) -> None:
+    def emit(sol, t_lo: float, y_lo: np.ndarray, t_hi: float, include_end: bool) -> None:
         nonlocal k_next
         k_hi = k_next
         while k_hi <= n_out and t_grid[k_hi] <= t_hi * (1 + 1e-14):
@@ -253,8 +284,12 @@ def integrate_adaptive(
         if include_end and (tt.size == 0 or tt[-1] < t_hi):
             tt = np.append(tt, t_hi)
         if tt.size:
+            if st.dense_check and tt[0] < t_hi:
+                yy = _checked(sol, t_lo, y_lo, t_hi, tt, rhs, fun, solver_cls, kwargs)
+            else:
+                yy = sol(tt)
             ts.append(tt)
-            ys.append(sol(tt))
+            ys.append(yy)
         k_next = k_hi
 
     while True:
@@ -278,9 +313,10 @@ def integrate_adaptive(
             break
         n_steps += 1
         t_old, t_new, y_new = solver.t_old, solver.t, solver.y
-        why = bad(t_new, y_new)
+        y_key = getattr(solver, "y_list", y_new)  # what the last evaluation was cached on
+        why = bad(t_new, y_key)
         _, anorm_n, rzero_n, den_n, _ = (
-            probe(t_new, y_new) if why is None else (None, 0, True, 0, 0)
+            probe(t_new, y_key) if why is None else (None, 0, True, 0, 0)
         )
         sol = solver.dense_output()
         if why is not None:
@@ -339,13 +375,13 @@ def integrate_adaptive(
             # A state event within the step: stop at its first crossing and restart there.
             t_sw = _first_crossing(sol, t_old, t_new, g_fn)
             y_sw = np.array(sol(t_sw))
-            emit(sol, t_sw, include_end=False)
+            emit(sol, t_old, y_last, t_sw, include_end=False)
             y_last, t_last = y_sw, t_sw
             restart(t_sw, y_sw)
             if progress is not None:
                 progress(t_sw)
             continue
-        emit(sol, t_new, include_end=False)
+        emit(sol, t_old, y_last, t_new, include_end=False)
         y_last, t_last = y_new, t_new
         if progress is not None:
             progress(t_new)
@@ -367,7 +403,7 @@ def integrate_adaptive(
     wall = time.perf_counter() - wall0
 
     if status == "gimbal_lock" and sol is not None and t_stop > t_last:
-        emit(sol, t_stop, include_end=True)
+        emit(sol, t_last, y_last, t_stop, include_end=True)
     elif status != "ok" and ts[-1][-1] < t_last:
         ts.append(np.array([t_last]))
         ys.append(y_last[:, None])
@@ -395,6 +431,59 @@ def _first_crossing(sol, t_old: float, t_new: float, g_fn) -> float:
         else:
             hi = mid
     return hi
+
+
+#: Steps whose samples are recomputed: the dense output's estimated error at the step's
+#: middle, in units of the step's tolerance (the solver's RMS norm), above this.  The
+#: estimate runs about 1.8x the true error, so an accepted interpolant is off by about two
+#: local tolerances at most, below what the step ends accumulate over a run (about ten on
+#: the 60 s parabola run: there the written samples are within the step ends' own error of
+#: a tight-tolerance run, 18x that without the check; tests/test_fast.py).
+DENSE_LIMIT = 4.0
+
+
+def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun, solver_cls,
+             kwargs: dict) -> np.ndarray:  # fmt: skip
+    """The samples ``tt`` of a step from its dense output, or from a finer run where the
+    dense output is less accurate than the step.
+
+    The solver controls the error of its step ends; its interpolant between them (DOP853:
+    order 7) is not controlled and over long steps is an order of magnitude worse.  Its
+    error is estimated from its defect at the middle t_m: δ = p'(t_m) − f(t_m, p(t_m))
+    (p' by a central difference of p; one evaluation of f), e ≈ h |δ| (in the norm the
+    solver controls, atol + rtol |y|; on the 60 s parabola run it overestimates the true
+    midpoint error by about 1.8×, correlation 0.9 in log).  Where e exceeds
+    :data:`DENSE_LIMIT` the step is integrated again from its start, for its samples
+    only, with steps of h/k (the interpolant's error falls as h⁸: k = 2 gains 256), and the
+    samples are read from that run.  The run itself goes on from the step's own end.
+    """
+    h = t1 - t0
+    tm = t0 + 0.5 * h
+    eps = h * 1e-4
+    both = np.asarray(sol(np.concatenate([[tm - eps, tm, tm + eps], tt])))
+    p3, samples = both[:, :3], both[:, 3:]
+    pm = p3[:, 1]
+    delta = (p3[:, 2] - p3[:, 0]) / (2 * eps) - np.asarray(rhs(tm, pm), dtype=float)
+    scale = kwargs["atol"] + kwargs["rtol"] * np.abs(pm)
+    est = float(np.sqrt(np.mean((h * delta / scale) ** 2)))
+    if not est > DENSE_LIMIT:  # (a NaN estimate: leave the step as it is)
+        return samples
+    k = 2 if est < 128 else int(math.ceil((2 * est) ** 0.125))
+    kw = {**kwargs, "max_step": h / k, "first_step": h / k}
+    sub = solver_cls(fun, t0, y0, t1, **kw)
+    pieces = []
+    while sub.status == "running":
+        sub.step()
+        if sub.status == "failed":
+            return samples
+        pieces.append((sub.t, sub.dense_output()))
+    ends = np.array([p[0] for p in pieces])
+    out = np.empty((len(y0), tt.size))
+    idx = np.minimum(np.searchsorted(ends, tt, side="left"), len(pieces) - 1)
+    for j in np.unique(idx):
+        sel = idx == j
+        out[:, sel] = pieces[j][1](tt[sel])
+    return out
 
 
 def _find_lock(

@@ -12,15 +12,18 @@ state is ``y = [q | v | controller states]`` (the kinematic loop: ``[q]``; the o
 
     [dy | tau (n_u) | a (n_v) | vc (2) | den | s (2, SMC only)]
 
-(see the generated module's docstrings), from which :class:`Loop` slices.  The same
-generated function serves one state (its scalar form ``<name>_1``, plain floats in and
-out, for the adaptive integrator of ``bhq sim``) and a batch (its array form, with a
-leading batch axis and per-robot plant parameters and disturbance, for ``bhq sweep``
-and for the records of every run).
+(see the generated module's docstrings), from which :class:`Loop` slices.  The loop is
+bound fused with its path (:mod:`bhq.engine.fusion`: ``<loop>__<path>``, the path's
+derivatives computed inside), and its arguments by the generated signature, so a
+controller added later binds the same way.  The same generated function serves one state
+(its scalar form, plain floats in and out, for the adaptive integrator of ``bhq sim``) and
+a batch (its array form, with a leading batch axis and per-robot plant parameters and
+disturbance, for ``bhq sweep`` and for the records of every run).
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -30,6 +33,7 @@ import numpy as np
 from bhq.errors import BhqError
 
 from .disturbance import Disturbance
+from .fusion import fused
 from .models import Model
 from .paths import PathFunction
 from .tasks import PathTask, Task
@@ -122,6 +126,7 @@ class Loop:
     task: Task | None = None
     _fn1: Any = field(init=False, repr=False)
     _fnb: Any = field(init=False, repr=False)
+    fused: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         mod = self.model.module
@@ -143,9 +148,18 @@ class Loop:
                 f"model {self.model.name} has no {self.task.kind} closed loop for controller "
                 f"{self.controller!r} ({name}); regenerate it with bhq generate"
             )
-        self._fn1 = getattr(mod, f"{name}_1")
-        self._fnb = getattr(mod, name)
         self.suffix = suffix
+        self._fn1, self._fnb = getattr(mod, f"{name}_1"), getattr(mod, name)
+        self.fused = None
+        if self.controller == OPEN_LOOP:
+            self._args = ("y", "tau", "d", "pp")
+        else:
+            # the arguments after y and the law's input (fv or ref)
+            self._args = ("y", *tuple(inspect.signature(self._fnb).parameters)[2:])
+            if self.task.kind == "path" and len(self.path.segments) <= 1:
+                # A single path: the loop fused with it (bhq.engine.fusion), fv computed
+                # inside; a path made of pieces or a reference feeds the generic loop.
+                self.fused = fused(mod, name, self.path)
         self.pc = np.asarray(self.pc, dtype=float)
         self.pp = np.asarray(self.pp, dtype=float)
         self.dP = self.model.P(self.pc) - self.model.P(self.pp)
@@ -219,6 +233,7 @@ class Loop:
         input (a :meth:`bhq.engine.tasks.TaskState.scalar_input`); default the path's fv.
         """
         fn, d1 = self._fn1, self._d1
+        own = inp
         if inp is None:
             path = self.path.scalar
 
@@ -226,15 +241,33 @@ class Loop:
                 return path(y[:2])
 
         g, pc, pp, dP = list(self.g), self.pc.tolist(), self.pp.tolist(), self.dP.tolist()
-        ctrl = self.controller
-        if ctrl == OPEN_LOOP:
+        if self.controller == OPEN_LOOP:
             inputs = self.inputs
             return lambda t, y: fn(y, inputs(t), d1(t), pp)
-        if ctrl == "kinematic":
+        names = self._args[1:]
+        if own is None and self.fused is not None:  # fv inside: the fused form
+            fn = self.fused.scalar
+            # The common signatures bound directly (a lambda per call costs the least).
+            if names == ("g", "pc", "pp"):
+                return lambda t, y: fn(y, g, pc, pp)
+            if names == ("d", "g", "pc", "pp", "dP"):
+                return lambda t, y: fn(y, d1(t), g, pc, pp, dP)
+            if names == ("d", "g", "pc", "pp"):
+                return lambda t, y: fn(y, d1(t), g, pc, pp)
+        elif names == ("g", "pc", "pp"):
             return lambda t, y: fn(y, inp(t, y), g, pc, pp)
-        if ctrl == "pd":
+        elif names == ("d", "g", "pc", "pp", "dP"):
             return lambda t, y: fn(y, inp(t, y), d1(t), g, pc, pp, dP)
-        return lambda t, y: fn(y, inp(t, y), d1(t), g, pc, pp)
+        elif names == ("d", "g", "pc", "pp"):
+            return lambda t, y: fn(y, inp(t, y), d1(t), g, pc, pp)
+        const = {"g": g, "pc": pc, "pp": pp, "dP": dP}
+
+        def rest(t):
+            return [d1(t) if n == "d" else const[n] for n in names]
+
+        if own is None and self.fused is not None:
+            return lambda t, y: fn(y, *rest(t))
+        return lambda t, y: fn(y, inp(t, y), *rest(t))
 
     # -- a batch: records and sweeps --------------------------------------------------------
     def batch(
@@ -261,13 +294,14 @@ class Loop:
             tt = np.broadcast_to(np.asarray(t, dtype=float), (Y.shape[0],))
             u = np.array([self.inputs(float(ti)) for ti in tt], dtype=float).reshape(Y.shape[0], -1)
             return rows_call(fn, Y, u, d, pp)
+        vals = {"d": d, "g": self.g, "pc": self.pc, "pp": pp}
+        if "dP" in self._args:
+            vals["dP"] = self.model.P(self.pc) - self.model.P(pp)
+        rest = [vals[n] for n in self._args[1:]]
+        if inp is None and self.fused is not None:
+            return rows_call(self.fused.batch, Y, *rest)
         fv = self.task.input_static(t, Y) if inp is None else inp
-        if self.controller == "kinematic":
-            return rows_call(fn, Y, fv, self.g, self.pc, pp)
-        if self.controller == "pd":
-            dP = self.model.P(self.pc) - self.model.P(pp)
-            return rows_call(fn, Y, fv, d, self.g, self.pc, pp, dP)
-        return rows_call(fn, Y, fv, d, self.g, self.pc, pp)
+        return rows_call(fn, Y, fv, *rest)
 
     def evaluate(self, t: float | np.ndarray, Y: np.ndarray, **kw) -> dict[str, np.ndarray]:
         """The named outputs for a batch (``dy``, ``tau``, ``a``, ``vc``, ``den``, ``s``,

@@ -6,8 +6,8 @@
 * a generated module file (``bhq generate --model FILE --out DIR`` wrote it): imported
   from its path, after its header and interface version are checked — no SymPy;
 * a model source file defining ``MODEL = ModelSpec(...)``: generated on first use into
-  the cache (:func:`cache_dir`), keyed by the sha256 of its bytes, the SymPy version and
-  the bhq version, and reused afterwards; an edited source gets a new key and is
+  the cache (:func:`cache_dir`), keyed by the sha256 of its bytes, the SymPy version, the
+  bhq version and the generator's own sources, and reused afterwards; an edited source gets a new key and is
   regenerated.  Only this case imports SymPy.
 
 The :class:`Model` wrapper exposes the module's self-description (coordinate,
@@ -274,8 +274,25 @@ def _source_key(path: Path) -> str:
     except importlib.metadata.PackageNotFoundError:  # pragma: no cover
         sympy_version = "none"
     h = hashlib.sha256(path.read_bytes())
-    h.update(f"|sympy {sympy_version}|bhq {__version__}|api {API}".encode())
+    h.update(f"|sympy {sympy_version}|bhq {__version__}|api {API}|".encode())
+    h.update(_generator_fingerprint().encode())
     return h.hexdigest()[:16]
+
+
+def _generator_fingerprint() -> str:
+    """The sha256 of the code generator's own sources (bhq.codegen), found without importing
+    it: a changed generator (a checkout between releases) writes other modules, so a module
+    cached by the old one is not reused."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("bhq.codegen")
+    if spec is None or not spec.submodule_search_locations:  # pragma: no cover
+        return "none"
+    root = Path(next(iter(spec.submodule_search_locations)))
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
 
 
 def default_derive_time_limit() -> float:
@@ -295,7 +312,7 @@ def _generate_into_cache(path: Path, quiet: bool, time_limit: float | None = Non
     target = cache_dir() / "models" / f"{path.stem}-{key}.py"
     if target.is_file():
         return target
-    from bhq.codegen.emit import write_atomic
+    from bhq.codegen.emit import byte_compile, write_atomic
     from bhq.codegen.kinematics import kinematics
     from bhq.codegen.models import load_model as load_source
     from bhq.codegen.pipeline import derive, module_text
@@ -317,6 +334,7 @@ def _generate_into_cache(path: Path, quiet: bool, time_limit: float | None = Non
         text = module_text(d, command=f"bhq generate --model {path}")
     try:
         write_atomic({target: text})
+        byte_compile([target])
     except OSError as exc:
         raise BhqError(
             f"cannot write the model cache {target.parent}: {exc.strerror or exc}"
@@ -385,6 +403,7 @@ def model_from_text(text: str, spec: str = "<text>") -> Model:
     _check_generated(path, text)
     mod = ModuleType(f"_bhq_model_text_{key}")
     mod.__file__ = str(path)
+    mod.__bhq_source__ = text  # for the run-time fusion and the compiled backend
     try:
         exec(compile(text, str(path), "exec"), mod.__dict__)
     except Exception as exc:

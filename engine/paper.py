@@ -259,29 +259,42 @@ def run_paper(
 
 def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, PaperRun]:
     from .outputs import check_writable
-    from .run import run_sim
     from .rundir import write_folder
-    from .settings import SimConfig, merge
 
     check_writable(out)
     chosen = [sc for sc in SCENARIOS if only is None or sc.key in only]
     left = {fig: sum(sc.fig == fig for sc in chosen) for fig in {sc.fig for sc in chosen}}
     runs: dict[str, PaperRun] = {}
     t0 = time.perf_counter()
-    for sc in chosen:
-        cfg = merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key)
-        res = run_sim(cfg, progress=False)
-        runs[sc.key] = PaperRun(sc, res, _summarise(sc, res))
-        if progress is not None:
-            s = runs[sc.key].summary
-            progress(
-                f"{sc.key}: {s['status']} at t = {s['t_stop']:.3g} s, "
-                f"integration {s['wall']:.3f} s, {s['nfev']} RHS evaluations"
-            )
-        left[sc.fig] -= 1
-        if plot and not left[sc.fig]:  # the figure's runs are done: drawn while the rest run
-            mine = [r for r in runs.values() if r.scenario.fig == sc.fig]
-            worker.submit(f"fig{sc.fig}", "paper", figure_data(sc.fig, mine))
+    # The runs are independent: on several cores they run in worker processes, in order of
+    # submission, and are taken in scenario order (the same results as one by one).  Each
+    # figure is handed to the figure drawer as soon as its runs are done.
+    pool = _pool(len(chosen))
+    try:
+        futures = [pool.submit(_run_scenario, sc.key) for sc in chosen] if pool else []
+        for i, sc in enumerate(chosen):
+            res = futures[i].result() if pool else _run_scenario(sc.key)
+            runs[sc.key] = PaperRun(sc, res, _summarise(sc, res))
+            if progress is not None:
+                s = runs[sc.key].summary
+                progress(
+                    f"{sc.key}: {s['status']} at t = {s['t_stop']:.3g} s, "
+                    f"integration {s['wall']:.3f} s, {s['nfev']} RHS evaluations"
+                )
+            left[sc.fig] -= 1
+            if plot and not left[sc.fig]:  # drawn while the rest run
+                mine = [r for r in runs.values() if r.scenario.fig == sc.fig]
+                worker.submit(f"fig{sc.fig}", "paper", figure_data(sc.fig, mine))
+    except BaseException:
+        if pool is not None:
+            for p in list(getattr(pool, "_processes", {}).values()):
+                p.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            pool = None
+        raise
+    finally:
+        if pool is not None:
+            pool.shutdown()
     wall_runs = time.perf_counter() - t0
     files: dict[str, bytes] = {}
     if plot:
@@ -291,6 +304,32 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
     files["REPORT.md"] = render_report(runs, wall_runs, wall_total).encode()
     write_folder(out, files)
     return runs
+
+
+def _run_scenario(key: str) -> Any:
+    """One scenario's run (a top-level function: the paper's process pool maps it)."""
+    from .run import run_sim
+    from .settings import SimConfig, merge
+
+    sc = next(s for s in SCENARIOS if s.key == key)
+    cfg = merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key)
+    return run_sim(cfg, progress=False)
+
+
+def _pool(n_runs: int) -> Any:
+    """A process pool for the runs (fork), or None on one core / for one run."""
+    import os
+
+    workers = min(os.cpu_count() or 1, n_runs)
+    if workers < 2 or os.environ.get("BHQ_NO_FORK"):
+        return None
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    try:
+        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"))
+    except (OSError, ValueError):  # pragma: no cover - no fork here
+        return None
 
 
 # -- figures -----------------------------------------------------------------------------

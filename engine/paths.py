@@ -66,6 +66,9 @@ class PathFunction:
     scalar : callable
         ``scalar([x, y]) -> (f, f_x, f_y, f_xx, f_xy, f_yy)``: plain floats, for the
         closed loop's hot path.
+    function : bhq.codegen.emit.Function or None
+        A formula path's derivatives as the emitter's function of ``xy`` (the closed loops
+        are fused with it at run time, :mod:`bhq.engine.fusion`); ``None`` for a built-in.
     """
 
     def __init__(
@@ -76,6 +79,7 @@ class PathFunction:
         fv: Callable[[np.ndarray], np.ndarray],
         scalar: Callable,
         description: str = "",
+        function: object = None,
     ) -> None:
         self.name = name
         self.formula = formula
@@ -83,6 +87,8 @@ class PathFunction:
         self.description = description
         self._fv = fv
         self.scalar = scalar
+        self.function = function
+        self.source: str | None = None
 
     def __call__(self, xy: np.ndarray) -> np.ndarray:
         """``fv`` at ``xy`` of shape ``(..., 2)`` → ``(..., 6)``."""
@@ -91,6 +97,16 @@ class PathFunction:
     def f(self, xy: np.ndarray) -> np.ndarray:
         """The path function ``f`` (the tracking error ``e_p``, Eq. 20) at ``xy``."""
         return self(xy)[..., 0]
+
+    def __reduce__(self):
+        # Picklable (a figure process gets a run's result): a built-in by its name, a
+        # formula by its generated code, rebuilt without SymPy.
+        if self.builtin and " segment " in self.name:  # a built-in path's segment
+            key, i = self.name.rsplit(" segment ", 1)
+            return (_builtin_segment, (key, int(i) - 1))
+        if self.builtin:
+            return (load_path, (self.name,))
+        return (_from_source, (self.name, self.source))
 
     def __repr__(self) -> str:
         kind = "built-in" if self.builtin else "formula"
@@ -140,6 +156,11 @@ class SegmentedPath(PathFunction):
     @property
     def segments(self) -> tuple[Segment, ...]:
         return self._segments
+
+    def __reduce__(self):
+        # Picklable (the paper's process pool returns a run's result): rebuilt from what
+        # was typed (its name: a built-in name, the segment text or the waypoint file).
+        return (load_path, (self.name,))
 
     def region(self, xy: np.ndarray) -> np.ndarray:
         """Index of the first segment whose condition does not hold at ``xy`` (..., 2)."""
@@ -228,8 +249,13 @@ def _formula_path(text: str) -> PathFunction:
     # The code exec'd is printed from SymPy expressions built by the whitelisting
     # parser, never from the user's text.
     func = emit.Function("formula_path", (XY,), sp.Matrix(fvs), flat=True)
+    return _from_source(text, emit.render_module("", "", [func]), func)
+
+
+def _from_source(text: str, source: str, func: object = None) -> PathFunction:
+    """A formula path from its generated code (no SymPy: how a pickled path is rebuilt)."""
     namespace: dict = {}
-    exec(compile(emit.render_module("", "", [func]), "<bhq formula path>", "exec"), namespace)
+    exec(compile(source, "<bhq formula path>", "exec"), namespace)
     gen, gen1 = namespace["formula_path"], namespace["formula_path_1"]
 
     def fv(xy: np.ndarray) -> np.ndarray:
@@ -245,7 +271,9 @@ def _formula_path(text: str) -> PathFunction:
         except (ValueError, ZeroDivisionError, OverflowError):
             return tuple(fv(np.asarray(xy, dtype=float)).tolist())  # nan/inf, as numpy gives
 
-    return PathFunction(text, text, False, fv, scalar, "user formula")
+    path = PathFunction(text, text, False, fv, scalar, "user formula", func)
+    path.source = source
+    return path
 
 
 def _condition(text: str, what: str) -> tuple[Callable, Callable]:
@@ -499,13 +527,39 @@ def load_path(spec: str) -> PathFunction:
         raise
 
 
-def _flat0(g: Callable) -> Callable:
+def _builtin_segment(key: str, i: int) -> PathFunction:
+    """Segment ``i`` of the built-in path made of pieces ``key`` (unpickling)."""
+    return load_path(key).segments[i].path
+
+
+class _flat0:  # noqa: N801  (a picklable closure: the paper's pool returns results)
     """A generated condition ``xy -> (..., 1)`` as ``xy -> (...)``."""
-    return lambda xy: np.asarray(g(np.asarray(xy, dtype=float)))[..., 0]
+
+    __slots__ = ("g",)
+
+    def __init__(self, g: Callable) -> None:
+        self.g = g
+
+    def __call__(self, xy):
+        return np.asarray(self.g(np.asarray(xy, dtype=float)))[..., 0]
+
+    def __reduce__(self):
+        return (_flat0, (self.g,))
 
 
-def _flat1(g1: Callable) -> Callable:
-    return lambda xy: float(g1(xy)[0])
+class _flat1:  # noqa: N801
+    """The scalar form of :class:`_flat0`."""
+
+    __slots__ = ("g1",)
+
+    def __init__(self, g1: Callable) -> None:
+        self.g1 = g1
+
+    def __call__(self, xy) -> float:
+        return float(self.g1(xy)[0])
+
+    def __reduce__(self):
+        return (_flat1, (self.g1,))
 
 
 def describe_paths() -> list[tuple[str, str, str]]:

@@ -155,7 +155,8 @@ def build(
     return Built(cfg, model, path, loop, y0, pc, pp, task)
 
 
-def _integrate_setvalued(b: Built, progress, deadline) -> tuple[Integration, np.ndarray]:
+def _integrate_setvalued(b: Built, progress, deadline, backend: str = "numpy"
+                         ) -> tuple[Integration, np.ndarray]:  # fmt: skip
     """The SMC with the exact sgn: the batch scheme on one robot, resampled to the grid."""
     from .batch import STATUS_NAMES, Bounds, Robots
     from .setvalued import integrate_smc
@@ -165,7 +166,16 @@ def _integrate_setvalued(b: Built, progress, deadline) -> tuple[Integration, np.
     bounds = Bounds(cfg.accel_max, cfg.v_max, cfg.tau_max)
     wall0 = time.perf_counter()
     res = integrate_smc(
-        b.loop, robots, cfg.t_end, cfg.smc_h, cfg.smc_h_reach, bounds, progress, True, deadline
+        b.loop,
+        robots,
+        cfg.t_end,
+        cfg.smc_h,
+        cfg.smc_h_reach,
+        bounds,
+        progress,
+        True,
+        deadline,
+        backend=backend,
     )
     wall = time.perf_counter() - wall0
     rec = res.record
@@ -236,20 +246,29 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     method = resolve_method(replace(cfg, controller=loop.controller)) if loop.controller != OPEN_LOOP else (
         cfg.method if cfg.method not in ("auto", "set-valued") else "DOP853"
     )  # fmt: skip
-    if method != "set-valued":
+    if method not in ("set-valued", "DOP853"):
         import scipy.integrate  # noqa: F401  (a one-time import is not the run's time)
-    bar = Progress(cfg.t_end, enabled=progress)
+    from .compiled import resolve_sim
+
+    backend = resolve_sim(cfg, method) if loop.fused is not None else "numpy"
+    # The compiled set-valued driver runs the whole integration at once (no progress to
+    # show); the compiled DOP853 is driven step by step from here, as the NumPy one.
+    whole = backend == "numba" and method == "set-valued"
+    bar = Progress(cfg.t_end, enabled=False if whole else progress)
     limit = getattr(cfg, "time_limit", None) if deadline is None else None
     if limit is not None:  # the run's wall-clock bound, from the start of the integration
         deadline = time.monotonic() + float(limit)
     info: dict[str, Any] = {}
     try:
         if method == "set-valued":
-            integ, info = _integrate_setvalued(b, bar.update if bar.enabled else None, deadline)
+            integ, info = _integrate_setvalued(
+                b, bar.update if bar.enabled else None, deadline, backend
+            )
+            backend = info.get("backend", "numpy")
         else:
             st = AdaptiveSettings(
                 cfg.t_end, cfg.dt_out, method, cfg.rtol, cfg.atol, cfg.max_step,
-                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing,
+                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing, backend=backend,
             )  # fmt: skip
             integ = integrate_adaptive(
                 loop, b.y0, st, bar.update if bar.enabled else None, deadline
@@ -303,6 +322,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
         res.status = res.metrics["status"] = "not_converged"
         res.message = res.metrics["message"] = _not_converged(res, cfg)
     res.metrics.update(_run_metrics(cfg, b, loop, res, info))
+    res.metrics["backend"] = backend  # which arithmetic ran: numpy or numba
     return res
 
 

@@ -259,6 +259,11 @@ SETTINGS: tuple[Setting, ...] = (
        "streamed to disk as they finish", nonneg, SWEEP),
     _S("resume", False, "bool", "", "continue the interrupted sweep of the same arguments in "
        "--out: only the chunks not yet on disk are run", None, SWEEP),
+    _S("backend", "auto", "str", "", "arithmetic: numpy, numba (the compiled backend, pip install "
+       "'bhq[fast]'; compiled code cached on disk) or auto (numba where installed, for sweeps and "
+       "for sim runs of at least backend_min_t simulated seconds)", choice("auto", "numpy", "numba")),
+    _S("backend_min_t", 600.0, "float", "s", "auto backend: the shortest bhq sim run (t_end) that "
+       "uses numba (its import and cache load cost about 0.5 s)", positive, SIM),
 )  # fmt: skip
 
 _BY_NAME = {s.name: s for s in SETTINGS}

@@ -53,6 +53,7 @@ from .batch import (
     classify,
     stops_agree,
 )
+from .fusion import fused
 from .loop import Gen, Loop
 
 __all__ = ["solve_switch", "SMCStep", "integrate_smc", "choose_dt_smc"]
@@ -148,8 +149,13 @@ class SMCStep:
         m = loop.model.module
         self.loop, self.bounds = loop, bounds
         sfx = loop.suffix
-        self.implicit = Gen.of(m, f"smc_implicit{sfx}")
-        self.advance = Gen.of(m, f"smc_advance{sfx}")
+        if loop.fused is not None:  # a single path: the step's pieces fused with it
+            fi, fa = fused(m, "smc_implicit", loop.path), fused(m, "smc_advance", loop.path)
+            self.implicit, self.advance = Gen(fi.batch, fi.scalar), Gen(fa.batch, fa.scalar)
+        else:  # the task's input fed to the generic pieces (bhq.engine.tasks)
+            self.implicit = Gen.of(m, f"smc_implicit{sfx}")
+            self.advance = Gen.of(m, f"smc_advance{sfx}")
+        self.fuse = loop.fused is not None
         self.plant, self.margin = Gen.of(m, "plant"), Gen.of(m, "singular_margin")
         self.state = (
             loop.task.start(0.0, np.asarray(robots.y0, dtype=float)) if state is None else state
@@ -167,12 +173,13 @@ class SMCStep:
         nq, nv, ny, g, pc = self.nq, self.nv, self.ny, self.g, self.pc
         d = self.d(t, rows)
         fv = self.state.input(t, Y, rows)
-        G = self.implicit(Y, fv, d, g, pc, pp, [h])
+        inp = () if self.fuse else (fv,)
+        G = self.implicit(Y, *inp, d, g, pc, pp, [h])
         n0, n1, z0, z1, inside = solve_switch(
             G[:, 0], G[:, 1], G[:, 2], G[:, 3], G[:, 6], G[:, 4], G[:, 5], self.width
         )
         sz = np.stack([n0, n1, z0, z1], -1)
-        out = self.advance(Y, fv, d, g, pc, pp, [h], sz)
+        out = self.advance(Y, *inp, d, g, pc, pp, [h], sz)
         Yn, tau = out[:, :ny], out[:, ny:]
         task = self.loop.task
         epn = task.error(Yn, self.state.input(t + h, Yn, rows))
@@ -195,6 +202,13 @@ class SMCStep:
                 "bad": bad, "lock": lock, "why": why}  # fmt: skip
 
 
+#: The longest run (macro steps) given to the compiled driver under a wall-clock deadline:
+#: about 5 s of compiled work for one robot (measured 0.5 us a macro step with the record,
+#: model paper, circle, 300 s), far within any sensible time limit; a longer run goes to the
+#: NumPy scheme, which stops at the deadline.
+COMPILED_MAX_STEPS = 1e7
+
+
 def integrate_smc(
     loop: Loop,
     robots: Robots,
@@ -205,6 +219,8 @@ def integrate_smc(
     progress: Callable[[float], None] | None = None,
     record: bool = False,
     deadline: float | None = None,
+    *,
+    backend: str = "numpy",
 ) -> BatchResult:
     """Integrate N SMC robots with the scheme (macro step ``dt``, reaching substep ``dt_reach``).
 
@@ -214,8 +230,18 @@ def integrate_smc(
     robot's own steps.  With ``record=True`` (a batch of one) every step's end state and
     applied torque of robot 0 are kept: ``record["Y"]`` is (K, n_y).  ``deadline``: a
     ``time.monotonic()`` value after which the integration stops at the end of a macro step
-    (``info["interrupted"]`` is then the time reached).
+    (``info["interrupted"]`` is then the time reached).  ``backend="numba"``: the compiled
+    driver (:func:`bhq.engine.compiled.integrate_smc`; its ``n_rhs`` counts robot-steps).
     """
+    from .batch import compiled_ok
+
+    # The compiled driver records a batch of one (bhq sim), as this scheme does.  It cannot
+    # look at a wall-clock deadline: it takes runs short enough to end well within one.
+    short = deadline is None or t_end / dt <= COMPILED_MAX_STEPS
+    if short and compiled_ok(loop, backend, progress, record and robots.n > 1):
+        from . import compiled
+
+        return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record)
     n, n_steps, H = _prepare(robots, t_end, dt)
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
     hr = H / n_sub
@@ -364,6 +390,7 @@ def choose_dt_smc(
     dt_reach_min: float = 1e-7,
     max_steps: int = 200_000,
     bounds: Bounds = DEFAULT_BOUNDS,
+    backend: str = "numpy",
 ) -> tuple[float, dict[str, Any]]:
     """Macro step and reaching substep of :func:`integrate_smc` by step doubling.
 
@@ -386,7 +413,7 @@ def choose_dt_smc(
     levels: list[dict[str, Any]] = []
 
     def run(dt: float, hr: float) -> BatchResult:
-        return integrate_smc(loop, robots, t_end, dt, hr, bounds)
+        return integrate_smc(loop, robots, t_end, dt, hr, bounds, backend=backend)
 
     def agree(stage: str, prev: BatchResult, fine: BatchResult) -> bool:
         same = stops_agree(prev, fine)

@@ -59,6 +59,8 @@ __all__ = [
     "sample",
     "run_chunk",
     "pilot_indices",
+    "distinct_pilots",
+    "backend_of",
     "plan",
     "run_sweep",
     "summarize",
@@ -302,7 +304,7 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
     s = sample(spec, indices)
     res = integrate(
         _loop(spec), _robots(spec, s), spec.cfg.t_end, spec.dt, _bounds(spec.cfg),
-        dt_reach=spec.dt_reach if spec.dt_reach > 0 else None,
+        dt_reach=spec.dt_reach if spec.dt_reach > 0 else None, backend=backend_of(spec),
     )  # fmt: skip
     names = [k for k in s if k != "index"]
     tol = spec.cfg.success_tol
@@ -353,6 +355,15 @@ def _task_columns(task: Any, res: Any) -> dict[str, Any]:
     return out
 
 
+def backend_of(spec: SweepSpec) -> str:
+    """The backend a sweep's chunks and step check run on (:func:`bhq.engine.compiled.resolve`:
+    ``auto`` is numba where it is installed and the loop is one the compiled drivers take)."""
+    from .compiled import resolve, supported
+
+    b = resolve(spec.cfg.backend, batch=True)
+    return b if b == "numpy" or supported(_loop(spec)) else "numpy"
+
+
 def pilot_indices(spec: SweepSpec, size: int = 8) -> list[int]:
     """Robots of the accuracy check: the first ``size`` and the extremes of every sampled
     quantity (largest amplitude, smallest and largest of every varied value)."""
@@ -365,17 +376,33 @@ def pilot_indices(spec: SweepSpec, size: int = 8) -> list[int]:
     return sorted(idx)
 
 
+def distinct_pilots(spec: SweepSpec, indices: list[int]) -> list[int]:
+    """The pilot robots that differ: of robots with equal sampled values (plant, start,
+    amplitude) the first only — identical robots have identical runs (the arithmetic is
+    row-wise), so checking the step on one of them checks it on all."""
+    s = sample(spec, indices)
+    cols = [np.asarray(v, dtype=float) for k, v in s.items() if k != "index"]
+    table = np.stack(cols, axis=-1) if cols else np.zeros((len(indices), 0))
+    _, first = np.unique(table, axis=0, return_index=True)
+    return [indices[i] for i in sorted(first)]
+
+
 def plan(spec: SweepSpec) -> SweepSpec:
     """``spec`` with ``dt`` (and for the SMC ``dt_reach``) chosen by step doubling on the
-    pilot robots (:func:`bhq.engine.batch.choose_dt`)."""
+    distinct pilot robots (:func:`pilot_indices`, :func:`distinct_pilots`;
+    :func:`bhq.engine.batch.choose_dt`), on the sweep's backend."""
     from .batch import choose_dt
 
     cfg = spec.cfg
-    s = sample(spec, pilot_indices(spec))
+    pilots = distinct_pilots(spec, pilot_indices(spec))
+    s = sample(spec, pilots)
+    backend = backend_of(spec)
     dt, info = choose_dt(
         _loop(spec), _robots(spec, s), cfg.t_end, tol=cfg.tol, smc_tol=cfg.smc_tol,
-        smc_rtol=cfg.smc_rtol, bounds=_bounds(cfg),
+        smc_rtol=cfg.smc_rtol, bounds=_bounds(cfg), backend=backend,
     )  # fmt: skip
+    info["backend"] = backend
+    info["pilots"] = pilots
     return replace(spec, dt=dt, dt_info=info, dt_reach=float(info.get("dt_reach", 0.0)))
 
 
@@ -482,6 +509,7 @@ def summary_doc(
             "final_abs_e_p_quantiles_ok": qs,
             "by_amplitude": per_amp,
             "dt": spec.dt,
+            "backend": spec.dt_info.get("backend", backend_of(spec)),
             "dt_reach": spec.dt_reach if c == "smc" else None,
             "boundary_layer": spec.cfg.boundary_layer if c == "smc" else None,
             "dt_check": spec.dt_info,
@@ -560,9 +588,11 @@ def render_sweep(
 
 def build_specs(cfg: Any, controllers: tuple[str, ...]) -> list[SweepSpec]:
     """Validate the sweep settings and build one (unplanned) spec per controller."""
+    from .compiled import resolve
     from .models import load_model
     from .run import controller_of
 
+    resolve(cfg.backend, batch=True)  # numba asked for but not installed: one line, now
     model = load_model(cfg.model)
     n = cfg.n
     if isinstance(n, bool) or not isinstance(n, int) or n <= 0:

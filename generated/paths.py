@@ -61,7 +61,7 @@ def circle(xy):
 def circle_1(xy):
     """Scalar form of :func:`circle`: sequences of floats in, a tuple out."""
     x, y = xy
-    return (x**2 + y**2 - 16, 2*x, 2*y, 2, 0, 2)
+    return ((x*x) + (y*y) - 16, 2*x, 2*y, 2, 0, 2)
 
 
 def line(xy):
@@ -134,7 +134,7 @@ def parabola(xy):
 def parabola_1(xy):
     """Scalar form of :func:`parabola`: sequences of floats in, a tuple out."""
     x, y = xy
-    return (x**2 - 1/2*y - 16, 2*x, -1/2, 2, 0, 0)
+    return ((x*x) - 1/2*y - 16, 2*x, -1/2, 2, 0, 0)
 
 
 def circle_line_seg0(xy):
@@ -172,7 +172,7 @@ def circle_line_seg0(xy):
 def circle_line_seg0_1(xy):
     """Scalar form of :func:`circle_line_seg0`: sequences of floats in, a tuple out."""
     x, y = xy
-    return (x**2 + y**2 - 16, 2*x, 2*y, 2, 0, 2)
+    return ((x*x) + (y*y) - 16, 2*x, 2*y, 2, 0, 2)
 
 
 def circle_line_until0(xy):
@@ -277,7 +277,8 @@ def traj_circle(t):
 
 def traj_circle_1(t):
     """Scalar form of :func:`traj_circle`: sequences of floats in, a tuple out."""
-    t, = t
+    _in_t = t
+    t, = _in_t
     _x0 = (1/20)*t
     _x1 = math.cos(_x0)
     _x2 = math.sin(_x0)
@@ -322,7 +323,8 @@ def traj_figure_eight(t):
 
 def traj_figure_eight_1(t):
     """Scalar form of :func:`traj_figure_eight`: sequences of floats in, a tuple out."""
-    t, = t
+    _in_t = t
+    t, = _in_t
     _x0 = (1/20)*t
     _x1 = math.sin(_x0)
     _x2 = (1/10)*t

@@ -167,7 +167,9 @@ def test_killed_worker_loses_nothing(reference, tmp_path):
     chunks run again on the other (and the restarted) worker; runs.csv is the reference."""
     pytest.importorskip("distributed")
     psutil = pytest.importorskip("psutil")
-    proc = _sweep(tmp_path, "--scheduler", "local:2")
+    # NumPy backend: its chunks take long enough that the killed worker has one in flight
+    # (compiled, the sweep can finish first); runs.csv is the same bytes on either backend.
+    proc = _sweep(tmp_path, "--scheduler", "local:2", "--backend", "numpy")
     _wait_for_chunks(tmp_path, 2, proc)
     workers = [
         p for p in psutil.Process(proc.pid).children()

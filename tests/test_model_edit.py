@@ -21,7 +21,8 @@ def test_edited_model_generates_and_passes_every_proof(aniso_file, tmp_path):
     out = tmp_path / "gen"
     r = run_bhq("generate", "--model", str(aniso_file), "--out", str(out))
     assert r.returncode == 0, r.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["aniso.py"]
+    # the module (and its bytecode: generated modules are byte-compiled when written)
+    assert sorted(p.name for p in out.iterdir() if p.name != "__pycache__") == ["aniso.py"]
     rep = check(out, str(aniso_file), n_states=200)
     assert not rep.stale
     names = {p.name for _, p in rep.proofs}

@@ -257,7 +257,8 @@ def test_default_run_dir_and_slug():
     assert d() == "out/parabola-pd"
     assert d(path="circle", controller="smc") == "out/circle-smc"
     assert d(model="paper") == "out/parabola-pd-paper"
-    assert d(model="bhq1") == "out/parabola-kinematic-bhq1"
+    # bhq1's own default controller (pendulum), from its generated module
+    assert d(model="bhq1") == f"out/parabola-{models['bhq1'].default_controller}-bhq1"
     # Any non-default setting (parameters included) adds a hash: different runs, different folders.
     varied = [d(t_end=30.0), d(t_end=31.0), d(param={"m": 2.4}), d(plant={"m": 2.4}), d(k=2.0)]
     assert len(set(varied)) == len(varied)
