@@ -3,17 +3,13 @@
 from __future__ import annotations
 
 import math
-import os
-import subprocess
-import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-__all__ = ["ROOT", "per_call", "best", "fresh", "bhq_cmd", "numba_available", "lambdify_loop"]
+__all__ = ["ROOT", "per_call", "best", "numba_available", "lambdify_loop"]
 
 
 def per_call(fn: Callable[[], object], n: int, repeat: int = 5) -> float:
@@ -35,29 +31,6 @@ def best(fn: Callable[[], object], repeat: int = 5) -> float:
         t0 = time.perf_counter()
         fn()
         out = min(out, time.perf_counter() - t0)
-    return out
-
-
-def bhq_cmd() -> list[str]:
-    exe = ROOT / ".venv" / "bin" / "bhq"
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "bhq.cli.app"]
-
-
-def fresh(cmd: list[str], repeat: int = 5, env: dict | None = None) -> float:
-    """Wall time of the fastest of ``repeat`` fresh processes running ``cmd`` (in a temporary
-    folder); raises with the last line of stderr if one fails."""
-    out = math.inf
-    with tempfile.TemporaryDirectory() as d:
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            r = subprocess.run(
-                cmd, cwd=d, capture_output=True, text=True,
-                env={**os.environ, "MPLBACKEND": "Agg", **(env or {})},
-            )  # fmt: skip
-            out = min(out, time.perf_counter() - t0)
-            if r.returncode != 0:
-                tail = (r.stderr or r.stdout).strip().splitlines()
-                raise RuntimeError(f"{' '.join(cmd)}: {tail[-1] if tail else r.returncode}")
     return out
 
 

@@ -50,9 +50,12 @@ def bench_figures():
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     rows = [("import floor (numpy, scipy.integrate, matplotlib.pyplot), median", floor, "s",
              f"min {min(t['floor']):.3f} s; load average {load:.1f}")]  # fmt: skip
+    from bhq.engine.paper import SCENARIOS
+
+    figs = sorted({sc.fig for sc in SCENARIOS})
     for key, target, what in (
         ("sim", 1.3, "bhq sim --path parabola, end to end with its figures"),
-        ("paper", 3.0, "bhq paper (15 runs, Figs 5-10, REPORT.md)"),
+        ("paper", 3.0, f"bhq paper ({len(SCENARIOS)} runs, Figs {figs[0]}-{figs[-1]}, REPORT.md)"),
     ):
         med = statistics.median(t[key])
         rows.append((f"{what}, median", med, "s",

@@ -1,5 +1,5 @@
-"""``make bench``: one run — the 60 s parabola PD integration, ``bhq sim`` and ``bhq paper``
-end to end.
+"""``make bench``: one run — the 60 s parabola PD integration (``bhq sim`` and ``bhq paper``
+end to end against the import floor: bench_figures).
 
 Rows, each beside its baseline measured in the same run:
 
@@ -8,10 +8,6 @@ Rows, each beside its baseline measured in the same run:
   its event checks and the checked dense output) against ``scipy.integrate.solve_ivp``
   (DOP853, same tolerances) over ``sympy.lambdify(..., modules="math", cse=True)`` of the
   same closed loop (target ≤ 30 ms);
-* ``bhq sim --path parabola`` end to end with its four figures, and with ``--no-plot``,
-  fresh processes, against the import floor
-  ``python -c "import numpy, scipy.integrate, matplotlib.pyplot"`` (target ≤ 1.3×);
-* ``bhq paper`` end to end against the same floor (target ≤ 3×).
 """
 
 from __future__ import annotations
@@ -22,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import best, bhq_cmd, fresh, lambdify_loop, numba_available  # noqa: E402
+from _timing import best, lambdify_loop, numba_available  # noqa: E402
 
 
 def _integration_rows() -> list[tuple[str, float, str, str]]:
@@ -77,25 +73,8 @@ def _integration_rows() -> list[tuple[str, float, str, str]]:
     ] + rows  # fmt: skip
 
 
-def _end_to_end_rows() -> list[tuple[str, float, str, str]]:
-    floor = fresh([sys.executable, "-c", "import numpy, scipy.integrate, matplotlib.pyplot"])
-    cmd = bhq_cmd()
-    sim = fresh([*cmd, "sim", "--path", "parabola", "--out", "run"])
-    noplot = fresh([*cmd, "sim", "--path", "parabola", "--no-plot", "--out", "run"])
-    paper = fresh([*cmd, "paper", "--out", "paper"], repeat=2)
-    return [
-        ("import floor: python -c 'import numpy, scipy.integrate, matplotlib.pyplot'",
-         floor, "s", "baseline, fresh process, best of 5"),
-        ("bhq sim --path parabola (four figures)", sim, "s",
-         f"{sim / floor:.2f}x the floor (target ≤ 1.3x)"),
-        ("bhq sim --path parabola --no-plot", noplot, "s", f"{noplot / floor:.2f}x the floor"),
-        ("bhq paper (14 runs, 6 figures, REPORT.md)", paper, "s",
-         f"{paper / floor:.2f}x the floor (target ≤ 3x), best of 2"),
-    ]  # fmt: skip
-
-
 def bench_sim() -> list[tuple[str, float, str, str]]:
-    return _integration_rows() + _end_to_end_rows()
+    return _integration_rows()
 
 
 if __name__ == "__main__":

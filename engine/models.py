@@ -280,9 +280,10 @@ def _source_key(path: Path) -> str:
 
 
 def _generator_fingerprint() -> str:
-    """The sha256 of the code generator's own sources (bhq.codegen), found without importing
-    it: a changed generator (a checkout between releases) writes other modules, so a module
-    cached by the old one is not reused."""
+    """A sha256 of the code generator's own source files (bhq.codegen: their names, sizes
+    and modification times, found without importing it): a changed generator (a checkout
+    between releases) writes other modules, so a module cached by the old one is not
+    reused.  Stat, not content: reading the ~30 files cost 5 ms of every run."""
     import importlib.util
 
     spec = importlib.util.find_spec("bhq.codegen")
@@ -291,7 +292,8 @@ def _generator_fingerprint() -> str:
     root = Path(next(iter(spec.submodule_search_locations)))
     h = hashlib.sha256()
     for f in sorted(root.rglob("*.py")):
-        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes())
+        st = f.stat()
+        h.update(f"{f.relative_to(root).as_posix()}|{st.st_size}|{st.st_mtime_ns}\n".encode())
     return h.hexdigest()
 
 

@@ -487,13 +487,7 @@ def _draw_figure(d: dict[str, Any]):
         ax_t.set_xlabel("t (s)")
         ax_t.set_ylabel("tau (N m)")
         if split:
-            ax_t.set_ylim(*split["ylim"])
-            ax_t.set_title(f"torques; the start-up (peak {split['peak']:.3g} N m) is clipped here")
-            a = axes[1]
-            a.set_xlim(0.0, split["t_window"])
-            a.set_xlabel("t (s)")
-            dots = "; dots: samples" if split["marks"] else ""
-            a.set_title(f"start-up: first {split['t_window']:.3g} s at full scale{dots}")
+            P.startup_titles(ax_t, axes[1], split, "torques")
         else:
             ax_t.set_title("torques")
     P.legend_below(fig, handles, labels, band, ncol)

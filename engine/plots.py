@@ -71,6 +71,7 @@ __all__ = [
     "decimate",
     "startup_split",
     "hist_bins",
+    "startup_titles",
     "bins_from_stats",
     "sample_stats",
     "sweep_bins",
@@ -917,21 +918,24 @@ def _draw_torque(d: dict[str, Any]):
     ax.set_xlabel("t (s)")
     ax.set_ylabel("tau (N m)")
     if split:
-        ax.set_ylim(*split["ylim"])
-        ax.set_title(f"whole run; the start-up (peak {split['peak']:.3g} N m) is clipped here")
-        side = axes[1]
-        side.set_xlim(0.0, split["t_window"])
-        side.set_xlabel("t (s)")
-        dots = "; dots: samples" if split["marks"] else ""
-        side.set_title(
-            f"start-up: first {split['t_window']:.3g} s at full scale{dots}", fontsize=8.5
-        )
+        startup_titles(ax, axes[1], split, "whole run", fontsize=8.5)
     else:
         ax.set_title("whole run")
     if stop:
         handles.append(legend_handle(marker="x", color="k", ms=8, mew=2, ls=""))
     legend_below(fig, handles, labels, band, ncol)
     return fig
+
+
+def startup_titles(ax, side, split: dict[str, Any], what: str, **kw) -> None:
+    """A torque panel clipped to the range after the start-up, and the start-up panel
+    beside it at full scale (:func:`startup_split`), with titles that say so."""
+    ax.set_ylim(*split["ylim"])
+    ax.set_title(f"{what}; the start-up (peak {split['peak']:.3g} N m) is clipped here")
+    side.set_xlim(0.0, split["t_window"])
+    side.set_xlabel("t (s)")
+    dots = "; dots: samples" if split["marks"] else ""
+    side.set_title(f"start-up: first {split['t_window']:.3g} s at full scale{dots}", **kw)
 
 
 def _draw_p_hat(d: dict[str, Any]):
