@@ -274,12 +274,18 @@ def parse_formula(
 
 
 def parse_formulas(
-    text: str, variables: dict[str, sp.Expr], what: str, count: int | None = None
+    text: str,
+    variables: dict[str, sp.Expr],
+    what: str,
+    count: int | None = None,
+    each: str = "",
 ) -> list[sp.Expr]:
     """Parse comma-separated formulas (``"0.2, 0.05*sin(t)"``), each as :func:`parse_formula`.
 
     A comma inside a call (``atan2(t, 1)``) does not separate.  Each formula must use
     one of ``variables``, unless it is a constant.
+
+    ``each`` says what the formulas are, for the error that finds another number of them.
 
     Raises
     ------
@@ -295,7 +301,10 @@ def parse_formulas(
     body = getattr(tree, "body", None)
     parts = [ast.unparse(e) for e in body.elts] if isinstance(body, ast.Tuple) else [text]
     if count is not None and len(parts) != count:
-        raise BhqError(f"{what}: {len(parts)} formula(s) given, {count} needed (one per input)")
+        raise BhqError(
+            f"{what}: {len(parts)} formula(s) given, {count} needed, separated by commas"
+            + (f" ({each})" if each else "")
+        )
     out = []
     for k, part in enumerate(parts):
         label = f"{what} {k + 1}" if len(parts) > 1 else what

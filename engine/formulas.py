@@ -26,7 +26,7 @@ def time_functions(text: str, count: int, what: str = "inputs") -> Callable[[flo
     from bhq.codegen.formula import check_size, parse_formulas
 
     t = sp.Symbol("t", real=True)
-    exprs = parse_formulas(text, {"t": t}, f"{what} formula", count=count)
+    exprs = parse_formulas(text, {"t": t}, f"{what} formula", count=count, each="one per input")
     check_size(exprs, f"{what} formula")
     fn = emit.Function("time_function", (emit.Arg("t", (t,)),), sp.Matrix(exprs), flat=True)
     namespace: dict = {}

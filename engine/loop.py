@@ -143,6 +143,15 @@ class Loop:
             raise BhqError(
                 f"--controller {OPEN_LOOP} follows no {self.task.kind}; give a controller"
             )
+        tasks = getattr(mod, "TASKS", {}).get(self.controller)
+        need = "path" if self.task.kind == "path" else "trajectory"  # a goal tracks its plan
+        if self.controller != OPEN_LOOP and tasks is not None and need not in tasks:
+            able = [c for c, ts in mod.TASKS.items() if need in ts]
+            raise BhqError(
+                f"controller {self.controller!r} of model {self.model.name} follows "
+                f"{' and '.join(tasks)} only, no {self.task.kind}; for a {self.task.kind} give "
+                f"--controller {' or '.join(able) if able else '(none of this model)'}"
+            )
         if not hasattr(mod, name):
             raise BhqError(
                 f"model {self.model.name} has no {self.task.kind} closed loop for controller "

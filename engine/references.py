@@ -72,7 +72,7 @@ def _formula_reference(text: str) -> Reference:
     from bhq.codegen.formula import check_size, parse_formulas
     from bhq.codegen.paths import T, reference_derivatives
 
-    xd, yd = parse_formulas(text, {"t": T}, "trajectory formula", count=2)
+    xd, yd = parse_formulas(text, {"t": T}, "trajectory formula", count=2, each="x_d(t), y_d(t)")
     ref = reference_derivatives(sp.sympify(xd), sp.sympify(yd))
     check_size(ref, "trajectory formula")
     fn = emit.Function("reference", (emit.Arg("t", (T,)),), sp.Matrix(ref), flat=True)

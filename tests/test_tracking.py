@@ -479,3 +479,11 @@ def test_a_sweep_runs_each_task_per_robot(kw, vary, column):
         assert all(r[column] == 1 for r in recs)
     elif column is not None:
         assert all(r[column] <= 2.0 for r in recs)
+
+
+@pytest.mark.parametrize("task", [{"trajectory": "circle"}, {"goal": "1,1"}])
+def test_a_controller_without_the_tasks_loop_names_one_that_has_it(task):
+    """Bad input: bhq1's pendulum controller follows paths only (its generated TASKS); a
+    trajectory or a goal with it is one error naming the controller that can."""
+    with pytest.raises(BhqError, match=r"follows path only.*--controller kinematic"):
+        _run(model="bhq1", controller="pendulum", **task)
