@@ -225,7 +225,6 @@ def integrate_adaptive(
         # compiled backend its steps run compiled (the same arithmetic).
         from .dop853 import DOP853 as solver_cls
 
-        fun = rhs.list
         if st.backend == "numba":
             from .compiled import adaptive_solver, supported
 
@@ -235,7 +234,12 @@ def integrate_adaptive(
         import scipy.integrate as si
 
         solver_cls = st.method if isinstance(st.method, type) else getattr(si, st.method)
-        fun = rhs
+
+    def fun_of(r):
+        """What the solver calls: the list form for the list DOP853, arrays for SciPy's."""
+        return r.list if st.method == "DOP853" else r
+
+    fun = fun_of(rhs)
     method = getattr(st.method, "__name__", st.method)
     kwargs: dict[str, Any] = {"rtol": st.rtol, "atol": st.atol}
     if st.max_step is not None:
@@ -270,7 +274,7 @@ def integrate_adaptive(
         nonlocal rhs, fun, probe, g_fn, solver, prev_rzero
         ts_state.fire(t, y[None, :], rows0)
         rhs, probe, _ = _probe_factory(loop, ts_state.scalar_input(0), counter)
-        fun = rhs.list if st.method == "DOP853" else rhs
+        fun = fun_of(rhs)
         g_fn = ts_state.switch_scalar(0)
         solver = new_solver(t, y)
         prev_rzero = probe(t, y)[2]

@@ -96,12 +96,13 @@ def resolve(backend: str, *, batch: bool) -> str:
     return "numba" if batch and available() else "numpy"
 
 
-def resolve_sim(cfg: Any, method: str) -> str:
+def resolve_sim(cfg: Any, method: str, loop: Any) -> str:
     """The backend of one ``bhq sim`` run: compiled for ``numba``, and
     for ``auto`` where numba is installed and the run is long (``t_end`` at least
     ``backend_min_t``: numba's import and cache load cost about half a second): the
-    set-valued scheme and DOP853 run compiled; SciPy's other solvers never."""
-    if method not in ("set-valued", "DOP853"):
+    set-valued scheme and DOP853 run compiled; SciPy's other solvers and loops the
+    drivers do not take (:func:`supported`) never."""
+    if method not in ("set-valued", "DOP853") or not supported(loop):
         if cfg.backend == "numba":
             resolve("numba", batch=True)  # installed? (one line if not)
         return "numpy"

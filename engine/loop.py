@@ -36,9 +36,9 @@ from .disturbance import Disturbance
 from .fusion import fused
 from .models import Model
 from .paths import PathFunction
-from .tasks import PathTask, Task
+from .tasks import PathTask, Task, tasks_key
 
-__all__ = ["Loop", "OPEN_LOOP", "rows_call", "Gen"]
+__all__ = ["Loop", "OPEN_LOOP", "rows_call", "Gen", "check_controller"]
 
 #: The controller name of an open-loop run (inputs given as functions of t).
 OPEN_LOOP = "open-loop"
@@ -92,6 +92,15 @@ class Gen:
             return self.batch(*args)
 
 
+def check_controller(model: Model, controller: str) -> None:
+    """A controller ``model`` carries (or the open loop), else one line naming those it does."""
+    if controller != OPEN_LOOP and controller not in model.controllers:
+        raise BhqError(
+            f"model {model.name} has no controller {controller!r}; it carries: "
+            f"{', '.join(model.controllers)}, {OPEN_LOOP}"
+        )
+
+
 @dataclass
 class Loop:
     """One closed (or open) loop.
@@ -134,17 +143,13 @@ class Loop:
             self.task = PathTask(self.path)
         suffix = self.task.suffix
         name = "plant" if self.controller == OPEN_LOOP else f"rhs_{self.controller}{suffix}"
-        if self.controller != OPEN_LOOP and self.controller not in self.model.controllers:
-            raise BhqError(
-                f"model {self.model.name} has no controller {self.controller!r}; it carries: "
-                f"{', '.join(self.model.controllers)}, {OPEN_LOOP}"
-            )
+        check_controller(self.model, self.controller)
         if self.controller == OPEN_LOOP and self.task.kind != "path":
             raise BhqError(
                 f"--controller {OPEN_LOOP} follows no {self.task.kind}; give a controller"
             )
         tasks = getattr(mod, "TASKS", {}).get(self.controller)
-        need = "path" if self.task.kind == "path" else "trajectory"  # a goal tracks its plan
+        need = tasks_key(self.task.kind)
         if self.controller != OPEN_LOOP and tasks is not None and need not in tasks:
             able = [c for c, ts in mod.TASKS.items() if need in ts]
             raise BhqError(
@@ -242,21 +247,21 @@ class Loop:
         input (a :meth:`bhq.engine.tasks.TaskState.scalar_input`); default the path's fv.
         """
         fn, d1 = self._fn1, self._d1
-        own = inp
-        if inp is None:
-            path = self.path.scalar
-
-            def inp(t, y):
-                return path(y[:2])
-
         g, pc, pp, dP = list(self.g), self.pc.tolist(), self.pp.tolist(), self.dP.tolist()
         if self.controller == OPEN_LOOP:
             inputs = self.inputs
             return lambda t, y: fn(y, inputs(t), d1(t), pp)
         names = self._args[1:]
-        if own is None and self.fused is not None:  # fv inside: the fused form
+        inside = inp is None and self.fused is not None  # fv computed in the fused form
+        if inp is None and not inside:
+            path = self.path.scalar
+
+            def inp(t, y):
+                return path(y[:2])
+
+        # The common signatures bound directly (a lambda per call costs the least).
+        if inside:
             fn = self.fused.scalar
-            # The common signatures bound directly (a lambda per call costs the least).
             if names == ("g", "pc", "pp"):
                 return lambda t, y: fn(y, g, pc, pp)
             if names == ("d", "g", "pc", "pp", "dP"):
@@ -274,7 +279,7 @@ class Loop:
         def rest(t):
             return [d1(t) if n == "d" else const[n] for n in names]
 
-        if own is None and self.fused is not None:
+        if inside:
             return lambda t, y: fn(y, *rest(t))
         return lambda t, y: fn(y, inp(t, y), *rest(t))
 

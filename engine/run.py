@@ -26,13 +26,13 @@ from bhq.errors import BhqError
 
 from .adaptive import AdaptiveSettings, Integration, integrate_adaptive
 from .disturbance import parse_disturbance
-from .loop import OPEN_LOOP, Loop
+from .loop import OPEN_LOOP, Loop, check_controller
 from .metrics import compute_metrics
 from .models import Model, load_model
 from .paths import PathFunction
 from .result import SimResult
 from .settings import gain_vector, resolve_method, validate
-from .tasks import PathTask, Task, make_task
+from .tasks import PathTask, Task, kind_of, make_task, tasks_key
 
 __all__ = ["Built", "build", "run_sim", "controller_of"]
 
@@ -57,9 +57,7 @@ def controller_of(cfg: Any, model: Model) -> str:
     (bhq1's default, the pendulum controller, follows paths only)."""
     if cfg.controller:
         return cfg.controller
-    kind = "path"
-    if getattr(cfg, "trajectory", None) is not None or getattr(cfg, "goal", None) is not None:
-        kind = "trajectory"  # a goal is tracked along its planned rolls
+    kind = tasks_key(kind_of(cfg))
     tasks = getattr(model.module, "TASKS", None)
     if tasks is None or kind in tasks.get(model.default_controller, ()):
         return model.default_controller
@@ -117,17 +115,11 @@ def build(
     validate(cfg, command)
     model = model or load_model(cfg.model, quiet=quiet, time_limit=cfg.derive_time_limit)
     controller = controller_of(cfg, model)
-    if controller != OPEN_LOOP and controller not in model.controllers:
-        raise BhqError(
-            f"model {model.name} has no controller {controller!r}; it carries: "
-            f"{', '.join(model.controllers)}, {OPEN_LOOP}"
-        )
+    check_controller(model, controller)  # before its gains are looked up
     pc = model.parameter_vector(cfg.param)
     pp = model.parameter_vector({**cfg.param, **cfg.plant}, what="plant")
     task = make_task(cfg, model, pc)
     path = task.path if isinstance(task, PathTask) else None
-    if controller == OPEN_LOOP and path is None:
-        raise BhqError(f"--controller {OPEN_LOOP} follows no {task.kind}; give a controller")
     q0 = _vector(cfg, "q0", model.n_q, model.q_names)
     q0 = np.asarray(model.default_q0(), dtype=float) if q0 is None else q0
     v0 = _vector(cfg, "v0", model.n_v, model.v_names)
@@ -250,7 +242,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
         import scipy.integrate  # noqa: F401  (a one-time import is not the run's time)
     from .compiled import resolve_sim
 
-    backend = resolve_sim(cfg, method) if loop.fused is not None else "numpy"
+    backend = resolve_sim(cfg, method, loop)
     # The compiled set-valued driver runs the whole integration at once (no progress to
     # show); the compiled DOP853 is driven step by step from here, as the NumPy one.
     whole = backend == "numba" and method == "set-valued"
