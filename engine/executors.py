@@ -210,23 +210,35 @@ class LocalPool:
         inflight: dict[cf.Future, Task] = {}
         started: set[cf.Future] = set()
         attempts: collections.Counter[Task] = collections.Counter()
+
+        def submit(t: Task, source: collections.deque) -> bool:
+            """Submit ``t``; False (``t`` back at the front of ``source``) if the pool broke
+            since it was last looked at: a worker can die between two submissions."""
+            try:
+                inflight[pool.submit(_pool_call, fn, *t)] = t
+            except cf.process.BrokenProcessPool:
+                source.appendleft(t)
+                return False
+            return True
+
         while queue or suspects or inflight:
             # A chunk that was running when a worker died runs alone, so that a second
             # death is its own and charges no other chunk.
+            broken = False
             if suspects:
                 if not inflight:
-                    t = suspects.popleft()
-                    inflight[pool.submit(_pool_call, fn, *t)] = t
+                    broken = not submit(suspects.popleft(), suspects)
             else:
-                while queue and len(inflight) < window:
-                    t = queue.popleft()
-                    inflight[pool.submit(_pool_call, fn, *t)] = t
-            done, _ = cf.wait(inflight, timeout=TICK, return_when=cf.FIRST_COMPLETED)
-            started.update(f for f in inflight if f.running())
-            if not done:
-                yield None
-                continue
-            broken = False
+                while queue and len(inflight) < window and not broken:
+                    broken = not submit(queue.popleft(), queue)
+            if broken:
+                done = set()
+            else:
+                done, _ = cf.wait(inflight, timeout=TICK, return_when=cf.FIRST_COMPLETED)
+                started.update(f for f in inflight if f.running())
+                if not done:
+                    yield None
+                    continue
             for f in done:
                 t = inflight.pop(f)
                 try:

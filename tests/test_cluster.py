@@ -223,6 +223,47 @@ def test_local_pool_replaces_a_dead_worker(planned, reference, tmp_path, monkeyp
     _compare_with_errors(tmp_path / "b" / "runs.csv", reference, range(0, 50))
 
 
+def test_local_pool_survives_a_pool_that_broke_between_two_submissions(
+    planned, reference, tmp_path, monkeypatch
+):
+    """A worker can die after the pool was last waited on and before the next chunk is
+    submitted: that submission raises BrokenProcessPool.  The chunk goes back to the queue,
+    the pool is replaced as for any dead worker, and runs.csv is the reference."""
+    import concurrent.futures as cf
+
+    from bhq.engine import executors
+
+    real_start = executors.LocalPool._start
+    calls = {"submit": 0, "raised": 0}
+
+    class BreaksOnce:
+        def __init__(self, pool):
+            self._pool = pool
+
+        def submit(self, *a, **kw):
+            calls["submit"] += 1
+            if calls["submit"] == 3 and not calls["raised"]:
+                calls["raised"] += 1
+                raise cf.process.BrokenProcessPool("a worker died")
+            return self._pool.submit(*a, **kw)
+
+        def __getattr__(self, name):
+            return getattr(self._pool, name)
+
+    def start(self):
+        pool = real_start(self)
+        self._pool = BreaksOnce(pool)
+        return self._pool
+
+    monkeypatch.setattr(executors.LocalPool, "_start", start)
+    notes = []
+    sweep_to_folder(planned, tmp_path / "a", workers=2, chunk_size=50, plot=False,
+                    plan=lambda s: s, note=notes.append)  # fmt: skip
+    assert calls["raised"] == 1
+    assert (tmp_path / "a" / "runs.csv").read_bytes() == reference
+    assert any("worker process died" in n for n in notes)
+
+
 def _compare_with_errors(path: Path, reference: bytes, bad: range) -> None:
     got = path.read_bytes().decode().splitlines()
     ref = reference.decode().splitlines()
