@@ -60,6 +60,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -446,6 +447,21 @@ def _first_crossing(sol, t_old: float, t_new: float, g_fn) -> float:
 DENSE_LIMIT = 4.0
 
 
+def _estimate(sol, tt: np.ndarray, t0: float, t1: float, rhs, rtol: float, atol: float):
+    """The samples of ``sol`` at ``tt`` (n, k) and its estimated error over [t0, t1] in the
+    solver's norm: at the middle t_m the defect δ = p'(t_m) − f(t_m, p(t_m)) (p' a central
+    difference of p, one evaluation of ``rhs``), e = ‖h δ / (atol + rtol |p(t_m)|)‖_RMS."""
+    h = t1 - t0
+    tm = t0 + 0.5 * h
+    eps = h * 1e-4
+    both = np.asarray(sol(np.concatenate([[tm - eps, tm, tm + eps], tt])))
+    p3, samples = both[:, :3], both[:, 3:]
+    pm = p3[:, 1]
+    delta = (p3[:, 2] - p3[:, 0]) / (2 * eps) - np.asarray(rhs(tm, pm), dtype=float)
+    scale = atol + rtol * np.abs(pm)
+    return samples, float(np.sqrt(np.mean((h * delta / scale) ** 2)))
+
+
 def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun, solver_cls,
              kwargs: dict) -> np.ndarray:  # fmt: skip
     """The samples ``tt`` of a step from its dense output, or from a finer run where the
@@ -462,14 +478,9 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun
     samples are read from that run.  The run itself goes on from the step's own end.
     """
     h = t1 - t0
-    tm = t0 + 0.5 * h
-    eps = h * 1e-4
-    both = np.asarray(sol(np.concatenate([[tm - eps, tm, tm + eps], tt])))
-    p3, samples = both[:, :3], both[:, 3:]
-    pm = p3[:, 1]
-    delta = (p3[:, 2] - p3[:, 0]) / (2 * eps) - np.asarray(rhs(tm, pm), dtype=float)
-    scale = kwargs["atol"] + kwargs["rtol"] * np.abs(pm)
-    est = float(np.sqrt(np.mean((h * delta / scale) ** 2)))
+    # the compiled solver's interpolant estimates itself (bhq.engine.compiled)
+    estimate = getattr(sol, "checked", None) or partial(_estimate, sol)
+    samples, est = estimate(tt, t0, t1, rhs, kwargs["rtol"], kwargs["atol"])
     if not est > DENSE_LIMIT:  # (a NaN estimate: leave the step as it is)
         return samples
     k = 2 if est < 128 else int(math.ceil((2 * est) ** 0.125))

@@ -272,17 +272,19 @@ def integrate_rk4(
     record: bool = False,
     *,
     backend: str = "numpy",
+    threads: int = 1,
 ) -> BatchResult:
     """Integrate N robots from 0 to ``t_end`` with RK4 at the fixed step ``dt``.
 
     The step used is t_end / ceil(t_end / dt).  ``progress`` is called with the
     simulated time after each step.  ``backend="numba"``: the compiled driver
-    (:func:`bhq.engine.compiled.integrate_rk4`) where :func:`compiled_ok`.
+    (:func:`bhq.engine.compiled.integrate_rk4`, its robots over ``threads`` threads)
+    where :func:`compiled_ok`.
     """
     if compiled_ok(loop, backend, progress, record):
         from . import compiled
 
-        return compiled.integrate_rk4(loop, robots, t_end, dt, bounds)
+        return compiled.integrate_rk4(loop, robots, t_end, dt, bounds, threads)
     n, n_steps, h = _prepare(robots, t_end, dt)
     Yall = np.array(robots.y0, dtype=float)
     state = loop.task.start(0.0, Yall)
@@ -458,8 +460,9 @@ def choose_dt_rk4(
     max_steps: int = 200_000,
     bounds: Bounds = DEFAULT_BOUNDS,
     backend: str = "numpy",
+    threads: int = 1,
 ) -> tuple[float, dict[str, Any]]:
-    """The RK4 step by step doubling on a pilot batch.
+    """The RK4 step by step doubling on a pilot batch (compiled: over ``threads`` threads).
 
     The pilot batch is run at dt₀, dt₀/2, dt₀/4, …; the first dt whose run agrees with
     the run at dt/2 is returned: the same statuses (:func:`stops_agree`), and for the
@@ -484,9 +487,10 @@ def choose_dt_rk4(
     nq = m.n_q + (0 if loop.kinematic else m.n_v)
     levels: list[dict[str, Any]] = []
     dt = dt0
-    prev = integrate_rk4(loop, robots, t_end, dt, bounds, backend=backend)
+    kw = {"backend": backend, "threads": threads}
+    prev = integrate_rk4(loop, robots, t_end, dt, bounds, **kw)
     while True:
-        fine = integrate_rk4(loop, robots, t_end, dt / 2, bounds, backend=backend)
+        fine = integrate_rk4(loop, robots, t_end, dt / 2, bounds, **kw)
         same = stops_agree(prev, fine)
         both = (prev.status == OK) & (fine.status == OK)
         err = 0.0
@@ -524,9 +528,10 @@ def choose_dt(loop: Loop, robots: Robots, t_end: float, **kw) -> tuple[float, di
         return choose_dt_smc(
             loop, robots, t_end, tol=kw.get("smc_tol", 1e-3), rtol=kw.get("smc_rtol", 2e-2),
             dt0=kw.get("dt0"), bounds=kw.get("bounds", DEFAULT_BOUNDS),
-            backend=kw.get("backend", "numpy"),
+            backend=kw.get("backend", "numpy"), threads=kw.get("threads", 1),
         )  # fmt: skip
     return choose_dt_rk4(
         loop, robots, t_end, tol=kw.get("tol", 1e-6), dt0=kw.get("dt0"),
         bounds=kw.get("bounds", DEFAULT_BOUNDS), backend=kw.get("backend", "numpy"),
+        threads=kw.get("threads", 1),
     )  # fmt: skip

@@ -465,12 +465,12 @@ def _margin(y):
 
 
 @numba.njit(cache=True)
-def _step(t, y, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, hh, width, lock, v_max, tau_max,
+def _step(t, y, ep, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, hh, width, lock, v_max, tau_max,
           accel_max, d, d2, sz, hv, yn, tau):
-    """SMCStep for one robot: fills yn and tau; returns (ep, epn, inside, status, reason)."""
+    """SMCStep for one robot from y (e_p there: ep, the last step's epn): fills yn and tau;
+    returns (ep, epn, inside, status, reason)."""
     hv[0] = hh
     _dist(t, dc, dA, dw, ampi, omega, d)
-    ep = _ep(y)
     G = {ci}
     s0, s1, z0, z1, inside = _switch_solve(G[0], G[1], G[2], G[3], G[6], G[4], G[5], width)
     sz[0], sz[1], sz[2], sz[3] = s0, s1, z0, z1
@@ -531,6 +531,7 @@ def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width,
         ampi = AMP[i]
         for k in range(ny):
             y[k] = Y0[i, k]
+        epc = _ep(y)
         reach = True
         alive = True
         for j in range(n_steps):
@@ -543,8 +544,8 @@ def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width,
                     landed = False
                     for rep in range(2):
                         ep, epn, inside, st, why, tm = _step(
-                            tk, y, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, hk, width, lock,
-                            v_max, tau_max, accel_max, d, d2, sz, hv, yn, tau)
+                            tk, y, epc, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, hk, width,
+                            lock, v_max, tau_max, accel_max, d, d2, sz, hv, yn, tau)
                         counts[0] += 1
                         if rep == 0:
                             counts[1] += 1
@@ -567,6 +568,7 @@ def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width,
                                     rec_tau[r, q] = tau[q]
                         acc[i] += 0.5 * hk * (ep * ep + epn * epn)
                         ep_last[i] = epn
+                        epc = epn
                         max_tau[i] = _nmax(max_tau[i], tm)
                         reach = not inside
                         if rep == 0 and not reach:
@@ -580,7 +582,7 @@ def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width,
                         break
             else:
                 ep, epn, inside, st, why, tm = _step(
-                    t, y, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, H, width, lock, v_max,
+                    t, y, epc, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, H, width, lock, v_max,
                     tau_max, accel_max, d, d2, sz, hv, yn, tau)
                 counts[0] += 1
                 if st != 0:
@@ -602,6 +604,7 @@ def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width,
                                 rec_tau[r, q] = tau[q]
                     acc[i] += 0.5 * H * (ep * ep + epn * epn)
                     ep_last[i] = epn
+                    epc = epn
                     max_tau[i] = _nmax(max_tau[i], tm)
                     reach = not inside
             if not alive:
@@ -677,7 +680,45 @@ def _dop853_text(loop: Any, rhs: str) -> str:
         L += ["    for i in range(n):", f"        ys[i] = y[i] + h * ({comb(D.A[st], st)})",
               f"    _fy(t + {D.C[st]!r} * h, ys, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d, "
               f"K[{st}], out)"]  # fmt: skip
+    L += _dense_lines(D.D, n)
     return "\n".join(L) + "\n"
+
+
+def _dense_lines(D: Any, n: int) -> list[str]:
+    """The dense output compiled: its coefficients F (SciPy's ``Dop853DenseOutput``, the
+    sums written out from the tableau), samples by the nested form, and the interpolant's
+    error estimate of :func:`bhq.engine.adaptive._estimate`."""
+    A = "ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d"
+    L = ["", "", "@numba.njit(cache=True)",
+         f"def dop_dense(t_old, h, y_old, y, K, ys, out, F, {A}):",
+         '    """The three extra stages into K[13:16] and the 7 rows of F."""',
+         f"    dop_extra(t_old, y_old, h, K, ys, out, {A})",
+         "    for i in range(y.shape[0]):",
+         "        delta = y[i] - y_old[i]", "        F[0, i] = delta",
+         "        F[1, i] = h * K[0, i] - delta",
+         f"        F[2, i] = 2 * delta - h * (K[{n}, i] + K[0, i])"]  # fmt: skip
+    for r, row in enumerate(D):
+        terms = " + ".join(f"{a!r} * K[{j}, i]" for j, a in enumerate(row) if a != 0.0)
+        L.append(f"        F[{3 + r}, i] = h * ({terms})")
+    L += ["", "", "@numba.njit(cache=True, inline=\"always\")", "def _interp(F, y_old, i, x):",
+          "    u = 1.0 - x", "    p = F[5, i] + x * F[6, i]", "    p = F[4, i] + u * p",
+          "    p = F[3, i] + x * p", "    p = F[2, i] + u * p", "    p = F[1, i] + x * p",
+          "    p = F[0, i] + u * p", "    return y_old[i] + x * p",
+          "", "", "@numba.njit(cache=True)",
+          f"def dop_sample(t_old, h, y_old, F, tt, S, t0, t1, check, rtol, atol, ys, dy, out, {A}):",
+          '    """Samples at tt into S (n, k); the estimate over [t0, t1] (NaN: not asked)."""',
+          "    n = y_old.shape[0]", "    for k in range(tt.shape[0]):",
+          "        x = (tt[k] - t_old) / h", "        for i in range(n):",
+          "            S[i, k] = _interp(F, y_old, i, x)", "    if not check:",
+          "        return math.nan", "    hh = t1 - t0", "    tm = t0 + 0.5 * hh",
+          "    eps = hh * 1e-4", "    xm = (tm - t_old) / h", "    xa = (tm - eps - t_old) / h",
+          "    xb = (tm + eps - t_old) / h", "    for i in range(n):",
+          "        ys[i] = _interp(F, y_old, i, xm)",
+          f"    _fy(tm, ys, {A}, dy, out)", "    s = 0.0", "    for i in range(n):",
+          "        dp = (_interp(F, y_old, i, xb) - _interp(F, y_old, i, xa)) / (2 * eps)",
+          "        v = hh * (dp - dy[i]) / (atol + rtol * abs(ys[i]))", "        s += v * v",
+          "    return math.sqrt(s / n)"]  # fmt: skip
+    return L
 
 
 def driver_source(loop: Any) -> str:
@@ -717,7 +758,10 @@ def driver_source(loop: Any) -> str:
         )
     # NumPy's floating-point rules (inf/nan, no ZeroDivisionError), as the NumPy path.
     text = "\n".join(parts) + "\n"
-    return text.replace("@numba.njit(cache=True", '@numba.njit(cache=True, error_model="numpy"')
+    # nogil: a step check runs its pilot robots in threads (_in_threads).
+    return text.replace(
+        "@numba.njit(cache=True", '@numba.njit(cache=True, nogil=True, error_model="numpy"'
+    )
 
 
 _MODULES: dict[str, ModuleType] = {}
@@ -780,8 +824,29 @@ def _common(loop: Any, robots: Any):
     return Y0, PP, DP, AMP, g, loop.pc.astype(float), dc, dA, dw, float(robots.omega)
 
 
-def integrate_rk4(loop: Any, robots: Any, t_end: float, dt: float, bounds: Any) -> Any:
-    """:func:`bhq.engine.batch.integrate_rk4` compiled (no progress, no record)."""
+def _in_threads(n: int, threads: int, run: Any) -> int:
+    """``run(j, lo, hi)`` over ``threads`` contiguous ranges of the n robots at once; the
+    number of ranges.  The drivers release the GIL and each robot's row is computed on its
+    own, so the results do not depend on the split (a step check's few pilot robots would
+    otherwise leave all cores but one idle)."""
+    k = max(1, min(int(threads), n))
+    cuts = [n * j // k for j in range(k + 1)]
+    if k == 1:
+        run(0, 0, n)
+        return 1
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(k) as ex:
+        for f in [ex.submit(run, j, cuts[j], cuts[j + 1]) for j in range(k)]:
+            f.result()
+    return k
+
+
+def integrate_rk4(
+    loop: Any, robots: Any, t_end: float, dt: float, bounds: Any, threads: int = 1
+) -> Any:
+    """:func:`bhq.engine.batch.integrate_rk4` compiled (no progress, no record), the robots
+    split over ``threads`` threads."""
     from .batch import _prepare, _result
 
     mod = _module(loop)
@@ -798,9 +863,14 @@ def integrate_rk4(loop: Any, robots: Any, t_end: float, dt: float, bounds: Any) 
     max_tau = np.zeros(n) if dyn else np.full(n, np.nan)
     bad0 = np.zeros(n, dtype=np.bool_)
     lock_on = dyn and loop.model.lock_capable(loop.pp)
-    mod.rk4(Y0, PP, DP, AMP, g, pc, dc, dA, dw, om, h, n_steps, bounds.v_max, bounds.tau_max,
-            bounds.accel_max, dyn, lock_on, status, reason, t_stop, Yout, e_p0, ep_last, acc,
-            max_tau, bad0)  # fmt: skip
+
+    def run(j: int, lo: int, hi: int) -> None:
+        r = slice(lo, hi)
+        mod.rk4(Y0[r], PP[r], DP[r], AMP[r], g, pc, dc, dA, dw, om, h, n_steps, bounds.v_max,
+                bounds.tau_max, bounds.accel_max, dyn, lock_on, status[r], reason[r], t_stop[r],
+                Yout[r], e_p0[r], ep_last[r], acc[r], max_tau[r], bad0[r])  # fmt: skip
+
+    _in_threads(n, threads, run)
     if bad0.any():
         raise BhqError(f"{int(bad0.sum())} robot(s) have a non-finite derivative at t = 0")
     n_rhs = 1 + 4 * n_steps
@@ -816,16 +886,19 @@ def integrate_smc(
     dt_reach: float | None,
     bounds: Any,
     record: bool = False,
+    threads: int = 1,
 ) -> Any:
     """:func:`bhq.engine.setvalued.integrate_smc` compiled (no progress callback and no
-    deadline; ``record``: robot 0's every step, as the NumPy scheme records them)."""
+    deadline; ``record``: robot 0's every step, as the NumPy scheme records them; without
+    a record the robots are split over ``threads`` threads)."""
     from .batch import _prepare
 
     mod = _module(loop)
     n, n_steps, H = _prepare(robots, t_end, dt)
     cap = 2 * n_steps + 1024 if record else 0
     while True:
-        out = _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap)
+        out = _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap,
+                       1 if record else threads)  # fmt: skip
         needed = int(out[-1][2])
         if not record or needed <= cap:
             break
@@ -842,7 +915,7 @@ def integrate_smc(
     return res
 
 
-def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap):
+def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, threads):
     from .batch import _result
 
     n = robots.n
@@ -861,13 +934,21 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap):
     ep_last = e_p0.copy()
     acc = np.zeros(n)
     max_tau = np.zeros(n)
-    counts = np.zeros(3, dtype=np.int64)
+    parts = np.zeros((max(1, min(threads, n)), 3), dtype=np.int64)  # counts per thread
     lock = loop.model.lock_capable(loop.pp)
     ny, nu = Y0.shape[1], dc.shape[0]
     rec_t, rec_Y, rec_tau = np.empty(cap), np.empty((cap, ny)), np.empty((cap, nu))
-    mod.smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, om, H, n_steps, n_sub, hr, float(gi["width"]),
-            lock, bounds.v_max, bounds.tau_max, bounds.accel_max, status, reason, t_stop, Yout,
-            ep_last, acc, max_tau, counts, rec_t, rec_Y, rec_tau)  # fmt: skip
+    width = float(gi["width"])
+
+    def run(j: int, lo: int, hi: int) -> None:
+        r = slice(lo, hi)
+        mod.smc(Y0[r], PP[r], DP[r], AMP[r], g, pc, dc, dA, dw, om, H, n_steps, n_sub, hr, width,
+                lock, bounds.v_max, bounds.tau_max, bounds.accel_max, status[r], reason[r],
+                t_stop[r], Yout[r], ep_last[r], acc[r], max_tau[r], parts[j], rec_t, rec_Y,
+                rec_tau)  # fmt: skip
+
+    _in_threads(n, threads, run)
+    counts = parts.sum(axis=0)
     info = {"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": int(counts[1]),
             "backend": "numba"}  # fmt: skip
     res = _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, H, n_steps,
@@ -879,8 +960,8 @@ def adaptive_solver(loop: Any, counter: dict, prime: Any = None) -> Any:
     """A :class:`bhq.engine.dop853.DOP853` whose steps and dense-output stages run compiled
     (the same arithmetic: the results equal the list solver's); a factory with the list
     solver's signature (its ``fun`` is used only for the initial step)."""
-    from .dop853 import _D, DenseOutput
     from .dop853 import DOP853 as Base
+    from .dop853 import DenseOutput
 
     mod = _module(loop)
     n = loop.n_y
@@ -893,10 +974,25 @@ def adaptive_solver(loop: Any, counter: dict, prime: Any = None) -> Any:
     args = (PP[0], DP[0], 0.0, g, pc, dc, dA, dw, om, np.empty(loop.model.n_u))
     n_out = max(sl.stop for sl in loop.slices.values())
 
+    class CompiledDense(DenseOutput):
+        """The step's interpolant; its samples and their error estimate
+        (:func:`bhq.engine.adaptive._estimate`) run compiled."""
+
+        def checked(self, tt, t0, t1, rhs, rtol, atol):
+            tt = np.ascontiguousarray(tt, dtype=float)
+            S = np.empty((n, tt.size))
+            est = mod.dop_sample(self.t_old, self.h, self.y_old, self.F, tt, S, t0, t1, True,
+                                 rtol, atol, ws, wd, wo, *args)  # fmt: skip
+            counter["n"] += 1
+            return S, est
+
+    ws, wd, wo = np.empty(n), np.empty(n), np.empty(n_out)
+
     class CompiledDOP853(Base):
         def __init__(self, fun, t0, y0, t_bound, **kw) -> None:
             super().__init__(fun, t0, y0, t_bound, **kw)
-            self._K = np.empty((16, n))
+            # Two stage buffers: the last step's (its dense output) and the next one's.
+            self._K, self._Kd = np.empty((16, n)), np.empty((16, n))
             self._ya = np.array(self._y, dtype=float)
             self._ys, self._yn, self._out = np.empty(n), np.empty(n), np.empty(n_out)
             self._K[0] = self.f
@@ -918,28 +1014,20 @@ def adaptive_solver(loop: Any, counter: dict, prime: Any = None) -> Any:
             self._ya = self._yn.copy()
             self.t, self.h_abs = t_new, h_abs
             self._y = self._ya.tolist()
-            self.f = self._K[12].tolist()
+            K = self._K
+            self.f = K[12].tolist()
             if prime is not None:  # the step end's whole output column, for the run's checks
                 prime(t_new, self._y, tuple(self._out.tolist()))
-            self._Kstep = self._K[:13].copy()
-            self._K[0] = self._K[12]
+            self._K, self._Kd = self._Kd, K
+            self._K[0] = K[12]
             return True, None
 
         def dense_output(self) -> Any:
             h, t_old = self.h_previous, self.t_old
-            K = np.empty((16, n))
-            K[:13] = self._Kstep
-            y_old = np.asarray(self._y_old)
-            mod.dop_extra(t_old, y_old, h, K, self._ys, self._out, *args)
-            counter["n"] += 3
-            f_old = K[0]
-            y = self._ya
-            delta = y - y_old
             F = np.empty((7, n))
-            F[0] = delta
-            F[1] = h * f_old - delta
-            F[2] = 2 * delta - h * (np.array(self.f) + f_old)
-            F[3:] = h * np.dot(_D, K)
-            return DenseOutput(t_old, self.t, y_old, F)
+            mod.dop_dense(t_old, h, self._y_old, self._ya, self._Kd, self._ys, self._out, F,
+                          *args)  # fmt: skip
+            counter["n"] += 3
+            return CompiledDense(t_old, self.t, self._y_old, F)
 
     return CompiledDOP853

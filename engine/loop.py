@@ -259,11 +259,18 @@ class Loop:
             def inp(t, y):
                 return path(y[:2])
 
-        # The common signatures bound directly (a lambda per call costs the least).
+        # The common signatures bound directly (a lambda per call costs the least); a
+        # disturbance that does not vary is bound as its value.
         if inside:
             fn = self.fused.scalar
             if names == ("g", "pc", "pp"):
                 return lambda t, y: fn(y, g, pc, pp)
+            if self.disturbance.kind != "sin" and names[0] == "d":
+                d0 = d1(0.0)
+                if names == ("d", "g", "pc", "pp", "dP"):
+                    return lambda t, y: fn(y, d0, g, pc, pp, dP)
+                if names == ("d", "g", "pc", "pp"):
+                    return lambda t, y: fn(y, d0, g, pc, pp)
             if names == ("d", "g", "pc", "pp", "dP"):
                 return lambda t, y: fn(y, d1(t), g, pc, pp, dP)
             if names == ("d", "g", "pc", "pp"):

@@ -26,6 +26,7 @@ Matplotlib are imported inside functions.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -264,26 +265,38 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
     check_writable(out)
     chosen = [sc for sc in SCENARIOS if only is None or sc.key in only]
     left = {fig: sum(sc.fig == fig for sc in chosen) for fig in {sc.fig for sc in chosen}}
-    runs: dict[str, PaperRun] = {}
+    done: dict[str, PaperRun] = {}
     t0 = time.perf_counter()
-    # The runs are independent: on several cores they run in worker processes, in order of
-    # submission, and are taken in scenario order (the same results as one by one).  Each
-    # figure is handed to the figure drawer as soon as its runs are done.
+    # The runs are independent: on several cores they run in worker processes, the longest
+    # first (so that no long run starts last), and are reported as they end (the same
+    # results as one by one).  Each figure goes to the figure drawer as soon as its runs
+    # are done, to be drawn while the others run.
     pool = _pool(len(chosen))
     try:
-        futures = [pool.submit(_run_scenario, sc.key) for sc in chosen] if pool else []
-        for i, sc in enumerate(chosen):
-            res = futures[i].result() if pool else _run_scenario(sc.key)
-            runs[sc.key] = PaperRun(sc, res, _summarise(sc, res))
+        if pool is not None:
+            from concurrent.futures import as_completed
+
+            from . import run as _warm  # noqa: F401  (imported once, before the workers fork)
+
+            order = sorted(chosen, key=_cost, reverse=True)
+            if any(c.settings.get("boundary_layer") for c in chosen):
+                # its stiff solver is SciPy's: imported once here, not in each worker
+                import scipy.integrate  # noqa: F401
+            futures = {pool.submit(_run_scenario, sc.key): sc for sc in order}
+            ended = ((futures[f], f.result()) for f in as_completed(futures))
+        else:
+            ended = ((sc, _run_scenario(sc.key)) for sc in chosen)
+        for sc, res in ended:
+            done[sc.key] = PaperRun(sc, res, _summarise(sc, res))
             if progress is not None:
-                s = runs[sc.key].summary
+                s = done[sc.key].summary
                 progress(
                     f"{sc.key}: {s['status']} at t = {s['t_stop']:.3g} s, "
                     f"integration {s['wall']:.3f} s, {s['nfev']} RHS evaluations"
                 )
             left[sc.fig] -= 1
             if plot and not left[sc.fig]:  # drawn while the rest run
-                mine = [r for r in runs.values() if r.scenario.fig == sc.fig]
+                mine = [done[c.key] for c in chosen if c.fig == sc.fig]
                 worker.submit(f"fig{sc.fig}", "paper", figure_data(sc.fig, mine))
     except BaseException:
         if pool is not None:
@@ -295,6 +308,7 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
     finally:
         if pool is not None:
             pool.shutdown()
+    runs = {sc.key: done[sc.key] for sc in chosen}  # in the figures' order
     wall_runs = time.perf_counter() - t0
     files: dict[str, bytes] = {}
     if plot:
@@ -304,6 +318,14 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
     files["REPORT.md"] = render_report(runs, wall_runs, wall_total).encode()
     write_folder(out, files)
     return runs
+
+
+def _cost(sc: Scenario) -> float:
+    """A rough cost of a run, to start the long ones first: its horizon, ×10 for the SMC's
+    implicit scheme, ×20 with its boundary layer (a stiff solver)."""
+    st = sc.settings
+    weight = 20.0 if st.get("boundary_layer") else 10.0 if st.get("controller") == "smc" else 1.0
+    return weight * float(st.get("t_end", 60.0))
 
 
 def _run_scenario(key: str) -> Any:
@@ -318,7 +340,6 @@ def _run_scenario(key: str) -> Any:
 
 def _pool(n_runs: int) -> Any:
     """A process pool for the runs (fork), or None on one core / for one run."""
-    import os
 
     workers = min(os.cpu_count() or 1, n_runs)
     if workers < 2 or os.environ.get("BHQ_NO_FORK"):

@@ -221,6 +221,7 @@ def integrate_smc(
     deadline: float | None = None,
     *,
     backend: str = "numpy",
+    threads: int = 1,
 ) -> BatchResult:
     """Integrate N SMC robots with the scheme (macro step ``dt``, reaching substep ``dt_reach``).
 
@@ -241,7 +242,7 @@ def integrate_smc(
     if short and compiled_ok(loop, backend, progress, record and robots.n > 1):
         from . import compiled
 
-        return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record)
+        return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record, threads)
     n, n_steps, H = _prepare(robots, t_end, dt)
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
     hr = H / n_sub
@@ -391,8 +392,10 @@ def choose_dt_smc(
     max_steps: int = 200_000,
     bounds: Bounds = DEFAULT_BOUNDS,
     backend: str = "numpy",
+    threads: int = 1,
 ) -> tuple[float, dict[str, Any]]:
-    """Macro step and reaching substep of :func:`integrate_smc` by step doubling.
+    """Macro step and reaching substep of :func:`integrate_smc` by step doubling (compiled:
+    the pilots over ``threads`` threads).
 
     The scheme is first order, so the change between dt and dt/2 is itself the error
     estimate of the coarser run.  Two stages on the pilot batch: (1) the reaching
@@ -413,7 +416,8 @@ def choose_dt_smc(
     levels: list[dict[str, Any]] = []
 
     def run(dt: float, hr: float) -> BatchResult:
-        return integrate_smc(loop, robots, t_end, dt, hr, bounds, backend=backend)
+        return integrate_smc(loop, robots, t_end, dt, hr, bounds, backend=backend,
+                             threads=threads)  # fmt: skip
 
     def agree(stage: str, prev: BatchResult, fine: BatchResult) -> bool:
         same = stops_agree(prev, fine)

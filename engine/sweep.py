@@ -41,6 +41,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import zlib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -400,6 +401,7 @@ def plan(spec: SweepSpec) -> SweepSpec:
     dt, info = choose_dt(
         _loop(spec), _robots(spec, s), cfg.t_end, tol=cfg.tol, smc_tol=cfg.smc_tol,
         smc_rtol=cfg.smc_rtol, bounds=_bounds(cfg), backend=backend,
+        threads=os.cpu_count() or 1,  # the pilots run before the chunks: every core is free
     )  # fmt: skip
     info["backend"] = backend
     info["pilots"] = pilots

@@ -130,8 +130,9 @@ class TaskState:
         """The law's input (len(rows), 6) for the robots ``rows`` in states ``Y``."""
         raise NotImplementedError
 
-    def scalar_input(self, row: int = 0) -> Callable[[float, list], tuple]:
-        """``inp(t, y) -> tuple of 6`` for robot ``row``'s current mode (plain floats)."""
+    def scalar_input(self, row: int = 0) -> Callable[[float, list], tuple] | None:
+        """``inp(t, y) -> tuple of 6`` for robot ``row``'s current mode (plain floats), or
+        None where the loop computes its input itself (a single path: the fused form)."""
         raise NotImplementedError
 
     # -- events ----------------------------------------------------------------------------
@@ -227,6 +228,8 @@ class PathState(TaskState):
         return out
 
     def scalar_input(self, row=0):
+        if len(self.task.segments) == 1:
+            return None  # the loop's own input: its form fused with the path (loop.scalar)
         f = self.task.segments[int(self.modes[row])].path.scalar
         return lambda t, y: f(y[:2])
 

@@ -106,6 +106,37 @@ def test_formula_path_is_fused_at_run_time_and_equals_the_generic_loop():
     np.testing.assert_allclose(got, ref, rtol=1e-13, atol=1e-13)
 
 
+def test_a_single_path_run_integrates_the_fused_loop(monkeypatch):
+    """bhq sim on a built-in path evaluates ``<loop>__<path>`` and never the generic loop
+    with the path apart (the task's input is the loop's own: ``scalar_input`` is None); a
+    path made of pieces feeds the generic loop segment by segment."""
+    from bhq.engine.adaptive import AdaptiveSettings, integrate_adaptive
+
+    cfg = _cfg(path="parabola", controller="pd", model="ball", t_end=2.0)
+    b = build(cfg)
+    mod = b.loop.model.module
+    calls = {"fused": 0, "generic": 0}
+    for name, key in (("rhs_pd__parabola_1", "fused"), ("rhs_pd_1", "generic")):
+        fn = getattr(mod, name)
+
+        def counted(*a, _fn=fn, _k=key):
+            calls[_k] += 1
+            return _fn(*a)
+
+        monkeypatch.setattr(mod, name, counted)
+    from bhq.engine import fusion
+
+    monkeypatch.setattr(fusion, "_CACHE", {})
+    b = build(cfg)  # the loop binds the counted functions
+    assert b.loop.task.start(0.0, b.y0[None, :]).scalar_input(0) is None
+    st = AdaptiveSettings(cfg.t_end, cfg.dt_out, "DOP853", cfg.rtol, cfg.atol, None,
+                          cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing)  # fmt: skip
+    run = integrate_adaptive(b.loop, b.y0, st)
+    assert calls["fused"] == run.nfev > 0 and calls["generic"] == 0
+    seg = build(_cfg(path="circle-line", controller="pd", model="paper", t_end=1.0))
+    assert callable(seg.loop.task.start(0.0, seg.y0[None, :]).scalar_input(0))
+
+
 def test_formula_path_pickles_without_sympy_and_evaluates_the_same():
     from bhq.engine.paths import load_path
 
@@ -245,6 +276,32 @@ def test_compiled_rk4_equals_the_numpy_engine(controller, model):
     assert c.info.get("backend") == "numba" and "backend" not in a.info
     _same(a, c)
     assert compiled.supported(lp)
+
+
+def _identical(a, c):
+    assert np.array_equal(a.status, c.status) and np.array_equal(a.reason, c.reason)
+    for k in ("t_stop", "y", "e_p0", "final_abs_e_p", "rms_e_p", "max_abs_tau"):
+        assert np.array_equal(getattr(a, k), getattr(c, k), equal_nan=True), k
+    assert a.n_rhs == c.n_rhs
+
+
+@needs_numba
+@pytest.mark.parametrize("controller", ["pd", "smc"])
+def test_compiled_pilots_split_over_threads_give_the_same_runs(controller):
+    """The step check's pilots run in threads (the drivers release the GIL): every robot's
+    result, and the counts, are bit for bit those of one thread (each row on its own)."""
+    from bhq.engine.batch import Bounds, integrate_rk4
+    from bhq.engine.setvalued import integrate_smc
+
+    lp, rob = _sweep(controller, "paper", 13, 4.0)
+    if controller == "smc":
+        one = integrate_smc(lp, rob, 4.0, 0.0125, 2e-4, Bounds(), backend="numba")
+        par = integrate_smc(lp, rob, 4.0, 0.0125, 2e-4, Bounds(), backend="numba", threads=3)
+        assert one.info["reaching_substeps"] == par.info["reaching_substeps"] > 0
+    else:
+        one = integrate_rk4(lp, rob, 4.0, 0.025, Bounds(), backend="numba")
+        par = integrate_rk4(lp, rob, 4.0, 0.025, Bounds(), backend="numba", threads=3)
+    _identical(one, par)
 
 
 @needs_numba

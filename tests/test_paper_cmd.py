@@ -75,7 +75,9 @@ def test_library_subset(tmp_path):
     assert s9["method"] == "set-valued"
     assert runs["fig10-pd-paper"].summary["status"] != "ok"
     assert [p.name for p in out.iterdir()] == ["REPORT.md"]
-    assert len(lines) == 2 and lines[0].startswith("fig9-smc-paper: ok")
+    # one line per run, as each ends (the order of their ends)
+    assert sorted(line.split(":")[0] for line in lines) == ["fig10-pd-paper", "fig9-smc-paper"]
+    assert any(line.startswith("fig9-smc-paper: ok") for line in lines)
 
 
 def test_unwritable_out_is_an_error(tmp_path):
