@@ -825,21 +825,42 @@ def _common(loop: Any, robots: Any):
 
 
 def _in_threads(n: int, threads: int, run: Any) -> int:
-    """``run(j, lo, hi)`` over ``threads`` contiguous ranges of the n robots at once; the
-    number of ranges.  The drivers release the GIL and each robot's row is computed on its
-    own, so the results do not depend on the split (a step check's few pilot robots would
-    otherwise leave all cores but one idle)."""
-    k = max(1, min(int(threads), n))
-    cuts = [n * j // k for j in range(k + 1)]
+    """``run(j, lo, hi)`` over contiguous ranges of the n robots, ``threads`` at a time;
+    the number of ranges.  The drivers release the GIL and each robot's row is computed on
+    its own, so the results do not depend on the split (a step check's few pilot robots
+    would otherwise leave all cores but one idle).  With threads, the ranges are small (a
+    robot or a few: ``parts(n, threads)``) and taken as threads free up, so that a few
+    costly robots do not keep one thread busy while the others wait."""
+    k = parts(n, threads)
     if k == 1:
         run(0, 0, n)
         return 1
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(k) as ex:
-        for f in [ex.submit(run, j, cuts[j], cuts[j + 1]) for j in range(k)]:
-            f.result()
+    cuts = [n * j // k for j in range(k + 1)]
+    ex = _thread_pool(k)
+    for f in [ex.submit(run, j, cuts[j], cuts[j + 1]) for j in range(k)]:
+        f.result()
     return k
+
+
+_POOL: dict[tuple[int, int], Any] = {}
+
+
+def _thread_pool(k: int) -> Any:
+    """A pool of k threads kept for the process (a step check calls it a dozen times); one
+    per process id, since a forked child has the pool's object but not its threads."""
+    key = (os.getpid(), k)
+    ex = _POOL.get(key)
+    if ex is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        ex = _POOL[key] = ThreadPoolExecutor(k, thread_name_prefix="bhq-pilots")
+    return ex
+
+
+def parts(n: int, threads: int) -> int:
+    """How many ranges :func:`_in_threads` cuts n robots into: 1 for one thread, else a
+    robot each up to 64 ranges."""
+    return 1 if threads <= 1 or n <= 1 else min(n, int(threads))
 
 
 def integrate_rk4(
@@ -934,7 +955,9 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, thread
     ep_last = e_p0.copy()
     acc = np.zeros(n)
     max_tau = np.zeros(n)
-    parts = np.zeros((max(1, min(threads, n)), 3), dtype=np.int64)  # counts per thread
+    # counts per range, each in its own cache lines (threads writing to one line every
+    # step would take turns for it)
+    counts_of = np.zeros((parts(n, threads), 16), dtype=np.int64)
     lock = loop.model.lock_capable(loop.pp)
     ny, nu = Y0.shape[1], dc.shape[0]
     rec_t, rec_Y, rec_tau = np.empty(cap), np.empty((cap, ny)), np.empty((cap, nu))
@@ -944,11 +967,11 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, thread
         r = slice(lo, hi)
         mod.smc(Y0[r], PP[r], DP[r], AMP[r], g, pc, dc, dA, dw, om, H, n_steps, n_sub, hr, width,
                 lock, bounds.v_max, bounds.tau_max, bounds.accel_max, status[r], reason[r],
-                t_stop[r], Yout[r], ep_last[r], acc[r], max_tau[r], parts[j], rec_t, rec_Y,
+                t_stop[r], Yout[r], ep_last[r], acc[r], max_tau[r], counts_of[j], rec_t, rec_Y,
                 rec_tau)  # fmt: skip
 
     _in_threads(n, threads, run)
-    counts = parts.sum(axis=0)
+    counts = counts_of[:, :3].sum(axis=0)
     info = {"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": int(counts[1]),
             "backend": "numba"}  # fmt: skip
     res = _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, H, n_steps,
