@@ -26,7 +26,9 @@ Integrator
 The solver classes of :func:`scipy.integrate.solve_ivp` (default ``DOP853``, explicit
 8th order: the smooth loops are not stiff; ``Radau`` for the SMC's boundary layer) are
 driven step by step, exactly as ``solve_ivp`` drives them, so that the events above can
-be decided on each step with its dense output.  Divergence (a non-finite state,
+be decided on each step with its dense output.  ``DOP853`` and ``Radau`` are bhq's own
+implementations of SciPy's methods (:mod:`bhq.engine.dop853`, :mod:`bhq.engine.radau`:
+the same method and control without SciPy's per-call costs); the others are SciPy's.  Divergence (a non-finite state,
 |v| > ``v_max`` or |τ| > ``tau_max``) stops the run (status ``"diverged"``), keeping the
 data up to the last good step, and says whether the law's singular set is the cause.
 
@@ -231,6 +233,8 @@ def integrate_adaptive(
 
             if supported(loop):
                 solver_cls = adaptive_solver(loop, counter, rhs.prime)
+    elif st.method == "Radau":
+        from .radau import Radau as solver_cls
     else:
         import scipy.integrate as si
 
@@ -485,6 +489,8 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun
         return samples
     k = 2 if est < 128 else int(math.ceil((2 * est) ** 0.125))
     kw = {**kwargs, "max_step": h / k, "first_step": h / k}
+    if getattr(sol, "jac", None) is not None:  # an implicit solver: begin with its Jacobian
+        kw["jac"] = sol.jac
     sub = solver_cls(fun, t0, y0, t1, **kw)
     pieces = []
     while sub.status == "running":

@@ -31,7 +31,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["DOP853", "DenseOutput"]
+__all__ = ["DOP853", "DenseOutput", "initial_step"]
 
 SAFETY = 0.9
 MIN_FACTOR = 0.2
@@ -138,6 +138,33 @@ def _rms(x: Sequence[float]) -> float:
     return math.sqrt(sum(v * v for v in x) / len(x)) if len(x) else 0.0
 
 
+def initial_step(fun, t0: float, y0: Sequence[float], f0: Sequence[float], t_bound: float,
+                 max_step: float, order: int, rtol: float, atol: float) -> float:  # fmt: skip
+    """SciPy's ``select_initial_step`` (Hairer, Nørsett & Wanner, *Solving Ordinary
+    Differential Equations I*, Sec. II.4) for a method whose error estimator has ``order``;
+    ``fun`` is called once, on a list."""
+    n = len(y0)
+    if n == 0:
+        return math.inf
+    length = abs(t_bound - t0)
+    if length == 0.0:
+        return 0.0
+    direction = 1.0 if t_bound >= t0 else -1.0
+    scale = [atol + abs(v) * rtol for v in y0]
+    d0 = _rms([v / s for v, s in zip(y0, scale, strict=True)])
+    d1 = _rms([v / s for v, s in zip(f0, scale, strict=True)])
+    h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+    h0 = min(h0, length)
+    y1 = [v + h0 * direction * f for v, f in zip(y0, f0, strict=True)]
+    f1 = fun(t0 + h0 * direction, y1)
+    d2 = _rms([(a - b) / s for a, b, s in zip(f1, f0, scale, strict=True)]) / h0
+    if d1 <= 1e-15 and d2 <= 1e-15:
+        h1 = max(1e-6, h0 * 1e-3)
+    else:
+        h1 = (0.01 / max(d1, d2)) ** (1 / (order + 1))
+    return min(100 * h0, h1, length, max_step)
+
+
 class DenseOutput:
     """The step's interpolant of order 7 (SciPy's ``Dop853DenseOutput``): ``sol(t)`` is
     (n,) for a scalar t and (n, k) for k times."""
@@ -193,7 +220,12 @@ class DOP853:
         self.t_old: float | None = None
         self._y_old: list[float] | None = None
         self.f = list(fun(self.t, self._y))
-        self.h_abs = self._initial_step() if first_step is None else float(first_step)
+        self.h_abs = (
+            initial_step(fun, self.t, self._y, self.f, self.t_bound, self.max_step,
+                         ERROR_ORDER, self.rtol, self.atol)
+            if first_step is None
+            else float(first_step)
+        )  # fmt: skip
         self._K: list | None = None
         self.h_previous: float | None = None
 
@@ -205,28 +237,6 @@ class DOP853:
     def y_list(self) -> list[float]:
         """The state as the list the last evaluation of ``fun`` was given (no copy)."""
         return self._y
-
-    def _initial_step(self) -> float:
-        """SciPy's ``select_initial_step`` (Hairer, Nørsett & Wanner, Sec. II.4)."""
-        t0, y0, f0 = self.t, self._y, self.f
-        if self.n == 0:
-            return math.inf
-        length = abs(self.t_bound - t0)
-        if length == 0.0:
-            return 0.0
-        scale = [self.atol + abs(v) * self.rtol for v in y0]
-        d0 = _rms([v / s for v, s in zip(y0, scale, strict=True)])
-        d1 = _rms([v / s for v, s in zip(f0, scale, strict=True)])
-        h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
-        h0 = min(h0, length)
-        y1 = [v + h0 * self.direction * f for v, f in zip(y0, f0, strict=True)]
-        f1 = self.fun(t0 + h0 * self.direction, y1)
-        d2 = _rms([(a - b) / s for a, b, s in zip(f1, f0, scale, strict=True)]) / h0
-        if d1 <= 1e-15 and d2 <= 1e-15:
-            h1 = max(1e-6, h0 * 1e-3)
-        else:
-            h1 = (0.01 / max(d1, d2)) ** (1 / (ERROR_ORDER + 1))
-        return min(100 * h0, h1, length, self.max_step)
 
     def step(self) -> str | None:
         """One accepted step (or ``status = "failed"`` and the reason)."""

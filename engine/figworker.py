@@ -183,34 +183,57 @@ def _child(jobs: int, results: int) -> None:  # pragma: no cover (runs in the fo
         threading.Thread(target=pump, args=(jobs, "job"), daemon=True).start()
         if second is not None:
             threading.Thread(target=pump, args=(second[2], "done"), daemon=True).start()
-        lent: tuple | None = None  # the job the second drawer has
-        eof = False
-        while not (eof and lent is None):
-            tag, item = q.get()
-            if tag == "done":
-                if item is None:  # the second drawer is gone: draw its job here
-                    second = None
-                    if lent is not None:
-                        key, kind, data = lent
-                        _send(results, (key, _attempt(kind, data)))
-                else:
-                    _send(results, item)
-                lent = None
-            elif item is None:
-                eof = True
-            elif second is not None and lent is None:
-                lent = item
-                try:
-                    _send(second[1], item)
-                except OSError:
-                    second, lent = None, None
-                    key, kind, data = item
-                    _send(results, (key, _attempt(kind, data)))
-            else:
-                key, kind, data = item
-                _send(results, (key, _attempt(kind, data)))
+        # Results go back through a sender thread: a pipe holds 64 KiB, less than one PNG,
+        # and the parent reads only when it wants a figure (bhq paper: after its runs), so
+        # a drawer writing directly would wait there instead of drawing the next figure.
+        outbox: queue.Queue = queue.Queue()
+
+        def sender() -> None:
+            while (item := outbox.get()) is not None:
+                _send(results, item)
+
+        mailer = threading.Thread(target=sender, daemon=True)
+        mailer.start()
+        try:
+            _dispatch(q, second, outbox.put)
+        finally:
+            outbox.put(None)
+            mailer.join()
     finally:
         os._exit(0)
+
+
+def _dispatch(
+    q: Any, second: tuple[int, int, int] | None, reply: Callable
+) -> None:  # pragma: no cover
+    """The child's loop: each job to the second drawer when it is idle, else drawn here;
+    every result to ``reply``."""
+    lent: tuple | None = None  # the job the second drawer has
+    eof = False
+    while not (eof and lent is None):
+        tag, item = q.get()
+        if tag == "done":
+            if item is None:  # the second drawer is gone: draw its job here
+                second = None
+                if lent is not None:
+                    key, kind, data = lent
+                    reply((key, _attempt(kind, data)))
+            else:
+                reply(item)
+            lent = None
+        elif item is None:
+            eof = True
+        elif second is not None and lent is None:
+            lent = item
+            try:
+                _send(second[1], item)
+            except OSError:
+                second, lent = None, None
+                key, kind, data = item
+                reply((key, _attempt(kind, data)))
+        else:
+            key, kind, data = item
+            reply((key, _attempt(kind, data)))
 
 
 class FigureWorker:

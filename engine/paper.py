@@ -267,10 +267,9 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
     left = {fig: sum(sc.fig == fig for sc in chosen) for fig in {sc.fig for sc in chosen}}
     done: dict[str, PaperRun] = {}
     t0 = time.perf_counter()
-    # The runs are independent: on several cores they run in worker processes, the longest
-    # first (so that no long run starts last), and are reported as they end (the same
-    # results as one by one).  Each figure goes to the figure drawer as soon as its runs
-    # are done, to be drawn while the others run.
+    # The runs are independent: on several cores they run in worker processes and are
+    # reported as they end (the same results as one by one).  Each figure goes to the
+    # figure drawer as soon as its runs are done, to be drawn while the others run.
     pool = _pool(len(chosen))
     try:
         if pool is not None:
@@ -278,10 +277,10 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
 
             from . import run as _warm  # noqa: F401  (imported once, before the workers fork)
 
-            order = sorted(chosen, key=_cost, reverse=True)
-            if any(c.settings.get("boundary_layer") for c in chosen):
-                # its stiff solver is SciPy's: imported once here, not in each worker
-                import scipy.integrate  # noqa: F401
+            # the longest runs first, one per worker; then the figures in order, so that
+            # each figure's runs end together and it is drawn while the others run
+            first = sorted(chosen, key=_cost, reverse=True)[: _n_workers(len(chosen))]
+            order = first + [c for c in chosen if c not in first]
             futures = {pool.submit(_run_scenario, sc.key): sc for sc in order}
             ended = ((futures[f], f.result()) for f in as_completed(futures))
         else:
@@ -338,10 +337,13 @@ def _run_scenario(key: str) -> Any:
     return run_sim(cfg, progress=False)
 
 
+def _n_workers(n_runs: int) -> int:
+    return min(os.cpu_count() or 1, n_runs)
+
+
 def _pool(n_runs: int) -> Any:
     """A process pool for the runs (fork), or None on one core / for one run."""
-
-    workers = min(os.cpu_count() or 1, n_runs)
+    workers = _n_workers(n_runs)
     if workers < 2 or os.environ.get("BHQ_NO_FORK"):
         return None
     import concurrent.futures as cf

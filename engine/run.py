@@ -238,7 +238,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     method = resolve_method(replace(cfg, controller=loop.controller)) if loop.controller != OPEN_LOOP else (
         cfg.method if cfg.method not in ("auto", "set-valued") else "DOP853"
     )  # fmt: skip
-    if method not in ("set-valued", "DOP853"):
+    if method not in ("set-valued", "DOP853", "Radau"):  # bhq's own: no SciPy
         import scipy.integrate  # noqa: F401  (a one-time import is not the run's time)
     from .compiled import resolve_sim
 

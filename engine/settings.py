@@ -207,8 +207,8 @@ SETTINGS: tuple[Setting, ...] = (
        positive),
     _S("joint_rate", 40.0, "float", "1/s", "pendulum controller: joint PD bandwidth w_j",
        positive),
-    _S("method", "auto", "str", "", "integrator: auto, a scipy.integrate solver (DOP853, Radau, "
-       "LSODA, ...) or set-valued (SMC, exact sgn)", choice(*METHODS), SIM),
+    _S("method", "auto", "str", "", "integrator: auto, DOP853 or Radau (bhq's own), another "
+       "scipy.integrate solver (LSODA, BDF, ...) or set-valued (SMC, exact sgn)", choice(*METHODS), SIM),
     _S("rtol", 1e-8, "float", "-", "integrator relative tolerance", positive, SIM),
     _S("atol", 1e-10, "float", "", "integrator absolute tolerance (state units)", positive, SIM),
     _S("max_step", None, "float", "s", "largest integrator step; default unbounded", positive, SIM),

@@ -187,6 +187,72 @@ def test_dop853_on_lists_agrees_with_scipys(rtol, atol, tol):
     np.testing.assert_allclose(sc(tt), sa(tt), rtol=0, atol=10 * tol)
 
 
+# -- Radau without SciPy ------------------------------------------------------------------
+def test_radau_agrees_with_scipys_on_a_stiff_oscillator():
+    """bhq.engine.radau against scipy.integrate.Radau (an independent engine) on the Van der
+    Pol oscillator with mu = 1000 (stiff): the same solution within the tolerance over
+    relaxation cycles, in a comparable number of steps."""
+    from bhq.engine.radau import Radau
+    from scipy.integrate import solve_ivp
+
+    mu = 1000.0
+
+    def f(t, y):
+        return [y[1], mu * (1 - y[0] ** 2) * y[1] - y[0]]
+
+    s = Radau(f, 0.0, [2.0, 0.0], 3000.0, rtol=1e-8, atol=1e-10)
+    steps = 0
+    while s.status == "running":
+        s.step()
+        steps += 1
+    assert s.status == "finished"
+    ref = solve_ivp(f, (0, 3000.0), [2.0, 0.0], method="Radau", rtol=1e-11, atol=1e-13)
+    sci = solve_ivp(f, (0, 3000.0), [2.0, 0.0], method="Radau", rtol=1e-8, atol=1e-10)
+    assert abs(s.y[0] - ref.y[0, -1]) < 1e-5  # x, of size 2 (the velocity jumps by ~1e3)
+    assert 0.95 < steps / (sci.t.size - 1) < 1.05  # the same step control
+    # the dense output is the collocation polynomial: it meets the step's ends
+    sol = s.dense_output()
+    np.testing.assert_allclose(sol(s.t), s.y, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(sol(s.t_old), s.y_old, rtol=1e-12, atol=1e-12)
+
+
+def test_radau_agrees_with_scipys_on_the_smc_boundary_layer():
+    """The SMC with sat(s/0.01) (stiff: rates to ~1e6 1/s), 10 s: bhq's Radau and SciPy's,
+    driven by the same integrator (events, dense-output check), give the same samples
+    within the tolerance and a comparable count of evaluations."""
+    import scipy.integrate as si
+
+    cfg = _cfg(path="circle", controller="smc", model="paper", t_end=10.0,
+               disturbance="sin:5:1", boundary_layer=0.01, plant={"m": 2.4})  # fmt: skip
+    b = build(cfg)
+
+    def st(method):
+        return AdaptiveSettings(cfg.t_end, cfg.dt_out, method, cfg.rtol, cfg.atol, None,
+                                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing)  # fmt: skip
+
+    a = integrate_adaptive(b.loop, b.y0, st("Radau"))
+    c = integrate_adaptive(b.loop, b.y0, st(si.Radau))
+    assert a.status == c.status == "ok" and a.t.shape == c.t.shape
+    scale = cfg.atol + cfg.rtol * np.abs(c.Y)
+    assert np.max(np.abs(a.Y - c.Y) / scale) < 20  # measured 2.5 tolerance units
+    assert 0.9 < a.nfev / c.nfev < 1.1 and abs(a.n_steps - c.n_steps) <= 0.05 * c.n_steps
+
+
+def test_a_boundary_layer_run_does_not_import_scipy():
+    code = (
+        "import sys; from bhq.engine.run import run_sim; from bhq.engine.settings import "
+        "SimConfig, merge; r = run_sim(merge(SimConfig(), {'controller': 'smc', "
+        "'boundary_layer': 0.01, 't_end': 1.0, 'plot': False}), progress=False); "
+        "print(r.metrics['integrator_method'], 'scipy.integrate' in sys.modules)"
+    )
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["Radau", "False"]
+
+
 def _scaled_errors(dense_check: bool):
     """(max error of the written samples, max error of the step ends), both against a
     tight-tolerance run, in the solver's units atol + rtol |y|."""
