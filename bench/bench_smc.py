@@ -52,7 +52,32 @@ def bench_smc() -> list[tuple[str, float, str, str]]:
     cfg_sat = merge(cfg, {"boundary_layer": 0.01})
     walls = [run_sim(cfg_sat).wall_time for _ in range(3)]
     rows.append(("SMC 30 s, sat(s/0.01), bhq sim integration (Radau)", min(walls), "s", ""))
+    rows += _radau_rows(cfg_sat)
     return rows
+
+
+def _radau_rows(cfg) -> list[tuple[str, float, str, str]]:
+    """bhq's Radau against SciPy's class, both driven by the engine's integrator (the same
+    events and dense-output check) on the boundary-layer run."""
+    import scipy.integrate as si
+    from bhq.engine.adaptive import AdaptiveSettings, integrate_adaptive
+    from bhq.engine.run import build
+
+    b = build(cfg)
+
+    def st(method):
+        return AdaptiveSettings(cfg.t_end, cfg.dt_out, method, cfg.rtol, cfg.atol, None,
+                                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing)  # fmt: skip
+
+    out = {}
+    for name, method in (("bhq", "Radau"), ("scipy", si.Radau)):
+        integrate_adaptive(b.loop, b.y0, st(method))
+        out[name] = best(lambda m=method: integrate_adaptive(b.loop, b.y0, st(m)), 3)
+    return [
+        ("  the same, scipy.integrate.Radau in the engine [baseline]", out["scipy"], "s", ""),
+        ("  the same, bhq.engine.radau in the engine", out["bhq"], "s",
+         f"{out['scipy'] / out['bhq']:.2f}x SciPy's; no import of scipy.integrate"),
+    ]  # fmt: skip
 
 
 if __name__ == "__main__":
