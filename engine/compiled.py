@@ -705,12 +705,11 @@ def _dense_lines(D: Any, n: int) -> list[str]:
           "    p = F[3, i] + x * p", "    p = F[2, i] + u * p", "    p = F[1, i] + x * p",
           "    p = F[0, i] + u * p", "    return y_old[i] + x * p",
           "", "", "@numba.njit(cache=True)",
-          f"def dop_sample(t_old, h, y_old, F, tt, S, t0, t1, check, rtol, atol, ys, dy, out, {A}):",
-          '    """Samples at tt into S (n, k); the estimate over [t0, t1] (NaN: not asked)."""',
+          f"def dop_sample(t_old, h, y_old, F, tt, S, t0, t1, rtol, atol, ys, dy, out, {A}):",
+          '    """Samples at tt into S (n, k); returns the estimate over [t0, t1]."""',
           "    n = y_old.shape[0]", "    for k in range(tt.shape[0]):",
           "        x = (tt[k] - t_old) / h", "        for i in range(n):",
-          "            S[i, k] = _interp(F, y_old, i, x)", "    if not check:",
-          "        return math.nan", "    hh = t1 - t0", "    tm = t0 + 0.5 * hh",
+          "            S[i, k] = _interp(F, y_old, i, x)", "    hh = t1 - t0", "    tm = t0 + 0.5 * hh",
           "    eps = hh * 1e-4", "    xm = (tm - t_old) / h", "    xa = (tm - eps - t_old) / h",
           "    xb = (tm + eps - t_old) / h", "    for i in range(n):",
           "        ys[i] = _interp(F, y_old, i, xm)",
@@ -824,22 +823,19 @@ def _common(loop: Any, robots: Any):
     return Y0, PP, DP, AMP, g, loop.pc.astype(float), dc, dA, dw, float(robots.omega)
 
 
-def _in_threads(n: int, threads: int, run: Any) -> int:
-    """``run(j, lo, hi)`` over contiguous ranges of the n robots, ``threads`` at a time;
-    the number of ranges.  The drivers release the GIL and each robot's row is computed on
-    its own, so the results do not depend on the split (a step check's few pilot robots
-    would otherwise leave all cores but one idle).  With threads, the ranges are small (a
-    robot or a few: ``parts(n, threads)``) and taken as threads free up, so that a few
-    costly robots do not keep one thread busy while the others wait."""
+def _in_threads(n: int, threads: int, run: Any) -> None:
+    """``run(j, lo, hi)`` over ``parts(n, threads)`` contiguous ranges j of the n robots, at
+    once in threads.  The drivers release the GIL and each robot's row is computed on its
+    own, so the results do not depend on the split (a step check's few pilot robots would
+    otherwise leave all cores but one idle)."""
     k = parts(n, threads)
     if k == 1:
         run(0, 0, n)
-        return 1
+        return
     cuts = [n * j // k for j in range(k + 1)]
     ex = _thread_pool(k)
     for f in [ex.submit(run, j, cuts[j], cuts[j + 1]) for j in range(k)]:
         f.result()
-    return k
 
 
 _POOL: dict[tuple[int, int], Any] = {}
@@ -858,8 +854,7 @@ def _thread_pool(k: int) -> Any:
 
 
 def parts(n: int, threads: int) -> int:
-    """How many ranges :func:`_in_threads` cuts n robots into: 1 for one thread, else a
-    robot each up to 64 ranges."""
+    """How many ranges :func:`_in_threads` cuts n robots into: one per thread (at most n)."""
     return 1 if threads <= 1 or n <= 1 else min(n, int(threads))
 
 
@@ -1004,8 +999,8 @@ def adaptive_solver(loop: Any, counter: dict, prime: Any = None) -> Any:
         def checked(self, tt, t0, t1, rhs, rtol, atol):
             tt = np.ascontiguousarray(tt, dtype=float)
             S = np.empty((n, tt.size))
-            est = mod.dop_sample(self.t_old, self.h, self.y_old, self.F, tt, S, t0, t1, True,
-                                 rtol, atol, ws, wd, wo, *args)  # fmt: skip
+            est = mod.dop_sample(self.t_old, self.h, self.y_old, self.F, tt, S, t0, t1, rtol,
+                                 atol, ws, wd, wo, *args)  # fmt: skip
             counter["n"] += 1
             return S, est
 

@@ -207,8 +207,7 @@ class Radau:
         ch = h * C
         dW = np.empty_like(W)
         norm_old, rate, converged = None, None, False
-        k = 0
-        for k in range(NEWTON_MAXITER):  # noqa: B007  (k is the iteration count after)
+        for k in range(NEWTON_MAXITER):
             for i in range(3):
                 F[i] = self.fun(t + ch[i], y + Z[i])
             if not np.all(np.isfinite(F)):
