@@ -29,8 +29,7 @@ def _integration_rows() -> list[tuple[str, float, str, str]]:
 
     cfg = SimConfig(path="parabola", controller="pd", model="ball")
     b = build(cfg)
-    st = AdaptiveSettings(cfg.t_end, cfg.dt_out, "DOP853", cfg.rtol, cfg.atol, None,
-                          cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing)  # fmt: skip
+    st = AdaptiveSettings.of(cfg, "DOP853")
     res = [None]
 
     def engine():

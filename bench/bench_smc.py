@@ -66,8 +66,7 @@ def _radau_rows(cfg) -> list[tuple[str, float, str, str]]:
     b = build(cfg)
 
     def st(method):
-        return AdaptiveSettings(cfg.t_end, cfg.dt_out, method, cfg.rtol, cfg.atol, None,
-                                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing)  # fmt: skip
+        return AdaptiveSettings.of(cfg, method)
 
     out = {}
     for name, method in (("bhq", "Radau"), ("scipy", si.Radau)):

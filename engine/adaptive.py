@@ -61,7 +61,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
 
@@ -99,6 +99,15 @@ class AdaptiveSettings:
     eps_sing: float = 1e-2
     dense_check: bool = True
     backend: str = "numpy"
+
+    @classmethod
+    def of(cls, cfg: Any, method: Any = None, **changes: Any) -> AdaptiveSettings:
+        """The settings of a run's configuration (:class:`bhq.engine.settings.SimConfig`):
+        its horizon, output step, tolerances and bounds; ``method`` (default
+        ``cfg.method``) and ``changes`` (any field) replace its values."""
+        st = cls(cfg.t_end, cfg.dt_out, cfg.method if method is None else method, cfg.rtol,
+                 cfg.atol, cfg.max_step, cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing)  # fmt: skip
+        return replace(st, **changes)
 
 
 @dataclass

@@ -258,10 +258,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
             )
             backend = info.get("backend", "numpy")
         else:
-            st = AdaptiveSettings(
-                cfg.t_end, cfg.dt_out, method, cfg.rtol, cfg.atol, cfg.max_step,
-                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing, backend=backend,
-            )  # fmt: skip
+            st = AdaptiveSettings.of(cfg, method, backend=backend)
             integ = integrate_adaptive(
                 loop, b.y0, st, bar.update if bar.enabled else None, deadline
             )

@@ -129,9 +129,7 @@ def test_a_single_path_run_integrates_the_fused_loop(monkeypatch):
     monkeypatch.setattr(fusion, "_CACHE", {})
     b = build(cfg)  # the loop binds the counted functions
     assert b.loop.task.start(0.0, b.y0[None, :]).scalar_input(0) is None
-    st = AdaptiveSettings(cfg.t_end, cfg.dt_out, "DOP853", cfg.rtol, cfg.atol, None,
-                          cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing)  # fmt: skip
-    run = integrate_adaptive(b.loop, b.y0, st)
+    run = integrate_adaptive(b.loop, b.y0, AdaptiveSettings.of(cfg, "DOP853"))
     assert calls["fused"] == run.nfev > 0 and calls["generic"] == 0
     seg = build(_cfg(path="circle-line", controller="pd", model="paper", t_end=1.0))
     assert callable(seg.loop.task.start(0.0, seg.y0[None, :]).scalar_input(0))
@@ -227,8 +225,7 @@ def test_radau_agrees_with_scipys_on_the_smc_boundary_layer():
     b = build(cfg)
 
     def st(method):
-        return AdaptiveSettings(cfg.t_end, cfg.dt_out, method, cfg.rtol, cfg.atol, None,
-                                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing)  # fmt: skip
+        return AdaptiveSettings.of(cfg, method)
 
     a = integrate_adaptive(b.loop, b.y0, st("Radau"))
     c = integrate_adaptive(b.loop, b.y0, st(si.Radau))
@@ -263,8 +260,7 @@ def _scaled_errors(dense_check: bool):
     b = build(cfg)
 
     def st(rtol, atol, chk):
-        return AdaptiveSettings(cfg.t_end, cfg.dt_out, "DOP853", rtol, atol, None,
-                                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing, chk)  # fmt: skip
+        return AdaptiveSettings.of(cfg, "DOP853", rtol=rtol, atol=atol, dense_check=chk)
 
     f, ny = b.loop.scalar(), b.loop.n_y
     ref = si.solve_ivp(lambda t, y: f(t, y.tolist())[:ny], (0, cfg.t_end), b.y0, method="DOP853",
@@ -405,9 +401,7 @@ def test_compiled_dop853_equals_the_list_solver(model, path):
     b = build(cfg)
 
     def st(backend):
-        return AdaptiveSettings(cfg.t_end, cfg.dt_out, "DOP853", cfg.rtol, cfg.atol, None,
-                                cfg.accel_max, cfg.v_max, cfg.tau_max, cfg.eps_sing,
-                                backend=backend)  # fmt: skip
+        return AdaptiveSettings.of(cfg, "DOP853", backend=backend)
 
     a = integrate_adaptive(b.loop, b.y0, st("numpy"))
     c = integrate_adaptive(b.loop, b.y0, st("numba"))
