@@ -31,7 +31,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["DOP853", "DenseOutput", "initial_step"]
+__all__ = ["DOP853", "DenseOutput", "Stepper", "initial_step"]
 
 SAFETY = 0.9
 MIN_FACTOR = 0.2
@@ -185,7 +185,40 @@ class DenseOutput:
         return y[0] if t.ndim == 0 else y.T
 
 
-class DOP853:
+class Stepper:
+    """The part of :class:`scipy.integrate.OdeSolver` that :mod:`bhq.engine.adaptive` drives:
+    :meth:`step` (as SciPy's), over a subclass's ``_step_impl() -> (ok, message)`` and its
+    ``t``, ``t_bound``, ``n``, ``direction`` and ``status``."""
+
+    t: float
+    t_bound: float
+    n: int
+    direction: float
+    status: str
+    t_old: float | None
+
+    def _step_impl(self) -> tuple[bool, str | None]:
+        raise NotImplementedError
+
+    def step(self) -> str | None:
+        """One accepted step (or ``status = "failed"`` and the reason)."""
+        if self.status != "running":
+            raise RuntimeError("attempt to step on a failed or finished solver")
+        if self.n == 0 or self.t == self.t_bound:
+            self.t_old, self.t, self.status = self.t, self.t_bound, "finished"
+            return None
+        t = self.t
+        ok, message = self._step_impl()
+        if not ok:
+            self.status = "failed"
+            return message
+        self.t_old = t
+        if self.direction * (self.t - self.t_bound) >= 0:
+            self.status = "finished"
+        return None
+
+
+class DOP853(Stepper):
     """DOP853 on lists, driven step by step (see the module docstring).
 
     Parameters
@@ -237,23 +270,6 @@ class DOP853:
     def y_list(self) -> list[float]:
         """The state as the list the last evaluation of ``fun`` was given (no copy)."""
         return self._y
-
-    def step(self) -> str | None:
-        """One accepted step (or ``status = "failed"`` and the reason)."""
-        if self.status != "running":
-            raise RuntimeError("attempt to step on a failed or finished solver")
-        if self.n == 0 or self.t == self.t_bound:
-            self.t_old, self.t, self.status = self.t, self.t_bound, "finished"
-            return None
-        t = self.t
-        ok, message = self._step_impl()
-        if not ok:
-            self.status = "failed"
-            return message
-        self.t_old = t
-        if self.direction * (self.t - self.t_bound) >= 0:
-            self.status = "finished"
-        return None
 
     def _step_impl(self):
         t, y, f = self.t, self._y, self.f

@@ -38,7 +38,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .dop853 import initial_step
+from .dop853 import Stepper, initial_step
 
 __all__ = ["Radau", "RadauDenseOutput"]
 
@@ -106,7 +106,7 @@ class RadauDenseOutput:
         return y[:, 0] if t.ndim == 0 else y
 
 
-class Radau:
+class Radau(Stepper):
     """Radau IIA (order 5) driven step by step (see the module docstring).
 
     Parameters
@@ -179,23 +179,6 @@ class Radau:
         eye = np.identity(self.n)
         self.inv_real = np.linalg.inv(MU_REAL / h * eye - self.J)
         self.inv_complex = np.linalg.inv(MU_COMPLEX / h * eye - self.J)
-
-    def step(self) -> str | None:
-        """One accepted step (or ``status = "failed"`` and the reason)."""
-        if self.status != "running":
-            raise RuntimeError("attempt to step on a failed or finished solver")
-        if self.n == 0 or self.t == self.t_bound:
-            self.t_old, self.t, self.status = self.t, self.t_bound, "finished"
-            return None
-        t = self.t
-        ok, message = self._step_impl()
-        if not ok:
-            self.status = "failed"
-            return message
-        self.t_old = t
-        if self.direction * (self.t - self.t_bound) >= 0:
-            self.status = "finished"
-        return None
 
     def _collocation(self, t: float, h: float, Z0: np.ndarray, scale: np.ndarray):
         """The simplified Newton iteration for the stages: (converged, n_iter, Z, rate)."""
