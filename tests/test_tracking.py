@@ -23,6 +23,9 @@ from bhq.errors import BhqError
 
 from .conftest import run_bhq
 
+#: trajectory.csv's first columns for a run of the two-input models: time, state, torques, e_p
+FIRST_COLUMNS = ["t", "x", "y", "beta", "phi", "psi", "dbeta", "dphi", "tau1", "tau2", "e_p"]
+
 
 def _run(**kw):
     return run_sim(merge(SimConfig(), kw))
@@ -169,19 +172,7 @@ def test_outputs_of_a_path_made_of_pieces(tmp_path, circle_line):
 
     res = circle_line
     cols = csv_columns(res)
-    assert cols[:11] == [
-        "t",
-        "x",
-        "y",
-        "beta",
-        "phi",
-        "psi",
-        "dbeta",
-        "dphi",
-        "tau1",
-        "tau2",
-        "e_p",
-    ]
+    assert cols[:11] == FIRST_COLUMNS
     assert cols[-1] == "segment"
     files = write_run(res, tmp_path / "cl", plot=True)
     names = {p.name for p in files}
@@ -429,19 +420,7 @@ def test_sim_command_writes_a_trajectory_run(tmp_path):
     r = run_bhq("sim", "--trajectory", "circle", "--t-end", "30", "--out", "tr", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     cols = (tmp_path / "tr" / "trajectory.csv").read_text().splitlines()[0].split(",")
-    assert cols[:11] == [
-        "t",
-        "x",
-        "y",
-        "beta",
-        "phi",
-        "psi",
-        "dbeta",
-        "dphi",
-        "tau1",
-        "tau2",
-        "e_p",
-    ]
+    assert cols[:11] == FIRST_COLUMNS
     assert cols[-2:] == ["xd", "yd"]
     mt = json.loads((tmp_path / "tr" / "metrics.json").read_text())
     assert mt["task"] == "trajectory" and mt["decay_rate"] == pytest.approx(1.0, rel=0.05)
