@@ -459,11 +459,23 @@ def _first_crossing(sol, t_old: float, t_new: float, g_fn) -> float:
 #: a tight-tolerance run, 18x that without the check; tests/test_fast.py).
 DENSE_LIMIT = 4.0
 
+#: How many times a finer run's steps are checked and refined in turn (a step over a kink
+#: of f, e.g. the edge of the SMC's boundary layer, may need h/4 or h/8).
+DENSE_DEPTH = 3
+
 
 def _estimate(sol, tt: np.ndarray, t0: float, t1: float, rhs, rtol: float, atol: float):
     """The samples of ``sol`` at ``tt`` (n, k) and its estimated error over [t0, t1] in the
     solver's norm: at the middle t_m the defect δ = p'(t_m) − f(t_m, p(t_m)) (p' a central
-    difference of p, one evaluation of ``rhs``), e = ‖h δ / (atol + rtol |p(t_m)|)‖_RMS."""
+    difference of p, one evaluation of ``rhs``), e = ‖ε / (atol + rtol |p(t_m)|)‖_RMS with
+    ε = h δ, or ε = (I − h J)⁻¹ h δ where the step has a Jacobian J (an implicit solver).
+
+    The interpolant's error e(t) = p(t) − y(t) obeys e' ≈ J e + δ; from e = 0 over a step
+    of length h, backward Euler on it gives (I − h J)⁻¹ h δ: h δ where |h J| is small (the
+    explicit solvers' problems), −J⁻¹ δ in stiff components, whose error is damped to that
+    quasi-static value (h δ overstates it by about |h J|: on the SMC's boundary layer, a
+    median 930× the true midpoint error; filtered, 0.8-1.0× where the error exceeds one
+    tolerance unit, tests/test_fast.py)."""
     h = t1 - t0
     tm = t0 + 0.5 * h
     eps = h * 1e-4
@@ -471,12 +483,19 @@ def _estimate(sol, tt: np.ndarray, t0: float, t1: float, rhs, rtol: float, atol:
     p3, samples = both[:, :3], both[:, 3:]
     pm = p3[:, 1]
     delta = (p3[:, 2] - p3[:, 0]) / (2 * eps) - np.asarray(rhs(tm, pm), dtype=float)
+    err = h * delta
+    jac = getattr(sol, "jac", None)
+    if jac is not None and np.all(np.isfinite(err)):
+        try:
+            err = np.linalg.solve(np.eye(err.size) - h * np.asarray(jac, dtype=float), err)
+        except np.linalg.LinAlgError:  # I − h J singular: the explicit estimate stands
+            pass
     scale = atol + rtol * np.abs(pm)
-    return samples, float(np.sqrt(np.mean((h * delta / scale) ** 2)))
+    return samples, float(np.sqrt(np.mean((err / scale) ** 2)))
 
 
 def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun, solver_cls,
-             kwargs: dict) -> np.ndarray:  # fmt: skip
+             kwargs: dict, depth: int = 0) -> np.ndarray:  # fmt: skip
     """The samples ``tt`` of a step from its dense output, or from a finer run where the
     dense output is less accurate than the step.
 
@@ -503,16 +522,22 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun
     sub = solver_cls(fun, t0, y0, t1, **kw)
     pieces = []
     while sub.status == "running":
+        t_a, y_a = sub.t, np.array(sub.y)
         sub.step()
         if sub.status == "failed":
             return samples
-        pieces.append((sub.t, sub.dense_output()))
-    ends = np.array([p[0] for p in pieces])
+        pieces.append((t_a, y_a, sub.t, sub.dense_output()))
+    ends = np.array([p[2] for p in pieces])
     out = np.empty((len(y0), tt.size))
     idx = np.minimum(np.searchsorted(ends, tt, side="left"), len(pieces) - 1)
     for j in np.unique(idx):
         sel = idx == j
-        out[:, sel] = pieces[j][1](tt[sel])
+        t_a, y_a, t_b, piece = pieces[j]
+        if depth < DENSE_DEPTH and t_b > t_a:  # the finer pieces are checked in turn
+            out[:, sel] = _checked(piece, t_a, y_a, t_b, tt[sel], rhs, fun, solver_cls, kwargs,
+                                   depth + 1)  # fmt: skip
+        else:
+            out[:, sel] = piece(tt[sel])
     return out
 
 

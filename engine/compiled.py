@@ -29,6 +29,16 @@ Choice
 The setting ``backend`` (``auto`` | ``numpy`` | ``numba``): ``auto`` is numba where it is
 installed and pays (a sweep; a single run only when asked), ``numpy`` never, ``numba``
 always (an error if numba is not installed).  Without numba everything runs as before.
+
+Interpreted
+-----------
+The same drivers' text also runs in CPython, numba's ``njit`` taken as the identity
+(:func:`_module` with ``interpreted=True``, backend ``"python"``): for a batch of one a
+step costs NumPy a few dozen array calls on rows of one, the driver a few scalar calls.
+``auto`` uses it for a short ``bhq sim`` run of the set-valued SMC (3x faster than the
+NumPy scheme, the same record bit for bit, tests/test_fast.py).  CPython raises where
+NumPy's rules give inf or nan (a division by zero, ``math.sqrt`` of a negative number):
+the caller then runs the NumPy scheme instead.
 """
 
 from __future__ import annotations
@@ -101,13 +111,16 @@ def resolve_sim(cfg: Any, method: str, loop: Any) -> str:
     for ``auto`` where numba is installed and the run is long (``t_end`` at least
     ``backend_min_t``: numba's import and cache load cost about half a second): the
     set-valued scheme and DOP853 run compiled; SciPy's other solvers and loops the
-    drivers do not take (:func:`supported`) never."""
+    drivers do not take (:func:`supported`) never.  ``auto`` on a shorter set-valued run:
+    ``"python"``, the drivers interpreted (see the module docstring)."""
     if method not in ("set-valued", "DOP853") or not supported(loop):
         if cfg.backend == "numba":
             resolve("numba", batch=True)  # installed? (one line if not)
         return "numpy"
     if cfg.backend == "auto":
-        return "numba" if available() and cfg.t_end >= cfg.backend_min_t else "numpy"
+        if cfg.t_end >= cfg.backend_min_t:
+            return "numba" if available() else "numpy"
+        return "python" if method == "set-valued" else "numpy"
     return resolve(cfg.backend, batch=True)
 
 
@@ -766,13 +779,34 @@ def driver_source(loop: Any) -> str:
 _MODULES: dict[str, ModuleType] = {}
 
 
-def _module(loop: Any) -> ModuleType:
-    """The compiled module for ``loop``: written to the cache once, imported once per process."""
-    hit = getattr(loop, "_compiled", None)
+class _Identity:
+    """numba as far as the drivers' text uses it (``njit``), doing nothing: the text run
+    by CPython."""
+
+    @staticmethod
+    def njit(*args: Any, **_kw: Any) -> Any:
+        return args[0] if args and callable(args[0]) else (lambda f: f)
+
+
+def _module(loop: Any, interpreted: bool = False) -> ModuleType:
+    """The compiled module for ``loop``: written to the cache once, imported once per
+    process; ``interpreted``: the same text executed by CPython (nothing written)."""
+    attr = "_interpreted" if interpreted else "_compiled"
+    hit = getattr(loop, attr, None)
     if hit is not None:
         return hit
     text = driver_source(loop)
     digest = hashlib.sha256(text.encode()).hexdigest()[:20]
+    if interpreted:
+        mod = _MODULES.get("py" + digest)
+        if mod is None:
+            mod = ModuleType(f"_bhq_python_{digest}")
+            mod.numba = _Identity
+            code = text.replace("\nimport numba\n", "\n", 1)
+            exec(compile(code, f"<bhq drivers {digest}>", "exec"), mod.__dict__)
+            _MODULES["py" + digest] = mod
+        setattr(loop, attr, mod)
+        return mod
     mod = _MODULES.get(digest)
     if mod is None:
         from .models import cache_dir
@@ -903,13 +937,16 @@ def integrate_smc(
     bounds: Any,
     record: bool = False,
     threads: int = 1,
+    interpreted: bool = False,
 ) -> Any:
     """:func:`bhq.engine.setvalued.integrate_smc` compiled (no progress callback and no
     deadline; ``record``: robot 0's every step, as the NumPy scheme records them; without
-    a record the robots are split over ``threads`` threads)."""
+    a record the robots are split over ``threads`` threads).  ``interpreted``: the same
+    driver run by CPython (backend ``"python"``; it raises ArithmeticError or ValueError
+    where NumPy's rules give inf or nan)."""
     from .batch import _prepare
 
-    mod = _module(loop)
+    mod = _module(loop, interpreted)
     n, n_steps, H = _prepare(robots, t_end, dt)
     cap = 2 * n_steps + 1024 if record else 0
     while True:
@@ -920,6 +957,8 @@ def integrate_smc(
             break
         cap = needed  # the reaching substeps outnumbered the guess: once more, with room
     res, rec_t, rec_Y, rec_tau, counts = out
+    if interpreted:
+        res.info["backend"] = "python"
     if record:
         k = int(counts[2])
         t0 = np.array([0.0])

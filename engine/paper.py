@@ -320,10 +320,11 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
 
 
 def _cost(sc: Scenario) -> float:
-    """A rough cost of a run, to start the long ones first: its horizon, ×10 for the SMC's
-    implicit scheme, ×20 with its boundary layer (a stiff solver)."""
+    """A rough cost of a run, to start the long ones first: its horizon, ×5 for the SMC's
+    implicit scheme, ×10 with its boundary layer (Radau); measured per simulated second
+    0.65 ms (PD, DOP853), 3.3 ms (set-valued) and 6.3 ms (Radau)."""
     st = sc.settings
-    weight = 20.0 if st.get("boundary_layer") else 10.0 if st.get("controller") == "smc" else 1.0
+    weight = 10.0 if st.get("boundary_layer") else 5.0 if st.get("controller") == "smc" else 1.0
     return weight * float(st.get("t_end", 60.0))
 
 

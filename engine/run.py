@@ -243,13 +243,13 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     from .compiled import resolve_sim
 
     backend = resolve_sim(cfg, method, loop)
-    # The compiled set-valued driver runs the whole integration at once (no progress to
-    # show); the compiled DOP853 is driven step by step from here, as the NumPy one.
-    whole = backend == "numba" and method == "set-valued"
-    bar = Progress(cfg.t_end, enabled=False if whole else progress)
     limit = getattr(cfg, "time_limit", None) if deadline is None else None
     if limit is not None:  # the run's wall-clock bound, from the start of the integration
         deadline = time.monotonic() + float(limit)
+    # The compiled (or interpreted) set-valued driver runs the whole integration at once
+    # (no progress to show); the compiled DOP853 is driven step by step from here.
+    whole = backend in ("numba", "python") and method == "set-valued"
+    bar = Progress(cfg.t_end, enabled=False if whole else progress)
     info: dict[str, Any] = {}
     try:
         if method == "set-valued":
@@ -311,7 +311,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
         res.status = res.metrics["status"] = "not_converged"
         res.message = res.metrics["message"] = _not_converged(res, cfg)
     res.metrics.update(_run_metrics(cfg, b, loop, res, info))
-    res.metrics["backend"] = backend  # which arithmetic ran: numpy or numba
+    res.metrics["backend"] = backend  # which arithmetic ran: numpy, numba or python
     return res
 
 

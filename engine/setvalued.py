@@ -208,6 +208,21 @@ class SMCStep:
 #: NumPy scheme, which stops at the deadline.
 COMPILED_MAX_STEPS = 1e7
 
+#: The interpreted driver (backend "python"), which cannot look at the clock either, takes
+#: runs of at most this many macro steps (measured 30 µs each: about 3 s) that end at least
+#: INTERPRETED_MARGIN seconds before a deadline.
+INTERPRETED_MAX_STEPS = 1e5
+INTERPRETED_MARGIN = 30.0
+
+
+def _fits(deadline: float | None, n_steps: float) -> bool:
+    """Whether an interpreted run of ``n_steps`` macro steps ends well within ``deadline``."""
+    import time
+
+    if n_steps > INTERPRETED_MAX_STEPS:
+        return False
+    return deadline is None or deadline - time.monotonic() > INTERPRETED_MARGIN
+
 
 def integrate_smc(
     loop: Loop,
@@ -232,7 +247,9 @@ def integrate_smc(
     applied torque of robot 0 are kept: ``record["Y"]`` is (K, n_y).  ``deadline``: a
     ``time.monotonic()`` value after which the integration stops at the end of a macro step
     (``info["interrupted"]`` is then the time reached).  ``backend="numba"``: the compiled
-    driver (:func:`bhq.engine.compiled.integrate_smc`; its ``n_rhs`` counts robot-steps).
+    driver (:func:`bhq.engine.compiled.integrate_smc`; its ``n_rhs`` counts robot-steps);
+    ``"python"``: for a batch of one without progress or deadline, the same driver run by
+    CPython (the NumPy scheme where it meets a non-finite value).
     """
     from .batch import compiled_ok
 
@@ -243,6 +260,15 @@ def integrate_smc(
         from . import compiled
 
         return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record, threads)
+    if backend == "python" and robots.n == 1 and progress is None and _fits(deadline, t_end / dt):
+        from . import compiled
+
+        if compiled.supported(loop):
+            try:
+                return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record,
+                                              interpreted=True)  # fmt: skip
+            except (ArithmeticError, ValueError):  # where NumPy gives inf/nan: its scheme
+                pass
     n, n_steps, H = _prepare(robots, t_end, dt)
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
     hr = H / n_sub

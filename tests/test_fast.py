@@ -217,21 +217,21 @@ def test_radau_agrees_with_scipys_on_a_stiff_oscillator():
 def test_radau_agrees_with_scipys_on_the_smc_boundary_layer():
     """The SMC with sat(s/0.01) (stiff: rates to ~1e6 1/s), 10 s: bhq's Radau and SciPy's,
     driven by the same integrator (events, dense-output check), give the same samples
-    within the tolerance and a comparable count of evaluations."""
+    within the tolerance; without the check (whose estimate differs: bhq's interpolant
+    carries the step's Jacobian) a comparable count of steps and evaluations."""
     import scipy.integrate as si
 
-    cfg = _cfg(path="circle", controller="smc", model="paper", t_end=10.0,
-               disturbance="sin:5:1", boundary_layer=0.01, plant={"m": 2.4})  # fmt: skip
+    cfg = _BOUNDARY_LAYER
     b = build(cfg)
 
-    def st(method):
-        return AdaptiveSettings.of(cfg, method)
+    def run(method, chk):
+        return integrate_adaptive(b.loop, b.y0, AdaptiveSettings.of(cfg, method, dense_check=chk))
 
-    a = integrate_adaptive(b.loop, b.y0, st("Radau"))
-    c = integrate_adaptive(b.loop, b.y0, st(si.Radau))
+    a, c = run("Radau", True), run(si.Radau, True)
     assert a.status == c.status == "ok" and a.t.shape == c.t.shape
     scale = cfg.atol + cfg.rtol * np.abs(c.Y)
-    assert np.max(np.abs(a.Y - c.Y) / scale) < 20  # measured 2.5 tolerance units
+    assert np.max(np.abs(a.Y - c.Y) / scale) < 20  # measured 3.2 tolerance units
+    a, c = run("Radau", False), run(si.Radau, False)
     assert 0.9 < a.nfev / c.nfev < 1.1 and abs(a.n_steps - c.n_steps) <= 0.05 * c.n_steps
 
 
@@ -250,25 +250,31 @@ def test_a_boundary_layer_run_does_not_import_scipy():
     assert out.stdout.split() == ["Radau", "False"]
 
 
-def _scaled_errors(dense_check: bool):
+_BOUNDARY_LAYER = _cfg(path="circle", controller="smc", model="paper", t_end=10.0,
+                       disturbance="sin:5:1", boundary_layer=0.01, plant={"m": 2.4})  # fmt: skip
+
+
+def _scaled_errors(dense_check: bool, cfg=None, method: str = "DOP853"):
     """(max error of the written samples, max error of the step ends), both against a
-    tight-tolerance run, in the solver's units atol + rtol |y|."""
+    tight-tolerance run (SciPy's solver of the same name), in the solver's units
+    atol + rtol |y|; default the 60 s parabola PD run."""
     import scipy.integrate as si
     from bhq.engine.dop853 import DOP853
+    from bhq.engine.radau import Radau
 
-    cfg = _cfg(path="parabola", controller="pd", model="ball")
+    cfg = cfg or _cfg(path="parabola", controller="pd", model="ball")
     b = build(cfg)
-
-    def st(rtol, atol, chk):
-        return AdaptiveSettings.of(cfg, "DOP853", rtol=rtol, atol=atol, dense_check=chk)
-
     f, ny = b.loop.scalar(), b.loop.n_y
-    ref = si.solve_ivp(lambda t, y: f(t, y.tolist())[:ny], (0, cfg.t_end), b.y0, method="DOP853",
-                       rtol=1e-13, atol=1e-15, dense_output=True)  # fmt: skip
-    run = integrate_adaptive(b.loop, b.y0, st(cfg.rtol, cfg.atol, dense_check))
+    ref = si.solve_ivp(lambda t, y: f(t, y.tolist())[:ny], (0, cfg.t_end), b.y0, method=method,
+                       rtol=1e-13 if method == "DOP853" else 1e-12,
+                       atol=1e-15 if method == "DOP853" else 1e-14, dense_output=True)  # fmt: skip
+    st = AdaptiveSettings.of(cfg, method, dense_check=dense_check)
+    run = integrate_adaptive(b.loop, b.y0, st)
     yr = ref.sol(run.t).T
     grid = np.max(np.abs(run.Y - yr) / (cfg.atol + cfg.rtol * np.abs(yr)))
-    s = DOP853(lambda t, y: f(t, y)[:ny], 0.0, b.y0, cfg.t_end, rtol=cfg.rtol, atol=cfg.atol)
+    cls = DOP853 if method == "DOP853" else Radau
+    s = cls(lambda t, y: np.asarray(f(t, list(y))[:ny]), 0.0, b.y0, cfg.t_end, rtol=cfg.rtol,
+            atol=cfg.atol)  # fmt: skip
     ends = 0.0
     while s.status == "running":
         s.step()
@@ -285,6 +291,17 @@ def test_written_samples_are_as_accurate_as_the_step_ends():
     assert grid <= 1.5 * ends
     grid0, ends0 = _scaled_errors(False)
     assert grid0 > 5 * ends0
+
+
+def test_radau_samples_are_as_accurate_as_its_step_ends_on_the_boundary_layer():
+    """SMC with sat(s/0.01), 10 s, Radau: the estimate filtered by the step's Jacobian,
+    (I − hJ)⁻¹ h δ, and the finer runs checked in turn keep every sample within 3x the step
+    ends' error (measured 3.2 against 1.7 units; the unfiltered estimate re-integrated
+    nearly every step for 1.8); without the check 63x, so the test can fail."""
+    grid, ends = _scaled_errors(True, _BOUNDARY_LAYER, "Radau")
+    assert grid <= 3 * ends
+    grid0, ends0 = _scaled_errors(False, _BOUNDARY_LAYER, "Radau")
+    assert grid0 > 20 * ends0
 
 
 def test_bhq_sim_with_dop853_does_not_import_scipy():
@@ -475,11 +492,65 @@ def test_backend_numba_without_numba_is_a_one_line_error(monkeypatch):
         compiled.resolve("fortran", batch=True)
 
 
-def test_auto_backend_of_a_short_sim_is_numpy():
+def test_auto_backend_of_a_short_sim_does_not_load_numba():
     """A short `bhq sim` never loads numba under auto (its import would cost more than the
-    run)."""
-    res = run_sim(_cfg(path="circle", controller="smc", model="paper", t_end=2.0))
-    assert res.metrics["backend"] == "numpy"
+    run): the set-valued SMC runs the drivers interpreted, DOP853 on lists."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from bhq.engine.run import run_sim; from bhq.engine.settings import "
+        "SimConfig, merge; r = [run_sim(merge(SimConfig(), {'path': 'circle', 'controller': c, "
+        "'model': 'paper', 't_end': 2.0, 'plot': False})) for c in ('smc', 'pd')]; "
+        "print(*[x.metrics['backend'] for x in r], 'numba' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["python", "numpy", "False"]
+
+
+_FIG9 = {"path": "circle", "controller": "smc", "t_end": 5.0, "disturbance": "sin:5:1",
+         "plant": {"m": 2.4}}  # fmt: skip
+
+
+@pytest.mark.parametrize("model", ["paper", "ball"])
+def test_interpreted_smc_driver_records_what_the_numpy_scheme_records(model):
+    """The compiled drivers' text run by CPython (backend python, a batch of one) against
+    the NumPy scheme: the same status, stop time and record bit for bit (ball: the run
+    ends in the gimbal lock)."""
+    a = run_sim(_cfg(**_FIG9, model=model, backend="numpy"))
+    c = run_sim(_cfg(**_FIG9, model=model))
+    assert a.metrics["backend"] == "numpy" and c.metrics["backend"] == "python"
+    assert (a.status, a.t_stop, a.nfev) == (c.status, c.t_stop, c.nfev)
+    assert a.t.shape == c.t.shape
+    for k in ("q", "v", "xc", "tau", "e_p"):
+        np.testing.assert_array_equal(getattr(c, k), getattr(a, k))
+
+
+def test_interpreted_driver_falls_back_to_numpy_where_cpython_raises(monkeypatch):
+    """CPython raises where NumPy's rules give inf/nan: the run is the NumPy scheme's."""
+    from bhq.engine import compiled
+
+    def boom(*args, **kw):
+        raise ZeroDivisionError("float division by zero")
+
+    monkeypatch.setattr(compiled, "integrate_smc", boom)
+    one = {**_FIG9, "model": "paper", "t_end": 1.0}
+    a = run_sim(_cfg(**one, backend="numpy"))
+    c = run_sim(_cfg(**one))
+    assert c.metrics["backend"] == "numpy"
+    np.testing.assert_array_equal(c.q, a.q)
+
+
+def test_interpreted_driver_takes_only_runs_that_end_well_within_the_deadline():
+    from bhq.engine import setvalued
+
+    assert setvalued._fits(None, 1e4)
+    assert not setvalued._fits(None, 2 * setvalued.INTERPRETED_MAX_STEPS)
+    import time
+
+    assert not setvalued._fits(time.monotonic() + 1.0, 1e3)
+    assert setvalued._fits(time.monotonic() + 600.0, 1e3)
 
 
 # -- the step check ----------------------------------------------------------------------------
