@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 BHQ    := $(VENV)/bin/bhq
 PATH_  ?= parabola
 
-.PHONY: install generate check test lint format bench sim paper clean
+.PHONY: install bytecode generate check test lint format bench sim paper clean
 
 install: $(VENV)/.installed
 
@@ -14,6 +14,11 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	$(PY) -m compileall -q generated
 	touch $@
+
+# Byte-code of the project's own packages, as pip writes it for installed ones (an editable
+# install does not; where PYTHONDONTWRITEBYTECODE is set every process compiled them anew).
+bytecode: install
+	$(PY) -m compileall -q bhq engine cli bhq_codegen generated
 
 generate: install        ## derive the equations and rewrite generated/
 	$(BHQ) generate
@@ -33,13 +38,13 @@ format: install
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
-bench: install           ## speed figures, each beside a baseline measured in the same run
+bench: bytecode          ## speed figures, each beside a baseline measured in the same run
 	MPLBACKEND=Agg $(PY) bench/run.py
 
-sim: install             ## the main job: path following on the parabola, with figures
+sim: bytecode            ## the main job: path following on the parabola, with figures
 	MPLBACKEND=Agg $(BHQ) sim --path $(PATH_)
 
-paper: install           ## the paper's simulated figures 5-10 and REPORT.md
+paper: bytecode          ## the paper's simulated figures 5-10 and REPORT.md
 	MPLBACKEND=Agg $(BHQ) paper
 
 clean:

@@ -477,7 +477,7 @@ def _margin(y):
     return {margin}(y[:{nq}])[0]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")  # inlined in both of its calls: 15 % of a sweep
 def _step(t, y, ep, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, hh, width, lock, v_max, tau_max,
           accel_max, d, d2, sz, hv, yn, tau):
     """SMCStep for one robot from y (e_p there: ep, the last step's epn): fills yn and tau;
