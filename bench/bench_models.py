@@ -1,10 +1,12 @@
 """``make bench``: a user's model against a built-in one, end to end (issue "Any model runs").
 
 Rows: ``bhq sim --path parabola --no-plot`` in a fresh process with ``--model ball``
-(the baseline, measured in the same run) and with a model source file whose generated
-module is already in the cache (target: ≤ 5 % more), and the first use of that file
-(generation into the cache, then the run).  The user's model is tests/models/offset_ball.py
-(anisotropic inertia, offset centre of mass).
+(the baseline, measured in the same run) and with a model source file holding the same
+model (a copy of bhq_codegen/models/ball.py) whose generated module is already in the cache
+(target: ≤ 5 % more: what loading a user's model costs, the equations being equal); then a
+different model, tests/models/offset_ball.py (anisotropic inertia, offset centre of mass):
+its first use (generation into the cache, then the run) and its cached run, whose larger
+closed loop costs more per evaluation (not an overhead).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 MODEL = ROOT / "tests" / "models" / "offset_ball.py"
+SAME = ROOT / "bhq_codegen" / "models" / "ball.py"
 
 
 def _bhq(args, cwd, env, repeat=5) -> float:
@@ -38,21 +41,30 @@ def bench_models() -> list[tuple[str, float, str, str]]:
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         shutil.copy(MODEL, d / "offset_ball.py")
+        shutil.copy(SAME, d / "my_ball.py")
         env = dict(os.environ, BHQ_CACHE_DIR=str(d / "cache"), MPLBACKEND="Agg")
         run = ["sim", "--path", "parabola", "--no-plot", "--controller", "pd"]
         first = _bhq([*run, "--model", "offset_ball.py"], d, env, repeat=1)
+        _bhq([*run, "--model", "my_ball.py"], d, env, repeat=1)  # generated into the cache
         builtin = _bhq([*run, "--model", "ball"], d, env)
-        cached = _bhq([*run, "--model", "offset_ball.py"], d, env)
-    extra = 100 * (cached / builtin - 1)
+        same = _bhq([*run, "--model", "my_ball.py"], d, env)
+        other = _bhq([*run, "--model", "offset_ball.py"], d, env)
+    extra = 100 * (same / builtin - 1)
     return [
         ("bhq sim --model ball (parabola, --no-plot), fresh process", builtin, "s", "baseline"),
         (
-            "bhq sim --model FILE, generated module cached",
-            cached,
+            "bhq sim --model FILE (the same model as a file), generated module cached",
+            same,
             "s",
             f"{extra:+.1f} % vs built-in (target ≤ +5 %)",
-        ),
-        ("bhq sim --model FILE, first use (generation + run)", first, "s", ""),
+        ),  # fmt: skip
+        ("bhq sim --model offset_ball.py, first use (generation + run)", first, "s", ""),
+        (
+            "bhq sim --model offset_ball.py, cached",
+            other,
+            "s",
+            f"{100 * (other / builtin - 1):+.1f} % vs ball: a larger closed loop",
+        ),  # fmt: skip
     ]
 
 

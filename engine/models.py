@@ -267,16 +267,33 @@ def _check_api(mod: ModuleType, path: Any) -> None:
 
 
 def _source_key(path: Path) -> str:
+    h = hashlib.sha256(path.read_bytes())
+    h.update(f"|sympy {_sympy_version()}|bhq {__version__}|api {API}|".encode())
+    h.update(_generator_fingerprint().encode())
+    return h.hexdigest()[:16]
+
+
+def _sympy_version() -> str:
+    """SymPy's version without importing it: its ``release.py`` (one line), else the
+    installed metadata (importing ``importlib.metadata`` costs 25 ms of every run)."""
+    import importlib.util
+    import re
+
+    spec = importlib.util.find_spec("sympy")
+    if spec is not None and spec.origin:
+        try:
+            text = (Path(spec.origin).parent / "release.py").read_text(encoding="utf-8")
+        except OSError:
+            text = ""
+        found = re.search(r"""__version__\s*=\s*['"]([^'"]+)['"]""", text)
+        if found:
+            return found.group(1)
     import importlib.metadata
 
     try:
-        sympy_version = importlib.metadata.version("sympy")
+        return importlib.metadata.version("sympy")
     except importlib.metadata.PackageNotFoundError:  # pragma: no cover
-        sympy_version = "none"
-    h = hashlib.sha256(path.read_bytes())
-    h.update(f"|sympy {sympy_version}|bhq {__version__}|api {API}|".encode())
-    h.update(_generator_fingerprint().encode())
-    return h.hexdigest()[:16]
+        return "none"
 
 
 def _generator_fingerprint() -> str:
