@@ -2,9 +2,12 @@
 
 Rows: the 30 s SMC run on the circle (model paper, τ_d = 5 sin t, plant m = 2.4 kg; the
 paper's Fig. 9) with the exact sgn by the set-valued implicit Euler — ``bhq sim``'s
-integration (NumPy, recorded) and the same scheme on a batch of one by the NumPy engine
-(baseline) and by the compiled backend (after its cache) — and with the boundary layer
-sat(s/0.01) by Radau.
+integration (recorded; under ``auto`` the drivers interpreted, backend python) and the same
+scheme on a batch of one by the NumPy engine (baseline), interpreted and by the compiled
+backend (after its cache) — and with the boundary layer sat(s/0.01) by Radau: ``bhq sim``'s
+integration, and bhq's Radau against SciPy's class as solvers (both driven by the engine,
+the dense-output check off: with it, SciPy's interpolant, which has no Jacobian, is
+checked by the unfiltered estimate and integrated again far more often).
 """
 
 from __future__ import annotations
@@ -30,18 +33,24 @@ def bench_smc() -> list[tuple[str, float, str, str]]:
     cfg = merge(SimConfig(), SETTINGS)
     res = run_sim(cfg)
     walls = [run_sim(cfg).wall_time for _ in range(3)]
-    rows = [("SMC 30 s, exact sgn, bhq sim integration (set-valued, NumPy, recorded)",
-             min(walls), "s", f"status {res.status}, {res.n_steps} steps")]  # fmt: skip
+    rows = [("SMC 30 s, exact sgn, bhq sim integration (set-valued, recorded)", min(walls), "s",
+             f"status {res.status}, {res.n_steps} steps, backend {res.metrics['backend']}")]  # fmt: skip
     b = build(cfg)
     rob = Robots(b.pp[None, :], b.y0[None, :], np.zeros(1))
     bounds = Bounds(cfg.accel_max, cfg.v_max, cfg.tau_max)
 
     def run(backend):
         return integrate_smc(b.loop, rob, cfg.t_end, cfg.smc_h, cfg.smc_h_reach, bounds,
-                             backend=backend)  # fmt: skip
+                             record=True, backend=backend)  # fmt: skip
 
     t_np = best(lambda: run("numpy"), 3)
     rows.append(("  the same scheme, batch of one, NumPy engine [baseline]", t_np, "s", ""))
+    run("python")
+    t_py = best(lambda: run("python"), 3)
+    a, p = run("numpy"), run("python")
+    same = bool(np.array_equal(a.record["Y"], p.record["Y"]))
+    rows.append(("  the same scheme, batch of one, the drivers interpreted (python)", t_py, "s",
+                 f"{t_np / t_py:.1f}x NumPy; the same record bit for bit: {same}"))  # fmt: skip
     if numba_available():
         run("numba")  # compile or load the cache
         t_nb = best(lambda: run("numba"), 5)
@@ -58,7 +67,7 @@ def bench_smc() -> list[tuple[str, float, str, str]]:
 
 def _radau_rows(cfg) -> list[tuple[str, float, str, str]]:
     """bhq's Radau against SciPy's class, both driven by the engine's integrator (the same
-    events and dense-output check) on the boundary-layer run."""
+    events, the dense-output check off) on the boundary-layer run."""
     import scipy.integrate as si
     from bhq.engine.adaptive import AdaptiveSettings, integrate_adaptive
     from bhq.engine.run import build
@@ -66,15 +75,16 @@ def _radau_rows(cfg) -> list[tuple[str, float, str, str]]:
     b = build(cfg)
 
     def st(method):
-        return AdaptiveSettings.of(cfg, method)
+        return AdaptiveSettings.of(cfg, method, dense_check=False)
 
     out = {}
     for name, method in (("bhq", "Radau"), ("scipy", si.Radau)):
         integrate_adaptive(b.loop, b.y0, st(method))
         out[name] = best(lambda m=method: integrate_adaptive(b.loop, b.y0, st(m)), 3)
     return [
-        ("  the same, scipy.integrate.Radau in the engine [baseline]", out["scipy"], "s", ""),
-        ("  the same, bhq.engine.radau in the engine", out["bhq"], "s",
+        ("  solver only: scipy.integrate.Radau in the engine [baseline]", out["scipy"], "s",
+         "the dense-output check off"),
+        ("  solver only: bhq.engine.radau in the engine", out["bhq"], "s",
          f"{out['scipy'] / out['bhq']:.2f}x SciPy's; no import of scipy.integrate"),
     ]  # fmt: skip
 
