@@ -494,6 +494,17 @@ def _estimate(sol, tt: np.ndarray, t0: float, t1: float, rhs, rtol: float, atol:
     return samples, float(np.sqrt(np.mean((err / scale) ** 2)))
 
 
+def _refinement(est: float, q: int | None) -> tuple[int, bool]:
+    """(k, recheck): a step whose interpolant's estimate is ``est`` (tolerance units) is
+    integrated again with steps of h/k, its error falling as hᵠ; its finer pieces are
+    checked in turn unless est/kᵠ promises a sixteenth of the limit (an interpolant of
+    unknown order always)."""
+    if q is None:
+        return (2 if est < 128 else int(math.ceil((2 * est) ** 0.125))), True
+    k = max(2, int(math.ceil((2 * est / DENSE_LIMIT) ** (1.0 / q))))
+    return k, est / k**q > DENSE_LIMIT / 16
+
+
 def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun, solver_cls,
              kwargs: dict, depth: int = 0) -> np.ndarray:  # fmt: skip
     """The samples ``tt`` of a step from its dense output, or from a finer run where the
@@ -506,8 +517,10 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun
     solver controls, atol + rtol |y|; on the 60 s parabola run it overestimates the true
     midpoint error by about 1.8×, correlation 0.9 in log).  Where e exceeds
     :data:`DENSE_LIMIT` the step is integrated again from its start, for its samples
-    only, with steps of h/k (the interpolant's error falls as h⁸: k = 2 gains 256), and the
-    samples are read from that run.  The run itself goes on from the step's own end.
+    only, with steps of h/k (DOP853: its error falls as h⁸, k = 2 gains 256), and the
+    samples are read from that run; its pieces are checked in turn where the order of the
+    interpolant does not promise enough (:func:`_refinement`).  The run itself goes on from
+    the step's own end.
     """
     h = t1 - t0
     # the compiled solver's interpolant estimates itself (bhq.engine.compiled)
@@ -515,7 +528,7 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun
     samples, est = estimate(tt, t0, t1, rhs, kwargs["rtol"], kwargs["atol"])
     if not est > DENSE_LIMIT:  # (a NaN estimate: leave the step as it is)
         return samples
-    k = 2 if est < 128 else int(math.ceil((2 * est) ** 0.125))
+    k, recheck = _refinement(est, getattr(sol, "error_order", None))
     kw = {**kwargs, "max_step": h / k, "first_step": h / k}
     if getattr(sol, "jac", None) is not None:  # an implicit solver: begin with its Jacobian
         kw["jac"] = sol.jac
@@ -533,7 +546,7 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun
     for j in np.unique(idx):
         sel = idx == j
         t_a, y_a, t_b, piece = pieces[j]
-        if depth < DENSE_DEPTH and t_b > t_a:  # the finer pieces are checked in turn
+        if recheck and depth < DENSE_DEPTH and t_b > t_a:  # the finer pieces checked in turn
             out[:, sel] = _checked(piece, t_a, y_a, t_b, tt[sel], rhs, fun, solver_cls, kwargs,
                                    depth + 1)  # fmt: skip
         else:

@@ -169,6 +169,9 @@ class DenseOutput:
     """The step's interpolant of order 7 (SciPy's ``Dop853DenseOutput``): ``sol(t)`` is
     (n,) for a scalar t and (n, k) for k times."""
 
+    #: its error falls as h⁸ (bhq.engine.adaptive: how finely a step is integrated again)
+    error_order = 8
+
     def __init__(self, t_old: float, t: float, y_old: np.ndarray, F: np.ndarray) -> None:
         self.t_old, self.t, self.h = t_old, t, t - t_old
         self.y_old, self.F = y_old, F

@@ -91,6 +91,10 @@ class RadauDenseOutput:
     """The step's collocation polynomial: ``sol(t)`` is (n,) for a scalar t and (n, k)
     for k times."""
 
+    #: its error falls as h⁴ (cubic; bhq.engine.adaptive: how finely a step is integrated
+    #: again)
+    error_order = 4
+
     def __init__(self, t_old: float, t: float, y_old: np.ndarray, Q: np.ndarray,
                  J: np.ndarray | None = None) -> None:  # fmt: skip
         self.t_old, self.t, self.h = t_old, t, t - t_old
