@@ -46,9 +46,12 @@ def bench_models() -> list[tuple[str, float, str, str]]:
         run = ["sim", "--path", "parabola", "--no-plot", "--controller", "pd"]
         first = _bhq([*run, "--model", "offset_ball.py"], d, env, repeat=1)
         _bhq([*run, "--model", "my_ball.py"], d, env, repeat=1)  # generated into the cache
-        builtin = _bhq([*run, "--model", "ball"], d, env)
-        same = _bhq([*run, "--model", "my_ball.py"], d, env)
-        other = _bhq([*run, "--model", "offset_ball.py"], d, env)
+        # interleaved, best of 7 each: the host's drift moves the three alike
+        builtin = same = other = float("inf")
+        for _ in range(7):
+            builtin = min(builtin, _bhq([*run, "--model", "ball"], d, env, repeat=1))
+            same = min(same, _bhq([*run, "--model", "my_ball.py"], d, env, repeat=1))
+            other = min(other, _bhq([*run, "--model", "offset_ball.py"], d, env, repeat=1))
     extra = 100 * (same / builtin - 1)
     return [
         ("bhq sim --model ball (parabola, --no-plot), fresh process", builtin, "s", "baseline"),

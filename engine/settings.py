@@ -261,7 +261,8 @@ SETTINGS: tuple[Setting, ...] = (
        "--out: only the chunks not yet on disk are run", None, SWEEP),
     _S("backend", "auto", "str", "", "arithmetic: numpy, numba (the compiled backend, pip install "
        "'bhq[fast]'; compiled code cached on disk) or auto (numba where installed, for sweeps and "
-       "for sim runs of at least backend_min_t simulated seconds)", choice("auto", "numpy", "numba")),
+       "for sim runs of at least backend_min_t simulated seconds; shorter set-valued SMC runs: the "
+       "same drivers interpreted, python)", choice("auto", "numpy", "numba")),
     _S("backend_min_t", 600.0, "float", "s", "auto backend: the shortest bhq sim run (t_end) that "
        "uses numba (its import and cache load cost about 0.5 s)", positive, SIM),
 )  # fmt: skip
