@@ -235,6 +235,16 @@ def test_radau_agrees_with_scipys_on_the_smc_boundary_layer():
     assert 0.9 < a.nfev / c.nfev < 1.1 and abs(a.n_steps - c.n_steps) <= 0.05 * c.n_steps
 
 
+def _fresh(code: str) -> list[str]:
+    """The words ``code`` prints in a fresh interpreter (what it imports is its own)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.split()
+
+
 def test_a_boundary_layer_run_does_not_import_scipy():
     code = (
         "import sys; from bhq.engine.run import run_sim; from bhq.engine.settings import "
@@ -242,12 +252,7 @@ def test_a_boundary_layer_run_does_not_import_scipy():
         "'boundary_layer': 0.01, 't_end': 1.0, 'plot': False}), progress=False); "
         "print(r.metrics['integrator_method'], 'scipy.integrate' in sys.modules)"
     )
-    import subprocess
-    import sys
-
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["Radau", "False"]
+    assert _fresh(code) == ["Radau", "False"]
 
 
 _BOUNDARY_LAYER = _cfg(path="circle", controller="smc", model="paper", t_end=10.0,
@@ -305,19 +310,12 @@ def test_radau_samples_are_as_accurate_as_its_step_ends_on_the_boundary_layer():
 
 
 def test_bhq_sim_with_dop853_does_not_import_scipy():
-    from tests.conftest import run_bhq
-
     code = (
         "import sys; from bhq.engine import SimConfig, run_sim; "
         "r = run_sim(SimConfig(path='parabola', t_end=5.0)); "
         "print(r.status, 'scipy.integrate' in sys.modules)"
     )
-    import subprocess
-    import sys
-
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.stdout.split() == ["ok", "False"], out.stderr
-    del run_bhq
+    assert _fresh(code) == ["ok", "False"]
 
 
 # -- the compiled backend --------------------------------------------------------------------
@@ -495,18 +493,13 @@ def test_backend_numba_without_numba_is_a_one_line_error(monkeypatch):
 def test_auto_backend_of_a_short_sim_does_not_load_numba():
     """A short `bhq sim` never loads numba under auto (its import would cost more than the
     run): the set-valued SMC runs the drivers interpreted, DOP853 on lists."""
-    import subprocess
-    import sys
-
     code = (
         "import sys; from bhq.engine.run import run_sim; from bhq.engine.settings import "
         "SimConfig, merge; r = [run_sim(merge(SimConfig(), {'path': 'circle', 'controller': c, "
         "'model': 'paper', 't_end': 2.0, 'plot': False})) for c in ('smc', 'pd')]; "
         "print(*[x.metrics['backend'] for x in r], 'numba' in sys.modules)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["python", "numpy", "False"]
+    assert _fresh(code) == ["python", "numpy", "False"]
 
 
 _FIG9 = {"path": "circle", "controller": "smc", "t_end": 5.0, "disturbance": "sin:5:1",
