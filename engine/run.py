@@ -246,6 +246,11 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     limit = getattr(cfg, "time_limit", None) if deadline is None else None
     if limit is not None:  # the run's wall-clock bound, from the start of the integration
         deadline = time.monotonic() + float(limit)
+    if backend == "python":
+        from .setvalued import interpreted_fits
+
+        if not interpreted_fits(deadline, cfg.t_end / cfg.smc_h):
+            backend = "numpy"  # too long to run without looking at the clock
     # The compiled (or interpreted) set-valued driver runs the whole integration at once
     # (no progress to show); the compiled DOP853 is driven step by step from here.
     whole = backend in ("numba", "python") and method == "set-valued"

@@ -215,7 +215,7 @@ INTERPRETED_MAX_STEPS = 1e5
 INTERPRETED_MARGIN = 30.0
 
 
-def _fits(deadline: float | None, n_steps: float) -> bool:
+def interpreted_fits(deadline: float | None, n_steps: float) -> bool:
     """Whether an interpreted run of ``n_steps`` macro steps ends well within ``deadline``."""
     import time
 
@@ -248,8 +248,9 @@ def integrate_smc(
     ``time.monotonic()`` value after which the integration stops at the end of a macro step
     (``info["interrupted"]`` is then the time reached).  ``backend="numba"``: the compiled
     driver (:func:`bhq.engine.compiled.integrate_smc`; its ``n_rhs`` counts robot-steps);
-    ``"python"``: for a batch of one without progress or deadline, the same driver run by
-    CPython (the NumPy scheme where it meets a non-finite value).
+    ``"python"``: for a batch of one without progress that ends well within its deadline
+    (:func:`interpreted_fits`), the same driver run by CPython (the NumPy scheme where it
+    meets a non-finite value).
     """
     from .batch import compiled_ok
 
@@ -260,7 +261,12 @@ def integrate_smc(
         from . import compiled
 
         return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record, threads)
-    if backend == "python" and robots.n == 1 and progress is None and _fits(deadline, t_end / dt):
+    if (
+        backend == "python"
+        and robots.n == 1
+        and progress is None
+        and interpreted_fits(deadline, t_end / dt)
+    ):
         from . import compiled
 
         if compiled.supported(loop):
