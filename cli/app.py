@@ -279,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
             err=True,
         )
         if stop.code:  # a signal asked the process to end: it does, promptly
+            # An object the signal cut in two (a chunk's ZipFile being opened) may complain
+            # from its destructor at exit: noise after the one line that says what happened.
+            sys.unraisablehook = lambda _unraisable: None
             _exit_soon(stop.code)
         return stop.code or 130
 

@@ -328,6 +328,29 @@ def _group_members(pgid: int) -> list[int]:
     return out
 
 
+def test_an_object_the_signal_cut_in_two_says_nothing_at_exit():
+    """A signal that lands inside a constructor (CI: the sweep's client opening a chunk's
+    ZipFile) leaves an object whose destructor raises at exit; after the one line, that
+    is noise: stderr keeps the one line (without the fix: "Exception ignored in ...")."""
+    code = (
+        "import os, signal, sys\n"
+        "import bhq.cli.app as A\n"
+        "class Cut:\n"
+        "    def __del__(self):\n"
+        "        raise AttributeError('half-built')\n"
+        "def command(**kw):\n"
+        "    c = Cut(); c.me = c  # a cycle, collected at exit\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "A.app = command\n"
+        "sys.exit(A.main(['x']))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 143
+    assert out.stderr.strip().splitlines() == [
+        "bhq: interrupted by SIGTERM; no partial output was written (earlier outputs are intact)"
+    ]
+
+
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_ends_sim_with_one_line(tmp_path, sig, code):
     """Items "Ctrl-C on bhq sim prints nothing (exit 130)" and "SIGINT and SIGTERM end the
