@@ -200,6 +200,15 @@ class Stepper:
     status: str
     t_old: float | None
 
+    def _begin(self, t0: float, t_bound: float, rtol: float, atol: float, max_step: float) -> None:
+        """The bookkeeping both solvers start with (SciPy's ``OdeSolver.__init__``)."""
+        self.t, self.t_bound = float(t0), float(t_bound)
+        self.rtol, self.atol = float(rtol), float(atol)
+        self.max_step = float(max_step)
+        self.direction = 1.0 if t_bound >= t0 else -1.0
+        self.status = "running"
+        self.t_old = None
+
     def _step_impl(self) -> tuple[bool, str | None]:
         raise NotImplementedError
 
@@ -246,14 +255,9 @@ class DOP853(Stepper):
         first_step: float | None = None,
     ) -> None:
         self.fun = fun
-        self.t, self.t_bound = float(t0), float(t_bound)
+        self._begin(t0, t_bound, rtol, atol, max_step)
         self._y = [float(v) for v in np.asarray(y0, dtype=float).tolist()]
         self.n = len(self._y)
-        self.rtol, self.atol = float(rtol), float(atol)
-        self.max_step = float(max_step)
-        self.direction = 1.0 if t_bound >= t0 else -1.0
-        self.status = "running"
-        self.t_old: float | None = None
         self._y_old: list[float] | None = None
         self.f = list(fun(self.t, self._y))
         self.h_abs = (

@@ -140,14 +140,9 @@ class Radau(Stepper):
         jac: np.ndarray | None = None,
     ) -> None:
         self._fun = fun
-        self.t, self.t_bound = float(t0), float(t_bound)
+        self._begin(t0, t_bound, rtol, atol, max_step)
         self.y = np.array(y0, dtype=float)
         self.n = self.y.size
-        self.rtol, self.atol = float(rtol), float(atol)
-        self.max_step = float(max_step)
-        self.direction = 1.0 if t_bound >= t0 else -1.0
-        self.status = "running"
-        self.t_old: float | None = None
         self.y_old: np.ndarray | None = None
         self.f = self.fun(self.t, self.y)
         self.h_abs = (
