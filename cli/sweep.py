@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 
@@ -80,12 +81,15 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
         parse_scheduler(cfg.scheduler)
     estimate(specs, cfg.budget)
     out = Path(cfg.out) if cfg.out else default_sweep_dir(cfg, specs)
-    check_writable(out)
+    check_writable(out, kind="sweep")  # before any work: its folder is bhq's, or untouched
     term = _Terminal()
     extra = {
         # The sweep's configuration; --resume is how it was started, not what it is.
         "config.toml": to_toml(replace(cfg, resume=False), "sweep").encode(),
-        "command.txt": (" ".join(["bhq", *sys.argv[1:]]) + "\n").encode(),
+        # The exact command, as bhq sim records it (sys.argv is not it when main(argv) runs).
+        "command.txt": (
+            shlex.join(["bhq", *(ctx.obj or {}).get("argv", sys.argv[1:])]) + "\n"
+        ).encode(),
     }
     try:
         res = sweep_to_folder(
@@ -109,7 +113,7 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
                 "warning: the step check did not settle down to "
                 f"dt = {s['dt']:g} s; results may be step-dependent"
             )
-    for c, d in res.summary["controllers"].items():
+    for c, d in res.summary.get("controllers", {}).items():
         lo, hi = d["success_rate_ci95"]
         reach = f", reaching substep {d['dt_reach']:.3g} s" if d.get("dt_reach") else ""
         typer.echo(

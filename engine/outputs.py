@@ -50,8 +50,10 @@ def csv_columns(res: Any) -> list[str]:
     return cols
 
 
-def check_writable(outdir: str | Path) -> None:
-    """Raise :class:`BhqError` if the run folder ``outdir`` cannot be written.
+def check_writable(outdir: str | Path, kind: str | None = None) -> None:
+    """Raise :class:`BhqError` if the output folder ``outdir`` cannot be written, or is not
+    bhq's to replace as a folder of ``kind`` (``"run"``, ``"sweep"``, ``"paper"``; ``None``:
+    of any kind) — :func:`bhq.engine.rundir.check_output`.  Nothing is changed.
 
     Checked before a run (so that nothing is computed in vain).  A run folder is written
     as a sibling temporary folder and renamed into place, so what must be writable is the
@@ -60,10 +62,11 @@ def check_writable(outdir: str | Path) -> None:
     """
     import tempfile
 
+    from .rundir import check_output  # rundir imports this module
+
+    check_output(outdir, kind)
     p = Path(outdir)
-    if p.exists() and not p.is_dir():
-        raise BhqError(f"output directory {str(p)!r} exists and is not a directory")
-    anc = p.absolute().parent
+    anc = Path(os.path.realpath(p)).parent
     while not anc.exists():
         anc = anc.parent
     if not anc.is_dir():

@@ -1,12 +1,48 @@
-"""Run folders: one folder holds exactly one run, replaced as a whole or not at all.
+"""Output folders: one folder holds exactly one run (or sweep, or paper report), replaced as
+a whole or not at all, and only if bhq made it.
 
+Writing
+-------
 Every file of a run (data, figures, ``config.toml`` with the effective configuration and
 ``command.txt`` with the exact command) is written into a sibling temporary folder
 ``.<name>.tmp-…``; only when all are complete is it swapped in: under an exclusive lock
 on the parent folder (so runs into the same folder at once take turns), the old folder
 is renamed aside, the new one renamed into place and the old one removed, with SIGINT
-and SIGTERM held back meanwhile.  A run that fails or is interrupted leaves the previous
-folder as it was and no temporary folder.
+and SIGTERM held back meanwhile.  A run that fails (a full disk included) or is
+interrupted leaves the previous folder as it was and no temporary folder.  Files and
+folders are created with the modes the umask gives (0644 and 0755 under umask 022).
+
+Whose folder it is
+------------------
+Every output folder bhq writes carries a marker, the file ``.bhq-output`` (:data:`MARKER`):
+JSON ``{"kind": KIND, "bhq": VERSION}`` with ``KIND`` one of ``run`` (``bhq sim``,
+:func:`write_run`), ``sweep`` (``bhq sweep``) and ``paper`` (``bhq paper``); the version is
+a record only (a marker of any bhq version counts).  It is written into the temporary
+folder with the other files, so a folder swapped in always carries it.  bhq replaces a
+folder only if
+
+- it does not exist, or
+- it is an empty folder, or
+- it carries a marker of the same kind (anything put into such a folder afterwards is
+  replaced with it: the folder is bhq's).
+
+Anything else — a folder holding the user's files, a folder of another kind (``bhq sweep
+--out`` or ``--resume`` on a ``bhq sim`` run folder), a folder written by a bhq older than the
+marker — is refused with one line naming the folder and what it holds, and nothing is
+changed.  Never replaced, even when empty or bhq's: the current folder or any folder that
+contains it (the process and the user's shell would be left in a deleted folder), and a
+folder at, inside or containing the installed ``bhq`` packages' own source folders
+(``bhq``, ``bhq.codegen``, ``bhq.generated``, ``bhq.engine``, ``bhq.cli``, found from the
+import system, so the project's source tree and an installed ``site-packages`` alike).
+The check is made before any work (:func:`check_output`, called by ``bhq sim``, ``bhq
+sweep`` and ``bhq paper`` through :func:`~bhq.engine.outputs.check_writable`) and again
+under the lock just before the swap, since the folder may have changed meanwhile.  A symbolic
+link as the output folder is followed: the folder it points to is checked and replaced,
+the link stays.
+
+There is no ``--force``: the folders bhq may replace need none, and a folder that is not
+bhq's is the user's to empty or remove (``rm -r DIR``) — bhq does not delete it on a flag
+that a pasted command or a script can carry by mistake.
 
 Default folder names (:func:`default_run_dir`) cannot collide: ``out/<path>-<controller>``
 for the defaults (``bhq sim --path parabola`` → ``out/parabola-pd``; a trajectory or a goal:
@@ -20,10 +56,13 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import hashlib
+import importlib.util
+import json
 import os
 import re
 import shutil
 import signal
+import stat
 import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -39,11 +78,21 @@ __all__ = [
     "write_run",
     "write_folder",
     "check_writable",
+    "check_output",
+    "output_kind",
+    "MARKER",
+    "KINDS",
     "RECORD_FILES",
 ]
 
 #: Files every run folder has besides its data and figures.
 RECORD_FILES = ("config.toml", "command.txt")
+#: The marker file of every output folder bhq writes (see the module docstring).
+MARKER = ".bhq-output"
+#: Kind of output folder → how messages name it.
+KINDS = {"run": "run folder", "sweep": "sweep folder", "paper": "paper report folder"}
+#: The import names whose source folders are never an output folder.
+_PACKAGES = ("bhq", "bhq.codegen", "bhq.generated", "bhq.engine", "bhq.cli")
 
 
 def path_slug(name: str) -> str:
@@ -130,41 +179,183 @@ def _umask() -> int:
     return mask
 
 
-def write_folder(out: str | Path, files: Mapping[str, Any]) -> list[Path]:
+def output_kind(folder: str | Path) -> str | None:
+    """The kind (a key of :data:`KINDS`) in ``folder``'s marker, or ``None``: no marker, or
+    one that is not a regular file (a symbolic link is not followed: a link to another
+    folder's marker proves nothing about this one), unreadable, or not bhq's JSON."""
+    p = Path(folder) / MARKER
+    try:
+        st = os.lstat(p)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > 4096:
+            return None
+        doc = json.loads(p.read_bytes().decode("utf-8"))
+    except (OSError, ValueError):
+        return None
+    kind = doc.get("kind") if isinstance(doc, dict) else None
+    return kind if kind in KINDS else None
+
+
+def _marker(kind: str) -> bytes:
+    from bhq import __version__
+
+    return (json.dumps({"kind": kind, "bhq": __version__}) + "\n").encode()
+
+
+def _target(out: str | Path) -> Path:
+    """Where ``out`` really is: symbolic links followed, ``.`` and ``..`` resolved (so that
+    ``--out .`` is judged as the folder it names, not as a folder called "")."""
+    return Path(os.path.realpath(out))
+
+
+def _package_dirs() -> list[Path]:
+    """The source folders of bhq's packages, as the import system finds them (an editable
+    install's mapped folders, or ``site-packages/bhq/…``)."""
+    dirs = []
+    for name in _PACKAGES:
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):  # pragma: no cover (bhq itself runs this)
+            spec = None
+        for loc in (spec.submodule_search_locations or []) if spec is not None else []:
+            dirs.append(Path(os.path.realpath(loc)))
+    return dirs
+
+
+def _protected(target: Path) -> str | None:
+    """Why the resolved folder ``target`` can never be an output folder, or ``None``."""
+    try:
+        cwd = Path(os.path.realpath(os.getcwd()))
+    except OSError:  # the current folder was removed: nothing of it to protect
+        cwd = None
+    if cwd is not None and (target == cwd or target in cwd.parents):
+        return "it is the current folder or contains it, and replacing it would remove it"
+    for d in _package_dirs():
+        if target == d or d in target.parents:
+            return f"it is inside bhq's own source folder {d}"
+        if target in d.parents:
+            return f"it contains bhq's own source folder {d}"
+    return None
+
+
+def _holds(folder: Path, shown: int = 3) -> str:
+    """``"src/ and thesis.tex"``, ``"a, b, c and 3 more"``: what a folder holds, sorted,
+    folders marked with ``/``."""
+    with os.scandir(folder) as it:
+        names = sorted(e.name + ("/" if e.is_dir(follow_symlinks=False) else "") for e in it)
+    if len(names) <= shown:
+        return " and ".join([", ".join(names[:-1]), names[-1]] if len(names) > 1 else names)
+    return f"{', '.join(names[:shown])} and {len(names) - shown} more"
+
+
+def _looks_like_old_bhq(folder: Path) -> bool:
+    """A folder written by a bhq older than the marker (its command.txt is a bhq command):
+    only to say so in the refusal, never to replace it."""
+    try:
+        with open(folder / "command.txt", "rb") as fh:
+            return fh.read(4) == b"bhq "
+    except OSError:
+        return False
+
+
+def check_output(out: str | Path, kind: str | None = "run") -> None:
+    """Raise :class:`BhqError` unless bhq may replace ``out`` by an output folder of
+    ``kind`` (``None``: of any kind); nothing is changed either way.
+
+    Allowed (see the module docstring): ``out`` does not exist, is an empty folder, or
+    carries bhq's marker of that kind; and it is neither the current folder nor one that
+    contains it, nor at, inside or containing one of bhq's own source folders.  ``out``
+    under a regular file is left to the caller's own check (it cannot be created).
+    """
+    if kind is not None and kind not in KINDS:
+        raise ValueError(f"unknown kind of output folder {kind!r}")
+    shown = str(out)
+    target = _target(out)
+    why = _protected(target)
+    if why is not None:
+        raise BhqError(f"{shown} cannot be an output folder: {why}; choose another --out")
+    try:
+        st = os.stat(target)
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    except OSError as exc:
+        raise BhqError(f"cannot read output directory {shown!r}: {exc.strerror or exc}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise BhqError(f"output directory {shown!r} exists and is not a directory")
+    try:
+        with os.scandir(target) as it:
+            empty = next(it, None) is None
+        if empty:
+            return
+        have = output_kind(target)
+        if have is not None and (kind is None or have == kind):
+            return
+        holds = _holds(target)
+    except OSError as exc:
+        raise BhqError(f"cannot read output directory {shown!r}: {exc.strerror or exc}") from None
+    what = KINDS[kind] if kind is not None else "output folder"
+    if have is not None:
+        raise BhqError(
+            f"{shown} is a bhq {KINDS[have]}, not a bhq {what}; bhq replaces only its own "
+            f"{what}s: choose another --out, or remove it yourself"
+        )
+    old = ", made by an earlier bhq that wrote no marker" if _looks_like_old_bhq(target) else ""
+    raise BhqError(
+        f"{shown} is not a bhq {what} (it holds {holds}{old}); bhq replaces only folders it "
+        "made: choose another --out, or empty or remove it yourself"
+    )
+
+
+def write_folder(out: str | Path, files: Mapping[str, Any], *, kind: str = "run") -> list[Path]:
     """Replace the folder ``out`` by one holding exactly ``files`` (name → bytes, or a
     function that writes the file at the path it is given: a file too big to hold in
-    memory is streamed), atomically.
+    memory is streamed) and bhq's marker of ``kind`` (:data:`MARKER`), atomically.
+
+    Guaranteed: ``out`` is replaced only if :func:`check_output` allows it, checked before
+    anything is written and again under the lock just before the swap; whatever fails (a
+    full disk, a refusal, a signal), the previous folder stays as it was and no temporary
+    folder is left.  Files are created with the umask's modes.
+
+    Returns
+    -------
+    list of Path
+        ``out / name`` for each of ``files`` (the marker is not listed).
 
     Raises
     ------
     BhqError
-        The folder cannot be created or written (nothing changes then).
+        ``out`` is not bhq's to replace, or cannot be created or written (nothing changes).
     """
+    if kind not in KINDS:
+        raise ValueError(f"unknown kind of output folder {kind!r}")
+    if MARKER in files:
+        raise ValueError(f"{MARKER} is bhq's marker, written by write_folder itself")
     out = Path(out)
-    parent = out.absolute().parent
+    target = _target(out)
+    parent = target.parent
     tmp: Path | None = None
     old: Path | None = None
     try:
+        check_output(out, kind)
         parent.mkdir(parents=True, exist_ok=True)
-        if out.exists() and not out.is_dir():
-            raise BhqError(f"output directory {str(out)!r} exists and is not a directory")
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-        os.chmod(tmp, 0o777 & ~_umask())
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700
         for name, data in files.items():
             if callable(data):
                 data(tmp / name)
             else:
                 (tmp / name).write_bytes(data)
+        (tmp / MARKER).write_bytes(_marker(kind))
         with _uninterrupted(), _locked(parent):
-            if out.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+            check_output(out, kind)  # the folder may have changed while the files were written
+            if target.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
                 os.rmdir(old)
-                os.rename(out, old)
+                os.rename(target, old)
             try:
-                os.rename(tmp, out)
+                os.rename(tmp, target)
             except OSError:
                 if old is not None:  # put the previous run back before giving up
-                    os.rename(old, out)
+                    os.rename(old, target)
                     old = None
                 raise
             tmp = None
@@ -188,7 +379,9 @@ def write_run(
     plot: bool = True,
     worker: Any = None,
 ) -> list[Path]:
-    """Write one run (data, figures, ``config.toml``, ``command.txt``) as its own folder.
+    """Write one run (data, figures, ``config.toml``, ``command.txt``) as its own folder,
+    marked as a run folder (:func:`write_folder` with ``kind="run"``: ``out`` must be absent,
+    empty or a run folder of bhq's, else :class:`BhqError` and nothing changes).
 
     ``worker``: a :class:`bhq.engine.figworker.FigureWorker` that draws the figures while
     the data files are rendered here (default: drawn here).
@@ -218,4 +411,4 @@ def write_run(
         files["config.toml"] = to_toml(res.config, "sim").encode()
     if command is not None:
         files["command.txt"] = (shlex.join(command) + "\n").encode()
-    return write_folder(out, files)
+    return write_folder(out, files, kind="run")

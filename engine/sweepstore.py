@@ -16,7 +16,9 @@ Beside the output folder ``OUT`` a hidden folder ``.OUT.work/`` holds
   is on disk completely or not at all.
 
 While a sweep runs it holds an exclusive ``flock`` on the work folder (released by the
-kernel however the process ends), so two sweeps cannot write one folder.
+kernel however the process ends), so two sweeps cannot write one folder.  A folder of that
+name holding anything else than a manifest, chunk files and their temporaries is not bhq's
+and is never removed (one line).
 
 Resume
 ------
@@ -24,6 +26,28 @@ A sweep started again with ``--resume`` and the same identity computes only the 
 covered by a chunk file (chunked anew: another ``--workers``, ``--chunk-size`` or
 ``--scheduler`` is fine) and chunks that had failed.  Another identity is refused with one
 line naming the first differing setting, before anything is written.
+
+A damaged work folder never gives a traceback:
+
+- a chunk file that cannot be read whole (truncated, empty, not a zip) or does not hold
+  what its name says (its arrays' names, types and lengths, one runs.csv row a robot) is
+  removed with one line on stderr, and its robots are run again;
+- a manifest that cannot be read or lacks what a resume needs (``format``, ``identity``,
+  ``planned`` with each controller's ``dt``, ``dt_reach`` and ``dt_info``) refuses the
+  ``--resume`` with one line (exit 2), nothing changed: without the manifest bhq cannot tell
+  whether the chunks belong to this sweep; the same command without ``--resume`` starts
+  afresh (and discards the work folder).
+
+Output folder and full disk
+---------------------------
+``OUT`` is checked before any work to be bhq's to replace as a sweep folder
+(:func:`bhq.engine.rundir.check_output`: absent, empty, or a sweep folder; a ``bhq sim`` run
+folder or a folder of the user's is refused, ``--resume`` too), and again when the results
+are swapped in.  A disk that fills up ends the sweep with one line (exit 2); the previous
+``OUT`` is intact and no temporary folder is left.  Robots already on disk stay in the work
+folder, and the line says so: freeing space and the same command with ``--resume`` finish the
+sweep without running them again (removing the work folder discards them); a work folder
+that holds no robot yet is removed.
 
 Assembly
 --------
@@ -53,6 +77,8 @@ import numpy as np
 
 from bhq.errors import BhqError
 
+from .rundir import check_output
+
 __all__ = [
     "Chunk",
     "columns",
@@ -80,6 +106,9 @@ EXECUTION_SETTINGS = (
 )
 _FORMAT = "bhq sweep work folder 1"
 _CHUNK = re.compile(r"^(\d+)-(\d+)-(\d+)\.npz$")
+_TEMPORARY = re.compile(r"^\..*\.tmp$")
+#: The arrays of a chunk file and the kind of each (``numpy.dtype.kind``).
+_CHUNK_ARRAYS = {"csv": "u", "e": "f", "status": "U", "success": "b", "error": "U"}
 
 
 # -- one chunk ----------------------------------------------------------------------------
@@ -212,7 +241,8 @@ class WorkFolder:
 
     def __init__(self, out: str | Path) -> None:
         self.out = Path(out)
-        self.path = self.out.absolute().parent / f".{self.out.name}.work"
+        target = Path(os.path.realpath(self.out))  # beside the folder write_folder replaces
+        self.path = target.parent / f".{target.name}.work"
         self._fd: int | None = None
 
     def exists(self) -> bool:
@@ -240,34 +270,80 @@ class WorkFolder:
             self._fd = None
 
     def manifest(self) -> dict[str, Any]:
+        """The manifest, checked to hold what a resume needs.
+
+        Raises
+        ------
+        BhqError
+            Unreadable, of another version, or lacking a key (one line; nothing changed).
+        """
+        fix = "run without --resume to start the sweep afresh"
         try:
-            m = json.loads((self.path / "manifest.json").read_text(encoding="utf-8"))
+            text = (self.path / "manifest.json").read_text(encoding="utf-8")
+            m = json.loads(text)
         except (OSError, ValueError) as exc:
-            raise BhqError(f"{self.path}: unreadable work folder ({exc}); remove it") from None
-        if m.get("format") != _FORMAT:
-            raise BhqError(f"{self.path}: not a bhq sweep work folder of this version; remove it")
+            why = " ".join(str(exc).split())
+            raise BhqError(
+                f"--resume: {self.path}: unreadable manifest.json ({why}); {fix}"
+            ) from None
+        if not isinstance(m, dict) or m.get("format") != _FORMAT:
+            raise BhqError(
+                f"--resume: {self.path}: not a bhq sweep work folder of this version; {fix}"
+            )
+        why = _manifest_damage(m)
+        if why is not None:
+            raise BhqError(f"--resume: {self.path}/manifest.json is damaged ({why}); {fix}")
         return m
 
     def create(self, manifest: dict[str, Any]) -> None:
-        """A new, empty work folder holding ``manifest`` (an old one is replaced), locked."""
+        """A new, empty work folder holding ``manifest`` (an old one is replaced), locked.
+        If it cannot be written whole (a full disk), nothing of it is left."""
         self.discard()
+        made = False
         try:
             self.path.mkdir(parents=True)
+            made = True
             self.lock()
             self._write(
                 self.path / "manifest.json", (json.dumps(manifest, indent=1) + "\n").encode()
             )
         except OSError as exc:
+            if made:  # ours, and holding nothing a resume could use
+                shutil.rmtree(self.path, ignore_errors=True)
+            self.unlock()
             raise BhqError(
                 f"cannot write the work folder {self.path}: {exc.strerror or exc}"
             ) from None
 
     def discard(self) -> None:
-        """Remove the folder (after taking its lock: never under a running sweep)."""
-        if self.path.exists():
-            self.lock()
-            shutil.rmtree(self.path, ignore_errors=True)
-            self.unlock()
+        """Remove the folder (after taking its lock: never under a running sweep).
+
+        Raises
+        ------
+        BhqError
+            The folder holds something else than a work folder's files (it is not bhq's).
+        """
+        if not os.path.lexists(self.path):
+            return
+        try:
+            names = os.listdir(self.path)
+        except OSError as exc:
+            raise BhqError(
+                f"{self.path} is in the way of the sweep's work folder and is not one "
+                f"({exc.strerror or exc}); remove it yourself or choose another --out"
+            ) from None
+        foreign = sorted(
+            n for n in names if not (n == "manifest.json" or _CHUNK.match(n) or _TEMPORARY.match(n))
+        )
+        if foreign:
+            raise BhqError(
+                f"{self.path} is not a bhq sweep work folder (it holds {foreign[0]}"
+                f"{f' and {len(foreign) - 1} more' if len(foreign) > 1 else ''}); bhq removes "
+                "only work folders it made: remove it yourself or choose another --out"
+            )
+        self.lock()
+        shutil.rmtree(self.path, ignore_errors=True)
+        self.unlock()
 
     def _write(self, path: Path, data: bytes | Callable[[Any], None]) -> None:
         tmp = path.with_name(f".{path.name}.tmp")
@@ -312,6 +388,48 @@ class WorkFolder:
 
     def load(self, k: int, lo: int, hi: int) -> Any:
         return np.load(self.path / f"{k}-{lo}-{hi}.npz", allow_pickle=False)
+
+    def damage(self, k: int, lo: int, hi: int) -> str | None:
+        """Why chunk file ``K-LO-HI.npz`` cannot be used, or ``None``: it must read whole
+        (every array, CRCs checked) and hold :data:`_CHUNK_ARRAYS` of the right kinds, one
+        value and one runs.csv row per robot."""
+        n = hi - lo
+        try:
+            with self.load(k, lo, hi) as z:
+                if sorted(z.files) != sorted(_CHUNK_ARRAYS):
+                    return f"arrays {', '.join(sorted(z.files)) or 'none'}"
+                arrays = {name: z[name] for name in _CHUNK_ARRAYS}
+        except Exception as exc:  # a truncated or empty file: BadZipFile, EOFError, zlib.error
+            text = " ".join(str(exc).split())
+            return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+        for name, kind in _CHUNK_ARRAYS.items():
+            if arrays[name].dtype.kind != kind:
+                return f"{name} of type {arrays[name].dtype}"
+        for name in ("e", "status", "success"):
+            if arrays[name].shape != (n,):
+                return f"{name} holds {arrays[name].size} values for {n} robots"
+        csv = arrays["csv"]
+        if arrays["error"].shape != () or csv.ndim != 1:
+            return "misshapen arrays"
+        rows = int(np.count_nonzero(csv == ord("\n")))
+        if rows != n or (n and csv[-1] != ord("\n")):
+            return f"{rows} runs.csv rows for {n} robots"
+        return None
+
+    def verify(self) -> list[str]:
+        """Remove every damaged chunk file (:meth:`damage`): its robots are run again.
+        Returns one line for each."""
+        lines = []
+        for k, spans in self.chunks().items():
+            for lo, hi in spans:
+                why = self.damage(k, lo, hi)
+                if why is not None:
+                    self.drop(k, lo, hi)
+                    lines.append(
+                        f"chunk file {k}-{lo}-{hi}.npz in {self.path} is damaged ({why}); "
+                        "removed, its robots are run again"
+                    )
+        return lines
 
     def failed(self) -> list[tuple[int, int, int, str]]:
         """Chunks stored as failed: (k, lo, hi, error)."""
@@ -367,7 +485,37 @@ class Outcome:
     steps_from_disk: bool = False
 
 
-def _planned(specs: list[Any], manifest: dict[str, Any]) -> list[Any]:
+def _manifest_damage(m: dict[str, Any]) -> str | None:
+    """What a manifest lacks for a resume (``"no planned"``, ...), or ``None``."""
+    ident = m.get("identity")
+    if not isinstance(ident, dict):
+        return "no identity"
+    if not all(isinstance(k, str) and isinstance(v, str) for k, v in ident.items()):
+        return "identity is not text"
+    planned = m.get("planned")
+    if not isinstance(planned, list) or not planned:
+        return "no planned"
+    for i, p in enumerate(planned):
+        if not isinstance(p, dict):
+            return f"planned[{i}] is not a table"
+        for key in ("dt", "dt_reach", "dt_info"):
+            if key not in p:
+                return f"no planned[{i}].{key}"
+        for key in ("dt", "dt_reach"):
+            v = p[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                return f"planned[{i}].{key} is {v!r}"
+        if not p["dt"] > 0:
+            return f"planned[{i}].dt is {p['dt']!r}"
+    return None
+
+
+def _planned(specs: list[Any], manifest: dict[str, Any], where: Path) -> list[Any]:
+    if len(manifest["planned"]) != len(specs):
+        raise BhqError(
+            f"--resume: {where}/manifest.json is damaged ({len(manifest['planned'])} planned "
+            f"steps for {len(specs)} controllers); run without --resume to start the sweep afresh"
+        )
     out = []
     for s, p in zip(specs, manifest["planned"], strict=True):
         out.append(
@@ -381,6 +529,19 @@ def _finished_identity(out: Path) -> dict[str, str] | None:
         return json.loads((out / "summary.json").read_text(encoding="utf-8")).get("identity")
     except (OSError, ValueError, AttributeError):
         return None
+
+
+def _write_failure(work: WorkFolder, exc: OSError, kept: int, total: int) -> BhqError:
+    """The one line of a chunk that could not be written; a work folder holding no robot
+    yet is removed (nothing of it is worth keeping)."""
+    why = exc.strerror or str(exc)
+    if not kept:
+        work.discard()
+        return BhqError(f"cannot write the work folder {work.path}: {why}; nothing was kept")
+    return BhqError(
+        f"cannot write the work folder {work.path}: {why}; {kept} of {total} robots are kept "
+        "there: free space and run the same command with --resume (or remove it to discard them)"
+    )
 
 
 def _tasks(gaps: list[tuple[int, int, int]], sizes: list[int]) -> list[tuple[int, int, int]]:
@@ -495,6 +656,7 @@ def sweep_to_folder(
     note = note or (lambda msg: None)
     phase = phase or (lambda msg: None)
     out = Path(out)
+    check_output(out, "sweep")  # before any work; write_folder checks again at the swap
     work = WorkFolder(out)
     ident = identity(specs)
     manifest = None
@@ -536,7 +698,7 @@ def sweep_to_folder(
         t0 = time.perf_counter()
         with open_executor(scheduler, workers, scheduler_timeout) as ex:
             if manifest is not None:
-                specs = _planned(specs, manifest)
+                specs = _planned(specs, manifest, work.path)
             else:
                 from . import sweep
 
@@ -558,6 +720,8 @@ def sweep_to_folder(
                 })  # fmt: skip
             t1 = time.perf_counter()
             work.clean_temporaries()
+            for line in work.verify() if manifest is not None else ():
+                note(line)
             retried = work.failed()
             for k, lo, hi, _err in retried:
                 work.drop(k, lo, hi)
@@ -587,7 +751,10 @@ def sweep_to_folder(
                             f"chunk {specs[k].controller} robots {lo}-{hi - 1} failed "
                             f"({chunk.error}); marked status error, the sweep goes on"
                         )
-                    work.write_chunk(k, chunk)
+                    try:
+                        work.write_chunk(k, chunk)
+                    except OSError as exc:  # a full disk: one line, what is on disk is kept
+                        raise _write_failure(work, exc, reused + computed, total) from None
                     computed += hi - lo
                     add(hi - lo)
             except KeyboardInterrupt as exc:
@@ -601,7 +768,12 @@ def sweep_to_folder(
         try:
             files, summary, errors = assemble(work, specs, plot)
             files.update(extra_files or {})
-            written = write_folder(out, files)
+            written = write_folder(out, files, kind="sweep")
+        except BhqError as exc:  # a full disk, or OUT changed meanwhile: the robots are kept
+            raise BhqError(
+                f"{exc}; all {total} robots are kept in {work.path}: the same command with "
+                "--resume writes the results"
+            ) from None
         except KeyboardInterrupt as exc:
             raise KeyboardInterrupt(
                 f"all {total} robots are kept in {work.path}; the same command with --resume "

@@ -479,7 +479,8 @@ def test_summary_statistics_are_streamed_exactly(planned, tmp_path):
         )
         assert d["final_abs_e_p_quantiles_ok"] == want
     assert {p.name for p in (tmp_path / "s").iterdir()} == {
-        "runs.csv", "summary.json", "success_vs_amplitude.png", "final_error_hist.png"
+        ".bhq-output", "runs.csv", "summary.json", "success_vs_amplitude.png",
+        "final_error_hist.png",
     }  # fmt: skip
 
 

@@ -16,7 +16,14 @@ import pytest
 from bhq.engine.models import load_model
 from bhq.engine.outputs import check_writable, csv_columns, render_csv, render_metrics
 from bhq.engine.run import run_sim
-from bhq.engine.rundir import RECORD_FILES, default_run_dir, path_slug, write_folder, write_run
+from bhq.engine.rundir import (
+    MARKER,
+    RECORD_FILES,
+    default_run_dir,
+    path_slug,
+    write_folder,
+    write_run,
+)
 from bhq.engine.settings import SimConfig, load_toml, merge
 
 from bhq.errors import BhqError
@@ -52,7 +59,8 @@ def _main(*argv: str) -> int:
 
 
 def _snapshot(folder: Path) -> dict[str, bytes]:
-    return {p.name: p.read_bytes() for p in folder.iterdir()}
+    """The folder's files but bhq's marker (tests/test_robust_outputs.py checks that)."""
+    return {p.name: p.read_bytes() for p in folder.iterdir() if p.name != MARKER}
 
 
 def _leftovers(parent: Path) -> list[str]:
@@ -70,7 +78,7 @@ def test_csv_metrics_and_record(tmp_path, model, controller):
     assert sorted(p.name for p in files) == sorted(
         ["trajectory.csv", "metrics.json", *RECORD_FILES]
     )
-    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in files)
+    assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, *(p.name for p in files)])
 
     mod = importlib.import_module(f"bhq.generated.{model}")
     text = (out / "trajectory.csv").read_text()
@@ -117,7 +125,7 @@ def test_sim_command_records_its_command_and_configuration(tmp_path):
     assert r.returncode == 0, r.stderr
     assert f"wrote 4 files to {out}" in r.stdout and "status ok" in r.stdout
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["trajectory.csv", "metrics.json", *RECORD_FILES]
+        [MARKER, "trajectory.csv", "metrics.json", *RECORD_FILES]
     )
     import shlex
 

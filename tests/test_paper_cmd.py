@@ -7,6 +7,7 @@ import time
 
 import pytest
 from bhq.engine.paper import SCENARIOS, run_paper
+from bhq.engine.rundir import MARKER, write_folder
 
 from bhq.errors import BhqError
 
@@ -30,7 +31,7 @@ def test_writes_figures_and_report(paper_out):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "REPORT.md").exists()
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["REPORT.md", *(f"fig{k}.png" for k in range(5, 11))]
+        [MARKER, "REPORT.md", *(f"fig{k}.png" for k in range(5, 11))]
     )
     assert str(out / "REPORT.md") in proc.stdout
     # the budget: under a minute (measured about 3 s)
@@ -63,8 +64,8 @@ def test_progress_lines_name_every_run(paper_out):
 
 def test_library_subset(tmp_path):
     out = tmp_path / "paper"
-    out.mkdir()
-    (out / "fig9.png").write_bytes(b"stale")  # the folder is replaced as a whole
+    # bhq's own paper folder is replaced as a whole (a folder bhq did not make is refused)
+    write_folder(out, {"fig9.png": b"stale"}, kind="paper")
     lines = []
     runs = run_paper(
         out, plot=False, only=("fig9-smc-paper", "fig10-pd-paper"), progress=lines.append
@@ -74,7 +75,7 @@ def test_library_subset(tmp_path):
     assert s9["status"] == "ok" and s9["max_distance_window"] < 1e-5
     assert s9["method"] == "set-valued"
     assert runs["fig10-pd-paper"].summary["status"] != "ok"
-    assert [p.name for p in out.iterdir()] == ["REPORT.md"]
+    assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, "REPORT.md"])
     # one line per run, as each ends (the order of their ends)
     assert sorted(line.split(":")[0] for line in lines) == ["fig10-pd-paper", "fig9-smc-paper"]
     assert any(line.startswith("fig9-smc-paper: ok") for line in lines)
