@@ -510,6 +510,13 @@ def render_module(
     return "".join(parts)
 
 
+def _umask() -> int:
+    """The process's umask (read by setting it and setting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def write_atomic(files: dict[Path, str]) -> list[Path]:
     """Write every file or none; return the files whose contents changed.
 
@@ -518,18 +525,26 @@ def write_atomic(files: dict[Path, str]) -> list[Path]:
     file is complete are they renamed over the targets; if a rename fails, the
     files already replaced are restored from their previous contents, so the
     directory is left exactly as it was.
+
+    Guarantees: no temporary file is left behind, whatever fails (a full disk while
+    writing one included); every file written has mode ``0o666 & ~umask`` (0644 under
+    umask 022), as any file a program creates, not mkstemp's private 0600.
     """
-    changed = [p for p, text in files.items() if not p.exists() or p.read_text() != text]
+    changed = [p for p, text in files.items() if not p.exists() or _read(p) != text]
     previous = {p: (p.read_bytes() if p.exists() else None) for p in changed}
+    mode = 0o666 & ~_umask()
     tmps: list[tuple[Path, Path]] = []
     done: list[Path] = []
     try:
         for p in changed:
             p.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(files[p])
+            # Registered before the first byte: a write that fails (ENOSPC) must still
+            # have its temporary file removed below.
             tmps.append((Path(tmp), p))
+            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+                os.fchmod(fh.fileno(), mode)
+                fh.write(files[p])
         for tmp, p in tmps:
             os.replace(tmp, p)
             done.append(p)
@@ -543,9 +558,19 @@ def write_atomic(files: dict[Path, str]) -> list[Path]:
         raise
     finally:
         for tmp, _ in tmps:
-            if tmp.exists():
-                tmp.unlink()
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
     return changed
+
+
+def _read(p: Path) -> str | None:
+    """A file's text, or ``None`` where it is not UTF-8 text (a binary file: it differs)."""
+    try:
+        return p.read_text(encoding="utf-8")
+    except (UnicodeDecodeError, OSError):
+        return None
 
 
 def byte_compile(paths: Iterable[Path]) -> None:

@@ -28,6 +28,10 @@ all of this.
 
 from __future__ import annotations
 
+import builtins
+import keyword
+import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,8 +43,11 @@ __all__ = [
     "Body",
     "Joint",
     "ModelSpec",
+    "ModelError",
+    "RESERVED_NAMES",
     "default_constraints",
     "shell_torques",
+    "validate",
 ]
 
 
@@ -209,3 +216,207 @@ class ModelSpec:
     @property
     def symbols(self) -> tuple[sp.Symbol, ...]:
         return tuple(p.symbol for p in self.parameters)
+
+
+# == Validation ==========================================================================
+
+#: Names a generated model module uses for itself (module-level names, function arguments,
+#: locals of the laws and closed loops): a parameter or joint coordinate with one of these
+#: names would be shadowed by them, or shadow them, inside the generated functions.  Found
+#: by walking the committed modules (tests/test_robust_models.py keeps the two in step).
+RESERVED_NAMES: frozenset[str] = frozenset(
+    """
+    A API Bbar C CONTACT CONTROLLERS DEFAULT_CONTROLLER DESCRIPTION FUSED_PATHS GAINS Gbar
+    HEADING IDENTIFIABLE INPUT_NAMES LAW_Q LAW_V M Mbar NAME NO_SPIN P PARAMETERS P_NAMES
+    Parameter Q_NAMES Q_UNITS RADIUS REGRESSOR_RANK S SINGULAR_SET STATES Sdot TASKS V_NAMES
+    Vbar attitude attitude_1 d dP ddxd ddyd denominator dvc dvc_traj dxd dyd dzr energy eps f
+    fv fx fxx fxy fy fyy g gains h h_step k key kinetic_energy kwargs math namedtuple np numpy
+    overrides p par parameters pc plant plant_1 pos pp q ref regressor s singular_margin
+    singular_margin_1 sz tau v val values vc vc_traj w xd yd zr
+    """.split()
+)
+#: Families of generated names that grow with the model (gains ``g_<gain>``, closed loops
+#: ``rhs_…``/``smc_…``, numbered reference, disturbance, input and state entries).
+RESERVED_PATTERN = re.compile(
+    r"^(?:g_.+|rhs_.+|smc_.+|d?zr\d+|dP\d+|dist\d+|u\d+|sp\d+|zeta\d+|xc\d+)$"
+)
+#: The shell's coordinates (docs/derivation.md §1): their names and their rates' are taken.
+_SHELL_Q = ("x", "y", "beta", "phi", "psi")
+
+
+class ModelError(ValueError):
+    """A model that cannot be generated (one line: what is wrong and where)."""
+
+
+def _name_problem(name: str) -> str | None:
+    """Why ``name`` cannot name a parameter or a coordinate in generated code (or None)."""
+    if not name.isidentifier() or not name.isascii():
+        return "is not a valid Python identifier"
+    if keyword.iskeyword(name) or keyword.issoftkeyword(name):
+        return "is a Python keyword"
+    if name.startswith("_"):
+        return "starts with '_' (reserved for the generated code's own names)"
+    if name in RESERVED_NAMES or RESERVED_PATTERN.match(name):
+        return "is a name the generated code uses itself"
+    if hasattr(builtins, name):
+        return "is a Python built-in name"
+    return None
+
+
+def _number(expr: Any, subs: dict, what: str) -> float:
+    """``expr`` with the parameters at their defaults, as a finite float."""
+    try:
+        x = float(sp.sympify(expr).xreplace(subs))
+    except (TypeError, ValueError, sp.SympifyError):
+        raise ModelError(
+            f"{what} is not a number once the parameters take their defaults: {expr}"
+        ) from None
+    if not math.isfinite(x):
+        raise ModelError(f"{what} is not finite at the parameters' defaults ({x})")
+    return x
+
+
+def _vector(m: Any, shape: tuple[int, int], subs: dict, what: str) -> list[float]:
+    """The entries of matrix ``m`` (of ``shape``) at the defaults, as finite floats."""
+    try:
+        mat = sp.Matrix(m)
+    except (TypeError, ValueError, sp.SympifyError):
+        raise ModelError(f"{what} is not a matrix: {m!r}") from None
+    if mat.shape != shape:
+        raise ModelError(f"{what} has shape {mat.shape}, not {shape}")
+    return [_number(e, subs, what) for e in mat]
+
+
+def validate(spec: ModelSpec) -> None:
+    """Refuse a model that cannot be generated into a module that imports and runs.
+
+    Guarantees, when this returns: the name is a module name; every parameter is a
+    :class:`Parameter` on a SymPy symbol whose name is a valid Python identifier, not a
+    keyword, not starting with ``_``, not a name the generated code uses
+    (:data:`RESERVED_NAMES`, :data:`RESERVED_PATTERN`) nor a built-in; parameter names are
+    unique (also with the ``_c``/``_p`` suffixes the closed loops give them), and none is
+    a coordinate or a coordinate's rate; every default is a finite number, positive where
+    the symbol is declared positive; the radius is one of the parameters; the model has a
+    body (fixed or on a joint) or an energy function; body and joint names are unique; each
+    joint's coordinate is a fresh valid name, its parent is the shell or another joint's
+    child, its kind is revolute or prismatic and its axis and origin are finite 3-vectors
+    at the defaults, the axis non-zero; every body's mass is finite and positive and its
+    inertia and offset finite at the defaults; gravity is finite.
+
+    Raises
+    ------
+    ModelError
+        One line naming the first problem found.
+    """
+    if (
+        not isinstance(spec.name, str)
+        or not spec.name.isidentifier()
+        or keyword.iskeyword(spec.name)
+    ):
+        raise ModelError(f"model name {spec.name!r} is not a valid Python module name")
+    params = tuple(spec.parameters)
+    names: list[str] = []
+    subs: dict = {}
+    for par in params:
+        if not isinstance(par, Parameter) or not isinstance(par.symbol, sp.Symbol):
+            raise ModelError(
+                f"model '{spec.name}': parameter {par!r} is not a Parameter(symbol, …)"
+            )
+        name = par.name
+        why = _name_problem(name)
+        if why:
+            raise ModelError(f"model '{spec.name}': parameter name {name!r} {why}; rename it")
+        if name in names:
+            raise ModelError(f"model '{spec.name}': parameter {name!r} is declared twice")
+        try:
+            value = float(par.default)
+        except (TypeError, ValueError):
+            raise ModelError(
+                f"model '{spec.name}': parameter {name} has default {par.default!r}, not a number"
+            ) from None
+        if not math.isfinite(value):
+            raise ModelError(
+                f"model '{spec.name}': parameter {name} has default {par.default!r}, not finite"
+            )
+        if par.positive and not value > 0:
+            raise ModelError(
+                f"model '{spec.name}': parameter {name} is declared positive but its default "
+                f"is {value:g}"
+            )
+        names.append(name)
+        subs[par.symbol] = value
+    suffixed = {f"{n}{s}": n for n in names for s in ("_c", "_p")}
+    for n in names:
+        if n in suffixed:
+            raise ModelError(
+                f"model '{spec.name}': parameter name {n!r} clashes with the name the "
+                f"generated closed loops give parameter {suffixed[n]!r}; rename it"
+            )
+    if spec.radius not in subs:
+        raise ModelError(
+            f"model '{spec.name}': its radius {spec.radius} is not one of its parameters"
+        )
+    if not spec.bodies and not spec.joints and spec.kinetic_energy is None:
+        raise ModelError(
+            f"model '{spec.name}' has no bodies (and no kinetic_energy): nothing to derive"
+        )
+    taken = set(names)
+    coords = list(_SHELL_Q)
+    for n in names:
+        if n in _SHELL_Q or n in {f"d{c}" for c in _SHELL_Q}:
+            raise ModelError(
+                f"model '{spec.name}': parameter name {n!r} is a coordinate of the shell "
+                "(or its rate); rename it"
+            )
+    bodies = list(spec.bodies) + [j.child for j in spec.joints if isinstance(j, Joint)]
+    seen_bodies: set[str] = set()
+    for b in bodies:
+        if not isinstance(b, Body):
+            raise ModelError(f"model '{spec.name}': {b!r} is not a Body")
+        if b.name in seen_bodies:
+            raise ModelError(f"model '{spec.name}': body {b.name!r} is declared twice")
+        seen_bodies.add(b.name)
+        what = f"model '{spec.name}': body {b.name!r}"
+        if not _number(b.mass, subs, f"{what}: its mass") > 0:
+            raise ModelError(f"{what} has a mass that is not positive at the defaults")
+        _vector(b.inertia, (3, 3), subs, f"{what}: its inertia")
+        _vector(b.offset, (3, 1), subs, f"{what}: its offset")
+    children = {j.child.name for j in spec.joints if isinstance(j, Joint)}
+    joint_names: set[str] = set()
+    for j in spec.joints:
+        if not isinstance(j, Joint):
+            raise ModelError(f"model '{spec.name}': {j!r} is not a Joint")
+        what = f"model '{spec.name}': joint {j.name!r}"
+        if j.name in joint_names:
+            raise ModelError(f"{what} is declared twice")
+        joint_names.add(j.name)
+        if j.parent != "shell" and j.parent not in children:
+            raise ModelError(
+                f"{what} hangs on body {j.parent!r}, which is not the shell nor any joint's "
+                f"child (bodies on joints: {', '.join(sorted(children)) or 'none'})"
+            )
+        if j.kind not in ("revolute", "prismatic"):
+            raise ModelError(f"{what} has kind {j.kind!r}; revolute or prismatic")
+        if not isinstance(j.coordinate, sp.Symbol):
+            raise ModelError(f"{what}: its coordinate {j.coordinate!r} is not a SymPy symbol")
+        c = str(j.coordinate)
+        why = _name_problem(c)
+        if why:
+            raise ModelError(f"{what}: coordinate name {c!r} {why}; rename it")
+        rates = {f"d{x}" for x in coords}
+        if c in coords or c in taken or c in rates:
+            raise ModelError(
+                f"{what}: coordinate name {c!r} is already a coordinate, a rate or a "
+                "parameter of the model; rename it"
+            )
+        if f"d{c}" in taken | set(coords):
+            raise ModelError(
+                f"{what}: the rate d{c} of its coordinate {c!r} is already a parameter or a "
+                "coordinate of the model; rename one of them"
+            )
+        coords.append(c)
+        axis = _vector(j.axis, (3, 1), subs, f"{what}: its axis")
+        if not math.hypot(*axis) > 0:
+            raise ModelError(f"{what} has a zero axis {tuple(axis)}")
+        _vector(j.origin, (3, 1), subs, f"{what}: its origin")
+    _number(spec.gravity, subs, f"model '{spec.name}': its gravity")

@@ -76,11 +76,30 @@ def _bounded(time_limit: float, what: str):
     """The derivation of ``what`` under a wall-clock bound (one line beyond it)."""
     from bhq.engine.limits import wall_clock_limit
 
-    return wall_clock_limit(
-        time_limit,
+    return wall_clock_limit(time_limit, _too_slow(time_limit, what))
+
+
+def _too_slow(time_limit: float, what: str) -> str:
+    return (
         f"{what} took longer than --time-limit {time_limit:g} s and was abandoned (nothing "
-        "was written); raise it with --time-limit SECONDS, or simplify the model",
+        "was written); raise it with --time-limit SECONDS, or simplify the model"
     )
+
+
+def _model_file(model: str | None) -> Path | None:
+    """The user's model file ``model`` names (derived in a child process), or ``None`` for
+    every built-in (by name, or by its own source file: our code, derived in process)."""
+    from bhq.codegen.models import builtin_of, model_source
+
+    if model is None or builtin_of(model) is not None:
+        return None
+    return model_source(model)  # an unknown name (not a .py, not a file) is refused here
+
+
+def _builtin(model: str | None) -> str | None:
+    from bhq.codegen.models import builtin_of
+
+    return None if model is None else builtin_of(model)
 
 
 @app.command(short_help="Derive the equations and write the generated modules.")
@@ -88,26 +107,103 @@ def generate(
     model: ModelOpt = None,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Output directory. Default: the package's generated/."),
+        typer.Option(
+            "--out",
+            help="Output directory. Default: the package's generated/ for the built-in "
+            "models, the model cache for a model file.",
+        ),
     ] = None,
     time_limit: TimeLimitOpt = _DERIVE_LIMIT,
 ) -> None:
-    """Derive the equations with SymPy and write the generated modules; print which files changed."""
-    from bhq.codegen.generate import GENERATED_DIR
-    from bhq.codegen.generate import generate as run
+    """Derive the equations with SymPy and write the generated modules; print which files changed.
+
+    A model file is imported and derived in a child process; without ``--out`` its module
+    goes into the model cache (where ``bhq sim --model FILE`` finds it), never into the
+    package."""
+    from bhq.errors import BhqError
+
+    if out is not None and out.exists() and not out.is_dir():
+        raise BhqError(f"--out {out} exists and is not a directory")
+    path = _model_file(model)
+    if path is None:
+        from bhq.codegen.generate import GENERATED_DIR
+        from bhq.codegen.generate import generate as run
+
+        outdir = out or GENERATED_DIR
+        with _bounded(time_limit, f"deriving {model or 'the built-in models'}"):
+            changed = run(_builtin(model), outdir)
+        if changed:
+            for p in changed:
+                typer.echo(f"wrote {p}")
+        else:
+            typer.echo(f"{outdir}: up to date, nothing changed")
+        return
+    _generate_file(path, out, time_limit)
+
+
+def _generate_file(path: Path, out: Path | None, time_limit: float) -> None:
+    """``bhq generate --model FILE``: derived in a child; written into ``out`` or the cache."""
+    from bhq.codegen.models import generated_dir, refuse_reserved_name
+    from bhq.engine.models import cache_entry, derive_source, entry_text, write_entry
 
     from bhq.errors import BhqError
 
-    outdir = out or GENERATED_DIR
-    if outdir.exists() and not outdir.is_dir():
-        raise BhqError(f"--out {outdir} exists and is not a directory")
-    with _bounded(time_limit, f"deriving {model or 'the built-in models'}"):
-        changed = run(model, outdir)
-    if changed:
-        for p in changed:
-            typer.echo(f"wrote {p}")
-    else:
-        typer.echo(f"{outdir}: up to date, nothing changed")
+    if not path.is_file():
+        raise BhqError(f"model file {str(path)!r} does not exist")
+    package = generated_dir()
+    if out is not None and package is not None and _same_dir(out, package):
+        raise BhqError(
+            f"--out {out} is bhq's own generated package: a model file's module is written "
+            "into the model cache (no --out) or into a folder of yours"
+        )
+    # A name of the generated package is refused before anything is written; without --out
+    # already before the (slow) derivation.  (With --out the derivation's own bound comes
+    # first: a slow model's limit is reported as such, tests/test_robustness.py.)
+    _, body = derive_source(
+        path,
+        time_limit,
+        _too_slow(time_limit, f"deriving {path}"),
+        on_loaded=(lambda name: refuse_reserved_name(name, path)) if out is None else None,
+        # the cache entry a run would write, byte for byte
+        command=None if out is not None else f"bhq generate --model {path}",
+    )
+    name = _body_name(body)
+    refuse_reserved_name(name, path)
+    if out is not None:
+        from bhq.codegen.generate import write_modules  # SymPy: only after the child is done
+
+        target = out / f"{name}.py"
+        changed = write_modules({target: body})
+        typer.echo(f"wrote {target}" if changed else f"{out}: up to date, nothing changed")
+        return
+    target, key = cache_entry(path)
+    if target.is_file() and target.read_bytes() == entry_text(key, body).encode("utf-8"):
+        typer.echo(f"{target}: up to date, nothing changed (the model cache)")
+        return
+    write_entry(target, key, body)
+    typer.echo(
+        f"wrote {target} (the model cache, where bhq sim --model {path} finds it; "
+        "--out DIR writes a module of your own)"
+    )
+
+
+def _same_dir(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve()
+    except OSError:
+        return False
+
+
+def _body_name(body: str) -> str:
+    """The ``NAME`` a generated module's text declares (its file name)."""
+    import re
+
+    found = re.search(r"^NAME = '([A-Za-z_][A-Za-z0-9_]*)'$", body, re.MULTILINE)
+    if not found:  # pragma: no cover (module_text always writes it)
+        from bhq.errors import BhqError
+
+        raise BhqError("the generated module declares no NAME")
+    return found.group(1)
 
 
 @app.command(short_help="Re-derive, compare with generated/ and run the proofs.")
@@ -122,20 +218,32 @@ def check(
     time_limit: TimeLimitOpt = _DERIVE_LIMIT,
 ) -> None:
     """Re-derive in memory, compare byte for byte with the generated files, and run the proofs."""
-    from bhq.codegen.generate import GENERATED_DIR
-    from bhq.codegen.generate import check as run
+    from bhq.errors import BhqError
 
-    where = out or GENERATED_DIR
-    with _bounded(time_limit, f"checking {model or 'the built-in models'}"):
-        rep = run(where, model, n_states=states)
+    path = _model_file(model)
+    if path is None:
+        from bhq.codegen.generate import GENERATED_DIR
+        from bhq.codegen.generate import check as run
+
+        where = out or GENERATED_DIR
+        with _bounded(time_limit, f"checking {model or 'the built-in models'}"):
+            rep = run(where, _builtin(model), n_states=states)
+    else:
+        if out is None:
+            raise BhqError(
+                f"bhq check --model {path} needs --out DIR, the folder `bhq generate --model "
+                f"{path} --out DIR` wrote (a model file's cache entry is checked on every load)"
+            )
+        where = out
+        rep = _check_file(path, where, states, time_limit)
     for name, pr in rep.proofs:
         mark = "ok  " if pr.passed else "FAIL"
         detail = f"  [{pr.detail}]" if pr.detail else ""
         typer.echo(f"{mark} {name}: {pr.name}{detail}")
-    for path, diff in rep.stale.items():
+    for path_, diff in rep.stale.items():
         typer.echo(diff, nl=False)
         typer.echo(
-            f"STALE {path}: differs from a fresh derivation (stale or hand-edited)", err=True
+            f"STALE {path_}: differs from a fresh derivation (stale or hand-edited)", err=True
         )
     if rep.stale:
         cmd = (
@@ -149,6 +257,39 @@ def check(
     typer.echo(f"{where}: up to date and every proof passes")
 
 
+def _check_file(path: Path, where: Path, states: int, time_limit: float):
+    """``bhq check --model FILE``: the derivation, the comparison and the proofs in a child
+    process (the file is user code); the report comes back through a pipe."""
+    from bhq.engine.limits import ChildDied, ChildRaised, run_isolated
+    from bhq.engine.models import import_codegen
+
+    from bhq.errors import BhqError
+
+    if not path.is_file():
+        raise BhqError(f"model file {str(path)!r} does not exist")
+
+    def work(emit):  # runs in the child
+        from bhq.codegen.models import load_model as load_source
+        from bhq.codegen.models import refuse_reserved_name
+
+        spec = load_source(str(path))
+        emit(("loaded", spec.name))
+        refuse_reserved_name(spec.name, path)
+        from bhq.codegen.generate import check as run
+
+        return run(where, str(path), n_states=states)
+
+    try:
+        return run_isolated(
+            work, time_limit, _too_slow(time_limit, f"checking {path}"), prepare=import_codegen
+        )
+    except ChildDied as exc:
+        phase = "during its check" if exc.events else "at import, before defining MODEL"
+        raise BhqError(f"model file {path} {exc.status} {phase}") from None
+    except ChildRaised as exc:
+        raise BhqError(f"model file {path} could not be checked: {exc}") from None
+
+
 @app.command(short_help="Print A, S, M̄, V̄, Ḡ, B̄, φ and P of a model.")
 def show(
     model: Annotated[str, typer.Option("--model", help="Model name or source file.")] = "ball",
@@ -158,9 +299,7 @@ def show(
     """Print A, S, M̄, V̄, Ḡ, B̄, φ and P of a model, readably (Unicode) or as LaTeX."""
     from bhq.cli.show import show_model
 
-    with _bounded(time_limit, f"deriving {model}"):
-        text = show_model(model, latex=latex)
-    typer.echo(text)
+    typer.echo(show_model(model, latex=latex, time_limit=time_limit))
 
 
 @app.command(short_help="List the built-in reference paths (Eq. 36).")
@@ -240,9 +379,65 @@ def _exit_soon(code: int, delay: float = 0.25) -> None:
 
 _NOTHING_KEPT = "no partial output was written (earlier outputs are intact)"
 
+#: Exit code of an error that is bhq's own fault (BSD's EX_SOFTWARE), not the input's.
+EXIT_INTERNAL = 70
+
+
+def _oserror_line(exc: OSError) -> str:
+    """An operating-system failure the command did not foresee (a full disk, a read-only or
+    vanished folder) in one line: what failed and where, never a traceback."""
+    import errno
+
+    where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+    if exc.errno == errno.ENOSPC:
+        return f"no space left on the device{where}; free some space and run again"
+    return f"{exc.strerror or type(exc).__name__}{where}"
+
+
+def _failure_line(exc: BaseException) -> tuple[str, int]:
+    """The one line and exit code of an exception no command turned into a BhqError.
+
+    Resource failures (the disk, memory, an input nested beyond Python's recursion limit)
+    are the environment's or the input's: exit 2.  Anything else is a bug in bhq: exit 70,
+    and ``BHQ_TRACEBACK=1`` shows its traceback for a report.
+    """
+    if isinstance(exc, OSError):
+        return _oserror_line(exc), 2
+    if isinstance(exc, RecursionError):
+        return "the input is nested too deeply to be read (Python's recursion limit)", 2
+    if isinstance(exc, MemoryError):
+        return "out of memory; make the run smaller (fewer samples, robots or frames)", 2
+    if isinstance(exc, EOFError):
+        return f"a file ended before its end (truncated or empty): {exc or 'EOFError'}", 2
+    text = " ".join(str(exc).split())[:300]
+    return (
+        f"internal error: {type(exc).__name__}: {text} (a bug in bhq; run again with "
+        "BHQ_TRACEBACK=1 for the traceback and report it)",
+        EXIT_INTERNAL,
+    )
+
+
+def _report_failure(exc: BaseException) -> int:
+    import os
+
+    if os.environ.get("BHQ_TRACEBACK"):
+        import traceback
+
+        traceback.print_exception(exc)
+    line, code = _failure_line(exc)
+    typer.echo(f"bhq: error: {line}", err=True)
+    return code
+
 
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point: run the app, turning user errors into one line and exit 2."""
+    """Console entry point: run the app, turning every failure into one line.
+
+    A :class:`BhqError` or a usage error exits 2; SIGINT/SIGTERM exit 130/143 with what was
+    kept; any other exception is one line too (:func:`_failure_line`), never a traceback.
+    Click turns an ``EOFError`` into an abort, as if Ctrl-D had been typed: bhq reads no
+    terminal, so such an abort without a signal is a file that ended early, not an
+    interrupt.
+    """
     from bhq.cli.signals import interruptible
 
     from bhq.errors import BhqError
@@ -268,8 +463,13 @@ def main(argv: list[str] | None = None) -> int:
         except typer.Exit as exc:
             if not stop.code:
                 return exc.exit_code
-        except (typer.Abort, KeyboardInterrupt):
-            pass
+        except (typer.Abort, KeyboardInterrupt) as exc:
+            cause = exc.__cause__ or exc.__context__
+            if not stop.code and isinstance(cause, EOFError):
+                return _report_failure(cause)
+        except Exception as exc:
+            if not stop.code:
+                return _report_failure(exc)
         else:
             if not stop.code:  # Typer returns 130 for an interrupt: the handler's record says
                 return rv if isinstance(rv, int) else 0

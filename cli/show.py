@@ -27,8 +27,60 @@ def identifiability_note(d) -> str:
     return "\n".join(lines)
 
 
-def show_model(model: str, latex: bool = False) -> str:
-    """Text of A, S, M̄, V̄, B̄, Ḡ, φ and P for ``model`` (a name or a path)."""
+def show_model(model: str, latex: bool = False, time_limit: float | None = None) -> str:
+    """Text of A, S, M̄, V̄, B̄, Ḡ, φ and P for ``model`` (a name or a path).
+
+    A built-in (by name or by its own source file) is derived here, under a
+    ``time_limit`` s alarm; a user's model file is imported and derived in a child process
+    (:func:`bhq.engine.limits.run_isolated`) that is killed at ``time_limit``, so that
+    nothing the file does (exit, a loop inside C) reaches this process.
+
+    Raises
+    ------
+    BhqError
+        One line: what the file did, a failure of the derivation, or the time limit.
+    """
+    from bhq.codegen.models import builtin_of, model_source
+
+    msg = (
+        f"deriving {model} took longer than --time-limit {time_limit:g} s and was abandoned; "
+        "raise it with --time-limit SECONDS, or simplify the model"
+        if time_limit
+        else ""
+    )
+    builtin = builtin_of(model)
+    if builtin is not None:
+        from bhq.engine.limits import wall_clock_limit
+
+        with wall_clock_limit(time_limit, msg):
+            return _text(builtin, latex)
+    path = model_source(model)  # an unknown name is refused here
+    from bhq.engine.limits import ChildDied, ChildRaised, run_isolated
+
+    from bhq.errors import BhqError
+
+    if not path.is_file():
+        raise BhqError(f"model file {str(path)!r} does not exist")
+
+    def work(emit):  # runs in the child
+        from bhq.codegen.models import load_model as load_source
+
+        load_source(str(path))
+        emit(("loaded",))
+        return _text(str(path), latex)
+
+    from bhq.engine.models import import_codegen
+
+    try:
+        return run_isolated(work, time_limit, msg, prepare=import_codegen)
+    except ChildDied as exc:
+        phase = "during its derivation" if exc.events else "at import, before defining MODEL"
+        raise BhqError(f"model file {path} {exc.status} {phase}") from None
+    except ChildRaised as exc:
+        raise BhqError(f"model file {path} could not be derived: {exc}") from None
+
+
+def _text(model: str, latex: bool) -> str:
     import sympy as sp
     from bhq.codegen.pipeline import derive
 

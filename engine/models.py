@@ -7,8 +7,11 @@
   from its path, after its header and interface version are checked — no SymPy;
 * a model source file defining ``MODEL = ModelSpec(...)``: generated on first use into
   the cache (:func:`cache_dir`), keyed by the sha256 of its bytes, the SymPy version, the
-  bhq version and the generator's own sources, and reused afterwards; an edited source gets a new key and is
-  regenerated.  Only this case imports SymPy.
+  bhq version and the generator's own sources, and reused afterwards; an edited source gets
+  a new key and is regenerated.  The file is imported and derived in a child process
+  (:func:`derive_source`): this process never runs the user's code.  A cache entry is
+  checked on every load (its header line holds its key and the sha256 of its contents)
+  and one that fails is moved aside and generated again.
 
 The :class:`Model` wrapper exposes the module's self-description (coordinate,
 velocity, input and parameter names, defaults and units, the contact point and heading
@@ -23,6 +26,7 @@ import importlib
 import importlib.util
 import math
 import os
+import re
 import sys
 from dataclasses import dataclass
 from functools import cached_property
@@ -41,6 +45,10 @@ __all__ = [
     "load_model",
     "model_from_text",
     "cache_dir",
+    "cache_entry",
+    "derive_source",
+    "entry_text",
+    "write_entry",
     "builtin_models",
     "ParameterError",
 ]
@@ -321,22 +329,201 @@ def default_derive_time_limit() -> float:
     return float(SimConfig().derive_time_limit)
 
 
-def _generate_into_cache(path: Path, quiet: bool, time_limit: float | None = None) -> Path:
-    """The cached generated module of a model source file (generated now if missing).
+# == Deriving a model file: in a child process =========================================
 
-    Importing the file (user code) and the SymPy derivation run under a wall-clock bound
-    (:func:`bhq.engine.limits.wall_clock_limit`); beyond it nothing is cached.
+
+def import_codegen() -> None:
+    """Import what loading a model file needs of bhq (SymPy, the model classes, the
+    kinematics): in the child, before its time limit starts, as the in-process derivation
+    imported it before its alarm was set."""
+    import bhq.codegen.kinematics  # noqa: F401
+    import bhq.codegen.model  # noqa: F401
+    import bhq.codegen.models  # noqa: F401
+
+
+def derive_source(
+    path: Path,
+    time_limit: float | None,
+    timeout_message: str,
+    on_loaded: Any = None,
+    command: str | None = None,
+) -> tuple[str, str]:
+    """``(model name, generated module text)`` of a model source file, derived in a child.
+
+    The import of the file (user code) and the SymPy derivation run in a forked child
+    (:func:`bhq.engine.limits.run_isolated`), bounded by ``time_limit`` seconds from
+    outside; ``on_loaded(name)`` is called in this process once the file has imported and
+    its model is valid (it may raise to stop there).  ``command``: the header's
+    "Regenerate with" line (default: :func:`bhq.codegen.pipeline.module_text`'s, the text
+    ``bhq generate --model FILE --out DIR`` writes).  Nothing is written.
+
+    Raises
+    ------
+    BhqError
+        One line: what the file did (failed to import, with the exception, its line and
+        message; exited or was killed at import or during the derivation; defines no valid
+        MODEL), a failure of the derivation, or ``timeout_message`` beyond ``time_limit``.
     """
-    key = _source_key(path)
-    target = cache_dir() / "models" / f"{path.stem}-{key}.py"
-    if target.is_file():
-        return target
-    from bhq.codegen.emit import byte_compile, write_atomic
-    from bhq.codegen.kinematics import kinematics
-    from bhq.codegen.models import load_model as load_source
-    from bhq.codegen.pipeline import derive, module_text
+    from .limits import ChildDied, ChildRaised, run_isolated
 
-    from .limits import wall_clock_limit
+    def work(emit: Any) -> tuple[str, str]:  # runs in the child
+        from bhq.codegen.kinematics import kinematics
+        from bhq.codegen.models import load_model as load_source
+        from bhq.codegen.pipeline import derive, module_text
+
+        spec = load_source(str(path))  # imports the file, validates its MODEL
+        kinematics(spec)  # joints on unknown bodies stop here, before the notice
+        emit(("loaded", spec.name))
+        d = derive(spec, source=path)
+        return spec.name, module_text(d, command=command)
+
+    def event(ev: Any) -> None:
+        if on_loaded is not None and ev[0] == "loaded":
+            on_loaded(ev[1])
+
+    limit = default_derive_time_limit() if time_limit is None else float(time_limit)
+    try:
+        return run_isolated(work, limit, timeout_message, event, prepare=import_codegen)
+    except ChildDied as exc:
+        where = "during its derivation" if exc.events else "at import, before defining MODEL"
+        raise BhqError(f"model file {path} {exc.status} {where} (nothing was written)") from None
+    except ChildRaised as exc:
+        raise BhqError(f"model file {path} could not be derived: {exc}") from None
+
+
+# == The model cache ====================================================================
+#
+# An entry is ``<stem>-<key>.py``: one header line, then the generated module.  The line
+# carries the key (the source's hash, the SymPy, bhq and interface versions, the
+# generator's fingerprint) and the sha256 of the rest, so that an entry truncated by a
+# crash or edited by hand is known on load: it is moved aside and generated again, once.
+
+_ENTRY = re.compile(r"^# bhq model cache entry: key ([0-9a-f]+) sha256 ([0-9a-f]{64})$")
+
+
+class _BadEntry(Exception):
+    """A cache entry that fails its check (the reason, for the one line)."""
+
+
+def cache_entry(path: Path) -> tuple[Path, str]:
+    """The cache entry of model source file ``path`` (whether or not it exists) and its key."""
+    key = _source_key(path)
+    return cache_dir() / "models" / f"{path.stem}-{key}.py", key
+
+
+def entry_text(key: str, body: str) -> str:
+    """The text of a cache entry: the header line (key, sha256 of ``body``), then ``body``."""
+    digest = hashlib.sha256(body.encode("utf-8")).hexdigest()
+    return f"# bhq model cache entry: key {key} sha256 {digest}\n{body}"
+
+
+def write_entry(target: Path, key: str, body: str) -> None:
+    """Write a cache entry (atomically; mode by the umask; no temporary file left).
+
+    Raises
+    ------
+    BhqError
+        One line: the cache cannot be written (read-only, full disk).
+    """
+    from bhq.codegen.emit import byte_compile, write_atomic
+
+    try:
+        write_atomic({target: entry_text(key, body)})
+    except OSError as exc:
+        raise BhqError(
+            f"cannot write the model cache {target.parent}: {exc.strerror or exc} (nothing "
+            "was cached; set BHQ_CACHE_DIR to a writable folder)"
+        ) from None
+    byte_compile([target])
+
+
+def _load_entry(target: Path, key: str) -> ModuleType:
+    """The module of a cache entry, after its header, hash, import and interface are checked.
+
+    Raises
+    ------
+    _BadEntry
+        Why the entry cannot be used.
+    """
+    try:
+        raw = target.read_bytes()
+    except OSError as exc:
+        raise _BadEntry(f"unreadable: {exc.strerror or exc}") from None
+    first, _, body = raw.partition(b"\n")
+    found = _ENTRY.match(first.decode("ascii", errors="replace"))
+    if not found:
+        raise _BadEntry("its header line is missing")
+    if found.group(1) != key:
+        raise _BadEntry("its key does not match its source")
+    if hashlib.sha256(body).hexdigest() != found.group(2):
+        raise _BadEntry("its contents do not match their sha256: truncated or edited")
+    try:
+        text = body.decode("utf-8")
+    except UnicodeDecodeError:
+        raise _BadEntry("it is not UTF-8 text") from None
+    if _HEADER not in text[:400]:
+        raise _BadEntry("its generated header is missing")
+    spec = importlib.util.spec_from_file_location(
+        f"_bhq_model_{target.stem.replace('-', '_')}", target
+    )
+    if spec is None or spec.loader is None:  # pragma: no cover (a .py path always has one)
+        raise _BadEntry("it cannot be imported")
+    mod = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(mod)
+    except Exception as exc:  # a SyntaxError included: generated code that does not load
+        msg = " ".join(str(exc).split())
+        raise _BadEntry(f"it fails to import: {type(exc).__name__}: {msg}") from None
+    try:
+        _check_api(mod, target)
+    except BhqError:
+        raise _BadEntry(
+            f"it is not a module of interface {API} with the generated self-description"
+        ) from None
+    return mod
+
+
+def _move_aside(target: Path) -> Path:
+    """Rename a bad entry to ``<name>.bad-<n>`` (kept for a post-mortem, never imported)."""
+    n = 1
+    while (bad := target.with_name(f"{target.name}.bad-{n}")).exists():
+        n += 1
+    os.replace(target, bad)
+    return bad
+
+
+def _generate_into_cache(path: Path, quiet: bool, time_limit: float | None = None) -> ModuleType:
+    """The generated module of a model source file, from the cache (generated now if missing).
+
+    Importing the file (user code) and the SymPy derivation run in a child process under a
+    wall-clock bound (:func:`derive_source`); beyond it, or on any failure, nothing is
+    cached.  An entry that fails its check on load (:func:`_load_entry`) is moved aside and
+    generated again, saying so in one line; if the fresh entry fails too the error names
+    the source file and nothing is cached.
+    """
+    target, key = cache_entry(path)
+    healing = False
+    if target.is_file():
+        try:
+            return _load_entry(target, key)
+        except _BadEntry as why:
+            try:
+                bad = _move_aside(target)
+            except OSError as exc:
+                raise BhqError(
+                    f"the cached module {target} is damaged ({why}) and cannot be moved aside: "
+                    f"{exc.strerror or exc}"
+                ) from None
+            print(
+                f"bhq: the cached module {target} was damaged ({why}); moved aside to "
+                f"{bad.name}, regenerating it from {path}",
+                file=sys.stderr,
+            )
+            healing = True
+
+    def notice(name: str) -> None:  # after the import: the derivation is what takes time
+        if not quiet and not healing:
+            print(f"bhq: generating {path} into {target} (first use)", file=sys.stderr)
 
     limit = default_derive_time_limit() if time_limit is None else float(time_limit)
     why = (
@@ -344,21 +531,16 @@ def _generate_into_cache(path: Path, quiet: bool, time_limit: float | None = Non
         "abandoned (nothing was cached); raise the limit with --derive-time-limit SECONDS "
         "(or derive_time_limit in the config file), or simplify the model"
     )
-    with wall_clock_limit(limit, why):
-        spec = load_source(str(path))  # a file that fails to import or has no MODEL stops here,
-        kinematics(spec)  # and one whose joints hang on unknown bodies, before the notice
-        if not quiet:
-            print(f"bhq: generating {path} into {target} (first use)", file=sys.stderr)
-        d = derive(spec, source=path)
-        text = module_text(d, command=f"bhq generate --model {path}")
+    _, body = derive_source(path, limit, why, notice, f"bhq generate --model {path}")
+    write_entry(target, key, body)
     try:
-        write_atomic({target: text})
-        byte_compile([target])
-    except OSError as exc:
+        return _load_entry(target, key)
+    except _BadEntry as exc:
+        target.unlink(missing_ok=True)
         raise BhqError(
-            f"cannot write the model cache {target.parent}: {exc.strerror or exc}"
+            f"model file {path}: the module generated from it does not load ({exc}); nothing "
+            "was cached"
         ) from None
-    return target
 
 
 def _looks_generated(path: Path) -> bool:
@@ -402,10 +584,8 @@ def load_model(spec: str, *, quiet: bool = False, time_limit: float | None = Non
         mod = _import_file(path, f"_bhq_model_{path.stem}_{key}")
         _check_api(mod, path)
         return Model(mod, spec, "generated file")
-    target = _generate_into_cache(path, quiet, time_limit)
-    mod = _import_file(target, f"_bhq_model_{target.stem.replace('-', '_')}")
-    _check_api(mod, target)
-    return Model(mod, spec, f"source (generated into {target})")
+    mod = _generate_into_cache(path, quiet, time_limit)
+    return Model(mod, spec, f"source (generated into {mod.__file__})")
 
 
 _FROM_TEXT: dict[str, Model] = {}

@@ -503,20 +503,18 @@ def test_open_loop_on_a_model_with_another_input_count_is_one_line_and_exit_2(tm
 
 def test_model_with_a_joint_on_an_unknown_body_is_one_line_and_exit_2(tmp_path):
     """A joint whose parent is no body of the model: ``bhq generate`` says so in one line;
-    ``bhq sim`` on the source file says the same (after its one-line notice that it
-    generates the model on first use) and leaves no traceback."""
+    ``bhq sim`` on the source file says the same, before any derivation (the model is
+    validated first: no notice that it generates the model), and leaves no traceback."""
     src = tmp_path / "orphan.py"
     src.write_text(ONE_JOINT.format(name="orphan", parent="frame"))
     r = run_bhq("generate", "--model", str(src), "--out", str(tmp_path / "gen"), cwd=tmp_path)
     line = one_error_line(r)
-    assert "unknown body 'frame'" in line and "'motor'" in line
+    assert "hangs on body 'frame'" in line and "'motor'" in line
     env = {"BHQ_CACHE_DIR": str(tmp_path / "cache")}
     args = ("sim", "--model", str(src), "--controller", "open-loop", "--inputs", "0.1")
     r = run_bhq(*args, "--t-end", "0.1", "--no-plot", env=env, cwd=tmp_path)
     assert r.returncode == 2, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert lines[-1] == line and "Traceback" not in r.stderr
-    assert all(x.startswith("bhq: generating ") for x in lines[:-1]) and len(lines) <= 2
+    assert r.stderr.strip().splitlines() == [line] and "Traceback" not in r.stderr
 
 
 def test_bhq_check_passes_for_bhq1(tmp_path):
