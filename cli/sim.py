@@ -30,6 +30,24 @@ def check_shorthands(shorthands: dict[str, str], model: Any) -> None:
             )
 
 
+#: What a run past its wall-clock limit leaves out (the data are written all the same).
+_LATE = (
+    "bhq sim: {what}: the run's wall-clock limit (--time-limit {limit:g} s) was reached; "
+    "the data are written (raise the limit with --time-limit SECONDS)"
+)
+
+
+def _past_deadline() -> bool:
+    """Whether this process's run is past its ``--time-limit`` (which bounds the set-up, the
+    integration, the figures and the animation of a run)."""
+    import time
+
+    from bhq.engine.run import last_deadline
+
+    deadline = last_deadline()
+    return deadline is not None and time.monotonic() > deadline
+
+
 def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
     from bhq.engine.settings import validate
 
@@ -61,15 +79,22 @@ def _sim(ctx: typer.Context, cfg: Any, shorthands: dict, print_config: bool, wor
     out = Path(cfg.out) if cfg.out else default_run_dir(cfg, model)
     from bhq.engine.rundir import check_writable
 
-    check_writable(out)
+    check_writable(out, kind="run")  # before the run: its folder is bhq's, or untouched
     res = run_sim(cfg, progress=None, model=model)
     argv = (ctx.obj or {}).get("argv", sys.argv[1:])
-    files = write_run(res, out, command=["bhq", *argv], plot=cfg.plot, worker=worker)
-    if cfg.animate:
+    plot = cfg.plot and not _past_deadline()
+    if cfg.plot and not plot:
+        print(_LATE.format(what="figures were not drawn", limit=cfg.time_limit), file=sys.stderr)
+    files = write_run(res, out, command=["bhq", *argv], plot=plot, worker=worker)
+    if cfg.animate and _past_deadline():
+        print(_LATE.format(what="no animation was made", limit=cfg.time_limit), file=sys.stderr)
+    elif cfg.animate:
         from bhq.engine.animate import animate_run
 
-        info = animate_run(out)
+        info = animate_run(out)  # stops at the run's deadline, with a note
         files += info["files"]
+        if info.get("note"):
+            print(f"bhq sim: animation: {info['note']}", file=sys.stderr)
     mt = res.metrics
     typer.echo(
         f"{mt['path']} / {mt['controller']} / {mt['model']}: status {res.status}; "

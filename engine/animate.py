@@ -53,13 +53,22 @@ __all__ = [
     "body_frames",
     "frame_indices",
     "animate_run",
+    "check_replaceable",
+    "MARK",
     "DEFAULT_FRAMES",
     "DEFAULT_FPS",
+    "MAX_FRAMES",
+    "StreamingGifWriter",
 ]
 
 #: Frames of an animation (evenly spaced in time over the run) and its frame rate.
 DEFAULT_FRAMES = 200
 DEFAULT_FPS = 12.0
+#: Most frames of an animation.  Each frame is drawn and encoded in about 25 ms and adds
+#: 30-100 kB to the GIF: 2000 frames are about a minute of work, a GIF of tens of MB and
+#: nearly 3 minutes at 12 frames per second, which shows any run; 10x more would be a
+#: GIF no viewer plays smoothly, after 10 minutes of drawing.
+MAX_FRAMES = 2000
 _DPI = 80
 _CLOSE = 1.6  # half-width of the close-ups, in radii
 
@@ -123,9 +132,33 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
     return names, data
 
 
+#: The wall-clock bound (s) on reading a model file's joints for the picture.
+_READ_LIMIT = 60.0
+
+
 def _model_joints(model: str, values: dict[str, float]):
-    """The joints and shell-fixed bodies of a model source, numeric (or ``None`` if the
-    model has no source to read: a generated module file)."""
+    """The joints and shell-fixed bodies of a model source, numeric.
+
+    A model file is user code: it is read in a child process under :data:`_READ_LIMIT`
+    (:func:`bhq.engine.limits.run_isolated`), so nothing it does at import can end or hang
+    the animation; a built-in's source is bhq's own and is read here.
+
+    Raises
+    ------
+    BhqError
+        The model has no source to read (a generated module file), or reading it failed.
+    """
+    from .models import builtin_models
+
+    if model in builtin_models():
+        return _joints_of(model, values)
+    from .limits import run_isolated
+
+    why = f"reading model file {model} took longer than {_READ_LIMIT:g} s"
+    return run_isolated(lambda emit: _joints_of(model, values), _READ_LIMIT, why)
+
+
+def _joints_of(model: str, values: dict[str, float]):
     import sympy as sp
     from bhq.codegen.models import load_model as load_source
 
@@ -260,10 +293,25 @@ def body_frames(run: RunData) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return frames
 
 
-def frame_indices(n_rows: int, frames: int) -> np.ndarray:
-    """Rows of trajectory.csv drawn: ``frames`` rows evenly spaced in time (all if fewer)."""
-    if frames < 1:
+def _check_frames(frames: Any) -> None:
+    if isinstance(frames, bool) or not isinstance(frames, int | np.integer) or frames < 1:
         raise BhqError(f"--frames must be >= 1, got {frames}")
+    if frames > MAX_FRAMES:
+        raise BhqError(
+            f"--frames must be at most {MAX_FRAMES} (about {MAX_FRAMES / DEFAULT_FPS / 60:.0f} "
+            f"minutes at {DEFAULT_FPS:g} frames per second), got {frames}"
+        )
+
+
+def frame_indices(n_rows: int, frames: int) -> np.ndarray:
+    """Rows of trajectory.csv drawn: ``frames`` rows evenly spaced in time (all if fewer).
+
+    Raises
+    ------
+    BhqError
+        ``frames`` below 1 or above :data:`MAX_FRAMES`.
+    """
+    _check_frames(frames)
     return np.unique(np.round(np.linspace(0, n_rows - 1, min(frames, n_rows))).astype(int))
 
 
@@ -420,35 +468,157 @@ class _Scene:
                 a["trail"].set_data(c["x"][lo : i + 1] - x, c["y"][lo : i + 1] - y)
 
 
-def _writers(gif: Path, mp4: Path | None, fps: float):
-    """matplotlib's Pillow writer (and FFmpeg writer) taking each frame from the canvas the
-    scene has blitted (their own ``grab_frame`` would redraw the whole figure: ~10x slower)."""
-    from matplotlib.animation import FFMpegWriter, PillowWriter
-    from PIL import Image
+#: The palette index of a frame's unchanged pixels (the palette has at most this many
+#: colours of its own).
+_TRANSPARENT = 127
 
-    class BlitPillowWriter(PillowWriter):
-        def grab_frame(self, **savefig_kwargs):
-            canvas = self.fig.canvas
-            size = canvas.get_width_height()
-            im = Image.frombuffer("RGBA", size, bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1)
-            im = im.convert("RGB")
-            # One palette for the whole animation, from the first frame (every artist is in
-            # it): no colour flicker, and mapping to it costs a fifth of Pillow's own
-            # median-cut quantisation of every frame at save time.
-            if not self._frames:
-                self._palette = im.quantize(128, method=Image.Quantize.FASTOCTREE,
-                                            dither=Image.Dither.NONE)  # fmt: skip
-            self._frames.append(im.quantize(palette=self._palette, dither=Image.Dither.NONE))
+
+class StreamingGifWriter:
+    """A GIF written frame by frame as the scene blits them: memory holds the frame being
+    encoded and the previous one (for its changed rectangle), not the animation.
+
+    matplotlib's ``PillowWriter`` keeps every frame until ``finish`` (and Pillow's
+    ``save(append_images=...)`` does too, to compare them), ~750 kB a frame: 573 MB for 600.
+    Here each frame is written as soon as it is grabbed, with Pillow's own GIF encoder
+    (:func:`PIL.GifImagePlugin.getheader` / :func:`~PIL.GifImagePlugin.getdata`): the
+    global palette from the first frame (every artist is in it: no colour flicker), each
+    later frame as the rectangle where its pixels differ from the previous one, drawn over
+    it (disposal 0) — what Pillow's multi-frame save writes.
+    """
+
+    def __init__(self, fps: float) -> None:
+        self.fps = fps
+        self._ms = int(1000 / fps)  # as matplotlib's PillowWriter
+        self._fp: Any = None
+        self._palette: Any = None
+        self._prev: np.ndarray | None = None
+        self.frames = 0
+
+    def setup(self, fig: Any, outfile: str, dpi: float | None = None) -> None:
+        self.fig = fig
+        self._fp = open(outfile, "wb")  # noqa: SIM115  (closed in finish/close)
+
+    def grab_frame(self, **savefig_kwargs: Any) -> None:
+        from PIL import GifImagePlugin, Image
+
+        canvas = self.fig.canvas
+        size = canvas.get_width_height()
+        im = Image.frombuffer("RGBA", size, bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1)
+        im = im.convert("RGB")
+        if self._palette is None:
+            # One palette for the whole animation; mapping to it costs a fifth of Pillow's
+            # median-cut quantisation of every frame.  At most 127 colours, padded to 128
+            # with copies of the first (a tie maps to the first): index 127 is then free
+            # for the transparency of the frames' unchanged pixels.
+            pal = im.quantize(_TRANSPARENT, method=Image.Quantize.FASTOCTREE,
+                              dither=Image.Dither.NONE)  # fmt: skip
+            rgb = pal.getpalette()[: 3 * _TRANSPARENT]
+            rgb += rgb[:3] * (_TRANSPARENT + 1 - len(rgb) // 3)
+            pal.putpalette(rgb)
+            self._palette = pal
+        q = im.quantize(palette=self._palette, dither=Image.Dither.NONE)
+        idx = np.asarray(q)
+        fp = self._fp
+        params: dict[str, Any] = {"duration": self._ms}
+        if self._prev is None:
+            info = {"loop": 0, "duration": self._ms, "optimize": False, "comment": MARK}
+            header, _ = GifImagePlugin.getheader(q, None, info)
+            fp.write(b"".join(header))
+            part, offset = q, (0, 0)
+        else:
+            diff = idx != self._prev
+            rows, cols = np.flatnonzero(diff.any(axis=1)), np.flatnonzero(diff.any(axis=0))
+            if rows.size == 0:  # the same picture: one unchanged pixel keeps its time
+                r0, r1, c0, c1 = 0, 1, 0, 1
+            else:
+                r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+            sub = idx[r0:r1, c0:c1]
+            offset = (c0, r0)
+            if not (sub == _TRANSPARENT).any():
+                # The unchanged pixels of the rectangle transparent (they show the previous
+                # frame): long runs of one index, which LZW compresses (as Pillow does).
+                sub = np.where(diff[r0:r1, c0:c1], sub, np.uint8(_TRANSPARENT))
+                params["transparency"] = _TRANSPARENT
+            part = Image.fromarray(np.ascontiguousarray(sub, dtype=np.uint8), mode="P")
+            part.putpalette(self._palette.getpalette())
+        for chunk in GifImagePlugin.getdata(part, offset=offset, **params):
+            fp.write(chunk)
+        self._prev = idx
+        self.frames += 1
+
+    def finish(self) -> None:
+        if self._fp is not None:
+            self._fp.write(b";")  # the GIF trailer
+            self.close()
+
+    def close(self) -> None:
+        fp, self._fp = self._fp, None
+        if fp is not None:
+            fp.close()
+
+
+def _writers(gif: Path, mp4: Path | None, fps: float):
+    """The GIF streamed frame by frame (:class:`StreamingGifWriter`) and matplotlib's FFmpeg
+    writer, both taking each frame from the canvas the scene has blitted (matplotlib's own
+    ``grab_frame`` would redraw the whole figure: ~10x slower)."""
+    from matplotlib.animation import FFMpegWriter
 
     class BlitFFMpegWriter(FFMpegWriter):
         def grab_frame(self, **savefig_kwargs):
             self._proc.stdin.write(bytes(self.fig.canvas.buffer_rgba()))
 
-    out = [(BlitPillowWriter(fps=fps), gif)]
+    out: list[tuple[Any, Path]] = [(StreamingGifWriter(fps), gif)]
     if mp4 is not None and FFMpegWriter.isAvailable():
-        w = BlitFFMpegWriter(fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p"])
+        w = BlitFFMpegWriter(fps=fps, codec="libx264", metadata={"comment": MARK.decode()},
+                             extra_args=["-pix_fmt", "yuv420p"])  # fmt: skip
         out.append((w, mp4))
     return out
+
+
+#: What every animation bhq writes carries (the GIF's comment extension, the MP4's comment
+#: metadata): a file at ``--out`` is replaced only if it has it, or lies in a run folder.
+MARK = b"made by bhq animate"
+#: A file larger than this is no animation of bhq's (600 frames: 1.4 MB): not read whole.
+_MARK_SCAN = 64 << 20
+
+
+def check_replaceable(path: Path) -> None:
+    """Raise :class:`BhqError` unless bhq may write its animation at ``path``: nothing is
+    there, or bhq made it — it lies in a bhq run folder (:data:`bhq.engine.rundir.MARKER`
+    of kind ``run``) or it carries :data:`MARK`.  A user's ``--out movie.gif`` is never
+    overwritten."""
+    from .rundir import output_kind
+
+    if not os.path.lexists(path):
+        return
+    if not path.is_file():
+        raise BhqError(f"{str(path)!r} exists and is not a file; choose another --out")
+    if output_kind(path.parent) == "run":
+        return
+    try:
+        if path.stat().st_size <= _MARK_SCAN and MARK in path.read_bytes():
+            return
+    except OSError as exc:
+        raise BhqError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    raise BhqError(
+        f"{str(path)!r} exists and was not written by bhq animate; bhq does not overwrite a "
+        "file it did not make: choose another --out, or remove it yourself"
+    )
+
+
+def _umask() -> int:
+    """The process's umask (read by setting it and putting it back at once)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _run_deadline() -> float | None:
+    """The deadline of this process's last run, if a run was made here (no import)."""
+    import sys
+
+    run_mod = sys.modules.get("bhq.engine.run")
+    return run_mod.last_deadline() if run_mod is not None else None
 
 
 def animate_run(
@@ -458,8 +628,13 @@ def animate_run(
     frames: int = DEFAULT_FRAMES,
     fps: float = DEFAULT_FPS,
     mp4: bool = True,
+    deadline: float | None = None,
 ) -> dict[str, Any]:
     """Write the animation of the run in ``folder``; return what was written.
+
+    Frames are streamed to the file as they are drawn (:class:`StreamingGifWriter`): the
+    memory used does not grow with ``frames``.  The files get the mode the umask gives a
+    new file (0644 under umask 022).
 
     Parameters
     ----------
@@ -471,6 +646,11 @@ def animate_run(
         Frames (evenly spaced in time over the run; all rows if fewer) and frames per second.
     mp4 : bool
         Also write an MP4 where ffmpeg exists.
+    deadline : float, optional
+        A ``time.monotonic()`` value after which no more frames are drawn (the animation
+        ends there, whole, and ``note`` says so); default the deadline of this process's
+        last run (:func:`bhq.engine.run.last_deadline`: ``bhq sim --animate`` stays within
+        its ``--time-limit``), none for a folder animated on its own.
 
     Returns
     -------
@@ -488,6 +668,9 @@ def animate_run(
     if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
         raise BhqError(f"--fps must be a positive number, got {fps!r}")
     t0 = time.perf_counter()
+    _check_frames(frames)  # before any work
+    if deadline is None:
+        deadline = _run_deadline()
     run = load_run(folder)
     rows = frame_indices(run.n, frames)
     gif = Path(out) if out is not None else run.folder / "animation.gif"
@@ -498,6 +681,8 @@ def animate_run(
     mp4_path = gif.with_suffix(".mp4") if mp4 else None
     scene = _Scene(run)
     writers = _writers(gif, mp4_path, fps)
+    for _, target in writers:  # before any frame is drawn
+        check_replaceable(target)
     tmps: list[tuple[Path, Path]] = []
     try:
         for _, target in writers:
@@ -509,25 +694,39 @@ def animate_run(
         for (w, _), (tmp, _) in zip(writers, tmps, strict=True):
             w.setup(scene.fig, str(tmp), dpi=_DPI)
         t_frames = time.perf_counter()
+        drawn = 0
         for i in rows:
+            if deadline is not None and drawn and time.monotonic() > deadline:
+                # The run's wall-clock limit covers its animation: the frames drawn so far
+                # are a whole, shorter GIF.
+                note = (f"animation stopped after {drawn} of {rows.size} frames: the run's "
+                        "wall-clock limit was reached (raise it with --time-limit SECONDS)")  # fmt: skip
+                run.note = f"{run.note}; {note}" if run.note else note
+                break
             scene.blit(int(i))
             for w, _ in writers:
                 w.grab_frame()
+            drawn += 1
         for w, _ in writers:
             w.finish()
         t_frames = time.perf_counter() - t_frames
+        mode = 0o666 & ~_umask()  # mkstemp's files are 0600: give the file the umask's mode
         for tmp, target in tmps:
+            os.chmod(tmp, mode)
             os.replace(tmp, target)
     except OSError as exc:
         raise BhqError(f"cannot write the animation: {exc.strerror or exc}") from None
     finally:
+        for w, _ in writers:
+            if isinstance(w, StreamingGifWriter):
+                w.close()
         for tmp, _ in tmps:
             if tmp.exists():
                 tmp.unlink()
     w_px, h_px = (int(round(v * _DPI)) for v in scene.fig.get_size_inches())
     return {
         "files": [target for _, target in tmps],
-        "frames": int(rows.size),
+        "frames": int(drawn),
         "size": (w_px, h_px),
         "fps": float(fps),
         "seconds": time.perf_counter() - t0,

@@ -26,7 +26,9 @@ Divergence and freezing
 After every step a robot is stopped and frozen at the start of the step (it leaves the
 active batch) when
 
-- ``"diverged"``: a non-finite derivative or state, |v| > ``v_max`` or |τ| > ``tau_max``;
+- ``"diverged"``: a non-finite derivative or state, |v| > ``v_max`` or |τ| > ``tau_max``
+  (a robot not finite already at t = 0 is frozen there, ``t_stop`` 0: never an error of
+  the whole batch, never a step with NaN);
 - ``"gimbal_lock"`` (only for a model whose M̄ is singular at cos β = 0): ‖a‖∞ =
   ‖M̄⁻¹ r‖∞ exceeds ``accel_max`` at a stage, or the singular set is crossed within the
   step while a ≠ 0 (the rule of :mod:`bhq.engine.adaptive`).
@@ -63,6 +65,7 @@ __all__ = [
     "BatchResult",
     "REASONS",
     "classify",
+    "freeze0",
     "integrate",
     "integrate_rk4",
     "choose_dt",
@@ -85,6 +88,17 @@ REASONS = (
 #: |singular margin| (|cos β|) below which an excessive uncancelled acceleration is the
 #: gimbal lock (M̄ → singular there); above it, it is the controller's own doing.
 NEAR_SINGULAR = 0.2
+
+
+def freeze0(bad: np.ndarray, status: np.ndarray, reason: np.ndarray, t_stop: np.ndarray,
+            ep_last: np.ndarray, e_p0: np.ndarray) -> None:  # fmt: skip
+    """Mark the robots ``bad`` (a non-finite state, derivative or error at t = 0) as stopped
+    at the start: status diverged, reason 1 (not finite), t_stop 0, their last error the
+    first.  Their rows of the state stay the initial ones."""
+    status[bad] = DIVERGED
+    reason[bad] = 1
+    t_stop[bad] = 0.0
+    ep_last[bad] = e_p0[bad]
 
 
 def classify(nonfinite, vbad, taubad, accel, cross, margin):
@@ -315,12 +329,17 @@ def integrate_rk4(
         k1, tau1, an1, rz1, ep, _ = rhs(0.0, Y, pp, act)
         n_rhs += 1
         e_p0[:] = ep
-        if not np.isfinite(k1).all():
-            bad0 = ~np.isfinite(k1).all(axis=1)
-            raise BhqError(f"{int(bad0.sum())} robot(s) have a non-finite derivative at t = 0")
         ep_prev = ep
         if record:
             rec_t.append(0.0), rec_Y.append(Y.copy()), rec_tau.append(tau1.copy())
+        bad0 = ~(np.isfinite(k1).all(axis=1) & np.isfinite(Y).all(axis=1))
+        if bad0.any():
+            # A robot whose state or derivative is not finite at the start (a sampled start
+            # off the path's domain) is frozen there as diverged; the others run on.
+            freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
+            ok = ~bad0
+            act, Y, pp = act[ok], Y[ok], pp[ok]
+            k1, tau1, an1, rz1, ep_prev = k1[ok], tau1[ok], an1[ok], rz1[ok], ep[ok]
         for j in range(n_steps):
             t = j * h
             if act.size == 0:

@@ -673,7 +673,7 @@ def _dop853_text(loop: Any, rhs: str) -> str:
           '    """bhq.engine.dop853.DOP853._step_impl: (ok, t_new, h, h_abs); K[0] = f on entry."""',
           "    if h_abs > max_step:", "        h_abs = max_step", "    elif h_abs < min_step:",
           "        h_abs = min_step", "    rejected = False", f"    exponent = -1.0 / {D.ERROR_ORDER + 1}.0",
-          "    while True:", "        if h_abs < min_step:", "            return False, t, 0.0, h_abs",
+          "    while True:", "        if not h_abs >= min_step:", "            return False, t, 0.0, h_abs",
           "        h = h_abs * direction", "        t_new = t + h",
           "        if direction * (t_new - t_bound) > 0:", "            t_new = t_bound",
           "        h = t_new - t", "        h_abs = abs(h)",
@@ -788,6 +788,78 @@ class _Identity:
         return args[0] if args and callable(args[0]) else (lambda f: f)
 
 
+_SAFE_CACHE_FILE: type | None = None
+
+
+def _safe_cache_file() -> type | None:
+    """numba's per-function cache file (index ``.nbi`` + data ``.nbc``) that treats a file
+    it cannot read back as absent: the damaged files of that function are removed and the
+    function is compiled again (and cached anew).  None where numba's layout differs.
+
+    Why: numba unpickles its index and data files without a guard, so a truncated or
+    overwritten file (a full disk, a killed writer) gives an ``EOFError`` or an
+    ``UnpicklingError`` at the function's first call, on every later run."""
+    global _SAFE_CACHE_FILE
+    if _SAFE_CACHE_FILE is not None:
+        return _SAFE_CACHE_FILE
+    try:
+        from numba.core.caching import IndexDataCacheFile
+    except ImportError:  # pragma: no cover - another numba layout: its own behaviour
+        return None
+
+    class SafeIndexDataCacheFile(IndexDataCacheFile):
+        def _drop(self) -> None:
+            """Remove this function's index and data files (another process may be doing
+            the same: a file already gone is fine)."""
+            import glob
+
+            base = self._index_name[: -len(".nbi")]
+            paths = [self._index_path, *glob.glob(os.path.join(
+                glob.escape(self._cache_path), glob.escape(base) + ".*.nbc"))]  # fmt: skip
+            for path in paths:
+                try:
+                    os.unlink(path)
+                except OSError:
+                    pass
+
+        def _load_index(self) -> dict:
+            try:
+                return super()._load_index()
+            except (KeyboardInterrupt, MemoryError):
+                raise
+            except Exception:  # damaged: dropped, rebuilt by the next compilation
+                self._drop()
+                return {}
+
+        def _load_data(self, name: str) -> Any:
+            try:
+                return super()._load_data(name)
+            except OSError:
+                raise
+            except (KeyboardInterrupt, MemoryError):
+                raise
+            except Exception as exc:
+                self._drop()
+                # load() takes an OSError for a missing entry: the function is compiled
+                raise OSError(f"damaged numba cache file {name}") from exc
+
+    _SAFE_CACHE_FILE = SafeIndexDataCacheFile
+    return _SAFE_CACHE_FILE
+
+
+def _guard_cache(mod: ModuleType) -> None:
+    """Make every cached numba function of ``mod`` rebuild a damaged cache entry instead of
+    failing (:func:`_safe_cache_file`); nothing is read or compiled here."""
+    cls = _safe_cache_file()
+    if cls is None:
+        return
+    base = cls.__mro__[1]
+    for obj in list(vars(mod).values()):
+        cache_file = getattr(getattr(obj, "_cache", None), "_cache_file", None)
+        if type(cache_file) is base:
+            cache_file.__class__ = cls
+
+
 def _module(loop: Any, interpreted: bool = False) -> ModuleType:
     """The compiled module for ``loop``: written to the cache once, imported once per
     process; ``interpreted``: the same text executed by CPython (nothing written)."""
@@ -829,6 +901,7 @@ def _module(loop: Any, interpreted: bool = False) -> ModuleType:
         # numba's cache rebuilds a function's environment by importing its module by name.
         sys.modules[name] = mod
         spec.loader.exec_module(mod)
+        _guard_cache(mod)
         _MODULES[digest] = mod
     loop._compiled = mod
     return mod
@@ -921,8 +994,11 @@ def integrate_rk4(
                 Yout[r], e_p0[r], ep_last[r], acc[r], max_tau[r], bad0[r])  # fmt: skip
 
     _in_threads(n, threads, run)
-    if bad0.any():
-        raise BhqError(f"{int(bad0.sum())} robot(s) have a non-finite derivative at t = 0")
+    if bad0.any():  # skipped by the driver: frozen at the start (bhq.engine.batch.freeze0)
+        from .batch import freeze0
+
+        freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
+        Yout[bad0] = Y0[bad0]
     n_rhs = 1 + 4 * n_steps
     return _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs,
                    {"backend": "numba"}, None, reason)  # fmt: skip
@@ -979,8 +1055,8 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, thread
     Y0, PP, DP, AMP, g, pc, dc, dA, dw, om = _common(loop, robots)
     with np.errstate(all="ignore"):
         e_p0 = loop.path(Y0[:, :2])[:, 0].copy()
-    if not np.all(np.isfinite(e_p0)):
-        raise BhqError(f"{int((~np.isfinite(e_p0)).sum())} robot(s) start off the path's domain")
+    # frozen at the start after the driver (batch.freeze0)
+    bad0 = ~(np.isfinite(e_p0) & np.isfinite(Y0).all(axis=1))
     gi = dict(zip(loop.model.gains("smc"), loop.g, strict=True))
     status = np.zeros(n, dtype=np.int8)
     reason = np.zeros(n, dtype=np.int8)
@@ -1004,7 +1080,22 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, thread
                 t_stop[r], Yout[r], ep_last[r], acc[r], max_tau[r], counts_of[j], rec_t, rec_Y,
                 rec_tau)  # fmt: skip
 
-    _in_threads(n, threads, run)
+    if bad0.any():
+        # A robot off the path's domain at the start never enters the driver (its implicit
+        # solve is not asked to converge on NaN): its row runs as a copy of a good one and
+        # is then frozen at the start (bhq.engine.batch.freeze0).
+        good = np.flatnonzero(~bad0)
+        Y0_bad = Y0[bad0].copy()
+        if good.size:
+            Y0[bad0] = Y0[good[0]]
+    if not bad0.all():
+        _in_threads(n, threads, run)
+    if bad0.any():
+        from .batch import freeze0
+
+        freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
+        Y0[bad0] = Y0_bad
+        Yout[bad0] = Y0_bad
     counts = counts_of[:, :3].sum(axis=0)
     info = {"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": int(counts[1]),
             "backend": "numba"}  # fmt: skip
@@ -1058,6 +1149,8 @@ def adaptive_solver(loop: Any, counter: dict, prime: Any = None) -> Any:
         def _step_impl(self):
             t = self.t
             min_step = 10 * abs(math.nextafter(t, self.direction * math.inf) - t)
+            if not self.h_abs == self.h_abs:  # a NaN step (a non-finite rhs at the start)
+                return False, "the step size is not a number (the right-hand side is not finite)"
             self._nfev[0] = 0
             ok, t_new, h, h_abs = mod.dop_step(
                 t, self._ya, self.h_abs, min_step, self.max_step, self.t_bound, self.direction,

@@ -268,6 +268,9 @@ class DOP853(Stepper):
         )  # fmt: skip
         self._K: list | None = None
         self.h_previous: float | None = None
+        #: The last trial step end ``(t, y)`` whose error was NaN (a right-hand side that is
+        #: not finite there), for the run's message when the step fails; None if none.
+        self.nonfinite_at: tuple[float, list] | None = None
 
     @property
     def y(self) -> np.ndarray:
@@ -280,6 +283,7 @@ class DOP853(Stepper):
 
     def _step_impl(self):
         t, y, f = self.t, self._y, self.f
+        self.nonfinite_at = None
         min_step = 10 * abs(math.nextafter(t, self.direction * math.inf) - t)
         if self.h_abs > self.max_step:
             h_abs = self.max_step
@@ -290,8 +294,12 @@ class DOP853(Stepper):
         rejected = False
         exponent = -1.0 / (ERROR_ORDER + 1)
         while True:
-            if h_abs < min_step:
-                return False, "Required step size is less than spacing between numbers."
+            if not h_abs >= min_step:  # (also a NaN step: never shrunk forever)
+                return False, (
+                    "the step size is not a number (the right-hand side is not finite)"
+                    if h_abs != h_abs
+                    else "Required step size is less than spacing between numbers."
+                )
             h = h_abs * self.direction
             t_new = t + h
             if self.direction * (t_new - self.t_bound) > 0:
@@ -300,6 +308,8 @@ class DOP853(Stepper):
             h_abs = abs(h)
             y_new, f_new, K = _rk(self.fun, t, y, f, h)
             err = _err(K, h, y, y_new, self.rtol, self.atol)
+            if not err == err:  # NaN: a stage off the loop's domain; shrunk, and remembered
+                self.nonfinite_at = (t_new, y_new)
             if err < 1:
                 factor = MAX_FACTOR if err == 0 else min(MAX_FACTOR, SAFETY * err**exponent)
                 if rejected:

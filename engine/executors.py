@@ -52,6 +52,8 @@ __all__ = [
     "TICK",
     "INSTALL_HINT",
     "default_chunk",
+    "worker_init",
+    "kill_pool",
 ]
 
 #: A chunk: (spec number, first robot, one past the last robot).
@@ -87,12 +89,36 @@ def _die_with_parent() -> None:
         pass
 
 
-def _pool_init(specs: Sequence[Any]) -> None:
-    global _WORKER_SPECS
-    _WORKER_SPECS = specs
+def worker_init() -> None:
+    """What every forked worker process of bhq does first (a pool's initializer): ignore
+    SIGINT (a Ctrl-C on the terminal reaches the whole process group; the client decides),
+    take SIGTERM's default action (a handler inherited from the client would turn it into
+    a KeyboardInterrupt, which the pool's worker loop returns as the task's result and
+    goes on: the worker would outlive the client), and die with the client."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _die_with_parent()
+
+
+def kill_pool(pool: cf.ProcessPoolExecutor, wait: float = 1.0) -> None:
+    """End a process pool now: SIGKILL every worker process (a busy worker would finish its
+    task first otherwise), cancel what is queued, and reap them (each for at most ``wait``
+    seconds).  Guaranteed not to raise."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.kill()
+    with contextlib.suppress(Exception):
+        pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.join(wait)
+
+
+def _pool_init(specs: Sequence[Any]) -> None:
+    global _WORKER_SPECS
+    _WORKER_SPECS = specs
+    worker_init()
 
 
 def _pool_call(fn: Callable[..., Any], k: int, lo: int, hi: int) -> Any:
@@ -155,7 +181,7 @@ class LocalPool:
     def __init__(self, workers: int) -> None:
         if workers < 1:
             raise BhqError(f"workers must be >= 1, got {workers}")
-        self.slots = workers
+        self.slots = self._asked = workers
         self.name = f"{workers} local processes"
         self._pool: cf.ProcessPoolExecutor | None = None
         self._specs: Sequence[Any] = ()
@@ -186,14 +212,7 @@ class LocalPool:
         if not kill:
             pool.shutdown(wait=True)
             return
-        procs = list((getattr(pool, "_processes", None) or {}).values())
-        for p in procs:
-            with contextlib.suppress(Exception):
-                p.kill()
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            with contextlib.suppress(Exception):
-                p.join(1.0)
+        kill_pool(pool)
 
     def map(
         self,
@@ -203,6 +222,9 @@ class LocalPool:
         note: Callable[[str], None] | None = None,
     ) -> Iterator[Item]:
         self._specs = specs
+        # Never more processes than chunks: a forked pool starts all its workers at once,
+        # and a worker without a chunk only costs its fork.
+        self.slots = max(1, min(self._asked, len(tasks)))
         pool = self._start()
         queue = collections.deque(tasks)
         suspects: collections.deque[Task] = collections.deque()
@@ -498,12 +520,19 @@ class DaskExecutor:
 
 def open_executor(scheduler: str | None, workers: int | None, timeout: float = 10.0) -> Any:
     """The executor of a sweep: Dask for ``scheduler``, else ``workers`` local processes
-    (``None`` / 0: the machine's cores; 1: this process)."""
+    (``None`` / 0: the machine's cores; 1: this process).
+
+    Guaranteed: never more local processes than the cores this process may use
+    (:func:`bhq.engine.settings.usable_cores`; a larger ``workers`` is clamped to them —
+    ``bhq sweep --workers`` refuses it in its settings before any work) nor than the
+    chunks of the sweep (:meth:`LocalPool.map`)."""
     if scheduler:
         return DaskExecutor(scheduler, timeout)
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
+    from .settings import usable_cores
+
+    if workers is not None and workers < 0:
         raise BhqError(f"workers must be >= 1, got {workers}")
+    workers = min(workers or usable_cores(), usable_cores())
     return InProcess() if workers == 1 else LocalPool(workers)
 
 

@@ -3,13 +3,76 @@
 ``"0.2, 0.05*sin(t)"`` → ``u(t) -> (0.2, 0.05 sin t)``: parsed by the safe parser of
 :mod:`bhq.codegen.formula` (never evaluated as Python), emitted as plain-float code.  Only
 here, for what the user typed, does a run import SymPy.
+
+Bounds
+------
+Every formula typed for a run (``--inputs`` here, ``--trajectory`` in
+:mod:`bhq.engine.references`, ``--path`` in :mod:`bhq.engine.paths`) is held to the same
+bounds, :func:`bounded`: at most :data:`bhq.codegen.formula.MAX_LENGTH` characters per
+formula (checked on the whole text before it is parsed), at most
+:data:`bhq.codegen.formula.MAX_OPS` operations with its derivatives, and
+:data:`bhq.engine.paths.FORMULA_TIME_LIMIT` seconds of parsing, differentiating and
+compiling.  Whatever goes wrong inside (a ``RecursionError`` of a deep tree in the parser,
+SymPy or the compiler, a ``MemoryError``) is one line (:class:`~bhq.errors.BhqError`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TypeVar
 
-__all__ = ["time_functions"]
+from bhq.errors import BhqError
+
+__all__ = ["time_functions", "bounded", "check_length"]
+
+_T = TypeVar("_T")
+
+
+def check_length(text: str, count: int, what: str) -> None:
+    """Refuse a text of ``count`` comma-separated formulas longer than ``count`` formulas of
+    the longest accepted length (and their separators), before anything parses it.
+
+    Why on the whole text: :func:`bhq.codegen.formula.parse_formulas` splits the text with
+    :func:`ast.parse`/:func:`ast.unparse` before each part's length is checked, and a
+    2000-term sum is already too deep for ``ast.unparse``.
+
+    Raises
+    ------
+    BhqError
+        One line naming the length and the bound.
+    """
+    from bhq.codegen.formula import MAX_LENGTH
+
+    limit = count * (MAX_LENGTH + 2)
+    if isinstance(text, str) and len(text) > limit:
+        raise BhqError(
+            f"{what} formula: too long ({len(text)} characters; at most {MAX_LENGTH} per "
+            f"formula, {limit} for the {count} of them)"
+        )
+
+
+def bounded(work: Callable[[], _T], what: str) -> _T:
+    """``work()`` under the bounds of a typed formula (see the module docstring).
+
+    Guaranteed: returns what ``work`` returns, or raises :class:`BhqError` (one line)
+    when it raises one, runs longer than ``FORMULA_TIME_LIMIT`` (a
+    :class:`bhq.engine.limits.TimeLimitError`), recurses too deeply or runs out of memory.
+    """
+    from . import paths
+    from .limits import wall_clock_limit
+
+    limit = paths.FORMULA_TIME_LIMIT
+    try:
+        with wall_clock_limit(
+            limit,
+            f"{what} formula: parsing and differentiating it took longer than {limit:g} s and "
+            f"was abandoned; simplify it (at most {paths._max_ops()} operations)",
+        ):
+            return work()
+    except RecursionError:
+        raise BhqError(f"{what} formula: nested too deeply (simplify it)") from None
+    except MemoryError:
+        raise BhqError(f"{what} formula: too large (out of memory); simplify it") from None
 
 
 def time_functions(text: str, count: int, what: str = "inputs") -> Callable[[float], tuple]:
@@ -19,8 +82,14 @@ def time_functions(text: str, count: int, what: str = "inputs") -> Callable[[flo
     ------
     BhqError
         A formula that does not parse, uses a name other than ``t`` (and ``pi``, ``e``),
-        is too large, or a count other than ``count``.
+        is too long or too large, takes too long to compile, or a count other than
+        ``count``.
     """
+    check_length(text, count, what)
+    return bounded(lambda: _time_functions(text, count, what), what)
+
+
+def _time_functions(text: str, count: int, what: str) -> Callable[[float], tuple]:
     import sympy as sp
     from bhq.codegen import emit
     from bhq.codegen.formula import check_size, parse_formulas
@@ -31,10 +100,18 @@ def time_functions(text: str, count: int, what: str = "inputs") -> Callable[[flo
     fn = emit.Function("time_function", (emit.Arg("t", (t,)),), sp.Matrix(exprs), flat=True)
     namespace: dict = {}
     exec(compile(emit.render_module("", "", [fn]), f"<bhq {what}>", "exec"), namespace)
-    f1 = namespace["time_function_1"]
+    fb, f1 = namespace["time_function"], namespace["time_function_1"]
 
     def f(tt: float) -> tuple:
-        return tuple(float(x) for x in f1((tt,)))
+        try:
+            return tuple(float(x) for x in f1((tt,)))
+        except (ValueError, ZeroDivisionError, OverflowError):
+            # Off the formula's domain (log(t - 1) at t = 0): NaN/inf as NumPy gives, so
+            # that the run ends as diverged naming the input instead of a traceback.
+            import numpy as np
+
+            with np.errstate(all="ignore"):
+                return tuple(float(x) for x in np.asarray(fb(np.array([[float(tt)]])))[0])
 
     f.text = text  # type: ignore[attr-defined]
     return f

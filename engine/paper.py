@@ -262,7 +262,7 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
     from .outputs import check_writable
     from .rundir import write_folder
 
-    check_writable(out)
+    check_writable(out, kind="paper")
     chosen = [sc for sc in SCENARIOS if only is None or sc.key in only]
     left = {fig: sum(sc.fig == fig for sc in chosen) for fig in {sc.fig for sc in chosen}}
     done: dict[str, PaperRun] = {}
@@ -298,10 +298,10 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
                 mine = [done[c.key] for c in chosen if c.fig == sc.fig]
                 worker.submit(f"fig{sc.fig}", "paper", figure_data(sc.fig, mine))
     except BaseException:
-        if pool is not None:
-            for p in list(getattr(pool, "_processes", {}).values()):
-                p.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
+        if pool is not None:  # SIGINT/SIGTERM (or a failure): every worker ended now
+            from .executors import kill_pool
+
+            kill_pool(pool)
             pool = None
         raise
     finally:
@@ -315,7 +315,7 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
             files.update(worker.result(f"fig{fig}"))
     wall_total = time.perf_counter() - t0
     files["REPORT.md"] = render_report(runs, wall_runs, wall_total).encode()
-    write_folder(out, files)
+    write_folder(out, files, kind="paper")
     return runs
 
 
@@ -339,7 +339,9 @@ def _run_scenario(key: str) -> Any:
 
 
 def _n_workers(n_runs: int) -> int:
-    return min(os.cpu_count() or 1, n_runs)
+    from .settings import usable_cores
+
+    return min(usable_cores(), n_runs)
 
 
 def _pool(n_runs: int) -> Any:
@@ -350,8 +352,14 @@ def _pool(n_runs: int) -> Any:
     import concurrent.futures as cf
     import multiprocessing as mp
 
+    from .executors import worker_init
+
     try:
-        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"))
+        # The workers of bhq sweep's pool: SIGINT ignored, SIGTERM's default, and dead with
+        # this process (bhq.engine.executors.worker_init), so that a signal ends them all.
+        return cf.ProcessPoolExecutor(
+            max_workers=workers, mp_context=mp.get_context("fork"), initializer=worker_init
+        )
     except (OSError, ValueError):  # pragma: no cover - no fork here
         return None
 

@@ -215,6 +215,17 @@ def builtin_names() -> list[str]:
 FORMULA_TIME_LIMIT = 5.0
 
 
+#: Most waypoints of a polyline file.  Each waypoint is one segment of the path, a Python
+#: object with its own switching condition, and the figures' composite f evaluates every
+#: segment over the drawing grid (one NumPy call each): 10,000 segments are a few seconds of
+#: drawing, a million would be hours and gigabytes (and no robot run of t_end ≤ 1e6 s
+#: passes a million waypoints one by one).
+MAX_WAYPOINTS = 10_000
+#: Largest waypoint file read, in bytes: 10,000 rows of two numbers with room for comments
+#: (a 16 MB file is refused before it is read).
+MAX_WAYPOINT_BYTES = 4 * 1024 * 1024
+
+
 def _max_ops() -> int:
     from bhq.codegen.formula import MAX_OPS
 
@@ -370,22 +381,39 @@ def load_waypoints(file: str | Path) -> np.ndarray:
     One ``x, y`` per row (metres); a first row ``x,y`` (any case) is a header; empty rows
     and rows starting with ``#`` are skipped.
 
+    At most :data:`MAX_WAYPOINTS` waypoints in a file of at most :data:`MAX_WAYPOINT_BYTES`
+    bytes: a larger file is refused at its size, or at its first row too many, before any
+    other work.
+
     Raises
     ------
     BhqError
-        The file cannot be read, a row is not two finite numbers, fewer than two rows, or
-        two consecutive waypoints coincide.
+        The file cannot be read, is too large or has too many waypoints, a row is not two
+        finite numbers, fewer than two rows, or two consecutive waypoints coincide.
     """
     p = Path(file)
     try:
-        text = p.read_text(encoding="utf-8")
+        size = p.stat().st_size
+        if size > MAX_WAYPOINT_BYTES:
+            raise BhqError(
+                f"waypoint file {str(p)!r} is too large ({size} bytes; at most "
+                f"{MAX_WAYPOINT_BYTES} bytes and {MAX_WAYPOINTS} waypoints)"
+            )
+        # Read row by row: a file of too many rows is refused at its first row too many,
+        # without reading the rest.
+        with p.open(encoding="utf-8") as fh:
+            return _parse_waypoints(fh, p)
     except OSError as exc:
         raise BhqError(f"cannot read waypoint file {str(p)!r}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise BhqError(f"waypoint file {str(p)!r} is not UTF-8 text") from None
+
+
+def _parse_waypoints(lines, p: Path) -> np.ndarray:
+    """The rows of an open waypoint file (see :func:`load_waypoints`)."""
     pts: list[tuple[float, float]] = []
     first = True
-    for k, raw in enumerate(text.splitlines(), start=1):
+    for k, raw in enumerate(lines, start=1):
         line = raw.strip()
         if not line or line.startswith("#"):
             continue
@@ -406,6 +434,11 @@ def load_waypoints(file: str | Path) -> np.ndarray:
             ) from None
         if not all(math.isfinite(v) for v in xy):
             raise BhqError(f"waypoint file {str(p)!r} line {k}: {line!r} is not finite")
+        if len(pts) >= MAX_WAYPOINTS:
+            raise BhqError(
+                f"waypoint file {str(p)!r} has more than {MAX_WAYPOINTS} waypoints (line {k}); "
+                "thin the polyline (each waypoint is a segment of the run's path)"
+            )
         pts.append(xy)
     if len(pts) < 2:
         raise BhqError(
@@ -494,11 +527,22 @@ def load_path(spec: str) -> PathFunction:
     ------
     BhqError
         For an unknown name, a formula or condition that is rejected, a segment list
-        without a switching condition, or a bad waypoint file.
+        without a switching condition, or a bad waypoint file (more than
+        :data:`MAX_WAYPOINTS` waypoints included); a formula nested too deeply for SymPy
+        or the compiler.
     """
     text = spec.strip()
     if not text:
         raise BhqError("path must not be empty")
+    try:
+        return _load_path(text)
+    except RecursionError:  # a tree too deep for SymPy or the compiler: one line
+        raise BhqError("path formula: nested too deeply (simplify it)") from None
+    except MemoryError:
+        raise BhqError("path formula: too large (out of memory); simplify it") from None
+
+
+def _load_path(text: str) -> PathFunction:
     key = text.lower().replace("_", "-")
     if key in _gen.FUNCTIONS:
         formula, description = _gen.PATHS[key]

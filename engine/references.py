@@ -110,7 +110,9 @@ def load_reference(spec: str) -> Reference:
     ------
     BhqError
         An unknown name, formulas that do not parse, use a name other than ``t`` (and
-        ``pi``, ``e``), are too large, or are not two.
+        ``pi``, ``e``), are too long or too large, take too long to differentiate (the
+        bounds of :func:`bhq.engine.formulas.bounded`, the same as a path formula's), or
+        are not two.
     """
     if not isinstance(spec, str) or not spec.strip():
         raise BhqError("trajectory must not be empty")
@@ -127,7 +129,10 @@ def load_reference(spec: str) -> Reference:
             f"unknown trajectory {text!r}; built-in trajectories: {', '.join(trajectory_names())} "
             "(or give two formulas in t, 'XD(t), YD(t)')"
         )
-    ref = _formula_reference(text)
+    from .formulas import bounded, check_length
+
+    check_length(text, 2, "trajectory")
+    ref = bounded(lambda: _formula_reference(text), "trajectory")
     with np.errstate(all="ignore"):
         r0 = np.asarray(ref.scalar(0.0), dtype=float)
     if not np.all(np.isfinite(r0)):

@@ -34,7 +34,17 @@ from .result import SimResult
 from .settings import gain_vector, resolve_method, validate
 from .tasks import PathTask, Task, kind_of, make_task, tasks_key
 
-__all__ = ["Built", "build", "run_sim", "controller_of"]
+__all__ = ["Built", "build", "run_sim", "controller_of", "last_deadline"]
+
+#: The ``time.monotonic()`` deadline of the last :func:`run_sim` of this process (None: no
+#: bound), so that what a command does after the run (its animation) stays inside it.
+_DEADLINE: float | None = None
+
+
+def last_deadline() -> float | None:
+    """The wall-clock deadline of the last run of this process (``time.monotonic()``), or
+    None if it had none (or no run was made)."""
+    return _DEADLINE
 
 
 @dataclass
@@ -233,6 +243,13 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     """
     from .progress import Progress
 
+    # The run's wall-clock bound counts from here: set-up (formulas compiled, the loop
+    # built) is inside it, not only the integration.
+    limit = getattr(cfg, "time_limit", None) if deadline is None else None
+    if limit is not None:
+        deadline = time.monotonic() + float(limit)
+    global _DEADLINE
+    _DEADLINE = deadline
     b = build(cfg, model=model)
     m, loop = b.model, b.loop
     method = resolve_method(replace(cfg, controller=loop.controller)) if loop.controller != OPEN_LOOP else (
@@ -243,9 +260,6 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     from .compiled import resolve_sim
 
     backend = resolve_sim(cfg, method, loop)
-    limit = getattr(cfg, "time_limit", None) if deadline is None else None
-    if limit is not None:  # the run's wall-clock bound, from the start of the integration
-        deadline = time.monotonic() + float(limit)
     if backend == "python":
         from .setvalued import interpreted_fits
 

@@ -83,6 +83,29 @@ def finite_all(x: Any) -> str | None:
     return None if all(_finite(v) for v in x) else "must be finite numbers"
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the platform tells it,
+    else ``os.cpu_count()``; at least 1)."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def workers_check(x: Any) -> str | None:
+    """``--workers``: 0 (all cores) up to the usable cores.  More processes than cores only
+    share them (each forked worker costs its memory and start-up and runs no faster), and
+    300 forks on 2 cores is a mistake to report, not to carry out."""
+    if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+        return "must be an integer >= 0 (0: all cores)"
+    cores = usable_cores()
+    if x > cores:
+        return f"must be at most the {cores} core(s) this machine lets bhq use (0: all of them)"
+    return None
+
+
 def choice(*options: str) -> Callable[[Any], str | None]:
     def check(x: Any) -> str | None:
         return None if x in options else f"must be one of {', '.join(options)}"
@@ -219,12 +242,15 @@ SETTINGS: tuple[Setting, ...] = (
        "(gimbal lock)", positive),
     _S("v_max", 1e3, "float", "rad/s", "divergence bound on |v|", positive),
     _S("tau_max", 1e3, "float", "N m", "divergence bound on |tau|", positive),
-    _S("time_limit", 600.0, "float", "s", "wall-clock limit of a run: the integration stops there "
-       "with status interrupted, keeping the data up to that instant", positive, SIM),
+    _S("time_limit", 600.0, "float", "s", "wall-clock limit of a run (its set-up, integration, "
+       "figures and animation): the integration stops there with status interrupted, keeping "
+       "the data up to that instant; figures not yet drawn are left out", positive, SIM),
     _S("derive_time_limit", 600.0, "float", "s", "wall-clock limit for deriving a model source "
        "file on first use (importing it and the SymPy derivation)", positive),
-    _S("out", None, "str", "", "output folder (replaced as a whole); default: out/<path>-<controller>"
-       " plus the model and a hash of the other non-default settings", None, ("sim", "sweep", "paper")),
+    _S("out", None, "str", "", "output folder, replaced as a whole if bhq made it (or it is empty "
+       "or new; any other folder is refused, untouched); default: sim out/<path>-<controller> plus "
+       "the model and a hash of the other non-default settings, sweep "
+       "out/sweep-<path>-<controllers>-<hash>, paper out/paper", None, ("sim", "sweep", "paper")),
     _S("plot", True, "bool", "", "write the PNG figures", None, ("sim", "sweep", "paper")),
     _S("animate", False, "bool", "", "write animation.gif (and .mp4 where ffmpeg exists) into the "
        "run folder at the end, as bhq animate does", None, SIM),
@@ -249,7 +275,8 @@ SETTINGS: tuple[Setting, ...] = (
     _S("smc_tol", 1e-3, "float", "", "SMC step check: final states agree within this", positive, SWEEP),
     _S("smc_rtol", 2e-2, "float", "-", "SMC step check: relative change of P_hat, max|tau|, RMS e_p",
        positive, SWEEP),
-    _S("workers", 0, "int", "", "processes (0: all cores)", None, SWEEP),
+    _S("workers", 0, "int", "", "processes (0: all cores; at most the cores this process may "
+       "use, and never more than the sweep's chunks)", workers_check, SWEEP),
     _S("scheduler", None, "str", "", "run the chunks on a Dask cluster: the scheduler's address "
        "tcp://HOST:PORT (see `dask scheduler`, `dask worker`), or local:N for N worker processes "
        "here; needs pip install 'bhq[cluster]'. Default: local processes (--workers)", None, SWEEP),

@@ -295,11 +295,15 @@ def integrate_smc(
 
     with np.errstate(all="ignore"):
         e_p0 = loop.task.error(Y, state.input(0.0, Y, np.arange(n))).copy()
-        if not np.all(np.isfinite(e_p0)):
-            raise BhqError(
-                f"{int((~np.isfinite(e_p0)).sum())} robot(s) start off the path's domain"
-            )
         ep_last = e_p0.copy()
+        bad0 = ~(np.isfinite(e_p0) & np.isfinite(Y).all(axis=1))
+        if bad0.any():
+            # A robot off the path's domain (or not finite) at the start is frozen there as
+            # diverged, never stepped (its implicit solve would be asked to converge on NaN).
+            from .batch import freeze0
+
+            freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
+            alive &= ~bad0
 
         def advance(rows: np.ndarray, t: float, h: float) -> np.ndarray:
             nonlocal n_calls

@@ -64,6 +64,42 @@ def aniso_file(tmp_path_factory) -> Path:
     return p
 
 
+def bhq_main(*argv: str) -> int:
+    """``bhq ARGV`` in this process (:func:`bhq.cli.app.main`): its exit code."""
+    from bhq.cli.app import main
+
+    return main(list(argv))
+
+
+def one_line(capsys, rc_expected: int, *argv: str) -> str:
+    """``bhq ARGV`` in this process: exit code ``rc_expected`` and exactly one line on
+    stderr (returned), never a traceback."""
+    capsys.readouterr()
+    rc = bhq_main(*argv)
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert rc == rc_expected, (rc, cap.err)
+    assert len(lines) == 1, cap.err
+    assert "Traceback" not in cap.err
+    return lines[0]
+
+
+def group_members(pgid: int) -> list[int]:
+    """Live (not zombie) processes of the process group ``pgid`` (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if fields[0] != "Z" and int(fields[2]) == pgid:
+            out.append(int(d.name))
+    return out
+
+
 def run_bhq(
     *args: str, env: dict | None = None, cwd: Path | None = None
 ) -> subprocess.CompletedProcess:

@@ -26,24 +26,9 @@ from bhq.engine.settings import SimConfig, merge
 from bhq.errors import BhqError
 
 from .conftest import ROOT, run_bhq
-
-
-def _main(*argv: str) -> int:
-    from bhq.cli.app import main
-
-    return main(list(argv))
-
-
-def _one_line(capsys, rc_expected: int, *argv: str) -> str:
-    """Run ``bhq ARGV`` in process; its stderr must be exactly one line."""
-    capsys.readouterr()
-    rc = _main(*argv)
-    cap = capsys.readouterr()
-    lines = cap.err.strip().splitlines()
-    assert rc == rc_expected, (rc, cap.err)
-    assert len(lines) == 1, cap.err
-    assert "Traceback" not in cap.err
-    return lines[0]
+from .conftest import bhq_main as _main
+from .conftest import group_members as _group_members
+from .conftest import one_line as _one_line
 
 
 def _leftovers(parent: Path) -> list[str]:
@@ -310,22 +295,6 @@ def test_sim_shows_progress_on_a_terminal(tmp_path):
         proc.kill()
         proc.wait()
         os.close(master)
-
-
-def _group_members(pgid: int) -> list[int]:
-    """Live processes of the process group ``pgid`` (from /proc)."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if fields[0] != "Z" and int(fields[2]) == pgid:
-            out.append(int(d.name))
-    return out
 
 
 def test_an_object_the_signal_cut_in_two_says_nothing_at_exit():
