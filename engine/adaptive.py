@@ -32,6 +32,16 @@ the same method and control without SciPy's per-call costs); the others are SciP
 |v| > ``v_max`` or |τ| > ``tau_max``) stops the run (status ``"diverged"``), keeping the
 data up to the last good step, and says whether the law's singular set is the cause.
 
+Non-finite values
+-----------------
+NaN or inf anywhere — the state, an open loop's inputs (``--inputs "log(t-1), 0"`` at
+t = 0), the controller's torques, the right-hand side — ends the run with status
+``"diverged"`` and a message naming the value, never a hang: NaN at the start ends it
+there (no step is taken: its size would be NaN, which the step control would shrink
+forever); a step that cannot be taken because its trial stages are not finite (the
+solvers shrink it down to the spacing of floats, then fail) is diagnosed at its start,
+at its last non-finite trial and just after its start (:func:`_failure_cause`).
+
 Stalls
 ------
 Where the loop switches back and forth faster than any step can resolve (the switch of a
@@ -163,6 +173,7 @@ def _probe_factory(loop: Loop, inp=None, counter: dict | None = None):
         return out
 
     rhs.list = rhs_list  # type: ignore[attr-defined]
+    rhs_list.cache = cache  # type: ignore[attr-defined]  (the last output column: causes)
 
     def prime(t: float, y: list, out: tuple) -> None:
         """Cache an evaluation made elsewhere (the compiled solver's last stage)."""
@@ -216,10 +227,18 @@ def integrate_adaptive(
     margin = m.module.singular_margin
     t_end = st.t_end
 
+    open_inputs = loop.inputs if loop.controller == "open-loop" else None
+
     def bad(t: float, y: np.ndarray) -> str | None:
         if not np.all(np.isfinite(y)):
             return "the state is not finite"
+        if open_inputs is not None:
+            why_u = _inputs_cause(loop, t)
+            if why_u is not None:
+                return why_u
         tau, _, _, _, vn = probe(t, y)
+        if tau is not None and not all(map(math.isfinite, tau)):
+            return _nonfinite_cause(loop, rhs.list, t, y) or "the input tau is not finite"
         if not vn <= st.v_max:
             return f"|v| = {vn:.3g} rad/s exceeds v_max = {st.v_max:g}"
         if tau is not None:
@@ -228,6 +247,15 @@ def integrate_adaptive(
                 return f"|tau| = {tn:.3g} N m exceeds tau_max = {st.tau_max:g}"
         return None
 
+    cause0 = _nonfinite_cause(loop, rhs.list, 0.0, y0)
+    if cause0 is not None:
+        # NaN/inf from the start (an input off its formula's domain at t = 0): no step can
+        # be taken (its size would be NaN), so the run ends here, diverged, saying why.
+        return Integration(
+            np.zeros(1), y0[None, :].copy(), "diverged", f"diverged at the start: {cause0}",
+            0.0, [], counter["n"], 0, 0.0, getattr(st.method, "__name__", st.method),
+            state=ts_state,
+        )  # fmt: skip
     why0 = bad(0.0, y0)
     if why0 is not None:
         raise ValueError(f"initial state beyond the divergence bounds: {why0}")
@@ -325,8 +353,13 @@ def integrate_adaptive(
             ):
                 status = "gimbal_lock"
             else:
-                status = "failed"
-                message = f"integrator failed at t = {t_last:.6g} s: {msg}"
+                cause = _failure_cause(loop, rhs.list, solver, t_last, y_last)
+                if cause is not None:  # NaN/inf: the run diverged, and this is why
+                    status = "diverged"
+                    message = f"diverged in the step from t = {t_last:.6g} s: {cause}"
+                else:
+                    status = "failed"
+                    message = f"integrator failed at t = {t_last:.6g} s: {msg}"
             t_stop = t_last
             break
         n_steps += 1
@@ -436,6 +469,77 @@ def integrate_adaptive(
     )  # fmt: skip
 
 
+def _fmt_values(pairs) -> str:
+    return ", ".join(f"{n} = {v:g}" for n, v in pairs)
+
+
+def _inputs_cause(loop: Loop, t: float) -> str | None:
+    """Why an open loop's inputs are not finite at ``t`` (naming each), or None."""
+    try:
+        u = tuple(loop.inputs(t))
+    except (ArithmeticError, ValueError):
+        u = (math.nan,) * loop.model.n_u
+    if all(map(math.isfinite, u)):
+        return None
+    names = loop.model.input_names
+    bad = [(n, v) for n, v in zip(names, u, strict=False) if not math.isfinite(v)]
+    text = getattr(loop.inputs, "text", None)
+    return f"the input {_fmt_values(bad)} is not finite at t = {t:.6g} s" + (
+        f" (--inputs {text!r})" if text else ""
+    )
+
+
+def _nonfinite_cause(loop: Loop, rhs_list, t: float, y) -> str | None:
+    """Why the loop is not finite at ``(t, y)`` — an open loop's inputs, the state, the
+    controller's torques or the right-hand side, naming the values — or None if it is.
+
+    Guaranteed: evaluates the loop once (plus the inputs of an open loop), never raises.
+    """
+    yl = list(y) if not isinstance(y, list) else y
+    if loop.controller == "open-loop":  # first: a NaN input makes the state NaN after it
+        why = _inputs_cause(loop, t)
+        if why is not None:
+            return why
+    if not all(map(math.isfinite, yl)):
+        names = [*loop.model.q_names, *loop.model.v_names, *loop.state_names]
+        bad = [(n, v) for n, v in zip(names, yl, strict=False) if not math.isfinite(v)]
+        return f"the state is not finite ({_fmt_values(bad)})"
+    dy = rhs_list(t, yl)
+    sl = loop.slices
+    if loop.controller != "open-loop" and "tau" in sl and not loop.kinematic:
+        # rhs_list cached the whole output column of the loop (probe's cache)
+        tau = _last_out(rhs_list, sl["tau"])
+        if tau is not None and not all(map(math.isfinite, tau)):
+            return f"the input {_fmt_values(loop.model.input_names, tau)} is not finite " + (
+                f"at t = {t:.6g} s (the controller's torque)"
+            )
+    if not all(map(math.isfinite, dy)):
+        return f"the right-hand side is not finite at t = {t:.6g} s"
+    return None
+
+
+def _last_out(rhs_list, sl: slice):
+    cache = getattr(rhs_list, "cache", None)
+    out = cache.get("out") if cache else None
+    return None if out is None else out[sl]
+
+
+def _failure_cause(loop: Loop, rhs_list, solver, t_last: float, y_last) -> str | None:
+    """Why a step failed, if the cause is a non-finite value: at the step's start, at the
+    last trial step end whose error was NaN (:class:`bhq.engine.dop853.DOP853`), or just
+    after the start (a step that shrank onto the edge of a formula's domain); else None."""
+    cause = _nonfinite_cause(loop, rhs_list, t_last, y_last)
+    if cause is not None:
+        return cause
+    at = getattr(solver, "nonfinite_at", None)
+    if at is not None:
+        cause = _nonfinite_cause(loop, rhs_list, float(at[0]), list(at[1]))
+        if cause is not None:
+            return cause
+    t_next = math.nextafter(t_last, math.inf)
+    return _nonfinite_cause(loop, rhs_list, t_next, y_last)
+
+
 def _first_crossing(sol, t_old: float, t_new: float, g_fn) -> float:
     """The first time in (t_old, t_new] where g < 0 on the dense output (bisection; g ≥ 0 at
     t_old).  Returns a time on the g < 0 side (within rounding of the crossing)."""
@@ -459,50 +563,87 @@ def _first_crossing(sol, t_old: float, t_new: float, g_fn) -> float:
 #: a tight-tolerance run, 18x that without the check; tests/test_fast.py).
 DENSE_LIMIT = 4.0
 
+#: The same for an interpolant with the step's Jacobian (Radau), whose estimate is taken at
+#: the middle and at every sample, per component (:func:`_estimate`).  That estimate runs
+#: 0.77-1.12x the true error (not 1.8x), so the same "about two local tolerances at most"
+#: is this limit: on the 10 s boundary-layer run the samples are then within 0.98x the step
+#: ends' own error, for 7,227 evaluations (1.59x with a limit of 3 or 4, for 6,521 or 6,242;
+#: 5,362 without the check; tests/test_fast.py).
+DENSE_LIMIT_IMPLICIT = 2.0
+
 #: How many times a finer run's steps are checked and refined in turn (a step over a kink
 #: of f, e.g. the edge of the SMC's boundary layer, may need h/4 or h/8).
 DENSE_DEPTH = 3
 
 
+def _limit(sol) -> float:
+    """The limit of the estimate of ``sol``'s error (:data:`DENSE_LIMIT`, or
+    :data:`DENSE_LIMIT_IMPLICIT` for an interpolant with a Jacobian)."""
+    return DENSE_LIMIT if getattr(sol, "jac", None) is None else DENSE_LIMIT_IMPLICIT
+
+
 def _estimate(sol, tt: np.ndarray, t0: float, t1: float, rhs, rtol: float, atol: float):
-    """The samples of ``sol`` at ``tt`` (n, k) and its estimated error over [t0, t1] in the
-    solver's norm: at the middle t_m the defect δ = p'(t_m) − f(t_m, p(t_m)) (p' a central
-    difference of p, one evaluation of ``rhs``), e = ‖ε / (atol + rtol |p(t_m)|)‖_RMS with
-    ε = h δ, or ε = (I − h J)⁻¹ h δ where the step has a Jacobian J (an implicit solver).
+    """The samples of ``sol`` at ``tt`` (n, k) and its estimated error over [t0, t1] in
+    units of the solver's tolerance atol + rtol |y|: at a probe t_p the defect
+    δ = p'(t_p) − f(t_p, p(t_p)) (p' a central difference of p, one evaluation of ``rhs``)
+    and ε = h δ, e = ‖ε / (atol + rtol |p(t_p)|)‖_RMS, probed at the middle t_m (the
+    explicit solvers).  Where the step has a Jacobian J (an implicit solver)
+    ε = (I − h J)⁻¹ h δ, probed at the middle and at every sample inside the step, and e is
+    the largest component at any probe (one evaluation per probe).
 
     The interpolant's error e(t) = p(t) − y(t) obeys e' ≈ J e + δ; from e = 0 over a step
     of length h, backward Euler on it gives (I − h J)⁻¹ h δ: h δ where |h J| is small (the
     explicit solvers' problems), −J⁻¹ δ in stiff components, whose error is damped to that
     quasi-static value (h δ overstates it by about |h J|: on the SMC's boundary layer, a
     median 930× the true midpoint error; filtered, 0.8-1.0× where the error exceeds one
-    tolerance unit, tests/test_fast.py)."""
+    tolerance unit, tests/test_fast.py).
+
+    Quasi-static means local: a stiff component's error at t follows the defect at t, so a
+    kink of f inside the step makes a hump of error around the kink that the middle does
+    not see, in the few components the kink drives.  On the 10 s boundary-layer run (an
+    AVX2 machine's step sequence) the norm of the velocity error in the SMC's gain,
+    d3 ‖(φ̇ − C, vc − β̇)‖, passes within 5e-7 of zero at x = 0.994 of the step
+    [8.5761, 8.6411]: the middle's estimate was 1.14 units (true 1.10), while the sample
+    at x = 0.983 was written 34 units off in β̇ (21 in φ̇, 12 RMS over the 11 components;
+    the estimate there: 10.9 RMS, 29.8 in β̇).  Over that run the estimate at a sample,
+    per component, is 0.77-1.12× the sample's local error (against a tight run from the
+    step's start) where that exceeds two units; the middle's RMS estimate was 0.09-3.5× the
+    samples' RMS error.  The middle stays a probe (it alone flagged a step whose sample's
+    RMS estimate was 3.8, true 4.6, 12 in one component)."""
     h = t1 - t0
     tm = t0 + 0.5 * h
     eps = h * 1e-4
-    both = np.asarray(sol(np.concatenate([[tm - eps, tm, tm + eps], tt])))
-    p3, samples = both[:, :3], both[:, 3:]
-    pm = p3[:, 1]
-    delta = (p3[:, 2] - p3[:, 0]) / (2 * eps) - np.asarray(rhs(tm, pm), dtype=float)
-    err = h * delta
     jac = getattr(sol, "jac", None)
-    if jac is not None and np.all(np.isfinite(err)):
+    probes = np.array([tm])
+    if jac is not None:  # the samples inside the step probed too
+        probes = np.concatenate([probes, tt[(tt > t0) & (tt < t1)]])
+    m = probes.size
+    both = np.asarray(sol(np.concatenate([probes - eps, probes, probes + eps, tt])))
+    samples = both[:, 3 * m :]
+    pm = both[:, m : 2 * m]
+    dp = (both[:, 2 * m : 3 * m] - both[:, :m]) / (2 * eps)
+    fp = np.column_stack([np.asarray(rhs(t, pm[:, j]), dtype=float) for j, t in enumerate(probes)])
+    err = h * (dp - fp)
+    scale = atol + rtol * np.abs(pm)
+    if jac is None:
+        return samples, float(np.sqrt(np.mean((err[:, 0] / scale[:, 0]) ** 2)))
+    if np.all(np.isfinite(err)):
         try:
-            err = np.linalg.solve(np.eye(err.size) - h * np.asarray(jac, dtype=float), err)
+            err = np.linalg.solve(np.eye(err.shape[0]) - h * np.asarray(jac, dtype=float), err)
         except np.linalg.LinAlgError:  # I − h J singular: the explicit estimate stands
             pass
-    scale = atol + rtol * np.abs(pm)
-    return samples, float(np.sqrt(np.mean((err / scale) ** 2)))
+    return samples, float(np.max(np.abs(err / scale)))
 
 
-def _refinement(est: float, q: int | None) -> tuple[int, bool]:
-    """(k, recheck): a step whose interpolant's estimate is ``est`` (tolerance units) is
-    integrated again with steps of h/k, its error falling as hᵠ; its finer pieces are
-    checked in turn unless est/kᵠ promises a sixteenth of the limit (an interpolant of
-    unknown order always)."""
+def _refinement(est: float, q: int | None, limit: float = DENSE_LIMIT) -> tuple[int, bool]:
+    """(k, recheck): a step whose interpolant's estimate is ``est`` (tolerance units,
+    against ``limit``) is integrated again with steps of h/k, its error falling as hᵠ; its
+    finer pieces are checked in turn unless est/kᵠ promises a sixteenth of the limit (an
+    interpolant of unknown order always)."""
     if q is None:
         return (2 if est < 128 else int(math.ceil((2 * est) ** 0.125))), True
-    k = max(2, int(math.ceil((2 * est / DENSE_LIMIT) ** (1.0 / q))))
-    return k, est / k**q > DENSE_LIMIT / 16
+    k = max(2, int(math.ceil((2 * est / limit) ** (1.0 / q))))
+    return k, est / k**q > limit / 16
 
 
 def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun, solver_cls,
@@ -515,24 +656,27 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun
     error is estimated from its defect at the middle t_m: δ = p'(t_m) − f(t_m, p(t_m))
     (p' by a central difference of p; one evaluation of f), e ≈ h |δ| (in the norm the
     solver controls, atol + rtol |y|; on the 60 s parabola run it overestimates the true
-    midpoint error by about 1.8×, correlation 0.9 in log).  Where e exceeds
-    :data:`DENSE_LIMIT` the step is integrated again from its start, for its samples
-    only, with steps of h/k (DOP853: its error falls as h⁸, k = 2 gains 256), and the
-    samples are read from that run; its pieces are checked in turn where the order of the
-    interpolant does not promise enough (:func:`_refinement`).  The run itself goes on from
-    the step's own end.
+    midpoint error by about 1.8×, correlation 0.9 in log); an implicit solver's also at
+    its samples (:func:`_estimate`).  Where e exceeds its limit (:func:`_limit`) the step
+    is integrated again from its start to its last sample, for its samples only, with
+    steps of h/k (DOP853: its error falls as h⁸, k = 2 gains 256), and the samples are read
+    from that run; its pieces are checked in turn where the order of the interpolant does
+    not promise enough (:func:`_refinement`).  The run itself goes on from the step's own
+    end.
     """
     h = t1 - t0
     # the compiled solver's interpolant estimates itself (bhq.engine.compiled)
     estimate = getattr(sol, "checked", None) or partial(_estimate, sol)
     samples, est = estimate(tt, t0, t1, rhs, kwargs["rtol"], kwargs["atol"])
-    if not est > DENSE_LIMIT:  # (a NaN estimate: leave the step as it is)
+    limit = _limit(sol)
+    if not est > limit:  # (a NaN estimate: leave the step as it is)
         return samples
-    k, recheck = _refinement(est, getattr(sol, "error_order", None))
-    kw = {**kwargs, "max_step": h / k, "first_step": h / k}
+    k, recheck = _refinement(est, getattr(sol, "error_order", None), limit)
+    t_last = float(tt[-1])  # the finer run ends there: the rest of the step is not needed
+    kw = {**kwargs, "max_step": h / k, "first_step": min(h / k, t_last - t0)}
     if getattr(sol, "jac", None) is not None:  # an implicit solver: begin with its Jacobian
         kw["jac"] = sol.jac
-    sub = solver_cls(fun, t0, y0, t1, **kw)
+    sub = solver_cls(fun, t0, y0, t_last, **kw)
     pieces = []
     while sub.status == "running":
         t_a, y_a = sub.t, np.array(sub.y)

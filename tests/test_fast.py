@@ -162,8 +162,16 @@ def test_dop853_tableau_is_scipys():
 
 @pytest.mark.parametrize("rtol,atol,tol", [(1e-8, 1e-10, 1e-9), (1e-12, 1e-14, 1e-11)])
 def test_dop853_on_lists_agrees_with_scipys(rtol, atol, tol):
-    """The list solver against scipy.integrate.DOP853 on the 60 s parabola PD loop: the same
-    steps (±1) and final states within ``tol`` (they differ by the order of the sums only)."""
+    """The list solver against scipy.integrate.DOP853 on the 60 s parabola PD loop: as many
+    steps (±1), final states within ``tol`` (they differ by the order of the sums only) and
+    the two last steps' interpolants within 10 ``tol`` where both are defined.
+
+    The step sequences themselves part where a step's error norm is round-off: at rtol 1e-12
+    the first step's is 4.3e-8 (SciPy), its step factor 0.9 err^(-1/8) 7.50 against 8.57
+    (an AVX2 machine), so the two runs take 771 steps each but end with the steps
+    [59.938, 60] and [59.990, 60]; SciPy's whole last step would read the list solver's
+    interpolant 52 ms outside its own step (9.2e-10 off).  Measured on the common part:
+    1.2e-13 (rtol 1e-8; final states 2.7e-14) and 6.6e-14 (rtol 1e-12; final 6.6e-14)."""
     import scipy.integrate as si
     from bhq.engine.dop853 import DOP853
 
@@ -181,7 +189,7 @@ def test_dop853_on_lists_agrees_with_scipys(rtol, atol, tol):
     assert abs(na - nc) <= 1 and c.status == a.status == "finished"
     np.testing.assert_allclose(c.y, a.y, rtol=0, atol=tol)
     sa, sc = a.dense_output(), c.dense_output()
-    tt = np.linspace(a.t_old, a.t, 5) if na == nc else np.array([60.0])
+    tt = np.linspace(max(a.t_old, c.t_old), 60.0, 5)  # within both last steps
     np.testing.assert_allclose(sc(tt), sa(tt), rtol=0, atol=10 * tol)
 
 
@@ -230,7 +238,9 @@ def test_radau_agrees_with_scipys_on_the_smc_boundary_layer():
     a, c = run("Radau", True), run(si.Radau, True)
     assert a.status == c.status == "ok" and a.t.shape == c.t.shape
     scale = cfg.atol + cfg.rtol * np.abs(c.Y)
-    assert np.max(np.abs(a.Y - c.Y) / scale) < 20  # measured 3.2 tolerance units
+    # measured 1.8 tolerance units (an AVX2 machine; 34 before bhq's check probed the
+    # samples of its steps: bhq.engine.adaptive._estimate)
+    assert np.max(np.abs(a.Y - c.Y) / scale) < 20
     a, c = run("Radau", False), run(si.Radau, False)
     assert 0.9 < a.nfev / c.nfev < 1.1 and abs(a.n_steps - c.n_steps) <= 0.05 * c.n_steps
 
@@ -300,9 +310,12 @@ def test_written_samples_are_as_accurate_as_the_step_ends():
 
 def test_radau_samples_are_as_accurate_as_its_step_ends_on_the_boundary_layer():
     """SMC with sat(s/0.01), 10 s, Radau: the estimate filtered by the step's Jacobian,
-    (I − hJ)⁻¹ h δ, and the finer runs checked in turn keep every sample within 3x the step
-    ends' error (measured 3.2 against 1.7 units; the unfiltered estimate re-integrated
-    nearly every step for 1.8); without the check 63x, so the test can fail."""
+    (I − hJ)⁻¹ h δ, at the middle and at the samples, per component, and the finer runs
+    checked in turn keep every sample within 3x the step ends' error.  Measured on an AVX2
+    machine: 1.46 against 1.49 units (0.98x); with the middle alone 34 units, at t = 8.64 in
+    dbeta, 1 ms before a kink of f (the SMC gain's velocity-error norm near zero, at 0.994
+    of the step), whose middle it did not see.  Without the check 34 units (23x; 63x on
+    another machine), so the test can fail."""
     grid, ends = _scaled_errors(True, _BOUNDARY_LAYER, "Radau")
     assert grid <= 3 * ends
     grid0, ends0 = _scaled_errors(False, _BOUNDARY_LAYER, "Radau")
