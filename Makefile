@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 BHQ    := $(VENV)/bin/bhq
 PATH_  ?= parabola
 
-.PHONY: install bytecode generate check test lint format bench sim paper clean
+.PHONY: install bytecode generate check test test-slow lint format bench sim paper clean
 
 install: $(VENV)/.installed
 
@@ -26,9 +26,12 @@ generate: install        ## derive the equations and rewrite generated/
 check: install           ## regenerate in memory, diff against generated/, run the proofs
 	$(BHQ) check
 
-test: install            ## the proofs and the whole test suite (what CI runs)
+test: install            ## the proofs and every test but the slow ones (under 15 min on 2 cores)
 	MPLBACKEND=Agg $(BHQ) check
-	MPLBACKEND=Agg $(PY) -m pytest -q
+	MPLBACKEND=Agg $(PY) -m pytest -q -m "not slow"
+
+test-slow: install       ## the slow tests (over ~10 s each: derivations, processes, clusters)
+	MPLBACKEND=Agg $(PY) -m pytest -q -m slow
 
 lint: install
 	$(VENV)/bin/ruff check .

@@ -485,6 +485,7 @@ def test_bad_open_loop_inputs_are_one_line_and_exit_2(tmp_path, inputs, fragment
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_open_loop_on_a_model_with_another_input_count_is_one_line_and_exit_2(tmp_path):
     """Two formulas for a model with one actuated joint (generated into tmp_path first, so
     that the run itself prints nothing but the error)."""
@@ -517,6 +518,7 @@ def test_model_with_a_joint_on_an_unknown_body_is_one_line_and_exit_2(tmp_path):
     assert r.stderr.strip().splitlines() == [line] and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_bhq_check_passes_for_bhq1(tmp_path):
     """``bhq check --model bhq1``: generated/bhq1.py is what the derivation gives, and every
     proof passes (symbolic, numeric, Lagrange multipliers, energy, power). About 20 s."""

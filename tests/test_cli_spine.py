@@ -28,6 +28,7 @@ def _copy_generated(tmp_path):
     return out
 
 
+@pytest.mark.slow
 def test_check_passes_on_the_committed_tree():
     r = run_bhq("check")
     assert r.returncode == 0, r.stdout + r.stderr
@@ -100,7 +101,7 @@ def test_model_whose_constraints_leave_a_3d_null_space(tmp_path):
     assert not out.exists() or not list(out.iterdir())
 
 
-@pytest.mark.parametrize("name", ["ball", "paths"])
+@pytest.mark.parametrize("name", ["ball", pytest.param("paths", marks=pytest.mark.slow)])
 def test_check_on_corrupted_file_is_one_line_exit_2(tmp_path, name):
     out = _copy_generated(tmp_path)
     target = out / f"{name}.py"
@@ -125,6 +126,7 @@ def test_check_on_hand_edited_file_prints_diff_and_fix(tmp_path):
     assert "STALE" in r.stderr and "paper.py" in r.stderr
 
 
+@pytest.mark.slow
 def test_generate_reports_up_to_date(tmp_path):
     out = tmp_path / "gen"
     r = run_bhq("generate", "--model", "paper", "--out", str(out))

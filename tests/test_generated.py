@@ -49,6 +49,7 @@ def test_generated_functions_equal_sympy_and_Mbar_positive_definite(derivations,
     assert all(p.passed for p in proofs), [(p.name, p.detail) for p in proofs]
 
 
+@pytest.mark.slow
 def test_committed_files_match_a_fresh_derivation(derivations, monkeypatch):
     """Every file `bhq generate` writes (expected_files: the model modules, paths.py, the
     package marker) equals the committed one; the models from the session's derivations."""
@@ -62,6 +63,7 @@ def test_committed_files_match_a_fresh_derivation(derivations, monkeypatch):
     assert not stale, "generated/ is stale; run `bhq generate`:\n" + "\n".join(stale.values())
 
 
+@pytest.mark.slow
 def test_regenerating_twice_is_byte_identical_across_hash_seeds(tmp_path):
     """Deterministic output: two fresh processes with different hash seeds write the same bytes
     (run side by side: each derives every model)."""

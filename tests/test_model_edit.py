@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 
 import numpy as np
+import pytest
 from bhq.codegen.generate import check, expected_files
 
 from .conftest import run_bhq
@@ -17,6 +18,7 @@ def _load(path):
     return mod
 
 
+@pytest.mark.slow
 def test_edited_model_generates_and_passes_every_proof(aniso_file, tmp_path):
     out = tmp_path / "gen"
     r = run_bhq("generate", "--model", str(aniso_file), "--out", str(out))
@@ -54,6 +56,7 @@ def test_edited_model_generates_and_passes_every_proof(aniso_file, tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_edited_model_text_does_not_depend_on_where_it_is_written(aniso_file, tmp_path):
     a, _ = expected_files(tmp_path / "a", str(aniso_file))
     b, _ = expected_files(tmp_path / "b", str(aniso_file))

@@ -652,6 +652,7 @@ def test_model_file_raising_system_exit_is_one_line(capsys, tmp_path):
     assert str(bad) in line
 
 
+@pytest.mark.slow
 def test_check_out_names_its_folder(capsys, tmp_path):
     """Item "bhq check --out DIR says "generated/ is up to date"": it names DIR."""
     out = tmp_path / "gen"

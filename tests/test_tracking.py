@@ -436,8 +436,8 @@ def test_sim_command_writes_a_trajectory_run(tmp_path):
         ({"path": "circle until x < 2.55; y - 3.6", "controller": "kinematic", "t_end": 40.0},
          "R=0.098..0.102", "segment_final"),
         ({"trajectory": "circle", "controller": "pd", "t_end": 30.0}, "x0=2.8..3.2", None),
-        ({"goal": GOAL, "controller": "kinematic", "t_end": GOAL_TIME}, "x0=2.8..3.2",
-         "final_attitude_error_deg"),
+        pytest.param({"goal": GOAL, "controller": "kinematic", "t_end": GOAL_TIME}, "x0=2.8..3.2",
+                     "final_attitude_error_deg", marks=pytest.mark.slow),
     ],
     ids=["pieces", "trajectory", "goal"],
 )  # fmt: skip

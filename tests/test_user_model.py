@@ -57,6 +57,7 @@ def test_show_prints_a_gravity_term_in_Gbar(work):
     assert "e" in gbar and "m" in gbar  # Ḡ = m g e (…): not zero
 
 
+@pytest.mark.slow
 def test_generate_and_check_pass_every_proof(work, generated_file):
     out = generated_file.parent
     r = _run(work, "check", "--model", "offset_ball.py", "--out", str(out), "--states", "60")
@@ -65,6 +66,7 @@ def test_generate_and_check_pass_every_proof(work, generated_file):
         assert any(name in ln and ln.startswith("ok") for ln in r.stdout.splitlines()), name
 
 
+@pytest.mark.slow
 def test_sim_generates_on_first_use_then_reuses_the_cache(work):
     r = _run(work, "sim", "--model", "offset_ball.py", "--controller", "kinematic", "--t-end", "20")
     assert r.returncode == 0, r.stderr
@@ -75,6 +77,7 @@ def test_sim_generates_on_first_use_then_reuses_the_cache(work):
     assert r.returncode == 0 and "first use" not in r.stderr
 
 
+@pytest.mark.slow
 def test_an_edited_source_is_generated_again(tmp_path):
     src = tmp_path / "offset_ball.py"
     shutil.copy(SOURCE, src)
