@@ -260,13 +260,7 @@ def check(
 def _check_file(path: Path, where: Path, states: int, time_limit: float):
     """``bhq check --model FILE``: the derivation, the comparison and the proofs in a child
     process (the file is user code); the report comes back through a pipe."""
-    from bhq.engine.limits import ChildDied, ChildRaised, run_isolated
-    from bhq.engine.models import import_codegen
-
-    from bhq.errors import BhqError
-
-    if not path.is_file():
-        raise BhqError(f"model file {str(path)!r} does not exist")
+    from bhq.engine.models import run_model_file
 
     def work(emit):  # runs in the child
         from bhq.codegen.models import load_model as load_source
@@ -279,15 +273,8 @@ def _check_file(path: Path, where: Path, states: int, time_limit: float):
 
         return run(where, str(path), n_states=states)
 
-    try:
-        return run_isolated(
-            work, time_limit, _too_slow(time_limit, f"checking {path}"), prepare=import_codegen
-        )
-    except ChildDied as exc:
-        phase = "during its check" if exc.events else "at import, before defining MODEL"
-        raise BhqError(f"model file {path} {exc.status} {phase}") from None
-    except ChildRaised as exc:
-        raise BhqError(f"model file {path} could not be checked: {exc}") from None
+    slow = _too_slow(time_limit, f"checking {path}")
+    return run_model_file(path, work, time_limit, slow, task=("check", "checked"))
 
 
 @app.command(short_help="Print A, S, M̄, V̄, Ḡ, B̄, φ and P of a model.")

@@ -55,12 +55,6 @@ def show_model(model: str, latex: bool = False, time_limit: float | None = None)
         with wall_clock_limit(time_limit, msg):
             return _text(builtin, latex)
     path = model_source(model)  # an unknown name is refused here
-    from bhq.engine.limits import ChildDied, ChildRaised, run_isolated
-
-    from bhq.errors import BhqError
-
-    if not path.is_file():
-        raise BhqError(f"model file {str(path)!r} does not exist")
 
     def work(emit):  # runs in the child
         from bhq.codegen.models import load_model as load_source
@@ -69,15 +63,9 @@ def show_model(model: str, latex: bool = False, time_limit: float | None = None)
         emit(("loaded",))
         return _text(str(path), latex)
 
-    from bhq.engine.models import import_codegen
+    from bhq.engine.models import run_model_file
 
-    try:
-        return run_isolated(work, time_limit, msg, prepare=import_codegen)
-    except ChildDied as exc:
-        phase = "during its derivation" if exc.events else "at import, before defining MODEL"
-        raise BhqError(f"model file {path} {exc.status} {phase}") from None
-    except ChildRaised as exc:
-        raise BhqError(f"model file {path} could not be derived: {exc}") from None
+    return run_model_file(path, work, time_limit, msg)
 
 
 def _text(model: str, latex: bool) -> str:

@@ -606,13 +606,6 @@ def check_replaceable(path: Path) -> None:
     )
 
 
-def _umask() -> int:
-    """The process's umask (read by setting it and putting it back at once)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def _run_deadline() -> float | None:
     """The deadline of this process's last run, if a run was made here (no import)."""
     import sys
@@ -710,7 +703,9 @@ def animate_run(
         for w, _ in writers:
             w.finish()
         t_frames = time.perf_counter() - t_frames
-        mode = 0o666 & ~_umask()  # mkstemp's files are 0600: give the file the umask's mode
+        from .rundir import current_umask
+
+        mode = 0o666 & ~current_umask()  # mkstemp's files are 0600: the umask's mode
         for tmp, target in tmps:
             os.chmod(tmp, mode)
             os.replace(tmp, target)

@@ -18,12 +18,13 @@ SymPy or the compiler, a ``MemoryError``) is one line (:class:`~bhq.errors.BhqEr
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from typing import TypeVar
 
 from bhq.errors import BhqError
 
-__all__ = ["time_functions", "bounded", "check_length"]
+__all__ = ["time_functions", "bounded", "check_length", "one_line_failures"]
 
 _T = TypeVar("_T")
 
@@ -62,13 +63,23 @@ def bounded(work: Callable[[], _T], what: str) -> _T:
     from .limits import wall_clock_limit
 
     limit = paths.FORMULA_TIME_LIMIT
-    try:
-        with wall_clock_limit(
+    with (
+        one_line_failures(what),
+        wall_clock_limit(
             limit,
             f"{what} formula: parsing and differentiating it took longer than {limit:g} s and "
             f"was abandoned; simplify it (at most {paths._max_ops()} operations)",
-        ):
-            return work()
+        ),
+    ):
+        return work()
+
+
+@contextlib.contextmanager
+def one_line_failures(what: str) -> Iterator[None]:
+    """A ``RecursionError`` (a tree too deep for the parser, SymPy or the compiler) or a
+    ``MemoryError`` while a ``what`` formula is read: one line (:class:`BhqError`)."""
+    try:
+        yield
     except RecursionError:
         raise BhqError(f"{what} formula: nested too deeply (simplify it)") from None
     except MemoryError:

@@ -249,11 +249,15 @@ def run_isolated(
         result.
     """
     emit = on_event or (lambda event: None)
-    if not can_fork():
+
+    def here() -> Any:  # no child to be had: the work in this process, under an alarm
         if prepare is not None:
             prepare()
         with wall_clock_limit(seconds, message):
             return work(emit)
+
+    if not can_fork():
+        return here()
     for stream in (sys.stdout, sys.stderr):  # or the child's copy of a buffer is written too
         try:
             stream.flush()
@@ -265,10 +269,7 @@ def run_isolated(
     except OSError:
         os.close(rfd)
         os.close(wfd)
-        if prepare is not None:
-            prepare()
-        with wall_clock_limit(seconds, message):
-            return work(emit)
+        return here()
     if pid == 0:  # pragma: no cover (runs in the child)
         os.close(rfd)
         _child_main(wfd, work, prepare)

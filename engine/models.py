@@ -47,6 +47,7 @@ __all__ = [
     "cache_dir",
     "cache_entry",
     "derive_source",
+    "run_model_file",
     "entry_text",
     "write_entry",
     "builtin_models",
@@ -341,6 +342,44 @@ def import_codegen() -> None:
     import bhq.codegen.models  # noqa: F401
 
 
+def run_model_file(
+    path: Path,
+    work: Any,
+    time_limit: float | None,
+    timeout_message: str,
+    *,
+    on_event: Any = None,
+    task: tuple[str, str] = ("derivation", "derived"),
+    note: str = "",
+) -> Any:
+    """``work(emit)`` on the model file ``path`` (user code) in a forked child
+    (:func:`bhq.engine.limits.run_isolated`, bhq's own imports first), bounded by
+    ``time_limit`` seconds from outside; its result.
+
+    ``work`` emits an event once the file has imported, so that a child that dies after it
+    died "during its ``task[0]``" and one that dies before it "at import, before defining
+    MODEL"; ``note`` ends that line.
+
+    Raises
+    ------
+    BhqError
+        One line naming the file: it does not exist, what the child did (exited, was
+        killed), the work's own error, another exception ("could not be ``task[1]``: Type:
+        message"), or ``timeout_message`` beyond ``time_limit``.
+    """
+    from .limits import ChildDied, ChildRaised, run_isolated
+
+    if not path.is_file():
+        raise BhqError(f"model file {str(path)!r} does not exist")
+    try:
+        return run_isolated(work, time_limit, timeout_message, on_event, prepare=import_codegen)
+    except ChildDied as exc:
+        where = f"during its {task[0]}" if exc.events else "at import, before defining MODEL"
+        raise BhqError(f"model file {path} {exc.status} {where}{note}") from None
+    except ChildRaised as exc:
+        raise BhqError(f"model file {path} could not be {task[1]}: {exc}") from None
+
+
 def derive_source(
     path: Path,
     time_limit: float | None,
@@ -364,7 +403,6 @@ def derive_source(
         message; exited or was killed at import or during the derivation; defines no valid
         MODEL), a failure of the derivation, or ``timeout_message`` beyond ``time_limit``.
     """
-    from .limits import ChildDied, ChildRaised, run_isolated
 
     def work(emit: Any) -> tuple[str, str]:  # runs in the child
         from bhq.codegen.kinematics import kinematics
@@ -382,13 +420,9 @@ def derive_source(
             on_loaded(ev[1])
 
     limit = default_derive_time_limit() if time_limit is None else float(time_limit)
-    try:
-        return run_isolated(work, limit, timeout_message, event, prepare=import_codegen)
-    except ChildDied as exc:
-        where = "during its derivation" if exc.events else "at import, before defining MODEL"
-        raise BhqError(f"model file {path} {exc.status} {where} (nothing was written)") from None
-    except ChildRaised as exc:
-        raise BhqError(f"model file {path} could not be derived: {exc}") from None
+    return run_model_file(
+        path, work, limit, timeout_message, on_event=event, note=" (nothing was written)"
+    )
 
 
 # == The model cache ====================================================================

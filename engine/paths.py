@@ -534,12 +534,10 @@ def load_path(spec: str) -> PathFunction:
     text = spec.strip()
     if not text:
         raise BhqError("path must not be empty")
-    try:
+    from .formulas import one_line_failures
+
+    with one_line_failures("path"):
         return _load_path(text)
-    except RecursionError:  # a tree too deep for SymPy or the compiler: one line
-        raise BhqError("path formula: nested too deeply (simplify it)") from None
-    except MemoryError:
-        raise BhqError("path formula: too large (out of memory); simplify it") from None
 
 
 def _load_path(text: str) -> PathFunction:

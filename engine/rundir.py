@@ -79,6 +79,7 @@ __all__ = [
     "write_folder",
     "check_writable",
     "check_output",
+    "current_umask",
     "output_kind",
     "MARKER",
     "KINDS",
@@ -173,7 +174,9 @@ def _uninterrupted() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
-def _umask() -> int:
+def current_umask() -> int:
+    """The process's umask (read by setting it and putting it back at once): the modes a
+    file bhq creates itself (mkstemp's are 0600, mkdtemp's 0700) are given from it."""
     mask = os.umask(0)
     os.umask(mask)
     return mask
@@ -338,7 +341,7 @@ def write_folder(out: str | Path, files: Mapping[str, Any], *, kind: str = "run"
         check_output(out, kind)
         parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
-        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it 0700
+        os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes it 0700
         for name, data in files.items():
             if callable(data):
                 data(tmp / name)
