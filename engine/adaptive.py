@@ -78,7 +78,7 @@ from typing import Any
 import numpy as np
 
 from .batch import NEAR_SINGULAR
-from .loop import Loop
+from .loop import OPEN_LOOP, Loop
 
 __all__ = [
     "Integration",
@@ -227,7 +227,7 @@ def integrate_adaptive(
     margin = m.module.singular_margin
     t_end = st.t_end
 
-    open_inputs = loop.inputs if loop.controller == "open-loop" else None
+    open_inputs = loop.inputs if loop.controller == OPEN_LOOP else None
 
     def bad(t: float, y: np.ndarray) -> str | None:
         if not np.all(np.isfinite(y)):
@@ -496,7 +496,7 @@ def _nonfinite_cause(loop: Loop, rhs_list, t: float, y) -> str | None:
     Guaranteed: evaluates the loop once (plus the inputs of an open loop), never raises.
     """
     yl = list(y) if not isinstance(y, list) else y
-    if loop.controller == "open-loop":  # first: a NaN input makes the state NaN after it
+    if loop.controller == OPEN_LOOP:  # first: a NaN input makes the state NaN after it
         why = _inputs_cause(loop, t)
         if why is not None:
             return why
@@ -506,12 +506,13 @@ def _nonfinite_cause(loop: Loop, rhs_list, t: float, y) -> str | None:
         return f"the state is not finite ({_fmt_values(bad)})"
     dy = rhs_list(t, yl)
     sl = loop.slices
-    if loop.controller != "open-loop" and "tau" in sl and not loop.kinematic:
+    if loop.controller != OPEN_LOOP and "tau" in sl and not loop.kinematic:
         # rhs_list cached the whole output column of the loop (probe's cache)
         tau = _last_out(rhs_list, sl["tau"])
         if tau is not None and not all(map(math.isfinite, tau)):
-            return f"the input {_fmt_values(loop.model.input_names, tau)} is not finite " + (
-                f"at t = {t:.6g} s (the controller's torque)"
+            return (
+                f"the input {_fmt_values(zip(loop.model.input_names, tau, strict=False))} is not finite "
+                + (f"at t = {t:.6g} s (the controller's torque)")
             )
     if not all(map(math.isfinite, dy)):
         return f"the right-hand side is not finite at t = {t:.6g} s"

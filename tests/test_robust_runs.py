@@ -464,3 +464,25 @@ def test_time_limit_covers_the_figures(capsys, tmp_path):
     assert "figures were not drawn" in err and "Traceback" not in err
     names = {p.name for p in out.iterdir()}
     assert "trajectory.csv" in names and not any(n.endswith(".png") for n in names), names
+
+
+def test_a_non_finite_controller_torque_is_named():
+    """A closed loop whose state is finite but whose torque is not: the cause names the
+    input and its value (the message was built with a wrong call and raised instead)."""
+    from types import SimpleNamespace
+
+    from bhq.engine.adaptive import _nonfinite_cause
+
+    model = SimpleNamespace(input_names=("tau1", "tau2"), q_names=("x",), v_names=("v",))
+    loop = SimpleNamespace(controller="pd", slices={"tau": slice(2, 4)}, kinematic=False,
+                           model=model, state_names=())  # fmt: skip
+
+    def rhs_list(t, y):
+        return [0.0, 0.0]
+
+    rhs_list.cache = {"out": [0.0, 0.0, math.nan, 1.0]}
+    cause = _nonfinite_cause(loop, rhs_list, 0.5, [1.0, 2.0])
+    assert (
+        cause
+        == "the input tau1 = nan, tau2 = 1 is not finite at t = 0.5 s (the controller's torque)"
+    )
