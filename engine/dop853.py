@@ -212,6 +212,17 @@ class Stepper:
     def _step_impl(self) -> tuple[bool, str | None]:
         raise NotImplementedError
 
+    @staticmethod
+    def _too_small(h_abs: float, min_step: float) -> str | None:
+        """Why no step of size ``h_abs`` can be tried (SciPy's message), or None.  A NaN
+        step (a right-hand side that is not finite) fails at once: shrinking it never
+        reaches ``min_step``."""
+        if h_abs >= min_step:
+            return None
+        if h_abs != h_abs:
+            return "the step size is not a number (the right-hand side is not finite)"
+        return "Required step size is less than spacing between numbers."
+
     def step(self) -> str | None:
         """One accepted step (or ``status = "failed"`` and the reason)."""
         if self.status != "running":
@@ -294,12 +305,9 @@ class DOP853(Stepper):
         rejected = False
         exponent = -1.0 / (ERROR_ORDER + 1)
         while True:
-            if not h_abs >= min_step:  # (also a NaN step: never shrunk forever)
-                return False, (
-                    "the step size is not a number (the right-hand side is not finite)"
-                    if h_abs != h_abs
-                    else "Required step size is less than spacing between numbers."
-                )
+            why = self._too_small(h_abs, min_step)
+            if why is not None:
+                return False, why
             h = h_abs * self.direction
             t_new = t + h
             if self.direction * (t_new - self.t_bound) > 0:

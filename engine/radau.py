@@ -226,12 +226,9 @@ class Radau(Stepper):
         current_jac = self.current_jac
         rejected = False
         while True:
-            if not h_abs >= min_step:  # (also a NaN step: never shrunk forever)
-                return False, (
-                    "the step size is not a number (the right-hand side is not finite)"
-                    if h_abs != h_abs
-                    else "Required step size is less than spacing between numbers."
-                )
+            why = self._too_small(h_abs, min_step)
+            if why is not None:
+                return False, why
             h = h_abs * self.direction
             t_new = t + h
             if self.direction * (t_new - self.t_bound) > 0:
