@@ -34,7 +34,7 @@ TARGET_RUN, TARGET_ANIM = 1.0, 15.0
 def _run(repeat: int = 3, **kw):
     """Best of ``repeat`` of a 60 s bhq1 parabola run: (integration time, result)."""
     from bhq.engine import SimConfig, run_sim
-    from bhq.engine.settings import merge
+    from bhq.engine.config import merge
 
     cfg = merge(SimConfig(), dict(model="bhq1", path="parabola", t_end=T_END, **kw))
     best, res = math.inf, None
@@ -64,7 +64,7 @@ def _call_times() -> tuple[float, float]:
 
 def _plain_pillow_per_frame(folder: Path, frames: int = 20) -> float:
     """Seconds per frame with matplotlib's own PillowWriter (full redraw, quantised at save)."""
-    from bhq.engine.animate import _Scene, frame_indices, load_run
+    from bhq.engine.figures.animation import _Scene, frame_indices, load_run
     from matplotlib.animation import PillowWriter
 
     run = load_run(folder)
@@ -84,8 +84,8 @@ def _plain_pillow_per_frame(folder: Path, frames: int = 20) -> float:
 
 def bench_bhq1_control() -> list[tuple[str, float, str, str]]:
     """The rows of this benchmark: (name, value, unit, note)."""
-    from bhq.engine.animate import animate_run
-    from bhq.engine.rundir import write_run
+    from bhq.engine.figures.animation import animate_run
+    from bhq.engine.run.folders import write_run
 
     rows: list[tuple[str, float, str, str]] = []
     t_run, res = _run(C=C_FAST)

@@ -5,7 +5,7 @@ Rows
 ----
 - The same 2,000-robot SMC sweep (model paper, circle, m and I varied, disturbance 0..10 N m,
   t_end 10 s, the default chunking: 1,000 robots per chunk) streamed to a folder by
-  :func:`bhq.engine.sweepstore.sweep_to_folder` on the local pool (2 forked processes: the
+  :func:`bhq.engine.sweep.store.sweep_to_folder` on the local pool (2 forked processes: the
   baseline, what ``bhq sweep`` does without ``--scheduler``) and on a LocalCluster of 2
   worker processes that is already running and has run one sweep before (a user's cluster);
   target: within 10 % of the pool.  The step check is done once beforehand and not timed.
@@ -39,7 +39,7 @@ _HWM = "print([l.split()[1] for l in open('/proc/self/status') if l.startswith('
 _MEASURE = (
     """
 import pickle, sys
-from bhq.engine.sweepstore import sweep_to_folder
+from bhq.engine.sweep.store import sweep_to_folder
 specs = pickle.load(open(sys.argv[1], "rb"))
 sweep_to_folder(specs, sys.argv[2], workers=2, plot=False, plan=lambda s: s)
 """
@@ -56,8 +56,8 @@ assert main(sys.argv[1:]) == 0
 
 
 def _specs(n: int, controller: str, t_end: float, **kw):
-    from bhq.engine.settings import SimConfig, merge
-    from bhq.engine.sweep import build_specs, plan
+    from bhq.engine.config import SimConfig, merge
+    from bhq.engine.sweep.core import build_specs, plan
 
     cfg = merge(SimConfig(), {"path": "circle", "model": "paper", "n": n, "t_end": t_end, **kw})
     return [plan(s) for s in build_specs(cfg, (controller,))]
@@ -81,8 +81,8 @@ def _rss(script: str, *args: str) -> float:
 def _overhead(distributed) -> list[tuple[str, float, str, str]]:
     """Executor cost per chunk with one worker (so the machine's other load does not enter
     as a parallel speed-up): 200 one-robot chunks through ``map``, minus in this process."""
-    from bhq.engine.executors import DaskExecutor, InProcess, LocalPool
-    from bhq.engine.sweepstore import compute_chunk
+    from bhq.engine.sweep.executors import DaskExecutor, InProcess, LocalPool
+    from bhq.engine.sweep.store import compute_chunk
 
     tiny = _specs(200, "pd", 0.01)
     tasks = [(0, i, i + 1) for i in range(200)]
@@ -108,7 +108,7 @@ def _overhead(distributed) -> list[tuple[str, float, str, str]]:
 
 def bench_cluster() -> list[tuple[str, float, str, str]]:
     import distributed
-    from bhq.engine.sweepstore import sweep_to_folder
+    from bhq.engine.sweep.store import sweep_to_folder
 
     load = os.getloadavg()[0]
     rows = [("load average (1 min) at the start: other work on this machine", load, "", "")]

@@ -25,10 +25,10 @@ SETTINGS = {"path": "circle", "controller": "smc", "model": "paper", "t_end": 30
 def bench_smc() -> list[tuple[str, float, str, str]]:
     import numpy as np
     from bhq.engine import SimConfig, run_sim
-    from bhq.engine.batch import Bounds, Robots
-    from bhq.engine.run import build
-    from bhq.engine.settings import merge
-    from bhq.engine.setvalued import integrate_smc
+    from bhq.engine.config import merge
+    from bhq.engine.integrate.batch import Bounds, Robots
+    from bhq.engine.integrate.setvalued import integrate_smc
+    from bhq.engine.run.simulate import build
 
     cfg = merge(SimConfig(), SETTINGS)
     res = run_sim(cfg)
@@ -69,8 +69,8 @@ def _radau_rows(cfg) -> list[tuple[str, float, str, str]]:
     """bhq's Radau against SciPy's class, both driven by the engine's integrator (the same
     events, the dense-output check off) on the boundary-layer run."""
     import scipy.integrate as si
-    from bhq.engine.adaptive import AdaptiveSettings, integrate_adaptive
-    from bhq.engine.run import build
+    from bhq.engine.integrate.adaptive import AdaptiveSettings, integrate_adaptive
+    from bhq.engine.run.simulate import build
 
     b = build(cfg)
 
@@ -84,7 +84,7 @@ def _radau_rows(cfg) -> list[tuple[str, float, str, str]]:
     return [
         ("  solver only: scipy.integrate.Radau in the engine [baseline]", out["scipy"], "s",
          "the dense-output check off"),
-        ("  solver only: bhq.engine.radau in the engine", out["bhq"], "s",
+        ("  solver only: bhq.engine.integrate.radau in the engine", out["bhq"], "s",
          f"{out['scipy'] / out['bhq']:.2f}x SciPy's; no import of scipy.integrate"),
     ]  # fmt: skip
 

@@ -27,7 +27,7 @@ N, T_END = 1000, 60.0
 
 
 def _cfg(backend: str):
-    from bhq.engine.settings import SimConfig, merge
+    from bhq.engine.config import SimConfig, merge
 
     return merge(SimConfig(), {
         "path": "circle", "model": "paper", "n": N, "vary": ("m=2:0.2", "I=6.67e-4:1e-4"),
@@ -36,7 +36,7 @@ def _cfg(backend: str):
 
 
 def _one(ctrl: str, backend: str) -> list[tuple[str, float, str, str]]:
-    from bhq.engine.sweep import build_specs, plan, run_sweep
+    from bhq.engine.sweep.core import build_specs, plan, run_sweep
 
     spec = build_specs(_cfg(backend), (ctrl,))[0]
     rows = []

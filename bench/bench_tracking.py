@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import statistics
 
-from bhq.engine.run import run_sim
-from bhq.engine.settings import SimConfig, merge
+from bhq.engine.config import SimConfig, merge
+from bhq.engine.run.simulate import run_sim
 
 GOAL = "0.5,0.5,30,20,90"
 

@@ -19,7 +19,7 @@ wherever cos β ≠ 0 (the degree of nonholonomy is 3).  On cos β = 0 the coord
 themselves are singular (the gimbal lock of the Z-Y-X angles, docs/derivation.md §1), not
 the robot.  Two inputs for five directions: Brockett's necessary condition fails (the map
 (q, v) ↦ S(q) v cannot cover a neighbourhood of 0 in ℝ⁵), so no continuous static
-feedback stabilises a configuration; :mod:`bhq.engine.planner` plans and feeds back.
+feedback stabilises a configuration; :mod:`bhq.engine.tasks.planner` plans and feeds back.
 
 Everything here is exact: the determinant is reduced to the trigonometric normal form of
 :mod:`bhq.codegen.algebra` (no ``simplify``).

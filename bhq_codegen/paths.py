@@ -160,7 +160,7 @@ BUILTIN_PATHS: tuple[BuiltinPath, ...] = (
 )
 
 
-#: The time of a trajectory formula (the same symbol as :mod:`bhq.engine.formulas`).
+#: The time of a trajectory formula (the same symbol as :mod:`bhq.engine.ondemand`).
 T = sp.Symbol("t", real=True)
 
 

@@ -1,7 +1,7 @@
 """The ``bhq`` command.
 
 Commands are thin: they parse options (those of ``sim``, ``sweep`` and ``paper`` come
-from the one settings table, :mod:`bhq.engine.settings`) and call library code
+from the one settings table, :mod:`bhq.engine.config`) and call library code
 (:mod:`bhq.codegen.generate`, :mod:`bhq.engine`), imported inside the function so that
 ``bhq --help`` stays fast.  Every user-facing error is a :class:`bhq.errors.BhqError` (or a
 usage error), printed as one line on stderr with exit code 2, never a traceback; SIGINT
@@ -144,7 +144,7 @@ def generate(
 def _generate_file(path: Path, out: Path | None, time_limit: float) -> None:
     """``bhq generate --model FILE``: derived in a child; written into ``out`` or the cache."""
     from bhq.codegen.models import generated_dir, refuse_reserved_name
-    from bhq.engine.models import cache_entry, derive_source, entry_text, write_entry
+    from bhq.engine.model.load import cache_entry, derive_source, entry_text, write_entry
 
     from bhq.errors import BhqError
 
@@ -260,7 +260,7 @@ def check(
 def _check_file(path: Path, where: Path, states: int, time_limit: float):
     """``bhq check --model FILE``: the derivation, the comparison and the proofs in a child
     process (the file is user code); the report comes back through a pipe."""
-    from bhq.engine.models import run_model_file
+    from bhq.engine.model.load import run_model_file
 
     def work(emit):  # runs in the child
         from bhq.codegen.models import load_model as load_source
@@ -292,7 +292,7 @@ def show(
 @app.command(short_help="List the built-in reference paths (Eq. 36).")
 def paths() -> None:
     """List the built-in reference paths f(x, y) = 0 (Eq. 36) with their formulas."""
-    from bhq.engine.paths import format_paths_table
+    from bhq.engine.tasks.paths import format_paths_table
 
     typer.echo(format_paths_table())
 
@@ -314,7 +314,7 @@ def animate(
 ) -> None:
     """Animate a run: the plane with the path and the trace, and the robot (shell, meridian,
     shaft and pendulum) seen from above, from the side and from behind, with the time."""
-    from bhq.engine.animate import animate_run
+    from bhq.engine.figures.animation import animate_run
 
     info = animate_run(run_dir, out, frames=frames, fps=fps, mp4=mp4)
     w, h = info["size"]

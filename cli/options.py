@@ -1,4 +1,4 @@
-"""Typer options made from :data:`bhq.engine.settings.SETTINGS` (the one configuration source).
+"""Typer options made from :data:`bhq.engine.config.SETTINGS` (the one configuration source).
 
 :func:`options_command` gives a command function the options of every setting in its
 scope (name, flag, type and help text from the settings table), plus ``--config`` and
@@ -61,7 +61,7 @@ def options_command(command: str, body: Callable[..., Any], doc: str) -> Callabl
     ``body(ctx, cfg_values: dict, config: Path | None, print_config: bool)`` receives
     the given options by setting name (``None`` where not given).
     """
-    from bhq.engine.settings import settings_for
+    from bhq.engine.config import settings_for
 
     settings = settings_for(command)
 
@@ -145,7 +145,7 @@ def parameter_shorthands(extra: list[str]) -> tuple[dict[str, str], dict[str, st
 def config_from_options(ctx: typer.Context, values: dict, config: Path | None, command: str):
     """defaults < ``--config`` < options < parameter shorthands; the shorthands are checked
     against the model when it is loaded (an unknown one lists the model's parameters)."""
-    from bhq.engine.settings import SimConfig, load_toml, merge
+    from bhq.engine.config import SimConfig, load_toml, merge
 
     cfg = SimConfig()
     if config is not None:

@@ -14,8 +14,8 @@ PAPER_DOC = "Regenerate the paper's simulated Figs. 5-10 (PNG) and REPORT.md wit
 
 
 def paper_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
+    from bhq.engine.config import to_toml
     from bhq.engine.paper import run_paper
-    from bhq.engine.settings import to_toml
 
     from .options import config_from_options
 

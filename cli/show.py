@@ -63,7 +63,7 @@ def show_model(model: str, latex: bool = False, time_limit: float | None = None)
         emit(("loaded",))
         return _text(str(path), latex)
 
-    from bhq.engine.models import run_model_file
+    from bhq.engine.model.load import run_model_file
 
     return run_model_file(path, work, time_limit, msg)
 

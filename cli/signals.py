@@ -4,7 +4,7 @@ Both signals raise :class:`KeyboardInterrupt` in the main thread, so every ``fin
 block runs (a run folder being written is abandoned and its temporary folder removed;
 a sweep's worker processes are terminated); a further signal while that clean-up runs
 is ignored.  The few steps that must not be cut in two (swapping a run folder in) block
-both signals meanwhile (:mod:`bhq.engine.rundir`).  NumPy's floating-point warnings are
+both signals meanwhile (:mod:`bhq.engine.run.folders`).  NumPy's floating-point warnings are
 silenced: the engine checks every non-finite value itself and says what happened.
 """
 

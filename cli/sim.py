@@ -42,14 +42,14 @@ def _past_deadline() -> bool:
     integration, the figures and the animation of a run)."""
     import time
 
-    from bhq.engine.run import last_deadline
+    from bhq.engine.run.simulate import last_deadline
 
     deadline = last_deadline()
     return deadline is not None and time.monotonic() > deadline
 
 
 def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
-    from bhq.engine.settings import validate
+    from bhq.engine.config import validate
 
     from .options import config_from_options
 
@@ -57,19 +57,19 @@ def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config
     validate(cfg)
     if print_config or not cfg.plot:
         return _sim(ctx, cfg, shorthands, print_config, None)
-    from bhq.engine.figworker import FigureWorker
+    from bhq.engine.figures.worker import FigureWorker
 
     # Forked before NumPy is imported: the child imports Matplotlib while this process
-    # imports SciPy and integrates, then draws the figures (bhq.engine.figworker).
+    # imports SciPy and integrates, then draws the figures (bhq.engine.figures.worker).
     with FigureWorker() as worker:
         _sim(ctx, cfg, shorthands, print_config, worker)
 
 
 def _sim(ctx: typer.Context, cfg: Any, shorthands: dict, print_config: bool, worker: Any) -> None:
-    from bhq.engine.models import load_model
-    from bhq.engine.run import run_sim
-    from bhq.engine.rundir import default_run_dir, write_run
-    from bhq.engine.settings import to_toml
+    from bhq.engine.config import to_toml
+    from bhq.engine.model.load import load_model
+    from bhq.engine.run.folders import default_run_dir, write_run
+    from bhq.engine.run.simulate import run_sim
 
     model = load_model(cfg.model, time_limit=cfg.derive_time_limit)
     check_shorthands(shorthands, model)
@@ -77,7 +77,7 @@ def _sim(ctx: typer.Context, cfg: Any, shorthands: dict, print_config: bool, wor
         typer.echo(to_toml(cfg, "sim"), nl=False)
         return
     out = Path(cfg.out) if cfg.out else default_run_dir(cfg, model)
-    from bhq.engine.rundir import check_writable
+    from bhq.engine.run.folders import check_writable
 
     check_writable(out, kind="run")  # before the run: its folder is bhq's, or untouched
     res = run_sim(cfg, progress=None, model=model)
@@ -89,7 +89,7 @@ def _sim(ctx: typer.Context, cfg: Any, shorthands: dict, print_config: bool, wor
     if cfg.animate and _past_deadline():
         print(_LATE.format(what="no animation was made", limit=cfg.time_limit), file=sys.stderr)
     elif cfg.animate:
-        from bhq.engine.animate import animate_run
+        from bhq.engine.figures.animation import animate_run
 
         info = animate_run(out)  # stops at the run's deadline, with a note
         files += info["files"]

@@ -1,4 +1,4 @@
-"""``bhq sweep``: a Monte-Carlo robustness sweep (a thin layer over :mod:`bhq.engine.sweep`)."""
+"""``bhq sweep``: a Monte-Carlo robustness sweep (a thin layer over :mod:`bhq.engine.sweep.core`)."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ class _Terminal:
         print(f"bhq sweep: {msg}", file=sys.stderr, flush=True)
 
     def progress(self, total: int, done: int):
-        from bhq.engine.progress import Counter
+        from bhq.engine.run.progress import Counter
 
         self.phase("")
         self.bar = Counter(total, "robots")
@@ -56,10 +56,10 @@ class _Terminal:
 def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
     from dataclasses import replace
 
-    from bhq.engine.rundir import check_writable
-    from bhq.engine.settings import to_toml, validate
-    from bhq.engine.sweep import _loop, build_specs, default_sweep_dir, estimate
-    from bhq.engine.sweepstore import sweep_to_folder
+    from bhq.engine.config import to_toml, validate
+    from bhq.engine.run.folders import check_writable
+    from bhq.engine.sweep.core import _loop, build_specs, default_sweep_dir, estimate
+    from bhq.engine.sweep.store import sweep_to_folder
 
     from .options import config_from_options
     from .sim import check_shorthands
@@ -67,7 +67,7 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
     cfg, shorthands = config_from_options(ctx, values, config, "sweep")
     validate(cfg, "sweep")
     controllers = tuple(c.strip() for c in (cfg.controller or "").split(",") if c.strip())
-    from bhq.engine.models import load_model
+    from bhq.engine.model.load import load_model
 
     load_model(cfg.model, time_limit=cfg.derive_time_limit)  # a source file: derived (bounded) now
     specs = build_specs(cfg, controllers)
@@ -76,7 +76,7 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
         typer.echo(to_toml(cfg, "sweep"), nl=False)
         return
     if cfg.scheduler:
-        from bhq.engine.executors import parse_scheduler
+        from bhq.engine.sweep.executors import parse_scheduler
 
         parse_scheduler(cfg.scheduler)
     estimate(specs, cfg.budget)

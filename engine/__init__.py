@@ -2,10 +2,12 @@
 outputs and figures, on top of the generated code.
 
 Everything a run knows about a model it learns from the model's generated module
-(:mod:`bhq.engine.models`); every law is generated (:mod:`bhq.codegen.loops`) and bound here
-(:mod:`bhq.engine.loop`).  The commands in :mod:`bhq.cli` are thin layers over this::
+(:mod:`bhq.engine.model.load`); every law is generated (:mod:`bhq.codegen.loops`) and bound here
+(:mod:`bhq.engine.model.loop`).  The commands in :mod:`bhq.cli` are thin layers over this::
 
-    from bhq.engine import SimConfig, run_sim, write_run
+    from bhq.engine import SimConfig
+    from bhq.engine import run_sim
+    from bhq.engine import write_run
     res = run_sim(SimConfig(path="circle", model="paper", controller="smc", t_end=30.0,
                             disturbance="sin:5:1", plant={"m": 2.4}))
     print(res.status, res.metrics["final_abs_e_p"])
@@ -54,27 +56,27 @@ __all__ = [
 ]
 
 _WHERE = {
-    "SimConfig": "settings",
-    "SETTINGS": "settings",
-    "load_toml": "settings",
-    "merge": "settings",
-    "load_model": "models",
-    "load_path": "paths",
-    "load_reference": "references",
-    "parse_goal": "planner",
-    "build": "run",
-    "run_sim": "run",
-    "SimResult": "result",
-    "write_run": "rundir",
-    "Robots": "batch",
-    "integrate": "batch",
-    "choose_dt": "batch",
-    "build_specs": "sweep",
-    "plan": "sweep",
-    "run_chunk": "sweep",
-    "run_sweep": "sweep",
-    "render_sweep": "sweep",
-    "sweep_to_folder": "sweepstore",
+    "SimConfig": "config",
+    "SETTINGS": "config",
+    "load_toml": "config",
+    "merge": "config",
+    "load_model": "model.load",
+    "load_path": "tasks.paths",
+    "load_reference": "tasks.references",
+    "parse_goal": "tasks.planner",
+    "build": "run.simulate",
+    "run_sim": "run.simulate",
+    "SimResult": "run.result",
+    "write_run": "run.folders",
+    "Robots": "integrate.batch",
+    "integrate": "integrate.batch",
+    "choose_dt": "integrate.batch",
+    "build_specs": "sweep.core",
+    "plan": "sweep.core",
+    "run_chunk": "sweep.core",
+    "run_sweep": "sweep.core",
+    "render_sweep": "sweep.core",
+    "sweep_to_folder": "sweep.store",
     "run_paper": "paper",
 }
 

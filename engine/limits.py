@@ -1,6 +1,6 @@
 """A wall-clock bound on a piece of work that has no loop of its own to check a deadline in.
 
-The integrators check a deadline at every step (:func:`bhq.engine.run.run_sim`'s
+The integrators check a deadline at every step (:func:`bhq.engine.run.simulate.run_sim`'s
 ``time_limit``); a symbolic derivation (SymPy, deriving a user's model on first use) or
 the import of a user's model file has no such place.  :func:`wall_clock_limit` bounds
 it with ``SIGALRM``: when the time is up the work is abandoned by an exception raised

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from .result import SimResult
+    from bhq.engine.run.result import SimResult
 
 __all__ = ["Scenario", "SCENARIOS", "run_paper", "path_distance", "render_report"]
 
@@ -55,7 +55,7 @@ class Scenario:
     fig : int
         The paper's figure number.
     settings : dict
-        :class:`bhq.engine.settings.SimConfig` keys.
+        :class:`bhq.engine.config.SimConfig` keys.
     label : str
         Legend text.
     """
@@ -252,15 +252,17 @@ def run_paper(
     BhqError
         If ``outdir`` cannot be written.
     """
-    from .figworker import FigureWorker  # before NumPy: the child imports Matplotlib meanwhile
+    from bhq.engine.figures.worker import (
+        FigureWorker,  # before NumPy: the child imports Matplotlib meanwhile
+    )
 
     with FigureWorker(enabled=plot) as worker:
         return _run_paper(Path(outdir), plot, only, progress, worker)
 
 
 def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, PaperRun]:
-    from .outputs import check_writable
-    from .rundir import write_folder
+    from bhq.engine.run.folders import write_folder
+    from bhq.engine.run.outputs import check_writable
 
     check_writable(out, kind="paper")
     chosen = [sc for sc in SCENARIOS if only is None or sc.key in only]
@@ -275,7 +277,7 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
         if pool is not None:
             from concurrent.futures import as_completed
 
-            from . import run as _warm  # noqa: F401  (imported once, before the workers fork)
+            from bhq.engine.run import simulate as _warm  # noqa: F401  (imported once, before the workers fork)
 
             # the longest runs first, one per worker; then the figures in order, so that
             # each figure's runs end together and it is drawn while the others run
@@ -299,7 +301,7 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
                 worker.submit(f"fig{sc.fig}", "paper", figure_data(sc.fig, mine))
     except BaseException:
         if pool is not None:  # SIGINT/SIGTERM (or a failure): every worker ended now
-            from .executors import kill_pool
+            from bhq.engine.sweep.executors import kill_pool
 
             kill_pool(pool)
             pool = None
@@ -330,8 +332,8 @@ def _cost(sc: Scenario) -> float:
 
 def _run_scenario(key: str) -> Any:
     """One scenario's run (a top-level function: the paper's process pool maps it)."""
-    from .run import run_sim
-    from .settings import SimConfig, merge
+    from bhq.engine.config import SimConfig, merge
+    from bhq.engine.run.simulate import run_sim
 
     sc = next(s for s in SCENARIOS if s.key == key)
     cfg = merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key)
@@ -339,7 +341,7 @@ def _run_scenario(key: str) -> Any:
 
 
 def _n_workers(n_runs: int) -> int:
-    from .settings import usable_cores
+    from bhq.engine.config import usable_cores
 
     return min(usable_cores(), n_runs)
 
@@ -352,11 +354,11 @@ def _pool(n_runs: int) -> Any:
     import concurrent.futures as cf
     import multiprocessing as mp
 
-    from .executors import worker_init
+    from bhq.engine.sweep.executors import worker_init
 
     try:
         # The workers of bhq sweep's pool: SIGINT ignored, SIGTERM's default, and dead with
-        # this process (bhq.engine.executors.worker_init), so that a signal ends them all.
+        # this process (bhq.engine.sweep.executors.worker_init), so that a signal ends them all.
         return cf.ProcessPoolExecutor(
             max_workers=workers, mp_context=mp.get_context("fork"), initializer=worker_init
         )
@@ -366,11 +368,16 @@ def _pool(n_runs: int) -> Any:
 
 # -- figures -----------------------------------------------------------------------------
 def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
-    """What one figure shows, as plain data (:mod:`bhq.engine.plots` rules; picklable, so
-    the figure child of :mod:`bhq.engine.figworker` can draw it)."""
+    """What one figure shows, as plain data (:mod:`bhq.engine.figures.plots` rules; picklable, so
+    the figure child of :mod:`bhq.engine.figures.worker` can draw it)."""
     import numpy as np
-
-    from .plots import decimate, disturbance_text, model_error_text, path_view, startup_split
+    from bhq.engine.figures.plots import (
+        decimate,
+        disturbance_text,
+        model_error_text,
+        path_view,
+        startup_split,
+    )
 
     res0 = runs[0].res
     xy_all = np.concatenate([r.res.q[:, :2] for r in runs])
@@ -426,9 +433,8 @@ def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
 def _draw_figure(d: dict[str, Any]):
     """One of Figs. 5-10: the whole path near the runs, a zoom on the runs and the distance
     to the path (log), and for Figs. 9-10 the torques with the start-up at full scale."""
+    from bhq.engine.figures import plots as P
     from matplotlib.patches import Patch, Rectangle
-
-    from . import plots as P
 
     robust = d["split"] is not None or any("tau" in r for r in d["runs"])
     side, gap, left = 3.9, 0.85, 0.8
@@ -528,7 +534,7 @@ def _draw_figure(d: dict[str, Any]):
 
 def render_figure(d: dict[str, Any]) -> dict[str, bytes]:
     """``{"figN.png": PNG bytes}`` of :func:`figure_data`'s ``d``."""
-    from .plots import png, rc
+    from bhq.engine.figures.plots import png, rc
 
     with rc():
         return {f"fig{d['fig']}.png": png(_draw_figure(d))}
@@ -622,7 +628,7 @@ def render_report(runs: dict[str, PaperRun], wall_runs: float, wall_total: float
         "(the reaching phase, near β ≈ 0, where the regressor's two columns coincide), so its "
         "two entries stay equal. Convergence of P̂ is not part of the paper's claim.",
         "- Integration: PD with DOP853 (rtol 1e-8, atol 1e-10). SMC with the exact sgn: the "
-        "set-valued implicit Euler (bhq.engine.setvalued: s⁺ = 0 exactly while sliding, no chattering; "
+        "set-valued implicit Euler (bhq.engine.integrate.setvalued: s⁺ = 0 exactly while sliding, no chattering; "
         "step 1e-2 s sliding, 2e-5 s reaching). SMC with sat(s/0.01): Radau (stiff, rates to "
         "~1e6 1/s) with the same tolerances. The torque total variation is taken on the "
         "0.02 s output grid.",

@@ -1,4 +1,4 @@
-"""``bhq animate RUN_DIR`` (bhq.engine.animate) and ``bhq sim --animate``.
+"""``bhq animate RUN_DIR`` (bhq.engine.figures.animation) and ``bhq sim --animate``.
 
 Checked: on a run folder of every controller (kinematic, pd, smc, pendulum, open loop) and
 every model (ball, paper, bhq1) the animation is a GIF a browser plays (GIF89a, looping) with
@@ -16,9 +16,9 @@ import math
 import numpy as np
 import pytest
 from bhq.engine import SimConfig, run_sim
-from bhq.engine.animate import animate_run, body_frames, load_run, shell_rotation
-from bhq.engine.rundir import write_run
-from bhq.engine.settings import merge
+from bhq.engine.config import merge
+from bhq.engine.figures.animation import animate_run, body_frames, load_run, shell_rotation
+from bhq.engine.run.folders import write_run
 from PIL import Image
 
 from .conftest import run_bhq
@@ -129,7 +129,7 @@ def test_bad_input_is_one_line_and_exit_2(root, tmp_path):
 
 def test_a_failed_render_leaves_nothing(root, tmp_path, monkeypatch):
     """An error while the frames are drawn leaves no GIF and no temporary file."""
-    import bhq.engine.animate as anim
+    import bhq.engine.figures.animation as anim
 
     folder = _folder("ball", "pd", root)
     before = sorted(p.name for p in __import__("pathlib").Path(folder).iterdir())

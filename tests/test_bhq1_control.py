@@ -32,7 +32,7 @@ import bhq.generated.bhq1 as gen
 import numpy as np
 import pytest
 from bhq.engine import SimConfig, run_sim
-from bhq.engine.settings import merge
+from bhq.engine.config import merge
 
 from .conftest import run_bhq
 
@@ -176,7 +176,7 @@ def test_which_models_carry_the_pendulum_controller(derivations):
     """Only a model whose law velocities no motor drives and which has the pendulum's joints:
     not the paper's fully actuated ball (its B̄ = I₂ acts on β, φ directly)."""
     from bhq.codegen.controllers.pendulum import structure
-    from bhq.engine.models import load_model
+    from bhq.engine.model.load import load_model
 
     assert load_model("bhq1").controllers == ("kinematic", "pendulum")
     assert "pendulum" not in load_model("ball").controllers

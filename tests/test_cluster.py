@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bhq.engine.settings import SimConfig, merge
-from bhq.engine.sweep import build_specs, plan, render_sweep, run_sweep
-from bhq.engine.sweepstore import WorkFolder, sweep_to_folder
+from bhq.engine.config import SimConfig, merge
+from bhq.engine.sweep.core import build_specs, plan, render_sweep, run_sweep
+from bhq.engine.sweep.store import WorkFolder, sweep_to_folder
 
 from tests.conftest import ROOT, run_bhq
 
@@ -187,7 +187,7 @@ def test_killed_worker_loses_nothing(reference, tmp_path):
 def _die_once(marker: str):
     """A run_chunk that kills its own worker process the first time it runs robot 40
     (every time, for a marker named ``always``)."""
-    from bhq.engine import sweep
+    from bhq.engine.sweep import core as sweep
 
     real = sweep.run_chunk
 
@@ -206,7 +206,7 @@ def _die_once(marker: str):
 def test_local_pool_replaces_a_dead_worker(planned, reference, tmp_path, monkeypatch):
     """The local pool: a worker process that dies takes no chunk with it; a chunk that kills
     its worker every time is given up after 3 attempts and marked error, the rest kept."""
-    from bhq.engine import sweep
+    from bhq.engine.sweep import core as sweep
 
     notes = []
     monkeypatch.setattr(sweep, "run_chunk", _die_once(str(tmp_path / "once")))
@@ -231,7 +231,7 @@ def test_local_pool_survives_a_pool_that_broke_between_two_submissions(
     the pool is replaced as for any dead worker, and runs.csv is the reference."""
     import concurrent.futures as cf
 
-    from bhq.engine import executors
+    from bhq.engine.sweep import executors
 
     real_start = executors.LocalPool._start
     calls = {"submit": 0, "raised": 0}
@@ -281,7 +281,7 @@ def _compare_with_errors(path: Path, reference: bytes, bad: range) -> None:
 
 
 def _raise_on_robot_5():
-    from bhq.engine import sweep
+    from bhq.engine.sweep import core as sweep
 
     real = sweep.run_chunk
 
@@ -297,7 +297,7 @@ def _raise_on_robot_5():
 def test_chunk_that_raises_is_reported_and_the_sweep_goes_on(
     where, planned, reference, tmp_path, monkeypatch, request
 ):
-    from bhq.engine import sweep
+    from bhq.engine.sweep import core as sweep
 
     kw: dict = {"chunk_size": 50}
     if where == "cluster":
@@ -437,7 +437,7 @@ def test_resume_with_other_arguments_is_refused(planned, tmp_path):
     specs = _specs()
     # An interrupted sweep: its work folder with one chunk.
     work = WorkFolder(tmp_path / "w")
-    from bhq.engine.sweepstore import _FORMAT, compute_chunk, identity
+    from bhq.engine.sweep.store import _FORMAT, compute_chunk, identity
 
     work.create({"format": _FORMAT, "identity": identity(specs), "planned": [
         {"controller": s.controller, "dt": s.dt, "dt_reach": s.dt_reach, "dt_info": s.dt_info}
@@ -491,7 +491,7 @@ def test_resume_reruns_failed_chunks_and_reuses_the_steps(
     work folder keeps the failed chunk (status error) and the planned steps.  --resume
     without the fault runs the failed chunk again and the missing ones, without a second
     step check, and ends with the reference runs.csv."""
-    from bhq.engine import sweep
+    from bhq.engine.sweep import core as sweep
 
     monkeypatch.setattr(sweep, "run_chunk", sweep.run_chunk)
     _raise_on_robot_5()

@@ -1,4 +1,4 @@
-"""Configuration (bhq.engine.settings): paper defaults, TOML loading, unknown keys, the
+"""Configuration (bhq.engine.config): paper defaults, TOML loading, unknown keys, the
 parameter maps ``param``/``plant``, validation, --print-config."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import tomllib
 
 import numpy as np
 import pytest
-from bhq.engine.models import load_model
-from bhq.engine.run import build
-from bhq.engine.settings import SETTINGS, SimConfig, load_toml, merge, to_toml, valid_keys, validate
+from bhq.engine.config import SETTINGS, SimConfig, load_toml, merge, to_toml, valid_keys, validate
+from bhq.engine.model.load import load_model
+from bhq.engine.run.simulate import build
 
 from bhq.errors import BhqError
 

@@ -1,4 +1,4 @@
-"""The disturbance spec of `--disturbance` (Eq. 38), bhq.engine.disturbance: parsing, the
+"""The disturbance spec of `--disturbance` (Eq. 38), bhq.engine.model.disturbance: parsing, the
 values on n input channels (one run and a batch), the bound, errors."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from bhq.engine.disturbance import MAX_TORQUE, PAPER_DISTURBANCE, parse_disturbance
+from bhq.engine.model.disturbance import MAX_TORQUE, PAPER_DISTURBANCE, parse_disturbance
 
 from bhq.errors import BhqError
 

@@ -1,4 +1,4 @@
-"""The generated closed loops and the batch machinery built on them (bhq.engine.loop, .batch,
+"""The generated closed loops and the batch machinery built on them (bhq.engine.model.loop, .batch,
 .setvalued): one implementation of every law, checked against itself and its mathematics.
 
 Every law is generated once (bhq.codegen.loops) as a batch function and a scalar form
@@ -13,7 +13,8 @@ import math
 
 import numpy as np
 import pytest
-from bhq.engine.batch import (
+from bhq.engine.config import SimConfig, gain_vector, merge
+from bhq.engine.integrate.batch import (
     DIVERGED,
     GIMBAL_LOCK,
     NEAR_SINGULAR,
@@ -26,11 +27,10 @@ from bhq.engine.batch import (
     integrate,
     integrate_rk4,
 )
-from bhq.engine.models import load_model
-from bhq.engine.paths import load_path
-from bhq.engine.run import build
-from bhq.engine.settings import SimConfig, gain_vector, merge
-from bhq.engine.setvalued import SMCStep, integrate_smc, solve_switch
+from bhq.engine.integrate.setvalued import SMCStep, integrate_smc, solve_switch
+from bhq.engine.model.load import load_model
+from bhq.engine.run.simulate import build
+from bhq.engine.tasks.paths import load_path
 
 N = 24
 

@@ -11,9 +11,9 @@ import pickle
 
 import numpy as np
 import pytest
-from bhq.engine.adaptive import AdaptiveSettings, integrate_adaptive
-from bhq.engine.run import build, run_sim
-from bhq.engine.settings import SimConfig, merge
+from bhq.engine.config import SimConfig, merge
+from bhq.engine.integrate.adaptive import AdaptiveSettings, integrate_adaptive
+from bhq.engine.run.simulate import build, run_sim
 
 from bhq.errors import BhqError
 
@@ -110,7 +110,7 @@ def test_a_single_path_run_integrates_the_fused_loop(monkeypatch):
     """bhq sim on a built-in path evaluates ``<loop>__<path>`` and never the generic loop
     with the path apart (the task's input is the loop's own: ``scalar_input`` is None); a
     path made of pieces feeds the generic loop segment by segment."""
-    from bhq.engine.adaptive import AdaptiveSettings, integrate_adaptive
+    from bhq.engine.integrate.adaptive import AdaptiveSettings, integrate_adaptive
 
     cfg = _cfg(path="parabola", controller="pd", model="ball", t_end=2.0)
     b = build(cfg)
@@ -124,7 +124,7 @@ def test_a_single_path_run_integrates_the_fused_loop(monkeypatch):
             return _fn(*a)
 
         monkeypatch.setattr(mod, name, counted)
-    from bhq.engine import fusion
+    from bhq.engine.model import fusion
 
     monkeypatch.setattr(fusion, "_CACHE", {})
     b = build(cfg)  # the loop binds the counted functions
@@ -136,7 +136,7 @@ def test_a_single_path_run_integrates_the_fused_loop(monkeypatch):
 
 
 def test_formula_path_pickles_without_sympy_and_evaluates_the_same():
-    from bhq.engine.paths import load_path
+    from bhq.engine.tasks.paths import load_path
 
     p = load_path("x**2/25 + y**2/9 - 1")
     q = pickle.loads(pickle.dumps(p))
@@ -147,7 +147,7 @@ def test_formula_path_pickles_without_sympy_and_evaluates_the_same():
 
 # -- DOP853 on lists -----------------------------------------------------------------------
 def test_dop853_tableau_is_scipys():
-    from bhq.engine import dop853 as d
+    from bhq.engine.integrate import dop853 as d
     from scipy.integrate._ivp import dop853_coefficients as c
 
     np.testing.assert_array_equal(np.array(d.C), c.C)
@@ -173,7 +173,7 @@ def test_dop853_on_lists_agrees_with_scipys(rtol, atol, tol):
     interpolant 52 ms outside its own step (9.2e-10 off).  Measured on the common part:
     1.2e-13 (rtol 1e-8; final states 2.7e-14) and 6.6e-14 (rtol 1e-12; final 6.6e-14)."""
     import scipy.integrate as si
-    from bhq.engine.dop853 import DOP853
+    from bhq.engine.integrate.dop853 import DOP853
 
     b = build(_cfg(path="parabola", controller="pd", model="paper"))
     f, ny = b.loop.scalar(), b.loop.n_y
@@ -195,10 +195,10 @@ def test_dop853_on_lists_agrees_with_scipys(rtol, atol, tol):
 
 # -- Radau without SciPy ------------------------------------------------------------------
 def test_radau_agrees_with_scipys_on_a_stiff_oscillator():
-    """bhq.engine.radau against scipy.integrate.Radau (an independent engine) on the Van der
+    """bhq.engine.integrate.radau against scipy.integrate.Radau (an independent engine) on the Van der
     Pol oscillator with mu = 1000 (stiff): the same solution within the tolerance over
     relaxation cycles, in a comparable number of steps."""
-    from bhq.engine.radau import Radau
+    from bhq.engine.integrate.radau import Radau
     from scipy.integrate import solve_ivp
 
     mu = 1000.0
@@ -239,7 +239,7 @@ def test_radau_agrees_with_scipys_on_the_smc_boundary_layer():
     assert a.status == c.status == "ok" and a.t.shape == c.t.shape
     scale = cfg.atol + cfg.rtol * np.abs(c.Y)
     # measured 1.8 tolerance units (an AVX2 machine; 34 before bhq's check probed the
-    # samples of its steps: bhq.engine.adaptive._estimate)
+    # samples of its steps: bhq.engine.integrate.adaptive._estimate)
     assert np.max(np.abs(a.Y - c.Y) / scale) < 20
     a, c = run("Radau", False), run(si.Radau, False)
     assert 0.9 < a.nfev / c.nfev < 1.1 and abs(a.n_steps - c.n_steps) <= 0.05 * c.n_steps
@@ -257,7 +257,7 @@ def _fresh(code: str) -> list[str]:
 
 def test_a_boundary_layer_run_does_not_import_scipy():
     code = (
-        "import sys; from bhq.engine.run import run_sim; from bhq.engine.settings import "
+        "import sys; from bhq.engine.run.simulate import run_sim; from bhq.engine.config import "
         "SimConfig, merge; r = run_sim(merge(SimConfig(), {'controller': 'smc', "
         "'boundary_layer': 0.01, 't_end': 1.0, 'plot': False}), progress=False); "
         "print(r.metrics['integrator_method'], 'scipy.integrate' in sys.modules)"
@@ -274,8 +274,8 @@ def _scaled_errors(dense_check: bool, cfg=None, method: str = "DOP853"):
     tight-tolerance run (SciPy's solver of the same name), in the solver's units
     atol + rtol |y|; default the 60 s parabola PD run."""
     import scipy.integrate as si
-    from bhq.engine.dop853 import DOP853
-    from bhq.engine.radau import Radau
+    from bhq.engine.integrate.dop853 import DOP853
+    from bhq.engine.integrate.radau import Radau
 
     cfg = cfg or _cfg(path="parabola", controller="pd", model="ball")
     b = build(cfg)
@@ -333,7 +333,7 @@ def test_bhq_sim_with_dop853_does_not_import_scipy():
 
 # -- the compiled backend --------------------------------------------------------------------
 def _sweep(controller: str, model: str, n: int, t_end: float, **kw):
-    from bhq.engine.sweep import _loop, _robots, build_specs, sample
+    from bhq.engine.sweep.core import _loop, _robots, build_specs, sample
 
     cfg = _cfg(path="circle", model=model, n=n, vary=("m=2:0.2", "I=6.67e-4:1e-4"),
                disturbance_amplitude="0:6", amplitude_levels=4, t_end=t_end, seed=2, **kw)  # fmt: skip
@@ -357,8 +357,8 @@ def _same(a, c):
 def test_compiled_rk4_equals_the_numpy_engine(controller, model):
     """The compiled RK4 batch loop against the NumPy engine: statuses and reasons equal,
     every per-robot figure within 1e-12 relative (diverging and locking robots included)."""
-    from bhq.engine import compiled
-    from bhq.engine.batch import Bounds, integrate_rk4
+    from bhq.engine.integrate import compiled
+    from bhq.engine.integrate.batch import Bounds, integrate_rk4
 
     lp, rob = _sweep(controller, model, 24, 8.0)
     a = integrate_rk4(lp, rob, 8.0, 0.025, Bounds(), backend="numpy")
@@ -380,8 +380,8 @@ def _identical(a, c):
 def test_compiled_pilots_split_over_threads_give_the_same_runs(controller):
     """The step check's pilots run in threads (the drivers release the GIL): every robot's
     result, and the counts, are bit for bit those of one thread (each row on its own)."""
-    from bhq.engine.batch import Bounds, integrate_rk4
-    from bhq.engine.setvalued import integrate_smc
+    from bhq.engine.integrate.batch import Bounds, integrate_rk4
+    from bhq.engine.integrate.setvalued import integrate_smc
 
     lp, rob = _sweep(controller, "paper", 13, 4.0)
     if controller == "smc":
@@ -398,8 +398,8 @@ def test_compiled_pilots_split_over_threads_give_the_same_runs(controller):
 @pytest.mark.parametrize("model,bl", [("paper", None), ("paper", 0.02), ("ball", None)])
 def test_compiled_smc_equals_the_numpy_scheme(model, bl):
     """The compiled set-valued step (switch solve included) against the NumPy scheme."""
-    from bhq.engine.batch import Bounds
-    from bhq.engine.setvalued import integrate_smc
+    from bhq.engine.integrate.batch import Bounds
+    from bhq.engine.integrate.setvalued import integrate_smc
 
     lp, rob = _sweep("smc", model, 12, 4.0, boundary_layer=bl)
     a = integrate_smc(lp, rob, 4.0, 0.0125, 2e-4, Bounds(), backend="numpy")
@@ -493,7 +493,7 @@ def test_compiled_sweep_writes_the_same_runs_csv(tmp_path):
 
 
 def test_backend_numba_without_numba_is_a_one_line_error(monkeypatch):
-    from bhq.engine import compiled
+    from bhq.engine.integrate import compiled
 
     monkeypatch.setattr(compiled, "_AVAILABLE", False)
     with pytest.raises(BhqError, match="numba is not installed"):
@@ -507,7 +507,7 @@ def test_auto_backend_of_a_short_sim_does_not_load_numba():
     """A short `bhq sim` never loads numba under auto (its import would cost more than the
     run): the set-valued SMC runs the drivers interpreted, DOP853 on lists."""
     code = (
-        "import sys; from bhq.engine.run import run_sim; from bhq.engine.settings import "
+        "import sys; from bhq.engine.run.simulate import run_sim; from bhq.engine.config import "
         "SimConfig, merge; r = [run_sim(merge(SimConfig(), {'path': 'circle', 'controller': c, "
         "'model': 'paper', 't_end': 2.0, 'plot': False})) for c in ('smc', 'pd')]; "
         "print(*[x.metrics['backend'] for x in r], 'numba' in sys.modules)"
@@ -535,7 +535,7 @@ def test_interpreted_smc_driver_records_what_the_numpy_scheme_records(model):
 
 def test_interpreted_driver_falls_back_to_numpy_where_cpython_raises(monkeypatch):
     """CPython raises where NumPy's rules give inf/nan: the run is the NumPy scheme's."""
-    from bhq.engine import compiled
+    from bhq.engine.integrate import compiled
 
     def boom(*args, **kw):
         raise ZeroDivisionError("float division by zero")
@@ -549,7 +549,7 @@ def test_interpreted_driver_falls_back_to_numpy_where_cpython_raises(monkeypatch
 
 
 def test_interpreted_driver_takes_only_runs_that_end_well_within_the_deadline():
-    from bhq.engine import setvalued
+    from bhq.engine.integrate import setvalued
 
     assert setvalued.interpreted_fits(None, 1e4)
     assert not setvalued.interpreted_fits(None, 2 * setvalued.INTERPRETED_MAX_STEPS)
@@ -561,7 +561,7 @@ def test_interpreted_driver_takes_only_runs_that_end_well_within_the_deadline():
 
 def test_a_run_too_long_for_the_interpreted_driver_is_the_numpy_schemes(monkeypatch):
     """bhq sim decides before the run (so that the NumPy scheme shows its progress)."""
-    from bhq.engine import setvalued
+    from bhq.engine.integrate import setvalued
 
     monkeypatch.setattr(setvalued, "INTERPRETED_MAX_STEPS", 10)
     res = run_sim(_cfg(**{**_FIG9, "model": "paper", "t_end": 1.0}))
@@ -571,7 +571,7 @@ def test_a_run_too_long_for_the_interpreted_driver_is_the_numpy_schemes(monkeypa
 # -- the step check ----------------------------------------------------------------------------
 def test_step_check_runs_identical_pilots_once():
     """Robots with equal sampled values are one pilot; varied robots stay distinct."""
-    from bhq.engine.sweep import build_specs, distinct_pilots, pilot_indices, plan
+    from bhq.engine.sweep.core import build_specs, distinct_pilots, pilot_indices, plan
 
     same = build_specs(_cfg(path="circle", model="paper", n=50, t_end=2.0), ("pd",))[0]
     assert len(pilot_indices(same)) == 8
@@ -585,9 +585,9 @@ def test_step_check_runs_identical_pilots_once():
 
 # -- figures -------------------------------------------------------------------------------------
 def test_figures_from_the_worker_are_the_inline_figures():
-    """The figure drawers (bhq.engine.figworker) give the same PNG bytes as drawing here."""
-    from bhq.engine.figworker import FigureWorker, usable
-    from bhq.engine.plots import figure_data, figure_names, render_run
+    """The figure drawers (bhq.engine.figures.worker) give the same PNG bytes as drawing here."""
+    from bhq.engine.figures.plots import figure_data, figure_names, render_run
+    from bhq.engine.figures.worker import FigureWorker, usable
 
     res = run_sim(_cfg(path="x**2/25 + y**2/9 - 1", controller="pd", model="paper", t_end=4.0))
     data = figure_data(res)

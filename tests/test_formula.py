@@ -226,7 +226,7 @@ def test_check_size_refuses_expressions_beyond_max_ops():
 def test_a_formula_whose_derivatives_are_too_large_is_rejected_fast():
     """12 nested sines are 111 characters; their first and second derivatives are > 6000
     operations: refused before the (slow) code generation."""
-    from bhq.engine.paths import load_path
+    from bhq.engine.tasks.paths import load_path
 
     text = "x*y"
     for _ in range(12):

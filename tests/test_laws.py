@@ -6,7 +6,7 @@ from __future__ import annotations
 import functools
 import importlib
 
-import bhq.engine.paths as cp
+import bhq.engine.tasks.paths as cp
 import numpy as np
 import pytest
 import sympy as sp

@@ -1,5 +1,5 @@
-"""Outputs: trajectory.csv, metrics.json, figures (bhq.engine.outputs) and run folders
-(bhq.engine.rundir): one folder per run, replaced as a whole, with config.toml and command.txt;
+"""Outputs: trajectory.csv, metrics.json, figures (bhq.engine.run.outputs) and run folders
+(bhq.engine.run.folders): one folder per run, replaced as a whole, with config.toml and command.txt;
 unwritable folders; the progress bar."""
 
 from __future__ import annotations
@@ -13,10 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bhq.engine.models import load_model
-from bhq.engine.outputs import check_writable, csv_columns, render_csv, render_metrics
-from bhq.engine.run import run_sim
-from bhq.engine.rundir import (
+from bhq.engine.config import SimConfig, load_toml, merge
+from bhq.engine.model.load import load_model
+from bhq.engine.run.folders import (
     MARKER,
     RECORD_FILES,
     default_run_dir,
@@ -24,7 +23,8 @@ from bhq.engine.rundir import (
     write_folder,
     write_run,
 )
-from bhq.engine.settings import SimConfig, load_toml, merge
+from bhq.engine.run.outputs import check_writable, csv_columns, render_csv, render_metrics
+from bhq.engine.run.simulate import run_sim
 
 from bhq.errors import BhqError
 
@@ -291,7 +291,7 @@ def test_render_metrics_writes_non_finite_numbers_as_null():
 
 
 def test_progress_quiet_without_tty():
-    from bhq.engine.progress import Progress
+    from bhq.engine.run.progress import Progress
 
     buf = io.StringIO()
     p = Progress(10.0, enabled=None, stream=buf)
@@ -302,7 +302,7 @@ def test_progress_quiet_without_tty():
 
 
 def test_progress_draws_on_tty_after_delay(monkeypatch):
-    import bhq.engine.progress as pr
+    import bhq.engine.run.progress as pr
 
     class TTY(io.StringIO):
         def isatty(self):

@@ -7,7 +7,7 @@ import time
 
 import pytest
 from bhq.engine.paper import SCENARIOS, run_paper
-from bhq.engine.rundir import MARKER, write_folder
+from bhq.engine.run.folders import MARKER, write_folder
 
 from bhq.errors import BhqError
 

@@ -1,5 +1,5 @@
 """Built-in paths (bhq.codegen.paths → generated/paths.py) and the run-time loader
-(bhq.engine.paths): a built-in name, a formula, or an unknown path."""
+(bhq.engine.tasks.paths): a built-in name, a formula, or an unknown path."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import bhq.engine.paths as cp
+import bhq.engine.tasks.paths as cp
 import numpy as np
 import pytest
 import sympy as sp
@@ -223,7 +223,7 @@ def test_describe_and_format_paths_table_list_every_builtin_path():
 def test_loading_a_builtin_path_does_not_import_sympy_in_a_fresh_process():
     env = dict(os.environ)
     code = (
-        "import bhq.engine.paths as p; p.load_path('parabola'); import sys; "
+        "import bhq.engine.tasks.paths as p; p.load_path('parabola'); import sys; "
         "assert 'sympy' not in sys.modules, 'sympy imported'"
     )
     res = subprocess.run(
@@ -234,7 +234,7 @@ def test_loading_a_builtin_path_does_not_import_sympy_in_a_fresh_process():
 
 def test_formula_path_off_its_domain_gives_nan_not_an_exception():
     """The scalar math path raises on sqrt(-1); the loader falls back to NumPy's nan."""
-    from bhq.engine.paths import load_path
+    from bhq.engine.tasks.paths import load_path
 
     p = load_path("sqrt(x) - y")
     fv = p(np.array([-1.0, 0.0]))

@@ -37,7 +37,7 @@ def test_an_unforeseen_failure_is_one_line_and_never_an_interrupt(
 ):
     """EOFError in particular: Click takes it for Ctrl-D and aborts; without a signal bhq
     must not say "interrupted" nor exit 130 (a damaged cache or chunk file ends early)."""
-    import bhq.engine.paths as paths
+    import bhq.engine.tasks.paths as paths
 
     monkeypatch.delenv("BHQ_TRACEBACK", raising=False)
     monkeypatch.setattr(paths, "format_paths_table", _raise(exc))
@@ -50,7 +50,7 @@ def test_an_unforeseen_failure_is_one_line_and_never_an_interrupt(
 
 
 def test_the_traceback_is_there_for_a_report_when_asked(monkeypatch, capsys):
-    import bhq.engine.paths as paths
+    import bhq.engine.tasks.paths as paths
 
     monkeypatch.setenv("BHQ_TRACEBACK", "1")
     monkeypatch.setattr(paths, "format_paths_table", _raise(ZeroDivisionError("x")))

@@ -1,5 +1,5 @@
 """Issue 20, "Nothing of the user's is ever deleted": the output folders of bhq sim, bhq sweep
-and bhq paper (bhq.engine.rundir, bhq.engine.sweepstore).
+and bhq paper (bhq.engine.run.folders, bhq.engine.sweep.store).
 
 An output folder is bhq's (absent, empty, or carrying bhq's marker ``.bhq-output`` of the same
 kind) or it is not touched; the current folder, the folders holding it and bhq's own source
@@ -24,7 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from bhq.engine.rundir import MARKER, check_output, write_folder
+from bhq.engine.run.folders import MARKER, check_output, write_folder
 
 from bhq.errors import BhqError
 
@@ -77,8 +77,8 @@ def _no_work(monkeypatch) -> None:
         raise AssertionError("work started before the output folder was checked")
 
     import bhq.engine.paper as paper
-    import bhq.engine.run as run
-    import bhq.engine.sweep as sweep
+    import bhq.engine.run.simulate as run
+    import bhq.engine.sweep.core as sweep
 
     monkeypatch.setattr(run, "run_sim", work)
     monkeypatch.setattr(sweep, "plan", work)
@@ -308,7 +308,7 @@ def test_a_symbolic_link_is_followed(capsys, tmp_path):
 def test_the_folder_is_checked_again_at_the_swap(capsys, tmp_path, monkeypatch):
     """The check before the run is made again under the lock at the swap: a folder that
     became the user's meanwhile is not replaced (one line, exit 2, no temporary left)."""
-    import bhq.engine.run as run
+    import bhq.engine.run.simulate as run
 
     out = tmp_path / "r"
     real = run.run_sim
@@ -413,7 +413,7 @@ def test_files_follow_the_umask(umask, file_mode, dir_mode, capsys, tmp_path):
 def interrupted(tmp_path_factory):
     """A sweep interrupted after its 2 chunks were stored (at the assembly), and the same
     sweep's runs.csv run through without interruption."""
-    import bhq.engine.sweepstore as store
+    import bhq.engine.sweep.store as store
 
     ref = tmp_path_factory.mktemp("ref") / "s"
     assert _main(*SWEEP, "--out", str(ref)) == 0

@@ -73,15 +73,15 @@ def test_recursion_error_anywhere_in_parsing_is_one_line(monkeypatch, what):
     monkeypatch.setattr(formula, "check_size", deep)
     with pytest.raises(BhqError, match="nested too deeply"):
         if what == "inputs":
-            from bhq.engine.formulas import time_functions
+            from bhq.engine.ondemand import time_functions
 
             time_functions("0.1*t, 0", 2)
         elif what == "trajectory":
-            from bhq.engine.references import load_reference
+            from bhq.engine.tasks.references import load_reference
 
             load_reference("cos(t), sin(t)")
         else:
-            from bhq.engine.paths import load_path
+            from bhq.engine.tasks.paths import load_path
 
             load_path("x**2 + y**2 - 4")
 
@@ -90,7 +90,7 @@ def test_trajectory_formula_has_the_time_bound_of_a_path(monkeypatch):
     """--trajectory is differentiated under ``FORMULA_TIME_LIMIT`` like --path: work that
     does not end is abandoned with one line naming the bound."""
     import bhq.codegen.paths as cpaths
-    import bhq.engine.paths as paths
+    import bhq.engine.tasks.paths as paths
 
     def forever(*a, **k):  # 20 s of work (not endless: without the bound the test fails)
         end = time.monotonic() + 20
@@ -99,7 +99,7 @@ def test_trajectory_formula_has_the_time_bound_of_a_path(monkeypatch):
 
     monkeypatch.setattr(paths, "FORMULA_TIME_LIMIT", 0.3)
     monkeypatch.setattr(cpaths, "reference_derivatives", forever)
-    from bhq.engine.references import load_reference
+    from bhq.engine.tasks.references import load_reference
 
     t0 = time.monotonic()
     with pytest.raises(BhqError, match="longer than 0.3 s"):
@@ -147,9 +147,9 @@ def test_solver_with_a_nan_right_hand_side_fails_instead_of_shrinking_forever(so
     from bhq.engine.limits import wall_clock_limit
 
     if solver == "DOP853":
-        from bhq.engine.dop853 import DOP853 as cls
+        from bhq.engine.integrate.dop853 import DOP853 as cls
     else:
-        from bhq.engine.radau import Radau as cls
+        from bhq.engine.integrate.radau import Radau as cls
 
     def fun(t, y):
         return [math.nan, 0.0] if solver == "DOP853" else np.array([math.nan, 0.0])
@@ -161,9 +161,9 @@ def test_solver_with_a_nan_right_hand_side_fails_instead_of_shrinking_forever(so
 
 
 def _batch(controller: str, n: int = 3):
-    from bhq.engine.batch import Robots
-    from bhq.engine.run import build
-    from bhq.engine.settings import SimConfig
+    from bhq.engine.config import SimConfig
+    from bhq.engine.integrate.batch import Robots
+    from bhq.engine.run.simulate import build
 
     b = build(SimConfig(path="circle", controller=controller, model="paper", t_end=1.0))
     Y0 = np.repeat(b.y0[None, :], n, axis=0)
@@ -176,8 +176,8 @@ def test_batch_freezes_a_nan_robot_as_diverged(controller):
     """A robot whose state is NaN in the batch engine (RK4; the SMC's set-valued scheme) is
     frozen at once as diverged, its reason "not finite", and the others run on (formerly
     the whole batch was refused)."""
-    from bhq.engine.batch import REASONS, Bounds, integrate_rk4
-    from bhq.engine.setvalued import integrate_smc
+    from bhq.engine.integrate.batch import REASONS, Bounds, integrate_rk4
+    from bhq.engine.integrate.setvalued import integrate_smc
 
     b, robots = _batch(controller)
     if controller == "pd":
@@ -195,8 +195,8 @@ def test_time_limit_counts_from_the_start_of_the_run(monkeypatch):
     """The run's wall-clock bound covered the integration only: set-up (formulas compiled,
     the loop built) now counts too, so a set-up that used the whole limit leaves the
     integration one step, status interrupted."""
-    import bhq.engine.run as run
-    from bhq.engine.settings import SimConfig, merge
+    import bhq.engine.run.simulate as run
+    from bhq.engine.config import SimConfig, merge
 
     real = run.build
 
@@ -214,7 +214,7 @@ def test_time_limit_counts_from_the_start_of_the_run(monkeypatch):
 def test_animation_stops_at_the_runs_deadline(run_dir, tmp_path):
     """The animation of ``bhq sim --animate`` is inside the run's ``--time-limit``: past the
     deadline no more frames are drawn, the GIF is whole and the note says why."""
-    from bhq.engine.animate import animate_run
+    from bhq.engine.figures.animation import animate_run
     from PIL import Image, ImageSequence
 
     info = animate_run(run_dir, tmp_path / "a.gif", frames=50, mp4=False,
@@ -242,7 +242,7 @@ def test_waypoint_file_of_a_million_points_is_refused_before_any_work(capsys, tm
 def test_waypoint_file_over_the_row_cap_is_refused_at_its_first_row_too_many(tmp_path):
     """Companion: a file small in bytes but of more than MAX_WAYPOINTS rows is refused at
     the first row beyond the cap, naming it."""
-    from bhq.engine.paths import MAX_WAYPOINTS, load_path
+    from bhq.engine.tasks.paths import MAX_WAYPOINTS, load_path
 
     f = tmp_path / "many.csv"
     f.write_text("".join(f"{i},{i % 2}\n" for i in range(MAX_WAYPOINTS + 5)))
@@ -253,7 +253,7 @@ def test_waypoint_file_over_the_row_cap_is_refused_at_its_first_row_too_many(tmp
 def test_workers_beyond_the_cores_are_refused(capsys, tmp_path):
     """``--workers 300`` on this machine forked 300 processes: refused in one line naming
     the cores, before any work."""
-    from bhq.engine.settings import usable_cores
+    from bhq.engine.config import usable_cores
 
     line = _one_line(capsys, 2, "sweep", "--path", "circle", "--controller", "pd", "--model",
                      "paper", "--n", "4", "--t-end", "1", "--workers", str(usable_cores() + 1),
@@ -265,8 +265,8 @@ def test_workers_beyond_the_cores_are_refused(capsys, tmp_path):
 def test_local_pool_never_starts_more_processes_than_chunks_or_cores():
     """A library caller asking for 300 workers gets at most the cores, and a pool never
     starts more processes than it has chunks."""
-    from bhq.engine.executors import InProcess, LocalPool, open_executor
-    from bhq.engine.settings import usable_cores
+    from bhq.engine.config import usable_cores
+    from bhq.engine.sweep.executors import InProcess, LocalPool, open_executor
 
     ex = open_executor(None, 300)
     assert isinstance(ex, InProcess) or ex.slots <= usable_cores()
@@ -293,7 +293,7 @@ def run_dir(tmp_path_factory) -> Path:
 
 def test_frames_beyond_the_cap_are_refused(capsys, run_dir):
     """``bhq animate --frames`` had no cap: beyond MAX_FRAMES, one line, nothing written."""
-    from bhq.engine.animate import MAX_FRAMES
+    from bhq.engine.figures.animation import MAX_FRAMES
 
     line = _one_line(capsys, 2, "animate", str(run_dir), "--frames", str(MAX_FRAMES + 1))
     assert "--frames" in line and f"at most {MAX_FRAMES}" in line
@@ -303,7 +303,7 @@ def test_frames_beyond_the_cap_are_refused(capsys, run_dir):
 def test_animation_gif_honours_the_umask(run_dir, tmp_path):
     """animation.gif was written with mkstemp's mode 0600: under umask 022 it is 0644.  The
     streamed GIF holds every frame drawn, at the frame rate asked for."""
-    from bhq.engine.animate import animate_run
+    from bhq.engine.figures.animation import animate_run
     from PIL import Image, ImageSequence
 
     old = os.umask(0o022)
@@ -322,7 +322,7 @@ def test_animation_gif_honours_the_umask(run_dir, tmp_path):
 # mark of the forking parent across exec).
 _RSS = """
 import sys
-from bhq.engine.animate import animate_run
+from bhq.engine.figures.animation import animate_run
 animate_run(sys.argv[1], sys.argv[2], frames=int(sys.argv[3]), mp4=False)
 status = open("/proc/self/status").read().split("VmHWM:")[1]
 print(int(status.split()[0]))
@@ -421,8 +421,8 @@ def test_signal_ends_paper_and_every_child_within_2s(tmp_path, sig, code):
 def test_animate_never_overwrites_a_users_file(capsys, run_dir, tmp_path):
     """``bhq animate RUN --out movie.gif`` over a GIF the user made: one line, exit 2, the
     file byte for byte as it was; an animation bhq wrote there before (it carries
-    :data:`~bhq.engine.animate.MARK`) is replaced."""
-    from bhq.engine.animate import MARK
+    :data:`~bhq.engine.figures.animation.MARK`) is replaced."""
+    from bhq.engine.figures.animation import MARK
 
     mine = tmp_path / "movie.gif"
     mine.write_bytes(b"GIF89a my own animation")
@@ -471,7 +471,7 @@ def test_a_non_finite_controller_torque_is_named():
     input and its value (the message was built with a wrong call and raised instead)."""
     from types import SimpleNamespace
 
-    from bhq.engine.adaptive import _nonfinite_cause
+    from bhq.engine.integrate.adaptive import _nonfinite_cause
 
     model = SimpleNamespace(input_names=("tau1", "tau2"), q_names=("x",), v_names=("v",))
     loop = SimpleNamespace(controller="pd", slices={"tau": slice(2, 4)}, kinematic=False,

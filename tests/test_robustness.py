@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bhq.engine.models import load_model
-from bhq.engine.settings import SimConfig, merge
+from bhq.engine.config import SimConfig, merge
+from bhq.engine.model.load import load_model
 
 from bhq.errors import BhqError
 
@@ -98,7 +98,7 @@ def test_runaway_formula_is_refused_within_its_time_bound(capsys, tmp_path, monk
     rejected; a 427-character one takes 40 s and then gives a traceback": differentiating a
     formula is under a time bound (and its derivatives under MAX_OPS); one line, exit 2.
     The bound is lowered here to keep the test short (its default is 5 s)."""
-    import bhq.engine.paths as paths
+    import bhq.engine.tasks.paths as paths
 
     monkeypatch.setattr(paths, "FORMULA_TIME_LIMIT", 0.5)
     t0 = time.monotonic()
@@ -116,7 +116,7 @@ def test_formula_whose_derivatives_are_too_large_is_refused(capsys, tmp_path):
 
 def test_formula_bounds_companion_a_long_sane_formula_is_accepted():
     """Companion: a 442-character sum of the same terms is differentiated within the bound."""
-    from bhq.engine.paths import load_path
+    from bhq.engine.tasks.paths import load_path
 
     text = " + ".join(f"sin(x*y+{i})**64" for i in range(1, 26)) + " - 1"
     assert len(text) > 400
@@ -211,7 +211,7 @@ def test_progress_is_drawn_after_one_second(monkeypatch):
     DELAY = 1 s, not before (a fake clock)."""
     import io
 
-    import bhq.engine.progress as pr
+    import bhq.engine.run.progress as pr
 
     class TTY(io.StringIO):
         def isatty(self):
@@ -361,7 +361,7 @@ def test_signal_ends_sim_with_one_line(tmp_path, sig, code):
 def test_numpy_warnings_never_reach_the_terminal(capsys, tmp_path, monkeypatch):
     """Item "numpy RuntimeWarnings leak to the terminal": a NumPy floating-point warning
     raised inside a command is not printed (the engine reports non-finite values itself)."""
-    import bhq.engine.run as run
+    import bhq.engine.run.simulate as run
 
     real = run.compute_metrics
 
@@ -468,7 +468,7 @@ def test_default_folder_names_do_not_collide():
     """Item "Default folder names collide: "x**2/36 + y**2/16 - 1" and "x*2/36 + y*2/16 - 1"
     both write to out/x-2-36-y-2-16-1-pd; the README's three circle-SMC commands overwrite
     one another"."""
-    from bhq.engine.rundir import default_run_dir
+    from bhq.engine.run.folders import default_run_dir
 
     def folder(**kw) -> Path:
         cfg = merge(SimConfig(), kw)
@@ -560,7 +560,7 @@ def test_corrupted_generated_module_at_sim_time_is_one_line(capsys, tmp_path, ki
 def test_minus_formulas_are_formulas_not_names(text):
     """Item "--path x-3 (no spaces) is taken for a path name ("unknown path 'x-3'"), as are
     x-y, y-5"."""
-    from bhq.engine.paths import load_path
+    from bhq.engine.tasks.paths import load_path
 
     p = load_path(text)
     assert not p.builtin
@@ -570,7 +570,7 @@ def test_minus_formulas_are_formulas_not_names(text):
 
 def test_minus_formulas_companion_a_misspelt_name_is_still_unknown():
     """Companion: a name-like text that is no formula is still "unknown path"."""
-    from bhq.engine.paths import load_path
+    from bhq.engine.tasks.paths import load_path
 
     with pytest.raises(BhqError, match="unknown path 'circel'"):
         load_path("circel")
@@ -581,7 +581,7 @@ def test_minus_formulas_companion_a_misspelt_name_is_still_unknown():
 def test_output_folder_is_checked_before_the_run(capsys, tmp_path, monkeypatch):
     """Item "The output folder is checked only after the integration (--out /proc/x after
     7 s of work)": the folder is probed first; the run is never started."""
-    import bhq.engine.run as run
+    import bhq.engine.run.simulate as run
 
     def never(*a, **k):
         raise AssertionError("the run started although its folder cannot be written")
@@ -607,7 +607,7 @@ def test_a_run_that_does_not_converge_does_not_say_ok(capsys, tmp_path):
 def test_regular_model_does_not_report_a_gimbal_lock(capsys, tmp_path):
     """Item "A paper-model run reports "gimbal lock ... Mbar is singular" near beta ~ 0, where
     that model's Mbar is regular: name the real cause"."""
-    from bhq.engine.batch import DIVERGED, GIMBAL_LOCK, REASONS, classify
+    from bhq.engine.integrate.batch import DIVERGED, GIMBAL_LOCK, REASONS, classify
 
     f = np.zeros(2, dtype=bool)
     accel = np.array([True, True])
@@ -628,8 +628,8 @@ def test_regular_model_does_not_report_a_gimbal_lock(capsys, tmp_path):
 def test_boundary_layer_zero_is_the_exact_sgn(tmp_path):
     """Item "--boundary-layer 0 is exact sgn in sweep and an error in sim": 0 is the exact
     sgn in sim (the set-valued scheme) as in sweep."""
-    from bhq.engine.run import run_sim
-    from bhq.engine.settings import resolve_method, validate
+    from bhq.engine.config import resolve_method, validate
+    from bhq.engine.run.simulate import run_sim
 
     cfg = merge(SimConfig(), {"path": "circle", "controller": "smc", "model": "paper",
                               "boundary_layer": 0.0, "t_end": 1.0})  # fmt: skip
@@ -685,7 +685,7 @@ def test_version_and_uncut_command_summaries():
 def test_default_sweep_folder_is_ignored_by_git():
     """Item "the README's sweep writes sweep/ into the checkout, which .gitignore does not
     cover": a sweep's default folder is under out/, which .gitignore covers."""
-    from bhq.engine.sweep import build_specs, default_sweep_dir
+    from bhq.engine.sweep.core import build_specs, default_sweep_dir
 
     cfg = merge(SimConfig(), {"path": "circle", "controller": "pd", "n": 10})
     d = default_sweep_dir(cfg, build_specs(cfg, ("pd",)))
@@ -772,7 +772,7 @@ _RESULTS: dict[str, object] = {}
 
 
 def _res(key: str):
-    from bhq.engine.run import run_sim
+    from bhq.engine.run.simulate import run_sim
 
     if key not in _RESULTS:
         _RESULTS[key] = run_sim(merge(SimConfig(), _FIG_RUNS[key]))
@@ -780,7 +780,7 @@ def _res(key: str):
 
 
 def _run_figs(key: str) -> dict:
-    from bhq.engine import plots
+    from bhq.engine.figures import plots
 
     return plots.draw_run(plots.figure_data(_res(key)))
 
@@ -809,8 +809,8 @@ def test_run_figures_nothing_cut_off_covered_or_unexplained(key):
 def test_degenerate_runs_still_get_their_figures(kw):
     """Item "nothing crashes" for the figures: a run that never leaves its path, one whose
     data end at t = 0 and an open loop are drawn without an error, and readably."""
-    from bhq.engine import plots
-    from bhq.engine.run import run_sim
+    from bhq.engine.figures import plots
+    from bhq.engine.run.simulate import run_sim
 
     res = run_sim(merge(SimConfig(), kw))
     figs = plots.draw_run(plots.figure_data(res))
@@ -825,7 +825,7 @@ def test_degenerate_runs_still_get_their_figures(kw):
 def test_layout_check_companion_flags_a_bad_figure():
     """Companion: the checker above flags a label off the canvas, a legend over the data
     and an unexplained stop marker (it can fail)."""
-    from bhq.engine.plots import new_figure
+    from bhq.engine.figures.plots import new_figure
 
     fig = new_figure(4.0, 3.0)
     ax = fig.add_axes((0.15, 0.02, 0.8, 0.9))  # no room for the x label
@@ -871,7 +871,7 @@ def test_smc_torque_start_up_has_its_own_panel_and_tau1_tau2_differ():
 
 def test_start_up_split_companion_no_spike_no_panel():
     """Companion: a torque without a start-up spike keeps one panel (the rule can say no)."""
-    from bhq.engine.plots import startup_split
+    from bhq.engine.figures.plots import startup_split
 
     t = np.linspace(0, 30, 1501)
     assert startup_split([t], [np.column_stack([5 * np.sin(t), 5 * np.cos(t)])]) is None
@@ -906,8 +906,8 @@ def test_path_figure_shows_the_whole_path_and_names_disturbance_and_model_error(
 def test_whole_path_companion_unbounded_paths_and_jumps():
     """Companion: an unbounded path is shown over the square near the run, not its whole
     length; the jump of circle-line at x = 1 is not drawn as a piece of the path."""
-    from bhq.engine.paths import load_path
-    from bhq.engine.plots import SEARCH_HALF, path_view
+    from bhq.engine.figures.plots import SEARCH_HALF, path_view
+    from bhq.engine.tasks.paths import load_path
 
     xy = np.array([[3.0, 3.0], [2.6, 3.05]])
     v = path_view(load_path("line"), xy)
@@ -935,7 +935,7 @@ def test_whole_path_companion_unbounded_paths_and_jumps():
 
 def _paper_runs(keys: tuple[str, ...]):
     from bhq.engine.paper import SCENARIOS, PaperRun, _summarise
-    from bhq.engine.run import run_sim
+    from bhq.engine.run.simulate import run_sim
 
     out = []
     for sc in SCENARIOS:
@@ -955,7 +955,7 @@ def test_paper_figures_nothing_cut_off_covered_or_unexplained():
     runs tau1 lies under tau2 and the start-up spike sets the scale" for Fig. 9 (five runs,
     three of them stopped) and Fig. 5 (engine/paper.py)."""
     from bhq.engine import paper
-    from bhq.engine.plots import rc
+    from bhq.engine.figures.plots import rc
 
     runs9 = _paper_runs(_FIG9)
     with rc():
@@ -1004,7 +1004,7 @@ def _hist_inputs(samples: dict[str, np.ndarray]):
 
 
 def _bar_widths(fig, color_index: int) -> list[float]:
-    from bhq.engine.plots import COLORS
+    from bhq.engine.figures.plots import COLORS
     from matplotlib.colors import to_rgb
 
     fig.canvas.draw()
@@ -1019,7 +1019,7 @@ def test_histogram_bins_come_from_the_data():
     """Item "final_error_hist.png shows no SMC bars when all values lie within 1e-9 of each
     other (bins thinner than a pixel): choose bins from the data, log-scaled where the
     values span decades"."""
-    from bhq.engine.plots import draw_sweep, hist_bins, sweep_data
+    from bhq.engine.figures.plots import draw_sweep, hist_bins, sweep_data
 
     rng = np.random.default_rng(1)
     pd_e = 10.0 ** rng.uniform(-4, 1.7, 30)  # spans decades
@@ -1039,7 +1039,7 @@ def test_histogram_bins_come_from_the_data():
 
 def test_histogram_bins_companion_linear_when_no_decades():
     """Companion: values within one decade get linear bins spanning them."""
-    from bhq.engine.plots import hist_bins
+    from bhq.engine.figures.plots import hist_bins
 
     e = np.linspace(1.0, 3.0, 50)
     edges, log = hist_bins([e])
@@ -1049,7 +1049,7 @@ def test_histogram_bins_companion_linear_when_no_decades():
 def test_decimation_keeps_every_peak():
     """Same figures item ("scales that show the part that matters", kept cheap): the
     decimated series keep each bucket's minimum and maximum, so a one-sample spike stays."""
-    from bhq.engine.plots import decimate
+    from bhq.engine.figures.plots import decimate
 
     t = np.linspace(0, 1, 200001)
     y = np.sin(40 * t)

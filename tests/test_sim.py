@@ -1,4 +1,4 @@
-"""Acceptance tests of `bhq sim` (bhq.engine.run): convergence and following, gimbal lock,
+"""Acceptance tests of `bhq sim` (bhq.engine.run.simulate): convergence and following, gimbal lock,
 divergence, statuses, bad input."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bhq.engine.run import build, run_sim
-from bhq.engine.settings import SimConfig, merge
+from bhq.engine.config import SimConfig, merge
+from bhq.engine.run.simulate import build, run_sim
 
 from bhq.errors import BhqError
 
@@ -239,8 +239,8 @@ def test_builtin_run_does_not_import_sympy():
     code = textwrap.dedent(
         """
         import sys
-        from bhq.engine.settings import SimConfig, merge
-        from bhq.engine.run import run_sim
+        from bhq.engine.config import SimConfig, merge
+        from bhq.engine.run.simulate import run_sim
         for ctrl in ("kinematic", "pd"):
             cfg = merge(SimConfig(), {"path": "parabola", "controller": ctrl, "t_end": 6.0})
             res = run_sim(cfg)
@@ -267,7 +267,7 @@ def test_sim_help_is_light():
         import sys
         import bhq.cli.app
         import bhq.cli.sim
-        import bhq.engine.settings
+        import bhq.engine.config
         heavy = [m for m in ("numpy", "scipy", "matplotlib", "sympy") if m in sys.modules]
         assert not heavy, heavy
         print("ok")
@@ -324,9 +324,9 @@ def test_run_stalled_at_the_switch_of_a_piecewise_path_stops_cleanly(monkeypatch
     along the circle at R C ≈ 5 mm/s) and keeps its data.  (The built-in circle-line is a
     path made of pieces and does not stall: tests/test_tracking.py.)
     """
-    import bhq.engine.adaptive
+    import bhq.engine.integrate.adaptive
 
-    monkeypatch.setattr(bhq.engine.adaptive, "STALL_WINDOW", 1000)
+    monkeypatch.setattr(bhq.engine.integrate.adaptive, "STALL_WINDOW", 1000)
     res = run_sim(SimConfig(path=F4_ONE_F, controller="kinematic", t_end=500))
     _one_line_stop(res, "stalled")
     assert 300 < res.t_stop < 500

@@ -4,7 +4,7 @@ Scenario of the paper's Figs. 9-10 (docs/derivation.md §§5-6): the circle from
 q(0) = [3, 3, 0, 0, 0], τ_d = 5 sin t on both channels, and a model error (plant
 m = 2.4 kg against the controller's 2 kg).  Distances to the circle are
 | sqrt(x² + y²) − 4 | (not e_p).  `bhq sim` integrates the exact sgn with the set-valued
-implicit Euler of bhq.engine.setvalued (on a batch of one: the code of `bhq sweep`) and
+implicit Euler of bhq.engine.integrate.setvalued (on a batch of one: the code of `bhq sweep`) and
 sat(s/ε) with Radau.
 """
 
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bhq.engine.run import build, run_sim
-from bhq.engine.settings import SimConfig, load_toml, merge, to_toml
+from bhq.engine.config import SimConfig, load_toml, merge, to_toml
+from bhq.engine.run.simulate import build, run_sim
 
 from bhq.errors import BhqError
 

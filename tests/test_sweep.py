@@ -1,4 +1,4 @@
-"""Batch engine (bhq.engine.batch, .setvalued) and `bhq sweep` (bhq.engine.sweep): equivalence
+"""Batch engine (bhq.engine.integrate.batch, .setvalued) and `bhq sweep` (bhq.engine.sweep.core): equivalence
 with `bhq sim`, determinism, isolation, errors."""
 
 from __future__ import annotations
@@ -8,13 +8,13 @@ import pickle
 
 import numpy as np
 import pytest
-from bhq.engine.batch import Robots, choose_dt, choose_dt_rk4, integrate
-from bhq.engine.models import load_model
-from bhq.engine.run import build, run_sim
-from bhq.engine.rundir import write_folder
-from bhq.engine.settings import SimConfig, merge
-from bhq.engine.setvalued import choose_dt_smc, integrate_smc
-from bhq.engine.sweep import (
+from bhq.engine.config import SimConfig, merge
+from bhq.engine.integrate.batch import Robots, choose_dt, choose_dt_rk4, integrate
+from bhq.engine.integrate.setvalued import choose_dt_smc, integrate_smc
+from bhq.engine.model.load import load_model
+from bhq.engine.run.folders import write_folder
+from bhq.engine.run.simulate import build, run_sim
+from bhq.engine.sweep.core import (
     build_specs,
     parse_vary,
     plan,

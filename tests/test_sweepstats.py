@@ -1,4 +1,4 @@
-"""Streaming statistics of a sweep (bhq.engine.sweepstats): exact order statistics and
+"""Streaming statistics of a sweep (bhq.engine.sweep.statistics): exact order statistics and
 quantiles from chunks, counts in the order robots are counted one by one; and the
 progress of `bhq sweep` on a terminal from the first second."""
 
@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from bhq.engine.sweepstats import QUANTILES, Tally, order_statistics, quantiles
+from bhq.engine.sweep.statistics import QUANTILES, Tally, order_statistics, quantiles
 
 from tests.conftest import ROOT
 

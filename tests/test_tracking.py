@@ -13,11 +13,11 @@ from bhq.codegen.controllability import brackets
 from bhq.codegen.kinematics import Q
 from bhq.codegen.laws import R as R_SYM
 from bhq.codegen.laws import rolling_S
-from bhq.engine.batch import Robots, integrate_rk4
-from bhq.engine.paths import load_path, load_waypoints
-from bhq.engine.planner import parse_goal, plan_goal, rotation, rotation_angle, zyx
-from bhq.engine.run import build, run_sim
-from bhq.engine.settings import SimConfig, load_toml, merge
+from bhq.engine.config import SimConfig, load_toml, merge
+from bhq.engine.integrate.batch import Robots, integrate_rk4
+from bhq.engine.run.simulate import build, run_sim
+from bhq.engine.tasks.paths import load_path, load_waypoints
+from bhq.engine.tasks.planner import parse_goal, plan_goal, rotation, rotation_angle, zyx
 
 from bhq.errors import BhqError
 
@@ -167,8 +167,8 @@ def test_toml_list_of_tables_is_the_same_path(tmp_path):
 
 
 def test_outputs_of_a_path_made_of_pieces(tmp_path, circle_line):
-    from bhq.engine.outputs import csv_columns
-    from bhq.engine.rundir import write_run
+    from bhq.engine.run.folders import write_run
+    from bhq.engine.run.outputs import csv_columns
 
     res = circle_line
     cols = csv_columns(res)
@@ -446,7 +446,7 @@ def test_a_sweep_runs_each_task_per_robot(kw, vary, column):
     each switches / tracks / plans on its own, and succeeds by its task's rule."""
     from dataclasses import replace
 
-    from bhq.engine.sweep import build_specs, run_chunk
+    from bhq.engine.sweep.core import build_specs, run_chunk
 
     cfg = merge(SimConfig(), {**kw, "n": 3, "vary": (vary,), "seed": 4})
     spec = replace(build_specs(cfg, (kw["controller"],))[0], dt=0.01)

@@ -4,7 +4,7 @@ A controller is a :class:`bhq.codegen.loops.Controller`: its name, gain names, o
 states, the models it applies to, and the functions that generate its closed loop from a
 model's derivation.  To add one, write a module defining ``CONTROLLER`` and list it here;
 the run time learns about it from the generated module (``CONTROLLERS``, ``GAINS``,
-``STATES``) and maps its gain names to settings (:mod:`bhq.engine.settings`).
+``STATES``) and maps its gain names to settings (:mod:`bhq.engine.config`).
 """
 
 from __future__ import annotations

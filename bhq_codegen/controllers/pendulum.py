@@ -81,7 +81,7 @@ bends sooner.  With the paper's C = 0.05 rad/s (5 mm/s) k_eff = 0.0080 1/s: conv
 takes minutes, the turning geometry's time, not the controller's.  Where it converges and
 why, its limits and the literature it follows: docs/pendulum-control.md.
 
-Gains ``g`` (settings in :mod:`bhq.engine.settings`): C, k (the law; its eps is not used, the
+Gains ``g`` (settings in :mod:`bhq.engine.config`): C, k (the law; its eps is not used, the
 heading loop damps with |∇f|), K_h (``steer_rate``), w_l (``lean_rate``), w_j
 (``joint_rate``), lean_max (``lean_limit``), angle_max (``angle_limit``), tau_sat
 (``torque_limit``).

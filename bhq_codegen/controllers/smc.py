@@ -1,5 +1,5 @@
 """The adaptive sliding-mode controller of Eqs. (41)-(52), (57)-(58), and the pieces of its
-set-valued implicit Euler step (bhq.engine.setvalued)."""
+set-valued implicit Euler step (bhq.engine.integrate.setvalued)."""
 
 from __future__ import annotations
 
@@ -95,7 +95,7 @@ def _smc_step_args(cx: Ctx, with_sz: bool) -> tuple[Arg, ...]:
 
 def smc_implicit_function(cx: Ctx) -> Function:
     """``smc_implicit(y, fv, d, g, pc, pp, h)``: the inclusion G s⁺ + η ς⁺ = c of the
-    set-valued implicit Euler step (bhq.engine.setvalued)."""
+    set-valued implicit Euler step (bhq.engine.integrate.setvalued)."""
     d = cx.d
     P = _smc_pieces(cx)
     h = sp.Symbol("h_step", positive=True)
@@ -109,7 +109,7 @@ def smc_implicit_function(cx: Ctx) -> Function:
     c = Am * P["s"] + P["fP"] + T * f
     out = flat(sp.Matrix(list(G)), c, sp.Matrix([P["eta"]]))
     doc = (
-        "The set-valued implicit Euler step of the SMC (bhq.engine.setvalued): with\n"
+        "The set-valued implicit Euler step of the SMC (bhq.engine.integrate.setvalued): with\n"
         "T = Bbar_c Bbar_p^-1 and f = -Vbar_p v - Gbar_p - Bbar_p d, the step's inclusion is\n"
         "G s+ + eta zeta+ = c, G = T Mbar_p / h + K, c = T Mbar_p s / h + phi P_hat + T f,\n"
         "zeta+ in Sgn(s+) (or sat(s+/width)).  Returns [G (4, row-major) | c (2) | eta]."

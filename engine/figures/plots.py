@@ -5,7 +5,7 @@ A figure is made in two halves:
 * its **data** (NumPy only): :func:`figure_data` turns a run into a plain, picklable dict
   (decimated series, the path's zero lines in the window shown, titles), so that a
   separate process that has Matplotlib imported already can draw it
-  (:mod:`bhq.engine.figworker`);
+  (:mod:`bhq.engine.figures.worker`);
 * its **drawing**: :func:`draw_run` turns that dict into Matplotlib figures,
   :func:`png` into bytes.  :func:`render_plots` does both, in this process.
 
@@ -301,7 +301,7 @@ def startup_split(ts: list[np.ndarray], ys: list[np.ndarray]) -> dict[str, Any] 
 
 def disturbance_text(spec: str | None) -> str:
     """``sin:5:1`` → ``d = 5 sin(1 t) N m``; ``none`` → ``no disturbance``."""
-    from .disturbance import parse_disturbance
+    from bhq.engine.model.disturbance import parse_disturbance
 
     try:
         d = parse_disturbance(spec)
@@ -1085,7 +1085,7 @@ def bins_from_stats(stats: list[dict[str, float]], n_max: int = 30) -> tuple[np.
 
 def sweep_bins(tallies: list[Any], quants: list[dict[str, float] | None]):
     """:func:`bins_from_stats` from a sweep's streamed counts
-    (:class:`bhq.engine.sweepstats.Tally`) and the quartiles of its ``ok`` robots."""
+    (:class:`bhq.engine.sweep.statistics.Tally`) and the quartiles of its ``ok`` robots."""
     stats = []
     for t, q in zip(tallies, quants, strict=True):
         q = q or {}

@@ -54,7 +54,7 @@ __all__ = [
 #: ``torque``: the first-order torque filter of Eq. (29) or τ = τ_c.
 TORQUE_MODES = ("filter", "direct")
 #: ``method``: ``auto`` chooses per controller (:func:`resolve_method`); ``set-valued`` is
-#: the SMC's implicit scheme for the exact sgn (:mod:`bhq.engine.setvalued`).
+#: the SMC's implicit scheme for the exact sgn (:mod:`bhq.engine.integrate.setvalued`).
 METHODS = ("auto", "RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA", "set-valued")
 
 
@@ -463,7 +463,7 @@ def path_from_tables(tables: Any, source: str) -> str:
         [[path]]
         f = "y - 5"
 
-    is ``"circle until x < 1; y - 5"`` (:mod:`bhq.engine.paths`).
+    is ``"circle until x < 1; y - 5"`` (:mod:`bhq.engine.tasks.paths`).
 
     Raises
     ------
@@ -529,7 +529,7 @@ def validate(cfg: Any, command: str = "sim") -> Any:
 
     What depends on the model (parameter names, vector lengths of q0/v0/P0, whether the
     model carries the controller) is checked where the model is loaded
-    (:func:`bhq.engine.run.build`).
+    (:func:`bhq.engine.run.simulate.build`).
 
     Raises
     ------
@@ -581,7 +581,7 @@ def resolve_method(cfg: Any) -> str:
     pendulum controller (stiff joint loops under a slow path loop); for the
     SMC the set-valued implicit Euler with the exact sgn (the discontinuous switching,
     handled exactly) and Radau with a boundary layer (smooth but stiff, rates up to
-    η/(ε M̄) ~ 1e6 1/s); see :mod:`bhq.engine.setvalued`.
+    η/(ε M̄) ~ 1e6 1/s); see :mod:`bhq.engine.integrate.setvalued`.
     """
     if cfg.method != "auto":
         return cfg.method

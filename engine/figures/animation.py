@@ -1,6 +1,6 @@
 """Animations of a run folder: ``bhq animate RUN_DIR`` (and ``bhq sim --animate``).
 
-A run folder (:mod:`bhq.engine.rundir`) holds ``trajectory.csv``, ``config.toml`` and
+A run folder (:mod:`bhq.engine.run.folders`) holds ``trajectory.csv``, ``config.toml`` and
 ``metrics.json``; the animation is drawn from them alone.  ``config.toml`` names the model
 and the path; ``trajectory.csv`` has q at every output sample; ``metrics.json`` the plant's
 parameters (the radius, the lengths of the internal bodies), its status and title.
@@ -148,11 +148,11 @@ def _model_joints(model: str, values: dict[str, float]):
     BhqError
         The model has no source to read (a generated module file), or reading it failed.
     """
-    from .models import builtin_models
+    from bhq.engine.model.load import builtin_models
 
     if model in builtin_models():
         return _joints_of(model, values)
-    from .limits import run_isolated
+    from bhq.engine.limits import run_isolated
 
     why = f"reading model file {model} took longer than {_READ_LIMIT:g} s"
     return run_isolated(lambda emit: _joints_of(model, values), _READ_LIMIT, why)
@@ -192,9 +192,9 @@ def load_run(folder: str | Path) -> RunData:
         One line: not a folder, not a run (no trajectory.csv or config.toml), a trajectory
         without the shell's columns, or one with no rows (no frames).
     """
-    from .models import load_model
-    from .paths import load_path
-    from .settings import load_toml
+    from bhq.engine.config import load_toml
+    from bhq.engine.model.load import load_model
+    from bhq.engine.tasks.paths import load_path
 
     d = Path(folder)
     if not d.is_dir():
@@ -584,10 +584,10 @@ _MARK_SCAN = 64 << 20
 
 def check_replaceable(path: Path) -> None:
     """Raise :class:`BhqError` unless bhq may write its animation at ``path``: nothing is
-    there, or bhq made it — it lies in a bhq run folder (:data:`bhq.engine.rundir.MARKER`
+    there, or bhq made it — it lies in a bhq run folder (:data:`bhq.engine.run.folders.MARKER`
     of kind ``run``) or it carries :data:`MARK`.  A user's ``--out movie.gif`` is never
     overwritten."""
-    from .rundir import output_kind
+    from bhq.engine.run.folders import output_kind
 
     if not os.path.lexists(path):
         return
@@ -610,7 +610,7 @@ def _run_deadline() -> float | None:
     """The deadline of this process's last run, if a run was made here (no import)."""
     import sys
 
-    run_mod = sys.modules.get("bhq.engine.run")
+    run_mod = sys.modules.get("bhq.engine.run.simulate")
     return run_mod.last_deadline() if run_mod is not None else None
 
 
@@ -642,7 +642,7 @@ def animate_run(
     deadline : float, optional
         A ``time.monotonic()`` value after which no more frames are drawn (the animation
         ends there, whole, and ``note`` says so); default the deadline of this process's
-        last run (:func:`bhq.engine.run.last_deadline`: ``bhq sim --animate`` stays within
+        last run (:func:`bhq.engine.run.simulate.last_deadline`: ``bhq sim --animate`` stays within
         its ``--time-limit``), none for a folder animated on its own.
 
     Returns
@@ -703,7 +703,7 @@ def animate_run(
         for w, _ in writers:
             w.finish()
         t_frames = time.perf_counter() - t_frames
-        from .rundir import current_umask
+        from bhq.engine.run.folders import current_umask
 
         mode = 0o666 & ~current_umask()  # mkstemp's files are 0600: the umask's mode
         for tmp, target in tmps:

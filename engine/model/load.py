@@ -325,7 +325,7 @@ def _generator_fingerprint() -> str:
 
 def default_derive_time_limit() -> float:
     """The settings' default ``derive_time_limit`` (s)."""
-    from .settings import SimConfig
+    from bhq.engine.config import SimConfig
 
     return float(SimConfig().derive_time_limit)
 
@@ -367,7 +367,7 @@ def run_model_file(
         killed), the work's own error, another exception ("could not be ``task[1]``: Type:
         message"), or ``timeout_message`` beyond ``time_limit``.
     """
-    from .limits import ChildDied, ChildRaised, run_isolated
+    from bhq.engine.limits import ChildDied, ChildRaised, run_isolated
 
     if not path.is_file():
         raise BhqError(f"model file {str(path)!r} does not exist")

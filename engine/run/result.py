@@ -50,7 +50,7 @@ class SimResult:
     path : PathFunction or None
         The path (None for a trajectory or goal run).
     task, state : Task, TaskState
-        What the run controlled and its discrete state (:mod:`bhq.engine.tasks`).
+        What the run controlled and its discrete state (:mod:`bhq.engine.tasks.task`).
     """
 
     t: np.ndarray

@@ -5,8 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-
-from .result import SimResult
+from bhq.engine.run.result import SimResult
 
 __all__ = [
     "compute_metrics",
@@ -38,7 +37,7 @@ def _total_variation(tau: np.ndarray) -> float | None:
 def converged(res: SimResult) -> bool:
     """|e_p(t_end)| ≤ 1 % of |e_p(0)|, or the end within 1 mm of the path (|e_p|/|∇f|).
 
-    A run with a task state asks its task (:meth:`bhq.engine.tasks.TaskState.converged`):
+    A run with a task state asks its task (:meth:`bhq.engine.tasks.task.TaskState.converged`):
     for a path made of pieces the last segment must be reached and the criterion holds
     from the entry into it; a trajectory within 1 mm (or 1 % of its start) at the end; a
     goal within its tolerances.

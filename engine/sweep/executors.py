@@ -523,12 +523,12 @@ def open_executor(scheduler: str | None, workers: int | None, timeout: float = 1
     (``None`` / 0: the machine's cores; 1: this process).
 
     Guaranteed: never more local processes than the cores this process may use
-    (:func:`bhq.engine.settings.usable_cores`; a larger ``workers`` is clamped to them —
+    (:func:`bhq.engine.config.usable_cores`; a larger ``workers`` is clamped to them —
     ``bhq sweep --workers`` refuses it in its settings before any work) nor than the
     chunks of the sweep (:meth:`LocalPool.map`)."""
     if scheduler:
         return DaskExecutor(scheduler, timeout)
-    from .settings import usable_cores
+    from bhq.engine.config import usable_cores
 
     if workers is not None and workers < 0:
         raise BhqError(f"workers must be >= 1, got {workers}")

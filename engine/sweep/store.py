@@ -41,7 +41,7 @@ A damaged work folder never gives a traceback:
 Output folder and full disk
 ---------------------------
 ``OUT`` is checked before any work to be bhq's to replace as a sweep folder
-(:func:`bhq.engine.rundir.check_output`: absent, empty, or a sweep folder; a ``bhq sim`` run
+(:func:`bhq.engine.run.folders.check_output`: absent, empty, or a sweep folder; a ``bhq sim`` run
 folder or a folder of the user's is refused, ``--resume`` too), and again when the results
 are swapped in.  A disk that fills up ends the sweep with one line (exit 2); the previous
 ``OUT`` is intact and no temporary folder is left.  Robots already on disk stay in the work
@@ -53,9 +53,9 @@ Assembly
 --------
 When every robot is on disk, ``runs.csv`` is streamed chunk file by chunk file in (controller,
 robot) order into the new output folder, ``summary.json`` is computed by
-:mod:`bhq.engine.sweepstats` (exact quantiles by radix selection over the chunk files), the
+:mod:`bhq.engine.sweep.statistics` (exact quantiles by radix selection over the chunk files), the
 figures from streamed histograms; then the folder is swapped in
-(:func:`bhq.engine.rundir.write_folder`) and the work folder removed.  The client holds one
+(:func:`bhq.engine.run.folders.write_folder`) and the work folder removed.  The client holds one
 chunk at a time: its memory does not grow with the number of robots.
 """
 
@@ -74,10 +74,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from bhq.engine.run.folders import check_output
 
 from bhq.errors import BhqError
-
-from .rundir import check_output
 
 __all__ = [
     "Chunk",
@@ -113,8 +112,8 @@ _CHUNK_ARRAYS = {"csv": "u", "e": "f", "status": "U", "success": "b", "error": "
 
 # -- one chunk ----------------------------------------------------------------------------
 def columns(spec: Any) -> list[str]:
-    """runs.csv's header: index, controller, the sampled values, :data:`~bhq.engine.sweep.COLUMNS`."""
-    from .sweep import COLUMNS, sample
+    """runs.csv's header: index, controller, the sampled values, :data:`~bhq.engine.sweep.core.COLUMNS`."""
+    from bhq.engine.sweep.core import COLUMNS, sample
 
     return ["index", "controller", *(k for k in sample(spec, []) if k != "index"), *COLUMNS]
 
@@ -122,11 +121,11 @@ def columns(spec: Any) -> list[str]:
 def error_records(spec: Any, lo: int, hi: int) -> list[dict[str, Any]]:
     """Records of robots ``lo..hi-1`` whose chunk failed: the sampled values (NaN if the
     sampling itself failed), no results, status ``error``, not a success."""
-    from .sweep import COLUMNS
+    from bhq.engine.sweep.core import COLUMNS
 
     cols = columns(spec)
     try:
-        from .sweep import sample
+        from bhq.engine.sweep.core import sample
 
         s = sample(spec, range(lo, hi))
     except Exception:  # the sampling may be what failed
@@ -143,9 +142,9 @@ def error_records(spec: Any, lo: int, hi: int) -> list[dict[str, Any]]:
 
 
 def chunk_records(spec: Any, lo: int, hi: int) -> tuple[list[dict[str, Any]], str | None]:
-    """:func:`~bhq.engine.sweep.run_chunk` of robots ``lo..hi-1``; a chunk that raises gives
+    """:func:`~bhq.engine.sweep.core.run_chunk` of robots ``lo..hi-1``; a chunk that raises gives
     :func:`error_records` and the error's one-line description instead."""
-    from . import sweep
+    from bhq.engine.sweep import core as sweep
 
     try:
         return sweep.run_chunk(spec, range(lo, hi)), None
@@ -168,8 +167,8 @@ class Chunk:
 
 
 def pack(records: list[dict[str, Any]], lo: int, hi: int, error: str | None = None) -> Chunk:
-    """Records → a :class:`Chunk` (rows formatted exactly as :func:`~bhq.engine.sweep.render_sweep`)."""
-    from .sweep import _fmt
+    """Records → a :class:`Chunk` (rows formatted exactly as :func:`~bhq.engine.sweep.core.render_sweep`)."""
+    from bhq.engine.sweep.core import _fmt
 
     cols = list(records[0]) if records else []
     rows = "".join(",".join(_fmt(r[c]) for c in cols) + "\n" for r in records)
@@ -190,7 +189,7 @@ def compute_chunk(spec: Any, lo: int, hi: int) -> Chunk:
 
 # -- identity -----------------------------------------------------------------------------
 def _model_digest(spec: Any) -> str:
-    from .sweep import _model
+    from bhq.engine.sweep.core import _model
 
     if spec.model_text is not None:
         text = spec.model_text.encode()
@@ -203,9 +202,9 @@ def identity(specs: list[Any]) -> dict[str, str]:
     """What makes two sweeps the same sweep: setting → JSON text of its value (all but
     :data:`EXECUTION_SETTINGS`), ``controllers``, ``model source`` (a SHA-256 prefix of the
     generated module) and ``bhq`` (its version)."""
-    from bhq import __version__
+    from bhq.engine.config import SETTINGS
 
-    from .settings import SETTINGS
+    from bhq import __version__
 
     cfg = specs[0].cfg
     out = {
@@ -558,8 +557,8 @@ def assemble(
     work: WorkFolder, specs: list[Any], plot: bool
 ) -> tuple[dict[str, Any], dict[str, Any], list[dict[str, Any]]]:
     """runs.csv (a writer, streamed), summary.json and the figures from the chunk files."""
-    from .sweep import summary_doc
-    from .sweepstats import QUANTILES, Tally, histogram, quantiles
+    from bhq.engine.sweep.core import summary_doc
+    from bhq.engine.sweep.statistics import QUANTILES, Tally, histogram, quantiles
 
     spans = work.chunks()
     cols = columns(specs[0])
@@ -594,7 +593,7 @@ def assemble(
         "summary.json": (json.dumps(summary, indent=2) + "\n").encode(),
     }
     if plot:
-        from .plots import sweep_bins, sweep_figures
+        from bhq.engine.figures.plots import sweep_bins, sweep_figures
 
         edges, log = sweep_bins(tallies, quants)
         hist = {}
@@ -630,9 +629,9 @@ def sweep_to_folder(
     resume : bool
         Continue the work folder of an interrupted sweep with the same identity.
     scheduler, scheduler_timeout, workers :
-        The executor (:func:`bhq.engine.executors.open_executor`).
+        The executor (:func:`bhq.engine.sweep.executors.open_executor`).
     chunk_size : int or None
-        Robots per chunk (default: :func:`~bhq.engine.executors.default_chunk`).
+        Robots per chunk (default: :func:`~bhq.engine.sweep.executors.default_chunk`).
     extra_files : dict
         Written into ``out`` beside the results (config.toml, command.txt).
     progress : callable
@@ -650,8 +649,8 @@ def sweep_to_folder(
     """
     import time
 
-    from .executors import default_chunk, open_executor
-    from .rundir import write_folder
+    from bhq.engine.run.folders import write_folder
+    from bhq.engine.sweep.executors import default_chunk, open_executor
 
     note = note or (lambda msg: None)
     phase = phase or (lambda msg: None)
@@ -700,7 +699,7 @@ def sweep_to_folder(
             if manifest is not None:
                 specs = _planned(specs, manifest, work.path)
             else:
-                from . import sweep
+                from bhq.engine.sweep import core as sweep
 
                 plan = plan or sweep.plan
                 planned = []

@@ -2,15 +2,15 @@
 
 What is compiled
 ----------------
-The generated scalar forms (the closed loop fused with its path, :mod:`bhq.engine.fusion`;
+The generated scalar forms (the closed loop fused with its path, :mod:`bhq.engine.model.fusion`;
 the path itself; ``singular_margin``; for the SMC ``smc_implicit``/``smc_advance`` and
 ``plant``) are plain ``math`` and arithmetic, and compile as they are in numba's nopython
-mode.  Around them this module writes the drivers that :mod:`bhq.engine.batch` and
-:mod:`bhq.engine.setvalued` run in NumPy, robot by robot:
+mode.  Around them this module writes the drivers that :mod:`bhq.engine.integrate.batch` and
+:mod:`bhq.engine.integrate.setvalued` run in NumPy, robot by robot:
 
-* :func:`integrate_rk4` — the RK4 batch loop of :func:`bhq.engine.batch.integrate_rk4`;
+* :func:`integrate_rk4` — the RK4 batch loop of :func:`bhq.engine.integrate.batch.integrate_rk4`;
 * :func:`integrate_smc` — the set-valued implicit Euler of
-  :func:`bhq.engine.setvalued.integrate_smc`, with its switch solve.
+  :func:`bhq.engine.integrate.setvalued.integrate_smc`, with its switch solve.
 
 Each driver does the NumPy path's arithmetic in the same order on each robot's row (the
 NumPy path is row-wise too), so the results agree with it to round-off (the tests ask for
@@ -21,7 +21,7 @@ Cache
 numba caches compiled code beside the source file it compiled, so the source is a file:
 the text of the needed functions (cut from the generated module, or fused at run time for
 a formula path) and the drivers, written once to ``<bhq cache>/numba/<sha256>.py``
-(:func:`bhq.engine.models.cache_dir`), named by the hash of its text — a regenerated model
+(:func:`bhq.engine.model.load.cache_dir`), named by the hash of its text — a regenerated model
 gives a new file, never a stale cache.  ``numba``'s own cache sits in its ``__pycache__``.
 
 Choice
@@ -128,7 +128,7 @@ def supported(loop: Any) -> bool:
     """Whether the compiled drivers can run ``loop``: a closed loop (not the open loop, whose
     inputs are Python functions of t) on a single path, with a disturbance of the kinds
     none/sin/const."""
-    from .loop import OPEN_LOOP
+    from bhq.engine.model.loop import OPEN_LOOP
 
     # a loop fused with a single path (a path made of pieces, a trajectory or a goal feed
     # the generic loop from their discrete state, which the drivers do not carry)
@@ -187,7 +187,7 @@ def _path_source(path: Any) -> tuple[str, str]:
 
 def _loop_source(loop: Any, name: str) -> tuple[str, str]:
     """(name, text) of the scalar form of the generated loop ``name`` fused with the path."""
-    from .fusion import fused, module_source
+    from bhq.engine.model.fusion import fused, module_source
 
     f = fused(loop.model.module, name, loop.path)
     if f.source is not None:
@@ -218,7 +218,7 @@ def _nmax(a, b):
 
 @numba.njit(cache=True)
 def _classify(nonfinite, vbad, taubad, accel, cross, mg):
-    """(status, reason) of bhq.engine.batch.classify for one robot."""
+    """(status, reason) of bhq.engine.integrate.batch.classify for one robot."""
     if not (nonfinite or vbad or taubad or accel or cross):
         return 0, 0
     near = abs(mg) < NEAR_SINGULAR
@@ -248,7 +248,7 @@ def _dist(t, dc, dA, dw, ampi, omega, d):
 
 
 def _rk4_text(loop: Any, rhs: str, path: str, margin: str) -> str:
-    """The RK4 driver of :func:`bhq.engine.batch.integrate_rk4` for one loop (literal indices:
+    """The RK4 driver of :func:`bhq.engine.integrate.batch.integrate_rk4` for one loop (literal indices:
     the generated tuples may mix floats and integer constants)."""
     sl = loop.slices
     m = loop.model
@@ -299,7 +299,7 @@ def _tmax(tau):
 @numba.njit(cache=True)
 def rk4(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, h, n_steps, v_max, tau_max, accel_max,
         dyn, lock_on, status, reason, t_stop, Yout, e_p0, ep_last, acc, max_tau, bad0):
-    """bhq.engine.batch.integrate_rk4, robot by robot (see there)."""
+    """bhq.engine.integrate.batch.integrate_rk4, robot by robot (see there)."""
     n, ny = Y0.shape
     nu = dc.shape[0]
     d = np.empty(nu)
@@ -405,7 +405,7 @@ def rk4(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, h, n_steps, v_max, tau_max, a
 
 
 def _smc_text(loop: Any, implicit: str, advance: str, path: str, margin: str, plant: str) -> str:
-    """The set-valued driver of :func:`bhq.engine.setvalued.integrate_smc` (and its
+    """The set-valued driver of :func:`bhq.engine.integrate.setvalued.integrate_smc` (and its
     :class:`SMCStep` and :func:`solve_switch`) for one robot at a time."""
     m = loop.model
     ny, nq, nv = loop.n_y, m.n_q, m.n_v
@@ -416,7 +416,7 @@ def _smc_text(loop: Any, implicit: str, advance: str, path: str, margin: str, pl
     return f'''
 @numba.njit(cache=True)
 def _pattern(g00, g01, g10, g11, eta, c0, c1, w, m0, m1, sc):
-    """One sign pattern of bhq.engine.setvalued.solve_switch for one robot."""
+    """One sign pattern of bhq.engine.integrate.setvalued.solve_switch for one robot."""
     a00, a01, a10, a11 = g00, g01, g10, g11
     e = eta
     b0, b1 = c0 - e * m0, c1 - e * m1
@@ -444,7 +444,7 @@ _P1 = (0.0, 0.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0)
 
 @numba.njit(cache=True)
 def _switch_solve(g00, g01, g10, g11, eta, c0, c1, width):
-    """bhq.engine.setvalued.solve_switch for one robot: s0, s1, z0, z1, inside."""
+    """bhq.engine.integrate.setvalued.solve_switch for one robot: s0, s1, z0, z1, inside."""
     x0, x1, best = _pattern(g00, g01, g10, g11, eta, c0, c1, width, 0.0, 0.0, 0.0)
     s0, s1, z0, z1 = width * x0, width * x1, x0, x1
     inside = True
@@ -526,7 +526,7 @@ def _step(t, y, ep, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, hh, width, lock, v
 def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width, lock, v_max,
         tau_max, accel_max, status, reason, t_stop, Yout, ep_last, acc, max_tau, counts,
         rec_t, rec_Y, rec_tau):
-    """bhq.engine.setvalued.integrate_smc, robot by robot (see there); robot 0's steps are
+    """bhq.engine.integrate.setvalued.integrate_smc, robot by robot (see there); robot 0's steps are
     recorded while rec_t has room (counts[2] counts them all)."""
     cap = rec_t.shape[0]
     n, ny = Y0.shape
@@ -628,9 +628,9 @@ def smc(Y0, PP, DP, AMP, g, pc, dc, dA, dw, omega, H, n_steps, n_sub, hr, width,
 
 
 def _dop853_text(loop: Any, rhs: str) -> str:
-    """DOP853 of :mod:`bhq.engine.dop853` compiled: the same stages, sums in the same order
+    """DOP853 of :mod:`bhq.engine.integrate.dop853` compiled: the same stages, sums in the same order
     (the same text generator's terms), the same error norm and step control."""
-    from . import dop853 as D
+    from bhq.engine.integrate import dop853 as D
 
     ny = loop.n_y
     call = _call(rhs, loop._args, "y")
@@ -670,7 +670,7 @@ def _dop853_text(loop: Any, rhs: str) -> str:
     L += ["", "", "@numba.njit(cache=True)",
           "def dop_step(t, y, h_abs, min_step, max_step, t_bound, direction, rtol, atol, K, ys, "
           "yn, out, ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d, nfev):",
-          '    """bhq.engine.dop853.DOP853._step_impl: (ok, t_new, h, h_abs); K[0] = f on entry."""',
+          '    """bhq.engine.integrate.dop853.DOP853._step_impl: (ok, t_new, h, h_abs); K[0] = f on entry."""',
           "    if h_abs > max_step:", "        h_abs = max_step", "    elif h_abs < min_step:",
           "        h_abs = min_step", "    rejected = False", f"    exponent = -1.0 / {D.ERROR_ORDER + 1}.0",
           "    while True:", "        if not h_abs >= min_step:", "            return False, t, 0.0, h_abs",
@@ -700,7 +700,7 @@ def _dop853_text(loop: Any, rhs: str) -> str:
 def _dense_lines(D: Any, n: int) -> list[str]:
     """The dense output compiled: its coefficients F (SciPy's ``Dop853DenseOutput``, the
     sums written out from the tableau), samples by the nested form, and the interpolant's
-    error estimate of :func:`bhq.engine.adaptive._estimate`."""
+    error estimate of :func:`bhq.engine.integrate.adaptive._estimate`."""
     A = "ppi, dPi, ampi, g, pc, dc, dA, dw, omega, d"
     L = ["", "", "@numba.njit(cache=True)",
          f"def dop_dense(t_old, h, y_old, y, K, ys, out, F, {A}):",
@@ -735,13 +735,13 @@ def _dense_lines(D: Any, n: int) -> list[str]:
 
 def driver_source(loop: Any) -> str:
     """The text of the compiled module for ``loop`` (its functions and drivers)."""
-    from .batch import NEAR_SINGULAR
-    from .fusion import module_source
+    from bhq.engine.integrate.batch import NEAR_SINGULAR
+    from bhq.engine.model.fusion import module_source
 
     mod = loop.model.module
     mtext = module_source(mod)
     pname, ptext = _path_source(loop.path)
-    parts = ['"""bhq compiled backend (bhq.engine.compiled): generated, do not edit."""', "",
+    parts = ['"""bhq compiled backend (bhq.engine.integrate.compiled): generated, do not edit."""', "",
              "import math", "", "import numba", "import numpy as np", ""]  # fmt: skip
     base = {"margin": "singular_margin_1"}
     smc = loop.controller == "smc"
@@ -881,7 +881,7 @@ def _module(loop: Any, interpreted: bool = False) -> ModuleType:
         return mod
     mod = _MODULES.get(digest)
     if mod is None:
-        from .models import cache_dir
+        from bhq.engine.model.load import cache_dir
 
         folder = cache_dir() / "numba"
         target = folder / f"bhq_{digest}.py"
@@ -968,9 +968,9 @@ def parts(n: int, threads: int) -> int:
 def integrate_rk4(
     loop: Any, robots: Any, t_end: float, dt: float, bounds: Any, threads: int = 1
 ) -> Any:
-    """:func:`bhq.engine.batch.integrate_rk4` compiled (no progress, no record), the robots
+    """:func:`bhq.engine.integrate.batch.integrate_rk4` compiled (no progress, no record), the robots
     split over ``threads`` threads."""
-    from .batch import _prepare, _result
+    from bhq.engine.integrate.batch import _prepare, _result
 
     mod = _module(loop)
     n, n_steps, h = _prepare(robots, t_end, dt)
@@ -994,8 +994,10 @@ def integrate_rk4(
                 Yout[r], e_p0[r], ep_last[r], acc[r], max_tau[r], bad0[r])  # fmt: skip
 
     _in_threads(n, threads, run)
-    if bad0.any():  # skipped by the driver: frozen at the start (bhq.engine.batch.freeze0)
-        from .batch import freeze0
+    if (
+        bad0.any()
+    ):  # skipped by the driver: frozen at the start (bhq.engine.integrate.batch.freeze0)
+        from bhq.engine.integrate.batch import freeze0
 
         freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
         Yout[bad0] = Y0[bad0]
@@ -1015,12 +1017,12 @@ def integrate_smc(
     threads: int = 1,
     interpreted: bool = False,
 ) -> Any:
-    """:func:`bhq.engine.setvalued.integrate_smc` compiled (no progress callback and no
+    """:func:`bhq.engine.integrate.setvalued.integrate_smc` compiled (no progress callback and no
     deadline; ``record``: robot 0's every step, as the NumPy scheme records them; without
     a record the robots are split over ``threads`` threads).  ``interpreted``: the same
     driver run by CPython (backend ``"python"``; it raises ArithmeticError or ValueError
     where NumPy's rules give inf or nan)."""
-    from .batch import _prepare
+    from bhq.engine.integrate.batch import _prepare
 
     mod = _module(loop, interpreted)
     n, n_steps, H = _prepare(robots, t_end, dt)
@@ -1047,7 +1049,7 @@ def integrate_smc(
 
 
 def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, threads):
-    from .batch import _result
+    from bhq.engine.integrate.batch import _result
 
     n = robots.n
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
@@ -1083,7 +1085,7 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, thread
     if bad0.any():
         # A robot off the path's domain at the start never enters the driver (its implicit
         # solve is not asked to converge on NaN): its row runs as a copy of a good one and
-        # is then frozen at the start (bhq.engine.batch.freeze0).
+        # is then frozen at the start (bhq.engine.integrate.batch.freeze0).
         good = np.flatnonzero(~bad0)
         Y0_bad = Y0[bad0].copy()
         if good.size:
@@ -1091,7 +1093,7 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, thread
     if not bad0.all():
         _in_threads(n, threads, run)
     if bad0.any():
-        from .batch import freeze0
+        from bhq.engine.integrate.batch import freeze0
 
         freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
         Y0[bad0] = Y0_bad
@@ -1105,16 +1107,16 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, thread
 
 
 def adaptive_solver(loop: Any, counter: dict, prime: Any = None) -> Any:
-    """A :class:`bhq.engine.dop853.DOP853` whose steps and dense-output stages run compiled
+    """A :class:`bhq.engine.integrate.dop853.DOP853` whose steps and dense-output stages run compiled
     (the same arithmetic: the results equal the list solver's); a factory with the list
     solver's signature (its ``fun`` is used only for the initial step)."""
-    from .dop853 import DOP853 as Base
-    from .dop853 import DenseOutput
+    from bhq.engine.integrate.dop853 import DOP853 as Base
+    from bhq.engine.integrate.dop853 import DenseOutput
 
     mod = _module(loop)
     n = loop.n_y
     Y0 = np.zeros((1, n))
-    from .batch import Robots
+    from bhq.engine.integrate.batch import Robots
 
     _, PP, DP, AMP, g, pc, dc, dA, dw, om = _common(
         loop, Robots(loop.pp[None, :], Y0, np.zeros(1), 1.0)
@@ -1124,7 +1126,7 @@ def adaptive_solver(loop: Any, counter: dict, prime: Any = None) -> Any:
 
     class CompiledDense(DenseOutput):
         """The step's interpolant; its samples and their error estimate
-        (:func:`bhq.engine.adaptive._estimate`) run compiled."""
+        (:func:`bhq.engine.integrate.adaptive._estimate`) run compiled."""
 
         def checked(self, tt, t0, t1, rhs, rtol, atol):
             tt = np.ascontiguousarray(tt, dtype=float)

@@ -27,8 +27,8 @@ difference, column by column on the closed loop's list form, with increment
 √ε · max(1, |y_j|) (SciPy adapts its increments from one Jacobian to the next).  The
 solution agrees with SciPy's to within the tolerances (tests/test_smc.py).
 
-The interface is :mod:`bhq.engine.dop853`'s (``step()``, ``status``, ``t``, ``t_old``,
-``y``, ``dense_output()``): :mod:`bhq.engine.adaptive` drives both the same way.
+The interface is :mod:`bhq.engine.integrate.dop853`'s (``step()``, ``status``, ``t``, ``t_old``,
+``y``, ``dense_output()``): :mod:`bhq.engine.integrate.adaptive` drives both the same way.
 """
 
 from __future__ import annotations
@@ -37,8 +37,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-
-from .dop853 import Stepper, initial_step
+from bhq.engine.integrate.dop853 import Stepper, initial_step
 
 __all__ = ["Radau", "RadauDenseOutput"]
 
@@ -91,7 +90,7 @@ class RadauDenseOutput:
     """The step's collocation polynomial: ``sol(t)`` is (n,) for a scalar t and (n, k)
     for k times."""
 
-    #: its error falls as h⁴ (cubic; bhq.engine.adaptive: how finely a step is integrated
+    #: its error falls as h⁴ (cubic; bhq.engine.integrate.adaptive: how finely a step is integrated
     #: again)
     error_order = 4
 
@@ -122,7 +121,7 @@ class Radau(Stepper):
     max_step, first_step : float, optional
     jac : ndarray, optional
         A Jacobian to begin with (a step's, for a finer run within it: see
-        :func:`bhq.engine.adaptive._checked`); it is recomputed where Newton's iteration
+        :func:`bhq.engine.integrate.adaptive._checked`); it is recomputed where Newton's iteration
         does not converge with it.  Default: computed at (t0, y0).
     """
 

@@ -2,7 +2,7 @@
 
 Right-hand side
 ---------------
-The generated closed loop (:class:`bhq.engine.loop.Loop`) at one state: plain floats
+The generated closed loop (:class:`bhq.engine.model.loop.Loop`) at one state: plain floats
 in, a tuple out.  Its ``a`` output is the acceleration the plant adds to what the
 controller imposes, M̄ₚ⁻¹ r (docs/derivation.md §4 and :mod:`bhq.codegen.loops`); it is
 exactly zero when the controller cancels an exact model.
@@ -27,7 +27,7 @@ The solver classes of :func:`scipy.integrate.solve_ivp` (default ``DOP853``, exp
 8th order: the smooth loops are not stiff; ``Radau`` for the SMC's boundary layer) are
 driven step by step, exactly as ``solve_ivp`` drives them, so that the events above can
 be decided on each step with its dense output.  ``DOP853`` and ``Radau`` are bhq's own
-implementations of SciPy's methods (:mod:`bhq.engine.dop853`, :mod:`bhq.engine.radau`:
+implementations of SciPy's methods (:mod:`bhq.engine.integrate.dop853`, :mod:`bhq.engine.integrate.radau`:
 the same method and control without SciPy's per-call costs); the others are SciPy's.  Divergence (a non-finite state,
 |v| > ``v_max`` or |τ| > ``tau_max``) stops the run (status ``"diverged"``), keeping the
 data up to the last good step, and says whether the law's singular set is the cause.
@@ -50,7 +50,7 @@ microseconds and the run would crawl for hours.  Every :data:`STALL_WINDOW` step
 run checks how far they got; if they covered less than :data:`STALL_FRACTION` of
 ``t_end`` it stops with status ``"stalled"`` and says where.
 
-Events: paths made of pieces, plans (:mod:`bhq.engine.tasks`)
+Events: paths made of pieces, plans (:mod:`bhq.engine.tasks.task`)
 --------------------------------------------------------------
 The run's discrete state (the active segment or plan) changes only at events.  After each
 accepted step the active segment's switching function g is evaluated at the step's end;
@@ -76,9 +76,8 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-
-from .batch import NEAR_SINGULAR
-from .loop import OPEN_LOOP, Loop
+from bhq.engine.integrate.batch import NEAR_SINGULAR
+from bhq.engine.model.loop import OPEN_LOOP, Loop
 
 __all__ = [
     "Integration",
@@ -95,7 +94,7 @@ STALL_FRACTION = 1e-4
 
 @dataclass(frozen=True)
 class AdaptiveSettings:
-    """The integrator's settings (see :data:`bhq.engine.settings.SETTINGS`)."""
+    """The integrator's settings (see :data:`bhq.engine.config.SETTINGS`)."""
 
     t_end: float
     dt_out: float = 0.02
@@ -112,7 +111,7 @@ class AdaptiveSettings:
 
     @classmethod
     def of(cls, cfg: Any, method: Any = None, **changes: Any) -> AdaptiveSettings:
-        """The settings of a run's configuration (:class:`bhq.engine.settings.SimConfig`):
+        """The settings of a run's configuration (:class:`bhq.engine.config.SimConfig`):
         its horizon, output step, tolerances and bounds; ``method`` (default
         ``cfg.method``) and ``changes`` (any field) replace its values."""
         st = cls(cfg.t_end, cfg.dt_out, cfg.method if method is None else method, cfg.rtol,
@@ -135,7 +134,7 @@ class Integration:
     wall_time: float
     method: str
     tau: np.ndarray | None = None  # the applied inputs where the integrator knows them
-    state: Any = None  # the task's discrete state (bhq.engine.tasks.TaskState)
+    state: Any = None  # the task's discrete state (bhq.engine.tasks.task.TaskState)
 
 
 def _probe_factory(loop: Loop, inp=None, counter: dict | None = None):
@@ -157,7 +156,7 @@ def _probe_factory(loop: Loop, inp=None, counter: dict | None = None):
     nans = (math.nan,) * n_out
 
     def rhs_list(t: float, y: list):
-        """The right-hand side on a list (bhq.engine.dop853: nothing is converted)."""
+        """The right-hand side on a list (bhq.engine.integrate.dop853: nothing is converted)."""
         counter["n"] += 1
         try:
             out = f(t, y)
@@ -261,17 +260,17 @@ def integrate_adaptive(
         raise ValueError(f"initial state beyond the divergence bounds: {why0}")
 
     if st.method == "DOP853":
-        # The same method on lists (bhq.engine.dop853): SciPy is not imported; with the
+        # The same method on lists (bhq.engine.integrate.dop853): SciPy is not imported; with the
         # compiled backend its steps run compiled (the same arithmetic).
-        from .dop853 import DOP853 as solver_cls
+        from bhq.engine.integrate.dop853 import DOP853 as solver_cls
 
         if st.backend == "numba":
-            from .compiled import adaptive_solver, supported
+            from bhq.engine.integrate.compiled import adaptive_solver, supported
 
             if supported(loop):
                 solver_cls = adaptive_solver(loop, counter, rhs.prime)
     elif st.method == "Radau":
-        from .radau import Radau as solver_cls
+        from bhq.engine.integrate.radau import Radau as solver_cls
     else:
         import scipy.integrate as si
 
@@ -527,7 +526,7 @@ def _last_out(rhs_list, sl: slice):
 
 def _failure_cause(loop: Loop, rhs_list, solver, t_last: float, y_last) -> str | None:
     """Why a step failed, if the cause is a non-finite value: at the step's start, at the
-    last trial step end whose error was NaN (:class:`bhq.engine.dop853.DOP853`), or just
+    last trial step end whose error was NaN (:class:`bhq.engine.integrate.dop853.DOP853`), or just
     after the start (a step that shrank onto the edge of a formula's domain); else None."""
     cause = _nonfinite_cause(loop, rhs_list, t_last, y_last)
     if cause is not None:
@@ -666,7 +665,7 @@ def _checked(sol, t0: float, y0: np.ndarray, t1: float, tt: np.ndarray, rhs, fun
     end.
     """
     h = t1 - t0
-    # the compiled solver's interpolant estimates itself (bhq.engine.compiled)
+    # the compiled solver's interpolant estimates itself (bhq.engine.integrate.compiled)
     estimate = getattr(sol, "checked", None) or partial(_estimate, sol)
     samples, est = estimate(tt, t0, t1, rhs, kwargs["rtol"], kwargs["atol"])
     limit = _limit(sol)

@@ -18,7 +18,7 @@ error norm (the 5th- and 3rd-order estimators combined, Hairer, Nørsett & Wanne
 *Solving Ordinary Differential Equations I*, Sec. II.10), the initial step (ibid.,
 Sec. II.4), the step-size factors (safety 0.9, between 0.2 and 10, no growth right
 after a rejection) and the dense output are those of SciPy's ``DOP853``; the interface is
-the part of :class:`scipy.integrate.OdeSolver` that :mod:`bhq.engine.adaptive` uses
+the part of :class:`scipy.integrate.OdeSolver` that :mod:`bhq.engine.integrate.adaptive` uses
 (``step()``, ``status``, ``t``, ``t_old``, ``y``, ``dense_output()``).  Sums run in
 another order than ``numpy.dot``'s, so the two agree to round-off per step, and over a
 run to well within the tolerance (tests/test_fast.py).
@@ -169,7 +169,7 @@ class DenseOutput:
     """The step's interpolant of order 7 (SciPy's ``Dop853DenseOutput``): ``sol(t)`` is
     (n,) for a scalar t and (n, k) for k times."""
 
-    #: its error falls as h⁸ (bhq.engine.adaptive: how finely a step is integrated again)
+    #: its error falls as h⁸ (bhq.engine.integrate.adaptive: how finely a step is integrated again)
     error_order = 8
 
     def __init__(self, t_old: float, t: float, y_old: np.ndarray, F: np.ndarray) -> None:
@@ -189,7 +189,7 @@ class DenseOutput:
 
 
 class Stepper:
-    """The part of :class:`scipy.integrate.OdeSolver` that :mod:`bhq.engine.adaptive` drives:
+    """The part of :class:`scipy.integrate.OdeSolver` that :mod:`bhq.engine.integrate.adaptive` drives:
     :meth:`step` (as SciPy's), over a subclass's ``_step_impl() -> (ok, message)`` and its
     ``t``, ``t_bound``, ``n``, ``direction`` and ``status``."""
 

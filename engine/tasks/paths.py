@@ -17,7 +17,7 @@ Paths made of pieces (docs/tracking.md §1)
 formula followed, for every segment but the last, by ``until CONDITION`` (one comparison
 ``A < B``, ``<=``, ``>``, ``>=`` of formulas in x and y).  The robot follows segment i
 until its condition first holds, then passes to segment i + 1, once and never back (the
-segment index is a discrete state of the run: :mod:`bhq.engine.tasks`).  A file name
+segment index is a discrete state of the run: :mod:`bhq.engine.tasks.task`).  A file name
 ending in ``.csv`` is a polyline through its waypoints (one ``x, y`` per row; an optional
 header ``x,y`` and ``#`` comment lines): segment i is the line through waypoints i and
 i + 1, left when the robot passes the normal line of waypoint i + 1.
@@ -68,7 +68,7 @@ class PathFunction:
         closed loop's hot path.
     function : bhq.codegen.emit.Function or None
         A formula path's derivatives as the emitter's function of ``xy`` (the closed loops
-        are fused with it at run time, :mod:`bhq.engine.fusion`); ``None`` for a built-in.
+        are fused with it at run time, :mod:`bhq.engine.model.fusion`); ``None`` for a built-in.
     """
 
     def __init__(
@@ -143,7 +143,7 @@ class SegmentedPath(PathFunction):
 
     Called like a single path it gives the *static* composite: at each point the segment
     whose region holds it (the first whose condition does not hold there), which is what
-    a figure draws; a run follows its segments in order instead (:mod:`bhq.engine.tasks`).
+    a figure draws; a run follows its segments in order instead (:mod:`bhq.engine.tasks.task`).
     """
 
     def __init__(self, name: str, formula: str, builtin: bool, segments: list[Segment],
@@ -245,8 +245,7 @@ def _formula_path(text: str) -> PathFunction:
     from bhq.codegen import emit
     from bhq.codegen.formula import check_size, parse_formula
     from bhq.codegen.paths import XY, derivatives
-
-    from .limits import wall_clock_limit
+    from bhq.engine.limits import wall_clock_limit
 
     expr = parse_formula(text)
     with wall_clock_limit(
@@ -534,7 +533,7 @@ def load_path(spec: str) -> PathFunction:
     text = spec.strip()
     if not text:
         raise BhqError("path must not be empty")
-    from .formulas import one_line_failures
+    from bhq.engine.ondemand import one_line_failures
 
     with one_line_failures("path"):
         return _load_path(text)

@@ -111,7 +111,7 @@ def load_reference(spec: str) -> Reference:
     BhqError
         An unknown name, formulas that do not parse, use a name other than ``t`` (and
         ``pi``, ``e``), are too long or too large, take too long to differentiate (the
-        bounds of :func:`bhq.engine.formulas.bounded`, the same as a path formula's), or
+        bounds of :func:`bhq.engine.ondemand.bounded`, the same as a path formula's), or
         are not two.
     """
     if not isinstance(spec, str) or not spec.strip():
@@ -129,7 +129,7 @@ def load_reference(spec: str) -> Reference:
             f"unknown trajectory {text!r}; built-in trajectories: {', '.join(trajectory_names())} "
             "(or give two formulas in t, 'XD(t), YD(t)')"
         )
-    from .formulas import bounded, check_length
+    from bhq.engine.ondemand import bounded, check_length
 
     check_length(text, 2, "trajectory")
     ref = bounded(lambda: _formula_reference(text), "trajectory")

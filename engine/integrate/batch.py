@@ -3,7 +3,7 @@
 State array
 -----------
 ``Y`` has shape ``(N, n_y)``, one row per robot, with the layout of the closed loop
-(:class:`bhq.engine.loop.Loop`): ``[q | v | controller states]`` (kinematic: ``[q]``).
+(:class:`bhq.engine.model.loop.Loop`): ``[q | v | controller states]`` (kinematic: ``[q]``).
 Every step calls the generated closed loop once on the whole active batch; nothing loops
 over robots in Python.
 
@@ -18,7 +18,7 @@ Integrators
 * :func:`integrate_rk4`: classical RK4 at a fixed step, for the smooth loops (kinematic,
   PD, open loop).  The step is not set by hand: :func:`choose_dt_rk4` runs a pilot batch
   at dt₀, dt₀/2, … (step doubling) until two successive resolutions agree.
-* :func:`bhq.engine.setvalued.integrate_smc`: the SMC's set-valued implicit Euler
+* :func:`bhq.engine.integrate.setvalued.integrate_smc`: the SMC's set-valued implicit Euler
   (the exact sgn switches infinitely often once the loop slides).
 
 Divergence and freezing
@@ -31,7 +31,7 @@ active batch) when
   the whole batch, never a step with NaN);
 - ``"gimbal_lock"`` (only for a model whose M̄ is singular at cos β = 0): ‖a‖∞ =
   ‖M̄⁻¹ r‖∞ exceeds ``accel_max`` at a stage, or the singular set is crossed within the
-  step while a ≠ 0 (the rule of :mod:`bhq.engine.adaptive`).
+  step while a ≠ 0 (the rule of :mod:`bhq.engine.integrate.adaptive`).
 
 All arithmetic is row-wise, so a NaN in one row cannot reach another.
 
@@ -50,10 +50,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from bhq.engine.model.loop import Loop
 
 from bhq.errors import BhqError
-
-from .loop import Loop
 
 __all__ = [
     "STATUS_NAMES",
@@ -215,7 +214,7 @@ class BatchResult:
     info: dict[str, Any] = field(default_factory=dict)
     record: dict[str, np.ndarray] | None = None
     reason: np.ndarray | None = None
-    state: Any = None  # the task's discrete state of the N robots (bhq.engine.tasks.TaskState)
+    state: Any = None  # the task's discrete state of the N robots (bhq.engine.tasks.task.TaskState)
 
     def status_names(self) -> list[str]:
         """Statuses as strings."""
@@ -292,11 +291,11 @@ def integrate_rk4(
 
     The step used is t_end / ceil(t_end / dt).  ``progress`` is called with the
     simulated time after each step.  ``backend="numba"``: the compiled driver
-    (:func:`bhq.engine.compiled.integrate_rk4`, its robots over ``threads`` threads)
+    (:func:`bhq.engine.integrate.compiled.integrate_rk4`, its robots over ``threads`` threads)
     where :func:`compiled_ok`.
     """
     if compiled_ok(loop, backend, progress, record):
-        from . import compiled
+        from bhq.engine.integrate import compiled
 
         return compiled.integrate_rk4(loop, robots, t_end, dt, bounds, threads)
     n, n_steps, h = _prepare(robots, t_end, dt)
@@ -425,13 +424,13 @@ def integrate(
     """Integrate N robots with the batch scheme of the loop's controller.
 
     The SMC with the set-valued / linear-implicit Euler scheme
-    (:func:`bhq.engine.setvalued.integrate_smc`, macro step ``dt``, reaching substep
+    (:func:`bhq.engine.integrate.setvalued.integrate_smc`, macro step ``dt``, reaching substep
     ``dt_reach``), every other loop with RK4 at the fixed step ``dt``.  ``backend``
-    ``"numba"`` runs the compiled drivers (:mod:`bhq.engine.compiled`, the same arithmetic)
+    ``"numba"`` runs the compiled drivers (:mod:`bhq.engine.integrate.compiled`, the same arithmetic)
     where they apply.
     """
     if loop.controller == "smc":
-        from .setvalued import integrate_smc
+        from bhq.engine.integrate.setvalued import integrate_smc
 
         return integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, progress, record,
                              backend=backend)  # fmt: skip
@@ -440,10 +439,10 @@ def integrate(
 
 def compiled_ok(loop: Loop, backend: str, progress: Any, record: bool) -> bool:
     """Whether a batch integration runs compiled: ``backend == "numba"``, a loop the compiled
-    drivers take (:func:`bhq.engine.compiled.supported`), no per-step progress or record."""
+    drivers take (:func:`bhq.engine.integrate.compiled.supported`), no per-step progress or record."""
     if backend != "numba" or progress is not None or record:
         return False
-    from .compiled import supported
+    from bhq.engine.integrate.compiled import supported
 
     return supported(loop)
 
@@ -538,11 +537,11 @@ def choose_dt(loop: Loop, robots: Robots, t_end: float, **kw) -> tuple[float, di
     """The step of a batch by step doubling on a pilot batch (the scheme's own check).
 
     RK4 (kinematic, PD, open loop): :func:`choose_dt_rk4` with ``tol``.  SMC:
-    :func:`bhq.engine.setvalued.choose_dt_smc` with ``smc_tol`` and ``smc_rtol``; its
+    :func:`bhq.engine.integrate.setvalued.choose_dt_smc` with ``smc_tol`` and ``smc_rtol``; its
     ``info["dt_reach"]`` is the reaching substep to pass to :func:`integrate`.
     """
     if loop.controller == "smc":
-        from .setvalued import choose_dt_smc
+        from bhq.engine.integrate.setvalued import choose_dt_smc
 
         return choose_dt_smc(
             loop, robots, t_end, tol=kw.get("smc_tol", 1e-3), rtol=kw.get("smc_rtol", 2e-2),

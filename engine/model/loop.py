@@ -1,9 +1,9 @@
 """A closed loop ready to integrate: a model's generated ``rhs_<controller>`` with its task,
 gains, parameters and disturbance bound.
 
-The task (:mod:`bhq.engine.tasks`) says which loop — ``rhs_<controller>`` (path following,
+The task (:mod:`bhq.engine.tasks.task`) says which loop — ``rhs_<controller>`` (path following,
 fed fv) or ``rhs_<controller>_traj`` (trajectory tracking and goals, fed ref) — and what its
-input is; the input is computed by the run's :class:`bhq.engine.tasks.TaskState` (the
+input is; the input is computed by the run's :class:`bhq.engine.tasks.task.TaskState` (the
 active segment or plan) and passed in.
 
 Every law is generated (:mod:`bhq.codegen.loops`); this module only binds arguments.  The
@@ -13,7 +13,7 @@ state is ``y = [q | v | controller states]`` (the kinematic loop: ``[q]``; the o
     [dy | tau (n_u) | a (n_v) | vc (2) | den | s (2, SMC only)]
 
 (see the generated module's docstrings), from which :class:`Loop` slices.  The loop is
-bound fused with its path (:mod:`bhq.engine.fusion`: ``<loop>__<path>``, the path's
+bound fused with its path (:mod:`bhq.engine.model.fusion`: ``<loop>__<path>``, the path's
 derivatives computed inside), and its arguments by the generated signature, so a
 controller added later binds the same way.  The same generated function serves one state
 (its scalar form, plain floats in and out, for the adaptive integrator of ``bhq sim``) and
@@ -29,14 +29,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from bhq.engine.model.disturbance import Disturbance
+from bhq.engine.model.fusion import fused
+from bhq.engine.model.load import Model
+from bhq.engine.tasks.paths import PathFunction
+from bhq.engine.tasks.task import PathTask, Task, tasks_key
 
 from bhq.errors import BhqError
-
-from .disturbance import Disturbance
-from .fusion import fused
-from .models import Model
-from .paths import PathFunction
-from .tasks import PathTask, Task, tasks_key
 
 __all__ = ["Loop", "OPEN_LOOP", "rows_call", "Gen", "check_controller"]
 
@@ -171,7 +170,7 @@ class Loop:
             # the arguments after y and the law's input (fv or ref)
             self._args = ("y", *tuple(inspect.signature(self._fnb).parameters)[2:])
             if self.task.kind == "path" and len(self.path.segments) <= 1:
-                # A single path: the loop fused with it (bhq.engine.fusion), fv computed
+                # A single path: the loop fused with it (bhq.engine.model.fusion), fv computed
                 # inside; a path made of pieces or a reference feeds the generic loop.
                 self.fused = fused(mod, name, self.path)
         self.pc = np.asarray(self.pc, dtype=float)
@@ -244,7 +243,7 @@ class Loop:
         """``f(t, y) -> tuple``: the loop's flat output column at one state.
 
         ``y`` is a list of floats; nothing is packed into arrays.  ``inp(t, y)``: the law's
-        input (a :meth:`bhq.engine.tasks.TaskState.scalar_input`); default the path's fv.
+        input (a :meth:`bhq.engine.tasks.task.TaskState.scalar_input`); default the path's fv.
         """
         fn, d1 = self._fn1, self._d1
         g, pc, pp, dP = list(self.g), self.pc.tolist(), self.pp.tolist(), self.dP.tolist()
@@ -304,7 +303,7 @@ class Loop:
         ``pp`` (N, n_p) are per-robot plant parameters (default this loop's), ``d``
         (N, n_u) the disturbance (default this loop's at ``t``; ``t`` may be (N,) then),
         ``inp`` (N, 6) the law's input (default the task's without a run's discrete state,
-        :meth:`bhq.engine.tasks.Task.input_static`).
+        :meth:`bhq.engine.tasks.task.Task.input_static`).
         """
         fn = self._fnb
         pp = self.pp if pp is None else pp

@@ -6,7 +6,7 @@ nonholonomic (the Lie brackets of S's columns span all five directions away from
 cos β = 0, :mod:`bhq.codegen.controllability`), yet by Brockett's condition no smooth
 static feedback can stabilise a configuration.  bhq therefore plans and feeds back: a
 *plan* is a sequence of straight rolls, each a timed reference for the contact point,
-tracked by the trajectory-tracking law (:mod:`bhq.engine.references`, docs/tracking.md
+tracked by the trajectory-tracking law (:mod:`bhq.engine.tasks.references`, docs/tracking.md
 §2); at the end of a plan the configuration is measured and, if it is not yet within
 tolerance, planned again from where the robot is (iterative steering).
 

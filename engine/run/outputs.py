@@ -1,7 +1,7 @@
 """The data files of a run: ``trajectory.csv`` and ``metrics.json``, rendered to bytes.
 
 They are written, with the figures and the run's record, as one folder by
-:func:`bhq.engine.rundir.write_run` (atomically: nothing is written until the run is done).
+:func:`bhq.engine.run.folders.write_run` (atomically: nothing is written until the run is done).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def csv_columns(res: Any) -> list[str]:
 def check_writable(outdir: str | Path, kind: str | None = None) -> None:
     """Raise :class:`BhqError` if the output folder ``outdir`` cannot be written, or is not
     bhq's to replace as a folder of ``kind`` (``"run"``, ``"sweep"``, ``"paper"``; ``None``:
-    of any kind) — :func:`bhq.engine.rundir.check_output`.  Nothing is changed.
+    of any kind) — :func:`bhq.engine.run.folders.check_output`.  Nothing is changed.
 
     Checked before a run (so that nothing is computed in vain).  A run folder is written
     as a sibling temporary folder and renamed into place, so what must be writable is the
@@ -62,7 +62,7 @@ def check_writable(outdir: str | Path, kind: str | None = None) -> None:
     """
     import tempfile
 
-    from .rundir import check_output  # rundir imports this module
+    from bhq.engine.run.folders import check_output  # rundir imports this module
 
     check_output(outdir, kind)
     p = Path(outdir)

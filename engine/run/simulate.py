@@ -2,14 +2,15 @@
 
 The library entry of ``bhq sim``::
 
-    from bhq.engine import SimConfig, run_sim
+    from bhq.engine import SimConfig
+    from bhq.engine import run_sim
     res = run_sim(SimConfig(path="circle", controller="pd", model="paper", t_end=30.0,
                             plant={"m": 2.4}, disturbance="sin:5:1"))
     res.status, res.metrics["final_abs_e_p"], res.q[-1]
 
-Integrators: the adaptive SciPy solver of :mod:`bhq.engine.adaptive` for every smooth
+Integrators: the adaptive SciPy solver of :mod:`bhq.engine.integrate.adaptive` for every smooth
 loop (DOP853; Radau for the SMC's boundary layer), and for the SMC with the exact sgn the
-set-valued implicit Euler of :mod:`bhq.engine.setvalued` on a batch of one — the same
+set-valued implicit Euler of :mod:`bhq.engine.integrate.setvalued` on a batch of one — the same
 code as ``bhq sweep``'s.
 """
 
@@ -21,18 +22,17 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from bhq.engine.config import gain_vector, resolve_method, validate
+from bhq.engine.integrate.adaptive import AdaptiveSettings, Integration, integrate_adaptive
+from bhq.engine.model.disturbance import parse_disturbance
+from bhq.engine.model.load import Model, load_model
+from bhq.engine.model.loop import OPEN_LOOP, Loop, check_controller
+from bhq.engine.run.metrics import compute_metrics
+from bhq.engine.run.result import SimResult
+from bhq.engine.tasks.paths import PathFunction
+from bhq.engine.tasks.task import PathTask, Task, kind_of, make_task, tasks_key
 
 from bhq.errors import BhqError
-
-from .adaptive import AdaptiveSettings, Integration, integrate_adaptive
-from .disturbance import parse_disturbance
-from .loop import OPEN_LOOP, Loop, check_controller
-from .metrics import compute_metrics
-from .models import Model, load_model
-from .paths import PathFunction
-from .result import SimResult
-from .settings import gain_vector, resolve_method, validate
-from .tasks import PathTask, Task, kind_of, make_task, tasks_key
 
 __all__ = ["Built", "build", "run_sim", "controller_of", "last_deadline"]
 
@@ -142,7 +142,7 @@ def build(
                 f"--controller {OPEN_LOOP} needs --inputs: {model.n_u} formulas in t, one per "
                 f"input ({', '.join(model.input_names)})"
             )
-        from .formulas import time_functions
+        from bhq.engine.ondemand import time_functions
 
         inputs = time_functions(cfg.inputs, model.n_u)
     elif cfg.inputs is not None:
@@ -160,8 +160,8 @@ def build(
 def _integrate_setvalued(b: Built, progress, deadline, backend: str = "numpy"
                          ) -> tuple[Integration, np.ndarray]:  # fmt: skip
     """The SMC with the exact sgn: the batch scheme on one robot, resampled to the grid."""
-    from .batch import STATUS_NAMES, Bounds, Robots
-    from .setvalued import integrate_smc
+    from bhq.engine.integrate.batch import STATUS_NAMES, Bounds, Robots
+    from bhq.engine.integrate.setvalued import integrate_smc
 
     cfg = b.cfg
     robots = Robots(b.pp[None, :], b.y0[None, :], np.zeros(1))
@@ -196,7 +196,7 @@ def _integrate_setvalued(b: Built, progress, deadline, backend: str = "numpy"
     tau_rec = rec["tau"]
     k = np.clip(np.searchsorted(t_rec, t, side="right") - 1, 0, max(len(tau_rec) - 1, 0))
     tau = tau_rec[k] if len(tau_rec) else np.full((t.size, b.model.n_u), np.nan)
-    from .batch import REASONS
+    from bhq.engine.integrate.batch import REASONS
 
     message = f"reached t_end = {cfg.t_end:g} s"
     if status == "diverged":
@@ -222,14 +222,14 @@ def _lock_message(model: Model, t_stop: float, beta: float, accel_max: float) ->
 
 def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None = None,
             model: Model | None = None) -> SimResult:  # fmt: skip
-    """Run one simulation; return the :class:`bhq.engine.result.SimResult` with its metrics.
+    """Run one simulation; return the :class:`bhq.engine.run.result.SimResult` with its metrics.
 
     Parameters
     ----------
     cfg : SimConfig
         The run (validated here).
     progress : bool or None
-        ``None``: a progress bar on stderr if it is a terminal (:mod:`bhq.engine.progress`).
+        ``None``: a progress bar on stderr if it is a terminal (:mod:`bhq.engine.run.progress`).
     deadline : float or None
         A ``time.monotonic()`` value at which the integration stops (status
         ``"interrupted"``, the data kept); default: ``cfg.time_limit`` seconds from now.
@@ -241,7 +241,7 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     BhqError
         Bad input (see :func:`build`).
     """
-    from .progress import Progress
+    from bhq.engine.run.progress import Progress
 
     # The run's wall-clock bound counts from here: set-up (formulas compiled, the loop
     # built) is inside it, not only the integration.
@@ -257,11 +257,11 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     )  # fmt: skip
     if method not in ("set-valued", "DOP853", "Radau"):  # bhq's own: no SciPy
         import scipy.integrate  # noqa: F401  (a one-time import is not the run's time)
-    from .compiled import resolve_sim
+    from bhq.engine.integrate.compiled import resolve_sim
 
     backend = resolve_sim(cfg, method, loop)
     if backend == "python":
-        from .setvalued import interpreted_fits
+        from bhq.engine.integrate.setvalued import interpreted_fits
 
         if not interpreted_fits(deadline, cfg.t_end / cfg.smc_h):
             backend = "numpy"  # too long to run without looking at the clock
@@ -389,7 +389,7 @@ def _run_metrics(cfg: Any, b: Built, loop: Loop, res: SimResult, info: dict) -> 
         "inputs": cfg.inputs,
     }
     if loop.controller != OPEN_LOOP and "tau_sat" in m.gains(loop.controller):
-        from .metrics import saturation_metrics
+        from bhq.engine.run.metrics import saturation_metrics
 
         out.update(saturation_metrics(res.tau, cfg.torque_limit, m.input_names))
     if task.kind == "trajectory":

@@ -35,7 +35,7 @@ folder at, inside or containing the installed ``bhq`` packages' own source folde
 (``bhq``, ``bhq.codegen``, ``bhq.generated``, ``bhq.engine``, ``bhq.cli``, found from the
 import system, so the project's source tree and an installed ``site-packages`` alike).
 The check is made before any work (:func:`check_output`, called by ``bhq sim``, ``bhq
-sweep`` and ``bhq paper`` through :func:`~bhq.engine.outputs.check_writable`) and again
+sweep`` and ``bhq paper`` through :func:`~bhq.engine.run.outputs.check_writable`) and again
 under the lock just before the swap, since the folder may have changed meanwhile.  A symbolic
 link as the output folder is followed: the folder it points to is checked and replaced,
 the link stays.
@@ -68,9 +68,9 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from bhq.errors import BhqError
+from bhq.engine.run.outputs import check_writable, render_outputs
 
-from .outputs import check_writable, render_outputs
+from bhq.errors import BhqError
 
 __all__ = [
     "default_run_dir",
@@ -104,7 +104,7 @@ def path_slug(name: str) -> str:
 
 
 def _non_defaults(cfg: Any) -> dict[str, Any]:
-    from .settings import SETTINGS, SimConfig
+    from bhq.engine.config import SETTINGS, SimConfig
 
     base = SimConfig()
     skip = {"path", "controller", "out", "plot", "animate", "model"}
@@ -117,12 +117,12 @@ def _non_defaults(cfg: Any) -> dict[str, Any]:
 
 def default_run_dir(cfg: Any, model: Any, root: str | Path = "out") -> Path:
     """``<root>/<path>-<controller>[-<model>][-<hash>]`` (see the module docstring)."""
-    from .paths import builtin_names
+    from bhq.engine.tasks.paths import builtin_names
 
     controller = cfg.controller or model.default_controller
     traj, goal = getattr(cfg, "trajectory", None), getattr(cfg, "goal", None)
     if traj is not None:
-        from .references import trajectory_names
+        from bhq.engine.tasks.references import trajectory_names
 
         what = traj
         parts = ["trajectory-" + path_slug(traj), controller]
@@ -386,16 +386,16 @@ def write_run(
     marked as a run folder (:func:`write_folder` with ``kind="run"``: ``out`` must be absent,
     empty or a run folder of bhq's, else :class:`BhqError` and nothing changes).
 
-    ``worker``: a :class:`bhq.engine.figworker.FigureWorker` that draws the figures while
+    ``worker``: a :class:`bhq.engine.figures.worker.FigureWorker` that draws the figures while
     the data files are rendered here (default: drawn here).
     """
     import shlex
 
-    from .settings import to_toml
+    from bhq.engine.config import to_toml
 
     data, names = None, []
     if plot:
-        from .plots import figure_data, figure_names
+        from bhq.engine.figures.plots import figure_data, figure_names
 
         data = figure_data(res)
         names = figure_names(data)
@@ -404,7 +404,7 @@ def write_run(
                 worker.submit(n, "run", (data, [n]))
     files = dict(render_outputs(res))
     if plot:
-        from .plots import render_run
+        from bhq.engine.figures.plots import render_run
 
         if worker is None:
             files.update(render_run(data))

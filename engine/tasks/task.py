@@ -1,20 +1,20 @@
 """The three tracking problems as run-time tasks: what the law is fed, and the run's discrete state.
 
-A closed loop (:class:`bhq.engine.loop.Loop`) is a generated function of the state and of the
+A closed loop (:class:`bhq.engine.model.loop.Loop`) is a generated function of the state and of the
 law's input.  A *task* says which generated loop (``rhs_<controller>`` for a path,
 ``rhs_<controller>_traj`` for a timed reference) and what its input is at (t, y):
 
 ``PathTask``        fv = [f, f_x, f_y, f_xx, f_xy, f_yy] of the active segment at (x, y)
                     (a single path is one segment);
 ``TrajectoryTask``  ref = [x_d, y_d, ẋ_d, ẏ_d, ẍ_d, ÿ_d] of the reference at t;
-``GoalTask``        ref of the active plan (:mod:`bhq.engine.planner`) at t.
+``GoalTask``        ref of the active plan (:mod:`bhq.engine.tasks.planner`) at t.
 
 The discrete part of a run — the active segment, the active plan — lives in a
 :class:`TaskState` for N robots (a single run is N = 1).  It changes only at *events*,
 which the integrators handle (docs/tracking.md §1):
 
 * state events: the active segment's switching condition g(x, y) < 0 (paths made of
-  pieces): the adaptive integrator (:mod:`bhq.engine.adaptive`) locates the first crossing
+  pieces): the adaptive integrator (:mod:`bhq.engine.integrate.adaptive`) locates the first crossing
   g = 0 on the step's dense output by bisection, stops there and restarts the solver with
   the next segment; the fixed-step batch integrators switch each robot at the end of the
   step in which its condition first holds;
@@ -32,10 +32,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from bhq.engine.tasks.paths import PathFunction, Segment
 
 from bhq.errors import BhqError
-
-from .paths import PathFunction, Segment
 
 __all__ = [
     "Task",
@@ -348,7 +347,7 @@ class PathState(TaskState):
         value on entry, or the end within 1 mm of the segment's path.  A path made of pieces
         whose later segments are not reached within the run is followed, not failed
         (``segment_final`` in metrics.json says where it ended)."""
-        from .metrics import CONVERGENCE_DISTANCE, CONVERGENCE_FRACTION
+        from bhq.engine.run.metrics import CONVERGENCE_DISTANCE, CONVERGENCE_FRACTION
 
         segs = self.task.segments
         last = int(self.modes[row])
@@ -371,7 +370,7 @@ TRACKING_CONVERGED = 1e-3
 
 
 class TrajectoryTask(Task):
-    """Trajectory tracking of a timed reference (:mod:`bhq.engine.references`)."""
+    """Trajectory tracking of a timed reference (:mod:`bhq.engine.tasks.references`)."""
 
     kind = "trajectory"
     suffix = "_traj"
@@ -469,13 +468,13 @@ class GoalSettings:
 
 
 class GoalTask(Task):
-    """Point stabilisation to a position and, optionally, an attitude (:mod:`bhq.engine.planner`)."""
+    """Point stabilisation to a position and, optionally, an attitude (:mod:`bhq.engine.tasks.planner`)."""
 
     kind = "goal"
     suffix = "_traj"
 
     def __init__(self, goal, model, radius: float, settings: GoalSettings) -> None:
-        from .planner import check_goal_model
+        from bhq.engine.tasks.planner import check_goal_model
 
         check_goal_model(model, goal)
         self.goal, self.model, self.radius, self.settings = goal, model, float(radius), settings
@@ -495,14 +494,14 @@ class GoalTask(Task):
         dp = np.hypot(Y[:, 0] - g[0], Y[:, 1] - g[1])
         if self.goal.attitude is None:
             return dp, np.full(len(dp), np.nan)
-        from .planner import rotation_angle
+        from bhq.engine.tasks.planner import rotation_angle
 
         A = self.attitudes(Y)
         ang = np.array([rotation_angle(self.goal.attitude @ a.T) for a in A])
         return dp, ang
 
     def plan(self, t0: float, y: np.ndarray):
-        from .planner import plan_goal
+        from bhq.engine.tasks.planner import plan_goal
 
         R0 = self.attitudes(y[None, :])[0] if self.goal.attitude is not None else None
         s = self.settings
@@ -541,7 +540,7 @@ class GoalState(TaskState):
             self._end[i] = pl.end
 
     def input(self, t, Y, rows):
-        from .planner import evaluate_pieces
+        from bhq.engine.tasks.planner import evaluate_pieces
 
         return evaluate_pieces(t, self._pieces[rows], self._end[rows])
 
@@ -582,7 +581,7 @@ class GoalState(TaskState):
         return changed
 
     def inputs_along(self, t, Y, row=0):
-        from .planner import evaluate_pieces
+        from bhq.engine.tasks.planner import evaluate_pieces
 
         m = self.modes_along(t, row)
         out = np.empty((len(t), 6))
@@ -671,20 +670,20 @@ def make_task(cfg: Any, model: Any, pc: np.ndarray) -> Task:
     ------
     BhqError
         Both a trajectory and a goal, a bad reference or goal.  (Whether the run's
-        controller has the task's closed loop is :class:`bhq.engine.loop.Loop`'s check.)
+        controller has the task's closed loop is :class:`bhq.engine.model.loop.Loop`'s check.)
     """
     traj, goal = getattr(cfg, "trajectory", None), getattr(cfg, "goal", None)
     if traj is not None and goal is not None:
         raise BhqError("give either --trajectory or --goal, not both")
     if traj is None and goal is None:
-        from .paths import load_path
+        from bhq.engine.tasks.paths import load_path
 
         return PathTask(load_path(cfg.path))
     if traj is not None:
-        from .references import load_reference
+        from bhq.engine.tasks.references import load_reference
 
         return TrajectoryTask(load_reference(traj))
-    from .planner import parse_goal
+    from bhq.engine.tasks.planner import parse_goal
 
     g = parse_goal(goal)
     radius = float(pc[int(model.module.RADIUS)])

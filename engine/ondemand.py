@@ -7,11 +7,11 @@ here, for what the user typed, does a run import SymPy.
 Bounds
 ------
 Every formula typed for a run (``--inputs`` here, ``--trajectory`` in
-:mod:`bhq.engine.references`, ``--path`` in :mod:`bhq.engine.paths`) is held to the same
+:mod:`bhq.engine.tasks.references`, ``--path`` in :mod:`bhq.engine.tasks.paths`) is held to the same
 bounds, :func:`bounded`: at most :data:`bhq.codegen.formula.MAX_LENGTH` characters per
 formula (checked on the whole text before it is parsed), at most
 :data:`bhq.codegen.formula.MAX_OPS` operations with its derivatives, and
-:data:`bhq.engine.paths.FORMULA_TIME_LIMIT` seconds of parsing, differentiating and
+:data:`bhq.engine.tasks.paths.FORMULA_TIME_LIMIT` seconds of parsing, differentiating and
 compiling.  Whatever goes wrong inside (a ``RecursionError`` of a deep tree in the parser,
 SymPy or the compiler, a ``MemoryError``) is one line (:class:`~bhq.errors.BhqError`).
 """
@@ -59,8 +59,8 @@ def bounded(work: Callable[[], _T], what: str) -> _T:
     when it raises one, runs longer than ``FORMULA_TIME_LIMIT`` (a
     :class:`bhq.engine.limits.TimeLimitError`), recurses too deeply or runs out of memory.
     """
-    from . import paths
-    from .limits import wall_clock_limit
+    from bhq.engine.limits import wall_clock_limit
+    from bhq.engine.tasks import paths
 
     limit = paths.FORMULA_TIME_LIMIT
     with (

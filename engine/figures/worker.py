@@ -4,7 +4,7 @@ Importing Matplotlib and drawing the figures is most of what ``bhq sim`` costs a
 NumPy and SciPy are loaded.  :class:`FigureWorker` forks, before NumPy is imported, a
 child that imports Matplotlib and warms its font cache at once, on the second core,
 while the parent imports NumPy and SciPy and integrates.  The parent then hands
-it jobs — one figure each, as plain data (:func:`bhq.engine.plots.figure_data`, pickled
+it jobs — one figure each, as plain data (:func:`bhq.engine.figures.plots.figure_data`, pickled
 through a pipe) — and gets PNG bytes back.  ``bhq sim`` hands over every figure of the
 run at once; ``bhq paper`` each figure as soon as that figure's runs are done, so that
 drawing overlaps the remaining runs.
@@ -82,12 +82,12 @@ def _draw(kind: str, data: Any) -> dict[str, bytes]:
     """Draw one job: ``run`` (``(figure_data, names)``: figures of a run) or ``paper``
     (one paper figure's data)."""
     if kind == "run":
-        from .plots import render_run
+        from bhq.engine.figures.plots import render_run
 
         d, names = data
         return render_run(d, names)
     if kind == "paper":
-        from .paper import render_figure
+        from bhq.engine.paper import render_figure
 
         return render_figure(data)
     raise ValueError(f"unknown figure job {kind!r}")
@@ -162,7 +162,7 @@ def _child(jobs: int, results: int) -> None:  # pragma: no cover (runs in the fo
         import queue
         import threading
 
-        from . import plots
+        from bhq.engine.figures import plots
 
         plots.warm_up()
         second = _fork_second()  # before any thread is started here

@@ -31,9 +31,9 @@ Distribution
 :func:`run_chunk` is a pure top-level function of picklable inputs (a :class:`SweepSpec`
 and a tuple of robot indices) returning plain records; a spec carries its model by
 built-in name or by the generated module's source text, so a worker needs bhq but never
-SymPy.  :func:`run_sweep` maps the chunks over an executor (:mod:`bhq.engine.executors`:
+SymPy.  :func:`run_sweep` maps the chunks over an executor (:mod:`bhq.engine.sweep.executors`:
 this process, local processes or a Dask cluster) and keeps the records in memory;
-``bhq sweep`` streams them to disk, resumably (:mod:`bhq.engine.sweepstore`).
+``bhq sweep`` streams them to disk, resumably (:mod:`bhq.engine.sweep.store`).
 """
 
 from __future__ import annotations
@@ -217,7 +217,7 @@ _LOOPS: dict[str, Any] = {}
 
 
 def _model(spec: SweepSpec) -> Any:
-    from .models import load_model, model_from_text
+    from bhq.engine.model.load import load_model, model_from_text
 
     if spec.model_text is None:
         return load_model(spec.cfg.model)
@@ -227,7 +227,7 @@ def _model(spec: SweepSpec) -> Any:
 def _loop(spec: SweepSpec) -> Any:
     from dataclasses import replace as dc_replace
 
-    from .run import build
+    from bhq.engine.run.simulate import build
 
     lp = _LOOPS.get(spec.key)
     if lp is None:
@@ -271,7 +271,7 @@ def sample(spec: SweepSpec, indices: Any = None) -> dict[str, Any]:
 
 
 def _robots(spec: SweepSpec, s: dict[str, Any]) -> Any:
-    from .batch import Robots
+    from bhq.engine.integrate.batch import Robots
 
     lp = _loop(spec)
     m = lp.model
@@ -282,7 +282,7 @@ def _robots(spec: SweepSpec, s: dict[str, Any]) -> Any:
 
 
 def _bounds(cfg: Any) -> Any:
-    from .batch import Bounds
+    from bhq.engine.integrate.batch import Bounds
 
     return Bounds(cfg.accel_max, cfg.v_max, cfg.tau_max)
 
@@ -298,7 +298,7 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
     sampled values, ``e_p0``, ``final_abs_e_p``, ``rms_e_p``, ``max_abs_tau`` (NaN for the
     kinematic loop), ``t_stop``, ``status`` and ``success``.
     """
-    from .batch import STATUS_NAMES, integrate
+    from bhq.engine.integrate.batch import STATUS_NAMES, integrate
 
     if spec.dt <= 0:
         raise BhqError("run_chunk needs spec.dt > 0 (use plan() to choose the step)")
@@ -357,9 +357,9 @@ def _task_columns(task: Any, res: Any) -> dict[str, Any]:
 
 
 def backend_of(spec: SweepSpec) -> str:
-    """The backend a sweep's chunks and step check run on (:func:`bhq.engine.compiled.resolve`:
+    """The backend a sweep's chunks and step check run on (:func:`bhq.engine.integrate.compiled.resolve`:
     ``auto`` is numba where it is installed and the loop is one the compiled drivers take)."""
-    from .compiled import resolve, supported
+    from bhq.engine.integrate.compiled import resolve, supported
 
     b = resolve(spec.cfg.backend, batch=True)
     return b if b == "numpy" or supported(_loop(spec)) else "numpy"
@@ -391,8 +391,8 @@ def distinct_pilots(spec: SweepSpec, indices: list[int]) -> list[int]:
 def plan(spec: SweepSpec) -> SweepSpec:
     """``spec`` with ``dt`` (and for the SMC ``dt_reach``) chosen by step doubling on the
     distinct pilot robots (:func:`pilot_indices`, :func:`distinct_pilots`;
-    :func:`bhq.engine.batch.choose_dt`), on the sweep's backend."""
-    from .batch import choose_dt
+    :func:`bhq.engine.integrate.batch.choose_dt`), on the sweep's backend."""
+    from bhq.engine.integrate.batch import choose_dt
 
     cfg = spec.cfg
     pilots = distinct_pilots(spec, pilot_indices(spec))
@@ -418,17 +418,17 @@ def run_sweep(
     on_error: Any = None,
 ) -> list[dict[str, Any]]:
     """Run every robot of every (planned) spec; records sorted by (spec order, index), in
-    memory (``bhq sweep`` streams them to disk instead: :mod:`bhq.engine.sweepstore`).
+    memory (``bhq sweep`` streams them to disk instead: :mod:`bhq.engine.sweep.store`).
 
     ``workers`` processes (default: the machine's cores; 1 runs in this process), or the
-    Dask cluster ``scheduler`` (:mod:`bhq.engine.executors`), map :func:`run_chunk` over
+    Dask cluster ``scheduler`` (:mod:`bhq.engine.sweep.executors`), map :func:`run_chunk` over
     chunks of ``chunk_size`` robots (default n / workers, at most 2500).  ``progress(k)`` is
     called with the number of robots of each finished chunk; a chunk that raises gives
     records of status ``error`` and ``on_error(controller, lo, hi, message)``.  On an
     interrupt the worker processes are ended before the exception goes on.
     """
-    from .executors import default_chunk, open_executor
-    from .sweepstore import chunk_records, error_records
+    from bhq.engine.sweep.executors import default_chunk, open_executor
+    from bhq.engine.sweep.store import chunk_records, error_records
 
     results: dict[tuple[int, int], list[dict[str, Any]]] = {}
     with open_executor(scheduler, workers) as ex:
@@ -469,10 +469,10 @@ def summary_doc(
     errors: list[dict[str, Any]] = (),  # type: ignore[assignment]
 ) -> dict[str, Any]:
     """summary.json's content from the per-controller counts
-    (:class:`bhq.engine.sweepstats.Tally`) and quantiles of final |e_p| over the ``ok``
+    (:class:`bhq.engine.sweep.statistics.Tally`) and quantiles of final |e_p| over the ``ok``
     robots: per controller success rate (Wilson 95 %), per-amplitude rates, status counts,
     the step; the failed chunks; the sweep's identity (what ``--resume`` compares)."""
-    from .sweepstore import identity, identity_id
+    from bhq.engine.sweep.store import identity, identity_id
 
     s0 = specs[0]
     out: dict[str, Any] = {
@@ -534,7 +534,7 @@ def _arrays(records: list[dict[str, Any]], c: str) -> tuple[np.ndarray, ...]:
 
 
 def _tallies(records: list[dict[str, Any]], specs: list[SweepSpec]) -> tuple[list, list]:
-    from .sweepstats import QUANTILES, Tally, quantiles
+    from bhq.engine.sweep.statistics import QUANTILES, Tally, quantiles
 
     tallies, quants = [], []
     for spec in specs:
@@ -569,7 +569,7 @@ def render_sweep(
     records: list[dict[str, Any]], specs: list[SweepSpec], plot: bool = True
 ) -> dict[str, bytes]:
     """runs.csv, summary.json and (if ``plot``) the two figures, by file name, from records
-    in memory (``bhq sweep`` streams the same files: :func:`bhq.engine.sweepstore.assemble`)."""
+    in memory (``bhq sweep`` streams the same files: :func:`bhq.engine.sweep.store.assemble`)."""
     cols = list(records[0]) if records else ["index", "controller", *COLUMNS]
     lines = [",".join(cols)] + [",".join(_fmt(r[c]) for c in cols) for r in records]
     tallies, quants = _tallies(records, specs)
@@ -579,8 +579,8 @@ def render_sweep(
         "summary.json": (json.dumps(summary, indent=2) + "\n").encode(),
     }
     if plot:
-        from .plots import sweep_bins, sweep_figures
-        from .sweepstats import histogram
+        from bhq.engine.figures.plots import sweep_bins, sweep_figures
+        from bhq.engine.sweep.statistics import histogram
 
         edges, log = sweep_bins(tallies, quants)
         hist = {s.controller: histogram([_arrays(records, s.controller)[3]], edges) for s in specs}
@@ -590,9 +590,9 @@ def render_sweep(
 
 def build_specs(cfg: Any, controllers: tuple[str, ...]) -> list[SweepSpec]:
     """Validate the sweep settings and build one (unplanned) spec per controller."""
-    from .compiled import resolve
-    from .models import load_model
-    from .run import controller_of
+    from bhq.engine.integrate.compiled import resolve
+    from bhq.engine.model.load import load_model
+    from bhq.engine.run.simulate import controller_of
 
     resolve(cfg.backend, batch=True)  # numba asked for but not installed: one line, now
     model = load_model(cfg.model)
@@ -649,8 +649,8 @@ def estimate(specs: list[SweepSpec], budget: float) -> dict[str, float]:
 
 def default_sweep_dir(cfg: Any, specs: list[SweepSpec], root: str | Path = "out") -> Path:
     """``<root>/sweep-<path>-<controllers>-<hash>``: a hash of the whole configuration."""
-    from .rundir import path_slug
-    from .sweepstore import EXECUTION_SETTINGS
+    from bhq.engine.run.folders import path_slug
+    from bhq.engine.sweep.store import EXECUTION_SETTINGS
 
     # How or where a sweep runs does not name it: --resume, --workers or --scheduler
     # must find the same folder.

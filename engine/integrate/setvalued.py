@@ -37,10 +37,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-
-from bhq.errors import BhqError
-
-from .batch import (
+from bhq.engine.integrate.batch import (
     DEFAULT_BOUNDS,
     DIVERGED,
     GIMBAL_LOCK,
@@ -53,8 +50,10 @@ from .batch import (
     classify,
     stops_agree,
 )
-from .fusion import fused
-from .loop import Gen, Loop
+from bhq.engine.model.fusion import fused
+from bhq.engine.model.loop import Gen, Loop
+
+from bhq.errors import BhqError
 
 __all__ = ["solve_switch", "SMCStep", "integrate_smc", "choose_dt_smc"]
 
@@ -145,14 +144,16 @@ class SMCStep:
 
     def __init__(self, loop: Loop, robots: Robots, bounds: Bounds, state=None) -> None:
         if loop.controller != "smc":
-            raise BhqError("the set-valued scheme is the SMC's; use bhq.engine.batch.integrate")
+            raise BhqError(
+                "the set-valued scheme is the SMC's; use bhq.engine.integrate.batch.integrate"
+            )
         m = loop.model.module
         self.loop, self.bounds = loop, bounds
         sfx = loop.suffix
         if loop.fused is not None:  # a single path: the step's pieces fused with it
             fi, fa = fused(m, "smc_implicit", loop.path), fused(m, "smc_advance", loop.path)
             self.implicit, self.advance = Gen(fi.batch, fi.scalar), Gen(fa.batch, fa.scalar)
-        else:  # the task's input fed to the generic pieces (bhq.engine.tasks)
+        else:  # the task's input fed to the generic pieces (bhq.engine.tasks.task)
             self.implicit = Gen.of(m, f"smc_implicit{sfx}")
             self.advance = Gen.of(m, f"smc_advance{sfx}")
         self.fuse = loop.fused is not None
@@ -240,25 +241,25 @@ def integrate_smc(
 ) -> BatchResult:
     """Integrate N SMC robots with the scheme (macro step ``dt``, reaching substep ``dt_reach``).
 
-    Stops, as :func:`bhq.engine.batch.integrate_rk4`: ``diverged`` and, for a model with
+    Stops, as :func:`bhq.engine.integrate.batch.integrate_rk4`: ``diverged`` and, for a model with
     a gimbal lock, ``gimbal_lock``; the robot is frozen at the start of that step.
     ``max_abs_tau`` is over the applied torques, ``rms_e_p`` the trapezoid rule on each
     robot's own steps.  With ``record=True`` (a batch of one) every step's end state and
     applied torque of robot 0 are kept: ``record["Y"]`` is (K, n_y).  ``deadline``: a
     ``time.monotonic()`` value after which the integration stops at the end of a macro step
     (``info["interrupted"]`` is then the time reached).  ``backend="numba"``: the compiled
-    driver (:func:`bhq.engine.compiled.integrate_smc`; its ``n_rhs`` counts robot-steps);
+    driver (:func:`bhq.engine.integrate.compiled.integrate_smc`; its ``n_rhs`` counts robot-steps);
     ``"python"``: for a batch of one without progress that ends well within its deadline
     (:func:`interpreted_fits`), the same driver run by CPython (the NumPy scheme where it
     meets a non-finite value).
     """
-    from .batch import compiled_ok
+    from bhq.engine.integrate.batch import compiled_ok
 
     # The compiled driver records a batch of one (bhq sim), as this scheme does.  It cannot
     # look at a wall-clock deadline: it takes runs short enough to end well within one.
     short = deadline is None or t_end / dt <= COMPILED_MAX_STEPS
     if short and compiled_ok(loop, backend, progress, record and robots.n > 1):
-        from . import compiled
+        from bhq.engine.integrate import compiled
 
         return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record, threads)
     if (
@@ -267,7 +268,7 @@ def integrate_smc(
         and progress is None
         and interpreted_fits(deadline, t_end / dt)
     ):
-        from . import compiled
+        from bhq.engine.integrate import compiled
 
         if compiled.supported(loop):
             try:
@@ -300,7 +301,7 @@ def integrate_smc(
         if bad0.any():
             # A robot off the path's domain (or not finite) at the start is frozen there as
             # diverged, never stepped (its implicit solve would be asked to converge on NaN).
-            from .batch import freeze0
+            from bhq.engine.integrate.batch import freeze0
 
             freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
             alive &= ~bad0
@@ -438,7 +439,7 @@ def choose_dt_smc(
     substep at the macro step dt₀ (default min(0.05, t_end/20) s): dt₀/16, dt₀/32, … until
     two successive ones agree; (2) the macro step with that dt_reach: dt₀, dt₀/2, … until
     two successive agree.  *Agree*: the statuses and stop times as
-    :func:`bhq.engine.batch.stops_agree`, ‖Δ(q, v)(t_end)‖∞ and |Δ|e_p|| below ``tol``, and
+    :func:`bhq.engine.integrate.batch.stops_agree`, ‖Δ(q, v)(t_end)‖∞ and |Δ|e_p|| below ``tol``, and
     the relative changes of :func:`_differences` below ``rtol``.
 
     Returns

@@ -1,0 +1,1 @@
+"""bhq.engine.sweep."""
