@@ -50,6 +50,7 @@ def lambdify_loop(model: str, name: str, modules: str = "math"):
     (lists) and returns a list.
     """
     import sympy as sp
+
     from bhq.codegen import emit, pipeline
 
     d = pipeline.derive(model)

@@ -81,6 +81,7 @@ def _engine_run(repeat: int = 3):
 def _lambdified_rhs():
     """The baseline's right-hand side and the time it took to derive and lambdify it."""
     import sympy as sp
+
     from bhq.codegen.pipeline import derive
 
     t0 = time.perf_counter()

@@ -64,8 +64,9 @@ def _call_times() -> tuple[float, float]:
 
 def _plain_pillow_per_frame(folder: Path, frames: int = 20) -> float:
     """Seconds per frame with matplotlib's own PillowWriter (full redraw, quantised at save)."""
-    from bhq.engine.figures.animation import _Scene, frame_indices, load_run
     from matplotlib.animation import PillowWriter
+
+    from bhq.engine.figures.animation import _Scene, frame_indices, load_run
 
     run = load_run(folder)
     scene = _Scene(run)

@@ -108,6 +108,7 @@ def _overhead(distributed) -> list[tuple[str, float, str, str]]:
 
 def bench_cluster() -> list[tuple[str, float, str, str]]:
     import distributed
+
     from bhq.engine.sweep.store import sweep_to_folder
 
     load = os.getloadavg()[0]

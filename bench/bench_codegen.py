@@ -134,6 +134,7 @@ def _function_rows() -> list[tuple[str, float, str, str]]:
     import importlib
 
     import sympy as sp
+
     from bhq.codegen import pipeline
 
     mod = importlib.import_module(f"bhq.generated.{MODEL}")

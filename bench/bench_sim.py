@@ -22,10 +22,11 @@ from _timing import best, lambdify_loop, numba_available  # noqa: E402
 
 
 def _integration_rows() -> list[tuple[str, float, str, str]]:
+    from scipy.integrate import solve_ivp
+
     from bhq.engine import SimConfig
     from bhq.engine.integrate.adaptive import AdaptiveSettings, integrate_adaptive
     from bhq.engine.run.simulate import build
-    from scipy.integrate import solve_ivp
 
     cfg = SimConfig(path="parabola", controller="pd", model="ball")
     b = build(cfg)

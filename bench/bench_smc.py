@@ -24,9 +24,10 @@ SETTINGS = {"path": "circle", "controller": "smc", "model": "paper", "t_end": 30
 
 def bench_smc() -> list[tuple[str, float, str, str]]:
     import numpy as np
+
     from bhq.engine import SimConfig, run_sim
     from bhq.engine.config import merge
-    from bhq.engine.integrate.batch import Bounds, Robots
+    from bhq.engine.integrate.robots import Bounds, Robots
     from bhq.engine.integrate.setvalued import integrate_smc
     from bhq.engine.run.simulate import build
 
@@ -69,6 +70,7 @@ def _radau_rows(cfg) -> list[tuple[str, float, str, str]]:
     """bhq's Radau against SciPy's class, both driven by the engine's integrator (the same
     events, the dense-output check off) on the boundary-layer run."""
     import scipy.integrate as si
+
     from bhq.engine.integrate.adaptive import AdaptiveSettings, integrate_adaptive
     from bhq.engine.run.simulate import build
 

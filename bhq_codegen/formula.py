@@ -25,6 +25,7 @@ import ast
 import math
 
 import sympy as sp
+
 from bhq.codegen.errors import BhqError
 from bhq.codegen.kinematics import Q
 

@@ -69,6 +69,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import sympy as sp
+
 from bhq.codegen import emit
 from bhq.codegen.algebra import normal_matrix, trig_normal
 from bhq.codegen.constraints import solve_null_space

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import sympy as sp
+
 from bhq.codegen import emit
 from bhq.codegen.kinematics import Q
 

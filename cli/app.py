@@ -145,7 +145,6 @@ def _generate_file(path: Path, out: Path | None, time_limit: float) -> None:
     """``bhq generate --model FILE``: derived in a child; written into ``out`` or the cache."""
     from bhq.codegen.models import generated_dir, refuse_reserved_name
     from bhq.engine.model.load import cache_entry, derive_source, entry_text, write_entry
-
     from bhq.errors import BhqError
 
     if not path.is_file():
@@ -426,7 +425,6 @@ def main(argv: list[str] | None = None) -> int:
     interrupt.
     """
     from bhq.cli.signals import interruptible
-
     from bhq.errors import BhqError
 
     try:  # typer ≥ 0.2x vendors click; older releases use click itself

@@ -70,6 +70,7 @@ def show_model(model: str, latex: bool = False, time_limit: float | None = None)
 
 def _text(model: str, latex: bool) -> str:
     import sympy as sp
+
     from bhq.codegen.pipeline import derive
 
     d = derive(model)

@@ -68,7 +68,7 @@ _WHERE = {
     "run_sim": "run.simulate",
     "SimResult": "run.result",
     "write_run": "run.folders",
-    "Robots": "integrate.batch",
+    "Robots": "integrate.robots",
     "integrate": "integrate.batch",
     "choose_dt": "integrate.batch",
     "build_specs": "sweep.core",

@@ -102,6 +102,7 @@ def time_functions(text: str, count: int, what: str = "inputs") -> Callable[[flo
 
 def _time_functions(text: str, count: int, what: str) -> Callable[[float], tuple]:
     import sympy as sp
+
     from bhq.codegen import emit
     from bhq.codegen.formula import check_size, parse_formulas
 

@@ -371,6 +371,7 @@ def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
     """What one figure shows, as plain data (:mod:`bhq.engine.figures.plots` rules; picklable, so
     the figure child of :mod:`bhq.engine.figures.worker` can draw it)."""
     import numpy as np
+
     from bhq.engine.figures.plots import (
         decimate,
         disturbance_text,
@@ -433,8 +434,9 @@ def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
 def _draw_figure(d: dict[str, Any]):
     """One of Figs. 5-10: the whole path near the runs, a zoom on the runs and the distance
     to the path (log), and for Figs. 9-10 the torques with the start-up at full scale."""
-    from bhq.engine.figures import plots as P
     from matplotlib.patches import Patch, Rectangle
+
+    from bhq.engine.figures import plots as P
 
     robust = d["split"] is not None or any("tau" in r for r in d["runs"])
     side, gap, left = 3.9, 0.85, 0.8

@@ -15,11 +15,12 @@ import math
 
 import numpy as np
 import pytest
+from PIL import Image
+
 from bhq.engine import SimConfig, run_sim
 from bhq.engine.config import merge
 from bhq.engine.figures.animation import animate_run, body_frames, load_run, shell_rotation
 from bhq.engine.run.folders import write_run
-from PIL import Image
 
 from .conftest import run_bhq
 

@@ -27,9 +27,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import bhq.generated.bhq1 as gen
 import numpy as np
 import pytest
+
+import bhq.generated.bhq1 as gen
 from bhq.engine import SimConfig, run_sim
 
 try:

@@ -28,9 +28,10 @@ import functools
 import json
 import math
 
-import bhq.generated.bhq1 as gen
 import numpy as np
 import pytest
+
+import bhq.generated.bhq1 as gen
 from bhq.engine import SimConfig, run_sim
 from bhq.engine.config import merge
 
@@ -159,6 +160,7 @@ def test_spin_ratio_and_the_spin_relation_on_the_plant(derivations):
     shell against that of the shaft and the pendulum); on the plant, turning steadily round
     the circle, ψ̇ / (φ̇ sin β) is κ₀ within 3 % (measured 0.658 against 0.667)."""
     import sympy as sp
+
     from bhq.codegen.controllers.pendulum import spin_ratio, structure
 
     d = derivations["bhq1"]
@@ -190,6 +192,7 @@ def test_min_and_max_are_emitted_alike_in_both_forms():
     modules lack); the emitter nests numpy.minimum/maximum, which broadcast, and the scalar
     form uses min/max: both give the clip of the same inputs."""
     import sympy as sp
+
     from bhq.codegen.emit import Arg, Function, render_module
 
     x, a, b = sp.symbols("x a b", real=True)

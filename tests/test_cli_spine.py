@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 
 import pytest
+
 from bhq.codegen.generate import GENERATED_DIR
 
 from .conftest import MODELS, run_bhq

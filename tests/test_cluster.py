@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from bhq.engine.config import SimConfig, merge
 from bhq.engine.sweep.core import build_specs, plan, render_sweep, run_sweep
 from bhq.engine.sweep.store import WorkFolder, sweep_to_folder
-
 from tests.conftest import ROOT, run_bhq
 
 #: The sweep of these tests, as settings and as `bhq sweep` options.

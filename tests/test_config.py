@@ -7,10 +7,10 @@ import tomllib
 
 import numpy as np
 import pytest
+
 from bhq.engine.config import SETTINGS, SimConfig, load_toml, merge, to_toml, valid_keys, validate
 from bhq.engine.model.load import load_model
 from bhq.engine.run.simulate import build
-
 from bhq.errors import BhqError
 
 from .conftest import MODELS

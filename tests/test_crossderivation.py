@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
+
 from bhq.codegen.proofs import lagrange_multiplier_proof
 
 from .conftest import MODELS

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import sympy as sp
+
 from bhq.codegen.algebra import is_zero, normal_matrix
 from bhq.codegen.kinematics import Q, V, time_derivative
 from bhq.codegen.proofs import symbolic_proofs

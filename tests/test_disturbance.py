@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 import pytest
-from bhq.engine.model.disturbance import MAX_TORQUE, PAPER_DISTURBANCE, parse_disturbance
 
+from bhq.engine.model.disturbance import MAX_TORQUE, PAPER_DISTURBANCE, parse_disturbance
 from bhq.errors import BhqError
 
 from .conftest import run_bhq

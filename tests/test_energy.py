@@ -10,6 +10,7 @@ import types
 
 import numpy as np
 import pytest
+
 from bhq.codegen.proofs import energy_proof, power_proof
 
 from .conftest import MODELS

@@ -13,21 +13,20 @@ import math
 
 import numpy as np
 import pytest
+
 from bhq.engine.config import SimConfig, gain_vector, merge
-from bhq.engine.integrate.batch import (
+from bhq.engine.integrate.batch import integrate, integrate_rk4
+from bhq.engine.integrate.robots import Bounds, Robots
+from bhq.engine.integrate.setvalued import SMCStep, integrate_smc, solve_switch
+from bhq.engine.integrate.stop import (
     DIVERGED,
     GIMBAL_LOCK,
     NEAR_SINGULAR,
     OK,
     REASONS,
     STATUS_NAMES,
-    Bounds,
-    Robots,
     classify,
-    integrate,
-    integrate_rk4,
 )
-from bhq.engine.integrate.setvalued import SMCStep, integrate_smc, solve_switch
 from bhq.engine.model.load import load_model
 from bhq.engine.run.simulate import build
 from bhq.engine.tasks.paths import load_path

@@ -11,10 +11,10 @@ import pickle
 
 import numpy as np
 import pytest
+
 from bhq.engine.config import SimConfig, merge
 from bhq.engine.integrate.adaptive import AdaptiveSettings, integrate_adaptive
 from bhq.engine.run.simulate import build, run_sim
-
 from bhq.errors import BhqError
 
 HAS_NUMBA = importlib.util.find_spec("numba") is not None
@@ -147,8 +147,9 @@ def test_formula_path_pickles_without_sympy_and_evaluates_the_same():
 
 # -- DOP853 on lists -----------------------------------------------------------------------
 def test_dop853_tableau_is_scipys():
-    from bhq.engine.integrate import dop853 as d
     from scipy.integrate._ivp import dop853_coefficients as c
+
+    from bhq.engine.integrate import dop853 as d
 
     np.testing.assert_array_equal(np.array(d.C), c.C)
     np.testing.assert_array_equal(np.array(d.B), c.B)
@@ -173,6 +174,7 @@ def test_dop853_on_lists_agrees_with_scipys(rtol, atol, tol):
     interpolant 52 ms outside its own step (9.2e-10 off).  Measured on the common part:
     1.2e-13 (rtol 1e-8; final states 2.7e-14) and 6.6e-14 (rtol 1e-12; final 6.6e-14)."""
     import scipy.integrate as si
+
     from bhq.engine.integrate.dop853 import DOP853
 
     b = build(_cfg(path="parabola", controller="pd", model="paper"))
@@ -198,8 +200,9 @@ def test_radau_agrees_with_scipys_on_a_stiff_oscillator():
     """bhq.engine.integrate.radau against scipy.integrate.Radau (an independent engine) on the Van der
     Pol oscillator with mu = 1000 (stiff): the same solution within the tolerance over
     relaxation cycles, in a comparable number of steps."""
-    from bhq.engine.integrate.radau import Radau
     from scipy.integrate import solve_ivp
+
+    from bhq.engine.integrate.radau import Radau
 
     mu = 1000.0
 
@@ -274,6 +277,7 @@ def _scaled_errors(dense_check: bool, cfg=None, method: str = "DOP853"):
     tight-tolerance run (SciPy's solver of the same name), in the solver's units
     atol + rtol |y|; default the 60 s parabola PD run."""
     import scipy.integrate as si
+
     from bhq.engine.integrate.dop853 import DOP853
     from bhq.engine.integrate.radau import Radau
 
@@ -358,7 +362,8 @@ def test_compiled_rk4_equals_the_numpy_engine(controller, model):
     """The compiled RK4 batch loop against the NumPy engine: statuses and reasons equal,
     every per-robot figure within 1e-12 relative (diverging and locking robots included)."""
     from bhq.engine.integrate import compiled
-    from bhq.engine.integrate.batch import Bounds, integrate_rk4
+    from bhq.engine.integrate.batch import integrate_rk4
+    from bhq.engine.integrate.robots import Bounds
 
     lp, rob = _sweep(controller, model, 24, 8.0)
     a = integrate_rk4(lp, rob, 8.0, 0.025, Bounds(), backend="numpy")
@@ -380,7 +385,8 @@ def _identical(a, c):
 def test_compiled_pilots_split_over_threads_give_the_same_runs(controller):
     """The step check's pilots run in threads (the drivers release the GIL): every robot's
     result, and the counts, are bit for bit those of one thread (each row on its own)."""
-    from bhq.engine.integrate.batch import Bounds, integrate_rk4
+    from bhq.engine.integrate.batch import integrate_rk4
+    from bhq.engine.integrate.robots import Bounds
     from bhq.engine.integrate.setvalued import integrate_smc
 
     lp, rob = _sweep(controller, "paper", 13, 4.0)
@@ -398,7 +404,7 @@ def test_compiled_pilots_split_over_threads_give_the_same_runs(controller):
 @pytest.mark.parametrize("model,bl", [("paper", None), ("paper", 0.02), ("ball", None)])
 def test_compiled_smc_equals_the_numpy_scheme(model, bl):
     """The compiled set-valued step (switch solve included) against the NumPy scheme."""
-    from bhq.engine.integrate.batch import Bounds
+    from bhq.engine.integrate.robots import Bounds
     from bhq.engine.integrate.setvalued import integrate_smc
 
     lp, rob = _sweep("smc", model, 12, 4.0, boundary_layer=bl)

@@ -8,9 +8,9 @@ import time
 
 import pytest
 import sympy as sp
+
 from bhq.codegen.formula import MAX_LENGTH, MAX_OPS, check_size, parse_formula, parse_formulas
 from bhq.codegen.kinematics import Q
-
 from bhq.errors import BhqError
 
 x, y = Q[0], Q[1]

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from bhq.codegen import emit
 from bhq.codegen.generate import GENERATED_DIR, generate
 from bhq.codegen.models import BUILTIN

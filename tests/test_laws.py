@@ -6,10 +6,11 @@ from __future__ import annotations
 import functools
 import importlib
 
-import bhq.engine.tasks.paths as cp
 import numpy as np
 import pytest
 import sympy as sp
+
+import bhq.engine.tasks.paths as cp
 from bhq.codegen import emit, laws
 from bhq.codegen.kinematics import Q, V
 from bhq.codegen.pipeline import args as fn_args

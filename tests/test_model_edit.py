@@ -6,6 +6,7 @@ import importlib.util
 
 import numpy as np
 import pytest
+
 from bhq.codegen.generate import check, expected_files
 
 from .conftest import run_bhq

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from bhq.engine.config import SimConfig, load_toml, merge
 from bhq.engine.model.load import load_model
 from bhq.engine.run.folders import (
@@ -25,7 +26,6 @@ from bhq.engine.run.folders import (
 )
 from bhq.engine.run.outputs import check_writable, csv_columns, render_csv, render_metrics
 from bhq.engine.run.simulate import run_sim
-
 from bhq.errors import BhqError
 
 #: k = 3 1/s: the error decays to e^-9 of its start in 3 s, so a 3 s run converges (status ok).

@@ -6,9 +6,9 @@ from __future__ import annotations
 import time
 
 import pytest
+
 from bhq.engine.paper import SCENARIOS, run_paper
 from bhq.engine.run.folders import MARKER, write_folder
-
 from bhq.errors import BhqError
 
 from .conftest import run_bhq

@@ -8,15 +8,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-import bhq.engine.tasks.paths as cp
 import numpy as np
 import pytest
 import sympy as sp
+
+import bhq.engine.tasks.paths as cp
 from bhq.codegen import paths as bp
 from bhq.codegen.kinematics import Q
-from bhq.generated import paths as gp
-
 from bhq.errors import BhqError
+from bhq.generated import paths as gp
 
 ROOT = Path(__file__).resolve().parent.parent
 x, y = Q[0], Q[1]

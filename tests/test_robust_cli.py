@@ -11,6 +11,7 @@ from __future__ import annotations
 import errno
 
 import pytest
+
 from bhq.cli.app import EXIT_INTERNAL, main
 
 

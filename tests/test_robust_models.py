@@ -31,6 +31,7 @@ from pathlib import Path
 
 import pytest
 import sympy as sp
+
 from bhq.codegen.model import (
     RESERVED_NAMES,
     RESERVED_PATTERN,
@@ -41,7 +42,6 @@ from bhq.codegen.model import (
     Parameter,
     validate,
 )
-
 from bhq.errors import BhqError
 
 from .conftest import ROOT, one_line

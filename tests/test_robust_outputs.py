@@ -24,8 +24,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from bhq.engine.run.folders import MARKER, check_output, write_folder
 
+from bhq.engine.run.folders import MARKER, check_output, write_folder
 from bhq.errors import BhqError
 
 from .conftest import bhq_main as _main

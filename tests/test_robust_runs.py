@@ -162,7 +162,7 @@ def test_solver_with_a_nan_right_hand_side_fails_instead_of_shrinking_forever(so
 
 def _batch(controller: str, n: int = 3):
     from bhq.engine.config import SimConfig
-    from bhq.engine.integrate.batch import Robots
+    from bhq.engine.integrate.robots import Robots
     from bhq.engine.run.simulate import build
 
     b = build(SimConfig(path="circle", controller=controller, model="paper", t_end=1.0))
@@ -176,8 +176,10 @@ def test_batch_freezes_a_nan_robot_as_diverged(controller):
     """A robot whose state is NaN in the batch engine (RK4; the SMC's set-valued scheme) is
     frozen at once as diverged, its reason "not finite", and the others run on (formerly
     the whole batch was refused)."""
-    from bhq.engine.integrate.batch import REASONS, Bounds, integrate_rk4
+    from bhq.engine.integrate.batch import integrate_rk4
+    from bhq.engine.integrate.robots import Bounds
     from bhq.engine.integrate.setvalued import integrate_smc
+    from bhq.engine.integrate.stop import REASONS
 
     b, robots = _batch(controller)
     if controller == "pd":
@@ -214,8 +216,9 @@ def test_time_limit_counts_from_the_start_of_the_run(monkeypatch):
 def test_animation_stops_at_the_runs_deadline(run_dir, tmp_path):
     """The animation of ``bhq sim --animate`` is inside the run's ``--time-limit``: past the
     deadline no more frames are drawn, the GIF is whole and the note says why."""
-    from bhq.engine.figures.animation import animate_run
     from PIL import Image, ImageSequence
+
+    from bhq.engine.figures.animation import animate_run
 
     info = animate_run(run_dir, tmp_path / "a.gif", frames=50, mp4=False,
                        deadline=time.monotonic() - 1.0)  # fmt: skip
@@ -303,8 +306,9 @@ def test_frames_beyond_the_cap_are_refused(capsys, run_dir):
 def test_animation_gif_honours_the_umask(run_dir, tmp_path):
     """animation.gif was written with mkstemp's mode 0600: under umask 022 it is 0644.  The
     streamed GIF holds every frame drawn, at the frame rate asked for."""
-    from bhq.engine.figures.animation import animate_run
     from PIL import Image, ImageSequence
+
+    from bhq.engine.figures.animation import animate_run
 
     old = os.umask(0o022)
     try:

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from bhq.engine.config import SimConfig, merge
 from bhq.engine.model.load import load_model
-
 from bhq.errors import BhqError
 
 from .conftest import ROOT, run_bhq
@@ -607,7 +607,7 @@ def test_a_run_that_does_not_converge_does_not_say_ok(capsys, tmp_path):
 def test_regular_model_does_not_report_a_gimbal_lock(capsys, tmp_path):
     """Item "A paper-model run reports "gimbal lock ... Mbar is singular" near beta ~ 0, where
     that model's Mbar is regular: name the real cause"."""
-    from bhq.engine.integrate.batch import DIVERGED, GIMBAL_LOCK, REASONS, classify
+    from bhq.engine.integrate.stop import DIVERGED, GIMBAL_LOCK, REASONS, classify
 
     f = np.zeros(2, dtype=bool)
     accel = np.array([True, True])
@@ -1004,8 +1004,9 @@ def _hist_inputs(samples: dict[str, np.ndarray]):
 
 
 def _bar_widths(fig, color_index: int) -> list[float]:
-    from bhq.engine.figures.plots import COLORS
     from matplotlib.colors import to_rgb
+
+    from bhq.engine.figures.plots import COLORS
 
     fig.canvas.draw()
     r = fig.canvas.get_renderer()

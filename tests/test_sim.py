@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from bhq.engine.config import SimConfig, merge
 from bhq.engine.run.simulate import build, run_sim
-
 from bhq.errors import BhqError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from bhq.engine.config import SimConfig, load_toml, merge, to_toml
 from bhq.engine.run.simulate import build, run_sim
-
 from bhq.errors import BhqError
 
 ROOT = Path(__file__).resolve().parents[1]

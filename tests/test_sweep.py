@@ -8,8 +8,10 @@ import pickle
 
 import numpy as np
 import pytest
+
 from bhq.engine.config import SimConfig, merge
-from bhq.engine.integrate.batch import Robots, choose_dt, choose_dt_rk4, integrate
+from bhq.engine.integrate.batch import choose_dt, choose_dt_rk4, integrate
+from bhq.engine.integrate.robots import Robots
 from bhq.engine.integrate.setvalued import choose_dt_smc, integrate_smc
 from bhq.engine.model.load import load_model
 from bhq.engine.run.folders import write_folder
@@ -24,7 +26,6 @@ from bhq.engine.sweep.core import (
     sample,
     wilson,
 )
-
 from bhq.errors import BhqError
 
 

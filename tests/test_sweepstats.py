@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 import pytest
-from bhq.engine.sweep.statistics import QUANTILES, Tally, order_statistics, quantiles
 
+from bhq.engine.sweep.statistics import QUANTILES, Tally, order_statistics, quantiles
 from tests.conftest import ROOT
 
 

@@ -9,16 +9,17 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
+
 from bhq.codegen.controllability import brackets
 from bhq.codegen.kinematics import Q
 from bhq.codegen.laws import R as R_SYM
 from bhq.codegen.laws import rolling_S
 from bhq.engine.config import SimConfig, load_toml, merge
-from bhq.engine.integrate.batch import Robots, integrate_rk4
+from bhq.engine.integrate.batch import integrate_rk4
+from bhq.engine.integrate.robots import Robots
 from bhq.engine.run.simulate import build, run_sim
 from bhq.engine.tasks.paths import load_path, load_waypoints
 from bhq.engine.tasks.planner import parse_goal, plan_goal, rotation, rotation_angle, zyx
-
 from bhq.errors import BhqError
 
 from .conftest import run_bhq

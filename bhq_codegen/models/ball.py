@@ -14,6 +14,7 @@ coincide: only θ is identifiable.
 """
 
 import sympy as sp
+
 from bhq.codegen.model import Body, ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)

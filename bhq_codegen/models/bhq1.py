@@ -55,6 +55,7 @@ docs/pendulum-control.md).
 """
 
 import sympy as sp
+
 from bhq.codegen.model import Body, Joint, ModelSpec, Parameter
 
 R, m_s, m_f, m_p, l = sp.symbols("R m_s m_f m_p l", positive=True)

@@ -18,6 +18,7 @@ V̄ is consistent with Property 2; the velocity terms of the printed φ22 are no
 """
 
 import sympy as sp
+
 from bhq.codegen.kinematics import QD, Q
 from bhq.codegen.model import ModelSpec, Parameter
 

@@ -160,6 +160,7 @@ def _model_joints(model: str, values: dict[str, float]):
 
 def _joints_of(model: str, values: dict[str, float]):
     import sympy as sp
+
     from bhq.codegen.models import load_model as load_source
 
     spec = load_source(model)

@@ -76,7 +76,8 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-from bhq.engine.integrate.batch import NEAR_SINGULAR
+
+from bhq.engine.integrate.stop import NEAR_SINGULAR
 from bhq.engine.model.loop import OPEN_LOOP, Loop
 
 __all__ = [

@@ -44,199 +44,24 @@ max |τᵢ| over the step grid (NaN for the kinematic loop); ``status``; ``t_sto
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from bhq.engine.model.loop import Loop
 
+from bhq.engine.integrate.robots import (
+    DEFAULT_BOUNDS,
+    BatchResult,
+    Bounds,
+    Robots,
+    batch_result,
+    step_grid,
+)
+from bhq.engine.integrate.stop import DIVERGED, GIMBAL_LOCK, OK, classify, freeze0
+from bhq.engine.model.loop import Loop
 from bhq.errors import BhqError
 
-__all__ = [
-    "STATUS_NAMES",
-    "OK",
-    "DIVERGED",
-    "GIMBAL_LOCK",
-    "Bounds",
-    "Robots",
-    "BatchResult",
-    "REASONS",
-    "classify",
-    "freeze0",
-    "integrate",
-    "integrate_rk4",
-    "choose_dt",
-    "choose_dt_rk4",
-    "stops_agree",
-]
-
-#: Status codes of :class:`BatchResult` (index = code).
-STATUS_NAMES = ("ok", "diverged", "gimbal_lock")
-OK, DIVERGED, GIMBAL_LOCK = 0, 1, 2
-#: Why a robot stopped (``BatchResult.reason``; index = code).
-REASONS = (
-    "",
-    "the state or its derivative is not finite",
-    "|v| exceeds v_max",
-    "|tau| exceeds tau_max",
-    "the uncancelled acceleration |Mbar^-1 r| exceeds accel_max away from the singular set",
-    "the gimbal lock: |Mbar^-1 r| exceeds accel_max at the singular set",
-)
-#: |singular margin| (|cos β|) below which an excessive uncancelled acceleration is the
-#: gimbal lock (M̄ → singular there); above it, it is the controller's own doing.
-NEAR_SINGULAR = 0.2
-
-
-def freeze0(bad: np.ndarray, status: np.ndarray, reason: np.ndarray, t_stop: np.ndarray,
-            ep_last: np.ndarray, e_p0: np.ndarray) -> None:  # fmt: skip
-    """Mark the robots ``bad`` (a non-finite state, derivative or error at t = 0) as stopped
-    at the start: status diverged, reason 1 (not finite), t_stop 0, their last error the
-    first.  Their rows of the state stay the initial ones."""
-    status[bad] = DIVERGED
-    reason[bad] = 1
-    t_stop[bad] = 0.0
-    ep_last[bad] = e_p0[bad]
-
-
-def classify(nonfinite, vbad, taubad, accel, cross, margin):
-    """``(status, reason)`` codes of the robots of a step, from its checks.
-
-    ``accel``: ‖a‖∞ > accel_max somewhere in the step; ``cross``: the singular set was
-    crossed with a ≠ 0; ``margin``: |cos β| at the step's end.
-    """
-    reason = np.zeros(nonfinite.shape, dtype=np.int8)
-    if not (nonfinite.any() or vbad.any() or taubad.any() or accel.any() or cross.any()):
-        return reason, reason  # the common case: nothing stopped (both all OK = 0)
-    near = np.abs(margin) < NEAR_SINGULAR
-    for code, mask in (
-        (4, accel & ~near),
-        (3, taubad),
-        (2, vbad),
-        (5, (accel & near) | cross),
-        (1, nonfinite),
-    ):
-        reason = np.where(mask, code, reason)
-    status = np.where(reason == 5, GIMBAL_LOCK, np.where(reason > 0, DIVERGED, OK)).astype(np.int8)
-    return status, reason
-
-
-@dataclass(frozen=True)
-class Bounds:
-    """Divergence and gimbal-lock bounds (rad/s², rad/s, N m)."""
-
-    accel_max: float = 1e4
-    v_max: float = 1e3
-    tau_max: float = 1e3
-
-
-#: The default bounds (the settings' defaults).
-DEFAULT_BOUNDS = Bounds()
-
-
-@dataclass
-class Robots:
-    """N robots of one loop: their plants, starts and disturbances.
-
-    Attributes
-    ----------
-    pp : ndarray (N, n_p)
-        Plant parameters.
-    y0 : ndarray (N, n_y)
-        Initial states.
-    amp : ndarray (N,)
-        Amplitude a of the disturbance d = a sin(ω t) on every input (0: the loop's own
-        disturbance).
-    omega : float
-    """
-
-    pp: np.ndarray
-    y0: np.ndarray
-    amp: np.ndarray
-    omega: float = 1.0
-
-    @property
-    def n(self) -> int:
-        return self.y0.shape[0]
-
-    def take(self, rows: np.ndarray) -> Robots:
-        return Robots(self.pp[rows], self.y0[rows], self.amp[rows], self.omega)
-
-    def disturbance(self, loop: Loop) -> Callable[[float, np.ndarray], np.ndarray]:
-        """``d(t, rows) -> (len(rows), n_u)``: a sin(ω t) per robot, plus the loop's own."""
-        n_u = loop.model.n_u
-        own = loop.disturbance.channels(n_u)
-        amp, w = self.amp, self.omega
-
-        def d(t: float, rows: np.ndarray) -> np.ndarray:
-            base = np.asarray(own(t), dtype=float)[None, :]
-            return base + (amp[rows] * math.sin(w * t))[:, None]
-
-        return d
-
-
-@dataclass
-class BatchResult:
-    """Per-robot outcome of an integration (arrays of length N).
-
-    Attributes
-    ----------
-    status : ndarray of int
-        Index into :data:`STATUS_NAMES`.
-    t_stop : ndarray
-        Time the robot stopped (t_end if ok), s.
-    y : ndarray (N, n_y)
-        State at ``t_stop``.
-    e_p0, final_abs_e_p, rms_e_p, max_abs_tau : ndarray
-        See the module docstring.
-    dt : float
-        The step used.
-    n_steps, n_rhs : int
-        Steps taken and right-hand-side evaluations (batch calls).
-    record : dict or None
-        With ``record=True``: ``t`` (K,), ``Y`` and ``tau`` at every step (RK4: (K, N, n_y)
-        and (K, N, n_u); the SMC scheme: robot 0's, (K, n_y) and (K − 1, n_u)).
-    reason : ndarray of int
-        Why each robot stopped (index into :data:`REASONS`; 0 for ok).
-    """
-
-    status: np.ndarray
-    t_stop: np.ndarray
-    y: np.ndarray
-    e_p0: np.ndarray
-    final_abs_e_p: np.ndarray
-    rms_e_p: np.ndarray
-    max_abs_tau: np.ndarray
-    dt: float
-    n_steps: int
-    n_rhs: int
-    info: dict[str, Any] = field(default_factory=dict)
-    record: dict[str, np.ndarray] | None = None
-    reason: np.ndarray | None = None
-    state: Any = None  # the task's discrete state of the N robots (bhq.engine.tasks.task.TaskState)
-
-    def status_names(self) -> list[str]:
-        """Statuses as strings."""
-        return [STATUS_NAMES[int(s)] for s in self.status]
-
-
-def _prepare(robots: Robots, t_end: float, dt: float):
-    """The fixed step grid: ``(n, n_steps, h)`` with h = t_end / ceil(t_end / dt)."""
-    n_steps = max(1, int(math.ceil(t_end / dt - 1e-9)))
-    return robots.n, n_steps, t_end / n_steps
-
-
-def _result(status, t_stop, y, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs, info=None,
-            record=None, reason=None, state=None):  # fmt: skip
-    """The :class:`BatchResult`; RMS e_p = sqrt(∫ e_p² dt / t_stop) (|e_p(0)| if t_stop = 0)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rms = np.where(t_stop > 0, np.sqrt(acc / t_stop), np.abs(e_p0))
-    return BatchResult(
-        status=status, t_stop=t_stop, y=y, e_p0=e_p0, final_abs_e_p=np.abs(ep_last),
-        rms_e_p=rms, max_abs_tau=max_tau, dt=h, n_steps=n_steps, n_rhs=n_rhs,
-        info=info or {}, record=record, reason=reason, state=state,
-    )  # fmt: skip
+__all__ = ["integrate", "integrate_rk4", "choose_dt", "choose_dt_rk4", "stops_agree", "compiled_ok"]
 
 
 class _Stages:
@@ -298,7 +123,7 @@ def integrate_rk4(
         from bhq.engine.integrate import compiled
 
         return compiled.integrate_rk4(loop, robots, t_end, dt, bounds, threads)
-    n, n_steps, h = _prepare(robots, t_end, dt)
+    n, n_steps, h = step_grid(robots, t_end, dt)
     Yall = np.array(robots.y0, dtype=float)
     state = loop.task.start(0.0, Yall)
     rhs = _Stages(loop, robots, state)
@@ -405,7 +230,7 @@ def integrate_rk4(
     rec = None
     if record:
         rec = {"t": np.array(rec_t), "Y": np.array(rec_Y), "tau": np.array(rec_tau)}
-    return _result(status, t_stop, Yall, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs, record=rec,
+    return batch_result(status, t_stop, Yall, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs, record=rec,
                    reason=reason, state=state)  # fmt: skip
 
 

@@ -735,7 +735,7 @@ def _dense_lines(D: Any, n: int) -> list[str]:
 
 def driver_source(loop: Any) -> str:
     """The text of the compiled module for ``loop`` (its functions and drivers)."""
-    from bhq.engine.integrate.batch import NEAR_SINGULAR
+    from bhq.engine.integrate.stop import NEAR_SINGULAR
     from bhq.engine.model.fusion import module_source
 
     mod = loop.model.module
@@ -970,10 +970,10 @@ def integrate_rk4(
 ) -> Any:
     """:func:`bhq.engine.integrate.batch.integrate_rk4` compiled (no progress, no record), the robots
     split over ``threads`` threads."""
-    from bhq.engine.integrate.batch import _prepare, _result
+    from bhq.engine.integrate.robots import batch_result, step_grid
 
     mod = _module(loop)
-    n, n_steps, h = _prepare(robots, t_end, dt)
+    n, n_steps, h = step_grid(robots, t_end, dt)
     Y0, PP, DP, AMP, g, pc, dc, dA, dw, om = _common(loop, robots)
     status = np.zeros(n, dtype=np.int8)
     reason = np.zeros(n, dtype=np.int8)
@@ -997,12 +997,12 @@ def integrate_rk4(
     if (
         bad0.any()
     ):  # skipped by the driver: frozen at the start (bhq.engine.integrate.batch.freeze0)
-        from bhq.engine.integrate.batch import freeze0
+        from bhq.engine.integrate.stop import freeze0
 
         freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
         Yout[bad0] = Y0[bad0]
     n_rhs = 1 + 4 * n_steps
-    return _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs,
+    return batch_result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs,
                    {"backend": "numba"}, None, reason)  # fmt: skip
 
 
@@ -1022,10 +1022,10 @@ def integrate_smc(
     a record the robots are split over ``threads`` threads).  ``interpreted``: the same
     driver run by CPython (backend ``"python"``; it raises ArithmeticError or ValueError
     where NumPy's rules give inf or nan)."""
-    from bhq.engine.integrate.batch import _prepare
+    from bhq.engine.integrate.robots import step_grid
 
     mod = _module(loop, interpreted)
-    n, n_steps, H = _prepare(robots, t_end, dt)
+    n, n_steps, H = step_grid(robots, t_end, dt)
     cap = 2 * n_steps + 1024 if record else 0
     while True:
         out = _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap,
@@ -1049,7 +1049,7 @@ def integrate_smc(
 
 
 def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, threads):
-    from bhq.engine.integrate.batch import _result
+    from bhq.engine.integrate.robots import batch_result
 
     n = robots.n
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
@@ -1093,7 +1093,7 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, thread
     if not bad0.all():
         _in_threads(n, threads, run)
     if bad0.any():
-        from bhq.engine.integrate.batch import freeze0
+        from bhq.engine.integrate.stop import freeze0
 
         freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
         Y0[bad0] = Y0_bad
@@ -1101,7 +1101,7 @@ def _smc_run(mod, loop, robots, t_end, n_steps, H, dt_reach, bounds, cap, thread
     counts = counts_of[:, :3].sum(axis=0)
     info = {"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": int(counts[1]),
             "backend": "numba"}  # fmt: skip
-    res = _result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, H, n_steps,
+    res = batch_result(status, t_stop, Yout, e_p0, ep_last, acc, max_tau, H, n_steps,
                   int(counts[0]), info, None, reason)  # fmt: skip
     return res, rec_t, rec_Y, rec_tau, counts
 
@@ -1116,7 +1116,7 @@ def adaptive_solver(loop: Any, counter: dict, prime: Any = None) -> Any:
     mod = _module(loop)
     n = loop.n_y
     Y0 = np.zeros((1, n))
-    from bhq.engine.integrate.batch import Robots
+    from bhq.engine.integrate.robots import Robots
 
     _, PP, DP, AMP, g, pc, dc, dA, dw, om = _common(
         loop, Robots(loop.pp[None, :], Y0, np.zeros(1), 1.0)

@@ -37,6 +37,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+
 from bhq.engine.integrate.dop853 import Stepper, initial_step
 
 __all__ = ["Radau", "RadauDenseOutput"]

@@ -37,22 +37,19 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from bhq.engine.integrate.batch import (
+
+from bhq.engine.integrate.batch import stops_agree
+from bhq.engine.integrate.robots import (
     DEFAULT_BOUNDS,
-    DIVERGED,
-    GIMBAL_LOCK,
-    OK,
     BatchResult,
     Bounds,
     Robots,
-    _prepare,
-    _result,
-    classify,
-    stops_agree,
+    batch_result,
+    step_grid,
 )
+from bhq.engine.integrate.stop import DIVERGED, GIMBAL_LOCK, OK, classify
 from bhq.engine.model.fusion import fused
 from bhq.engine.model.loop import Gen, Loop
-
 from bhq.errors import BhqError
 
 __all__ = ["solve_switch", "SMCStep", "integrate_smc", "choose_dt_smc"]
@@ -276,7 +273,7 @@ def integrate_smc(
                                               interpreted=True)  # fmt: skip
             except (ArithmeticError, ValueError):  # where NumPy gives inf/nan: its scheme
                 pass
-    n, n_steps, H = _prepare(robots, t_end, dt)
+    n, n_steps, H = step_grid(robots, t_end, dt)
     n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
     hr = H / n_sub
     step = SMCStep(loop, robots, bounds)
@@ -301,7 +298,7 @@ def integrate_smc(
         if bad0.any():
             # A robot off the path's domain (or not finite) at the start is frozen there as
             # diverged, never stepped (its implicit solve would be asked to converge on NaN).
-            from bhq.engine.integrate.batch import freeze0
+            from bhq.engine.integrate.stop import freeze0
 
             freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
             alive &= ~bad0
@@ -378,7 +375,7 @@ def integrate_smc(
     record_out = None
     if rec is not None:
         record_out = {k: np.array(v) for k, v in rec.items()}
-    return _result(status, t_stop, Y, e_p0, ep_last, acc, max_tau, H, n_steps, n_calls, info,
+    return batch_result(status, t_stop, Y, e_p0, ep_last, acc, max_tau, H, n_steps, n_calls, info,
                    record_out, reason, state)  # fmt: skip
 
 

@@ -29,12 +29,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from bhq.engine.model.disturbance import Disturbance
 from bhq.engine.model.fusion import fused
 from bhq.engine.model.load import Model
 from bhq.engine.tasks.paths import PathFunction
 from bhq.engine.tasks.task import PathTask, Task, tasks_key
-
 from bhq.errors import BhqError
 
 __all__ = ["Loop", "OPEN_LOOP", "rows_call", "Gen", "check_controller"]

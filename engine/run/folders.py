@@ -69,7 +69,6 @@ from pathlib import Path
 from typing import Any
 
 from bhq.engine.run.outputs import check_writable, render_outputs
-
 from bhq.errors import BhqError
 
 __all__ = [

@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+
 from bhq.engine.config import gain_vector, resolve_method, validate
 from bhq.engine.integrate.adaptive import AdaptiveSettings, Integration, integrate_adaptive
 from bhq.engine.model.disturbance import parse_disturbance
@@ -31,7 +32,6 @@ from bhq.engine.run.metrics import compute_metrics
 from bhq.engine.run.result import SimResult
 from bhq.engine.tasks.paths import PathFunction
 from bhq.engine.tasks.task import PathTask, Task, kind_of, make_task, tasks_key
-
 from bhq.errors import BhqError
 
 __all__ = ["Built", "build", "run_sim", "controller_of", "last_deadline"]
@@ -160,8 +160,9 @@ def build(
 def _integrate_setvalued(b: Built, progress, deadline, backend: str = "numpy"
                          ) -> tuple[Integration, np.ndarray]:  # fmt: skip
     """The SMC with the exact sgn: the batch scheme on one robot, resampled to the grid."""
-    from bhq.engine.integrate.batch import STATUS_NAMES, Bounds, Robots
+    from bhq.engine.integrate.robots import Bounds, Robots
     from bhq.engine.integrate.setvalued import integrate_smc
+    from bhq.engine.integrate.stop import STATUS_NAMES
 
     cfg = b.cfg
     robots = Robots(b.pp[None, :], b.y0[None, :], np.zeros(1))
@@ -196,7 +197,7 @@ def _integrate_setvalued(b: Built, progress, deadline, backend: str = "numpy"
     tau_rec = rec["tau"]
     k = np.clip(np.searchsorted(t_rec, t, side="right") - 1, 0, max(len(tau_rec) - 1, 0))
     tau = tau_rec[k] if len(tau_rec) else np.full((t.size, b.model.n_u), np.nan)
-    from bhq.engine.integrate.batch import REASONS
+    from bhq.engine.integrate.stop import REASONS
 
     message = f"reached t_end = {cfg.t_end:g} s"
     if status == "diverged":

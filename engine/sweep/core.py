@@ -271,7 +271,7 @@ def sample(spec: SweepSpec, indices: Any = None) -> dict[str, Any]:
 
 
 def _robots(spec: SweepSpec, s: dict[str, Any]) -> Any:
-    from bhq.engine.integrate.batch import Robots
+    from bhq.engine.integrate.robots import Robots
 
     lp = _loop(spec)
     m = lp.model
@@ -282,7 +282,7 @@ def _robots(spec: SweepSpec, s: dict[str, Any]) -> Any:
 
 
 def _bounds(cfg: Any) -> Any:
-    from bhq.engine.integrate.batch import Bounds
+    from bhq.engine.integrate.robots import Bounds
 
     return Bounds(cfg.accel_max, cfg.v_max, cfg.tau_max)
 
@@ -298,7 +298,8 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
     sampled values, ``e_p0``, ``final_abs_e_p``, ``rms_e_p``, ``max_abs_tau`` (NaN for the
     kinematic loop), ``t_stop``, ``status`` and ``success``.
     """
-    from bhq.engine.integrate.batch import STATUS_NAMES, integrate
+    from bhq.engine.integrate.batch import integrate
+    from bhq.engine.integrate.stop import STATUS_NAMES
 
     if spec.dt <= 0:
         raise BhqError("run_chunk needs spec.dt > 0 (use plan() to choose the step)")

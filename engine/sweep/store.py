@@ -74,8 +74,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bhq.engine.run.folders import check_output
 
+from bhq.engine.run.folders import check_output
 from bhq.errors import BhqError
 
 __all__ = [
@@ -202,9 +202,8 @@ def identity(specs: list[Any]) -> dict[str, str]:
     """What makes two sweeps the same sweep: setting → JSON text of its value (all but
     :data:`EXECUTION_SETTINGS`), ``controllers``, ``model source`` (a SHA-256 prefix of the
     generated module) and ``bhq`` (its version)."""
-    from bhq.engine.config import SETTINGS
-
     from bhq import __version__
+    from bhq.engine.config import SETTINGS
 
     cfg = specs[0].cfg
     out = {

@@ -31,9 +31,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from bhq.generated import paths as _gen
 
 from bhq.errors import BhqError
+from bhq.generated import paths as _gen
 
 __all__ = [
     "PathFunction",
@@ -242,6 +242,7 @@ def _unknown(spec: str) -> BhqError:
 def _formula_path(text: str) -> PathFunction:
     # Lazy: SymPy is loaded only for user formulas.
     import sympy as sp
+
     from bhq.codegen import emit
     from bhq.codegen.formula import check_size, parse_formula
     from bhq.codegen.paths import XY, derivatives
@@ -289,6 +290,7 @@ def _from_source(text: str, source: str, func: object = None) -> PathFunction:
 def _condition(text: str, what: str) -> tuple[Callable, Callable]:
     """``g`` (batch) and ``g1`` (scalar) of a switching condition typed by the user."""
     import sympy as sp
+
     from bhq.codegen import emit
     from bhq.codegen.formula import check_size, parse_condition
     from bhq.codegen.paths import XY

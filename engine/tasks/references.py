@@ -18,9 +18,9 @@ import re
 from collections.abc import Callable
 
 import numpy as np
-from bhq.generated import paths as _gen
 
 from bhq.errors import BhqError
+from bhq.generated import paths as _gen
 
 __all__ = ["Reference", "load_reference", "trajectory_names"]
 
@@ -68,6 +68,7 @@ def trajectory_names() -> list[str]:
 
 def _formula_reference(text: str) -> Reference:
     import sympy as sp
+
     from bhq.codegen import emit
     from bhq.codegen.formula import check_size, parse_formulas
     from bhq.codegen.paths import T, reference_derivatives

@@ -32,8 +32,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from bhq.engine.tasks.paths import PathFunction, Segment
 
+from bhq.engine.tasks.paths import PathFunction, Segment
 from bhq.errors import BhqError
 
 __all__ = [

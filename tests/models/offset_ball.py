@@ -3,6 +3,7 @@ diag(Ix, Iy, Iz), and its centre of mass offset by ``e`` along the shaft axis X_
 gravity enters Ḡ.  Used by tests/test_user_model.py from a copy outside the repository."""
 
 import sympy as sp
+
 from bhq.codegen.model import Body, ModelSpec, Parameter
 
 R, m, Ix, Iy, Iz, e = sp.symbols("R m Ix Iy Iz e", positive=True)

@@ -1,6 +1,7 @@
 """Two parameters with one name."""
 
 import sympy as sp
+
 from bhq.codegen.model import Body, ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)

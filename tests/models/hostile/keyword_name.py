@@ -1,6 +1,7 @@
 """A parameter named like a Python keyword (lambda)."""
 
 import sympy as sp
+
 from bhq.codegen.model import Body, ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)

@@ -1,6 +1,7 @@
 """A joint hung on a body that does not exist."""
 
 import sympy as sp
+
 from bhq.codegen.model import Body, Joint, ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)

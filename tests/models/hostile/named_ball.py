@@ -1,6 +1,7 @@
 """A copy of a model left named ball, the built-in's name."""
 
 import sympy as sp
+
 from bhq.codegen.model import Body, ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)

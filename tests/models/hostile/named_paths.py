@@ -1,6 +1,7 @@
 """A model named paths, a module of the generated package."""
 
 import sympy as sp
+
 from bhq.codegen.model import Body, ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)

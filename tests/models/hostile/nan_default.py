@@ -1,6 +1,7 @@
 """A parameter whose default is NaN."""
 
 import sympy as sp
+
 from bhq.codegen.model import Body, ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)

@@ -1,6 +1,7 @@
 """No bodies and no energy: nothing to derive."""
 
 import sympy as sp
+
 from bhq.codegen.model import ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)

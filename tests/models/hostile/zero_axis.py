@@ -1,6 +1,7 @@
 """A joint whose axis is the zero vector."""
 
 import sympy as sp
+
 from bhq.codegen.model import Body, Joint, ModelSpec, Parameter
 
 R, m, I = sp.symbols("R m I", positive=True)
