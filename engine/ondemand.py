@@ -127,3 +127,60 @@ def _time_functions(text: str, count: int, what: str) -> Callable[[float], tuple
 
     f.text = text  # type: ignore[attr-defined]
     return f
+
+
+def function_source(function: object) -> str:
+    """The plain-float text of an emitted function (a formula path's, built at run time):
+    :func:`bhq.codegen.emit.render_function`.
+
+    Parameters
+    ----------
+    function : bhq.codegen.emit.Function
+        The function, built by the emitter from what the user typed.
+
+    Returns
+    -------
+    str
+        Its module-level source, the batch form and the ``_1`` scalar form.
+    """
+    from bhq.codegen.emit import render_function
+
+    return render_function(function)
+
+
+def fusion_source(*args: object, **kwargs: object) -> str:
+    """The text of a generated loop fused with a path at run time:
+    :func:`bhq.codegen.emit.fuse_source` (its arguments as they are).
+
+    Parameters
+    ----------
+    *args, **kwargs
+        Those of :func:`bhq.codegen.emit.fuse_source`.
+
+    Returns
+    -------
+    str
+        The fused functions' source.
+    """
+    from bhq.codegen.emit import fuse_source
+
+    return fuse_source(*args, **kwargs)
+
+
+def model_spec(source: str) -> object:
+    """The :class:`bhq.codegen.model.ModelSpec` of a model source file (SymPy runs: only for
+    a model file the user gave, never for a generated module).
+
+    Parameters
+    ----------
+    source : str
+        Path of the model file.
+
+    Returns
+    -------
+    bhq.codegen.model.ModelSpec
+        The model as the file defines it.
+    """
+    from bhq.codegen.models import load_model
+
+    return load_model(source)

@@ -161,9 +161,9 @@ def _model_joints(model: str, values: dict[str, float]):
 def _joints_of(model: str, values: dict[str, float]):
     import sympy as sp
 
-    from bhq.codegen.models import load_model as load_source
+    from bhq.engine.ondemand import model_spec
 
-    spec = load_source(model)
+    spec = model_spec(model)
     sub = {p.symbol: values.get(p.name, p.default) for p in spec.parameters}
 
     def num(m) -> np.ndarray:

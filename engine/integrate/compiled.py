@@ -178,9 +178,9 @@ def _path_source(path: Any) -> tuple[str, str]:
 
         name = f"{path.name.replace('-', '_')}_1"
         return name, _functions(Path(gen.__file__).read_text(encoding="utf-8"), {name})[name]
-    from bhq.codegen.emit import render_function
+    from bhq.engine.ondemand import function_source
 
-    text = render_function(path.function)
+    text = function_source(path.function)
     name = f"{path.function.name}_1"
     return name, _functions(text, {name})[name]
 

@@ -89,11 +89,11 @@ def fused(module: ModuleType, name: str, path: Any) -> Fused:
 
 
 def _runtime(module: ModuleType, name: str, path: Any) -> Fused:
-    from bhq.codegen.emit import fuse_source
+    from bhq.engine.ondemand import fusion_source
 
     fn = path.function  # the path as an emitter Function of xy
     fname = f"{name}__formula"
-    text = fuse_source(module_source(module), name, fn, fname)
+    text = fusion_source(module_source(module), name, fn, fname)
     namespace = dict(module.__dict__)  # math, _switch, … as the generated code expects
     exec(compile(text, f"<bhq fused {name} on {path.name}>", "exec"), namespace)
     scalar = namespace[f"{fname}_1"]
