@@ -57,7 +57,8 @@ assert main(sys.argv[1:]) == 0
 
 def _specs(n: int, controller: str, t_end: float, **kw):
     from bhq.engine.config import SimConfig, merge
-    from bhq.engine.sweep.core import build_specs, plan
+    from bhq.engine.sweep.specs import build_specs
+    from bhq.engine.sweep.step import plan
 
     cfg = merge(SimConfig(), {"path": "circle", "model": "paper", "n": n, "t_end": t_end, **kw})
     return [plan(s) for s in build_specs(cfg, (controller,))]
@@ -81,8 +82,8 @@ def _rss(script: str, *args: str) -> float:
 def _overhead(distributed) -> list[tuple[str, float, str, str]]:
     """Executor cost per chunk with one worker (so the machine's other load does not enter
     as a parallel speed-up): 200 one-robot chunks through ``map``, minus in this process."""
+    from bhq.engine.sweep.chunks import compute_chunk
     from bhq.engine.sweep.executors import DaskExecutor, InProcess, LocalPool
-    from bhq.engine.sweep.store import compute_chunk
 
     tiny = _specs(200, "pd", 0.01)
     tasks = [(0, i, i + 1) for i in range(200)]

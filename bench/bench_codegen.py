@@ -49,7 +49,7 @@ def _args(mod, loop: str):
 def _compiled(mod, fname: str, args):
     """(from Python, inside a compiled loop) seconds per call of numba's compilation of the
     generated scalar form ``fname`` (cut from the module's text, nothing changed)."""
-    from bhq.engine.integrate.compiled import _functions
+    from bhq.engine.integrate.compiled.source import cut_functions as _functions
     from bhq.engine.model.fusion import module_source
 
     text = module_source(mod)

@@ -36,7 +36,9 @@ def _cfg(backend: str):
 
 
 def _one(ctrl: str, backend: str) -> list[tuple[str, float, str, str]]:
-    from bhq.engine.sweep.core import build_specs, plan, run_sweep
+    from bhq.engine.sweep.memory import run_sweep
+    from bhq.engine.sweep.specs import build_specs
+    from bhq.engine.sweep.step import plan
 
     spec = build_specs(_cfg(backend), (ctrl,))[0]
     rows = []

@@ -276,70 +276,86 @@ def _used(exprs: Sequence[sp.Basic]) -> set[sp.Symbol]:
     return out
 
 
-def render_function(fn: Function) -> str:
-    """Return the source text of ``fn`` (batch version and scalar version)."""
-    shape = _shape(fn.expr)
-    prog, reduced = _program(fn)
-    ops = count_ops([r for _, r in prog]) + count_ops(reduced)
-    used = _used([r for _, r in prog] + list(reduced))
-    argnames = ", ".join(a.name for a in fn.args)
-    mp, npp = _MathPrinter(), _NumpyPrinter()
+@dataclass
+class _Body:
+    """What both versions of a generated function are printed from: one CSE'd program."""
 
-    argset = {a.name for a in fn.args}
-    # A symbol may share an argument's name (the coordinate y and the state y): the scalar
-    # form then unpacks from a private alias, so that no name changes its type (numba).
-    clash = {str(s) for s in used} & argset
+    fn: Function
+    shape: tuple[int, ...]
+    prog: list  # (symbol, expr) in dependency order
+    reduced: list  # the outputs, in the program's symbols
+    used: set  # the argument symbols the program reads
+    clash: set  # argument names a used symbol shares (the coordinate y and the state y)
 
-    def unpack(printer_is_np: bool) -> list[str]:
-        lines = []
-        if not printer_is_np and fn.flat:
-            lines += [f"    _in_{n} = {n}" for n in (a.name for a in fn.args) if n in clash]
-        for a in fn.args:
-            if not printer_is_np and fn.flat:
-                if any(s in used for s in a.symbols):
-                    names = [str(s) if s in used else "_" for s in a.symbols]
-                    src = f"_in_{a.name}" if a.name in clash else a.name
-                    lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = {src}")
-                continue
-            for i, s in enumerate(a.symbols):
-                if s in used:
-                    # From a private alias: a symbol may share an argument's name (the
-                    # coordinate y and the state y).
-                    src = f"_in_{a.name}[..., {i}]" if printer_is_np else f"_in_{a.name}[{i}]"
-                    lines.append(f"    {s} = {src}")
-        return lines
+    @property
+    def argnames(self) -> str:
+        return ", ".join(a.name for a in self.fn.args)
 
-    # --- scalar version -------------------------------------------------
-    s_lines = [f"def {fn.scalar_name}({argnames}):"]
+    @property
+    def ops(self) -> int:
+        return count_ops([r for _, r in self.prog]) + count_ops(self.reduced)
+
+
+def _unpack(b: _Body, numpy_form: bool) -> list[str]:
+    """The lines that bind the used symbols from the arguments."""
+    fn, used, clash = b.fn, b.used, b.clash
+    lines = []
+    if not numpy_form and fn.flat:
+        lines += [f"    _in_{n} = {n}" for n in (a.name for a in fn.args) if n in clash]
+    for a in fn.args:
+        if not numpy_form and fn.flat:
+            if any(s in used for s in a.symbols):
+                names = [str(s) if s in used else "_" for s in a.symbols]
+                src = f"_in_{a.name}" if a.name in clash else a.name
+                lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = {src}")
+            continue
+        for i, s in enumerate(a.symbols):
+            if s in used:
+                # From a private alias: a symbol may share an argument's name (the
+                # coordinate y and the state y).
+                src = f"_in_{a.name}[..., {i}]" if numpy_form else f"_in_{a.name}[{i}]"
+                lines.append(f"    {s} = {src}")
+    return lines
+
+
+def _scalar_return(b: _Body, mp: _MathPrinter) -> list[str]:
+    """The scalar version's return: a tuple (flat), a float, or a NumPy vector or matrix."""
+    shape, reduced = b.shape, b.reduced
+    if b.fn.flat:
+        items = ", ".join(mp.doprint(r) for r in reduced)
+        return [f"    return ({items}{',' if len(reduced) == 1 else ''})"]
+    if shape == ():
+        return [f"    return {mp.doprint(reduced[0])}"]
+    if len(shape) == 1:
+        items = ", ".join(mp.doprint(r) for r in reduced)
+        return [f"    return numpy.array([{items}], dtype=float)"]
+    rows = []
+    for r in range(shape[0]):
+        items = ", ".join(mp.doprint(reduced[r * shape[1] + c]) for c in range(shape[1]))
+        rows.append(f"        [{items}],")
+    return ["    return numpy.array([", *rows, "    ], dtype=float)"]
+
+
+def _scalar_version(b: _Body) -> list[str]:
+    """``<name>_1``: the program on floats with :mod:`math`."""
+    fn, mp = b.fn, _MathPrinter()
+    lines = [f"def {fn.scalar_name}({b.argnames}):"]
     if fn.flat:
-        s_lines.append(
+        lines.append(
             f'    """Scalar form of :func:`{fn.name}`: sequences of floats in, a tuple out."""'
         )
     else:
         for a in fn.args:
-            if any(s in used for s in a.symbols):
-                s_lines.append(f"    _in_{a.name} = {a.name}.tolist()")
-    s_lines += unpack(False)
-    for sym, val in prog:
-        s_lines.append(f"    {sym} = {mp.doprint(val)}")
-    if fn.flat:
-        items = ", ".join(mp.doprint(r) for r in reduced)
-        s_lines.append(f"    return ({items}{',' if len(reduced) == 1 else ''})")
-    elif shape == ():
-        s_lines.append(f"    return {mp.doprint(reduced[0])}")
-    elif len(shape) == 1:
-        items = ", ".join(mp.doprint(r) for r in reduced)
-        s_lines.append(f"    return numpy.array([{items}], dtype=float)")
-    else:
-        rows = []
-        for r in range(shape[0]):
-            items = ", ".join(mp.doprint(reduced[r * shape[1] + c]) for c in range(shape[1]))
-            rows.append(f"        [{items}],")
-        s_lines.append("    return numpy.array([")
-        s_lines += rows
-        s_lines.append("    ], dtype=float)")
+            if any(s in b.used for s in a.symbols):
+                lines.append(f"    _in_{a.name} = {a.name}.tolist()")
+    lines += _unpack(b, False)
+    lines += [f"    {sym} = {mp.doprint(val)}" for sym, val in b.prog]
+    return lines + _scalar_return(b, mp)
 
-    # --- batch version ---------------------------------------------------
+
+def _batch_docstring(b: _Body) -> list[str]:
+    """The batch version's numpydoc docstring: the mathematics, arguments and output shape."""
+    fn, shape = b.fn, b.shape
     doc = fn.doc.strip("\n")
     argdoc = "\n".join(
         f"    {a.name} : array_like, shape (..., {len(a.symbols)})\n"
@@ -347,49 +363,54 @@ def render_function(fn: Function) -> str:
         for a in fn.args
     )
     out_shape = "(...)" if shape == () else "(..., " + ", ".join(str(n) for n in shape) + ")"
-    b_lines = [f"def {fn.name}({argnames}):"]
-    doc_lines = [("    " + ln).rstrip() for ln in doc.split("\n")] if doc else [""]
-    doc_lines[0] = '    """' + doc_lines[0].strip()
-    b_lines += doc_lines
-    b_lines.append("")
-    b_lines.append("    Parameters")
-    b_lines.append("    ----------")
-    b_lines += argdoc.split("\n")
-    b_lines.append("")
-    b_lines.append("    Returns")
-    b_lines.append("    -------")
-    b_lines.append(f"    numpy.ndarray, shape {out_shape}")
-    b_lines.append('    """')
-    b_lines.append(f"    # Total ops: {ops}")
-    for a in fn.args:
-        b_lines.append(f"    _in_{a.name} = numpy.asarray({a.name}, dtype=float)")
+    lines = [("    " + ln).rstrip() for ln in doc.split("\n")] if doc else [""]
+    lines[0] = '    """' + lines[0].strip()
+    lines += ["", "    Parameters", "    ----------", *argdoc.split("\n"), ""]
+    lines += ["    Returns", "    -------", f"    numpy.ndarray, shape {out_shape}", '    """']
+    return lines
+
+
+def _batch_version(b: _Body) -> list[str]:
+    """``<name>``: the program on NumPy arrays with leading batch dimensions, dispatching to
+    the scalar version for one-dimensional arguments."""
+    fn, shape, reduced, npp = b.fn, b.shape, b.reduced, _NumpyPrinter()
+    lines = [f"def {fn.name}({b.argnames}):", *_batch_docstring(b), f"    # Total ops: {b.ops}"]
+    lines += [f"    _in_{a.name} = numpy.asarray({a.name}, dtype=float)" for a in fn.args]
     cond = " and ".join(f"_in_{a.name}.ndim == 1" for a in fn.args)
-    b_lines.append(f"    if {cond}:")
+    lines.append(f"    if {cond}:")
     if fn.flat:
         targs = ", ".join(f"_in_{a.name}.tolist()" for a in fn.args)
-        b_lines.append(f"        return numpy.array({fn.scalar_name}({targs}), dtype=float)")
+        lines.append(f"        return numpy.array({fn.scalar_name}({targs}), dtype=float)")
     else:
-        b_lines.append(
+        lines.append(
             f"        return {fn.scalar_name}({', '.join(f'_in_{a.name}' for a in fn.args)})"
         )
     bshape = ", ".join(f"_in_{a.name}.shape[:-1]" for a in fn.args)
-    b_lines.append(f"    _shape = numpy.broadcast_shapes({bshape})")
-    b_lines += unpack(True)
-    for sym, val in prog:
-        b_lines.append(f"    {sym} = {npp.doprint(val)}")
+    lines.append(f"    _shape = numpy.broadcast_shapes({bshape})")
+    lines += _unpack(b, True)
+    lines += [f"    {sym} = {npp.doprint(val)}" for sym, val in b.prog]
     if shape == ():
-        b_lines.append(
+        return lines + [
             f"    return numpy.broadcast_to({npp.doprint(reduced[0])}, _shape).astype(float)"
-        )
-    else:
-        b_lines.append(f"    _out = numpy.zeros(_shape + {shape!r})")
-        for k, r in enumerate(reduced):
-            if r == 0:
-                continue
-            idx = ", ".join(str(i) for i in _index(shape, k))
-            b_lines.append(f"    _out[..., {idx}] = {npp.doprint(r)}")
-        b_lines.append("    return _out")
-    return "\n".join(b_lines) + "\n\n\n" + "\n".join(s_lines) + "\n"
+        ]
+    lines.append(f"    _out = numpy.zeros(_shape + {shape!r})")
+    for k, r in enumerate(reduced):
+        if r == 0:
+            continue
+        idx = ", ".join(str(i) for i in _index(shape, k))
+        lines.append(f"    _out[..., {idx}] = {npp.doprint(r)}")
+    return lines + ["    return _out"]
+
+
+def render_function(fn: Function) -> str:
+    """Return the source text of ``fn`` (batch version and scalar version)."""
+    prog, reduced = _program(fn)
+    used = _used([r for _, r in prog] + list(reduced))
+    # A symbol may share an argument's name (the coordinate y and the state y): the scalar
+    # form then unpacks from a private alias, so that no name changes its type (numba).
+    clash = {str(s) for s in used} & {a.name for a in fn.args}
+    b = _Body(fn, _shape(fn.expr), prog, list(reduced), used, clash)
+    return "\n".join(_batch_version(b)) + "\n\n\n" + "\n".join(_scalar_version(b)) + "\n"
 
 
 def fuse(fn: Function, arg: str, values: Sequence[sp.Expr], name: str, doc: str = "") -> Function:

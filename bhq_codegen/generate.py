@@ -2,8 +2,8 @@
 
 The set of generated files is: one module per built-in model
 (``generated/<model>.py``: its dynamics, kinematic law and closed loops), the
-built-in paths (``generated/paths.py``) and the package marker
-(``generated/__init__.py``).  A model given by path is generated on its own,
+built-in paths (``generated/paths.py``), the controllers' user settings
+(``generated/controllers.py``) and the package marker (``generated/__init__.py``).  A model given by path is generated on its own,
 into the directory given by ``--out``.
 
 Nothing of the user's is overwritten: a target that exists and is not a generated bhq
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import sympy as sp
 
-from . import paths
+from . import paths, settings
 from .emit import byte_compile, diff_files, write_atomic
 from .errors import BhqError
 from .models import BUILTIN, builtin_of, load_model, model_source, refuse_reserved_name
@@ -53,8 +53,9 @@ _INIT = '''# -------------------------------------------------------------------
 # ----------------------------------------------------------------------------
 """Generated numeric code for BHQ-1 (plain Python + NumPy; no SymPy).
 
-Modules: one per model ({models}: dynamics, kinematic law, closed loops) and
-``paths`` (the built-in paths, Eq. 36).  See docs/generated-api.md.
+Modules: one per model ({models}: dynamics, kinematic law, closed loops),
+``paths`` (the built-in paths, Eq. 36) and ``controllers`` (the controllers' user
+settings and their gains' sources).  See docs/generated-api.md.
 """
 
 MODELS = {models_t!r}
@@ -90,6 +91,7 @@ def expected_files(outdir: Path = GENERATED_DIR, model: str | None = None):
     texts, derivs = _model_texts(list(BUILTIN), outdir)
     texts[outdir / "__init__.py"] = _INIT.format(models=", ".join(BUILTIN), models_t=tuple(BUILTIN))
     texts.update(paths.generated_files(outdir, sp.__version__))
+    texts.update(settings.generated_files(outdir, sp.__version__))
     return texts, derivs
 
 

@@ -1,7 +1,10 @@
 """The closed loops: each controller's law together with the plant, written once, symbolically.
 
-Every law of the project lives here, as SymPy expressions over the model's derivation,
-and is generated into the model's module as a *closed-loop function*: a batch function
+Every law of the project is a controller (one module of :mod:`bhq.codegen.controllers`,
+a subclass of :class:`bhq.codegen.controllers.base.Controller`, listed in :data:`REGISTRY`
+here) written as SymPy expressions over the model's derivation with the parts of
+:mod:`bhq.codegen.closedloop`.  This module gathers them: each is generated into the
+model's module as a *closed-loop function*: a batch function
 on arrays with a leading batch axis and a scalar function ``<name>_1`` on plain floats
 that returns a tuple (nothing packed into arrays), both from one CSE.  ``bhq sim`` and
 ``bhq sweep`` call the same generated functions; the run time writes no law.
@@ -39,264 +42,109 @@ positive definite, proved), so it is exact in structure and costs O(n_v³) flops
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import replace
 from typing import Any
 
-import sympy as sp
-
-from .emit import Arg, Function
+from .closedloop import Ctx, plant_function
+from .controllers import kinematic, pd, pendulum, smc
+from .controllers.base import Controller
+from .emit import Function
 from .emit import fuse as emit_fuse
+from .paths import BUILTIN_PATHS, derivatives
 
 __all__ = [
-    "Controller",
-    "Ctx",
+    "REGISTRY",
+    "carried",
     "controllers_of",
     "gain_names",
     "state_names",
     "task_names",
-    "TASKS",
+    "schemes",
+    "setting_rows",
+    "gain_sources",
     "loop_functions",
     "fused_functions",
     "fused_name",
-    "ldl_solve",
-    "plant_stage",
-    "named",
-    "flat",
-    "closed_loop",
-    "fully_actuated",
-    "p_hat_name",
 ]
 
-
-def ldl_solve(M: sp.Matrix, r: sp.Matrix) -> tuple[list, sp.Matrix]:
-    """x = M⁻¹ r by M = L D Lᵀ, on placeholder symbols.
-
-    Returns ``(stages, x)``: the program (one stage of (symbol, expr) assignments
-    over the entries of ``M`` and ``r``) and the solution in its symbols.
-    """
-    n = M.rows
-    prog: list[tuple[sp.Symbol, sp.Expr]] = []
-    L = sp.eye(n)
-    Dg = [sp.S.Zero] * n
-    for j in range(n):
-        dj = M[j, j] - sum(L[j, k] ** 2 * Dg[k] for k in range(j))
-        Dg[j] = sp.Symbol(f"_ldl_d{j}")
-        prog.append((Dg[j], dj))
-        for i in range(j + 1, n):
-            lij = (M[i, j] - sum(L[i, k] * L[j, k] * Dg[k] for k in range(j))) / Dg[j]
-            L[i, j] = sp.Symbol(f"_ldl_l{i}{j}")
-            prog.append((L[i, j], lij))
-    z = [sp.S.Zero] * n
-    for i in range(n):
-        z[i] = sp.Symbol(f"_ldl_z{i}")
-        prog.append((z[i], r[i] - sum(L[i, k] * z[k] for k in range(i))))
-    x = [sp.S.Zero] * n
-    for i in reversed(range(n)):
-        x[i] = sp.Symbol(f"_ldl_x{i}")
-        prog.append((x[i], z[i] / Dg[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))))
-    return prog, sp.Matrix(x)
+#: Every controller the code generator knows, in ``--controller`` order.  To add one, write
+#: a module of :mod:`bhq.codegen.controllers` defining a subclass of
+#: :class:`~bhq.codegen.controllers.base.Controller` and list its instance here.
+REGISTRY: tuple[Controller, ...] = (
+    kinematic.CONTROLLER,
+    pd.CONTROLLER,
+    smc.CONTROLLER,
+    pendulum.CONTROLLER,
+)
 
 
-def p_hat_name(name: str) -> str:
-    """CSV-safe state name of P̂ for a regressor parameter (``R**2*m`` → ``P_hat_R2_m``)."""
-    import re
-
-    slug = re.sub(r"\*\*", "", name)
-    slug = re.sub(r"[^A-Za-z0-9]+", "_", slug).strip("_")
-    return f"P_hat_{slug or 'p'}"
-
-
-#: The tasks a closed loop can be generated for: the paper's path following (the law of
-#: Eqs. 20-26 on fv) and trajectory tracking (:func:`bhq.codegen.laws.derive_tracking_law`
-#: on ref); the latter's functions are named ``<name>_traj``.
-TASKS = ("path", "trajectory")
-
-
-class Ctx:
-    """The model's objects with the controller's and the plant's parameter symbols.
-
-    ``task``: ``"path"`` (the law's input is fv) or ``"trajectory"`` (ref): a controller
-    written on :meth:`law` and ``args("fv", ...)`` serves both unchanged.
-    """
-
-    def __init__(self, d, task: str = "path") -> None:
-        if task not in TASKS:
-            raise ValueError(f"unknown task {task!r}; tasks: {', '.join(TASKS)}")
-        self.d = d
-        self.task = task
-        par = d.model.symbols
-        self.pc = tuple(sp.Symbol(f"{s.name}_c", real=True) for s in par)
-        self.pp = tuple(sp.Symbol(f"{s.name}_p", real=True) for s in par)
-        self.to_c = dict(zip(par, self.pc, strict=True))
-        self.to_p = dict(zip(par, self.pp, strict=True))
-        self.q = sp.Matrix(d.coordinates)
-        self.v = sp.Matrix(d.v)
-        self.nq, self.nv, self.nu = len(d.coordinates), len(d.v), d.Bbar.cols
-        from .laws import FV, REF
-
-        self.fv = FV if task == "path" else REF
-        self.d_sym = sp.Matrix(sp.symbols(f"dist1:{self.nu + 1}", real=True))
-
-    def c(self, e):
-        return e.xreplace(self.to_c)
-
-    def p(self, e):
-        return e.xreplace(self.to_p)
-
-    def gains(self, ctrl: str) -> sp.Matrix:
-        names = next(c.gains for c in _registry() if c.name == ctrl)
-        return sp.Matrix([sp.Symbol(f"g_{n}", real=True) for n in names])
-
-    def regressor(self, zr, dzr) -> sp.Matrix:
-        d = self.d
-        sub = dict(zip(d.zr, zr, strict=True)) | dict(zip(d.dzr, dzr, strict=True))
-        return d.regressor.phi.xreplace(sub)
-
-    def law(self, g) -> tuple[sp.Matrix, sp.Matrix, sp.Expr]:
-        """v_c, v̇_c (controller's parameters) and the denominator, of the task's law."""
-        law = self.d.law if self.task == "path" else self.d.tracking
-        from .laws import GAINS
-
-        sub = dict(zip(GAINS, g[:3], strict=True))
-        return (
-            self.c(law.vc.xreplace(sub)),
-            self.c(law.dvc.xreplace(sub)),
-            self.c(law.denominator),
-        )
-
-    def args(self, *names: str, ctrl: str | None = None, n_states: int = 0) -> tuple[Arg, ...]:
-        ys = tuple(self.q) + tuple(self.v)
-        extra = tuple(sp.Symbol(f"xc{i}", real=True) for i in range(n_states))
-        table = {
-            "y": Arg("y", ys + extra if ctrl != "kinematic" else tuple(self.q), "state"),
-            "fv": Arg("fv", self.fv, "path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)")
-            if self.task == "path"
-            else Arg("ref", self.fv, "reference [xd, yd, dxd, dyd, ddxd, ddyd] at t"),
-            "d": Arg("d", tuple(self.d_sym), "disturbance on the inputs (N m)"),
-            "g": Arg("g", tuple(self.gains(ctrl)) if ctrl else (), "gains, see GAINS"),
-            "pc": Arg("pc", self.pc, "the controller's parameters"),
-            "pp": Arg("pp", self.pp, "the plant's parameters"),
-            "dP": Arg("dP", tuple(sp.symbols(f"dP1:{self._L() + 1}", real=True)), "P(pc) - P(pp)"),
-            "tau": Arg("tau", tuple(sp.symbols(f"u1:{self.nu + 1}", real=True)), "input (N m)"),
-        }
-        return tuple(table[n] for n in names)
-
-    def _L(self) -> int:
-        return self.d.regressor.P.rows
-
-    def states(self, n: int) -> sp.Matrix:
-        return sp.Matrix(sp.symbols(f"xc0:{n}", real=True)) if n else sp.zeros(0, 1)
-
-
-def plant_stage(cx: Ctx, r: sp.Matrix):
-    """(stages, a): a = M̄ₚ⁻¹ r as an LDLᵀ program over named entries of M̄ₚ and r."""
-    Mp = cx.p(cx.d.Mbar)
-    n = cx.nv
-    mp = sp.Matrix(n, n, lambda i, j: sp.Symbol(f"_m{min(i, j)}{max(i, j)}"))
-    rr = sp.Matrix([sp.Symbol(f"_r{i}") for i in range(n)])
-    named = [(mp[i, j], Mp[i, j]) for i in range(n) for j in range(i, n)]
-    named += [(rr[i], r[i]) for i in range(n)]
-    prog, a = ldl_solve(mp, rr)
-    return named, prog, a
-
-
-def flat(*parts: sp.Matrix) -> sp.Matrix:
-    return sp.Matrix.vstack(*[sp.Matrix(p) for p in parts])
-
-
-def named(prefix: str, exprs: sp.Matrix):
-    names = sp.Matrix([sp.Symbol(f"_{prefix}{i}") for i in range(len(exprs))])
-    return list(zip(names, exprs, strict=True)), names
-
-
-def closed_loop(name, args, outputs_named, extra_named, solve_prog, outputs, doc):
-    """A flat closed-loop Function: stage 1 = every named expression, stage 2 = the solve."""
-    stages = [tuple(outputs_named + extra_named)]
-    if solve_prog:
-        stages.append(tuple(solve_prog))
-    return Function(name, args, outputs, doc, stages=tuple(stages), flat=True)
-
-
-def plant_function(cx: Ctx) -> Function:
-    """``plant(y, tau, d, pp)``: the open loop, q̇ = Sₚ v, v̇ = M̄ₚ⁻¹(B̄ₚ(τ − d) − V̄ₚ v − Ḡₚ)."""
-    d = cx.d
-    tau = sp.Matrix(cx.args("tau")[0].symbols)
-    r = cx.p(d.Bbar) * (tau - cx.d_sym) - cx.p(d.Vbar) * cx.v - cx.p(d.Gbar)
-    dq_named, dq = named("dq", cx.p(d.S) * cx.v)
-    nm, prog, a = plant_stage(cx, r)
-    y = sp.Matrix(tuple(cx.q) + tuple(cx.v))
-    args = (Arg("y", tuple(y), "state [q | v]"), *cx.args("tau", "d", "pp"))
-    doc = (
-        "The open loop (Eq. 38): q' = S(q) v, v' = Mbar^-1 (Bbar (tau - d) - Vbar v - Gbar),\n"
-        "with the plant's parameters.  Returns [dy | a] with a = v'."
-    )
-    return closed_loop("plant", args, dq_named, nm, prog, flat(dq, a, a), doc)
-
-
-def fully_actuated(d) -> bool:
-    """The paper's controllers need two reduced velocities, both commanded by the law, and a
-    square input matrix."""
-    return len(d.v) == 2 and d.law_v == (0, 1) and d.Bbar.shape == (2, 2)
-
-
-@dataclass(frozen=True)
-class Controller:
-    """A controller the code generator knows (one module of :mod:`bhq.codegen.controllers`).
-
-    Attributes
-    ----------
-    name : str
-        ``--controller`` name; its closed loop is generated as ``rhs_<name>``.
-    gains : tuple of str
-        The names of its gain vector ``g`` (the run time maps them to settings).
-    states : callable(Derivation) -> tuple of str
-        Its own states, after q and v in the state vector.
-    applies : callable(Derivation) -> bool
-        Whether the model can carry it (e.g. the PD law needs a fully actuated model).
-    functions : callable(Ctx) -> list of Function
-        The generated functions: ``rhs_<name>`` first, then any helpers.
-    tasks : tuple of str
-        The tasks of :data:`TASKS` it is generated for; for ``"trajectory"`` its
-        functions are generated again from a ``Ctx(d, "trajectory")``, named ``<name>_traj``.
-    """
-
-    name: str
-    gains: tuple[str, ...]
-    states: Callable[[Any], tuple[str, ...]]
-    applies: Callable[[Any], bool]
-    functions: Callable[[Ctx], list[Function]]
-    tasks: tuple[str, ...] = ("path",)
-
-
-def _registry() -> tuple[Controller, ...]:
-    from .controllers import REGISTRY
-
-    return REGISTRY
+def carried(d) -> tuple[Controller, ...]:
+    """The controllers the model of derivation ``d`` carries, in registry order."""
+    return tuple(c for c in REGISTRY if c.applies(d))
 
 
 def controllers_of(d) -> tuple[str, ...]:
     """The controllers whose closed loops the model's module carries."""
-    return tuple(c.name for c in _registry() if c.applies(d))
+    return tuple(c.name for c in carried(d))
 
 
 def gain_names(d) -> dict[str, tuple[str, ...]]:
     """Each carried controller's gain names."""
-    return {c.name: c.gains for c in _registry() if c.applies(d)}
+    return {c.name: c.gains for c in carried(d)}
 
 
 def state_names(d) -> dict[str, tuple[str, ...]]:
     """Each carried controller's own states, after q and v in the state vector."""
-    return {c.name: tuple(c.states(d)) for c in _registry() if c.applies(d)}
+    return {c.name: tuple(c.states(d)) for c in carried(d)}
 
 
 def task_names(d) -> dict[str, tuple[str, ...]]:
     """Each carried controller's tasks (``trajectory`` only where the model has the law)."""
     return {
         c.name: tuple(t for t in c.tasks if t == "path" or d.tracking is not None)
-        for c in _registry()
-        if c.applies(d)
+        for c in carried(d)
     }
+
+
+def schemes(d) -> dict[str, dict[str, Any]]:
+    """Each carried controller's ``SCHEMES`` entry: what its loop asks of an integrator
+    (:class:`bhq.codegen.controllers.base.Scheme`)."""
+    return {c.name: c.scheme.as_dict() for c in carried(d)}
+
+
+def setting_rows() -> tuple[dict[str, Any], ...]:
+    """Every controller's user settings (rows of :func:`bhq.codegen.controllers.base.setting`),
+    in registry order.
+
+    Raises
+    ------
+    ValueError
+        Two controllers declaring the same setting differently.
+    """
+    rows: dict[str, dict[str, Any]] = {}
+    for c in REGISTRY:
+        for row in c.setting_rows():
+            old = rows.setdefault(row["name"], row)
+            if old != row:
+                raise ValueError(f"setting {row['name']} is declared twice, differently")
+    return tuple(rows.values())
+
+
+def gain_sources() -> dict[str, tuple[str, int | None]]:
+    """Where every controller's gains come from: gain name → (setting, index or None), in
+    registry and gain order.
+
+    Raises
+    ------
+    ValueError
+        A gain with no source, or one gain name with two sources.
+    """
+    out: dict[str, tuple[str, int | None]] = {}
+    for c in REGISTRY:
+        for gain, src in c.sources().items():
+            if out.setdefault(gain, src) != src:
+                raise ValueError(f"gain {gain} has two sources, {out[gain]} and {src}")
+    return out
 
 
 _TRAJ_NOTE = (
@@ -306,8 +154,6 @@ _TRAJ_NOTE = (
 
 
 def _traj_variant(fn: Function) -> Function:
-    from dataclasses import replace
-
     return replace(fn, name=f"{fn.name}_traj", doc=_TRAJ_NOTE + fn.doc)
 
 
@@ -316,13 +162,12 @@ def loop_functions(d) -> list[Function]:
     then the trajectory-tracking variants (the same controller code on the other law)."""
     cx = Ctx(d)
     fns = [plant_function(cx)]
-    for c in _registry():
-        if c.applies(d):
-            fns += c.functions(cx)
+    for c in carried(d):
+        fns += c.functions(cx)
     tasks = task_names(d)
     ct = Ctx(d, "trajectory")
-    for c in _registry():
-        if "trajectory" in tasks.get(c.name, ()):
+    for c in carried(d):
+        if "trajectory" in tasks[c.name]:
             fns += [_traj_variant(f) for f in c.functions(ct)]
     return fns
 
@@ -342,8 +187,6 @@ def fused_functions(fns: list[Function]) -> list[Function]:
     plain floats per model, controller and path, nothing packed in between.  Any
     controller's loop gets its fused forms (nothing here names a controller).
     """
-    from .paths import BUILTIN_PATHS, derivatives
-
     out = []
     for p in BUILTIN_PATHS:
         if p.segments:  # a path made of pieces: its loop takes the active segment's fv

@@ -228,7 +228,7 @@ RESERVED_NAMES: frozenset[str] = frozenset(
     """
     A API Bbar C CONTACT CONTROLLERS DEFAULT_CONTROLLER DESCRIPTION FUSED_PATHS GAINS Gbar
     HEADING IDENTIFIABLE INPUT_NAMES LAW_Q LAW_V M Mbar NAME NO_SPIN P PARAMETERS P_NAMES
-    Parameter Q_NAMES Q_UNITS RADIUS REGRESSOR_RANK S SINGULAR_SET STATES Sdot TASKS V_NAMES
+    Parameter Q_NAMES Q_UNITS RADIUS REGRESSOR_RANK S SCHEMES SINGULAR_SET STATES Sdot TASKS V_NAMES
     Vbar attitude attitude_1 d dP ddxd ddyd denominator dvc dvc_traj dxd dyd dzr energy eps f
     fv fx fxx fxy fy fyy g gains h h_step k key kinetic_energy kwargs math namedtuple np numpy
     overrides p par parameters pc plant plant_1 pos pp q ref regressor s singular_margin
@@ -287,6 +287,117 @@ def _vector(m: Any, shape: tuple[int, int], subs: dict, what: str) -> list[float
     return [_number(e, subs, what) for e in mat]
 
 
+def _check_parameter(spec: ModelSpec, par: Any, names: list[str]) -> float:
+    """One parameter's name and default (its value), given the names declared before it."""
+    if not isinstance(par, Parameter) or not isinstance(par.symbol, sp.Symbol):
+        raise ModelError(f"model '{spec.name}': parameter {par!r} is not a Parameter(symbol, …)")
+    name = par.name
+    why = _name_problem(name)
+    if why:
+        raise ModelError(f"model '{spec.name}': parameter name {name!r} {why}; rename it")
+    if name in names:
+        raise ModelError(f"model '{spec.name}': parameter {name!r} is declared twice")
+    try:
+        value = float(par.default)
+    except (TypeError, ValueError):
+        raise ModelError(
+            f"model '{spec.name}': parameter {name} has default {par.default!r}, not a number"
+        ) from None
+    if not math.isfinite(value):
+        raise ModelError(
+            f"model '{spec.name}': parameter {name} has default {par.default!r}, not finite"
+        )
+    if par.positive and not value > 0:
+        raise ModelError(
+            f"model '{spec.name}': parameter {name} is declared positive but its default "
+            f"is {value:g}"
+        )
+    return value
+
+
+def _check_parameters(spec: ModelSpec) -> dict:
+    """Every parameter (:func:`_check_parameter`) and the ``_c``/``_p`` names of the closed
+    loops; returns the substitution symbol → default."""
+    names: list[str] = []
+    subs: dict = {}
+    for par in tuple(spec.parameters):
+        subs[par.symbol] = _check_parameter(spec, par, names)
+        names.append(par.name)
+    suffixed = {f"{n}{s}": n for n in names for s in ("_c", "_p")}
+    for n in names:
+        if n in suffixed:
+            raise ModelError(
+                f"model '{spec.name}': parameter name {n!r} clashes with the name the "
+                f"generated closed loops give parameter {suffixed[n]!r}; rename it"
+            )
+    return subs
+
+
+def _check_bodies(spec: ModelSpec, subs: dict) -> None:
+    """Every body (fixed or on a joint): unique name, positive mass, finite inertia, offset."""
+    bodies = list(spec.bodies) + [j.child for j in spec.joints if isinstance(j, Joint)]
+    seen_bodies: set[str] = set()
+    for b in bodies:
+        if not isinstance(b, Body):
+            raise ModelError(f"model '{spec.name}': {b!r} is not a Body")
+        if b.name in seen_bodies:
+            raise ModelError(f"model '{spec.name}': body {b.name!r} is declared twice")
+        seen_bodies.add(b.name)
+        what = f"model '{spec.name}': body {b.name!r}"
+        if not _number(b.mass, subs, f"{what}: its mass") > 0:
+            raise ModelError(f"{what} has a mass that is not positive at the defaults")
+        _vector(b.inertia, (3, 3), subs, f"{what}: its inertia")
+        _vector(b.offset, (3, 1), subs, f"{what}: its offset")
+
+
+def _check_coordinate(what: str, j: Joint, coords: list[str], taken: set[str]) -> str:
+    """A joint's coordinate: a SymPy symbol with a fresh valid name whose rate is fresh too."""
+    if not isinstance(j.coordinate, sp.Symbol):
+        raise ModelError(f"{what}: its coordinate {j.coordinate!r} is not a SymPy symbol")
+    c = str(j.coordinate)
+    why = _name_problem(c)
+    if why:
+        raise ModelError(f"{what}: coordinate name {c!r} {why}; rename it")
+    rates = {f"d{x}" for x in coords}
+    if c in coords or c in taken or c in rates:
+        raise ModelError(
+            f"{what}: coordinate name {c!r} is already a coordinate, a rate or a "
+            "parameter of the model; rename it"
+        )
+    if f"d{c}" in taken | set(coords):
+        raise ModelError(
+            f"{what}: the rate d{c} of its coordinate {c!r} is already a parameter or a "
+            "coordinate of the model; rename one of them"
+        )
+    return c
+
+
+def _check_joints(spec: ModelSpec, subs: dict, taken: set[str]) -> None:
+    """Every joint: unique name, a known parent, a kind, a coordinate, finite axis and origin."""
+    coords = list(_SHELL_Q)
+    children = {j.child.name for j in spec.joints if isinstance(j, Joint)}
+    joint_names: set[str] = set()
+    for j in spec.joints:
+        if not isinstance(j, Joint):
+            raise ModelError(f"model '{spec.name}': {j!r} is not a Joint")
+        what = f"model '{spec.name}': joint {j.name!r}"
+        if j.name in joint_names:
+            raise ModelError(f"{what} is declared twice")
+        joint_names.add(j.name)
+        if j.parent != "shell" and j.parent not in children:
+            raise ModelError(
+                f"{what} hangs on body {j.parent!r}, which is not the shell nor any joint's "
+                f"child (bodies on joints: {', '.join(sorted(children)) or 'none'})"
+            )
+        if j.kind not in ("revolute", "prismatic"):
+            raise ModelError(f"{what} has kind {j.kind!r}; revolute or prismatic")
+        coords.append(_check_coordinate(what, j, coords, taken))
+        axis = _vector(j.axis, (3, 1), subs, f"{what}: its axis")
+        if not math.hypot(*axis) > 0:
+            raise ModelError(f"{what} has a zero axis {tuple(axis)}")
+        _vector(j.origin, (3, 1), subs, f"{what}: its origin")
+
+
 def validate(spec: ModelSpec) -> None:
     """Refuse a model that cannot be generated into a module that imports and runs.
 
@@ -314,44 +425,8 @@ def validate(spec: ModelSpec) -> None:
         or keyword.iskeyword(spec.name)
     ):
         raise ModelError(f"model name {spec.name!r} is not a valid Python module name")
-    params = tuple(spec.parameters)
-    names: list[str] = []
-    subs: dict = {}
-    for par in params:
-        if not isinstance(par, Parameter) or not isinstance(par.symbol, sp.Symbol):
-            raise ModelError(
-                f"model '{spec.name}': parameter {par!r} is not a Parameter(symbol, …)"
-            )
-        name = par.name
-        why = _name_problem(name)
-        if why:
-            raise ModelError(f"model '{spec.name}': parameter name {name!r} {why}; rename it")
-        if name in names:
-            raise ModelError(f"model '{spec.name}': parameter {name!r} is declared twice")
-        try:
-            value = float(par.default)
-        except (TypeError, ValueError):
-            raise ModelError(
-                f"model '{spec.name}': parameter {name} has default {par.default!r}, not a number"
-            ) from None
-        if not math.isfinite(value):
-            raise ModelError(
-                f"model '{spec.name}': parameter {name} has default {par.default!r}, not finite"
-            )
-        if par.positive and not value > 0:
-            raise ModelError(
-                f"model '{spec.name}': parameter {name} is declared positive but its default "
-                f"is {value:g}"
-            )
-        names.append(name)
-        subs[par.symbol] = value
-    suffixed = {f"{n}{s}": n for n in names for s in ("_c", "_p")}
-    for n in names:
-        if n in suffixed:
-            raise ModelError(
-                f"model '{spec.name}': parameter name {n!r} clashes with the name the "
-                f"generated closed loops give parameter {suffixed[n]!r}; rename it"
-            )
+    subs = _check_parameters(spec)
+    names = [par.name for par in spec.parameters]
     if spec.radius not in subs:
         raise ModelError(
             f"model '{spec.name}': its radius {spec.radius} is not one of its parameters"
@@ -360,63 +435,12 @@ def validate(spec: ModelSpec) -> None:
         raise ModelError(
             f"model '{spec.name}' has no bodies (and no kinetic_energy): nothing to derive"
         )
-    taken = set(names)
-    coords = list(_SHELL_Q)
     for n in names:
         if n in _SHELL_Q or n in {f"d{c}" for c in _SHELL_Q}:
             raise ModelError(
                 f"model '{spec.name}': parameter name {n!r} is a coordinate of the shell "
                 "(or its rate); rename it"
             )
-    bodies = list(spec.bodies) + [j.child for j in spec.joints if isinstance(j, Joint)]
-    seen_bodies: set[str] = set()
-    for b in bodies:
-        if not isinstance(b, Body):
-            raise ModelError(f"model '{spec.name}': {b!r} is not a Body")
-        if b.name in seen_bodies:
-            raise ModelError(f"model '{spec.name}': body {b.name!r} is declared twice")
-        seen_bodies.add(b.name)
-        what = f"model '{spec.name}': body {b.name!r}"
-        if not _number(b.mass, subs, f"{what}: its mass") > 0:
-            raise ModelError(f"{what} has a mass that is not positive at the defaults")
-        _vector(b.inertia, (3, 3), subs, f"{what}: its inertia")
-        _vector(b.offset, (3, 1), subs, f"{what}: its offset")
-    children = {j.child.name for j in spec.joints if isinstance(j, Joint)}
-    joint_names: set[str] = set()
-    for j in spec.joints:
-        if not isinstance(j, Joint):
-            raise ModelError(f"model '{spec.name}': {j!r} is not a Joint")
-        what = f"model '{spec.name}': joint {j.name!r}"
-        if j.name in joint_names:
-            raise ModelError(f"{what} is declared twice")
-        joint_names.add(j.name)
-        if j.parent != "shell" and j.parent not in children:
-            raise ModelError(
-                f"{what} hangs on body {j.parent!r}, which is not the shell nor any joint's "
-                f"child (bodies on joints: {', '.join(sorted(children)) or 'none'})"
-            )
-        if j.kind not in ("revolute", "prismatic"):
-            raise ModelError(f"{what} has kind {j.kind!r}; revolute or prismatic")
-        if not isinstance(j.coordinate, sp.Symbol):
-            raise ModelError(f"{what}: its coordinate {j.coordinate!r} is not a SymPy symbol")
-        c = str(j.coordinate)
-        why = _name_problem(c)
-        if why:
-            raise ModelError(f"{what}: coordinate name {c!r} {why}; rename it")
-        rates = {f"d{x}" for x in coords}
-        if c in coords or c in taken or c in rates:
-            raise ModelError(
-                f"{what}: coordinate name {c!r} is already a coordinate, a rate or a "
-                "parameter of the model; rename it"
-            )
-        if f"d{c}" in taken | set(coords):
-            raise ModelError(
-                f"{what}: the rate d{c} of its coordinate {c!r} is already a parameter or a "
-                "coordinate of the model; rename one of them"
-            )
-        coords.append(c)
-        axis = _vector(j.axis, (3, 1), subs, f"{what}: its axis")
-        if not math.hypot(*axis) > 0:
-            raise ModelError(f"{what} has a zero axis {tuple(axis)}")
-        _vector(j.origin, (3, 1), subs, f"{what}: its origin")
+    _check_bodies(spec, subs)
+    _check_joints(spec, subs, set(names))
     _number(spec.gravity, subs, f"model '{spec.name}': its gravity")

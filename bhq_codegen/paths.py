@@ -306,21 +306,25 @@ def _preamble() -> str:
     return "\n".join(lines)
 
 
-def _epilogue() -> str:
+def _function_tables() -> list[str]:
+    """``FUNCTIONS`` and ``SCALAR``: the single paths' batch and scalar functions by name."""
     single = [p for p in BUILTIN_PATHS if not p.segments]
     lines = [
         "#: name -> function xy -> fv (batch), and its scalar form (a tuple of floats), of the",
         "#: single paths.",
         "FUNCTIONS = {",
     ]
-    for p in single:
-        lines.append(f"    {p.name!r}: {p.python_name},")
+    lines += [f"    {p.name!r}: {p.python_name}," for p in single]
     lines.append("}")
     lines.append("SCALAR = {")
-    for p in single:
-        lines.append(f"    {p.name!r}: {p.python_name}_1,")
+    lines += [f"    {p.name!r}: {p.python_name}_1," for p in single]
     lines.append("}")
-    lines += [
+    return lines
+
+
+def _segment_table() -> list[str]:
+    """``SEGMENTS``: the pieces of each path made of pieces, with their conditions."""
+    lines = [
         "#: name -> the segments of a path made of pieces, in order: (formula, fv, fv scalar,",
         "#: condition or None, g, g scalar); the robot passes to the next segment when g < 0.",
         "SEGMENTS = {",
@@ -338,39 +342,45 @@ def _epilogue() -> str:
                 lines.append(f"        ({seg.formula!r}, {fn}, {fn}_1, {seg.until!r}, {g}, {g}_1),")
         lines.append("    ),")
     lines.append("}")
+    return lines
+
+
+#: The generated module's ``evaluate``, after its tables.
+_EVALUATE = '''
+
+def evaluate(name, xy):
+    """fv = [f, f_x, f_y, f_xx, f_xy, f_yy] of the built-in single path ``name`` at ``xy``.
+
+    Parameters
+    ----------
+    name : str
+        One of ``FUNCTIONS`` (a path made of pieces has ``SEGMENTS`` instead).
+    xy : array_like, shape (..., 2)
+        Ground position of the centre (m).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 6)
+    """
+    try:
+        fn = FUNCTIONS[name]
+    except KeyError:
+        raise KeyError(
+            f"unknown path {name!r}; built-in paths: {', '.join(FUNCTIONS)}"
+        ) from None
+    return fn(xy)'''
+
+
+def _epilogue() -> str:
+    """The module's tables of paths, segments and trajectories, and ``evaluate``."""
+    lines = _function_tables() + _segment_table()
+    lines += ["#: name -> (t -> ref batch, its scalar form) of the built-in trajectories."]
+    lines.append("REFERENCES = {")
     lines += [
-        "#: name -> (t -> ref batch, its scalar form) of the built-in trajectories.",
-        "REFERENCES = {",
+        f"    {tr.name!r}: ({tr.python_name}, {tr.python_name}_1)," for tr in BUILTIN_TRAJECTORIES
     ]
-    for tr in BUILTIN_TRAJECTORIES:
-        lines.append(f"    {tr.name!r}: ({tr.python_name}, {tr.python_name}_1),")
     lines.append("}")
-    lines += [
-        "",
-        "",
-        "def evaluate(name, xy):",
-        '    """fv = [f, f_x, f_y, f_xx, f_xy, f_yy] of the built-in single path ``name`` at ``xy``.',
-        "",
-        "    Parameters",
-        "    ----------",
-        "    name : str",
-        "        One of ``FUNCTIONS`` (a path made of pieces has ``SEGMENTS`` instead).",
-        "    xy : array_like, shape (..., 2)",
-        "        Ground position of the centre (m).",
-        "",
-        "    Returns",
-        "    -------",
-        "    numpy.ndarray, shape (..., 6)",
-        '    """',
-        "    try:",
-        "        fn = FUNCTIONS[name]",
-        "    except KeyError:",
-        "        raise KeyError(",
-        "            f\"unknown path {name!r}; built-in paths: {', '.join(FUNCTIONS)}\"",
-        "        ) from None",
-        "    return fn(xy)",
-    ]
-    return "\n".join(lines)
+    return "\n".join(lines) + "\n" + _EVALUATE
 
 
 def render(sympy_version: str, root: Path | None = None) -> str:

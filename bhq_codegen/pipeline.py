@@ -23,11 +23,12 @@ from pathlib import Path
 
 import sympy as sp
 
-from . import constraints, lagrangian, reduction
+from . import constraints, lagrangian, loops, reduction
 from . import laws as laws_mod
 from . import regressor as regressor_mod
 from .algebra import trig_normal
 from .emit import Arg, Function, header, render_module, source_hash
+from .errors import BhqError
 from .kinematics import Kinematics, kinematics
 from .model import ModelSpec
 from .models import BUILTIN, load_model, model_source
@@ -37,7 +38,7 @@ from .regressor import Regressor, reference_symbols
 __all__ = ["API", "Derivation", "derive", "functions", "module_text", "model_files"]
 
 #: Version of the generated modules' interface; the run time refuses another one.
-API = 2
+API = 3
 
 #: Units of the shell's coordinates (a joint's unit follows from its kind).
 _SHELL_UNITS = ("m", "m", "rad", "rad", "rad")
@@ -122,8 +123,6 @@ def derive(model: ModelSpec | str, source: Path | None = None) -> Derivation:
     ``source``: the model's file, for a :class:`ModelSpec` loaded from one (it is hashed
     into the generated header).
     """
-    from .errors import BhqError
-
     if isinstance(model, str):
         src = model_source(model)
         model = load_model(model)
@@ -203,8 +202,6 @@ def functions(d: Derivation) -> list[Function]:
     fns += laws_mod.law_functions(d.law, q, v, p)
     if d.tracking is not None:
         fns += laws_mod.tracking_functions(d.tracking, q, v, p)
-    from . import loops
-
     closed = loops.loop_functions(d)
     fns += closed
     fns += loops.fused_functions(closed)
@@ -261,6 +258,12 @@ STATES = {states!r}
 #: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
 #: trajectory-tracking law on ref, docs/tracking.md).
 TASKS = {tasks!r}
+#: What each controller's closed loop asks of an integrator (bhq.codegen.controllers.base):
+#: ``kind`` smooth (explicit schemes), stiff (implicit schemes) or set-valued (the set-valued
+#: implicit Euler step with the exact sgn), ``auto`` the integrator ``--method auto`` takes;
+#: ``smoothed_by`` a gain that, when > 0 (a boundary layer), makes the loop the ``smoothed``
+#: scheme; ``functions`` and ``settings`` the generated helpers and the settings its step uses.
+SCHEMES = {schemes!r}
 
 #: Built-in paths every closed loop with a path argument is also generated fused with:
 #: ``<loop>__<path>`` (e.g. ``rhs_pd__parabola``), the arguments of ``<loop>`` without ``fv``.
@@ -283,8 +286,6 @@ def parameters(overrides=None, **kwargs):
 
 def module_text(d: Derivation, command: str | None = None) -> str:
     """Full text of ``generated/<model>.py``."""
-    from . import loops
-
     m = d.model
     try:
         shown = d.source.resolve().relative_to(Path(__file__).resolve().parent.parent)
@@ -327,6 +328,7 @@ def module_text(d: Derivation, command: str | None = None) -> str:
         gains=loops.gain_names(d),
         states=loops.state_names(d),
         tasks=loops.task_names(d),
+        schemes=loops.schemes(d),
         fused=tuple(p.name for p in BUILTIN_PATHS if not p.segments),
     )
     return render_module(head, pre, functions(d))

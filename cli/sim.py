@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from bhq.errors import BhqError
+
+if TYPE_CHECKING:  # the engine is imported when a command runs
+    from bhq.engine.config import SimConfig
 
 __all__ = ["sim_body", "check_shorthands", "SIM_DOC"]
 
@@ -65,7 +68,9 @@ def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config
         _sim(ctx, cfg, shorthands, print_config, worker)
 
 
-def _sim(ctx: typer.Context, cfg: Any, shorthands: dict, print_config: bool, worker: Any) -> None:
+def _sim(
+    ctx: typer.Context, cfg: SimConfig, shorthands: dict, print_config: bool, worker: Any
+) -> None:
     from bhq.engine.config import to_toml
     from bhq.engine.model.load import load_model
     from bhq.engine.run.folders import default_run_dir, write_run

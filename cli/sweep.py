@@ -1,10 +1,11 @@
-"""``bhq sweep``: a Monte-Carlo robustness sweep (a thin layer over :mod:`bhq.engine.sweep.core`)."""
+"""``bhq sweep``: a Monte-Carlo robustness sweep (a thin layer over :mod:`bhq.engine.sweep`)."""
 
 from __future__ import annotations
 
 import shlex
 import sys
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -53,13 +54,11 @@ class _Terminal:
         self.phase("")
 
 
-def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
-    from dataclasses import replace
-
-    from bhq.engine.config import to_toml, validate
-    from bhq.engine.run.folders import check_writable
-    from bhq.engine.sweep.core import _loop, build_specs, default_sweep_dir, estimate
-    from bhq.engine.sweep.store import sweep_to_folder
+def _specs(ctx: typer.Context, values: dict, config: Path | None) -> tuple[Any, list]:
+    """The configuration and the sweep's specs, every setting checked against the model."""
+    from bhq.engine.config import validate
+    from bhq.engine.model.load import load_model
+    from bhq.engine.sweep.specs import build_specs, loop_of
 
     from .options import config_from_options
     from .sim import check_shorthands
@@ -67,14 +66,18 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
     cfg, shorthands = config_from_options(ctx, values, config, "sweep")
     validate(cfg, "sweep")
     controllers = tuple(c.strip() for c in (cfg.controller or "").split(",") if c.strip())
-    from bhq.engine.model.load import load_model
-
     load_model(cfg.model, time_limit=cfg.derive_time_limit)  # a source file: derived (bounded) now
     specs = build_specs(cfg, controllers)
-    check_shorthands(shorthands, _loop(specs[0]).model)
-    if print_config:
-        typer.echo(to_toml(cfg, "sweep"), nl=False)
-        return
+    check_shorthands(shorthands, loop_of(specs[0]).model)
+    return cfg, specs
+
+
+def _output(cfg: Any, specs: list) -> Path:
+    """The output folder, after every check that needs no work (scheduler, budget, folder)."""
+    from bhq.engine.run.folders import check_writable
+    from bhq.engine.sweep.identity import default_sweep_dir
+    from bhq.engine.sweep.specs import estimate
+
     if cfg.scheduler:
         from bhq.engine.sweep.executors import parse_scheduler
 
@@ -82,8 +85,15 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
     estimate(specs, cfg.budget)
     out = Path(cfg.out) if cfg.out else default_sweep_dir(cfg, specs)
     check_writable(out, kind="sweep")  # before any work: its folder is bhq's, or untouched
-    term = _Terminal()
-    extra = {
+    return out
+
+
+def _extra_files(ctx: typer.Context, cfg: Any) -> dict[str, bytes]:
+    from dataclasses import replace
+
+    from bhq.engine.config import to_toml
+
+    return {
         # The sweep's configuration; --resume is how it was started, not what it is.
         "config.toml": to_toml(replace(cfg, resume=False), "sweep").encode(),
         # The exact command, as bhq sim records it (sys.argv is not it when main(argv) runs).
@@ -91,21 +101,10 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
             shlex.join(["bhq", *(ctx.obj or {}).get("argv", sys.argv[1:])]) + "\n"
         ).encode(),
     }
-    try:
-        res = sweep_to_folder(
-            specs, out, resume=bool(cfg.resume), scheduler=cfg.scheduler,
-            scheduler_timeout=cfg.scheduler_timeout, workers=cfg.workers or None,
-            chunk_size=cfg.chunk_size or None, plot=cfg.plot, extra_files=extra,
-            progress=term.progress, note=term.note, phase=term.phase,
-        )  # fmt: skip
-    except KeyboardInterrupt as exc:
-        if exc.args:
-            from .signals import keep
 
-            keep(str(exc.args[0]))
-        raise
-    finally:
-        term.close()
+
+def _report(res: Any, out: Path, term: _Terminal) -> None:
+    """The sweep's lines on stdout: per controller its success rate and step."""
     for s in res.summary.get("controllers", {}).values():
         check = s.get("dt_check") or {}
         if not check.get("converged", True):
@@ -129,3 +128,28 @@ def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
             f"({res.computed} robots run, {res.reused} resumed from disk); "
             f"wrote {len(res.written)} files to {out}"
         )
+
+
+def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:
+    from bhq.engine.config import to_toml
+    from bhq.engine.sweep.store import StreamSettings, sweep_to_folder
+
+    cfg, specs = _specs(ctx, values, config)
+    if print_config:
+        typer.echo(to_toml(cfg, "sweep"), nl=False)
+        return
+    out = _output(cfg, specs)
+    term = _Terminal()
+    settings = StreamSettings.of(cfg, extra_files=_extra_files(ctx, cfg),
+                                 progress=term.progress, note=term.note, phase=term.phase)  # fmt: skip
+    try:
+        res = sweep_to_folder(specs, out, settings)
+    except KeyboardInterrupt as exc:
+        if exc.args:
+            from .signals import keep
+
+            keep(str(exc.args[0]))
+        raise
+    finally:
+        term.close()
+    _report(res, out, term)

@@ -5,23 +5,28 @@ Everything a run knows about a model it learns from the model's generated module
 (:mod:`bhq.engine.model.load`); every law is generated (:mod:`bhq.codegen.loops`) and bound here
 (:mod:`bhq.engine.model.loop`).  The commands in :mod:`bhq.cli` are thin layers over this::
 
-    from bhq.engine import SimConfig
-    from bhq.engine import run_sim
-    from bhq.engine import write_run
+    from bhq.engine import SimConfig, run_sim, write_run
     res = run_sim(SimConfig(path="circle", model="paper", controller="smc", t_end=30.0,
                             disturbance="sin:5:1", plant={"m": 2.4}))
     print(res.status, res.metrics["final_abs_e_p"])
     write_run(res, "out/my-run")
 
-Modules: ``settings`` (every setting, one table), ``models`` (loading, the model cache),
-``paths`` (also paths made of pieces and waypoint polylines), ``references`` (timed
-references), ``planner`` (point stabilisation), ``tasks`` (what a run controls and its
-discrete state), ``disturbance``, ``formulas``, ``loop`` (a closed loop), ``adaptive`` (one run,
-adaptive SciPy solver), ``batch`` (N robots, fixed-step RK4), ``setvalued`` (the SMC's
-set-valued implicit Euler), ``run`` (a run from a configuration), ``metrics``, ``result``,
-``outputs``, ``rundir`` (run folders), ``plots``, ``sweep``, ``executors`` (where a sweep's
-chunks run), ``sweepstore`` (a sweep streamed to a resumable work folder), ``sweepstats``,
-``paper``, ``progress``.
+Where things live::
+
+    config.py      every setting in one table, the typed SimConfig, the method a law asks for
+    ondemand.py    the only importer of bhq.codegen: typed formulas, first-use generation
+    limits.py      wall-clock bounds; work isolated in a forked child
+    model/         loading a generated module (load), what a law asks of an integrator
+                   (schemes), the closed loop (loop), fusion with a path, disturbances
+    tasks/         paths (also pieces and waypoints), timed references, the goal planner,
+                   the tasks and their discrete state (task)
+    integrate/     the integrators: adaptive driver, DOP853, Radau, RK4, set-valued, stop
+                   rules; compiled/ (numba: the backend chosen once, the kernels)
+    run/           one run: simulate, metrics, result, outputs, run folders, progress
+    sweep/         N robots: specs, chunks, the step check, the store, statistics, executors
+    figures/       the figures of a run, a sweep and the paper; the drawer; the animation
+    paper.py       the paper's scenarios and REPORT.md
+
 The names below are imported on first use, so ``import bhq.engine`` stays cheap.
 """
 
@@ -71,11 +76,11 @@ _WHERE = {
     "Robots": "integrate.robots",
     "integrate": "integrate.batch",
     "choose_dt": "integrate.batch",
-    "build_specs": "sweep.core",
-    "plan": "sweep.core",
-    "run_chunk": "sweep.core",
-    "run_sweep": "sweep.core",
-    "render_sweep": "sweep.core",
+    "build_specs": "sweep.specs",
+    "plan": "sweep.step",
+    "run_chunk": "sweep.chunks",
+    "run_sweep": "sweep.memory",
+    "render_sweep": "sweep.memory",
     "sweep_to_folder": "sweep.store",
     "run_paper": "paper",
 }

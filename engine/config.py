@@ -1,10 +1,13 @@
 """Every setting of a run, in one place: name, default, unit, validation and help.
 
 The command line (``bhq sim``, ``bhq sweep``, ``bhq paper``), TOML files, the sweep and
-the paper's scenarios all read :data:`SETTINGS`.  Model parameters are not settings:
-their names, defaults and units come from the generated module (``PARAMETERS``); a run
-sets them by name in two maps, ``param`` (controller and plant) and ``plant`` (plant
-only: a model error).
+the paper's scenarios all read :data:`SETTINGS`: the run's own settings (below) and each
+law's, which the law declares with itself and ``bhq generate`` writes into
+:mod:`bhq.generated.controllers` (``SETTINGS`` rows and ``GAIN_SOURCES``), so that this module
+names no law.  :class:`SimConfig` holds one typed field per setting (a test keeps the two
+in step).  Model parameters are not settings: their names, defaults and units come from the
+generated module (``PARAMETERS``); a run sets them by name in two maps, ``param``
+(controller and plant) and ``plant`` (plant only: a model error).
 
 Precedence: defaults < ``--config FILE`` (TOML) < command-line options.  A TOML file
 holds the keys at top level and the parameter maps as tables::
@@ -22,17 +25,24 @@ An unknown key is an error that lists the valid keys (a misspelled key must not 
 silently ignored: the run would use the default the user meant to change).  Defaults
 are the paper's (Section 5; docs/derivation.md §6): C = 0.05 rad/s, k = 1 1/s (Eq. 23),
 K_v = diag(5, 5), K_τ = diag(10, 20) (Eqs. 28-29); the SMC's of Eq. (66) (§5).
+
+The integrator of a run comes from what its law asks for (the generated ``SCHEMES``,
+:mod:`bhq.engine.model.schemes`): :func:`resolve_method` and the checks of
+:func:`validate` read the scheme, never the controller's name.
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields, make_dataclass, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from bhq.engine.model.schemes import check_method, resolve_scheme, set_valued_laws
 from bhq.errors import BhqError
+from bhq.generated import controllers as laws
 
 __all__ = [
     "Setting",
@@ -40,6 +50,7 @@ __all__ = [
     "SimConfig",
     "TORQUE_MODES",
     "METHODS",
+    "CHECKS",
     "settings_for",
     "load_toml",
     "merge",
@@ -47,15 +58,23 @@ __all__ = [
     "valid_keys",
     "to_toml",
     "gain_vector",
+    "gain_value",
+    "law_scheme",
     "resolve_method",
+    "check_run_method",
+    "smoothing_setting",
+    "smoothing_option",
     "path_from_tables",
+    "usable_cores",
 ]
 
 #: ``torque``: the first-order torque filter of Eq. (29) or τ = τ_c.
 TORQUE_MODES = ("filter", "direct")
-#: ``method``: ``auto`` chooses per controller (:func:`resolve_method`); ``set-valued`` is
-#: the SMC's implicit scheme for the exact sgn (:mod:`bhq.engine.integrate.setvalued`).
+#: ``method``: ``auto`` takes what the law asks for (:func:`resolve_method`); ``set-valued``
+#: is the implicit scheme of a set-valued law's exact sgn (:mod:`bhq.engine.integrate.setvalued`).
 METHODS = ("auto", "RK45", "DOP853", "RK23", "Radau", "BDF", "LSODA", "set-valued")
+
+Check = Callable[[Any], str | None]
 
 
 # -- validators (each returns an error text or None) ----------------------------------------
@@ -64,28 +83,93 @@ def _finite(x: Any) -> bool:
 
 
 def positive(x: Any) -> str | None:
+    """A positive finite number.
+
+    Parameters
+    ----------
+    x : object
+        The value.
+
+    Returns
+    -------
+    str or None
+        The error text, or None if ``x`` passes.
+    """
     return None if _finite(x) and x > 0 else "must be a positive finite number"
 
 
 def nonneg(x: Any) -> str | None:
+    """A finite number >= 0.
+
+    Parameters
+    ----------
+    x : object
+        The value.
+
+    Returns
+    -------
+    str or None
+        The error text, or None if ``x`` passes.
+    """
     return None if _finite(x) and x >= 0 else "must be a finite number >= 0"
 
 
 def finite(x: Any) -> str | None:
+    """A finite number.
+
+    Parameters
+    ----------
+    x : object
+        The value.
+
+    Returns
+    -------
+    str or None
+        The error text, or None if ``x`` passes.
+    """
     return None if _finite(x) else "must be a finite number"
 
 
 def positive_all(x: Any) -> str | None:
+    """Positive finite numbers.
+
+    Parameters
+    ----------
+    x : iterable
+        The values.
+
+    Returns
+    -------
+    str or None
+        The error text, or None if every value passes.
+    """
     return None if all(_finite(v) and v > 0 for v in x) else "must be positive finite numbers"
 
 
 def finite_all(x: Any) -> str | None:
+    """Finite numbers.
+
+    Parameters
+    ----------
+    x : iterable
+        The values.
+
+    Returns
+    -------
+    str or None
+        The error text, or None if every value passes.
+    """
     return None if all(_finite(v) for v in x) else "must be finite numbers"
 
 
 def usable_cores() -> int:
-    """The cores this process may run on (its CPU affinity where the platform tells it,
-    else ``os.cpu_count()``; at least 1)."""
+    """The cores this process may run on.
+
+    Returns
+    -------
+    int
+        Its CPU affinity where the platform tells it, else ``os.cpu_count()``; at least 1.
+    """
     import os
 
     try:
@@ -97,7 +181,18 @@ def usable_cores() -> int:
 def workers_check(x: Any) -> str | None:
     """``--workers``: 0 (all cores) up to the usable cores.  More processes than cores only
     share them (each forked worker costs its memory and start-up and runs no faster), and
-    300 forks on 2 cores is a mistake to report, not to carry out."""
+    300 forks on 2 cores is a mistake to report, not to carry out.
+
+    Parameters
+    ----------
+    x : object
+        The value.
+
+    Returns
+    -------
+    str or None
+        The error text, or None if ``x`` passes.
+    """
     if isinstance(x, bool) or not isinstance(x, int) or x < 0:
         return "must be an integer >= 0 (0: all cores)"
     cores = usable_cores()
@@ -106,18 +201,67 @@ def workers_check(x: Any) -> str | None:
     return None
 
 
-def choice(*options: str) -> Callable[[Any], str | None]:
+def choice(*options: str) -> Check:
+    """The check "one of ``options``".
+
+    Parameters
+    ----------
+    *options : str
+        The values allowed.
+
+    Returns
+    -------
+    callable
+        The check (an error text or None).
+    """
+
     def check(x: Any) -> str | None:
         return None if x in options else f"must be one of {', '.join(options)}"
 
     return check
 
 
-def at_most(limit: float) -> Callable[[Any], str | None]:
+def at_most(limit: float) -> Check:
+    """The check "a number in (0, ``limit``]".
+
+    Parameters
+    ----------
+    limit : float
+        The largest value allowed.
+
+    Returns
+    -------
+    callable
+        The check (an error text or None).
+    """
+
     def check(x: Any) -> str | None:
         return None if _finite(x) and 0 < x <= limit else f"must be in (0, {limit:g}]"
 
     return check
+
+
+#: The checks a generated setting row may name (``at_most:<limit>`` besides).
+CHECKS: dict[str, Check] = {
+    "positive": positive,
+    "positive_all": positive_all,
+    "nonneg": nonneg,
+    "finite_all": finite_all,
+}
+
+
+def _check_named(text: str | None, setting: str) -> Check | None:
+    """The check a generated row names (see :data:`CHECKS`)."""
+    if text is None:
+        return None
+    if text.startswith("at_most:"):
+        return at_most(float(text.split(":", 1)[1]))
+    if text not in CHECKS:
+        raise BhqError(
+            f"setting {setting} of bhq.generated.controllers names an unknown check {text!r}; "
+            "regenerate it with bhq generate"
+        )
+    return CHECKS[text]
 
 
 @dataclass(frozen=True)
@@ -142,6 +286,11 @@ class Setting:
         given in TOML.
     flag : str or None
         Command-line flag (default ``--name`` with ``_`` → ``-``).
+    length : int or None
+        The number of entries of a ``vec`` (None: any).
+    controller : str or None
+        The law that declares it (a row of :mod:`bhq.generated.controllers`); None for the
+        run's own settings.
     """
 
     name: str
@@ -149,21 +298,42 @@ class Setting:
     kind: str
     unit: str = ""
     help: str = ""
-    check: Callable[[Any], str | None] | None = None
+    check: Check | None = None
     scope: tuple[str, ...] = ("sim", "sweep")
     flag: str | None = None
     length: int | None = None
+    controller: str | None = None
 
     @property
     def option(self) -> str:
+        """The command-line flag."""
         return self.flag or "--" + self.name.replace("_", "-")
+
+    @classmethod
+    def from_row(cls, row: Mapping[str, Any]) -> Setting:
+        """A law's setting from its generated row (:mod:`bhq.generated.controllers`).
+
+        Parameters
+        ----------
+        row : mapping
+            name, default, kind, unit, help, check (a name of :data:`CHECKS` or
+            ``at_most:<limit>``), length, commands, controller.
+
+        Returns
+        -------
+        Setting
+            The row as a setting.
+        """
+        return cls(row["name"], row["default"], row["kind"], row["unit"], row["help"],
+                   _check_named(row["check"], row["name"]), tuple(row["commands"]),
+                   length=row["length"], controller=row["controller"])  # fmt: skip
 
 
 _S = Setting
 SIM = ("sim",)
 SWEEP = ("sweep",)
-#: Every setting, in ``--help`` and ``--print-config`` order.
-SETTINGS: tuple[Setting, ...] = (
+#: The run's own settings before the laws' (in ``--help`` and ``--print-config`` order).
+_RUN: tuple[Setting, ...] = (
     _S("model", "ball", "str", "", "model: a built-in name (ball, paper, bhq1), a model source file "
        "(.py defining MODEL; generated on first use into the cache) or a generated module file"),
     _S("path", "parabola", "str", "", "reference path f(x, y) = 0: a built-in name (circle, line, "
@@ -195,9 +365,6 @@ SETTINGS: tuple[Setting, ...] = (
        positive),
     _S("goal_tol_attitude", 2.0, "float", "deg", "goal: attitude tolerance, the angle of the "
        "relative rotation (plan again above half of it)", positive),
-    _S("Kv", (5.0, 5.0), "vec", "1/s", "PD velocity gains diag(K_v), Eq. (28)", positive_all, length=2),
-    _S("Ktau", (10.0, 20.0), "vec", "1/s", "PD torque filter rates diag(K_tau), Eq. (29)",
-       positive_all, length=2),
     _S("q0", None, "vec", "m, rad", "initial q (the model's Q_NAMES); default: (3, 3) at rest, every "
        "angle 0", finite_all),
     _S("v0", None, "vec", "rad/s", "initial v (the model's V_NAMES); default: 0", finite_all, SIM),
@@ -207,37 +374,14 @@ SETTINGS: tuple[Setting, ...] = (
        "t, one per input of the model, comma-separated, e.g. '0.2, 0.05*sin(t)'", None, SIM),
     _S("disturbance", "none", "str", "N m", "disturbance d on the inputs, M v' + V v + G = B (tau - d) "
        "(Eq. 38): none, sin:AMPLITUDE:FREQUENCY (the paper's sin:5:1) or a constant 'a' or 'a,b'", None, SIM),
-    _S("boundary_layer", None, "float", "rad/s", "SMC: replace sgn(s) by sat(s/EPS); 0 or absent: "
-       "the exact sgn", nonneg),
-    _S("gamma", 1.0, "float", "-", "SMC adaptation gain, dP/dt = -gamma phi^T s (Eq. 51)", positive),
-    _S("smc_K", (1.0, 1.0), "vec", "N m s", "SMC gain diag(K), Eq. (50)", positive_all, length=2),
-    _S("smc_r", (1.0, 1.0), "vec", "1/s", "SMC surface slope diag(r), s = de + r e (Eq. 41)",
-       positive_all, length=2),
-    _S("d1", 10.0, "float", "N m", "SMC eta = d1 + d2|e| + d3|de| (Eqs. 57-58); d1 > 0", positive),
-    _S("d2", 10.0, "float", "N m/rad", "SMC eta coefficient of |e|", nonneg),
-    _S("d3", 10.0, "float", "N m s/rad", "SMC eta coefficient of |de|", nonneg),
-    _S("P0", None, "vec", "", "SMC initial estimate P_hat(0), one value per P_NAMES of the model; "
-       "default: zeros", finite_all, SIM),
-    # -- the pendulum controller (bhq1; bhq.codegen.controllers.pendulum) --------------------
-    _S("torque_limit", 1.0, "float", "N m", "pendulum controller: motor torque saturation, each "
-       "motor (counted in metrics.json: motor_saturation)", positive),
-    _S("angle_limit", math.pi / 3, "float", "rad", "pendulum controller: limit of the pendulum's "
-       "angles, its pitch in space and its tilt alpha (default 60 deg)", at_most(math.pi / 2)),
-    _S("lean_limit", 0.5, "float", "rad", "pendulum controller: largest lean beta it commands to "
-       "turn (turning radius R/(kappa0 sin lean_limit))", at_most(math.pi / 3)),
-    _S("steer_rate", 0.75, "float", "1/s", "pendulum controller: heading loop rate K_h", positive),
-    _S("lean_rate", 3.0, "float", "1/s", "pendulum controller: lean and drive loop rate w_l",
-       positive),
-    _S("joint_rate", 40.0, "float", "1/s", "pendulum controller: joint PD bandwidth w_j",
-       positive),
+)  # fmt: skip
+#: The run's own settings after the laws'.
+_RUN_AFTER: tuple[Setting, ...] = (
     _S("method", "auto", "str", "", "integrator: auto, DOP853 or Radau (bhq's own), another "
        "scipy.integrate solver (LSODA, BDF, ...) or set-valued (SMC, exact sgn)", choice(*METHODS), SIM),
     _S("rtol", 1e-8, "float", "-", "integrator relative tolerance", positive, SIM),
     _S("atol", 1e-10, "float", "", "integrator absolute tolerance (state units)", positive, SIM),
     _S("max_step", None, "float", "s", "largest integrator step; default unbounded", positive, SIM),
-    _S("smc_h", 1e-2, "float", "s", "set-valued scheme: step while sliding", positive, SIM),
-    _S("smc_h_reach", 2e-5, "float", "s", "set-valued scheme: step while reaching the surface",
-       positive, SIM),
     _S("accel_max", 1e4, "float", "rad/s^2", "bound on the uncancelled acceleration |Mbar^-1 r| "
        "(gimbal lock)", positive),
     _S("v_max", 1e3, "float", "rad/s", "divergence bound on |v|", positive),
@@ -272,9 +416,6 @@ SETTINGS: tuple[Setting, ...] = (
        positive, SWEEP),
     _S("tol", 1e-6, "float", "", "RK4 step check: final states of dt and dt/2 agree within tol",
        positive, SWEEP),
-    _S("smc_tol", 1e-3, "float", "", "SMC step check: final states agree within this", positive, SWEEP),
-    _S("smc_rtol", 2e-2, "float", "-", "SMC step check: relative change of P_hat, max|tau|, RMS e_p",
-       positive, SWEEP),
     _S("workers", 0, "int", "", "processes (0: all cores; at most the cores this process may "
        "use, and never more than the sweep's chunks)", workers_check, SWEEP),
     _S("scheduler", None, "str", "", "run the chunks on a Dask cluster: the scheduler's address "
@@ -294,32 +435,140 @@ SETTINGS: tuple[Setting, ...] = (
        "uses numba (its import and cache load cost about 0.5 s)", positive, SIM),
 )  # fmt: skip
 
+#: Every setting, in ``--help`` and ``--print-config`` order: the run's own, each law's
+#: (generated, in registry order), the integrator's, the records' and the sweep's.
+SETTINGS: tuple[Setting, ...] = (
+    *_RUN,
+    *(Setting.from_row(row) for row in laws.SETTINGS),
+    *_RUN_AFTER,
+)
+
 _BY_NAME = {s.name: s for s in SETTINGS}
 
 
-def _default(s: Setting):
-    if isinstance(s.default, dict):
-        return field(default_factory=dict)
-    return field(default=s.default)
+@dataclass(frozen=True)
+class SimConfig:
+    """A run's configuration: one field per :data:`SETTINGS` entry, its default the table's
+    (``tests/test_config.py`` checks the two against each other).  ``None``: absent, a
+    derived default.  Units and meanings: :data:`SETTINGS` (``bhq sim --help``)."""
+
+    # -- what is run -----------------------------------------------------------------------
+    model: str = "ball"
+    path: str = "parabola"
+    trajectory: str | None = None
+    goal: str | None = None
+    controller: str | None = None
+    param: dict[str, float] = field(default_factory=dict)
+    plant: dict[str, float] = field(default_factory=dict)
+    t_end: float = 60.0
+    dt_out: float = 0.02
+    torque: str = "filter"
+    # -- the kinematic law (Eq. 23) and the tasks ------------------------------------------
+    C: float = 0.05
+    k: float = 1.0
+    eps: float = 1e-2
+    eps_sing: float = 1e-2
+    goal_speed: float = 0.1
+    goal_tol: float = 1e-2
+    goal_tol_attitude: float = 2.0
+    # -- the start, the inputs, the disturbance --------------------------------------------
+    q0: tuple[float, ...] | None = None
+    v0: tuple[float, ...] | None = None
+    tau0: tuple[float, ...] | None = None
+    inputs: str | None = None
+    disturbance: str = "none"
+    # -- the laws' own settings (their rows: bhq.generated.controllers.SETTINGS) -----------
+    Kv: tuple[float, ...] = (5.0, 5.0)
+    Ktau: tuple[float, ...] = (10.0, 20.0)
+    boundary_layer: float | None = None
+    gamma: float = 1.0
+    smc_K: tuple[float, ...] = (1.0, 1.0)
+    smc_r: tuple[float, ...] = (1.0, 1.0)
+    d1: float = 10.0
+    d2: float = 10.0
+    d3: float = 10.0
+    P0: tuple[float, ...] | None = None
+    smc_h: float = 1e-2
+    smc_h_reach: float = 2e-5
+    smc_tol: float = 1e-3
+    smc_rtol: float = 2e-2
+    torque_limit: float = 1.0
+    angle_limit: float = math.pi / 3
+    lean_limit: float = 0.5
+    steer_rate: float = 0.75
+    lean_rate: float = 3.0
+    joint_rate: float = 40.0
+    # -- the integrator and its bounds -----------------------------------------------------
+    method: str = "auto"
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    max_step: float | None = None
+    accel_max: float = 1e4
+    v_max: float = 1e3
+    tau_max: float = 1e3
+    time_limit: float = 600.0
+    derive_time_limit: float = 600.0
+    # -- the records -----------------------------------------------------------------------
+    out: str | None = None
+    plot: bool = True
+    animate: bool = False
+    # -- the sweep -------------------------------------------------------------------------
+    budget: float = 2e7
+    n: int = 100
+    seed: int = 1
+    vary: tuple[str, ...] = ()
+    disturbance_amplitude: str = "0"
+    amplitude_levels: int = 11
+    omega: float = 1.0
+    success_tol: float = 1e-2
+    tol: float = 1e-6
+    workers: int = 0
+    scheduler: str | None = None
+    scheduler_timeout: float = 10.0
+    chunk_size: int = 0
+    resume: bool = False
+    backend: str = "auto"
+    backend_min_t: float = 600.0
 
 
-#: A run's configuration: one attribute per setting (see :data:`SETTINGS`).
-SimConfig = make_dataclass(
-    "SimConfig",
-    [(s.name, Any, _default(s)) for s in SETTINGS],
-    frozen=True,
-    namespace={"__doc__": "A run's configuration: one attribute per :data:`SETTINGS` entry."},
-)
-SimConfig.__module__ = __name__
+def _check_fields() -> None:
+    """SimConfig and SETTINGS name the same settings (an import-time guard: a law added to
+    the generated settings needs its field here)."""
+    have, want = {f.name for f in fields(SimConfig)}, set(_BY_NAME)
+    if have != want:
+        raise BhqError(
+            "bhq.engine.config: SimConfig and SETTINGS disagree (fields without a setting: "
+            f"{sorted(have - want)}; settings without a field: {sorted(want - have)})"
+        )
+
+
+_check_fields()
 
 
 def settings_for(command: str) -> list[Setting]:
-    """The settings a command takes as options."""
+    """The settings a command takes as options.
+
+    Parameters
+    ----------
+    command : str
+        ``sim``, ``sweep`` or ``paper``.
+
+    Returns
+    -------
+    list of Setting
+        In :data:`SETTINGS` order.
+    """
     return [s for s in SETTINGS if command in s.scope]
 
 
 def valid_keys() -> list[str]:
-    """The keys a TOML file may set."""
+    """The keys a TOML file may set.
+
+    Returns
+    -------
+    list of str
+        Every setting's name, in :data:`SETTINGS` order.
+    """
     return [s.name for s in SETTINGS]
 
 
@@ -348,12 +597,9 @@ def _parse_map(items: Any, key: str, source: str) -> dict[str, float]:
     return out
 
 
-def _coerce(key: str, val: Any, source: str) -> Any:
-    """Check the type of one value; numbers become float, vectors tuples of float."""
-    s = _BY_NAME[key]
-    if val is None:
-        return None
-    kind = s.kind
+def _coerce_scalar(s: Setting, val: Any, source: str) -> Any:
+    """A ``str``, ``bool``, ``int`` or ``float`` value checked (an int becomes a float)."""
+    key, kind = s.name, s.kind
     if kind == "str":
         if not isinstance(val, str):
             raise BhqError(f"{source}: {key} must be a string, got {val!r}")
@@ -366,18 +612,14 @@ def _coerce(key: str, val: Any, source: str) -> Any:
         if isinstance(val, bool) or not isinstance(val, int):
             raise BhqError(f"{source}: {key} must be an integer, got {val!r}")
         return val
-    if kind == "float":
-        if isinstance(val, bool) or not isinstance(val, int | float):
-            raise BhqError(f"{source}: {key} must be a number, got {val!r}")
-        return float(val)
-    if kind == "map":
-        return _parse_map(val, key, source)
-    if kind == "list":
-        items = [val] if isinstance(val, str) else list(val)
-        if any(not isinstance(x, str) for x in items):
-            raise BhqError(f"{source}: {key} must be strings, got {val!r}")
-        return tuple(items)
-    n = s.length
+    if isinstance(val, bool) or not isinstance(val, int | float):
+        raise BhqError(f"{source}: {key} must be a number, got {val!r}")
+    return float(val)
+
+
+def _coerce_vector(s: Setting, val: Any, source: str) -> tuple[float, ...]:
+    """A ``vec`` value: a number, a list of numbers or ``"a,b"`` → a tuple of floats."""
+    key, n = s.name, s.length
     if isinstance(val, int | float) and not isinstance(val, bool):
         val = [val]
     if isinstance(val, str):  # "3,3,0,0,0" from a flag
@@ -396,10 +638,41 @@ def _coerce(key: str, val: Any, source: str) -> Any:
     return tuple(float(x) for x in val)
 
 
-def merge(base: Any, values: Mapping[str, Any], source: str = "options") -> Any:
+def _coerce(key: str, val: Any, source: str) -> Any:
+    """Check the type of one value; numbers become float, vectors tuples of float."""
+    s = _BY_NAME[key]
+    if val is None:
+        return None
+    if s.kind == "map":
+        return _parse_map(val, key, source)
+    if s.kind == "list":
+        items = [val] if isinstance(val, str) else list(val)
+        if any(not isinstance(x, str) for x in items):
+            raise BhqError(f"{source}: {key} must be strings, got {val!r}")
+        return tuple(items)
+    if s.kind == "vec":
+        return _coerce_vector(s, val, source)
+    return _coerce_scalar(s, val, source)
+
+
+def merge(base: SimConfig, values: Mapping[str, Any], source: str = "options") -> SimConfig:
     """``base`` with the entries of ``values`` replaced (``None`` values are skipped).
 
     ``param`` and ``plant`` maps are merged key by key into the base's.
+
+    Parameters
+    ----------
+    base : SimConfig
+        The configuration to start from.
+    values : mapping
+        Setting name → value (TOML's types, or the text of a command-line option).
+    source : str
+        Where the values come from, for the messages (a file name, ``"options"``).
+
+    Returns
+    -------
+    SimConfig
+        The merged configuration (``base`` is unchanged).
 
     Raises
     ------
@@ -421,8 +694,20 @@ def merge(base: Any, values: Mapping[str, Any], source: str = "options") -> Any:
     return replace(base, **changes)
 
 
-def load_toml(path: str | Path, base: Any = None) -> Any:
+def load_toml(path: str | Path, base: SimConfig | None = None) -> SimConfig:
     """Read a TOML configuration file on top of ``base`` (default: the defaults).
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML file.
+    base : SimConfig, optional
+        The configuration its keys replace.
+
+    Returns
+    -------
+    SimConfig
+        ``base`` with the file's keys.
 
     Raises
     ------
@@ -465,6 +750,18 @@ def path_from_tables(tables: Any, source: str) -> str:
 
     is ``"circle until x < 1; y - 5"`` (:mod:`bhq.engine.tasks.paths`).
 
+    Parameters
+    ----------
+    tables : list of mapping
+        The ``[[path]]`` tables.
+    source : str
+        The file, for the messages.
+
+    Returns
+    -------
+    str
+        The path's one-line form.
+
     Raises
     ------
     BhqError
@@ -502,11 +799,23 @@ def _toml_value(val: Any) -> str:
     return repr(val)
 
 
-def to_toml(cfg: Any, command: str = "sim") -> str:
+def to_toml(cfg: SimConfig, command: str = "sim") -> str:
     """The configuration as TOML (``--print-config``), loadable by :func:`load_toml`.
 
     Keys whose value is ``None`` ("absent": a derived default) are written as comments,
     since TOML has no null; the parameter maps come last, as tables.
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+    command : str
+        Whose settings are written (those in its scope).
+
+    Returns
+    -------
+    str
+        The TOML text.
     """
     lines = [f"# bhq {command} configuration (TOML); every key is optional"]
     for s in SETTINGS:
@@ -524,12 +833,26 @@ def to_toml(cfg: Any, command: str = "sim") -> str:
     return "\n".join(lines) + "\n"
 
 
-def validate(cfg: Any, command: str = "sim") -> Any:
+def validate(cfg: SimConfig, command: str = "sim") -> SimConfig:
     """Check every value's own rule; return ``cfg`` unchanged.
 
     What depends on the model (parameter names, vector lengths of q0/v0/P0, whether the
-    model carries the controller) is checked where the model is loaded
+    model carries the controller, the method its loop needs when the controller is the
+    model's default) is checked where the model is loaded
     (:func:`bhq.engine.run.simulate.build`).
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+    command : str
+        ``sim`` also checks the output grid and the method against the law's scheme
+        (:func:`check_run_method`, where ``cfg.controller`` is given).
+
+    Returns
+    -------
+    SimConfig
+        ``cfg``.
 
     Raises
     ------
@@ -556,100 +879,198 @@ def validate(cfg: Any, command: str = "sim") -> Any:
                 f"t_end / dt_out = {cfg.t_end / cfg.dt_out:.3g} samples is too many (max 2e6); "
                 "raise --dt-out"
             )
-        method = resolve_method(cfg)
-        exact_sgn = not cfg.boundary_layer
-        if cfg.controller == "smc" and exact_sgn and method != "set-valued":
-            # Measured: DOP853 does not finish 0.1 s in 2 minutes, Radau and LSODA stall,
-            # BDF fails at t = 3e-5 s: once the loop slides, sgn(s) switches at every step.
-            raise BhqError(
-                f"method {method} cannot integrate the exact sgn(s) of the SMC (it switches "
-                "infinitely often once the loop slides and adaptive steps collapse); use "
-                "--method auto or set-valued, or give --boundary-layer EPS"
-            )
-        if method == "set-valued" and (cfg.controller != "smc" or not exact_sgn):
-            raise BhqError(
-                "method set-valued is the SMC's scheme for the exact sgn: it needs --controller "
-                "smc and no --boundary-layer"
-            )
+        if cfg.controller is not None and cfg.method != "auto":
+            scheme = law_scheme(cfg)
+            if scheme is not None:
+                able = set_valued_laws(_law_schemes(cfg) or {})
+                check_run_method(cfg, scheme, cfg.controller, able)
     return cfg
 
 
-def resolve_method(cfg: Any) -> str:
-    """The integrator of a run: ``cfg.method`` with ``auto`` resolved.
-
-    ``auto``: DOP853 for smooth loops (kinematic, PD, open loop: not stiff); LSODA for the
-    pendulum controller (stiff joint loops under a slow path loop); for the
-    SMC the set-valued implicit Euler with the exact sgn (the discontinuous switching,
-    handled exactly) and Radau with a boundary layer (smooth but stiff, rates up to
-    η/(ε M̄) ~ 1e6 1/s); see :mod:`bhq.engine.integrate.setvalued`.
-    """
-    if cfg.method != "auto":
-        return cfg.method
-    if cfg.controller == "pendulum":
-        # Joint-level PD (40 1/s) under a path loop of ~0.1 1/s is stiff: DOP853's steps are
-        # held near 0.02 s while the robot turns (measured 3-6x LSODA's time on a 60 s run, the
-        # same trajectory to 4e-9); BDF is as fast on the circle but stalls at 1e-4 s steps
-        # with the lean at its limit (C = 0.05); LSODA switches between the two regimes.
-        return "LSODA"
-    if cfg.controller != "smc":
-        return "DOP853"
-    return "set-valued" if not cfg.boundary_layer else "Radau"
+# -- the law's gains and scheme, from the settings ------------------------------------------
 
 
-#: Where each generated gain name (``GAINS[controller]`` of a model) comes from:
-#: (setting, index into it or None).
-_GAIN_SOURCES: dict[str, tuple[str, int | None]] = {
-    "C": ("C", None),
-    "k": ("k", None),
-    "eps": ("eps", None),
-    "Kv1": ("Kv", 0),
-    "Kv2": ("Kv", 1),
-    "Ktau1": ("Ktau", 0),
-    "Ktau2": ("Ktau", 1),
-    "r1": ("smc_r", 0),
-    "r2": ("smc_r", 1),
-    "K1": ("smc_K", 0),
-    "K2": ("smc_K", 1),
-    "gamma": ("gamma", None),
-    "d1": ("d1", None),
-    "d2": ("d2", None),
-    "d3": ("d3", None),
-    "width": ("boundary_layer", None),
-    "K_h": ("steer_rate", None),
-    "w_l": ("lean_rate", None),
-    "w_j": ("joint_rate", None),
-    "lean_max": ("lean_limit", None),
-    "angle_max": ("angle_limit", None),
-    "tau_sat": ("torque_limit", None),
-}
+def gain_value(cfg: SimConfig, name: str) -> float:
+    """One gain of a generated closed loop, from the settings (:data:`GAIN_SOURCES
+    <bhq.generated.controllers.GAIN_SOURCES>`): an absent setting is 0.
 
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+    name : str
+        A gain name (an entry of a model module's ``GAINS[controller]``).
 
-def gain_vector(cfg: Any, names: tuple[str, ...]) -> list[float]:
-    """The gain vector ``g`` of a generated closed loop, from the settings, by gain name.
+    Returns
+    -------
+    float
+        Its value.
 
     Raises
     ------
     BhqError
         A gain name no setting provides (a model generated by a newer bhq).
     """
-    out = []
-    for n in names:
-        if n not in _GAIN_SOURCES:
-            raise BhqError(f"the model's controller needs a gain {n!r} that no setting provides")
-        key, idx = _GAIN_SOURCES[n]
-        val = getattr(cfg, key)
-        val = 0.0 if val is None else (val[idx] if idx is not None else val)
-        out.append(float(val))
-    return out
+    if name not in laws.GAIN_SOURCES:
+        raise BhqError(f"the model's controller needs a gain {name!r} that no setting provides")
+    key, idx = laws.GAIN_SOURCES[name]
+    val = getattr(cfg, key)
+    val = 0.0 if val is None else (val[idx] if idx is not None else val)
+    return float(val)
 
 
-def _register_gains(table: Mapping[str, tuple[str, int | None]]) -> None:
-    """Add gain sources (for a controller defined outside this module's table)."""
-    _GAIN_SOURCES.update(table)
+def gain_vector(cfg: SimConfig, names: tuple[str, ...]) -> list[float]:
+    """The gain vector ``g`` of a generated closed loop, from the settings, by gain name.
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+    names : tuple of str
+        The loop's gain names (``model.gains(controller)``).
+
+    Returns
+    -------
+    list of float
+        ``g`` in the order of ``names``.
+
+    Raises
+    ------
+    BhqError
+        A gain name no setting provides (a model generated by a newer bhq).
+    """
+    return [gain_value(cfg, n) for n in names]
 
 
-def _check_fields() -> None:  # keeps SimConfig and SETTINGS in step (import-time guard)
-    assert [f.name for f in fields(SimConfig)] == valid_keys()
+def smoothing_setting(scheme: Mapping[str, Any]) -> str | None:
+    """The setting whose gain smooths a law (its scheme's ``smoothed_by``).
+
+    Parameters
+    ----------
+    scheme : mapping
+        A law's scheme (raw or resolved).
+
+    Returns
+    -------
+    str or None
+        The setting's name (``boundary_layer``), or None for a law without smoothing.
+    """
+    by = scheme.get("smoothed_by")
+    source = laws.GAIN_SOURCES.get(by) if by is not None else None
+    return source[0] if source is not None and source[0] in _BY_NAME else None
 
 
-_check_fields()
+def smoothing_option(scheme: Mapping[str, Any]) -> str | None:
+    """The command-line flag of :func:`smoothing_setting`.
+
+    Parameters
+    ----------
+    scheme : mapping
+        A law's scheme (raw or resolved).
+
+    Returns
+    -------
+    str or None
+        The flag (``--boundary-layer``), or None for a law without smoothing.
+    """
+    name = smoothing_setting(scheme)
+    return None if name is None else _BY_NAME[name].option
+
+
+def _law_schemes(cfg: SimConfig) -> Mapping[str, Any] | None:
+    """The ``SCHEMES`` table a configuration's laws are found in without loading a model:
+    the generated controllers' (plain data) where it has one, else the built-in model's."""
+    table = getattr(laws, "SCHEMES", None)
+    if table is not None:
+        return table
+    from bhq import generated
+
+    if cfg.model not in getattr(generated, "MODELS", ()):
+        return None
+    return getattr(importlib.import_module(f"bhq.generated.{cfg.model}"), "SCHEMES", None)
+
+
+def law_scheme(cfg: SimConfig) -> dict[str, Any] | None:
+    """The scheme of ``cfg.controller``'s law for these settings, without loading a model:
+    from the generated controllers' ``SCHEMES`` (plain data), else from the built-in
+    model's module; None where neither knows the controller (then the loop's scheme rules,
+    :attr:`bhq.engine.model.loop.Loop.scheme`).
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+
+    Returns
+    -------
+    dict or None
+        The resolved scheme (:func:`bhq.engine.model.schemes.resolve_scheme`).
+    """
+    table = _law_schemes(cfg) or {}
+    entry = table.get(cfg.controller) if cfg.controller is not None else None
+    if entry is None:
+        return None
+    return resolve_scheme(entry, lambda name: gain_value(cfg, name))
+
+
+def resolve_method(cfg: SimConfig, scheme: Mapping[str, Any] | None = None) -> str:
+    """The integrator of a run: ``cfg.method``, with ``auto`` the one the law asks for.
+
+    ``auto``: the scheme's ``auto`` — DOP853 for smooth loops (kinematic, PD, open loop: not
+    stiff); LSODA for a stiff loop such as the pendulum controller's (joint loops of 40 1/s
+    under a path loop of ~0.1 1/s: DOP853's steps are held near 0.02 s while the robot
+    turns, measured 3-6x LSODA's time); for a set-valued law (the SMC) the set-valued
+    implicit Euler with the exact sgn (the discontinuous switching, handled exactly) and
+    Radau with a boundary layer (smooth but stiff, rates up to η/(ε M̄) ~ 1e6 1/s); see
+    :mod:`bhq.engine.integrate.setvalued`.
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+    scheme : mapping, optional
+        The loop's resolved scheme (:attr:`bhq.engine.model.loop.Loop.scheme`); default:
+        :func:`law_scheme` of ``cfg`` (a smooth loop where it is unknown).
+
+    Returns
+    -------
+    str
+        One of :data:`METHODS` but ``auto``.
+    """
+    if cfg.method != "auto":
+        return cfg.method
+    if scheme is None:
+        scheme = law_scheme(cfg)
+    return "DOP853" if scheme is None else str(scheme["auto"])
+
+
+def check_run_method(
+    cfg: SimConfig, scheme: Mapping[str, Any], controller: str, able: tuple[str, ...] = ()
+) -> str:
+    """The run's method (:func:`resolve_method`), checked against the loop's scheme
+    (:func:`bhq.engine.model.schemes.check_method`).
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+    scheme : mapping
+        The loop's resolved scheme.
+    controller : str
+        The loop's controller, for the messages.
+    able : tuple of str
+        The model's controllers whose law is set-valued, for the messages.
+
+    Returns
+    -------
+    str
+        The method.
+
+    Raises
+    ------
+    BhqError
+        A method that cannot integrate the loop (one line).
+    """
+    method = resolve_method(cfg, scheme)
+    check_method(method, scheme, controller, smoothing_option(scheme), able)
+    return method

@@ -65,6 +65,11 @@ def wall_clock_limit(seconds: float | None, message: str) -> Iterator[None]:
     message : str
         The one line of the :class:`TimeLimitError` raised when the bound is reached.
 
+    Yields
+    ------
+    None
+        The body runs inside.
+
     Raises
     ------
     TimeLimitError
@@ -133,7 +138,13 @@ class ChildRaised(BhqError):
 
 def can_fork() -> bool:
     """Whether work can be isolated in a forked child here (POSIX; not macOS, where forking
-    a process that may have loaded system frameworks is unsafe)."""
+    a process that may have loaded system frameworks is unsafe).
+
+    Returns
+    -------
+    bool
+        True where :func:`run_isolated` forks.
+    """
     return hasattr(os, "fork") and sys.platform != "darwin"
 
 
@@ -235,9 +246,28 @@ def run_isolated(
     (:func:`can_fork`) all of it runs here, ``work`` under :func:`wall_clock_limit`.
 
     Guarantees: when this returns or raises, the child is gone (killed with SIGKILL if it
-    was still running, with every process it started in its process group) and reaped; this includes an interrupt of the parent (SIGINT or
-    SIGTERM turned into ``KeyboardInterrupt``) while it waits.  The deadline holds however
+    was still running, with every process it started in its process group) and reaped;
+    this includes an interrupt of the parent (SIGINT or SIGTERM turned into
+    ``KeyboardInterrupt``) while it waits.  The deadline holds however
     the child spends its time (a loop inside C included).
+
+    Parameters
+    ----------
+    work : callable
+        ``work(emit) -> result``, run in the child.
+    seconds : float or None
+        The wall-clock bound on ``work``; None or 0: no bound.
+    message : str
+        The one line of the :class:`TimeLimitError` beyond ``seconds``.
+    on_event : callable, optional
+        ``on_event(event)``, called here for each event the work emits.
+    prepare : callable, optional
+        Run in the child before ``work``, outside its bound.
+
+    Returns
+    -------
+    object
+        What ``work`` returned (unpickled).
 
     Raises
     ------
@@ -256,8 +286,21 @@ def run_isolated(
         with wall_clock_limit(seconds, message):
             return work(emit)
 
-    if not can_fork():
+    child = _start_child(work, prepare) if can_fork() else None
+    if child is None:
         return here()
+    pid, rfd = child
+    bounded = bool(seconds) and seconds > 0
+    extra = PREPARE_ALLOWANCE if prepare is not None else 0.0
+    deadline = time.monotonic() + float(seconds) + extra if bounded else None
+    return _wait_child(pid, rfd, deadline, seconds if bounded else None, message, emit)
+
+
+def _start_child(
+    work: Callable[[Callable[[Any], None]], Any], prepare: Callable[[], Any] | None
+) -> tuple[int, int] | None:
+    """Fork the child that runs ``work``: its pid and the read end of its pipe, in a process
+    group of its own; None if no child can be forked."""
     for stream in (sys.stdout, sys.stderr):  # or the child's copy of a buffer is written too
         try:
             stream.flush()
@@ -269,16 +312,37 @@ def run_isolated(
     except OSError:
         os.close(rfd)
         os.close(wfd)
-        return here()
+        return None
     if pid == 0:  # pragma: no cover (runs in the child)
         os.close(rfd)
         _child_main(wfd, work, prepare)
     os.close(wfd)
     with contextlib.suppress(OSError):  # also here: the group exists before any kill below
         os.setpgid(pid, pid)
-    bounded = bool(seconds) and seconds > 0
-    extra = PREPARE_ALLOWANCE if prepare is not None else 0.0
-    deadline = time.monotonic() + float(seconds) + extra if bounded else None
+    return pid, rfd
+
+
+def _frames(buf: bytearray) -> Iterator[tuple[str, Any]]:
+    """The complete frames at the head of ``buf`` (removed from it), decoded."""
+    while len(buf) >= _FRAME.size:
+        (n,) = _FRAME.unpack_from(buf)
+        if len(buf) < _FRAME.size + n:
+            return
+        kind, payload = pickle.loads(bytes(buf[_FRAME.size : _FRAME.size + n]))
+        del buf[: _FRAME.size + n]
+        yield kind, payload
+
+
+def _wait_child(
+    pid: int,
+    rfd: int,
+    deadline: float | None,
+    seconds: float | None,
+    message: str,
+    emit: Callable[[Any], None],
+) -> Any:
+    """Read the child's frames until its result, its error, its end or the ``deadline``
+    (restarted ``seconds`` ahead once the child is prepared); the child is gone after."""
     buf = bytearray()
     events: list[Any] = []
     reaped = False
@@ -295,14 +359,9 @@ def run_isolated(
                 reaped = True
                 raise ChildDied(_status(wstatus), events)
             buf += chunk
-            while len(buf) >= _FRAME.size:
-                (n,) = _FRAME.unpack_from(buf)
-                if len(buf) < _FRAME.size + n:
-                    break
-                kind, payload = pickle.loads(bytes(buf[_FRAME.size : _FRAME.size + n]))
-                del buf[: _FRAME.size + n]
+            for kind, payload in _frames(buf):
                 if kind == "ready":  # prepared: the work's own time starts now
-                    if bounded:
+                    if seconds is not None:
                         deadline = time.monotonic() + float(seconds)
                 elif kind == "event":
                     events.append(payload)

@@ -19,8 +19,13 @@ meets the gimbal lock (M̄₂₂ = θ cos²β → 0 as β crosses −π/2, docs/
 the run stops there; the report puts that beside the ``paper`` model's result, since
 it is one of the paper's hidden assumptions.
 
-This module imports only the standard library at import time; NumPy, SciPy and
-Matplotlib are imported inside functions.
+Here are the scenarios, their runs (in a process pool on several cores), what each figure
+shows (:func:`figure_data`: the runs' traces and distances to the path, picklable) and
+``REPORT.md``; the figures are drawn by :mod:`bhq.engine.figures.paper`, in the figure
+drawers of :mod:`bhq.engine.figures.worker` while the other runs go on.
+
+This module imports only the standard library at import time (the figure drawers are
+forked before NumPy is loaded); NumPy, SciPy and Matplotlib are imported inside functions.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,7 +41,15 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from bhq.engine.run.result import SimResult
 
-__all__ = ["Scenario", "SCENARIOS", "run_paper", "path_distance", "render_report"]
+__all__ = [
+    "Scenario",
+    "SCENARIOS",
+    "PaperRun",
+    "run_paper",
+    "path_distance",
+    "figure_data",
+    "render_report",
+]
 
 #: The disturbance and model error of Figs. 9-10 (Eq. 68; the error is not given).
 DISTURBANCE = "sin:5:1"
@@ -143,6 +157,16 @@ def path_distance(res: SimResult) -> Any:
 
     Exact for the circle (| sqrt(x² + y²) − 4 |, not e_p = x² + y² − 16) and for a
     straight line (|f|/|∇f|); the first-order estimate |f|/|∇f| otherwise.
+
+    Parameters
+    ----------
+    res : SimResult
+        A run on a path (a path made of pieces: the distance to the segment followed).
+
+    Returns
+    -------
+    numpy.ndarray
+        The distance at each sample of ``res.t`` (m).
     """
     import numpy as np
 
@@ -261,33 +285,35 @@ def run_paper(
 
 
 def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, PaperRun]:
-    from bhq.engine.run.folders import write_folder
-    from bhq.engine.run.outputs import check_writable
+    """Check ``out``, run the chosen scenarios (:func:`_run_all`), collect the figures from
+    the drawers and write them with ``REPORT.md``."""
+    from bhq.engine.run.folders import check_writable, write_folder
 
     check_writable(out, kind="paper")
     chosen = [sc for sc in SCENARIOS if only is None or sc.key in only]
+    t0 = time.perf_counter()
+    done = _run_all(chosen, progress, worker if plot else None)
+    runs = {sc.key: done[sc.key] for sc in chosen}  # in the figures' order
+    wall_runs = time.perf_counter() - t0
+    files: dict[str, bytes] = {}
+    if plot:
+        for fig in sorted({sc.fig for sc in chosen}):
+            files.update(worker.result(f"fig{fig}"))
+    wall_total = time.perf_counter() - t0
+    files["REPORT.md"] = render_report(runs, wall_runs, wall_total).encode()
+    write_folder(out, files, kind="paper")
+    return runs
+
+
+def _run_all(chosen: list[Scenario], progress: Any, worker: Any) -> dict[str, PaperRun]:
+    """Run ``chosen`` and summarise each run as it ends; each figure goes to the drawers
+    (``worker``, None: no figures) as soon as its runs are done, to be drawn while the
+    others run.  A signal or a failure ends every pool worker at once."""
     left = {fig: sum(sc.fig == fig for sc in chosen) for fig in {sc.fig for sc in chosen}}
     done: dict[str, PaperRun] = {}
-    t0 = time.perf_counter()
-    # The runs are independent: on several cores they run in worker processes and are
-    # reported as they end (the same results as one by one).  Each figure goes to the
-    # figure drawer as soon as its runs are done, to be drawn while the others run.
     pool = _pool(len(chosen))
     try:
-        if pool is not None:
-            from concurrent.futures import as_completed
-
-            from bhq.engine.run import simulate as _warm  # noqa: F401  (imported once, before the workers fork)
-
-            # the longest runs first, one per worker; then the figures in order, so that
-            # each figure's runs end together and it is drawn while the others run
-            first = sorted(chosen, key=_cost, reverse=True)[: _n_workers(len(chosen))]
-            order = first + [c for c in chosen if c not in first]
-            futures = {pool.submit(_run_scenario, sc.key): sc for sc in order}
-            ended = ((futures[f], f.result()) for f in as_completed(futures))
-        else:
-            ended = ((sc, _run_scenario(sc.key)) for sc in chosen)
-        for sc, res in ended:
+        for sc, res in _ended(chosen, pool):
             done[sc.key] = PaperRun(sc, res, _summarise(sc, res))
             if progress is not None:
                 s = done[sc.key].summary
@@ -296,7 +322,7 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
                     f"integration {s['wall']:.3f} s, {s['nfev']} RHS evaluations"
                 )
             left[sc.fig] -= 1
-            if plot and not left[sc.fig]:  # drawn while the rest run
+            if worker is not None and not left[sc.fig]:  # drawn while the rest run
                 mine = [done[c.key] for c in chosen if c.fig == sc.fig]
                 worker.submit(f"fig{sc.fig}", "paper", figure_data(sc.fig, mine))
     except BaseException:
@@ -309,16 +335,28 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
     finally:
         if pool is not None:
             pool.shutdown()
-    runs = {sc.key: done[sc.key] for sc in chosen}  # in the figures' order
-    wall_runs = time.perf_counter() - t0
-    files: dict[str, bytes] = {}
-    if plot:
-        for fig in sorted(left):
-            files.update(worker.result(f"fig{fig}"))
-    wall_total = time.perf_counter() - t0
-    files["REPORT.md"] = render_report(runs, wall_runs, wall_total).encode()
-    write_folder(out, files, kind="paper")
-    return runs
+    return done
+
+
+def _ended(chosen: list[Scenario], pool: Any) -> Iterator[tuple[Scenario, Any]]:
+    """(scenario, result) of every run as it ends.
+
+    The runs are independent: on several cores they run in the pool's worker processes
+    and are reported as they end (the same results as one by one); without a pool, one by
+    one here.
+    """
+    if pool is None:
+        return ((sc, _run_scenario(sc.key)) for sc in chosen)
+    from concurrent.futures import as_completed
+
+    from bhq.engine.run import simulate as _warm  # noqa: F401  (imported once, before the workers fork)
+
+    # the longest runs first, one per worker; then the figures in order, so that
+    # each figure's runs end together and it is drawn while the others run
+    first = sorted(chosen, key=_cost, reverse=True)[: _n_workers(len(chosen))]
+    order = first + [c for c in chosen if c not in first]
+    futures = {pool.submit(_run_scenario, sc.key): sc for sc in order}
+    return ((futures[f], f.result()) for f in as_completed(futures))
 
 
 def _cost(sc: Scenario) -> float:
@@ -367,45 +405,64 @@ def _pool(n_runs: int) -> Any:
 
 
 # -- figures -----------------------------------------------------------------------------
-def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
-    """What one figure shows, as plain data (:mod:`bhq.engine.figures.plots` rules; picklable, so
-    the figure child of :mod:`bhq.engine.figures.worker` can draw it)."""
+def _figure_row(r: PaperRun, fig_no: int) -> dict[str, Any]:
+    """One run of a figure: its label (with how it stopped), the decimated trace and
+    distance to the path, and for Figs. 9-10 its torques."""
     import numpy as np
 
-    from bhq.engine.figures.plots import (
-        decimate,
-        disturbance_text,
-        model_error_text,
-        path_view,
-        startup_split,
-    )
+    from bhq.engine.figures.view import decimate
+
+    res = r.res
+    stopped = res.status not in ("ok", "not_converged")
+    lab = r.scenario.label
+    if res.status != "ok":
+        lab += f" — {res.status} at t = {res.t_stop:.3g} s"
+    xy = np.asarray(res.q[:, :2], dtype=float)
+    d = np.maximum(path_distance(res), 1e-12)
+    i_xy, i_d = decimate(xy), decimate(np.log10(d))
+    row: dict[str, Any] = {
+        "label": lab,
+        "xy": xy[i_xy],
+        "end": xy[-1].tolist(),
+        "t_d": res.t[i_d],
+        "d": d[i_d],
+        "stopped": stopped,
+    }
+    if fig_no >= 9 and res.dynamic:
+        tau = np.asarray(res.tau, dtype=float)
+        i_t = decimate(tau)
+        row["t_tau"], row["tau"] = res.t[i_t], tau[i_t]
+        row["t_full"], row["tau_full"] = res.t, tau  # for the start-up decision only
+    return row
+
+
+def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
+    """What one figure shows, as plain data (the rules of :mod:`bhq.engine.figures.kit`;
+    picklable, so that the figure drawers of :mod:`bhq.engine.figures.worker` can draw it
+    with :func:`bhq.engine.figures.paper.render_figure`).
+
+    Parameters
+    ----------
+    fig_no : int
+        The paper's figure number (5-10).
+    runs : list of PaperRun
+        The figure's runs, in legend order (the first gives the path and the start).
+
+    Returns
+    -------
+    dict
+        ``fig``, ``title``, ``subtitle``, ``formula``, ``start``, ``view`` (the path's
+        window and zoom), ``runs`` (one row per run), ``split`` (the torques' start-up
+        panel, Figs. 9-10) and ``inputs`` (the inputs' names).
+    """
+    import numpy as np
+
+    from bhq.engine.figures.data import disturbance_text, model_error_text
+    from bhq.engine.figures.view import path_view, startup_split
 
     res0 = runs[0].res
     xy_all = np.concatenate([r.res.q[:, :2] for r in runs])
-    rows = []
-    for r in runs:
-        res = r.res
-        stopped = res.status not in ("ok", "not_converged")
-        lab = r.scenario.label
-        if res.status != "ok":
-            lab += f" — {res.status} at t = {res.t_stop:.3g} s"
-        xy = np.asarray(res.q[:, :2], dtype=float)
-        d = np.maximum(path_distance(res), 1e-12)
-        i_xy, i_d = decimate(xy), decimate(np.log10(d))
-        row: dict[str, Any] = {
-            "label": lab,
-            "xy": xy[i_xy],
-            "end": xy[-1].tolist(),
-            "t_d": res.t[i_d],
-            "d": d[i_d],
-            "stopped": stopped,
-        }
-        if fig_no >= 9 and res.dynamic:
-            tau = np.asarray(res.tau, dtype=float)
-            i_t = decimate(tau)
-            row["t_tau"], row["tau"] = res.t[i_t], tau[i_t]
-            row["t_full"], row["tau_full"] = res.t, tau  # for the start-up decision only
-        rows.append(row)
+    rows = [_figure_row(r, fig_no) for r in runs]
     split = None
     if fig_no >= 9:
         have = [r for r in rows if "tau" in r]
@@ -431,120 +488,12 @@ def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
     }
 
 
-def _draw_figure(d: dict[str, Any]):
-    """One of Figs. 5-10: the whole path near the runs, a zoom on the runs and the distance
-    to the path (log), and for Figs. 9-10 the torques with the start-up at full scale."""
-    from matplotlib.patches import Patch, Rectangle
+def _draw_figure(d: dict[str, Any]) -> Any:
+    """:func:`bhq.engine.figures.paper.draw_figure` (the figure's drawing lives there; the
+    layout tests draw a figure of the scenarios through this module)."""
+    from bhq.engine.figures.paper import draw_figure
 
-    from bhq.engine.figures import plots as P
-
-    robust = d["split"] is not None or any("tau" in r for r in d["runs"])
-    side, gap, left = 3.9, 0.85, 0.8
-    width = left + 3 * side + 2 * gap + 0.35
-    labels, handles = [], []
-    for i, r in enumerate(d["runs"]):
-        ls, lw = P.STYLES[i % len(P.STYLES)]
-        labels.append(r["label"])
-        handles.append(P.legend_handle(color=P.COLORS[i], ls=ls, lw=lw))
-    labels += [P.fit(f"path f = 0: {d['formula']}", 5.0, 8), "start"]
-    handles += [
-        P.legend_handle(**P.PATH_STYLE),
-        P.legend_handle(marker="o", color=P.COLORS[2], ms=7, ls=""),
-    ]
-    if any(r["stopped"] for r in d["runs"]):
-        labels.append("× where a run stopped (its status in its entry)")
-        handles.append(P.legend_handle(marker="x", color="k", ms=8, mew=2, ls=""))
-    zoom = d["view"]["zoom"] is not None
-    if zoom:
-        labels.append("zoom window (middle panel)")
-        handles.append(Patch(fill=False, ec="k", lw=0.9, ls=":"))
-    if robust:
-        for j, name in enumerate(d["inputs"]):
-            st = P.tau_style(j)
-            labels.append(f"{name} (torque panels)")
-            handles.append(P.legend_handle(color="k", **st))
-    ncol, band = P.legend_layout(labels, width - 0.4)
-    top = P.title_height(width, d["title"], d["subtitle"]) + P.PANEL_TITLE
-    tau_h = 2.6
-    height = top + side + 0.5 + band + ((tau_h + 0.5 + P.PANEL_TITLE) if robust else 0.0)
-    fig = P.new_figure(width, height)
-    P.titles(fig, d["title"], d["subtitle"])
-    y_row = band + 0.5 + ((tau_h + 0.5 + P.PANEL_TITLE) if robust else 0.0)
-    ax_xy = P.add_axes(fig, left, y_row, side, side)
-    ax_z = P.add_axes(fig, left + side + gap, y_row, side, side)
-    ax_d = P.add_axes(fig, left + 2 * (side + gap), y_row, side, side)
-    v = d["view"]
-    for ax, window, lines in (
-        (ax_xy, v["window"], v["lines"]),
-        (ax_z, v["zoom"] or v["window"], v["zoom_lines"] if zoom else v["lines"]),
-    ):
-        for seg in lines:
-            ax.plot(seg[:, 0], seg[:, 1], **P.PATH_STYLE)
-        for i, r in enumerate(d["runs"]):
-            ls, lw = P.STYLES[i % len(P.STYLES)]
-            ax.plot(r["xy"][:, 0], r["xy"][:, 1], color=P.COLORS[i], ls=ls, lw=lw)
-            if r["stopped"]:
-                ax.plot(*r["end"], "x", color=P.COLORS[i], ms=9, mew=2.2)
-        ax.plot(*d["start"], "o", color=P.COLORS[2], ms=7, zorder=5)
-        P.square_limits(ax, window, side, side)
-        ax.set_xlabel("x (m)")
-    ax_xy.set_ylabel("y (m)")
-    ax_xy.set_title("the path near the runs")
-    ax_z.set_title("zoom on the runs" if zoom else "the runs")
-    if zoom:
-        z = v["zoom"]
-        ax_xy.add_patch(Rectangle((z[0], z[2]), z[1] - z[0], z[3] - z[2], fill=False, ec="k",
-                                  lw=0.9, ls=":"))  # fmt: skip
-    for i, r in enumerate(d["runs"]):
-        ls, lw = P.STYLES[i % len(P.STYLES)]
-        ax_d.plot(r["t_d"], r["d"], color=P.COLORS[i], ls=ls, lw=lw)
-        if r["stopped"]:
-            ax_d.plot(r["t_d"][-1], r["d"][-1], "x", color=P.COLORS[i], ms=8, mew=2)
-    P.log_axis(ax_d)
-    ax_d.set_xlabel("t (s)")
-    ax_d.set_ylabel("distance to the path (m)")
-    ax_d.set_title("distance to the path")
-    if robust:
-        split = d["split"]
-        main_w = 2 * side + gap
-        ax_t = P.add_axes(fig, left, band + 0.5, main_w, tau_h)
-        axes = [ax_t]
-        if split:
-            axes.append(P.add_axes(fig, left + 2 * (side + gap), band + 0.5, side, tau_h))
-        for i, r in enumerate(d["runs"]):
-            if "tau" not in r:
-                continue
-            for j in range(r["tau"].shape[1]):
-                # colour: the run; style: the input; earlier runs wider, so that runs
-                # whose torques coincide (sgn and sat) both stay visible
-                st = {"ls": P.tau_style(j)["ls"], "lw": max(2.8 - 0.55 * i, 0.8) * (1 - 0.3 * j)}
-                for k, a in enumerate(axes):
-                    a.plot(r["t_tau"], r["tau"][:, j], color=P.COLORS[i],
-                           marker="." if k and split["marks"] else None, ms=5, **st)  # fmt: skip
-                    if r["stopped"]:
-                        a.plot(r["t_tau"][-1], r["tau"][-1, j], "x", color=P.COLORS[i], ms=7,
-                               mew=1.8)  # fmt: skip
-        ax_t.set_xlabel("t (s)")
-        ax_t.set_ylabel("tau (N m)")
-        if split:
-            P.startup_titles(ax_t, axes[1], split, "torques")
-        else:
-            ax_t.set_title("torques")
-    P.legend_below(fig, handles, labels, band, ncol)
-    return fig
-
-
-def render_figure(d: dict[str, Any]) -> dict[str, bytes]:
-    """``{"figN.png": PNG bytes}`` of :func:`figure_data`'s ``d``."""
-    from bhq.engine.figures.plots import png, rc
-
-    with rc():
-        return {f"fig{d['fig']}.png": png(_draw_figure(d))}
-
-
-def _figure(fig_no: int, runs: list[PaperRun]) -> bytes:
-    """One figure as PNG bytes (drawn in this process)."""
-    return render_figure(figure_data(fig_no, runs))[f"fig{fig_no}.png"]
+    return draw_figure(d)
 
 
 # -- report ------------------------------------------------------------------------------
@@ -565,9 +514,9 @@ def _outcome(s: dict[str, Any]) -> str:
     return f"**{s['status']}** at t = {s['t_stop']:.3g} s, β = {s['beta_stop']:.3f} rad{extra}"
 
 
-def render_report(runs: dict[str, PaperRun], wall_runs: float, wall_total: float) -> str:
-    """``REPORT.md``: the measured numbers beside the paper's claims."""
-    lines = [
+def _report_head() -> list[str]:
+    """The report's title and the set-up of every run."""
+    return [
         "# BHQ-1 path following: the paper's simulated figures, regenerated",
         "",
         "Generated by `bhq paper`. Paper: Zheng et al., Chinese J. Aeronautics 24 (2011) 337-345.",
@@ -582,65 +531,97 @@ def render_report(runs: dict[str, PaperRun], wall_runs: float, wall_total: float
         "otherwise. The window is the last 10 s of a 30 s run, [30, 60] s of a 60 s run.",
         "",
     ]
-    for fig in sorted({r.scenario.fig for r in runs.values()}):
-        lines += [f"## Fig. {fig}", "", f"Paper: {_CLAIMS[fig]}", ""]
+
+
+def _figure_section(fig: int, runs: dict[str, PaperRun]) -> list[str]:
+    """One figure's section: the paper's claim, a table row per run, the final P̂ of the
+    runs that estimate it, and for Fig. 8 what changed (:func:`_fig8_text`)."""
+    lines = [f"## Fig. {fig}", "", f"Paper: {_CLAIMS[fig]}", ""]
+    lines.append(
+        "| run | outcome | max distance in window (m) | final distance (m) | max abs τ (N m) "
+        "| max abs τ in window | τ total variation: run / window (N m) | integrator | wall (s) "
+        "| RHS evals |"
+    )
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
+    for r in runs.values():
+        if r.scenario.fig != fig:
+            continue
+        s = r.summary
         lines.append(
-            "| run | outcome | max distance in window (m) | final distance (m) | max abs τ (N m) "
-            "| max abs τ in window | τ total variation: run / window (N m) | integrator | wall (s) "
-            "| RHS evals |"
+            f"| {r.scenario.label} | {_outcome(s)} | {_g(s['max_distance_window'])} | "
+            f"{_g(s['final_distance'])} | {_g(s['max_abs_tau'])} | {_g(s['max_abs_tau_window'])} | "
+            f"{_g(s['tv'])} / {_g(s['tv_window'])} | {s['method']} | {_g(s['wall'], '.3f')} | {s['nfev']} |"
         )
-        lines.append("|---|---|---|---|---|---|---|---|---|---|")
-        for r in runs.values():
-            if r.scenario.fig != fig:
-                continue
+    pk = [r for r in runs.values() if r.scenario.fig == fig and "P_hat_final" in r.summary]
+    if pk:
+        lines.append("")
+        for r in pk:
             s = r.summary
             lines.append(
-                f"| {r.scenario.label} | {_outcome(s)} | {_g(s['max_distance_window'])} | "
-                f"{_g(s['final_distance'])} | {_g(s['max_abs_tau'])} | {_g(s['max_abs_tau_window'])} | "
-                f"{_g(s['tv'])} / {_g(s['tv_window'])} | {s['method']} | {_g(s['wall'], '.3f')} | {s['nfev']} |"
+                f"- {r.scenario.label}: P̂ at the end = {[float(f'{x:.4g}') for x in s['P_hat_final']]} "
+                f"against the plant's P = {[float(f'{x:.4g}') for x in s['P_true']]}; "
+                f"max |P̂| = {s['max_abs_P_hat']:.3g} (bounded)."
             )
-        pk = [r for r in runs.values() if r.scenario.fig == fig and "P_hat_final" in r.summary]
-        if pk:
-            lines.append("")
-            for r in pk:
-                s = r.summary
-                lines.append(
-                    f"- {r.scenario.label}: P̂ at the end = {[float(f'{x:.4g}') for x in s['P_hat_final']]} "
-                    f"against the plant's P = {[float(f'{x:.4g}') for x in s['P_true']]}; "
-                    f"max |P̂| = {s['max_abs_P_hat']:.3g} (bounded)."
-                )
-        if fig == 8:
-            lines += ["", *_fig8_text([r for r in runs.values() if r.scenario.fig == 8])]
-        lines.append("")
+    if fig == 8:
+        lines += ["", *_fig8_text([r for r in runs.values() if r.scenario.fig == 8])]
+    lines.append("")
+    return lines
+
+
+#: The report's closing notes: how the runs fail, what the paper assumes, how they are run.
+_NOTES = [
+    "## Notes",
+    "",
+    "- PD diverges under the disturbance (Fig. 10) by reaching the singular set of the "
+    "kinematic law, not by drifting away: as β passes −π/2 the uncancelled disturbance spins "
+    "φ̇ and, through ψ̇ = φ̇ sin β, the heading, until the forward direction is radial and "
+    "f_x cos ψ + f_y sin ψ → 0 (docs/derivation.md §2, §6). The run stops there (its data end); "
+    "nothing after that instant would be meaningful.",
+    "- With the `ball` model every run with an uncancelled force stops at the gimbal lock "
+    "β → −π/2 within the first second: M̄₂₂ = θ cos²β → 0 and M̄⁻¹ → ∞. The paper's Fig. 9 "
+    "therefore needs a dynamic model without the lock (the `paper` model): a hidden "
+    "assumption of the paper.",
+    "- P̂ does not approach the true P and is not expected to: it adapts only while s ≠ 0 "
+    "(the reaching phase, near β ≈ 0, where the regressor's two columns coincide), so its "
+    "two entries stay equal. Convergence of P̂ is not part of the paper's claim.",
+    "- Integration: PD with DOP853 (rtol 1e-8, atol 1e-10). SMC with the exact sgn: the "
+    "set-valued implicit Euler (bhq.engine.integrate.setvalued: s⁺ = 0 exactly while sliding, no chattering; "
+    "step 1e-2 s sliding, 2e-5 s reaching). SMC with sat(s/0.01): Radau (stiff, rates to "
+    "~1e6 1/s) with the same tolerances. The torque total variation is taken on the "
+    "0.02 s output grid.",
+    "- Chattering: the set-valued scheme applies the equivalent control while the loop "
+    "slides (the Filippov solution of the exact sgn), so its torque is as smooth as the "
+    "boundary layer's and both total variations are the compensation of 5 sin t plus the "
+    "start-up transient. An explicit integration of the exact sgn (docs/derivation.md §6, RK4) "
+    "chatters instead, with a total variation that grows without bound as the step "
+    "shrinks; sat(s/0.01) removes it at the price of accuracy (0.27 mm against 0.1 µm).",
+    "",
+]
+
+
+def render_report(runs: dict[str, PaperRun], wall_runs: float, wall_total: float) -> str:
+    """``REPORT.md``: the measured numbers beside the paper's claims.
+
+    Parameters
+    ----------
+    runs : dict
+        Scenario key → :class:`PaperRun`, in the figures' order.
+    wall_runs : float
+        Wall-clock time of the runs (s).
+    wall_total : float
+        Wall-clock time with the figures and the report (s).
+
+    Returns
+    -------
+    str
+        The Markdown text: the set-up, a section per figure, the verdicts and the notes.
+    """
+    lines = _report_head()
+    for fig in sorted({r.scenario.fig for r in runs.values()}):
+        lines += _figure_section(fig, runs)
     lines += _verdicts(runs)
+    lines += ["", *_NOTES]
     lines += [
-        "",
-        "## Notes",
-        "",
-        "- PD diverges under the disturbance (Fig. 10) by reaching the singular set of the "
-        "kinematic law, not by drifting away: as β passes −π/2 the uncancelled disturbance spins "
-        "φ̇ and, through ψ̇ = φ̇ sin β, the heading, until the forward direction is radial and "
-        "f_x cos ψ + f_y sin ψ → 0 (docs/derivation.md §2, §6). The run stops there (its data end); "
-        "nothing after that instant would be meaningful.",
-        "- With the `ball` model every run with an uncancelled force stops at the gimbal lock "
-        "β → −π/2 within the first second: M̄₂₂ = θ cos²β → 0 and M̄⁻¹ → ∞. The paper's Fig. 9 "
-        "therefore needs a dynamic model without the lock (the `paper` model): a hidden "
-        "assumption of the paper.",
-        "- P̂ does not approach the true P and is not expected to: it adapts only while s ≠ 0 "
-        "(the reaching phase, near β ≈ 0, where the regressor's two columns coincide), so its "
-        "two entries stay equal. Convergence of P̂ is not part of the paper's claim.",
-        "- Integration: PD with DOP853 (rtol 1e-8, atol 1e-10). SMC with the exact sgn: the "
-        "set-valued implicit Euler (bhq.engine.integrate.setvalued: s⁺ = 0 exactly while sliding, no chattering; "
-        "step 1e-2 s sliding, 2e-5 s reaching). SMC with sat(s/0.01): Radau (stiff, rates to "
-        "~1e6 1/s) with the same tolerances. The torque total variation is taken on the "
-        "0.02 s output grid.",
-        "- Chattering: the set-valued scheme applies the equivalent control while the loop "
-        "slides (the Filippov solution of the exact sgn), so its torque is as smooth as the "
-        "boundary layer's and both total variations are the compensation of 5 sin t plus the "
-        "start-up transient. An explicit integration of the exact sgn (docs/derivation.md §6, RK4) "
-        "chatters instead, with a total variation that grows without bound as the step "
-        "shrinks; sat(s/0.01) removes it at the price of accuracy (0.27 mm against 0.1 µm).",
-        "",
         f"Total: {len(runs)} runs in {wall_runs:.1f} s, with figures and report {wall_total:.1f} s.",
         "",
     ]

@@ -4,8 +4,9 @@
 # ----------------------------------------------------------------------------
 """Generated numeric code for BHQ-1 (plain Python + NumPy; no SymPy).
 
-Modules: one per model (ball, paper, bhq1: dynamics, kinematic law, closed loops) and
-``paths`` (the built-in paths, Eq. 36).  See docs/generated-api.md.
+Modules: one per model (ball, paper, bhq1: dynamics, kinematic law, closed loops),
+``paths`` (the built-in paths, Eq. 36) and ``controllers`` (the controllers' user
+settings and their gains' sources).  See docs/generated-api.md.
 """
 
 MODELS = ('ball', 'paper', 'bhq1')

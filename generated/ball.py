@@ -17,7 +17,7 @@ from collections import namedtuple
 Parameter = namedtuple("Parameter", "name default unit description positive")
 
 #: Interface version of this generated module (the run time checks it).
-API = 2
+API = 3
 
 #: Model name and description.
 NAME = 'ball'
@@ -63,6 +63,12 @@ STATES = {'kinematic': (), 'pd': ('eps1', 'eps2'), 'smc': ('zd1', 'zd2', 'P_hat_
 #: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
 #: trajectory-tracking law on ref, docs/tracking.md).
 TASKS = {'kinematic': ('path', 'trajectory'), 'pd': ('path', 'trajectory'), 'smc': ('path', 'trajectory')}
+#: What each controller's closed loop asks of an integrator (bhq.codegen.controllers.base):
+#: ``kind`` smooth (explicit schemes), stiff (implicit schemes) or set-valued (the set-valued
+#: implicit Euler step with the exact sgn), ``auto`` the integrator ``--method auto`` takes;
+#: ``smoothed_by`` a gain that, when > 0 (a boundary layer), makes the loop the ``smoothed``
+#: scheme; ``functions`` and ``settings`` the generated helpers and the settings its step uses.
+SCHEMES = {'kinematic': {'kind': 'smooth', 'auto': 'DOP853'}, 'pd': {'kind': 'smooth', 'auto': 'DOP853'}, 'smc': {'kind': 'set-valued', 'auto': 'set-valued', 'smoothed_by': 'width', 'smoothed': {'kind': 'stiff', 'auto': 'Radau'}, 'functions': {'implicit': 'smc_implicit', 'advance': 'smc_advance'}, 'settings': {'step': 'smc_h', 'step_reach': 'smc_h_reach', 'check_tol': 'smc_tol', 'check_rtol': 'smc_rtol'}}}
 
 #: Built-in paths every closed loop with a path argument is also generated fused with:
 #: ``<loop>__<path>`` (e.g. ``rhs_pd__parabola``), the arguments of ``<loop>`` without ``fv``.

@@ -17,7 +17,7 @@ from collections import namedtuple
 Parameter = namedtuple("Parameter", "name default unit description positive")
 
 #: Interface version of this generated module (the run time checks it).
-API = 2
+API = 3
 
 #: Model name and description.
 NAME = 'bhq1'
@@ -70,6 +70,12 @@ STATES = {'kinematic': (), 'pendulum': ('w_lean',)}
 #: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
 #: trajectory-tracking law on ref, docs/tracking.md).
 TASKS = {'kinematic': ('path', 'trajectory'), 'pendulum': ('path',)}
+#: What each controller's closed loop asks of an integrator (bhq.codegen.controllers.base):
+#: ``kind`` smooth (explicit schemes), stiff (implicit schemes) or set-valued (the set-valued
+#: implicit Euler step with the exact sgn), ``auto`` the integrator ``--method auto`` takes;
+#: ``smoothed_by`` a gain that, when > 0 (a boundary layer), makes the loop the ``smoothed``
+#: scheme; ``functions`` and ``settings`` the generated helpers and the settings its step uses.
+SCHEMES = {'kinematic': {'kind': 'smooth', 'auto': 'DOP853'}, 'pendulum': {'kind': 'stiff', 'auto': 'LSODA'}}
 
 #: Built-in paths every closed loop with a path argument is also generated fused with:
 #: ``<loop>__<path>`` (e.g. ``rhs_pd__parabola``), the arguments of ``<loop>`` without ``fv``.

@@ -21,8 +21,11 @@ import numpy as np
 import pytest
 
 from bhq.engine.config import SimConfig, merge
-from bhq.engine.sweep.core import build_specs, plan, render_sweep, run_sweep
-from bhq.engine.sweep.store import WorkFolder, sweep_to_folder
+from bhq.engine.sweep.memory import render_sweep, run_sweep
+from bhq.engine.sweep.specs import build_specs
+from bhq.engine.sweep.step import plan
+from bhq.engine.sweep.store import sweep_to_folder
+from bhq.engine.sweep.workfolder import WorkFolder
 from tests.conftest import ROOT, run_bhq
 
 #: The sweep of these tests, as settings and as `bhq sweep` options.
@@ -187,7 +190,7 @@ def test_killed_worker_loses_nothing(reference, tmp_path):
 def _die_once(marker: str):
     """A run_chunk that kills its own worker process the first time it runs robot 40
     (every time, for a marker named ``always``)."""
-    from bhq.engine.sweep import core as sweep
+    from bhq.engine.sweep import chunks as sweep
 
     real = sweep.run_chunk
 
@@ -206,7 +209,7 @@ def _die_once(marker: str):
 def test_local_pool_replaces_a_dead_worker(planned, reference, tmp_path, monkeypatch):
     """The local pool: a worker process that dies takes no chunk with it; a chunk that kills
     its worker every time is given up after 3 attempts and marked error, the rest kept."""
-    from bhq.engine.sweep import core as sweep
+    from bhq.engine.sweep import chunks as sweep
 
     notes = []
     monkeypatch.setattr(sweep, "run_chunk", _die_once(str(tmp_path / "once")))
@@ -281,7 +284,7 @@ def _compare_with_errors(path: Path, reference: bytes, bad: range) -> None:
 
 
 def _raise_on_robot_5():
-    from bhq.engine.sweep import core as sweep
+    from bhq.engine.sweep import chunks as sweep
 
     real = sweep.run_chunk
 
@@ -297,7 +300,7 @@ def _raise_on_robot_5():
 def test_chunk_that_raises_is_reported_and_the_sweep_goes_on(
     where, planned, reference, tmp_path, monkeypatch, request
 ):
-    from bhq.engine.sweep import core as sweep
+    from bhq.engine.sweep import chunks as sweep
 
     kw: dict = {"chunk_size": 50}
     if where == "cluster":
@@ -437,9 +440,11 @@ def test_resume_with_other_arguments_is_refused(planned, tmp_path):
     specs = _specs()
     # An interrupted sweep: its work folder with one chunk.
     work = WorkFolder(tmp_path / "w")
-    from bhq.engine.sweep.store import _FORMAT, compute_chunk, identity
+    from bhq.engine.sweep.chunks import compute_chunk
+    from bhq.engine.sweep.identity import identity
+    from bhq.engine.sweep.workfolder import FORMAT
 
-    work.create({"format": _FORMAT, "identity": identity(specs), "planned": [
+    work.create({"format": FORMAT, "identity": identity(specs), "planned": [
         {"controller": s.controller, "dt": s.dt, "dt_reach": s.dt_reach, "dt_info": s.dt_info}
         for s in planned]})  # fmt: skip
     work.write_chunk(0, compute_chunk(planned[0], 0, 10))
@@ -491,7 +496,7 @@ def test_resume_reruns_failed_chunks_and_reuses_the_steps(
     work folder keeps the failed chunk (status error) and the planned steps.  --resume
     without the fault runs the failed chunk again and the missing ones, without a second
     step check, and ends with the reference runs.csv."""
-    from bhq.engine.sweep import core as sweep
+    from bhq.engine.sweep import chunks as sweep
 
     monkeypatch.setattr(sweep, "run_chunk", sweep.run_chunk)
     _raise_on_robot_5()

@@ -263,6 +263,40 @@ def test_every_setting_documented():
         assert s.option.startswith("--")
 
 
+def test_simconfig_fields_are_the_settings_table():
+    """SimConfig is a real dataclass whose fields are the settings: every setting is a field
+    with the table's default, and every field a setting; a law's settings come from the
+    generated controllers (bhq.generated.controllers) and name their law."""
+    import dataclasses
+
+    from bhq.generated import controllers
+
+    fields = {f.name: f for f in dataclasses.fields(SimConfig)}
+    assert set(fields) == set(valid_keys())
+    base = SimConfig()
+    for s in SETTINGS:
+        f = fields[s.name]
+        assert f.type != "Any", s.name  # typed
+        want = {} if s.kind == "map" else s.default
+        assert getattr(base, s.name) == want, s.name
+        if s.kind == "map":
+            assert f.default_factory is dict, s.name
+        else:
+            assert f.default == s.default, s.name
+    rows = {r["name"]: r for r in controllers.SETTINGS}
+    by_name = {s.name: s for s in SETTINGS}
+    for name, row in rows.items():
+        s = by_name[name]
+        assert (s.default, s.kind, s.unit, s.help, s.scope, s.length, s.controller) == (
+            row["default"], row["kind"], row["unit"], row["help"], tuple(row["commands"]),
+            row["length"], row["controller"],
+        )  # fmt: skip
+    assert {s.name for s in SETTINGS if s.controller is not None} == set(rows)
+    for gain, (key, idx) in controllers.GAIN_SOURCES.items():
+        assert key in by_name, gain
+        assert idx is None or by_name[key].kind == "vec", gain
+
+
 def _main(*argv: str) -> int:
     from bhq.cli.app import main
 

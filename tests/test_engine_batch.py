@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from bhq.engine.config import SimConfig, gain_vector, merge
-from bhq.engine.integrate.batch import integrate, integrate_rk4
+from bhq.engine.integrate.batch import integrate
+from bhq.engine.integrate.rk4 import integrate_rk4
 from bhq.engine.integrate.robots import Bounds, Robots
 from bhq.engine.integrate.setvalued import SMCStep, integrate_smc, solve_switch
 from bhq.engine.integrate.stop import (

@@ -337,7 +337,9 @@ def test_bhq_sim_with_dop853_does_not_import_scipy():
 
 # -- the compiled backend --------------------------------------------------------------------
 def _sweep(controller: str, model: str, n: int, t_end: float, **kw):
-    from bhq.engine.sweep.core import _loop, _robots, build_specs, sample
+    from bhq.engine.sweep.specs import build_specs, sample
+    from bhq.engine.sweep.specs import loop_of as _loop
+    from bhq.engine.sweep.specs import robots_of as _robots
 
     cfg = _cfg(path="circle", model=model, n=n, vary=("m=2:0.2", "I=6.67e-4:1e-4"),
                disturbance_amplitude="0:6", amplitude_levels=4, t_end=t_end, seed=2, **kw)  # fmt: skip
@@ -361,8 +363,8 @@ def _same(a, c):
 def test_compiled_rk4_equals_the_numpy_engine(controller, model):
     """The compiled RK4 batch loop against the NumPy engine: statuses and reasons equal,
     every per-robot figure within 1e-12 relative (diverging and locking robots included)."""
-    from bhq.engine.integrate import compiled
-    from bhq.engine.integrate.batch import integrate_rk4
+    from bhq.engine.integrate.compiled import backend as compiled
+    from bhq.engine.integrate.rk4 import integrate_rk4
     from bhq.engine.integrate.robots import Bounds
 
     lp, rob = _sweep(controller, model, 24, 8.0)
@@ -385,7 +387,7 @@ def _identical(a, c):
 def test_compiled_pilots_split_over_threads_give_the_same_runs(controller):
     """The step check's pilots run in threads (the drivers release the GIL): every robot's
     result, and the counts, are bit for bit those of one thread (each row on its own)."""
-    from bhq.engine.integrate.batch import integrate_rk4
+    from bhq.engine.integrate.rk4 import integrate_rk4
     from bhq.engine.integrate.robots import Bounds
     from bhq.engine.integrate.setvalued import integrate_smc
 
@@ -499,7 +501,7 @@ def test_compiled_sweep_writes_the_same_runs_csv(tmp_path):
 
 
 def test_backend_numba_without_numba_is_a_one_line_error(monkeypatch):
-    from bhq.engine.integrate import compiled
+    from bhq.engine.integrate.compiled import backend as compiled
 
     monkeypatch.setattr(compiled, "_AVAILABLE", False)
     with pytest.raises(BhqError, match="numba is not installed"):
@@ -507,6 +509,43 @@ def test_backend_numba_without_numba_is_a_one_line_error(monkeypatch):
     assert compiled.resolve("auto", batch=True) == "numpy"
     with pytest.raises(BhqError, match="backend"):
         compiled.resolve("fortran", batch=True)
+
+
+def test_choose_backend_decides_once_from_the_job(monkeypatch):
+    """The one choice of backend: a sweep is numba where resolve says so and the kernels
+    take the loop; a single run compiles the set-valued scheme and DOP853 only, for auto
+    when long (short set-valued: the kernels interpreted); progress shown per step, or an
+    RK4 record, keep NumPy; numba asked for without numba is the one-line error."""
+    from types import SimpleNamespace
+
+    from bhq.engine.integrate.compiled import backend
+
+    def loop(fused=True, kind="none"):
+        return SimpleNamespace(controller="pd", fused=object() if fused else None,
+                               disturbance=SimpleNamespace(kind=kind))  # fmt: skip
+
+    def choose(lp, setting, **kw):
+        job = {"sweep": False, "method": "DOP853", "t_end": 10.0, "min_t": 600.0,
+               "progress": False, "record": True, **kw}  # fmt: skip
+        return backend.choose_backend(lp, setting, **job)
+
+    monkeypatch.setattr(backend, "_AVAILABLE", True)
+    assert choose(loop(), "auto", sweep=True, method="RK4", record=False) == "numba"
+    assert choose(loop(), "auto", sweep=True, method="RK4", progress=True) == "numpy"
+    assert choose(loop(fused=False), "numba", sweep=True, method="set-valued") == "numpy"
+    assert choose(loop(kind="formula"), "auto", sweep=True, method="RK4") == "numpy"
+    assert choose(loop(), "auto", method="set-valued") == "python"
+    assert choose(loop(), "auto", method="set-valued", progress=True) == "numpy"
+    assert choose(loop(), "auto") == "numpy"
+    assert choose(loop(), "auto", t_end=600.0) == "numba"
+    assert choose(loop(), "numba") == "numba"
+    assert choose(loop(), "numba", method="Radau") == "numpy"
+    assert choose(loop(), "numpy", method="set-valued") == "numpy"
+    monkeypatch.setattr(backend, "_AVAILABLE", False)
+    assert choose(loop(), "auto", t_end=600.0) == "numpy"
+    assert choose(loop(), "auto", sweep=True, method="RK4") == "numpy"
+    with pytest.raises(BhqError, match="numba is not installed"):
+        choose(loop(), "numba", method="Radau")
 
 
 def test_auto_backend_of_a_short_sim_does_not_load_numba():
@@ -541,7 +580,7 @@ def test_interpreted_smc_driver_records_what_the_numpy_scheme_records(model):
 
 def test_interpreted_driver_falls_back_to_numpy_where_cpython_raises(monkeypatch):
     """CPython raises where NumPy's rules give inf/nan: the run is the NumPy scheme's."""
-    from bhq.engine.integrate import compiled
+    from bhq.engine.integrate.compiled import drivers as compiled
 
     def boom(*args, **kw):
         raise ZeroDivisionError("float division by zero")
@@ -577,7 +616,8 @@ def test_a_run_too_long_for_the_interpreted_driver_is_the_numpy_schemes(monkeypa
 # -- the step check ----------------------------------------------------------------------------
 def test_step_check_runs_identical_pilots_once():
     """Robots with equal sampled values are one pilot; varied robots stay distinct."""
-    from bhq.engine.sweep.core import build_specs, distinct_pilots, pilot_indices, plan
+    from bhq.engine.sweep.specs import build_specs
+    from bhq.engine.sweep.step import distinct_pilots, pilot_indices, plan
 
     same = build_specs(_cfg(path="circle", model="paper", n=50, t_end=2.0), ("pd",))[0]
     assert len(pilot_indices(same)) == 8
@@ -592,7 +632,8 @@ def test_step_check_runs_identical_pilots_once():
 # -- figures -------------------------------------------------------------------------------------
 def test_figures_from_the_worker_are_the_inline_figures():
     """The figure drawers (bhq.engine.figures.worker) give the same PNG bytes as drawing here."""
-    from bhq.engine.figures.plots import figure_data, figure_names, render_run
+    from bhq.engine.figures.data import figure_data, figure_names
+    from bhq.engine.figures.run import render_run
     from bhq.engine.figures.worker import FigureWorker, usable
 
     res = run_sim(_cfg(path="x**2/25 + y**2/9 - 1", controller="pd", model="paper", t_end=4.0))

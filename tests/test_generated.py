@@ -39,7 +39,7 @@ def test_the_builtin_models_are_generated():
     assert BUILTIN == MODELS
     assert generated.MODELS == MODELS
     assert sorted(p.name for p in GENERATED_DIR.glob("*.py")) == sorted(
-        ["__init__.py", "paths.py", *(f"{n}.py" for n in MODELS)]
+        ["__init__.py", "paths.py", "controllers.py", *(f"{n}.py" for n in MODELS)]
     )
 
 
@@ -89,7 +89,7 @@ def test_regenerating_twice_is_byte_identical_across_hash_seeds(tmp_path):
 def test_every_module_describes_itself(derivations, name):
     """Interface 2: everything the run time knows about a model, the module says."""
     mod, d = _mod(name), derivations[name]
-    assert mod.API == 2 and mod.NAME == name
+    assert mod.API == 3 and mod.NAME == name
     assert mod.Q_NAMES == tuple(str(c) for c in d.coordinates)
     assert len(mod.Q_UNITS) == len(mod.Q_NAMES)
     assert set(mod.Q_UNITS) <= {"m", "rad"} and mod.Q_UNITS[:2] == ("m", "m")
@@ -121,6 +121,66 @@ def test_every_module_describes_itself(derivations, name):
     for c in set(LOOPS) - set(mod.CONTROLLERS):
         assert not any(hasattr(mod, f) for f in LOOPS[c]), c
     assert mod.GAINS["kinematic"] == ("C", "k", "eps")
+
+
+def test_every_carried_controller_declares_its_scheme():
+    """SCHEMES: what each carried controller's loop asks of an integrator (issue 21), in
+    CONTROLLERS order; a smoothing gain is one of the controller's gains and the helpers a
+    scheme names are generated."""
+    from bhq.codegen.controllers.base import KINDS
+
+    for name in MODELS:
+        mod = _mod(name)
+        assert tuple(mod.SCHEMES) == mod.CONTROLLERS
+        for c, sch in mod.SCHEMES.items():
+            assert sch["kind"] in KINDS and isinstance(sch["auto"], str)
+            if "smoothed_by" in sch:
+                assert sch["smoothed_by"] in mod.GAINS[c] and sch["smoothed"]["kind"] in KINDS
+            for fn in sch.get("functions", {}).values():
+                assert callable(getattr(mod, fn)) and callable(getattr(mod, f"{fn}_1"))
+    assert _mod("ball").SCHEMES["pd"] == {"kind": "smooth", "auto": "DOP853"}
+    assert _mod("bhq1").SCHEMES["pendulum"] == {"kind": "stiff", "auto": "LSODA"}
+    smc = _mod("paper").SCHEMES["smc"]
+    assert (smc["kind"], smc["auto"], smc["smoothed_by"]) == ("set-valued", "set-valued", "width")
+    assert smc["smoothed"] == {"kind": "stiff", "auto": "Radau"}
+    assert smc["functions"] == {"implicit": "smc_implicit", "advance": "smc_advance"}
+    assert smc["settings"] == {
+        "step": "smc_h", "step_reach": "smc_h_reach", "check_tol": "smc_tol",
+        "check_rtol": "smc_rtol",
+    }  # fmt: skip
+
+
+def test_the_controllers_module_declares_every_laws_settings_and_gain_sources():
+    """generated/controllers.py: each setting row has the documented keys, names a known
+    controller, and every gain of every model's controllers has a source that is a setting
+    (the law's C, k, eps: the run time's own) with a valid index."""
+    from bhq.generated import controllers as gc
+
+    keys = ["name", "default", "kind", "unit", "help", "check", "length", "commands", "controller"]
+    names = [r["name"] for r in gc.SETTINGS]
+    assert len(set(names)) == len(names)
+    rows = {r["name"]: r for r in gc.SETTINGS}
+    for r in gc.SETTINGS:
+        assert list(r) == keys and r["controller"] in gc.CONTROLLERS
+        assert r["kind"] in ("float", "vec") and set(r["commands"]) <= {"sim", "sweep", "paper"}
+        assert r["check"] in (None, "positive", "positive_all", "nonneg", "finite_all") or (
+            r["check"].startswith("at_most:") and float(r["check"][8:]) > 0
+        )
+    for name in MODELS:
+        mod = _mod(name)
+        assert set(mod.CONTROLLERS) <= set(gc.CONTROLLERS)
+        for gains in mod.GAINS.values():
+            for g in gains:
+                setting, idx = gc.GAIN_SOURCES[g]
+                if setting in ("C", "k", "eps"):
+                    assert idx is None
+                    continue
+                row = rows[setting]
+                assert (idx is None) == (row["kind"] == "float")
+                assert idx is None or idx < row["length"]
+    assert rows["angle_limit"]["check"] == f"at_most:{np.pi / 2!r}"
+    assert rows["smc_h"]["commands"] == ("sim",) and rows["smc_tol"]["commands"] == ("sweep",)
+    assert gc.GAIN_SOURCES["width"] == ("boundary_layer", None)
 
 
 def test_which_model_carries_which_controller():
@@ -198,6 +258,7 @@ def test_every_file_has_the_do_not_edit_header_and_op_counts(path: Path):
     assert "Regenerate with: bhq generate" in text
     if path.name != "__init__.py":
         assert "SymPy " in text and "sha256" in text
+    if path.name not in ("__init__.py", "controllers.py"):  # controllers.py: data, no functions
         fns = _public_functions(text)
         assert fns
         # Every generated function carries its operation count; the scalar forms <name>_1 are
@@ -212,7 +273,7 @@ def test_every_file_has_the_do_not_edit_header_and_op_counts(path: Path):
 
 
 def test_generated_modules_do_not_import_sympy():
-    mods = ", ".join(f"bhq.generated.{n}" for n in (*MODELS, "paths"))
+    mods = ", ".join(f"bhq.generated.{n}" for n in (*MODELS, "paths", "controllers"))
     code = f"import {mods}, sys; print('sympy' in sys.modules)"
     r = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60

@@ -4,8 +4,10 @@
   cycle, and no module imports another's private name (``from X import _name``).
 * Only :mod:`bhq.engine.ondemand` imports :mod:`bhq.codegen`: a run needs SymPy only for
   what the user typed or a model file not yet generated.
-* The run time holds no controller name: what a law needs (its scheme, its functions) comes
-  from the generated module.
+* The run time holds no controller name: what a law needs (its scheme, its functions, its
+  settings) comes from the generated module.  :mod:`bhq.engine.paper` is the one exception:
+  it is the paper's scenarios (Figs. 5-10 name the paper's PD and SMC laws), a user of the
+  engine as a script would be.
 * Every function outside ``generated/`` reads at once (at most :data:`MAX_LINES` lines
   without its docstring), and every public function of ``bhq.engine`` documents its
   ``Parameters`` and ``Returns`` (numpydoc).
@@ -24,6 +26,8 @@ FOLDERS = {"bhq": "bhq", "bhq_codegen": "bhq.codegen", "generated": "bhq.generat
            "engine": "bhq.engine", "cli": "bhq.cli"}  # fmt: skip
 #: The longest function body (docstring excluded) that still reads at once.
 MAX_LINES = 60
+#: Modules that are scenarios (a user of the engine), free to name the laws they run.
+SCENARIOS = {"bhq.engine.paper"}
 
 
 def _modules() -> dict[str, Path]:
@@ -155,7 +159,7 @@ def test_engine_holds_no_controller_name():
     names = _controller_names()
     bad = []
     for m, tree in TREES.items():
-        if not m.startswith("bhq.engine"):
+        if not m.startswith("bhq.engine") or m in SCENARIOS:
             continue
         for node in ast.walk(tree):
             if isinstance(node, ast.Constant) and isinstance(node.value, str):

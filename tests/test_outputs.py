@@ -19,12 +19,13 @@ from bhq.engine.model.load import load_model
 from bhq.engine.run.folders import (
     MARKER,
     RECORD_FILES,
+    check_writable,
     default_run_dir,
     path_slug,
     write_folder,
     write_run,
 )
-from bhq.engine.run.outputs import check_writable, csv_columns, render_csv, render_metrics
+from bhq.engine.run.outputs import csv_columns, render_csv, render_metrics
 from bhq.engine.run.simulate import run_sim
 from bhq.errors import BhqError
 

@@ -78,7 +78,7 @@ def _no_work(monkeypatch) -> None:
 
     import bhq.engine.paper as paper
     import bhq.engine.run.simulate as run
-    import bhq.engine.sweep.core as sweep
+    import bhq.engine.sweep.step as sweep
 
     monkeypatch.setattr(run, "run_sim", work)
     monkeypatch.setattr(sweep, "plan", work)

@@ -90,14 +90,14 @@ def test_trajectory_formula_has_the_time_bound_of_a_path(monkeypatch):
     """--trajectory is differentiated under ``FORMULA_TIME_LIMIT`` like --path: work that
     does not end is abandoned with one line naming the bound."""
     import bhq.codegen.paths as cpaths
-    import bhq.engine.tasks.paths as paths
+    import bhq.engine.ondemand as ondemand
 
     def forever(*a, **k):  # 20 s of work (not endless: without the bound the test fails)
         end = time.monotonic() + 20
         while time.monotonic() < end:
             time.sleep(0.01)
 
-    monkeypatch.setattr(paths, "FORMULA_TIME_LIMIT", 0.3)
+    monkeypatch.setattr(ondemand, "FORMULA_TIME_LIMIT", 0.3)
     monkeypatch.setattr(cpaths, "reference_derivatives", forever)
     from bhq.engine.tasks.references import load_reference
 
@@ -176,7 +176,7 @@ def test_batch_freezes_a_nan_robot_as_diverged(controller):
     """A robot whose state is NaN in the batch engine (RK4; the SMC's set-valued scheme) is
     frozen at once as diverged, its reason "not finite", and the others run on (formerly
     the whole batch was refused)."""
-    from bhq.engine.integrate.batch import integrate_rk4
+    from bhq.engine.integrate.rk4 import integrate_rk4
     from bhq.engine.integrate.robots import Bounds
     from bhq.engine.integrate.setvalued import integrate_smc
     from bhq.engine.integrate.stop import REASONS
@@ -475,7 +475,7 @@ def test_a_non_finite_controller_torque_is_named():
     input and its value (the message was built with a wrong call and raised instead)."""
     from types import SimpleNamespace
 
-    from bhq.engine.integrate.adaptive import _nonfinite_cause
+    from bhq.engine.integrate.causes import nonfinite_cause as _nonfinite_cause
 
     model = SimpleNamespace(input_names=("tau1", "tau2"), q_names=("x",), v_names=("v",))
     loop = SimpleNamespace(controller="pd", slices={"tau": slice(2, 4)}, kinematic=False,

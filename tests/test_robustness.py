@@ -98,9 +98,9 @@ def test_runaway_formula_is_refused_within_its_time_bound(capsys, tmp_path, monk
     rejected; a 427-character one takes 40 s and then gives a traceback": differentiating a
     formula is under a time bound (and its derivatives under MAX_OPS); one line, exit 2.
     The bound is lowered here to keep the test short (its default is 5 s)."""
-    import bhq.engine.tasks.paths as paths
+    import bhq.engine.ondemand as ondemand
 
-    monkeypatch.setattr(paths, "FORMULA_TIME_LIMIT", 0.5)
+    monkeypatch.setattr(ondemand, "FORMULA_TIME_LIMIT", 0.5)
     t0 = time.monotonic()
     line = _one_line(capsys, 2, "sim", "--path", _product_formula(), "--out", str(tmp_path / "r"))
     assert time.monotonic() - t0 < 5
@@ -685,7 +685,8 @@ def test_version_and_uncut_command_summaries():
 def test_default_sweep_folder_is_ignored_by_git():
     """Item "the README's sweep writes sweep/ into the checkout, which .gitignore does not
     cover": a sweep's default folder is under out/, which .gitignore covers."""
-    from bhq.engine.sweep.core import build_specs, default_sweep_dir
+    from bhq.engine.sweep.identity import default_sweep_dir
+    from bhq.engine.sweep.specs import build_specs
 
     cfg = merge(SimConfig(), {"path": "circle", "controller": "pd", "n": 10})
     d = default_sweep_dir(cfg, build_specs(cfg, ("pd",)))
@@ -780,7 +781,7 @@ def _res(key: str):
 
 
 def _run_figs(key: str) -> dict:
-    from bhq.engine.figures import plots
+    from bhq.engine.figures import run as plots
 
     return plots.draw_run(plots.figure_data(_res(key)))
 
@@ -809,7 +810,7 @@ def test_run_figures_nothing_cut_off_covered_or_unexplained(key):
 def test_degenerate_runs_still_get_their_figures(kw):
     """Item "nothing crashes" for the figures: a run that never leaves its path, one whose
     data end at t = 0 and an open loop are drawn without an error, and readably."""
-    from bhq.engine.figures import plots
+    from bhq.engine.figures import run as plots
     from bhq.engine.run.simulate import run_sim
 
     res = run_sim(merge(SimConfig(), kw))
@@ -825,7 +826,7 @@ def test_degenerate_runs_still_get_their_figures(kw):
 def test_layout_check_companion_flags_a_bad_figure():
     """Companion: the checker above flags a label off the canvas, a legend over the data
     and an unexplained stop marker (it can fail)."""
-    from bhq.engine.figures.plots import new_figure
+    from bhq.engine.figures.kit import new_figure
 
     fig = new_figure(4.0, 3.0)
     ax = fig.add_axes((0.15, 0.02, 0.8, 0.9))  # no room for the x label
@@ -871,7 +872,7 @@ def test_smc_torque_start_up_has_its_own_panel_and_tau1_tau2_differ():
 
 def test_start_up_split_companion_no_spike_no_panel():
     """Companion: a torque without a start-up spike keeps one panel (the rule can say no)."""
-    from bhq.engine.figures.plots import startup_split
+    from bhq.engine.figures.view import startup_split
 
     t = np.linspace(0, 30, 1501)
     assert startup_split([t], [np.column_stack([5 * np.sin(t), 5 * np.cos(t)])]) is None
@@ -906,7 +907,7 @@ def test_path_figure_shows_the_whole_path_and_names_disturbance_and_model_error(
 def test_whole_path_companion_unbounded_paths_and_jumps():
     """Companion: an unbounded path is shown over the square near the run, not its whole
     length; the jump of circle-line at x = 1 is not drawn as a piece of the path."""
-    from bhq.engine.figures.plots import SEARCH_HALF, path_view
+    from bhq.engine.figures.view import SEARCH_HALF, path_view
     from bhq.engine.tasks.paths import load_path
 
     xy = np.array([[3.0, 3.0], [2.6, 3.05]])
@@ -955,7 +956,7 @@ def test_paper_figures_nothing_cut_off_covered_or_unexplained():
     runs tau1 lies under tau2 and the start-up spike sets the scale" for Fig. 9 (five runs,
     three of them stopped) and Fig. 5 (engine/paper.py)."""
     from bhq.engine import paper
-    from bhq.engine.figures.plots import rc
+    from bhq.engine.figures.kit import rc
 
     runs9 = _paper_runs(_FIG9)
     with rc():
@@ -1006,7 +1007,7 @@ def _hist_inputs(samples: dict[str, np.ndarray]):
 def _bar_widths(fig, color_index: int) -> list[float]:
     from matplotlib.colors import to_rgb
 
-    from bhq.engine.figures.plots import COLORS
+    from bhq.engine.figures.kit import COLORS
 
     fig.canvas.draw()
     r = fig.canvas.get_renderer()
@@ -1020,7 +1021,8 @@ def test_histogram_bins_come_from_the_data():
     """Item "final_error_hist.png shows no SMC bars when all values lie within 1e-9 of each
     other (bins thinner than a pixel): choose bins from the data, log-scaled where the
     values span decades"."""
-    from bhq.engine.figures.plots import draw_sweep, hist_bins, sweep_data
+    from bhq.engine.figures.histograms import hist_bins
+    from bhq.engine.figures.sweep import draw_sweep, sweep_data
 
     rng = np.random.default_rng(1)
     pd_e = 10.0 ** rng.uniform(-4, 1.7, 30)  # spans decades
@@ -1040,7 +1042,7 @@ def test_histogram_bins_come_from_the_data():
 
 def test_histogram_bins_companion_linear_when_no_decades():
     """Companion: values within one decade get linear bins spanning them."""
-    from bhq.engine.figures.plots import hist_bins
+    from bhq.engine.figures.histograms import hist_bins
 
     e = np.linspace(1.0, 3.0, 50)
     edges, log = hist_bins([e])
@@ -1050,7 +1052,7 @@ def test_histogram_bins_companion_linear_when_no_decades():
 def test_decimation_keeps_every_peak():
     """Same figures item ("scales that show the part that matters", kept cheap): the
     decimated series keep each bucket's minimum and maximum, so a one-sample spike stays."""
-    from bhq.engine.figures.plots import decimate
+    from bhq.engine.figures.view import decimate
 
     t = np.linspace(0, 1, 200001)
     y = np.sin(40 * t)

@@ -1,4 +1,4 @@
-"""Batch engine (bhq.engine.integrate.batch, .setvalued) and `bhq sweep` (bhq.engine.sweep.core): equivalence
+"""Batch engine (bhq.engine.integrate.batch, .setvalued) and `bhq sweep` (bhq.engine.sweep): equivalence
 with `bhq sim`, determinism, isolation, errors."""
 
 from __future__ import annotations
@@ -10,22 +10,19 @@ import numpy as np
 import pytest
 
 from bhq.engine.config import SimConfig, merge
-from bhq.engine.integrate.batch import choose_dt, choose_dt_rk4, integrate
+from bhq.engine.integrate.batch import choose_dt, integrate
+from bhq.engine.integrate.rk4 import choose_dt_rk4
 from bhq.engine.integrate.robots import Robots
 from bhq.engine.integrate.setvalued import choose_dt_smc, integrate_smc
 from bhq.engine.model.load import load_model
 from bhq.engine.run.folders import write_folder
 from bhq.engine.run.simulate import build, run_sim
-from bhq.engine.sweep.core import (
-    build_specs,
-    parse_vary,
-    plan,
-    render_sweep,
-    run_chunk,
-    run_sweep,
-    sample,
-    wilson,
-)
+from bhq.engine.sweep.chunks import run_chunk
+from bhq.engine.sweep.memory import render_sweep, run_sweep
+from bhq.engine.sweep.specs import build_specs, sample
+from bhq.engine.sweep.step import plan
+from bhq.engine.sweep.summary import wilson
+from bhq.engine.sweep.vary import parse_vary
 from bhq.errors import BhqError
 
 

@@ -15,7 +15,7 @@ from bhq.codegen.kinematics import Q
 from bhq.codegen.laws import R as R_SYM
 from bhq.codegen.laws import rolling_S
 from bhq.engine.config import SimConfig, load_toml, merge
-from bhq.engine.integrate.batch import integrate_rk4
+from bhq.engine.integrate.rk4 import integrate_rk4
 from bhq.engine.integrate.robots import Robots
 from bhq.engine.run.simulate import build, run_sim
 from bhq.engine.tasks.paths import load_path, load_waypoints
@@ -447,7 +447,8 @@ def test_a_sweep_runs_each_task_per_robot(kw, vary, column):
     each switches / tracks / plans on its own, and succeeds by its task's rule."""
     from dataclasses import replace
 
-    from bhq.engine.sweep.core import build_specs, run_chunk
+    from bhq.engine.sweep.chunks import run_chunk
+    from bhq.engine.sweep.specs import build_specs
 
     cfg = merge(SimConfig(), {**kw, "n": 3, "vary": (vary,), "seed": 4})
     spec = replace(build_specs(cfg, (kw["controller"],))[0], dt=0.01)

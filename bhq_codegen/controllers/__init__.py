@@ -1,17 +1,10 @@
-"""The controllers the code generator knows, one module each, in ``--controller`` order.
+"""The controllers the code generator knows, one module each.
 
-A controller is a :class:`bhq.codegen.loops.Controller`: its name, gain names, own
-states, the models it applies to, and the functions that generate its closed loop from a
-model's derivation.  To add one, write a module defining ``CONTROLLER`` and list it here;
-the run time learns about it from the generated module (``CONTROLLERS``, ``GAINS``,
-``STATES``) and maps its gain names to settings (:mod:`bhq.engine.config`).
+Each module defines a subclass of :class:`bhq.codegen.controllers.base.Controller` (its
+name, gain names, own states, the models it applies to, what its closed loop asks of an
+integrator, its user settings, and the functions that generate its closed loop from a
+model's derivation) and an instance ``CONTROLLER``; :data:`bhq.codegen.loops.REGISTRY`
+lists them in ``--controller`` order.  The run time learns about a controller from the
+generated modules only: the model's (``CONTROLLERS``, ``GAINS``, ``STATES``, ``SCHEMES``)
+and ``generated/controllers.py`` (``SETTINGS``, ``GAIN_SOURCES``).
 """
-
-from __future__ import annotations
-
-from . import kinematic, pd, pendulum, smc
-
-__all__ = ["REGISTRY"]
-
-#: Every controller, in order.
-REGISTRY = (kinematic.CONTROLLER, pd.CONTROLLER, smc.CONTROLLER, pendulum.CONTROLLER)

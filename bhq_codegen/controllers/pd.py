@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import sympy as sp
 
+from ..closedloop import Ctx, closed_loop, flat, fully_actuated, named, plant_stage
 from ..emit import Function
-from ..loops import Controller, Ctx, closed_loop, flat, fully_actuated, named, plant_stage
+from .base import Controller, Scheme, setting
+
+#: Gain names of the generated loop: the law's, then diag(K_v) (Eq. 28), diag(K_tau) (Eq. 29).
+GAINS = ("C", "k", "eps", "Kv1", "Kv2", "Ktau1", "Ktau2")
 
 
 def pd_function(cx: Ctx) -> Function:
     """``rhs_pd(y, fv, d, g, pc, pp, dP)``: computed torque, Eqs. (27)-(29), and the plant."""
     d = cx.d
-    g = cx.gains("pd")
+    g = cx.gains(GAINS)
     Kv, Kt = sp.diag(g[3], g[4]), sp.diag(g[5], g[6])
     eps = cx.states(2)
     vc, dvc, den = cx.law(g)
@@ -33,7 +37,7 @@ def pd_function(cx: Ctx) -> Function:
     solve_named, prog, a = plant_stage(cx, r)
     dq_named, dq = named("dq", cx.p(d.S) * cx.v)
     out = flat(dq, u + a, -Kt * eps, tc + eps, a, vcs, sp.Matrix([den]))
-    args = cx.args("y", "fv", "d", "g", "pc", "pp", "dP", ctrl="pd", n_states=2)
+    args = cx.args("y", "fv", "d", "g", "pc", "pp", "dP", gains=GAINS, n_states=2)
     doc = (
         "Computed torque (the paper's PD, Eqs. 27-29) on the plant.  u = vc' + Kv (vc - v),\n"
         "tau_c = Bbar_c^-1 (Mbar_c u + Vbar_c v + Gbar_c), tau = tau_c + eps, eps' = -Ktau eps\n"
@@ -45,11 +49,30 @@ def pd_function(cx: Ctx) -> Function:
                      solve_named, prog, out, doc)  # fmt: skip
 
 
-CONTROLLER = Controller(
-    name="pd",
-    gains=("C", "k", "eps", "Kv1", "Kv2", "Ktau1", "Ktau2"),
-    states=lambda d: ("eps1", "eps2"),
-    applies=fully_actuated,
-    functions=lambda cx: [pd_function(cx)],
-    tasks=("path", "trajectory"),
-)
+class PD(Controller):
+    """Computed torque with a first-order torque filter: smooth and not stiff (its rates are
+    the gains, 5-20 1/s)."""
+
+    name = "pd"
+    gains = GAINS
+    scheme = Scheme("smooth", "DOP853")
+    tasks = ("path", "trajectory")
+    settings = (
+        setting("Kv", (5.0, 5.0), "vec", "1/s", "PD velocity gains diag(K_v), Eq. (28)",
+                "positive_all", length=2),
+        setting("Ktau", (10.0, 20.0), "vec", "1/s", "PD torque filter rates diag(K_tau), Eq. (29)",
+                "positive_all", length=2),
+    )  # fmt: skip
+    gain_sources = {"Kv1": ("Kv", 0), "Kv2": ("Kv", 1), "Ktau1": ("Ktau", 0), "Ktau2": ("Ktau", 1)}
+
+    def states(self, d) -> tuple[str, ...]:
+        return ("eps1", "eps2")
+
+    def applies(self, d) -> bool:
+        return fully_actuated(d)
+
+    def functions(self, cx: Ctx) -> list[Function]:
+        return [pd_function(cx)]
+
+
+CONTROLLER = PD()

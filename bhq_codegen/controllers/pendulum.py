@@ -89,12 +89,14 @@ heading loop damps with |∇f|), K_h (``steer_rate``), w_l (``lean_rate``), w_j
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import sympy as sp
 
+from ..closedloop import Ctx, closed_loop, flat, named, plant_stage
 from ..emit import Function
-from ..loops import Controller, Ctx, closed_loop, flat, named, plant_stage
+from .base import Controller, Scheme, setting
 
 __all__ = ["CONTROLLER", "structure", "pendulum_function", "spin_ratio"]
 
@@ -181,12 +183,6 @@ def structure(d) -> Structure | None:
     return Structure(iq, iv, _axis_sign(drive.axis, 0), _axis_sign(tilt.axis, 1), *cols)
 
 
-def applies(d) -> bool:
-    """Models with joint inputs whose law velocities are not directly actuated and the
-    pendulum topology (:func:`structure`)."""
-    return structure(d) is not None
-
-
 def spin_ratio(d, st: Structure) -> sp.Expr:
     """κ₀ = ∂ν/∂β at rest with the mass hanging, ν = −(M̄_ψφ − s₁ M̄_ψθ)/M̄_ψψ (ψ̇ = ν φ̇ with
     the shaft still in pitch).  bhq1: I_s/(I_s + J_fz + J_p)."""
@@ -203,115 +199,189 @@ def _clip(x: sp.Expr, a: sp.Expr) -> sp.Expr:
     return sp.Min(sp.Max(x, -a), a)
 
 
-def pendulum_function(cx: Ctx) -> Function:
-    """``rhs_pendulum(y, fv, d, g, pc, pp)``: the cascade of the module docstring and the plant."""
-    d = cx.d
-    st = structure(d)
-    iq, iv, s1, s2 = st.iq, st.iv, st.s1, st.s2
-    g = cx.gains("pendulum")
-    C, k, K_h, w_l, w_j, lean_lim, ang_max, tau_sat = g
+@dataclass(frozen=True)
+class _Vars:
+    """The symbols the cascade's stages share: the model's coordinates and rates by role,
+    the gains, the path and the lean limit."""
+
+    st: Structure
+    beta: sp.Expr
+    phi: sp.Expr
+    psi: sp.Expr
+    theta: sp.Expr
+    alpha: sp.Expr
+    db: sp.Expr
+    dphi: sp.Expr
+    dth: sp.Expr
+    dal: sp.Expr
+    g: sp.Matrix
+    fv: tuple
+    lean_max: sp.Expr
+
+
+def _vars(cx: Ctx, st: Structure) -> _Vars:
+    q, v, iq, iv = cx.q, cx.v, st.iq, st.iv
+    g = cx.gains(GAINS)
     # The lean needs the mass's angle in space near 0 (α ≈ −β): never more than half the
     # pendulum's range, the other half is what accelerates the lean.
-    lean_max = sp.Min(lean_lim, ang_max / 2)
-    q, v = cx.q, cx.v
-    beta, phi, psi, theta, alpha = (q[iq[n]] for n in ("beta", "phi", "psi", "theta", "alpha"))
-    db, dphi, dth, dal = (v[iv[n]] for n in ("beta", "phi", "theta", "alpha"))
-    f, fx, fy, fxx, fxy, fyy = cx.fv
-    R = cx.c(d.model.radius)
-    w = cx.states(1)[0]
+    lean_max = sp.Min(g[5], g[6] / 2)
+    return _Vars(
+        st, *(q[iq[n]] for n in ("beta", "phi", "psi", "theta", "alpha")),
+        *(v[iv[n]] for n in ("beta", "phi", "theta", "alpha")), g, cx.fv, lean_max,
+    )  # fmt: skip
 
-    # -- 1. the paper's law, with the decay rate the turning allows ------------------------
-    k0_named, (k0,) = named("kappa0", sp.Matrix([cx.c(spin_ratio(d, st))]))
+
+def _law_stage(cx: Ctx, x: _Vars):
+    """1. The paper's law, with the decay rate the turning allows: (named, κ₀, K_s, K_he,
+    v_c, den, δ)."""
+    C, k, K_h = x.g[0], x.g[1], x.g[2]
+    k0_named, (k0,) = named("kappa0", sp.Matrix([cx.c(spin_ratio(cx.d, x.st))]))
     ks_named, (Ks,) = named(
         "Ks", sp.Matrix([_clip(2 * K_h * C / (k0 * (C**2 + C_FLOOR**2)), KS_MAX)])
     )
     K_he = k0 * sp.Abs(C * Ks) / 2  # the heading loop's rate near the path (1/s)
-    keff = sp.Min(k, k0 * sp.Abs(C) * sp.sin(lean_max) / 2, K_he / 4)
+    keff = sp.Min(k, k0 * sp.Abs(C) * sp.sin(x.lean_max) / 2, K_he / 4)
     ke_named, (ke,) = named("keff", sp.Matrix([keff]))
     vc, _, den = cx.law(sp.Matrix([C, ke, STEER_DAMPING]))
     vc_named, vcs = named("vc", vc)
-    cb = sp.cos(beta)
-    delta = sp.atan2(vcs[0] * C, C**2 * cb)
+    delta = sp.atan2(vcs[0] * C, C**2 * sp.cos(x.beta))
+    return k0_named + ks_named + ke_named + vc_named, k0, Ks, K_he, vcs, den, delta
 
-    # -- 2. heading: the lean set-point (PI on δ, curvature feed-forward) ------------------
-    sps, cps = sp.sin(psi), sp.cos(psi)
+
+def _heading_stage(cx: Ctx, x: _Vars, k0, Ks, K_he, delta):
+    """2. Heading: the lean set-point (PI on δ, curvature feed-forward): (named, β_d, ẇ)."""
+    f, fx, fy, fxx, fxy, fyy = x.fv
+    R = cx.c(cx.d.model.radius)
+    w = cx.states(1)[0]
+    sps, cps = sp.sin(x.psi), sp.cos(x.psi)
     D = fx * cps + fy * sps
     tHt = fxx * sps**2 - 2 * fxy * sps * cps + fyy * cps**2
-    s_ff = _clip(-R * cb * tHt * D / (k0 * (fx**2 + fy**2)), sp.sin(lean_max))
+    s_ff = _clip(-R * sp.cos(x.beta) * tHt * D / (k0 * (fx**2 + fy**2)), sp.sin(x.lean_max))
     h_named, (bff, ksd) = named("head", sp.Matrix([sp.asin(s_ff), Ks * delta]))
     u_raw = bff + ksd + w
-    bd_named, (bd,) = named("beta_d", sp.Matrix([_clip(u_raw, lean_max)]))
+    bd_named, (bd,) = named("beta_d", sp.Matrix([_clip(u_raw, x.lean_max)]))
     # Conditional integration: w integrates only while the lean is below its limit and bleeds
     # off at it (a wound-up integrator would hold the full lean after the heading error has
     # gone; the bleed also keeps ∂ẇ/∂w ≠ 0 for the implicit integrator's Jacobian).
-    free = sp.Max(0, 1 - (u_raw / lean_max) ** 2)
+    free = sp.Max(0, 1 - (u_raw / x.lean_max) ** 2)
     dw = (K_he / 4) * (ksd * free - w * (1 - free))
+    return h_named + bd_named, bd, dw
 
-    # -- 3. lean and drive: the mass's angles in space from the shell's reduced dynamics ----
+
+def _lean_stage(cx: Ctx, x: _Vars, bd):
+    """3. Lean and drive: the mass's angles in space σ_d, γ_d from the shell's reduced
+    dynamics: (named, σ_d, γ_d)."""
+    d, st, iv = cx.d, x.st, x.st.iv
+    C, w_l, ang_max = x.g[0], x.g[3], x.g[6]
     Mc = cx.c(d.Mbar)
-    Gc = cx.c(d.Gbar)
-    a_b = Mc[iv["beta"], iv["beta"]] - s2 * Mc[iv["beta"], iv["alpha"]]
-    a_f = Mc[iv["phi"], iv["phi"]] - s1 * Mc[iv["phi"], iv["theta"]]
+    a_b = Mc[iv["beta"], iv["beta"]] - st.s2 * Mc[iv["beta"], iv["alpha"]]
+    a_f = Mc[iv["phi"], iv["phi"]] - st.s1 * Mc[iv["phi"], iv["theta"]]
     G_b, G_f = d.Gbar[iv["beta"]], d.Gbar[iv["phi"]]
-    A_b = cx.c(s2 * sp.diff(G_b, alpha).xreplace({alpha: -s2 * beta}))
-    A_f = cx.c(sp.diff(G_f, phi).xreplace({phi: -s1 * theta}))
-    bdd = w_l**2 * (bd - beta) - 2 * w_l * db
-    pdd = w_l * (C - dphi)
+    A_b = cx.c(st.s2 * sp.diff(G_b, x.alpha).xreplace({x.alpha: -st.s2 * x.beta}))
+    A_f = cx.c(sp.diff(G_f, x.phi).xreplace({x.phi: -st.s1 * x.theta}))
+    bdd = w_l**2 * (bd - x.beta) - 2 * w_l * x.db
+    pdd = w_l * (C - x.dphi)
     smax = sp.sin(ang_max)
     ang_named, (sig_d, gam_d) = named("ang", sp.Matrix([
         sp.asin(_clip(-a_b * bdd / A_b, smax)),
         sp.asin(_clip(-a_f * pdd / A_f, smax)),
     ]))  # fmt: skip
+    return ang_named, sig_d, gam_d
 
-    # -- 4. joint loops, saturated ---------------------------------------------------------
-    th_d = s1 * (gam_d - phi)
-    dth_d = -s1 * dphi
-    al_d = _clip(s2 * (sig_d - beta), ang_max)
+
+def _joint_stage(cx: Ctx, x: _Vars, sig_d, gam_d):
+    """4. Joint loops (PD with gravity compensation), saturated: (named, τ)."""
+    st, iv = x.st, x.st.iv
+    w_j, ang_max, tau_sat = x.g[4], x.g[6], x.g[7]
+    Mc, Gc = cx.c(cx.d.Mbar), cx.c(cx.d.Gbar)
+    th_d = st.s1 * (gam_d - x.phi)
+    dth_d = -st.s1 * x.dphi
+    al_d = _clip(st.s2 * (sig_d - x.beta), ang_max)
     J_t, J_a = Mc[iv["theta"], iv["theta"]], Mc[iv["alpha"], iv["alpha"]]
-    t_th = Gc[iv["theta"]] + J_t * w_j**2 * (th_d - theta) + 2 * J_t * w_j * (dth_d - dth)
-    t_al = Gc[iv["alpha"]] + J_a * w_j**2 * (al_d - alpha) - 2 * J_a * w_j * dal
+    t_th = Gc[iv["theta"]] + J_t * w_j**2 * (th_d - x.theta) + 2 * J_t * w_j * (dth_d - x.dth)
+    t_al = Gc[iv["alpha"]] + J_a * w_j**2 * (al_d - x.alpha) - 2 * J_a * w_j * x.dal
     raw = [sp.S.Zero, sp.S.Zero]
     raw[st.u_drive], raw[st.u_tilt] = t_th, t_al
-    tau_named, tau = named("tau", sp.Matrix([_clip(t, tau_sat) for t in raw]))
-
-    # -- the plant, not cancelled -----------------------------------------------------------
-    r = cx.p(d.Bbar) * (tau - cx.d_sym) - cx.p(d.Vbar) * v - cx.p(d.Gbar)
-    solve_named, prog, a = plant_stage(cx, r)
-    dq_named, dq = named("dq", cx.p(d.S) * v)
-    out = flat(dq, a, sp.Matrix([dw]), tau, a, vcs, sp.Matrix([den]))
-    args = cx.args("y", "fv", "d", "g", "pc", "pp", ctrl="pendulum", n_states=1)
-    doc = (
-        "Path following by the pendulum (bhq.codegen.controllers.pendulum): the paper's law\n"
-        "v_c = [beta_c, C] (Eqs. 22-26, inverse damped by |grad f|) with\n"
-        "k_eff = min(k, kappa0 |C| sin(lean_max)/2, K_he/4); heading error\n"
-        "delta = atan(beta_c / (C cos beta)); lean set-point\n"
-        "beta_d = clip(beta_ff + K_s delta + w, lean_max), K_s = clip(2 K_h C / (kappa0 (C^2 +\n"
-        "c0^2)), 3), w' = (K_he/4)(K_s delta s - w (1 - s)), s = max(0, 1 - (raw/lean_max)^2);\n"
-        "the mass's angles in space sigma_d, gamma_d from a_beta beta'' = -A_beta sin(sigma),\n"
-        "a_phi phi'' = -A_phi sin(gamma), beta''_d = w_l^2 (beta_d - beta) - 2 w_l beta',\n"
-        "phi''_d = w_l (C - phi'), limited to angle_max; joint PD with gravity compensation at\n"
-        "w_j, saturated at tau_sat.  The plant is not cancelled:\n"
-        "v' = a = Mbar_p^-1 (Bbar_p (tau - d) - Vbar_p v - Gbar_p).\n"
-        "State y = [q | v | w_lean]. Returns [dy | tau | a | vc | den]."
-    )
-    stages = (
-        k0_named
-        + ks_named
-        + ke_named
-        + vc_named
-        + h_named
-        + bd_named
-        + ang_named
-        + tau_named
-        + dq_named
-    )
-    return closed_loop("rhs_pendulum", args, stages, solve_named, prog, out, doc)
+    return named("tau", sp.Matrix([_clip(t, tau_sat) for t in raw]))
 
 
-CONTROLLER = Controller(
-    name="pendulum",
-    gains=GAINS,
-    states=lambda d: ("w_lean",),
-    applies=applies,
-    functions=lambda cx: [pendulum_function(cx)],
+_DOC = (
+    "Path following by the pendulum (bhq.codegen.controllers.pendulum): the paper's law\n"
+    "v_c = [beta_c, C] (Eqs. 22-26, inverse damped by |grad f|) with\n"
+    "k_eff = min(k, kappa0 |C| sin(lean_max)/2, K_he/4); heading error\n"
+    "delta = atan(beta_c / (C cos beta)); lean set-point\n"
+    "beta_d = clip(beta_ff + K_s delta + w, lean_max), K_s = clip(2 K_h C / (kappa0 (C^2 +\n"
+    "c0^2)), 3), w' = (K_he/4)(K_s delta s - w (1 - s)), s = max(0, 1 - (raw/lean_max)^2);\n"
+    "the mass's angles in space sigma_d, gamma_d from a_beta beta'' = -A_beta sin(sigma),\n"
+    "a_phi phi'' = -A_phi sin(gamma), beta''_d = w_l^2 (beta_d - beta) - 2 w_l beta',\n"
+    "phi''_d = w_l (C - phi'), limited to angle_max; joint PD with gravity compensation at\n"
+    "w_j, saturated at tau_sat.  The plant is not cancelled:\n"
+    "v' = a = Mbar_p^-1 (Bbar_p (tau - d) - Vbar_p v - Gbar_p).\n"
+    "State y = [q | v | w_lean]. Returns [dy | tau | a | vc | den]."
 )
+
+
+def pendulum_function(cx: Ctx) -> Function:
+    """``rhs_pendulum(y, fv, d, g, pc, pp)``: the cascade of the module docstring and the plant."""
+    d = cx.d
+    x = _vars(cx, structure(d))
+    law_named, k0, Ks, K_he, vcs, den, delta = _law_stage(cx, x)
+    head_named, bd, dw = _heading_stage(cx, x, k0, Ks, K_he, delta)
+    ang_named, sig_d, gam_d = _lean_stage(cx, x, bd)
+    tau_named, tau = _joint_stage(cx, x, sig_d, gam_d)
+    # -- the plant, not cancelled -----------------------------------------------------------
+    r = cx.p(d.Bbar) * (tau - cx.d_sym) - cx.p(d.Vbar) * cx.v - cx.p(d.Gbar)
+    solve_named, prog, a = plant_stage(cx, r)
+    dq_named, dq = named("dq", cx.p(d.S) * cx.v)
+    out = flat(dq, a, sp.Matrix([dw]), tau, a, vcs, sp.Matrix([den]))
+    args = cx.args("y", "fv", "d", "g", "pc", "pp", gains=GAINS, n_states=1)
+    stages = law_named + head_named + ang_named + tau_named + dq_named
+    return closed_loop("rhs_pendulum", args, stages, solve_named, prog, out, _DOC)
+
+
+class Pendulum(Controller):
+    """The cascade of the module docstring: a stiff loop (joints at 40 1/s under a path loop
+    of ~0.1 1/s)."""
+
+    name = "pendulum"
+    gains = GAINS
+    # Joint-level PD (40 1/s) under a path loop of ~0.1 1/s is stiff: DOP853's steps are held
+    # near 0.02 s while the robot turns (measured 3-6x LSODA's time on a 60 s run, the same
+    # trajectory to 4e-9); BDF is as fast on the circle but stalls at 1e-4 s steps with the
+    # lean at its limit (C = 0.05); LSODA switches between the two regimes.
+    scheme = Scheme("stiff", "LSODA")
+    settings = (
+        setting("torque_limit", 1.0, "float", "N m", "pendulum controller: motor torque "
+                "saturation, each motor (counted in metrics.json: motor_saturation)", "positive"),
+        setting("angle_limit", math.pi / 3, "float", "rad", "pendulum controller: limit of the "
+                "pendulum's angles, its pitch in space and its tilt alpha (default 60 deg)",
+                f"at_most:{math.pi / 2!r}"),
+        setting("lean_limit", 0.5, "float", "rad", "pendulum controller: largest lean beta it "
+                "commands to turn (turning radius R/(kappa0 sin lean_limit))",
+                f"at_most:{math.pi / 3!r}"),
+        setting("steer_rate", 0.75, "float", "1/s", "pendulum controller: heading loop rate K_h",
+                "positive"),
+        setting("lean_rate", 3.0, "float", "1/s", "pendulum controller: lean and drive loop rate "
+                "w_l", "positive"),
+        setting("joint_rate", 40.0, "float", "1/s", "pendulum controller: joint PD bandwidth w_j",
+                "positive"),
+    )  # fmt: skip
+    gain_sources = {
+        "K_h": ("steer_rate", None), "w_l": ("lean_rate", None), "w_j": ("joint_rate", None),
+        "lean_max": ("lean_limit", None), "angle_max": ("angle_limit", None),
+        "tau_sat": ("torque_limit", None),
+    }  # fmt: skip
+
+    def states(self, d) -> tuple[str, ...]:
+        return ("w_lean",)
+
+    def applies(self, d) -> bool:
+        """Models with joint inputs whose law velocities are not directly actuated and the
+        pendulum topology (:func:`structure`)."""
+        return structure(d) is not None
+
+    def functions(self, cx: Ctx) -> list[Function]:
+        return [pendulum_function(cx)]
+
+
+CONTROLLER = Pendulum()

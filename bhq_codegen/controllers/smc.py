@@ -5,27 +5,23 @@ from __future__ import annotations
 
 import sympy as sp
 
+from ..closedloop import Ctx, closed_loop, flat, fully_actuated, named, p_hat_name, plant_stage
 from ..emit import Arg, Function, Switch
-from ..loops import (
-    Controller,
-    Ctx,
-    closed_loop,
-    flat,
-    fully_actuated,
-    named,
-    p_hat_name,
-    plant_stage,
-)
+from .base import Controller, Scheme, setting
+
+#: Gain names of the generated loops: the law's, diag(r) (Eq. 41), diag(K) (Eq. 50), the
+#: adaptation gain (Eq. 51), eta's coefficients (Eqs. 57-58) and the boundary layer's width.
+GAINS = ("C", "k", "eps", "r1", "r2", "K1", "K2", "gamma", "d1", "d2", "d3", "width")
 
 
 def _smc_pieces(cx: Ctx):
     """The SMC's pieces (Eqs. 41-52, 57-58) in named stages."""
     d = cx.d
-    g = cx.gains("smc")
+    g = cx.gains(GAINS)
     r = sp.diag(g[3], g[4])
     K = sp.diag(g[5], g[6])
     gamma, d1, d2, d3, width = g[7], g[8], g[9], g[10], g[11]
-    L = cx._L()
+    L = cx.n_params
     xs = cx.states(2 + L)
     zd, Ph = xs[:2, :], xs[2:, :]
     z = sp.Matrix([cx.q[_coord_of(d, 0)], cx.q[_coord_of(d, 1)]])
@@ -70,7 +66,7 @@ def smc_function(cx: Ctx) -> Function:
     dq_named, dq = named("dq", cx.p(d.S) * cx.v)
     dP = -P["gamma"] * P["phis"].T * s
     out = flat(dq, a, P["vcs"], dP, tau, a, P["vcs"], sp.Matrix([P["den"]]), s)
-    args = cx.args("y", "fv", "d", "g", "pc", "pp", ctrl="smc", n_states=2 + cx._L())
+    args = cx.args("y", "fv", "d", "g", "pc", "pp", gains=GAINS, n_states=2 + cx.n_params)
     doc = (
         "Adaptive sliding mode (Eqs. 41-52, 57-58) on the plant.  z = [beta, phi], z_d' = vc,\n"
         "e = z - z_d, s = (v - vc) + r e, z_r = vc - r e, z_r' = vc' - r (v - vc),\n"
@@ -85,7 +81,7 @@ def smc_function(cx: Ctx) -> Function:
 
 
 def _smc_step_args(cx: Ctx, with_sz: bool) -> tuple[Arg, ...]:
-    base = cx.args("y", "fv", "d", "g", "pc", "pp", ctrl="smc", n_states=2 + cx._L())
+    base = cx.args("y", "fv", "d", "g", "pc", "pp", gains=GAINS, n_states=2 + cx.n_params)
     h = Arg("h", (sp.Symbol("h_step", positive=True),), "the step (s)")
     if not with_sz:
         return (*base, h)
@@ -132,7 +128,7 @@ def smc_advance_function(cx: Ctx) -> Function:
     tau = Bc.LUsolve(w) if Bc != sp.eye(2) else w
     vn_named, vn = named("vn", cx.v + sn - P["s"])
     qn = cx.q + h * cx.p(d.S) * vn
-    xs = cx.states(2 + cx._L())
+    xs = cx.states(2 + cx.n_params)
     zdn = xs[:2, :] + h * P["vcs"]
     Phn = P["Ph"] - h * P["gamma"] * P["phis"].T * sn
     out = flat(qn, vn, zdn, Phn, tau)
@@ -147,11 +143,62 @@ def smc_advance_function(cx: Ctx) -> Function:
     )
 
 
-CONTROLLER = Controller(
-    name="smc",
-    gains=("C", "k", "eps", "r1", "r2", "K1", "K2", "gamma", "d1", "d2", "d3", "width"),
-    states=lambda d: ("zd1", "zd2", *(p_hat_name(str(e)) for e in d.regressor.P)),
-    applies=fully_actuated,
-    functions=lambda cx: [smc_function(cx), smc_implicit_function(cx), smc_advance_function(cx)],
-    tasks=("path", "trajectory"),
-)
+class SMC(Controller):
+    """The adaptive sliding mode: a set-valued loop with the exact sgn(s), a stiff one with a
+    boundary layer."""
+
+    name = "smc"
+    gains = GAINS
+    # With the exact sgn the loop is a differential inclusion: the set-valued implicit Euler
+    # step (bhq.engine.integrate.setvalued) integrates it.  Measured: DOP853 does not finish
+    # 0.1 s in 2 minutes, Radau and LSODA stall, BDF fails at t = 3e-5 s: once the loop
+    # slides, sgn(s) switches at every step.  With a boundary layer (width > 0) the loop is
+    # smooth but stiff, rates up to eta/(width Mbar) ~ 1e6 1/s: Radau.
+    scheme = Scheme(
+        "set-valued", "set-valued", smoothed_by="width", smoothed=Scheme("stiff", "Radau"),
+        functions={"implicit": "smc_implicit", "advance": "smc_advance"},
+        settings={"step": "smc_h", "step_reach": "smc_h_reach", "check_tol": "smc_tol",
+                  "check_rtol": "smc_rtol"},
+    )  # fmt: skip
+    tasks = ("path", "trajectory")
+    settings = (
+        setting("boundary_layer", None, "float", "rad/s", "SMC: replace sgn(s) by sat(s/EPS); 0 "
+                "or absent: the exact sgn", "nonneg"),
+        setting("gamma", 1.0, "float", "-", "SMC adaptation gain, dP/dt = -gamma phi^T s (Eq. 51)",
+                "positive"),
+        setting("smc_K", (1.0, 1.0), "vec", "N m s", "SMC gain diag(K), Eq. (50)", "positive_all",
+                length=2),
+        setting("smc_r", (1.0, 1.0), "vec", "1/s", "SMC surface slope diag(r), s = de + r e "
+                "(Eq. 41)", "positive_all", length=2),
+        setting("d1", 10.0, "float", "N m", "SMC eta = d1 + d2|e| + d3|de| (Eqs. 57-58); d1 > 0",
+                "positive"),
+        setting("d2", 10.0, "float", "N m/rad", "SMC eta coefficient of |e|", "nonneg"),
+        setting("d3", 10.0, "float", "N m s/rad", "SMC eta coefficient of |de|", "nonneg"),
+        setting("P0", None, "vec", "", "SMC initial estimate P_hat(0), one value per P_NAMES of "
+                "the model; default: zeros", "finite_all", commands=("sim",)),
+        setting("smc_h", 1e-2, "float", "s", "set-valued scheme: step while sliding", "positive",
+                commands=("sim",)),
+        setting("smc_h_reach", 2e-5, "float", "s", "set-valued scheme: step while reaching the "
+                "surface", "positive", commands=("sim",)),
+        setting("smc_tol", 1e-3, "float", "", "SMC step check: final states agree within this",
+                "positive", commands=("sweep",)),
+        setting("smc_rtol", 2e-2, "float", "-", "SMC step check: relative change of P_hat, "
+                "max|tau|, RMS e_p", "positive", commands=("sweep",)),
+    )  # fmt: skip
+    gain_sources = {
+        "r1": ("smc_r", 0), "r2": ("smc_r", 1), "K1": ("smc_K", 0), "K2": ("smc_K", 1),
+        "gamma": ("gamma", None), "d1": ("d1", None), "d2": ("d2", None), "d3": ("d3", None),
+        "width": ("boundary_layer", None),
+    }  # fmt: skip
+
+    def states(self, d) -> tuple[str, ...]:
+        return ("zd1", "zd2", *(p_hat_name(str(e)) for e in d.regressor.P))
+
+    def applies(self, d) -> bool:
+        return fully_actuated(d)
+
+    def functions(self, cx: Ctx) -> list[Function]:
+        return [smc_function(cx), smc_implicit_function(cx), smc_advance_function(cx)]
+
+
+CONTROLLER = SMC()

@@ -72,9 +72,9 @@ def generated_dir() -> Path | None:
 
 def reserved_module_names() -> frozenset[str]:
     """Module names of the generated package (``bhq.generated``): the built-in models,
-    ``paths``, ``__init__`` and any other module there.  A user's model must not take one
+    ``paths``, ``controllers``, ``__init__`` and any other module there.  A user's model must not take one
     (its generated module would replace, or be taken for, the package's own)."""
-    names = set(BUILTIN) | {"paths", "__init__"}
+    names = set(BUILTIN) | {"paths", "controllers", "__init__"}
     root = generated_dir()
     if root is not None:
         try:
@@ -96,7 +96,7 @@ def refuse_reserved_name(model_name: str, source: str | Path) -> None:
     if model_name in reserved_module_names() and builtin_of(source) != model_name:
         raise BhqError(
             f"model file {source} names its model {model_name!r}, a module of bhq's generated "
-            f"package (built-in models: {', '.join(BUILTIN)}; also paths); give the model "
+            f"package (built-in models: {', '.join(BUILTIN)}; also paths, controllers); give the model "
             "another name (ModelSpec(name=...))"
         )
 

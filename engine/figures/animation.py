@@ -184,20 +184,8 @@ def _joints_of(model: str, values: dict[str, float]):
     return joints, fixed
 
 
-def load_run(folder: str | Path) -> RunData:
-    """Read a run folder (see the module docstring).
-
-    Raises
-    ------
-    BhqError
-        One line: not a folder, not a run (no trajectory.csv or config.toml), a trajectory
-        without the shell's columns, or one with no rows (no frames).
-    """
-    from bhq.engine.config import load_toml
-    from bhq.engine.model.load import load_model
-    from bhq.engine.tasks.paths import load_path
-
-    d = Path(folder)
+def _run_files(d: Path) -> None:
+    """Raise :class:`BhqError` unless ``d`` is a folder with trajectory.csv and config.toml."""
     if not d.is_dir():
         raise BhqError(f"{str(d)!r} is not a directory (bhq animate needs a run folder)")
     missing = [f for f in ("trajectory.csv", "config.toml") if not (d / f).is_file()]
@@ -206,38 +194,89 @@ def load_run(folder: str | Path) -> RunData:
             f"{str(d)!r} is not a run folder: it has no {' and no '.join(missing)} "
             "(bhq sim writes one)"
         )
+
+
+#: The columns of trajectory.csv an animation needs (the shell's position and angles).
+_NEED = ("t", "x", "y", "beta", "phi", "psi")
+
+
+def _trajectory(d: Path) -> tuple[list[str], dict[str, np.ndarray]]:
+    """The column names of ``d/trajectory.csv`` and its columns by name, checked."""
     names, data = _read_csv(d / "trajectory.csv")
-    need = ("t", "x", "y", "beta", "phi", "psi")
-    lacking = [c for c in need if c not in names]
+    lacking = [c for c in _NEED if c not in names]
     if lacking:
         raise BhqError(f"{d / 'trajectory.csv'} has no column {', '.join(lacking)}: not a bhq run")
     if data.shape[0] == 0:
         raise BhqError(f"the run in {str(d)!r} has no frames: trajectory.csv has no rows")
-    cols = {n: data[:, i] for i, n in enumerate(names)}
-    cfg = load_toml(d / "config.toml")
-    metrics: dict[str, Any] = {}
-    if (d / "metrics.json").is_file():
-        try:
-            metrics = json.loads((d / "metrics.json").read_text(encoding="utf-8"))
-        except (OSError, ValueError, UnicodeDecodeError):
-            metrics = {}
-    values = dict(metrics.get("plant_parameters") or {})
-    note = ""
+    return names, {n: data[:, i] for i, n in enumerate(names)}
+
+
+def _metrics(d: Path) -> dict[str, Any]:
+    """``d/metrics.json`` (an empty dict if it is missing or unreadable)."""
+    if not (d / "metrics.json").is_file():
+        return {}
     try:
-        mod = load_model(cfg.model, quiet=True).module
+        return json.loads((d / "metrics.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return {}
+
+
+def _shell(model: str, values: dict[str, float]) -> tuple[float, str, str]:
+    """The shell's radius (the plant's value, else the model's default), the model's name
+    and a note if the model cannot be loaded (then R = 0.1 m unless the run says)."""
+    from bhq.engine.model.load import load_model
+
+    try:
+        mod = load_model(model, quiet=True).module
         pnames = [p.name for p in mod.PARAMETERS]
         defaults = {p.name: p.default for p in mod.PARAMETERS}
         radius = float(values.get(pnames[mod.RADIUS], defaults[pnames[mod.RADIUS]]))
-        model_name = mod.NAME
+        return radius, mod.NAME, ""
     except BhqError:
         radius = float(values.get("R", 0.1))
-        model_name = str(cfg.model)
-        note = f"model {cfg.model!r} not loadable: shell drawn with R = {radius:g} m"
+        return (
+            radius,
+            str(model),
+            f"model {model!r} not loadable: shell drawn with R = {radius:g} m",
+        )
+
+
+def load_run(folder: str | Path) -> RunData:
+    """Read a run folder (see the module docstring).
+
+    Parameters
+    ----------
+    folder : path
+        A run folder (trajectory.csv, config.toml and, if there, metrics.json).
+
+    Returns
+    -------
+    RunData
+        The trajectory's columns, the model's shell radius, joints and shell-fixed bodies
+        (none if the model has no source to read), the path (None if it cannot be
+        loaded), the title and a note on what is not drawn.
+
+    Raises
+    ------
+    BhqError
+        One line: not a folder, not a run (no trajectory.csv or config.toml), a trajectory
+        without the shell's columns, or one with no rows (no frames).
+    """
+    from bhq.engine.config import load_toml
+    from bhq.engine.tasks.paths import load_path
+
+    d = Path(folder)
+    _run_files(d)
+    names, cols = _trajectory(d)
+    cfg = load_toml(d / "config.toml")
+    metrics = _metrics(d)
+    values = dict(metrics.get("plant_parameters") or {})
+    radius, model_name, note = _shell(cfg.model, values)
     joints, fixed = [], []
     try:
         joints, fixed = _model_joints(cfg.model, values)
     except BhqError:
-        if any(c not in need and c in names for c in ("theta", "alpha")):
+        if any(c not in _NEED and c in names for c in ("theta", "alpha")):
             note = note or "no model source: internal bodies not drawn"
     joints = [j for j in joints if j.coordinate in cols]
     try:
@@ -254,7 +293,18 @@ def load_run(folder: str | Path) -> RunData:
 
 # -- orientations --------------------------------------------------------------------------
 def shell_rotation(beta: np.ndarray, phi: np.ndarray, psi: np.ndarray) -> np.ndarray:
-    """R_shell = R_z(ψ) R_y(β) R_x(φ), shape (N, 3, 3) (docs/derivation.md §1)."""
+    """R_shell = R_z(ψ) R_y(β) R_x(φ) (docs/derivation.md §1).
+
+    Parameters
+    ----------
+    beta, phi, psi : numpy.ndarray
+        The shell's Z-Y-X angles (rad), shape (N,).
+
+    Returns
+    -------
+    numpy.ndarray
+        The rotations, shape (N, 3, 3).
+    """
     cb, sb, cf, sf, cp, sp_ = (np.cos(beta), np.sin(beta), np.cos(phi), np.sin(phi),
                                np.cos(psi), np.sin(psi))  # fmt: skip
     R = np.empty(beta.shape + (3, 3))
@@ -271,7 +321,21 @@ def shell_rotation(beta: np.ndarray, phi: np.ndarray, psi: np.ndarray) -> np.nda
 
 
 def rotation_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rot(axis, angle) = I + sin a K + (1 − cos a) K² (Rodrigues), shape (N, 3, 3)."""
+    """Rot(axis, angle) = I + sin a K + (1 − cos a) K² (Rodrigues), K the cross-product
+    matrix of the unit ``axis``.
+
+    Parameters
+    ----------
+    axis : numpy.ndarray
+        Unit axis, shape (3,).
+    angle : numpy.ndarray
+        Angles (rad), shape (N,).
+
+    Returns
+    -------
+    numpy.ndarray
+        The rotations, shape (N, 3, 3).
+    """
     u = np.asarray(axis, dtype=float)
     K = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
     a = np.asarray(angle, dtype=float)[..., None, None]
@@ -279,7 +343,20 @@ def rotation_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 
 def body_frames(run: RunData) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Every body's rotation (N, 3, 3) and origin (N, 3) relative to the shell's centre."""
+    """Every body's rotation and origin relative to the shell's centre: the shell's from its
+    angles, each joint's child R_child = R_parent Rot(axis, q_j) (revolute) or shifted by
+    q_j along its axis (prismatic).
+
+    Parameters
+    ----------
+    run : RunData
+        The run (its columns and joints, parents before children).
+
+    Returns
+    -------
+    dict
+        Body name → (rotations (N, 3, 3), origins (N, 3)).
+    """
     c = run.columns
     R = shell_rotation(c["beta"], c["phi"], c["psi"])
     frames = {"shell": (R, np.zeros((run.n, 3)))}
@@ -306,6 +383,18 @@ def _check_frames(frames: Any) -> None:
 
 def frame_indices(n_rows: int, frames: int) -> np.ndarray:
     """Rows of trajectory.csv drawn: ``frames`` rows evenly spaced in time (all if fewer).
+
+    Parameters
+    ----------
+    n_rows : int
+        Rows of trajectory.csv.
+    frames : int
+        Frames wanted.
+
+    Returns
+    -------
+    numpy.ndarray
+        Increasing row indices (at most ``frames``).
 
     Raises
     ------
@@ -343,11 +432,31 @@ class _Scene:
     def __init__(self, run: RunData) -> None:
         self.run = run
         self.fig, self.plane, self.views = _figure(run)
-        c, R = run.columns, run.radius
-        x, y = c["x"], c["y"]
         self.frames = body_frames(run)
+        self._draw_plane()
+        R = run.radius
+        s = np.linspace(0, 2 * np.pi, 73)
+        self.meridian = R * np.stack([np.cos(s), np.zeros_like(s), np.sin(s)], axis=-1)
+        self.pole = np.array([0.0, 0.0, R])
+        self.art = [self._draw_view(k, v, s) for k, v in enumerate(self.views)]
+        if run.note:
+            self.fig.text(0.01, 0.01, run.note, fontsize=7, color="0.4")
+        # Blitting: the static figure is drawn once; a frame redraws only what moves.
+        self.dynamic = [self.trace, self.dot, self.arrow, self.title]
+        for a in self.art:
+            self.dynamic += [a["meridian"], a["pole"], *a["shafts"], *a["links"], *a["masses"]]
+            self.dynamic += [a["trail"]] if "trail" in a else []
+        for art in self.dynamic:
+            art.set_animated(True)
+        self.fig.canvas.draw()
+        self.background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
+
+    def _draw_plane(self) -> None:
+        """The plane from above: the path's zero contour, the whole trace faint, and the
+        artists that move (the trace so far, the robot, its rolling direction, the title)."""
+        run, ax = self.run, self.plane
+        x, y = run.columns["x"], run.columns["y"]
         cx, cy, half = _window(x, y)
-        ax = self.plane
         if run.path is not None:
             X, Y = np.meshgrid(np.linspace(cx - half, cx + half, 161),
                                np.linspace(cy - half, cy + half, 161))  # fmt: skip
@@ -370,43 +479,33 @@ class _Scene:
         ax.legend(loc="upper right", fontsize=8)
         self.arrow_len = 0.08 * half
         self.title = ax.set_title("", fontsize=10)
-        s = np.linspace(0, 2 * np.pi, 73)
-        self.meridian = R * np.stack([np.cos(s), np.zeros_like(s), np.sin(s)], axis=-1)
-        self.pole = np.array([0.0, 0.0, R])
-        self.art = []
-        for k, v in enumerate(self.views):
-            v.set_xlim(-_CLOSE * R, _CLOSE * R)
-            v.set_ylim(-_CLOSE * R, _CLOSE * R)
-            v.set_aspect("equal")
-            v.set_xticks([])
-            v.set_yticks([])
-            v.set_title(self.VIEWS[k], fontsize=8)
-            circ = np.stack([np.cos(s), np.sin(s)], axis=-1) * R
-            v.plot(circ[:, 0], circ[:, 1], color="0.35", lw=1.2)
-            if k > 0:
-                v.axhline(-R, color="tab:brown", lw=1.5)
-            a = {
-                "meridian": v.plot([], [], color="tab:orange", lw=1.2)[0],
-                "pole": v.plot([], [], "o", color="tab:orange", ms=4)[0],
-                "shafts": [v.plot([], [], color="0.2", lw=3)[0] for j in run.joints
-                           if j.parent == "shell"],
-                "links": [v.plot([], [], color="tab:purple", lw=1.5)[0] for _ in self._masses()],
-                "masses": [v.plot([], [], "o", color="tab:purple", ms=8)[0] for _ in self._masses()],
-            }  # fmt: skip
-            if k == 0:
-                a["trail"] = v.plot([], [], color="tab:blue", lw=1.0, alpha=0.7)[0]
-            self.art.append(a)
-        if run.note:
-            self.fig.text(0.01, 0.01, run.note, fontsize=7, color="0.4")
-        # Blitting: the static figure is drawn once; a frame redraws only what moves.
-        self.dynamic = [self.trace, self.dot, self.arrow, self.title]
-        for a in self.art:
-            self.dynamic += [a["meridian"], a["pole"], *a["shafts"], *a["links"], *a["masses"]]
-            self.dynamic += [a["trail"]] if "trail" in a else []
-        for art in self.dynamic:
-            art.set_animated(True)
-        self.fig.canvas.draw()
-        self.background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
+
+    def _draw_view(self, k: int, v: Any, s: np.ndarray) -> dict[str, Any]:
+        """Close-up ``k`` (:attr:`VIEWS`) on axes ``v``: the shell's outline (``s``: the
+        angles of its polygon), the ground, and the artists that move (meridian, pole,
+        shafts, links and masses; from above, the recent trail)."""
+        R = self.run.radius
+        v.set_xlim(-_CLOSE * R, _CLOSE * R)
+        v.set_ylim(-_CLOSE * R, _CLOSE * R)
+        v.set_aspect("equal")
+        v.set_xticks([])
+        v.set_yticks([])
+        v.set_title(self.VIEWS[k], fontsize=8)
+        circ = np.stack([np.cos(s), np.sin(s)], axis=-1) * R
+        v.plot(circ[:, 0], circ[:, 1], color="0.35", lw=1.2)
+        if k > 0:
+            v.axhline(-R, color="tab:brown", lw=1.5)
+        a = {
+            "meridian": v.plot([], [], color="tab:orange", lw=1.2)[0],
+            "pole": v.plot([], [], "o", color="tab:orange", ms=4)[0],
+            "shafts": [v.plot([], [], color="0.2", lw=3)[0] for j in self.run.joints
+                       if j.parent == "shell"],
+            "links": [v.plot([], [], color="tab:purple", lw=1.5)[0] for _ in self._masses()],
+            "masses": [v.plot([], [], "o", color="tab:purple", ms=8)[0] for _ in self._masses()],
+        }  # fmt: skip
+        if k == 0:
+            a["trail"] = v.plot([], [], color="tab:blue", lw=1.0, alpha=0.7)[0]
+        return a
 
     def blit(self, i: int) -> None:
         """Draw frame ``i`` onto the canvas (the background restored, the moving artists drawn)."""
@@ -587,7 +686,18 @@ def check_replaceable(path: Path) -> None:
     """Raise :class:`BhqError` unless bhq may write its animation at ``path``: nothing is
     there, or bhq made it — it lies in a bhq run folder (:data:`bhq.engine.run.folders.MARKER`
     of kind ``run``) or it carries :data:`MARK`.  A user's ``--out movie.gif`` is never
-    overwritten."""
+    overwritten.
+
+    Parameters
+    ----------
+    path : Path
+        Where the animation would be written.
+
+    Raises
+    ------
+    BhqError
+        Something is there that bhq did not make (or it cannot be read).
+    """
     from bhq.engine.run.folders import output_kind
 
     if not os.path.lexists(path):
@@ -659,19 +769,14 @@ def animate_run(
         A folder that is no run, a run with no frames, bad ``frames``/``fps``, an output
         that cannot be written (nothing is left behind then).
     """
-    if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
-        raise BhqError(f"--fps must be a positive number, got {fps!r}")
+    _check_fps(fps)
     t0 = time.perf_counter()
     _check_frames(frames)  # before any work
     if deadline is None:
         deadline = _run_deadline()
     run = load_run(folder)
     rows = frame_indices(run.n, frames)
-    gif = Path(out) if out is not None else run.folder / "animation.gif"
-    if gif.suffix.lower() != ".gif":
-        raise BhqError(f"the animation is a GIF: --out must end in .gif, got {str(gif)!r}")
-    if gif.exists() and gif.is_dir():
-        raise BhqError(f"{str(gif)!r} is a directory")
+    gif = _gif_path(out, run)
     mp4_path = gif.with_suffix(".mp4") if mp4 else None
     scene = _Scene(run)
     writers = _writers(gif, mp4_path, fps)
@@ -679,37 +784,15 @@ def animate_run(
         check_replaceable(target)
     tmps: list[tuple[Path, Path]] = []
     try:
-        for _, target in writers:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}-", suffix=target.suffix,
-                                       dir=target.parent)  # fmt: skip
-            os.close(fd)
-            tmps.append((Path(tmp), target))
+        _temporaries(writers, tmps)
         for (w, _), (tmp, _) in zip(writers, tmps, strict=True):
             w.setup(scene.fig, str(tmp), dpi=_DPI)
         t_frames = time.perf_counter()
-        drawn = 0
-        for i in rows:
-            if deadline is not None and drawn and time.monotonic() > deadline:
-                # The run's wall-clock limit covers its animation: the frames drawn so far
-                # are a whole, shorter GIF.
-                note = (f"animation stopped after {drawn} of {rows.size} frames: the run's "
-                        "wall-clock limit was reached (raise it with --time-limit SECONDS)")  # fmt: skip
-                run.note = f"{run.note}; {note}" if run.note else note
-                break
-            scene.blit(int(i))
-            for w, _ in writers:
-                w.grab_frame()
-            drawn += 1
+        drawn = _draw_frames(scene, writers, rows, deadline)
         for w, _ in writers:
             w.finish()
         t_frames = time.perf_counter() - t_frames
-        from bhq.engine.run.folders import current_umask
-
-        mode = 0o666 & ~current_umask()  # mkstemp's files are 0600: the umask's mode
-        for tmp, target in tmps:
-            os.chmod(tmp, mode)
-            os.replace(tmp, target)
+        _install(tmps)
     except OSError as exc:
         raise BhqError(f"cannot write the animation: {exc.strerror or exc}") from None
     finally:
@@ -730,3 +813,62 @@ def animate_run(
         "mp4": len(writers) > 1 if mp4 else False,
         "note": run.note,
     }
+
+
+def _check_fps(fps: Any) -> None:
+    """Raise :class:`BhqError` unless ``fps`` is a positive finite number."""
+    if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
+        raise BhqError(f"--fps must be a positive number, got {fps!r}")
+
+
+def _gif_path(out: str | Path | None, run: RunData) -> Path:
+    """The GIF to write: ``out`` (a .gif, not a folder) or the run folder's animation.gif."""
+    gif = Path(out) if out is not None else run.folder / "animation.gif"
+    if gif.suffix.lower() != ".gif":
+        raise BhqError(f"the animation is a GIF: --out must end in .gif, got {str(gif)!r}")
+    if gif.exists() and gif.is_dir():
+        raise BhqError(f"{str(gif)!r} is a directory")
+    return gif
+
+
+def _temporaries(writers: list[tuple[Any, Path]], tmps: list[tuple[Path, Path]]) -> None:
+    """A temporary file beside each writer's target, appended to ``tmps`` as (temporary,
+    target) one by one (so that those made before a failure are removed too)."""
+    for _, target in writers:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}-", suffix=target.suffix,
+                                   dir=target.parent)  # fmt: skip
+        os.close(fd)
+        tmps.append((Path(tmp), target))
+
+
+def _draw_frames(
+    scene: _Scene, writers: list[tuple[Any, Path]], rows: np.ndarray, deadline: float | None
+) -> int:
+    """Blit each row's frame and hand it to every writer until the rows or the time run
+    out (at least one frame is drawn); the number of frames drawn."""
+    drawn = 0
+    for i in rows:
+        if deadline is not None and drawn and time.monotonic() > deadline:
+            # The run's wall-clock limit covers its animation: the frames drawn so far
+            # are a whole, shorter GIF.
+            note = (f"animation stopped after {drawn} of {rows.size} frames: the run's "
+                    "wall-clock limit was reached (raise it with --time-limit SECONDS)")  # fmt: skip
+            run = scene.run
+            run.note = f"{run.note}; {note}" if run.note else note
+            break
+        scene.blit(int(i))
+        for w, _ in writers:
+            w.grab_frame()
+        drawn += 1
+    return drawn
+
+
+def _install(tmps: list[tuple[Path, Path]]) -> None:
+    """Each finished temporary file renamed onto its target, with the umask's mode."""
+    from bhq.engine.run.folders import current_umask
+
+    mode = 0o666 & ~current_umask()  # mkstemp's files are 0600: the umask's mode
+    for tmp, target in tmps:
+        os.chmod(tmp, mode)
+        os.replace(tmp, target)

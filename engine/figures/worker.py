@@ -4,8 +4,8 @@ Importing Matplotlib and drawing the figures is most of what ``bhq sim`` costs a
 NumPy and SciPy are loaded.  :class:`FigureWorker` forks, before NumPy is imported, a
 child that imports Matplotlib and warms its font cache at once, on the second core,
 while the parent imports NumPy and SciPy and integrates.  The parent then hands
-it jobs — one figure each, as plain data (:func:`bhq.engine.figures.plots.figure_data`, pickled
-through a pipe) — and gets PNG bytes back.  ``bhq sim`` hands over every figure of the
+it jobs — one figure each, as plain data (:func:`bhq.engine.figures.data.figure_data`,
+:func:`bhq.engine.paper.figure_data`; pickled through a pipe) — and gets PNG bytes back.  ``bhq sim`` hands over every figure of the
 run at once; ``bhq paper`` each figure as soon as that figure's runs are done, so that
 drawing overlaps the remaining runs.
 
@@ -46,7 +46,13 @@ _HEADER = struct.Struct("!Q")
 
 
 def usable() -> bool:
-    """Whether a figure child can be forked here."""
+    """Whether a figure child can be forked here.
+
+    Returns
+    -------
+    bool
+        ``os.fork`` exists, this is not macOS and ``BHQ_NO_FORK`` is not set.
+    """
     return hasattr(os, "fork") and sys.platform != "darwin" and not os.environ.get("BHQ_NO_FORK")
 
 
@@ -82,12 +88,12 @@ def _draw(kind: str, data: Any) -> dict[str, bytes]:
     """Draw one job: ``run`` (``(figure_data, names)``: figures of a run) or ``paper``
     (one paper figure's data)."""
     if kind == "run":
-        from bhq.engine.figures.plots import render_run
+        from bhq.engine.figures.run import render_run
 
         d, names = data
         return render_run(d, names)
     if kind == "paper":
-        from bhq.engine.paper import render_figure
+        from bhq.engine.figures.paper import render_figure
 
         return render_figure(data)
     raise ValueError(f"unknown figure job {kind!r}")
@@ -162,9 +168,10 @@ def _child(jobs: int, results: int) -> None:  # pragma: no cover (runs in the fo
         import queue
         import threading
 
-        from bhq.engine.figures import plots
+        from bhq.engine.figures import paper, run  # noqa: F401  (imported before the jobs come)
+        from bhq.engine.figures.kit import warm_up
 
-        plots.warm_up()
+        warm_up()
         second = _fork_second()  # before any thread is started here
         # Reader threads drain the parent's job pipe and the second drawer's results at
         # once, so that neither side ever blocks on handing something over.

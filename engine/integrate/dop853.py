@@ -19,7 +19,8 @@ error norm (the 5th- and 3rd-order estimators combined, Hairer, Nørsett & Wanne
 Sec. II.4), the step-size factors (safety 0.9, between 0.2 and 10, no growth right
 after a rejection) and the dense output are those of SciPy's ``DOP853``; the interface is
 the part of :class:`scipy.integrate.OdeSolver` that :mod:`bhq.engine.integrate.adaptive` uses
-(``step()``, ``status``, ``t``, ``t_old``, ``y``, ``dense_output()``).  Sums run in
+(:class:`bhq.engine.integrate.stepper.Stepper`: ``step()``, ``status``, ``t``, ``t_old``,
+``y``, ``dense_output()``).  Sums run in
 another order than ``numpy.dot``'s, so the two agree to round-off per step, and over a
 run to well within the tolerance (tests/test_fast.py).
 """
@@ -27,11 +28,13 @@ run to well within the tolerance (tests/test_fast.py).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["DOP853", "DenseOutput", "Stepper", "initial_step"]
+from bhq.engine.integrate.stepper import Stepper, initial_step
+
+__all__ = ["DOP853", "DenseOutput"]
 
 SAFETY = 0.9
 MIN_FACTOR = 0.2
@@ -73,96 +76,54 @@ D = (
 # fmt: on
 
 
-def _stage_source() -> str:
-    """The stages and the error norm as straight-line code over lists (built once)."""
-    n = N_STAGES
-    L = ["def _rk(fun, t, y, f, h):", "    k0 = f"]
-
-    def comb(row, upto):
-        terms = [(j, row[j]) for j in range(upto) if row[j] != 0.0]
-        names = ", ".join(f"q{j}" for j, _ in terms)
-        s = " + ".join(f"{a!r} * q{j}" for j, a in terms)
-        return names, s, ", ".join(f"k{j}" for j, _ in terms)
-
-    for s in range(1, n):
-        names, expr, ks = comb(A[s], s)
-        L.append(
-            f"    k{s} = fun(t + {C[s]!r} * h, [y_ + h * ({expr}) for y_, {names} in zip(y, {ks})])"
-        )
-    names, expr, ks = comb(B, n)
-    L.append(f"    y_new = [y_ + h * ({expr}) for y_, {names} in zip(y, {ks})]")
-    L.append("    f_new = fun(t + h, y_new)")
-    L.append(f"    return y_new, f_new, [{', '.join(f'k{j}' for j in range(n))}, f_new]")
-    L.append("")
-    L.append("")
-    L.append("def _err(K, h, y, y_new, rtol, atol):")
-    L.append('    """SciPy\'s DOP853 error norm (RMS, 5th- and 3rd-order estimators)."""')
-    L.append(f"    {', '.join(f'k{j}' for j in range(n + 1))} = K")
-    e5 = [(j, E5[j]) for j in range(n + 1) if E5[j] != 0.0]
-    e3 = [(j, E3[j]) for j in range(n + 1) if E3[j] != 0.0]
-    qs = sorted({j for j, _ in e5} | {j for j, _ in e3})
-    L.append("    s5 = s3 = 0.0")
-    L.append(
-        f"    for y0_, y1_, {', '.join(f'q{j}' for j in qs)} in zip(y, y_new, "
-        f"{', '.join(f'k{j}' for j in qs)}):"
-    )
-    L.append("        sc = atol + max(abs(y0_), abs(y1_)) * rtol")
-    L.append(f"        a = ({' + '.join(f'{c!r} * q{j}' for j, c in e5)}) / sc")
-    L.append(f"        b = ({' + '.join(f'{c!r} * q{j}' for j, c in e3)}) / sc")
-    L.append("        s5 += a * a")
-    L.append("        s3 += b * b")
-    L.append("    if s5 == 0.0 and s3 == 0.0:")
-    L.append("        return 0.0")
-    L.append("    return abs(h) * s5 / math.sqrt((s5 + 0.01 * s3) * len(y))")
-    L.append("")
-    L.append("")
-    L.append("def _extra(fun, t, y, h, K):")
-    L.append('    """The dense output\'s three extra stages: K extended to 16 rows."""')
-    L.append(f"    {', '.join(f'k{j}' for j in range(n + 1))} = K")
-    for s in range(n + 1, N_STAGES_EXTENDED):
-        names, expr, ks = comb(A[s], s)
-        L.append(
-            f"    k{s} = fun(t + {C[s]!r} * h, [y_ + h * ({expr}) for y_, {names} in zip(y, {ks})])"
-        )
-    L.append(f"    return [{', '.join(f'k{j}' for j in range(N_STAGES_EXTENDED))}]")
-    return "\n".join(L) + "\n"
+# The stages and the error norm written out from the tableau above, term by term in the
+# tableau's order (zeros left out); tests/test_dop853.py re-derives this text from A, B,
+# C, E3 and E5 and compares.
+# fmt: off
+def _rk(fun, t, y, f, h):
+    """One step: the 12 stages of A, C and the 8th-order solution of B, as straight-line code
+    over lists (no loop over the tableau: a third of the time of a step on a few states)."""
+    k0 = f
+    k1 = fun(t + 0.05260015195876773 * h, [y_ + h * (0.05260015195876773 * q0) for y_, q0 in zip(y, k0)])
+    k2 = fun(t + 0.0789002279381516 * h, [y_ + h * (0.0197250569845379 * q0 + 0.0591751709536137 * q1) for y_, q0, q1 in zip(y, k0, k1)])
+    k3 = fun(t + 0.1183503419072274 * h, [y_ + h * (0.02958758547680685 * q0 + 0.08876275643042054 * q2) for y_, q0, q2 in zip(y, k0, k2)])
+    k4 = fun(t + 0.2816496580927726 * h, [y_ + h * (0.2413651341592667 * q0 + -0.8845494793282861 * q2 + 0.924834003261792 * q3) for y_, q0, q2, q3 in zip(y, k0, k2, k3)])
+    k5 = fun(t + 0.3333333333333333 * h, [y_ + h * (0.037037037037037035 * q0 + 0.17082860872947386 * q3 + 0.12546768756682242 * q4) for y_, q0, q3, q4 in zip(y, k0, k3, k4)])
+    k6 = fun(t + 0.25 * h, [y_ + h * (0.037109375 * q0 + 0.17025221101954405 * q3 + 0.06021653898045596 * q4 + -0.017578125 * q5) for y_, q0, q3, q4, q5 in zip(y, k0, k3, k4, k5)])
+    k7 = fun(t + 0.3076923076923077 * h, [y_ + h * (0.03709200011850479 * q0 + 0.17038392571223998 * q3 + 0.10726203044637328 * q4 + -0.015319437748624402 * q5 + 0.008273789163814023 * q6) for y_, q0, q3, q4, q5, q6 in zip(y, k0, k3, k4, k5, k6)])
+    k8 = fun(t + 0.6512820512820513 * h, [y_ + h * (0.6241109587160757 * q0 + -3.3608926294469414 * q3 + -0.868219346841726 * q4 + 27.59209969944671 * q5 + 20.154067550477894 * q6 + -43.48988418106996 * q7) for y_, q0, q3, q4, q5, q6, q7 in zip(y, k0, k3, k4, k5, k6, k7)])
+    k9 = fun(t + 0.6 * h, [y_ + h * (0.47766253643826434 * q0 + -2.4881146199716677 * q3 + -0.590290826836843 * q4 + 21.230051448181193 * q5 + 15.279233632882423 * q6 + -33.28821096898486 * q7 + -0.020331201708508627 * q8) for y_, q0, q3, q4, q5, q6, q7, q8 in zip(y, k0, k3, k4, k5, k6, k7, k8)])
+    k10 = fun(t + 0.8571428571428571 * h, [y_ + h * (-0.9371424300859873 * q0 + 5.186372428844064 * q3 + 1.0914373489967295 * q4 + -8.149787010746927 * q5 + -18.52006565999696 * q6 + 22.739487099350505 * q7 + 2.4936055526796523 * q8 + -3.0467644718982196 * q9) for y_, q0, q3, q4, q5, q6, q7, q8, q9 in zip(y, k0, k3, k4, k5, k6, k7, k8, k9)])
+    k11 = fun(t + 1.0 * h, [y_ + h * (2.273310147516538 * q0 + -10.53449546673725 * q3 + -2.0008720582248625 * q4 + -17.9589318631188 * q5 + 27.94888452941996 * q6 + -2.8589982771350235 * q7 + -8.87285693353063 * q8 + 12.360567175794303 * q9 + 0.6433927460157636 * q10) for y_, q0, q3, q4, q5, q6, q7, q8, q9, q10 in zip(y, k0, k3, k4, k5, k6, k7, k8, k9, k10)])
+    y_new = [y_ + h * (0.054293734116568765 * q0 + 4.450312892752409 * q5 + 1.8915178993145003 * q6 + -5.801203960010585 * q7 + 0.3111643669578199 * q8 + -0.1521609496625161 * q9 + 0.20136540080403034 * q10 + 0.04471061572777259 * q11) for y_, q0, q5, q6, q7, q8, q9, q10, q11 in zip(y, k0, k5, k6, k7, k8, k9, k10, k11)]
+    f_new = fun(t + h, y_new)
+    return y_new, f_new, [k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11, f_new]
 
 
-_NS: dict = {"math": math}
-exec(compile(_stage_source(), "<bhq dop853 stages>", "exec"), _NS)
-_rk, _err, _extra = _NS["_rk"], _NS["_err"], _NS["_extra"]
-_D = np.array(D)
-
-
-def _rms(x: Sequence[float]) -> float:
-    return math.sqrt(sum(v * v for v in x) / len(x)) if len(x) else 0.0
-
-
-def initial_step(fun, t0: float, y0: Sequence[float], f0: Sequence[float], t_bound: float,
-                 max_step: float, order: int, rtol: float, atol: float) -> float:  # fmt: skip
-    """SciPy's ``select_initial_step`` (Hairer, Nørsett & Wanner, *Solving Ordinary
-    Differential Equations I*, Sec. II.4) for a method whose error estimator has ``order``;
-    ``fun`` is called once, on a list."""
-    n = len(y0)
-    if n == 0:
-        return math.inf
-    length = abs(t_bound - t0)
-    if length == 0.0:
+def _err(K, h, y, y_new, rtol, atol):
+    """SciPy's DOP853 error norm (RMS, 5th- and 3rd-order estimators)."""
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11, k12 = K
+    s5 = s3 = 0.0
+    for y0_, y1_, q0, q5, q6, q7, q8, q9, q10, q11 in zip(y, y_new, k0, k5, k6, k7, k8, k9, k10, k11):
+        sc = atol + max(abs(y0_), abs(y1_)) * rtol
+        a = (0.01312004499419488 * q0 + -1.2251564463762044 * q5 + -0.4957589496572502 * q6 + 1.6643771824549864 * q7 + -0.35032884874997366 * q8 + 0.3341791187130175 * q9 + 0.08192320648511571 * q10 + -0.022355307863886294 * q11) / sc
+        b = (-0.18980075407240762 * q0 + 4.450312892752409 * q5 + 1.8915178993145003 * q6 + -5.801203960010585 * q7 + -0.4226823213237919 * q8 + -0.1521609496625161 * q9 + 0.20136540080403034 * q10 + 0.02265179219836082 * q11) / sc
+        s5 += a * a
+        s3 += b * b
+    if s5 == 0.0 and s3 == 0.0:
         return 0.0
-    direction = 1.0 if t_bound >= t0 else -1.0
-    scale = [atol + abs(v) * rtol for v in y0]
-    d0 = _rms([v / s for v, s in zip(y0, scale, strict=True)])
-    d1 = _rms([v / s for v, s in zip(f0, scale, strict=True)])
-    h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
-    h0 = min(h0, length)
-    y1 = [v + h0 * direction * f for v, f in zip(y0, f0, strict=True)]
-    f1 = fun(t0 + h0 * direction, y1)
-    d2 = _rms([(a - b) / s for a, b, s in zip(f1, f0, scale, strict=True)]) / h0
-    if d1 <= 1e-15 and d2 <= 1e-15:
-        h1 = max(1e-6, h0 * 1e-3)
-    else:
-        h1 = (0.01 / max(d1, d2)) ** (1 / (order + 1))
-    return min(100 * h0, h1, length, max_step)
+    return abs(h) * s5 / math.sqrt((s5 + 0.01 * s3) * len(y))
+
+
+def _extra(fun, t, y, h, K):
+    """The dense output's three extra stages: K extended to 16 rows."""
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11, k12 = K
+    k13 = fun(t + 0.1 * h, [y_ + h * (0.056167502283047954 * q0 + 0.25350021021662483 * q6 + -0.2462390374708025 * q7 + -0.12419142326381637 * q8 + 0.15329179827876568 * q9 + 0.00820105229563469 * q10 + 0.007567897660545699 * q11 + -0.008298 * q12) for y_, q0, q6, q7, q8, q9, q10, q11, q12 in zip(y, k0, k6, k7, k8, k9, k10, k11, k12)])
+    k14 = fun(t + 0.2 * h, [y_ + h * (0.03183464816350214 * q0 + 0.028300909672366776 * q5 + 0.053541988307438566 * q6 + -0.05492374857139099 * q7 + -0.00010834732869724932 * q10 + 0.0003825710908356584 * q11 + -0.00034046500868740456 * q12 + 0.1413124436746325 * q13) for y_, q0, q5, q6, q7, q10, q11, q12, q13 in zip(y, k0, k5, k6, k7, k10, k11, k12, k13)])
+    k15 = fun(t + 0.7777777777777778 * h, [y_ + h * (-0.42889630158379194 * q0 + -4.697621415361164 * q5 + 7.683421196062599 * q6 + 4.06898981839711 * q7 + 0.3567271874552811 * q8 + -0.0013990241651590145 * q12 + 2.9475147891527724 * q13 + -9.15095847217987 * q14) for y_, q0, q5, q6, q7, q8, q12, q13, q14 in zip(y, k0, k5, k6, k7, k8, k12, k13, k14)])
+    return [k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11, k12, k13, k14, k15]
+# fmt: on
+_D = np.array(D)
 
 
 class DenseOutput:
@@ -186,59 +147,6 @@ class DenseOutput:
         M[:, 1::2] = (1.0 - x)[:, None]
         y = np.cumprod(M, axis=1) @ self.F + self.y_old
         return y[0] if t.ndim == 0 else y.T
-
-
-class Stepper:
-    """The part of :class:`scipy.integrate.OdeSolver` that :mod:`bhq.engine.integrate.adaptive` drives:
-    :meth:`step` (as SciPy's), over a subclass's ``_step_impl() -> (ok, message)`` and its
-    ``t``, ``t_bound``, ``n``, ``direction`` and ``status``."""
-
-    t: float
-    t_bound: float
-    n: int
-    direction: float
-    status: str
-    t_old: float | None
-
-    def _begin(self, t0: float, t_bound: float, rtol: float, atol: float, max_step: float) -> None:
-        """The bookkeeping both solvers start with (SciPy's ``OdeSolver.__init__``)."""
-        self.t, self.t_bound = float(t0), float(t_bound)
-        self.rtol, self.atol = float(rtol), float(atol)
-        self.max_step = float(max_step)
-        self.direction = 1.0 if t_bound >= t0 else -1.0
-        self.status = "running"
-        self.t_old = None
-
-    def _step_impl(self) -> tuple[bool, str | None]:
-        raise NotImplementedError
-
-    @staticmethod
-    def _too_small(h_abs: float, min_step: float) -> str | None:
-        """Why no step of size ``h_abs`` can be tried (SciPy's message), or None.  A NaN
-        step (a right-hand side that is not finite) fails at once: shrinking it never
-        reaches ``min_step``."""
-        if h_abs >= min_step:
-            return None
-        if h_abs != h_abs:
-            return "the step size is not a number (the right-hand side is not finite)"
-        return "Required step size is less than spacing between numbers."
-
-    def step(self) -> str | None:
-        """One accepted step (or ``status = "failed"`` and the reason)."""
-        if self.status != "running":
-            raise RuntimeError("attempt to step on a failed or finished solver")
-        if self.n == 0 or self.t == self.t_bound:
-            self.t_old, self.t, self.status = self.t, self.t_bound, "finished"
-            return None
-        t = self.t
-        ok, message = self._step_impl()
-        if not ok:
-            self.status = "failed"
-            return message
-        self.t_old = t
-        if self.direction * (self.t - self.t_bound) >= 0:
-            self.status = "finished"
-        return None
 
 
 class DOP853(Stepper):
@@ -292,10 +200,11 @@ class DOP853(Stepper):
         """The state as the list the last evaluation of ``fun`` was given (no copy)."""
         return self._y
 
-    def _step_impl(self):
+    def _step_impl(self) -> tuple[bool, str | None]:
+        """One step: trial steps from ``h_abs``, shrunk until the error norm is below 1."""
         t, y, f = self.t, self._y, self.f
         self.nonfinite_at = None
-        min_step = 10 * abs(math.nextafter(t, self.direction * math.inf) - t)
+        min_step = self._min_step()
         if self.h_abs > self.max_step:
             h_abs = self.max_step
         elif self.h_abs < min_step:
@@ -308,12 +217,7 @@ class DOP853(Stepper):
             why = self._too_small(h_abs, min_step)
             if why is not None:
                 return False, why
-            h = h_abs * self.direction
-            t_new = t + h
-            if self.direction * (t_new - self.t_bound) > 0:
-                t_new = self.t_bound
-            h = t_new - t
-            h_abs = abs(h)
+            t_new, h, h_abs = self._clip(t, h_abs)
             y_new, f_new, K = _rk(self.fun, t, y, f, h)
             err = _err(K, h, y, y_new, self.rtol, self.atol)
             if not err == err:  # NaN: a stage off the loop's domain; shrunk, and remembered

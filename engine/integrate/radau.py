@@ -27,8 +27,9 @@ difference, column by column on the closed loop's list form, with increment
 √ε · max(1, |y_j|) (SciPy adapts its increments from one Jacobian to the next).  The
 solution agrees with SciPy's to within the tolerances (tests/test_smc.py).
 
-The interface is :mod:`bhq.engine.integrate.dop853`'s (``step()``, ``status``, ``t``, ``t_old``,
-``y``, ``dense_output()``): :mod:`bhq.engine.integrate.adaptive` drives both the same way.
+The interface is :class:`bhq.engine.integrate.stepper.Stepper`'s (``step()``, ``status``,
+``t``, ``t_old``, ``y``, ``dense_output()``), as DOP853's: :mod:`bhq.engine.integrate.adaptive`
+drives both the same way.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from bhq.engine.integrate.dop853 import Stepper, initial_step
+from bhq.engine.integrate.stepper import Stepper, initial_step
 
 __all__ = ["Radau", "RadauDenseOutput"]
 
@@ -78,8 +79,22 @@ def _norm(x: np.ndarray) -> float:
     return float(np.linalg.norm(x)) / math.sqrt(x.size)
 
 
-def predict_factor(h_abs: float, h_abs_old, error_norm: float, error_norm_old) -> float:
-    """The step-size factor of the predictive (Gustafsson) controller, Sec. IV.8."""
+def predict_factor(h_abs: float, h_abs_old: float | None, error_norm: float,
+                   error_norm_old: float | None) -> float:  # fmt: skip
+    """The step-size factor of the predictive (Gustafsson) controller, Sec. IV.8.
+
+    Parameters
+    ----------
+    h_abs, h_abs_old : float
+        The step's size and the last accepted step's (None: no history).
+    error_norm, error_norm_old : float
+        The step's error norm and the last accepted step's (None: no history).
+
+    Returns
+    -------
+    float
+        min(1, h/h_old (e_old/e)^¼) e^-¼ (inf for e = 0).
+    """
     if error_norm_old is None or h_abs_old is None or error_norm == 0:
         multiplier = 1.0
     else:
@@ -122,8 +137,8 @@ class Radau(Stepper):
     max_step, first_step : float, optional
     jac : ndarray, optional
         A Jacobian to begin with (a step's, for a finer run within it: see
-        :func:`bhq.engine.integrate.adaptive._checked`); it is recomputed where Newton's iteration
-        does not converge with it.  Default: computed at (t0, y0).
+        :func:`bhq.engine.integrate.dense.checked_samples`); it is recomputed where Newton's
+        iteration does not converge with it.  Default: computed at (t0, y0).
     """
 
     def __init__(
@@ -214,9 +229,11 @@ class Radau(Stepper):
             norm_old = dW_norm
         return converged, k + 1, Z, rate
 
-    def _step_impl(self):
-        t, y, f = self.t, self.y, self.f
-        min_step = 10 * abs(math.nextafter(t, self.direction * math.inf) - t)
+    def _step_impl(self) -> tuple[bool, str | None]:
+        """One step: trial steps from ``h_abs``, halved where Newton's iteration does not
+        converge, shrunk by the predictive controller where the error norm exceeds 1."""
+        t = self.t
+        min_step = self._min_step()
         if self.h_abs > self.max_step:
             h_abs, h_abs_old, error_norm_old = self.max_step, None, None
         elif self.h_abs < min_step:
@@ -229,36 +246,14 @@ class Radau(Stepper):
             why = self._too_small(h_abs, min_step)
             if why is not None:
                 return False, why
-            h = h_abs * self.direction
-            t_new = t + h
-            if self.direction * (t_new - self.t_bound) > 0:
-                t_new = self.t_bound
-            h = t_new - t
-            h_abs = abs(h)
-            Z0 = np.zeros((3, self.n)) if self.sol is None else self.sol(t + h * C).T - y
-            scale = self.atol + np.abs(y) * self.rtol
-            while True:
-                if self.inv_real is None:
-                    self._invert(h)
-                converged, n_iter, Z, rate = self._collocation(t, h, Z0, scale)
-                if converged or current_jac:
-                    break
-                self.J = self._jacobian(t, y, f)
-                current_jac = True
-                self.inv_real = None
+            t_new, h, h_abs = self._clip(t, h_abs)
+            converged, n_iter, Z, rate, current_jac = self._stages(t, h, current_jac)
             if not converged:
                 h_abs *= 0.5
                 self.inv_real = None
                 continue
-            y_new = y + Z[-1]
-            ZE = Z.T @ E / h
-            error = self.inv_real @ (f + ZE)
-            scale = self.atol + np.maximum(np.abs(y), np.abs(y_new)) * self.rtol
-            error_norm = _norm(error / scale)
-            safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + n_iter)
-            if rejected and error_norm > 1:
-                error = self.inv_real @ (self.fun(t, y + error) + ZE)
-                error_norm = _norm(error / scale)
+            y_new = self.y + Z[-1]
+            error_norm, safety = self._error(t, h, Z, y_new, n_iter, rejected)
             if error_norm > 1:
                 factor = predict_factor(h_abs, h_abs_old, error_norm, error_norm_old)
                 h_abs *= max(MIN_FACTOR, safety * factor)
@@ -269,6 +264,49 @@ class Radau(Stepper):
         recompute_jac = n_iter > 2 and rate > 1e-3
         factor = min(MAX_FACTOR, safety * predict_factor(h_abs, h_abs_old, error_norm,
                                                          error_norm_old))  # fmt: skip
+        self._accept(t, t_new, y_new, Z, h_abs, factor, recompute_jac, error_norm)
+        return True, None
+
+    def _stages(self, t: float, h: float, current_jac: bool):
+        """The stages Z of a trial step of size ``h`` by Newton's iteration, from the last
+        step's collocation polynomial; where it does not converge with an old Jacobian, once
+        more with a new one.  Returns ``(converged, n_iter, Z, rate, current_jac)``."""
+        y, f = self.y, self.f
+        Z0 = np.zeros((3, self.n)) if self.sol is None else self.sol(t + h * C).T - y
+        scale = self.atol + np.abs(y) * self.rtol
+        while True:
+            if self.inv_real is None:
+                self._invert(h)
+            converged, n_iter, Z, rate = self._collocation(t, h, Z0, scale)
+            if converged or current_jac:
+                break
+            self.J = self._jacobian(t, y, f)
+            current_jac = True
+            self.inv_real = None
+        return converged, n_iter, Z, rate, current_jac
+
+    def _error(self, t: float, h: float, Z: np.ndarray, y_new: np.ndarray, n_iter: int,
+               rejected: bool) -> tuple[float, float]:  # fmt: skip
+        """``(error_norm, safety)`` of the trial step: the embedded third-order estimate
+        (after a rejection, improved by one more solve), and the safety factor of its step
+        control (smaller the more Newton iterations the step took)."""
+        y, f = self.y, self.f
+        ZE = Z.T @ E / h
+        error = self.inv_real @ (f + ZE)
+        scale = self.atol + np.maximum(np.abs(y), np.abs(y_new)) * self.rtol
+        error_norm = _norm(error / scale)
+        safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + n_iter)
+        if rejected and error_norm > 1:
+            error = self.inv_real @ (self.fun(t, y + error) + ZE)
+            error_norm = _norm(error / scale)
+        return error_norm, safety
+
+    def _accept(self, t: float, t_new: float, y_new: np.ndarray, Z: np.ndarray, h_abs: float,
+                factor: float, recompute_jac: bool, error_norm: float) -> None:  # fmt: skip
+        """Take the step to ``(t_new, y_new)``: the next step's size (kept where it would
+        change by less than 20 % and the Jacobian stays, so that the iteration matrices are
+        reused), a new Jacobian where Newton's iteration converged slowly, the dense output."""
+        y = self.y
         if not recompute_jac and factor < 1.2:
             factor = 1.0
         else:
@@ -285,7 +323,6 @@ class Radau(Stepper):
         self.current_jac = current_jac
         self.t_old = t
         self.sol = RadauDenseOutput(t, t_new, y, Z.T @ P, self.J)
-        return True, None
 
     def dense_output(self) -> RadauDenseOutput:
         """The last step's collocation polynomial."""

@@ -119,15 +119,64 @@ class BatchResult:
         return [STATUS_NAMES[int(s)] for s in self.status]
 
 
-def step_grid(robots: Robots, t_end: float, dt: float):
-    """The fixed step grid: ``(n, n_steps, h)`` with h = t_end / ceil(t_end / dt)."""
+def step_grid(robots: Robots, t_end: float, dt: float) -> tuple[int, int, float]:
+    """The fixed step grid of a batch: h = t_end / ceil(t_end / dt).
+
+    Parameters
+    ----------
+    robots : Robots
+        The batch.
+    t_end : float
+        The end, s.
+    dt : float
+        The step asked for, s.
+
+    Returns
+    -------
+    n : int
+        The number of robots.
+    n_steps : int
+        The number of steps (at least 1).
+    h : float
+        The step, s.
+    """
     n_steps = max(1, int(math.ceil(t_end / dt - 1e-9)))
     return robots.n, n_steps, t_end / n_steps
 
 
 def batch_result(status, t_stop, y, e_p0, ep_last, acc, max_tau, h, n_steps, n_rhs, info=None,
-            record=None, reason=None, state=None):  # fmt: skip
-    """The :class:`BatchResult`; RMS e_p = sqrt(∫ e_p² dt / t_stop) (|e_p(0)| if t_stop = 0)."""
+                 record=None, reason=None, state=None) -> BatchResult:  # fmt: skip
+    """The :class:`BatchResult` of a scheme's arrays; RMS e_p = sqrt(∫ e_p² dt / t_stop)
+    (|e_p(0)| if t_stop = 0).
+
+    Parameters
+    ----------
+    status, reason : ndarray of int8 (N,)
+        The status and reason codes (:mod:`bhq.engine.integrate.stop`).
+    t_stop : ndarray (N,)
+        The stop times, s.
+    y : ndarray (N, n_y)
+        The states at ``t_stop``.
+    e_p0, ep_last : ndarray (N,)
+        e_p at t = 0 and at ``t_stop``.
+    acc : ndarray (N,)
+        ∫ e_p² dt up to ``t_stop``.
+    max_tau : ndarray (N,)
+        max |τ| over the steps.
+    h : float
+        The (macro) step, s.
+    n_steps, n_rhs : int
+        The steps and the right-hand-side evaluations.
+    info, record : dict or None
+        The scheme's own information and its record.
+    state : TaskState or None
+        The task's discrete state of the robots.
+
+    Returns
+    -------
+    BatchResult
+        The result (see its attributes).
+    """
     with np.errstate(divide="ignore", invalid="ignore"):
         rms = np.where(t_stop > 0, np.sqrt(acc / t_stop), np.abs(e_p0))
     return BatchResult(

@@ -18,9 +18,11 @@ show the results do not depend on it.  M̄ₚ is never inverted (v⁺ = v + s⁺
 step is defined at the gimbal lock too; the lock is detected from the plant's
 acceleration under the applied torque (the generated ``plant``).
 
-The step's pieces come from the model's generated ``smc_terms`` (the SMC law is written
-once, in :mod:`bhq.codegen.loops`); the algebra here is the step itself, on arrays with a
-leading batch axis.  ``bhq sim`` runs it on a batch of one, ``bhq sweep`` on thousands.
+The step's pieces are generated with the law (its ``SCHEMES`` entry names them,
+``functions``: ``implicit``, the inclusion's G, c, η; ``advance``, the state after the step;
+the SMC law is written once, in :mod:`bhq.codegen.loops`); the algebra here is the step
+itself, on arrays with a leading batch axis.  ``bhq sim`` runs it on a batch of one,
+``bhq sweep`` on thousands.
 
 Steps.  A common grid of macro steps ``dt`` (the sliding phase: the slow motion along the
 path); a robot whose last step did *not* end on the surface (sgn: s⁺ ≠ 0; sat: outside
@@ -38,7 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from bhq.engine.integrate.batch import stops_agree
+from bhq.engine.integrate.compiled.kernels_setvalued import PATTERN_0, PATTERN_1
+from bhq.engine.integrate.rk4 import stops_agree
 from bhq.engine.integrate.robots import (
     DEFAULT_BOUNDS,
     BatchResult,
@@ -47,16 +50,59 @@ from bhq.engine.integrate.robots import (
     batch_result,
     step_grid,
 )
-from bhq.engine.integrate.stop import DIVERGED, GIMBAL_LOCK, OK, classify
+from bhq.engine.integrate.stop import DIVERGED, GIMBAL_LOCK, OK, classify, freeze0
 from bhq.engine.model.fusion import fused
 from bhq.engine.model.loop import Gen, Loop
+from bhq.engine.model.schemes import law_scheme
 from bhq.errors import BhqError
 
-__all__ = ["solve_switch", "SMCStep", "integrate_smc", "choose_dt_smc"]
+__all__ = ["solve_switch", "SMCStep", "integrate_smc", "choose_dt_smc",
+           "interpreted_fits", "compiled_fits"]  # fmt: skip
 
-#: Sign patterns of :func:`solve_switch`, tried in this order: 0 = on the surface (exact
-#: sgn) or inside the boundary layer (sat), ±1 = saturated with that sign.
-_PATTERNS = ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+class _Inclusion:
+    """G s + η ς = c, row-wise, with ς ∈ Sgn(s) (``width`` 0) or ς = sat(s / width), and
+    its nine sign patterns (:func:`solve_switch`)."""
+
+    def __init__(self, g00, g01, g10, g11, eta, c0, c1, width) -> None:
+        width = np.asarray(width, dtype=float)
+        self.per_row = width.ndim > 0  # one width per robot, or one for all (a plain float)
+        self.width = width if self.per_row else float(width)
+        self.G, self.eta, self.c0, self.c1 = (g00, g01, g10, g11), eta, c0, c1
+        self.sc: np.ndarray | None = None
+
+    def pattern(self, m0: int, m1: int, rows: np.ndarray | None):
+        """x, its violation of the pattern's sign conditions, for the rows (None: all);
+        and the rows' width."""
+        take = (lambda x: x) if rows is None else (lambda x: x[rows])
+        a00, a01, a10, a11 = (take(x) for x in self.G)
+        e, w = take(self.eta), take(self.width) if self.per_row else self.width
+        b0, b1 = take(self.c0) - e * m0, take(self.c1) - e * m1
+        if m0 == 0:
+            a00, a10 = w * a00 + e, w * a10
+        if m1 == 0:
+            a01, a11 = w * a01, w * a11 + e
+        det = a00 * a11 - a01 * a10
+        x0 = (a11 * b0 - a01 * b1) / det
+        x1 = (a00 * b1 - a10 * b0) / det
+        if m0 == 0 and m1 == 0:
+            viol = np.maximum(np.abs(x0), np.abs(x1)) - 1.0
+        else:
+            scr = take(self.scale())
+            v0 = np.abs(x0) - 1.0 if m0 == 0 else (w - m0 * x0) / scr
+            v1 = np.abs(x1) - 1.0 if m1 == 0 else (w - m1 * x1) / scr
+            viol = np.maximum(v0, v1)
+        return x0, x1, np.where(np.isnan(viol), np.inf, viol), w
+
+    def scale(self) -> np.ndarray:
+        """A size of s for the consistency test of the saturated patterns (computed once,
+        for every row, when a saturated pattern is first tried)."""
+        if self.sc is None:
+            g00, _, _, g11 = self.G
+            self.sc = self.width + (np.abs(self.c0) + np.abs(self.c1) + self.eta) / np.minimum(
+                np.abs(g00), np.abs(g11)
+            )
+        return self.sc
 
 
 def solve_switch(g00, g01, g10, g11, eta, c0, c1, width):
@@ -69,6 +115,17 @@ def solve_switch(g00, g01, g10, g11, eta, c0, c1, width):
     row at once, and only the rows it does not solve go on).  Where round-off leaves no
     pattern exactly consistent the least inconsistent one is taken.
 
+    Parameters
+    ----------
+    g00, g01, g10, g11 : ndarray (N,)
+        G, per row.
+    eta : ndarray (N,)
+        η, per row.
+    c0, c1 : ndarray (N,)
+        c, per row.
+    width : float or ndarray (N,)
+        The boundary layer's width (0: the exact sgn), one for all rows or per row.
+
     Returns
     -------
     s0, s1, z0, z1 : ndarray
@@ -77,51 +134,23 @@ def solve_switch(g00, g01, g10, g11, eta, c0, c1, width):
         Both components on the surface (sgn: s⁺ = 0 exactly, sliding) or inside the
         boundary layer (sat).
     """
-    n = c0.shape[0]
-    width = np.asarray(width, dtype=float)
-    per_row = width.ndim > 0  # one width per robot, or one for all (a plain float)
-    width = width if per_row else float(width)
-    G = (g00, g01, g10, g11)
-    sc = None
-
-    def pattern(m0: int, m1: int, rows: np.ndarray | None):
-        """x, its violation of the pattern's sign conditions, for the rows (None: all)."""
-        nonlocal sc
-        take = (lambda x: x) if rows is None else (lambda x: x[rows])
-        a00, a01, a10, a11 = (take(x) for x in G)
-        e, w = take(eta), take(width) if per_row else width
-        b0, b1 = take(c0) - e * m0, take(c1) - e * m1
-        if m0 == 0:
-            a00, a10 = w * a00 + e, w * a10
-        if m1 == 0:
-            a01, a11 = w * a01, w * a11 + e
-        det = a00 * a11 - a01 * a10
-        x0 = (a11 * b0 - a01 * b1) / det
-        x1 = (a00 * b1 - a10 * b0) / det
-        if m0 == 0 and m1 == 0:
-            viol = np.maximum(np.abs(x0), np.abs(x1)) - 1.0
-        else:
-            if sc is None:  # a size of s for the consistency test of the saturated patterns
-                sc = width + (np.abs(c0) + np.abs(c1) + eta) / np.minimum(np.abs(g00), np.abs(g11))
-            scr = take(sc)
-            v0 = np.abs(x0) - 1.0 if m0 == 0 else (w - m0 * x0) / scr
-            v1 = np.abs(x1) - 1.0 if m1 == 0 else (w - m1 * x1) / scr
-            viol = np.maximum(v0, v1)
-        return x0, x1, np.where(np.isnan(viol), np.inf, viol), w
-
+    inc = _Inclusion(g00, g01, g10, g11, eta, c0, c1, width)
+    width = inc.width
     # The sliding (or in-layer) pattern first, on every row.
-    x0, x1, best, _ = pattern(0, 0, None)
+    x0, x1, best, _ = inc.pattern(0, 0, None)
     s0, s1, z0, z1 = width * x0, width * x1, x0.copy(), x1.copy()
-    inside = np.ones(n, dtype=bool)
+    inside = np.ones(c0.shape[0], dtype=bool)
     rows = np.flatnonzero(best > 1e-13)
-    for m0, m1 in _PATTERNS[1:]:
+    # the sign patterns after all-inside, in the kernels' order (0: on the surface or inside
+    # the boundary layer, ±1: saturated with that sign)
+    for m0, m1 in zip(PATTERN_0, PATTERN_1, strict=True):
         if rows.size == 0:
             break
-        x0, x1, viol, w = pattern(m0, m1, rows)
+        x0, x1, viol, w = inc.pattern(m0, m1, rows)
         better = viol < best[rows]
         tr = rows[better]
         best[tr] = viol[better]
-        wb = w[better] if per_row else w
+        wb = w[better] if inc.per_row else w
         s0[tr] = wb * x0[better] if m0 == 0 else x0[better]
         s1[tr] = wb * x1[better] if m1 == 0 else x1[better]
         z0[tr] = x0[better] if m0 == 0 else float(m0)
@@ -134,25 +163,28 @@ def solve_switch(g00, g01, g10, g11, eta, c0, c1, width):
 class SMCStep:
     """One step of the scheme for the rows of a batch (see the module docstring).
 
-    The arithmetic of the step is generated (``smc_implicit``: the inclusion's G, c, η;
-    ``smc_advance``: the state after the step and the applied torque); the set-valued
-    solve between them is :func:`solve_switch`.
+    The arithmetic of the step is generated (the law's ``functions``, :func:`law_scheme`:
+    ``implicit``, the inclusion's G, c, η; ``advance``, the state after the step and the
+    applied torque); the set-valued solve between them is :func:`solve_switch`.
     """
 
     def __init__(self, loop: Loop, robots: Robots, bounds: Bounds, state=None) -> None:
-        if loop.controller != "smc":
+        scheme = law_scheme(loop)
+        if "functions" not in scheme:
             raise BhqError(
-                "the set-valued scheme is the SMC's; use bhq.engine.integrate.batch.integrate"
+                "the set-valued scheme is for a set-valued law; use "
+                "bhq.engine.integrate.batch.integrate"
             )
         m = loop.model.module
         self.loop, self.bounds = loop, bounds
         sfx = loop.suffix
+        implicit, advance = scheme["functions"]["implicit"], scheme["functions"]["advance"]
         if loop.fused is not None:  # a single path: the step's pieces fused with it
-            fi, fa = fused(m, "smc_implicit", loop.path), fused(m, "smc_advance", loop.path)
+            fi, fa = fused(m, implicit, loop.path), fused(m, advance, loop.path)
             self.implicit, self.advance = Gen(fi.batch, fi.scalar), Gen(fa.batch, fa.scalar)
         else:  # the task's input fed to the generic pieces (bhq.engine.tasks.task)
-            self.implicit = Gen.of(m, f"smc_implicit{sfx}")
-            self.advance = Gen.of(m, f"smc_advance{sfx}")
+            self.implicit = Gen.of(m, f"{implicit}{sfx}")
+            self.advance = Gen.of(m, f"{advance}{sfx}")
         self.fuse = loop.fused is not None
         self.plant, self.margin = Gen.of(m, "plant"), Gen.of(m, "singular_margin")
         self.state = (
@@ -160,15 +192,14 @@ class SMCStep:
         )
         self.g, self.pc = list(loop.g), loop.pc.tolist()
         self.nq, self.nv, self.ny = loop.model.n_q, loop.model.n_v, loop.n_y
-        gi = dict(zip(loop.model.gains("smc"), loop.g, strict=True))
-        self.width = gi["width"]
+        self.width = smoothing_width(loop, scheme)
         self.d = robots.disturbance(loop)
         self.lock = loop.model.lock_capable(loop.pp)
 
     def __call__(self, t: float, Y: np.ndarray, pp: np.ndarray, rows: np.ndarray, h: float) -> dict:
         """``Yn``, ``tau`` (applied over the step), ``inside``, ``ep``/``epn`` (e_p at t, t + h),
         ``bad`` (diverged) and ``lock`` (gimbal lock in the step)."""
-        nq, nv, ny, g, pc = self.nq, self.nv, self.ny, self.g, self.pc
+        ny, g, pc = self.ny, self.g, self.pc
         d = self.d(t, rows)
         fv = self.state.input(t, Y, rows)
         inp = () if self.fuse else (fv,)
@@ -181,6 +212,15 @@ class SMCStep:
         Yn, tau = out[:, :ny], out[:, ny:]
         task = self.loop.task
         epn = task.error(Yn, self.state.input(t + h, Yn, rows))
+        status, why = self.verdict(t, h, Y, Yn, tau, epn, pp, rows)
+        bad, lock = status == DIVERGED, status == GIMBAL_LOCK
+        return {"Yn": Yn, "tau": tau, "inside": inside, "ep": task.error(Y, fv), "epn": epn,
+                "bad": bad, "lock": lock, "why": why}  # fmt: skip
+
+    def verdict(self, t: float, h: float, Y: np.ndarray, Yn: np.ndarray, tau: np.ndarray,
+                epn: np.ndarray, pp: np.ndarray, rows: np.ndarray):  # fmt: skip
+        """``(status, reason)`` of the step from ``Y`` to ``Yn`` (:func:`classify`)."""
+        nq, nv = self.nq, self.nv
         n = Y.shape[0]
         nonfinite = ~np.isfinite(Yn).all(axis=1) | ~np.isfinite(epn)
         vbad = ~(np.max(np.abs(Yn[:, nq : nq + nv]), axis=1) <= self.bounds.v_max)
@@ -194,10 +234,29 @@ class SMCStep:
             accel = ~(np.max(np.abs(a), axis=1) <= self.bounds.accel_max)
             mg = self.margin(Yn[:, :nq])[:, 0]
             cross = (mg > 0) != (self.margin(Y[:, :nq])[:, 0] > 0)
-        status, why = classify(nonfinite, vbad, taubad, accel, cross, mg)
-        bad, lock = status == DIVERGED, status == GIMBAL_LOCK
-        return {"Yn": Yn, "tau": tau, "inside": inside, "ep": task.error(Y, fv), "epn": epn,
-                "bad": bad, "lock": lock, "why": why}  # fmt: skip
+        return classify(nonfinite, vbad, taubad, accel, cross, mg)
+
+
+def smoothing_width(loop: Loop, scheme: dict[str, Any] | None = None) -> float:
+    """The boundary layer's width of a set-valued law: its gain ``smoothed_by`` (0: the
+    exact sgn).
+
+    Parameters
+    ----------
+    loop : Loop
+        A loop of a set-valued law.
+    scheme : dict, optional
+        Its :func:`law_scheme` (default: computed).
+
+    Returns
+    -------
+    float
+        The width (the gain's value), 0 for a law with no smoothing gain.
+    """
+    by = (law_scheme(loop) if scheme is None else scheme).get("smoothed_by")
+    if by is None:
+        return 0.0
+    return dict(zip(loop.model.gains(loop.controller), loop.g, strict=True))[by]
 
 
 #: The longest run (macro steps) given to the compiled driver under a wall-clock deadline:
@@ -214,12 +273,194 @@ INTERPRETED_MARGIN = 30.0
 
 
 def interpreted_fits(deadline: float | None, n_steps: float) -> bool:
-    """Whether an interpreted run of ``n_steps`` macro steps ends well within ``deadline``."""
-    import time
+    """Whether an interpreted run of ``n_steps`` macro steps ends well within ``deadline``.
 
+    Parameters
+    ----------
+    deadline : float or None
+        A ``time.monotonic()`` value (None: none).
+    n_steps : float
+        The run's macro steps.
+
+    Returns
+    -------
+    bool
+        At most :data:`INTERPRETED_MAX_STEPS` steps, ending :data:`INTERPRETED_MARGIN` s
+        before the deadline.
+    """
     if n_steps > INTERPRETED_MAX_STEPS:
         return False
     return deadline is None or deadline - time.monotonic() > INTERPRETED_MARGIN
+
+
+def compiled_fits(deadline: float | None, n_steps: float) -> bool:
+    """Whether a compiled run of ``n_steps`` macro steps ends well within ``deadline``: the
+    kernels cannot look at the clock.
+
+    Parameters
+    ----------
+    deadline : float or None
+        A ``time.monotonic()`` value (None: none).
+    n_steps : float
+        The run's macro steps.
+
+    Returns
+    -------
+    bool
+        No deadline, or at most :data:`COMPILED_MAX_STEPS` steps.
+    """
+    return deadline is None or n_steps <= COMPILED_MAX_STEPS
+
+
+def _on_kernels(loop: Loop, robots: Robots, t_end: float, grid: tuple, bounds: Bounds,
+                record: bool, deadline: float | None, backend: str,
+                threads: int) -> BatchResult | None:  # fmt: skip
+    """The run on the kernels the caller chose (``backend`` numba, or python: interpreted),
+    or None for the NumPy scheme: a compiled run too long for its deadline, an interpreted
+    one where CPython raises (where NumPy's rules give inf or nan)."""
+    dt, dt_reach = grid
+    if backend == "numba" and compiled_fits(deadline, t_end / dt):
+        from bhq.engine.integrate.compiled import drivers
+
+        return drivers.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record, threads)
+    if backend == "python":
+        from bhq.engine.integrate.compiled import drivers
+
+        try:
+            return drivers.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record,
+                                         interpreted=True)  # fmt: skip
+        except (ArithmeticError, ValueError):  # where NumPy gives inf/nan: its scheme
+            return None
+    return None
+
+
+class _Run:
+    """A run of the scheme on N robots: their state ``Y``, who is ``alive`` and ``reach``-ing,
+    and every robot's outcome so far."""
+
+    def __init__(self, loop: Loop, robots: Robots, t_end: float, dt: float,
+                 dt_reach: float | None, bounds: Bounds, record: bool) -> None:  # fmt: skip
+        n, self.n_steps, self.H = step_grid(robots, t_end, dt)
+        self.n_sub = 1 if dt_reach is None else max(1, int(round(self.H / dt_reach)))
+        self.hr = self.H / self.n_sub
+        self.loop = loop
+        self.step = SMCStep(loop, robots, bounds)
+        self.state = self.step.state
+        self.Y = np.array(robots.y0, dtype=float)
+        self.pp = np.asarray(robots.pp, dtype=float)
+        self.status = np.zeros(n, dtype=np.int8)
+        self.reason = np.zeros(n, dtype=np.int8)
+        self.t_stop = np.full(n, float(t_end))
+        self.max_tau = np.zeros(n)
+        self.acc = np.zeros(n)
+        self.reach = np.ones(n, dtype=bool)  # every robot starts off the surface (s(0) ≠ 0)
+        self.alive = np.ones(n, dtype=bool)
+        self.n_calls = self.n_sub_steps = 0
+        self.interrupted: float | None = None
+        self.rec: dict[str, list] | None = (
+            {"t": [0.0], "Y": [self.Y[0].copy()], "tau": []} if record else None
+        )
+
+    def start(self) -> None:
+        """e_p at t = 0; a robot off the path's domain (or not finite) there is frozen as
+        diverged, never stepped (its implicit solve would be asked to converge on NaN)."""
+        Y, n = self.Y, self.Y.shape[0]
+        self.e_p0 = self.loop.task.error(Y, self.state.input(0.0, Y, np.arange(n))).copy()
+        self.ep_last = self.e_p0.copy()
+        bad0 = ~(np.isfinite(self.e_p0) & np.isfinite(Y).all(axis=1))
+        if bad0.any():
+            freeze0(bad0, self.status, self.reason, self.t_stop, self.ep_last, self.e_p0)
+            self.alive &= ~bad0
+
+    def advance(self, rows: np.ndarray, t: float, h: float) -> np.ndarray:
+        """One step (t, h) of the robots ``rows``: those that pass it are kept (and returned),
+        the others stopped at t."""
+        out = self.step(t, self.Y[rows], self.pp[rows], rows, h)
+        self.n_calls += 1
+        bad, lock = out["bad"], out["lock"]
+        stopped = bad | lock
+        if stopped.any():
+            self.status[rows[bad]] = DIVERGED
+            self.status[rows[lock]] = GIMBAL_LOCK
+            self.reason[rows[stopped]] = out["why"][stopped]
+            self.t_stop[rows[stopped]] = t
+            self.alive[rows[stopped]] = False
+        ok = ~stopped
+        ro = rows[ok]
+        self.Y[ro] = out["Yn"][ok]
+        ep, epn = out["ep"][ok], out["epn"][ok]
+        self.acc[ro] += 0.5 * h * (ep * ep + epn * epn)
+        self.ep_last[ro] = epn
+        self.max_tau[ro] = np.maximum(self.max_tau[ro], np.max(np.abs(out["tau"][ok]), axis=1))
+        self.reach[ro] = ~out["inside"][ok]
+        if self.rec is not None and ro.size:
+            rec = self.rec
+            rec["t"].append(t + h), rec["Y"].append(self.Y[0].copy())
+            rec["tau"].append(out["tau"][0])
+        return ro
+
+    def macro_step(self, j: int) -> bool:
+        """The macro step j: the sliding robots at once, then the reaching ones
+        (:meth:`reaching`).  False if no robot is alive."""
+        t, H = j * self.H, self.H
+        act = np.flatnonzero(self.alive)
+        if act.size == 0:
+            return False
+        slide = act[~self.reach[act]]
+        if slide.size:
+            self.advance(slide, t, H)
+        # (read after the sliding robots' step: one that left the surface is reaching now)
+        cur = act[self.reach[act]]
+        if cur.size and self.n_sub == 1:
+            self.advance(cur, t, H)
+        elif cur.size:
+            self.reaching(cur, t)
+        self.events(j, act)
+        return True
+
+    def reaching(self, cur: np.ndarray, t: float) -> None:
+        """A reaching macro step from t: substeps of ``hr`` until one ends on the surface (in
+        the layer), then one step to the macro step's end."""
+        H, hr = self.H, self.hr
+        for k in range(self.n_sub):
+            ro = self.advance(cur, t + k * hr, hr)
+            self.n_sub_steps += 1
+            on = ~self.reach[ro]
+            landed, cur = ro[on], ro[~on]
+            if landed.size and k + 1 < self.n_sub:
+                self.advance(landed, t + (k + 1) * hr, H - (k + 1) * hr)
+            if cur.size == 0:
+                break
+
+    def events(self, j: int, act: np.ndarray) -> None:
+        """Events (a switching condition holding, a plan's end) at the end of the macro step."""
+        state = self.state
+        act = np.flatnonzero(self.alive) if state.has_events else act[:0]
+        if act.size:
+            tn, Y = (j + 1) * self.H, self.Y
+            due = state.due(tn, Y[act], act)
+            if due.any():
+                state.fire(tn, Y[act[due]], act[due])
+                self.ep_last[act[due]] = self.loop.task.error(
+                    Y[act[due]], state.input(tn, Y[act[due]], act[due])
+                )
+
+    def interrupt(self, t: float) -> None:
+        """The deadline passed at ``t``: the robots still alive stop there."""
+        self.interrupted = t
+        self.t_stop[self.alive] = t
+
+    def result(self) -> BatchResult:
+        """The :class:`BatchResult` of the run (``info``: the reaching substep and counts)."""
+        info = {"dt_reach": self.hr, "n_sub": self.n_sub, "reaching_substeps": self.n_sub_steps}
+        if self.interrupted is not None:
+            info["interrupted"] = self.interrupted
+        record_out = None
+        if self.rec is not None:
+            record_out = {k: np.array(v) for k, v in self.rec.items()}
+        return batch_result(self.status, self.t_stop, self.Y, self.e_p0, self.ep_last, self.acc,
+                            self.max_tau, self.H, self.n_steps, self.n_calls, info, record_out,
+                            self.reason, self.state)  # fmt: skip
 
 
 def integrate_smc(
@@ -236,151 +477,72 @@ def integrate_smc(
     backend: str = "numpy",
     threads: int = 1,
 ) -> BatchResult:
-    """Integrate N SMC robots with the scheme (macro step ``dt``, reaching substep ``dt_reach``).
+    """Integrate N robots of a set-valued law with the scheme (macro step ``dt``, reaching
+    substep ``dt_reach``).
 
-    Stops, as :func:`bhq.engine.integrate.batch.integrate_rk4`: ``diverged`` and, for a model with
-    a gimbal lock, ``gimbal_lock``; the robot is frozen at the start of that step.
+    Stops, as :func:`bhq.engine.integrate.rk4.integrate_rk4`: ``diverged`` and, for a model
+    with a gimbal lock, ``gimbal_lock``; the robot is frozen at the start of that step.
     ``max_abs_tau`` is over the applied torques, ``rms_e_p`` the trapezoid rule on each
-    robot's own steps.  With ``record=True`` (a batch of one) every step's end state and
-    applied torque of robot 0 are kept: ``record["Y"]`` is (K, n_y).  ``deadline``: a
-    ``time.monotonic()`` value after which the integration stops at the end of a macro step
-    (``info["interrupted"]`` is then the time reached).  ``backend="numba"``: the compiled
-    driver (:func:`bhq.engine.integrate.compiled.integrate_smc`; its ``n_rhs`` counts robot-steps);
-    ``"python"``: for a batch of one without progress that ends well within its deadline
-    (:func:`interpreted_fits`), the same driver run by CPython (the NumPy scheme where it
-    meets a non-finite value).
+    robot's own steps.
+
+    Parameters
+    ----------
+    loop : Loop
+        A loop of a set-valued law (its sgn exact or smoothed by a boundary layer).
+    robots : Robots
+        The robots.
+    t_end : float
+        The end, s.
+    dt : float
+        The macro step asked for, s (the step used: t_end / ceil(t_end / dt)).
+    dt_reach : float or None
+        The reaching substep asked for, s (None: none, reaching robots take macro steps).
+    bounds : Bounds
+        The stop rules' bounds.
+    progress : callable or None
+        Called with the simulated time after each macro step.
+    record : bool
+        Keep every step's end state and applied torque of robot 0 (a batch of one).
+    deadline : float or None
+        A ``time.monotonic()`` value after which the integration stops at the end of a
+        macro step (``info["interrupted"]`` is then the time reached).
+    backend : str
+        As the caller chose it (:func:`bhq.engine.integrate.compiled.backend.choose_backend`):
+        ``"numba"``, the compiled kernel
+        (:func:`bhq.engine.integrate.compiled.drivers.integrate_smc`; its ``n_rhs`` counts
+        robot-steps; a run too long for a deadline, :func:`compiled_fits`, runs on NumPy);
+        ``"python"``, the same kernel run by CPython (the NumPy scheme where it meets a
+        non-finite value); else the NumPy scheme.
+    threads : int
+        The compiled kernel's robots (without a record) are split over this many threads.
+
+    Returns
+    -------
+    BatchResult
+        Every robot's outcome; ``info``: ``dt_reach``, ``n_sub``, ``reaching_substeps`` (and
+        ``backend`` from the kernels); ``record``: ``t`` (K,), ``Y`` (K, n_y), ``tau``
+        (K − 1, n_u).
     """
-    from bhq.engine.integrate.batch import compiled_ok
-
-    # The compiled driver records a batch of one (bhq sim), as this scheme does.  It cannot
-    # look at a wall-clock deadline: it takes runs short enough to end well within one.
-    short = deadline is None or t_end / dt <= COMPILED_MAX_STEPS
-    if short and compiled_ok(loop, backend, progress, record and robots.n > 1):
-        from bhq.engine.integrate import compiled
-
-        return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record, threads)
-    if (
-        backend == "python"
-        and robots.n == 1
-        and progress is None
-        and interpreted_fits(deadline, t_end / dt)
-    ):
-        from bhq.engine.integrate import compiled
-
-        if compiled.supported(loop):
-            try:
-                return compiled.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record,
-                                              interpreted=True)  # fmt: skip
-            except (ArithmeticError, ValueError):  # where NumPy gives inf/nan: its scheme
-                pass
-    n, n_steps, H = step_grid(robots, t_end, dt)
-    n_sub = 1 if dt_reach is None else max(1, int(round(H / dt_reach)))
-    hr = H / n_sub
-    step = SMCStep(loop, robots, bounds)
-    state = step.state
-    Y = np.array(robots.y0, dtype=float)
-    pp = np.asarray(robots.pp, dtype=float)
-    status = np.zeros(n, dtype=np.int8)
-    reason = np.zeros(n, dtype=np.int8)
-    t_stop = np.full(n, float(t_end))
-    max_tau = np.zeros(n)
-    acc = np.zeros(n)
-    reach = np.ones(n, dtype=bool)  # every robot starts off the surface (s(0) ≠ 0 in general)
-    alive = np.ones(n, dtype=bool)
-    n_calls = n_sub_steps = 0
-    interrupted = None
-    rec: dict[str, list] | None = {"t": [0.0], "Y": [Y[0].copy()], "tau": []} if record else None
-
+    res = _on_kernels(loop, robots, t_end, (dt, dt_reach), bounds, record, deadline, backend,
+                      threads)  # fmt: skip
+    if res is not None:
+        return res
+    run = _Run(loop, robots, t_end, dt, dt_reach, bounds, record)
     with np.errstate(all="ignore"):
-        e_p0 = loop.task.error(Y, state.input(0.0, Y, np.arange(n))).copy()
-        ep_last = e_p0.copy()
-        bad0 = ~(np.isfinite(e_p0) & np.isfinite(Y).all(axis=1))
-        if bad0.any():
-            # A robot off the path's domain (or not finite) at the start is frozen there as
-            # diverged, never stepped (its implicit solve would be asked to converge on NaN).
-            from bhq.engine.integrate.stop import freeze0
-
-            freeze0(bad0, status, reason, t_stop, ep_last, e_p0)
-            alive &= ~bad0
-
-        def advance(rows: np.ndarray, t: float, h: float) -> np.ndarray:
-            nonlocal n_calls
-            out = step(t, Y[rows], pp[rows], rows, h)
-            n_calls += 1
-            bad, lock = out["bad"], out["lock"]
-            stopped = bad | lock
-            if stopped.any():
-                status[rows[bad]] = DIVERGED
-                status[rows[lock]] = GIMBAL_LOCK
-                reason[rows[stopped]] = out["why"][stopped]
-                t_stop[rows[stopped]] = t
-                alive[rows[stopped]] = False
-            ok = ~stopped
-            ro = rows[ok]
-            Y[ro] = out["Yn"][ok]
-            ep, epn = out["ep"][ok], out["epn"][ok]
-            acc[ro] += 0.5 * h * (ep * ep + epn * epn)
-            ep_last[ro] = epn
-            max_tau[ro] = np.maximum(max_tau[ro], np.max(np.abs(out["tau"][ok]), axis=1))
-            reach[ro] = ~out["inside"][ok]
-            if rec is not None and ro.size:
-                (
-                    rec["t"].append(t + h),
-                    rec["Y"].append(Y[0].copy()),
-                    rec["tau"].append(out["tau"][0]),
-                )
-            return ro
-
-        for j in range(n_steps):
-            t = j * H
-            act = np.flatnonzero(alive)
-            if act.size == 0:
+        run.start()
+        for j in range(run.n_steps):
+            if not run.macro_step(j):
                 break
-            slide = act[~reach[act]]
-            if slide.size:
-                advance(slide, t, H)
-            cur = act[reach[act]]
-            if cur.size and n_sub == 1:
-                advance(cur, t, H)
-            elif cur.size:
-                for k in range(n_sub):
-                    ro = advance(cur, t + k * hr, hr)
-                    n_sub_steps += 1
-                    on = ~reach[ro]
-                    landed, cur = ro[on], ro[~on]
-                    if landed.size and k + 1 < n_sub:
-                        advance(landed, t + (k + 1) * hr, H - (k + 1) * hr)
-                    if cur.size == 0:
-                        break
-            # Events (a switching condition holding, a plan's end) at the end of the macro step.
-            act = np.flatnonzero(alive) if state.has_events else act[:0]
-            if act.size:
-                tn = (j + 1) * H
-                due = state.due(tn, Y[act], act)
-                if due.any():
-                    state.fire(tn, Y[act[due]], act[due])
-                    ep_last[act[due]] = loop.task.error(
-                        Y[act[due]], state.input(tn, Y[act[due]], act[due])
-                    )
             if progress is not None:
-                progress((j + 1) * H)
+                progress((j + 1) * run.H)
             if deadline is not None and time.monotonic() > deadline:
-                interrupted = (j + 1) * H
-                t_stop[alive] = interrupted
+                run.interrupt((j + 1) * run.H)
                 break
-
-    info = {"dt_reach": hr, "n_sub": n_sub, "reaching_substeps": n_sub_steps}
-    if interrupted is not None:
-        info["interrupted"] = interrupted
-    record_out = None
-    if rec is not None:
-        record_out = {k: np.array(v) for k, v in rec.items()}
-    return batch_result(status, t_stop, Y, e_p0, ep_last, acc, max_tau, H, n_steps, n_calls, info,
-                   record_out, reason, state)  # fmt: skip
+    return run.result()
 
 
 def _differences(loop: Loop, prev: BatchResult, fine: BatchResult) -> dict:
-    """What the SMC step check compares between two resolutions.
+    """What the set-valued step check compares between two resolutions.
 
     ``abs``: ‖Δ(q, v)(t_end)‖∞ and |Δ|e_p(t_end)|| over the robots ok in both.  ``rel``:
     the largest relative change of P̂ (at t_stop), max |τ| (robots ok or at the gimbal
@@ -414,6 +576,69 @@ def _differences(loop: Loop, prev: BatchResult, fine: BatchResult) -> dict:
     return out
 
 
+class _StepCheck:
+    """The pilot runs of :func:`choose_dt_smc` and their comparisons (``levels``)."""
+
+    def __init__(self, loop: Loop, robots: Robots, t_end: float, tol: float, rtol: float,
+                 bounds: Bounds, backend: str, threads: int) -> None:  # fmt: skip
+        self.loop, self.robots, self.t_end = loop, robots, t_end
+        self.tol, self.rtol, self.bounds = tol, rtol, bounds
+        self.backend, self.threads = backend, threads
+        self.levels: list[dict[str, Any]] = []
+
+    def run(self, dt: float, hr: float) -> BatchResult:
+        """The pilots at macro step ``dt`` and reaching substep ``hr``."""
+        return integrate_smc(self.loop, self.robots, self.t_end, dt, hr, self.bounds,
+                             backend=self.backend, threads=self.threads)  # fmt: skip
+
+    def agree(self, stage: str, prev: BatchResult, fine: BatchResult) -> bool:
+        """Whether two resolutions agree (recorded in ``levels``)."""
+        same = stops_agree(prev, fine)
+        d = _differences(self.loop, prev, fine)
+        ok = same and d["abs"] < self.tol and d["rel"] < self.rtol
+        self.levels.append({"stage": stage, "dt": prev.dt, "dt_reach": prev.info["dt_reach"],
+                            "same_status": same, **d, "agree": ok})  # fmt: skip
+        return ok
+
+    def reaching(self, dt0: float, dt_reach_min: float) -> tuple[BatchResult, bool]:
+        """Stage 1: the reaching substep at the macro step dt₀: dt₀/16, dt₀/32, … until two
+        successive agree.  Returns the coarser run of the two, and whether they agreed."""
+        hr = dt0 / 16
+        prev = self.run(dt0, hr)
+        while True:
+            fine = self.run(dt0, hr / 2)
+            if self.agree("reach", prev, fine):
+                return prev, True
+            if hr / 2 < dt_reach_min:
+                return fine, False
+            hr /= 2
+            prev = fine
+
+    def macro(self, prev: BatchResult, dt0: float, max_steps: int) -> BatchResult:
+        """Stage 2: the macro step with the reaching substep of ``prev``: dt₀, dt₀/2, … until
+        two successive agree.  Returns the coarser run of the two."""
+        hr = prev.info["dt_reach"]
+        dt, t_end = dt0, self.t_end
+        while True:
+            if t_end / (dt / 2) > max_steps:
+                d = self.levels[-1]
+                names = law_scheme(self.loop)["settings"]
+                flags = " / ".join(
+                    f"--{names[k].replace('_', '-')}" for k in ("check_tol", "check_rtol")
+                )
+                raise BhqError(
+                    f"{self.loop.controller}: the step check of the implicit scheme has not "
+                    f"settled at dt = {prev.dt:.3g} s (differences {d['abs']:.3g} absolute, "
+                    f"{d['rel']:.3g} relative) and a smaller step needs more than {max_steps} "
+                    f"steps for t_end = {t_end:g} s; shorten --t-end or loosen {flags}"
+                )
+            fine = self.run(dt / 2, hr)
+            if self.agree("macro", prev, fine):
+                return prev
+            dt /= 2
+            prev = fine
+
+
 def choose_dt_smc(
     loop: Loop,
     robots: Robots,
@@ -436,64 +661,53 @@ def choose_dt_smc(
     substep at the macro step dt₀ (default min(0.05, t_end/20) s): dt₀/16, dt₀/32, … until
     two successive ones agree; (2) the macro step with that dt_reach: dt₀, dt₀/2, … until
     two successive agree.  *Agree*: the statuses and stop times as
-    :func:`bhq.engine.integrate.batch.stops_agree`, ‖Δ(q, v)(t_end)‖∞ and |Δ|e_p|| below ``tol``, and
-    the relative changes of :func:`_differences` below ``rtol``.
+    :func:`bhq.engine.integrate.rk4.stops_agree`, ‖Δ(q, v)(t_end)‖∞ and |Δ|e_p|| below
+    ``tol``, and the relative changes of :func:`_differences` below ``rtol``.
+
+    Parameters
+    ----------
+    loop : Loop
+        A loop of a set-valued law.
+    robots : Robots
+        The pilot batch.
+    t_end : float
+        The end, s.
+    tol, rtol : float
+        The bounds on the absolute and the relative differences of two resolutions.
+    dt0 : float or None
+        The first macro step (default min(0.05, t_end/20) s).
+    dt_reach_min : float
+        Below this reaching substep stage 1 gives up (``converged`` False).
+    max_steps : int
+        The most macro steps a run may take.
+    bounds : Bounds
+        The stop rules' bounds.
+    backend : str
+        The pilots' backend (:func:`integrate_smc`).
+    threads : int
+        The compiled pilots' threads.
 
     Returns
     -------
     dt : float
+        The macro step.
     info : dict
         ``dt_reach``, ``levels``, ``converged``, ``tol``, ``rtol``, ``pilot_n``, ``scheme``.
+
+    Raises
+    ------
+    BhqError
+        If a smaller macro step would need more than ``max_steps`` steps.
     """
     if dt0 is None:
         dt0 = min(0.05, t_end / 20.0)
-    levels: list[dict[str, Any]] = []
-
-    def run(dt: float, hr: float) -> BatchResult:
-        return integrate_smc(loop, robots, t_end, dt, hr, bounds, backend=backend,
-                             threads=threads)  # fmt: skip
-
-    def agree(stage: str, prev: BatchResult, fine: BatchResult) -> bool:
-        same = stops_agree(prev, fine)
-        d = _differences(loop, prev, fine)
-        ok = same and d["abs"] < tol and d["rel"] < rtol
-        levels.append({"stage": stage, "dt": prev.dt, "dt_reach": prev.info["dt_reach"],
-                       "same_status": same, **d, "agree": ok})  # fmt: skip
-        return ok
-
-    converged = True
-    hr = dt0 / 16
-    prev = run(dt0, hr)
-    while True:
-        fine = run(dt0, hr / 2)
-        if agree("reach", prev, fine):
-            break
-        if hr / 2 < dt_reach_min:
-            converged = False
-            prev = fine
-            break
-        hr /= 2
-        prev = fine
-    hr = prev.info["dt_reach"]
-    dt = dt0
-    while True:
-        if t_end / (dt / 2) > max_steps:
-            d = levels[-1]
-            raise BhqError(
-                f"smc: the step check of the implicit scheme has not settled at dt = {prev.dt:.3g} s "
-                f"(differences {d['abs']:.3g} absolute, {d['rel']:.3g} relative) and a smaller "
-                f"step needs more than {max_steps} steps for t_end = {t_end:g} s; shorten --t-end "
-                "or loosen --smc-tol / --smc-rtol"
-            )
-        fine = run(dt / 2, hr)
-        if agree("macro", prev, fine):
-            break
-        dt /= 2
-        prev = fine
-    width = dict(zip(loop.model.gains("smc"), loop.g, strict=True))["width"]
+    check = _StepCheck(loop, robots, t_end, tol, rtol, bounds, backend, threads)
+    prev, converged = check.reaching(dt0, dt_reach_min)
+    prev = check.macro(prev, dt0, max_steps)
+    width = smoothing_width(loop)
     info = {
         "scheme": "set-valued implicit Euler" if width <= 0 else "linear-implicit Euler (boundary layer)",
-        "dt_reach": prev.info["dt_reach"], "levels": levels, "converged": converged, "tol": tol,
-        "rtol": rtol, "pilot_n": robots.n,
+        "dt_reach": prev.info["dt_reach"], "levels": check.levels, "converged": converged,
+        "tol": tol, "rtol": rtol, "pilot_n": robots.n,
     }  # fmt: skip
     return prev.dt, info

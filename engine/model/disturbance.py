@@ -122,6 +122,11 @@ def parse_disturbance(spec: str | None) -> Disturbance:
     spec : str or None
         ``None`` or ``""`` means ``none``.
 
+    Returns
+    -------
+    Disturbance
+        The disturbance, its spec normalised.
+
     Raises
     ------
     BhqError

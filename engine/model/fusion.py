@@ -51,7 +51,18 @@ _CACHE: dict[tuple, Fused] = {}
 
 
 def module_source(module: ModuleType) -> str:
-    """The text of a generated module (its file, or the text it was made from)."""
+    """The text of a generated module (its file, or the text it was made from).
+
+    Parameters
+    ----------
+    module : module
+        A generated model module.
+
+    Returns
+    -------
+    str
+        Its source.
+    """
     text = getattr(module, "__bhq_source__", None)
     if text is not None:
         return text
@@ -59,7 +70,20 @@ def module_source(module: ModuleType) -> str:
 
 
 def takes_path(module: ModuleType, name: str) -> bool:
-    """Whether the generated loop ``name`` has the path argument ``fv``."""
+    """Whether the generated loop ``name`` has the path argument ``fv``.
+
+    Parameters
+    ----------
+    module : module
+        A generated model module.
+    name : str
+        One of its closed loops (``rhs_<controller>``).
+
+    Returns
+    -------
+    bool
+        It takes ``fv``.
+    """
     import inspect
 
     return "fv" in inspect.signature(getattr(module, name)).parameters
@@ -70,6 +94,20 @@ def fused(module: ModuleType, name: str, path: Any) -> Fused:
 
     A built-in path uses the generated ``<name>__<path>``, a formula path the run-time
     fusion; a module generated before the fused forms existed calls the path.
+
+    Parameters
+    ----------
+    module : module
+        A generated model module.
+    name : str
+        One of its closed loops with a path argument.
+    path : PathFunction
+        A single path.
+
+    Returns
+    -------
+    Fused
+        Its scalar and batch forms without ``fv`` (cached per module, loop and path).
     """
     key = (id(module), name, path.name, path.builtin)
     hit = _CACHE.get(key)

@@ -24,6 +24,7 @@ disturbance, for ``bhq sweep`` and for the records of every run).
 from __future__ import annotations
 
 import inspect
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -33,14 +34,23 @@ import numpy as np
 from bhq.engine.model.disturbance import Disturbance
 from bhq.engine.model.fusion import fused
 from bhq.engine.model.load import Model
+from bhq.engine.model.schemes import OPEN_LOOP_SCHEME, SET_VALUED, resolve_scheme, scheme_entry
 from bhq.engine.tasks.paths import PathFunction
 from bhq.engine.tasks.task import PathTask, Task, tasks_key
 from bhq.errors import BhqError
 
-__all__ = ["Loop", "OPEN_LOOP", "rows_call", "Gen", "check_controller"]
+__all__ = ["Loop", "OPEN_LOOP", "STATE_ROLES", "rows_call", "Gen", "check_controller"]
 
 #: The controller name of an open-loop run (inputs given as functions of t).
 OPEN_LOOP = "open-loop"
+#: A controller's own states by their role, as the code generator names them
+#: (:mod:`bhq.codegen.closedloop`): the run time starts and records them by role, never by
+#: the controller's name (:meth:`Loop.states_of`).
+STATE_ROLES = {
+    "filter": re.compile(r"eps\d+"),  # ε = τ − τ_c of a torque filter (Eq. 29)
+    "desired": re.compile(r"zd\d+"),  # the law's desired coordinates z_d (Eq. 41)
+    "estimates": re.compile(r"P_hat_\w+"),  # the adaptive estimates P̂ (Eq. 51)
+}
 
 
 def rows_call(fn: Callable, *args: Any) -> np.ndarray:
@@ -49,6 +59,18 @@ def rows_call(fn: Callable, *args: Any) -> np.ndarray:
     Arguments of shape (1, k) are passed as (k,), so the generated function dispatches to
     its ``math`` path (NumPy ufuncs on one-element arrays cost a microsecond each); the
     result gets its batch axis back.
+
+    Parameters
+    ----------
+    fn : callable
+        A generated function (batch form).
+    *args : array_like
+        Its arguments, the first with the batch axis.
+
+    Returns
+    -------
+    ndarray
+        Its result, with the batch axis.
     """
     arrs = [np.asarray(a, dtype=float) for a in args]
     if arrs[0].ndim == 2 and arrs[0].shape[0] == 1:
@@ -92,7 +114,20 @@ class Gen:
 
 
 def check_controller(model: Model, controller: str) -> None:
-    """A controller ``model`` carries (or the open loop), else one line naming those it does."""
+    """A controller ``model`` carries (or the open loop), else one line naming those it does.
+
+    Parameters
+    ----------
+    model : Model
+        The model.
+    controller : str
+        The controller asked for.
+
+    Raises
+    ------
+    BhqError
+        The model does not carry it.
+    """
     if controller != OPEN_LOOP and controller not in model.controllers:
         raise BhqError(
             f"model {model.name} has no controller {controller!r}; it carries: "
@@ -121,6 +156,13 @@ class Loop:
         Open loop: ``inputs(t) -> tuple of n_u floats`` (N m).
     task : Task or None
         What the loop controls; default ``PathTask(path)``.
+
+    Attributes
+    ----------
+    scheme : dict
+        What the loop asks of an integrator: the ``SCHEMES`` entry of its controller with
+        ``smoothed_by`` resolved for its gains ``g`` (:mod:`bhq.engine.model.schemes`); the
+        open loop's is :data:`~bhq.engine.model.schemes.OPEN_LOOP_SCHEME`.
     """
 
     model: Model
@@ -135,6 +177,9 @@ class Loop:
     _fn1: Any = field(init=False, repr=False)
     _fnb: Any = field(init=False, repr=False)
     fused: Any = field(init=False, repr=False)
+    scheme: dict[str, Any] = field(init=False, repr=False)
+    #: Whether the law is set-valued (smoothed or not): it also returns its surface s.
+    switching: bool = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         mod = self.model.module
@@ -142,20 +187,7 @@ class Loop:
             self.task = PathTask(self.path)
         suffix = self.task.suffix
         name = "plant" if self.controller == OPEN_LOOP else f"rhs_{self.controller}{suffix}"
-        check_controller(self.model, self.controller)
-        if self.controller == OPEN_LOOP and self.task.kind != "path":
-            raise BhqError(
-                f"--controller {OPEN_LOOP} follows no {self.task.kind}; give a controller"
-            )
-        tasks = getattr(mod, "TASKS", {}).get(self.controller)
-        need = tasks_key(self.task.kind)
-        if self.controller != OPEN_LOOP and tasks is not None and need not in tasks:
-            able = [c for c, ts in mod.TASKS.items() if need in ts]
-            raise BhqError(
-                f"controller {self.controller!r} of model {self.model.name} follows "
-                f"{' and '.join(tasks)} only, no {self.task.kind}; for a {self.task.kind} give "
-                f"--controller {' or '.join(able) if able else '(none of this model)'}"
-            )
+        self._check_task()
         if not hasattr(mod, name):
             raise BhqError(
                 f"model {self.model.name} has no {self.task.kind} closed loop for controller "
@@ -177,11 +209,51 @@ class Loop:
         self.pp = np.asarray(self.pp, dtype=float)
         self.dP = self.model.P(self.pc) - self.model.P(self.pp)
         self._d1 = self.disturbance.channels(self.model.n_u)
+        self.scheme = self._scheme()
+
+    def _check_task(self) -> None:
+        """The controller is the model's and has a closed loop for the task."""
+        mod = self.model.module
+        check_controller(self.model, self.controller)
+        if self.controller == OPEN_LOOP and self.task.kind != "path":
+            raise BhqError(
+                f"--controller {OPEN_LOOP} follows no {self.task.kind}; give a controller"
+            )
+        tasks = getattr(mod, "TASKS", {}).get(self.controller)
+        need = tasks_key(self.task.kind)
+        if self.controller != OPEN_LOOP and tasks is not None and need not in tasks:
+            able = [c for c, ts in mod.TASKS.items() if need in ts]
+            raise BhqError(
+                f"controller {self.controller!r} of model {self.model.name} follows "
+                f"{' and '.join(tasks)} only, no {self.task.kind}; for a {self.task.kind} give "
+                f"--controller {' or '.join(able) if able else '(none of this model)'}"
+            )
+
+    def _scheme(self) -> dict[str, Any]:
+        """The loop's scheme (see the class docstring); sets :attr:`switching`."""
+        if self.controller == OPEN_LOOP:
+            self.switching = False
+            return dict(OPEN_LOOP_SCHEME)
+        entry = scheme_entry(self.model.module, self.controller, self.model.name)
+        # A set-valued law (its sgn(s) smoothed or not) switches on a surface s (Eq. 41),
+        # which its generated function returns last.
+        self.switching = entry["kind"] == SET_VALUED
+        gains = dict(zip(self.model.gains(self.controller), self.g, strict=True))
+        return resolve_scheme(entry, lambda name: float(gains.get(name, 0.0)))
+
+    @property
+    def args(self) -> tuple[str, ...]:
+        """The generated loop's argument names, ``y`` first then those after the law's
+        input (fv or ref): ``("y", "d", "g", "pc", "pp", "dP")`` and the like."""
+        return self._args
 
     # -- layout --------------------------------------------------------------------------
     @property
     def kinematic(self) -> bool:
-        return self.controller == "kinematic"
+        """Whether the loop integrates no dynamics: its generated function takes no input
+        disturbance d (no inputs drive it), so its state is q alone (the kinematic loop,
+        the paper's Step 1)."""
+        return self.controller != OPEN_LOOP and "d" not in self._args
 
     @property
     def dynamic(self) -> bool:
@@ -208,17 +280,52 @@ class Loop:
         out = {"dy": slice(0, ny)}
         k = ny
         for key, n in (("tau", m.n_u), ("a", m.n_v), ("vc", 2), ("den", 1), ("s", 2)):
-            if key == "s" and self.controller != "smc":
+            if key == "s" and not self.switching:
                 break
             out[key] = slice(k, k + n)
             k += n
         return out
 
+    def states_of(self, role: str) -> list[int]:
+        """Where the controller's states of a role lie among its states (``state_names``).
+
+        The roles are the code generator's names for them (:data:`STATE_ROLES`): the
+        torque filter's error ε = τ − τ_c (Eq. 29), the law's desired coordinates z_d
+        (Eq. 41), the adaptive estimates P̂ (Eq. 51).
+
+        Parameters
+        ----------
+        role : {"filter", "desired", "estimates"}
+            The role.
+
+        Returns
+        -------
+        list of int
+            Indices into ``state_names`` (empty: the law has none).
+        """
+        pattern = STATE_ROLES[role]
+        return [j for j, n in enumerate(self.state_names) if pattern.fullmatch(n)]
+
     def initial_state(self, q0, v0, tau0=None, P0=None) -> np.ndarray:
         """``y(0)``: the controller's states as the paper starts them.
 
-        PD: ε(0) = τ(0) − τ_c(0), zero by default (τ(0) = τ_c(0)); SMC: z_d(0) = z(0)
-        and P̂(0) = ``P0`` (zeros by default).
+        A torque filter (the PD's): ε(0) = τ(0) − τ_c(0), zero by default (τ(0) = τ_c(0));
+        desired coordinates (the SMC's): z_d(0) = z(0); estimates: P̂(0) = ``P0`` (zeros by
+        default).
+
+        Parameters
+        ----------
+        q0, v0 : array_like
+            The start (v0 None: at rest).
+        tau0 : array_like, optional
+            The initial torque of a law with a torque filter.
+        P0 : array_like, optional
+            The initial estimates of an adaptive law.
+
+        Returns
+        -------
+        ndarray
+            ``y(0)``, shape (n_y,).
         """
         m = self.model
         q0 = np.asarray(q0, dtype=float)
@@ -226,14 +333,15 @@ class Loop:
             return q0.copy()
         v0 = np.zeros(m.n_v) if v0 is None else np.asarray(v0, dtype=float)
         y = np.concatenate([q0, v0, np.zeros(len(self.state_names))])
-        if self.controller == "pd" and tau0 is not None:
+        k = m.n_q + m.n_v
+        filt, desired, est = (self.states_of(r) for r in ("filter", "desired", "estimates"))
+        if filt and tau0 is not None:
             tau_c = self.evaluate(0.0, y[None])["tau"][0]
-            y[m.n_q + m.n_v :] = np.asarray(tau0, dtype=float) - tau_c
-        elif self.controller == "smc":
-            k = m.n_q + m.n_v
-            y[k : k + 2] = q0[list(m.module.LAW_Q)]
-            if P0 is not None:
-                y[k + 2 :] = np.asarray(P0, dtype=float)
+            y[[k + j for j in filt]] = np.asarray(tau0, dtype=float) - tau_c
+        if desired:
+            y[[k + j for j in desired]] = q0[list(m.module.LAW_Q)]
+        if est and P0 is not None:
+            y[[k + j for j in est]] = np.asarray(P0, dtype=float)
         return y
 
     # -- one state: the adaptive integrator's hot path -------------------------------------

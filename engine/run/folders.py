@@ -35,7 +35,7 @@ folder at, inside or containing the installed ``bhq`` packages' own source folde
 (``bhq``, ``bhq.codegen``, ``bhq.generated``, ``bhq.engine``, ``bhq.cli``, found from the
 import system, so the project's source tree and an installed ``site-packages`` alike).
 The check is made before any work (:func:`check_output`, called by ``bhq sim``, ``bhq
-sweep`` and ``bhq paper`` through :func:`~bhq.engine.run.outputs.check_writable`) and again
+sweep`` and ``bhq paper`` through :func:`check_writable`) and again
 under the lock just before the swap, since the folder may have changed meanwhile.  A symbolic
 link as the output folder is followed: the folder it points to is checked and replaced,
 the link stays.
@@ -65,10 +65,12 @@ import signal
 import stat
 import tempfile
 from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bhq.engine.run.outputs import check_writable, render_outputs
+from bhq.engine.config import SETTINGS, SimConfig, to_toml
+from bhq.engine.run.outputs import render_outputs
 from bhq.errors import BhqError
 
 __all__ = [
@@ -96,15 +98,24 @@ _PACKAGES = ("bhq", "bhq.codegen", "bhq.generated", "bhq.engine", "bhq.cli")
 
 
 def path_slug(name: str) -> str:
-    """A file-name-safe slug of a path name or formula (``x**2/25 - 1`` → ``x2-25-1``)."""
+    """A file-name-safe slug of a path name or formula (``x**2/25 - 1`` → ``x2-25-1``).
+
+    Parameters
+    ----------
+    name : str
+        The name or formula.
+
+    Returns
+    -------
+    str
+        At most 40 characters of letters, digits, ``.`` and ``-`` (``path`` if none).
+    """
     slug = re.sub(r"[^A-Za-z0-9.]+", "-", name).strip("-.").lower()
     slug = re.sub(r"-{2,}", "-", slug)[:40].strip("-.")
     return slug or "path"
 
 
-def _non_defaults(cfg: Any) -> dict[str, Any]:
-    from bhq.engine.config import SETTINGS, SimConfig
-
+def _non_defaults(cfg: SimConfig) -> dict[str, Any]:
     base = SimConfig()
     skip = {"path", "controller", "out", "plot", "animate", "model"}
     return {
@@ -114,8 +125,23 @@ def _non_defaults(cfg: Any) -> dict[str, Any]:
     }
 
 
-def default_run_dir(cfg: Any, model: Any, root: str | Path = "out") -> Path:
-    """``<root>/<path>-<controller>[-<model>][-<hash>]`` (see the module docstring)."""
+def default_run_dir(cfg: SimConfig, model: Any, root: str | Path = "out") -> Path:
+    """``<root>/<path>-<controller>[-<model>][-<hash>]`` (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The run's configuration.
+    model : Model
+        Its model (for the default controller and the name).
+    root : str or Path
+        The folder of the run folders.
+
+    Returns
+    -------
+    Path
+        The run's default folder.
+    """
     from bhq.engine.tasks.paths import builtin_names
 
     controller = cfg.controller or model.default_controller
@@ -175,7 +201,13 @@ def _uninterrupted() -> Iterator[None]:
 
 def current_umask() -> int:
     """The process's umask (read by setting it and putting it back at once): the modes a
-    file bhq creates itself (mkstemp's are 0600, mkdtemp's 0700) are given from it."""
+    file bhq creates itself (mkstemp's are 0600, mkdtemp's 0700) are given from it.
+
+    Returns
+    -------
+    int
+        The umask.
+    """
     mask = os.umask(0)
     os.umask(mask)
     return mask
@@ -184,7 +216,18 @@ def current_umask() -> int:
 def output_kind(folder: str | Path) -> str | None:
     """The kind (a key of :data:`KINDS`) in ``folder``'s marker, or ``None``: no marker, or
     one that is not a regular file (a symbolic link is not followed: a link to another
-    folder's marker proves nothing about this one), unreadable, or not bhq's JSON."""
+    folder's marker proves nothing about this one), unreadable, or not bhq's JSON.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The folder.
+
+    Returns
+    -------
+    str or None
+        ``run``, ``sweep``, ``paper`` or None.
+    """
     p = Path(folder) / MARKER
     try:
         st = os.lstat(p)
@@ -267,6 +310,18 @@ def check_output(out: str | Path, kind: str | None = "run") -> None:
     carries bhq's marker of that kind; and it is neither the current folder nor one that
     contains it, nor at, inside or containing one of bhq's own source folders.  ``out``
     under a regular file is left to the caller's own check (it cannot be created).
+
+    Parameters
+    ----------
+    out : str or Path
+        The output folder.
+    kind : str or None
+        ``run``, ``sweep``, ``paper``, or None (any kind).
+
+    Raises
+    ------
+    BhqError
+        One line naming the folder and why bhq may not replace it.
     """
     if kind is not None and kind not in KINDS:
         raise ValueError(f"unknown kind of output folder {kind!r}")
@@ -307,6 +362,46 @@ def check_output(out: str | Path, kind: str | None = "run") -> None:
     )
 
 
+def check_writable(outdir: str | Path, kind: str | None = None) -> None:
+    """Raise :class:`BhqError` if the output folder ``outdir`` cannot be written, or is not
+    bhq's to replace as a folder of ``kind`` (``"run"``, ``"sweep"``, ``"paper"``; ``None``:
+    of any kind) — :func:`check_output`.  Nothing is changed.
+
+    Checked before a run (so that nothing is computed in vain).  A run folder is written
+    as a sibling temporary folder and renamed into place, so what must be writable is the
+    nearest existing ancestor of its parent: it is probed by creating and removing an
+    empty temporary folder there (permissions alone do not tell, e.g. under /proc).
+
+    Parameters
+    ----------
+    outdir : str or Path
+        The output folder.
+    kind : str or None
+        ``run``, ``sweep``, ``paper``, or None (any kind).
+
+    Raises
+    ------
+    BhqError
+        One line: not bhq's to replace, or not creatable.
+    """
+    check_output(outdir, kind)
+    p = Path(outdir)
+    anc = Path(os.path.realpath(p)).parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise BhqError(
+            f"cannot create output directory {str(p)!r}: {str(anc)!r} is not a directory"
+        )
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".bhq-probe-", dir=anc))
+    except OSError as exc:
+        raise BhqError(
+            f"cannot create output directory {str(p)!r}: {str(anc)!r} is not writable "
+            f"({exc.strerror or exc})"
+        ) from None
+
+
 def write_folder(out: str | Path, files: Mapping[str, Any], *, kind: str = "run") -> list[Path]:
     """Replace the folder ``out`` by one holding exactly ``files`` (name → bytes, or a
     function that writes the file at the path it is given: a file too big to hold in
@@ -316,6 +411,15 @@ def write_folder(out: str | Path, files: Mapping[str, Any], *, kind: str = "run"
     anything is written and again under the lock just before the swap; whatever fails (a
     full disk, a refusal, a signal), the previous folder stays as it was and no temporary
     folder is left.  Files are created with the umask's modes.
+
+    Parameters
+    ----------
+    out : str or Path
+        The output folder.
+    files : mapping
+        File name → bytes, or a function writing the file at the path it is given.
+    kind : str
+        ``run``, ``sweep`` or ``paper`` (the marker's).
 
     Returns
     -------
@@ -332,46 +436,69 @@ def write_folder(out: str | Path, files: Mapping[str, Any], *, kind: str = "run"
     if MARKER in files:
         raise ValueError(f"{MARKER} is bhq's marker, written by write_folder itself")
     out = Path(out)
-    target = _target(out)
-    parent = target.parent
-    tmp: Path | None = None
-    old: Path | None = None
+    staging = _Staging(_target(out))
     try:
         check_output(out, kind)
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
-        os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes it 0700
-        for name, data in files.items():
-            if callable(data):
-                data(tmp / name)
-            else:
-                (tmp / name).write_bytes(data)
-        (tmp / MARKER).write_bytes(_marker(kind))
-        with _uninterrupted(), _locked(parent):
+        staging.target.parent.mkdir(parents=True, exist_ok=True)
+        staging.fill(files, kind)
+        with _uninterrupted(), _locked(staging.target.parent):
             check_output(out, kind)  # the folder may have changed while the files were written
-            if target.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
-                os.rmdir(old)
-                os.rename(target, old)
-            try:
-                os.rename(tmp, target)
-            except OSError:
-                if old is not None:  # put the previous run back before giving up
-                    os.rename(old, target)
-                    old = None
-                raise
-            tmp = None
+            staging.swap()
     except OSError as exc:
         raise BhqError(
             f"cannot write to output directory {str(out)!r}: {exc.strerror or exc}"
         ) from None
     finally:
         with _uninterrupted():
-            if tmp is not None:
-                shutil.rmtree(tmp, ignore_errors=True)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
+            staging.clean()
     return [out / name for name in files]
+
+
+@dataclass
+class _Staging:
+    """The temporary folders of one :func:`write_folder`: the new folder being filled
+    (``tmp``) and, during the swap, the previous one renamed aside (``old``)."""
+
+    target: Path
+    tmp: Path | None = None
+    old: Path | None = None
+
+    def fill(self, files: Mapping[str, Any], kind: str) -> None:
+        """Make the temporary folder beside the target (the umask's mode) and write
+        ``files`` and the marker into it."""
+        parent = self.target.parent
+        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-", dir=parent))
+        os.chmod(self.tmp, 0o777 & ~current_umask())  # mkdtemp makes it 0700
+        for name, data in files.items():
+            if callable(data):
+                data(self.tmp / name)
+            else:
+                (self.tmp / name).write_bytes(data)
+        (self.tmp / MARKER).write_bytes(_marker(kind))
+
+    def swap(self) -> None:
+        """Rename the previous folder aside and the new one into place (the previous one
+        put back if that fails)."""
+        parent = self.target.parent
+        if self.target.exists():
+            self.old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.old-", dir=parent))
+            os.rmdir(self.old)
+            os.rename(self.target, self.old)
+        try:
+            os.rename(self.tmp, self.target)
+        except OSError:
+            if self.old is not None:  # put the previous run back before giving up
+                os.rename(self.old, self.target)
+                self.old = None
+            raise
+        self.tmp = None
+
+    def clean(self) -> None:
+        """Remove what is left: a temporary folder not swapped in, the previous folder."""
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+        if self.old is not None:
+            shutil.rmtree(self.old, ignore_errors=True)
 
 
 def write_run(
@@ -385,16 +512,35 @@ def write_run(
     marked as a run folder (:func:`write_folder` with ``kind="run"``: ``out`` must be absent,
     empty or a run folder of bhq's, else :class:`BhqError` and nothing changes).
 
-    ``worker``: a :class:`bhq.engine.figures.worker.FigureWorker` that draws the figures while
-    the data files are rendered here (default: drawn here).
+    Parameters
+    ----------
+    res : SimResult
+        The run.
+    out : str or Path
+        Its folder.
+    command : list of str, optional
+        The command line, for ``command.txt``.
+    plot : bool
+        Draw the figures.
+    worker : FigureWorker, optional
+        A :class:`bhq.engine.figures.worker.FigureWorker` that draws the figures while the
+        data files are rendered here (default: drawn here).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+
+    Raises
+    ------
+    BhqError
+        ``out`` is not bhq's to replace, or cannot be written (nothing changes).
     """
     import shlex
 
-    from bhq.engine.config import to_toml
-
     data, names = None, []
     if plot:
-        from bhq.engine.figures.plots import figure_data, figure_names
+        from bhq.engine.figures.data import figure_data, figure_names
 
         data = figure_data(res)
         names = figure_names(data)
@@ -403,7 +549,7 @@ def write_run(
                 worker.submit(n, "run", (data, [n]))
     files = dict(render_outputs(res))
     if plot:
-        from bhq.engine.figures.plots import render_run
+        from bhq.engine.figures.run import render_run
 
         if worker is None:
             files.update(render_run(data))

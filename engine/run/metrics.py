@@ -6,21 +6,18 @@ from typing import Any
 
 import numpy as np
 
+from bhq.engine.config import SimConfig, gain_value, smoothing_setting
+from bhq.engine.model.loop import OPEN_LOOP
 from bhq.engine.run.result import SimResult
+from bhq.engine.tasks.task import CONVERGENCE_DISTANCE, CONVERGENCE_FRACTION
 
 __all__ = [
     "compute_metrics",
     "converged",
     "saturation_metrics",
-    "CONVERGENCE_FRACTION",
-    "CONVERGENCE_DISTANCE",
+    "not_converged",
+    "run_metrics",
 ]
-
-#: A path-following run has converged when |e_p(t_end)| ≤ this fraction of |e_p(0)| …
-CONVERGENCE_FRACTION = 1e-2
-#: … or its distance to the path, |e_p|/|∇f|, is at most this (m): the criterion for a start
-#: on (or very near) the path.
-CONVERGENCE_DISTANCE = 1e-3
 
 
 def _total_variation(tau: np.ndarray) -> float | None:
@@ -42,6 +39,16 @@ def converged(res: SimResult) -> bool:
     for a path made of pieces the last segment must be reached and the criterion holds
     from the entry into it; a trajectory within 1 mm (or 1 % of its start) at the end; a
     goal within its tolerances.
+
+    Parameters
+    ----------
+    res : SimResult
+        The run.
+
+    Returns
+    -------
+    bool
+        The run converged.
     """
     if getattr(res, "state", None) is not None:
         Y = res.q
@@ -68,6 +75,20 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
     ``singular_times``, ``torque_total_variation`` (Σ‖Δτ‖₁ over the output samples),
     ``wall_time_integration``, ``rhs_evaluations``, ``steps``, ``status``, ``message``,
     ``t_stop``, ``beta_stop``, ``distance_travelled``.
+
+    Parameters
+    ----------
+    res : SimResult
+        The run.
+    model : Model
+        Its model (the generated constraint matrix A).
+    p_plant : ndarray
+        The plant's parameter vector.
+
+    Returns
+    -------
+    dict
+        The metrics, in ``metrics.json`` order.
     """
     t, e = res.t, res.e_p
     ae = np.abs(e)
@@ -112,6 +133,20 @@ def saturation_metrics(tau: np.ndarray, limit: float, names: tuple[str, ...]) ->
     ``motor_saturation``: per input, the fraction of the output samples (``dt_out`` apart) at
     which |τ| is at the limit (within 1e-9 of it, relative); ``max_abs_tau_per_input``: per
     input, max |τ| (N m); ``torque_limit``: the limit (N m).
+
+    Parameters
+    ----------
+    tau : ndarray (N, n_u)
+        The torques on the output grid.
+    limit : float
+        The saturation (N m).
+    names : tuple of str
+        The inputs' names.
+
+    Returns
+    -------
+    dict
+        The three entries.
     """
     ok = np.isfinite(tau).all(axis=1)
     t = np.abs(tau[ok])
@@ -124,3 +159,124 @@ def saturation_metrics(tau: np.ndarray, limit: float, names: tuple[str, ...]) ->
             u: (float(t[:, j].max()) if t.size else None) for j, u in enumerate(names)
         },
     }
+
+
+def not_converged(res: SimResult, cfg: SimConfig) -> str:
+    """The one-line message of a run that ended without converging (by task).
+
+    Parameters
+    ----------
+    res : SimResult
+        The run, with its metrics.
+    cfg : SimConfig
+        Its configuration.
+
+    Returns
+    -------
+    str
+        What did not converge, from what to what, and the criterion.
+    """
+    kind = res.task.kind if res.task is not None else "path"
+    mt = res.metrics
+    if kind == "trajectory":
+        return (
+            f"did not converge: the position error went from {abs(res.e_p[0]):.3g} m to "
+            f"{abs(res.e_p[-1]):.3g} m in {cfg.t_end:g} s (converged: at most 1 mm, or 1 % "
+            "of its start, at the end)"
+        )
+    if kind == "goal":
+        return _goal_not_reached(mt, cfg.t_end)
+    segs = mt.get("segments")
+    if segs:
+        k = mt["segment_final"]
+        s = segs[k]
+        return (
+            f"did not converge on segment {k + 1} of {len(segs)} ({s['formula']}): |e_p| went "
+            f"from {abs(s['e_p_enter'] or 0):.3g} on entry to {abs(res.e_p[-1]):.3g} by "
+            f"t = {cfg.t_end:g} s (converged: |e_p| <= 1 % of its entry value, or within 1 mm)"
+        )
+    return (
+        f"did not converge: |e_p| went from {abs(res.e_p[0]):.3g} to {abs(res.e_p[-1]):.3g} "
+        f"in {cfg.t_end:g} s (converged: |e_p| <= 1 % of its start, or within 1 mm of the path)"
+    )
+
+
+def _goal_not_reached(mt: dict[str, Any], t_end: float) -> str:
+    plans = mt.get("plans") or []
+    need = max((p["t_check"] for p in plans), default=0.0)
+    att = mt.get("final_attitude_error_deg")
+    att_txt = f", attitude error {att:.3g} deg" if att is not None else ""
+    hint = f"; the plan needs t_end >= {need:.4g} s" if need > t_end else ""
+    return (
+        f"did not reach the goal: position error {mt['final_position_error']:.3g} m"
+        f"{att_txt} at t = {t_end:g} s (tolerances {mt['tolerance_position']:g} m"
+        + (f", {mt['tolerance_attitude_deg']:g} deg" if att is not None else "")
+        + f"){hint}"
+    )
+
+
+def run_metrics(cfg: SimConfig, built: Any, res: SimResult, info: dict[str, Any]) -> dict[str, Any]:
+    """What ``metrics.json`` records of the run besides its measures: the task, the
+    controller, the model and its parameters, and what the loop's law has (by what it is,
+    never by its name): a torque filter's mode, a saturation's use, a smoothing setting,
+    adaptive estimates P̂ against the plant's P, the set-valued scheme's steps.
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+    built : bhq.engine.run.simulate.Built
+        The run's parts (model, loop, parameter vectors).
+    res : SimResult
+        The run.
+    info : dict
+        The set-valued scheme's info (empty for the adaptive solver).
+
+    Returns
+    -------
+    dict
+        The entries, in ``metrics.json`` order.
+    """
+    m, loop = built.model, built.loop
+    task = loop.task
+    closed = loop.controller != OPEN_LOOP
+    out: dict[str, Any] = {
+        "task": task.kind,
+        "path": task.name,
+        "formula": task.formula,
+        "controller": loop.controller,
+        "model": m.name,
+        "model_spec": cfg.model,
+        "model_origin": m.origin,
+        "torque": cfg.torque if closed and loop.states_of("filter") else None,
+        "disturbance": cfg.disturbance,
+        "controller_parameters": dict(zip(m.parameter_names, built.pc.tolist(), strict=True)),
+        "plant_parameters": dict(zip(m.parameter_names, built.pp.tolist(), strict=True)),
+        "inputs": cfg.inputs,
+    }
+    if closed and "tau_sat" in m.gains(loop.controller):
+        # a saturating law: its limit is the setting of its gain tau_sat
+        out.update(saturation_metrics(res.tau, gain_value(cfg, "tau_sat"), m.input_names))
+    if task.kind == "trajectory":
+        out["trajectory"] = task.name
+    elif task.kind == "goal":
+        out["goal_spec"] = task.goal.text
+    smoothing = smoothing_setting(loop.scheme) if closed else None
+    if smoothing is not None:
+        out[smoothing] = getattr(cfg, smoothing)
+    est = loop.states_of("estimates") if closed else []
+    if est:
+        P_true = m.P(built.pp)
+        out.update(
+            {
+                "P_names": list(m.module.P_NAMES),
+                "P_true_plant": P_true.tolist(),
+                "P_hat_final": res.xc[-1, est].tolist(),
+                "max_abs_P_hat": float(np.max(np.abs(res.xc[:, est]))),
+            }
+        )
+    if info:
+        step = loop.scheme["settings"]
+        out["integrator_h"] = getattr(cfg, step["step"])
+        out["integrator_h_reach"] = getattr(cfg, step["step_reach"])
+    return out

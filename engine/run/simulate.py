@@ -2,33 +2,36 @@
 
 The library entry of ``bhq sim``::
 
-    from bhq.engine import SimConfig
-    from bhq.engine import run_sim
+    from bhq.engine import SimConfig, run_sim
     res = run_sim(SimConfig(path="circle", controller="pd", model="paper", t_end=30.0,
                             plant={"m": 2.4}, disturbance="sin:5:1"))
     res.status, res.metrics["final_abs_e_p"], res.q[-1]
 
-Integrators: the adaptive SciPy solver of :mod:`bhq.engine.integrate.adaptive` for every smooth
-loop (DOP853; Radau for the SMC's boundary layer), and for the SMC with the exact sgn the
-set-valued implicit Euler of :mod:`bhq.engine.integrate.setvalued` on a batch of one — the same
-code as ``bhq sweep``'s.
+Integrators: what the loop's law asks for (``loop.scheme``, :mod:`bhq.engine.model.schemes`):
+the adaptive solver of :mod:`bhq.engine.integrate.adaptive` for every smooth or stiff loop
+(DOP853; LSODA for a stiff one; Radau for a set-valued law smoothed by a boundary layer),
+and for a set-valued law with its exact sgn the set-valued implicit Euler of
+:mod:`bhq.engine.integrate.setvalued` on a batch of one — the same code as ``bhq sweep``'s.
+The backend (NumPy, numba, or the compiled drivers interpreted) is chosen once, here, and
+passed down.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from bhq.engine.config import gain_vector, resolve_method, validate
+from bhq.engine.config import SimConfig, check_run_method, gain_vector, validate
 from bhq.engine.integrate.adaptive import AdaptiveSettings, Integration, integrate_adaptive
 from bhq.engine.model.disturbance import parse_disturbance
 from bhq.engine.model.load import Model, load_model
 from bhq.engine.model.loop import OPEN_LOOP, Loop, check_controller
-from bhq.engine.run.metrics import compute_metrics
+from bhq.engine.model.schemes import SET_VALUED, set_valued_laws
+from bhq.engine.run.metrics import compute_metrics, not_converged, run_metrics
 from bhq.engine.run.result import SimResult
 from bhq.engine.tasks.paths import PathFunction
 from bhq.engine.tasks.task import PathTask, Task, kind_of, make_task, tasks_key
@@ -42,16 +45,21 @@ _DEADLINE: float | None = None
 
 
 def last_deadline() -> float | None:
-    """The wall-clock deadline of the last run of this process (``time.monotonic()``), or
-    None if it had none (or no run was made)."""
+    """The wall-clock deadline of the last run of this process.
+
+    Returns
+    -------
+    float or None
+        A ``time.monotonic()`` value, or None if the run had none (or no run was made).
+    """
     return _DEADLINE
 
 
 @dataclass
 class Built:
-    """Everything a run is made of."""
+    """Everything a run is made of (``method``: the run's integrator, for ``bhq sim``)."""
 
-    cfg: Any
+    cfg: SimConfig
     model: Model
     path: PathFunction | None
     loop: Loop
@@ -59,12 +67,26 @@ class Built:
     pc: np.ndarray
     pp: np.ndarray
     task: Task | None = None
+    method: str | None = None
 
 
-def controller_of(cfg: Any, model: Model) -> str:
+def controller_of(cfg: SimConfig, model: Model) -> str:
     """The run's controller: ``cfg.controller``, or else the model's default if it has a
     closed loop for the run's task (generated ``TASKS``), or else the first that has one
-    (bhq1's default, the pendulum controller, follows paths only)."""
+    (bhq1's default, the pendulum controller, follows paths only).
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+    model : Model
+        The loaded model.
+
+    Returns
+    -------
+    str
+        A controller name (or :data:`~bhq.engine.model.loop.OPEN_LOOP`).
+    """
     if cfg.controller:
         return cfg.controller
     kind = tasks_key(kind_of(cfg))
@@ -76,7 +98,7 @@ def controller_of(cfg: Any, model: Model) -> str:
     )
 
 
-def _vector(cfg: Any, key: str, n: int, names: tuple[str, ...]) -> np.ndarray | None:
+def _vector(cfg: SimConfig, key: str, n: int, names: tuple[str, ...]) -> np.ndarray | None:
     val = getattr(cfg, key)
     if val is None:
         return None
@@ -85,7 +107,7 @@ def _vector(cfg: Any, key: str, n: int, names: tuple[str, ...]) -> np.ndarray | 
     return np.asarray(val, dtype=float)
 
 
-def _start_checks(cfg: Any, model: Model, path: PathFunction, q0: np.ndarray) -> None:
+def _start_checks(cfg: SimConfig, model: Model, path: PathFunction, q0: np.ndarray) -> None:
     """The path is defined at the start and the start is not on the law's singular set."""
     with np.errstate(all="ignore"):
         fv0 = np.asarray(path(q0[:2]), dtype=float)
@@ -110,17 +132,50 @@ def _start_checks(cfg: Any, model: Model, path: PathFunction, q0: np.ndarray) ->
         )
 
 
+def _inputs(cfg: SimConfig, model: Model, controller: str) -> Any:
+    """The open loop's inputs as functions of t (None for a closed loop)."""
+    if controller == OPEN_LOOP:
+        if cfg.inputs is None:
+            raise BhqError(
+                f"--controller {OPEN_LOOP} needs --inputs: {model.n_u} formulas in t, one per "
+                f"input ({', '.join(model.input_names)})"
+            )
+        from bhq.engine.ondemand import time_functions
+
+        return time_functions(cfg.inputs, model.n_u)
+    if cfg.inputs is not None:
+        raise BhqError(f"--inputs is for --controller {OPEN_LOOP}, not {controller}")
+    return None
+
+
 def build(
-    cfg: Any, *, model: Model | None = None, quiet: bool = False, command: str = "sim"
+    cfg: SimConfig, *, model: Model | None = None, quiet: bool = False, command: str = "sim"
 ) -> Built:
     """Assemble model, path, loop and initial state of a run (validates ``cfg``).
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The run.
+    model : Model, optional
+        An already loaded model (else ``cfg.model`` is loaded).
+    quiet : bool
+        No notice when a model file is generated on first use.
+    command : str
+        ``sim``: also the integrator, checked against the loop's scheme (``Built.method``).
+
+    Returns
+    -------
+    Built
+        The run's parts.
 
     Raises
     ------
     BhqError
         Invalid configuration, unknown model, path or parameter, a controller the model
-        does not carry, vectors of the wrong length for the model, a rejected formula, or
-        a start on the singular set of the law (or off the formula's domain).
+        does not carry, vectors of the wrong length for the model, a rejected formula, a
+        start on the singular set of the law (or off the formula's domain), or a method
+        that cannot integrate the loop.
     """
     validate(cfg, command)
     model = model or load_model(cfg.model, quiet=quiet, time_limit=cfg.derive_time_limit)
@@ -135,82 +190,136 @@ def build(
     v0 = _vector(cfg, "v0", model.n_v, model.v_names)
     tau0 = _vector(cfg, "tau0", model.n_u, model.input_names)
     P0 = _vector(cfg, "P0", len(model.module.P_NAMES), tuple(model.module.P_NAMES))
-    inputs = None
-    if controller == OPEN_LOOP:
-        if cfg.inputs is None:
-            raise BhqError(
-                f"--controller {OPEN_LOOP} needs --inputs: {model.n_u} formulas in t, one per "
-                f"input ({', '.join(model.input_names)})"
-            )
-        from bhq.engine.ondemand import time_functions
-
-        inputs = time_functions(cfg.inputs, model.n_u)
-    elif cfg.inputs is not None:
-        raise BhqError(f"--inputs is for --controller {OPEN_LOOP}, not {controller}")
+    inputs = _inputs(cfg, model, controller)
     if controller != OPEN_LOOP and path is not None:
         _start_checks(cfg, model, path, q0)
     g = gain_vector(cfg, model.gains(controller)) if controller != OPEN_LOOP else []
     dist = parse_disturbance(cfg.disturbance)
     dist.channels(model.n_u)  # checks the number of values against the model's inputs
     loop = Loop(model, controller, path, g, pc, pp, dist, inputs, task)
+    method = None
+    if command == "sim":
+        able = set_valued_laws(getattr(model.module, "SCHEMES", {}))
+        method = check_run_method(cfg, loop.scheme, controller, able)
     y0 = loop.initial_state(q0, v0, tau0 if cfg.torque == "filter" else None, P0)
-    return Built(cfg, model, path, loop, y0, pc, pp, task)
+    return Built(cfg, model, path, loop, y0, pc, pp, task, method)
+
+
+# == The integration ======================================================================
 
 
 def _integrate_setvalued(b: Built, progress, deadline, backend: str = "numpy"
-                         ) -> tuple[Integration, np.ndarray]:  # fmt: skip
-    """The SMC with the exact sgn: the batch scheme on one robot, resampled to the grid."""
+                         ) -> tuple[Integration, dict]:  # fmt: skip
+    """A set-valued law with its exact sgn: the batch scheme on one robot, resampled to the
+    output grid (its steps: the scheme's settings, ``smc_h`` and ``smc_h_reach``)."""
     from bhq.engine.integrate.robots import Bounds, Robots
     from bhq.engine.integrate.setvalued import integrate_smc
     from bhq.engine.integrate.stop import STATUS_NAMES
 
     cfg = b.cfg
+    step = b.loop.scheme["settings"]
     robots = Robots(b.pp[None, :], b.y0[None, :], np.zeros(1))
     bounds = Bounds(cfg.accel_max, cfg.v_max, cfg.tau_max)
     wall0 = time.perf_counter()
-    res = integrate_smc(
-        b.loop,
-        robots,
-        cfg.t_end,
-        cfg.smc_h,
-        cfg.smc_h_reach,
-        bounds,
-        progress,
-        True,
-        deadline,
-        backend=backend,
-    )
+    res = integrate_smc(b.loop, robots, cfg.t_end, getattr(cfg, step["step"]),
+                        getattr(cfg, step["step_reach"]), bounds, progress, True, deadline,
+                        backend=backend)  # fmt: skip
     wall = time.perf_counter() - wall0
-    rec = res.record
-    t_rec, Y_rec = rec["t"], rec["Y"]
     status = STATUS_NAMES[int(res.status[0])]
     if status == "ok" and "interrupted" in res.info:
         status = "interrupted"
     t_stop = float(res.t_stop[0]) if status != "ok" else cfg.t_end
-    n_out = int(math.floor(t_stop / cfg.dt_out + 1e-9))
-    t = np.arange(n_out + 1) * cfg.dt_out
+    t, Y, tau = _resampled(res.record, t_stop, status, cfg.dt_out, b.model.n_u)
+    integ = Integration(t, Y, status, _setvalued_message(res, status, t_stop, cfg.t_end),
+                        t_stop, [], res.n_rhs, res.n_steps, wall, SET_VALUED)  # fmt: skip
+    integ.tau = tau
+    integ.state = res.state
+    return integ, res.info
+
+
+def _resampled(rec: dict, t_stop: float, status: str, dt_out: float, n_u: int
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """The set-valued scheme's record on the output grid: the state interpolated, the
+    applied torque held over each step (a zero-order hold)."""
+    t_rec, Y_rec = rec["t"], rec["Y"]
+    n_out = int(math.floor(t_stop / dt_out + 1e-9))
+    t = np.arange(n_out + 1) * dt_out
     if t[-1] < t_rec[-1] and status != "ok":
         t = np.append(t, t_rec[-1])
     t = t[t <= t_rec[-1] * (1 + 1e-12)]
     Y = np.column_stack([np.interp(t, t_rec, Y_rec[:, j]) for j in range(Y_rec.shape[1])])
-    # The applied torque is held over each step (a zero-order hold).
     tau_rec = rec["tau"]
     k = np.clip(np.searchsorted(t_rec, t, side="right") - 1, 0, max(len(tau_rec) - 1, 0))
-    tau = tau_rec[k] if len(tau_rec) else np.full((t.size, b.model.n_u), np.nan)
+    tau = tau_rec[k] if len(tau_rec) else np.full((t.size, n_u), np.nan)
+    return t, Y, tau
+
+
+def _setvalued_message(res: Any, status: str, t_stop: float, t_end: float) -> str:
     from bhq.engine.integrate.stop import REASONS
 
-    message = f"reached t_end = {cfg.t_end:g} s"
     if status == "diverged":
         why = REASONS[int(res.reason[0])]
-        message = f"diverged in the step from t = {t_stop:.6g} s: {why}"
-    elif status == "interrupted":
-        message = f"stopped at t = {t_stop:.6g} s: the run's wall-clock limit was reached"
-    integ = Integration(
-        t, Y, status, message, t_stop, [], res.n_rhs, res.n_steps, wall, "set-valued"
-    )
-    integ.tau = tau
-    integ.state = res.state
-    return integ, res.info
+        return f"diverged in the step from t = {t_stop:.6g} s: {why}"
+    if status == "interrupted":
+        return f"stopped at t = {t_stop:.6g} s: the run's wall-clock limit was reached"
+    return f"reached t_end = {t_end:g} s"
+
+
+def _backend(b: Built, deadline: float | None) -> str:
+    """The run's backend, chosen once and passed down
+    (:func:`bhq.engine.integrate.compiled.backend.choose_backend`): the set-valued scheme and
+    DOP853 may run compiled (numba) or, for a short set-valued run, interpreted
+    (``python``) where it ends well within the run's deadline (the interpreted kernel
+    cannot look at the clock); everything else on NumPy.  A single run's progress bar does
+    not change it (the adaptive driver draws it step by step, compiled DOP853 too; the
+    set-valued kernels run whole, without one)."""
+    from bhq.engine.integrate.compiled.backend import choose_backend
+    from bhq.engine.integrate.setvalued import interpreted_fits
+
+    cfg = b.cfg
+    backend = choose_backend(b.loop, cfg.backend, sweep=False, method=b.method,
+                             t_end=cfg.t_end, min_t=cfg.backend_min_t, progress=False,
+                             record=True)  # fmt: skip
+    if backend == "python":
+        step = getattr(cfg, b.loop.scheme["settings"]["step"])
+        if not interpreted_fits(deadline, cfg.t_end / step):
+            backend = "numpy"  # too long to run without looking at the clock
+    return backend
+
+
+def _integrate(b: Built, backend: str, progress: bool | None, deadline: float | None
+               ) -> tuple[Integration, dict, str]:  # fmt: skip
+    """Integrate the built run with its method on ``backend``: the integration, the
+    set-valued scheme's info (empty for the adaptive solver) and the backend that ran."""
+    from bhq.engine.run.progress import Progress
+
+    method = b.method
+    if method not in (SET_VALUED, "DOP853", "Radau"):  # bhq's own: no SciPy
+        import scipy.integrate  # noqa: F401  (a one-time import is not the run's time)
+    # The compiled (or interpreted) set-valued driver runs the whole integration at once
+    # (no progress to show); the compiled DOP853 is driven step by step from here.
+    whole = backend in ("numba", "python") and method == SET_VALUED
+    bar = Progress(b.cfg.t_end, enabled=False if whole else progress)
+    info: dict[str, Any] = {}
+    try:
+        if method == SET_VALUED:
+            integ, info = _integrate_setvalued(
+                b, bar.update if bar.enabled else None, deadline, backend
+            )
+            backend = info.get("backend", "numpy")
+        else:
+            st = AdaptiveSettings.of(b.cfg, method, backend=backend)
+            integ = integrate_adaptive(
+                b.loop, b.y0, st, bar.update if bar.enabled else None, deadline
+            )
+    except ValueError as exc:
+        raise BhqError(str(exc)) from None
+    finally:
+        bar.close()
+    return integ, info, backend
+
+
+# == The records ==========================================================================
 
 
 def _lock_message(model: Model, t_stop: float, beta: float, accel_max: float) -> str:
@@ -221,7 +330,58 @@ def _lock_message(model: Model, t_stop: float, beta: float, accel_max: float) ->
     )
 
 
-def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None = None,
+def _end_message(b: Built, integ: Integration, beta_stop: float, limit: float | None) -> str:
+    """The run's one-line message: the integrator's, or a gimbal lock or the deadline."""
+    cfg = b.cfg
+    if integ.status == "gimbal_lock":
+        return _lock_message(b.model, integ.t_stop, beta_stop, cfg.accel_max)
+    if integ.status == "interrupted":
+        return (
+            f"stopped at t = {integ.t_stop:.6g} s of t_end = {cfg.t_end:g} s: the wall-clock "
+            + (
+                f"limit time_limit = {limit:g} s was reached (raise it with --time-limit SECONDS)"
+                if limit is not None
+                else "deadline was reached"
+            )
+            + "; the data end there"
+        )
+    return integ.message
+
+
+def _result(b: Built, integ: Integration, limit: float | None) -> SimResult:
+    """The run's records on the output grid (before its metrics)."""
+    cfg, m, loop = b.cfg, b.model, b.loop
+    state = integ.state
+    if loop.controller == OPEN_LOOP or state is None:
+        rec = loop.evaluate(integ.t, integ.Y)
+        extra_task: dict[str, np.ndarray] = {}
+    else:
+        inp = state.inputs_along(integ.t, integ.Y)
+        rec = loop.evaluate(integ.t, integ.Y, inp=inp)
+        extra_task = state.extra(integ.t, integ.Y, inp)
+    q = integ.Y[:, : m.n_q]
+    tau = integ.tau if integ.tau is not None else rec.get("tau")
+    if tau is None or loop.kinematic:
+        tau = np.full((integ.t.size, m.n_u), np.nan)
+    xc = integ.Y[:, m.n_q + m.n_v :] if loop.dynamic else np.zeros((integ.t.size, 0))
+    beta_stop = float(q[-1, 2])
+    extra = {"s": rec["s"]} if "s" in rec else {}
+    extra.update(extra_task)
+    return SimResult(
+        t=integ.t, q=q, v=loop.velocities(integ.Y, rec["vc"]), xc=xc, tau=tau, vc=rec["vc"],
+        e_p=rec["e_p"], den=rec["den"], status=integ.status,
+        message=_end_message(b, integ, beta_stop, limit),
+        t_stop=integ.t_stop, beta_stop=beta_stop, singular_times=integ.singular_times,
+        nfev=integ.nfev, n_steps=integ.n_steps, wall_time=integ.wall_time,
+        names={"q": m.q_names, "v": m.v_names, "inputs": m.input_names,
+               "states": loop.state_names, "vc": m.law_names},
+        dynamic=loop.dynamic,
+        settings={"method": integ.method, "rtol": cfg.rtol, "atol": cfg.atol, "max_step": cfg.max_step},
+        extra=extra, path=b.path, config=cfg, task=loop.task, state=state,
+    )  # fmt: skip
+
+
+def run_sim(cfg: SimConfig, *, progress: bool | None = False, deadline: float | None = None,
             model: Model | None = None) -> SimResult:  # fmt: skip
     """Run one simulation; return the :class:`bhq.engine.run.result.SimResult` with its metrics.
 
@@ -237,13 +397,16 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     model : Model, optional
         An already loaded model (else ``cfg.model`` is loaded).
 
+    Returns
+    -------
+    SimResult
+        The run's records, status and ``metrics``.
+
     Raises
     ------
     BhqError
         Bad input (see :func:`build`).
     """
-    from bhq.engine.run.progress import Progress
-
     # The run's wall-clock bound counts from here: set-up (formulas compiled, the loop
     # built) is inside it, not only the integration.
     limit = getattr(cfg, "time_limit", None) if deadline is None else None
@@ -252,163 +415,12 @@ def run_sim(cfg: Any, *, progress: bool | None = False, deadline: float | None =
     global _DEADLINE
     _DEADLINE = deadline
     b = build(cfg, model=model)
-    m, loop = b.model, b.loop
-    method = resolve_method(replace(cfg, controller=loop.controller)) if loop.controller != OPEN_LOOP else (
-        cfg.method if cfg.method not in ("auto", "set-valued") else "DOP853"
-    )  # fmt: skip
-    if method not in ("set-valued", "DOP853", "Radau"):  # bhq's own: no SciPy
-        import scipy.integrate  # noqa: F401  (a one-time import is not the run's time)
-    from bhq.engine.integrate.compiled import resolve_sim
-
-    backend = resolve_sim(cfg, method, loop)
-    if backend == "python":
-        from bhq.engine.integrate.setvalued import interpreted_fits
-
-        if not interpreted_fits(deadline, cfg.t_end / cfg.smc_h):
-            backend = "numpy"  # too long to run without looking at the clock
-    # The compiled (or interpreted) set-valued driver runs the whole integration at once
-    # (no progress to show); the compiled DOP853 is driven step by step from here.
-    whole = backend in ("numba", "python") and method == "set-valued"
-    bar = Progress(cfg.t_end, enabled=False if whole else progress)
-    info: dict[str, Any] = {}
-    try:
-        if method == "set-valued":
-            integ, info = _integrate_setvalued(
-                b, bar.update if bar.enabled else None, deadline, backend
-            )
-            backend = info.get("backend", "numpy")
-        else:
-            st = AdaptiveSettings.of(cfg, method, backend=backend)
-            integ = integrate_adaptive(
-                loop, b.y0, st, bar.update if bar.enabled else None, deadline
-            )
-    except ValueError as exc:
-        raise BhqError(str(exc)) from None
-    finally:
-        bar.close()
-    state = integ.state
-    if loop.controller == OPEN_LOOP or state is None:
-        rec = loop.evaluate(integ.t, integ.Y)
-        extra_task: dict[str, np.ndarray] = {}
-    else:
-        inp = state.inputs_along(integ.t, integ.Y)
-        rec = loop.evaluate(integ.t, integ.Y, inp=inp)
-        extra_task = state.extra(integ.t, integ.Y, inp)
-    q = integ.Y[:, : m.n_q]
-    tau = integ.tau if integ.tau is not None else rec.get("tau")
-    if tau is None or loop.kinematic:
-        tau = np.full((integ.t.size, m.n_u), np.nan)
-    xc = integ.Y[:, m.n_q + m.n_v :] if loop.dynamic else np.zeros((integ.t.size, 0))
-    beta_stop = float(q[-1, 2])
-    message = integ.message
-    if integ.status == "gimbal_lock":
-        message = _lock_message(m, integ.t_stop, beta_stop, cfg.accel_max)
-    elif integ.status == "interrupted":
-        message = (
-            f"stopped at t = {integ.t_stop:.6g} s of t_end = {cfg.t_end:g} s: the wall-clock "
-            + (
-                f"limit time_limit = {limit:g} s was reached (raise it with --time-limit SECONDS)"
-                if limit is not None
-                else "deadline was reached"
-            )
-            + "; the data end there"
-        )
-    extra = {"s": rec["s"]} if "s" in rec else {}
-    extra.update(extra_task)
-    res = SimResult(
-        t=integ.t, q=q, v=loop.velocities(integ.Y, rec["vc"]), xc=xc, tau=tau, vc=rec["vc"],
-        e_p=rec["e_p"], den=rec["den"], status=integ.status, message=message,
-        t_stop=integ.t_stop, beta_stop=beta_stop, singular_times=integ.singular_times,
-        nfev=integ.nfev, n_steps=integ.n_steps, wall_time=integ.wall_time,
-        names={"q": m.q_names, "v": m.v_names, "inputs": m.input_names,
-               "states": loop.state_names, "vc": m.law_names},
-        dynamic=loop.dynamic,
-        settings={"method": integ.method, "rtol": cfg.rtol, "atol": cfg.atol, "max_step": cfg.max_step},
-        extra=extra, path=b.path, config=cfg, task=loop.task, state=state,
-    )  # fmt: skip
-    res.metrics = compute_metrics(res, m, b.pp)
-    if res.status == "ok" and loop.controller != OPEN_LOOP and not res.metrics["converged"]:
+    integ, info, backend = _integrate(b, _backend(b, deadline), progress, deadline)
+    res = _result(b, integ, limit)
+    res.metrics = compute_metrics(res, b.model, b.pp)
+    if res.status == "ok" and b.loop.controller != OPEN_LOOP and not res.metrics["converged"]:
         res.status = res.metrics["status"] = "not_converged"
-        res.message = res.metrics["message"] = _not_converged(res, cfg)
-    res.metrics.update(_run_metrics(cfg, b, loop, res, info))
+        res.message = res.metrics["message"] = not_converged(res, cfg)
+    res.metrics.update(run_metrics(cfg, b, res, info))
     res.metrics["backend"] = backend  # which arithmetic ran: numpy, numba or python
     return res
-
-
-def _not_converged(res: SimResult, cfg: Any) -> str:
-    """The one-line message of a run that ended without converging (by task)."""
-    kind = res.task.kind if res.task is not None else "path"
-    mt = res.metrics
-    if kind == "trajectory":
-        return (
-            f"did not converge: the position error went from {abs(res.e_p[0]):.3g} m to "
-            f"{abs(res.e_p[-1]):.3g} m in {cfg.t_end:g} s (converged: at most 1 mm, or 1 % "
-            "of its start, at the end)"
-        )
-    if kind == "goal":
-        plans = mt.get("plans") or []
-        need = max((p["t_check"] for p in plans), default=0.0)
-        att = mt.get("final_attitude_error_deg")
-        att_txt = f", attitude error {att:.3g} deg" if att is not None else ""
-        hint = f"; the plan needs t_end >= {need:.4g} s" if need > cfg.t_end else ""
-        return (
-            f"did not reach the goal: position error {mt['final_position_error']:.3g} m"
-            f"{att_txt} at t = {cfg.t_end:g} s (tolerances {mt['tolerance_position']:g} m"
-            + (f", {mt['tolerance_attitude_deg']:g} deg" if att is not None else "")
-            + f"){hint}"
-        )
-    segs = mt.get("segments")
-    if segs:
-        k = mt["segment_final"]
-        s = segs[k]
-        return (
-            f"did not converge on segment {k + 1} of {len(segs)} ({s['formula']}): |e_p| went "
-            f"from {abs(s['e_p_enter'] or 0):.3g} on entry to {abs(res.e_p[-1]):.3g} by "
-            f"t = {cfg.t_end:g} s (converged: |e_p| <= 1 % of its entry value, or within 1 mm)"
-        )
-    return (
-        f"did not converge: |e_p| went from {abs(res.e_p[0]):.3g} to {abs(res.e_p[-1]):.3g} "
-        f"in {cfg.t_end:g} s (converged: |e_p| <= 1 % of its start, or within 1 mm of the path)"
-    )
-
-
-def _run_metrics(cfg: Any, b: Built, loop: Loop, res: SimResult, info: dict) -> dict[str, Any]:
-    m = b.model
-    task = loop.task
-    out: dict[str, Any] = {
-        "task": task.kind,
-        "path": task.name,
-        "formula": task.formula,
-        "controller": loop.controller,
-        "model": m.name,
-        "model_spec": cfg.model,
-        "model_origin": m.origin,
-        "torque": cfg.torque if loop.controller == "pd" else None,
-        "disturbance": cfg.disturbance,
-        "controller_parameters": dict(zip(m.parameter_names, b.pc.tolist(), strict=True)),
-        "plant_parameters": dict(zip(m.parameter_names, b.pp.tolist(), strict=True)),
-        "inputs": cfg.inputs,
-    }
-    if loop.controller != OPEN_LOOP and "tau_sat" in m.gains(loop.controller):
-        from bhq.engine.run.metrics import saturation_metrics
-
-        out.update(saturation_metrics(res.tau, cfg.torque_limit, m.input_names))
-    if task.kind == "trajectory":
-        out["trajectory"] = task.name
-    elif task.kind == "goal":
-        out["goal_spec"] = task.goal.text
-    if loop.controller == "smc":
-        P_true = m.P(b.pp)
-        out.update(
-            {
-                "boundary_layer": cfg.boundary_layer,
-                "P_names": list(m.module.P_NAMES),
-                "P_true_plant": P_true.tolist(),
-                "P_hat_final": res.xc[-1, 2:].tolist(),
-                "max_abs_P_hat": float(np.max(np.abs(res.xc[:, 2:]))),
-            }
-        )
-        if info:
-            out["integrator_h"] = cfg.smc_h
-            out["integrator_h_reach"] = cfg.smc_h_reach
-    return out

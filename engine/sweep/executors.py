@@ -35,7 +35,7 @@ import re
 import shutil
 import signal
 import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from typing import Any
 
 from bhq.errors import BhqError
@@ -102,8 +102,15 @@ def worker_init() -> None:
 
 def kill_pool(pool: cf.ProcessPoolExecutor, wait: float = 1.0) -> None:
     """End a process pool now: SIGKILL every worker process (a busy worker would finish its
-    task first otherwise), cancel what is queued, and reap them (each for at most ``wait``
-    seconds).  Guaranteed not to raise."""
+    task first otherwise), cancel what is queued, and reap them.  Guaranteed not to raise.
+
+    Parameters
+    ----------
+    pool : concurrent.futures.ProcessPoolExecutor
+        The pool to end.
+    wait : float
+        Longest wait (s) for each worker process to be reaped.
+    """
     procs = list((getattr(pool, "_processes", None) or {}).values())
     for p in procs:
         with contextlib.suppress(Exception):
@@ -226,85 +233,122 @@ class LocalPool:
         # and a worker without a chunk only costs its fork.
         self.slots = max(1, min(self._asked, len(tasks)))
         pool = self._start()
-        queue = collections.deque(tasks)
-        suspects: collections.deque[Task] = collections.deque()
-        window = 2 * self.slots
-        inflight: dict[cf.Future, Task] = {}
-        started: set[cf.Future] = set()
-        attempts: collections.Counter[Task] = collections.Counter()
-
-        def submit(t: Task, source: collections.deque) -> bool:
-            """Submit ``t``; False (``t`` back at the front of ``source``) if the pool broke
-            since it was last looked at: a worker can die between two submissions."""
-            try:
-                inflight[pool.submit(_pool_call, fn, *t)] = t
-            except cf.process.BrokenProcessPool:
-                source.appendleft(t)
-                return False
-            return True
-
-        while queue or suspects or inflight:
-            # A chunk that was running when a worker died runs alone, so that a second
-            # death is its own and charges no other chunk.
-            broken = False
-            if suspects:
-                if not inflight:
-                    broken = not submit(suspects.popleft(), suspects)
-            else:
-                while queue and len(inflight) < window and not broken:
-                    broken = not submit(queue.popleft(), queue)
+        fl = _Flight(tasks)
+        while fl.pending():
+            broken = not self._submit_more(pool, fn, fl)
             if broken:
                 done = set()
             else:
-                done, _ = cf.wait(inflight, timeout=TICK, return_when=cf.FIRST_COMPLETED)
-                started.update(f for f in inflight if f.running())
+                done, _ = cf.wait(fl.inflight, timeout=TICK, return_when=cf.FIRST_COMPLETED)
+                fl.started.update(f for f in fl.inflight if f.running())
                 if not done:
                     yield None
                     continue
-            for f in done:
-                t = inflight.pop(f)
-                try:
-                    value = f.result()
-                except cf.process.BrokenProcessPool:
-                    broken = True
-                    inflight[f] = t  # handled below with the rest of the broken pool
-                except Exception as exc:
-                    yield t, None, _describe(exc)
-                else:
-                    yield t, value, None
-                started.discard(f)
+            broken = (yield from self._finished(done, fl)) or broken
             if not broken:
                 continue
-            # A worker process died: every chunk in flight is lost.  Those seen running
-            # (all, if none was seen) are charged an attempt and become suspects; the
-            # others go back to the queue as they were.
-            lost = sorted(inflight.items(), key=lambda x: x[1])
-            charged = [t for f, t in lost if f in started] or [t for _, t in lost]
-            inflight.clear()
-            started.clear()
-            self._close(kill=True)
-            queue.extendleft(reversed([t for _, t in lost if t not in charged]))
-            for t in charged:
-                attempts[t] += 1
-                if attempts[t] >= MAX_ATTEMPTS:
-                    yield (
-                        t,
-                        None,
-                        f"its worker process died {attempts[t]} times (killed? out of memory?)",
-                    )
-                else:
-                    suspects.append(t)
-            if note is not None:
-                note(f"a worker process died; {len(lost)} chunk(s) in flight run again")
+            yield from self._lost(fl, note)
             pool = self._start()
+
+    def _submit_more(self, pool: Any, fn: Callable[..., Any], fl: _Flight) -> bool:
+        """Fill the window of chunks in flight; False if the pool broke meanwhile.
+
+        A chunk that was running when a worker died runs alone, so that a second death is
+        its own and charges no other chunk."""
+        if fl.suspects:
+            if not fl.inflight:
+                return fl.submit(pool, fn, fl.suspects.popleft(), fl.suspects)
+            return True
+        while fl.queue and len(fl.inflight) < 2 * self.slots:
+            if not fl.submit(pool, fn, fl.queue.popleft(), fl.queue):
+                return False
+        return True
+
+    @staticmethod
+    def _finished(done: set[cf.Future], fl: _Flight) -> Generator[Item, None, bool]:
+        """Yield the finished chunks' items; returns whether the pool broke (a chunk lost
+        with its worker stays in flight, for :meth:`_lost`)."""
+        broken = False
+        for f in done:
+            t = fl.inflight.pop(f)
+            try:
+                value = f.result()
+            except cf.process.BrokenProcessPool:
+                broken = True
+                fl.inflight[f] = t  # handled by _lost with the rest of the broken pool
+            except Exception as exc:
+                yield t, None, _describe(exc)
+            else:
+                yield t, value, None
+            fl.started.discard(f)
+        return broken
+
+    def _lost(self, fl: _Flight, note: Callable[[str], None] | None) -> Iterator[Item]:
+        """A worker process died: every chunk in flight is lost.  Those seen running (all,
+        if none was seen) are charged an attempt and become suspects, or are given up after
+        :data:`MAX_ATTEMPTS`; the others go back to the queue as they were."""
+        lost = sorted(fl.inflight.items(), key=lambda x: x[1])
+        charged = [t for f, t in lost if f in fl.started] or [t for _, t in lost]
+        fl.inflight.clear()
+        fl.started.clear()
+        self._close(kill=True)
+        fl.queue.extendleft(reversed([t for _, t in lost if t not in charged]))
+        for t in charged:
+            fl.attempts[t] += 1
+            if fl.attempts[t] >= MAX_ATTEMPTS:
+                yield (
+                    t,
+                    None,
+                    f"its worker process died {fl.attempts[t]} times (killed? out of memory?)",
+                )
+            else:
+                fl.suspects.append(t)
+        if note is not None:
+            note(f"a worker process died; {len(lost)} chunk(s) in flight run again")
+
+
+class _Flight:
+    """The chunks of one :meth:`LocalPool.map`: queued, suspected (running when a worker
+    died), in flight (and which of those were seen running), and how many times each lost
+    its worker."""
+
+    def __init__(self, tasks: Sequence[Task]) -> None:
+        self.queue: collections.deque[Task] = collections.deque(tasks)
+        self.suspects: collections.deque[Task] = collections.deque()
+        self.inflight: dict[cf.Future, Task] = {}
+        self.started: set[cf.Future] = set()
+        self.attempts: collections.Counter[Task] = collections.Counter()
+
+    def pending(self) -> bool:
+        return bool(self.queue or self.suspects or self.inflight)
+
+    def submit(self, pool: Any, fn: Callable[..., Any], t: Task, source: collections.deque) -> bool:
+        """Submit ``t``; False (``t`` back at the front of ``source``) if the pool broke
+        since it was last looked at: a worker can die between two submissions."""
+        try:
+            self.inflight[pool.submit(_pool_call, fn, *t)] = t
+        except cf.process.BrokenProcessPool:
+            source.appendleft(t)
+            return False
+        return True
 
 
 _LOCAL = re.compile(r"local:(\d+)$")
 
 
 def parse_scheduler(text: str) -> tuple[str, int | str]:
-    """``local:N`` → ("local", N); ``tcp://host:port`` (any ``scheme://``, or ``host:port``)
-    → ("address", text).
+    """What a ``--scheduler`` value names.
+
+    Parameters
+    ----------
+    text : str
+        ``local:N``, or a scheduler's address ``tcp://host:port`` (any ``scheme://``, or
+        ``host:port``).
+
+    Returns
+    -------
+    tuple
+        ``("local", N)`` or ``("address", text)``.
 
     Raises
     ------
@@ -519,13 +563,32 @@ class DaskExecutor:
 
 
 def open_executor(scheduler: str | None, workers: int | None, timeout: float = 10.0) -> Any:
-    """The executor of a sweep: Dask for ``scheduler``, else ``workers`` local processes
-    (``None`` / 0: the machine's cores; 1: this process).
+    """The executor of a sweep: Dask for ``scheduler``, else ``workers`` local processes.
 
     Guaranteed: never more local processes than the cores this process may use
     (:func:`bhq.engine.config.usable_cores`; a larger ``workers`` is clamped to them —
     ``bhq sweep --workers`` refuses it in its settings before any work) nor than the
-    chunks of the sweep (:meth:`LocalPool.map`)."""
+    chunks of the sweep (:meth:`LocalPool.map`).
+
+    Parameters
+    ----------
+    scheduler : str or None
+        A Dask scheduler's address or ``local:N`` (:func:`parse_scheduler`).
+    workers : int or None
+        Local processes (``None`` / 0: the machine's cores; 1: this process).
+    timeout : float
+        Give up reaching the scheduler after this long (s).
+
+    Returns
+    -------
+    InProcess, LocalPool or DaskExecutor
+        A context manager whose ``map`` yields the chunks' items as they finish.
+
+    Raises
+    ------
+    BhqError
+        A negative ``workers``.
+    """
     if scheduler:
         return DaskExecutor(scheduler, timeout)
     from bhq.engine.config import usable_cores
@@ -538,5 +601,20 @@ def open_executor(scheduler: str | None, workers: int | None, timeout: float = 1
 
 def default_chunk(n: int, slots: int, limit: int = 2500) -> int:
     """Robots per chunk: n / slots, at most ``limit`` (a batch of fewer than a few hundred
-    robots pays NumPy's per-call overhead on every step; see ``bench/bench_cluster.py``)."""
+    robots pays NumPy's per-call overhead on every step; see ``bench/bench_cluster.py``).
+
+    Parameters
+    ----------
+    n : int
+        Robots of the spec.
+    slots : int
+        Chunks the executor runs at once.
+    limit : int
+        The largest chunk.
+
+    Returns
+    -------
+    int
+        ⌈n / slots⌉, between 1 and ``limit``.
+    """
     return max(1, min(limit, math.ceil(n / max(1, slots))))

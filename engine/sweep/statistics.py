@@ -62,6 +62,16 @@ def order_statistics(
     ranks : iterable of int
         Each in ``[0, m)``, m the number of values.
 
+    Returns
+    -------
+    dict of int to float
+        Rank → the value of that rank.
+
+    Raises
+    ------
+    ValueError
+        A rank not below the number of values.
+
     Notes
     -----
     Pass p fixes bits ``63 - 16 p … 48 - 16 p`` of the wanted key: among the values whose
@@ -106,6 +116,20 @@ def quantiles(
     Linear interpolation (NumPy's default): with v = (m - 1) q, i = ⌊v⌋, γ = v − i,
     Q = x₍ᵢ₎ + γ (x₍ᵢ₊₁₎ − x₍ᵢ₎), evaluated as ``x₍ᵢ₊₁₎ − (1 − γ)(x₍ᵢ₊₁₎ − x₍ᵢ₎)`` when
     γ ≥ 0.5 (NumPy's ``_lerp``); v ≥ m − 1 gives the largest value.
+
+    Parameters
+    ----------
+    source : callable
+        Each call yields the values again, chunk by chunk (:func:`order_statistics`).
+    m : int
+        How many values there are.
+    qs : sequence of float
+        The quantiles wanted, in [0, 1].
+
+    Returns
+    -------
+    dict of str to float or None
+        ``str(q)`` → the quantile; ``None`` if there is no value.
     """
     if m == 0:
         return None
@@ -128,7 +152,20 @@ def quantiles(
 
 def histogram(chunks: Iterable[np.ndarray], edges: np.ndarray) -> np.ndarray:
     """Counts of the finite final |e_p| in the bins ``edges``, summed over chunks (as
-    ``numpy.histogram`` of the whole column, which is what matplotlib's ``hist`` draws)."""
+    ``numpy.histogram`` of the whole column, which is what matplotlib's ``hist`` draws).
+
+    Parameters
+    ----------
+    chunks : iterable of array_like
+        The values, chunk by chunk (non-finite ones are not counted).
+    edges : numpy.ndarray
+        The bins' edges.
+
+    Returns
+    -------
+    numpy.ndarray
+        One count (int64) per bin.
+    """
     counts = np.zeros(len(edges) - 1, dtype=np.int64)
     for e in chunks:
         e = np.asarray(e, dtype=float)

@@ -7,9 +7,11 @@ A path is the zero set ``f(x, y) = 0`` (Eq. 19) and is handed to the kinematic l
     fv = [f, f_x, f_y, f_xx, f_xy, f_yy]   at (x, y).
 
 Built-in paths come from ``bhq.generated.paths`` only, so loading one does not import
-SymPy.  A formula is parsed safely by :mod:`bhq.codegen.formula` (imported lazily: only
-then is SymPy loaded), differentiated symbolically and emitted by the same emitter as
-the built-ins (a batch NumPy form and a scalar form returning a tuple).
+SymPy.  A formula is parsed safely by :mod:`bhq.codegen.formula` (through
+:mod:`bhq.engine.ondemand`: only then is SymPy loaded), differentiated symbolically and
+emitted by the same emitter as the built-ins (a batch NumPy form and a scalar form
+returning a tuple), under the bounds of a typed formula
+(:data:`bhq.engine.ondemand.FORMULA_TIME_LIMIT`).
 
 Paths made of pieces (docs/tracking.md §1)
 ------------------------------------------
@@ -32,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bhq.engine.ondemand import condition_source, one_line_failures, path_source
 from bhq.errors import BhqError
 from bhq.generated import paths as _gen
 
@@ -205,14 +208,14 @@ class SegmentedPath(PathFunction):
 
 
 def builtin_names() -> list[str]:
-    """Names of the built-in paths, in display order."""
+    """Names of the built-in paths, in display order.
+
+    Returns
+    -------
+    list of str
+        ``bhq.generated.paths.PATHS``' names.
+    """
     return list(_gen.PATHS)
-
-
-#: Wall-clock bound (s) on differentiating a path formula (the size bound MAX_OPS is checked
-#: on the derivatives, so without it a formula whose derivatives explode would be refused
-#: only after they are built: 10-20 s for a 480-character product of powers).
-FORMULA_TIME_LIMIT = 5.0
 
 
 #: Most waypoints of a polyline file.  Each waypoint is one segment of the path, a Python
@@ -226,12 +229,6 @@ MAX_WAYPOINTS = 10_000
 MAX_WAYPOINT_BYTES = 4 * 1024 * 1024
 
 
-def _max_ops() -> int:
-    from bhq.codegen.formula import MAX_OPS
-
-    return MAX_OPS
-
-
 def _unknown(spec: str) -> BhqError:
     names = ", ".join(builtin_names())
     return BhqError(
@@ -240,27 +237,9 @@ def _unknown(spec: str) -> BhqError:
 
 
 def _formula_path(text: str) -> PathFunction:
-    # Lazy: SymPy is loaded only for user formulas.
-    import sympy as sp
-
-    from bhq.codegen import emit
-    from bhq.codegen.formula import check_size, parse_formula
-    from bhq.codegen.paths import XY, derivatives
-    from bhq.engine.limits import wall_clock_limit
-
-    expr = parse_formula(text)
-    with wall_clock_limit(
-        FORMULA_TIME_LIMIT,
-        f"path formula: differentiating it took longer than {FORMULA_TIME_LIMIT:g} s and was "
-        "abandoned; simplify it (f and its derivatives may have at most "
-        f"{_max_ops()} operations)",
-    ):
-        fvs = derivatives(expr)
-        check_size(fvs)
-    # The code exec'd is printed from SymPy expressions built by the whitelisting
-    # parser, never from the user's text.
-    func = emit.Function("formula_path", (XY,), sp.Matrix(fvs), flat=True)
-    return _from_source(text, emit.render_module("", "", [func]), func)
+    # SymPy is loaded only for user formulas (bhq.engine.ondemand).
+    source, func = path_source(text)
+    return _from_source(text, source, func)
 
 
 def _from_source(text: str, source: str, func: object = None) -> PathFunction:
@@ -289,17 +268,8 @@ def _from_source(text: str, source: str, func: object = None) -> PathFunction:
 
 def _condition(text: str, what: str) -> tuple[Callable, Callable]:
     """``g`` (batch) and ``g1`` (scalar) of a switching condition typed by the user."""
-    import sympy as sp
-
-    from bhq.codegen import emit
-    from bhq.codegen.formula import check_size, parse_condition
-    from bhq.codegen.paths import XY
-
-    g, _ = parse_condition(text, what=what)
-    check_size([g], what)
-    func = emit.Function("condition", (XY,), sp.Matrix([g]), flat=True)
     namespace: dict = {}
-    exec(compile(emit.render_module("", "", [func]), "<bhq condition>", "exec"), namespace)
+    exec(compile(condition_source(text, what), "<bhq condition>", "exec"), namespace)
     gb, g1 = namespace["condition"], namespace["condition_1"]
 
     def batch(xy: np.ndarray) -> np.ndarray:
@@ -385,6 +355,16 @@ def load_waypoints(file: str | Path) -> np.ndarray:
     At most :data:`MAX_WAYPOINTS` waypoints in a file of at most :data:`MAX_WAYPOINT_BYTES`
     bytes: a larger file is refused at its size, or at its first row too many, before any
     other work.
+
+    Parameters
+    ----------
+    file : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    ndarray (n, 2)
+        The waypoints (m).
 
     Raises
     ------
@@ -524,6 +504,11 @@ def load_path(spec: str) -> PathFunction:
         name of a ``.csv`` file of waypoints (see the module docstring).  A text that does
         not parse as a formula but looks like a name is reported as an unknown path.
 
+    Returns
+    -------
+    PathFunction
+        The path (a :class:`SegmentedPath` for pieces or waypoints).
+
     Raises
     ------
     BhqError
@@ -535,8 +520,6 @@ def load_path(spec: str) -> PathFunction:
     text = spec.strip()
     if not text:
         raise BhqError("path must not be empty")
-    from bhq.engine.ondemand import one_line_failures
-
     with one_line_failures("path"):
         return _load_path(text)
 
@@ -606,12 +589,24 @@ class _flat1:  # noqa: N801
 
 
 def describe_paths() -> list[tuple[str, str, str]]:
-    """``(name, formula, description)`` of every built-in path (Eq. 36)."""
+    """Every built-in path (Eq. 36).
+
+    Returns
+    -------
+    list of tuple of str
+        ``(name, formula, description)``, in display order.
+    """
     return [(name, formula, desc) for name, (formula, desc) in _gen.PATHS.items()]
 
 
 def format_paths_table() -> str:
-    """The built-in paths as an aligned plain-text table (for ``bhq paths``)."""
+    """The built-in paths as an aligned plain-text table (for ``bhq paths``).
+
+    Returns
+    -------
+    str
+        The table, the forms of a path and the built-in trajectories.
+    """
     rows = [("name", "f(x, y)", "description"), *describe_paths()]
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)

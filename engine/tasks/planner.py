@@ -73,7 +73,20 @@ _EZ = np.array([0.0, 0.0, 1.0])
 
 
 def rotation(axis, angle: float) -> np.ndarray:
-    """Rot(axis, angle) (Rodrigues); the identity for a zero axis."""
+    """Rot(axis, angle) (Rodrigues); the identity for a zero axis.
+
+    Parameters
+    ----------
+    axis : array_like (3,)
+        The axis (any length).
+    angle : float
+        The angle (rad).
+
+    Returns
+    -------
+    ndarray (3, 3)
+        The rotation matrix.
+    """
     u = np.asarray(axis, dtype=float)
     n = float(np.linalg.norm(u))
     if n == 0.0:
@@ -84,12 +97,34 @@ def rotation(axis, angle: float) -> np.ndarray:
 
 
 def zyx(psi: float, beta: float, phi: float) -> np.ndarray:
-    """R = Rz(ψ) Ry(β) Rx(φ): the shell's attitude for its Z-Y-X angles (docs/derivation.md §1)."""
+    """R = Rz(ψ) Ry(β) Rx(φ): the shell's attitude for its Z-Y-X angles (docs/derivation.md §1).
+
+    Parameters
+    ----------
+    psi, beta, phi : float
+        The angles (rad).
+
+    Returns
+    -------
+    ndarray (3, 3)
+        The attitude.
+    """
     return rotation(_EZ, psi) @ rotation([0.0, 1.0, 0.0], beta) @ rotation([1.0, 0.0, 0.0], phi)
 
 
 def rotation_angle(A: np.ndarray) -> float:
-    """The angle of the rotation A (rad, in [0, π]); for A = R_goal Rᵀ the attitude error."""
+    """The angle of the rotation A; for A = R_goal Rᵀ the attitude error.
+
+    Parameters
+    ----------
+    A : ndarray (3, 3)
+        A rotation matrix.
+
+    Returns
+    -------
+    float
+        Its angle (rad, in [0, π]).
+    """
     c = 0.5 * (float(np.trace(A)) - 1.0)
     s = 0.5 * math.sqrt(
         (A[2, 1] - A[1, 2]) ** 2 + (A[0, 2] - A[2, 0]) ** 2 + (A[1, 0] - A[0, 1]) ** 2
@@ -115,6 +150,16 @@ def parse_goal(text: str) -> Goal:
 
     The attitude is R = Rz(ψ) Ry(β) Rx(φ), the same convention as the coordinates q
     (docs/derivation.md §1): ψ the heading, β the tilt of the shaft, φ the roll about it.
+
+    Parameters
+    ----------
+    text : str
+        The goal as typed.
+
+    Returns
+    -------
+    Goal
+        The target position and, for five numbers, its attitude.
 
     Raises
     ------
@@ -208,6 +253,20 @@ def evaluate_pieces(t, pieces: np.ndarray, end: np.ndarray) -> np.ndarray:
     """The references of M plans at the times ``t`` (M,): ``pieces`` (M, K, 6), ``end`` (M, 2).
 
     A padding roll has start −inf and duration 0 (it is never active).
+
+    Parameters
+    ----------
+    t : float or ndarray (M,)
+        The times (s).
+    pieces : ndarray (M, K, 6)
+        Each plan's rolls (:attr:`Plan.pieces`).
+    end : ndarray (M, 2)
+        Each plan's end point.
+
+    Returns
+    -------
+    ndarray (M, 6)
+        ``ref = [x_d, y_d, ẋ_d, ẏ_d, ẍ_d, ÿ_d]`` of each plan at its time.
     """
     t = np.broadcast_to(np.asarray(t, dtype=float), (pieces.shape[0],))
     ts, T = pieces[..., 0], pieces[..., 1]
@@ -243,73 +302,113 @@ def _roll(d: np.ndarray, L: float) -> np.ndarray:
     return np.array([-d[1], d[0], 0.0]), L
 
 
+class _Rolls:
+    """The rolls of a plan as they are added: where the ball is and, for an attitude goal,
+    its attitude after them (rolling without spin: Rot(e_z × d, L / R) · R)."""
+
+    def __init__(self, p0, R0: np.ndarray | None, radius: float) -> None:
+        self.p = np.asarray(p0, dtype=float).copy()
+        self.R = None if R0 is None else np.asarray(R0, dtype=float).copy()
+        self.radius = radius
+        self.rolls: list[tuple[np.ndarray, np.ndarray, str]] = []
+
+    def add(self, D: np.ndarray, kind: str) -> None:
+        """Roll by the displacement ``D`` (2,) (nothing for a zero one)."""
+        L = float(math.hypot(D[0], D[1]))
+        if L < 1e-12:
+            return
+        self.rolls.append((self.p.copy(), np.asarray(D, dtype=float).copy(), kind))
+        if self.R is not None:
+            axis, _ = _roll(D / L, L)
+            self.R = rotation(axis, L / self.radius) @ self.R
+        self.p = self.p + D
+
+
+def _attitude_rolls(rolls: _Rolls, attitude: np.ndarray) -> None:
+    """Rolls 2-5 of the plan (the module docstring): the turn about the vertical as two half
+    turns, the tilt, and two full turns back to the position reached."""
+    radius = rolls.radius
+    E = attitude @ rolls.R.T
+    n = E @ _EZ
+    c = np.cross(_EZ, n)
+    sa = float(np.linalg.norm(c))
+    a = math.atan2(sa, float(n[2]))
+    h = c / sa if sa > 1e-12 else np.array([1.0, 0.0, 0.0])
+    M = rotation(h, a).T @ E
+    gamma = math.atan2(M[1, 0], M[0, 0])
+    start = rolls.p.copy()
+    if abs(gamma) > 1e-12:
+        # Rot(h1, π) Rot(h2, π) = Rz(2 (θ1 − θ2)): roll along h2 × e_z, then h1 × e_z.
+        for th in (0.0, 0.5 * gamma):
+            hh = np.array([math.cos(th), math.sin(th), 0.0])
+            d = np.cross(hh, _EZ)[:2]
+            rolls.add(math.pi * radius * d, "half turn (turn about the vertical)")
+    if a > 1e-12:
+        d = np.cross(h, _EZ)[:2]
+        rolls.add(a * radius * d, "tilt")
+    D = rolls.p - start
+    nD = float(np.hypot(*D))
+    if nD > 1e-12:
+        m = -D / (2.0 * math.pi * radius)
+        mm = float(np.hypot(*m))
+        w = np.array([-m[1], m[0]]) / mm * math.sqrt(max(0.0, 1.0 - 0.25 * mm * mm))
+        rolls.add(2.0 * math.pi * radius * (0.5 * m + w), "full turn (back to the goal)")
+        rolls.add(2.0 * math.pi * radius * (0.5 * m - w), "full turn (back to the goal)")
+
+
 def plan_goal(
     p0, R0: np.ndarray | None, goal: Goal, radius: float, v_max: float, t0: float,
     settle: float,
 ) -> Plan:  # fmt: skip
     """The plan from the contact point ``p0`` and attitude ``R0`` to ``goal`` (module docstring).
 
-    ``R0`` may be None for a goal without an attitude (then only roll 1 is planned).
+    Parameters
+    ----------
+    p0 : array_like (2,)
+        The contact point now (m).
+    R0 : ndarray (3, 3) or None
+        The attitude now; None for a goal without an attitude (then only roll 1 is planned).
+    goal : Goal
+        The target.
+    radius : float
+        The ball's radius R (m).
+    v_max : float
+        The rolls' peak speed (m/s).
+    t0 : float
+        When the plan starts (s).
+    settle : float
+        The settling time after its last roll (s).
+
+    Returns
+    -------
+    Plan
+        The rolls, timed one after the other.
     """
-    p = np.asarray(p0, dtype=float).copy()
-    Rc = None if R0 is None else np.asarray(R0, dtype=float).copy()
-    rolls: list[tuple[np.ndarray, np.ndarray, str]] = []
-
-    def add(D: np.ndarray, kind: str) -> None:
-        nonlocal p, Rc
-        L = float(math.hypot(D[0], D[1]))
-        if L < 1e-12:
-            return
-        rolls.append((p.copy(), np.asarray(D, dtype=float).copy(), kind))
-        if Rc is not None:
-            axis, _ = _roll(D / L, L)
-            Rc = rotation(axis, L / radius) @ Rc
-        p = p + D
-
+    rolls = _Rolls(p0, R0, radius)
     pg = np.asarray(goal.position, dtype=float)
-    add(pg - p, "to the goal position")
-    if goal.attitude is not None and Rc is not None:
-        E = goal.attitude @ Rc.T
-        n = E @ _EZ
-        c = np.cross(_EZ, n)
-        sa = float(np.linalg.norm(c))
-        a = math.atan2(sa, float(n[2]))
-        h = c / sa if sa > 1e-12 else np.array([1.0, 0.0, 0.0])
-        M = rotation(h, a).T @ E
-        gamma = math.atan2(M[1, 0], M[0, 0])
-        start = p.copy()
-        if abs(gamma) > 1e-12:
-            # Rot(h1, π) Rot(h2, π) = Rz(2 (θ1 − θ2)): roll along h2 × e_z, then h1 × e_z.
-            for th in (0.0, 0.5 * gamma):
-                hh = np.array([math.cos(th), math.sin(th), 0.0])
-                d = np.cross(hh, _EZ)[:2]
-                add(math.pi * radius * d, "half turn (turn about the vertical)")
-        if a > 1e-12:
-            d = np.cross(h, _EZ)[:2]
-            add(a * radius * d, "tilt")
-        D = p - start
-        nD = float(np.hypot(*D))
-        if nD > 1e-12:
-            m = -D / (2.0 * math.pi * radius)
-            mm = float(np.hypot(*m))
-            w = np.array([-m[1], m[0]]) / mm * math.sqrt(max(0.0, 1.0 - 0.25 * mm * mm))
-            add(2.0 * math.pi * radius * (0.5 * m + w), "full turn (back to the goal)")
-            add(2.0 * math.pi * radius * (0.5 * m - w), "full turn (back to the goal)")
-        # Rounding of the last two rolls: end exactly at the goal position.
-        p = pg.copy()
+    rolls.add(pg - rolls.p, "to the goal position")
+    if goal.attitude is not None and rolls.R is not None:
+        _attitude_rolls(rolls, goal.attitude)
     t = float(t0)
     pieces = []
-    for start_p, D, _ in rolls:
+    for start_p, D, _ in rolls.rolls:
         T = _duration(float(np.hypot(*D)), v_max)
         pieces.append([t, T, start_p[0], start_p[1], D[0], D[1]])
         t += T
     arr = np.array(pieces, dtype=float).reshape(-1, 6)
-    return Plan(float(t0), arr, [r[2] for r in rolls], pg.copy(), t, t + settle,
-                Rc if goal.attitude is not None else None)  # fmt: skip
+    return Plan(float(t0), arr, [r[2] for r in rolls.rolls], pg.copy(), t, t + settle,
+                rolls.R if goal.attitude is not None else None)  # fmt: skip
 
 
 def check_goal_model(model, goal: Goal) -> None:
     """An attitude goal needs a model whose attitude follows from its path (no spin).
+
+    Parameters
+    ----------
+    model : Model
+        The model.
+    goal : Goal
+        The target.
 
     Raises
     ------

@@ -9,7 +9,7 @@ just as a path is handed to the path law as fv at (x, y).  ``--trajectory`` take
 name (``circle``, ``figure-eight``; from ``bhq.generated.paths``, so no SymPy is imported) or
 two formulas in t, ``"XD(t), YD(t)"`` (metres), parsed by the safe parser
 (:func:`bhq.codegen.formula.parse_formulas`: never evaluated as Python), differentiated
-symbolically and emitted by the project's emitter.
+symbolically and emitted by the project's emitter (:func:`bhq.engine.ondemand.reference_source`).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from bhq.engine.ondemand import bounded, check_length, reference_source
 from bhq.errors import BhqError
 from bhq.generated import paths as _gen
 
@@ -62,23 +63,19 @@ class Reference:
 
 
 def trajectory_names() -> list[str]:
-    """Names of the built-in references."""
+    """Names of the built-in references.
+
+    Returns
+    -------
+    list of str
+        ``bhq.generated.paths.TRAJECTORIES``' names.
+    """
     return list(_gen.TRAJECTORIES)
 
 
 def _formula_reference(text: str) -> Reference:
-    import sympy as sp
-
-    from bhq.codegen import emit
-    from bhq.codegen.formula import check_size, parse_formulas
-    from bhq.codegen.paths import T, reference_derivatives
-
-    xd, yd = parse_formulas(text, {"t": T}, "trajectory formula", count=2, each="x_d(t), y_d(t)")
-    ref = reference_derivatives(sp.sympify(xd), sp.sympify(yd))
-    check_size(ref, "trajectory formula")
-    fn = emit.Function("reference", (emit.Arg("t", (T,)),), sp.Matrix(ref), flat=True)
     namespace: dict = {}
-    exec(compile(emit.render_module("", "", [fn]), "<bhq trajectory>", "exec"), namespace)
+    exec(compile(reference_source(text), "<bhq trajectory>", "exec"), namespace)
     batch, one = namespace["reference"], namespace["reference_1"]
 
     def scalar(t):
@@ -107,6 +104,16 @@ def _split_two(text: str) -> list[str]:
 def load_reference(spec: str) -> Reference:
     """A built-in reference by name, or two formulas ``"XD(t), YD(t)"``.
 
+    Parameters
+    ----------
+    spec : str
+        ``circle``, ``figure-eight`` (also ``figure8``, ``eight``), or two formulas in t.
+
+    Returns
+    -------
+    Reference
+        The reference.
+
     Raises
     ------
     BhqError
@@ -130,8 +137,6 @@ def load_reference(spec: str) -> Reference:
             f"unknown trajectory {text!r}; built-in trajectories: {', '.join(trajectory_names())} "
             "(or give two formulas in t, 'XD(t), YD(t)')"
         )
-    from bhq.engine.ondemand import bounded, check_length
-
     check_length(text, 2, "trajectory")
     ref = bounded(lambda: _formula_reference(text), "trajectory")
     with np.errstate(all="ignore"):

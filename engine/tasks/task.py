@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from bhq.engine.config import SimConfig
 from bhq.engine.tasks.paths import PathFunction, Segment
 from bhq.errors import BhqError
 
@@ -47,8 +48,15 @@ __all__ = [
     "kind_of",
     "tasks_key",
     "SEGMENT_CONVERGED",
+    "CONVERGENCE_FRACTION",
+    "CONVERGENCE_DISTANCE",
 ]
 
+#: A path-following run has converged when |e_p(t_end)| ≤ this fraction of |e_p(0)| …
+CONVERGENCE_FRACTION = 1e-2
+#: … or its distance to the path, |e_p|/|∇f|, is at most this (m): the criterion for a start
+#: on (or very near) the path.
+CONVERGENCE_DISTANCE = 1e-3
 #: A segment counts as converged (metrics.json) when |e_p| fell to this fraction of its value
 #: on entry, or to within 1 mm of the segment's path.
 SEGMENT_CONVERGED = 1e-2
@@ -347,8 +355,6 @@ class PathState(TaskState):
         value on entry, or the end within 1 mm of the segment's path.  A path made of pieces
         whose later segments are not reached within the run is followed, not failed
         (``segment_final`` in metrics.json says where it ended)."""
-        from bhq.engine.run.metrics import CONVERGENCE_DISTANCE, CONVERGENCE_FRACTION
-
         segs = self.task.segments
         last = int(self.modes[row])
         m = self.modes_along(t, row)
@@ -422,6 +428,20 @@ def tracking_summary(t: np.ndarray, e: np.ndarray, level: float = TRACKING_CONVE
     ``decay_rate``: −slope of a least-squares fit of log e against t over the samples with
     e between 100 × max(floor, 1e-6 m) and half of e(0) (the exponential transient; None if
     fewer than 5 such samples).
+
+    Parameters
+    ----------
+    t : ndarray
+        The output times (s).
+    e : ndarray
+        The position error at them (m).
+    level : float
+        The convergence level (m).
+
+    Returns
+    -------
+    dict
+        ``final_position_error``, ``max_position_error`` and the entries above.
     """
     e = np.asarray(e, dtype=float)
     out: dict[str, Any] = {
@@ -650,8 +670,19 @@ class GoalState(TaskState):
         return bool(self.summary(t, Y, e, row)["reached"])
 
 
-def kind_of(cfg: Any) -> str:
-    """The task kind a configuration asks for: ``trajectory``, ``goal`` or ``path``."""
+def kind_of(cfg: SimConfig) -> str:
+    """The task kind a configuration asks for.
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+
+    Returns
+    -------
+    str
+        ``trajectory``, ``goal`` or ``path``.
+    """
     if getattr(cfg, "trajectory", None) is not None:
         return "trajectory"
     return "goal" if getattr(cfg, "goal", None) is not None else "path"
@@ -659,12 +690,37 @@ def kind_of(cfg: Any) -> str:
 
 def tasks_key(kind: str) -> str:
     """The generated ``TASKS`` entry whose closed loop a task of ``kind`` runs on: a goal
-    tracks its planned rolls on the trajectory loop."""
+    tracks its planned rolls on the trajectory loop.
+
+    Parameters
+    ----------
+    kind : str
+        ``path``, ``trajectory`` or ``goal``.
+
+    Returns
+    -------
+    str
+        ``path`` or ``trajectory``.
+    """
     return "path" if kind == "path" else "trajectory"
 
 
-def make_task(cfg: Any, model: Any, pc: np.ndarray) -> Task:
+def make_task(cfg: SimConfig, model: Any, pc: np.ndarray) -> Task:
     """The run's task from its settings: ``trajectory``, ``goal``, or else ``path``.
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+    model : Model
+        The model (a goal's radius and attitude).
+    pc : ndarray
+        The controller's parameter vector.
+
+    Returns
+    -------
+    Task
+        A :class:`PathTask`, :class:`TrajectoryTask` or :class:`GoalTask`.
 
     Raises
     ------

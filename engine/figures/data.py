@@ -1,0 +1,334 @@
+"""What each figure of a run shows, as plain data (NumPy only): :func:`figure_data` turns a
+run into a picklable dict (decimated series, the path's zero lines in the window shown,
+titles), so that a separate process that has Matplotlib imported already can draw it
+(:mod:`bhq.engine.figures.worker`, :mod:`bhq.engine.figures.run`).
+
+Figures of a run
+----------------
+``path.png``
+    The robot's (x, y) and the reference curve f(x, y) = 0 (Eq. 19): the whole path near
+    the run, and a zoom on the run; the title names path, controller, model, the
+    disturbance and the model error.
+``error.png``
+    e_p(t) = f(x, y) (Eq. 20), and |e_p| on a log scale with 1 % of |e_p(0)|.
+    A path made of pieces: each segment's curve in its own colour (a polyline: its
+    waypoints), the trace coloured by the segment followed, the switch points marked; a
+    trajectory: the reference p_d(t) over the run; a goal: the goal, the planned rolls.
+    In ``error.png`` a trajectory shows |p − p_d|, a goal the distance to it (and the
+    attitude error in a third panel); switch times and re-plans are vertical lines.
+``velocity.png``
+    v = [β̇, φ̇] against the law's v_c = [β̇_c, C] (Eq. 26).
+``torque.png``
+    τ(t) (dynamic controllers only), with the start-up at full scale beside it.
+``P_hat.png``
+    The adaptive controller's estimate P̂(t) (Eq. 51) against the plant's true P, and the
+    sliding variable |s(t)| (Eq. 41) on a log scale (a law with ``P_hat_`` states).
+
+Which figures a run has follows from its data alone (:func:`figure_names`): a torque
+figure where the run has torques, a P̂ figure where its controller has ``P_hat_`` states;
+no law is named here.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from bhq.engine.figures.view import decimate, path_view, startup_split, zero_lines
+
+__all__ = [
+    "FIGURES",
+    "STOPPED",
+    "figure_data",
+    "figure_names",
+    "disturbance_text",
+    "model_error_text",
+]
+
+#: File names of the figures of a run.
+FIGURES = ("path.png", "error.png", "velocity.png", "torque.png", "P_hat.png")
+#: Statuses of a run that ended before t_end (marked × where its data end).
+STOPPED = ("diverged", "gimbal_lock", "stalled", "interrupted", "failed")
+
+
+def _series(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) at the samples :func:`decimate` keeps."""
+    i = decimate(y)
+    return np.asarray(t)[i], np.asarray(y)[i]
+
+
+def disturbance_text(spec: str | None) -> str:
+    """``sin:5:1`` → ``d = 5 sin(1 t) N m``; ``none`` → ``no disturbance``.
+
+    Parameters
+    ----------
+    spec : str or None
+        A disturbance as ``--disturbance`` takes it (:mod:`bhq.engine.model.disturbance`).
+
+    Returns
+    -------
+    str
+        The disturbance in words (a spec it cannot read, as given).
+    """
+    from bhq.engine.model.disturbance import parse_disturbance
+
+    try:
+        d = parse_disturbance(spec)
+    except Exception:  # a record written by another version: show it as given
+        return f"disturbance {spec}"
+    if d.kind == "none":
+        return "no disturbance"
+    if d.kind == "sin":
+        a, w = d.values
+        return f"disturbance d = {a:g} sin({w:g} t) N m on every input"
+    return "disturbance d = " + ", ".join(f"{v:g}" for v in d.values) + " N m (constant)"
+
+
+def model_error_text(metrics: dict[str, Any]) -> str:
+    """The plant parameters that differ from the controller's, or ``exact model``.
+
+    Parameters
+    ----------
+    metrics : dict
+        A run's metrics (``controller_parameters``, ``plant_parameters``).
+
+    Returns
+    -------
+    str
+        ``model error: plant m = 2.4 (controller 2)``, or ``exact model``.
+    """
+    pc = metrics.get("controller_parameters") or {}
+    pp = metrics.get("plant_parameters") or {}
+    diff = [f"{k} = {pp[k]:g} (controller {pc[k]:g})" for k in pp if k in pc and pp[k] != pc[k]]
+    return "model error: plant " + ", ".join(diff) if diff else "exact model"
+
+
+def _stop(res: Any) -> dict[str, Any] | None:
+    """Where a run that ended before t_end stopped (its status and time), or None."""
+    if res.status not in STOPPED:
+        return None
+    return {"status": res.status, "t": float(res.t_stop)}
+
+
+class _InRegion:
+    """Segment ``k`` of a path made of pieces where it is the one followed (its region:
+    the earlier segments' conditions hold there, its own does not), for :func:`zero_lines`:
+    outside its region it has no zero."""
+
+    def __init__(self, path: Any, k: int) -> None:
+        self.path, self.k, self.seg = path, k, path.segments[k].path
+
+    def f(self, xy: np.ndarray) -> np.ndarray:
+        """The segment's f on a grid (its zero set is cut to the region by ``__call__``)."""
+        return self.seg.f(xy)
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        """Rows (f, f_x, f_y) of the segment at points ``xy``; f = inf outside its region."""
+        fv = np.array(self.seg(xy), dtype=float)
+        fv[self.path.region(xy) != self.k, 0] = np.inf
+        return fv
+
+
+def _task_marks(res: Any, t: np.ndarray, xy: np.ndarray, i: np.ndarray, view: dict) -> dict:
+    """What path.png shows of a task (docs/tracking.md): the segments of a path made of
+    pieces (their curves or waypoints, the mode of each drawn sample, the switches), the
+    reference of a trajectory or the planned rolls of a goal, and the goal."""
+    out: dict[str, Any] = {"segments": [], "modes": None, "switches": [], "reference": None,
+                           "goal": None}  # fmt: skip
+    task = getattr(res, "task", None)
+    kind = getattr(task, "kind", "path")
+    extra = getattr(res, "extra", None) or {}
+    segs = getattr(res.path, "segments", ()) if res.path is not None else ()
+    if len(segs) > 1:
+        wp = getattr(res.path, "waypoints", None)
+        if wp is not None:
+            out["waypoints"] = np.asarray(wp, dtype=float)
+        else:
+            for k, seg in enumerate(segs):
+                until = f" until {seg.until}" if seg.until else ""
+                own = _InRegion(res.path, k)
+                out["segments"].append({
+                    "label": f"segment {k + 1}: {seg.path.formula}{until}",
+                    "lines": zero_lines(own, view["window"]),
+                    "zoom_lines": zero_lines(own, view["zoom"], 121) if view["zoom"] else [],
+                })  # fmt: skip
+        state = getattr(res, "state", None)
+        m = state.modes_along(t) if state is not None else np.zeros(len(t), dtype=np.int64)
+        out["modes"] = m[i]
+        mt = res.metrics
+        out["switches"] = [
+            (float(ts), [float(v) for v in pt])
+            for ts, pt in zip(mt.get("switch_times", []), mt.get("switch_points", []), strict=False)
+        ]
+    if kind in ("trajectory", "goal") and "xd" in extra:
+        ref = np.column_stack([extra["xd"], extra["yd"]]).astype(float)
+        lab = f"reference p_d(t): {task.formula}" if kind == "trajectory" else "planned rolls"
+        out["reference"] = {"xy": ref[decimate(ref)], "label": lab}
+    if kind == "goal":
+        out["goal"] = [float(v) for v in task.goal.position[:2]]
+    return out
+
+
+def figure_data(res: Any) -> dict[str, Any]:
+    """Everything the figures of a run show, as plain arrays and strings (picklable).
+
+    Parameters
+    ----------
+    res : SimResult
+        A finished run (:class:`bhq.engine.run.result.SimResult`).
+
+    Returns
+    -------
+    dict
+        ``title``, ``subtitle``, ``stop`` (or None), ``t_end``, and one entry per figure:
+        ``path``, ``error``, ``velocity``, ``torque`` (a run with torques), ``P_hat`` (a law
+        with ``P_hat_`` states); :func:`figure_names` lists the figures they make.
+    """
+    t = np.asarray(res.t, dtype=float)
+    title, subtitle, formula = _titles(res)
+    d: dict[str, Any] = {
+        "title": title,
+        "subtitle": subtitle,
+        "stop": _stop(res),
+        "t_end": float(t[-1]) if t.size else 0.0,
+        "path": _path_data(res, t, formula),
+        "error": _error_data(res, t),
+        "velocity": _velocity_data(res, t),
+    }
+    if res.dynamic and np.isfinite(res.tau).any():
+        d["torque"] = _torque_data(res, t)
+    p_hat = _p_hat_data(res, t)
+    if p_hat is not None:
+        d["P_hat"] = p_hat
+    return d
+
+
+def _titles(res: Any) -> tuple[str, list[str], str]:
+    """The title (path, controller, model, how the run ended), the subtitle's parts (the
+    disturbance and the model error) and the path's formula."""
+    mt = res.metrics
+    formula = mt.get("formula") or (res.path.formula if res.path is not None else "")
+    name = mt.get("path", "")
+    path_txt = f"f = {formula}" if name == formula else f"{name}, f = {formula}"
+    if getattr(getattr(res, "task", None), "kind", "path") != "path":
+        path_txt = name  # a trajectory or a goal: its name says it (no f)
+    status = "" if res.status == "ok" else f" [{res.status} at t = {res.t_stop:.3g} s]"
+    title = f"{path_txt} — {mt.get('controller', '')}, model {mt.get('model', '')}{status}"
+    subtitle = [disturbance_text(mt.get("disturbance")), model_error_text(mt)]
+    return title, subtitle, formula
+
+
+def _path_data(res: Any, t: np.ndarray, formula: str) -> dict[str, Any]:
+    """``path.png``: the decimated trace, its start and end, the window (:func:`path_view`)
+    and the task's marks (:func:`_task_marks`)."""
+    xy = np.asarray(res.q[:, :2], dtype=float)
+    i = decimate(xy)
+    p: dict[str, Any] = {
+        "xy": xy[i],
+        "start": xy[0].tolist(),
+        "end": xy[-1].tolist(),
+        "t_end": float(t[-1]),
+        "formula": formula,
+        "view": path_view(res.path, xy),
+    }
+    p.update(_task_marks(res, t, xy, i, p["view"]))
+    return p
+
+
+def _error_data(res: Any, t: np.ndarray) -> dict[str, Any]:
+    """``error.png``: e_p and |e_p| (where it is not 0), the switch and re-plan times, and
+    for a goal the attitude error and the distance to the planned rolls."""
+    e = np.asarray(res.e_p, dtype=float)
+    ae = np.abs(e)
+    pos = ae > 0
+    kind = getattr(getattr(res, "task", None), "kind", "path")
+    extra = getattr(res, "extra", None) or {}
+    state = getattr(res, "state", None)
+    er = {
+        "kind": kind,
+        "e": _series(t, e),
+        "abs": _series(t[pos], ae[pos]),
+        "e0": float(ae[0]) if ae.size else 0.0,
+        "events": [float(ev.t) for ev in state.events] if state is not None else [],
+    }
+    if kind == "goal" and "attitude_error_deg" in extra:
+        er["attitude"] = _series(t, np.asarray(extra["attitude_error_deg"], dtype=float))
+    if kind == "goal" and "e_track" in extra:
+        et = np.asarray(extra["e_track"], dtype=float)
+        er["track"] = _series(t[et > 0], et[et > 0])
+    return er
+
+
+def _velocity_data(res: Any, t: np.ndarray) -> list[dict[str, Any]]:
+    """``velocity.png``: each commanded velocity ``X_c`` beside the measured ``X``."""
+    vel = []
+    for k, cname in enumerate(res.names["vc"]):
+        vname = cname[:-2]
+        j = list(res.names["v"]).index(vname)
+        both = np.column_stack([res.v[:, j], res.vc[:, k]])
+        idx = decimate(both)
+        vel.append({"name": vname, "t": t[idx], "v": both[idx, 0], "vc": both[idx, 1]})
+    return vel
+
+
+def _torque_data(res: Any, t: np.ndarray) -> dict[str, Any]:
+    """``torque.png``: the inputs' torques and the start-up split (:func:`startup_split`)."""
+    tau = np.asarray(res.tau, dtype=float)
+    idx = decimate(tau)
+    return {
+        "names": list(res.names["inputs"]),
+        "t": t[idx],
+        "tau": tau[idx],
+        "split": startup_split([t], [tau]),
+    }
+
+
+def _p_hat_data(res: Any, t: np.ndarray) -> dict[str, Any] | None:
+    """``P_hat.png``: the estimates P̂ (the ``P_hat_`` states, Eq. 51) against the plant's
+    true P and, where the run recorded it, |s| (Eq. 41) with s = 0 drawn a decade below
+    its least non-zero value; None for a law without ``P_hat_`` states."""
+    pidx = [j for j, n in enumerate(res.state_names) if n.startswith("P_hat_")]
+    if not pidx:
+        return None
+    mt = res.metrics
+    names = mt.get("P_names") or [res.state_names[j][6:] for j in pidx]
+    P = np.asarray(res.xc[:, pidx], dtype=float)
+    ip = decimate(P)
+    ph: dict[str, Any] = {
+        "names": list(names),
+        "t": t[ip],
+        "P": P[ip],
+        "true": mt.get("P_true_plant"),
+    }
+    s = res.extra.get("s") if getattr(res, "extra", None) else None
+    if s is not None:
+        s = np.abs(np.asarray(s, dtype=float))
+        nz = s[(s > 0) & np.isfinite(s)]
+        floor = 10.0 ** (math.floor(math.log10(nz.min())) - 1) if nz.size else 1e-12
+        iss = decimate(np.log10(np.maximum(s, floor)))
+        ph["s"] = {"t": t[iss], "abs": np.maximum(s[iss], floor), "floor": floor,
+                   "zero": bool((s == 0).any())}  # fmt: skip
+    return ph
+
+
+#: The entry of :func:`figure_data` each figure needs (the others need ``path``).
+_NEEDS = {"torque.png": "torque", "P_hat.png": "P_hat"}
+
+
+def figure_names(d: dict[str, Any]) -> list[str]:
+    """The figures the data ``d`` make (no torque figure for a kinematic run, P_hat only
+    for a law that estimates P).
+
+    Parameters
+    ----------
+    d : dict
+        :func:`figure_data`'s answer.
+
+    Returns
+    -------
+    list of str
+        File names, in the order of :data:`FIGURES`.
+    """
+    return [n for n in FIGURES if _NEEDS.get(n, "path") in d]
