@@ -594,7 +594,7 @@ def test_interpreted_driver_falls_back_to_numpy_where_cpython_raises(monkeypatch
 
 
 def test_interpreted_driver_takes_only_runs_that_end_well_within_the_deadline():
-    from bhq.engine.integrate import setvalued
+    from bhq.engine.integrate.compiled import backend as setvalued
 
     assert setvalued.interpreted_fits(None, 1e4)
     assert not setvalued.interpreted_fits(None, 2 * setvalued.INTERPRETED_MAX_STEPS)
@@ -606,7 +606,7 @@ def test_interpreted_driver_takes_only_runs_that_end_well_within_the_deadline():
 
 def test_a_run_too_long_for_the_interpreted_driver_is_the_numpy_schemes(monkeypatch):
     """bhq sim decides before the run (so that the NumPy scheme shows its progress)."""
-    from bhq.engine.integrate import setvalued
+    from bhq.engine.integrate.compiled import backend as setvalued
 
     monkeypatch.setattr(setvalued, "INTERPRETED_MAX_STEPS", 10)
     res = run_sim(_cfg(**{**_FIG9, "model": "paper", "t_end": 1.0}))

@@ -56,8 +56,7 @@ from bhq.engine.model.loop import Gen, Loop
 from bhq.engine.model.schemes import law_scheme
 from bhq.errors import BhqError
 
-__all__ = ["solve_switch", "SMCStep", "integrate_smc", "choose_dt_smc",
-           "interpreted_fits", "compiled_fits"]  # fmt: skip
+__all__ = ["solve_switch", "SMCStep", "integrate_smc", "choose_dt_smc"]
 
 
 class _Inclusion:
@@ -259,67 +258,14 @@ def smoothing_width(loop: Loop, scheme: dict[str, Any] | None = None) -> float:
     return dict(zip(loop.model.gains(loop.controller), loop.g, strict=True))[by]
 
 
-#: The longest run (macro steps) given to the compiled driver under a wall-clock deadline:
-#: about 5 s of compiled work for one robot (measured 0.5 us a macro step with the record,
-#: model paper, circle, 300 s), far within any sensible time limit; a longer run goes to the
-#: NumPy scheme, which stops at the deadline.
-COMPILED_MAX_STEPS = 1e7
-
-#: The interpreted driver (backend "python"), which cannot look at the clock either, takes
-#: runs of at most this many macro steps (measured 30 µs each: about 3 s) that end at least
-#: INTERPRETED_MARGIN seconds before a deadline.
-INTERPRETED_MAX_STEPS = 1e5
-INTERPRETED_MARGIN = 30.0
-
-
-def interpreted_fits(deadline: float | None, n_steps: float) -> bool:
-    """Whether an interpreted run of ``n_steps`` macro steps ends well within ``deadline``.
-
-    Parameters
-    ----------
-    deadline : float or None
-        A ``time.monotonic()`` value (None: none).
-    n_steps : float
-        The run's macro steps.
-
-    Returns
-    -------
-    bool
-        At most :data:`INTERPRETED_MAX_STEPS` steps, ending :data:`INTERPRETED_MARGIN` s
-        before the deadline.
-    """
-    if n_steps > INTERPRETED_MAX_STEPS:
-        return False
-    return deadline is None or deadline - time.monotonic() > INTERPRETED_MARGIN
-
-
-def compiled_fits(deadline: float | None, n_steps: float) -> bool:
-    """Whether a compiled run of ``n_steps`` macro steps ends well within ``deadline``: the
-    kernels cannot look at the clock.
-
-    Parameters
-    ----------
-    deadline : float or None
-        A ``time.monotonic()`` value (None: none).
-    n_steps : float
-        The run's macro steps.
-
-    Returns
-    -------
-    bool
-        No deadline, or at most :data:`COMPILED_MAX_STEPS` steps.
-    """
-    return deadline is None or n_steps <= COMPILED_MAX_STEPS
-
-
 def _on_kernels(loop: Loop, robots: Robots, t_end: float, grid: tuple, bounds: Bounds,
-                record: bool, deadline: float | None, backend: str,
-                threads: int) -> BatchResult | None:  # fmt: skip
-    """The run on the kernels the caller chose (``backend`` numba, or python: interpreted),
-    or None for the NumPy scheme: a compiled run too long for its deadline, an interpreted
-    one where CPython raises (where NumPy's rules give inf or nan)."""
+                record: bool, backend: str, threads: int) -> BatchResult | None:  # fmt: skip
+    """The run on the kernels the caller chose (``backend`` numba, or python: interpreted;
+    :func:`bhq.engine.integrate.compiled.backend.choose_backend` weighed the deadline), or
+    None for the NumPy scheme: an interpreted run where CPython raises (where NumPy's rules
+    give inf or nan)."""
     dt, dt_reach = grid
-    if backend == "numba" and compiled_fits(deadline, t_end / dt):
+    if backend == "numba":
         from bhq.engine.integrate.compiled import drivers
 
         return drivers.integrate_smc(loop, robots, t_end, dt, dt_reach, bounds, record, threads)
@@ -510,9 +456,9 @@ def integrate_smc(
         As the caller chose it (:func:`bhq.engine.integrate.compiled.backend.choose_backend`):
         ``"numba"``, the compiled kernel
         (:func:`bhq.engine.integrate.compiled.drivers.integrate_smc`; its ``n_rhs`` counts
-        robot-steps; a run too long for a deadline, :func:`compiled_fits`, runs on NumPy);
-        ``"python"``, the same kernel run by CPython (the NumPy scheme where it meets a
-        non-finite value); else the NumPy scheme.
+        robot-steps); ``"python"``, the same kernel run by CPython (the NumPy scheme where
+        it meets a non-finite value); else the NumPy scheme.  The kernels do not look at
+        ``deadline``: ``choose_backend`` gives them only runs that end well within it.
     threads : int
         The compiled kernel's robots (without a record) are split over this many threads.
 
@@ -523,7 +469,7 @@ def integrate_smc(
         ``backend`` from the kernels); ``record``: ``t`` (K,), ``Y`` (K, n_y), ``tau``
         (K − 1, n_u).
     """
-    res = _on_kernels(loop, robots, t_end, (dt, dt_reach), bounds, record, deadline, backend,
+    res = _on_kernels(loop, robots, t_end, (dt, dt_reach), bounds, record, backend,
                       threads)  # fmt: skip
     if res is not None:
         return res

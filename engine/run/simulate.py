@@ -274,17 +274,13 @@ def _backend(b: Built, deadline: float | None) -> str:
     not change it (the adaptive driver draws it step by step, compiled DOP853 too; the
     set-valued kernels run whole, without one)."""
     from bhq.engine.integrate.compiled.backend import choose_backend
-    from bhq.engine.integrate.setvalued import interpreted_fits
 
     cfg = b.cfg
-    backend = choose_backend(b.loop, cfg.backend, sweep=False, method=b.method,
-                             t_end=cfg.t_end, min_t=cfg.backend_min_t, progress=False,
-                             record=True)  # fmt: skip
-    if backend == "python":
-        step = getattr(cfg, b.loop.scheme["settings"]["step"])
-        if not interpreted_fits(deadline, cfg.t_end / step):
-            backend = "numpy"  # too long to run without looking at the clock
-    return backend
+    settings = b.loop.scheme.get("settings")  # a set-valued law's: its macro step's name
+    steps = cfg.t_end / getattr(cfg, settings["step"]) if settings else 0.0
+    return choose_backend(b.loop, cfg.backend, sweep=False, method=b.method, t_end=cfg.t_end,
+                          min_t=cfg.backend_min_t, progress=False, record=True,
+                          deadline=deadline, steps=steps)  # fmt: skip
 
 
 def _integrate(b: Built, backend: str, progress: bool | None, deadline: float | None

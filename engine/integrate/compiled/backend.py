@@ -12,6 +12,7 @@ before.  numba is imported only when compiled code is loaded
 from __future__ import annotations
 
 import importlib.util
+import time
 from typing import Any
 
 from bhq.engine.model.loop import OPEN_LOOP
@@ -19,7 +20,8 @@ from bhq.engine.model.schemes import SET_VALUED
 from bhq.errors import BhqError
 
 __all__ = ["BACKENDS", "COMPILED_METHODS", "SIM_METHODS", "available", "resolve", "supported",
-           "choose_backend"]  # fmt: skip
+           "choose_backend", "interpreted_fits", "compiled_fits", "COMPILED_MAX_STEPS",
+           "INTERPRETED_MAX_STEPS", "INTERPRETED_MARGIN"]  # fmt: skip
 
 #: Values of the setting ``backend``.
 BACKENDS = ("auto", "numpy", "numba")
@@ -107,6 +109,59 @@ def supported(loop: Any) -> bool:
     )
 
 
+#: The longest run (macro steps) given to the compiled driver under a wall-clock deadline:
+#: about 5 s of compiled work for one robot (measured 0.5 us a macro step with the record,
+#: model paper, circle, 300 s), far within any sensible time limit; a longer run goes to the
+#: NumPy scheme, which stops at the deadline.
+COMPILED_MAX_STEPS = 1e7
+
+#: The interpreted driver (backend "python"), which cannot look at the clock either, takes
+#: runs of at most this many macro steps (measured 30 µs each: about 3 s) that end at least
+#: INTERPRETED_MARGIN seconds before a deadline.
+INTERPRETED_MAX_STEPS = 1e5
+INTERPRETED_MARGIN = 30.0
+
+
+def interpreted_fits(deadline: float | None, n_steps: float) -> bool:
+    """Whether an interpreted run of ``n_steps`` macro steps ends well within ``deadline``.
+
+    Parameters
+    ----------
+    deadline : float or None
+        A ``time.monotonic()`` value (None: none).
+    n_steps : float
+        The run's macro steps.
+
+    Returns
+    -------
+    bool
+        At most :data:`INTERPRETED_MAX_STEPS` steps, ending :data:`INTERPRETED_MARGIN` s
+        before the deadline.
+    """
+    if n_steps > INTERPRETED_MAX_STEPS:
+        return False
+    return deadline is None or deadline - time.monotonic() > INTERPRETED_MARGIN
+
+
+def compiled_fits(deadline: float | None, n_steps: float) -> bool:
+    """Whether a compiled run of ``n_steps`` macro steps ends well within ``deadline``: the
+    kernels cannot look at the clock.
+
+    Parameters
+    ----------
+    deadline : float or None
+        A ``time.monotonic()`` value (None: none).
+    n_steps : float
+        The run's macro steps.
+
+    Returns
+    -------
+    bool
+        No deadline, or at most :data:`COMPILED_MAX_STEPS` steps.
+    """
+    return deadline is None or n_steps <= COMPILED_MAX_STEPS
+
+
 def choose_backend(
     loop: Any,
     setting: str,
@@ -117,6 +172,8 @@ def choose_backend(
     min_t: float,
     progress: bool,
     record: bool,
+    deadline: float | None = None,
+    steps: float = 0.0,
 ) -> str:
     """The backend of one job, decided once.
 
@@ -148,6 +205,13 @@ def choose_backend(
         Progress is shown after every step.
     record : bool
         Every step is recorded.
+    deadline : float or None
+        A single run's wall-clock deadline (``time.monotonic()``; None: none).  The kernels
+        cannot look at the clock: under a deadline the set-valued scheme runs compiled only
+        for :func:`compiled_fits` and interpreted only for :func:`interpreted_fits`, else on
+        NumPy (which stops at the deadline).
+    steps : float
+        The set-valued scheme's macro steps, t_end / step (for the deadline's rules).
 
     Returns
     -------
@@ -170,10 +234,15 @@ def choose_backend(
             return "numpy"
         if setting == "auto":
             if t_end < min_t:
-                return "python" if method == SET_VALUED and not progress else "numpy"
+                if method != SET_VALUED or progress:
+                    return "numpy"
+                # the interpreted kernel cannot look at the clock: only runs well within it
+                return "python" if interpreted_fits(deadline, steps) else "numpy"
             b = "numba" if available() else "numpy"
         else:
             b = resolve(setting, batch=True)
     if b == "numpy" or not compiled or progress or (record and method == "RK4"):
+        return "numpy"
+    if b == "numba" and method == SET_VALUED and not compiled_fits(deadline, steps):
         return "numpy"
     return b
