@@ -488,14 +488,6 @@ def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
     }
 
 
-def _draw_figure(d: dict[str, Any]) -> Any:
-    """:func:`bhq.engine.figures.paper.draw_figure` (the figure's drawing lives there; the
-    layout tests draw a figure of the scenarios through this module)."""
-    from bhq.engine.figures.paper import draw_figure
-
-    return draw_figure(d)
-
-
 # -- report ------------------------------------------------------------------------------
 def _g(x: Any, fmt: str = ".3g") -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):

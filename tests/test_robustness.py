@@ -957,10 +957,11 @@ def test_paper_figures_nothing_cut_off_covered_or_unexplained():
     three of them stopped) and Fig. 5 (engine/paper.py)."""
     from bhq.engine import paper
     from bhq.engine.figures.kit import rc
+    from bhq.engine.figures.paper import draw_figure
 
     runs9 = _paper_runs(_FIG9)
     with rc():
-        fig9 = paper._draw_figure(paper.figure_data(9, runs9))
+        fig9 = draw_figure(paper.figure_data(9, runs9))
     assert _layout_problems(fig9) == []
     texts = [t.get_text() for t in fig9.legends[0].get_texts()]
     assert (
@@ -973,9 +974,7 @@ def test_paper_figures_nothing_cut_off_covered_or_unexplained():
     styles = {ln.get_linestyle() for ln in tau_axes.lines if len(ln.get_xdata()) > 2}
     assert len(styles) >= 2  # tau1 and tau2 drawn differently
     with rc():
-        fig5 = paper._draw_figure(
-            paper.figure_data(5, _paper_runs(("fig5-pd-paper", "fig5-pd-ball")))
-        )
+        fig5 = draw_figure(paper.figure_data(5, _paper_runs(("fig5-pd-paper", "fig5-pd-ball"))))
     assert _layout_problems(fig5) == []
 
 
