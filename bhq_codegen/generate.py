@@ -26,6 +26,7 @@ from .models import BUILTIN, builtin_of, load_model, model_source, refuse_reserv
 from .pipeline import Derivation, derive, module_text
 from .proofs import (
     Proof,
+    contact_force_proof,
     energy_proof,
     lagrange_multiplier_proof,
     load_generated,
@@ -192,6 +193,7 @@ def check(
                 ) from None
             for pr in numeric_proofs(d, mod, n=n_states):
                 rep.proofs.append((d.model.name, pr))
+            rep.proofs.append((d.model.name, contact_force_proof(d, mod)))
             rep.proofs.append((d.model.name, energy_proof(mod)))
             rep.proofs.append((d.model.name, power_proof(mod)))
     return rep

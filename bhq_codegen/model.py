@@ -194,6 +194,10 @@ class ModelSpec:
         sideways roll β̇ (solved for) and the forward roll φ̇ (set to C), Eq. (23).
     default_controller : str, optional
         The controller ``bhq sim`` uses for this model when none is given.
+    mass : sympy.Expr, optional
+        Mass carried at the shell's centre besides the bodies' (a model defined by its
+        energy, like ``paper``, has no bodies: its mass enters the momentum balance that
+        gives the contact force, :mod:`bhq.codegen.contact`).
     """
 
     name: str
@@ -212,6 +216,7 @@ class ModelSpec:
     independent: tuple[str, ...] | None = None
     law: tuple[str, str] = ("beta", "phi")
     default_controller: str | None = None
+    mass: sp.Expr | None = None
 
     @property
     def symbols(self) -> tuple[sp.Symbol, ...]:
@@ -228,7 +233,7 @@ RESERVED_NAMES: frozenset[str] = frozenset(
     """
     A API Bbar C CONTACT CONTROLLERS DEFAULT_CONTROLLER DESCRIPTION FUSED_PATHS GAINS Gbar
     HEADING IDENTIFIABLE INPUT_NAMES LAW_Q LAW_V M Mbar NAME NO_SPIN P PARAMETERS P_NAMES
-    Parameter Q_NAMES Q_UNITS RADIUS REGRESSOR_RANK S SCHEMES SINGULAR_SET STATES Sdot TASKS V_NAMES
+    Parameter Q_NAMES Q_UNITS RADIUS contact_force dv REGRESSOR_RANK S SCHEMES SINGULAR_SET STATES Sdot TASKS V_NAMES
     Vbar attitude attitude_1 d dP ddxd ddyd denominator dvc dvc_traj dxd dyd dzr energy eps f
     fv fx fxx fxy fy fyy g gains h h_step k key kinetic_energy kwargs math namedtuple np numpy
     overrides p par parameters pc plant plant_1 pos pp q ref regressor s singular_margin
@@ -236,9 +241,10 @@ RESERVED_NAMES: frozenset[str] = frozenset(
     """.split()
 )
 #: Families of generated names that grow with the model (gains ``g_<gain>``, closed loops
-#: ``rhs_…``/``smc_…``, numbered reference, disturbance, input and state entries).
+#: ``rhs_…``/``smc_…``, numbered reference, disturbance, input and state entries, and the
+#: accelerations ``dd<coordinate>`` of the contact force).
 RESERVED_PATTERN = re.compile(
-    r"^(?:g_.+|rhs_.+|smc_.+|d?zr\d+|dP\d+|dist\d+|u\d+|sp\d+|zeta\d+|xc\d+)$"
+    r"^(?:g_.+|rhs_.+|smc_.+|d?zr\d+|dP\d+|dist\d+|u\d+|sp\d+|zeta\d+|xc\d+|dd.+)$"
 )
 #: The shell's coordinates (docs/derivation.md §1): their names and their rates' are taken.
 _SHELL_Q = ("x", "y", "beta", "phi", "psi")

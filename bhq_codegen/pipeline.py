@@ -23,7 +23,7 @@ from pathlib import Path
 
 import sympy as sp
 
-from . import constraints, lagrangian, loops, reduction
+from . import constraints, contact, lagrangian, loops, reduction
 from . import laws as laws_mod
 from . import regressor as regressor_mod
 from .algebra import trig_normal
@@ -38,7 +38,7 @@ from .regressor import Regressor, reference_symbols
 __all__ = ["API", "Derivation", "derive", "functions", "module_text", "model_files"]
 
 #: Version of the generated modules' interface; the run time refuses another one.
-API = 3
+API = 4
 
 #: Units of the shell's coordinates (a joint's unit follows from its kind).
 _SHELL_UNITS = ("m", "m", "rad", "rad", "rad")
@@ -78,6 +78,8 @@ class Derivation:
     #: The trajectory-tracking law on this model's S (None if ṗ is not linear in the law's
     #: two velocities alone).
     tracking: laws_mod.TrackingLaw | None = None
+    #: The contact force [F_x, F_y, N] in (q, v, v̇) (:mod:`bhq.codegen.contact`).
+    contact: sp.Matrix | None = None
 
     @property
     def shell(self):
@@ -98,6 +100,15 @@ class Derivation:
     @property
     def dzr(self) -> tuple[sp.Symbol, ...]:
         return reference_symbols(len(self.v))[1]
+
+    @property
+    def dv(self) -> tuple[sp.Symbol, ...]:
+        return contact.acceleration_symbols(self.v)
+
+    @property
+    def gravity(self) -> sp.Matrix:
+        """The gravitational acceleration vector g (world frame)."""
+        return sp.Matrix([0, 0, -self.model.gravity])
 
     @property
     def q_units(self) -> tuple[str, ...]:
@@ -158,10 +169,12 @@ def derive(model: ModelSpec | str, source: Path | None = None) -> Derivation:
         tracking = None
     energy = trig_normal(reduction.on_manifold(T + U, S, qd, v))
     kinetic = trig_normal(reduction.on_manifold(T, S, qd, v))
+    gravity = sp.Matrix([0, 0, -model.gravity])
+    force = contact.contact_force(model, kin, S, v, contact.acceleration_symbols(v), gravity)
     return Derivation(
         model, src, kin, T, U, M, Vc, G, B, A, S, red["Sdot"], red["Mbar"], red["Vbar"],
         red["Bbar"], red["Gbar"], rg, energy, kinetic, law, v, law_v,
-        _input_names(model, B.cols), tracking,
+        _input_names(model, B.cols), tracking, force,
     )  # fmt: skip
 
 
@@ -171,6 +184,7 @@ def args(d: Derivation) -> dict[str, Arg]:
     return {
         "q": Arg("q", d.coordinates, f"configuration: {units}"),
         "v": Arg("v", d.v, "reduced velocity, the rates of the independent coordinates"),
+        "dv": Arg("dv", d.dv, "its time derivative v̇"),
         "p": Arg("p", d.model.symbols, "parameters, see PARAMETERS"),
         "zr": Arg("zr", d.zr, "reference velocity z_r"),
         "dzr": Arg("dzr", d.dzr, "its derivative"),
@@ -196,6 +210,7 @@ def functions(d: Derivation) -> list[Function]:
         Function("P", (p,), sp.Matrix(rg.P), "The parameter combinations P of the regressor (Eq. 43)."),
         Function("energy", (q, v, p), d.energy, "Total energy T + U on q̇ = S v."),
         Function("kinetic_energy", (q, v, p), d.kinetic, "Kinetic energy T on q̇ = S v."),
+        Function("contact_force", (q, a["v"], a["dv"], p), d.contact, "Force of the floor on the shell at the contact point, [F_x, F_y, N] (N):\nthe whole robot's momentum balance F = M a_G − M g on q̇ = S v, q̈ = Ṡ v + S v̇\n(docs/contact.md). N is the normal force, (F_x, F_y) the friction force rolling needs;\nthe friction coefficient it needs is μ_req = |(F_x, F_y)| / N."),
         Function("singular_margin", (q,), sp.Matrix([sp.cos(beta)]), "cos β: zero on the singular set of the Z-Y-X angles (the shaft vertical,\nthe gimbal lock); its sign changes where a trajectory crosses it.", flat=True),
         Function("attitude", (q,), sp.Matrix(list(d.shell.rotation)), "The shell's attitude R = Rz(psi) Ry(beta) Rx(phi) (shell frame -> ground, docs/derivation.md §1),\nrow-major: [R11, R12, R13, R21, ..., R33].", flat=True),
     ]  # fmt: skip

@@ -20,6 +20,12 @@ and solved for (q̇, q̈, λ) at random states and torques, give the same q̈ as
 reduced model v̇ = M̄⁻¹(B̄τ − V̄v − Ḡ), q̈ = Ṡv + Sv̇ (Eqs. 12-16).  Only the
 Lagrangian and the constraint expressions are shared with the first derivation.
 
+Contact force (:func:`contact_force_proof`): the generated ``contact_force`` (the whole
+robot's momentum balance, :mod:`bhq.codegen.contact`) equals the multipliers of the same
+Euler-Lagrange equations with a height ζ of the shell's centre added as a coordinate and
+held by ζ̇ = 0: the rolling rows' multipliers are the friction force (F_x, F_y), the height
+row's the normal force N.
+
 Energy and constraints (:func:`energy_proof`): with τ = 0 the generated reduced
 dynamics conserve T + U (relative drift ≤ 1e-8 over 10 s, DOP853 at rtol 1e-12)
 and the trajectory satisfies A(q) q̇ = 0.
@@ -47,6 +53,7 @@ __all__ = [
     "symbolic_proofs",
     "numeric_proofs",
     "lagrange_multiplier_proof",
+    "contact_force_proof",
     "energy_proof",
     "power_proof",
     "load_generated",
@@ -267,6 +274,70 @@ def lagrange_multiplier_proof(
         "reduced dynamics = Lagrange-multiplier dynamics (LagrangesMethod, independent)",
         worst < tol,
         f"largest relative difference in q̈ {worst:.1e} at {n} random states",
+    )
+
+
+def _height_lagrangian(d: Derivation):
+    """The Lagrangian with the shell's centre lifted by ζ (every body with it), and the
+    constraints with ζ̇ = 0 appended: |v_i + ζ̇ e_z|² adds 2 ζ̇ v_i·e_z + ζ̇² to each body's
+    translational energy, and U gains M g_z-work −M ζ (g·e_z)."""
+    from .constraints import constraint_expressions
+    from .contact import mass_moment
+
+    zeta, dzeta = sp.symbols("zeta dzeta", real=True)
+    M, moment = mass_moment(d.model, d.kin)
+    lift = sum(moment[2].diff(c) * r for c, r in zip(d.coordinates, d.rates, strict=True))
+    T = d.T + dzeta * lift + M * dzeta**2 / 2
+    U = d.U - M * d.gravity[2] * zeta
+    cons = list(constraint_expressions(d.model, d.kin)) + [dzeta]
+    return T - U, (*d.coordinates, zeta), (*d.rates, dzeta), cons
+
+
+def contact_force_proof(
+    d: Derivation, module: ModuleType, n: int = 20, seed: int = 11, tol: float = 1e-9
+) -> Proof:
+    """Generated contact force == the constraints' multipliers at ``n`` random states and
+    torques (v̇ taken from the multiplier solution, not from the reduced model)."""
+    from sympy.physics.mechanics import LagrangesMethod, dynamicsymbols
+
+    from .constraints import independent_indices
+
+    L, Q, QD, cons = _height_lagrangian(d)
+    qs = list(dynamicsymbols(" ".join(str(c) for c in Q)))
+    qds = [q.diff(dynamicsymbols._t) for q in qs]
+    sub = dict(zip(Q, qs, strict=True)) | dict(zip(QD, qds, strict=True))
+    rev = {v: k for k, v in sub.items()}
+    lm = LagrangesMethod(L.xreplace(sub), qs, nonhol_coneqs=[c.xreplace(sub) for c in cons])
+    lm.form_lagranges_equations()
+    nq, nu = len(Q), d.B.cols
+    tau = sp.Matrix(sp.symbols(f"tau1:{nu + 1}"))
+    forcing = lm.forcing_full.xreplace(rev).copy()
+    Btau = d.B * tau
+    for i in range(nq - 1):  # the dynamic rows; ζ's own row has no input
+        forcing[nq + i] += Btau[i]
+    full = [*Q, *QD, *d.model.symbols, *tau]
+    fM = sp.lambdify(full, lm.mass_matrix_full.xreplace(rev), "numpy", cse=True)
+    fF = sp.lambdify(full, forcing, "numpy", cse=True)
+    ind = list(independent_indices(d.model, d.kin))
+    rng = np.random.default_rng(seed)
+    defaults = np.array([p.default for p in d.model.parameters])
+    worst = 0.0
+    for _ in range(n):
+        q = rng.uniform(-1.2, 1.2, nq - 1)
+        v = rng.normal(0, 1.5, len(d.v))
+        pv = defaults * rng.uniform(0.5, 2, defaults.size)
+        tv = rng.normal(0, 0.3, nu)
+        qd = module.S(q, pv) @ v
+        args = (*q, 0.0, *qd, 0.0, *pv, *tv)
+        sol = np.linalg.solve(np.asarray(fM(*args), float), np.asarray(fF(*args), float).ravel())
+        lam = sol[2 * nq :]
+        expect = np.array([lam[0], lam[1], lam[-1]])
+        got = module.contact_force(q, v, sol[nq : 2 * nq - 1][ind], pv)
+        worst = max(worst, float(np.max(np.abs(got - expect)) / max(1.0, np.max(np.abs(expect)))))
+    return Proof(
+        "contact force (momentum balance) = the rolling and height constraints' multipliers",
+        worst < tol,
+        f"largest relative difference in [F_x, F_y, N] {worst:.1e} at {n} random states",
     )
 
 

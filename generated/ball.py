@@ -17,7 +17,7 @@ from collections import namedtuple
 Parameter = namedtuple("Parameter", "name default unit description positive")
 
 #: Interface version of this generated module (the run time checks it).
-API = 3
+API = 4
 
 #: Model name and description.
 NAME = 'ball'
@@ -698,6 +698,86 @@ def _kinetic_energy_1(q, v, p):
     _x1 = (R*R)*m
     _x2 = (dphi*dphi)*math.cos(beta)**2
     return (1/2)*I*_x0 + (1/2)*I*_x2 + (1/2)*_x0*_x1 + (1/2)*_x1*_x2
+
+
+def contact_force(q, v, dv, p):
+    """Force of the floor on the shell at the contact point, [F_x, F_y, N] (N):
+    the whole robot's momentum balance F = M a_G − M g on q̇ = S v, q̈ = Ṡ v + S v̇
+    (docs/contact.md). N is the normal force, (F_x, F_y) the friction force rolling needs;
+    the friction coefficient it needs is μ_req = |(F_x, F_y)| / N.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    v : array_like, shape (..., 2)
+        [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
+    dv : array_like, shape (..., 2)
+        [ddbeta, ddphi]; its time derivative v̇
+    p : array_like, shape (..., 3)
+        [R, m, I]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 3)
+    """
+    # Total ops: 29
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_v = numpy.asarray(v, dtype=float)
+    _in_dv = numpy.asarray(dv, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_v.ndim == 1 and _in_dv.ndim == 1 and _in_p.ndim == 1:
+        return _contact_force_1(_in_q, _in_v, _in_dv, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_v.shape[:-1], _in_dv.shape[:-1], _in_p.shape[:-1])
+    beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
+    dbeta = _in_v[..., 0]
+    dphi = _in_v[..., 1]
+    ddbeta = _in_dv[..., 0]
+    ddphi = _in_dv[..., 1]
+    R = _in_p[..., 0]
+    m = _in_p[..., 1]
+    _x0 = numpy.cos(psi)
+    _x1 = numpy.sin(psi)
+    _x2 = numpy.cos(beta)
+    _x3 = _x2*ddphi
+    _x4 = numpy.sin(beta)
+    _x5 = _x1*_x4
+    _x6 = 2*dbeta*dphi
+    _x7 = _x0*_x4
+    _x8 = _x2*dphi**2
+    _x9 = R*m
+    _out = numpy.zeros(_shape + (3,))
+    _out[..., 0] = _x9*(_x0*ddbeta + _x1*_x3 - _x5*_x6 + _x7*_x8)
+    _out[..., 1] = _x9*(-_x0*_x3 + _x1*ddbeta + _x5*_x8 + _x6*_x7)
+    _out[..., 2] = 9.81*m
+    return _out
+
+
+def _contact_force_1(q, v, dv, p):
+    _in_q = q.tolist()
+    _in_v = v.tolist()
+    _in_dv = dv.tolist()
+    _in_p = p.tolist()
+    beta = _in_q[2]
+    psi = _in_q[4]
+    dbeta = _in_v[0]
+    dphi = _in_v[1]
+    ddbeta = _in_dv[0]
+    ddphi = _in_dv[1]
+    R = _in_p[0]
+    m = _in_p[1]
+    _x0 = math.cos(psi)
+    _x1 = math.sin(psi)
+    _x2 = math.cos(beta)
+    _x3 = _x2*ddphi
+    _x4 = math.sin(beta)
+    _x5 = _x1*_x4
+    _x6 = 2*dbeta*dphi
+    _x7 = _x0*_x4
+    _x8 = _x2*(dphi*dphi)
+    _x9 = R*m
+    return numpy.array([_x9*(_x0*ddbeta + _x1*_x3 - _x5*_x6 + _x7*_x8), _x9*(-_x0*_x3 + _x1*ddbeta + _x5*_x8 + _x6*_x7), 9.81*m], dtype=float)
 
 
 def singular_margin(q):

@@ -17,7 +17,7 @@ from collections import namedtuple
 Parameter = namedtuple("Parameter", "name default unit description positive")
 
 #: Interface version of this generated module (the run time checks it).
-API = 3
+API = 4
 
 #: Model name and description.
 NAME = 'bhq1'
@@ -3360,6 +3360,416 @@ def _kinetic_energy_1(q, v, p):
     _x103 = _x31*_x58
     _x104 = _x4*_x50*_x55
     return -I_s*_x15 - J_fx*_x0 + J_fx*_x14 - J_fx*_x15 + J_fy*_x69 + J_fy*_x71 - J_fy*_x95 - J_fz*_x69 + J_fz*_x95 - J_p*_x0 + J_p*_x14 - J_p*_x15 + J_p*_x8 - _x0*_x58 + _x1*_x2 + _x10*_x11 + _x10*_x27 - _x100*_x102 + _x100*_x104 + _x100*_x98 + _x101*_x81 - _x101 - _x102*_x99 + _x103*_x64 - _x103*_x83 - _x103*_x92 + _x104*_x99 + _x11*_x3 + _x11*_x4 + _x11*_x7 + _x14*_x58 - _x15*_x58 + _x17*_x20 + _x17*_x23 + _x2*_x3 + _x2*_x4 + _x20*_x53 + _x20*_x73 + _x20*_x80 - _x20*_x87 - _x20*_x88 + _x20*_x90 + _x23*_x53 + _x23*_x73 + _x23*_x80 - _x23*_x87 - _x23*_x88 + _x23*_x90 + _x25*m_f + _x25*m_p + _x25*m_s + _x28 + _x3*_x5 + _x3*_x66 + _x30*_x59*_x60 - _x30*_x6 + _x31*_x33 - _x31*_x36 + _x31*_x57*_x67 - _x31*_x9 - _x31*_x93 + _x32*_x33 - _x32*_x36 - _x32*_x9 - _x32*_x93 + _x35*_x63 + _x36 + _x39*_x40 + _x4*_x66 - _x40*_x42 - _x43*_x81 + _x43 + _x44*_x46 - _x44*_x62 + _x44*_x70 + _x44*_x77 - _x44*_x78 - _x46*_x48 + _x47*_x81 - _x47 - _x48*_x59*_x75 + _x48*_x62 - _x48*_x70 - _x48*_x77 + _x48*_x78 + _x5*_x7 + _x50*_x52 - _x55*_x56 + _x58*_x69 + _x58*_x71 + _x58*_x82 - _x59*_x85 + _x6 + _x63*_x64 - _x63*_x83 - _x63*_x92 - _x64*_x72 + _x65*m_f + _x65*m_p + _x65*m_s + _x66*_x7 + _x67 - _x68*_x94 + _x72*_x83 + _x72*_x92 + _x74*_x75 + _x74*_x84 + _x85*_x86 + _x85*_x96 - _x86*_x89 - _x89*_x96 + _x9 - _x94 + _x98*_x99
+
+
+def contact_force(q, v, dv, p):
+    """Force of the floor on the shell at the contact point, [F_x, F_y, N] (N):
+    the whole robot's momentum balance F = M a_G − M g on q̇ = S v, q̈ = Ṡ v + S v̇
+    (docs/contact.md). N is the normal force, (F_x, F_y) the friction force rolling needs;
+    the friction coefficient it needs is μ_req = |(F_x, F_y)| / N.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 7)
+        [x, y, beta, phi, psi, theta, alpha]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad), theta (rad), alpha (rad)
+    v : array_like, shape (..., 5)
+        [dbeta, dphi, dpsi, dtheta, dalpha]; reduced velocity, the rates of the independent coordinates
+    dv : array_like, shape (..., 5)
+        [ddbeta, ddphi, ddpsi, ddtheta, ddalpha]; its time derivative v̇
+    p : array_like, shape (..., 10)
+        [R, m_s, m_f, m_p, l, I_s, J_fx, J_fy, J_fz, J_p]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 3)
+    """
+    # Total ops: 602
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_v = numpy.asarray(v, dtype=float)
+    _in_dv = numpy.asarray(dv, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_v.ndim == 1 and _in_dv.ndim == 1 and _in_p.ndim == 1:
+        return _contact_force_1(_in_q, _in_v, _in_dv, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_v.shape[:-1], _in_dv.shape[:-1], _in_p.shape[:-1])
+    beta = _in_q[..., 2]
+    phi = _in_q[..., 3]
+    psi = _in_q[..., 4]
+    theta = _in_q[..., 5]
+    alpha = _in_q[..., 6]
+    dbeta = _in_v[..., 0]
+    dphi = _in_v[..., 1]
+    dpsi = _in_v[..., 2]
+    dtheta = _in_v[..., 3]
+    dalpha = _in_v[..., 4]
+    ddbeta = _in_dv[..., 0]
+    ddphi = _in_dv[..., 1]
+    ddpsi = _in_dv[..., 2]
+    ddtheta = _in_dv[..., 3]
+    ddalpha = _in_dv[..., 4]
+    R = _in_p[..., 0]
+    m_s = _in_p[..., 1]
+    m_f = _in_p[..., 2]
+    m_p = _in_p[..., 3]
+    l = _in_p[..., 4]
+    _x0 = numpy.cos(psi)
+    _x1 = R*ddbeta
+    _x2 = _x0*_x1
+    _x3 = numpy.sin(psi)
+    _x4 = R*_x3
+    _x5 = _x4*m_f
+    _x6 = dbeta*dpsi
+    _x7 = _x4*_x6
+    _x8 = numpy.cos(beta)
+    _x9 = _x8*ddphi
+    _x10 = _x4*_x9
+    _x11 = R*_x0
+    _x12 = _x11*dphi
+    _x13 = _x12*m_f
+    _x14 = _x8*dpsi
+    _x15 = _x12*_x14
+    _x16 = numpy.sin(beta)
+    _x17 = _x16*dbeta
+    _x18 = _x5*dphi
+    _x19 = _x17*m_p
+    _x20 = _x4*dphi
+    _x21 = _x17*m_s
+    _x22 = l*m_p
+    _x23 = _x16*_x22
+    _x24 = numpy.sin(alpha)
+    _x25 = _x24*ddbeta
+    _x26 = _x23*_x25
+    _x27 = _x22*_x8
+    _x28 = _x24*_x27
+    _x29 = _x3*ddpsi
+    _x30 = numpy.cos(alpha)
+    _x31 = _x30*ddalpha
+    _x32 = _x27*_x31
+    _x33 = dalpha**2
+    _x34 = _x0*_x28
+    _x35 = dbeta**2
+    _x36 = dpsi**2
+    _x37 = 2*dalpha
+    _x38 = _x37*dbeta
+    _x39 = _x30*_x38
+    _x40 = _x0*_x23
+    _x41 = _x27*_x3
+    _x42 = _x37*dpsi
+    _x43 = _x30*_x42
+    _x44 = _x23*_x24
+    _x45 = _x3*_x44
+    _x46 = 2*_x6
+    _x47 = numpy.cos(theta)
+    _x48 = _x47*ddalpha
+    _x49 = numpy.sin(phi)
+    _x50 = _x22*_x3
+    _x51 = _x49*_x50
+    _x52 = _x24*_x51
+    _x53 = numpy.sin(theta)
+    _x54 = numpy.cos(phi)
+    _x55 = _x30*_x54
+    _x56 = _x53*_x55
+    _x57 = _x0*_x22
+    _x58 = _x57*ddpsi
+    _x59 = _x30*_x51
+    _x60 = _x53*_x59
+    _x61 = _x47*_x55
+    _x62 = _x50*_x61
+    _x63 = _x53*ddalpha
+    _x64 = _x24*_x54
+    _x65 = _x50*_x64
+    _x66 = _x30*_x49
+    _x67 = _x47*_x66
+    _x68 = _x47*_x59
+    _x69 = dphi**2
+    _x70 = dtheta**2
+    _x71 = _x52*_x53
+    _x72 = _x37*dphi
+    _x73 = _x47*_x65
+    _x74 = _x24*_x49*_x57
+    _x75 = _x42*_x47
+    _x76 = _x57*_x64
+    _x77 = _x42*_x53
+    _x78 = _x37*dtheta
+    _x79 = _x49*_x63
+    _x80 = _x0*_x44
+    _x81 = _x48*_x54
+    _x82 = _x40*ddphi
+    _x83 = _x53*_x66
+    _x84 = _x23*_x29
+    _x85 = _x40*ddtheta
+    _x86 = 2*dphi
+    _x87 = _x57*dpsi
+    _x88 = _x83*_x87
+    _x89 = _x61*_x86
+    _x90 = _x86*dtheta
+    _x91 = _x50*_x56
+    _x92 = 2*dtheta
+    _x93 = _x0*_x27
+    _x94 = _x83*ddbeta
+    _x95 = _x61*ddbeta
+    _x96 = _x33*_x40
+    _x97 = _x35*_x40
+    _x98 = _x40*_x69
+    _x99 = _x36*_x40
+    _x100 = _x40*_x70
+    _x101 = _x49*_x53
+    _x102 = _x34*_x38
+    _x103 = _x47*_x54
+    _x104 = _x47*_x49
+    _x105 = _x72*_x80
+    _x106 = _x53*_x54
+    _x107 = _x49*_x77
+    _x108 = _x54*_x75
+    _x109 = _x78*_x80
+    _x110 = _x93*dbeta
+    _x111 = _x110*_x86
+    _x112 = _x41*_x46
+    _x113 = _x110*_x92
+    _x114 = _x23*_x3
+    _x115 = _x86*dpsi
+    _x116 = _x114*_x115
+    _x117 = _x83*_x90
+    _x118 = _x89*dtheta
+    _x119 = _x92*dpsi
+    _x120 = _x114*_x119
+    _x121 = _x1*_x3
+    _x122 = _x11*_x6
+    _x123 = _x11*_x9
+    _x124 = _x14*_x20
+    _x125 = _x28*_x3
+    _x126 = _x57*ddphi
+    _x127 = _x22*_x29
+    _x128 = _x57*ddtheta
+    _x129 = _x56*_x57
+    _x130 = _x53*_x74
+    _x131 = _x47*_x76
+    _x132 = _x114*ddphi
+    _x133 = _x114*ddtheta
+    _x134 = _x57*_x67
+    _x135 = _x40*ddpsi
+    _x136 = _x114*_x33
+    _x137 = _x114*_x35
+    _x138 = _x114*_x69
+    _x139 = _x114*_x36
+    _x140 = _x114*_x70
+    _x141 = _x125*_x38
+    _x142 = _x45*_x72
+    _x143 = _x45*_x78
+    _x144 = _x41*dbeta
+    _x145 = _x144*_x86
+    _x146 = _x46*_x93
+    _x147 = _x144*_x92
+    _x148 = _x115*_x40
+    _x149 = _x119*_x40
+    _x150 = _x23*ddbeta
+    _x151 = _x22*_x9
+    _x152 = _x27*ddtheta
+    _x153 = _x27*_x33
+    _x154 = _x27*_x35
+    _x155 = _x27*_x69
+    _x156 = _x27*_x70
+    _x157 = _x38*_x44
+    _x158 = _x28*_x72
+    _x159 = _x28*_x78
+    _x160 = _x23*dbeta
+    _x161 = _x160*_x86
+    _x162 = _x160*_x92
+    _out = numpy.zeros(_shape + (3,))
+    _out[..., 0] = _x0*_x26 - _x0*_x32 + _x10*m_p + _x10*m_s + _x100*_x61 + _x100*_x83 + _x101*_x102 + _x102*_x103 - _x104*_x105 + _x104*_x109 + _x105*_x106 - _x106*_x109 - _x107*_x45 - _x108*_x45 - _x111*_x56 + _x111*_x67 + _x112*_x61 + _x112*_x83 + _x113*_x56 - _x113*_x67 + _x116*_x56 - _x116*_x67 - _x117*_x40 - _x118*_x40 - _x120*_x56 + _x120*_x67 + _x13*_x14 + _x15*m_p + _x15*m_s - _x17*_x18 - _x19*_x20 + _x2*m_f + _x2*m_p + _x2*m_s - _x20*_x21 + _x28*_x29 + _x33*_x34 + _x33*_x68 - _x33*_x91 + _x34*_x35 + _x34*_x36 + _x36*_x68 - _x36*_x91 + _x39*_x40 + _x41*_x43 - _x45*_x46 + _x48*_x52 - _x5*_x6 + _x5*_x9 + _x56*_x58 - _x56*_x82 + _x56*_x85 - _x58*_x67 - _x60*ddphi + _x60*ddtheta + _x61*_x84 + _x61*_x87*_x92 + _x61*_x96 + _x61*_x97 + _x61*_x98 + _x61*_x99 - _x62*ddphi + _x62*ddtheta - _x63*_x65 + _x67*_x82 - _x67*_x85 + _x68*_x69 + _x68*_x70 - _x68*_x90 - _x69*_x91 - _x7*m_p - _x7*m_s - _x70*_x91 + _x71*_x72 - _x71*_x78 + _x72*_x73 - _x73*_x78 + _x74*_x75 - _x76*_x77 + _x79*_x80 + _x80*_x81 + _x83*_x84 + _x83*_x96 + _x83*_x97 + _x83*_x98 + _x83*_x99 - _x86*_x88 - _x87*_x89 + _x88*_x92 + _x90*_x91 - _x93*_x94 - _x93*_x95
+    _out[..., 1] = _x101*_x141 + _x103*_x141 - _x104*_x142 + _x104*_x143 + _x106*_x142 - _x106*_x143 + _x107*_x80 + _x108*_x80 - _x114*_x117 - _x114*_x118 + _x114*_x39 - _x115*_x60 - _x115*_x62 + _x119*_x60 + _x119*_x62 + _x12*_x19 + _x12*_x21 + _x121*m_f + _x121*m_p + _x121*m_s + _x122*m_f + _x122*m_p + _x122*m_s - _x123*m_f - _x123*m_p - _x123*m_s + _x124*m_p + _x124*m_s + _x125*_x33 + _x125*_x35 + _x125*_x36 + _x126*_x61 + _x126*_x83 + _x127*_x56 - _x127*_x67 - _x128*_x61 - _x128*_x83 + _x129*_x33 + _x129*_x36 + _x129*_x69 + _x129*_x70 - _x129*_x90 + _x13*_x17 - _x130*_x72 + _x130*_x78 - _x131*_x72 + _x131*_x78 - _x132*_x56 + _x132*_x67 + _x133*_x56 - _x133*_x67 - _x134*_x33 - _x134*_x36 - _x134*_x69 - _x134*_x70 + _x134*_x90 - _x135*_x61 - _x135*_x83 + _x136*_x61 + _x136*_x83 + _x137*_x61 + _x137*_x83 + _x138*_x61 + _x138*_x83 + _x139*_x61 + _x139*_x83 + _x14*_x18 + _x140*_x61 + _x140*_x83 - _x145*_x56 + _x145*_x67 - _x146*_x61 - _x146*_x83 + _x147*_x56 - _x147*_x67 - _x148*_x56 + _x148*_x67 + _x149*_x56 - _x149*_x67 + _x26*_x3 - _x3*_x32 - _x34*ddpsi - _x41*_x94 - _x41*_x95 - _x43*_x93 + _x45*_x79 + _x45*_x81 + _x46*_x80 - _x48*_x74 + _x52*_x75 + _x63*_x76 - _x65*_x77
+    _out[..., 2] = -_x101*_x157 - _x103*_x157 - _x104*_x158 + _x104*_x159 + _x106*_x158 - _x106*_x159 - _x117*_x27 - _x118*_x27 + _x150*_x61 + _x150*_x83 - _x151*_x56 + _x151*_x67 + _x152*_x56 - _x152*_x67 + _x153*_x61 + _x153*_x83 + _x154*_x61 + _x154*_x83 + _x155*_x61 + _x155*_x83 + _x156*_x61 + _x156*_x83 + _x161*_x56 - _x161*_x67 - _x162*_x56 + _x162*_x67 + _x23*_x31 + _x25*_x27 + _x27*_x39 + _x28*_x79 + _x28*_x81 - _x33*_x44 - _x35*_x44 + 9.81*m_f + 9.81*m_p + 9.81*m_s
+    return _out
+
+
+def _contact_force_1(q, v, dv, p):
+    _in_q = q.tolist()
+    _in_v = v.tolist()
+    _in_dv = dv.tolist()
+    _in_p = p.tolist()
+    beta = _in_q[2]
+    phi = _in_q[3]
+    psi = _in_q[4]
+    theta = _in_q[5]
+    alpha = _in_q[6]
+    dbeta = _in_v[0]
+    dphi = _in_v[1]
+    dpsi = _in_v[2]
+    dtheta = _in_v[3]
+    dalpha = _in_v[4]
+    ddbeta = _in_dv[0]
+    ddphi = _in_dv[1]
+    ddpsi = _in_dv[2]
+    ddtheta = _in_dv[3]
+    ddalpha = _in_dv[4]
+    R = _in_p[0]
+    m_s = _in_p[1]
+    m_f = _in_p[2]
+    m_p = _in_p[3]
+    l = _in_p[4]
+    _x0 = math.cos(psi)
+    _x1 = R*ddbeta
+    _x2 = _x0*_x1
+    _x3 = math.sin(psi)
+    _x4 = R*_x3
+    _x5 = _x4*m_f
+    _x6 = dbeta*dpsi
+    _x7 = _x4*_x6
+    _x8 = math.cos(beta)
+    _x9 = _x8*ddphi
+    _x10 = _x4*_x9
+    _x11 = R*_x0
+    _x12 = _x11*dphi
+    _x13 = _x12*m_f
+    _x14 = _x8*dpsi
+    _x15 = _x12*_x14
+    _x16 = math.sin(beta)
+    _x17 = _x16*dbeta
+    _x18 = _x5*dphi
+    _x19 = _x17*m_p
+    _x20 = _x4*dphi
+    _x21 = _x17*m_s
+    _x22 = l*m_p
+    _x23 = _x16*_x22
+    _x24 = math.sin(alpha)
+    _x25 = _x24*ddbeta
+    _x26 = _x23*_x25
+    _x27 = _x22*_x8
+    _x28 = _x24*_x27
+    _x29 = _x3*ddpsi
+    _x30 = math.cos(alpha)
+    _x31 = _x30*ddalpha
+    _x32 = _x27*_x31
+    _x33 = (dalpha*dalpha)
+    _x34 = _x0*_x28
+    _x35 = (dbeta*dbeta)
+    _x36 = (dpsi*dpsi)
+    _x37 = 2*dalpha
+    _x38 = _x37*dbeta
+    _x39 = _x30*_x38
+    _x40 = _x0*_x23
+    _x41 = _x27*_x3
+    _x42 = _x37*dpsi
+    _x43 = _x30*_x42
+    _x44 = _x23*_x24
+    _x45 = _x3*_x44
+    _x46 = 2*_x6
+    _x47 = math.cos(theta)
+    _x48 = _x47*ddalpha
+    _x49 = math.sin(phi)
+    _x50 = _x22*_x3
+    _x51 = _x49*_x50
+    _x52 = _x24*_x51
+    _x53 = math.sin(theta)
+    _x54 = math.cos(phi)
+    _x55 = _x30*_x54
+    _x56 = _x53*_x55
+    _x57 = _x0*_x22
+    _x58 = _x57*ddpsi
+    _x59 = _x30*_x51
+    _x60 = _x53*_x59
+    _x61 = _x47*_x55
+    _x62 = _x50*_x61
+    _x63 = _x53*ddalpha
+    _x64 = _x24*_x54
+    _x65 = _x50*_x64
+    _x66 = _x30*_x49
+    _x67 = _x47*_x66
+    _x68 = _x47*_x59
+    _x69 = (dphi*dphi)
+    _x70 = (dtheta*dtheta)
+    _x71 = _x52*_x53
+    _x72 = _x37*dphi
+    _x73 = _x47*_x65
+    _x74 = _x24*_x49*_x57
+    _x75 = _x42*_x47
+    _x76 = _x57*_x64
+    _x77 = _x42*_x53
+    _x78 = _x37*dtheta
+    _x79 = _x49*_x63
+    _x80 = _x0*_x44
+    _x81 = _x48*_x54
+    _x82 = _x40*ddphi
+    _x83 = _x53*_x66
+    _x84 = _x23*_x29
+    _x85 = _x40*ddtheta
+    _x86 = 2*dphi
+    _x87 = _x57*dpsi
+    _x88 = _x83*_x87
+    _x89 = _x61*_x86
+    _x90 = _x86*dtheta
+    _x91 = _x50*_x56
+    _x92 = 2*dtheta
+    _x93 = _x0*_x27
+    _x94 = _x83*ddbeta
+    _x95 = _x61*ddbeta
+    _x96 = _x33*_x40
+    _x97 = _x35*_x40
+    _x98 = _x40*_x69
+    _x99 = _x36*_x40
+    _x100 = _x40*_x70
+    _x101 = _x49*_x53
+    _x102 = _x34*_x38
+    _x103 = _x47*_x54
+    _x104 = _x47*_x49
+    _x105 = _x72*_x80
+    _x106 = _x53*_x54
+    _x107 = _x49*_x77
+    _x108 = _x54*_x75
+    _x109 = _x78*_x80
+    _x110 = _x93*dbeta
+    _x111 = _x110*_x86
+    _x112 = _x41*_x46
+    _x113 = _x110*_x92
+    _x114 = _x23*_x3
+    _x115 = _x86*dpsi
+    _x116 = _x114*_x115
+    _x117 = _x83*_x90
+    _x118 = _x89*dtheta
+    _x119 = _x92*dpsi
+    _x120 = _x114*_x119
+    _x121 = _x1*_x3
+    _x122 = _x11*_x6
+    _x123 = _x11*_x9
+    _x124 = _x14*_x20
+    _x125 = _x28*_x3
+    _x126 = _x57*ddphi
+    _x127 = _x22*_x29
+    _x128 = _x57*ddtheta
+    _x129 = _x56*_x57
+    _x130 = _x53*_x74
+    _x131 = _x47*_x76
+    _x132 = _x114*ddphi
+    _x133 = _x114*ddtheta
+    _x134 = _x57*_x67
+    _x135 = _x40*ddpsi
+    _x136 = _x114*_x33
+    _x137 = _x114*_x35
+    _x138 = _x114*_x69
+    _x139 = _x114*_x36
+    _x140 = _x114*_x70
+    _x141 = _x125*_x38
+    _x142 = _x45*_x72
+    _x143 = _x45*_x78
+    _x144 = _x41*dbeta
+    _x145 = _x144*_x86
+    _x146 = _x46*_x93
+    _x147 = _x144*_x92
+    _x148 = _x115*_x40
+    _x149 = _x119*_x40
+    _x150 = _x23*ddbeta
+    _x151 = _x22*_x9
+    _x152 = _x27*ddtheta
+    _x153 = _x27*_x33
+    _x154 = _x27*_x35
+    _x155 = _x27*_x69
+    _x156 = _x27*_x70
+    _x157 = _x38*_x44
+    _x158 = _x28*_x72
+    _x159 = _x28*_x78
+    _x160 = _x23*dbeta
+    _x161 = _x160*_x86
+    _x162 = _x160*_x92
+    return numpy.array([_x0*_x26 - _x0*_x32 + _x10*m_p + _x10*m_s + _x100*_x61 + _x100*_x83 + _x101*_x102 + _x102*_x103 - _x104*_x105 + _x104*_x109 + _x105*_x106 - _x106*_x109 - _x107*_x45 - _x108*_x45 - _x111*_x56 + _x111*_x67 + _x112*_x61 + _x112*_x83 + _x113*_x56 - _x113*_x67 + _x116*_x56 - _x116*_x67 - _x117*_x40 - _x118*_x40 - _x120*_x56 + _x120*_x67 + _x13*_x14 + _x15*m_p + _x15*m_s - _x17*_x18 - _x19*_x20 + _x2*m_f + _x2*m_p + _x2*m_s - _x20*_x21 + _x28*_x29 + _x33*_x34 + _x33*_x68 - _x33*_x91 + _x34*_x35 + _x34*_x36 + _x36*_x68 - _x36*_x91 + _x39*_x40 + _x41*_x43 - _x45*_x46 + _x48*_x52 - _x5*_x6 + _x5*_x9 + _x56*_x58 - _x56*_x82 + _x56*_x85 - _x58*_x67 - _x60*ddphi + _x60*ddtheta + _x61*_x84 + _x61*_x87*_x92 + _x61*_x96 + _x61*_x97 + _x61*_x98 + _x61*_x99 - _x62*ddphi + _x62*ddtheta - _x63*_x65 + _x67*_x82 - _x67*_x85 + _x68*_x69 + _x68*_x70 - _x68*_x90 - _x69*_x91 - _x7*m_p - _x7*m_s - _x70*_x91 + _x71*_x72 - _x71*_x78 + _x72*_x73 - _x73*_x78 + _x74*_x75 - _x76*_x77 + _x79*_x80 + _x80*_x81 + _x83*_x84 + _x83*_x96 + _x83*_x97 + _x83*_x98 + _x83*_x99 - _x86*_x88 - _x87*_x89 + _x88*_x92 + _x90*_x91 - _x93*_x94 - _x93*_x95, _x101*_x141 + _x103*_x141 - _x104*_x142 + _x104*_x143 + _x106*_x142 - _x106*_x143 + _x107*_x80 + _x108*_x80 - _x114*_x117 - _x114*_x118 + _x114*_x39 - _x115*_x60 - _x115*_x62 + _x119*_x60 + _x119*_x62 + _x12*_x19 + _x12*_x21 + _x121*m_f + _x121*m_p + _x121*m_s + _x122*m_f + _x122*m_p + _x122*m_s - _x123*m_f - _x123*m_p - _x123*m_s + _x124*m_p + _x124*m_s + _x125*_x33 + _x125*_x35 + _x125*_x36 + _x126*_x61 + _x126*_x83 + _x127*_x56 - _x127*_x67 - _x128*_x61 - _x128*_x83 + _x129*_x33 + _x129*_x36 + _x129*_x69 + _x129*_x70 - _x129*_x90 + _x13*_x17 - _x130*_x72 + _x130*_x78 - _x131*_x72 + _x131*_x78 - _x132*_x56 + _x132*_x67 + _x133*_x56 - _x133*_x67 - _x134*_x33 - _x134*_x36 - _x134*_x69 - _x134*_x70 + _x134*_x90 - _x135*_x61 - _x135*_x83 + _x136*_x61 + _x136*_x83 + _x137*_x61 + _x137*_x83 + _x138*_x61 + _x138*_x83 + _x139*_x61 + _x139*_x83 + _x14*_x18 + _x140*_x61 + _x140*_x83 - _x145*_x56 + _x145*_x67 - _x146*_x61 - _x146*_x83 + _x147*_x56 - _x147*_x67 - _x148*_x56 + _x148*_x67 + _x149*_x56 - _x149*_x67 + _x26*_x3 - _x3*_x32 - _x34*ddpsi - _x41*_x94 - _x41*_x95 - _x43*_x93 + _x45*_x79 + _x45*_x81 + _x46*_x80 - _x48*_x74 + _x52*_x75 + _x63*_x76 - _x65*_x77, -_x101*_x157 - _x103*_x157 - _x104*_x158 + _x104*_x159 + _x106*_x158 - _x106*_x159 - _x117*_x27 - _x118*_x27 + _x150*_x61 + _x150*_x83 - _x151*_x56 + _x151*_x67 + _x152*_x56 - _x152*_x67 + _x153*_x61 + _x153*_x83 + _x154*_x61 + _x154*_x83 + _x155*_x61 + _x155*_x83 + _x156*_x61 + _x156*_x83 + _x161*_x56 - _x161*_x67 - _x162*_x56 + _x162*_x67 + _x23*_x31 + _x25*_x27 + _x27*_x39 + _x28*_x79 + _x28*_x81 - _x33*_x44 - _x35*_x44 + 9.81*m_f + 9.81*m_p + 9.81*m_s], dtype=float)
 
 
 def singular_margin(q):

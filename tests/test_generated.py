@@ -89,7 +89,7 @@ def test_regenerating_twice_is_byte_identical_across_hash_seeds(tmp_path):
 def test_every_module_describes_itself(derivations, name):
     """Interface 2: everything the run time knows about a model, the module says."""
     mod, d = _mod(name), derivations[name]
-    assert mod.API == 3 and mod.NAME == name
+    assert mod.API == 4 and mod.NAME == name
     assert mod.Q_NAMES == tuple(str(c) for c in d.coordinates)
     assert len(mod.Q_UNITS) == len(mod.Q_NAMES)
     assert set(mod.Q_UNITS) <= {"m", "rad"} and mod.Q_UNITS[:2] == ("m", "m")

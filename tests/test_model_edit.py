@@ -37,7 +37,7 @@ def test_edited_model_generates_and_passes_every_proof(aniso_file, tmp_path):
     ]
     assert rep.ok
     mod = _load(out / "aniso.py")
-    assert mod.API == 3 and mod.NAME == "aniso"
+    assert mod.API == 4 and mod.NAME == "aniso"
     assert [p.name for p in mod.PARAMETERS] == ["R", "m", "Ix", "Iy", "Iz"]
     assert all(p.positive for p in mod.PARAMETERS)
     assert mod.Q_NAMES == ("x", "y", "beta", "phi", "psi") and mod.V_NAMES == ("dbeta", "dphi")

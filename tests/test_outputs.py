@@ -46,6 +46,10 @@ METRIC_KEYS = (
     "rhs_evaluations",
     "status",
     "message",
+    "max_mu_req",
+    "t_max_mu_req",
+    "min_N",
+    "t_min_N",
 )
 
 
@@ -89,11 +93,13 @@ def test_csv_metrics_and_record(tmp_path, model, controller):
     taus = [u if u.startswith("tau") else f"tau_{u}" for u in mod.INPUT_NAMES]
     first = ["t", *mod.Q_NAMES, *mod.V_NAMES, *taus, "e_p", "dbeta_c", "dphi_c"]
     assert header[: len(first)] == first
-    rest = list(mod.STATES[controller]) + (["s1", "s2"] if controller == "smc" else [])
+    rest = list(mod.STATES[controller]) + ["N", "F_t", "mu_req"]
+    rest += ["s1", "s2"] if controller == "smc" else []
     assert header[len(first) :] == rest
     if model == "ball":  # the columns the README lists
         assert header == (
-            "t,x,y,beta,phi,psi,dbeta,dphi,tau1,tau2,e_p,dbeta_c,dphi_c,eps1,eps2".split(",")
+            "t,x,y,beta,phi,psi,dbeta,dphi,tau1,tau2,e_p,dbeta_c,dphi_c,eps1,eps2,"
+            "N,F_t,mu_req".split(",")
         )
     data = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1)
     assert data.shape == (len(res.t), len(header))

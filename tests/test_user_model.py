@@ -154,7 +154,7 @@ def test_bad_model_files_and_parameters_are_one_line_errors(work, generated_file
         assert "MODEL" in line or "fails to import" in line, line
     gen = generated_file
     old = tmp_path / "old_api.py"
-    old.write_text(gen.read_text().replace("API = 3", "API = 2"))
+    old.write_text(gen.read_text().replace("API = 4", "API = 3"))
     assert "interface" in _one_line_error(_run(work, "sim", "--model", str(old)))
     broken = tmp_path / "broken_gen.py"
     broken.write_text(gen.read_text()[:3000] + "\n)))(((\n")

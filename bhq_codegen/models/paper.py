@@ -50,4 +50,5 @@ MODEL = ModelSpec(
     ),
     radius=R,
     kinetic_energy=kinetic_energy,
+    mass=m,
 )

@@ -8,6 +8,7 @@ import numpy as np
 
 from bhq.engine.config import SimConfig, gain_value, smoothing_setting
 from bhq.engine.model.loop import OPEN_LOOP
+from bhq.engine.run.contact import contact_metrics
 from bhq.engine.run.result import SimResult
 from bhq.engine.tasks.task import CONVERGENCE_DISTANCE, CONVERGENCE_FRACTION
 
@@ -74,7 +75,8 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
     (max |A(q) q̇| with the generated A and q̇ = S(q) v), ``singular_events`` and
     ``singular_times``, ``torque_total_variation`` (Σ‖Δτ‖₁ over the output samples),
     ``wall_time_integration``, ``rhs_evaluations``, ``steps``, ``status``, ``message``,
-    ``t_stop``, ``beta_stop``, ``distance_travelled``.
+    ``t_stop``, ``beta_stop``, ``distance_travelled``, and the floor's force
+    (:mod:`bhq.engine.run.contact`): ``max_mu_req``, ``t_max_mu_req``, ``min_N``, ``t_min_N``.
 
     Parameters
     ----------
@@ -120,6 +122,7 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
         "rhs_evaluations": res.nfev,
         "steps": res.n_steps,
         "distance_travelled": float(np.sum(np.hypot(*np.diff(res.q[:, :2], axis=0).T))),
+        **(contact_metrics(res.t, res.extra) if "N" in res.extra else {}),
         **{f"integrator_{k}": v for k, v in res.settings.items()},
     }
     if getattr(res, "state", None) is not None:

@@ -31,6 +31,7 @@ from bhq.engine.model.disturbance import parse_disturbance
 from bhq.engine.model.load import Model, load_model
 from bhq.engine.model.loop import OPEN_LOOP, Loop, check_controller
 from bhq.engine.model.schemes import SET_VALUED, set_valued_laws
+from bhq.engine.run.contact import contact_records
 from bhq.engine.run.metrics import compute_metrics, not_converged, run_metrics
 from bhq.engine.run.result import SimResult
 from bhq.engine.tasks.paths import PathFunction
@@ -361,10 +362,15 @@ def _result(b: Built, integ: Integration, limit: float | None) -> SimResult:
         tau = np.full((integ.t.size, m.n_u), np.nan)
     xc = integ.Y[:, m.n_q + m.n_v :] if loop.dynamic else np.zeros((integ.t.size, 0))
     beta_stop = float(q[-1, 2])
-    extra = {"s": rec["s"]} if "s" in rec else {}
+    v = loop.velocities(integ.Y, rec["vc"])
+    # the plant's own v̇ (the loop's derivative); a loop without dynamics has none
+    dv = rec["dy"][:, m.n_q : m.n_q + m.n_v] if loop.dynamic else None
+    extra = contact_records(m.module, q, v, dv, b.pp)
+    if "s" in rec:
+        extra["s"] = rec["s"]
     extra.update(extra_task)
     return SimResult(
-        t=integ.t, q=q, v=loop.velocities(integ.Y, rec["vc"]), xc=xc, tau=tau, vc=rec["vc"],
+        t=integ.t, q=q, v=v, xc=xc, tau=tau, vc=rec["vc"],
         e_p=rec["e_p"], den=rec["den"], status=integ.status,
         message=_end_message(b, integ, beta_stop, limit),
         t_stop=integ.t_stop, beta_stop=beta_stop, singular_times=integ.singular_times,
