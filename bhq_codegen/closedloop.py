@@ -111,11 +111,13 @@ class Ctx:
         """The gain vector ``g`` of a controller with these gain names, as symbols ``g_<name>``."""
         return sp.Matrix([sp.Symbol(f"g_{n}", real=True) for n in names])
 
-    def regressor(self, zr, dzr) -> sp.Matrix:
-        """φ(q, v, z_r, ż_r) of Property 3 at the given reference velocities."""
+    def regressor(self, zr, dzr, plant: bool = False) -> sp.Matrix:
+        """φ(q, v, z_r, ż_r) of Property 3 at the given reference velocities, with the
+        controller's parameters (or the plant's): φ holds the floor's angles (a slope)."""
         d = self.d
         sub = dict(zip(d.zr, zr, strict=True)) | dict(zip(d.dzr, dzr, strict=True))
-        return d.regressor.phi.xreplace(sub)
+        phi = d.regressor.phi.xreplace(sub)
+        return self.p(phi) if plant else self.c(phi)
 
     def law(self, g) -> tuple[sp.Matrix, sp.Matrix, sp.Expr]:
         """v_c, v̇_c (controller's parameters) and the denominator, of the task's law."""

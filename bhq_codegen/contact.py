@@ -7,7 +7,18 @@ whole robot gives the contact force F at once:
 
 with M = Σ m_i the total mass, a_G the acceleration of the robot's centre of mass
 r_G = Σ m_i r_i / M (every body's centre, plus a model's own ``mass`` at the shell's
-centre) and g = −g e_z.  On the constraint manifold q̇ = S(q) v,
+centre) and g the gravitational acceleration.
+
+Slopes: the floor is a plane inclined by ``slope`` (α) whose downhill direction makes the
+angle ``slope_dir`` (δ) with the plane's x axis.  Every coordinate is the plane's (x, y
+on it, z along its normal), so the rolling constraint is unchanged and only gravity
+turns: in the plane's frame
+
+    g = g (sin α cos δ, sin α sin δ, −cos α),   U = −Σ m_i g·r_i = −g·(M r_G).
+
+α and δ are parameters every model gets (:data:`GRAVITY_PARAMETERS`, appended to its
+own by :func:`with_gravity_parameters`), so ``--param``, ``--plant`` and ``bhq sweep
+--vary`` reach them like any other.  On the constraint manifold q̇ = S(q) v,
 
     M v_G = J S v,   M a_G = J S v̇ + d/dt(J S) v,   J = ∂(M r_G)/∂q,
 
@@ -23,13 +34,45 @@ multiplier of a height coordinate ζ of the shell's centre held by ζ̇ = 0.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import sympy as sp
 
 from .algebra import normal_matrix
 from .kinematics import Kinematics, time_derivative
-from .model import ModelSpec
+from .model import ModelSpec, Parameter
 
-__all__ = ["acceleration_symbols", "body_centres", "mass_moment", "contact_force"]
+__all__ = [
+    "GRAVITY_PARAMETERS",
+    "acceleration_symbols",
+    "body_centres",
+    "contact_force",
+    "gravity_acceleration",
+    "mass_moment",
+    "with_gravity_parameters",
+]
+
+slope, slope_dir = sp.symbols("slope slope_dir", real=True)
+
+#: The floor's inclination α and its downhill direction δ (from the plane's x axis).
+GRAVITY_PARAMETERS = (
+    Parameter(slope, 0.0, "rad", "inclination of the floor (0: level)"),
+    Parameter(slope_dir, 0.0, "rad", "downhill direction on the floor, from its x axis"),
+)
+
+
+def with_gravity_parameters(model: ModelSpec) -> ModelSpec:
+    """The model with :data:`GRAVITY_PARAMETERS` after its own parameters."""
+    return replace(model, parameters=tuple(model.parameters) + GRAVITY_PARAMETERS)
+
+
+def gravity_acceleration(model: ModelSpec) -> sp.Matrix:
+    """g = g (sin α cos δ, sin α sin δ, −cos α) in the plane's frame."""
+    g = model.gravity
+    return sp.Matrix(
+        [g * sp.sin(slope) * sp.cos(slope_dir), g * sp.sin(slope) * sp.sin(slope_dir),
+         -g * sp.cos(slope)]
+    )  # fmt: skip
 
 
 def acceleration_symbols(v) -> tuple[sp.Symbol, ...]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import sympy as sp
 
 from .algebra import normal_matrix, trig_normal
+from .contact import gravity_acceleration, mass_moment
 from .kinematics import Frame, Kinematics
 from .model import ModelSpec, shell_torques
 
@@ -65,11 +66,10 @@ def kinetic_energy(model: ModelSpec, kin: Kinematics) -> sp.Expr:
 
 
 def potential_energy(model: ModelSpec, kin: Kinematics) -> sp.Expr:
-    """U = Σ_bodies m g z_G, plus the model's own potential."""
-    U = sp.S.Zero
-    for frame, b in _bodies(model, kin):
-        zG = (frame.origin + frame.rotation * sp.Matrix(b.offset))[2]
-        U += b.mass * model.gravity * zG
+    """U = −Σ m_i g·r_i over the bodies (and a model's own ``mass`` at the centre), g in the
+    floor's frame (level: U = Σ m_i g z_i; on a slope, :func:`bhq.codegen.contact.
+    gravity_acceleration`), plus the model's own potential."""
+    U = -(gravity_acceleration(model).T * mass_moment(model, kin)[1])[0]
     if model.potential_energy is not None:
         U += model.potential_energy(kin.shell)
     return trig_normal(U)

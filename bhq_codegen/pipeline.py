@@ -107,8 +107,8 @@ class Derivation:
 
     @property
     def gravity(self) -> sp.Matrix:
-        """The gravitational acceleration vector g (world frame)."""
-        return sp.Matrix([0, 0, -self.model.gravity])
+        """The gravitational acceleration vector g (the floor's frame)."""
+        return contact.gravity_acceleration(self.model)
 
     @property
     def q_units(self) -> tuple[str, ...]:
@@ -141,6 +141,8 @@ def derive(model: ModelSpec | str, source: Path | None = None) -> Derivation:
         src = Path(source)
     else:
         src = model_source(model.name) if model.name in BUILTIN else Path(model.name)
+    own = model.symbols  # the regressor's parameters: the floor's angles stay in φ
+    model = contact.with_gravity_parameters(model)
     kin = kinematics(model)
     q, qd = kin.coordinates, kin.rates
     T = lagrangian.kinetic_energy(model, kin)
@@ -154,7 +156,7 @@ def derive(model: ModelSpec | str, source: Path | None = None) -> Derivation:
     ind = constraints.independent_indices(model, kin)
     v = tuple(qd[i] for i in ind)
     red = reduction.reduce_dynamics(M, Vc, G, B, S, q, qd, v)
-    rg = regressor_mod.regressor(red["Mbar"], red["Vbar"], red["Gbar"], model.symbols)
+    rg = regressor_mod.regressor(red["Mbar"], red["Vbar"], red["Gbar"], own)
     names = [str(c) for c in q]
     try:
         law_v = tuple(ind.index(names.index(c)) for c in model.law)
@@ -169,7 +171,7 @@ def derive(model: ModelSpec | str, source: Path | None = None) -> Derivation:
         tracking = None
     energy = trig_normal(reduction.on_manifold(T + U, S, qd, v))
     kinetic = trig_normal(reduction.on_manifold(T, S, qd, v))
-    gravity = sp.Matrix([0, 0, -model.gravity])
+    gravity = contact.gravity_acceleration(model)
     force = contact.contact_force(model, kin, S, v, contact.acceleration_symbols(v), gravity)
     return Derivation(
         model, src, kin, T, U, M, Vc, G, B, A, S, red["Sdot"], red["Mbar"], red["Vbar"],

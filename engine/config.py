@@ -66,6 +66,8 @@ __all__ = [
     "smoothing_option",
     "path_from_tables",
     "usable_cores",
+    "slope_angle",
+    "floor_parameters",
 ]
 
 #: ``torque``: the first-order torque filter of Eq. (29) or τ = τ_c.
@@ -221,6 +223,39 @@ def choice(*options: str) -> Check:
     return check
 
 
+def slope_angle(x: Any) -> str | None:
+    """The check "an angle in [0, 90) degrees" (a floor steeper than vertical is a ceiling).
+
+    Parameters
+    ----------
+    x : Any
+        The value.
+
+    Returns
+    -------
+    str or None
+        The error text, or None if valid.
+    """
+    return None if _finite(x) and 0 <= x < 90 else "must be in [0, 90) degrees"
+
+
+def floor_parameters(cfg: Any) -> dict[str, float]:
+    """The model parameters of the floor's inclination (radians) from ``--slope`` and
+    ``--slope-dir`` (degrees): gravity's direction in the plane's frame (docs/contact.md §2).
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The run.
+
+    Returns
+    -------
+    dict
+        ``slope`` and ``slope_dir`` (rad), the generated modules' parameters.
+    """
+    return {"slope": math.radians(cfg.slope), "slope_dir": math.radians(cfg.slope_dir)}
+
+
 def at_most(limit: float) -> Check:
     """The check "a number in (0, ``limit``]".
 
@@ -374,6 +409,11 @@ _RUN: tuple[Setting, ...] = (
        "t, one per input of the model, comma-separated, e.g. '0.2, 0.05*sin(t)'", None, SIM),
     _S("disturbance", "none", "str", "N m", "disturbance d on the inputs, M v' + V v + G = B (tau - d) "
        "(Eq. 38): none, sin:AMPLITUDE:FREQUENCY (the paper's sin:5:1) or a constant 'a' or 'a,b'", None, SIM),
+    _S("slope", 0.0, "float", "deg", "inclination of the floor (0: level): gravity tilts, x, y, the "
+       "path and references are the plane's coordinates (the parameters slope, slope_dir in rad)",
+       slope_angle),
+    _S("slope_dir", 0.0, "float", "deg", "downhill direction on the inclined floor, from its x axis",
+       finite),
 )  # fmt: skip
 #: The run's own settings after the laws'.
 _RUN_AFTER: tuple[Setting, ...] = (
@@ -477,6 +517,8 @@ class SimConfig:
     tau0: tuple[float, ...] | None = None
     inputs: str | None = None
     disturbance: str = "none"
+    slope: float = 0.0
+    slope_dir: float = 0.0
     # -- the laws' own settings (their rows: bhq.generated.controllers.SETTINGS) -----------
     Kv: tuple[float, ...] = (5.0, 5.0)
     Ktau: tuple[float, ...] = (10.0, 20.0)

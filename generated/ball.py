@@ -28,6 +28,8 @@ PARAMETERS = (
     Parameter('R', 0.1, 'm', 'shell radius', True),
     Parameter('m', 2.0, 'kg', 'total mass', True),
     Parameter('I', 0.000667, 'kg m^2', 'central moment of inertia (isotropic)', True),
+    Parameter('slope', 0.0, 'rad', 'inclination of the floor (0: level)', False),
+    Parameter('slope_dir', 0.0, 'rad', 'downhill direction on the floor, from its x axis', False),
 )
 
 #: Generalised coordinates q (with units), reduced velocities v and inputs.
@@ -49,16 +51,16 @@ SINGULAR_SET = "cos(beta) = 0: the shaft is vertical (gimbal lock of the Z-Y-X a
 
 #: Entries of the regressor's parameter vector P (Eq. 43), and a basis of the
 #: combinations of P that the dynamics can identify (rank of φ over states).
-P_NAMES = ('R**2*m', 'I')
-IDENTIFIABLE = ('I + R**2*m',)
-REGRESSOR_RANK = 1
+P_NAMES = ('R**2*m', 'R*m', 'I')
+IDENTIFIABLE = ('I + R**2*m', 'R*m')
+REGRESSOR_RANK = 2
 
 #: Controllers whose closed loops (``rhs_<controller>``) this module carries, the default
 #: one, each one's gain names (the vector ``g``) and own states (after q and v in ``y``).
 CONTROLLERS = ('kinematic', 'pd', 'smc')
 DEFAULT_CONTROLLER = 'pd'
 GAINS = {'kinematic': ('C', 'k', 'eps'), 'pd': ('C', 'k', 'eps', 'Kv1', 'Kv2', 'Ktau1', 'Ktau2'), 'smc': ('C', 'k', 'eps', 'r1', 'r2', 'K1', 'K2', 'gamma', 'd1', 'd2', 'd3', 'width')}
-STATES = {'kinematic': (), 'pd': ('eps1', 'eps2'), 'smc': ('zd1', 'zd2', 'P_hat_R2_m', 'P_hat_I')}
+STATES = {'kinematic': (), 'pd': ('eps1', 'eps2'), 'smc': ('zd1', 'zd2', 'P_hat_R2_m', 'P_hat_R_m', 'P_hat_I')}
 #: The tasks each controller's closed loop is generated for: ``path`` (``rhs_<controller>``,
 #: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
 #: trajectory-tracking law on ref, docs/tracking.md).
@@ -110,8 +112,8 @@ def A(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -164,8 +166,8 @@ def S(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -221,8 +223,8 @@ def Sdot(q, v, p):
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
     v : array_like, shape (..., 2)
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -284,8 +286,8 @@ def M(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -335,8 +337,8 @@ def Mbar(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -383,8 +385,8 @@ def Vbar(q, v, p):
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
     v : array_like, shape (..., 2)
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -437,8 +439,8 @@ def Bbar(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -470,30 +472,56 @@ def Gbar(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
     numpy.ndarray, shape (..., 2)
     """
-    # Total ops: 0
+    # Total ops: 19
     _in_q = numpy.asarray(q, dtype=float)
     _in_p = numpy.asarray(p, dtype=float)
     if _in_q.ndim == 1 and _in_p.ndim == 1:
         return _Gbar_1(_in_q, _in_p)
     _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_p.shape[:-1])
+    beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
+    R = _in_p[..., 0]
+    m = _in_p[..., 1]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
+    _x0 = numpy.sin(psi)
+    _x1 = numpy.sin(slope_dir)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.cos(slope_dir)
+    _x4 = 9.81*R*m*numpy.sin(slope)
     _out = numpy.zeros(_shape + (2,))
+    _out[..., 0] = -_x4*(_x0*_x1 + _x2*_x3)
+    _out[..., 1] = _x4*(-_x0*_x3 + _x1*_x2)*numpy.cos(beta)
     return _out
 
 
 def _Gbar_1(q, p):
-    return numpy.array([0, 0], dtype=float)
+    _in_q = q.tolist()
+    _in_p = p.tolist()
+    beta = _in_q[2]
+    psi = _in_q[4]
+    R = _in_p[0]
+    m = _in_p[1]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
+    _x0 = math.sin(psi)
+    _x1 = math.sin(slope_dir)
+    _x2 = math.cos(psi)
+    _x3 = math.cos(slope_dir)
+    _x4 = 9.81*R*m*math.sin(slope)
+    return numpy.array([-_x4*(_x0*_x1 + _x2*_x3), _x4*(-_x0*_x3 + _x1*_x2)*math.cos(beta)], dtype=float)
 
 
 def regressor(q, v, zr, dzr, p):
     """Regressor φ(q, q̇, z_r, ż_r) with M̄ ż_r + V̄ z_r + Ḡ = φ P (Property 3,
-    Eqs. 43-44); P = [R**2*m, I].
+    Eqs. 43-44); P = [R**2*m, R*m, I].
 
     Parameters
     ----------
@@ -505,14 +533,14 @@ def regressor(q, v, zr, dzr, p):
         [zr1, zr2]; reference velocity z_r
     dzr : array_like, shape (..., 2)
         [dzr1, dzr2]; its derivative
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
-    numpy.ndarray, shape (..., 2, 2)
+    numpy.ndarray, shape (..., 2, 3)
     """
-    # Total ops: 13
+    # Total ops: 29
     _in_q = numpy.asarray(q, dtype=float)
     _in_v = numpy.asarray(v, dtype=float)
     _in_zr = numpy.asarray(zr, dtype=float)
@@ -522,22 +550,32 @@ def regressor(q, v, zr, dzr, p):
         return _regressor_1(_in_q, _in_v, _in_zr, _in_dzr, _in_p)
     _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_v.shape[:-1], _in_zr.shape[:-1], _in_dzr.shape[:-1], _in_p.shape[:-1])
     beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
     dbeta = _in_v[..., 0]
     dphi = _in_v[..., 1]
     zr1 = _in_zr[..., 0]
     zr2 = _in_zr[..., 1]
     dzr1 = _in_dzr[..., 0]
     dzr2 = _in_dzr[..., 1]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
     _x0 = numpy.cos(beta)
     _x1 = numpy.sin(beta)
     _x2 = _x1*zr2
     _x3 = _x0*_x2*dphi + dzr1
-    _x4 = _x0*(_x0*dzr2 - _x1*dphi*zr1 - _x2*dbeta)
-    _out = numpy.zeros(_shape + (2, 2))
+    _x4 = numpy.sin(psi)
+    _x5 = numpy.sin(slope_dir)
+    _x6 = numpy.cos(psi)
+    _x7 = numpy.cos(slope_dir)
+    _x8 = 9.81*numpy.sin(slope)
+    _x9 = _x0*(_x0*dzr2 - _x1*dphi*zr1 - _x2*dbeta)
+    _out = numpy.zeros(_shape + (2, 3))
     _out[..., 0, 0] = _x3
-    _out[..., 0, 1] = _x3
-    _out[..., 1, 0] = _x4
-    _out[..., 1, 1] = _x4
+    _out[..., 0, 1] = -_x8*(_x4*_x5 + _x6*_x7)
+    _out[..., 0, 2] = _x3
+    _out[..., 1, 0] = _x9
+    _out[..., 1, 1] = _x0*_x8*(-_x4*_x7 + _x5*_x6)
+    _out[..., 1, 2] = _x9
     return _out
 
 
@@ -546,21 +584,30 @@ def _regressor_1(q, v, zr, dzr, p):
     _in_v = v.tolist()
     _in_zr = zr.tolist()
     _in_dzr = dzr.tolist()
+    _in_p = p.tolist()
     beta = _in_q[2]
+    psi = _in_q[4]
     dbeta = _in_v[0]
     dphi = _in_v[1]
     zr1 = _in_zr[0]
     zr2 = _in_zr[1]
     dzr1 = _in_dzr[0]
     dzr2 = _in_dzr[1]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
     _x0 = math.cos(beta)
     _x1 = math.sin(beta)
     _x2 = _x1*zr2
     _x3 = _x0*_x2*dphi + dzr1
-    _x4 = _x0*(_x0*dzr2 - _x1*dphi*zr1 - _x2*dbeta)
+    _x4 = math.sin(psi)
+    _x5 = math.sin(slope_dir)
+    _x6 = math.cos(psi)
+    _x7 = math.cos(slope_dir)
+    _x8 = 9.81*math.sin(slope)
+    _x9 = _x0*(_x0*dzr2 - _x1*dphi*zr1 - _x2*dbeta)
     return numpy.array([
-        [_x3, _x3],
-        [_x4, _x4],
+        [_x3, -_x8*(_x4*_x5 + _x6*_x7), _x3],
+        [_x9, _x0*_x8*(-_x4*_x7 + _x5*_x6), _x9],
     ], dtype=float)
 
 
@@ -569,14 +616,14 @@ def P(p):
 
     Parameters
     ----------
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
-    numpy.ndarray, shape (..., 2)
+    numpy.ndarray, shape (..., 3)
     """
-    # Total ops: 2
+    # Total ops: 3
     _in_p = numpy.asarray(p, dtype=float)
     if _in_p.ndim == 1:
         return _P_1(_in_p)
@@ -584,9 +631,10 @@ def P(p):
     R = _in_p[..., 0]
     m = _in_p[..., 1]
     I = _in_p[..., 2]
-    _out = numpy.zeros(_shape + (2,))
+    _out = numpy.zeros(_shape + (3,))
     _out[..., 0] = R**2*m
-    _out[..., 1] = I
+    _out[..., 1] = R*m
+    _out[..., 2] = I
     return _out
 
 
@@ -595,7 +643,7 @@ def _P_1(p):
     R = _in_p[0]
     m = _in_p[1]
     I = _in_p[2]
-    return numpy.array([(R*R)*m, I], dtype=float)
+    return numpy.array([(R*R)*m, R*m, I], dtype=float)
 
 
 def energy(q, v, p):
@@ -607,46 +655,58 @@ def energy(q, v, p):
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
     v : array_like, shape (..., 2)
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
     numpy.ndarray, shape (...)
     """
-    # Total ops: 21
+    # Total ops: 36
     _in_q = numpy.asarray(q, dtype=float)
     _in_v = numpy.asarray(v, dtype=float)
     _in_p = numpy.asarray(p, dtype=float)
     if _in_q.ndim == 1 and _in_v.ndim == 1 and _in_p.ndim == 1:
         return _energy_1(_in_q, _in_v, _in_p)
     _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_v.shape[:-1], _in_p.shape[:-1])
+    x = _in_q[..., 0]
+    y = _in_q[..., 1]
     beta = _in_q[..., 2]
     dbeta = _in_v[..., 0]
     dphi = _in_v[..., 1]
     R = _in_p[..., 0]
     m = _in_p[..., 1]
     I = _in_p[..., 2]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
     _x0 = dbeta**2
-    _x1 = R**2*m
-    _x2 = dphi**2*numpy.cos(beta)**2
-    return numpy.broadcast_to((1/2)*I*_x0 + (1/2)*I*_x2 + 9.81*R*m + (1/2)*_x0*_x1 + (1/2)*_x1*_x2, _shape).astype(float)
+    _x1 = 19.62*m
+    _x2 = _x1*numpy.sin(slope)
+    _x3 = R**2*m
+    _x4 = dphi**2*numpy.cos(beta)**2
+    return numpy.broadcast_to((1/2)*I*_x0 + (1/2)*I*_x4 + (1/2)*R*_x1*numpy.cos(slope) + (1/2)*_x0*_x3 - 1/2*_x2*x*numpy.cos(slope_dir) - 1/2*_x2*y*numpy.sin(slope_dir) + (1/2)*_x3*_x4, _shape).astype(float)
 
 
 def _energy_1(q, v, p):
     _in_q = q.tolist()
     _in_v = v.tolist()
     _in_p = p.tolist()
+    x = _in_q[0]
+    y = _in_q[1]
     beta = _in_q[2]
     dbeta = _in_v[0]
     dphi = _in_v[1]
     R = _in_p[0]
     m = _in_p[1]
     I = _in_p[2]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
     _x0 = (dbeta*dbeta)
-    _x1 = (R*R)*m
-    _x2 = (dphi*dphi)*math.cos(beta)**2
-    return (1/2)*I*_x0 + (1/2)*I*_x2 + 9.81*R*m + (1/2)*_x0*_x1 + (1/2)*_x1*_x2
+    _x1 = 19.62*m
+    _x2 = _x1*math.sin(slope)
+    _x3 = (R*R)*m
+    _x4 = (dphi*dphi)*math.cos(beta)**2
+    return (1/2)*I*_x0 + (1/2)*I*_x4 + (1/2)*R*_x1*math.cos(slope) + (1/2)*_x0*_x3 - 1/2*_x2*x*math.cos(slope_dir) - 1/2*_x2*y*math.sin(slope_dir) + (1/2)*_x3*_x4
 
 
 def kinetic_energy(q, v, p):
@@ -658,8 +718,8 @@ def kinetic_energy(q, v, p):
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
     v : array_like, shape (..., 2)
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -714,14 +774,14 @@ def contact_force(q, v, dv, p):
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
     dv : array_like, shape (..., 2)
         [ddbeta, ddphi]; its time derivative v̇
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
     numpy.ndarray, shape (..., 3)
     """
-    # Total ops: 29
+    # Total ops: 41
     _in_q = numpy.asarray(q, dtype=float)
     _in_v = numpy.asarray(v, dtype=float)
     _in_dv = numpy.asarray(dv, dtype=float)
@@ -737,20 +797,23 @@ def contact_force(q, v, dv, p):
     ddphi = _in_dv[..., 1]
     R = _in_p[..., 0]
     m = _in_p[..., 1]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
     _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(beta)
-    _x3 = _x2*ddphi
-    _x4 = numpy.sin(beta)
-    _x5 = _x1*_x4
-    _x6 = 2*dbeta*dphi
-    _x7 = _x0*_x4
-    _x8 = _x2*dphi**2
-    _x9 = R*m
+    _x1 = R*ddbeta
+    _x2 = 9.81*numpy.sin(slope)
+    _x3 = numpy.sin(psi)
+    _x4 = R*numpy.cos(beta)
+    _x5 = _x4*ddphi
+    _x6 = numpy.sin(beta)
+    _x7 = _x3*_x6
+    _x8 = 2*R*dbeta*dphi
+    _x9 = _x0*_x6
+    _x10 = _x4*dphi**2
     _out = numpy.zeros(_shape + (3,))
-    _out[..., 0] = _x9*(_x0*ddbeta + _x1*_x3 - _x5*_x6 + _x7*_x8)
-    _out[..., 1] = _x9*(-_x0*_x3 + _x1*ddbeta + _x5*_x8 + _x6*_x7)
-    _out[..., 2] = 9.81*m
+    _out[..., 0] = m*(_x0*_x1 + _x10*_x9 - _x2*numpy.cos(slope_dir) + _x3*_x5 - _x7*_x8)
+    _out[..., 1] = m*(-_x0*_x5 + _x1*_x3 + _x10*_x7 - _x2*numpy.sin(slope_dir) + _x8*_x9)
+    _out[..., 2] = 9.81*m*numpy.cos(slope)
     return _out
 
 
@@ -767,17 +830,20 @@ def _contact_force_1(q, v, dv, p):
     ddphi = _in_dv[1]
     R = _in_p[0]
     m = _in_p[1]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
     _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = math.cos(beta)
-    _x3 = _x2*ddphi
-    _x4 = math.sin(beta)
-    _x5 = _x1*_x4
-    _x6 = 2*dbeta*dphi
-    _x7 = _x0*_x4
-    _x8 = _x2*(dphi*dphi)
-    _x9 = R*m
-    return numpy.array([_x9*(_x0*ddbeta + _x1*_x3 - _x5*_x6 + _x7*_x8), _x9*(-_x0*_x3 + _x1*ddbeta + _x5*_x8 + _x6*_x7), 9.81*m], dtype=float)
+    _x1 = R*ddbeta
+    _x2 = 9.81*math.sin(slope)
+    _x3 = math.sin(psi)
+    _x4 = R*math.cos(beta)
+    _x5 = _x4*ddphi
+    _x6 = math.sin(beta)
+    _x7 = _x3*_x6
+    _x8 = 2*R*dbeta*dphi
+    _x9 = _x0*_x6
+    _x10 = _x4*(dphi*dphi)
+    return numpy.array([m*(_x0*_x1 + _x10*_x9 - _x2*math.cos(slope_dir) + _x3*_x5 - _x7*_x8), m*(-_x0*_x5 + _x1*_x3 + _x10*_x7 - _x2*math.sin(slope_dir) + _x8*_x9), 9.81*m*math.cos(slope)], dtype=float)
 
 
 def singular_margin(q):
@@ -889,8 +955,8 @@ def vc(q, fv, gains, p):
         [f, fx, fy, fxx, fxy, fyy]; the path f and its derivatives at (x, y)
     gains : array_like, shape (..., 3)
         [C, k, eps]; C (rad/s), k (1/s), eps (-)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -959,8 +1025,8 @@ def dvc(q, v, fv, gains, p):
         [f, fx, fy, fxx, fxy, fyy]; the path f and its derivatives at (x, y)
     gains : array_like, shape (..., 3)
         [C, k, eps]; C (rad/s), k (1/s), eps (-)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -1109,8 +1175,8 @@ def vc_traj(q, ref, gains, p):
         [xd, yd, dxd, dyd, ddxd, ddyd]; the reference [xd, yd, dxd, dyd, ddxd, ddyd] at t (m, m/s, m/s^2)
     gains : array_like, shape (..., 3)
         [C, k, eps]; C (rad/s, unused), k (1/s), eps (-)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -1188,8 +1254,8 @@ def dvc_traj(q, v, ref, gains, p):
         [xd, yd, dxd, dyd, ddxd, ddyd]; the reference [xd, yd, dxd, dyd, ddxd, ddyd] at t (m, m/s, m/s^2)
     gains : array_like, shape (..., 3)
         [C, k, eps]; C (rad/s, unused), k (1/s), eps (-)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -1305,14 +1371,14 @@ def plant(y, tau, d, pp):
         [u1, u2]; input (N m)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
     numpy.ndarray, shape (..., 9)
     """
-    # Total ops: 32
+    # Total ops: 50
     _in_y = numpy.asarray(y, dtype=float)
     _in_tau = numpy.asarray(tau, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1331,6 +1397,8 @@ def plant(y, tau, d, pp):
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = numpy.cos(beta)
@@ -1338,14 +1406,17 @@ def plant(y, tau, d, pp):
     _x4 = numpy.sin(beta)
     _x5 = _x4*dphi
     _x6 = I_p + R_p**2*m_p
-    _x7 = _x2*_x6
+    _x7 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x8 = _x7*numpy.sin(slope_dir_p)
+    _x9 = _x7*numpy.cos(slope_dir_p)
+    _x10 = _x2*_x6
     _dq0 = R_p*(_x0*dbeta + _x1*_x3)
     _dq1 = R_p*(-_x0*_x3 + _x1*dbeta)
     _dq4 = _x5
     _m00 = _x6
     _m11 = _x2**2*_x6
-    _r0 = -_x4*_x7*dphi**2 - dist1 + u1
-    _r1 = 2*_x5*_x7*dbeta - dist2 + u2
+    _r0 = _x0*_x9 + _x1*_x8 - _x10*_x4*dphi**2 - dist1 + u1
+    _r1 = -_x0*_x2*_x8 + _x1*_x2*_x9 + 2*_x10*_x5*dbeta - dist2 + u2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (9,))
@@ -1366,7 +1437,7 @@ def plant_1(y, tau, d, pp):
     _, _, beta, _, psi, dbeta, dphi = y
     u1, u2 = tau
     dist1, dist2 = d
-    R_p, m_p, I_p = pp
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = math.cos(beta)
@@ -1374,14 +1445,17 @@ def plant_1(y, tau, d, pp):
     _x4 = math.sin(beta)
     _x5 = _x4*dphi
     _x6 = I_p + (R_p*R_p)*m_p
-    _x7 = _x2*_x6
+    _x7 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x8 = _x7*math.sin(slope_dir_p)
+    _x9 = _x7*math.cos(slope_dir_p)
+    _x10 = _x2*_x6
     _dq0 = R_p*(_x0*dbeta + _x1*_x3)
     _dq1 = R_p*(-_x0*_x3 + _x1*dbeta)
     _dq4 = _x5
     _m00 = _x6
     _m11 = (_x2*_x2)*_x6
-    _r0 = -_x4*_x7*(dphi*dphi) - dist1 + u1
-    _r1 = 2*_x5*_x7*dbeta - dist2 + u2
+    _r0 = _x0*_x9 + _x1*_x8 - _x10*_x4*(dphi*dphi) - dist1 + u1
+    _r1 = -_x0*_x2*_x8 + _x1*_x2*_x9 + 2*_x10*_x5*dbeta - dist2 + u2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _ldl_x0, _ldl_x1)
@@ -1400,10 +1474,10 @@ def rhs_kinematic(y, fv, g, pc, pp):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -1456,8 +1530,8 @@ def rhs_kinematic_1(y, fv, g, pc, pp):
     _, _, beta, _, psi = y
     f, fx, fy, _, _, _ = fv
     g_C, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1487,18 +1561,18 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 134
+    # Total ops: 199
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1533,11 +1607,16 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1559,23 +1638,43 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     _x18 = _x1*_x2
     _x19 = _x0*_x2
     _x20 = 2*_x11
-    _x21 = I_c + R_c**2*m_c
-    _x24 = I_p + R_p**2*m_p
+    _x21 = numpy.sin(slope_c)
+    _x22 = numpy.sin(slope_dir_c)
+    _x23 = _x1*_x22
+    _x24 = _x21*_x23
+    _x25 = 9.81*R_c*m_c
+    _x26 = numpy.cos(slope_dir_c)
+    _x27 = _x0*_x26
+    _x28 = _x21*_x27
+    _x29 = I_c + R_c**2*m_c
+    _x30 = dphi**2
+    _x31 = _x1*_x26
+    _x32 = _x21*_x31
+    _x33 = 2*_x17*dbeta
+    _x34 = I_p + R_p**2*m_p
+    _x36 = 9.81*_x21*dP2
+    _x37 = numpy.sin(slope_dir_p)
+    _x38 = numpy.sin(slope_p)
+    _x39 = _x1*_x38
+    _x40 = numpy.cos(slope_dir_p)
+    _x41 = _x0*_x38
+    _x42 = 9.81*R_p*m_p
+    _x44 = _x0*_x22
     _vc0 = -_x11
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = -g_Kv2*(dphi - g_C)
+    _tc0 = _u0*_x29 + _x12*_x29*_x30*_x8 - _x24*_x25 - _x25*_x28
+    _tc1 = _x8*(9.81*R_c*_x0*_x21*_x22*m_c + _u1*_x29*_x8 - _x25*_x32 - _x29*_x33)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = _x24
-    _m11 = _x24*_x8**2
-    _x22 = _u0 + _x12*_x8*dphi**2
-    _x23 = _x8*(_u1*_x8 - 2*_x17*dbeta)
-    _tc0 = _x21*_x22
-    _tc1 = _x21*_x23
-    _r0 = _x22*dP1 + _x22*dP2 - dist1 + xc0
-    _r1 = _x23*dP1 + _x23*dP2 - dist2 + xc1
+    _m00 = _x34
+    _m11 = _x34*_x8**2
+    _x35 = _u0 + _x12*_x30*_x8
+    _x43 = _u1*_x8 - _x33
+    _r0 = _x35*dP1 + _x35*dP3 - _x36*(_x23 + _x27) - _x42*(_x24 + _x28 - _x37*_x39 - _x40*_x41) - dist1 + xc0
+    _r1 = -_x36*_x8*(_x31 - _x44) - _x42*_x8*(-_x21*_x44 + _x32 + _x37*_x41 - _x39*_x40) + _x43*_x8*dP1 + _x43*_x8*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
@@ -1604,9 +1703,9 @@ def rhs_pd_1(y, fv, d, g, pc, pp, dP):
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
     g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1628,23 +1727,43 @@ def rhs_pd_1(y, fv, d, g, pc, pp, dP):
     _x18 = _x1*_x2
     _x19 = _x0*_x2
     _x20 = 2*_x11
-    _x21 = I_c + (R_c*R_c)*m_c
-    _x24 = I_p + (R_p*R_p)*m_p
+    _x21 = math.sin(slope_c)
+    _x22 = math.sin(slope_dir_c)
+    _x23 = _x1*_x22
+    _x24 = _x21*_x23
+    _x25 = 9.81*R_c*m_c
+    _x26 = math.cos(slope_dir_c)
+    _x27 = _x0*_x26
+    _x28 = _x21*_x27
+    _x29 = I_c + (R_c*R_c)*m_c
+    _x30 = (dphi*dphi)
+    _x31 = _x1*_x26
+    _x32 = _x21*_x31
+    _x33 = 2*_x17*dbeta
+    _x34 = I_p + (R_p*R_p)*m_p
+    _x36 = 9.81*_x21*dP2
+    _x37 = math.sin(slope_dir_p)
+    _x38 = math.sin(slope_p)
+    _x39 = _x1*_x38
+    _x40 = math.cos(slope_dir_p)
+    _x41 = _x0*_x38
+    _x42 = 9.81*R_p*m_p
+    _x44 = _x0*_x22
     _vc0 = -_x11
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = -g_Kv2*(dphi - g_C)
+    _tc0 = _u0*_x29 + _x12*_x29*_x30*_x8 - _x24*_x25 - _x25*_x28
+    _tc1 = _x8*(9.81*R_c*_x0*_x21*_x22*m_c + _u1*_x29*_x8 - _x25*_x32 - _x29*_x33)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = _x24
-    _m11 = _x24*(_x8*_x8)
-    _x22 = _u0 + _x12*_x8*(dphi*dphi)
-    _x23 = _x8*(_u1*_x8 - 2*_x17*dbeta)
-    _tc0 = _x21*_x22
-    _tc1 = _x21*_x23
-    _r0 = _x22*dP1 + _x22*dP2 - dist1 + xc0
-    _r1 = _x23*dP1 + _x23*dP2 - dist2 + xc1
+    _m00 = _x34
+    _m11 = _x34*(_x8*_x8)
+    _x35 = _u0 + _x12*_x30*_x8
+    _x43 = _u1*_x8 - _x33
+    _r0 = _x35*dP1 + _x35*dP3 - _x36*(_x23 + _x27) - _x42*(_x24 + _x28 - _x37*_x39 - _x40*_x41) - dist1 + xc0
+    _r1 = -_x36*_x8*(_x31 - _x44) - _x42*_x8*(-_x21*_x44 + _x32 + _x37*_x41 - _x39*_x40) + _x43*_x8*dP1 + _x43*_x8*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
@@ -1660,24 +1779,24 @@ def rhs_smc(y, fv, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     fv : array_like, shape (..., 6)
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 172
+    # Total ops: 213
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1696,6 +1815,7 @@ def rhs_smc(y, fv, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     f = _in_fv[..., 0]
     fx = _in_fv[..., 1]
     fy = _in_fv[..., 2]
@@ -1717,9 +1837,13 @@ def rhs_smc(y, fv, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1748,33 +1872,41 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _x25 = dphi - g_C
     _x27 = -_x24 + g_C
     _x28 = _x17*_x8
-    _x31 = I_p + R_p**2*m_p
+    _x30 = numpy.sin(slope_dir_c)
+    _x31 = numpy.cos(slope_dir_c)
+    _x32 = 9.81*numpy.sin(slope_c)
+    _x34 = I_p + R_p**2*m_p
+    _x35 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x36 = _x35*numpy.sin(slope_dir_p)
+    _x37 = _x35*numpy.cos(slope_dir_p)
     _vc0 = -_x11
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _s0 = -_vc0 + _x22 + dbeta
     _s1 = _x24 + _x25
+    _phi1 = -_x32*(_x0*_x31 + _x1*_x30)
+    _phi4 = _x32*_x8*(_x0*_x30 - _x1*_x31)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = _x31
-    _m11 = _x31*_x8**2
+    _m00 = _x34
+    _m11 = _x34*_x8**2
     _x26 = _vc0 - dbeta
     _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
+    _x33 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
     _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x29
+    _phi3 = _x33
+    _phi5 = _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x26**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x12*_x31*_x8*dphi**2 - dist1
-    _r1 = _tau1 + 2*_x28*_x31*dbeta - dist2
+    _r0 = _tau0 + _x0*_x37 + _x1*_x36 - _x12*_x34*_x8*dphi**2 - dist1
+    _r1 = _tau1 - _x0*_x36*_x8 + _x1*_x37*_x8 + 2*_x28*_x34*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -1784,28 +1916,29 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = g_C
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x2/numpy.sqrt(_x4)
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = g_C
+    _out[..., 18] = _x2/numpy.sqrt(_x4)
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc_1(y, fv, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc`: sequences of floats in, a tuple out."""
-    _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
+    _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1834,33 +1967,41 @@ def rhs_smc_1(y, fv, d, g, pc, pp):
     _x25 = dphi - g_C
     _x27 = -_x24 + g_C
     _x28 = _x17*_x8
-    _x31 = I_p + (R_p*R_p)*m_p
+    _x30 = math.sin(slope_dir_c)
+    _x31 = math.cos(slope_dir_c)
+    _x32 = 9.81*math.sin(slope_c)
+    _x34 = I_p + (R_p*R_p)*m_p
+    _x35 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x36 = _x35*math.sin(slope_dir_p)
+    _x37 = _x35*math.cos(slope_dir_p)
     _vc0 = -_x11
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _s0 = -_vc0 + _x22 + dbeta
     _s1 = _x24 + _x25
+    _phi1 = -_x32*(_x0*_x31 + _x1*_x30)
+    _phi4 = _x32*_x8*(_x0*_x30 - _x1*_x31)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = _x31
-    _m11 = _x31*(_x8*_x8)
+    _m00 = _x34
+    _m11 = _x34*(_x8*_x8)
     _x26 = _vc0 - dbeta
     _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
+    _x33 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
     _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x29
+    _phi3 = _x33
+    _phi5 = _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x26*_x26))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x12*_x31*_x8*(dphi*dphi) - dist1
-    _r1 = _tau1 + 2*_x28*_x31*dbeta - dist2
+    _r0 = _tau0 + _x0*_x37 + _x1*_x36 - _x12*_x34*_x8*(dphi*dphi) - dist1
+    _r1 = _tau1 - _x0*_x36*_x8 + _x1*_x37*_x8 + 2*_x28*_x34*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
 
 
 def smc_implicit(y, fv, d, g, pc, pp, h):
@@ -1871,18 +2012,18 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     fv : array_like, shape (..., 6)
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -1890,7 +2031,7 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 151
+    # Total ops: 187
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1910,6 +2051,7 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     f = _in_fv[..., 0]
     fx = _in_fv[..., 1]
     fy = _in_fv[..., 2]
@@ -1929,9 +2071,13 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
@@ -1959,42 +2105,50 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     _x23 = _x22*g_r2
     _x24 = dphi - g_C
     _x26 = _x11*(-_x23 + g_C)
-    _x29 = I_p + R_p**2*m_p
-    _x30 = _x29/h_step
-    _x31 = _x11*_x29
+    _x28 = numpy.sin(slope_dir_c)
+    _x29 = numpy.cos(slope_dir_c)
+    _x30 = 9.81*numpy.sin(slope_c)
+    _x32 = I_p + R_p**2*m_p
+    _x33 = _x32/h_step
+    _x34 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x35 = _x34*numpy.sin(slope_dir_p)
+    _x36 = _x34*numpy.cos(slope_dir_p)
+    _x37 = _x11*_x32
     _vc0 = -_x10
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x21 + dbeta
     _s1 = _x23 + _x24
-    _A0 = _x30
-    _A3 = _x30*_x7**2
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
+    _A0 = _x33
+    _A3 = _x33*_x7**2
     _x25 = _vc0 - dbeta
     _x27 = _dvc0 + _x12*_x26 + _x25*g_r1
-    _x28 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
+    _x31 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
     _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27
+    _phi3 = _x31
+    _phi5 = _x31
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x25**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x31*_x7*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x12*_x31*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 + _x0*_x36 + _x1*_x35 - _x37*_x7*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 - _x0*_x35*_x7 + _x1*_x36*_x7 + 2*_x12*_x37*dbeta - dist2
     _out[..., 6] = _eta0
     return _out
 
 
 def smc_implicit_1(y, fv, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit`: sequences of floats in, a tuple out."""
-    _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
+    _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
@@ -2022,26 +2176,34 @@ def smc_implicit_1(y, fv, d, g, pc, pp, h):
     _x23 = _x22*g_r2
     _x24 = dphi - g_C
     _x26 = _x11*(-_x23 + g_C)
-    _x29 = I_p + (R_p*R_p)*m_p
-    _x30 = _x29/h_step
-    _x31 = _x11*_x29
+    _x28 = math.sin(slope_dir_c)
+    _x29 = math.cos(slope_dir_c)
+    _x30 = 9.81*math.sin(slope_c)
+    _x32 = I_p + (R_p*R_p)*m_p
+    _x33 = _x32/h_step
+    _x34 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x35 = _x34*math.sin(slope_dir_p)
+    _x36 = _x34*math.cos(slope_dir_p)
+    _x37 = _x11*_x32
     _vc0 = -_x10
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x21 + dbeta
     _s1 = _x23 + _x24
-    _A0 = _x30
-    _A3 = _x30*(_x7*_x7)
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
+    _A0 = _x33
+    _A3 = _x33*(_x7*_x7)
     _x25 = _vc0 - dbeta
     _x27 = _dvc0 + _x12*_x26 + _x25*g_r1
-    _x28 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
+    _x31 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
     _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27
+    _phi3 = _x31
+    _phi5 = _x31
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x25*_x25))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x31*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x12*_x31*dbeta - dist2, _eta0)
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 + _x0*_x36 + _x1*_x35 - _x37*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 - _x0*_x35*_x7 + _x1*_x36*_x7 + 2*_x12*_x37*dbeta - dist2, _eta0)
 
 
 def smc_advance(y, fv, d, g, pc, pp, h, sz):
@@ -2052,18 +2214,18 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     fv : array_like, shape (..., 6)
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -2071,9 +2233,9 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 172
+    # Total ops: 194
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2096,6 +2258,7 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     f = _in_fv[..., 0]
     fx = _in_fv[..., 1]
     fy = _in_fv[..., 2]
@@ -2114,6 +2277,8 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -2146,54 +2311,60 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     _x23 = _x22*g_r2
     _x24 = dphi - g_C
     _x26 = _x11*(-_x23 + g_C)
-    _x33 = g_gamma*h_step
-    _x34 = _x33*sp1
-    _x35 = _x33*sp2
+    _x28 = numpy.sin(slope_dir_c)
+    _x29 = numpy.cos(slope_dir_c)
+    _x30 = 9.81*numpy.sin(slope_c)
+    _x36 = g_gamma*h_step
+    _x37 = _x36*sp1
+    _x38 = _x36*sp2
     _vc0 = -_x10
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x21 + dbeta
     _s1 = _x23 + _x24
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
     _x25 = _vc0 - dbeta
     _x27 = _dvc0 + _x12*_x26 + _x25*g_r1
-    _x28 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
-    _x29 = _vn0*h_step
-    _x30 = R_p*_x29
-    _x31 = _vn1*h_step
-    _x32 = R_p*_x31*_x7
+    _x31 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
+    _x32 = _vn0*h_step
+    _x33 = R_p*_x32
+    _x34 = _vn1*h_step
+    _x35 = R_p*_x34*_x7
     _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27
+    _phi3 = _x31
+    _phi5 = _x31
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x25**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x0*_x30 + _x1*_x32 + x
-    _out[..., 1] = -_x0*_x32 + _x1*_x30 + y
-    _out[..., 2] = _x29 + beta
-    _out[..., 3] = _x31 + phi
-    _out[..., 4] = _x11*_x31 + psi
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x0*_x33 + _x1*_x35 + x
+    _out[..., 1] = -_x0*_x35 + _x1*_x33 + y
+    _out[..., 2] = _x32 + beta
+    _out[..., 3] = _x34 + phi
+    _out[..., 4] = _x11*_x34 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x34 - _phi2*_x35 + xc2
-    _out[..., 10] = -_phi1*_x34 - _phi3*_x35 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x37 - _phi3*_x38 + xc2
+    _out[..., 10] = -_phi1*_x37 - _phi4*_x38 + xc3
+    _out[..., 11] = -_phi2*_x37 - _phi5*_x38 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     f, fx, fy, fxx, fxy, fyy = fv
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = math.cos(psi)
@@ -2222,30 +2393,35 @@ def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     _x23 = _x22*g_r2
     _x24 = dphi - g_C
     _x26 = _x11*(-_x23 + g_C)
-    _x33 = g_gamma*h_step
-    _x34 = _x33*sp1
-    _x35 = _x33*sp2
+    _x28 = math.sin(slope_dir_c)
+    _x29 = math.cos(slope_dir_c)
+    _x30 = 9.81*math.sin(slope_c)
+    _x36 = g_gamma*h_step
+    _x37 = _x36*sp1
+    _x38 = _x36*sp2
     _vc0 = -_x10
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x21 + dbeta
     _s1 = _x23 + _x24
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
     _x25 = _vc0 - dbeta
     _x27 = _dvc0 + _x12*_x26 + _x25*g_r1
-    _x28 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
-    _x29 = _vn0*h_step
-    _x30 = R_p*_x29
-    _x31 = _vn1*h_step
-    _x32 = R_p*_x31*_x7
+    _x31 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
+    _x32 = _vn0*h_step
+    _x33 = R_p*_x32
+    _x34 = _vn1*h_step
+    _x35 = R_p*_x34*_x7
     _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27
+    _phi3 = _x31
+    _phi5 = _x31
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x25*_x25))
-    return (_x0*_x30 + _x1*_x32 + x, -_x0*_x32 + _x1*_x30 + y, _x29 + beta, _x31 + phi, _x11*_x31 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x34 - _phi2*_x35 + xc2, -_phi1*_x34 - _phi3*_x35 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    return (_x0*_x33 + _x1*_x35 + x, -_x0*_x35 + _x1*_x33 + y, _x32 + beta, _x34 + phi, _x11*_x34 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x37 - _phi3*_x38 + xc2, -_phi1*_x37 - _phi4*_x38 + xc3, -_phi2*_x37 - _phi5*_x38 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic_traj(y, ref, g, pc, pp):
@@ -2264,10 +2440,10 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -2328,8 +2504,8 @@ def rhs_kinematic_traj_1(y, ref, g, pc, pp):
     x, y, beta, _, psi = _in_y
     xd, yd, dxd, dyd, _, _ = ref
     _, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = 1/R_c
     _x1 = (g_eps*g_eps)
     _x2 = math.cos(psi)
@@ -2367,18 +2543,18 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 142
+    # Total ops: 207
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2414,11 +2590,16 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = g_eps**2
     _x1 = (_x0 + 1)**(-1.0)
     _x2 = R_c**(-1.0)
@@ -2444,25 +2625,45 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     _x22 = numpy.sin(beta)
     _x23 = _x22*dphi
     _x24 = _x10*_x18
-    _x25 = I_c + R_c**2*m_c
-    _x28 = I_p + R_p**2*m_p
+    _x25 = numpy.sin(slope_c)
+    _x26 = numpy.sin(slope_dir_c)
+    _x27 = _x26*_x5
+    _x28 = _x25*_x27
+    _x29 = 9.81*R_c*m_c
+    _x30 = numpy.cos(slope_dir_c)
+    _x31 = _x3*_x30
+    _x32 = _x25*_x31
+    _x33 = I_c + R_c**2*m_c
+    _x34 = dphi**2
+    _x35 = _x30*_x5
+    _x36 = _x25*_x35
+    _x37 = 2*_x23*dbeta
+    _x38 = I_p + R_p**2*m_p
+    _x40 = 9.81*_x25*dP2
+    _x41 = numpy.sin(slope_dir_p)
+    _x42 = numpy.sin(slope_p)
+    _x43 = _x42*_x5
+    _x44 = numpy.cos(slope_dir_p)
+    _x45 = _x3*_x42
+    _x46 = 9.81*R_p*m_p
+    _x48 = _x26*_x3
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
     _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*_x33 + _x10*_x22*_x33*_x34 - _x28*_x29 - _x29*_x32
+    _tc1 = _x10*(9.81*R_c*_x25*_x26*_x3*m_c + _u1*_x10*_x33 - _x29*_x36 - _x33*_x37)
     _dq0 = R_p*_x20
     _dq1 = R_p*_x21
     _dq4 = _x23
-    _m00 = _x28
-    _m11 = _x11*_x28
-    _x26 = _u0 + _x10*_x22*dphi**2
-    _x27 = _x10*(_u1*_x10 - 2*_x23*dbeta)
-    _tc0 = _x25*_x26
-    _tc1 = _x25*_x27
-    _r0 = _x26*dP1 + _x26*dP2 - dist1 + xc0
-    _r1 = _x27*dP1 + _x27*dP2 - dist2 + xc1
+    _m00 = _x38
+    _m11 = _x11*_x38
+    _x39 = _u0 + _x10*_x22*_x34
+    _x47 = _u1*_x10 - _x37
+    _r0 = _x39*dP1 + _x39*dP3 - _x40*(_x27 + _x31) - _x46*(_x28 + _x32 - _x41*_x43 - _x44*_x45) - dist1 + xc0
+    _r1 = -_x10*_x40*(_x35 - _x48) - _x10*_x46*(-_x25*_x48 + _x36 + _x41*_x45 - _x43*_x44) + _x10*_x47*dP1 + _x10*_x47*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
@@ -2492,9 +2693,9 @@ def rhs_pd_traj_1(y, ref, d, g, pc, pp, dP):
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
     _, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = (g_eps*g_eps)
     _x1 = 1/(_x0 + 1)
     _x2 = 1/R_c
@@ -2520,25 +2721,45 @@ def rhs_pd_traj_1(y, ref, d, g, pc, pp, dP):
     _x22 = math.sin(beta)
     _x23 = _x22*dphi
     _x24 = _x10*_x18
-    _x25 = I_c + (R_c*R_c)*m_c
-    _x28 = I_p + (R_p*R_p)*m_p
+    _x25 = math.sin(slope_c)
+    _x26 = math.sin(slope_dir_c)
+    _x27 = _x26*_x5
+    _x28 = _x25*_x27
+    _x29 = 9.81*R_c*m_c
+    _x30 = math.cos(slope_dir_c)
+    _x31 = _x3*_x30
+    _x32 = _x25*_x31
+    _x33 = I_c + (R_c*R_c)*m_c
+    _x34 = (dphi*dphi)
+    _x35 = _x30*_x5
+    _x36 = _x25*_x35
+    _x37 = 2*_x23*dbeta
+    _x38 = I_p + (R_p*R_p)*m_p
+    _x40 = 9.81*_x25*dP2
+    _x41 = math.sin(slope_dir_p)
+    _x42 = math.sin(slope_p)
+    _x43 = _x42*_x5
+    _x44 = math.cos(slope_dir_p)
+    _x45 = _x3*_x42
+    _x46 = 9.81*R_p*m_p
+    _x48 = _x26*_x3
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
     _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*_x33 + _x10*_x22*_x33*_x34 - _x28*_x29 - _x29*_x32
+    _tc1 = _x10*(9.81*R_c*_x25*_x26*_x3*m_c + _u1*_x10*_x33 - _x29*_x36 - _x33*_x37)
     _dq0 = R_p*_x20
     _dq1 = R_p*_x21
     _dq4 = _x23
-    _m00 = _x28
-    _m11 = _x11*_x28
-    _x26 = _u0 + _x10*_x22*(dphi*dphi)
-    _x27 = _x10*(_u1*_x10 - 2*_x23*dbeta)
-    _tc0 = _x25*_x26
-    _tc1 = _x25*_x27
-    _r0 = _x26*dP1 + _x26*dP2 - dist1 + xc0
-    _r1 = _x27*dP1 + _x27*dP2 - dist2 + xc1
+    _m00 = _x38
+    _m11 = _x11*_x38
+    _x39 = _u0 + _x10*_x22*_x34
+    _x47 = _u1*_x10 - _x37
+    _r0 = _x39*dP1 + _x39*dP3 - _x40*(_x27 + _x31) - _x46*(_x28 + _x32 - _x41*_x43 - _x44*_x45) - dist1 + xc0
+    _r1 = -_x10*_x40*(_x35 - _x48) - _x10*_x46*(-_x25*_x48 + _x36 + _x41*_x45 - _x43*_x44) + _x10*_x47*dP1 + _x10*_x47*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x10/(_x11 + 1))
@@ -2557,24 +2778,24 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     ref : array_like, shape (..., 6)
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 179
+    # Total ops: 218
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2595,6 +2816,7 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     xd = _in_ref[..., 0]
     yd = _in_ref[..., 1]
     dxd = _in_ref[..., 2]
@@ -2615,9 +2837,13 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = g_eps**2
     _x1 = (_x0 + 1)**(-1.0)
     _x2 = R_c**(-1.0)
@@ -2642,45 +2868,55 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     _x21 = -_x19*_x3 + _x5*dbeta
     _x22 = numpy.sin(beta)
     _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = _x10*_x23
-    _x26 = _x22*dbeta
-    _x27 = beta - xc0
-    _x28 = _x27*g_r1
-    _x29 = phi - xc1
-    _x30 = _x29*g_r2
-    _x36 = I_p + R_p**2*m_p
-    _x37 = 2*_x10
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = _x10*_x23
+    _x28 = _x22*dbeta
+    _x29 = beta - xc0
+    _x30 = _x29*g_r1
+    _x31 = phi - xc1
+    _x32 = _x31*g_r2
+    _x36 = numpy.sin(slope_dir_c)
+    _x37 = numpy.cos(slope_dir_c)
+    _x38 = 9.81*numpy.sin(slope_c)
+    _x41 = I_p + R_p**2*m_p
+    _x42 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x43 = _x42*numpy.sin(slope_dir_p)
+    _x44 = _x42*numpy.cos(slope_dir_p)
+    _x45 = 2*_x10
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x15*_x26*(2*_x11*_x12 - 1) + _x25*_x9)
-    _s0 = -_vc0 + _x28 + dbeta
-    _s1 = -_vc1 + _x30 + dphi
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x15*_x28*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25 + _x27*_x9)
+    _s0 = -_vc0 + _x30 + dbeta
+    _s1 = -_vc1 + _x32 + dphi
+    _phi1 = -_x38*(_x3*_x37 + _x36*_x5)
+    _phi4 = _x10*_x38*(_x3*_x36 - _x37*_x5)
     _dq0 = R_p*_x20
     _dq1 = R_p*_x21
     _dq4 = _x23
-    _m00 = _x36
-    _m11 = _x11*_x36
-    _x31 = _vc0 - dbeta
-    _x32 = _vc1 - _x30
-    _x33 = _dvc0 + _x25*_x32 + _x31*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x10*(_x10*(_dvc1 + _x34*g_r2) - _x23*(_vc0 - _x28) - _x26*_x32)
-    _phi0 = _x33
-    _phi1 = _x33
+    _m00 = _x41
+    _m11 = _x11*_x41
+    _x33 = _vc0 - dbeta
+    _x34 = _vc1 - _x32
+    _x35 = _dvc0 + _x27*_x34 + _x33*g_r1
+    _x39 = _vc1 - dphi
+    _x40 = _x10*(_x10*(_dvc1 + _x39*g_r2) - _x23*(_vc0 - _x30) - _x28*_x34)
+    _phi0 = _x35
     _phi2 = _x35
-    _phi3 = _x35
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x31**2 + _x34**2)
+    _phi3 = _x40
+    _phi5 = _x40
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x29**2 + _x31**2) + g_d3*numpy.sqrt(_x33**2 + _x39**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x10*_x22*_x36*dphi**2 - dist1
-    _r1 = _tau1 + _x23*_x36*_x37*dbeta - dist2
+    _r0 = _tau0 - _x10*_x22*_x41*dphi**2 + _x3*_x44 + _x43*_x5 - dist1
+    _r1 = _tau1 + _x23*_x41*_x45*dbeta + _x24*_x44 - _x25*_x43 - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -2690,29 +2926,30 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = _vc1
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = _vc1
-    _out[..., 17] = -_x37/(_x11 + 1)
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = _vc1
+    _out[..., 18] = -_x45/(_x11 + 1)
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc_traj_1(y, ref, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc_traj`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
     _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = (g_eps*g_eps)
     _x1 = 1/(_x0 + 1)
     _x2 = 1/R_c
@@ -2737,45 +2974,55 @@ def rhs_smc_traj_1(y, ref, d, g, pc, pp):
     _x21 = -_x19*_x3 + _x5*dbeta
     _x22 = math.sin(beta)
     _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = _x10*_x23
-    _x26 = _x22*dbeta
-    _x27 = beta - xc0
-    _x28 = _x27*g_r1
-    _x29 = phi - xc1
-    _x30 = _x29*g_r2
-    _x36 = I_p + (R_p*R_p)*m_p
-    _x37 = 2*_x10
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = _x10*_x23
+    _x28 = _x22*dbeta
+    _x29 = beta - xc0
+    _x30 = _x29*g_r1
+    _x31 = phi - xc1
+    _x32 = _x31*g_r2
+    _x36 = math.sin(slope_dir_c)
+    _x37 = math.cos(slope_dir_c)
+    _x38 = 9.81*math.sin(slope_c)
+    _x41 = I_p + (R_p*R_p)*m_p
+    _x42 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x43 = _x42*math.sin(slope_dir_p)
+    _x44 = _x42*math.cos(slope_dir_p)
+    _x45 = 2*_x10
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x15*_x26*(2*_x11*_x12 - 1) + _x25*_x9)
-    _s0 = -_vc0 + _x28 + dbeta
-    _s1 = -_vc1 + _x30 + dphi
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x15*_x28*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25 + _x27*_x9)
+    _s0 = -_vc0 + _x30 + dbeta
+    _s1 = -_vc1 + _x32 + dphi
+    _phi1 = -_x38*(_x3*_x37 + _x36*_x5)
+    _phi4 = _x10*_x38*(_x3*_x36 - _x37*_x5)
     _dq0 = R_p*_x20
     _dq1 = R_p*_x21
     _dq4 = _x23
-    _m00 = _x36
-    _m11 = _x11*_x36
-    _x31 = _vc0 - dbeta
-    _x32 = _vc1 - _x30
-    _x33 = _dvc0 + _x25*_x32 + _x31*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x10*(_x10*(_dvc1 + _x34*g_r2) - _x23*(_vc0 - _x28) - _x26*_x32)
-    _phi0 = _x33
-    _phi1 = _x33
+    _m00 = _x41
+    _m11 = _x11*_x41
+    _x33 = _vc0 - dbeta
+    _x34 = _vc1 - _x32
+    _x35 = _dvc0 + _x27*_x34 + _x33*g_r1
+    _x39 = _vc1 - dphi
+    _x40 = _x10*(_x10*(_dvc1 + _x39*g_r2) - _x23*(_vc0 - _x30) - _x28*_x34)
+    _phi0 = _x35
     _phi2 = _x35
-    _phi3 = _x35
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x31*_x31) + (_x34*_x34))
+    _phi3 = _x40
+    _phi5 = _x40
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*math.sqrt((_x29*_x29) + (_x31*_x31)) + g_d3*math.sqrt((_x33*_x33) + (_x39*_x39))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x10*_x22*_x36*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x23*_x36*_x37*dbeta - dist2
+    _r0 = _tau0 - _x10*_x22*_x41*(dphi*dphi) + _x3*_x44 + _x43*_x5 - dist1
+    _r1 = _tau1 + _x23*_x41*_x45*dbeta + _x24*_x44 - _x25*_x43 - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -_x37/(_x11 + 1), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -_x45/(_x11 + 1), _s0, _s1)
 
 
 def smc_implicit_traj(y, ref, d, g, pc, pp, h):
@@ -2789,18 +3036,18 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     ref : array_like, shape (..., 6)
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -2808,7 +3055,7 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 159
+    # Total ops: 193
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2830,6 +3077,7 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     xd = _in_ref[..., 0]
     yd = _in_ref[..., 1]
     dxd = _in_ref[..., 2]
@@ -2848,9 +3096,13 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = g_eps**2
     _x1 = (_x0 + 1)**(-1.0)
@@ -2876,39 +3128,49 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     _x21 = -_x19*_x3 + _x5*dbeta
     _x22 = numpy.sin(beta)
     _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x34 = I_p + R_p**2*m_p
-    _x35 = _x34/h_step
-    _x36 = _x22*_x34
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = beta - xc0
+    _x28 = _x27*g_r1
+    _x29 = phi - xc1
+    _x30 = _x29*g_r2
+    _x34 = numpy.sin(slope_dir_c)
+    _x35 = numpy.cos(slope_dir_c)
+    _x36 = 9.81*numpy.sin(slope_c)
+    _x39 = I_p + R_p**2*m_p
+    _x40 = _x39/h_step
+    _x41 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x42 = _x41*numpy.sin(slope_dir_p)
+    _x43 = _x41*numpy.cos(slope_dir_p)
+    _x44 = _x22*_x39
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x19*_x22*_x9)
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _A0 = _x35
-    _A3 = _x11*_x35
-    _x29 = _vc0 - dbeta
-    _x30 = _x22*(_vc1 - _x28)
-    _x31 = _dvc0 + _x19*_x30 + _x29*g_r1
-    _x32 = _vc1 - dphi
-    _x33 = _x10*(_x10*(_dvc1 + _x32*g_r2) - _x23*(_vc0 - _x26) - _x30*dbeta)
-    _phi0 = _x31
-    _phi1 = _x31
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9)
+    _s0 = -_vc0 + _x28 + dbeta
+    _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x36*(_x3*_x35 + _x34*_x5)
+    _phi4 = _x10*_x36*(_x3*_x34 - _x35*_x5)
+    _A0 = _x40
+    _A3 = _x11*_x40
+    _x31 = _vc0 - dbeta
+    _x32 = _x22*(_vc1 - _x30)
+    _x33 = _dvc0 + _x19*_x32 + _x31*g_r1
+    _x37 = _vc1 - dphi
+    _x38 = _x10*(_x10*(_dvc1 + _x37*g_r2) - _x23*(_vc0 - _x28) - _x32*dbeta)
+    _phi0 = _x33
     _phi2 = _x33
-    _phi3 = _x33
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x29**2 + _x32**2)
+    _phi3 = _x38
+    _phi5 = _x38
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x31**2 + _x37**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x10*_x36*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x19*_x36*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x10*_x44*dphi**2 + _x3*_x43 + _x42*_x5 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x19*_x44*dbeta + _x24*_x43 - _x25*_x42 - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -2916,12 +3178,12 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
 def smc_implicit_traj_1(y, ref, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit_traj`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
     _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = (g_eps*g_eps)
     _x1 = 1/(_x0 + 1)
@@ -2947,35 +3209,45 @@ def smc_implicit_traj_1(y, ref, d, g, pc, pp, h):
     _x21 = -_x19*_x3 + _x5*dbeta
     _x22 = math.sin(beta)
     _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x34 = I_p + (R_p*R_p)*m_p
-    _x35 = _x34/h_step
-    _x36 = _x22*_x34
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = beta - xc0
+    _x28 = _x27*g_r1
+    _x29 = phi - xc1
+    _x30 = _x29*g_r2
+    _x34 = math.sin(slope_dir_c)
+    _x35 = math.cos(slope_dir_c)
+    _x36 = 9.81*math.sin(slope_c)
+    _x39 = I_p + (R_p*R_p)*m_p
+    _x40 = _x39/h_step
+    _x41 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x42 = _x41*math.sin(slope_dir_p)
+    _x43 = _x41*math.cos(slope_dir_p)
+    _x44 = _x22*_x39
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x19*_x22*_x9)
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _A0 = _x35
-    _A3 = _x11*_x35
-    _x29 = _vc0 - dbeta
-    _x30 = _x22*(_vc1 - _x28)
-    _x31 = _dvc0 + _x19*_x30 + _x29*g_r1
-    _x32 = _vc1 - dphi
-    _x33 = _x10*(_x10*(_dvc1 + _x32*g_r2) - _x23*(_vc0 - _x26) - _x30*dbeta)
-    _phi0 = _x31
-    _phi1 = _x31
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9)
+    _s0 = -_vc0 + _x28 + dbeta
+    _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x36*(_x3*_x35 + _x34*_x5)
+    _phi4 = _x10*_x36*(_x3*_x34 - _x35*_x5)
+    _A0 = _x40
+    _A3 = _x11*_x40
+    _x31 = _vc0 - dbeta
+    _x32 = _x22*(_vc1 - _x30)
+    _x33 = _dvc0 + _x19*_x32 + _x31*g_r1
+    _x37 = _vc1 - dphi
+    _x38 = _x10*(_x10*(_dvc1 + _x37*g_r2) - _x23*(_vc0 - _x28) - _x32*dbeta)
+    _phi0 = _x33
     _phi2 = _x33
-    _phi3 = _x33
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x29*_x29) + (_x32*_x32))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x10*_x36*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x19*_x36*dbeta - dist2, _eta0)
+    _phi3 = _x38
+    _phi5 = _x38
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x31*_x31) + (_x37*_x37))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x10*_x44*(dphi*dphi) + _x3*_x43 + _x42*_x5 - dist1, _A3*_s1 + _fP1 + 2*_x19*_x44*dbeta + _x24*_x43 - _x25*_x42 - dist2, _eta0)
 
 
 def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
@@ -2989,18 +3261,18 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     ref : array_like, shape (..., 6)
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -3008,9 +3280,9 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 180
+    # Total ops: 202
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -3033,6 +3305,7 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     xd = _in_ref[..., 0]
     yd = _in_ref[..., 1]
     dxd = _in_ref[..., 2]
@@ -3050,6 +3323,8 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -3087,58 +3362,64 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     _x28 = _x27*g_r1
     _x29 = phi - xc1
     _x30 = _x29*g_r2
-    _x40 = g_gamma*h_step
-    _x41 = _x40*sp1
-    _x42 = _x40*sp2
+    _x34 = numpy.sin(slope_dir_c)
+    _x35 = numpy.cos(slope_dir_c)
+    _x36 = 9.81*numpy.sin(slope_c)
+    _x43 = g_gamma*h_step
+    _x44 = _x43*sp1
+    _x45 = _x43*sp2
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
     _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9)
     _s0 = -_vc0 + _x28 + dbeta
     _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x36*(_x3*_x35 + _x34*_x5)
+    _phi4 = _x10*_x36*(_x3*_x34 - _x35*_x5)
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
     _x31 = _vc0 - dbeta
     _x32 = _x22*(_vc1 - _x30)
     _x33 = _dvc0 + _x19*_x32 + _x31*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x10*(_x10*(_dvc1 + _x34*g_r2) - _x23*(_vc0 - _x28) - _x32*dbeta)
-    _x36 = _vn0*h_step
-    _x37 = R_p*_x36
-    _x38 = _vn1*h_step
-    _x39 = R_p*_x38
+    _x37 = _vc1 - dphi
+    _x38 = _x10*(_x10*(_dvc1 + _x37*g_r2) - _x23*(_vc0 - _x28) - _x32*dbeta)
+    _x39 = _vn0*h_step
+    _x40 = R_p*_x39
+    _x41 = _vn1*h_step
+    _x42 = R_p*_x41
     _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x35
-    _phi3 = _x35
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x31**2 + _x34**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x24*_x39 + _x3*_x37 + x
-    _out[..., 1] = -_x25*_x39 + _x37*_x5 + y
-    _out[..., 2] = _x36 + beta
-    _out[..., 3] = _x38 + phi
-    _out[..., 4] = _x22*_x38 + psi
+    _phi2 = _x33
+    _phi3 = _x38
+    _phi5 = _x38
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x31**2 + _x37**2)
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x24*_x42 + _x3*_x40 + x
+    _out[..., 1] = -_x25*_x42 + _x40*_x5 + y
+    _out[..., 2] = _x39 + beta
+    _out[..., 3] = _x41 + phi
+    _out[..., 4] = _x22*_x41 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = _vc1*h_step + xc1
-    _out[..., 9] = -_phi0*_x41 - _phi2*_x42 + xc2
-    _out[..., 10] = -_phi1*_x41 - _phi3*_x42 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x44 - _phi3*_x45 + xc2
+    _out[..., 10] = -_phi1*_x44 - _phi4*_x45 + xc3
+    _out[..., 11] = -_phi2*_x44 - _phi5*_x45 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance_traj_1(y, ref, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance_traj`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = (g_eps*g_eps)
@@ -3172,34 +3453,39 @@ def smc_advance_traj_1(y, ref, d, g, pc, pp, h, sz):
     _x28 = _x27*g_r1
     _x29 = phi - xc1
     _x30 = _x29*g_r2
-    _x40 = g_gamma*h_step
-    _x41 = _x40*sp1
-    _x42 = _x40*sp2
+    _x34 = math.sin(slope_dir_c)
+    _x35 = math.cos(slope_dir_c)
+    _x36 = 9.81*math.sin(slope_c)
+    _x43 = g_gamma*h_step
+    _x44 = _x43*sp1
+    _x45 = _x43*sp2
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
     _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9)
     _s0 = -_vc0 + _x28 + dbeta
     _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x36*(_x3*_x35 + _x34*_x5)
+    _phi4 = _x10*_x36*(_x3*_x34 - _x35*_x5)
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
     _x31 = _vc0 - dbeta
     _x32 = _x22*(_vc1 - _x30)
     _x33 = _dvc0 + _x19*_x32 + _x31*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x10*(_x10*(_dvc1 + _x34*g_r2) - _x23*(_vc0 - _x28) - _x32*dbeta)
-    _x36 = _vn0*h_step
-    _x37 = R_p*_x36
-    _x38 = _vn1*h_step
-    _x39 = R_p*_x38
+    _x37 = _vc1 - dphi
+    _x38 = _x10*(_x10*(_dvc1 + _x37*g_r2) - _x23*(_vc0 - _x28) - _x32*dbeta)
+    _x39 = _vn0*h_step
+    _x40 = R_p*_x39
+    _x41 = _vn1*h_step
+    _x42 = R_p*_x41
     _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x35
-    _phi3 = _x35
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x31*_x31) + (_x34*_x34))
-    return (_x24*_x39 + _x3*_x37 + x, -_x25*_x39 + _x37*_x5 + y, _x36 + beta, _x38 + phi, _x22*_x38 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x41 - _phi2*_x42 + xc2, -_phi1*_x41 - _phi3*_x42 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _phi2 = _x33
+    _phi3 = _x38
+    _phi5 = _x38
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x31*_x31) + (_x37*_x37))
+    return (_x24*_x42 + _x3*_x40 + x, -_x25*_x42 + _x40*_x5 + y, _x39 + beta, _x41 + phi, _x22*_x41 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x44 - _phi3*_x45 + xc2, -_phi1*_x44 - _phi4*_x45 + xc3, -_phi2*_x44 - _phi5*_x45 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__circle(y, g, pc, pp):
@@ -3213,10 +3499,10 @@ def rhs_kinematic__circle(y, g, pc, pp):
         [x, y, beta, phi, psi]; state
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -3270,8 +3556,8 @@ def rhs_kinematic__circle_1(y, g, pc, pp):
     _in_y = y
     x, y, beta, _, psi = _in_y
     g_C, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x3 = g_C*math.cos(beta)
@@ -3300,18 +3586,18 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 136
+    # Total ops: 201
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3341,11 +3627,16 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x3 = g_eps**2
@@ -3356,17 +3647,38 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     _x14 = _x0*dbeta + _x1*_x13
     _x15 = -_x0*_x13 + _x1*dbeta
     _x17 = _x12*dphi
-    _x21 = I_c + R_c**2*m_c
-    _x24 = I_p + R_p**2*m_p
+    _x21 = numpy.sin(slope_c)
+    _x22 = numpy.sin(slope_dir_c)
+    _x23 = _x1*_x22
+    _x24 = _x21*_x23
+    _x25 = 9.81*R_c*m_c
+    _x26 = numpy.cos(slope_dir_c)
+    _x27 = _x0*_x26
+    _x28 = _x21*_x27
+    _x29 = I_c + R_c**2*m_c
+    _x30 = dphi**2
+    _x31 = _x1*_x26
+    _x32 = _x21*_x31
+    _x33 = 2*_x17*dbeta
+    _x34 = I_p + R_p**2*m_p
+    _x36 = 9.81*_x21*dP2
+    _x37 = numpy.sin(slope_dir_p)
+    _x38 = numpy.sin(slope_p)
+    _x39 = _x1*_x38
+    _x40 = numpy.cos(slope_dir_p)
+    _x41 = _x0*_x38
+    _x42 = 9.81*R_p*m_p
+    _x44 = _x0*_x22
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
     _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = _x8*(9.81*R_c*_x0*_x21*_x22*m_c + _u1*_x29*_x8 - _x25*_x32 - _x29*_x33)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = _x24
-    _m11 = _x24*_x8**2
+    _m00 = _x34
+    _m11 = _x34*_x8**2
     _x2 = _x0*fx + _x1*fy
     _x4 = fx**2 + fy**2
     _x5 = _x2**2
@@ -3378,16 +3690,15 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     _x18 = _x1*_x2
     _x19 = _x0*_x2
     _x20 = 2*_x11
-    _x23 = _x8*(_u1*_x8 - 2*_x17*dbeta)
+    _x43 = _u1*_x8 - _x33
     _vc0 = -_x11
     _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x21*_x23
-    _r1 = _x23*dP1 + _x23*dP2 - dist2 + xc1
+    _tc0 = _u0*_x29 + _x12*_x29*_x30*_x8 - _x24*_x25 - _x25*_x28
+    _r1 = -_x36*_x8*(_x31 - _x44) - _x42*_x8*(-_x21*_x44 + _x32 + _x37*_x41 - _x39*_x40) + _x43*_x8*dP1 + _x43*_x8*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x22 = _u0 + _x12*_x8*dphi**2
-    _tc0 = _x21*_x22
-    _r0 = _x22*dP1 + _x22*dP2 - dist1 + xc0
+    _x35 = _u0 + _x12*_x30*_x8
+    _r0 = _x35*dP1 + _x35*dP3 - _x36*(_x23 + _x27) - _x42*(_x24 + _x28 - _x37*_x39 - _x40*_x41) - dist1 + xc0
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -3415,9 +3726,9 @@ def rhs_pd__circle_1(y, d, g, pc, pp, dP):
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x3 = (g_eps*g_eps)
@@ -3428,17 +3739,38 @@ def rhs_pd__circle_1(y, d, g, pc, pp, dP):
     _x14 = _x0*dbeta + _x1*_x13
     _x15 = -_x0*_x13 + _x1*dbeta
     _x17 = _x12*dphi
-    _x21 = I_c + (R_c*R_c)*m_c
-    _x24 = I_p + (R_p*R_p)*m_p
+    _x21 = math.sin(slope_c)
+    _x22 = math.sin(slope_dir_c)
+    _x23 = _x1*_x22
+    _x24 = _x21*_x23
+    _x25 = 9.81*R_c*m_c
+    _x26 = math.cos(slope_dir_c)
+    _x27 = _x0*_x26
+    _x28 = _x21*_x27
+    _x29 = I_c + (R_c*R_c)*m_c
+    _x30 = (dphi*dphi)
+    _x31 = _x1*_x26
+    _x32 = _x21*_x31
+    _x33 = 2*_x17*dbeta
+    _x34 = I_p + (R_p*R_p)*m_p
+    _x36 = 9.81*_x21*dP2
+    _x37 = math.sin(slope_dir_p)
+    _x38 = math.sin(slope_p)
+    _x39 = _x1*_x38
+    _x40 = math.cos(slope_dir_p)
+    _x41 = _x0*_x38
+    _x42 = 9.81*R_p*m_p
+    _x44 = _x0*_x22
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
     _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = _x8*(9.81*R_c*_x0*_x21*_x22*m_c + _u1*_x29*_x8 - _x25*_x32 - _x29*_x33)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = _x24
-    _m11 = _x24*(_x8*_x8)
+    _m00 = _x34
+    _m11 = _x34*(_x8*_x8)
     _x2 = _x0*fx + _x1*fy
     _x4 = (fx*fx) + (fy*fy)
     _x5 = (_x2*_x2)
@@ -3450,16 +3782,15 @@ def rhs_pd__circle_1(y, d, g, pc, pp, dP):
     _x18 = _x1*_x2
     _x19 = _x0*_x2
     _x20 = 2*_x11
-    _x23 = _x8*(_u1*_x8 - 2*_x17*dbeta)
+    _x43 = _u1*_x8 - _x33
     _vc0 = -_x11
     _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x21*_x23
-    _r1 = _x23*dP1 + _x23*dP2 - dist2 + xc1
+    _tc0 = _u0*_x29 + _x12*_x29*_x30*_x8 - _x24*_x25 - _x25*_x28
+    _r1 = -_x36*_x8*(_x31 - _x44) - _x42*_x8*(-_x21*_x44 + _x32 + _x37*_x41 - _x39*_x40) + _x43*_x8*dP1 + _x43*_x8*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x22 = _u0 + _x12*_x8*(dphi*dphi)
-    _tc0 = _x21*_x22
-    _r0 = _x22*dP1 + _x22*dP2 - dist1 + xc0
+    _x35 = _u0 + _x12*_x30*_x8
+    _r0 = _x35*dP1 + _x35*dP3 - _x36*(_x23 + _x27) - _x42*(_x24 + _x28 - _x37*_x39 - _x40*_x41) - dist1 + xc0
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
 
@@ -3471,22 +3802,22 @@ def rhs_smc__circle(y, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 174
+    # Total ops: 215
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3506,6 +3837,7 @@ def rhs_smc__circle(y, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -3521,9 +3853,13 @@ def rhs_smc__circle(y, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x3 = g_eps**2
@@ -3541,16 +3877,24 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _x25 = dphi - g_C
     _x27 = -_x24 + g_C
     _x28 = _x17*_x8
-    _x31 = I_p + R_p**2*m_p
+    _x30 = numpy.sin(slope_dir_c)
+    _x31 = numpy.cos(slope_dir_c)
+    _x32 = 9.81*numpy.sin(slope_c)
+    _x34 = I_p + R_p**2*m_p
+    _x35 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x36 = _x35*numpy.sin(slope_dir_p)
+    _x37 = _x35*numpy.cos(slope_dir_p)
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x24 + _x25
+    _phi1 = -_x32*(_x0*_x31 + _x1*_x30)
+    _phi4 = _x32*_x8*(_x0*_x30 - _x1*_x31)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = _x31
-    _m11 = _x31*_x8**2
+    _m00 = _x34
+    _m11 = _x34*_x8**2
     _x2 = _x0*fx + _x1*fy
     _x4 = fx**2 + fy**2
     _x5 = _x2**2
@@ -3567,21 +3911,21 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _s0 = -_vc0 + _x22 + dbeta
     _x26 = _vc0 - dbeta
     _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
+    _x33 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
     _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x29
+    _phi3 = _x33
+    _phi5 = _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x26**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x12*_x31*_x8*dphi**2 - dist1
-    _r1 = _tau1 + 2*_x28*_x31*dbeta - dist2
+    _r0 = _tau0 + _x0*_x37 + _x1*_x36 - _x12*_x34*_x8*dphi**2 - dist1
+    _r1 = _tau1 - _x0*_x36*_x8 + _x1*_x37*_x8 + 2*_x28*_x34*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -3591,28 +3935,29 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = g_C
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x2/numpy.sqrt(_x4)
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = g_C
+    _out[..., 18] = _x2/numpy.sqrt(_x4)
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc__circle_1(y, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc__circle`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x3 = (g_eps*g_eps)
@@ -3630,16 +3975,24 @@ def rhs_smc__circle_1(y, d, g, pc, pp):
     _x25 = dphi - g_C
     _x27 = -_x24 + g_C
     _x28 = _x17*_x8
-    _x31 = I_p + (R_p*R_p)*m_p
+    _x30 = math.sin(slope_dir_c)
+    _x31 = math.cos(slope_dir_c)
+    _x32 = 9.81*math.sin(slope_c)
+    _x34 = I_p + (R_p*R_p)*m_p
+    _x35 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x36 = _x35*math.sin(slope_dir_p)
+    _x37 = _x35*math.cos(slope_dir_p)
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x24 + _x25
+    _phi1 = -_x32*(_x0*_x31 + _x1*_x30)
+    _phi4 = _x32*_x8*(_x0*_x30 - _x1*_x31)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = _x31
-    _m11 = _x31*(_x8*_x8)
+    _m00 = _x34
+    _m11 = _x34*(_x8*_x8)
     _x2 = _x0*fx + _x1*fy
     _x4 = (fx*fx) + (fy*fy)
     _x5 = (_x2*_x2)
@@ -3656,21 +4009,21 @@ def rhs_smc__circle_1(y, d, g, pc, pp):
     _s0 = -_vc0 + _x22 + dbeta
     _x26 = _vc0 - dbeta
     _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
+    _x33 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
     _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x29
+    _phi3 = _x33
+    _phi5 = _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x26*_x26))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x12*_x31*_x8*(dphi*dphi) - dist1
-    _r1 = _tau1 + 2*_x28*_x31*dbeta - dist2
+    _r0 = _tau0 + _x0*_x37 + _x1*_x36 - _x12*_x34*_x8*(dphi*dphi) - dist1
+    _r1 = _tau1 - _x0*_x36*_x8 + _x1*_x37*_x8 + 2*_x28*_x34*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
 
 
 def smc_implicit__circle(y, d, g, pc, pp, h):
@@ -3680,16 +4033,16 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -3697,7 +4050,7 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 154
+    # Total ops: 190
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3718,6 +4071,7 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -3731,9 +4085,13 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
@@ -3752,14 +4110,22 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     _x24 = dphi - g_C
     _x26 = -_x23 + g_C
     _x27 = _x16*_x7
-    _x30 = I_p + R_p**2*m_p
-    _x31 = _x30/h_step
+    _x29 = numpy.sin(slope_dir_c)
+    _x30 = numpy.cos(slope_dir_c)
+    _x31 = 9.81*numpy.sin(slope_c)
+    _x33 = I_p + R_p**2*m_p
+    _x34 = _x33/h_step
+    _x35 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x36 = _x35*numpy.sin(slope_dir_p)
+    _x37 = _x35*numpy.cos(slope_dir_p)
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x23 + _x24
-    _A0 = _x31
-    _A3 = _x31*_x7**2
+    _phi1 = -_x31*(_x0*_x30 + _x1*_x29)
+    _phi4 = _x31*_x7*(_x0*_x29 - _x1*_x30)
+    _A0 = _x34
+    _A3 = _x34*_x7**2
     _x2 = _x0*fx + _x1*fy
     _x4 = _x2**2
     _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
@@ -3775,19 +4141,19 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x21 + dbeta
     _x25 = _vc0 - dbeta
     _x28 = _dvc0 + _x25*g_r1 + _x26*_x27
-    _x29 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
+    _x32 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
     _phi0 = _x28
-    _phi1 = _x28
-    _phi2 = _x29
-    _phi3 = _x29
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x28
+    _phi3 = _x32
+    _phi5 = _x32
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x25**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x11*_x30*_x7*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x27*_x30*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 + _x0*_x37 + _x1*_x36 - _x11*_x33*_x7*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 - _x0*_x36*_x7 + _x1*_x37*_x7 + 2*_x27*_x33*dbeta - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -3795,11 +4161,11 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
 def smc_implicit__circle_1(y, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit__circle`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
@@ -3818,14 +4184,22 @@ def smc_implicit__circle_1(y, d, g, pc, pp, h):
     _x24 = dphi - g_C
     _x26 = -_x23 + g_C
     _x27 = _x16*_x7
-    _x30 = I_p + (R_p*R_p)*m_p
-    _x31 = _x30/h_step
+    _x29 = math.sin(slope_dir_c)
+    _x30 = math.cos(slope_dir_c)
+    _x31 = 9.81*math.sin(slope_c)
+    _x33 = I_p + (R_p*R_p)*m_p
+    _x34 = _x33/h_step
+    _x35 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x36 = _x35*math.sin(slope_dir_p)
+    _x37 = _x35*math.cos(slope_dir_p)
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x23 + _x24
-    _A0 = _x31
-    _A3 = _x31*(_x7*_x7)
+    _phi1 = -_x31*(_x0*_x30 + _x1*_x29)
+    _phi4 = _x31*_x7*(_x0*_x29 - _x1*_x30)
+    _A0 = _x34
+    _A3 = _x34*(_x7*_x7)
     _x2 = _x0*fx + _x1*fy
     _x4 = (_x2*_x2)
     _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
@@ -3841,15 +4215,15 @@ def smc_implicit__circle_1(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x21 + dbeta
     _x25 = _vc0 - dbeta
     _x28 = _dvc0 + _x25*g_r1 + _x26*_x27
-    _x29 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
+    _x32 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
     _phi0 = _x28
-    _phi1 = _x28
-    _phi2 = _x29
-    _phi3 = _x29
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x28
+    _phi3 = _x32
+    _phi5 = _x32
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x25*_x25))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x11*_x30*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x27*_x30*dbeta - dist2, _eta0)
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 + _x0*_x37 + _x1*_x36 - _x11*_x33*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 - _x0*_x36*_x7 + _x1*_x37*_x7 + 2*_x27*_x33*dbeta - dist2, _eta0)
 
 
 def smc_advance__circle(y, d, g, pc, pp, h, sz):
@@ -3859,16 +4233,16 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -3876,9 +4250,9 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 175
+    # Total ops: 197
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3900,6 +4274,7 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
@@ -3912,6 +4287,8 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -3934,13 +4311,18 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     _x23 = _x22*g_r2
     _x24 = dphi - g_C
     _x26 = -_x23 + g_C
-    _x33 = g_gamma*h_step
-    _x34 = _x33*sp1
-    _x35 = _x33*sp2
+    _x28 = numpy.sin(slope_dir_c)
+    _x29 = numpy.cos(slope_dir_c)
+    _x30 = 9.81*numpy.sin(slope_c)
+    _x36 = g_gamma*h_step
+    _x37 = _x36*sp1
+    _x38 = _x36*sp2
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x23 + _x24
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
     _vn1 = -_s1 + dphi + sp2
     _x2 = _x0*fx + _x1*fy
     _x4 = _x2**2
@@ -3952,48 +4334,49 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     _x17 = _x1*_x2
     _x18 = _x0*_x2
     _x19 = 2*_x10
-    _x31 = _vn1*h_step
-    _x32 = R_p*_x31*_x7
+    _x34 = _vn1*h_step
+    _x35 = R_p*_x34*_x7
     _vc0 = -_x10
     _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x21 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x25 = _vc0 - dbeta
     _x27 = _dvc0 + _x16*_x26*_x7 + _x25*g_r1
-    _x28 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
-    _x29 = _vn0*h_step
-    _x30 = R_p*_x29
+    _x31 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
+    _x32 = _vn0*h_step
+    _x33 = R_p*_x32
     _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27
+    _phi3 = _x31
+    _phi5 = _x31
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x25**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x0*_x30 + _x1*_x32 + x
-    _out[..., 1] = -_x0*_x32 + _x1*_x30 + y
-    _out[..., 2] = _x29 + beta
-    _out[..., 3] = _x31 + phi
-    _out[..., 4] = _x11*_x31 + psi
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x0*_x33 + _x1*_x35 + x
+    _out[..., 1] = -_x0*_x35 + _x1*_x33 + y
+    _out[..., 2] = _x32 + beta
+    _out[..., 3] = _x34 + phi
+    _out[..., 4] = _x11*_x34 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x34 - _phi2*_x35 + xc2
-    _out[..., 10] = -_phi1*_x34 - _phi3*_x35 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x37 - _phi3*_x38 + xc2
+    _out[..., 10] = -_phi1*_x37 - _phi4*_x38 + xc3
+    _out[..., 11] = -_phi2*_x37 - _phi5*_x38 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance__circle_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__circle`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = math.cos(psi)
@@ -4012,13 +4395,18 @@ def smc_advance__circle_1(y, d, g, pc, pp, h, sz):
     _x23 = _x22*g_r2
     _x24 = dphi - g_C
     _x26 = -_x23 + g_C
-    _x33 = g_gamma*h_step
-    _x34 = _x33*sp1
-    _x35 = _x33*sp2
+    _x28 = math.sin(slope_dir_c)
+    _x29 = math.cos(slope_dir_c)
+    _x30 = 9.81*math.sin(slope_c)
+    _x36 = g_gamma*h_step
+    _x37 = _x36*sp1
+    _x38 = _x36*sp2
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x23 + _x24
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
     _vn1 = -_s1 + dphi + sp2
     _x2 = _x0*fx + _x1*fy
     _x4 = (_x2*_x2)
@@ -4030,25 +4418,25 @@ def smc_advance__circle_1(y, d, g, pc, pp, h, sz):
     _x17 = _x1*_x2
     _x18 = _x0*_x2
     _x19 = 2*_x10
-    _x31 = _vn1*h_step
-    _x32 = R_p*_x31*_x7
+    _x34 = _vn1*h_step
+    _x35 = R_p*_x34*_x7
     _vc0 = -_x10
     _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x21 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x25 = _vc0 - dbeta
     _x27 = _dvc0 + _x16*_x26*_x7 + _x25*g_r1
-    _x28 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
-    _x29 = _vn0*h_step
-    _x30 = R_p*_x29
+    _x31 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
+    _x32 = _vn0*h_step
+    _x33 = R_p*_x32
     _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27
+    _phi3 = _x31
+    _phi5 = _x31
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x25*_x25))
-    return (_x0*_x30 + _x1*_x32 + x, -_x0*_x32 + _x1*_x30 + y, _x29 + beta, _x31 + phi, _x11*_x31 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x34 - _phi2*_x35 + xc2, -_phi1*_x34 - _phi3*_x35 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    return (_x0*_x33 + _x1*_x35 + x, -_x0*_x35 + _x1*_x33 + y, _x32 + beta, _x34 + phi, _x11*_x34 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x37 - _phi3*_x38 + xc2, -_phi1*_x37 - _phi4*_x38 + xc3, -_phi2*_x37 - _phi5*_x38 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__line(y, g, pc, pp):
@@ -4062,10 +4450,10 @@ def rhs_kinematic__line(y, g, pc, pp):
         [x, y, beta, phi, psi]; state
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -4116,8 +4504,8 @@ def rhs_kinematic__line_1(y, g, pc, pp):
     _in_y = y
     x, y, beta, _, psi = _in_y
     g_C, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = math.sin(psi)
     _x1 = math.cos(psi)
     _x2 = (1/2)*_x0 - _x1
@@ -4143,18 +4531,18 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 120
+    # Total ops: 185
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4184,11 +4572,16 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = R_c**(-1.0)
     _x1 = numpy.sin(psi)
     _x2 = numpy.cos(psi)
@@ -4209,27 +4602,47 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     _x18 = _x6**2
     _x19 = (_x18 + _x4)**(-1.0)
     _x21 = _x14*dphi
-    _x22 = I_c + R_c**2*m_c
-    _x25 = I_p + R_p**2*m_p
+    _x22 = numpy.sin(slope_c)
+    _x23 = numpy.sin(slope_dir_c)
+    _x24 = _x1*_x23
+    _x25 = _x22*_x24
+    _x26 = 9.81*R_c*m_c
+    _x27 = numpy.cos(slope_dir_c)
+    _x28 = _x2*_x27
+    _x29 = _x22*_x28
+    _x30 = I_c + R_c**2*m_c
+    _x31 = dphi**2
+    _x32 = _x1*_x27
+    _x33 = _x22*_x32
+    _x34 = 2*_x21*dbeta
+    _x35 = I_p + R_p**2*m_p
+    _x37 = 9.81*_x22*dP2
+    _x38 = numpy.sin(slope_dir_p)
+    _x39 = numpy.sin(slope_p)
+    _x40 = _x1*_x39
+    _x41 = numpy.cos(slope_dir_p)
+    _x42 = _x2*_x39
+    _x43 = 9.81*R_p*m_p
+    _x45 = _x2*_x23
     f = x - 1/2*y - 3
     _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = _x11*(9.81*R_c*_x2*_x22*_x23*m_c + _u1*_x11*_x30 - _x26*_x33 - _x30*_x34)
     _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
     _dq1 = R_p*(_x15 - _x17)
     _dq4 = _x21
-    _m00 = _x25
-    _m11 = _x11**2*_x25
+    _m00 = _x35
+    _m11 = _x11**2*_x35
     _x8 = f*g_k
     _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _x24 = _x11*(_u1*_x11 - 2*_x21*dbeta)
+    _x44 = _u1*_x11 - _x34
     _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
     _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x22*_x24
-    _r1 = _x24*dP1 + _x24*dP2 - dist2 + xc1
+    _tc0 = _u0*_x30 + _x11*_x14*_x30*_x31 - _x25*_x26 - _x26*_x29
+    _r1 = -_x11*_x37*(_x32 - _x45) - _x11*_x43*(-_x22*_x45 + _x33 + _x38*_x42 - _x40*_x41) + _x11*_x44*dP1 + _x11*_x44*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x23 = _u0 + _x11*_x14*dphi**2
-    _tc0 = _x22*_x23
-    _r0 = _x23*dP1 + _x23*dP2 - dist1 + xc0
+    _x36 = _u0 + _x11*_x14*_x31
+    _r0 = _x36*dP1 + _x36*dP3 - _x37*(_x24 + _x28) - _x43*(_x25 + _x29 - _x38*_x40 - _x41*_x42) - dist1 + xc0
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -4257,9 +4670,9 @@ def rhs_pd__line_1(y, d, g, pc, pp, dP):
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = 1/R_c
     _x1 = math.sin(psi)
     _x2 = math.cos(psi)
@@ -4280,27 +4693,47 @@ def rhs_pd__line_1(y, d, g, pc, pp, dP):
     _x18 = (_x6*_x6)
     _x19 = 1/(_x18 + _x4)
     _x21 = _x14*dphi
-    _x22 = I_c + (R_c*R_c)*m_c
-    _x25 = I_p + (R_p*R_p)*m_p
+    _x22 = math.sin(slope_c)
+    _x23 = math.sin(slope_dir_c)
+    _x24 = _x1*_x23
+    _x25 = _x22*_x24
+    _x26 = 9.81*R_c*m_c
+    _x27 = math.cos(slope_dir_c)
+    _x28 = _x2*_x27
+    _x29 = _x22*_x28
+    _x30 = I_c + (R_c*R_c)*m_c
+    _x31 = (dphi*dphi)
+    _x32 = _x1*_x27
+    _x33 = _x22*_x32
+    _x34 = 2*_x21*dbeta
+    _x35 = I_p + (R_p*R_p)*m_p
+    _x37 = 9.81*_x22*dP2
+    _x38 = math.sin(slope_dir_p)
+    _x39 = math.sin(slope_p)
+    _x40 = _x1*_x39
+    _x41 = math.cos(slope_dir_p)
+    _x42 = _x2*_x39
+    _x43 = 9.81*R_p*m_p
+    _x45 = _x2*_x23
     f = x - 1/2*y - 3
     _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = _x11*(9.81*R_c*_x2*_x22*_x23*m_c + _u1*_x11*_x30 - _x26*_x33 - _x30*_x34)
     _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
     _dq1 = R_p*(_x15 - _x17)
     _dq4 = _x21
-    _m00 = _x25
-    _m11 = (_x11*_x11)*_x25
+    _m00 = _x35
+    _m11 = (_x11*_x11)*_x35
     _x8 = f*g_k
     _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _x24 = _x11*(_u1*_x11 - 2*_x21*dbeta)
+    _x44 = _u1*_x11 - _x34
     _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
     _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x22*_x24
-    _r1 = _x24*dP1 + _x24*dP2 - dist2 + xc1
+    _tc0 = _u0*_x30 + _x11*_x14*_x30*_x31 - _x25*_x26 - _x26*_x29
+    _r1 = -_x11*_x37*(_x32 - _x45) - _x11*_x43*(-_x22*_x45 + _x33 + _x38*_x42 - _x40*_x41) + _x11*_x44*dP1 + _x11*_x44*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x23 = _u0 + _x11*_x14*(dphi*dphi)
-    _tc0 = _x22*_x23
-    _r0 = _x23*dP1 + _x23*dP2 - dist1 + xc0
+    _x36 = _u0 + _x11*_x14*_x31
+    _r0 = _x36*dP1 + _x36*dP3 - _x37*(_x24 + _x28) - _x43*(_x25 + _x29 - _x38*_x40 - _x41*_x42) - dist1 + xc0
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3)
 
@@ -4312,22 +4745,22 @@ def rhs_smc__line(y, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 157
+    # Total ops: 198
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4347,6 +4780,7 @@ def rhs_smc__line(y, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -4362,9 +4796,13 @@ def rhs_smc__line(y, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = R_c**(-1.0)
     _x1 = numpy.sin(psi)
     _x2 = numpy.cos(psi)
@@ -4393,14 +4831,22 @@ def rhs_smc__line(y, d, g, pc, pp):
     _x27 = dphi - g_C
     _x29 = -_x26 + g_C
     _x30 = _x11*_x22
-    _x33 = I_p + R_p**2*m_p
+    _x32 = numpy.sin(slope_dir_c)
+    _x33 = numpy.cos(slope_dir_c)
+    _x34 = 9.81*numpy.sin(slope_c)
+    _x36 = I_p + R_p**2*m_p
+    _x37 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x38 = _x37*numpy.sin(slope_dir_p)
+    _x39 = _x37*numpy.cos(slope_dir_p)
     f = x - 1/2*y - 3
     _s1 = _x26 + _x27
+    _phi1 = -_x34*(_x1*_x32 + _x2*_x33)
+    _phi4 = _x11*_x34*(-_x1*_x33 + _x2*_x32)
     _dq0 = R_p*(_x1*_x17 + _x2*dbeta)
     _dq1 = R_p*(_x16 - _x18)
     _dq4 = _x22
-    _m00 = _x33
-    _m11 = _x11**2*_x33
+    _m00 = _x36
+    _m11 = _x11**2*_x36
     _x8 = f*g_k
     _x21 = _x0*_x10*(_x13 + 2*_x8)
     _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
@@ -4408,21 +4854,21 @@ def rhs_smc__line(y, d, g, pc, pp):
     _s0 = -_vc0 + _x24 + dbeta
     _x28 = _vc0 - dbeta
     _x31 = _dvc0 + _x28*g_r1 + _x29*_x30
-    _x32 = -_x11*(_x11*_x27*g_r2 + _x15*_x29 + _x22*(_vc0 - _x24))
+    _x35 = -_x11*(_x11*_x27*g_r2 + _x15*_x29 + _x22*(_vc0 - _x24))
     _phi0 = _x31
-    _phi1 = _x31
-    _phi2 = _x32
-    _phi3 = _x32
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x31
+    _phi3 = _x35
+    _phi5 = _x35
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x23**2 + _x25**2) + g_d3*numpy.sqrt(_x27**2 + _x28**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x11*_x14*_x33*dphi**2 - dist1
-    _r1 = _tau1 + 2*_x30*_x33*dbeta - dist2
+    _r0 = _tau0 + _x1*_x38 - _x11*_x14*_x36*dphi**2 + _x2*_x39 - dist1
+    _r1 = _tau1 + _x1*_x11*_x39 - _x11*_x2*_x38 + 2*_x30*_x36*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -4432,28 +4878,29 @@ def rhs_smc__line(y, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = g_C
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = -2/5*numpy.sqrt(5)*_x3
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = g_C
+    _out[..., 18] = -2/5*numpy.sqrt(5)*_x3
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc__line_1(y, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc__line`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = 1/R_c
     _x1 = math.sin(psi)
     _x2 = math.cos(psi)
@@ -4482,14 +4929,22 @@ def rhs_smc__line_1(y, d, g, pc, pp):
     _x27 = dphi - g_C
     _x29 = -_x26 + g_C
     _x30 = _x11*_x22
-    _x33 = I_p + (R_p*R_p)*m_p
+    _x32 = math.sin(slope_dir_c)
+    _x33 = math.cos(slope_dir_c)
+    _x34 = 9.81*math.sin(slope_c)
+    _x36 = I_p + (R_p*R_p)*m_p
+    _x37 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x38 = _x37*math.sin(slope_dir_p)
+    _x39 = _x37*math.cos(slope_dir_p)
     f = x - 1/2*y - 3
     _s1 = _x26 + _x27
+    _phi1 = -_x34*(_x1*_x32 + _x2*_x33)
+    _phi4 = _x11*_x34*(-_x1*_x33 + _x2*_x32)
     _dq0 = R_p*(_x1*_x17 + _x2*dbeta)
     _dq1 = R_p*(_x16 - _x18)
     _dq4 = _x22
-    _m00 = _x33
-    _m11 = (_x11*_x11)*_x33
+    _m00 = _x36
+    _m11 = (_x11*_x11)*_x36
     _x8 = f*g_k
     _x21 = _x0*_x10*(_x13 + 2*_x8)
     _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
@@ -4497,21 +4952,21 @@ def rhs_smc__line_1(y, d, g, pc, pp):
     _s0 = -_vc0 + _x24 + dbeta
     _x28 = _vc0 - dbeta
     _x31 = _dvc0 + _x28*g_r1 + _x29*_x30
-    _x32 = -_x11*(_x11*_x27*g_r2 + _x15*_x29 + _x22*(_vc0 - _x24))
+    _x35 = -_x11*(_x11*_x27*g_r2 + _x15*_x29 + _x22*(_vc0 - _x24))
     _phi0 = _x31
-    _phi1 = _x31
-    _phi2 = _x32
-    _phi3 = _x32
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x31
+    _phi3 = _x35
+    _phi5 = _x35
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x23*_x23) + (_x25*_x25)) + g_d3*math.sqrt((_x27*_x27) + (_x28*_x28))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x11*_x14*_x33*(dphi*dphi) - dist1
-    _r1 = _tau1 + 2*_x30*_x33*dbeta - dist2
+    _r0 = _tau0 + _x1*_x38 - _x11*_x14*_x36*(dphi*dphi) + _x2*_x39 - dist1
+    _r1 = _tau1 + _x1*_x11*_x39 - _x11*_x2*_x38 + 2*_x30*_x36*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3, _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3, _s0, _s1)
 
 
 def smc_implicit__line(y, d, g, pc, pp, h):
@@ -4521,16 +4976,16 @@ def smc_implicit__line(y, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -4538,7 +4993,7 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 130
+    # Total ops: 166
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4559,6 +5014,7 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -4572,9 +5028,13 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = R_c**(-1.0)
     _x1 = numpy.sin(psi)
@@ -4599,13 +5059,21 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     _x22 = _x21*g_r2
     _x23 = dphi - g_C
     _x25 = _x13*(-_x22 + g_C)
-    _x28 = I_p + R_p**2*m_p
-    _x29 = _x28/h_step
-    _x30 = _x13*_x28
+    _x27 = numpy.sin(slope_dir_c)
+    _x28 = numpy.cos(slope_dir_c)
+    _x29 = 9.81*numpy.sin(slope_c)
+    _x31 = I_p + R_p**2*m_p
+    _x32 = _x31/h_step
+    _x33 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x34 = _x33*numpy.sin(slope_dir_p)
+    _x35 = _x33*numpy.cos(slope_dir_p)
+    _x36 = _x13*_x31
     f = x - 1/2*y - 3
     _s1 = _x22 + _x23
-    _A0 = _x29
-    _A3 = _x10**2*_x29
+    _phi1 = -_x29*(_x1*_x27 + _x2*_x28)
+    _phi4 = _x10*_x29*(-_x1*_x28 + _x2*_x27)
+    _A0 = _x32
+    _A3 = _x10**2*_x32
     _x7 = f*g_k
     _x17 = _x0*_x9*(_x12 + 2*_x7)
     _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
@@ -4613,19 +5081,19 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x20 + dbeta
     _x24 = _vc0 - dbeta
     _x26 = _dvc0 + _x14*_x25 + _x24*g_r1
-    _x27 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
+    _x30 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
     _phi0 = _x26
-    _phi1 = _x26
-    _phi2 = _x27
-    _phi3 = _x27
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x26
+    _phi3 = _x30
+    _phi5 = _x30
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x24**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x10*_x30*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x14*_x30*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 + _x1*_x34 - _x10*_x36*dphi**2 + _x2*_x35 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x1*_x10*_x35 - _x10*_x2*_x34 + 2*_x14*_x36*dbeta - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -4633,11 +5101,11 @@ def smc_implicit__line(y, d, g, pc, pp, h):
 def smc_implicit__line_1(y, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit__line`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = 1/R_c
     _x1 = math.sin(psi)
@@ -4662,13 +5130,21 @@ def smc_implicit__line_1(y, d, g, pc, pp, h):
     _x22 = _x21*g_r2
     _x23 = dphi - g_C
     _x25 = _x13*(-_x22 + g_C)
-    _x28 = I_p + (R_p*R_p)*m_p
-    _x29 = _x28/h_step
-    _x30 = _x13*_x28
+    _x27 = math.sin(slope_dir_c)
+    _x28 = math.cos(slope_dir_c)
+    _x29 = 9.81*math.sin(slope_c)
+    _x31 = I_p + (R_p*R_p)*m_p
+    _x32 = _x31/h_step
+    _x33 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x34 = _x33*math.sin(slope_dir_p)
+    _x35 = _x33*math.cos(slope_dir_p)
+    _x36 = _x13*_x31
     f = x - 1/2*y - 3
     _s1 = _x22 + _x23
-    _A0 = _x29
-    _A3 = (_x10*_x10)*_x29
+    _phi1 = -_x29*(_x1*_x27 + _x2*_x28)
+    _phi4 = _x10*_x29*(-_x1*_x28 + _x2*_x27)
+    _A0 = _x32
+    _A3 = (_x10*_x10)*_x32
     _x7 = f*g_k
     _x17 = _x0*_x9*(_x12 + 2*_x7)
     _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
@@ -4676,15 +5152,15 @@ def smc_implicit__line_1(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x20 + dbeta
     _x24 = _vc0 - dbeta
     _x26 = _dvc0 + _x14*_x25 + _x24*g_r1
-    _x27 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
+    _x30 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
     _phi0 = _x26
-    _phi1 = _x26
-    _phi2 = _x27
-    _phi3 = _x27
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x26
+    _phi3 = _x30
+    _phi5 = _x30
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x24*_x24))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x10*_x30*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x14*_x30*dbeta - dist2, _eta0)
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 + _x1*_x34 - _x10*_x36*(dphi*dphi) + _x2*_x35 - dist1, _A3*_s1 + _fP1 + _x1*_x10*_x35 - _x10*_x2*_x34 + 2*_x14*_x36*dbeta - dist2, _eta0)
 
 
 def smc_advance__line(y, d, g, pc, pp, h, sz):
@@ -4694,16 +5170,16 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -4711,9 +5187,9 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 151
+    # Total ops: 173
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4735,6 +5211,7 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
@@ -4747,6 +5224,8 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -4776,56 +5255,62 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     _x22 = _x21*g_r2
     _x23 = dphi - g_C
     _x25 = _x13*(-_x22 + g_C)
-    _x32 = g_gamma*h_step
-    _x33 = _x32*sp1
-    _x34 = _x32*sp2
+    _x27 = numpy.sin(slope_dir_c)
+    _x28 = numpy.cos(slope_dir_c)
+    _x29 = 9.81*numpy.sin(slope_c)
+    _x35 = g_gamma*h_step
+    _x36 = _x35*sp1
+    _x37 = _x35*sp2
     f = x - 1/2*y - 3
     _s1 = _x22 + _x23
+    _phi1 = -_x29*(_x1*_x27 + _x2*_x28)
+    _phi4 = _x10*_x29*(-_x1*_x28 + _x2*_x27)
     _vn1 = -_s1 + dphi + sp2
     _x7 = f*g_k
     _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _x30 = _vn1*h_step
-    _x31 = R_p*_x10*_x30
+    _x33 = _vn1*h_step
+    _x34 = R_p*_x10*_x33
     _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
     _dvc0 = -_x13*_x5*_x6*_x9*dbeta*g_C - _x16*_x18*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
     _s0 = -_vc0 + _x20 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x24 = _vc0 - dbeta
     _x26 = _dvc0 + _x14*_x25 + _x24*g_r1
-    _x27 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
-    _x28 = _vn0*h_step
-    _x29 = R_p*_x28
+    _x30 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
+    _x31 = _vn0*h_step
+    _x32 = R_p*_x31
     _phi0 = _x26
-    _phi1 = _x26
-    _phi2 = _x27
-    _phi3 = _x27
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x26
+    _phi3 = _x30
+    _phi5 = _x30
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x24**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x1*_x31 + _x2*_x29 + x
-    _out[..., 1] = _x1*_x29 - _x2*_x31 + y
-    _out[..., 2] = _x28 + beta
-    _out[..., 3] = _x30 + phi
-    _out[..., 4] = _x13*_x30 + psi
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x1*_x34 + _x2*_x32 + x
+    _out[..., 1] = _x1*_x32 - _x2*_x34 + y
+    _out[..., 2] = _x31 + beta
+    _out[..., 3] = _x33 + phi
+    _out[..., 4] = _x13*_x33 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x33 - _phi2*_x34 + xc2
-    _out[..., 10] = -_phi1*_x33 - _phi3*_x34 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x36 - _phi3*_x37 + xc2
+    _out[..., 10] = -_phi1*_x36 - _phi4*_x37 + xc3
+    _out[..., 11] = -_phi2*_x36 - _phi5*_x37 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance__line_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__line`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = 1/R_c
@@ -4851,33 +5336,38 @@ def smc_advance__line_1(y, d, g, pc, pp, h, sz):
     _x22 = _x21*g_r2
     _x23 = dphi - g_C
     _x25 = _x13*(-_x22 + g_C)
-    _x32 = g_gamma*h_step
-    _x33 = _x32*sp1
-    _x34 = _x32*sp2
+    _x27 = math.sin(slope_dir_c)
+    _x28 = math.cos(slope_dir_c)
+    _x29 = 9.81*math.sin(slope_c)
+    _x35 = g_gamma*h_step
+    _x36 = _x35*sp1
+    _x37 = _x35*sp2
     f = x - 1/2*y - 3
     _s1 = _x22 + _x23
+    _phi1 = -_x29*(_x1*_x27 + _x2*_x28)
+    _phi4 = _x10*_x29*(-_x1*_x28 + _x2*_x27)
     _vn1 = -_s1 + dphi + sp2
     _x7 = f*g_k
     _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _x30 = _vn1*h_step
-    _x31 = R_p*_x10*_x30
+    _x33 = _vn1*h_step
+    _x34 = R_p*_x10*_x33
     _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
     _dvc0 = -_x13*_x5*_x6*_x9*dbeta*g_C - _x16*_x18*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
     _s0 = -_vc0 + _x20 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x24 = _vc0 - dbeta
     _x26 = _dvc0 + _x14*_x25 + _x24*g_r1
-    _x27 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
-    _x28 = _vn0*h_step
-    _x29 = R_p*_x28
+    _x30 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
+    _x31 = _vn0*h_step
+    _x32 = R_p*_x31
     _phi0 = _x26
-    _phi1 = _x26
-    _phi2 = _x27
-    _phi3 = _x27
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x26
+    _phi3 = _x30
+    _phi5 = _x30
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x24*_x24))
-    return (_x1*_x31 + _x2*_x29 + x, _x1*_x29 - _x2*_x31 + y, _x28 + beta, _x30 + phi, _x13*_x30 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x33 - _phi2*_x34 + xc2, -_phi1*_x33 - _phi3*_x34 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    return (_x1*_x34 + _x2*_x32 + x, _x1*_x32 - _x2*_x34 + y, _x31 + beta, _x33 + phi, _x13*_x33 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x36 - _phi3*_x37 + xc2, -_phi1*_x36 - _phi4*_x37 + xc3, -_phi2*_x36 - _phi5*_x37 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__parabola(y, g, pc, pp):
@@ -4891,10 +5381,10 @@ def rhs_kinematic__parabola(y, g, pc, pp):
         [x, y, beta, phi, psi]; state
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -4948,8 +5438,8 @@ def rhs_kinematic__parabola_1(y, g, pc, pp):
     _in_y = y
     x, y, beta, _, psi = _in_y
     g_C, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = math.cos(psi)
     _x2 = math.sin(psi)
     _x4 = g_C*math.cos(beta)
@@ -4978,18 +5468,18 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 135
+    # Total ops: 200
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5019,11 +5509,16 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = R_c**(-1.0)
     _x1 = numpy.cos(psi)
     _x3 = numpy.sin(psi)
@@ -5036,16 +5531,37 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     _x19 = _x1*_x18
     _x20 = _x1*dbeta + _x18*_x3
     _x24 = _x16*dphi
-    _x25 = I_c + R_c**2*m_c
-    _x28 = I_p + R_p**2*m_p
+    _x25 = numpy.sin(slope_c)
+    _x26 = numpy.sin(slope_dir_c)
+    _x27 = _x26*_x3
+    _x28 = _x25*_x27
+    _x29 = 9.81*R_c*m_c
+    _x30 = numpy.cos(slope_dir_c)
+    _x31 = _x1*_x30
+    _x32 = _x25*_x31
+    _x33 = I_c + R_c**2*m_c
+    _x34 = dphi**2
+    _x35 = _x3*_x30
+    _x36 = _x25*_x35
+    _x37 = 2*_x24*dbeta
+    _x38 = I_p + R_p**2*m_p
+    _x40 = 9.81*_x25*dP2
+    _x41 = numpy.sin(slope_dir_p)
+    _x42 = numpy.sin(slope_p)
+    _x43 = _x3*_x42
+    _x44 = numpy.cos(slope_dir_p)
+    _x45 = _x1*_x42
+    _x46 = 9.81*R_p*m_p
+    _x48 = _x1*_x26
     f = x**2 - 1/2*y - 16
     fx = 2*x
     _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = _x8*(9.81*R_c*_x1*_x25*_x26*m_c + _u1*_x33*_x8 - _x29*_x36 - _x33*_x37)
     _dq0 = R_p*_x20
     _dq1 = R_p*(_x17 - _x19)
     _dq4 = _x24
-    _m00 = _x28
-    _m11 = _x28*_x8**2
+    _m00 = _x38
+    _m11 = _x38*_x8**2
     _x2 = _x1*fx
     _x4 = _x2 - 1/2*_x3
     _x5 = f*g_k
@@ -5059,16 +5575,15 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     _x21 = _x0*(_x10 + 2*_x5)
     _x22 = _x21*_x7
     _x23 = 2*_x15
-    _x27 = _x8*(_u1*_x8 - 2*_x24*dbeta)
+    _x47 = _u1*_x8 - _x37
     _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
     _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x25*_x27
-    _r1 = _x27*dP1 + _x27*dP2 - dist2 + xc1
+    _tc0 = _u0*_x33 + _x16*_x33*_x34*_x8 - _x28*_x29 - _x29*_x32
+    _r1 = -_x40*_x8*(_x35 - _x48) - _x46*_x8*(-_x25*_x48 + _x36 + _x41*_x45 - _x43*_x44) + _x47*_x8*dP1 + _x47*_x8*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x26 = _u0 + _x16*_x8*dphi**2
-    _tc0 = _x25*_x26
-    _r0 = _x26*dP1 + _x26*dP2 - dist1 + xc0
+    _x39 = _u0 + _x16*_x34*_x8
+    _r0 = _x39*dP1 + _x39*dP3 - _x40*(_x27 + _x31) - _x46*(_x28 + _x32 - _x41*_x43 - _x44*_x45) - dist1 + xc0
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -5096,9 +5611,9 @@ def rhs_pd__parabola_1(y, d, g, pc, pp, dP):
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = 1/R_c
     _x1 = math.cos(psi)
     _x3 = math.sin(psi)
@@ -5111,16 +5626,37 @@ def rhs_pd__parabola_1(y, d, g, pc, pp, dP):
     _x19 = _x1*_x18
     _x20 = _x1*dbeta + _x18*_x3
     _x24 = _x16*dphi
-    _x25 = I_c + (R_c*R_c)*m_c
-    _x28 = I_p + (R_p*R_p)*m_p
+    _x25 = math.sin(slope_c)
+    _x26 = math.sin(slope_dir_c)
+    _x27 = _x26*_x3
+    _x28 = _x25*_x27
+    _x29 = 9.81*R_c*m_c
+    _x30 = math.cos(slope_dir_c)
+    _x31 = _x1*_x30
+    _x32 = _x25*_x31
+    _x33 = I_c + (R_c*R_c)*m_c
+    _x34 = (dphi*dphi)
+    _x35 = _x3*_x30
+    _x36 = _x25*_x35
+    _x37 = 2*_x24*dbeta
+    _x38 = I_p + (R_p*R_p)*m_p
+    _x40 = 9.81*_x25*dP2
+    _x41 = math.sin(slope_dir_p)
+    _x42 = math.sin(slope_p)
+    _x43 = _x3*_x42
+    _x44 = math.cos(slope_dir_p)
+    _x45 = _x1*_x42
+    _x46 = 9.81*R_p*m_p
+    _x48 = _x1*_x26
     f = (x*x) - 1/2*y - 16
     fx = 2*x
     _u1 = -g_Kv2*(dphi - g_C)
+    _tc1 = _x8*(9.81*R_c*_x1*_x25*_x26*m_c + _u1*_x33*_x8 - _x29*_x36 - _x33*_x37)
     _dq0 = R_p*_x20
     _dq1 = R_p*(_x17 - _x19)
     _dq4 = _x24
-    _m00 = _x28
-    _m11 = _x28*(_x8*_x8)
+    _m00 = _x38
+    _m11 = _x38*(_x8*_x8)
     _x2 = _x1*fx
     _x4 = _x2 - 1/2*_x3
     _x5 = f*g_k
@@ -5134,16 +5670,15 @@ def rhs_pd__parabola_1(y, d, g, pc, pp, dP):
     _x21 = _x0*(_x10 + 2*_x5)
     _x22 = _x21*_x7
     _x23 = 2*_x15
-    _x27 = _x8*(_u1*_x8 - 2*_x24*dbeta)
+    _x47 = _u1*_x8 - _x37
     _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
     _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x25*_x27
-    _r1 = _x27*dP1 + _x27*dP2 - dist2 + xc1
+    _tc0 = _u0*_x33 + _x16*_x33*_x34*_x8 - _x28*_x29 - _x29*_x32
+    _r1 = -_x40*_x8*(_x35 - _x48) - _x46*_x8*(-_x25*_x48 + _x36 + _x41*_x45 - _x43*_x44) + _x47*_x8*dP1 + _x47*_x8*dP3 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x26 = _u0 + _x16*_x8*(dphi*dphi)
-    _tc0 = _x25*_x26
-    _r0 = _x26*dP1 + _x26*dP2 - dist1 + xc0
+    _x39 = _u0 + _x16*_x34*_x8
+    _r0 = _x39*dP1 + _x39*dP3 - _x40*(_x27 + _x31) - _x46*(_x28 + _x32 - _x41*_x43 - _x44*_x45) - dist1 + xc0
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4))
 
@@ -5155,22 +5690,22 @@ def rhs_smc__parabola(y, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 173
+    # Total ops: 214
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5190,6 +5725,7 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -5205,9 +5741,13 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = R_c**(-1.0)
     _x1 = numpy.cos(psi)
     _x3 = numpy.sin(psi)
@@ -5227,15 +5767,23 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _x29 = dphi - g_C
     _x31 = -_x28 + g_C
     _x32 = _x24*_x8
-    _x35 = I_p + R_p**2*m_p
+    _x34 = numpy.sin(slope_dir_c)
+    _x35 = numpy.cos(slope_dir_c)
+    _x36 = 9.81*numpy.sin(slope_c)
+    _x38 = I_p + R_p**2*m_p
+    _x39 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x40 = _x39*numpy.sin(slope_dir_p)
+    _x41 = _x39*numpy.cos(slope_dir_p)
     f = x**2 - 1/2*y - 16
     fx = 2*x
     _s1 = _x28 + _x29
+    _phi1 = -_x36*(_x1*_x35 + _x3*_x34)
+    _phi4 = _x36*_x8*(_x1*_x34 - _x3*_x35)
     _dq0 = R_p*_x20
     _dq1 = R_p*(_x17 - _x19)
     _dq4 = _x24
-    _m00 = _x35
-    _m11 = _x35*_x8**2
+    _m00 = _x38
+    _m11 = _x38*_x8**2
     _x2 = _x1*fx
     _x4 = _x2 - 1/2*_x3
     _x5 = f*g_k
@@ -5254,21 +5802,21 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _s0 = -_vc0 + _x26 + dbeta
     _x30 = _vc0 - dbeta
     _x33 = _dvc0 + _x30*g_r1 + _x31*_x32
-    _x34 = -_x8*(_x16*_x31*dbeta + _x24*(_vc0 - _x26) + _x29*_x8*g_r2)
+    _x37 = -_x8*(_x16*_x31*dbeta + _x24*(_vc0 - _x26) + _x29*_x8*g_r2)
     _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x34
-    _phi3 = _x34
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x33
+    _phi3 = _x37
+    _phi5 = _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x29**2 + _x30**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x16*_x35*_x8*dphi**2 - dist1
-    _r1 = _tau1 + 2*_x32*_x35*dbeta - dist2
+    _r0 = _tau0 + _x1*_x41 - _x16*_x38*_x8*dphi**2 + _x3*_x40 - dist1
+    _r1 = _tau1 - _x1*_x40*_x8 + _x3*_x41*_x8 + 2*_x32*_x38*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -5278,28 +5826,29 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = g_C
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x4/numpy.sqrt(_x12 + 1/4)
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = g_C
+    _out[..., 18] = _x4/numpy.sqrt(_x12 + 1/4)
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc__parabola_1(y, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = 1/R_c
     _x1 = math.cos(psi)
     _x3 = math.sin(psi)
@@ -5319,15 +5868,23 @@ def rhs_smc__parabola_1(y, d, g, pc, pp):
     _x29 = dphi - g_C
     _x31 = -_x28 + g_C
     _x32 = _x24*_x8
-    _x35 = I_p + (R_p*R_p)*m_p
+    _x34 = math.sin(slope_dir_c)
+    _x35 = math.cos(slope_dir_c)
+    _x36 = 9.81*math.sin(slope_c)
+    _x38 = I_p + (R_p*R_p)*m_p
+    _x39 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x40 = _x39*math.sin(slope_dir_p)
+    _x41 = _x39*math.cos(slope_dir_p)
     f = (x*x) - 1/2*y - 16
     fx = 2*x
     _s1 = _x28 + _x29
+    _phi1 = -_x36*(_x1*_x35 + _x3*_x34)
+    _phi4 = _x36*_x8*(_x1*_x34 - _x3*_x35)
     _dq0 = R_p*_x20
     _dq1 = R_p*(_x17 - _x19)
     _dq4 = _x24
-    _m00 = _x35
-    _m11 = _x35*(_x8*_x8)
+    _m00 = _x38
+    _m11 = _x38*(_x8*_x8)
     _x2 = _x1*fx
     _x4 = _x2 - 1/2*_x3
     _x5 = f*g_k
@@ -5346,21 +5903,21 @@ def rhs_smc__parabola_1(y, d, g, pc, pp):
     _s0 = -_vc0 + _x26 + dbeta
     _x30 = _vc0 - dbeta
     _x33 = _dvc0 + _x30*g_r1 + _x31*_x32
-    _x34 = -_x8*(_x16*_x31*dbeta + _x24*(_vc0 - _x26) + _x29*_x8*g_r2)
+    _x37 = -_x8*(_x16*_x31*dbeta + _x24*(_vc0 - _x26) + _x29*_x8*g_r2)
     _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x34
-    _phi3 = _x34
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x33
+    _phi3 = _x37
+    _phi5 = _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x29*_x29) + (_x30*_x30))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x16*_x35*_x8*(dphi*dphi) - dist1
-    _r1 = _tau1 + 2*_x32*_x35*dbeta - dist2
+    _r0 = _tau0 + _x1*_x41 - _x16*_x38*_x8*(dphi*dphi) + _x3*_x40 - dist1
+    _r1 = _tau1 - _x1*_x40*_x8 + _x3*_x41*_x8 + 2*_x32*_x38*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4), _s0, _s1)
 
 
 def smc_implicit__parabola(y, d, g, pc, pp, h):
@@ -5370,16 +5927,16 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -5387,7 +5944,7 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 150
+    # Total ops: 186
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5408,6 +5965,7 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -5421,9 +5979,13 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = R_c**(-1.0)
     _x1 = numpy.cos(psi)
@@ -5442,13 +6004,21 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     _x25 = dphi - g_C
     _x27 = -_x24 + g_C
     _x28 = _x20*_x7
-    _x31 = I_p + R_p**2*m_p
-    _x32 = _x31/h_step
+    _x30 = numpy.sin(slope_dir_c)
+    _x31 = numpy.cos(slope_dir_c)
+    _x32 = 9.81*numpy.sin(slope_c)
+    _x34 = I_p + R_p**2*m_p
+    _x35 = _x34/h_step
+    _x36 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x37 = _x36*numpy.sin(slope_dir_p)
+    _x38 = _x36*numpy.cos(slope_dir_p)
     f = x**2 - 1/2*y - 16
     fx = 2*x
     _s1 = _x24 + _x25
-    _A0 = _x32
-    _A3 = _x32*_x7**2
+    _phi1 = -_x32*(_x1*_x31 + _x3*_x30)
+    _phi4 = _x32*_x7*(_x1*_x30 - _x3*_x31)
+    _A0 = _x35
+    _A3 = _x35*_x7**2
     _x2 = _x1*fx
     _x4 = f*g_k
     _x5 = 2*fx
@@ -5465,19 +6035,19 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x22 + dbeta
     _x26 = _vc0 - dbeta
     _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
+    _x33 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
     _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x29
+    _phi3 = _x33
+    _phi5 = _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x26**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x14*_x31*_x7*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x28*_x31*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 + _x1*_x38 - _x14*_x34*_x7*dphi**2 + _x3*_x37 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 - _x1*_x37*_x7 + 2*_x28*_x34*dbeta + _x3*_x38*_x7 - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -5485,11 +6055,11 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
 def smc_implicit__parabola_1(y, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = 1/R_c
     _x1 = math.cos(psi)
@@ -5508,13 +6078,21 @@ def smc_implicit__parabola_1(y, d, g, pc, pp, h):
     _x25 = dphi - g_C
     _x27 = -_x24 + g_C
     _x28 = _x20*_x7
-    _x31 = I_p + (R_p*R_p)*m_p
-    _x32 = _x31/h_step
+    _x30 = math.sin(slope_dir_c)
+    _x31 = math.cos(slope_dir_c)
+    _x32 = 9.81*math.sin(slope_c)
+    _x34 = I_p + (R_p*R_p)*m_p
+    _x35 = _x34/h_step
+    _x36 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x37 = _x36*math.sin(slope_dir_p)
+    _x38 = _x36*math.cos(slope_dir_p)
     f = (x*x) - 1/2*y - 16
     fx = 2*x
     _s1 = _x24 + _x25
-    _A0 = _x32
-    _A3 = _x32*(_x7*_x7)
+    _phi1 = -_x32*(_x1*_x31 + _x3*_x30)
+    _phi4 = _x32*_x7*(_x1*_x30 - _x3*_x31)
+    _A0 = _x35
+    _A3 = _x35*(_x7*_x7)
     _x2 = _x1*fx
     _x4 = f*g_k
     _x5 = 2*fx
@@ -5531,15 +6109,15 @@ def smc_implicit__parabola_1(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x22 + dbeta
     _x26 = _vc0 - dbeta
     _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
+    _x33 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
     _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x29
+    _phi3 = _x33
+    _phi5 = _x33
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x26*_x26))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x14*_x31*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x28*_x31*dbeta - dist2, _eta0)
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 + _x1*_x38 - _x14*_x34*_x7*(dphi*dphi) + _x3*_x37 - dist1, _A3*_s1 + _fP1 - _x1*_x37*_x7 + 2*_x28*_x34*dbeta + _x3*_x38*_x7 - dist2, _eta0)
 
 
 def smc_advance__parabola(y, d, g, pc, pp, h, sz):
@@ -5549,16 +6127,16 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -5566,9 +6144,9 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 171
+    # Total ops: 193
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5590,6 +6168,7 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
@@ -5602,6 +6181,8 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -5624,12 +6205,17 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     _x24 = _x23*g_r2
     _x25 = dphi - g_C
     _x27 = -_x24 + g_C
-    _x34 = g_gamma*h_step
-    _x35 = _x34*sp1
-    _x36 = _x34*sp2
+    _x29 = numpy.sin(slope_dir_c)
+    _x30 = numpy.cos(slope_dir_c)
+    _x31 = 9.81*numpy.sin(slope_c)
+    _x37 = g_gamma*h_step
+    _x38 = _x37*sp1
+    _x39 = _x37*sp2
     f = x**2 - 1/2*y - 16
     fx = 2*x
     _s1 = _x24 + _x25
+    _phi1 = -_x31*(_x1*_x30 + _x29*_x3)
+    _phi4 = _x31*_x7*(_x1*_x29 - _x3*_x30)
     _vn1 = -_s1 + dphi + sp2
     _x2 = _x1*fx
     _x4 = f*g_k
@@ -5642,48 +6228,49 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     _x17 = _x0*(2*_x4 + _x9)
     _x18 = _x17*_x6
     _x19 = 2*_x13
-    _x32 = _vn1*h_step
-    _x33 = R_p*_x32*_x7
+    _x35 = _vn1*h_step
+    _x36 = R_p*_x35*_x7
     _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
     _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x20*(_x12*_x18*_x19 + _x12*_x8 - _x18))
     _s0 = -_vc0 + _x22 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x26 = _vc0 - dbeta
     _x28 = _dvc0 + _x20*_x27*_x7 + _x26*g_r1
-    _x29 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
-    _x30 = _vn0*h_step
-    _x31 = R_p*_x30
+    _x32 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
+    _x33 = _vn0*h_step
+    _x34 = R_p*_x33
     _phi0 = _x28
-    _phi1 = _x28
-    _phi2 = _x29
-    _phi3 = _x29
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x28
+    _phi3 = _x32
+    _phi5 = _x32
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x26**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x1*_x31 + _x3*_x33 + x
-    _out[..., 1] = -_x1*_x33 + _x3*_x31 + y
-    _out[..., 2] = _x30 + beta
-    _out[..., 3] = _x32 + phi
-    _out[..., 4] = _x14*_x32 + psi
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x1*_x34 + _x3*_x36 + x
+    _out[..., 1] = -_x1*_x36 + _x3*_x34 + y
+    _out[..., 2] = _x33 + beta
+    _out[..., 3] = _x35 + phi
+    _out[..., 4] = _x14*_x35 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x35 - _phi2*_x36 + xc2
-    _out[..., 10] = -_phi1*_x35 - _phi3*_x36 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x38 - _phi3*_x39 + xc2
+    _out[..., 10] = -_phi1*_x38 - _phi4*_x39 + xc3
+    _out[..., 11] = -_phi2*_x38 - _phi5*_x39 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance__parabola_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = 1/R_c
@@ -5702,12 +6289,17 @@ def smc_advance__parabola_1(y, d, g, pc, pp, h, sz):
     _x24 = _x23*g_r2
     _x25 = dphi - g_C
     _x27 = -_x24 + g_C
-    _x34 = g_gamma*h_step
-    _x35 = _x34*sp1
-    _x36 = _x34*sp2
+    _x29 = math.sin(slope_dir_c)
+    _x30 = math.cos(slope_dir_c)
+    _x31 = 9.81*math.sin(slope_c)
+    _x37 = g_gamma*h_step
+    _x38 = _x37*sp1
+    _x39 = _x37*sp2
     f = (x*x) - 1/2*y - 16
     fx = 2*x
     _s1 = _x24 + _x25
+    _phi1 = -_x31*(_x1*_x30 + _x29*_x3)
+    _phi4 = _x31*_x7*(_x1*_x29 - _x3*_x30)
     _vn1 = -_s1 + dphi + sp2
     _x2 = _x1*fx
     _x4 = f*g_k
@@ -5720,22 +6312,22 @@ def smc_advance__parabola_1(y, d, g, pc, pp, h, sz):
     _x17 = _x0*(2*_x4 + _x9)
     _x18 = _x17*_x6
     _x19 = 2*_x13
-    _x32 = _vn1*h_step
-    _x33 = R_p*_x32*_x7
+    _x35 = _vn1*h_step
+    _x36 = R_p*_x35*_x7
     _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
     _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x20*(_x12*_x18*_x19 + _x12*_x8 - _x18))
     _s0 = -_vc0 + _x22 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x26 = _vc0 - dbeta
     _x28 = _dvc0 + _x20*_x27*_x7 + _x26*g_r1
-    _x29 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
-    _x30 = _vn0*h_step
-    _x31 = R_p*_x30
+    _x32 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
+    _x33 = _vn0*h_step
+    _x34 = R_p*_x33
     _phi0 = _x28
-    _phi1 = _x28
-    _phi2 = _x29
-    _phi3 = _x29
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x28
+    _phi3 = _x32
+    _phi5 = _x32
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x26*_x26))
-    return (_x1*_x31 + _x3*_x33 + x, -_x1*_x33 + _x3*_x31 + y, _x30 + beta, _x32 + phi, _x14*_x32 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x35 - _phi2*_x36 + xc2, -_phi1*_x35 - _phi3*_x36 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    return (_x1*_x34 + _x3*_x36 + x, -_x1*_x36 + _x3*_x34 + y, _x33 + beta, _x35 + phi, _x14*_x35 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x38 - _phi3*_x39 + xc2, -_phi1*_x38 - _phi4*_x39 + xc3, -_phi2*_x38 - _phi5*_x39 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)

@@ -28,6 +28,8 @@ PARAMETERS = (
     Parameter('R', 0.1, 'm', 'shell radius', True),
     Parameter('m', 2.0, 'kg', 'total mass', True),
     Parameter('I', 0.000667, 'kg m^2', "inertia of the printed regressor's energy", True),
+    Parameter('slope', 0.0, 'rad', 'inclination of the floor (0: level)', False),
+    Parameter('slope_dir', 0.0, 'rad', 'downhill direction on the floor, from its x axis', False),
 )
 
 #: Generalised coordinates q (with units), reduced velocities v and inputs.
@@ -49,16 +51,16 @@ SINGULAR_SET = "cos(beta) = 0: the shaft is vertical (gimbal lock of the Z-Y-X a
 
 #: Entries of the regressor's parameter vector P (Eq. 43), and a basis of the
 #: combinations of P that the dynamics can identify (rank of φ over states).
-P_NAMES = ('R**2*m', 'I')
-IDENTIFIABLE = ('R**2*m', 'I')
-REGRESSOR_RANK = 2
+P_NAMES = ('R**2*m', 'R*m', 'I')
+IDENTIFIABLE = ('R**2*m', 'R*m', 'I')
+REGRESSOR_RANK = 3
 
 #: Controllers whose closed loops (``rhs_<controller>``) this module carries, the default
 #: one, each one's gain names (the vector ``g``) and own states (after q and v in ``y``).
 CONTROLLERS = ('kinematic', 'pd', 'smc')
 DEFAULT_CONTROLLER = 'pd'
 GAINS = {'kinematic': ('C', 'k', 'eps'), 'pd': ('C', 'k', 'eps', 'Kv1', 'Kv2', 'Ktau1', 'Ktau2'), 'smc': ('C', 'k', 'eps', 'r1', 'r2', 'K1', 'K2', 'gamma', 'd1', 'd2', 'd3', 'width')}
-STATES = {'kinematic': (), 'pd': ('eps1', 'eps2'), 'smc': ('zd1', 'zd2', 'P_hat_R2_m', 'P_hat_I')}
+STATES = {'kinematic': (), 'pd': ('eps1', 'eps2'), 'smc': ('zd1', 'zd2', 'P_hat_R2_m', 'P_hat_R_m', 'P_hat_I')}
 #: The tasks each controller's closed loop is generated for: ``path`` (``rhs_<controller>``,
 #: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
 #: trajectory-tracking law on ref, docs/tracking.md).
@@ -110,8 +112,8 @@ def A(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -164,8 +166,8 @@ def S(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -221,8 +223,8 @@ def Sdot(q, v, p):
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
     v : array_like, shape (..., 2)
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -284,8 +286,8 @@ def M(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -335,8 +337,8 @@ def Mbar(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -387,8 +389,8 @@ def Vbar(q, v, p):
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
     v : array_like, shape (..., 2)
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -447,8 +449,8 @@ def Bbar(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -480,30 +482,56 @@ def Gbar(q, p):
     ----------
     q : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
     numpy.ndarray, shape (..., 2)
     """
-    # Total ops: 0
+    # Total ops: 19
     _in_q = numpy.asarray(q, dtype=float)
     _in_p = numpy.asarray(p, dtype=float)
     if _in_q.ndim == 1 and _in_p.ndim == 1:
         return _Gbar_1(_in_q, _in_p)
     _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_p.shape[:-1])
+    beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
+    R = _in_p[..., 0]
+    m = _in_p[..., 1]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
+    _x0 = numpy.sin(psi)
+    _x1 = numpy.sin(slope_dir)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.cos(slope_dir)
+    _x4 = 9.81*R*m*numpy.sin(slope)
     _out = numpy.zeros(_shape + (2,))
+    _out[..., 0] = -_x4*(_x0*_x1 + _x2*_x3)
+    _out[..., 1] = _x4*(-_x0*_x3 + _x1*_x2)*numpy.cos(beta)
     return _out
 
 
 def _Gbar_1(q, p):
-    return numpy.array([0, 0], dtype=float)
+    _in_q = q.tolist()
+    _in_p = p.tolist()
+    beta = _in_q[2]
+    psi = _in_q[4]
+    R = _in_p[0]
+    m = _in_p[1]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
+    _x0 = math.sin(psi)
+    _x1 = math.sin(slope_dir)
+    _x2 = math.cos(psi)
+    _x3 = math.cos(slope_dir)
+    _x4 = 9.81*R*m*math.sin(slope)
+    return numpy.array([-_x4*(_x0*_x1 + _x2*_x3), _x4*(-_x0*_x3 + _x1*_x2)*math.cos(beta)], dtype=float)
 
 
 def regressor(q, v, zr, dzr, p):
     """Regressor φ(q, q̇, z_r, ż_r) with M̄ ż_r + V̄ z_r + Ḡ = φ P (Property 3,
-    Eqs. 43-44); P = [R**2*m, I].
+    Eqs. 43-44); P = [R**2*m, R*m, I].
 
     Parameters
     ----------
@@ -515,14 +543,14 @@ def regressor(q, v, zr, dzr, p):
         [zr1, zr2]; reference velocity z_r
     dzr : array_like, shape (..., 2)
         [dzr1, dzr2]; its derivative
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
-    numpy.ndarray, shape (..., 2, 2)
+    numpy.ndarray, shape (..., 2, 3)
     """
-    # Total ops: 34
+    # Total ops: 50
     _in_q = numpy.asarray(q, dtype=float)
     _in_v = numpy.asarray(v, dtype=float)
     _in_zr = numpy.asarray(zr, dtype=float)
@@ -532,24 +560,34 @@ def regressor(q, v, zr, dzr, p):
         return _regressor_1(_in_q, _in_v, _in_zr, _in_dzr, _in_p)
     _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_v.shape[:-1], _in_zr.shape[:-1], _in_dzr.shape[:-1], _in_p.shape[:-1])
     beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
     dbeta = _in_v[..., 0]
     dphi = _in_v[..., 1]
     zr1 = _in_zr[..., 0]
     zr2 = _in_zr[..., 1]
     dzr1 = _in_dzr[..., 0]
     dzr2 = _in_dzr[..., 1]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
     _x0 = numpy.cos(beta)
     _x1 = numpy.sin(beta)
     _x2 = dphi*zr2
-    _x3 = _x0**2
-    _x4 = dbeta*zr2
-    _x5 = _x1*_x4
-    _x6 = dphi*zr1
-    _out = numpy.zeros(_shape + (2, 2))
+    _x3 = numpy.sin(psi)
+    _x4 = numpy.sin(slope_dir)
+    _x5 = numpy.cos(psi)
+    _x6 = numpy.cos(slope_dir)
+    _x7 = 9.81*numpy.sin(slope)
+    _x8 = _x0**2
+    _x9 = dbeta*zr2
+    _x10 = _x1*_x9
+    _x11 = dphi*zr1
+    _out = numpy.zeros(_shape + (2, 3))
     _out[..., 0, 0] = _x0*_x1*_x2 + dzr1
-    _out[..., 0, 1] = _x2*_x3 - _x2 + dzr1
-    _out[..., 1, 0] = _x0*(_x0*dzr2 - _x1*_x6 - _x5)
-    _out[..., 1, 1] = -2*_x0*_x1*dzr2 + _x0*_x5 - 2*_x3*_x4 - _x3*_x6 - _x3*dzr2 + _x4 + _x6 + 2*dzr2
+    _out[..., 0, 1] = -_x7*(_x3*_x4 + _x5*_x6)
+    _out[..., 0, 2] = _x2*_x8 - _x2 + dzr1
+    _out[..., 1, 0] = _x0*(_x0*dzr2 - _x1*_x11 - _x10)
+    _out[..., 1, 1] = _x0*_x7*(-_x3*_x6 + _x4*_x5)
+    _out[..., 1, 2] = -2*_x0*_x1*dzr2 + _x0*_x10 - _x11*_x8 + _x11 - 2*_x8*_x9 - _x8*dzr2 + _x9 + 2*dzr2
     return _out
 
 
@@ -558,23 +596,32 @@ def _regressor_1(q, v, zr, dzr, p):
     _in_v = v.tolist()
     _in_zr = zr.tolist()
     _in_dzr = dzr.tolist()
+    _in_p = p.tolist()
     beta = _in_q[2]
+    psi = _in_q[4]
     dbeta = _in_v[0]
     dphi = _in_v[1]
     zr1 = _in_zr[0]
     zr2 = _in_zr[1]
     dzr1 = _in_dzr[0]
     dzr2 = _in_dzr[1]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
     _x0 = math.cos(beta)
     _x1 = math.sin(beta)
     _x2 = dphi*zr2
-    _x3 = (_x0*_x0)
-    _x4 = dbeta*zr2
-    _x5 = _x1*_x4
-    _x6 = dphi*zr1
+    _x3 = math.sin(psi)
+    _x4 = math.sin(slope_dir)
+    _x5 = math.cos(psi)
+    _x6 = math.cos(slope_dir)
+    _x7 = 9.81*math.sin(slope)
+    _x8 = (_x0*_x0)
+    _x9 = dbeta*zr2
+    _x10 = _x1*_x9
+    _x11 = dphi*zr1
     return numpy.array([
-        [_x0*_x1*_x2 + dzr1, _x2*_x3 - _x2 + dzr1],
-        [_x0*(_x0*dzr2 - _x1*_x6 - _x5), -2*_x0*_x1*dzr2 + _x0*_x5 - 2*_x3*_x4 - _x3*_x6 - _x3*dzr2 + _x4 + _x6 + 2*dzr2],
+        [_x0*_x1*_x2 + dzr1, -_x7*(_x3*_x4 + _x5*_x6), _x2*_x8 - _x2 + dzr1],
+        [_x0*(_x0*dzr2 - _x1*_x11 - _x10), _x0*_x7*(-_x3*_x6 + _x4*_x5), -2*_x0*_x1*dzr2 + _x0*_x10 - _x11*_x8 + _x11 - 2*_x8*_x9 - _x8*dzr2 + _x9 + 2*dzr2],
     ], dtype=float)
 
 
@@ -583,14 +630,14 @@ def P(p):
 
     Parameters
     ----------
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
-    numpy.ndarray, shape (..., 2)
+    numpy.ndarray, shape (..., 3)
     """
-    # Total ops: 2
+    # Total ops: 3
     _in_p = numpy.asarray(p, dtype=float)
     if _in_p.ndim == 1:
         return _P_1(_in_p)
@@ -598,9 +645,10 @@ def P(p):
     R = _in_p[..., 0]
     m = _in_p[..., 1]
     I = _in_p[..., 2]
-    _out = numpy.zeros(_shape + (2,))
+    _out = numpy.zeros(_shape + (3,))
     _out[..., 0] = R**2*m
-    _out[..., 1] = I
+    _out[..., 1] = R*m
+    _out[..., 2] = I
     return _out
 
 
@@ -609,7 +657,7 @@ def _P_1(p):
     R = _in_p[0]
     m = _in_p[1]
     I = _in_p[2]
-    return numpy.array([(R*R)*m, I], dtype=float)
+    return numpy.array([(R*R)*m, R*m, I], dtype=float)
 
 
 def energy(q, v, p):
@@ -621,52 +669,64 @@ def energy(q, v, p):
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
     v : array_like, shape (..., 2)
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
     numpy.ndarray, shape (...)
     """
-    # Total ops: 22
+    # Total ops: 37
     _in_q = numpy.asarray(q, dtype=float)
     _in_v = numpy.asarray(v, dtype=float)
     _in_p = numpy.asarray(p, dtype=float)
     if _in_q.ndim == 1 and _in_v.ndim == 1 and _in_p.ndim == 1:
         return _energy_1(_in_q, _in_v, _in_p)
     _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_v.shape[:-1], _in_p.shape[:-1])
+    x = _in_q[..., 0]
+    y = _in_q[..., 1]
     beta = _in_q[..., 2]
     dbeta = _in_v[..., 0]
     dphi = _in_v[..., 1]
     R = _in_p[..., 0]
     m = _in_p[..., 1]
     I = _in_p[..., 2]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
     _x0 = dphi**2
     _x1 = I*_x0
-    _x2 = (1/2)*dbeta**2
-    _x3 = R**2*m
-    _x4 = numpy.cos(beta)
-    _x5 = (1/2)*_x4**2
-    return numpy.broadcast_to(I*_x2 + _x0*_x3*_x5 - _x1*_x4*numpy.sin(beta) - _x1*_x5 + _x1 + _x2*_x3, _shape).astype(float)
+    _x2 = 9.81*m
+    _x3 = (1/2)*dbeta**2
+    _x4 = _x2*numpy.sin(slope)
+    _x5 = R**2*m
+    _x6 = numpy.cos(beta)
+    _x7 = (1/2)*_x6**2
+    return numpy.broadcast_to(I*_x3 + R*_x2*numpy.cos(slope) + _x0*_x5*_x7 - _x1*_x6*numpy.sin(beta) - _x1*_x7 + _x1 + _x3*_x5 - _x4*x*numpy.cos(slope_dir) - _x4*y*numpy.sin(slope_dir), _shape).astype(float)
 
 
 def _energy_1(q, v, p):
     _in_q = q.tolist()
     _in_v = v.tolist()
     _in_p = p.tolist()
+    x = _in_q[0]
+    y = _in_q[1]
     beta = _in_q[2]
     dbeta = _in_v[0]
     dphi = _in_v[1]
     R = _in_p[0]
     m = _in_p[1]
     I = _in_p[2]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
     _x0 = (dphi*dphi)
     _x1 = I*_x0
-    _x2 = (1/2)*(dbeta*dbeta)
-    _x3 = (R*R)*m
-    _x4 = math.cos(beta)
-    _x5 = (1/2)*(_x4*_x4)
-    return I*_x2 + _x0*_x3*_x5 - _x1*_x4*math.sin(beta) - _x1*_x5 + _x1 + _x2*_x3
+    _x2 = 9.81*m
+    _x3 = (1/2)*(dbeta*dbeta)
+    _x4 = _x2*math.sin(slope)
+    _x5 = (R*R)*m
+    _x6 = math.cos(beta)
+    _x7 = (1/2)*(_x6*_x6)
+    return I*_x3 + R*_x2*math.cos(slope) + _x0*_x5*_x7 - _x1*_x6*math.sin(beta) - _x1*_x7 + _x1 + _x3*_x5 - _x4*x*math.cos(slope_dir) - _x4*y*math.sin(slope_dir)
 
 
 def kinetic_energy(q, v, p):
@@ -678,8 +738,8 @@ def kinetic_energy(q, v, p):
         [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
     v : array_like, shape (..., 2)
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -740,14 +800,14 @@ def contact_force(q, v, dv, p):
         [dbeta, dphi]; reduced velocity, the rates of the independent coordinates
     dv : array_like, shape (..., 2)
         [ddbeta, ddphi]; its time derivative v̇
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
     numpy.ndarray, shape (..., 3)
     """
-    # Total ops: 29
+    # Total ops: 41
     _in_q = numpy.asarray(q, dtype=float)
     _in_v = numpy.asarray(v, dtype=float)
     _in_dv = numpy.asarray(dv, dtype=float)
@@ -763,20 +823,23 @@ def contact_force(q, v, dv, p):
     ddphi = _in_dv[..., 1]
     R = _in_p[..., 0]
     m = _in_p[..., 1]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
     _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(beta)
-    _x3 = _x2*ddphi
-    _x4 = numpy.sin(beta)
-    _x5 = _x1*_x4
-    _x6 = 2*dbeta*dphi
-    _x7 = _x0*_x4
-    _x8 = _x2*dphi**2
-    _x9 = R*m
+    _x1 = R*ddbeta
+    _x2 = 9.81*numpy.sin(slope)
+    _x3 = numpy.sin(psi)
+    _x4 = R*numpy.cos(beta)
+    _x5 = _x4*ddphi
+    _x6 = numpy.sin(beta)
+    _x7 = _x3*_x6
+    _x8 = 2*R*dbeta*dphi
+    _x9 = _x0*_x6
+    _x10 = _x4*dphi**2
     _out = numpy.zeros(_shape + (3,))
-    _out[..., 0] = _x9*(_x0*ddbeta + _x1*_x3 - _x5*_x6 + _x7*_x8)
-    _out[..., 1] = _x9*(-_x0*_x3 + _x1*ddbeta + _x5*_x8 + _x6*_x7)
-    _out[..., 2] = 9.81*m
+    _out[..., 0] = m*(_x0*_x1 + _x10*_x9 - _x2*numpy.cos(slope_dir) + _x3*_x5 - _x7*_x8)
+    _out[..., 1] = m*(-_x0*_x5 + _x1*_x3 + _x10*_x7 - _x2*numpy.sin(slope_dir) + _x8*_x9)
+    _out[..., 2] = 9.81*m*numpy.cos(slope)
     return _out
 
 
@@ -793,17 +856,20 @@ def _contact_force_1(q, v, dv, p):
     ddphi = _in_dv[1]
     R = _in_p[0]
     m = _in_p[1]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
     _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = math.cos(beta)
-    _x3 = _x2*ddphi
-    _x4 = math.sin(beta)
-    _x5 = _x1*_x4
-    _x6 = 2*dbeta*dphi
-    _x7 = _x0*_x4
-    _x8 = _x2*(dphi*dphi)
-    _x9 = R*m
-    return numpy.array([_x9*(_x0*ddbeta + _x1*_x3 - _x5*_x6 + _x7*_x8), _x9*(-_x0*_x3 + _x1*ddbeta + _x5*_x8 + _x6*_x7), 9.81*m], dtype=float)
+    _x1 = R*ddbeta
+    _x2 = 9.81*math.sin(slope)
+    _x3 = math.sin(psi)
+    _x4 = R*math.cos(beta)
+    _x5 = _x4*ddphi
+    _x6 = math.sin(beta)
+    _x7 = _x3*_x6
+    _x8 = 2*R*dbeta*dphi
+    _x9 = _x0*_x6
+    _x10 = _x4*(dphi*dphi)
+    return numpy.array([m*(_x0*_x1 + _x10*_x9 - _x2*math.cos(slope_dir) + _x3*_x5 - _x7*_x8), m*(-_x0*_x5 + _x1*_x3 + _x10*_x7 - _x2*math.sin(slope_dir) + _x8*_x9), 9.81*m*math.cos(slope)], dtype=float)
 
 
 def singular_margin(q):
@@ -915,8 +981,8 @@ def vc(q, fv, gains, p):
         [f, fx, fy, fxx, fxy, fyy]; the path f and its derivatives at (x, y)
     gains : array_like, shape (..., 3)
         [C, k, eps]; C (rad/s), k (1/s), eps (-)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -985,8 +1051,8 @@ def dvc(q, v, fv, gains, p):
         [f, fx, fy, fxx, fxy, fyy]; the path f and its derivatives at (x, y)
     gains : array_like, shape (..., 3)
         [C, k, eps]; C (rad/s), k (1/s), eps (-)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -1135,8 +1201,8 @@ def vc_traj(q, ref, gains, p):
         [xd, yd, dxd, dyd, ddxd, ddyd]; the reference [xd, yd, dxd, dyd, ddxd, ddyd] at t (m, m/s, m/s^2)
     gains : array_like, shape (..., 3)
         [C, k, eps]; C (rad/s, unused), k (1/s), eps (-)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -1214,8 +1280,8 @@ def dvc_traj(q, v, ref, gains, p):
         [xd, yd, dxd, dyd, ddxd, ddyd]; the reference [xd, yd, dxd, dyd, ddxd, ddyd] at t (m, m/s, m/s^2)
     gains : array_like, shape (..., 3)
         [C, k, eps]; C (rad/s, unused), k (1/s), eps (-)
-    p : array_like, shape (..., 3)
-        [R, m, I]; parameters, see PARAMETERS
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
 
     Returns
     -------
@@ -1331,14 +1397,14 @@ def plant(y, tau, d, pp):
         [u1, u2]; input (N m)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
     numpy.ndarray, shape (..., 9)
     """
-    # Total ops: 48
+    # Total ops: 66
     _in_y = numpy.asarray(y, dtype=float)
     _in_tau = numpy.asarray(tau, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1357,6 +1423,8 @@ def plant(y, tau, d, pp):
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = numpy.cos(beta)
@@ -1368,16 +1436,19 @@ def plant(y, tau, d, pp):
     _x8 = I_p*_x7
     _x9 = 2*I_p
     _x10 = _x2*_x4
-    _x11 = _x10*_x6
-    _x12 = -I_p + _x11 + _x8
-    _x13 = dbeta*dphi
+    _x11 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x12 = _x11*numpy.sin(slope_dir_p)
+    _x13 = _x11*numpy.cos(slope_dir_p)
+    _x14 = _x10*_x6
+    _x15 = -I_p + _x14 + _x8
+    _x16 = dbeta*dphi
     _dq0 = R_p*(_x0*dbeta + _x1*_x3)
     _dq1 = R_p*(-_x0*_x3 + _x1*dbeta)
     _dq4 = _x4*dphi
     _m00 = I_p + _x6
     _m11 = 2*I_p - _x10*_x9 + _x5*_x7*m_p - _x8
-    _r0 = -_x12*dphi**2 - dist1 + u1
-    _r1 = _x12*_x13 - _x13*(I_p*_x10 + I_p - _x11 - _x7*_x9) - dist2 + u2
+    _r0 = _x0*_x13 + _x1*_x12 - _x15*dphi**2 - dist1 + u1
+    _r1 = -_x0*_x12*_x2 + _x1*_x13*_x2 + _x15*_x16 - _x16*(I_p*_x10 + I_p - _x14 - _x7*_x9) - dist2 + u2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (9,))
@@ -1398,7 +1469,7 @@ def plant_1(y, tau, d, pp):
     _, _, beta, _, psi, dbeta, dphi = y
     u1, u2 = tau
     dist1, dist2 = d
-    R_p, m_p, I_p = pp
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = math.cos(beta)
@@ -1410,16 +1481,19 @@ def plant_1(y, tau, d, pp):
     _x8 = I_p*_x7
     _x9 = 2*I_p
     _x10 = _x2*_x4
-    _x11 = _x10*_x6
-    _x12 = -I_p + _x11 + _x8
-    _x13 = dbeta*dphi
+    _x11 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x12 = _x11*math.sin(slope_dir_p)
+    _x13 = _x11*math.cos(slope_dir_p)
+    _x14 = _x10*_x6
+    _x15 = -I_p + _x14 + _x8
+    _x16 = dbeta*dphi
     _dq0 = R_p*(_x0*dbeta + _x1*_x3)
     _dq1 = R_p*(-_x0*_x3 + _x1*dbeta)
     _dq4 = _x4*dphi
     _m00 = I_p + _x6
     _m11 = 2*I_p - _x10*_x9 + _x5*_x7*m_p - _x8
-    _r0 = -_x12*(dphi*dphi) - dist1 + u1
-    _r1 = _x12*_x13 - _x13*(I_p*_x10 + I_p - _x11 - _x7*_x9) - dist2 + u2
+    _r0 = _x0*_x13 + _x1*_x12 - _x15*(dphi*dphi) - dist1 + u1
+    _r1 = -_x0*_x12*_x2 + _x1*_x13*_x2 + _x15*_x16 - _x16*(I_p*_x10 + I_p - _x14 - _x7*_x9) - dist2 + u2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _ldl_x0, _ldl_x1)
@@ -1438,10 +1512,10 @@ def rhs_kinematic(y, fv, g, pc, pp):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -1494,8 +1568,8 @@ def rhs_kinematic_1(y, fv, g, pc, pp):
     _, _, beta, _, psi = y
     f, fx, fy, _, _, _ = fv
     g_C, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1525,18 +1599,18 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 180
+    # Total ops: 238
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1571,11 +1645,16 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1597,32 +1676,50 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     _x18 = _x1*_x2
     _x19 = _x0*_x2
     _x20 = 2*_x11
-    _x21 = R_c**2*m_c
-    _x22 = dphi**2
-    _x23 = _x8**2
-    _x24 = I_c*_x23
-    _x25 = _x12*_x8
-    _x26 = _x21*_x25
-    _x27 = -I_c + _x24 + _x26
-    _x28 = dbeta*dphi
-    _x29 = 2*I_c
-    _x30 = R_p**2
-    _x31 = _x17*dbeta
+    _x21 = numpy.sin(slope_c)
+    _x22 = numpy.sin(slope_dir_c)
+    _x23 = _x1*_x22
+    _x24 = _x21*_x23
+    _x25 = 9.81*R_c*m_c
+    _x26 = numpy.cos(slope_dir_c)
+    _x27 = _x0*_x26
+    _x28 = _x21*_x27
+    _x29 = R_c**2*m_c
+    _x30 = dphi**2
+    _x31 = _x8**2
+    _x32 = I_c*_x31
+    _x33 = _x12*_x8
+    _x34 = _x29*_x33
+    _x35 = -I_c + _x32 + _x34
+    _x36 = _x1*_x26
+    _x37 = _x21*_x36
+    _x38 = dbeta*dphi
+    _x39 = 2*I_c
+    _x40 = R_p**2
+    _x41 = 9.81*_x21*dP2
+    _x42 = numpy.sin(slope_dir_p)
+    _x43 = numpy.sin(slope_p)
+    _x44 = _x1*_x43
+    _x45 = numpy.cos(slope_dir_p)
+    _x46 = _x0*_x43
+    _x47 = 9.81*R_p*m_p
+    _x48 = _x17*dbeta
+    _x49 = _x0*_x22
     _vc0 = -_x11
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = -g_Kv2*(dphi - g_C)
-    _tc0 = _u0*(I_c + _x21) + _x22*_x27
-    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
+    _tc0 = _u0*(I_c + _x29) - _x24*_x25 - _x25*_x28 + _x30*_x35
+    _tc1 = 9.81*R_c*_x0*_x21*_x22*_x8*m_c - _u1*(-_x29*_x31 + _x32 + _x33*_x39 - _x39) - _x25*_x37*_x8 - _x35*_x38 + dbeta*dphi*(I_c*_x33 + I_c - 2*_x32 - _x34)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = I_p + _x30*m_p
-    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
-    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
+    _m00 = I_p + _x40*m_p
+    _m11 = -I_p*_x31 - 2*I_p*_x33 + 2*I_p + _x31*_x40*m_p
+    _r0 = -_x41*(_x23 + _x27) - _x47*(_x24 + _x28 - _x42*_x44 - _x45*_x46) + dP1*(_u0 + _x30*_x33) + dP3*(_u0 + _x30*_x31 - _x30) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    _x32 = 2*_u1
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
+    _x50 = 2*_u1
+    _r1 = -_x41*_x8*(_x36 - _x49) - _x47*_x8*(-_x21*_x49 + _x37 + _x42*_x46 - _x44*_x45) + _x8*dP1*(_u1*_x8 - 2*_x48) - dP3*(_u1*_x31 + 3*_x31*_x38 + _x33*_x50 - 2*_x38 - _x48*_x8 - _x50) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -1650,9 +1747,9 @@ def rhs_pd_1(y, fv, d, g, pc, pp, dP):
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
     g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1674,32 +1771,50 @@ def rhs_pd_1(y, fv, d, g, pc, pp, dP):
     _x18 = _x1*_x2
     _x19 = _x0*_x2
     _x20 = 2*_x11
-    _x21 = (R_c*R_c)*m_c
-    _x22 = (dphi*dphi)
-    _x23 = (_x8*_x8)
-    _x24 = I_c*_x23
-    _x25 = _x12*_x8
-    _x26 = _x21*_x25
-    _x27 = -I_c + _x24 + _x26
-    _x28 = dbeta*dphi
-    _x29 = 2*I_c
-    _x30 = (R_p*R_p)
-    _x31 = _x17*dbeta
+    _x21 = math.sin(slope_c)
+    _x22 = math.sin(slope_dir_c)
+    _x23 = _x1*_x22
+    _x24 = _x21*_x23
+    _x25 = 9.81*R_c*m_c
+    _x26 = math.cos(slope_dir_c)
+    _x27 = _x0*_x26
+    _x28 = _x21*_x27
+    _x29 = (R_c*R_c)*m_c
+    _x30 = (dphi*dphi)
+    _x31 = (_x8*_x8)
+    _x32 = I_c*_x31
+    _x33 = _x12*_x8
+    _x34 = _x29*_x33
+    _x35 = -I_c + _x32 + _x34
+    _x36 = _x1*_x26
+    _x37 = _x21*_x36
+    _x38 = dbeta*dphi
+    _x39 = 2*I_c
+    _x40 = (R_p*R_p)
+    _x41 = 9.81*_x21*dP2
+    _x42 = math.sin(slope_dir_p)
+    _x43 = math.sin(slope_p)
+    _x44 = _x1*_x43
+    _x45 = math.cos(slope_dir_p)
+    _x46 = _x0*_x43
+    _x47 = 9.81*R_p*m_p
+    _x48 = _x17*dbeta
+    _x49 = _x0*_x22
     _vc0 = -_x11
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = -g_Kv2*(dphi - g_C)
-    _tc0 = _u0*(I_c + _x21) + _x22*_x27
-    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
+    _tc0 = _u0*(I_c + _x29) - _x24*_x25 - _x25*_x28 + _x30*_x35
+    _tc1 = 9.81*R_c*_x0*_x21*_x22*_x8*m_c - _u1*(-_x29*_x31 + _x32 + _x33*_x39 - _x39) - _x25*_x37*_x8 - _x35*_x38 + dbeta*dphi*(I_c*_x33 + I_c - 2*_x32 - _x34)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = I_p + _x30*m_p
-    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
-    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
+    _m00 = I_p + _x40*m_p
+    _m11 = -I_p*_x31 - 2*I_p*_x33 + 2*I_p + _x31*_x40*m_p
+    _r0 = -_x41*(_x23 + _x27) - _x47*(_x24 + _x28 - _x42*_x44 - _x45*_x46) + dP1*(_u0 + _x30*_x33) + dP3*(_u0 + _x30*_x31 - _x30) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    _x32 = 2*_u1
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
+    _x50 = 2*_u1
+    _r1 = -_x41*_x8*(_x36 - _x49) - _x47*_x8*(-_x21*_x49 + _x37 + _x42*_x46 - _x44*_x45) + _x8*dP1*(_u1*_x8 - 2*_x48) - dP3*(_u1*_x31 + 3*_x31*_x38 + _x33*_x50 - 2*_x38 - _x48*_x8 - _x50) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
 
@@ -1714,24 +1829,24 @@ def rhs_smc(y, fv, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     fv : array_like, shape (..., 6)
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 207
+    # Total ops: 248
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1750,6 +1865,7 @@ def rhs_smc(y, fv, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     f = _in_fv[..., 0]
     fx = _in_fv[..., 1]
     fy = _in_fv[..., 2]
@@ -1771,9 +1887,13 @@ def rhs_smc(y, fv, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1803,44 +1923,52 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _x26 = -_x24 + g_C
     _x27 = _x26*dphi
     _x28 = _x12*_x8
-    _x31 = _x8**2
-    _x32 = _x25*g_r2
-    _x33 = _x32*_x8
-    _x34 = _x26*dbeta
-    _x35 = _x12*_x34
-    _x37 = R_p**2
-    _x38 = _x37*m_p
-    _x39 = I_p*_x31
-    _x40 = 2*I_p
-    _x41 = _x28*_x38
-    _x42 = -I_p + _x39 + _x41
-    _x43 = dbeta*dphi
+    _x31 = numpy.sin(slope_dir_c)
+    _x32 = numpy.cos(slope_dir_c)
+    _x33 = 9.81*numpy.sin(slope_c)
+    _x34 = _x8**2
+    _x35 = _x25*g_r2
+    _x36 = _x35*_x8
+    _x37 = _x26*dbeta
+    _x38 = _x12*_x37
+    _x40 = R_p**2
+    _x41 = _x40*m_p
+    _x42 = I_p*_x34
+    _x43 = 2*I_p
+    _x44 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x45 = _x44*numpy.sin(slope_dir_p)
+    _x46 = _x44*numpy.cos(slope_dir_p)
+    _x47 = _x28*_x41
+    _x48 = -I_p + _x42 + _x47
+    _x49 = dbeta*dphi
     _vc0 = -_x11
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _s0 = -_vc0 + _x22 + dbeta
     _s1 = _x24 + _x25
+    _phi1 = -_x33*(_x0*_x32 + _x1*_x31)
+    _phi4 = _x33*_x8*(_x0*_x31 - _x1*_x32)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = I_p + _x38
-    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
+    _m00 = I_p + _x41
+    _m11 = 2*I_p - _x28*_x43 + _x34*_x40*m_p - _x42
     _x29 = _vc0 - dbeta
     _x30 = _dvc0 + _x29*g_r1
-    _x36 = dphi*(_vc0 - _x22)
+    _x39 = dphi*(_vc0 - _x22)
     _phi0 = _x27*_x28 + _x30
-    _phi1 = _x27*_x31 - _x27 + _x30
-    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
-    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27*_x34 - _x27 + _x30
+    _phi3 = -_x8*(_x12*_x39 + _x36 + _x38)
+    _phi5 = 2*_x12*_x36 + _x34*_x35 - 2*_x34*_x37 - _x34*_x39 - 2*_x35 + _x37 + _x38*_x8 + _x39
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x29**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x42*dphi**2 - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _r0 = _tau0 + _x0*_x46 + _x1*_x45 - _x48*dphi**2 - dist1
+    _r1 = _tau1 - _x0*_x45*_x8 + _x1*_x46*_x8 + _x48*_x49 - _x49*(I_p*_x28 + I_p - _x34*_x43 - _x47) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -1850,28 +1978,29 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = g_C
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x2/numpy.sqrt(_x4)
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = g_C
+    _out[..., 18] = _x2/numpy.sqrt(_x4)
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc_1(y, fv, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc`: sequences of floats in, a tuple out."""
-    _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
+    _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
@@ -1901,44 +2030,52 @@ def rhs_smc_1(y, fv, d, g, pc, pp):
     _x26 = -_x24 + g_C
     _x27 = _x26*dphi
     _x28 = _x12*_x8
-    _x31 = (_x8*_x8)
-    _x32 = _x25*g_r2
-    _x33 = _x32*_x8
-    _x34 = _x26*dbeta
-    _x35 = _x12*_x34
-    _x37 = (R_p*R_p)
-    _x38 = _x37*m_p
-    _x39 = I_p*_x31
-    _x40 = 2*I_p
-    _x41 = _x28*_x38
-    _x42 = -I_p + _x39 + _x41
-    _x43 = dbeta*dphi
+    _x31 = math.sin(slope_dir_c)
+    _x32 = math.cos(slope_dir_c)
+    _x33 = 9.81*math.sin(slope_c)
+    _x34 = (_x8*_x8)
+    _x35 = _x25*g_r2
+    _x36 = _x35*_x8
+    _x37 = _x26*dbeta
+    _x38 = _x12*_x37
+    _x40 = (R_p*R_p)
+    _x41 = _x40*m_p
+    _x42 = I_p*_x34
+    _x43 = 2*I_p
+    _x44 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x45 = _x44*math.sin(slope_dir_p)
+    _x46 = _x44*math.cos(slope_dir_p)
+    _x47 = _x28*_x41
+    _x48 = -I_p + _x42 + _x47
+    _x49 = dbeta*dphi
     _vc0 = -_x11
     _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _s0 = -_vc0 + _x22 + dbeta
     _s1 = _x24 + _x25
+    _phi1 = -_x33*(_x0*_x32 + _x1*_x31)
+    _phi4 = _x33*_x8*(_x0*_x31 - _x1*_x32)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = I_p + _x38
-    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
+    _m00 = I_p + _x41
+    _m11 = 2*I_p - _x28*_x43 + _x34*_x40*m_p - _x42
     _x29 = _vc0 - dbeta
     _x30 = _dvc0 + _x29*g_r1
-    _x36 = dphi*(_vc0 - _x22)
+    _x39 = dphi*(_vc0 - _x22)
     _phi0 = _x27*_x28 + _x30
-    _phi1 = _x27*_x31 - _x27 + _x30
-    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
-    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27*_x34 - _x27 + _x30
+    _phi3 = -_x8*(_x12*_x39 + _x36 + _x38)
+    _phi5 = 2*_x12*_x36 + _x34*_x35 - 2*_x34*_x37 - _x34*_x39 - 2*_x35 + _x37 + _x38*_x8 + _x39
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x29*_x29))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x42*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _r0 = _tau0 + _x0*_x46 + _x1*_x45 - _x48*(dphi*dphi) - dist1
+    _r1 = _tau1 - _x0*_x45*_x8 + _x1*_x46*_x8 + _x48*_x49 - _x49*(I_p*_x28 + I_p - _x34*_x43 - _x47) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
 
 
 def smc_implicit(y, fv, d, g, pc, pp, h):
@@ -1949,18 +2086,18 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     fv : array_like, shape (..., 6)
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -1968,7 +2105,7 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 188
+    # Total ops: 224
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1988,6 +2125,7 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     f = _in_fv[..., 0]
     fx = _in_fv[..., 1]
     fy = _in_fv[..., 2]
@@ -2007,9 +2145,13 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
@@ -2038,51 +2180,59 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     _x24 = -_x22 + g_C
     _x25 = _x24*dphi
     _x26 = _x11*_x7
-    _x29 = _x7**2
-    _x30 = _x23*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x24*dbeta
-    _x33 = _x11*_x32
-    _x35 = h_step**(-1.0)
-    _x36 = R_p**2*m_p
-    _x37 = 2*I_p
-    _x38 = I_p*_x29
-    _x39 = _x26*_x36
-    _x40 = -I_p + _x38 + _x39
-    _x41 = dbeta*dphi
+    _x29 = numpy.sin(slope_dir_c)
+    _x30 = numpy.cos(slope_dir_c)
+    _x31 = 9.81*numpy.sin(slope_c)
+    _x32 = _x7**2
+    _x33 = _x23*g_r2
+    _x34 = _x33*_x7
+    _x35 = _x24*dbeta
+    _x36 = _x11*_x35
+    _x38 = h_step**(-1.0)
+    _x39 = R_p**2*m_p
+    _x40 = 2*I_p
+    _x41 = I_p*_x32
+    _x42 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x43 = _x42*numpy.sin(slope_dir_p)
+    _x44 = _x42*numpy.cos(slope_dir_p)
+    _x45 = _x26*_x39
+    _x46 = -I_p + _x41 + _x45
+    _x47 = dbeta*dphi
     _vc0 = -_x10
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x20 + dbeta
     _s1 = _x22 + _x23
-    _A0 = _x35*(I_p + _x36)
-    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
+    _phi1 = -_x31*(_x0*_x30 + _x1*_x29)
+    _phi4 = _x31*_x7*(_x0*_x29 - _x1*_x30)
+    _A0 = _x38*(I_p + _x39)
+    _A3 = -_x38*(_x26*_x40 - _x32*_x39 - _x40 + _x41)
     _x27 = _vc0 - dbeta
     _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x20)
+    _x37 = dphi*(_vc0 - _x20)
     _phi0 = _x25*_x26 + _x28
-    _phi1 = _x25*_x29 - _x25 + _x28
-    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
-    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x25*_x32 - _x25 + _x28
+    _phi3 = -_x7*(_x11*_x37 + _x34 + _x36)
+    _phi5 = 2*_x11*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x36*_x7 + _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x27**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x40*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 + _x0*_x44 + _x1*_x43 - _x46*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 - _x0*_x43*_x7 + _x1*_x44*_x7 + _x46*_x47 - _x47*(I_p*_x26 + I_p - _x32*_x40 - _x45) - dist2
     _out[..., 6] = _eta0
     return _out
 
 
 def smc_implicit_1(y, fv, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit`: sequences of floats in, a tuple out."""
-    _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
+    _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
@@ -2111,35 +2261,43 @@ def smc_implicit_1(y, fv, d, g, pc, pp, h):
     _x24 = -_x22 + g_C
     _x25 = _x24*dphi
     _x26 = _x11*_x7
-    _x29 = (_x7*_x7)
-    _x30 = _x23*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x24*dbeta
-    _x33 = _x11*_x32
-    _x35 = 1/h_step
-    _x36 = (R_p*R_p)*m_p
-    _x37 = 2*I_p
-    _x38 = I_p*_x29
-    _x39 = _x26*_x36
-    _x40 = -I_p + _x38 + _x39
-    _x41 = dbeta*dphi
+    _x29 = math.sin(slope_dir_c)
+    _x30 = math.cos(slope_dir_c)
+    _x31 = 9.81*math.sin(slope_c)
+    _x32 = (_x7*_x7)
+    _x33 = _x23*g_r2
+    _x34 = _x33*_x7
+    _x35 = _x24*dbeta
+    _x36 = _x11*_x35
+    _x38 = 1/h_step
+    _x39 = (R_p*R_p)*m_p
+    _x40 = 2*I_p
+    _x41 = I_p*_x32
+    _x42 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x43 = _x42*math.sin(slope_dir_p)
+    _x44 = _x42*math.cos(slope_dir_p)
+    _x45 = _x26*_x39
+    _x46 = -I_p + _x41 + _x45
+    _x47 = dbeta*dphi
     _vc0 = -_x10
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x20 + dbeta
     _s1 = _x22 + _x23
-    _A0 = _x35*(I_p + _x36)
-    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
+    _phi1 = -_x31*(_x0*_x30 + _x1*_x29)
+    _phi4 = _x31*_x7*(_x0*_x29 - _x1*_x30)
+    _A0 = _x38*(I_p + _x39)
+    _A3 = -_x38*(_x26*_x40 - _x32*_x39 - _x40 + _x41)
     _x27 = _vc0 - dbeta
     _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x20)
+    _x37 = dphi*(_vc0 - _x20)
     _phi0 = _x25*_x26 + _x28
-    _phi1 = _x25*_x29 - _x25 + _x28
-    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
-    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x25*_x32 - _x25 + _x28
+    _phi3 = -_x7*(_x11*_x37 + _x34 + _x36)
+    _phi5 = 2*_x11*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x36*_x7 + _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x27*_x27))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x40*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2, _eta0)
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 + _x0*_x44 + _x1*_x43 - _x46*(dphi*dphi) - dist1, _A3*_s1 + _fP1 - _x0*_x43*_x7 + _x1*_x44*_x7 + _x46*_x47 - _x47*(I_p*_x26 + I_p - _x32*_x40 - _x45) - dist2, _eta0)
 
 
 def smc_advance(y, fv, d, g, pc, pp, h, sz):
@@ -2150,18 +2308,18 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     fv : array_like, shape (..., 6)
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -2169,9 +2327,9 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 194
+    # Total ops: 216
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2194,6 +2352,7 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     f = _in_fv[..., 0]
     fx = _in_fv[..., 1]
     fy = _in_fv[..., 2]
@@ -2212,6 +2371,8 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -2244,59 +2405,65 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     _x23 = dphi - g_C
     _x24 = -_x22 + g_C
     _x25 = _x24*dphi
-    _x28 = _x7**2
-    _x29 = _x23*g_r2
-    _x30 = _x29*_x7
-    _x31 = _x24*dbeta
-    _x32 = _x11*_x31
-    _x38 = g_gamma*h_step
-    _x39 = _x38*sp1
-    _x40 = _x38*sp2
+    _x28 = numpy.sin(slope_dir_c)
+    _x29 = numpy.cos(slope_dir_c)
+    _x30 = 9.81*numpy.sin(slope_c)
+    _x31 = _x7**2
+    _x32 = _x23*g_r2
+    _x33 = _x32*_x7
+    _x34 = _x24*dbeta
+    _x35 = _x11*_x34
+    _x41 = g_gamma*h_step
+    _x42 = _x41*sp1
+    _x43 = _x41*sp2
     _vc0 = -_x10
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x20 + dbeta
     _s1 = _x22 + _x23
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
     _x26 = _vc0 - dbeta
     _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x20)
-    _x34 = _vn0*h_step
-    _x35 = R_p*_x34
-    _x36 = _vn1*h_step
-    _x37 = R_p*_x36*_x7
+    _x36 = dphi*(_vc0 - _x20)
+    _x37 = _vn0*h_step
+    _x38 = R_p*_x37
+    _x39 = _vn1*h_step
+    _x40 = R_p*_x39*_x7
     _phi0 = _x11*_x25*_x7 + _x27
-    _phi1 = _x25*_x28 - _x25 + _x27
-    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
-    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x25*_x31 - _x25 + _x27
+    _phi3 = -_x7*(_x11*_x36 + _x33 + _x35)
+    _phi5 = 2*_x11*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x7 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x26**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x0*_x35 + _x1*_x37 + x
-    _out[..., 1] = -_x0*_x37 + _x1*_x35 + y
-    _out[..., 2] = _x34 + beta
-    _out[..., 3] = _x36 + phi
-    _out[..., 4] = _x11*_x36 + psi
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x0*_x38 + _x1*_x40 + x
+    _out[..., 1] = -_x0*_x40 + _x1*_x38 + y
+    _out[..., 2] = _x37 + beta
+    _out[..., 3] = _x39 + phi
+    _out[..., 4] = _x11*_x39 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x39 - _phi2*_x40 + xc2
-    _out[..., 10] = -_phi1*_x39 - _phi3*_x40 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x42 - _phi3*_x43 + xc2
+    _out[..., 10] = -_phi1*_x42 - _phi4*_x43 + xc3
+    _out[..., 11] = -_phi2*_x42 - _phi5*_x43 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     f, fx, fy, fxx, fxy, fyy = fv
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = math.cos(psi)
@@ -2325,35 +2492,40 @@ def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     _x23 = dphi - g_C
     _x24 = -_x22 + g_C
     _x25 = _x24*dphi
-    _x28 = (_x7*_x7)
-    _x29 = _x23*g_r2
-    _x30 = _x29*_x7
-    _x31 = _x24*dbeta
-    _x32 = _x11*_x31
-    _x38 = g_gamma*h_step
-    _x39 = _x38*sp1
-    _x40 = _x38*sp2
+    _x28 = math.sin(slope_dir_c)
+    _x29 = math.cos(slope_dir_c)
+    _x30 = 9.81*math.sin(slope_c)
+    _x31 = (_x7*_x7)
+    _x32 = _x23*g_r2
+    _x33 = _x32*_x7
+    _x34 = _x24*dbeta
+    _x35 = _x11*_x34
+    _x41 = g_gamma*h_step
+    _x42 = _x41*sp1
+    _x43 = _x41*sp2
     _vc0 = -_x10
     _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x20 + dbeta
     _s1 = _x22 + _x23
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
     _x26 = _vc0 - dbeta
     _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x20)
-    _x34 = _vn0*h_step
-    _x35 = R_p*_x34
-    _x36 = _vn1*h_step
-    _x37 = R_p*_x36*_x7
+    _x36 = dphi*(_vc0 - _x20)
+    _x37 = _vn0*h_step
+    _x38 = R_p*_x37
+    _x39 = _vn1*h_step
+    _x40 = R_p*_x39*_x7
     _phi0 = _x11*_x25*_x7 + _x27
-    _phi1 = _x25*_x28 - _x25 + _x27
-    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
-    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x25*_x31 - _x25 + _x27
+    _phi3 = -_x7*(_x11*_x36 + _x33 + _x35)
+    _phi5 = 2*_x11*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x7 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x26*_x26))
-    return (_x0*_x35 + _x1*_x37 + x, -_x0*_x37 + _x1*_x35 + y, _x34 + beta, _x36 + phi, _x11*_x36 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x39 - _phi2*_x40 + xc2, -_phi1*_x39 - _phi3*_x40 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    return (_x0*_x38 + _x1*_x40 + x, -_x0*_x40 + _x1*_x38 + y, _x37 + beta, _x39 + phi, _x11*_x39 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x42 - _phi3*_x43 + xc2, -_phi1*_x42 - _phi4*_x43 + xc3, -_phi2*_x42 - _phi5*_x43 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic_traj(y, ref, g, pc, pp):
@@ -2372,10 +2544,10 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -2436,8 +2608,8 @@ def rhs_kinematic_traj_1(y, ref, g, pc, pp):
     x, y, beta, _, psi = _in_y
     xd, yd, dxd, dyd, _, _ = ref
     _, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = 1/R_c
     _x1 = (g_eps*g_eps)
     _x2 = math.cos(psi)
@@ -2475,18 +2647,18 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 188
+    # Total ops: 246
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2522,11 +2694,16 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = g_eps**2
     _x1 = (_x0 + 1)**(-1.0)
     _x2 = R_c**(-1.0)
@@ -2552,33 +2729,51 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     _x22 = numpy.sin(beta)
     _x23 = _x22*dphi
     _x24 = _x10*_x18
-    _x25 = R_c**2*m_c
-    _x26 = dphi**2
-    _x27 = I_c*_x11
-    _x28 = _x10*_x22
-    _x29 = _x25*_x28
-    _x30 = -I_c + _x27 + _x29
-    _x31 = dbeta*dphi
-    _x32 = 2*I_c
-    _x33 = R_p**2
-    _x34 = _x23*dbeta
+    _x25 = numpy.sin(slope_c)
+    _x26 = numpy.sin(slope_dir_c)
+    _x27 = _x26*_x5
+    _x28 = _x25*_x27
+    _x29 = 9.81*R_c*m_c
+    _x30 = numpy.cos(slope_dir_c)
+    _x31 = _x3*_x30
+    _x32 = _x25*_x31
+    _x33 = R_c**2*m_c
+    _x34 = dphi**2
+    _x35 = I_c*_x11
+    _x36 = _x10*_x22
+    _x37 = _x33*_x36
+    _x38 = -I_c + _x35 + _x37
+    _x39 = _x30*_x5
+    _x40 = _x25*_x39
+    _x41 = dbeta*dphi
+    _x42 = 2*I_c
+    _x43 = R_p**2
+    _x44 = 9.81*_x25*dP2
+    _x45 = numpy.sin(slope_dir_p)
+    _x46 = numpy.sin(slope_p)
+    _x47 = _x46*_x5
+    _x48 = numpy.cos(slope_dir_p)
+    _x49 = _x3*_x46
+    _x50 = 9.81*R_p*m_p
+    _x51 = _x23*dbeta
+    _x52 = _x26*_x3
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
     _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
-    _tc0 = _u0*(I_c + _x25) + _x26*_x30
-    _tc1 = -_u1*(-_x11*_x25 + _x27 + _x28*_x32 - _x32) - _x30*_x31 + dbeta*dphi*(I_c*_x28 + I_c - 2*_x27 - _x29)
+    _tc0 = _u0*(I_c + _x33) - _x28*_x29 - _x29*_x32 + _x34*_x38
+    _tc1 = 9.81*R_c*_x10*_x25*_x26*_x3*m_c - _u1*(-_x11*_x33 + _x35 + _x36*_x42 - _x42) - _x10*_x29*_x40 - _x38*_x41 + dbeta*dphi*(I_c*_x36 + I_c - 2*_x35 - _x37)
     _dq0 = R_p*_x20
     _dq1 = R_p*_x21
     _dq4 = _x23
-    _m00 = I_p + _x33*m_p
-    _m11 = -I_p*_x11 - 2*I_p*_x28 + 2*I_p + _x11*_x33*m_p
-    _r0 = dP1*(_u0 + _x26*_x28) + dP2*(_u0 + _x11*_x26 - _x26) - dist1 + xc0
+    _m00 = I_p + _x43*m_p
+    _m11 = -I_p*_x11 - 2*I_p*_x36 + 2*I_p + _x11*_x43*m_p
+    _r0 = -_x44*(_x27 + _x31) - _x50*(_x28 + _x32 - _x45*_x47 - _x48*_x49) + dP1*(_u0 + _x34*_x36) + dP3*(_u0 + _x11*_x34 - _x34) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    _x35 = 2*_u1
-    _r1 = _x10*dP1*(_u1*_x10 - 2*_x34) - dP2*(_u1*_x11 - _x10*_x34 + 3*_x11*_x31 + _x28*_x35 - 2*_x31 - _x35) - dist2 + xc1
+    _x53 = 2*_u1
+    _r1 = -_x10*_x44*(_x39 - _x52) - _x10*_x50*(-_x25*_x52 + _x40 + _x45*_x49 - _x47*_x48) + _x10*dP1*(_u1*_x10 - 2*_x51) - dP3*(_u1*_x11 - _x10*_x51 + 3*_x11*_x41 + _x36*_x53 - 2*_x41 - _x53) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -2607,9 +2802,9 @@ def rhs_pd_traj_1(y, ref, d, g, pc, pp, dP):
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
     _, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = (g_eps*g_eps)
     _x1 = 1/(_x0 + 1)
     _x2 = 1/R_c
@@ -2635,33 +2830,51 @@ def rhs_pd_traj_1(y, ref, d, g, pc, pp, dP):
     _x22 = math.sin(beta)
     _x23 = _x22*dphi
     _x24 = _x10*_x18
-    _x25 = (R_c*R_c)*m_c
-    _x26 = (dphi*dphi)
-    _x27 = I_c*_x11
-    _x28 = _x10*_x22
-    _x29 = _x25*_x28
-    _x30 = -I_c + _x27 + _x29
-    _x31 = dbeta*dphi
-    _x32 = 2*I_c
-    _x33 = (R_p*R_p)
-    _x34 = _x23*dbeta
+    _x25 = math.sin(slope_c)
+    _x26 = math.sin(slope_dir_c)
+    _x27 = _x26*_x5
+    _x28 = _x25*_x27
+    _x29 = 9.81*R_c*m_c
+    _x30 = math.cos(slope_dir_c)
+    _x31 = _x3*_x30
+    _x32 = _x25*_x31
+    _x33 = (R_c*R_c)*m_c
+    _x34 = (dphi*dphi)
+    _x35 = I_c*_x11
+    _x36 = _x10*_x22
+    _x37 = _x33*_x36
+    _x38 = -I_c + _x35 + _x37
+    _x39 = _x30*_x5
+    _x40 = _x25*_x39
+    _x41 = dbeta*dphi
+    _x42 = 2*I_c
+    _x43 = (R_p*R_p)
+    _x44 = 9.81*_x25*dP2
+    _x45 = math.sin(slope_dir_p)
+    _x46 = math.sin(slope_p)
+    _x47 = _x46*_x5
+    _x48 = math.cos(slope_dir_p)
+    _x49 = _x3*_x46
+    _x50 = 9.81*R_p*m_p
+    _x51 = _x23*dbeta
+    _x52 = _x26*_x3
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
     _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
-    _tc0 = _u0*(I_c + _x25) + _x26*_x30
-    _tc1 = -_u1*(-_x11*_x25 + _x27 + _x28*_x32 - _x32) - _x30*_x31 + dbeta*dphi*(I_c*_x28 + I_c - 2*_x27 - _x29)
+    _tc0 = _u0*(I_c + _x33) - _x28*_x29 - _x29*_x32 + _x34*_x38
+    _tc1 = 9.81*R_c*_x10*_x25*_x26*_x3*m_c - _u1*(-_x11*_x33 + _x35 + _x36*_x42 - _x42) - _x10*_x29*_x40 - _x38*_x41 + dbeta*dphi*(I_c*_x36 + I_c - 2*_x35 - _x37)
     _dq0 = R_p*_x20
     _dq1 = R_p*_x21
     _dq4 = _x23
-    _m00 = I_p + _x33*m_p
-    _m11 = -I_p*_x11 - 2*I_p*_x28 + 2*I_p + _x11*_x33*m_p
-    _r0 = dP1*(_u0 + _x26*_x28) + dP2*(_u0 + _x11*_x26 - _x26) - dist1 + xc0
+    _m00 = I_p + _x43*m_p
+    _m11 = -I_p*_x11 - 2*I_p*_x36 + 2*I_p + _x11*_x43*m_p
+    _r0 = -_x44*(_x27 + _x31) - _x50*(_x28 + _x32 - _x45*_x47 - _x48*_x49) + dP1*(_u0 + _x34*_x36) + dP3*(_u0 + _x11*_x34 - _x34) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    _x35 = 2*_u1
-    _r1 = _x10*dP1*(_u1*_x10 - 2*_x34) - dP2*(_u1*_x11 - _x10*_x34 + 3*_x11*_x31 + _x28*_x35 - 2*_x31 - _x35) - dist2 + xc1
+    _x53 = 2*_u1
+    _r1 = -_x10*_x44*(_x39 - _x52) - _x10*_x50*(-_x25*_x52 + _x40 + _x45*_x49 - _x47*_x48) + _x10*dP1*(_u1*_x10 - 2*_x51) - dP3*(_u1*_x11 - _x10*_x51 + 3*_x11*_x41 + _x36*_x53 - 2*_x41 - _x53) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x10/(_x11 + 1))
 
@@ -2679,24 +2892,24 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     ref : array_like, shape (..., 6)
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 219
+    # Total ops: 258
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2717,6 +2930,7 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     xd = _in_ref[..., 0]
     yd = _in_ref[..., 1]
     dxd = _in_ref[..., 2]
@@ -2737,9 +2951,13 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = g_eps**2
     _x1 = (_x0 + 1)**(-1.0)
     _x2 = R_c**(-1.0)
@@ -2764,54 +2982,64 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     _x21 = -_x19*_x3 + _x5*dbeta
     _x22 = numpy.sin(beta)
     _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x31 = _x10*_x22
-    _x40 = R_p**2
-    _x41 = _x40*m_p
-    _x42 = I_p*_x11
-    _x43 = 2*I_p
-    _x44 = _x31*_x41
-    _x45 = -I_p + _x42 + _x44
-    _x46 = dbeta*dphi
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = beta - xc0
+    _x28 = _x27*g_r1
+    _x29 = phi - xc1
+    _x30 = _x29*g_r2
+    _x33 = _x10*_x22
+    _x36 = numpy.sin(slope_dir_c)
+    _x37 = numpy.cos(slope_dir_c)
+    _x38 = 9.81*numpy.sin(slope_c)
+    _x45 = R_p**2
+    _x46 = _x45*m_p
+    _x47 = I_p*_x11
+    _x48 = 2*I_p
+    _x49 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x50 = _x49*numpy.sin(slope_dir_p)
+    _x51 = _x49*numpy.cos(slope_dir_p)
+    _x52 = _x33*_x46
+    _x53 = -I_p + _x47 + _x52
+    _x54 = dbeta*dphi
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x26 - _x14*_x26 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25)
+    _s0 = -_vc0 + _x28 + dbeta
+    _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x38*(_x3*_x37 + _x36*_x5)
+    _phi4 = _x10*_x38*(_x3*_x36 - _x37*_x5)
     _dq0 = R_p*_x20
     _dq1 = R_p*_x21
     _dq4 = _x23
-    _m00 = I_p + _x41
-    _m11 = 2*I_p + _x11*_x40*m_p - _x31*_x43 - _x42
-    _x29 = _vc1 - _x28
-    _x30 = _x29*dphi
-    _x32 = _vc0 - dbeta
-    _x33 = _dvc0 + _x32*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x34*g_r2
-    _x36 = _dvc1 + _x35
-    _x37 = _x29*dbeta
-    _x38 = _x22*_x37
-    _x39 = dphi*(_vc0 - _x26)
-    _phi0 = _x30*_x31 + _x33
-    _phi1 = _x11*_x30 - _x30 + _x33
-    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x32**2 + _x34**2)
+    _m00 = I_p + _x46
+    _m11 = 2*I_p + _x11*_x45*m_p - _x33*_x48 - _x47
+    _x31 = _vc1 - _x30
+    _x32 = _x31*dphi
+    _x34 = _vc0 - dbeta
+    _x35 = _dvc0 + _x34*g_r1
+    _x39 = _vc1 - dphi
+    _x40 = _x39*g_r2
+    _x41 = _dvc1 + _x40
+    _x42 = _x31*dbeta
+    _x43 = _x22*_x42
+    _x44 = dphi*(_vc0 - _x28)
+    _phi0 = _x32*_x33 + _x35
+    _phi2 = _x11*_x32 - _x32 + _x35
+    _phi3 = _x10*(_x10*_x41 - _x22*_x44 - _x43)
+    _phi5 = 2*_dvc1 - 2*_x10*_x22*_x41 + _x10*_x43 - _x11*_x41 - 2*_x11*_x42 - _x11*_x44 + 2*_x40 + _x42 + _x44
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x34**2 + _x39**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x45*dphi**2 - dist1
-    _r1 = _tau1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x43 - _x44) - dist2
+    _r0 = _tau0 + _x3*_x51 + _x5*_x50 - _x53*dphi**2 - dist1
+    _r1 = _tau1 + _x24*_x51 - _x25*_x50 + _x53*_x54 - _x54*(I_p*_x33 + I_p - _x11*_x48 - _x52) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -2821,29 +3049,30 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = _vc1
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = _vc1
-    _out[..., 17] = -2*_x10/(_x11 + 1)
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = _vc1
+    _out[..., 18] = -2*_x10/(_x11 + 1)
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc_traj_1(y, ref, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc_traj`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
     _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = (g_eps*g_eps)
     _x1 = 1/(_x0 + 1)
     _x2 = 1/R_c
@@ -2868,54 +3097,64 @@ def rhs_smc_traj_1(y, ref, d, g, pc, pp):
     _x21 = -_x19*_x3 + _x5*dbeta
     _x22 = math.sin(beta)
     _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x31 = _x10*_x22
-    _x40 = (R_p*R_p)
-    _x41 = _x40*m_p
-    _x42 = I_p*_x11
-    _x43 = 2*I_p
-    _x44 = _x31*_x41
-    _x45 = -I_p + _x42 + _x44
-    _x46 = dbeta*dphi
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = beta - xc0
+    _x28 = _x27*g_r1
+    _x29 = phi - xc1
+    _x30 = _x29*g_r2
+    _x33 = _x10*_x22
+    _x36 = math.sin(slope_dir_c)
+    _x37 = math.cos(slope_dir_c)
+    _x38 = 9.81*math.sin(slope_c)
+    _x45 = (R_p*R_p)
+    _x46 = _x45*m_p
+    _x47 = I_p*_x11
+    _x48 = 2*I_p
+    _x49 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x50 = _x49*math.sin(slope_dir_p)
+    _x51 = _x49*math.cos(slope_dir_p)
+    _x52 = _x33*_x46
+    _x53 = -I_p + _x47 + _x52
+    _x54 = dbeta*dphi
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x26 - _x14*_x26 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25)
+    _s0 = -_vc0 + _x28 + dbeta
+    _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x38*(_x3*_x37 + _x36*_x5)
+    _phi4 = _x10*_x38*(_x3*_x36 - _x37*_x5)
     _dq0 = R_p*_x20
     _dq1 = R_p*_x21
     _dq4 = _x23
-    _m00 = I_p + _x41
-    _m11 = 2*I_p + _x11*_x40*m_p - _x31*_x43 - _x42
-    _x29 = _vc1 - _x28
-    _x30 = _x29*dphi
-    _x32 = _vc0 - dbeta
-    _x33 = _dvc0 + _x32*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x34*g_r2
-    _x36 = _dvc1 + _x35
-    _x37 = _x29*dbeta
-    _x38 = _x22*_x37
-    _x39 = dphi*(_vc0 - _x26)
-    _phi0 = _x30*_x31 + _x33
-    _phi1 = _x11*_x30 - _x30 + _x33
-    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x32*_x32) + (_x34*_x34))
+    _m00 = I_p + _x46
+    _m11 = 2*I_p + _x11*_x45*m_p - _x33*_x48 - _x47
+    _x31 = _vc1 - _x30
+    _x32 = _x31*dphi
+    _x34 = _vc0 - dbeta
+    _x35 = _dvc0 + _x34*g_r1
+    _x39 = _vc1 - dphi
+    _x40 = _x39*g_r2
+    _x41 = _dvc1 + _x40
+    _x42 = _x31*dbeta
+    _x43 = _x22*_x42
+    _x44 = dphi*(_vc0 - _x28)
+    _phi0 = _x32*_x33 + _x35
+    _phi2 = _x11*_x32 - _x32 + _x35
+    _phi3 = _x10*(_x10*_x41 - _x22*_x44 - _x43)
+    _phi5 = 2*_dvc1 - 2*_x10*_x22*_x41 + _x10*_x43 - _x11*_x41 - 2*_x11*_x42 - _x11*_x44 + 2*_x40 + _x42 + _x44
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x34*_x34) + (_x39*_x39))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x45*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x43 - _x44) - dist2
+    _r0 = _tau0 + _x3*_x51 + _x5*_x50 - _x53*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x24*_x51 - _x25*_x50 + _x53*_x54 - _x54*(I_p*_x33 + I_p - _x11*_x48 - _x52) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x10/(_x11 + 1), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x10/(_x11 + 1), _s0, _s1)
 
 
 def smc_implicit_traj(y, ref, d, g, pc, pp, h):
@@ -2929,18 +3168,18 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     ref : array_like, shape (..., 6)
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -2948,7 +3187,7 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 198
+    # Total ops: 232
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2970,6 +3209,7 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     xd = _in_ref[..., 0]
     yd = _in_ref[..., 1]
     dxd = _in_ref[..., 2]
@@ -2988,9 +3228,13 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = g_eps**2
     _x1 = (_x0 + 1)**(-1.0)
@@ -3016,49 +3260,59 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     _x21 = -_x19*_x3 + _x5*dbeta
     _x22 = numpy.sin(beta)
     _x23 = _x15*_x22
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x31 = _x10*_x22
-    _x40 = h_step**(-1.0)
-    _x41 = R_p**2*m_p
-    _x42 = 2*I_p
-    _x43 = I_p*_x11
-    _x44 = _x31*_x41
-    _x45 = -I_p + _x43 + _x44
-    _x46 = dbeta*dphi
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = beta - xc0
+    _x28 = _x27*g_r1
+    _x29 = phi - xc1
+    _x30 = _x29*g_r2
+    _x33 = _x10*_x22
+    _x36 = numpy.sin(slope_dir_c)
+    _x37 = numpy.cos(slope_dir_c)
+    _x38 = 9.81*numpy.sin(slope_c)
+    _x45 = h_step**(-1.0)
+    _x46 = R_p**2*m_p
+    _x47 = 2*I_p
+    _x48 = I_p*_x11
+    _x49 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x50 = _x49*numpy.sin(slope_dir_p)
+    _x51 = _x49*numpy.cos(slope_dir_p)
+    _x52 = _x33*_x46
+    _x53 = -I_p + _x48 + _x52
+    _x54 = dbeta*dphi
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _A0 = _x40*(I_p + _x41)
-    _A3 = -_x40*(-_x11*_x41 + _x31*_x42 - _x42 + _x43)
-    _x29 = _vc1 - _x28
-    _x30 = _x29*dphi
-    _x32 = _vc0 - dbeta
-    _x33 = _dvc0 + _x32*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x34*g_r2
-    _x36 = _dvc1 + _x35
-    _x37 = _x29*dbeta
-    _x38 = _x22*_x37
-    _x39 = dphi*(_vc0 - _x26)
-    _phi0 = _x30*_x31 + _x33
-    _phi1 = _x11*_x30 - _x30 + _x33
-    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x32**2 + _x34**2)
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
+    _s0 = -_vc0 + _x28 + dbeta
+    _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x38*(_x3*_x37 + _x36*_x5)
+    _phi4 = _x10*_x38*(_x3*_x36 - _x37*_x5)
+    _A0 = _x45*(I_p + _x46)
+    _A3 = -_x45*(-_x11*_x46 + _x33*_x47 - _x47 + _x48)
+    _x31 = _vc1 - _x30
+    _x32 = _x31*dphi
+    _x34 = _vc0 - dbeta
+    _x35 = _dvc0 + _x34*g_r1
+    _x39 = _vc1 - dphi
+    _x40 = _x39*g_r2
+    _x41 = _dvc1 + _x40
+    _x42 = _x31*dbeta
+    _x43 = _x22*_x42
+    _x44 = dphi*(_vc0 - _x28)
+    _phi0 = _x32*_x33 + _x35
+    _phi2 = _x11*_x32 - _x32 + _x35
+    _phi3 = _x10*(_x10*_x41 - _x22*_x44 - _x43)
+    _phi5 = 2*_dvc1 - 2*_x10*_x22*_x41 + _x10*_x43 - _x11*_x41 - 2*_x11*_x42 - _x11*_x44 + 2*_x40 + _x42 + _x44
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x34**2 + _x39**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x45*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x42 - _x44) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 + _x3*_x51 + _x5*_x50 - _x53*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x24*_x51 - _x25*_x50 + _x53*_x54 - _x54*(I_p*_x33 + I_p - _x11*_x47 - _x52) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -3066,12 +3320,12 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
 def smc_implicit_traj_1(y, ref, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit_traj`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
     _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = (g_eps*g_eps)
     _x1 = 1/(_x0 + 1)
@@ -3097,45 +3351,55 @@ def smc_implicit_traj_1(y, ref, d, g, pc, pp, h):
     _x21 = -_x19*_x3 + _x5*dbeta
     _x22 = math.sin(beta)
     _x23 = _x15*_x22
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x31 = _x10*_x22
-    _x40 = 1/h_step
-    _x41 = (R_p*R_p)*m_p
-    _x42 = 2*I_p
-    _x43 = I_p*_x11
-    _x44 = _x31*_x41
-    _x45 = -I_p + _x43 + _x44
-    _x46 = dbeta*dphi
+    _x24 = _x10*_x5
+    _x25 = _x10*_x3
+    _x26 = _x10*_x18
+    _x27 = beta - xc0
+    _x28 = _x27*g_r1
+    _x29 = phi - xc1
+    _x30 = _x29*g_r2
+    _x33 = _x10*_x22
+    _x36 = math.sin(slope_dir_c)
+    _x37 = math.cos(slope_dir_c)
+    _x38 = 9.81*math.sin(slope_c)
+    _x45 = 1/h_step
+    _x46 = (R_p*R_p)*m_p
+    _x47 = 2*I_p
+    _x48 = I_p*_x11
+    _x49 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x50 = _x49*math.sin(slope_dir_p)
+    _x51 = _x49*math.cos(slope_dir_p)
+    _x52 = _x33*_x46
+    _x53 = -I_p + _x48 + _x52
+    _x54 = dbeta*dphi
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _A0 = _x40*(I_p + _x41)
-    _A3 = -_x40*(-_x11*_x41 + _x31*_x42 - _x42 + _x43)
-    _x29 = _vc1 - _x28
-    _x30 = _x29*dphi
-    _x32 = _vc0 - dbeta
-    _x33 = _dvc0 + _x32*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x34*g_r2
-    _x36 = _dvc1 + _x35
-    _x37 = _x29*dbeta
-    _x38 = _x22*_x37
-    _x39 = dphi*(_vc0 - _x26)
-    _phi0 = _x30*_x31 + _x33
-    _phi1 = _x11*_x30 - _x30 + _x33
-    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x32*_x32) + (_x34*_x34))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x45*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x42 - _x44) - dist2, _eta0)
+    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
+    _s0 = -_vc0 + _x28 + dbeta
+    _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x38*(_x3*_x37 + _x36*_x5)
+    _phi4 = _x10*_x38*(_x3*_x36 - _x37*_x5)
+    _A0 = _x45*(I_p + _x46)
+    _A3 = -_x45*(-_x11*_x46 + _x33*_x47 - _x47 + _x48)
+    _x31 = _vc1 - _x30
+    _x32 = _x31*dphi
+    _x34 = _vc0 - dbeta
+    _x35 = _dvc0 + _x34*g_r1
+    _x39 = _vc1 - dphi
+    _x40 = _x39*g_r2
+    _x41 = _dvc1 + _x40
+    _x42 = _x31*dbeta
+    _x43 = _x22*_x42
+    _x44 = dphi*(_vc0 - _x28)
+    _phi0 = _x32*_x33 + _x35
+    _phi2 = _x11*_x32 - _x32 + _x35
+    _phi3 = _x10*(_x10*_x41 - _x22*_x44 - _x43)
+    _phi5 = 2*_dvc1 - 2*_x10*_x22*_x41 + _x10*_x43 - _x11*_x41 - 2*_x11*_x42 - _x11*_x44 + 2*_x40 + _x42 + _x44
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x34*_x34) + (_x39*_x39))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 + _x3*_x51 + _x5*_x50 - _x53*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x24*_x51 - _x25*_x50 + _x53*_x54 - _x54*(I_p*_x33 + I_p - _x11*_x47 - _x52) - dist2, _eta0)
 
 
 def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
@@ -3149,18 +3413,18 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     ref : array_like, shape (..., 6)
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -3168,9 +3432,9 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 203
+    # Total ops: 225
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -3193,6 +3457,7 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     xd = _in_ref[..., 0]
     yd = _in_ref[..., 1]
     dxd = _in_ref[..., 2]
@@ -3210,6 +3475,8 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -3247,63 +3514,69 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     _x28 = _x27*g_r1
     _x29 = phi - xc1
     _x30 = _x29*g_r2
-    _x45 = g_gamma*h_step
-    _x46 = _x45*sp1
-    _x47 = _x45*sp2
+    _x35 = numpy.sin(slope_dir_c)
+    _x36 = numpy.cos(slope_dir_c)
+    _x37 = 9.81*numpy.sin(slope_c)
+    _x48 = g_gamma*h_step
+    _x49 = _x48*sp1
+    _x50 = _x48*sp2
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
     _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
     _s0 = -_vc0 + _x28 + dbeta
     _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x37*(_x3*_x36 + _x35*_x5)
+    _phi4 = _x10*_x37*(_x3*_x35 - _x36*_x5)
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
     _x31 = _vc1 - _x30
     _x32 = _x31*dphi
     _x33 = _vc0 - dbeta
     _x34 = _dvc0 + _x33*g_r1
-    _x35 = _vc1 - dphi
-    _x36 = _x35*g_r2
-    _x37 = _dvc1 + _x36
-    _x38 = _x31*dbeta
-    _x39 = _x22*_x38
-    _x40 = dphi*(_vc0 - _x28)
-    _x41 = _vn0*h_step
-    _x42 = R_p*_x41
-    _x43 = _vn1*h_step
-    _x44 = R_p*_x43
+    _x38 = _vc1 - dphi
+    _x39 = _x38*g_r2
+    _x40 = _dvc1 + _x39
+    _x41 = _x31*dbeta
+    _x42 = _x22*_x41
+    _x43 = dphi*(_vc0 - _x28)
+    _x44 = _vn0*h_step
+    _x45 = R_p*_x44
+    _x46 = _vn1*h_step
+    _x47 = R_p*_x46
     _phi0 = _x10*_x22*_x32 + _x34
-    _phi1 = _x11*_x32 - _x32 + _x34
-    _phi2 = _x10*(_x10*_x37 - _x22*_x40 - _x39)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x37 + _x10*_x39 - _x11*_x37 - 2*_x11*_x38 - _x11*_x40 + 2*_x36 + _x38 + _x40
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x33**2 + _x35**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x24*_x44 + _x3*_x42 + x
-    _out[..., 1] = -_x25*_x44 + _x42*_x5 + y
-    _out[..., 2] = _x41 + beta
-    _out[..., 3] = _x43 + phi
-    _out[..., 4] = _x22*_x43 + psi
+    _phi2 = _x11*_x32 - _x32 + _x34
+    _phi3 = _x10*(_x10*_x40 - _x22*_x43 - _x42)
+    _phi5 = 2*_dvc1 - 2*_x10*_x22*_x40 + _x10*_x42 - _x11*_x40 - 2*_x11*_x41 - _x11*_x43 + 2*_x39 + _x41 + _x43
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x33**2 + _x38**2)
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x24*_x47 + _x3*_x45 + x
+    _out[..., 1] = -_x25*_x47 + _x45*_x5 + y
+    _out[..., 2] = _x44 + beta
+    _out[..., 3] = _x46 + phi
+    _out[..., 4] = _x22*_x46 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = _vc1*h_step + xc1
-    _out[..., 9] = -_phi0*_x46 - _phi2*_x47 + xc2
-    _out[..., 10] = -_phi1*_x46 - _phi3*_x47 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x49 - _phi3*_x50 + xc2
+    _out[..., 10] = -_phi1*_x49 - _phi4*_x50 + xc3
+    _out[..., 11] = -_phi2*_x49 - _phi5*_x50 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance_traj_1(y, ref, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance_traj`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = (g_eps*g_eps)
@@ -3337,39 +3610,44 @@ def smc_advance_traj_1(y, ref, d, g, pc, pp, h, sz):
     _x28 = _x27*g_r1
     _x29 = phi - xc1
     _x30 = _x29*g_r2
-    _x45 = g_gamma*h_step
-    _x46 = _x45*sp1
-    _x47 = _x45*sp2
+    _x35 = math.sin(slope_dir_c)
+    _x36 = math.cos(slope_dir_c)
+    _x37 = 9.81*math.sin(slope_c)
+    _x48 = g_gamma*h_step
+    _x49 = _x48*sp1
+    _x50 = _x48*sp2
     _vc0 = _x1*_x9
     _vc1 = _x10*_x12*_x15
     _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
     _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
     _s0 = -_vc0 + _x28 + dbeta
     _s1 = -_vc1 + _x30 + dphi
+    _phi1 = -_x37*(_x3*_x36 + _x35*_x5)
+    _phi4 = _x10*_x37*(_x3*_x35 - _x36*_x5)
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
     _x31 = _vc1 - _x30
     _x32 = _x31*dphi
     _x33 = _vc0 - dbeta
     _x34 = _dvc0 + _x33*g_r1
-    _x35 = _vc1 - dphi
-    _x36 = _x35*g_r2
-    _x37 = _dvc1 + _x36
-    _x38 = _x31*dbeta
-    _x39 = _x22*_x38
-    _x40 = dphi*(_vc0 - _x28)
-    _x41 = _vn0*h_step
-    _x42 = R_p*_x41
-    _x43 = _vn1*h_step
-    _x44 = R_p*_x43
+    _x38 = _vc1 - dphi
+    _x39 = _x38*g_r2
+    _x40 = _dvc1 + _x39
+    _x41 = _x31*dbeta
+    _x42 = _x22*_x41
+    _x43 = dphi*(_vc0 - _x28)
+    _x44 = _vn0*h_step
+    _x45 = R_p*_x44
+    _x46 = _vn1*h_step
+    _x47 = R_p*_x46
     _phi0 = _x10*_x22*_x32 + _x34
-    _phi1 = _x11*_x32 - _x32 + _x34
-    _phi2 = _x10*(_x10*_x37 - _x22*_x40 - _x39)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x37 + _x10*_x39 - _x11*_x37 - 2*_x11*_x38 - _x11*_x40 + 2*_x36 + _x38 + _x40
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x33*_x33) + (_x35*_x35))
-    return (_x24*_x44 + _x3*_x42 + x, -_x25*_x44 + _x42*_x5 + y, _x41 + beta, _x43 + phi, _x22*_x43 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x46 - _phi2*_x47 + xc2, -_phi1*_x46 - _phi3*_x47 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _phi2 = _x11*_x32 - _x32 + _x34
+    _phi3 = _x10*(_x10*_x40 - _x22*_x43 - _x42)
+    _phi5 = 2*_dvc1 - 2*_x10*_x22*_x40 + _x10*_x42 - _x11*_x40 - 2*_x11*_x41 - _x11*_x43 + 2*_x39 + _x41 + _x43
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
+    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x33*_x33) + (_x38*_x38))
+    return (_x24*_x47 + _x3*_x45 + x, -_x25*_x47 + _x45*_x5 + y, _x44 + beta, _x46 + phi, _x22*_x46 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x49 - _phi3*_x50 + xc2, -_phi1*_x49 - _phi4*_x50 + xc3, -_phi2*_x49 - _phi5*_x50 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__circle(y, g, pc, pp):
@@ -3383,10 +3661,10 @@ def rhs_kinematic__circle(y, g, pc, pp):
         [x, y, beta, phi, psi]; state
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -3440,8 +3718,8 @@ def rhs_kinematic__circle_1(y, g, pc, pp):
     _in_y = y
     x, y, beta, _, psi = _in_y
     g_C, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x3 = g_C*math.cos(beta)
@@ -3470,18 +3748,18 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 182
+    # Total ops: 240
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3511,11 +3789,16 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x3 = g_eps**2
@@ -3526,27 +3809,45 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     _x14 = _x0*dbeta + _x1*_x13
     _x15 = -_x0*_x13 + _x1*dbeta
     _x17 = _x12*dphi
-    _x21 = R_c**2*m_c
-    _x22 = dphi**2
-    _x23 = _x8**2
-    _x24 = I_c*_x23
-    _x25 = _x12*_x8
-    _x26 = _x21*_x25
-    _x27 = -I_c + _x24 + _x26
-    _x28 = dbeta*dphi
-    _x29 = 2*I_c
-    _x30 = R_p**2
-    _x31 = _x17*dbeta
+    _x21 = numpy.sin(slope_c)
+    _x22 = numpy.sin(slope_dir_c)
+    _x23 = _x1*_x22
+    _x24 = _x21*_x23
+    _x25 = 9.81*R_c*m_c
+    _x26 = numpy.cos(slope_dir_c)
+    _x27 = _x0*_x26
+    _x28 = _x21*_x27
+    _x29 = R_c**2*m_c
+    _x30 = dphi**2
+    _x31 = _x8**2
+    _x32 = I_c*_x31
+    _x33 = _x12*_x8
+    _x34 = _x29*_x33
+    _x35 = -I_c + _x32 + _x34
+    _x36 = _x1*_x26
+    _x37 = _x21*_x36
+    _x38 = dbeta*dphi
+    _x39 = 2*I_c
+    _x40 = R_p**2
+    _x41 = 9.81*_x21*dP2
+    _x42 = numpy.sin(slope_dir_p)
+    _x43 = numpy.sin(slope_p)
+    _x44 = _x1*_x43
+    _x45 = numpy.cos(slope_dir_p)
+    _x46 = _x0*_x43
+    _x47 = 9.81*R_p*m_p
+    _x48 = _x17*dbeta
+    _x49 = _x0*_x22
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
     _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
+    _tc1 = 9.81*R_c*_x0*_x21*_x22*_x8*m_c - _u1*(-_x29*_x31 + _x32 + _x33*_x39 - _x39) - _x25*_x37*_x8 - _x35*_x38 + dbeta*dphi*(I_c*_x33 + I_c - 2*_x32 - _x34)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = I_p + _x30*m_p
-    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
+    _m00 = I_p + _x40*m_p
+    _m11 = -I_p*_x31 - 2*I_p*_x33 + 2*I_p + _x31*_x40*m_p
     _x2 = _x0*fx + _x1*fy
     _x4 = fx**2 + fy**2
     _x5 = _x2**2
@@ -3558,13 +3859,13 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     _x18 = _x1*_x2
     _x19 = _x0*_x2
     _x20 = 2*_x11
-    _x32 = 2*_u1
+    _x50 = 2*_u1
     _vc0 = -_x11
     _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x21) + _x22*_x27
-    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
+    _tc0 = _u0*(I_c + _x29) - _x24*_x25 - _x25*_x28 + _x30*_x35
+    _r0 = -_x41*(_x23 + _x27) - _x47*(_x24 + _x28 - _x42*_x44 - _x45*_x46) + dP1*(_u0 + _x30*_x33) + dP3*(_u0 + _x30*_x31 - _x30) - dist1 + xc0
+    _r1 = -_x41*_x8*(_x36 - _x49) - _x47*_x8*(-_x21*_x49 + _x37 + _x42*_x46 - _x44*_x45) + _x8*dP1*(_u1*_x8 - 2*_x48) - dP3*(_u1*_x31 + 3*_x31*_x38 + _x33*_x50 - 2*_x38 - _x48*_x8 - _x50) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
@@ -3593,9 +3894,9 @@ def rhs_pd__circle_1(y, d, g, pc, pp, dP):
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x3 = (g_eps*g_eps)
@@ -3606,27 +3907,45 @@ def rhs_pd__circle_1(y, d, g, pc, pp, dP):
     _x14 = _x0*dbeta + _x1*_x13
     _x15 = -_x0*_x13 + _x1*dbeta
     _x17 = _x12*dphi
-    _x21 = (R_c*R_c)*m_c
-    _x22 = (dphi*dphi)
-    _x23 = (_x8*_x8)
-    _x24 = I_c*_x23
-    _x25 = _x12*_x8
-    _x26 = _x21*_x25
-    _x27 = -I_c + _x24 + _x26
-    _x28 = dbeta*dphi
-    _x29 = 2*I_c
-    _x30 = (R_p*R_p)
-    _x31 = _x17*dbeta
+    _x21 = math.sin(slope_c)
+    _x22 = math.sin(slope_dir_c)
+    _x23 = _x1*_x22
+    _x24 = _x21*_x23
+    _x25 = 9.81*R_c*m_c
+    _x26 = math.cos(slope_dir_c)
+    _x27 = _x0*_x26
+    _x28 = _x21*_x27
+    _x29 = (R_c*R_c)*m_c
+    _x30 = (dphi*dphi)
+    _x31 = (_x8*_x8)
+    _x32 = I_c*_x31
+    _x33 = _x12*_x8
+    _x34 = _x29*_x33
+    _x35 = -I_c + _x32 + _x34
+    _x36 = _x1*_x26
+    _x37 = _x21*_x36
+    _x38 = dbeta*dphi
+    _x39 = 2*I_c
+    _x40 = (R_p*R_p)
+    _x41 = 9.81*_x21*dP2
+    _x42 = math.sin(slope_dir_p)
+    _x43 = math.sin(slope_p)
+    _x44 = _x1*_x43
+    _x45 = math.cos(slope_dir_p)
+    _x46 = _x0*_x43
+    _x47 = 9.81*R_p*m_p
+    _x48 = _x17*dbeta
+    _x49 = _x0*_x22
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
     _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
+    _tc1 = 9.81*R_c*_x0*_x21*_x22*_x8*m_c - _u1*(-_x29*_x31 + _x32 + _x33*_x39 - _x39) - _x25*_x37*_x8 - _x35*_x38 + dbeta*dphi*(I_c*_x33 + I_c - 2*_x32 - _x34)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = I_p + _x30*m_p
-    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
+    _m00 = I_p + _x40*m_p
+    _m11 = -I_p*_x31 - 2*I_p*_x33 + 2*I_p + _x31*_x40*m_p
     _x2 = _x0*fx + _x1*fy
     _x4 = (fx*fx) + (fy*fy)
     _x5 = (_x2*_x2)
@@ -3638,13 +3957,13 @@ def rhs_pd__circle_1(y, d, g, pc, pp, dP):
     _x18 = _x1*_x2
     _x19 = _x0*_x2
     _x20 = 2*_x11
-    _x32 = 2*_u1
+    _x50 = 2*_u1
     _vc0 = -_x11
     _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x21) + _x22*_x27
-    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
+    _tc0 = _u0*(I_c + _x29) - _x24*_x25 - _x25*_x28 + _x30*_x35
+    _r0 = -_x41*(_x23 + _x27) - _x47*(_x24 + _x28 - _x42*_x44 - _x45*_x46) + dP1*(_u0 + _x30*_x33) + dP3*(_u0 + _x30*_x31 - _x30) - dist1 + xc0
+    _r1 = -_x41*_x8*(_x36 - _x49) - _x47*_x8*(-_x21*_x49 + _x37 + _x42*_x46 - _x44*_x45) + _x8*dP1*(_u1*_x8 - 2*_x48) - dP3*(_u1*_x31 + 3*_x31*_x38 + _x33*_x50 - 2*_x38 - _x48*_x8 - _x50) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
@@ -3657,22 +3976,22 @@ def rhs_smc__circle(y, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 209
+    # Total ops: 250
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3692,6 +4011,7 @@ def rhs_smc__circle(y, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -3707,9 +4027,13 @@ def rhs_smc__circle(y, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x3 = g_eps**2
@@ -3728,27 +4052,35 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _x26 = -_x24 + g_C
     _x27 = _x26*dphi
     _x28 = _x12*_x8
-    _x31 = _x8**2
-    _x32 = _x25*g_r2
-    _x33 = _x32*_x8
-    _x34 = _x26*dbeta
-    _x35 = _x12*_x34
-    _x37 = R_p**2
-    _x38 = _x37*m_p
-    _x39 = I_p*_x31
-    _x40 = 2*I_p
-    _x41 = _x28*_x38
-    _x42 = -I_p + _x39 + _x41
-    _x43 = dbeta*dphi
+    _x31 = numpy.sin(slope_dir_c)
+    _x32 = numpy.cos(slope_dir_c)
+    _x33 = 9.81*numpy.sin(slope_c)
+    _x34 = _x8**2
+    _x35 = _x25*g_r2
+    _x36 = _x35*_x8
+    _x37 = _x26*dbeta
+    _x38 = _x12*_x37
+    _x40 = R_p**2
+    _x41 = _x40*m_p
+    _x42 = I_p*_x34
+    _x43 = 2*I_p
+    _x44 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x45 = _x44*numpy.sin(slope_dir_p)
+    _x46 = _x44*numpy.cos(slope_dir_p)
+    _x47 = _x28*_x41
+    _x48 = -I_p + _x42 + _x47
+    _x49 = dbeta*dphi
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x24 + _x25
+    _phi1 = -_x33*(_x0*_x32 + _x1*_x31)
+    _phi4 = _x33*_x8*(_x0*_x31 - _x1*_x32)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = I_p + _x38
-    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
+    _m00 = I_p + _x41
+    _m11 = 2*I_p - _x28*_x43 + _x34*_x40*m_p - _x42
     _x2 = _x0*fx + _x1*fy
     _x4 = fx**2 + fy**2
     _x5 = _x2**2
@@ -3765,21 +4097,21 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _s0 = -_vc0 + _x22 + dbeta
     _x29 = _vc0 - dbeta
     _x30 = _dvc0 + _x29*g_r1
-    _x36 = dphi*(_vc0 - _x22)
+    _x39 = dphi*(_vc0 - _x22)
     _phi0 = _x27*_x28 + _x30
-    _phi1 = _x27*_x31 - _x27 + _x30
-    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
-    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27*_x34 - _x27 + _x30
+    _phi3 = -_x8*(_x12*_x39 + _x36 + _x38)
+    _phi5 = 2*_x12*_x36 + _x34*_x35 - 2*_x34*_x37 - _x34*_x39 - 2*_x35 + _x37 + _x38*_x8 + _x39
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x29**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x42*dphi**2 - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _r0 = _tau0 + _x0*_x46 + _x1*_x45 - _x48*dphi**2 - dist1
+    _r1 = _tau1 - _x0*_x45*_x8 + _x1*_x46*_x8 + _x48*_x49 - _x49*(I_p*_x28 + I_p - _x34*_x43 - _x47) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -3789,28 +4121,29 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = g_C
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x2/numpy.sqrt(_x4)
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = g_C
+    _out[..., 18] = _x2/numpy.sqrt(_x4)
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc__circle_1(y, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc__circle`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x3 = (g_eps*g_eps)
@@ -3829,27 +4162,35 @@ def rhs_smc__circle_1(y, d, g, pc, pp):
     _x26 = -_x24 + g_C
     _x27 = _x26*dphi
     _x28 = _x12*_x8
-    _x31 = (_x8*_x8)
-    _x32 = _x25*g_r2
-    _x33 = _x32*_x8
-    _x34 = _x26*dbeta
-    _x35 = _x12*_x34
-    _x37 = (R_p*R_p)
-    _x38 = _x37*m_p
-    _x39 = I_p*_x31
-    _x40 = 2*I_p
-    _x41 = _x28*_x38
-    _x42 = -I_p + _x39 + _x41
-    _x43 = dbeta*dphi
+    _x31 = math.sin(slope_dir_c)
+    _x32 = math.cos(slope_dir_c)
+    _x33 = 9.81*math.sin(slope_c)
+    _x34 = (_x8*_x8)
+    _x35 = _x25*g_r2
+    _x36 = _x35*_x8
+    _x37 = _x26*dbeta
+    _x38 = _x12*_x37
+    _x40 = (R_p*R_p)
+    _x41 = _x40*m_p
+    _x42 = I_p*_x34
+    _x43 = 2*I_p
+    _x44 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x45 = _x44*math.sin(slope_dir_p)
+    _x46 = _x44*math.cos(slope_dir_p)
+    _x47 = _x28*_x41
+    _x48 = -I_p + _x42 + _x47
+    _x49 = dbeta*dphi
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x24 + _x25
+    _phi1 = -_x33*(_x0*_x32 + _x1*_x31)
+    _phi4 = _x33*_x8*(_x0*_x31 - _x1*_x32)
     _dq0 = R_p*_x14
     _dq1 = R_p*_x15
     _dq4 = _x17
-    _m00 = I_p + _x38
-    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
+    _m00 = I_p + _x41
+    _m11 = 2*I_p - _x28*_x43 + _x34*_x40*m_p - _x42
     _x2 = _x0*fx + _x1*fy
     _x4 = (fx*fx) + (fy*fy)
     _x5 = (_x2*_x2)
@@ -3866,21 +4207,21 @@ def rhs_smc__circle_1(y, d, g, pc, pp):
     _s0 = -_vc0 + _x22 + dbeta
     _x29 = _vc0 - dbeta
     _x30 = _dvc0 + _x29*g_r1
-    _x36 = dphi*(_vc0 - _x22)
+    _x39 = dphi*(_vc0 - _x22)
     _phi0 = _x27*_x28 + _x30
-    _phi1 = _x27*_x31 - _x27 + _x30
-    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
-    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x27*_x34 - _x27 + _x30
+    _phi3 = -_x8*(_x12*_x39 + _x36 + _x38)
+    _phi5 = 2*_x12*_x36 + _x34*_x35 - 2*_x34*_x37 - _x34*_x39 - 2*_x35 + _x37 + _x38*_x8 + _x39
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x29*_x29))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x42*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _r0 = _tau0 + _x0*_x46 + _x1*_x45 - _x48*(dphi*dphi) - dist1
+    _r1 = _tau1 - _x0*_x45*_x8 + _x1*_x46*_x8 + _x48*_x49 - _x49*(I_p*_x28 + I_p - _x34*_x43 - _x47) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
 
 
 def smc_implicit__circle(y, d, g, pc, pp, h):
@@ -3890,16 +4231,16 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -3907,7 +4248,7 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 190
+    # Total ops: 226
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3928,6 +4269,7 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -3941,9 +4283,13 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
@@ -3962,24 +4308,32 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     _x24 = -_x22 + g_C
     _x25 = _x24*dphi
     _x26 = _x11*_x7
-    _x29 = _x7**2
-    _x30 = _x23*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x24*dbeta
-    _x33 = _x11*_x32
-    _x35 = h_step**(-1.0)
-    _x36 = R_p**2*m_p
-    _x37 = 2*I_p
-    _x38 = I_p*_x29
-    _x39 = _x26*_x36
-    _x40 = -I_p + _x38 + _x39
-    _x41 = dbeta*dphi
+    _x29 = numpy.sin(slope_dir_c)
+    _x30 = numpy.cos(slope_dir_c)
+    _x31 = 9.81*numpy.sin(slope_c)
+    _x32 = _x7**2
+    _x33 = _x23*g_r2
+    _x34 = _x33*_x7
+    _x35 = _x24*dbeta
+    _x36 = _x11*_x35
+    _x38 = h_step**(-1.0)
+    _x39 = R_p**2*m_p
+    _x40 = 2*I_p
+    _x41 = I_p*_x32
+    _x42 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x43 = _x42*numpy.sin(slope_dir_p)
+    _x44 = _x42*numpy.cos(slope_dir_p)
+    _x45 = _x26*_x39
+    _x46 = -I_p + _x41 + _x45
+    _x47 = dbeta*dphi
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x22 + _x23
-    _A0 = _x35*(I_p + _x36)
-    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
+    _phi1 = -_x31*(_x0*_x30 + _x1*_x29)
+    _phi4 = _x31*_x7*(_x0*_x29 - _x1*_x30)
+    _A0 = _x38*(I_p + _x39)
+    _A3 = -_x38*(_x26*_x40 - _x32*_x39 - _x40 + _x41)
     _x2 = _x0*fx + _x1*fy
     _x4 = _x2**2
     _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
@@ -3995,19 +4349,19 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x20 + dbeta
     _x27 = _vc0 - dbeta
     _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x20)
+    _x37 = dphi*(_vc0 - _x20)
     _phi0 = _x25*_x26 + _x28
-    _phi1 = _x25*_x29 - _x25 + _x28
-    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
-    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x25*_x32 - _x25 + _x28
+    _phi3 = -_x7*(_x11*_x37 + _x34 + _x36)
+    _phi5 = 2*_x11*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x36*_x7 + _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x27**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x40*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 + _x0*_x44 + _x1*_x43 - _x46*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 - _x0*_x43*_x7 + _x1*_x44*_x7 + _x46*_x47 - _x47*(I_p*_x26 + I_p - _x32*_x40 - _x45) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -4015,11 +4369,11 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
 def smc_implicit__circle_1(y, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit__circle`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
@@ -4038,24 +4392,32 @@ def smc_implicit__circle_1(y, d, g, pc, pp, h):
     _x24 = -_x22 + g_C
     _x25 = _x24*dphi
     _x26 = _x11*_x7
-    _x29 = (_x7*_x7)
-    _x30 = _x23*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x24*dbeta
-    _x33 = _x11*_x32
-    _x35 = 1/h_step
-    _x36 = (R_p*R_p)*m_p
-    _x37 = 2*I_p
-    _x38 = I_p*_x29
-    _x39 = _x26*_x36
-    _x40 = -I_p + _x38 + _x39
-    _x41 = dbeta*dphi
+    _x29 = math.sin(slope_dir_c)
+    _x30 = math.cos(slope_dir_c)
+    _x31 = 9.81*math.sin(slope_c)
+    _x32 = (_x7*_x7)
+    _x33 = _x23*g_r2
+    _x34 = _x33*_x7
+    _x35 = _x24*dbeta
+    _x36 = _x11*_x35
+    _x38 = 1/h_step
+    _x39 = (R_p*R_p)*m_p
+    _x40 = 2*I_p
+    _x41 = I_p*_x32
+    _x42 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x43 = _x42*math.sin(slope_dir_p)
+    _x44 = _x42*math.cos(slope_dir_p)
+    _x45 = _x26*_x39
+    _x46 = -I_p + _x41 + _x45
+    _x47 = dbeta*dphi
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x22 + _x23
-    _A0 = _x35*(I_p + _x36)
-    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
+    _phi1 = -_x31*(_x0*_x30 + _x1*_x29)
+    _phi4 = _x31*_x7*(_x0*_x29 - _x1*_x30)
+    _A0 = _x38*(I_p + _x39)
+    _A3 = -_x38*(_x26*_x40 - _x32*_x39 - _x40 + _x41)
     _x2 = _x0*fx + _x1*fy
     _x4 = (_x2*_x2)
     _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
@@ -4071,15 +4433,15 @@ def smc_implicit__circle_1(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x20 + dbeta
     _x27 = _vc0 - dbeta
     _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x20)
+    _x37 = dphi*(_vc0 - _x20)
     _phi0 = _x25*_x26 + _x28
-    _phi1 = _x25*_x29 - _x25 + _x28
-    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
-    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x25*_x32 - _x25 + _x28
+    _phi3 = -_x7*(_x11*_x37 + _x34 + _x36)
+    _phi5 = 2*_x11*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x36*_x7 + _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x27*_x27))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x40*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2, _eta0)
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 + _x0*_x44 + _x1*_x43 - _x46*(dphi*dphi) - dist1, _A3*_s1 + _fP1 - _x0*_x43*_x7 + _x1*_x44*_x7 + _x46*_x47 - _x47*(I_p*_x26 + I_p - _x32*_x40 - _x45) - dist2, _eta0)
 
 
 def smc_advance__circle(y, d, g, pc, pp, h, sz):
@@ -4089,16 +4451,16 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -4106,9 +4468,9 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 196
+    # Total ops: 218
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4130,6 +4492,7 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
@@ -4142,6 +4505,8 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -4164,18 +4529,23 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     _x23 = dphi - g_C
     _x24 = -_x22 + g_C
     _x25 = _x24*dphi
-    _x28 = _x7**2
-    _x29 = _x23*g_r2
-    _x30 = _x29*_x7
-    _x31 = _x24*dbeta
-    _x32 = _x11*_x31
-    _x38 = g_gamma*h_step
-    _x39 = _x38*sp1
-    _x40 = _x38*sp2
+    _x28 = numpy.sin(slope_dir_c)
+    _x29 = numpy.cos(slope_dir_c)
+    _x30 = 9.81*numpy.sin(slope_c)
+    _x31 = _x7**2
+    _x32 = _x23*g_r2
+    _x33 = _x32*_x7
+    _x34 = _x24*dbeta
+    _x35 = _x11*_x34
+    _x41 = g_gamma*h_step
+    _x42 = _x41*sp1
+    _x43 = _x41*sp2
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x22 + _x23
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
     _vn1 = -_s1 + dphi + sp2
     _x2 = _x0*fx + _x1*fy
     _x4 = _x2**2
@@ -4187,48 +4557,49 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     _x16 = _x1*_x2
     _x17 = _x0*_x2
     _x18 = 2*_x10
-    _x36 = _vn1*h_step
-    _x37 = R_p*_x36*_x7
+    _x39 = _vn1*h_step
+    _x40 = R_p*_x39*_x7
     _vc0 = -_x10
     _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x20 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x26 = _vc0 - dbeta
     _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x20)
-    _x34 = _vn0*h_step
-    _x35 = R_p*_x34
+    _x36 = dphi*(_vc0 - _x20)
+    _x37 = _vn0*h_step
+    _x38 = R_p*_x37
     _phi0 = _x11*_x25*_x7 + _x27
-    _phi1 = _x25*_x28 - _x25 + _x27
-    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
-    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x25*_x31 - _x25 + _x27
+    _phi3 = -_x7*(_x11*_x36 + _x33 + _x35)
+    _phi5 = 2*_x11*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x7 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x26**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x0*_x35 + _x1*_x37 + x
-    _out[..., 1] = -_x0*_x37 + _x1*_x35 + y
-    _out[..., 2] = _x34 + beta
-    _out[..., 3] = _x36 + phi
-    _out[..., 4] = _x11*_x36 + psi
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x0*_x38 + _x1*_x40 + x
+    _out[..., 1] = -_x0*_x40 + _x1*_x38 + y
+    _out[..., 2] = _x37 + beta
+    _out[..., 3] = _x39 + phi
+    _out[..., 4] = _x11*_x39 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x39 - _phi2*_x40 + xc2
-    _out[..., 10] = -_phi1*_x39 - _phi3*_x40 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x42 - _phi3*_x43 + xc2
+    _out[..., 10] = -_phi1*_x42 - _phi4*_x43 + xc3
+    _out[..., 11] = -_phi2*_x42 - _phi5*_x43 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance__circle_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__circle`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = math.cos(psi)
@@ -4247,18 +4618,23 @@ def smc_advance__circle_1(y, d, g, pc, pp, h, sz):
     _x23 = dphi - g_C
     _x24 = -_x22 + g_C
     _x25 = _x24*dphi
-    _x28 = (_x7*_x7)
-    _x29 = _x23*g_r2
-    _x30 = _x29*_x7
-    _x31 = _x24*dbeta
-    _x32 = _x11*_x31
-    _x38 = g_gamma*h_step
-    _x39 = _x38*sp1
-    _x40 = _x38*sp2
+    _x28 = math.sin(slope_dir_c)
+    _x29 = math.cos(slope_dir_c)
+    _x30 = 9.81*math.sin(slope_c)
+    _x31 = (_x7*_x7)
+    _x32 = _x23*g_r2
+    _x33 = _x32*_x7
+    _x34 = _x24*dbeta
+    _x35 = _x11*_x34
+    _x41 = g_gamma*h_step
+    _x42 = _x41*sp1
+    _x43 = _x41*sp2
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
     _s1 = _x22 + _x23
+    _phi1 = -_x30*(_x0*_x29 + _x1*_x28)
+    _phi4 = _x30*_x7*(_x0*_x28 - _x1*_x29)
     _vn1 = -_s1 + dphi + sp2
     _x2 = _x0*fx + _x1*fy
     _x4 = (_x2*_x2)
@@ -4270,25 +4646,25 @@ def smc_advance__circle_1(y, d, g, pc, pp, h, sz):
     _x16 = _x1*_x2
     _x17 = _x0*_x2
     _x18 = 2*_x10
-    _x36 = _vn1*h_step
-    _x37 = R_p*_x36*_x7
+    _x39 = _vn1*h_step
+    _x40 = R_p*_x39*_x7
     _vc0 = -_x10
     _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
     _s0 = -_vc0 + _x20 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x26 = _vc0 - dbeta
     _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x20)
-    _x34 = _vn0*h_step
-    _x35 = R_p*_x34
+    _x36 = dphi*(_vc0 - _x20)
+    _x37 = _vn0*h_step
+    _x38 = R_p*_x37
     _phi0 = _x11*_x25*_x7 + _x27
-    _phi1 = _x25*_x28 - _x25 + _x27
-    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
-    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x25*_x31 - _x25 + _x27
+    _phi3 = -_x7*(_x11*_x36 + _x33 + _x35)
+    _phi5 = 2*_x11*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x7 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x26*_x26))
-    return (_x0*_x35 + _x1*_x37 + x, -_x0*_x37 + _x1*_x35 + y, _x34 + beta, _x36 + phi, _x11*_x36 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x39 - _phi2*_x40 + xc2, -_phi1*_x39 - _phi3*_x40 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    return (_x0*_x38 + _x1*_x40 + x, -_x0*_x40 + _x1*_x38 + y, _x37 + beta, _x39 + phi, _x11*_x39 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x42 - _phi3*_x43 + xc2, -_phi1*_x42 - _phi4*_x43 + xc3, -_phi2*_x42 - _phi5*_x43 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__line(y, g, pc, pp):
@@ -4302,10 +4678,10 @@ def rhs_kinematic__line(y, g, pc, pp):
         [x, y, beta, phi, psi]; state
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -4356,8 +4732,8 @@ def rhs_kinematic__line_1(y, g, pc, pp):
     _in_y = y
     x, y, beta, _, psi = _in_y
     g_C, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = math.sin(psi)
     _x1 = math.cos(psi)
     _x2 = (1/2)*_x0 - _x1
@@ -4383,18 +4759,18 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 166
+    # Total ops: 224
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4424,11 +4800,16 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = R_c**(-1.0)
     _x1 = numpy.sin(psi)
     _x2 = numpy.cos(psi)
@@ -4449,34 +4830,52 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     _x18 = _x6**2
     _x19 = (_x18 + _x4)**(-1.0)
     _x21 = _x14*dphi
-    _x22 = R_c**2*m_c
-    _x23 = dphi**2
-    _x24 = _x11**2
-    _x25 = I_c*_x24
-    _x26 = _x11*_x14
-    _x27 = _x22*_x26
-    _x28 = -I_c + _x25 + _x27
-    _x29 = dbeta*dphi
-    _x30 = 2*I_c
-    _x31 = R_p**2
-    _x32 = _x21*dbeta
+    _x22 = numpy.sin(slope_c)
+    _x23 = numpy.sin(slope_dir_c)
+    _x24 = _x1*_x23
+    _x25 = _x22*_x24
+    _x26 = 9.81*R_c*m_c
+    _x27 = numpy.cos(slope_dir_c)
+    _x28 = _x2*_x27
+    _x29 = _x22*_x28
+    _x30 = R_c**2*m_c
+    _x31 = dphi**2
+    _x32 = _x11**2
+    _x33 = I_c*_x32
+    _x34 = _x11*_x14
+    _x35 = _x30*_x34
+    _x36 = -I_c + _x33 + _x35
+    _x37 = _x1*_x27
+    _x38 = _x22*_x37
+    _x39 = dbeta*dphi
+    _x40 = 2*I_c
+    _x41 = R_p**2
+    _x42 = 9.81*_x22*dP2
+    _x43 = numpy.sin(slope_dir_p)
+    _x44 = numpy.sin(slope_p)
+    _x45 = _x1*_x44
+    _x46 = numpy.cos(slope_dir_p)
+    _x47 = _x2*_x44
+    _x48 = 9.81*R_p*m_p
+    _x49 = _x21*dbeta
+    _x50 = _x2*_x23
     f = x - 1/2*y - 3
     _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x22*_x24 + _x25 + _x26*_x30 - _x30) - _x28*_x29 + dbeta*dphi*(I_c*_x26 + I_c - 2*_x25 - _x27)
+    _tc1 = 9.81*R_c*_x11*_x2*_x22*_x23*m_c - _u1*(-_x30*_x32 + _x33 + _x34*_x40 - _x40) - _x11*_x26*_x38 - _x36*_x39 + dbeta*dphi*(I_c*_x34 + I_c - 2*_x33 - _x35)
     _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
     _dq1 = R_p*(_x15 - _x17)
     _dq4 = _x21
-    _m00 = I_p + _x31*m_p
-    _m11 = -I_p*_x24 - 2*I_p*_x26 + 2*I_p + _x24*_x31*m_p
+    _m00 = I_p + _x41*m_p
+    _m11 = -I_p*_x32 - 2*I_p*_x34 + 2*I_p + _x32*_x41*m_p
     _x8 = f*g_k
     _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _x33 = 2*_u1
+    _x51 = 2*_u1
     _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
     _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x22) + _x23*_x28
-    _r0 = dP1*(_u0 + _x23*_x26) + dP2*(_u0 + _x23*_x24 - _x23) - dist1 + xc0
-    _r1 = _x11*dP1*(_u1*_x11 - 2*_x32) - dP2*(_u1*_x24 - _x11*_x32 + 3*_x24*_x29 + _x26*_x33 - 2*_x29 - _x33) - dist2 + xc1
+    _tc0 = _u0*(I_c + _x30) - _x25*_x26 - _x26*_x29 + _x31*_x36
+    _r0 = -_x42*(_x24 + _x28) - _x48*(_x25 + _x29 - _x43*_x45 - _x46*_x47) + dP1*(_u0 + _x31*_x34) + dP3*(_u0 + _x31*_x32 - _x31) - dist1 + xc0
+    _r1 = -_x11*_x42*(_x37 - _x50) - _x11*_x48*(-_x22*_x50 + _x38 + _x43*_x47 - _x45*_x46) + _x11*dP1*(_u1*_x11 - 2*_x49) - dP3*(_u1*_x32 - _x11*_x49 + 3*_x32*_x39 + _x34*_x51 - 2*_x39 - _x51) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
@@ -4505,9 +4904,9 @@ def rhs_pd__line_1(y, d, g, pc, pp, dP):
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = 1/R_c
     _x1 = math.sin(psi)
     _x2 = math.cos(psi)
@@ -4528,34 +4927,52 @@ def rhs_pd__line_1(y, d, g, pc, pp, dP):
     _x18 = (_x6*_x6)
     _x19 = 1/(_x18 + _x4)
     _x21 = _x14*dphi
-    _x22 = (R_c*R_c)*m_c
-    _x23 = (dphi*dphi)
-    _x24 = (_x11*_x11)
-    _x25 = I_c*_x24
-    _x26 = _x11*_x14
-    _x27 = _x22*_x26
-    _x28 = -I_c + _x25 + _x27
-    _x29 = dbeta*dphi
-    _x30 = 2*I_c
-    _x31 = (R_p*R_p)
-    _x32 = _x21*dbeta
+    _x22 = math.sin(slope_c)
+    _x23 = math.sin(slope_dir_c)
+    _x24 = _x1*_x23
+    _x25 = _x22*_x24
+    _x26 = 9.81*R_c*m_c
+    _x27 = math.cos(slope_dir_c)
+    _x28 = _x2*_x27
+    _x29 = _x22*_x28
+    _x30 = (R_c*R_c)*m_c
+    _x31 = (dphi*dphi)
+    _x32 = (_x11*_x11)
+    _x33 = I_c*_x32
+    _x34 = _x11*_x14
+    _x35 = _x30*_x34
+    _x36 = -I_c + _x33 + _x35
+    _x37 = _x1*_x27
+    _x38 = _x22*_x37
+    _x39 = dbeta*dphi
+    _x40 = 2*I_c
+    _x41 = (R_p*R_p)
+    _x42 = 9.81*_x22*dP2
+    _x43 = math.sin(slope_dir_p)
+    _x44 = math.sin(slope_p)
+    _x45 = _x1*_x44
+    _x46 = math.cos(slope_dir_p)
+    _x47 = _x2*_x44
+    _x48 = 9.81*R_p*m_p
+    _x49 = _x21*dbeta
+    _x50 = _x2*_x23
     f = x - 1/2*y - 3
     _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x22*_x24 + _x25 + _x26*_x30 - _x30) - _x28*_x29 + dbeta*dphi*(I_c*_x26 + I_c - 2*_x25 - _x27)
+    _tc1 = 9.81*R_c*_x11*_x2*_x22*_x23*m_c - _u1*(-_x30*_x32 + _x33 + _x34*_x40 - _x40) - _x11*_x26*_x38 - _x36*_x39 + dbeta*dphi*(I_c*_x34 + I_c - 2*_x33 - _x35)
     _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
     _dq1 = R_p*(_x15 - _x17)
     _dq4 = _x21
-    _m00 = I_p + _x31*m_p
-    _m11 = -I_p*_x24 - 2*I_p*_x26 + 2*I_p + _x24*_x31*m_p
+    _m00 = I_p + _x41*m_p
+    _m11 = -I_p*_x32 - 2*I_p*_x34 + 2*I_p + _x32*_x41*m_p
     _x8 = f*g_k
     _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _x33 = 2*_u1
+    _x51 = 2*_u1
     _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
     _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x22) + _x23*_x28
-    _r0 = dP1*(_u0 + _x23*_x26) + dP2*(_u0 + _x23*_x24 - _x23) - dist1 + xc0
-    _r1 = _x11*dP1*(_u1*_x11 - 2*_x32) - dP2*(_u1*_x24 - _x11*_x32 + 3*_x24*_x29 + _x26*_x33 - 2*_x29 - _x33) - dist2 + xc1
+    _tc0 = _u0*(I_c + _x30) - _x25*_x26 - _x26*_x29 + _x31*_x36
+    _r0 = -_x42*(_x24 + _x28) - _x48*(_x25 + _x29 - _x43*_x45 - _x46*_x47) + dP1*(_u0 + _x31*_x34) + dP3*(_u0 + _x31*_x32 - _x31) - dist1 + xc0
+    _r1 = -_x11*_x42*(_x37 - _x50) - _x11*_x48*(-_x22*_x50 + _x38 + _x43*_x47 - _x45*_x46) + _x11*dP1*(_u1*_x11 - 2*_x49) - dP3*(_u1*_x32 - _x11*_x49 + 3*_x32*_x39 + _x34*_x51 - 2*_x39 - _x51) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3)
@@ -4568,22 +4985,22 @@ def rhs_smc__line(y, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 193
+    # Total ops: 234
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4603,6 +5020,7 @@ def rhs_smc__line(y, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -4618,9 +5036,13 @@ def rhs_smc__line(y, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = R_c**(-1.0)
     _x1 = numpy.sin(psi)
     _x2 = numpy.cos(psi)
@@ -4649,25 +5071,33 @@ def rhs_smc__line(y, d, g, pc, pp):
     _x27 = -_x25 + g_C
     _x28 = _x27*dphi
     _x29 = _x11*_x14
-    _x32 = _x11**2
-    _x33 = _x26*g_r2
-    _x34 = _x11*_x33
-    _x35 = _x27*dbeta
-    _x36 = _x14*_x35
-    _x38 = R_p**2
-    _x39 = _x38*m_p
-    _x40 = I_p*_x32
-    _x41 = 2*I_p
-    _x42 = _x29*_x39
-    _x43 = -I_p + _x40 + _x42
-    _x44 = dbeta*dphi
+    _x32 = numpy.sin(slope_dir_c)
+    _x33 = numpy.cos(slope_dir_c)
+    _x34 = 9.81*numpy.sin(slope_c)
+    _x35 = _x11**2
+    _x36 = _x26*g_r2
+    _x37 = _x11*_x36
+    _x38 = _x27*dbeta
+    _x39 = _x14*_x38
+    _x41 = R_p**2
+    _x42 = _x41*m_p
+    _x43 = I_p*_x35
+    _x44 = 2*I_p
+    _x45 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x46 = _x45*numpy.sin(slope_dir_p)
+    _x47 = _x45*numpy.cos(slope_dir_p)
+    _x48 = _x29*_x42
+    _x49 = -I_p + _x43 + _x48
+    _x50 = dbeta*dphi
     f = x - 1/2*y - 3
     _s1 = _x25 + _x26
+    _phi1 = -_x34*(_x1*_x32 + _x2*_x33)
+    _phi4 = _x11*_x34*(-_x1*_x33 + _x2*_x32)
     _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
     _dq1 = R_p*(_x15 - _x17)
     _dq4 = _x21
-    _m00 = I_p + _x39
-    _m11 = 2*I_p - _x29*_x41 + _x32*_x38*m_p - _x40
+    _m00 = I_p + _x42
+    _m11 = 2*I_p - _x29*_x44 + _x35*_x41*m_p - _x43
     _x8 = f*g_k
     _x20 = _x0*_x10*(_x13 + 2*_x8)
     _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
@@ -4675,21 +5105,21 @@ def rhs_smc__line(y, d, g, pc, pp):
     _s0 = -_vc0 + _x23 + dbeta
     _x30 = _vc0 - dbeta
     _x31 = _dvc0 + _x30*g_r1
-    _x37 = dphi*(_vc0 - _x23)
+    _x40 = dphi*(_vc0 - _x23)
     _phi0 = _x28*_x29 + _x31
-    _phi1 = _x28*_x32 - _x28 + _x31
-    _phi2 = -_x11*(_x14*_x37 + _x34 + _x36)
-    _phi3 = _x11*_x36 + 2*_x14*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x37
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x28*_x35 - _x28 + _x31
+    _phi3 = -_x11*(_x14*_x40 + _x37 + _x39)
+    _phi5 = _x11*_x39 + 2*_x14*_x37 + _x35*_x36 - 2*_x35*_x38 - _x35*_x40 - 2*_x36 + _x38 + _x40
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x22**2 + _x24**2) + g_d3*numpy.sqrt(_x26**2 + _x30**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x43*dphi**2 - dist1
-    _r1 = _tau1 + _x43*_x44 - _x44*(I_p*_x29 + I_p - _x32*_x41 - _x42) - dist2
+    _r0 = _tau0 + _x1*_x46 + _x2*_x47 - _x49*dphi**2 - dist1
+    _r1 = _tau1 + _x1*_x11*_x47 - _x11*_x2*_x46 + _x49*_x50 - _x50*(I_p*_x29 + I_p - _x35*_x44 - _x48) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -4699,28 +5129,29 @@ def rhs_smc__line(y, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = g_C
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = -2/5*numpy.sqrt(5)*_x3
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = g_C
+    _out[..., 18] = -2/5*numpy.sqrt(5)*_x3
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc__line_1(y, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc__line`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = 1/R_c
     _x1 = math.sin(psi)
     _x2 = math.cos(psi)
@@ -4749,25 +5180,33 @@ def rhs_smc__line_1(y, d, g, pc, pp):
     _x27 = -_x25 + g_C
     _x28 = _x27*dphi
     _x29 = _x11*_x14
-    _x32 = (_x11*_x11)
-    _x33 = _x26*g_r2
-    _x34 = _x11*_x33
-    _x35 = _x27*dbeta
-    _x36 = _x14*_x35
-    _x38 = (R_p*R_p)
-    _x39 = _x38*m_p
-    _x40 = I_p*_x32
-    _x41 = 2*I_p
-    _x42 = _x29*_x39
-    _x43 = -I_p + _x40 + _x42
-    _x44 = dbeta*dphi
+    _x32 = math.sin(slope_dir_c)
+    _x33 = math.cos(slope_dir_c)
+    _x34 = 9.81*math.sin(slope_c)
+    _x35 = (_x11*_x11)
+    _x36 = _x26*g_r2
+    _x37 = _x11*_x36
+    _x38 = _x27*dbeta
+    _x39 = _x14*_x38
+    _x41 = (R_p*R_p)
+    _x42 = _x41*m_p
+    _x43 = I_p*_x35
+    _x44 = 2*I_p
+    _x45 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x46 = _x45*math.sin(slope_dir_p)
+    _x47 = _x45*math.cos(slope_dir_p)
+    _x48 = _x29*_x42
+    _x49 = -I_p + _x43 + _x48
+    _x50 = dbeta*dphi
     f = x - 1/2*y - 3
     _s1 = _x25 + _x26
+    _phi1 = -_x34*(_x1*_x32 + _x2*_x33)
+    _phi4 = _x11*_x34*(-_x1*_x33 + _x2*_x32)
     _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
     _dq1 = R_p*(_x15 - _x17)
     _dq4 = _x21
-    _m00 = I_p + _x39
-    _m11 = 2*I_p - _x29*_x41 + _x32*_x38*m_p - _x40
+    _m00 = I_p + _x42
+    _m11 = 2*I_p - _x29*_x44 + _x35*_x41*m_p - _x43
     _x8 = f*g_k
     _x20 = _x0*_x10*(_x13 + 2*_x8)
     _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
@@ -4775,21 +5214,21 @@ def rhs_smc__line_1(y, d, g, pc, pp):
     _s0 = -_vc0 + _x23 + dbeta
     _x30 = _vc0 - dbeta
     _x31 = _dvc0 + _x30*g_r1
-    _x37 = dphi*(_vc0 - _x23)
+    _x40 = dphi*(_vc0 - _x23)
     _phi0 = _x28*_x29 + _x31
-    _phi1 = _x28*_x32 - _x28 + _x31
-    _phi2 = -_x11*(_x14*_x37 + _x34 + _x36)
-    _phi3 = _x11*_x36 + 2*_x14*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x37
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x28*_x35 - _x28 + _x31
+    _phi3 = -_x11*(_x14*_x40 + _x37 + _x39)
+    _phi5 = _x11*_x39 + 2*_x14*_x37 + _x35*_x36 - 2*_x35*_x38 - _x35*_x40 - 2*_x36 + _x38 + _x40
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x22*_x22) + (_x24*_x24)) + g_d3*math.sqrt((_x26*_x26) + (_x30*_x30))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x43*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x43*_x44 - _x44*(I_p*_x29 + I_p - _x32*_x41 - _x42) - dist2
+    _r0 = _tau0 + _x1*_x46 + _x2*_x47 - _x49*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x1*_x11*_x47 - _x11*_x2*_x46 + _x49*_x50 - _x50*(I_p*_x29 + I_p - _x35*_x44 - _x48) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3, _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3, _s0, _s1)
 
 
 def smc_implicit__line(y, d, g, pc, pp, h):
@@ -4799,16 +5238,16 @@ def smc_implicit__line(y, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -4816,7 +5255,7 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 167
+    # Total ops: 203
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4837,6 +5276,7 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -4850,9 +5290,13 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = R_c**(-1.0)
     _x1 = numpy.sin(psi)
@@ -4878,22 +5322,30 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     _x23 = -_x21 + g_C
     _x24 = _x23*dphi
     _x25 = _x10*_x13
-    _x28 = _x10**2
-    _x29 = _x22*g_r2
-    _x30 = _x10*_x29
-    _x31 = _x23*dbeta
-    _x32 = _x13*_x31
-    _x34 = h_step**(-1.0)
-    _x35 = R_p**2*m_p
-    _x36 = 2*I_p
-    _x37 = I_p*_x28
-    _x38 = _x25*_x35
-    _x39 = -I_p + _x37 + _x38
-    _x40 = dbeta*dphi
+    _x28 = numpy.sin(slope_dir_c)
+    _x29 = numpy.cos(slope_dir_c)
+    _x30 = 9.81*numpy.sin(slope_c)
+    _x31 = _x10**2
+    _x32 = _x22*g_r2
+    _x33 = _x10*_x32
+    _x34 = _x23*dbeta
+    _x35 = _x13*_x34
+    _x37 = h_step**(-1.0)
+    _x38 = R_p**2*m_p
+    _x39 = 2*I_p
+    _x40 = I_p*_x31
+    _x41 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x42 = _x41*numpy.sin(slope_dir_p)
+    _x43 = _x41*numpy.cos(slope_dir_p)
+    _x44 = _x25*_x38
+    _x45 = -I_p + _x40 + _x44
+    _x46 = dbeta*dphi
     f = x - 1/2*y - 3
     _s1 = _x21 + _x22
-    _A0 = _x34*(I_p + _x35)
-    _A3 = -_x34*(_x25*_x36 - _x28*_x35 - _x36 + _x37)
+    _phi1 = -_x30*(_x1*_x28 + _x2*_x29)
+    _phi4 = _x10*_x30*(-_x1*_x29 + _x2*_x28)
+    _A0 = _x37*(I_p + _x38)
+    _A3 = -_x37*(_x25*_x39 - _x31*_x38 - _x39 + _x40)
     _x7 = f*g_k
     _x17 = _x0*_x9*(_x12 + 2*_x7)
     _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
@@ -4901,19 +5353,19 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x19 + dbeta
     _x26 = _vc0 - dbeta
     _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x19)
+    _x36 = dphi*(_vc0 - _x19)
     _phi0 = _x24*_x25 + _x27
-    _phi1 = _x24*_x28 - _x24 + _x27
-    _phi2 = -_x10*(_x13*_x33 + _x30 + _x32)
-    _phi3 = _x10*_x32 + 2*_x13*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x33
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x24*_x31 - _x24 + _x27
+    _phi3 = -_x10*(_x13*_x36 + _x33 + _x35)
+    _phi5 = _x10*_x35 + 2*_x13*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x18**2 + _x20**2) + g_d3*numpy.sqrt(_x22**2 + _x26**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x39*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x39*_x40 - _x40*(I_p*_x25 + I_p - _x28*_x36 - _x38) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 + _x1*_x42 + _x2*_x43 - _x45*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x1*_x10*_x43 - _x10*_x2*_x42 + _x45*_x46 - _x46*(I_p*_x25 + I_p - _x31*_x39 - _x44) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -4921,11 +5373,11 @@ def smc_implicit__line(y, d, g, pc, pp, h):
 def smc_implicit__line_1(y, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit__line`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = 1/R_c
     _x1 = math.sin(psi)
@@ -4951,22 +5403,30 @@ def smc_implicit__line_1(y, d, g, pc, pp, h):
     _x23 = -_x21 + g_C
     _x24 = _x23*dphi
     _x25 = _x10*_x13
-    _x28 = (_x10*_x10)
-    _x29 = _x22*g_r2
-    _x30 = _x10*_x29
-    _x31 = _x23*dbeta
-    _x32 = _x13*_x31
-    _x34 = 1/h_step
-    _x35 = (R_p*R_p)*m_p
-    _x36 = 2*I_p
-    _x37 = I_p*_x28
-    _x38 = _x25*_x35
-    _x39 = -I_p + _x37 + _x38
-    _x40 = dbeta*dphi
+    _x28 = math.sin(slope_dir_c)
+    _x29 = math.cos(slope_dir_c)
+    _x30 = 9.81*math.sin(slope_c)
+    _x31 = (_x10*_x10)
+    _x32 = _x22*g_r2
+    _x33 = _x10*_x32
+    _x34 = _x23*dbeta
+    _x35 = _x13*_x34
+    _x37 = 1/h_step
+    _x38 = (R_p*R_p)*m_p
+    _x39 = 2*I_p
+    _x40 = I_p*_x31
+    _x41 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x42 = _x41*math.sin(slope_dir_p)
+    _x43 = _x41*math.cos(slope_dir_p)
+    _x44 = _x25*_x38
+    _x45 = -I_p + _x40 + _x44
+    _x46 = dbeta*dphi
     f = x - 1/2*y - 3
     _s1 = _x21 + _x22
-    _A0 = _x34*(I_p + _x35)
-    _A3 = -_x34*(_x25*_x36 - _x28*_x35 - _x36 + _x37)
+    _phi1 = -_x30*(_x1*_x28 + _x2*_x29)
+    _phi4 = _x10*_x30*(-_x1*_x29 + _x2*_x28)
+    _A0 = _x37*(I_p + _x38)
+    _A3 = -_x37*(_x25*_x39 - _x31*_x38 - _x39 + _x40)
     _x7 = f*g_k
     _x17 = _x0*_x9*(_x12 + 2*_x7)
     _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
@@ -4974,15 +5434,15 @@ def smc_implicit__line_1(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x19 + dbeta
     _x26 = _vc0 - dbeta
     _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x19)
+    _x36 = dphi*(_vc0 - _x19)
     _phi0 = _x24*_x25 + _x27
-    _phi1 = _x24*_x28 - _x24 + _x27
-    _phi2 = -_x10*(_x13*_x33 + _x30 + _x32)
-    _phi3 = _x10*_x32 + 2*_x13*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x33
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x24*_x31 - _x24 + _x27
+    _phi3 = -_x10*(_x13*_x36 + _x33 + _x35)
+    _phi5 = _x10*_x35 + 2*_x13*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x36
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x18*_x18) + (_x20*_x20)) + g_d3*math.sqrt((_x22*_x22) + (_x26*_x26))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x39*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x39*_x40 - _x40*(I_p*_x25 + I_p - _x28*_x36 - _x38) - dist2, _eta0)
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 + _x1*_x42 + _x2*_x43 - _x45*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x1*_x10*_x43 - _x10*_x2*_x42 + _x45*_x46 - _x46*(I_p*_x25 + I_p - _x31*_x39 - _x44) - dist2, _eta0)
 
 
 def smc_advance__line(y, d, g, pc, pp, h, sz):
@@ -4992,16 +5452,16 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -5009,9 +5469,9 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 173
+    # Total ops: 195
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5033,6 +5493,7 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
@@ -5045,6 +5506,8 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -5074,61 +5537,67 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     _x22 = dphi - g_C
     _x23 = -_x21 + g_C
     _x24 = _x23*dphi
-    _x27 = _x10**2
-    _x28 = _x22*g_r2
-    _x29 = _x10*_x28
-    _x30 = _x23*dbeta
-    _x31 = _x13*_x30
-    _x37 = g_gamma*h_step
-    _x38 = _x37*sp1
-    _x39 = _x37*sp2
+    _x27 = numpy.sin(slope_dir_c)
+    _x28 = numpy.cos(slope_dir_c)
+    _x29 = 9.81*numpy.sin(slope_c)
+    _x30 = _x10**2
+    _x31 = _x22*g_r2
+    _x32 = _x10*_x31
+    _x33 = _x23*dbeta
+    _x34 = _x13*_x33
+    _x40 = g_gamma*h_step
+    _x41 = _x40*sp1
+    _x42 = _x40*sp2
     f = x - 1/2*y - 3
     _s1 = _x21 + _x22
+    _phi1 = -_x29*(_x1*_x27 + _x2*_x28)
+    _phi4 = _x10*_x29*(-_x1*_x28 + _x2*_x27)
     _vn1 = -_s1 + dphi + sp2
     _x7 = f*g_k
     _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _x35 = _vn1*h_step
-    _x36 = R_p*_x10*_x35
+    _x38 = _vn1*h_step
+    _x39 = R_p*_x10*_x38
     _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
     _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
     _s0 = -_vc0 + _x19 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x25 = _vc0 - dbeta
     _x26 = _dvc0 + _x25*g_r1
-    _x32 = dphi*(_vc0 - _x19)
-    _x33 = _vn0*h_step
-    _x34 = R_p*_x33
+    _x35 = dphi*(_vc0 - _x19)
+    _x36 = _vn0*h_step
+    _x37 = R_p*_x36
     _phi0 = _x10*_x13*_x24 + _x26
-    _phi1 = _x24*_x27 - _x24 + _x26
-    _phi2 = -_x10*(_x13*_x32 + _x29 + _x31)
-    _phi3 = _x10*_x31 + 2*_x13*_x29 + _x27*_x28 - 2*_x27*_x30 - _x27*_x32 - 2*_x28 + _x30 + _x32
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x24*_x30 - _x24 + _x26
+    _phi3 = -_x10*(_x13*_x35 + _x32 + _x34)
+    _phi5 = _x10*_x34 + 2*_x13*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x35
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x18**2 + _x20**2) + g_d3*numpy.sqrt(_x22**2 + _x25**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x1*_x36 + _x2*_x34 + x
-    _out[..., 1] = _x1*_x34 - _x2*_x36 + y
-    _out[..., 2] = _x33 + beta
-    _out[..., 3] = _x35 + phi
-    _out[..., 4] = _x13*_x35 + psi
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x1*_x39 + _x2*_x37 + x
+    _out[..., 1] = _x1*_x37 - _x2*_x39 + y
+    _out[..., 2] = _x36 + beta
+    _out[..., 3] = _x38 + phi
+    _out[..., 4] = _x13*_x38 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x38 - _phi2*_x39 + xc2
-    _out[..., 10] = -_phi1*_x38 - _phi3*_x39 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x41 - _phi3*_x42 + xc2
+    _out[..., 10] = -_phi1*_x41 - _phi4*_x42 + xc3
+    _out[..., 11] = -_phi2*_x41 - _phi5*_x42 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance__line_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__line`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = 1/R_c
@@ -5154,38 +5623,43 @@ def smc_advance__line_1(y, d, g, pc, pp, h, sz):
     _x22 = dphi - g_C
     _x23 = -_x21 + g_C
     _x24 = _x23*dphi
-    _x27 = (_x10*_x10)
-    _x28 = _x22*g_r2
-    _x29 = _x10*_x28
-    _x30 = _x23*dbeta
-    _x31 = _x13*_x30
-    _x37 = g_gamma*h_step
-    _x38 = _x37*sp1
-    _x39 = _x37*sp2
+    _x27 = math.sin(slope_dir_c)
+    _x28 = math.cos(slope_dir_c)
+    _x29 = 9.81*math.sin(slope_c)
+    _x30 = (_x10*_x10)
+    _x31 = _x22*g_r2
+    _x32 = _x10*_x31
+    _x33 = _x23*dbeta
+    _x34 = _x13*_x33
+    _x40 = g_gamma*h_step
+    _x41 = _x40*sp1
+    _x42 = _x40*sp2
     f = x - 1/2*y - 3
     _s1 = _x21 + _x22
+    _phi1 = -_x29*(_x1*_x27 + _x2*_x28)
+    _phi4 = _x10*_x29*(-_x1*_x28 + _x2*_x27)
     _vn1 = -_s1 + dphi + sp2
     _x7 = f*g_k
     _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _x35 = _vn1*h_step
-    _x36 = R_p*_x10*_x35
+    _x38 = _vn1*h_step
+    _x39 = R_p*_x10*_x38
     _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
     _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
     _s0 = -_vc0 + _x19 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x25 = _vc0 - dbeta
     _x26 = _dvc0 + _x25*g_r1
-    _x32 = dphi*(_vc0 - _x19)
-    _x33 = _vn0*h_step
-    _x34 = R_p*_x33
+    _x35 = dphi*(_vc0 - _x19)
+    _x36 = _vn0*h_step
+    _x37 = R_p*_x36
     _phi0 = _x10*_x13*_x24 + _x26
-    _phi1 = _x24*_x27 - _x24 + _x26
-    _phi2 = -_x10*(_x13*_x32 + _x29 + _x31)
-    _phi3 = _x10*_x31 + 2*_x13*_x29 + _x27*_x28 - 2*_x27*_x30 - _x27*_x32 - 2*_x28 + _x30 + _x32
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x24*_x30 - _x24 + _x26
+    _phi3 = -_x10*(_x13*_x35 + _x32 + _x34)
+    _phi5 = _x10*_x34 + 2*_x13*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x35
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x18*_x18) + (_x20*_x20)) + g_d3*math.sqrt((_x22*_x22) + (_x25*_x25))
-    return (_x1*_x36 + _x2*_x34 + x, _x1*_x34 - _x2*_x36 + y, _x33 + beta, _x35 + phi, _x13*_x35 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x38 - _phi2*_x39 + xc2, -_phi1*_x38 - _phi3*_x39 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    return (_x1*_x39 + _x2*_x37 + x, _x1*_x37 - _x2*_x39 + y, _x36 + beta, _x38 + phi, _x13*_x38 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x41 - _phi3*_x42 + xc2, -_phi1*_x41 - _phi4*_x42 + xc3, -_phi2*_x41 - _phi5*_x42 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__parabola(y, g, pc, pp):
@@ -5199,10 +5673,10 @@ def rhs_kinematic__parabola(y, g, pc, pp):
         [x, y, beta, phi, psi]; state
     g : array_like, shape (..., 3)
         [g_C, g_k, g_eps]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
@@ -5256,8 +5730,8 @@ def rhs_kinematic__parabola_1(y, g, pc, pp):
     _in_y = y
     x, y, beta, _, psi = _in_y
     g_C, g_k, g_eps = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, _, _ = pc
+    R_p, _, _, _, _ = pp
     _x0 = math.cos(psi)
     _x2 = math.sin(psi)
     _x4 = g_C*math.cos(beta)
@@ -5286,18 +5760,18 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 7)
         [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
-    dP : array_like, shape (..., 2)
-        [dP1, dP2]; P(pc) - P(pp)
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
+    dP : array_like, shape (..., 3)
+        [dP1, dP2, dP3]; P(pc) - P(pp)
 
     Returns
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 181
+    # Total ops: 239
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5327,11 +5801,16 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
+    dP3 = _in_dP[..., 2]
     _x0 = R_c**(-1.0)
     _x1 = numpy.cos(psi)
     _x3 = numpy.sin(psi)
@@ -5344,26 +5823,44 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     _x19 = _x1*_x18
     _x20 = _x1*dbeta + _x18*_x3
     _x24 = _x16*dphi
-    _x25 = R_c**2*m_c
-    _x26 = dphi**2
-    _x27 = _x8**2
-    _x28 = I_c*_x27
-    _x29 = _x16*_x8
-    _x30 = _x25*_x29
-    _x31 = -I_c + _x28 + _x30
-    _x32 = dbeta*dphi
-    _x33 = 2*I_c
-    _x34 = R_p**2
-    _x35 = _x24*dbeta
+    _x25 = numpy.sin(slope_c)
+    _x26 = numpy.sin(slope_dir_c)
+    _x27 = _x26*_x3
+    _x28 = _x25*_x27
+    _x29 = 9.81*R_c*m_c
+    _x30 = numpy.cos(slope_dir_c)
+    _x31 = _x1*_x30
+    _x32 = _x25*_x31
+    _x33 = R_c**2*m_c
+    _x34 = dphi**2
+    _x35 = _x8**2
+    _x36 = I_c*_x35
+    _x37 = _x16*_x8
+    _x38 = _x33*_x37
+    _x39 = -I_c + _x36 + _x38
+    _x40 = _x3*_x30
+    _x41 = _x25*_x40
+    _x42 = dbeta*dphi
+    _x43 = 2*I_c
+    _x44 = R_p**2
+    _x45 = 9.81*_x25*dP2
+    _x46 = numpy.sin(slope_dir_p)
+    _x47 = numpy.sin(slope_p)
+    _x48 = _x3*_x47
+    _x49 = numpy.cos(slope_dir_p)
+    _x50 = _x1*_x47
+    _x51 = 9.81*R_p*m_p
+    _x52 = _x24*dbeta
+    _x53 = _x1*_x26
     f = x**2 - 1/2*y - 16
     fx = 2*x
     _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x25*_x27 + _x28 + _x29*_x33 - _x33) - _x31*_x32 + dbeta*dphi*(I_c*_x29 + I_c - 2*_x28 - _x30)
+    _tc1 = 9.81*R_c*_x1*_x25*_x26*_x8*m_c - _u1*(-_x33*_x35 + _x36 + _x37*_x43 - _x43) - _x29*_x41*_x8 - _x39*_x42 + dbeta*dphi*(I_c*_x37 + I_c - 2*_x36 - _x38)
     _dq0 = R_p*_x20
     _dq1 = R_p*(_x17 - _x19)
     _dq4 = _x24
-    _m00 = I_p + _x34*m_p
-    _m11 = -I_p*_x27 - 2*I_p*_x29 + 2*I_p + _x27*_x34*m_p
+    _m00 = I_p + _x44*m_p
+    _m11 = -I_p*_x35 - 2*I_p*_x37 + 2*I_p + _x35*_x44*m_p
     _x2 = _x1*fx
     _x4 = _x2 - 1/2*_x3
     _x5 = f*g_k
@@ -5377,13 +5874,13 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     _x21 = _x0*(_x10 + 2*_x5)
     _x22 = _x21*_x7
     _x23 = 2*_x15
-    _x36 = 2*_u1
+    _x54 = 2*_u1
     _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
     _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x25) + _x26*_x31
-    _r0 = dP1*(_u0 + _x26*_x29) + dP2*(_u0 + _x26*_x27 - _x26) - dist1 + xc0
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x35) - dP2*(_u1*_x27 + 3*_x27*_x32 + _x29*_x36 - 2*_x32 - _x35*_x8 - _x36) - dist2 + xc1
+    _tc0 = _u0*(I_c + _x33) - _x28*_x29 - _x29*_x32 + _x34*_x39
+    _r0 = -_x45*(_x27 + _x31) - _x51*(_x28 + _x32 - _x46*_x48 - _x49*_x50) + dP1*(_u0 + _x34*_x37) + dP3*(_u0 + _x34*_x35 - _x34) - dist1 + xc0
+    _r1 = -_x45*_x8*(_x40 - _x53) - _x51*_x8*(-_x25*_x53 + _x41 + _x46*_x50 - _x48*_x49) + _x8*dP1*(_u1*_x8 - 2*_x52) - dP3*(_u1*_x35 + 3*_x35*_x42 + _x37*_x54 - 2*_x42 - _x52*_x8 - _x54) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
@@ -5412,9 +5909,9 @@ def rhs_pd__parabola_1(y, d, g, pc, pp, dP):
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
-    R_c, m_c, I_c = pc
-    R_p, m_p, I_p = pp
-    dP1, dP2 = dP
+    R_c, m_c, I_c, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
+    dP1, dP2, dP3 = dP
     _x0 = 1/R_c
     _x1 = math.cos(psi)
     _x3 = math.sin(psi)
@@ -5427,26 +5924,44 @@ def rhs_pd__parabola_1(y, d, g, pc, pp, dP):
     _x19 = _x1*_x18
     _x20 = _x1*dbeta + _x18*_x3
     _x24 = _x16*dphi
-    _x25 = (R_c*R_c)*m_c
-    _x26 = (dphi*dphi)
-    _x27 = (_x8*_x8)
-    _x28 = I_c*_x27
-    _x29 = _x16*_x8
-    _x30 = _x25*_x29
-    _x31 = -I_c + _x28 + _x30
-    _x32 = dbeta*dphi
-    _x33 = 2*I_c
-    _x34 = (R_p*R_p)
-    _x35 = _x24*dbeta
+    _x25 = math.sin(slope_c)
+    _x26 = math.sin(slope_dir_c)
+    _x27 = _x26*_x3
+    _x28 = _x25*_x27
+    _x29 = 9.81*R_c*m_c
+    _x30 = math.cos(slope_dir_c)
+    _x31 = _x1*_x30
+    _x32 = _x25*_x31
+    _x33 = (R_c*R_c)*m_c
+    _x34 = (dphi*dphi)
+    _x35 = (_x8*_x8)
+    _x36 = I_c*_x35
+    _x37 = _x16*_x8
+    _x38 = _x33*_x37
+    _x39 = -I_c + _x36 + _x38
+    _x40 = _x3*_x30
+    _x41 = _x25*_x40
+    _x42 = dbeta*dphi
+    _x43 = 2*I_c
+    _x44 = (R_p*R_p)
+    _x45 = 9.81*_x25*dP2
+    _x46 = math.sin(slope_dir_p)
+    _x47 = math.sin(slope_p)
+    _x48 = _x3*_x47
+    _x49 = math.cos(slope_dir_p)
+    _x50 = _x1*_x47
+    _x51 = 9.81*R_p*m_p
+    _x52 = _x24*dbeta
+    _x53 = _x1*_x26
     f = (x*x) - 1/2*y - 16
     fx = 2*x
     _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x25*_x27 + _x28 + _x29*_x33 - _x33) - _x31*_x32 + dbeta*dphi*(I_c*_x29 + I_c - 2*_x28 - _x30)
+    _tc1 = 9.81*R_c*_x1*_x25*_x26*_x8*m_c - _u1*(-_x33*_x35 + _x36 + _x37*_x43 - _x43) - _x29*_x41*_x8 - _x39*_x42 + dbeta*dphi*(I_c*_x37 + I_c - 2*_x36 - _x38)
     _dq0 = R_p*_x20
     _dq1 = R_p*(_x17 - _x19)
     _dq4 = _x24
-    _m00 = I_p + _x34*m_p
-    _m11 = -I_p*_x27 - 2*I_p*_x29 + 2*I_p + _x27*_x34*m_p
+    _m00 = I_p + _x44*m_p
+    _m11 = -I_p*_x35 - 2*I_p*_x37 + 2*I_p + _x35*_x44*m_p
     _x2 = _x1*fx
     _x4 = _x2 - 1/2*_x3
     _x5 = f*g_k
@@ -5460,13 +5975,13 @@ def rhs_pd__parabola_1(y, d, g, pc, pp, dP):
     _x21 = _x0*(_x10 + 2*_x5)
     _x22 = _x21*_x7
     _x23 = 2*_x15
-    _x36 = 2*_u1
+    _x54 = 2*_u1
     _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
     _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x25) + _x26*_x31
-    _r0 = dP1*(_u0 + _x26*_x29) + dP2*(_u0 + _x26*_x27 - _x26) - dist1 + xc0
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x35) - dP2*(_u1*_x27 + 3*_x27*_x32 + _x29*_x36 - 2*_x32 - _x35*_x8 - _x36) - dist2 + xc1
+    _tc0 = _u0*(I_c + _x33) - _x28*_x29 - _x29*_x32 + _x34*_x39
+    _r0 = -_x45*(_x27 + _x31) - _x51*(_x28 + _x32 - _x46*_x48 - _x49*_x50) + dP1*(_u0 + _x34*_x37) + dP3*(_u0 + _x34*_x35 - _x34) - dist1 + xc0
+    _r1 = -_x45*_x8*(_x40 - _x53) - _x51*_x8*(-_x25*_x53 + _x41 + _x46*_x50 - _x48*_x49) + _x8*dP1*(_u1*_x8 - 2*_x52) - dP3*(_u1*_x35 + 3*_x35*_x42 + _x37*_x54 - 2*_x42 - _x52*_x8 - _x54) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4))
@@ -5479,22 +5994,22 @@ def rhs_smc__parabola(y, d, g, pc, pp):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
 
     Returns
     -------
-    numpy.ndarray, shape (..., 20)
+    numpy.ndarray, shape (..., 21)
     """
-    # Total ops: 208
+    # Total ops: 249
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5514,6 +6029,7 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -5529,9 +6045,13 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     _x0 = R_c**(-1.0)
     _x1 = numpy.cos(psi)
     _x3 = numpy.sin(psi)
@@ -5552,26 +6072,34 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _x30 = -_x28 + g_C
     _x31 = _x30*dphi
     _x32 = _x16*_x8
-    _x35 = _x8**2
-    _x36 = _x29*g_r2
-    _x37 = _x36*_x8
-    _x38 = _x30*dbeta
-    _x39 = _x16*_x38
-    _x41 = R_p**2
-    _x42 = _x41*m_p
-    _x43 = I_p*_x35
-    _x44 = 2*I_p
-    _x45 = _x32*_x42
-    _x46 = -I_p + _x43 + _x45
-    _x47 = dbeta*dphi
+    _x35 = numpy.sin(slope_dir_c)
+    _x36 = numpy.cos(slope_dir_c)
+    _x37 = 9.81*numpy.sin(slope_c)
+    _x38 = _x8**2
+    _x39 = _x29*g_r2
+    _x40 = _x39*_x8
+    _x41 = _x30*dbeta
+    _x42 = _x16*_x41
+    _x44 = R_p**2
+    _x45 = _x44*m_p
+    _x46 = I_p*_x38
+    _x47 = 2*I_p
+    _x48 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x49 = _x48*numpy.sin(slope_dir_p)
+    _x50 = _x48*numpy.cos(slope_dir_p)
+    _x51 = _x32*_x45
+    _x52 = -I_p + _x46 + _x51
+    _x53 = dbeta*dphi
     f = x**2 - 1/2*y - 16
     fx = 2*x
     _s1 = _x28 + _x29
+    _phi1 = -_x37*(_x1*_x36 + _x3*_x35)
+    _phi4 = _x37*_x8*(_x1*_x35 - _x3*_x36)
     _dq0 = R_p*_x20
     _dq1 = R_p*(_x17 - _x19)
     _dq4 = _x24
-    _m00 = I_p + _x42
-    _m11 = 2*I_p - _x32*_x44 + _x35*_x41*m_p - _x43
+    _m00 = I_p + _x45
+    _m11 = 2*I_p - _x32*_x47 + _x38*_x44*m_p - _x46
     _x2 = _x1*fx
     _x4 = _x2 - 1/2*_x3
     _x5 = f*g_k
@@ -5590,21 +6118,21 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _s0 = -_vc0 + _x26 + dbeta
     _x33 = _vc0 - dbeta
     _x34 = _dvc0 + _x33*g_r1
-    _x40 = dphi*(_vc0 - _x26)
+    _x43 = dphi*(_vc0 - _x26)
     _phi0 = _x31*_x32 + _x34
-    _phi1 = _x31*_x35 - _x31 + _x34
-    _phi2 = -_x8*(_x16*_x40 + _x37 + _x39)
-    _phi3 = 2*_x16*_x37 + _x35*_x36 - 2*_x35*_x38 - _x35*_x40 - 2*_x36 + _x38 + _x39*_x8 + _x40
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x31*_x38 - _x31 + _x34
+    _phi3 = -_x8*(_x16*_x43 + _x40 + _x42)
+    _phi5 = 2*_x16*_x40 + _x38*_x39 - 2*_x38*_x41 - _x38*_x43 - 2*_x39 + _x41 + _x42*_x8 + _x43
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x29**2 + _x33**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x46*dphi**2 - dist1
-    _r1 = _tau1 + _x46*_x47 - _x47*(I_p*_x32 + I_p - _x35*_x44 - _x45) - dist2
+    _r0 = _tau0 + _x1*_x50 + _x3*_x49 - _x52*dphi**2 - dist1
+    _r1 = _tau1 - _x1*_x49*_x8 + _x3*_x50*_x8 + _x52*_x53 - _x53*(I_p*_x32 + I_p - _x38*_x47 - _x51) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    _out = numpy.zeros(_shape + (20,))
+    _out = numpy.zeros(_shape + (21,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = dbeta
@@ -5614,28 +6142,29 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
     _out[..., 8] = g_C
-    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
-    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
-    _out[..., 11] = _tau0
-    _out[..., 12] = _tau1
-    _out[..., 13] = _ldl_x0
-    _out[..., 14] = _ldl_x1
-    _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x4/numpy.sqrt(_x12 + 1/4)
-    _out[..., 18] = _s0
-    _out[..., 19] = _s1
+    _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi3*_s1)
+    _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi4*_s1)
+    _out[..., 11] = -g_gamma*(_phi2*_s0 + _phi5*_s1)
+    _out[..., 12] = _tau0
+    _out[..., 13] = _tau1
+    _out[..., 14] = _ldl_x0
+    _out[..., 15] = _ldl_x1
+    _out[..., 16] = _vc0
+    _out[..., 17] = g_C
+    _out[..., 18] = _x4/numpy.sqrt(_x12 + 1/4)
+    _out[..., 19] = _s0
+    _out[..., 20] = _s1
     return _out
 
 
 def rhs_smc__parabola_1(y, d, g, pc, pp):
     """Scalar form of :func:`rhs_smc__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     _x0 = 1/R_c
     _x1 = math.cos(psi)
     _x3 = math.sin(psi)
@@ -5656,26 +6185,34 @@ def rhs_smc__parabola_1(y, d, g, pc, pp):
     _x30 = -_x28 + g_C
     _x31 = _x30*dphi
     _x32 = _x16*_x8
-    _x35 = (_x8*_x8)
-    _x36 = _x29*g_r2
-    _x37 = _x36*_x8
-    _x38 = _x30*dbeta
-    _x39 = _x16*_x38
-    _x41 = (R_p*R_p)
-    _x42 = _x41*m_p
-    _x43 = I_p*_x35
-    _x44 = 2*I_p
-    _x45 = _x32*_x42
-    _x46 = -I_p + _x43 + _x45
-    _x47 = dbeta*dphi
+    _x35 = math.sin(slope_dir_c)
+    _x36 = math.cos(slope_dir_c)
+    _x37 = 9.81*math.sin(slope_c)
+    _x38 = (_x8*_x8)
+    _x39 = _x29*g_r2
+    _x40 = _x39*_x8
+    _x41 = _x30*dbeta
+    _x42 = _x16*_x41
+    _x44 = (R_p*R_p)
+    _x45 = _x44*m_p
+    _x46 = I_p*_x38
+    _x47 = 2*I_p
+    _x48 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x49 = _x48*math.sin(slope_dir_p)
+    _x50 = _x48*math.cos(slope_dir_p)
+    _x51 = _x32*_x45
+    _x52 = -I_p + _x46 + _x51
+    _x53 = dbeta*dphi
     f = (x*x) - 1/2*y - 16
     fx = 2*x
     _s1 = _x28 + _x29
+    _phi1 = -_x37*(_x1*_x36 + _x3*_x35)
+    _phi4 = _x37*_x8*(_x1*_x35 - _x3*_x36)
     _dq0 = R_p*_x20
     _dq1 = R_p*(_x17 - _x19)
     _dq4 = _x24
-    _m00 = I_p + _x42
-    _m11 = 2*I_p - _x32*_x44 + _x35*_x41*m_p - _x43
+    _m00 = I_p + _x45
+    _m11 = 2*I_p - _x32*_x47 + _x38*_x44*m_p - _x46
     _x2 = _x1*fx
     _x4 = _x2 - 1/2*_x3
     _x5 = f*g_k
@@ -5694,21 +6231,21 @@ def rhs_smc__parabola_1(y, d, g, pc, pp):
     _s0 = -_vc0 + _x26 + dbeta
     _x33 = _vc0 - dbeta
     _x34 = _dvc0 + _x33*g_r1
-    _x40 = dphi*(_vc0 - _x26)
+    _x43 = dphi*(_vc0 - _x26)
     _phi0 = _x31*_x32 + _x34
-    _phi1 = _x31*_x35 - _x31 + _x34
-    _phi2 = -_x8*(_x16*_x40 + _x37 + _x39)
-    _phi3 = 2*_x16*_x37 + _x35*_x36 - 2*_x35*_x38 - _x35*_x40 - 2*_x36 + _x38 + _x39*_x8 + _x40
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x31*_x38 - _x31 + _x34
+    _phi3 = -_x8*(_x16*_x43 + _x40 + _x42)
+    _phi5 = 2*_x16*_x40 + _x38*_x39 - 2*_x38*_x41 - _x38*_x43 - 2*_x39 + _x41 + _x42*_x8 + _x43
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x29*_x29) + (_x33*_x33))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x46*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x46*_x47 - _x47*(I_p*_x32 + I_p - _x35*_x44 - _x45) - dist2
+    _r0 = _tau0 + _x1*_x50 + _x3*_x49 - _x52*(dphi*dphi) - dist1
+    _r1 = _tau1 - _x1*_x49*_x8 + _x3*_x50*_x8 + _x52*_x53 - _x53*(I_p*_x32 + I_p - _x38*_x47 - _x51) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi3*_s1), -g_gamma*(_phi1*_s0 + _phi4*_s1), -g_gamma*(_phi2*_s0 + _phi5*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4), _s0, _s1)
 
 
 def smc_implicit__parabola(y, d, g, pc, pp, h):
@@ -5718,16 +6255,16 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
 
@@ -5735,7 +6272,7 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 186
+    # Total ops: 222
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5756,6 +6293,7 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     dist1 = _in_d[..., 0]
     dist2 = _in_d[..., 1]
     g_C = _in_g[..., 0]
@@ -5769,9 +6307,13 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
+    slope_p = _in_pp[..., 3]
+    slope_dir_p = _in_pp[..., 4]
     h_step = _in_h[..., 0]
     _x0 = R_c**(-1.0)
     _x1 = numpy.cos(psi)
@@ -5790,23 +6332,31 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     _x25 = -_x23 + g_C
     _x26 = _x25*dphi
     _x27 = _x14*_x7
-    _x30 = _x7**2
-    _x31 = _x24*g_r2
-    _x32 = _x31*_x7
-    _x33 = _x25*dbeta
-    _x34 = _x14*_x33
-    _x36 = h_step**(-1.0)
-    _x37 = R_p**2*m_p
-    _x38 = 2*I_p
-    _x39 = I_p*_x30
-    _x40 = _x27*_x37
-    _x41 = -I_p + _x39 + _x40
-    _x42 = dbeta*dphi
+    _x30 = numpy.sin(slope_dir_c)
+    _x31 = numpy.cos(slope_dir_c)
+    _x32 = 9.81*numpy.sin(slope_c)
+    _x33 = _x7**2
+    _x34 = _x24*g_r2
+    _x35 = _x34*_x7
+    _x36 = _x25*dbeta
+    _x37 = _x14*_x36
+    _x39 = h_step**(-1.0)
+    _x40 = R_p**2*m_p
+    _x41 = 2*I_p
+    _x42 = I_p*_x33
+    _x43 = 9.81*R_p*m_p*numpy.sin(slope_p)
+    _x44 = _x43*numpy.sin(slope_dir_p)
+    _x45 = _x43*numpy.cos(slope_dir_p)
+    _x46 = _x27*_x40
+    _x47 = -I_p + _x42 + _x46
+    _x48 = dbeta*dphi
     f = x**2 - 1/2*y - 16
     fx = 2*x
     _s1 = _x23 + _x24
-    _A0 = _x36*(I_p + _x37)
-    _A3 = -_x36*(_x27*_x38 - _x30*_x37 - _x38 + _x39)
+    _phi1 = -_x32*(_x1*_x31 + _x3*_x30)
+    _phi4 = _x32*_x7*(_x1*_x30 - _x3*_x31)
+    _A0 = _x39*(I_p + _x40)
+    _A3 = -_x39*(_x27*_x41 - _x33*_x40 - _x41 + _x42)
     _x2 = _x1*fx
     _x4 = f*g_k
     _x5 = 2*fx
@@ -5823,19 +6373,19 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x21 + dbeta
     _x28 = _vc0 - dbeta
     _x29 = _dvc0 + _x28*g_r1
-    _x35 = dphi*(_vc0 - _x21)
+    _x38 = dphi*(_vc0 - _x21)
     _phi0 = _x26*_x27 + _x29
-    _phi1 = _x26*_x30 - _x26 + _x29
-    _phi2 = -_x7*(_x14*_x35 + _x32 + _x34)
-    _phi3 = 2*_x14*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x34*_x7 + _x35
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x26*_x33 - _x26 + _x29
+    _phi3 = -_x7*(_x14*_x38 + _x35 + _x37)
+    _phi5 = 2*_x14*_x35 + _x33*_x34 - 2*_x33*_x36 - _x33*_x38 - 2*_x34 + _x36 + _x37*_x7 + _x38
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x28**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x41*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x41*_x42 - _x42*(I_p*_x27 + I_p - _x30*_x38 - _x40) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 + _x1*_x45 + _x3*_x44 - _x47*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 - _x1*_x44*_x7 + _x3*_x45*_x7 + _x47*_x48 - _x48*(I_p*_x27 + I_p - _x33*_x41 - _x46) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -5843,11 +6393,11 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
 def smc_implicit__parabola_1(y, d, g, pc, pp, h):
     """Scalar form of :func:`smc_implicit__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     dist1, dist2 = d
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, m_p, I_p = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, m_p, I_p, slope_p, slope_dir_p = pp
     h_step, = h
     _x0 = 1/R_c
     _x1 = math.cos(psi)
@@ -5866,23 +6416,31 @@ def smc_implicit__parabola_1(y, d, g, pc, pp, h):
     _x25 = -_x23 + g_C
     _x26 = _x25*dphi
     _x27 = _x14*_x7
-    _x30 = (_x7*_x7)
-    _x31 = _x24*g_r2
-    _x32 = _x31*_x7
-    _x33 = _x25*dbeta
-    _x34 = _x14*_x33
-    _x36 = 1/h_step
-    _x37 = (R_p*R_p)*m_p
-    _x38 = 2*I_p
-    _x39 = I_p*_x30
-    _x40 = _x27*_x37
-    _x41 = -I_p + _x39 + _x40
-    _x42 = dbeta*dphi
+    _x30 = math.sin(slope_dir_c)
+    _x31 = math.cos(slope_dir_c)
+    _x32 = 9.81*math.sin(slope_c)
+    _x33 = (_x7*_x7)
+    _x34 = _x24*g_r2
+    _x35 = _x34*_x7
+    _x36 = _x25*dbeta
+    _x37 = _x14*_x36
+    _x39 = 1/h_step
+    _x40 = (R_p*R_p)*m_p
+    _x41 = 2*I_p
+    _x42 = I_p*_x33
+    _x43 = 9.81*R_p*m_p*math.sin(slope_p)
+    _x44 = _x43*math.sin(slope_dir_p)
+    _x45 = _x43*math.cos(slope_dir_p)
+    _x46 = _x27*_x40
+    _x47 = -I_p + _x42 + _x46
+    _x48 = dbeta*dphi
     f = (x*x) - 1/2*y - 16
     fx = 2*x
     _s1 = _x23 + _x24
-    _A0 = _x36*(I_p + _x37)
-    _A3 = -_x36*(_x27*_x38 - _x30*_x37 - _x38 + _x39)
+    _phi1 = -_x32*(_x1*_x31 + _x3*_x30)
+    _phi4 = _x32*_x7*(_x1*_x30 - _x3*_x31)
+    _A0 = _x39*(I_p + _x40)
+    _A3 = -_x39*(_x27*_x41 - _x33*_x40 - _x41 + _x42)
     _x2 = _x1*fx
     _x4 = f*g_k
     _x5 = 2*fx
@@ -5899,15 +6457,15 @@ def smc_implicit__parabola_1(y, d, g, pc, pp, h):
     _s0 = -_vc0 + _x21 + dbeta
     _x28 = _vc0 - dbeta
     _x29 = _dvc0 + _x28*g_r1
-    _x35 = dphi*(_vc0 - _x21)
+    _x38 = dphi*(_vc0 - _x21)
     _phi0 = _x26*_x27 + _x29
-    _phi1 = _x26*_x30 - _x26 + _x29
-    _phi2 = -_x7*(_x14*_x35 + _x32 + _x34)
-    _phi3 = 2*_x14*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x34*_x7 + _x35
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x26*_x33 - _x26 + _x29
+    _phi3 = -_x7*(_x14*_x38 + _x35 + _x37)
+    _phi5 = 2*_x14*_x35 + _x33*_x34 - 2*_x33*_x36 - _x33*_x38 - 2*_x34 + _x36 + _x37*_x7 + _x38
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x28*_x28))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x41*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x41*_x42 - _x42*(I_p*_x27 + I_p - _x30*_x38 - _x40) - dist2, _eta0)
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 + _x1*_x45 + _x3*_x44 - _x47*(dphi*dphi) - dist1, _A3*_s1 + _fP1 - _x1*_x44*_x7 + _x3*_x45*_x7 + _x47*_x48 - _x48*(I_p*_x27 + I_p - _x33*_x41 - _x46) - dist2, _eta0)
 
 
 def smc_advance__parabola(y, d, g, pc, pp, h, sz):
@@ -5917,16 +6475,16 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
 
     Parameters
     ----------
-    y : array_like, shape (..., 11)
-        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
+    y : array_like, shape (..., 12)
+        [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
     g : array_like, shape (..., 12)
         [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
-    pc : array_like, shape (..., 3)
-        [R_c, m_c, I_c]; the controller's parameters
-    pp : array_like, shape (..., 3)
-        [R_p, m_p, I_p]; the plant's parameters
+    pc : array_like, shape (..., 5)
+        [R_c, m_c, I_c, slope_c, slope_dir_c]; the controller's parameters
+    pp : array_like, shape (..., 5)
+        [R_p, m_p, I_p, slope_p, slope_dir_p]; the plant's parameters
     h : array_like, shape (..., 1)
         [h_step]; the step (s)
     sz : array_like, shape (..., 4)
@@ -5934,9 +6492,9 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
 
     Returns
     -------
-    numpy.ndarray, shape (..., 13)
+    numpy.ndarray, shape (..., 14)
     """
-    # Total ops: 192
+    # Total ops: 214
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5958,6 +6516,7 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     xc1 = _in_y[..., 8]
     xc2 = _in_y[..., 9]
     xc3 = _in_y[..., 10]
+    xc4 = _in_y[..., 11]
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
@@ -5970,6 +6529,8 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     R_c = _in_pc[..., 0]
+    slope_c = _in_pc[..., 3]
+    slope_dir_c = _in_pc[..., 4]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
     sp1 = _in_sz[..., 0]
@@ -5992,17 +6553,22 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     _x24 = dphi - g_C
     _x25 = -_x23 + g_C
     _x26 = _x25*dphi
-    _x29 = _x7**2
-    _x30 = _x24*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x25*dbeta
-    _x33 = _x14*_x32
-    _x39 = g_gamma*h_step
-    _x40 = _x39*sp1
-    _x41 = _x39*sp2
+    _x29 = numpy.sin(slope_dir_c)
+    _x30 = numpy.cos(slope_dir_c)
+    _x31 = 9.81*numpy.sin(slope_c)
+    _x32 = _x7**2
+    _x33 = _x24*g_r2
+    _x34 = _x33*_x7
+    _x35 = _x25*dbeta
+    _x36 = _x14*_x35
+    _x42 = g_gamma*h_step
+    _x43 = _x42*sp1
+    _x44 = _x42*sp2
     f = x**2 - 1/2*y - 16
     fx = 2*x
     _s1 = _x23 + _x24
+    _phi1 = -_x31*(_x1*_x30 + _x29*_x3)
+    _phi4 = _x31*_x7*(_x1*_x29 - _x3*_x30)
     _vn1 = -_s1 + dphi + sp2
     _x2 = _x1*fx
     _x4 = f*g_k
@@ -6015,48 +6581,49 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     _x17 = _x0*(2*_x4 + _x9)
     _x18 = _x17*_x6
     _x19 = 2*_x13
-    _x37 = _vn1*h_step
-    _x38 = R_p*_x37*_x7
+    _x40 = _vn1*h_step
+    _x41 = R_p*_x40*_x7
     _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
     _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
     _s0 = -_vc0 + _x21 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x27 = _vc0 - dbeta
     _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x21)
-    _x35 = _vn0*h_step
-    _x36 = R_p*_x35
+    _x37 = dphi*(_vc0 - _x21)
+    _x38 = _vn0*h_step
+    _x39 = R_p*_x38
     _phi0 = _x14*_x26*_x7 + _x28
-    _phi1 = _x26*_x29 - _x26 + _x28
-    _phi2 = -_x7*(_x14*_x34 + _x31 + _x33)
-    _phi3 = 2*_x14*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x26*_x32 - _x26 + _x28
+    _phi3 = -_x7*(_x14*_x37 + _x34 + _x36)
+    _phi5 = 2*_x14*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x36*_x7 + _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x27**2)
-    _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x1*_x36 + _x3*_x38 + x
-    _out[..., 1] = -_x1*_x38 + _x3*_x36 + y
-    _out[..., 2] = _x35 + beta
-    _out[..., 3] = _x37 + phi
-    _out[..., 4] = _x14*_x37 + psi
+    _out = numpy.zeros(_shape + (14,))
+    _out[..., 0] = _x1*_x39 + _x3*_x41 + x
+    _out[..., 1] = -_x1*_x41 + _x3*_x39 + y
+    _out[..., 2] = _x38 + beta
+    _out[..., 3] = _x40 + phi
+    _out[..., 4] = _x14*_x40 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x40 - _phi2*_x41 + xc2
-    _out[..., 10] = -_phi1*_x40 - _phi3*_x41 + xc3
-    _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
-    _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
+    _out[..., 9] = -_phi0*_x43 - _phi3*_x44 + xc2
+    _out[..., 10] = -_phi1*_x43 - _phi4*_x44 + xc3
+    _out[..., 11] = -_phi2*_x43 - _phi5*_x44 + xc4
+    _out[..., 12] = -_eta0*zeta1 + _fP0 - g_K1*sp1
+    _out[..., 13] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
 
 
 def smc_advance__parabola_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
-    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
+    x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3, xc4 = _in_y
     g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
-    R_c, _, _ = pc
-    R_p, _, _ = pp
+    R_c, _, _, slope_c, slope_dir_c = pc
+    R_p, _, _, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = 1/R_c
@@ -6075,17 +6642,22 @@ def smc_advance__parabola_1(y, d, g, pc, pp, h, sz):
     _x24 = dphi - g_C
     _x25 = -_x23 + g_C
     _x26 = _x25*dphi
-    _x29 = (_x7*_x7)
-    _x30 = _x24*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x25*dbeta
-    _x33 = _x14*_x32
-    _x39 = g_gamma*h_step
-    _x40 = _x39*sp1
-    _x41 = _x39*sp2
+    _x29 = math.sin(slope_dir_c)
+    _x30 = math.cos(slope_dir_c)
+    _x31 = 9.81*math.sin(slope_c)
+    _x32 = (_x7*_x7)
+    _x33 = _x24*g_r2
+    _x34 = _x33*_x7
+    _x35 = _x25*dbeta
+    _x36 = _x14*_x35
+    _x42 = g_gamma*h_step
+    _x43 = _x42*sp1
+    _x44 = _x42*sp2
     f = (x*x) - 1/2*y - 16
     fx = 2*x
     _s1 = _x23 + _x24
+    _phi1 = -_x31*(_x1*_x30 + _x29*_x3)
+    _phi4 = _x31*_x7*(_x1*_x29 - _x3*_x30)
     _vn1 = -_s1 + dphi + sp2
     _x2 = _x1*fx
     _x4 = f*g_k
@@ -6098,22 +6670,22 @@ def smc_advance__parabola_1(y, d, g, pc, pp, h, sz):
     _x17 = _x0*(2*_x4 + _x9)
     _x18 = _x17*_x6
     _x19 = 2*_x13
-    _x37 = _vn1*h_step
-    _x38 = R_p*_x37*_x7
+    _x40 = _vn1*h_step
+    _x41 = R_p*_x40*_x7
     _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
     _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
     _s0 = -_vc0 + _x21 + dbeta
     _vn0 = -_s0 + dbeta + sp1
     _x27 = _vc0 - dbeta
     _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x21)
-    _x35 = _vn0*h_step
-    _x36 = R_p*_x35
+    _x37 = dphi*(_vc0 - _x21)
+    _x38 = _vn0*h_step
+    _x39 = R_p*_x38
     _phi0 = _x14*_x26*_x7 + _x28
-    _phi1 = _x26*_x29 - _x26 + _x28
-    _phi2 = -_x7*(_x14*_x34 + _x31 + _x33)
-    _phi3 = 2*_x14*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
-    _fP0 = _phi0*xc2 + _phi1*xc3
-    _fP1 = _phi2*xc2 + _phi3*xc3
+    _phi2 = _x26*_x32 - _x26 + _x28
+    _phi3 = -_x7*(_x14*_x37 + _x34 + _x36)
+    _phi5 = 2*_x14*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x36*_x7 + _x37
+    _fP0 = _phi0*xc2 + _phi1*xc3 + _phi2*xc4
+    _fP1 = _phi3*xc2 + _phi4*xc3 + _phi5*xc4
     _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x27*_x27))
-    return (_x1*_x36 + _x3*_x38 + x, -_x1*_x38 + _x3*_x36 + y, _x35 + beta, _x37 + phi, _x14*_x37 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x40 - _phi2*_x41 + xc2, -_phi1*_x40 - _phi3*_x41 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    return (_x1*_x39 + _x3*_x41 + x, -_x1*_x41 + _x3*_x39 + y, _x38 + beta, _x40 + phi, _x14*_x40 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x43 - _phi3*_x44 + xc2, -_phi1*_x43 - _phi4*_x44 + xc3, -_phi2*_x43 - _phi5*_x44 + xc4, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)

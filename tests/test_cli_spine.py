@@ -58,7 +58,7 @@ def test_show_note_for_bhq1(derivations):
     from bhq.cli.show import identifiability_note
 
     note = identifiability_note(derivations["bhq1"])
-    assert note.startswith("regressor rank 9 of 11")
+    assert note.startswith("regressor rank 10 of 14")
     assert "the columns for R**2*m_s (column 1) and R**2*m_p (column 3) coincide" in note
     assert "R**2*m_f + R**2*m_p + R**2*m_s" in note
 

@@ -66,7 +66,9 @@ def test_parameter_defaults_are_the_generated_models(name):
     np.testing.assert_array_equal(b.pp, defaults)
     assert load_model(name).default_q0() == (3.0, 3.0) + (0.0,) * (len(mod.Q_NAMES) - 2)
     if name in ("ball", "paper"):  # the paper's R, m, I (Section 5)
-        assert {p.name: p.default for p in mod.PARAMETERS} == {"R": 0.1, "m": 2.0, "I": 6.67e-4}
+        assert {p.name: p.default for p in mod.PARAMETERS} == {
+            "R": 0.1, "m": 2.0, "I": 6.67e-4, "slope": 0.0, "slope_dir": 0.0,
+        }  # fmt: skip
 
 
 def test_load_toml(tmp_path):
@@ -80,8 +82,8 @@ def test_load_toml(tmp_path):
     assert c.plot is False
     assert c.param == {"I": 1e-3} and c.plant == {"m": 2.4}
     b = build(c)  # param: controller and plant; plant: the plant only (a model error)
-    np.testing.assert_array_equal(b.pc, [0.1, 2.0, 1e-3])
-    np.testing.assert_array_equal(b.pp, [0.1, 2.4, 1e-3])
+    np.testing.assert_array_equal(b.pc, [0.1, 2.0, 1e-3, 0.0, 0.0])  # level: slope 0
+    np.testing.assert_array_equal(b.pp, [0.1, 2.4, 1e-3, 0.0, 0.0])
 
 
 def test_unknown_key_lists_valid_keys(tmp_path):
@@ -234,7 +236,7 @@ def _model_rejections():
     # bhq1 is underactuated: it carries the kinematic loop only.
     out.append(("bhq1", {"controller": "pd"}, "no controller 'pd'"))
     out.append(("ball", {"tau0": (0.0, 0.0, 0.0)}, "tau0 must have 2 values"))
-    out.append(("paper", {"controller": "smc", "P0": (0.0,)}, "P0 must have 2 values"))
+    out.append(("paper", {"controller": "smc", "P0": (0.0,)}, "P0 must have 3 values"))
     # A start on the law's singular set (D = f_x cos psi + f_y sin psi = 0 on the circle).
     out.append(("ball", {"q0": (3.0, 0.0, 0.0, 0.0, np.pi / 2)}, "singular set"))
     return out

@@ -140,7 +140,7 @@ def test_property2_check_detects_a_wrong_V(derivations, name):
 def test_ball_reduced_dynamics_closed_form(derivations):
     """docs/derivation.md §3.1: M̄ = θ diag(1, cos²β), V̄ = θ[[0, ψ̇cosβ], [−ψ̇cosβ, −β̇ sinβ cosβ]]."""
     d = derivations["ball"]
-    R, m, I = d.model.symbols
+    R, m, I = d.model.symbols[:3]
     th = m * R**2 + I
     dpsi = dphi * sp.sin(beta)
     assert is_zero(d.Mbar - th * sp.diag(1, sp.cos(beta) ** 2))
@@ -149,13 +149,14 @@ def test_ball_reduced_dynamics_closed_form(derivations):
     )
     assert is_zero(d.Vbar - Vx)
     assert is_zero(d.Bbar - sp.eye(2))
-    assert is_zero(d.Gbar)
+    slope = sp.Symbol("slope", real=True)
+    assert is_zero(d.Gbar.xreplace({slope: 0}))  # no gravity moment on a level floor
 
 
 def test_paper_reduced_dynamics_closed_form(derivations):
     """docs/derivation.md §3.2."""
     d = derivations["paper"]
-    R, m, I = d.model.symbols
+    R, m, I = d.model.symbols[:3]
     s2, c2 = sp.sin(2 * beta), sp.cos(2 * beta)
     M22 = m * R**2 * sp.cos(beta) ** 2 + I * (
         1 + sp.sin(beta) ** 2 - 2 * sp.sin(beta) * sp.cos(beta)
@@ -188,21 +189,23 @@ def test_paper_regressor_matches_printed_phi22_inertia_term(derivations):
 
 
 def test_ball_regressor_columns_coincide(derivations):
-    """Only θ = mR² + I is identifiable for the default model."""
+    """Only θ = mR² + I of the inertia is identifiable for the default model (and mR, the
+    gravity column of a slope, docs/contact.md §2)."""
     rg = derivations["ball"].regressor
-    R, m, I = derivations["ball"].model.symbols
-    assert list(rg.P) == [m * R**2, I]
-    assert rg.rank == 1
-    assert is_zero(rg.phi[:, 0] - rg.phi[:, 1])
-    assert rg.identifiable == (I + m * R**2,)
+    R, m, I = derivations["ball"].model.symbols[:3]
+    assert list(rg.P) == [m * R**2, m * R, I]
+    assert rg.rank == 2
+    assert is_zero(rg.phi[:, 0] - rg.phi[:, 2])
+    assert rg.identifiable == (I + m * R**2, m * R)
 
 
 def test_paper_regressor_full_rank(derivations):
-    assert derivations["paper"].regressor.rank == 2
+    assert derivations["paper"].regressor.rank == 3
 
 
 def test_bhq1_regressor_identifies_the_total_mass_at_R_only(derivations):
-    """Every body's R² m column is the same (the centre's translation): rank 9 of 11."""
+    """Every body's R² m column is the same (the centre's translation), and so is every
+    R m column of a slope's gravity (docs/contact.md §2): rank 10 of 14."""
     d = derivations["bhq1"]
     rg = d.regressor
     R, m_s, m_f, m_p = d.model.symbols[:4]
@@ -210,14 +213,18 @@ def test_bhq1_regressor_identifies_the_total_mass_at_R_only(derivations):
     cols = [P.index(R**2 * m) for m in (m_s, m_f, m_p)]
     assert is_zero(rg.phi[:, cols[0]] - rg.phi[:, cols[1]])
     assert is_zero(rg.phi[:, cols[0]] - rg.phi[:, cols[2]])
-    assert rg.rank == len(P) - 2 == 9
+    cols = [P.index(R * m) for m in (m_s, m_f, m_p)]
+    assert is_zero(rg.phi[:, cols[0]] - rg.phi[:, cols[1]])
+    assert is_zero(rg.phi[:, cols[0]] - rg.phi[:, cols[2]])
+    assert rg.rank == len(P) - 4 == 10
     assert sp.expand(rg.identifiable[0] - R**2 * (m_s + m_f + m_p)) == 0
+    assert sp.expand(rg.identifiable[1] - R * (m_s + m_f + m_p)) == 0
 
 
 def test_paper_Mbar_positive_definite_for_every_beta(derivations):
     """M̄₂₂ ≥ 0.38 I > 0 for all β (no gimbal lock in the `paper` model)."""
     d = derivations["paper"]
-    R, m, I = d.model.symbols
+    R, m, I = d.model.symbols[:3]
     f = sp.lambdify(beta, d.Mbar[1, 1].subs({m: 0, I: 1}))
     b = np.linspace(-np.pi, np.pi, 20001)
     assert f(b).min() >= 0.38

@@ -105,7 +105,7 @@ def test_energy_is_the_kinetic_energy_of_the_rolling_ball():
     """
     mod = _mod("ball")
     p = mod.parameters()
-    R, m, I = p
+    R, m, I = p[:3]
     q = np.array([0.3, -1.0, 0.7, 0.2, 1.1])
     v = np.array([0.4, -0.9])
     th = m * R**2 + I
@@ -114,12 +114,20 @@ def test_energy_is_the_kinetic_energy_of_the_rolling_ball():
     assert mod.energy(q, v, p) == pytest.approx(T + m * G * R, rel=1e-14)
 
 
-def test_paper_energy_has_no_potential():
+def test_paper_potential_is_its_mass_at_the_centre():
+    """The paper's energy has no potential of its own: U is its mass m at the centre,
+    m g R on a level floor (constant), −m g·(x, y, R) on a slope (docs/contact.md §2)."""
     mod = _mod("paper")
     rng = np.random.default_rng(1)
     q, v = rng.normal(size=(20, 5)), rng.normal(size=(20, 2))
     p = mod.parameters()
-    np.testing.assert_allclose(mod.energy(q, v, p), mod.kinetic_energy(q, v, p), rtol=1e-14)
+    R, m = p[:2]
+    U = mod.energy(q, v, p) - mod.kinetic_energy(q, v, p)
+    np.testing.assert_allclose(U, m * G * R, rtol=1e-13)
+    a, d = 0.2, 0.7
+    U = mod.energy(q, v, mod.parameters(slope=a, slope_dir=d)) - mod.kinetic_energy(q, v, p)
+    want = m * G * (R * np.cos(a) - np.sin(a) * (np.cos(d) * q[:, 0] + np.sin(d) * q[:, 1]))
+    np.testing.assert_allclose(U, want, rtol=1e-12, atol=1e-12)
 
 
 def test_bhq1_potential_is_gravity_on_every_body():

@@ -98,7 +98,9 @@ def test_every_module_describes_itself(derivations, name):
     assert [(p.name, p.default, p.unit, p.positive) for p in mod.PARAMETERS] == [
         (p.name, p.default, p.unit, p.positive) for p in d.model.parameters
     ]
-    assert all(p.positive for p in mod.PARAMETERS)  # every built-in parameter is a size
+    # every built-in parameter is a size, but the floor's angles (docs/contact.md §2)
+    assert all(p.positive for p in mod.PARAMETERS[:-2])
+    assert [p.name for p in mod.PARAMETERS[-2:]] == ["slope", "slope_dir"]
     assert mod.CONTACT == (0, 1) and mod.Q_NAMES[mod.HEADING] == "psi"
     assert [mod.V_NAMES[i] for i in mod.LAW_V] == ["dbeta", "dphi"]
     assert [mod.Q_NAMES[i] for i in mod.LAW_Q] == ["beta", "phi"]
@@ -221,10 +223,10 @@ def test_batch_and_single_state_calls_agree(name):
 
 def test_parameters_helper_builds_p_and_rejects_unknown_names():
     mod = _mod("ball")
-    assert [par.name for par in mod.PARAMETERS] == ["R", "m", "I"]
-    np.testing.assert_array_equal(mod.parameters({"m": 2.4}), [0.1, 2.4, 6.67e-4])
-    np.testing.assert_array_equal(mod.parameters(I=1e-3), [0.1, 2.0, 1e-3])
-    with pytest.raises(KeyError, match="valid: R, m, I"):
+    assert [par.name for par in mod.PARAMETERS] == ["R", "m", "I", "slope", "slope_dir"]
+    np.testing.assert_array_equal(mod.parameters({"m": 2.4}), [0.1, 2.4, 6.67e-4, 0.0, 0.0])
+    np.testing.assert_array_equal(mod.parameters(I=1e-3), [0.1, 2.0, 1e-3, 0.0, 0.0])
+    with pytest.raises(KeyError, match="valid: R, m, I, slope, slope_dir"):
         mod.parameters(mass=3)
 
 

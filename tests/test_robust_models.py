@@ -464,7 +464,8 @@ def test_a_damaged_cache_entry_is_moved_aside_and_regenerated(capsys, cache, dam
     entry.write_bytes(bad)
     model, err = _load(capsys, cache["src"])
     assert len(err) == 1 and "moved aside" in err[0] and "regenerating" in err[0], err
-    assert model.name == "mini" and model.parameter_names == ("R", "m", "I")
+    assert model.name == "mini"
+    assert model.parameter_names == ("R", "m", "I", "slope", "slope_dir")
     assert entry.read_bytes() == good
     assert (entry.parent / f"{entry.name}.bad-1").read_bytes() == bad
     assert cache["calls"]() == ["mini"]

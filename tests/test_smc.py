@@ -177,9 +177,9 @@ def test_smc_short_run_that_has_not_converged_is_not_converged():
 def test_p0_sets_the_initial_estimate_of_the_models_length():
     """P0 has one value per P_NAMES of the model; the SMC's states are z_d and P̂ (the
     generated STATES), one P̂ per regressor parameter."""
-    res = _run(path="circle", controller="smc", model="paper", t_end=1.0, P0=(0.02, 6.67e-4))
-    assert res.xc[0, 2:].tolist() == [0.02, 6.67e-4]
-    assert res.state_names == ("zd1", "zd2", "P_hat_R2_m", "P_hat_I")
+    res = _run(path="circle", controller="smc", model="paper", t_end=1.0, P0=(0.02, 0.2, 6.67e-4))
+    assert res.xc[0, 2:].tolist() == [0.02, 0.2, 6.67e-4]
+    assert res.state_names == ("zd1", "zd2", "P_hat_R2_m", "P_hat_R_m", "P_hat_I")
     b = build(merge(SimConfig(), {"path": "circle", "controller": "smc", "model": "paper"}))
     mod = b.model.module
     assert len(b.y0) == b.model.n_q + b.model.n_v + 2 + len(mod.P_NAMES) == b.loop.n_y
@@ -187,9 +187,9 @@ def test_p0_sets_the_initial_estimate_of_the_models_length():
     # z_d(0) = z(0), P̂(0) = 0 by default
     np.testing.assert_array_equal(b.y0[7:9], b.y0[list(mod.LAW_Q)])
     np.testing.assert_array_equal(b.y0[9:], 0.0)
-    with pytest.raises(BhqError, match="P0 must have 2 values") as ei:
+    with pytest.raises(BhqError, match="P0 must have 3 values") as ei:
         _run(path="circle", controller="smc", model="paper", t_end=1.0, P0=(1.0,))
-    assert "R**2*m, I" in str(ei.value)
+    assert "R**2*m, R*m, I" in str(ei.value)
 
 
 def test_zero_boundary_layer_is_the_exact_sgn():
@@ -217,7 +217,7 @@ def test_zero_boundary_layer_is_the_exact_sgn():
         ({"method": "set-valued", "boundary_layer": 0.01}, "set-valued"),
         ({"smc_h": 0.0}, "smc_h"),
         ({"smc_h_reach": -1e-5}, "smc_h_reach"),
-        ({"P0": (1.0, 2.0, 3.0)}, "P0 must have 2 values"),
+        ({"P0": (1.0, 2.0, 3.0, 4.0)}, "P0 must have 3 values"),
     ],
 )
 def test_bad_smc_settings_are_one_line_errors(kw, fragment):
@@ -235,7 +235,7 @@ def test_set_valued_is_only_for_the_smc():
 @pytest.mark.parametrize(
     "args",
     [["--gamma", "-1"], ["--d1", "-10"], ["--d2", "-1"], ["--smc-K", "-1,1"],
-     ["--disturbance", "sin:5"], ["--boundary-layer", "-0.1"], ["--P0", "1,2,3"]],
+     ["--disturbance", "sin:5"], ["--boundary-layer", "-0.1"], ["--P0", "1,2,3,4"]],
 )  # fmt: skip
 def test_cli_bad_input_exit_2_one_line(args, tmp_path):
     proc = subprocess.run(
@@ -268,7 +268,7 @@ def test_cli_smc_outputs(tmp_path):
     assert mt["controller"] == "smc" and mt["boundary_layer"] == 0.01
     assert mt["plant_parameters"]["m"] == 2.4 and mt["plant_parameters"]["I"] == 8e-4
     assert mt["controller_parameters"]["m"] == 2.0
-    assert mt["P_true_plant"] == pytest.approx([0.024, 8e-4])
+    assert mt["P_true_plant"] == pytest.approx([0.024, 0.24, 8e-4])  # mR², mR, I
     assert mt["torque_total_variation"] > 0
     assert (out / "P_hat.png").stat().st_size > 1000
 

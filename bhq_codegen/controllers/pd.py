@@ -28,7 +28,11 @@ def pd_function(cx: Ctx) -> Function:
     dP = sp.Matrix(cx.args("dP")[0].symbols)
     if not (d.Bbar.free_symbols & set(d.model.symbols)):
         # Exact form of the uncancelled force (module docstring): zero for an exact model.
-        r = cx.regressor(cx.v, u) * dP + d.Bbar * (eps - cx.d_sym)
+        # φ_c P_c − φ_p P_p: φ_c − φ_p is zero except in the gravity columns of a slope, where
+        # the controller's floor may differ from the plant's
+        phi_c = cx.regressor(cx.v, u)
+        slope_error = (phi_c - cx.regressor(cx.v, u, plant=True)) * cx.p(d.regressor.P)
+        r = phi_c * dP + slope_error + d.Bbar * (eps - cx.d_sym)
     else:
         tau_ = tc + eps
         r = cx.p(d.Bbar) * (tau_ - cx.d_sym) - (

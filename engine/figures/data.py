@@ -50,7 +50,7 @@ __all__ = [
 #: File names of the figures of a run.
 FIGURES = ("path.png", "error.png", "velocity.png", "torque.png", "P_hat.png")
 #: Statuses of a run that ended before t_end (marked × where its data end).
-STOPPED = ("diverged", "gimbal_lock", "stalled", "interrupted", "failed")
+STOPPED = ("diverged", "gimbal_lock", "stalled", "interrupted", "failed", "lift_off")
 
 
 def _series(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CONTACT_COLUMNS", "contact_records", "contact_metrics"]
+__all__ = ["CONTACT_COLUMNS", "contact_records", "contact_metrics", "lift_off"]
 
 #: The trajectory.csv columns of the contact force, in order.
 CONTACT_COLUMNS = ("N", "F_t", "mu_req")
@@ -76,3 +76,34 @@ def contact_metrics(t: np.ndarray, rec: dict[str, np.ndarray]) -> dict[str, Any]
         i = int(pick(a))
         out[name], out[f"t_{name}"] = float(a[i]), float(t[i])
     return out
+
+
+def lift_off(t: np.ndarray, N: np.ndarray) -> tuple[int, float] | None:
+    """Where the floor stops pressing on the shell: the first sample with N ≤ 0.
+
+    The rolling model holds the shell on the floor whatever force that takes; where the
+    force it needs is N ≤ 0 the floor would have to pull, so the shell lifts off and the
+    model ends there.  The time is the zero of N interpolated linearly between the last
+    sample with N > 0 and the first with N ≤ 0 (the sample time itself at the start).
+
+    Parameters
+    ----------
+    t : ndarray (n,)
+        The sample times.
+    N : ndarray (n,)
+        The normal force there.
+
+    Returns
+    -------
+    tuple or None
+        (number of samples kept: those before the lift-off, at least one; its time), or
+        None if N > 0 throughout (NaN counts as no lift-off).
+    """
+    hit = np.nonzero(np.asarray(N) <= 0)[0]
+    if hit.size == 0:
+        return None
+    i = int(hit[0])
+    if i == 0:
+        return 1, float(t[0])
+    n0, n1 = float(N[i - 1]), float(N[i])
+    return i, float(t[i - 1] + (t[i] - t[i - 1]) * n0 / (n0 - n1))

@@ -10,7 +10,8 @@ import numpy as np
 __all__ = ["SimResult", "STATUSES"]
 
 #: Every status a run can end with.
-STATUSES = ("ok", "not_converged", "gimbal_lock", "diverged", "stalled", "failed", "interrupted")
+STATUSES = ("ok", "not_converged", "gimbal_lock", "diverged", "stalled", "failed", "interrupted",
+            "lift_off")  # fmt: skip
 
 
 @dataclass

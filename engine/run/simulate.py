@@ -25,13 +25,19 @@ from typing import Any
 
 import numpy as np
 
-from bhq.engine.config import SimConfig, check_run_method, gain_vector, validate
+from bhq.engine.config import (
+    SimConfig,
+    check_run_method,
+    floor_parameters,
+    gain_vector,
+    validate,
+)
 from bhq.engine.integrate.adaptive import AdaptiveSettings, Integration, integrate_adaptive
 from bhq.engine.model.disturbance import parse_disturbance
 from bhq.engine.model.load import Model, load_model
 from bhq.engine.model.loop import OPEN_LOOP, Loop, check_controller
 from bhq.engine.model.schemes import SET_VALUED, set_valued_laws
-from bhq.engine.run.contact import contact_records
+from bhq.engine.run.contact import contact_records, lift_off
 from bhq.engine.run.metrics import compute_metrics, not_converged, run_metrics
 from bhq.engine.run.result import SimResult
 from bhq.engine.tasks.paths import PathFunction
@@ -182,8 +188,9 @@ def build(
     model = model or load_model(cfg.model, quiet=quiet, time_limit=cfg.derive_time_limit)
     controller = controller_of(cfg, model)
     check_controller(model, controller)  # before its gains are looked up
-    pc = model.parameter_vector(cfg.param)
-    pp = model.parameter_vector({**cfg.param, **cfg.plant}, what="plant")
+    floor = floor_parameters(cfg)  # --param/--plant slope=... (rad) override --slope
+    pc = model.parameter_vector({**floor, **cfg.param})
+    pp = model.parameter_vector({**floor, **cfg.param, **cfg.plant}, what="plant")
     task = make_task(cfg, model, pc)
     path = task.path if isinstance(task, PathTask) else None
     q0 = _vector(cfg, "q0", model.n_q, model.q_names)
@@ -383,6 +390,23 @@ def _result(b: Built, integ: Integration, limit: float | None) -> SimResult:
     )  # fmt: skip
 
 
+def _cut_at_lift_off(res: SimResult) -> None:
+    """End the run where the floor would have to pull (N ≤ 0): status ``lift_off``, the
+    data up to there kept (:func:`bhq.engine.run.contact.lift_off`)."""
+    hit = lift_off(res.t, res.extra["N"])
+    if hit is None:
+        return
+    n, t_lift = hit
+    for name in ("t", "q", "v", "xc", "tau", "vc", "e_p", "den"):
+        setattr(res, name, getattr(res, name)[:n])
+    res.extra = {k: np.asarray(a)[:n] for k, a in res.extra.items()}
+    res.status, res.t_stop, res.beta_stop = "lift_off", t_lift, float(res.q[-1, 2])
+    res.message = (
+        f"lift-off at t = {t_lift:.6g} s: the normal force the rolling motion needs falls to "
+        f"N = 0 (the floor cannot pull the shell down); the data end at t = {res.t[-1]:.6g} s"
+    )
+
+
 def run_sim(cfg: SimConfig, *, progress: bool | None = False, deadline: float | None = None,
             model: Model | None = None) -> SimResult:  # fmt: skip
     """Run one simulation; return the :class:`bhq.engine.run.result.SimResult` with its metrics.
@@ -419,6 +443,7 @@ def run_sim(cfg: SimConfig, *, progress: bool | None = False, deadline: float | 
     b = build(cfg, model=model)
     integ, info, backend = _integrate(b, _backend(b, deadline), progress, deadline)
     res = _result(b, integ, limit)
+    _cut_at_lift_off(res)
     res.metrics = compute_metrics(res, b.model, b.pp)
     if res.status == "ok" and b.loop.controller != OPEN_LOOP and not res.metrics["converged"]:
         res.status = res.metrics["status"] = "not_converged"
