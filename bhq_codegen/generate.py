@@ -32,6 +32,7 @@ from .proofs import (
     load_generated,
     numeric_proofs,
     power_proof,
+    sliding_proof,
     symbolic_proofs,
 )
 
@@ -194,6 +195,8 @@ def check(
             for pr in numeric_proofs(d, mod, n=n_states):
                 rep.proofs.append((d.model.name, pr))
             rep.proofs.append((d.model.name, contact_force_proof(d, mod)))
+            if d.sliding is not None:
+                rep.proofs.append((d.model.name, sliding_proof(mod)))
             rep.proofs.append((d.model.name, energy_proof(mod)))
             rep.proofs.append((d.model.name, power_proof(mod)))
     return rep

@@ -233,7 +233,8 @@ RESERVED_NAMES: frozenset[str] = frozenset(
     """
     A API Bbar C CONTACT CONTROLLERS DEFAULT_CONTROLLER DESCRIPTION FUSED_PATHS GAINS Gbar
     HEADING IDENTIFIABLE INPUT_NAMES LAW_Q LAW_V M Mbar NAME NO_SPIN P PARAMETERS P_NAMES
-    Parameter Q_NAMES Q_UNITS RADIUS contact_force dv slope slope_dir REGRESSOR_RANK S SCHEMES SINGULAR_SET STATES Sdot TASKS V_NAMES
+    Parameter Q_NAMES Q_UNITS RADIUS contact_force dv slope slope_dir dw S_slide Mbar_slide
+    Vbar_slide Gbar_slide Bbar_slide slip_jacobian contact_force_slide REGRESSOR_RANK S SCHEMES SINGULAR_SET STATES Sdot TASKS V_NAMES
     Vbar attitude attitude_1 d dP ddxd ddyd denominator dvc dvc_traj dxd dyd dzr energy eps f
     fv fx fxx fxy fy fyy g gains h h_step k key kinetic_energy kwargs math namedtuple np numpy
     overrides p par parameters pc plant plant_1 pos pp q ref regressor s singular_margin

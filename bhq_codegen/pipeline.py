@@ -23,7 +23,7 @@ from pathlib import Path
 
 import sympy as sp
 
-from . import constraints, contact, lagrangian, loops, reduction
+from . import constraints, contact, lagrangian, loops, reduction, sliding
 from . import laws as laws_mod
 from . import regressor as regressor_mod
 from .algebra import trig_normal
@@ -80,6 +80,8 @@ class Derivation:
     tracking: laws_mod.TrackingLaw | None = None
     #: The contact force [F_x, F_y, N] in (q, v, v̇) (:mod:`bhq.codegen.contact`).
     contact: sp.Matrix | None = None
+    #: The sliding model: rolling rows dropped, Coulomb friction (:mod:`bhq.codegen.sliding`).
+    sliding: sliding.Sliding | None = None
 
     @property
     def shell(self):
@@ -177,6 +179,7 @@ def derive(model: ModelSpec | str, source: Path | None = None) -> Derivation:
         model, src, kin, T, U, M, Vc, G, B, A, S, red["Sdot"], red["Mbar"], red["Vbar"],
         red["Bbar"], red["Gbar"], rg, energy, kinetic, law, v, law_v,
         _input_names(model, B.cols), tracking, force,
+        sliding.derive_sliding(model, kin, M, Vc, G, B, gravity),
     )  # fmt: skip
 
 
@@ -216,6 +219,7 @@ def functions(d: Derivation) -> list[Function]:
         Function("singular_margin", (q,), sp.Matrix([sp.cos(beta)]), "cos β: zero on the singular set of the Z-Y-X angles (the shaft vertical,\nthe gimbal lock); its sign changes where a trajectory crosses it.", flat=True),
         Function("attitude", (q,), sp.Matrix(list(d.shell.rotation)), "The shell's attitude R = Rz(psi) Ry(beta) Rx(phi) (shell frame -> ground, docs/derivation.md §1),\nrow-major: [R11, R12, R13, R21, ..., R33].", flat=True),
     ]  # fmt: skip
+    fns += sliding_functions(d)
     fns += laws_mod.law_functions(d.law, q, v, p)
     if d.tracking is not None:
         fns += laws_mod.tracking_functions(d.tracking, q, v, p)
@@ -223,6 +227,25 @@ def functions(d: Derivation) -> list[Function]:
     fns += closed
     fns += loops.fused_functions(closed)
     return fns
+
+
+def sliding_functions(d: Derivation) -> list[Function]:
+    """The sliding model's generated functions (none for a model without one)."""
+    s = d.sliding
+    if s is None:
+        return []
+    q, p = args(d)["q"], args(d)["p"]
+    w = Arg("w", s.w, "sliding velocity: (dx, dy), then the rates of v")
+    dw = Arg("dw", s.dw, "its time derivative")
+    return [
+        Function("S_slide", (q, p), s.S, "Sliding: q̇ = S_s(q) w, x and y free (the no-spin row kept where the model has it)."),
+        Function("Mbar_slide", (q, p), s.Mbar, "Sliding: M̄_s = S_sᵀ M S_s."),
+        Function("Vbar_slide", (q, w, p), s.Vbar, "Sliding: V̄_s = S_sᵀ(M Ṡ_s + V S_s), Christoffel form."),
+        Function("Gbar_slide", (q, p), sp.Matrix(s.Gbar), "Sliding: Ḡ_s = S_sᵀ ∂U/∂q."),
+        Function("Bbar_slide", (q, p), s.Bbar, "Sliding: B̄_s = S_sᵀ B."),
+        Function("slip_jacobian", (q, p), s.J, "Slip velocity of the contact point u_s = J_s(q) w (the rolling rows of A times S_s);\nJ_sᵀ F is the generalised force of a force F at the contact point."),
+        Function("contact_force_slide", (q, w, dw, p), s.force, "Sliding: the floor's force [F_x, F_y, N] = M a_G − M g on q̇ = S_s w, q̈ = Ṡ_s w + S_s ẇ."),
+    ]  # fmt: skip
 
 
 _PREAMBLE = '''

@@ -26,6 +26,11 @@ Euler-Lagrange equations with a height ζ of the shell's centre added as a coord
 held by ζ̇ = 0: the rolling rows' multipliers are the friction force (F_x, F_y), the height
 row's the normal force N.
 
+Sliding model (:func:`sliding_proof`): with Coulomb friction applied through J_sᵀ, the
+momentum balance's horizontal force equals the friction force −μ N û (Lagrange route
+against Newton route); and a rolling motion (zero slip, the rolling model's q̈) satisfies
+the sliding equations with its own contact force, so the two models agree where they meet.
+
 Energy and constraints (:func:`energy_proof`): with τ = 0 the generated reduced
 dynamics conserve T + U (relative drift ≤ 1e-8 over 10 s, DOP853 at rtol 1e-12)
 and the trajectory satisfies A(q) q̇ = 0.
@@ -54,6 +59,7 @@ __all__ = [
     "numeric_proofs",
     "lagrange_multiplier_proof",
     "contact_force_proof",
+    "sliding_proof",
     "energy_proof",
     "power_proof",
     "load_generated",
@@ -338,6 +344,55 @@ def contact_force_proof(
         "contact force (momentum balance) = the rolling and height constraints' multipliers",
         worst < tol,
         f"largest relative difference in [F_x, F_y, N] {worst:.1e} at {n} random states",
+    )
+
+
+def _sliding_solve(module: ModuleType, q, w, tau, mu, p):
+    """ẇ, N and û of the sliding model at one state (the linear system of
+    :mod:`bhq.codegen.sliding`), solved here from the generated pieces."""
+    J = module.slip_jacobian(q, p)
+    us = J @ w
+    u = us / np.hypot(*us)
+    n = len(w)
+    n0 = module.contact_force_slide(q, w, np.zeros(n), p)[2]
+    n1 = np.array([module.contact_force_slide(q, w, e, p)[2] - n0 for e in np.eye(n)])
+    A = module.Mbar_slide(q, p) + mu * np.outer(J.T @ u, n1)
+    b = module.Bbar_slide(q, p) @ tau - module.Vbar_slide(q, w, p) @ w - module.Gbar_slide(q, p)
+    dw = np.linalg.solve(A, b - mu * (J.T @ u) * n0)
+    return dw, n0 + n1 @ dw, u
+
+
+def sliding_proof(module: ModuleType, n: int = 30, seed: int = 13, tol: float = 1e-9) -> Proof:
+    """The sliding model against the momentum balance and against the rolling model."""
+    rng = np.random.default_rng(seed)
+    defaults = np.array([p.default for p in module.PARAMETERS])
+    nq, nv, nu = len(module.Q_NAMES), len(module.V_NAMES), len(module.INPUT_NAMES)
+    worst = 0.0
+    for _ in range(n):
+        q = np.concatenate([rng.uniform(-2, 2, 2), rng.uniform(-1.2, 1.2, nq - 2)])
+        pv = defaults * rng.uniform(0.5, 2, defaults.size)
+        pv[-2:] = rng.uniform(0, 0.4), rng.uniform(-np.pi, np.pi)  # a slope
+        tau, v = rng.normal(0, 0.3, nu), rng.normal(0, 1.5, nv)
+        w = np.concatenate([rng.normal(0, 0.5, 2), v])
+        dw, N, u = _sliding_solve(module, q, w, tau, 0.4, pv)
+        F = module.contact_force_slide(q, w, dw, pv)
+        err = np.abs(np.append(F[:2] + 0.4 * N * u, F[2] - N))
+        # rolling: q̇ = S v, q̈ = Ṡ v + S v̇, and the rolling model's own contact force
+        S, Mb = module.S(q, pv), module.Mbar(q, pv)
+        vd = np.linalg.solve(Mb, module.Bbar(q, pv) @ tau - module.Vbar(q, v, pv) @ v
+                             - module.Gbar(q, pv))  # fmt: skip
+        qdd = module.Sdot(q, v, pv) @ v + S @ vd
+        wr, dwr = np.append((S @ v)[:2], v), np.append(qdd[:2], vd)
+        Ft = module.contact_force(q, v, vd, pv)[:2]
+        res = (module.Mbar_slide(q, pv) @ dwr + module.Vbar_slide(q, wr, pv) @ wr
+               + module.Gbar_slide(q, pv) - module.Bbar_slide(q, pv) @ tau
+               - module.slip_jacobian(q, pv).T @ Ft)  # fmt: skip
+        scale = max(1.0, float(np.max(np.abs(F))), float(np.max(np.abs(Ft))))
+        worst = max(worst, float(np.max(err)) / scale, float(np.max(np.abs(res))) / scale)
+    return Proof(
+        "sliding model: friction = momentum balance, and rolling solves it with its contact force",
+        worst < tol,
+        f"largest relative residual {worst:.1e} at {n} random states on slopes",
     )
 
 

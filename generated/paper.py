@@ -962,6 +962,330 @@ def attitude_1(q):
     return (_x0*_x1, -_x4 + _x5*_x7, _x5*_x9 + _x8, _x0*_x2, _x5*_x8 + _x9, _x4*_x5 - _x7, -_x5, _x0*_x6, _x0*_x3)
 
 
+def S_slide(q, p):
+    """Sliding: q̇ = S_s(q) w, x and y free (the no-spin row kept where the model has it).
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 5, 4)
+    """
+    # Total ops: 1
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_p.ndim == 1:
+        return _S_slide_1(_in_q, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_p.shape[:-1])
+    beta = _in_q[..., 2]
+    _out = numpy.zeros(_shape + (5, 4))
+    _out[..., 0, 0] = 1
+    _out[..., 1, 1] = 1
+    _out[..., 2, 2] = 1
+    _out[..., 3, 3] = 1
+    _out[..., 4, 3] = numpy.sin(beta)
+    return _out
+
+
+def _S_slide_1(q, p):
+    _in_q = q.tolist()
+    beta = _in_q[2]
+    return numpy.array([
+        [1, 0, 0, 0],
+        [0, 1, 0, 0],
+        [0, 0, 1, 0],
+        [0, 0, 0, 1],
+        [0, 0, 0, math.sin(beta)],
+    ], dtype=float)
+
+
+def Mbar_slide(q, p):
+    """Sliding: M̄_s = S_sᵀ M S_s.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 4, 4)
+    """
+    # Total ops: 8
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_p.ndim == 1:
+        return _Mbar_slide_1(_in_q, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_p.shape[:-1])
+    beta = _in_q[..., 2]
+    m = _in_p[..., 1]
+    I = _in_p[..., 2]
+    _x0 = numpy.cos(beta)
+    _out = numpy.zeros(_shape + (4, 4))
+    _out[..., 0, 0] = m
+    _out[..., 1, 1] = m
+    _out[..., 2, 2] = I
+    _out[..., 3, 3] = I*(-_x0**2 - 2*_x0*numpy.sin(beta) + 2)
+    return _out
+
+
+def _Mbar_slide_1(q, p):
+    _in_q = q.tolist()
+    _in_p = p.tolist()
+    beta = _in_q[2]
+    m = _in_p[1]
+    I = _in_p[2]
+    _x0 = math.cos(beta)
+    return numpy.array([
+        [m, 0, 0, 0],
+        [0, m, 0, 0],
+        [0, 0, I, 0],
+        [0, 0, 0, I*(-(_x0*_x0) - 2*_x0*math.sin(beta) + 2)],
+    ], dtype=float)
+
+
+def Vbar_slide(q, w, p):
+    """Sliding: V̄_s = S_sᵀ(M Ṡ_s + V S_s), Christoffel form.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    w : array_like, shape (..., 4)
+        [dx, dy, dbeta, dphi]; sliding velocity: (dx, dy), then the rates of v
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 4, 4)
+    """
+    # Total ops: 14
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_w = numpy.asarray(w, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_w.ndim == 1 and _in_p.ndim == 1:
+        return _Vbar_slide_1(_in_q, _in_w, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_w.shape[:-1], _in_p.shape[:-1])
+    beta = _in_q[..., 2]
+    dbeta = _in_w[..., 2]
+    dphi = _in_w[..., 3]
+    I = _in_p[..., 2]
+    _x0 = numpy.cos(beta)
+    _x1 = _x0**2
+    _x2 = _x1 - 1
+    _x3 = I*dphi
+    _out = numpy.zeros(_shape + (4, 4))
+    _out[..., 2, 3] = _x2*_x3
+    _out[..., 3, 2] = -_x2*_x3
+    _out[..., 3, 3] = I*dbeta*(_x0*numpy.sin(beta) - 2*_x1 + 1)
+    return _out
+
+
+def _Vbar_slide_1(q, w, p):
+    _in_q = q.tolist()
+    _in_w = w.tolist()
+    _in_p = p.tolist()
+    beta = _in_q[2]
+    dbeta = _in_w[2]
+    dphi = _in_w[3]
+    I = _in_p[2]
+    _x0 = math.cos(beta)
+    _x1 = (_x0*_x0)
+    _x2 = _x1 - 1
+    _x3 = I*dphi
+    return numpy.array([
+        [0, 0, 0, 0],
+        [0, 0, 0, 0],
+        [0, 0, 0, _x2*_x3],
+        [0, 0, -_x2*_x3, I*dbeta*(_x0*math.sin(beta) - 2*_x1 + 1)],
+    ], dtype=float)
+
+
+def Gbar_slide(q, p):
+    """Sliding: Ḡ_s = S_sᵀ ∂U/∂q.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 4)
+    """
+    # Total ops: 9
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_p.ndim == 1:
+        return _Gbar_slide_1(_in_q, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_p.shape[:-1])
+    m = _in_p[..., 1]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
+    _x0 = 9.81*m*numpy.sin(slope)
+    _out = numpy.zeros(_shape + (4,))
+    _out[..., 0] = -_x0*numpy.cos(slope_dir)
+    _out[..., 1] = -_x0*numpy.sin(slope_dir)
+    return _out
+
+
+def _Gbar_slide_1(q, p):
+    _in_p = p.tolist()
+    m = _in_p[1]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
+    _x0 = 9.81*m*math.sin(slope)
+    return numpy.array([-_x0*math.cos(slope_dir), -_x0*math.sin(slope_dir), 0, 0], dtype=float)
+
+
+def Bbar_slide(q, p):
+    """Sliding: B̄_s = S_sᵀ B.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 4, 2)
+    """
+    # Total ops: 0
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_p.ndim == 1:
+        return _Bbar_slide_1(_in_q, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_p.shape[:-1])
+    _out = numpy.zeros(_shape + (4, 2))
+    _out[..., 2, 0] = 1
+    _out[..., 3, 1] = 1
+    return _out
+
+
+def _Bbar_slide_1(q, p):
+    return numpy.array([
+        [0, 0],
+        [0, 0],
+        [1, 0],
+        [0, 1],
+    ], dtype=float)
+
+
+def slip_jacobian(q, p):
+    """Slip velocity of the contact point u_s = J_s(q) w (the rolling rows of A times S_s);
+    J_sᵀ F is the generalised force of a force F at the contact point.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 2, 4)
+    """
+    # Total ops: 10
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_p.ndim == 1:
+        return _slip_jacobian_1(_in_q, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_p.shape[:-1])
+    beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
+    R = _in_p[..., 0]
+    _x0 = R*numpy.cos(psi)
+    _x1 = numpy.cos(beta)
+    _x2 = R*numpy.sin(psi)
+    _out = numpy.zeros(_shape + (2, 4))
+    _out[..., 0, 0] = 1
+    _out[..., 0, 2] = -_x0
+    _out[..., 0, 3] = -_x1*_x2
+    _out[..., 1, 1] = 1
+    _out[..., 1, 2] = -_x2
+    _out[..., 1, 3] = _x0*_x1
+    return _out
+
+
+def _slip_jacobian_1(q, p):
+    _in_q = q.tolist()
+    _in_p = p.tolist()
+    beta = _in_q[2]
+    psi = _in_q[4]
+    R = _in_p[0]
+    _x0 = R*math.cos(psi)
+    _x1 = math.cos(beta)
+    _x2 = R*math.sin(psi)
+    return numpy.array([
+        [1, 0, -_x0, -_x1*_x2],
+        [0, 1, -_x2, _x0*_x1],
+    ], dtype=float)
+
+
+def contact_force_slide(q, w, dw, p):
+    """Sliding: the floor's force [F_x, F_y, N] = M a_G − M g on q̇ = S_s w, q̈ = Ṡ_s w + S_s ẇ.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    w : array_like, shape (..., 4)
+        [dx, dy, dbeta, dphi]; sliding velocity: (dx, dy), then the rates of v
+    dw : array_like, shape (..., 4)
+        [ddx, ddy, ddbeta, ddphi]; its time derivative
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 3)
+    """
+    # Total ops: 13
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_w = numpy.asarray(w, dtype=float)
+    _in_dw = numpy.asarray(dw, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_w.ndim == 1 and _in_dw.ndim == 1 and _in_p.ndim == 1:
+        return _contact_force_slide_1(_in_q, _in_w, _in_dw, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_w.shape[:-1], _in_dw.shape[:-1], _in_p.shape[:-1])
+    ddx = _in_dw[..., 0]
+    ddy = _in_dw[..., 1]
+    m = _in_p[..., 1]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
+    _x0 = 9.81*numpy.sin(slope)
+    _out = numpy.zeros(_shape + (3,))
+    _out[..., 0] = m*(-_x0*numpy.cos(slope_dir) + ddx)
+    _out[..., 1] = m*(-_x0*numpy.sin(slope_dir) + ddy)
+    _out[..., 2] = 9.81*m*numpy.cos(slope)
+    return _out
+
+
+def _contact_force_slide_1(q, w, dw, p):
+    _in_dw = dw.tolist()
+    _in_p = p.tolist()
+    ddx = _in_dw[0]
+    ddy = _in_dw[1]
+    m = _in_p[1]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
+    _x0 = 9.81*math.sin(slope)
+    return numpy.array([m*(-_x0*math.cos(slope_dir) + ddx), m*(-_x0*math.sin(slope_dir) + ddy), 9.81*m*math.cos(slope)], dtype=float)
+
+
 def vc(q, fv, gains, p):
     """Desired velocity v_c = [beta_c, C] of the kinematic law (Eqs. 22, 23, 26), any path f.
 

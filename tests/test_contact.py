@@ -124,6 +124,52 @@ def test_a_run_without_dynamics_records_no_contact_force():
     assert res.metrics["max_mu_req"] is None and res.metrics["min_N"] is None
 
 
+# --- b'. against MuJoCo's contact force ---------------------------------------------------
+
+#: (torque formula for bhq, the same for MuJoCo, slope in degrees downhill +y)
+MUJOCO_CASES = {
+    "level, both motors": ("0.1, 0.05*cos(2*t)", lambda t: (0.1, 0.05 * math.cos(2 * t)), 0.0),
+    "5 degree slope, forward": ("0.1, 0", lambda t: (0.1, 0.0), 5.0),
+}
+
+
+@pytest.mark.parametrize("case", list(MUJOCO_CASES))
+def test_mujoco_agrees_on_the_contact_force_and_the_motion(case):
+    """The project's MuJoCo reference (tests/reference/mujoco_bhq1.py, gravity tilted for
+    the slope) against bhq1 over 2 s from rest: the motion within test_bhq1's tolerances
+    (2e-5 rad, 2e-6 m; the rolling radius matched to the soft contact's, R − δ/2, δ the
+    static penetration scaled by cos α with the load) and N, |F_t| within 2e-5 M g after the
+    first 50 ms (measured: level 5.8e-6 and 5.2e-6, slope 9.0e-7 and 1.4e-7 of M g).
+
+    Why that tolerance: MuJoCo's force at a sample is the one of its last step's torque, held
+    from τ(t − h/2), where bhq's is of τ(t); the steering torque 0.05 cos 2t moves by up to
+    2.5e-5 N m in h/2 = 2.5e-4 s, i.e. ≈ 1.3e-5 M g of friction force at R = 0.1 m. The first
+    50 ms are the soft contact's own: it starts with the level floor's penetration and relaxes
+    to the new load with its 2 ms time constant; bhq's contact is rigid."""
+    pytest.importorskip("mujoco")
+    from .reference import mujoco_bhq1 as ref
+
+    inputs, torque, slope = MUJOCO_CASES[case]
+    a, d = math.radians(slope), math.pi / 2
+    h = float(ref.SOLVER["timestep"])
+    mj = ref.simulate(np.zeros(7), np.zeros(7), lambda t: torque(t + h / 2), 2.0, 0.01,
+                      {"slope": a, "slope_dir": d})  # fmt: skip
+    delta = ref.static_penetration() * math.cos(a)
+    res = run_sim(SimConfig(model="bhq1", controller="open-loop", inputs=inputs, t_end=2.0,
+                            dt_out=0.01, q0=(0.0,) * 7, v0=(0.0,) * 5, slope=slope,
+                            slope_dir=90.0, plant={"R": 0.1 - delta / 2}, method="DOP853",
+                            rtol=1e-12, atol=1e-12))  # fmt: skip
+    assert res.status == "ok", res.message
+    err = np.abs(res.q - mj["q"]).max(axis=0)
+    assert np.all(err[2:] < 2e-5) and np.all(err[:2] < 2e-6), err
+    after = mj["t"] > 0.05
+    Mg = 2.0 * G
+    F = mj["force"][after]
+    assert np.max(np.abs(res.extra["N"][after] - F[:, 2])) < 2e-5 * Mg
+    assert np.max(np.abs(res.extra["F_t"][after] - np.hypot(F[:, 0], F[:, 1]))) < 2e-5 * Mg
+    assert np.max(res.extra["F_t"]) > 0.05 * Mg  # a force worth comparing
+
+
 # --- c. the files ---------------------------------------------------------------------------
 
 

@@ -187,7 +187,7 @@ def test_wilson():
         ({"vary": ("m=2:0.5",)}, "rejected"),
         ({"vary": ("I=1e-4..1e-3", "I=1e-4:1e-6")}, "twice"),
         ({"vary": ("I=-1e-4..1e-3",)}, "positive"),
-        ({"vary": ("mass=2:0.1",)}, "valid: R, m, I, x0"),
+        ({"vary": ("mass=2:0.1",)}, "valid: R, m, I, slope, slope_dir, x0"),
         ({"vary": ("m=2.2..1.8",)}, "lo = 2.2 > hi = 1.8"),
         ({"vary": ("m=2:x",)}, "not a number"),
         ({"disturbance_amplitude": "10:0"}, "lo = 10 > hi = 0"),

@@ -104,13 +104,14 @@ def test_pd_converges_on_the_parabola_from_the_papers_start(work):
 
 def test_smc_stops_with_the_documented_reason(work):
     """The SMC's switching gain η = d1 + d2|e| + d3|ė| is about 150 N m at the parabola's
-    start (v_c(0) ≈ 14 rad/s): its torque leaves tau_max; on the circle the uncancelled
+    start (v_c(0) ≈ 14 rad/s): with the centre of mass off the centre, the acceleration that
+    torque gives would need the floor to pull the shell down (N < 0 at t = 0: lift-off,
+    docs/contact.md §3), before its torque leaves tau_max; on the circle the uncancelled
     switching meets the gimbal lock of this ball-like model at β → −π/2, as for `ball`."""
     r = _run(work, "sim", "--model", "offset_ball.py", "--controller", "smc", "--out", "smc")
     assert r.returncode == 1
     m = _metrics(work, "smc")
-    assert m["status"] in ("diverged", "gimbal_lock")
-    assert "tau_max" in m["message"] or "accel_max" in m["message"]
+    assert m["status"] == "lift_off" and m["t_stop"] == 0.0 and m["min_N"] < 0
     r = _run(work, "sim", "--model", "offset_ball.py", "--controller", "smc", "--path", "circle",
              "--t-end", "5", "--out", "smc-circle", "--no-plot")  # fmt: skip
     m = _metrics(work, "smc-circle")

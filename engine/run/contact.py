@@ -14,10 +14,46 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CONTACT_COLUMNS", "contact_records", "contact_metrics", "lift_off"]
+__all__ = [
+    "CONTACT_COLUMNS",
+    "contact_records",
+    "contact_metrics",
+    "lift_off",
+    "plant_acceleration",
+]
 
 #: The trajectory.csv columns of the contact force, in order.
 CONTACT_COLUMNS = ("N", "F_t", "mu_req")
+
+
+def plant_acceleration(module: Any, q: np.ndarray, v: np.ndarray, u: np.ndarray,
+                       p: np.ndarray) -> np.ndarray:  # fmt: skip
+    """v̇ = M̄⁻¹ (B̄ u − V̄ v − Ḡ) of the plant at every sample, for the inputs ``u`` it got.
+
+    Used where the closed loop's derivative at a sample is not the motion's: a set-valued
+    law (the exact sgn) whose applied torque, while it slides, is the implicit step's
+    selection from Sgn(s), not the sgn the loop's function evaluates.
+
+    Parameters
+    ----------
+    module : module
+        The generated model module.
+    q, v : ndarray (n, n_q), (n, n_v)
+        The samples.
+    u : ndarray (n, n_u)
+        The inputs the plant got, τ − d.
+    p : ndarray
+        The plant's parameter vector.
+
+    Returns
+    -------
+    ndarray (n, n_v)
+        v̇.
+    """
+    f = np.einsum("nij,nj->ni", module.Bbar(q, p), u) - np.einsum(
+        "nij,nj->ni", module.Vbar(q, v, p), v
+    )
+    return np.linalg.solve(module.Mbar(q, p), (f - module.Gbar(q, p))[..., None])[..., 0]
 
 
 def contact_records(module: Any, q: np.ndarray, v: np.ndarray, dv: np.ndarray | None,

@@ -37,7 +37,7 @@ from bhq.engine.model.disturbance import parse_disturbance
 from bhq.engine.model.load import Model, load_model
 from bhq.engine.model.loop import OPEN_LOOP, Loop, check_controller
 from bhq.engine.model.schemes import SET_VALUED, set_valued_laws
-from bhq.engine.run.contact import contact_records, lift_off
+from bhq.engine.run.contact import contact_records, lift_off, plant_acceleration
 from bhq.engine.run.metrics import compute_metrics, not_converged, run_metrics
 from bhq.engine.run.result import SimResult
 from bhq.engine.tasks.paths import PathFunction
@@ -370,8 +370,13 @@ def _result(b: Built, integ: Integration, limit: float | None) -> SimResult:
     xc = integ.Y[:, m.n_q + m.n_v :] if loop.dynamic else np.zeros((integ.t.size, 0))
     beta_stop = float(q[-1, 2])
     v = loop.velocities(integ.Y, rec["vc"])
-    # the plant's own v̇ (the loop's derivative); a loop without dynamics has none
+    # the plant's own v̇ (the loop's derivative; for a set-valued law, of the torque the
+    # implicit step applied); a loop without dynamics has none
     dv = rec["dy"][:, m.n_q : m.n_q + m.n_v] if loop.dynamic else None
+    if loop.switching and integ.tau is not None:
+        d = loop.disturbance.channels(m.n_u)
+        u = tau - np.array([d(float(ti)) for ti in integ.t]).reshape(tau.shape)
+        dv = plant_acceleration(m.module, q, v, u, b.pp)
     extra = contact_records(m.module, q, v, dv, b.pp)
     if "s" in rec:
         extra["s"] = rec["s"]

@@ -90,7 +90,9 @@ _M_S = 0.8
 #: Physical parameters of bhq1 (SI units): shell radius ``R``, masses ``m_s``
 #: (shell), ``m_f`` (shaft), ``m_p`` (pendulum), pendulum length ``l``, inertias
 #: ``I_s = (2/3) m_s R²`` (thin shell), ``J_fx, J_fy, J_fz`` (shaft), ``J_p``
-#: (pendulum, central), gravity ``g``. Total mass 2.0 kg.
+#: (pendulum, central), gravity ``g``, tilted by ``slope`` (rad) towards ``slope_dir`` (the
+#: floor inclined: gravity ``g (sin a cos d, sin a sin d, -cos a)`` in the plane's frame,
+#: docs/contact.md §2). Total mass 2.0 kg.
 PARAMETERS: dict[str, float] = {
     "R": _R,
     "m_s": _M_S,
@@ -103,6 +105,8 @@ PARAMETERS: dict[str, float] = {
     "J_fz": 2.5e-3,
     "J_p": 1.7e-4,
     "g": 9.81,
+    "slope": 0.0,
+    "slope_dir": 0.0,
 }
 
 #: MuJoCo solver and contact settings used by :func:`build_mjcf` (module docstring).
@@ -153,7 +157,7 @@ def build_mjcf(params: Mapping[str, float], *, solver: Mapping[str, object] | No
     )
     return f"""<mujoco model="bhq1">
   <option timestep="{_num(s["timestep"])}" integrator="{s["integrator"]}"
-          gravity="0 0 {_num(-p["g"])}" cone="{s["cone"]}"
+          gravity="{_nums(gravity(p))}" cone="{s["cone"]}"
           noslip_iterations="{int(s["noslip_iterations"])}"
           iterations="{int(s["iterations"])}" tolerance="{_num(s["tolerance"])}"/>
   <worldbody>
@@ -180,6 +184,13 @@ def build_mjcf(params: Mapping[str, float], *, solver: Mapping[str, object] | No
   </actuator>
 </mujoco>
 """
+
+
+def gravity(p: Mapping[str, float]) -> np.ndarray:
+    """The gravitational acceleration in the plane's frame (a floor inclined by ``slope``,
+    its downhill direction ``slope_dir``)."""
+    a, d = p["slope"], p["slope_dir"]
+    return p["g"] * np.array([np.sin(a) * np.cos(d), np.sin(a) * np.sin(d), -np.cos(a)])
 
 
 def _frozen(d: Mapping[str, object]) -> tuple:
@@ -296,6 +307,22 @@ def _euler_rates(beta: float, psi: float, omega: np.ndarray) -> tuple[float, flo
     return float(dbeta), float(dphi), float(dpsi)
 
 
+def _floor_force(model, data) -> np.ndarray:
+    """The floor's force on the shell in the world frame, over all active contacts.
+
+    ``mj_contactForce`` gives it in the contact frame (rows of ``contact.frame``: the normal,
+    from geom1 to geom2, then two tangents) as the force geom1 exerts on geom2; the ground is
+    geom 0, so with the ground as geom1 it is the force on the shell."""
+    total, f6 = np.zeros(3), np.zeros(6)
+    ground = model.geom("ground").id
+    for i in range(data.ncon):
+        c = data.contact[i]
+        mujoco.mj_contactForce(model, data, i, f6)
+        f = c.frame.reshape(3, 3).T @ f6[:3]
+        total += f if c.geom1 == ground else -f
+    return total
+
+
 def simulate(
     q0,
     qd0,
@@ -356,7 +383,10 @@ def simulate(
             body velocities at their centres of mass and their masses and
             principal inertias, ``U = Σ m g z_G``;
         ``kinetic`` (n,)
-            ``T`` alone (J).
+            ``T`` alone (J);
+        ``force`` (n, 3)
+            the floor's force on the shell, summed over the contacts, in the plane's
+            frame: ``[F_x, F_y, N]`` (MuJoCo's ``mj_contactForce``).
     """
     p = {**PARAMETERS, **(params or {})}
     s = {**SOLVER, **(solver or {})}
@@ -372,7 +402,7 @@ def simulate(
         raise ValueError(f"dt_out={dt_out} is not a whole multiple of the timestep {h}")
     n = int(np.floor(t_end / dt_out + 1e-9)) + 1
 
-    R, g = p["R"], p["g"]
+    R = p["R"]
     z0 = R - static_penetration(p, s)
     x, y, beta, phi, psi, theta, alpha = q0
     _, _, dbeta, dphi, dpsi, dtheta, dalpha = qd0
@@ -393,7 +423,9 @@ def simulate(
         "penetration": np.zeros(n),
         "energy": np.zeros(n),
         "kinetic": np.zeros(n),
+        "force": np.zeros((n, 3)),
     }
+    gvec = gravity(p)
     for k in range(n):
         if k:
             for _ in range(steps):
@@ -417,8 +449,9 @@ def simulate(
             kinetic += 0.5 * mass * (vel[3:] @ vel[3:]) + 0.5 * (
                 model.body_inertia[b] @ vel[:3] ** 2
             )
-            potential += mass * g * data.xipos[b, 2]
+            potential -= mass * gvec @ data.xipos[b]
         out["kinetic"][k] = kinetic
+        out["force"][k] = _floor_force(model, data)
         out["energy"][k] = kinetic + potential
 
     for i in (3, 4):  # φ, ψ: continuous, starting at the given angle (not reduced mod 2π)
