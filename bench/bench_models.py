@@ -4,7 +4,7 @@ Rows: ``bhq sim --path parabola --no-plot`` in a fresh process with ``--model ba
 (the baseline, measured in the same run) and with a model source file holding the same
 model (a copy of bhq_codegen/models/ball.py) whose generated module is already in the cache
 (target: ≤ 5 % more: what loading a user's model costs, the equations being equal); then a
-different model, tests/models/offset_ball.py (anisotropic inertia, offset centre of mass):
+different model, docs/examples/my_ball.py (anisotropic inertia, offset centre of mass):
 its first use (generation into the cache, then the run) and its cached run, whose larger
 closed loop costs more per evaluation (not an overhead).
 """
@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-MODEL = ROOT / "tests" / "models" / "offset_ball.py"
+MODEL = ROOT / "docs" / "examples" / "my_ball.py"
 SAME = ROOT / "bhq_codegen" / "models" / "ball.py"
 
 
@@ -40,18 +40,18 @@ def _bhq(args, cwd, env, repeat=5) -> float:
 def bench_models() -> list[tuple[str, float, str, str]]:
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
-        shutil.copy(MODEL, d / "offset_ball.py")
-        shutil.copy(SAME, d / "my_ball.py")
+        shutil.copy(MODEL, d / "my_ball.py")
+        shutil.copy(SAME, d / "same_ball.py")
         env = dict(os.environ, BHQ_CACHE_DIR=str(d / "cache"), MPLBACKEND="Agg")
         run = ["sim", "--path", "parabola", "--no-plot", "--controller", "pd"]
-        first = _bhq([*run, "--model", "offset_ball.py"], d, env, repeat=1)
-        _bhq([*run, "--model", "my_ball.py"], d, env, repeat=1)  # generated into the cache
+        first = _bhq([*run, "--model", "my_ball.py"], d, env, repeat=1)
+        _bhq([*run, "--model", "same_ball.py"], d, env, repeat=1)  # generated into the cache
         # interleaved, best of 7 each: the host's drift moves the three alike
         builtin = same = other = float("inf")
         for _ in range(7):
             builtin = min(builtin, _bhq([*run, "--model", "ball"], d, env, repeat=1))
-            same = min(same, _bhq([*run, "--model", "my_ball.py"], d, env, repeat=1))
-            other = min(other, _bhq([*run, "--model", "offset_ball.py"], d, env, repeat=1))
+            same = min(same, _bhq([*run, "--model", "same_ball.py"], d, env, repeat=1))
+            other = min(other, _bhq([*run, "--model", "my_ball.py"], d, env, repeat=1))
     extra = 100 * (same / builtin - 1)
     return [
         ("bhq sim --model ball (parabola, --no-plot), fresh process", builtin, "s", "baseline"),
@@ -61,9 +61,9 @@ def bench_models() -> list[tuple[str, float, str, str]]:
             "s",
             f"{extra:+.1f} % vs built-in (target ≤ +5 %)",
         ),  # fmt: skip
-        ("bhq sim --model offset_ball.py, first use (generation + run)", first, "s", ""),
+        ("bhq sim --model my_ball.py, first use (generation + run)", first, "s", ""),
         (
-            "bhq sim --model offset_ball.py, cached",
+            "bhq sim --model my_ball.py, cached",
             other,
             "s",
             f"{100 * (other / builtin - 1):+.1f} % vs ball: a larger closed loop",

@@ -31,6 +31,7 @@ __all__ = [
     "closed_loop",
     "fully_actuated",
     "p_hat_name",
+    "speed_limited",
 ]
 
 #: The tasks a closed loop can be generated for: the paper's path following (the law of
@@ -117,15 +118,15 @@ class Ctx:
         sub = dict(zip(d.zr, zr, strict=True)) | dict(zip(d.dzr, dzr, strict=True))
         return d.regressor.phi.xreplace(sub)
 
-    def law(self, g) -> tuple[sp.Matrix, sp.Matrix, sp.Expr]:
-        """v_c, v̇_c (controller's parameters) and the denominator, of the task's law."""
+    def law(self, g, limit: sp.Expr | None = None) -> tuple[sp.Matrix, sp.Matrix, sp.Expr]:
+        """v_c, v̇_c (controller's parameters) and the denominator, of the task's law;
+        with ``limit`` (a gain, m/s; 0: none) the demand saturated by :func:`speed_limited`."""
         law = self.d.law if self.task == "path" else self.d.tracking
         sub = dict(zip(LAW_GAINS, g[:3], strict=True))
-        return (
-            self.c(law.vc.xreplace(sub)),
-            self.c(law.dvc.xreplace(sub)),
-            self.c(law.denominator),
-        )
+        vc, dvc = self.c(law.vc.xreplace(sub)), self.c(law.dvc.xreplace(sub))
+        if limit is not None:
+            vc, dvc = speed_limited(vc, dvc, self.c(self.d.model.radius), limit)
+        return vc, dvc, self.c(law.denominator)
 
     def args(
         self, *names: str, gains: tuple[str, ...] = (), n_states: int = 0, q_only: bool = False
@@ -162,6 +163,32 @@ class Ctx:
     def states(n: int) -> sp.Matrix:
         """The controller's ``n`` own states as symbols ``xc0 … xc<n-1>``."""
         return sp.Matrix(sp.symbols(f"xc0:{n}", real=True)) if n else sp.zeros(0, 1)
+
+
+def speed_limited(vc: sp.Matrix, dvc: sp.Matrix, radius: sp.Expr, limit: sp.Expr):
+    """(w_c, ẇ_c): the law's demand v_c scaled so that the rolling speed R |v_c| stays at
+    most ``limit`` (m/s), its direction kept; ``limit`` = 0 (the setting absent) leaves
+    it unchanged, bit for bit.
+
+    With L = ``limit``, ρ = R |v_c| and o = 1 − sgn L (1 without a limit, else 0),
+    σ = 1 − sgn(L) max(0, ρ − L) / max(ρ, L, o): min(1, L / ρ) for L > 0 and exactly 1
+    for L = 0; w_c = σ v_c.  Written with sgn and max only (no branch, so both emitted
+    forms and the compiled kernels take it) and never divided by zero (a robot at rest
+    has ρ = 0: the denominators are at least L, or 1 without a limit).  Its derivative
+    along the motion is the exact one of the form used: ẇ_c = σ (v̇_c − a v_c (v_c · v̇_c)
+    / |v_c|²), a = sgn(L) sgn(max(0, ρ − L)) = 1 where the limit acts and 0 elsewhere
+    (there |v_c|² > (L/R)², the floor of its denominator).  R |v_c| bounds the contact
+    point's speed R √(β̇² + cos²β φ̇²) of the commanded velocities.
+    """
+    n2 = sum(e**2 for e in vc)
+    rho = radius * sp.sqrt(n2)
+    on = sp.sign(limit)
+    off = 1 - on
+    over = sp.Max(0, rho - limit)
+    sigma = 1 - on * over / sp.Max(rho, limit, off)
+    active = on * sp.sign(over)
+    proj = sum(a * b for a, b in zip(vc, dvc, strict=True)) / sp.Max(n2, (limit / radius) ** 2, off)
+    return sigma * vc, sigma * (dvc - active * proj * vc)
 
 
 def plant_stage(cx: Ctx, r: sp.Matrix):

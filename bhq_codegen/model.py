@@ -29,10 +29,11 @@ all of this.
 from __future__ import annotations
 
 import builtins
+import difflib
 import keyword
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,6 +46,8 @@ __all__ = [
     "ModelSpec",
     "ModelError",
     "RESERVED_NAMES",
+    "RUN_DEFAULT_REFUSED",
+    "check_run_defaults",
     "default_constraints",
     "shell_torques",
     "validate",
@@ -194,6 +197,12 @@ class ModelSpec:
         sideways roll β̇ (solved for) and the forward roll φ̇ (set to C), Eq. (23).
     default_controller : str, optional
         The controller ``bhq sim`` uses for this model when none is given.
+    run_defaults : mapping of str to value, optional
+        The model's own defaults of run-time settings (keys of
+        ``bhq.engine.config.SETTINGS``, e.g. ``C``, ``t_end``, a law's gains): a run takes
+        them for every setting its user did not set (``bhq.engine.config.with_model_defaults``).
+        Generated as the module's ``RUN_DEFAULTS``; every key is checked to be a setting
+        when the model is generated (:func:`check_run_defaults`).
     """
 
     name: str
@@ -212,6 +221,7 @@ class ModelSpec:
     independent: tuple[str, ...] | None = None
     law: tuple[str, str] = ("beta", "phi")
     default_controller: str | None = None
+    run_defaults: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def symbols(self) -> tuple[sp.Symbol, ...]:
@@ -228,8 +238,8 @@ RESERVED_NAMES: frozenset[str] = frozenset(
     """
     A API Bbar C CONTACT CONTROLLERS DEFAULT_CONTROLLER DESCRIPTION FUSED_PATHS GAINS Gbar
     HEADING IDENTIFIABLE INPUT_NAMES LAW_Q LAW_V M Mbar NAME NO_SPIN P PARAMETERS P_NAMES
-    Parameter Q_NAMES Q_UNITS RADIUS REGRESSOR_RANK S SCHEMES SINGULAR_SET STATES Sdot TASKS V_NAMES
-    Vbar attitude attitude_1 d dP ddxd ddyd denominator dvc dvc_traj dxd dyd dzr energy eps f
+    Parameter Q_NAMES Q_UNITS RADIUS REGRESSOR_RANK RUN_DEFAULTS S SCHEMES SINGULAR_SET STATES
+    Sdot TASKS V_NAMES Vbar attitude attitude_1 d dP ddxd ddyd denominator dvc dvc_traj dxd dyd dzr energy eps f
     fv fx fxx fxy fy fyy g gains h h_step k key kinetic_energy kwargs math namedtuple np numpy
     overrides p par parameters pc plant plant_1 pos pp q ref regressor s singular_margin
     singular_margin_1 sz tau v val values vc vc_traj w xd yd zr
@@ -444,3 +454,88 @@ def validate(spec: ModelSpec) -> None:
     _check_bodies(spec, subs)
     _check_joints(spec, subs, set(names))
     _number(spec.gravity, subs, f"model '{spec.name}': its gravity")
+
+
+# == Run defaults ========================================================================
+
+#: Settings a model may not give a default of its own: what chooses the model, its law and
+#: its parameters (``default_controller`` and the parameters' defaults are the model's
+#: say there), where the run is written, and the wall-clock limits, which count from
+#: before the model is loaded.
+RUN_DEFAULT_REFUSED: dict[str, str] = {
+    "model": "a model cannot choose the model",
+    "controller": "declare default_controller instead",
+    "param": "a parameter's default is its Parameter's",
+    "plant": "a parameter's default is its Parameter's",
+    "out": "the output folder is the user's",
+    "time_limit": "it counts from before the model is loaded",
+    "derive_time_limit": "it counts from before the model is loaded",
+}
+
+
+def _run_default_value(kind: str, val: Any) -> Any:
+    """``val`` as a value of a setting of ``kind`` (the settings table's kinds), or None."""
+
+    def real(x: Any) -> bool:
+        return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+    if kind == "float" and real(val):
+        return float(val)
+    if kind == "vec" and isinstance(val, list | tuple) and val and all(real(x) for x in val):
+        return tuple(float(x) for x in val)
+    if kind == "int" and isinstance(val, int) and not isinstance(val, bool):
+        return val
+    if (kind, type(val)) in (("str", str), ("bool", bool)):
+        return val
+    if kind == "list" and isinstance(val, list | tuple) and all(isinstance(x, str) for x in val):
+        return tuple(val)
+    return None
+
+
+def check_run_defaults(spec: ModelSpec, kinds: Mapping[str, str]) -> dict[str, Any]:
+    """The model's run defaults, checked: every key a setting a model may default, every
+    value of that setting's kind.
+
+    Parameters
+    ----------
+    spec : ModelSpec
+        The model (its ``run_defaults``).
+    kinds : mapping of str to str
+        Every run-time setting's name and kind (``float``, ``vec``, ``int``, ``str``,
+        ``bool``, ``list``, ``map``), as the run time's settings table has them.
+
+    Returns
+    -------
+    dict
+        The defaults by sorted name, numbers as floats and vectors as tuples of floats
+        (what the generated ``RUN_DEFAULTS`` holds).
+
+    Raises
+    ------
+    ModelError
+        One line naming the first key that is not such a setting, or the first value of
+        the wrong kind.
+    """
+    what = f"model '{spec.name}': run_defaults"
+    if not isinstance(spec.run_defaults, Mapping):
+        raise ModelError(f"{what} must be a mapping of setting name to value")
+    out: dict[str, Any] = {}
+    for key in sorted(spec.run_defaults, key=str):
+        val = spec.run_defaults[key]
+        if key in RUN_DEFAULT_REFUSED:
+            raise ModelError(
+                f"{what}: {key!r} cannot be a model's default ({RUN_DEFAULT_REFUSED[key]})"
+            )
+        if key not in kinds:
+            near = difflib.get_close_matches(str(key), list(kinds), n=1)
+            hint = (
+                f"; did you mean {near[0]!r}?"
+                if near
+                else " (the settings: bhq sim --print-config)"
+            )
+            raise ModelError(f"{what}: {key!r} is not a setting of a run{hint}")
+        value = _run_default_value(kinds[key], val)
+        if value is None:
+            raise ModelError(f"{what}: {key} = {val!r} is not a value of a {kinds[key]} setting")
+        out[key] = value
+    return out

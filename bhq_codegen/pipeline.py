@@ -18,8 +18,10 @@ function of the derivation, the model's source bytes and the SymPy version.
 
 from __future__ import annotations
 
+import ast
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import sympy as sp
 
@@ -30,12 +32,21 @@ from .algebra import trig_normal
 from .emit import Arg, Function, header, render_module, source_hash
 from .errors import BhqError
 from .kinematics import Kinematics, kinematics
-from .model import ModelSpec
+from .model import ModelError, ModelSpec, check_run_defaults
 from .models import BUILTIN, load_model, model_source
 from .paths import BUILTIN_PATHS
 from .regressor import Regressor, reference_symbols
 
-__all__ = ["API", "Derivation", "derive", "functions", "module_text", "model_files"]
+__all__ = [
+    "API",
+    "Derivation",
+    "derive",
+    "functions",
+    "module_text",
+    "model_files",
+    "setting_kinds",
+    "run_defaults",
+]
 
 #: Version of the generated modules' interface; the run time refuses another one.
 API = 3
@@ -117,6 +128,54 @@ def _input_names(model: ModelSpec, n: int) -> tuple[str, ...]:
     return names
 
 
+#: The run time's settings table, read (never imported: the code generator is the layer
+#: above the run time) for the names and kinds of the run's own settings.
+_RUN_SETTINGS_FILE = Path(__file__).resolve().parent.parent / "engine" / "config.py"
+
+
+def setting_kinds() -> dict[str, str]:
+    """Every setting of a run, name → kind: the run's own (the ``_S(name, default, kind, …)``
+    rows of ``engine/config.py``'s table, read with :mod:`ast`) and the controllers'
+    (:func:`bhq.codegen.loops.setting_rows`, which that table takes in as they are).
+
+    Raises
+    ------
+    BhqError
+        The run time's table cannot be read, or holds no rows.
+    """
+    try:
+        tree = ast.parse(_RUN_SETTINGS_FILE.read_text(encoding="utf-8"))
+    except (OSError, SyntaxError, UnicodeDecodeError) as exc:
+        raise BhqError(
+            f"cannot read the run's settings table {_RUN_SETTINGS_FILE}: {exc}"
+        ) from None
+    kinds = {
+        node.args[0].value: node.args[2].value
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "_S"
+        and len(node.args) >= 3 and all(isinstance(a, ast.Constant) for a in (node.args[0], node.args[2]))
+    }  # fmt: skip
+    if not kinds:
+        raise BhqError(f"{_RUN_SETTINGS_FILE} holds no _S(name, default, kind, ...) settings rows")
+    return {**kinds, **{row["name"]: row["kind"] for row in loops.setting_rows()}}
+
+
+def run_defaults(model: ModelSpec) -> dict[str, Any]:
+    """The model's run defaults as its generated ``RUN_DEFAULTS`` (sorted, checked against
+    :func:`setting_kinds` by :func:`bhq.codegen.model.check_run_defaults`).
+
+    Raises
+    ------
+    BhqError
+        One line: a key that is not a setting a model may default, or a value of the wrong
+        kind.
+    """
+    try:
+        return check_run_defaults(model, setting_kinds())
+    except ModelError as exc:
+        raise BhqError(str(exc)) from None
+
+
 def derive(model: ModelSpec | str, source: Path | None = None) -> Derivation:
     """Run the whole derivation for a model (a :class:`ModelSpec`, a built-in name or a path).
 
@@ -130,6 +189,7 @@ def derive(model: ModelSpec | str, source: Path | None = None) -> Derivation:
         src = Path(source)
     else:
         src = model_source(model.name) if model.name in BUILTIN else Path(model.name)
+    run_defaults(model)  # a wrong key fails here, before the (slow) derivation
     kin = kinematics(model)
     q, qd = kin.coordinates, kin.rates
     T = lagrangian.kinetic_energy(model, kin)
@@ -252,6 +312,9 @@ REGRESSOR_RANK = {rank}
 #: one, each one's gain names (the vector ``g``) and own states (after q and v in ``y``).
 CONTROLLERS = {controllers!r}
 DEFAULT_CONTROLLER = {default!r}
+#: The model's own defaults of run-time settings (bhq.engine.config.SETTINGS names): a run
+#: takes them for every setting its user did not set (bhq.engine.config.with_model_defaults).
+RUN_DEFAULTS = {run_defaults!r}
 GAINS = {gains!r}
 STATES = {states!r}
 #: The tasks each controller's closed loop is generated for: ``path`` (``rhs_<controller>``,
@@ -325,6 +388,7 @@ def module_text(d: Derivation, command: str | None = None) -> str:
         rank=rg.rank,
         controllers=ctrls,
         default=m.default_controller or ("pd" if "pd" in ctrls else ctrls[0]),
+        run_defaults=run_defaults(m),
         gains=loops.gain_names(d),
         states=loops.state_names(d),
         tasks=loops.task_names(d),

@@ -325,7 +325,7 @@ def animate(
 
 
 def _register() -> None:
-    from bhq.cli.options import options_command
+    from bhq.cli.options import command_class, options_command
     from bhq.cli.paper import PAPER_DOC, paper_body
     from bhq.cli.sim import SIM_DOC, sim_body
     from bhq.cli.sweep import SWEEP_DOC, sweep_body
@@ -335,7 +335,7 @@ def _register() -> None:
         ("sweep", sweep_body, SWEEP_DOC, "Monte-Carlo robustness sweep over many robots."),
         ("paper", paper_body, PAPER_DOC, "Regenerate the paper's Figs. 5-10 and REPORT.md."),
     ):
-        app.command(name, short_help=short, context_settings=_EXTRA)(
+        app.command(name, cls=command_class(name), short_help=short, context_settings=_EXTRA)(
             options_command(name, body, doc)
         )
 
@@ -425,6 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     interrupt.
     """
     from bhq.cli.signals import interruptible
+    from bhq.engine.run.progress import reporting
     from bhq.errors import BhqError
 
     try:  # typer ≥ 0.2x vendors click; older releases use click itself
@@ -432,7 +433,9 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:  # pragma: no cover
         from click.exceptions import ClickException as UsageBase
 
-    with interruptible() as stop:
+    # The progress of long work (a derivation, frames, a start-up) on stderr: the engine's
+    # library calls report it only inside this block.
+    with interruptible() as stop, reporting():
         try:
             args = list(sys.argv[1:] if argv is None else argv)
             # ctx.obj["argv"]: the exact command, recorded in a run's command.txt

@@ -32,3 +32,6 @@ def paper_body(ctx: typer.Context, values: dict, config: Path | None, print_conf
     typer.echo(
         f"wrote {out / 'REPORT.md'}" + ("" if not cfg.plot else " and fig5.png ... fig10.png")
     )
+    from .sim import next_hint
+
+    typer.echo(next_hint([out / "REPORT.md"]))

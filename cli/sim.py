@@ -13,7 +13,7 @@ from bhq.errors import BhqError
 if TYPE_CHECKING:  # the engine is imported when a command runs
     from bhq.engine.config import SimConfig
 
-__all__ = ["sim_body", "check_shorthands", "SIM_DOC"]
+__all__ = ["sim_body", "check_shorthands", "next_hint", "SIM_DOC"]
 
 SIM_DOC = (
     "Simulate path following (the paper's Section 5) or an open loop: write trajectory.csv, "
@@ -31,6 +31,60 @@ def check_shorthands(shorthands: dict[str, str], model: Any) -> None:
                 f"no such option --{flag} (and model {model.name} has no parameter {name!r}; "
                 f"its parameters: {', '.join(model.parameter_names)})"
             )
+
+
+def next_hint(view: list[Path], commands: list[list[str]] = ()) -> str:  # type: ignore[assignment]
+    """The one line a command ends with: what to open next (``next: open FILE; bhq ...``).
+
+    ``open`` on macOS, ``xdg-open`` elsewhere; every path shell-quoted, so the line pastes.
+    """
+    import shlex
+
+    viewer = "open" if sys.platform == "darwin" else "xdg-open"
+    parts = [shlex.join([viewer, str(p)]) for p in view]
+    parts += [shlex.join(c) for c in commands]
+    return "next: " + "; ".join(parts)
+
+
+def _run_hint(out: Path, files: list[Path]) -> str:
+    """The main figure (the path, else the error) and the animation, or how to make it."""
+    names = {Path(f).name: Path(f) for f in files}
+    view = [names[n] for n in ("path.png", "error.png") if n in names][:1]
+    gif = [p for n, p in names.items() if n.endswith(".gif")]
+    return next_hint(view + gif[:1], [] if gif else [["bhq", "animate", str(out)]])
+
+
+def _error_text(mt: dict[str, Any]) -> str:
+    """|e_p| from start to end; for a goal, the position error (m) and the final attitude
+    error (deg), from the metrics."""
+    from bhq.engine.model.loop import OPEN_LOOP
+
+    if mt["controller"] == OPEN_LOOP:  # no path is followed: where the robot went
+        return f"travelled {mt['distance_travelled']:.3g} m"
+    e0, e1 = abs(mt["e_p0"]), mt["final_abs_e_p"]
+    if mt.get("task") != "goal" or mt.get("final_position_error") is None:
+        return f"|e_p| {e0:.3g} -> {e1:.3g}"
+    text = f"position error {e0:.3g} -> {mt['final_position_error']:.3g} m"
+    if mt.get("final_attitude_error_deg") is not None:
+        text += f", attitude error {mt['final_attitude_error_deg']:.3g} deg"
+    return text
+
+
+def _summary_line(mt: dict[str, Any], status: str, n_files: int, out: Path) -> str:
+    """The run's line on stdout: status, the error from start to end, the integration, the
+    files."""
+    from bhq.engine.model.loop import OPEN_LOOP
+
+    head = f"{mt['controller']} / {mt['model']}"  # an open loop follows no path
+    if mt["controller"] != OPEN_LOOP:
+        head = f"{mt['path']} / {head}"
+    return (
+        f"{head}: status {status}; "
+        f"{_error_text(mt)}; "
+        f"integration {mt['wall_time_integration']:.3f} s ({mt.get('backend', 'numpy')}), "
+        f"{mt['rhs_evaluations']} RHS evaluations; "
+        f"wrote {n_files} files to {out}"
+    )
 
 
 #: What a run past its wall-clock limit leaves out (the data are written all the same).
@@ -71,13 +125,14 @@ def sim_body(ctx: typer.Context, values: dict, config: Path | None, print_config
 def _sim(
     ctx: typer.Context, cfg: SimConfig, shorthands: dict, print_config: bool, worker: Any
 ) -> None:
-    from bhq.engine.config import to_toml
+    from bhq.engine.config import to_toml, with_model_defaults
     from bhq.engine.model.load import load_model
     from bhq.engine.run.folders import default_run_dir, write_run
     from bhq.engine.run.simulate import run_sim
 
     model = load_model(cfg.model, time_limit=cfg.derive_time_limit)
     check_shorthands(shorthands, model)
+    cfg = with_model_defaults(cfg, model)  # the settings the run uses: printed, recorded
     if print_config:
         typer.echo(to_toml(cfg, "sim"), nl=False)
         return
@@ -100,14 +155,8 @@ def _sim(
         files += info["files"]
         if info.get("note"):
             print(f"bhq sim: animation: {info['note']}", file=sys.stderr)
-    mt = res.metrics
-    typer.echo(
-        f"{mt['path']} / {mt['controller']} / {mt['model']}: status {res.status}; "
-        f"|e_p| {abs(mt['e_p0']):.3g} -> {mt['final_abs_e_p']:.3g}; "
-        f"integration {mt['wall_time_integration']:.3f} s ({mt.get('backend', 'numpy')}), "
-        f"{mt['rhs_evaluations']} RHS evaluations; "
-        f"wrote {len(files)} files to {out}"
-    )
+    typer.echo(_summary_line(res.metrics, res.status, len(files), out))
+    typer.echo(_run_hint(out, files))
     if res.status != "ok":
         print(f"bhq sim: {res.message}", file=sys.stderr)
         raise typer.Exit(1)

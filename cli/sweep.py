@@ -69,7 +69,7 @@ def _specs(ctx: typer.Context, values: dict, config: Path | None) -> tuple[Any, 
     load_model(cfg.model, time_limit=cfg.derive_time_limit)  # a source file: derived (bounded) now
     specs = build_specs(cfg, controllers)
     check_shorthands(shorthands, loop_of(specs[0]).model)
-    return cfg, specs
+    return specs[0].cfg, specs  # the settings the runs use (the model's run defaults in)
 
 
 def _output(cfg: Any, specs: list) -> Path:
@@ -112,12 +112,16 @@ def _report(res: Any, out: Path, term: _Terminal) -> None:
                 "warning: the step check did not settle down to "
                 f"dt = {s['dt']:g} s; results may be step-dependent"
             )
+    from bhq.engine.sweep.summary import causes_text
+
     for c, d in res.summary.get("controllers", {}).items():
         lo, hi = d["success_rate_ci95"]
         reach = f", reaching substep {d['dt_reach']:.3g} s" if d.get("dt_reach") else ""
+        why = causes_text(d.get("failure_causes") or {})
         typer.echo(
             f"{c}: success {d['success']}/{d['n']} = {d['success_rate']:.3f} "
-            f"(95 % CI {lo:.3f}-{hi:.3f}), dt = {d['dt']:.3g} s{reach}; backend {d['backend']}"
+            f"(95 % CI {lo:.3f}-{hi:.3f}{'; failed: ' + why if why else ''}), "
+            f"dt = {d['dt']:.3g} s{reach}; backend {d['backend']}"
         )
     if res.errors:
         typer.echo(f"{len(res.errors)} chunk(s) failed; their robots have status error in runs.csv")
@@ -128,6 +132,22 @@ def _report(res: Any, out: Path, term: _Terminal) -> None:
             f"({res.computed} robots run, {res.reused} resumed from disk); "
             f"wrote {len(res.written)} files to {out}"
         )
+        typer.echo(_hint(res, out))
+
+
+#: The sweep's main figure, in order of preference: success against the varied quantities,
+#: against the disturbance amplitude (more than one level), the final errors.
+_MAIN = ("success_vs_parameters.png", "success_vs_amplitude.png", "final_error_hist.png")
+
+
+def _hint(res: Any, out: Path) -> str:
+    """What to open next: the main figure (:data:`_MAIN`) if drawn, else summary.json."""
+    from .sim import next_hint
+
+    names = {Path(p).name for p in res.written}
+    levels = len(res.summary.get("amplitudes") or ())
+    main = [n for n in _MAIN if n in names and (n != _MAIN[1] or levels > 1)]
+    return next_hint([out / (main[0] if main else "summary.json")])
 
 
 def sweep_body(ctx: typer.Context, values: dict, config: Path | None, print_config: bool) -> None:

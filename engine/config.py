@@ -21,6 +21,13 @@ holds the keys at top level and the parameter maps as tables::
     [plant]
     m = 2.4
 
+A model may carry its own defaults of some settings (its generated ``RUN_DEFAULTS``, e.g.
+``bhq1``'s forward rate C): :func:`with_model_defaults` puts them, once the model is
+loaded, in every setting the user did not set, so the precedence is: the table's defaults
+< the model's < ``--config FILE`` < options.  What the user set is what
+:attr:`SimConfig.explicit` names (:func:`merge`, :func:`load_toml`, the command line and
+``SimConfig(NAME=...)`` fill it) or any value other than the table's.
+
 An unknown key is an error that lists the valid keys (a misspelled key must not be
 silently ignored: the run would use the default the user meant to change).  Defaults
 are the paper's (Section 5; docs/derivation.md §6): C = 0.05 rad/s, k = 1 1/s (Eq. 23),
@@ -33,10 +40,11 @@ The integrator of a run comes from what its law asks for (the generated ``SCHEME
 
 from __future__ import annotations
 
+import functools
 import importlib
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import InitVar, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +62,8 @@ __all__ = [
     "settings_for",
     "load_toml",
     "merge",
+    "with_model_defaults",
+    "pinned",
     "validate",
     "valid_keys",
     "to_toml",
@@ -291,6 +301,9 @@ class Setting:
     controller : str or None
         The law that declares it (a row of :mod:`bhq.generated.controllers`); None for the
         run's own settings.
+    by_model : bool
+        A built-in model has its own default of it (its ``RUN_DEFAULTS``): ``--help``
+        says "the model's, else <default>" (a test keeps it in step with the models).
     """
 
     name: str
@@ -303,6 +316,7 @@ class Setting:
     flag: str | None = None
     length: int | None = None
     controller: str | None = None
+    by_model: bool = False
 
     @property
     def option(self) -> str:
@@ -351,11 +365,11 @@ _RUN: tuple[Setting, ...] = (
        "also --NAME VALUE); names and units: bhq show --model M", flag="--param"),
     _S("plant", {}, "map", "", "plant-only parameter NAME=VALUE, a model error the controller does "
        "not know (repeatable; also --plant-NAME VALUE)", flag="--plant"),
-    _S("t_end", 60.0, "float", "s", "end time", at_most(1e6)),
+    _S("t_end", 60.0, "float", "s", "end time", at_most(1e6), by_model=True),
     _S("dt_out", 0.02, "float", "s", "output sampling interval of trajectory.csv", positive, SIM),
     _S("torque", "filter", "str", "", "PD torque: filter (Eq. 29, eps = tau - tau_c form) or direct "
        "(tau = tau_c)", choice(*TORQUE_MODES)),
-    _S("C", 0.05, "float", "rad/s", "forward rolling rate dphi_c, Eq. (23)", finite),
+    _S("C", 0.05, "float", "rad/s", "forward rolling rate dphi_c, Eq. (23)", finite, by_model=True),
     _S("k", 1.0, "float", "1/s", "error decay rate, de_p/dt = -k e_p, Eq. (23)", positive),
     _S("eps", 1e-2, "float", "-", "damping of the law's inverse, delta = eps |grad f| (§2.1)", nonneg),
     _S("eps_sing", 1e-2, "float", "-", "band |D|/|grad f| < eps_sing counted as a singular event",
@@ -450,7 +464,12 @@ _BY_NAME = {s.name: s for s in SETTINGS}
 class SimConfig:
     """A run's configuration: one field per :data:`SETTINGS` entry, its default the table's
     (``tests/test_config.py`` checks the two against each other).  ``None``: absent, a
-    derived default.  Units and meanings: :data:`SETTINGS` (``bhq sim --help``)."""
+    derived default.  Units and meanings: :data:`SETTINGS` (``bhq sim --help``).
+
+    ``explicit`` (not a field: an init-only value kept as an attribute, which
+    :func:`dataclasses.replace` carries over) names the settings the user set, which a
+    model's run defaults leave alone (:func:`with_model_defaults`).  ``SimConfig(C=0.05)``
+    marks the settings it is given by name; :func:`merge` those it sets."""
 
     # -- what is run -----------------------------------------------------------------------
     model: str = "ball"
@@ -478,6 +497,7 @@ class SimConfig:
     inputs: str | None = None
     disturbance: str = "none"
     # -- the laws' own settings (their rows: bhq.generated.controllers.SETTINGS) -----------
+    speed_limit: float | None = None
     Kv: tuple[float, ...] = (5.0, 5.0)
     Ktau: tuple[float, ...] = (10.0, 20.0)
     boundary_layer: float | None = None
@@ -529,6 +549,28 @@ class SimConfig:
     resume: bool = False
     backend: str = "auto"
     backend_min_t: float = 600.0
+    # -- which of them the user set (init-only; see the docstring) -----------------------
+    explicit: InitVar[frozenset[str]] = frozenset()
+
+    def __post_init__(self, explicit: frozenset[str]) -> None:
+        object.__setattr__(self, "explicit", frozenset(explicit))
+
+
+def _marking(init: Callable[..., None]) -> Callable[..., None]:
+    """The dataclass's ``__init__``, marking the settings given to it by name or place as
+    explicit unless ``explicit`` is given (as :func:`dataclasses.replace` gives it)."""
+    names = tuple(f.name for f in fields(SimConfig))
+
+    @functools.wraps(init)
+    def __init__(self: SimConfig, *args: Any, explicit: Any = None, **kwargs: Any) -> None:
+        if explicit is None:
+            explicit = frozenset(names[: len(args)]) | frozenset(kwargs)
+        init(self, *args, explicit=explicit, **kwargs)
+
+    return __init__
+
+
+SimConfig.__init__ = _marking(SimConfig.__init__)  # type: ignore[method-assign]
 
 
 def _check_fields() -> None:
@@ -543,6 +585,8 @@ def _check_fields() -> None:
 
 
 _check_fields()
+#: The table's defaults (what a model's run defaults replace).
+_TABLE = SimConfig()
 
 
 def settings_for(command: str) -> list[Setting]:
@@ -691,7 +735,60 @@ def merge(base: SimConfig, values: Mapping[str, Any], source: str = "options") -
         if _BY_NAME[key].kind == "map":
             v = {**getattr(base, key), **v}
         changes[key] = v
-    return replace(base, **changes)
+    return replace(base, **changes, explicit=base.explicit | set(changes))
+
+
+def with_model_defaults(cfg: SimConfig, model: Any) -> SimConfig:
+    """``cfg`` with the model's run defaults in every setting the user did not set.
+
+    The user set a setting if :attr:`SimConfig.explicit` names it or its value is not the
+    table's default; a run default goes everywhere else.  Applying it twice changes
+    nothing more.
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration as given.
+    model : Model
+        The loaded model (:class:`bhq.engine.model.load.Model`): its ``run_defaults``
+        (the generated module's ``RUN_DEFAULTS``) and ``name``.
+
+    Returns
+    -------
+    SimConfig
+        The configuration the run uses (``cfg`` itself if nothing changes); not validated.
+
+    Raises
+    ------
+    BhqError
+        A run default that is not a setting, or of the wrong type (a module generated by
+        another bhq).
+    """
+    source = f"model {model.name}'s RUN_DEFAULTS"
+    changes = {}
+    for key, val in dict(model.run_defaults).items():
+        if key not in _BY_NAME or _BY_NAME[key].kind == "map":
+            raise BhqError(f"{source}: {key!r} is not a setting a model can default; regenerate it")
+        if key not in cfg.explicit and getattr(cfg, key) == getattr(_TABLE, key):
+            changes[key] = _coerce(key, val, source)
+    return replace(cfg, **changes) if changes else cfg
+
+
+def pinned(cfg: SimConfig) -> SimConfig:
+    """``cfg`` with every setting marked as the user's: no model's run defaults apply (the
+    paper's scenarios run on the table's values where they set none).
+
+    Parameters
+    ----------
+    cfg : SimConfig
+        The configuration.
+
+    Returns
+    -------
+    SimConfig
+        The same values, every setting explicit.
+    """
+    return replace(cfg, explicit=frozenset(_BY_NAME))
 
 
 def load_toml(path: str | Path, base: SimConfig | None = None) -> SimConfig:

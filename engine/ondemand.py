@@ -50,6 +50,8 @@ __all__ = [
     "model_spec",
     "import_model_toolchain",
     "derive_model",
+    "heartbeat",
+    "HEARTBEAT",
     "write_atomic",
     "byte_compile",
 ]
@@ -439,12 +441,65 @@ def derive_model(
     spec = load_source(str(path))  # imports the file, validates its MODEL
     kinematics(spec)  # joints on unknown bodies stop here, before the notice
     emit(("loaded", spec.name))
-    # The pipeline is imported after the notice: its import is part of the derivation
-    # (bounded with it), not of loading the user's file.
-    from bhq.codegen.pipeline import derive, module_text
+    # Ticks only from here: an event before "loaded" would make a child that dies at
+    # import look as if it had died during its derivation.
+    with heartbeat(emit):
+        # The pipeline is imported after the notice: its import is part of the derivation
+        # (bounded with it), not of loading the user's file.
+        from bhq.codegen.pipeline import derive, module_text
 
-    d = derive(spec, source=path)
-    return spec.name, module_text(d, command=command)
+        d = derive(spec, source=path)
+        return spec.name, module_text(d, command=command)
+
+
+#: Seconds between two heartbeats of a derivation (what its parent's progress line counts).
+HEARTBEAT = 1.0
+
+
+@contextlib.contextmanager
+def heartbeat(emit: Callable[[Any], None], every: float = HEARTBEAT) -> Iterator[Callable]:
+    """``emit(("tick", seconds))`` from a thread every ``every`` s while the block runs.
+
+    The parent of a derivation waits on its pipe; the ticks wake it to report progress
+    (the SymPy derivation itself says nothing for tens of seconds).  The block gets
+    ``emit`` behind the ticks' lock (one frame at a time on the pipe) and the thread is
+    joined before the block's result is sent.
+
+    Parameters
+    ----------
+    emit : callable
+        ``emit(event)``: sends plain data to the parent.
+    every : float
+        Seconds between two ticks.
+
+    Returns
+    -------
+    context manager
+        Yields the locked ``emit``.
+    """
+    import threading
+    import time
+
+    lock = threading.Lock()
+
+    def locked(event: Any) -> None:
+        with lock:
+            emit(event)
+
+    stop = threading.Event()
+    t0 = time.monotonic()
+
+    def beat() -> None:
+        while not stop.wait(every):
+            locked(("tick", time.monotonic() - t0))
+
+    thread = threading.Thread(target=beat, name="bhq-heartbeat", daemon=True)
+    thread.start()
+    try:
+        yield locked
+    finally:
+        stop.set()
+        thread.join()
 
 
 def write_atomic(files: dict[Path, str]) -> list[Path]:

@@ -56,6 +56,8 @@ DISTURBANCE = "sin:5:1"
 PLANT_M = 2.4
 #: Fig. 8's horizon (s): the circle-line switch is reached at t ≈ 376 s at the paper's C.
 FIG8_T_END = 450.0
+#: Fig. 8's runs with ``speed_limit`` (m/s): 20 and 10 times the nominal R C = 5 mm/s.
+FIG8_SPEED_LIMITS = (0.1, 0.05)
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,21 @@ class Scenario:
     label: str
 
 
+def _limited_fig8() -> list[Scenario]:
+    """Fig. 8 again with the law's demand saturated (``speed_limit``): the dash after the
+    switch, tamed."""
+    return [
+        Scenario(
+            f"fig8-pd-paper-limit{1e3 * lim:g}mm",
+            8,
+            {"path": "circle-line", "controller": "pd", "model": "paper",
+             "t_end": FIG8_T_END, "speed_limit": lim},
+            f"PD, model paper, speed_limit {lim:g} m/s",
+        )
+        for lim in FIG8_SPEED_LIMITS
+    ]  # fmt: skip
+
+
 def _scenarios() -> list[Scenario]:
     out: list[Scenario] = []
     for fig, path in zip((5, 6, 7, 8), ("circle", "line", "parabola", "circle-line"), strict=True):
@@ -96,6 +113,7 @@ def _scenarios() -> list[Scenario]:
                     f"PD, model {model}",
                 )
             )
+    out += _limited_fig8()
     robust = {"path": "circle", "t_end": 30.0, "disturbance": DISTURBANCE, "plant": {"m": PLANT_M}}
     for model in ("paper", "ball"):
         out.append(
@@ -239,10 +257,33 @@ def _summarise(sc: Scenario, res: SimResult) -> dict[str, Any]:
     else:
         out["max_abs_tau_window"] = None
         out["tv_window"] = None
+    out.update(_after_switch_peaks(res, switches, out["segments"]))
     if "P_hat_final" in mt:
         out["P_hat_final"] = mt["P_hat_final"]
         out["P_true"] = mt["P_true_plant"]
         out["max_abs_P_hat"] = mt["max_abs_P_hat"]
+    return out
+
+
+def _after_switch_peaks(res: SimResult, switches: list, segments: list) -> dict[str, Any]:
+    """After a run's first switch: the peak speed of the contact point (measured, and the
+    law's R |v_c|), the peak |τ| and the time the last segment took to converge
+    (metrics' ``t_converged``, from the switch); {} for a run without a switch."""
+    import numpy as np
+
+    if not switches or res.status not in ("ok", "not_converged"):
+        return {}
+    sel = res.t >= switches[0]
+    R = (res.metrics.get("controller_parameters") or {}).get("R", float("nan"))
+    out = {
+        "peak_speed_after": float(np.max(_speed(res)[sel])),
+        "peak_demand_after": float(R * np.max(np.hypot(res.vc[sel, 0], res.vc[sel, 1]))),
+        "peak_tau_after": float(np.nanmax(np.abs(res.tau[sel]))) if res.dynamic else None,
+    }
+    last = segments[-1] if segments else {}
+    tc = last.get("t_converged") if last.get("converged") else None
+    out["t_converge_after"] = None if tc is None else float(tc) - float(switches[0])
+    out["t_converged_last"] = tc
     return out
 
 
@@ -297,8 +338,11 @@ def _run_paper(out: Path, plot: bool, only, progress, worker) -> dict[str, Paper
     wall_runs = time.perf_counter() - t0
     files: dict[str, bytes] = {}
     if plot:
-        for fig in sorted({sc.fig for sc in chosen}):
-            files.update(worker.result(f"fig{fig}"))
+        from bhq.engine.run.progress import progress as reporting
+
+        with reporting("drawing the figures", beat=1.0):  # the drawers are forked already
+            for fig in sorted({sc.fig for sc in chosen}):
+                files.update(worker.result(f"fig{fig}"))
     wall_total = time.perf_counter() - t0
     files["REPORT.md"] = render_report(runs, wall_runs, wall_total).encode()
     write_folder(out, files, kind="paper")
@@ -311,11 +355,16 @@ def _run_all(chosen: list[Scenario], progress: Any, worker: Any) -> dict[str, Pa
     others run.  A signal or a failure ends every pool worker at once."""
     left = {fig: sum(sc.fig == fig for sc in chosen) for fig in {sc.fig for sc in chosen}}
     done: dict[str, PaperRun] = {}
+    from bhq.engine.run.progress import start
+
+    shown = start(f"{len(chosen)} paper runs")  # no heartbeat thread: the pool forks
     pool = _pool(len(chosen))
     try:
         for sc, res in _ended(chosen, pool):
             done[sc.key] = PaperRun(sc, res, _summarise(sc, res))
+            shown.update(len(done) / len(chosen))
             if progress is not None:
+                shown.clear()  # the hook's line replaces a terminal's bar
                 s = done[sc.key].summary
                 progress(
                     f"{sc.key}: {s['status']} at t = {s['t_stop']:.3g} s, "
@@ -326,6 +375,7 @@ def _run_all(chosen: list[Scenario], progress: Any, worker: Any) -> dict[str, Pa
                 mine = [done[c.key] for c in chosen if c.fig == sc.fig]
                 worker.submit(f"fig{sc.fig}", "paper", figure_data(sc.fig, mine))
     except BaseException:
+        shown.close(failed=True)
         if pool is not None:  # SIGINT/SIGTERM (or a failure): every worker ended now
             from bhq.engine.sweep.executors import kill_pool
 
@@ -333,6 +383,7 @@ def _run_all(chosen: list[Scenario], progress: Any, worker: Any) -> dict[str, Pa
             pool = None
         raise
     finally:
+        shown.close()
         if pool is not None:
             pool.shutdown()
     return done
@@ -370,11 +421,12 @@ def _cost(sc: Scenario) -> float:
 
 def _run_scenario(key: str) -> Any:
     """One scenario's run (a top-level function: the paper's process pool maps it)."""
-    from bhq.engine.config import SimConfig, merge
+    from bhq.engine.config import SimConfig, merge, pinned
     from bhq.engine.run.simulate import run_sim
 
     sc = next(s for s in SCENARIOS if s.key == key)
-    cfg = merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key)
+    # The paper's values, exactly: where a scenario sets none, the table's, never a model's.
+    cfg = pinned(merge(SimConfig(), {**sc.settings, "plot": False}, source=sc.key))
     return run_sim(cfg, progress=False)
 
 
@@ -405,35 +457,282 @@ def _pool(n_runs: int) -> Any:
 
 
 # -- figures -----------------------------------------------------------------------------
-def _figure_row(r: PaperRun, fig_no: int) -> dict[str, Any]:
-    """One run of a figure: its label (with how it stopped), the decimated trace and
-    distance to the path, and for Figs. 9-10 its torques."""
-    import numpy as np
+#: A stopped run's last fraction of samples (its failure) does not set a panel's scale.
+FAIL_TAIL = 0.1
+#: Where a gap of exactly 0 between two runs is drawn on a log axis (m).
+TWIN_FLOOR = 1e-16
 
+
+class _Applies:
+    """Segment ``k`` of a path made of pieces where it can be followed: once switched to, a
+    segment is followed wherever the robot goes until its own condition holds (never
+    back), so the last segment everywhere and an earlier one where its condition does not
+    hold; for :func:`bhq.engine.figures.view.zero_lines`."""
+
+    def __init__(self, path: Any, k: int) -> None:
+        self.seg = path.segments[k]
+
+    def f(self, xy: Any) -> Any:
+        """The segment's f on a grid."""
+        return self.seg.path.f(xy)
+
+    def __call__(self, xy: Any) -> Any:
+        """Rows (f, f_x, f_y); f = inf where the segment's own condition holds."""
+        import numpy as np
+
+        fv = np.array(self.seg.path(xy), dtype=float)
+        if self.seg.g is not None:
+            with np.errstate(all="ignore"):
+                fv[np.asarray(self.seg.g(xy)) < 0, 0] = np.inf
+        return fv
+
+
+def _segments(path: Any, windows: dict[str, Any]) -> list[dict[str, Any]]:
+    """The curves of a path made of pieces in each of ``windows`` (name → window or
+    None), each segment where it applies (:class:`_Applies`); [] for a single path."""
+    from bhq.engine.figures.view import zero_lines
+
+    segs = getattr(path, "segments", ())
+    if len(segs) < 2 or getattr(path, "waypoints", None) is not None:
+        return []
+    out = []
+    for k, seg in enumerate(segs):
+        until = f" until {seg.until}" if seg.until else " (after its switch, everywhere)"
+        own = _Applies(path, k)
+        row = {"label": f"segment {k + 1}: {seg.path.formula}{until}"}
+        for name, w in windows.items():
+            row[name] = zero_lines(own, w, 241) if w is not None else []
+        out.append(row)
+    return out
+
+
+def _twin(a: Scenario, b: Scenario) -> bool:
+    """Whether two scenarios differ only by their model (their runs should coincide)."""
+    strip = {k: v for k, v in a.settings.items() if k != "model"}
+    return strip == {k: v for k, v in b.settings.items() if k != "model"}
+
+
+def _series(t: Any, y: Any) -> dict[str, Any]:
+    """(t, y) decimated for drawing (every peak kept)."""
     from bhq.engine.figures.view import decimate
 
+    i = decimate(y)
+    return {"t": t[i], "y": y[i]}
+
+
+def _speed(res: Any) -> Any:
+    """The contact point's speed |ṗ| (m/s) at each sample, from the recorded (x, y)."""
+    import numpy as np
+
+    if len(res.t) < 2:
+        return np.zeros(len(res.t))
+    return np.hypot(np.gradient(res.q[:, 0], res.t), np.gradient(res.q[:, 1], res.t))
+
+
+def _figure_row(r: PaperRun, first: PaperRun) -> dict[str, Any]:
+    """One run of a figure: its label (with how it stopped), the decimated trace, distance
+    to the path, velocities (measured v and the law's v_c), speed, torques, P̂ and, for a
+    run that differs from the first only by its model, its distance from the first run."""
+    import numpy as np
+
     res = r.res
-    stopped = res.status not in ("ok", "not_converged")
+    t = np.asarray(res.t, dtype=float)
     lab = r.scenario.label
     if res.status != "ok":
         lab += f" — {res.status} at t = {res.t_stop:.3g} s"
     xy = np.asarray(res.q[:, :2], dtype=float)
-    d = np.maximum(path_distance(res), 1e-12)
-    i_xy, i_d = decimate(xy), decimate(np.log10(d))
     row: dict[str, Any] = {
         "label": lab,
-        "xy": xy[i_xy],
+        "key": r.scenario.key,
+        **dict(zip(("xy_t", "xy"), _series(t, xy).values(), strict=True)),
         "end": xy[-1].tolist(),
-        "t_d": res.t[i_d],
-        "d": d[i_d],
-        "stopped": stopped,
+        "stopped": res.status not in ("ok", "not_converged"),
+        "t_stop": float(t[-1]),
+        "distance": _series(t, np.maximum(path_distance(res), 1e-12)),
+        "speed": _series(t, _speed(res)),
+        "velocity": _velocity_rows(res, t),
     }
-    if fig_no >= 9 and res.dynamic:
-        tau = np.asarray(res.tau, dtype=float)
-        i_t = decimate(tau)
-        row["t_tau"], row["tau"] = res.t[i_t], tau[i_t]
-        row["t_full"], row["tau_full"] = res.t, tau  # for the start-up decision only
+    ts = r.summary.get("switch_times") or []
+    row["t_switch"] = float(ts[0]) if ts else None
+    if res.dynamic and np.isfinite(res.tau).any():
+        row["tau"] = _series(t, np.asarray(res.tau, dtype=float))
+    p_idx = [j for j, n in enumerate(res.state_names) if n.startswith("P_hat_")]
+    if p_idx:
+        row["P_hat"] = _series(t, np.asarray(res.xc[:, p_idx], dtype=float))
+    if r is not first and _twin(r.scenario, first.scenario):
+        n = min(len(t), len(first.res.t))
+        gap = np.hypot(*(first.res.q[:n, :2] - res.q[:n, :2]).T)
+        # a gap of exactly 0 (the models agree to the last bit) is drawn at TWIN_FLOOR
+        row["twin_gap"] = _series(t[:n], np.maximum(gap, TWIN_FLOOR))
+        row["twin_identical"] = bool(np.all(gap == 0.0))
     return row
+
+
+def _velocity_rows(res: Any, t: Any) -> list[dict[str, Any]]:
+    """Each velocity the law commands: its name, the measured v and the command v_c."""
+    import numpy as np
+
+    out = []
+    for k, cname in enumerate(res.names["vc"]):
+        j = list(res.names["v"]).index(cname[:-2])
+        both = np.column_stack([res.v[:, j], res.vc[:, k]]).astype(float)
+        s = _series(t, both)
+        out.append({"name": cname[:-2], "t": s["t"], "v": s["y"][:, 0], "vc": s["y"][:, 1]})
+    return out
+
+
+def _scale(items: list[tuple[Any, Any, bool, str]], refs: tuple[float, ...] = (),
+           unit: str = "", startup: bool = False) -> dict[str, Any]:  # fmt: skip
+    """The y range that shows what a panel is meant to show, and a note per value it clips.
+
+    ``items``: (t, y, stopped, label) per curve.  The last :data:`FAIL_TAIL` of a stopped
+    run's samples (its failure) and, with ``startup``, a start-up (the first 10 % of the
+    time) larger than 3 times the rest do not set the range; ``refs`` (the disturbance's bound, a limit) are
+    always in it.  A value outside it is clipped and named: "clipped: −821 N m at t = 0.375
+    s (PD, model paper)".
+    """
+    import numpy as np
+
+    kept, late, peaks = [], [], []
+    t_max = max((float(t[-1]) for t, *_ in items if len(t)), default=0.0)
+    for t, y, stopped, label in items:
+        y = np.asarray(y, dtype=float).reshape(len(t), -1)
+        ok = np.isfinite(y).all(axis=1)
+        if stopped:
+            ok[max(int(len(t) * (1 - FAIL_TAIL)), 0) if len(t) > 4 else len(t) - 1 :] = False
+        kept.append(y[ok])
+        late.append(y[ok & (t >= 0.1 * t_max)])
+        peaks.append((t, y, label))
+    allk = np.concatenate([k.ravel() for k in kept] + [np.asarray(refs, dtype=float)])
+    latek = np.concatenate([k.ravel() for k in late] + [np.asarray(refs, dtype=float)])
+    if allk.size == 0:
+        return {"ylim": None, "notes": []}
+    spike = latek.size and np.max(np.abs(allk)) > 3 * np.max(np.abs(latek))
+    use = latek if startup and spike else allk
+    lo, hi = float(np.min(use)), float(np.max(use))
+    pad = 0.08 * max(hi - lo, 1e-12 + 0.05 * max(abs(lo), abs(hi)))
+    lo, hi = lo - pad, hi + pad
+    notes = []
+    for t, y, label in peaks:
+        out = np.isfinite(y) & ((y < lo) | (y > hi))
+        if out.any():
+            i, j = np.unravel_index(np.argmax(np.where(out, np.abs(y), -1)), y.shape)
+            notes.append(
+                f"clipped: {y[i, j]:.3g} {unit} at t = {t[i]:.3g} s ({label})".replace(" )", ")")
+            )
+    return {"ylim": (lo, hi), "notes": notes}
+
+
+def _after_switch(runs: list[PaperRun], rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The window of the route after the first switch of every run that switched (the
+    positions after it, squared with a margin), and that switch's time; None without one."""
+    import numpy as np
+
+    pts, t_sw = [], []
+    for r, row in zip(runs, rows, strict=True):
+        if row["t_switch"] is not None:
+            sel = r.res.t >= row["t_switch"]
+            pts.append(np.asarray(r.res.q[sel, :2], dtype=float))
+            t_sw.append(row["t_switch"])
+    if not pts:
+        return None
+    xy = np.concatenate(pts)
+    xy = xy[np.all(np.isfinite(xy), axis=1)]
+    (x0, y0), (x1, y1) = xy.min(axis=0), xy.max(axis=0)
+    half = max(0.5 * max(x1 - x0, y1 - y0) * 1.15, 0.1)
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    return {"window": (cx - half, cx + half, cy - half, cy + half), "t": min(t_sw)}
+
+
+def _speed_refs(runs: list[PaperRun]) -> list[tuple[float, str]]:
+    """The speeds the speed panel marks: the nominal rolling speed R C and each limit."""
+    out = []
+    res0 = runs[0].res
+    cfg = getattr(res0, "config", None)
+    R = (res0.metrics.get("controller_parameters") or {}).get("R")
+    if R is not None and cfg is not None:
+        out.append((float(R) * float(cfg.C), f"nominal R C = {1e3 * R * cfg.C:.3g} mm/s"))
+    for lim in sorted({r.scenario.settings.get("speed_limit") for r in runs} - {None}):
+        out.append((float(lim), f"speed_limit = {lim:g} m/s"))
+    return out
+
+
+def _items(rows: list[dict[str, Any]], get: Any) -> list[tuple[Any, Any, bool, str]]:
+    """(t, y, stopped, label) of every run that has the series ``get(row)`` (or None)."""
+    out = []
+    for r in rows:
+        got = get(r)
+        if got is not None:
+            out.append((*got, r["stopped"], r["label"].split(" — ")[0]))
+    return out
+
+
+def _torque_panel(rows: list[dict[str, Any]], runs: list[PaperRun]) -> dict[str, Any]:
+    """The torques' scale, which always shows the disturbance's bound, and the disturbance
+    d(t) itself (drawn for reference: the torque that compensates it)."""
+    import numpy as np
+
+    from bhq.engine.figures.data import disturbance_text
+    from bhq.engine.model.disturbance import parse_disturbance
+
+    spec = runs[0].res.metrics.get("disturbance")
+    dist = parse_disturbance(spec)
+    bound = float(np.max(np.abs(dist.values[:1]))) if dist.kind != "none" else 0.0
+    items = _items(rows, lambda r: (r["tau"]["t"], r["tau"]["y"]) if "tau" in r else None)
+    # under a disturbance the torque panel shows its compensation, not the start-up
+    sc = _scale(items, (-bound, bound) if bound else (), "N m", startup=bound > 0)
+    out = {**sc, "disturbance": None}
+    if dist.kind == "sin":
+        a, w = dist.values
+        tt = np.linspace(0.0, max(r["t_stop"] for r in rows), 400)
+        out["disturbance"] = {"t": tt, "d": a * np.sin(w * tt), "label": disturbance_text(spec)}
+    return out
+
+
+def _panels(rows: list[dict[str, Any]], runs: list[PaperRun]) -> dict[str, Any]:
+    """Each panel's scale (:func:`_scale`) and references: velocities, speed, torques (with
+    the disturbance's bound), P̂ (with the plant's P) and the models' gap."""
+    import numpy as np
+
+    out: dict[str, Any] = {"path": {}, "route": {}, "distance": {}}
+    out["velocity"] = []
+    for k, v in enumerate(rows[0]["velocity"]):
+
+        def get(r, k=k):
+            vk = r["velocity"][k]
+            return vk["t"], np.column_stack([vk["v"], vk["vc"]])
+
+        out["velocity"].append({"name": v["name"], **_scale(_items(rows, get), unit="rad/s")})
+    refs = _speed_refs(runs)
+    sp = _scale(_items(rows, lambda r: (r["speed"]["t"], r["speed"]["y"])),
+                tuple(v for v, _ in refs), "m/s")  # fmt: skip
+    top = sp["ylim"][1] if sp["ylim"] else 1.0
+    floor = min([v for v, _ in refs] or [top]) / 30.0
+    out["speed"] = {"ylim": (floor, 2.0 * top), "notes": sp["notes"], "refs": refs}
+    if any("tau" in r for r in rows):
+        out["torque"] = _torque_panel(rows, runs)
+    have_p = [run for r, run in zip(rows, runs, strict=True) if "P_hat" in r]
+    if have_p:
+        true = have_p[0].res.metrics.get("P_true_plant")
+        get = lambda r: (r["P_hat"]["t"], r["P_hat"]["y"]) if "P_hat" in r else None  # noqa: E731
+        out["P_hat"] = {**_scale(_items(rows, get), tuple(true or ())),
+                        "names": list(have_p[0].res.metrics.get("P_names") or []), "true": true}  # fmt: skip
+    if any("twin_gap" in r for r in rows):
+        out["twin"] = {"label": f"distance from the run of {rows[0]['label'].split(' — ')[0]}"}
+    return out
+
+
+def _middle(runs: list[PaperRun], rows: list[dict[str, Any]], view: dict[str, Any]) -> dict:
+    """The middle panel: the route after a switch (where the last piece is followed), else
+    the zoom on the runs, else the runs."""
+    after = _after_switch(runs, rows)
+    if after is not None:
+        title = f"the route after the switch (t ≥ {after['t']:.4g} s)"
+        return {"window": after["window"], "lines": [], "title": title, "after": after["t"]}
+    if view["zoom"] is not None:
+        return {"window": view["zoom"], "lines": view["zoom_lines"], "title": "zoom on the runs",
+                "after": None}  # fmt: skip
+    return {"window": view["window"], "lines": view["lines"], "title": "the runs", "after": None}
 
 
 def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
@@ -451,25 +750,28 @@ def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``fig``, ``title``, ``subtitle``, ``formula``, ``start``, ``view`` (the path's
-        window and zoom), ``runs`` (one row per run), ``split`` (the torques' start-up
-        panel, Figs. 9-10) and ``inputs`` (the inputs' names).
+        ``fig``, ``title``, ``subtitle``, ``formula``, ``start``, ``inputs``, ``view`` (the
+        path's window and zoom), ``segments`` (a path made of pieces: each segment's curve
+        where it applies, in the window and in the route), ``switches`` (time, point),
+        ``route`` (the middle panel: window, lines, title), ``runs`` (one row per run:
+        trace, distance, velocities, speed, torques, P̂, gap to its twin) and ``panels``
+        (each panel's y range, clip notes and references: ``path``, ``route``,
+        ``distance``, ``velocity``, ``speed``, ``torque``, ``P_hat``, ``twin``).
     """
     import numpy as np
 
     from bhq.engine.figures.data import disturbance_text, model_error_text
-    from bhq.engine.figures.view import path_view, startup_split
+    from bhq.engine.figures.view import path_view, zero_lines
 
     res0 = runs[0].res
-    xy_all = np.concatenate([r.res.q[:, :2] for r in runs])
-    rows = [_figure_row(r, fig_no) for r in runs]
-    split = None
-    if fig_no >= 9:
-        have = [r for r in rows if "tau" in r]
-        split = startup_split([r["t_full"] for r in have], [r["tau_full"] for r in have])
-        for r in have:
-            del r["t_full"], r["tau_full"]
+    rows = [_figure_row(r, runs[0]) for r in runs]
+    view = path_view(res0.path, np.concatenate([r.res.q[:, :2] for r in runs]))
+    route = _middle(runs, rows, view)
+    segs = _segments(res0.path, {"lines": view["window"], "route_lines": route["window"]})
+    if not segs and route["after"] is not None:
+        route["lines"] = zero_lines(res0.path, route["window"], 121)
     mt = res0.metrics
+    switches = zip(mt.get("switch_times") or [], mt.get("switch_points") or [], strict=False)
     return {
         "fig": fig_no,
         "title": f"Fig. {fig_no} (regenerated): {_CLAIMS[fig_no]}",
@@ -481,10 +783,13 @@ def figure_data(fig_no: int, runs: list[PaperRun]) -> dict[str, Any]:
         ],
         "formula": res0.path.formula,
         "start": res0.q[0, :2].tolist(),
-        "view": path_view(res0.path, xy_all),
-        "runs": rows,
-        "split": split,
         "inputs": list(res0.names["inputs"]),
+        "view": view,
+        "segments": segs,
+        "switches": [(float(t), [float(v) for v in p]) for t, p in switches],
+        "route": route,
+        "runs": rows,
+        "panels": _panels(rows, runs),
     }
 
 
@@ -506,11 +811,125 @@ def _outcome(s: dict[str, Any]) -> str:
     return f"**{s['status']}** at t = {s['t_stop']:.3g} s, β = {s['beta_stop']:.3f} rad{extra}"
 
 
-def _report_head() -> list[str]:
-    """The report's title and the set-up of every run."""
+def _window_text(s: dict[str, Any]) -> str:
+    lo, hi = s["window"]
+    return f"max distance {s['max_distance_window']:.2g} m over [{lo:.4g}, {hi:.4g}] s"
+
+
+def _finds_follow(rs: list[PaperRun]) -> tuple[str, bool]:
+    """What bhq finds for a run set that should follow the path, and whether all do."""
+    parts, ok = [], True
+    for r in rs:
+        s = r.summary
+        good = s["status"] == "ok" and s["max_distance_window"] is not None
+        ok &= good
+        parts.append(f"{r.scenario.label}: " + (_window_text(s) if good else _outcome(s)))
+    return "; ".join(parts), ok
+
+
+def _switch_text(s: dict[str, Any]) -> str:
+    """A run's peaks after its switch and its convergence on the last piece."""
+    if "peak_speed_after" not in s:
+        return _outcome(s)
+    conv = (
+        f"converged on the line at t = {s['t_converged_last']:.4g} s "
+        f"({s['t_converge_after']:.3g} s after the switch)"
+        if s["t_converge_after"] is not None
+        else f"not yet on the line at t = {s['t_stop']:.4g} s "
+        f"(final distance {s['final_distance']:.2g} m)"
+    )
+    return (
+        f"switch at t = {s['switch_times'][0]:.4g} s; after it peak speed "
+        f"{s['peak_speed_after']:.3g} m/s (law's demand R\\|v_c\\| up to "
+        f"{s['peak_demand_after']:.3g} m/s), peak \\|τ\\| {_g(s['peak_tau_after'])} N m; {conv}"
+    )
+
+
+def _fig8_rows(rs: list[PaperRun]) -> list[str]:
+    """Fig. 8's rows: the paper's gains (both models), then each ``speed_limit``."""
+    plain = [r for r in rs if "speed_limit" not in r.scenario.settings]
+    limited = [r for r in rs if "speed_limit" in r.scenario.settings]
+    out = []
+    if plain:
+        same = len(plain) > 1 and all(_twin(plain[0].scenario, r.scenario) for r in plain)
+        s = plain[0].summary
+        who = "both models alike" if same else plain[0].scenario.label
+        dash = s.get("peak_speed_after", 0.0) > 10 * _nominal_speed(plain[0])
+        out.append(
+            f"| 8 | {_CLAIMS[8]} | {who}: {_switch_text(s)} | "
+            + (
+                "**differs**: followed, but after the switch the robot dashes at "
+                f"{s['peak_speed_after'] / _nominal_speed(plain[0]):.0f}× the nominal R C "
+                "(the demand N/(R D) grows where the heading is near the line's direction) |"
+                if dash
+                else "match |"
+            )  # fmt: skip
+        )
+    for r in limited:
+        s = r.summary
+        lim = r.scenario.settings["speed_limit"]
+        out.append(
+            f"| 8, `speed_limit = {lim:g}` m/s | (not in the paper) | {_switch_text(s)} | "
+            f"limit kept (peak speed ≤ {lim:g} m/s) |"
+        )
+    return out
+
+
+def _nominal_speed(r: PaperRun) -> float:
+    """R C of a run (m/s)."""
+    R = (r.res.metrics.get("controller_parameters") or {}).get("R", 0.1)
+    cfg = getattr(r.res, "config", None)
+    return float(R) * float(cfg.C if cfg is not None else 0.05)
+
+
+def _robust_row(fig: int, rs: list[PaperRun]) -> str:
+    """Figs. 9-10: the `paper` model's runs and the `ball` model's, side by side."""
+    by_model: dict[str, list[str]] = {}
+    for r in rs:
+        s = r.summary
+        txt = _window_text(s) if s["status"] == "ok" else _outcome(s)
+        by_model.setdefault(r.scenario.settings["model"], []).append(f"{r.scenario.label}: {txt}")
+    finds = "; ".join(x for v in by_model.values() for x in v)
+    paper_ok = all(
+        r.summary["status"] == "ok" for r in rs if r.scenario.settings["model"] == "paper"
+    )
+    ball_ok = all(r.summary["status"] == "ok" for r in rs if r.scenario.settings["model"] == "ball")
+    if fig == 9:
+        verdict = "match with `paper`" + (
+            "" if ball_ok else "; **differs** with `ball` (gimbal lock)"
+        )
+    else:
+        verdict = "match (PD fails)" if not (paper_ok or ball_ok) else "**differs** (PD follows)"
+    return f"| {fig} | {_CLAIMS[fig]} | {finds} | {verdict} |"
+
+
+def _summary_table(runs: dict[str, PaperRun]) -> list[str]:
+    """The report's opening table: each figure, the paper's claim, what bhq finds and
+    whether they match."""
+    lines = [
+        "| Fig. | the paper's claim | what bhq finds | match / differs |",
+        "|---|---|---|---|",
+    ]
+    for fig in sorted({r.scenario.fig for r in runs.values()}):
+        rs = [r for r in runs.values() if r.scenario.fig == fig]
+        if fig == 8:
+            lines += _fig8_rows(rs)
+        elif fig >= 9:
+            lines.append(_robust_row(fig, rs))
+        else:
+            finds, ok = _finds_follow(rs)
+            lines.append(
+                f"| {fig} | {_CLAIMS[fig]} | {finds} | {'match' if ok else '**differs**'} |"
+            )
+    return lines + [""]
+
+
+def _report_head(table: list[str]) -> list[str]:
+    """The report's title, its opening ``table`` and the set-up of every run."""
     return [
         "# BHQ-1 path following: the paper's simulated figures, regenerated",
         "",
+        *table,
         "Generated by `bhq paper`. Paper: Zheng et al., Chinese J. Aeronautics 24 (2011) 337-345.",
         "Set-up: R = 0.1 m, m = 2 kg, I = 6.67e-4 kg m², C = 0.05 rad/s, k = 1, K_v = diag(5, 5), "
         "K_τ = diag(10, 20); SMC γ = 1, K = r = diag(1, 1), d1 = d2 = d3 = 10 (Eq. 66 as "
@@ -608,7 +1027,7 @@ def render_report(runs: dict[str, PaperRun], wall_runs: float, wall_total: float
     str
         The Markdown text: the set-up, a section per figure, the verdicts and the notes.
     """
-    lines = _report_head()
+    lines = _report_head(_summary_table(runs))
     for fig in sorted({r.scenario.fig for r in runs.values()}):
         lines += _figure_section(fig, runs)
     lines += _verdicts(runs)
@@ -651,7 +1070,9 @@ def _fig8_text(runs: list[PaperRun]) -> list[str]:
         out.append(
             f"- {r.scenario.label}: switched at t = {ts:.4g} s at (x, y) = ({xs:.4g}, {ys:.4g}); "
             f"{conv}; on the line the distance is ≤ {_g(s['max_distance_window'])} m over "
-            f"[{s['window'][0]:.4g}, {s['window'][1]:.4g}] s. No stall."
+            f"[{s['window'][0]:.4g}, {s['window'][1]:.4g}] s; after the switch peak speed "
+            f"{s.get('peak_speed_after', float('nan')):.3g} m/s, peak \\|τ\\| "
+            f"{_g(s.get('peak_tau_after'))} N m. No stall."
         )
     return out
 

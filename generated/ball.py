@@ -57,7 +57,10 @@ REGRESSOR_RANK = 1
 #: one, each one's gain names (the vector ``g``) and own states (after q and v in ``y``).
 CONTROLLERS = ('kinematic', 'pd', 'smc')
 DEFAULT_CONTROLLER = 'pd'
-GAINS = {'kinematic': ('C', 'k', 'eps'), 'pd': ('C', 'k', 'eps', 'Kv1', 'Kv2', 'Ktau1', 'Ktau2'), 'smc': ('C', 'k', 'eps', 'r1', 'r2', 'K1', 'K2', 'gamma', 'd1', 'd2', 'd3', 'width')}
+#: The model's own defaults of run-time settings (bhq.engine.config.SETTINGS names): a run
+#: takes them for every setting its user did not set (bhq.engine.config.with_model_defaults).
+RUN_DEFAULTS = {}
+GAINS = {'kinematic': ('C', 'k', 'eps', 'vmax'), 'pd': ('C', 'k', 'eps', 'Kv1', 'Kv2', 'Ktau1', 'Ktau2', 'vmax'), 'smc': ('C', 'k', 'eps', 'r1', 'r2', 'K1', 'K2', 'gamma', 'd1', 'd2', 'd3', 'width', 'vmax')}
 STATES = {'kinematic': (), 'pd': ('eps1', 'eps2'), 'smc': ('zd1', 'zd2', 'P_hat_R2_m', 'P_hat_I')}
 #: The tasks each controller's closed loop is generated for: ``path`` (``rhs_<controller>``,
 #: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
@@ -1318,8 +1321,8 @@ def rhs_kinematic(y, fv, g, pc, pp):
         [x, y, beta, phi, psi]; state
     fv : array_like, shape (..., 6)
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -1329,7 +1332,7 @@ def rhs_kinematic(y, fv, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 38
+    # Total ops: 61
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -1346,28 +1349,37 @@ def rhs_kinematic(y, fv, g, pc, pp):
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = g_C*numpy.cos(beta)
-    _x4 = fx**2 + fy**2
-    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
-    _dq4 = g_C*numpy.sin(beta)
+    _x3 = numpy.cos(beta)
+    _x4 = R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k
+    _x5 = fx**2 + fy**2
+    _x6 = _x2**2
+    _x7 = _x5*g_eps**2 + _x6
+    _x8 = numpy.sign(g_vmax)
+    _x9 = R_c*numpy.sqrt(g_C**2 + _x4**2*_x6/(R_c**2*_x7**2))
+    _x10 = _x8*numpy.maximum(0, _x9 - g_vmax)/numpy.maximum(_x9, numpy.maximum(g_vmax, 1 - _x8)) - 1
+    _vc0 = _x10*_x2*_x4/(R_c*_x7)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*numpy.sin(beta)
+    _x11 = _vc1*_x3
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x11)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x11)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = _vc0
-    _out[..., 3] = g_C
+    _out[..., 3] = _vc1
     _out[..., 4] = _dq4
     _out[..., 5] = numpy.nan
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
-    _out[..., 10] = g_C
-    _out[..., 11] = _x2/numpy.sqrt(_x4)
+    _out[..., 10] = _vc1
+    _out[..., 11] = _x2/numpy.sqrt(_x5)
     return _out
 
 
@@ -1375,19 +1387,27 @@ def rhs_kinematic_1(y, fv, g, pc, pp):
     """Scalar form of :func:`rhs_kinematic`: sequences of floats in, a tuple out."""
     _, _, beta, _, psi = y
     f, fx, fy, _, _, _ = fv
-    g_C, g_k, g_eps = g
+    g_C, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = g_C*math.cos(beta)
-    _x4 = (fx*fx) + (fy*fy)
-    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*((_x2*_x2) + _x4*(g_eps*g_eps)))
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
-    _dq4 = g_C*math.sin(beta)
-    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x2/math.sqrt(_x4))
+    _x3 = math.cos(beta)
+    _x4 = R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k
+    _x5 = (fx*fx) + (fy*fy)
+    _x6 = (_x2*_x2)
+    _x7 = _x5*(g_eps*g_eps) + _x6
+    _x8 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x9 = R_c*math.sqrt((g_C*g_C) + (_x4*_x4)*_x6/((R_c*R_c)*(_x7*_x7)))
+    _x10 = _x8*max(0, _x9 - g_vmax)/max(_x9, g_vmax, 1 - _x8) - 1
+    _vc0 = _x10*_x2*_x4/(R_c*_x7)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*math.sin(beta)
+    _x11 = _vc1*_x3
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x11)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x11)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, _x2/math.sqrt(_x5))
 
 
 def rhs_pd(y, fv, d, g, pc, pp, dP):
@@ -1405,8 +1425,8 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -1418,7 +1438,7 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 134
+    # Total ops: 174
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1450,6 +1470,7 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -1458,44 +1479,63 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     I_p = _in_pp[..., 2]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
-    _x6 = (_x3*_x4 + _x5)**(-1.0)
-    _x7 = -_x0*fy + _x1*fx
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**2
+    _x2 = _x1**(-1.0)
+    _x3 = numpy.cos(psi)
+    _x4 = numpy.sin(psi)
+    _x5 = _x3*fx + _x4*fy
+    _x6 = _x5**2
+    _x7 = -_x3*fy + _x4*fx
     _x8 = numpy.cos(beta)
     _x9 = _x8*g_C
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x12 = numpy.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x16 = _x10*_x7
-    _x17 = _x12*dphi
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x21 = I_c + R_c**2*m_c
-    _x24 = I_p + R_p**2*m_p
-    _vc0 = -_x11
-    _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _x10 = R_c*_x7*_x9 + f*g_k
+    _x11 = g_eps**2
+    _x12 = fx**2 + fy**2
+    _x13 = _x11*_x12 + _x6
+    _x14 = _x13**(-2.0)
+    _x15 = _x10**2*_x14*_x2*_x6
+    _x16 = _x15 + g_C**2
+    _x17 = R_c*numpy.sqrt(_x16)
+    _x18 = numpy.maximum(0, _x17 - g_vmax)
+    _x19 = 1 - _x0
+    _x20 = _x0*_x18/numpy.maximum(_x17, numpy.maximum(_x19, g_vmax)) - 1
+    _x21 = _x13**(-1.0)
+    _x22 = _x20*_x21
+    _x23 = _x10/R_c
+    _x24 = _x23*_x5
+    _x25 = _x20*g_C
+    _x26 = numpy.sin(beta)
+    _x27 = _x8*dphi
+    _x28 = _x27*_x4 + _x3*dbeta
+    _x29 = -_x27*_x3 + _x4*dbeta
+    _x30 = _x23*_x7
+    _x31 = 2*_x21
+    _x32 = _x26*dphi
+    _x33 = _x4*_x5
+    _x34 = _x3*_x5
+    _x35 = _x24*_x31
+    _x36 = R_c*(_x28*fxx + _x29*fxy)*(_x23*_x3 + _x33*_x9 - _x35*(_x11*fx + _x34)) - R_c*(_x28*fxy + _x29*fyy)*(-_x23*_x4 + _x34*_x9 + _x35*(_x11*fy + _x33)) - _x26*_x5*_x7*dbeta*g_C + _x32*(_x30*_x31*_x6 - _x30 + _x6*_x9) + _x5*g_k*(_x28*fx + _x29*fy)
+    _x37 = -_x0*_x36*numpy.sign(_x18)/numpy.maximum(_x16, numpy.maximum(_x19, _x2*g_vmax**2))
+    _x38 = I_c + _x1*m_c
+    _x41 = I_p + R_p**2*m_p
+    _vc0 = _x22*_x24
+    _vc1 = -_x25
+    _dvc0 = -_x22*(-_x15*_x37 - _x36)
+    _dvc1 = -_x14*_x24*_x25*_x37
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _u1 = -g_Kv2*(dphi - g_C)
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = _x24
-    _m11 = _x24*_x8**2
-    _x22 = _u0 + _x12*_x8*dphi**2
-    _x23 = _x8*(_u1*_x8 - 2*_x17*dbeta)
-    _tc0 = _x21*_x22
-    _tc1 = _x21*_x23
-    _r0 = _x22*dP1 + _x22*dP2 - dist1 + xc0
-    _r1 = _x23*dP1 + _x23*dP2 - dist2 + xc1
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _dq0 = R_p*_x28
+    _dq1 = R_p*_x29
+    _dq4 = _x32
+    _m00 = _x41
+    _m11 = _x41*_x8**2
+    _x39 = _u0 + _x26*_x8*dphi**2
+    _x40 = _x8*(_u1*_x8 - 2*_x32*dbeta)
+    _tc0 = _x38*_x39
+    _tc1 = _x38*_x40
+    _r0 = _x39*dP1 + _x39*dP2 - dist1 + xc0
+    _r1 = _x40*dP1 + _x40*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
@@ -1513,8 +1553,8 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     _out[..., 11] = _ldl_x0
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
-    _out[..., 14] = g_C
-    _out[..., 15] = _x2/numpy.sqrt(_x4)
+    _out[..., 14] = _vc1
+    _out[..., 15] = _x5/numpy.sqrt(_x12)
     return _out
 
 
@@ -1523,51 +1563,70 @@ def rhs_pd_1(y, fv, d, g, pc, pp, dP):
     _, _, beta, _, psi, dbeta, dphi, xc0, xc1 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = (g_eps*g_eps)
-    _x4 = (fx*fx) + (fy*fy)
-    _x5 = (_x2*_x2)
-    _x6 = 1/(_x3*_x4 + _x5)
-    _x7 = -_x0*fy + _x1*fx
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = (R_c*R_c)
+    _x2 = 1/_x1
+    _x3 = math.cos(psi)
+    _x4 = math.sin(psi)
+    _x5 = _x3*fx + _x4*fy
+    _x6 = (_x5*_x5)
+    _x7 = -_x3*fy + _x4*fx
     _x8 = math.cos(beta)
     _x9 = _x8*g_C
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x12 = math.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x16 = _x10*_x7
-    _x17 = _x12*dphi
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x21 = I_c + (R_c*R_c)*m_c
-    _x24 = I_p + (R_p*R_p)*m_p
-    _vc0 = -_x11
-    _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _x10 = R_c*_x7*_x9 + f*g_k
+    _x11 = (g_eps*g_eps)
+    _x12 = (fx*fx) + (fy*fy)
+    _x13 = _x11*_x12 + _x6
+    _x14 = _x13**(-2)
+    _x15 = (_x10*_x10)*_x14*_x2*_x6
+    _x16 = _x15 + (g_C*g_C)
+    _x17 = R_c*math.sqrt(_x16)
+    _x18 = max(0, _x17 - g_vmax)
+    _x19 = 1 - _x0
+    _x20 = _x0*_x18/max(_x17, _x19, g_vmax) - 1
+    _x21 = 1/_x13
+    _x22 = _x20*_x21
+    _x23 = _x10/R_c
+    _x24 = _x23*_x5
+    _x25 = _x20*g_C
+    _x26 = math.sin(beta)
+    _x27 = _x8*dphi
+    _x28 = _x27*_x4 + _x3*dbeta
+    _x29 = -_x27*_x3 + _x4*dbeta
+    _x30 = _x23*_x7
+    _x31 = 2*_x21
+    _x32 = _x26*dphi
+    _x33 = _x4*_x5
+    _x34 = _x3*_x5
+    _x35 = _x24*_x31
+    _x36 = R_c*(_x28*fxx + _x29*fxy)*(_x23*_x3 + _x33*_x9 - _x35*(_x11*fx + _x34)) - R_c*(_x28*fxy + _x29*fyy)*(-_x23*_x4 + _x34*_x9 + _x35*(_x11*fy + _x33)) - _x26*_x5*_x7*dbeta*g_C + _x32*(_x30*_x31*_x6 - _x30 + _x6*_x9) + _x5*g_k*(_x28*fx + _x29*fy)
+    _x37 = -_x0*_x36*(0.0 if _x18 == 0 else math.copysign(1, _x18))/max(_x16, _x19, _x2*(g_vmax*g_vmax))
+    _x38 = I_c + _x1*m_c
+    _x41 = I_p + (R_p*R_p)*m_p
+    _vc0 = _x22*_x24
+    _vc1 = -_x25
+    _dvc0 = -_x22*(-_x15*_x37 - _x36)
+    _dvc1 = -_x14*_x24*_x25*_x37
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _u1 = -g_Kv2*(dphi - g_C)
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = _x24
-    _m11 = _x24*(_x8*_x8)
-    _x22 = _u0 + _x12*_x8*(dphi*dphi)
-    _x23 = _x8*(_u1*_x8 - 2*_x17*dbeta)
-    _tc0 = _x21*_x22
-    _tc1 = _x21*_x23
-    _r0 = _x22*dP1 + _x22*dP2 - dist1 + xc0
-    _r1 = _x23*dP1 + _x23*dP2 - dist2 + xc1
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _dq0 = R_p*_x28
+    _dq1 = R_p*_x29
+    _dq4 = _x32
+    _m00 = _x41
+    _m11 = _x41*(_x8*_x8)
+    _x39 = _u0 + _x26*_x8*(dphi*dphi)
+    _x40 = _x8*(_u1*_x8 - 2*_x32*dbeta)
+    _tc0 = _x38*_x39
+    _tc1 = _x38*_x40
+    _r0 = _x39*dP1 + _x39*dP2 - dist1 + xc0
+    _r1 = _x40*dP1 + _x40*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x5/math.sqrt(_x12))
 
 
 def rhs_smc(y, fv, d, g, pc, pp):
@@ -1586,8 +1645,8 @@ def rhs_smc(y, fv, d, g, pc, pp):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -1597,7 +1656,7 @@ def rhs_smc(y, fv, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 172
+    # Total ops: 214
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1636,62 +1695,81 @@ def rhs_smc(y, fv, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
-    _x6 = (_x3*_x4 + _x5)**(-1.0)
-    _x7 = -_x0*fy + _x1*fx
-    _x8 = numpy.cos(beta)
-    _x9 = _x8*g_C
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x12 = numpy.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x16 = _x10*_x7
-    _x17 = _x12*dphi
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x27 = -_x24 + g_C
-    _x28 = _x17*_x8
-    _x31 = I_p + R_p**2*m_p
-    _vc0 = -_x11
-    _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _s0 = -_vc0 + _x22 + dbeta
-    _s1 = _x24 + _x25
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = _x31
-    _m11 = _x31*_x8**2
-    _x26 = _vc0 - dbeta
-    _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
-    _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
+    _x7 = numpy.cos(beta)
+    _x8 = _x7*g_C
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = g_eps**2
+    _x11 = fx**2 + fy**2
+    _x12 = _x10*_x11 + _x5
+    _x13 = _x12**(-2.0)
+    _x14 = _x1*_x13*_x5*_x9**2
+    _x15 = _x14 + g_C**2
+    _x16 = R_c*numpy.sqrt(_x15)
+    _x17 = numpy.maximum(0, _x16 - g_vmax)
+    _x18 = 1 - _x0
+    _x19 = _x0*_x17/numpy.maximum(_x16, numpy.maximum(_x18, g_vmax)) - 1
+    _x20 = _x12**(-1.0)
+    _x21 = _x19*_x20
+    _x22 = _x9/R_c
+    _x23 = _x22*_x4
+    _x24 = _x19*g_C
+    _x25 = numpy.sin(beta)
+    _x26 = _x7*dphi
+    _x27 = _x2*dbeta + _x26*_x3
+    _x28 = -_x2*_x26 + _x3*dbeta
+    _x29 = _x22*_x6
+    _x30 = 2*_x20
+    _x31 = _x25*dphi
+    _x32 = _x3*_x4
+    _x33 = _x2*_x4
+    _x34 = _x23*_x30
+    _x35 = R_c*(_x27*fxx + _x28*fxy)*(_x2*_x22 + _x32*_x8 - _x34*(_x10*fx + _x33)) - R_c*(_x27*fxy + _x28*fyy)*(-_x22*_x3 + _x33*_x8 + _x34*(_x10*fy + _x32)) - _x25*_x4*_x6*dbeta*g_C + _x31*(_x29*_x30*_x5 - _x29 + _x5*_x8) + _x4*g_k*(_x27*fx + _x28*fy)
+    _x36 = -_x0*_x35*numpy.sign(_x17)/numpy.maximum(_x15, numpy.maximum(_x18, _x1*g_vmax**2))
+    _x37 = beta - xc0
+    _x38 = _x37*g_r1
+    _x39 = phi - xc1
+    _x40 = _x39*g_r2
+    _x43 = _x31*_x7
+    _x47 = I_p + R_p**2*m_p
+    _vc0 = _x21*_x23
+    _vc1 = -_x24
+    _dvc0 = -_x21*(-_x14*_x36 - _x35)
+    _dvc1 = -_x13*_x23*_x24*_x36
+    _s0 = -_vc0 + _x38 + dbeta
+    _s1 = -_vc1 + _x40 + dphi
+    _dq0 = R_p*_x27
+    _dq1 = R_p*_x28
+    _dq4 = _x31
+    _m00 = _x47
+    _m11 = _x47*_x7**2
+    _x41 = _vc0 - dbeta
+    _x42 = _vc1 - _x40
+    _x44 = _dvc0 + _x41*g_r1 + _x42*_x43
+    _x45 = _vc1 - dphi
+    _x46 = _x7*(-_x25*_x42*dbeta - _x31*(_vc0 - _x38) + _x7*(_dvc1 + _x45*g_r2))
+    _phi0 = _x44
+    _phi1 = _x44
+    _phi2 = _x46
+    _phi3 = _x46
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x26**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x37**2 + _x39**2) + g_d3*numpy.sqrt(_x41**2 + _x45**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x12*_x31*_x8*dphi**2 - dist1
-    _r1 = _tau1 + 2*_x28*_x31*dbeta - dist2
+    _r0 = _tau0 - _x25*_x47*_x7*dphi**2 - dist1
+    _r1 = _tau1 + 2*_x43*_x47*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -1703,7 +1781,7 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
-    _out[..., 8] = g_C
+    _out[..., 8] = _vc1
     _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
     _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
     _out[..., 11] = _tau0
@@ -1711,8 +1789,8 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _out[..., 13] = _ldl_x0
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x2/numpy.sqrt(_x4)
+    _out[..., 16] = _vc1
+    _out[..., 17] = _x4/numpy.sqrt(_x11)
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -1723,64 +1801,82 @@ def rhs_smc_1(y, fv, d, g, pc, pp):
     _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = (g_eps*g_eps)
-    _x4 = (fx*fx) + (fy*fy)
-    _x5 = (_x2*_x2)
-    _x6 = 1/(_x3*_x4 + _x5)
-    _x7 = -_x0*fy + _x1*fx
-    _x8 = math.cos(beta)
-    _x9 = _x8*g_C
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x12 = math.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x16 = _x10*_x7
-    _x17 = _x12*dphi
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x27 = -_x24 + g_C
-    _x28 = _x17*_x8
-    _x31 = I_p + (R_p*R_p)*m_p
-    _vc0 = -_x11
-    _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _s0 = -_vc0 + _x22 + dbeta
-    _s1 = _x24 + _x25
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = _x31
-    _m11 = _x31*(_x8*_x8)
-    _x26 = _vc0 - dbeta
-    _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
-    _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
+    _x7 = math.cos(beta)
+    _x8 = _x7*g_C
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = (g_eps*g_eps)
+    _x11 = (fx*fx) + (fy*fy)
+    _x12 = _x10*_x11 + _x5
+    _x13 = _x12**(-2)
+    _x14 = _x1*_x13*_x5*(_x9*_x9)
+    _x15 = _x14 + (g_C*g_C)
+    _x16 = R_c*math.sqrt(_x15)
+    _x17 = max(0, _x16 - g_vmax)
+    _x18 = 1 - _x0
+    _x19 = _x0*_x17/max(_x16, _x18, g_vmax) - 1
+    _x20 = 1/_x12
+    _x21 = _x19*_x20
+    _x22 = _x9/R_c
+    _x23 = _x22*_x4
+    _x24 = _x19*g_C
+    _x25 = math.sin(beta)
+    _x26 = _x7*dphi
+    _x27 = _x2*dbeta + _x26*_x3
+    _x28 = -_x2*_x26 + _x3*dbeta
+    _x29 = _x22*_x6
+    _x30 = 2*_x20
+    _x31 = _x25*dphi
+    _x32 = _x3*_x4
+    _x33 = _x2*_x4
+    _x34 = _x23*_x30
+    _x35 = R_c*(_x27*fxx + _x28*fxy)*(_x2*_x22 + _x32*_x8 - _x34*(_x10*fx + _x33)) - R_c*(_x27*fxy + _x28*fyy)*(-_x22*_x3 + _x33*_x8 + _x34*(_x10*fy + _x32)) - _x25*_x4*_x6*dbeta*g_C + _x31*(_x29*_x30*_x5 - _x29 + _x5*_x8) + _x4*g_k*(_x27*fx + _x28*fy)
+    _x36 = -_x0*_x35*(0.0 if _x17 == 0 else math.copysign(1, _x17))/max(_x15, _x18, _x1*(g_vmax*g_vmax))
+    _x37 = beta - xc0
+    _x38 = _x37*g_r1
+    _x39 = phi - xc1
+    _x40 = _x39*g_r2
+    _x43 = _x31*_x7
+    _x47 = I_p + (R_p*R_p)*m_p
+    _vc0 = _x21*_x23
+    _vc1 = -_x24
+    _dvc0 = -_x21*(-_x14*_x36 - _x35)
+    _dvc1 = -_x13*_x23*_x24*_x36
+    _s0 = -_vc0 + _x38 + dbeta
+    _s1 = -_vc1 + _x40 + dphi
+    _dq0 = R_p*_x27
+    _dq1 = R_p*_x28
+    _dq4 = _x31
+    _m00 = _x47
+    _m11 = _x47*(_x7*_x7)
+    _x41 = _vc0 - dbeta
+    _x42 = _vc1 - _x40
+    _x44 = _dvc0 + _x41*g_r1 + _x42*_x43
+    _x45 = _vc1 - dphi
+    _x46 = _x7*(-_x25*_x42*dbeta - _x31*(_vc0 - _x38) + _x7*(_dvc1 + _x45*g_r2))
+    _phi0 = _x44
+    _phi1 = _x44
+    _phi2 = _x46
+    _phi3 = _x46
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x26*_x26))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x37*_x37) + (_x39*_x39)) + g_d3*math.sqrt((_x41*_x41) + (_x45*_x45))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x12*_x31*_x8*(dphi*dphi) - dist1
-    _r1 = _tau1 + 2*_x28*_x31*dbeta - dist2
+    _r0 = _tau0 - _x25*_x47*_x7*(dphi*dphi) - dist1
+    _r1 = _tau1 + 2*_x43*_x47*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x4/math.sqrt(_x11), _s0, _s1)
 
 
 def smc_implicit(y, fv, d, g, pc, pp, h):
@@ -1797,8 +1893,8 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -1810,7 +1906,7 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 151
+    # Total ops: 193
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1848,61 +1944,80 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = _x2**2
-    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
-    _x6 = -_x0*fy + _x1*fx
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
     _x7 = numpy.cos(beta)
     _x8 = _x7*g_C
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x11 = numpy.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x15 = _x6*_x9
-    _x16 = _x11*dphi
-    _x17 = _x1*_x2
-    _x18 = _x0*_x2
-    _x19 = 2*_x10
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x26 = _x11*(-_x23 + g_C)
-    _x29 = I_p + R_p**2*m_p
-    _x30 = _x29/h_step
-    _x31 = _x11*_x29
-    _vc0 = -_x10
-    _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x21 + dbeta
-    _s1 = _x23 + _x24
-    _A0 = _x30
-    _A3 = _x30*_x7**2
-    _x25 = _vc0 - dbeta
-    _x27 = _dvc0 + _x12*_x26 + _x25*g_r1
-    _x28 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
-    _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = g_eps**2
+    _x11 = _x10*(fx**2 + fy**2) + _x5
+    _x12 = _x11**(-2.0)
+    _x13 = _x1*_x12*_x5*_x9**2
+    _x14 = _x13 + g_C**2
+    _x15 = R_c*numpy.sqrt(_x14)
+    _x16 = numpy.maximum(0, _x15 - g_vmax)
+    _x17 = 1 - _x0
+    _x18 = _x0*_x16/numpy.maximum(_x15, numpy.maximum(_x17, g_vmax)) - 1
+    _x19 = _x11**(-1.0)
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x24 = numpy.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x24*dphi
+    _x31 = _x3*_x4
+    _x32 = _x2*_x4
+    _x33 = _x22*_x29
+    _x34 = R_c*(_x26*fxx + _x27*fxy)*(_x2*_x21 + _x31*_x8 - _x33*(_x10*fx + _x32)) - R_c*(_x26*fxy + _x27*fyy)*(-_x21*_x3 + _x32*_x8 + _x33*(_x10*fy + _x31)) - _x24*_x4*_x6*dbeta*g_C + _x30*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x35 = -_x0*_x34*numpy.sign(_x16)/numpy.maximum(_x14, numpy.maximum(_x17, _x1*g_vmax**2))
+    _x36 = beta - xc0
+    _x37 = _x36*g_r1
+    _x38 = phi - xc1
+    _x39 = _x38*g_r2
+    _x45 = I_p + R_p**2*m_p
+    _x46 = _x45/h_step
+    _x47 = _x24*_x45
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x35 - _x34)
+    _dvc1 = -_x12*_x22*_x23*_x35
+    _s0 = -_vc0 + _x37 + dbeta
+    _s1 = -_vc1 + _x39 + dphi
+    _A0 = _x46
+    _A3 = _x46*_x7**2
+    _x40 = _vc0 - dbeta
+    _x41 = _x24*(_vc1 - _x39)
+    _x42 = _dvc0 + _x25*_x41 + _x40*g_r1
+    _x43 = _vc1 - dphi
+    _x44 = _x7*(-_x30*(_vc0 - _x37) - _x41*dbeta + _x7*(_dvc1 + _x43*g_r2))
+    _phi0 = _x42
+    _phi1 = _x42
+    _phi2 = _x44
+    _phi3 = _x44
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x25**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x36**2 + _x38**2) + g_d3*numpy.sqrt(_x40**2 + _x43**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x31*_x7*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x12*_x31*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x47*_x7*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x25*_x47*dbeta - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -1912,56 +2027,74 @@ def smc_implicit_1(y, fv, d, g, pc, pp, h):
     _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = (g_eps*g_eps)
-    _x4 = (_x2*_x2)
-    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
-    _x6 = -_x0*fy + _x1*fx
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x11 = math.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x15 = _x6*_x9
-    _x16 = _x11*dphi
-    _x17 = _x1*_x2
-    _x18 = _x0*_x2
-    _x19 = 2*_x10
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x26 = _x11*(-_x23 + g_C)
-    _x29 = I_p + (R_p*R_p)*m_p
-    _x30 = _x29/h_step
-    _x31 = _x11*_x29
-    _vc0 = -_x10
-    _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x21 + dbeta
-    _s1 = _x23 + _x24
-    _A0 = _x30
-    _A3 = _x30*(_x7*_x7)
-    _x25 = _vc0 - dbeta
-    _x27 = _dvc0 + _x12*_x26 + _x25*g_r1
-    _x28 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
-    _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = (g_eps*g_eps)
+    _x11 = _x10*((fx*fx) + (fy*fy)) + _x5
+    _x12 = _x11**(-2)
+    _x13 = _x1*_x12*_x5*(_x9*_x9)
+    _x14 = _x13 + (g_C*g_C)
+    _x15 = R_c*math.sqrt(_x14)
+    _x16 = max(0, _x15 - g_vmax)
+    _x17 = 1 - _x0
+    _x18 = _x0*_x16/max(_x15, _x17, g_vmax) - 1
+    _x19 = 1/_x11
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x24 = math.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x24*dphi
+    _x31 = _x3*_x4
+    _x32 = _x2*_x4
+    _x33 = _x22*_x29
+    _x34 = R_c*(_x26*fxx + _x27*fxy)*(_x2*_x21 + _x31*_x8 - _x33*(_x10*fx + _x32)) - R_c*(_x26*fxy + _x27*fyy)*(-_x21*_x3 + _x32*_x8 + _x33*(_x10*fy + _x31)) - _x24*_x4*_x6*dbeta*g_C + _x30*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x35 = -_x0*_x34*(0.0 if _x16 == 0 else math.copysign(1, _x16))/max(_x14, _x17, _x1*(g_vmax*g_vmax))
+    _x36 = beta - xc0
+    _x37 = _x36*g_r1
+    _x38 = phi - xc1
+    _x39 = _x38*g_r2
+    _x45 = I_p + (R_p*R_p)*m_p
+    _x46 = _x45/h_step
+    _x47 = _x24*_x45
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x35 - _x34)
+    _dvc1 = -_x12*_x22*_x23*_x35
+    _s0 = -_vc0 + _x37 + dbeta
+    _s1 = -_vc1 + _x39 + dphi
+    _A0 = _x46
+    _A3 = _x46*(_x7*_x7)
+    _x40 = _vc0 - dbeta
+    _x41 = _x24*(_vc1 - _x39)
+    _x42 = _dvc0 + _x25*_x41 + _x40*g_r1
+    _x43 = _vc1 - dphi
+    _x44 = _x7*(-_x30*(_vc0 - _x37) - _x41*dbeta + _x7*(_dvc1 + _x43*g_r2))
+    _phi0 = _x42
+    _phi1 = _x42
+    _phi2 = _x44
+    _phi3 = _x44
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x25*_x25))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x31*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x12*_x31*dbeta - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x36*_x36) + (_x38*_x38)) + g_d3*math.sqrt((_x40*_x40) + (_x43*_x43))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x47*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x25*_x47*dbeta - dist2, _eta0)
 
 
 def smc_advance(y, fv, d, g, pc, pp, h, sz):
@@ -1978,8 +2111,8 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -1993,7 +2126,7 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 172
+    # Total ops: 214
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2033,6 +2166,7 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -2040,67 +2174,85 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     sp2 = _in_sz[..., 1]
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = _x2**2
-    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
-    _x6 = -_x0*fy + _x1*fx
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
     _x7 = numpy.cos(beta)
     _x8 = _x7*g_C
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x11 = numpy.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x15 = _x6*_x9
-    _x16 = _x11*dphi
-    _x17 = _x1*_x2
-    _x18 = _x0*_x2
-    _x19 = 2*_x10
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x26 = _x11*(-_x23 + g_C)
-    _x33 = g_gamma*h_step
-    _x34 = _x33*sp1
-    _x35 = _x33*sp2
-    _vc0 = -_x10
-    _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x21 + dbeta
-    _s1 = _x23 + _x24
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = g_eps**2
+    _x11 = _x10*(fx**2 + fy**2) + _x5
+    _x12 = _x11**(-2.0)
+    _x13 = _x1*_x12*_x5*_x9**2
+    _x14 = _x13 + g_C**2
+    _x15 = R_c*numpy.sqrt(_x14)
+    _x16 = numpy.maximum(0, _x15 - g_vmax)
+    _x17 = 1 - _x0
+    _x18 = _x0*_x16/numpy.maximum(_x15, numpy.maximum(_x17, g_vmax)) - 1
+    _x19 = _x11**(-1.0)
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x24 = numpy.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x24*dphi
+    _x31 = _x3*_x4
+    _x32 = _x2*_x4
+    _x33 = _x22*_x29
+    _x34 = R_c*(_x26*fxx + _x27*fxy)*(_x2*_x21 + _x31*_x8 - _x33*(_x10*fx + _x32)) - R_c*(_x26*fxy + _x27*fyy)*(-_x21*_x3 + _x32*_x8 + _x33*(_x10*fy + _x31)) - _x24*_x4*_x6*dbeta*g_C + _x30*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x35 = -_x0*_x34*numpy.sign(_x16)/numpy.maximum(_x14, numpy.maximum(_x17, _x1*g_vmax**2))
+    _x36 = beta - xc0
+    _x37 = _x36*g_r1
+    _x38 = phi - xc1
+    _x39 = _x38*g_r2
+    _x49 = g_gamma*h_step
+    _x50 = _x49*sp1
+    _x51 = _x49*sp2
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x35 - _x34)
+    _dvc1 = -_x12*_x22*_x23*_x35
+    _s0 = -_vc0 + _x37 + dbeta
+    _s1 = -_vc1 + _x39 + dphi
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x25 = _vc0 - dbeta
-    _x27 = _dvc0 + _x12*_x26 + _x25*g_r1
-    _x28 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
-    _x29 = _vn0*h_step
-    _x30 = R_p*_x29
-    _x31 = _vn1*h_step
-    _x32 = R_p*_x31*_x7
-    _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
+    _x40 = _vc0 - dbeta
+    _x41 = _x24*(_vc1 - _x39)
+    _x42 = _dvc0 + _x25*_x41 + _x40*g_r1
+    _x43 = _vc1 - dphi
+    _x44 = _x7*(-_x30*(_vc0 - _x37) - _x41*dbeta + _x7*(_dvc1 + _x43*g_r2))
+    _x45 = _vn0*h_step
+    _x46 = R_p*_x45
+    _x47 = _vn1*h_step
+    _x48 = R_p*_x47*_x7
+    _phi0 = _x42
+    _phi1 = _x42
+    _phi2 = _x44
+    _phi3 = _x44
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x25**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x36**2 + _x38**2) + g_d3*numpy.sqrt(_x40**2 + _x43**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x0*_x30 + _x1*_x32 + x
-    _out[..., 1] = -_x0*_x32 + _x1*_x30 + y
-    _out[..., 2] = _x29 + beta
-    _out[..., 3] = _x31 + phi
-    _out[..., 4] = _x11*_x31 + psi
+    _out[..., 0] = _x2*_x46 + _x3*_x48 + x
+    _out[..., 1] = -_x2*_x48 + _x3*_x46 + y
+    _out[..., 2] = _x45 + beta
+    _out[..., 3] = _x47 + phi
+    _out[..., 4] = _x24*_x47 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
-    _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x34 - _phi2*_x35 + xc2
-    _out[..., 10] = -_phi1*_x34 - _phi3*_x35 + xc3
+    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 9] = -_phi0*_x50 - _phi2*_x51 + xc2
+    _out[..., 10] = -_phi1*_x50 - _phi3*_x51 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -2111,61 +2263,79 @@ def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     f, fx, fy, fxx, fxy, fyy = fv
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = (g_eps*g_eps)
-    _x4 = (_x2*_x2)
-    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
-    _x6 = -_x0*fy + _x1*fx
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x11 = math.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x15 = _x6*_x9
-    _x16 = _x11*dphi
-    _x17 = _x1*_x2
-    _x18 = _x0*_x2
-    _x19 = 2*_x10
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x26 = _x11*(-_x23 + g_C)
-    _x33 = g_gamma*h_step
-    _x34 = _x33*sp1
-    _x35 = _x33*sp2
-    _vc0 = -_x10
-    _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x21 + dbeta
-    _s1 = _x23 + _x24
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = (g_eps*g_eps)
+    _x11 = _x10*((fx*fx) + (fy*fy)) + _x5
+    _x12 = _x11**(-2)
+    _x13 = _x1*_x12*_x5*(_x9*_x9)
+    _x14 = _x13 + (g_C*g_C)
+    _x15 = R_c*math.sqrt(_x14)
+    _x16 = max(0, _x15 - g_vmax)
+    _x17 = 1 - _x0
+    _x18 = _x0*_x16/max(_x15, _x17, g_vmax) - 1
+    _x19 = 1/_x11
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x24 = math.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x24*dphi
+    _x31 = _x3*_x4
+    _x32 = _x2*_x4
+    _x33 = _x22*_x29
+    _x34 = R_c*(_x26*fxx + _x27*fxy)*(_x2*_x21 + _x31*_x8 - _x33*(_x10*fx + _x32)) - R_c*(_x26*fxy + _x27*fyy)*(-_x21*_x3 + _x32*_x8 + _x33*(_x10*fy + _x31)) - _x24*_x4*_x6*dbeta*g_C + _x30*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x35 = -_x0*_x34*(0.0 if _x16 == 0 else math.copysign(1, _x16))/max(_x14, _x17, _x1*(g_vmax*g_vmax))
+    _x36 = beta - xc0
+    _x37 = _x36*g_r1
+    _x38 = phi - xc1
+    _x39 = _x38*g_r2
+    _x49 = g_gamma*h_step
+    _x50 = _x49*sp1
+    _x51 = _x49*sp2
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x35 - _x34)
+    _dvc1 = -_x12*_x22*_x23*_x35
+    _s0 = -_vc0 + _x37 + dbeta
+    _s1 = -_vc1 + _x39 + dphi
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x25 = _vc0 - dbeta
-    _x27 = _dvc0 + _x12*_x26 + _x25*g_r1
-    _x28 = -_x7*(_x16*(_vc0 - _x21) + _x24*_x7*g_r2 + _x26*dbeta)
-    _x29 = _vn0*h_step
-    _x30 = R_p*_x29
-    _x31 = _vn1*h_step
-    _x32 = R_p*_x31*_x7
-    _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
+    _x40 = _vc0 - dbeta
+    _x41 = _x24*(_vc1 - _x39)
+    _x42 = _dvc0 + _x25*_x41 + _x40*g_r1
+    _x43 = _vc1 - dphi
+    _x44 = _x7*(-_x30*(_vc0 - _x37) - _x41*dbeta + _x7*(_dvc1 + _x43*g_r2))
+    _x45 = _vn0*h_step
+    _x46 = R_p*_x45
+    _x47 = _vn1*h_step
+    _x48 = R_p*_x47*_x7
+    _phi0 = _x42
+    _phi1 = _x42
+    _phi2 = _x44
+    _phi3 = _x44
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x25*_x25))
-    return (_x0*_x30 + _x1*_x32 + x, -_x0*_x32 + _x1*_x30 + y, _x29 + beta, _x31 + phi, _x11*_x31 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x34 - _phi2*_x35 + xc2, -_phi1*_x34 - _phi3*_x35 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x36*_x36) + (_x38*_x38)) + g_d3*math.sqrt((_x40*_x40) + (_x43*_x43))
+    return (_x2*_x46 + _x3*_x48 + x, -_x2*_x48 + _x3*_x46 + y, _x45 + beta, _x47 + phi, _x24*_x47 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x50 - _phi2*_x51 + xc2, -_phi1*_x50 - _phi3*_x51 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic_traj(y, ref, g, pc, pp):
@@ -2182,8 +2352,8 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
         [x, y, beta, phi, psi]; state
     ref : array_like, shape (..., 6)
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2193,7 +2363,7 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 52
+    # Total ops: 76
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -2212,22 +2382,29 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
     dyd = _in_ref[..., 3]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
-    _x0 = R_c**(-1.0)
-    _x1 = g_eps**2
+    _x0 = g_eps**2
+    _x1 = _x0 + 1
     _x2 = numpy.cos(psi)
     _x3 = numpy.sin(psi)
     _x4 = _x2*g_k
     _x5 = _x3*g_k
-    _x6 = numpy.cos(beta)
-    _x7 = _x6**2
-    _vc0 = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
-    _vc1 = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x7)
+    _x6 = _x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd
+    _x7 = numpy.sign(g_vmax)
+    _x8 = numpy.cos(beta)
+    _x9 = _x8**2
+    _x10 = _x0 + _x9
+    _x11 = -_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd
+    _x12 = R_c*numpy.sqrt((_x11**2*_x9/_x10**2 + _x6**2/_x1**2)/R_c**2)
+    _x13 = (_x7*numpy.maximum(0, _x12 - g_vmax)/numpy.maximum(_x12, numpy.maximum(g_vmax, 1 - _x7)) - 1)/R_c
+    _vc0 = -_x13*_x6/_x1
+    _vc1 = -_x11*_x13*_x8/_x10
     _dq4 = _vc1*numpy.sin(beta)
-    _x8 = _vc1*_x6
-    _dq0 = R_p*(_vc0*_x2 + _x3*_x8)
-    _dq1 = R_p*(_vc0*_x3 - _x2*_x8)
+    _x14 = _vc1*_x8
+    _dq0 = R_p*(_vc0*_x2 + _x14*_x3)
+    _dq1 = R_p*(_vc0*_x3 - _x14*_x2)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
@@ -2238,7 +2415,7 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
     _out[..., 10] = _vc1
-    _out[..., 11] = -2*_x6/(_x7 + 1)
+    _out[..., 11] = -2*_x8/(_x9 + 1)
     return _out
 
 
@@ -2247,24 +2424,30 @@ def rhs_kinematic_traj_1(y, ref, g, pc, pp):
     _in_y = y
     x, y, beta, _, psi = _in_y
     xd, yd, dxd, dyd, _, _ = ref
-    _, g_k, g_eps = g
+    _, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
-    _x0 = 1/R_c
-    _x1 = (g_eps*g_eps)
+    _x0 = (g_eps*g_eps)
+    _x1 = _x0 + 1
     _x2 = math.cos(psi)
     _x3 = math.sin(psi)
     _x4 = _x2*g_k
     _x5 = _x3*g_k
-    _x6 = math.cos(beta)
-    _x7 = (_x6*_x6)
-    _vc0 = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
-    _vc1 = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x7)
+    _x6 = _x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd
+    _x7 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x8 = math.cos(beta)
+    _x9 = (_x8*_x8)
+    _x10 = _x0 + _x9
+    _x11 = -_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd
+    _x12 = R_c*math.sqrt(((_x11*_x11)*_x9/(_x10*_x10) + (_x6*_x6)/(_x1*_x1))/(R_c*R_c))
+    _x13 = (_x7*max(0, _x12 - g_vmax)/max(_x12, g_vmax, 1 - _x7) - 1)/R_c
+    _vc0 = -_x13*_x6/_x1
+    _vc1 = -_x11*_x13*_x8/_x10
     _dq4 = _vc1*math.sin(beta)
-    _x8 = _vc1*_x6
-    _dq0 = R_p*(_vc0*_x2 + _x3*_x8)
-    _dq1 = R_p*(_vc0*_x3 - _x2*_x8)
-    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, -2*_x6/(_x7 + 1))
+    _x14 = _vc1*_x8
+    _dq0 = R_p*(_vc0*_x2 + _x14*_x3)
+    _dq1 = R_p*(_vc0*_x3 - _x14*_x2)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, -2*_x8/(_x9 + 1))
 
 
 def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
@@ -2285,8 +2468,8 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2298,7 +2481,7 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 142
+    # Total ops: 206
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2331,6 +2514,7 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -2340,49 +2524,70 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
     _x0 = g_eps**2
-    _x1 = (_x0 + 1)**(-1.0)
-    _x2 = R_c**(-1.0)
-    _x3 = numpy.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = numpy.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = numpy.cos(beta)
-    _x11 = _x10**2
-    _x12 = (_x0 + _x11)**(-1.0)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = numpy.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = I_c + R_c**2*m_c
-    _x28 = I_p + R_p**2*m_p
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
+    _x1 = _x0 + 1
+    _x2 = numpy.sign(g_vmax)
+    _x3 = R_c**2
+    _x4 = _x3**(-1.0)
+    _x5 = _x1**(-2.0)
+    _x6 = numpy.cos(psi)
+    _x7 = _x6*dxd
+    _x8 = numpy.sin(psi)
+    _x9 = _x8*dyd
+    _x10 = _x6*g_k
+    _x11 = _x8*g_k
+    _x12 = -_x10*x + _x10*xd - _x11*y + _x11*yd + _x7 + _x9
+    _x13 = numpy.cos(beta)
+    _x14 = _x13**2
+    _x15 = _x0 + _x14
+    _x16 = _x15**(-2.0)
+    _x17 = _x8*dxd
+    _x18 = _x6*dyd
+    _x19 = _x10*y - _x10*yd - _x11*x + _x11*xd + _x17 - _x18
+    _x20 = _x4*(_x12**2*_x5 + _x14*_x16*_x19**2)
+    _x21 = R_c*numpy.sqrt(_x20)
+    _x22 = numpy.maximum(0, _x21 - g_vmax)
+    _x23 = 1 - _x2
+    _x24 = _x2*_x22/numpy.maximum(_x21, numpy.maximum(_x23, g_vmax)) - 1
+    _x25 = _x24/_x1
+    _x26 = R_c**(-1.0)
+    _x27 = _x12*_x26
+    _x28 = _x15**(-1.0)
+    _x29 = _x24*_x28
+    _x30 = _x19*_x26
+    _x31 = _x13*dphi
+    _x32 = _x31*_x8 + _x6*dbeta
+    _x33 = _x10*_x32
+    _x34 = -_x31*_x6 + _x8*dbeta
+    _x35 = _x11*_x34
+    _x36 = numpy.sin(beta)
+    _x37 = _x36*dphi
+    _x38 = _x30*_x37
+    _x39 = _x26*ddxd
+    _x40 = _x26*ddyd
+    _x41 = _x26*g_k
+    _x42 = _x13*_x41
+    _x43 = _x10*_x13*_x34 - _x11*_x13*_x32 + _x13*_x27*_x37 + _x13*_x39*_x8 - _x13*_x40*_x6 + _x17*_x42 - _x18*_x42 + _x30*_x36*dbeta*(2*_x14*_x28 - 1)
+    _x44 = _x13*_x19
+    _x45 = _x2*_x4*(_x12*_x5*(-_x33 - _x35 - _x38 + _x39*_x6 + _x40*_x8 + _x41*_x7 + _x41*_x9) + _x16*_x43*_x44)*numpy.sign(_x22)/numpy.maximum(_x20, numpy.maximum(_x23, _x4*g_vmax**2))
+    _x46 = I_c + _x3*m_c
+    _x49 = I_p + R_p**2*m_p
+    _vc0 = -_x25*_x27
+    _vc1 = -_x13*_x29*_x30
+    _dvc0 = -_x25*(-_x12*_x45 + _x26*_x6*ddxd + _x26*_x6*dxd*g_k + _x26*_x8*ddyd + _x26*_x8*dyd*g_k - _x33 - _x35 - _x38)
+    _dvc1 = -_x29*(_x43 - _x44*_x45)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
-    _dq0 = R_p*_x20
-    _dq1 = R_p*_x21
-    _dq4 = _x23
-    _m00 = _x28
-    _m11 = _x11*_x28
-    _x26 = _u0 + _x10*_x22*dphi**2
-    _x27 = _x10*(_u1*_x10 - 2*_x23*dbeta)
-    _tc0 = _x25*_x26
-    _tc1 = _x25*_x27
-    _r0 = _x26*dP1 + _x26*dP2 - dist1 + xc0
-    _r1 = _x27*dP1 + _x27*dP2 - dist2 + xc1
+    _dq0 = R_p*_x32
+    _dq1 = R_p*_x34
+    _dq4 = _x37
+    _m00 = _x49
+    _m11 = _x14*_x49
+    _x47 = _u0 + _x13*_x36*dphi**2
+    _x48 = _x13*(_u1*_x13 - 2*_x37*dbeta)
+    _tc0 = _x46*_x47
+    _tc1 = _x46*_x48
+    _r0 = _x47*dP1 + _x47*dP2 - dist1 + xc0
+    _r1 = _x48*dP1 + _x48*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
@@ -2401,7 +2606,7 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
     _out[..., 14] = _vc1
-    _out[..., 15] = -2*_x10/(_x11 + 1)
+    _out[..., 15] = -2*_x13/(_x14 + 1)
     return _out
 
 
@@ -2411,57 +2616,78 @@ def rhs_pd_traj_1(y, ref, d, g, pc, pp, dP):
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
-    _, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    _, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
     _x0 = (g_eps*g_eps)
-    _x1 = 1/(_x0 + 1)
-    _x2 = 1/R_c
-    _x3 = math.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = math.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = math.cos(beta)
-    _x11 = (_x10*_x10)
-    _x12 = 1/(_x0 + _x11)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = math.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = I_c + (R_c*R_c)*m_c
-    _x28 = I_p + (R_p*R_p)*m_p
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
+    _x1 = _x0 + 1
+    _x2 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x3 = (R_c*R_c)
+    _x4 = 1/_x3
+    _x5 = _x1**(-2)
+    _x6 = math.cos(psi)
+    _x7 = _x6*dxd
+    _x8 = math.sin(psi)
+    _x9 = _x8*dyd
+    _x10 = _x6*g_k
+    _x11 = _x8*g_k
+    _x12 = -_x10*x + _x10*xd - _x11*y + _x11*yd + _x7 + _x9
+    _x13 = math.cos(beta)
+    _x14 = (_x13*_x13)
+    _x15 = _x0 + _x14
+    _x16 = _x15**(-2)
+    _x17 = _x8*dxd
+    _x18 = _x6*dyd
+    _x19 = _x10*y - _x10*yd - _x11*x + _x11*xd + _x17 - _x18
+    _x20 = _x4*((_x12*_x12)*_x5 + _x14*_x16*(_x19*_x19))
+    _x21 = R_c*math.sqrt(_x20)
+    _x22 = max(0, _x21 - g_vmax)
+    _x23 = 1 - _x2
+    _x24 = _x2*_x22/max(_x21, _x23, g_vmax) - 1
+    _x25 = _x24/_x1
+    _x26 = 1/R_c
+    _x27 = _x12*_x26
+    _x28 = 1/_x15
+    _x29 = _x24*_x28
+    _x30 = _x19*_x26
+    _x31 = _x13*dphi
+    _x32 = _x31*_x8 + _x6*dbeta
+    _x33 = _x10*_x32
+    _x34 = -_x31*_x6 + _x8*dbeta
+    _x35 = _x11*_x34
+    _x36 = math.sin(beta)
+    _x37 = _x36*dphi
+    _x38 = _x30*_x37
+    _x39 = _x26*ddxd
+    _x40 = _x26*ddyd
+    _x41 = _x26*g_k
+    _x42 = _x13*_x41
+    _x43 = _x10*_x13*_x34 - _x11*_x13*_x32 + _x13*_x27*_x37 + _x13*_x39*_x8 - _x13*_x40*_x6 + _x17*_x42 - _x18*_x42 + _x30*_x36*dbeta*(2*_x14*_x28 - 1)
+    _x44 = _x13*_x19
+    _x45 = _x2*_x4*(_x12*_x5*(-_x33 - _x35 - _x38 + _x39*_x6 + _x40*_x8 + _x41*_x7 + _x41*_x9) + _x16*_x43*_x44)*(0.0 if _x22 == 0 else math.copysign(1, _x22))/max(_x20, _x23, _x4*(g_vmax*g_vmax))
+    _x46 = I_c + _x3*m_c
+    _x49 = I_p + (R_p*R_p)*m_p
+    _vc0 = -_x25*_x27
+    _vc1 = -_x13*_x29*_x30
+    _dvc0 = -_x25*(-_x12*_x45 + _x26*_x6*ddxd + _x26*_x6*dxd*g_k + _x26*_x8*ddyd + _x26*_x8*dyd*g_k - _x33 - _x35 - _x38)
+    _dvc1 = -_x29*(_x43 - _x44*_x45)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
-    _dq0 = R_p*_x20
-    _dq1 = R_p*_x21
-    _dq4 = _x23
-    _m00 = _x28
-    _m11 = _x11*_x28
-    _x26 = _u0 + _x10*_x22*(dphi*dphi)
-    _x27 = _x10*(_u1*_x10 - 2*_x23*dbeta)
-    _tc0 = _x25*_x26
-    _tc1 = _x25*_x27
-    _r0 = _x26*dP1 + _x26*dP2 - dist1 + xc0
-    _r1 = _x27*dP1 + _x27*dP2 - dist2 + xc1
+    _dq0 = R_p*_x32
+    _dq1 = R_p*_x34
+    _dq4 = _x37
+    _m00 = _x49
+    _m11 = _x14*_x49
+    _x47 = _u0 + _x13*_x36*(dphi*dphi)
+    _x48 = _x13*(_u1*_x13 - 2*_x37*dbeta)
+    _tc0 = _x46*_x47
+    _tc1 = _x46*_x48
+    _r0 = _x47*dP1 + _x47*dP2 - dist1 + xc0
+    _r1 = _x48*dP1 + _x48*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x10/(_x11 + 1))
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x13/(_x14 + 1))
 
 
 def rhs_smc_traj(y, ref, d, g, pc, pp):
@@ -2483,8 +2709,8 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2494,7 +2720,7 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 179
+    # Total ops: 244
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2534,70 +2760,91 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     _x0 = g_eps**2
-    _x1 = (_x0 + 1)**(-1.0)
-    _x2 = R_c**(-1.0)
-    _x3 = numpy.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = numpy.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = numpy.cos(beta)
-    _x11 = _x10**2
-    _x12 = (_x0 + _x11)**(-1.0)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = numpy.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = _x10*_x23
-    _x26 = _x22*dbeta
-    _x27 = beta - xc0
-    _x28 = _x27*g_r1
-    _x29 = phi - xc1
-    _x30 = _x29*g_r2
-    _x36 = I_p + R_p**2*m_p
-    _x37 = 2*_x10
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x15*_x26*(2*_x11*_x12 - 1) + _x25*_x9)
-    _s0 = -_vc0 + _x28 + dbeta
-    _s1 = -_vc1 + _x30 + dphi
-    _dq0 = R_p*_x20
-    _dq1 = R_p*_x21
-    _dq4 = _x23
-    _m00 = _x36
-    _m11 = _x11*_x36
-    _x31 = _vc0 - dbeta
-    _x32 = _vc1 - _x30
-    _x33 = _dvc0 + _x25*_x32 + _x31*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x10*(_x10*(_dvc1 + _x34*g_r2) - _x23*(_vc0 - _x28) - _x26*_x32)
-    _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x35
-    _phi3 = _x35
+    _x1 = _x0 + 1
+    _x2 = numpy.sign(g_vmax)
+    _x3 = R_c**(-2.0)
+    _x4 = _x1**(-2.0)
+    _x5 = numpy.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = numpy.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = numpy.cos(beta)
+    _x13 = _x12**2
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2.0)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*(_x11**2*_x4 + _x13*_x15*_x18**2)
+    _x20 = R_c*numpy.sqrt(_x19)
+    _x21 = numpy.maximum(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/numpy.maximum(_x20, numpy.maximum(_x22, g_vmax)) - 1
+    _x24 = _x23/_x1
+    _x25 = R_c**(-1.0)
+    _x26 = _x11*_x25
+    _x27 = _x14**(-1.0)
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = numpy.sin(beta)
+    _x36 = _x35*dphi
+    _x37 = _x29*_x36
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x40
+    _x42 = _x12*_x36
+    _x43 = _x35*dbeta
+    _x44 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x12*_x38*_x7 - _x12*_x39*_x5 + _x16*_x41 - _x17*_x41 + _x26*_x42 + _x29*_x43*(2*_x13*_x27 - 1)
+    _x45 = _x12*_x18
+    _x46 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x44*_x45)*numpy.sign(_x21)/numpy.maximum(_x19, numpy.maximum(_x22, _x3*g_vmax**2))
+    _x47 = beta - xc0
+    _x48 = _x47*g_r1
+    _x49 = phi - xc1
+    _x50 = _x49*g_r2
+    _x56 = I_p + R_p**2*m_p
+    _x57 = 2*_x12
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x46 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x44 - _x45*_x46)
+    _s0 = -_vc0 + _x48 + dbeta
+    _s1 = -_vc1 + _x50 + dphi
+    _dq0 = R_p*_x31
+    _dq1 = R_p*_x33
+    _dq4 = _x36
+    _m00 = _x56
+    _m11 = _x13*_x56
+    _x51 = _vc0 - dbeta
+    _x52 = _vc1 - _x50
+    _x53 = _dvc0 + _x42*_x52 + _x51*g_r1
+    _x54 = _vc1 - dphi
+    _x55 = _x12*(_x12*(_dvc1 + _x54*g_r2) - _x36*(_vc0 - _x48) - _x43*_x52)
+    _phi0 = _x53
+    _phi1 = _x53
+    _phi2 = _x55
+    _phi3 = _x55
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x31**2 + _x34**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x47**2 + _x49**2) + g_d3*numpy.sqrt(_x51**2 + _x54**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x10*_x22*_x36*dphi**2 - dist1
-    _r1 = _tau1 + _x23*_x36*_x37*dbeta - dist2
+    _r0 = _tau0 - _x12*_x35*_x56*dphi**2 - dist1
+    _r1 = _tau1 + _x36*_x56*_x57*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -2618,7 +2865,7 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
     _out[..., 16] = _vc1
-    _out[..., 17] = -_x37/(_x11 + 1)
+    _out[..., 17] = -_x57/(_x13 + 1)
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -2630,72 +2877,92 @@ def rhs_smc_traj_1(y, ref, d, g, pc, pp):
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
-    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     _x0 = (g_eps*g_eps)
-    _x1 = 1/(_x0 + 1)
-    _x2 = 1/R_c
-    _x3 = math.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = math.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = math.cos(beta)
-    _x11 = (_x10*_x10)
-    _x12 = 1/(_x0 + _x11)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = math.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = _x10*_x23
-    _x26 = _x22*dbeta
-    _x27 = beta - xc0
-    _x28 = _x27*g_r1
-    _x29 = phi - xc1
-    _x30 = _x29*g_r2
-    _x36 = I_p + (R_p*R_p)*m_p
-    _x37 = 2*_x10
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x15*_x26*(2*_x11*_x12 - 1) + _x25*_x9)
-    _s0 = -_vc0 + _x28 + dbeta
-    _s1 = -_vc1 + _x30 + dphi
-    _dq0 = R_p*_x20
-    _dq1 = R_p*_x21
-    _dq4 = _x23
-    _m00 = _x36
-    _m11 = _x11*_x36
-    _x31 = _vc0 - dbeta
-    _x32 = _vc1 - _x30
-    _x33 = _dvc0 + _x25*_x32 + _x31*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x10*(_x10*(_dvc1 + _x34*g_r2) - _x23*(_vc0 - _x28) - _x26*_x32)
-    _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x35
-    _phi3 = _x35
+    _x1 = _x0 + 1
+    _x2 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x3 = R_c**(-2)
+    _x4 = _x1**(-2)
+    _x5 = math.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = math.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = math.cos(beta)
+    _x13 = (_x12*_x12)
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*((_x11*_x11)*_x4 + _x13*_x15*(_x18*_x18))
+    _x20 = R_c*math.sqrt(_x19)
+    _x21 = max(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/max(_x20, _x22, g_vmax) - 1
+    _x24 = _x23/_x1
+    _x25 = 1/R_c
+    _x26 = _x11*_x25
+    _x27 = 1/_x14
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = math.sin(beta)
+    _x36 = _x35*dphi
+    _x37 = _x29*_x36
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x40
+    _x42 = _x12*_x36
+    _x43 = _x35*dbeta
+    _x44 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x12*_x38*_x7 - _x12*_x39*_x5 + _x16*_x41 - _x17*_x41 + _x26*_x42 + _x29*_x43*(2*_x13*_x27 - 1)
+    _x45 = _x12*_x18
+    _x46 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x44*_x45)*(0.0 if _x21 == 0 else math.copysign(1, _x21))/max(_x19, _x22, _x3*(g_vmax*g_vmax))
+    _x47 = beta - xc0
+    _x48 = _x47*g_r1
+    _x49 = phi - xc1
+    _x50 = _x49*g_r2
+    _x56 = I_p + (R_p*R_p)*m_p
+    _x57 = 2*_x12
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x46 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x44 - _x45*_x46)
+    _s0 = -_vc0 + _x48 + dbeta
+    _s1 = -_vc1 + _x50 + dphi
+    _dq0 = R_p*_x31
+    _dq1 = R_p*_x33
+    _dq4 = _x36
+    _m00 = _x56
+    _m11 = _x13*_x56
+    _x51 = _vc0 - dbeta
+    _x52 = _vc1 - _x50
+    _x53 = _dvc0 + _x42*_x52 + _x51*g_r1
+    _x54 = _vc1 - dphi
+    _x55 = _x12*(_x12*(_dvc1 + _x54*g_r2) - _x36*(_vc0 - _x48) - _x43*_x52)
+    _phi0 = _x53
+    _phi1 = _x53
+    _phi2 = _x55
+    _phi3 = _x55
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x31*_x31) + (_x34*_x34))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x47*_x47) + (_x49*_x49)) + g_d3*math.sqrt((_x51*_x51) + (_x54*_x54))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x10*_x22*_x36*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x23*_x36*_x37*dbeta - dist2
+    _r0 = _tau0 - _x12*_x35*_x56*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x36*_x56*_x57*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -_x37/(_x11 + 1), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -_x57/(_x13 + 1), _s0, _s1)
 
 
 def smc_implicit_traj(y, ref, d, g, pc, pp, h):
@@ -2715,8 +2982,8 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2728,7 +2995,7 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 159
+    # Total ops: 224
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2767,68 +3034,89 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
     _x0 = g_eps**2
-    _x1 = (_x0 + 1)**(-1.0)
-    _x2 = R_c**(-1.0)
-    _x3 = numpy.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = numpy.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = numpy.cos(beta)
-    _x11 = _x10**2
-    _x12 = (_x0 + _x11)**(-1.0)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = numpy.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x34 = I_p + R_p**2*m_p
-    _x35 = _x34/h_step
-    _x36 = _x22*_x34
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x19*_x22*_x9)
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _A0 = _x35
-    _A3 = _x11*_x35
-    _x29 = _vc0 - dbeta
-    _x30 = _x22*(_vc1 - _x28)
-    _x31 = _dvc0 + _x19*_x30 + _x29*g_r1
-    _x32 = _vc1 - dphi
-    _x33 = _x10*(_x10*(_dvc1 + _x32*g_r2) - _x23*(_vc0 - _x26) - _x30*dbeta)
-    _phi0 = _x31
-    _phi1 = _x31
-    _phi2 = _x33
-    _phi3 = _x33
+    _x1 = _x0 + 1
+    _x2 = numpy.sign(g_vmax)
+    _x3 = R_c**(-2.0)
+    _x4 = _x1**(-2.0)
+    _x5 = numpy.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = numpy.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = numpy.cos(beta)
+    _x13 = _x12**2
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2.0)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*(_x11**2*_x4 + _x13*_x15*_x18**2)
+    _x20 = R_c*numpy.sqrt(_x19)
+    _x21 = numpy.maximum(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/numpy.maximum(_x20, numpy.maximum(_x22, g_vmax)) - 1
+    _x24 = _x23/_x1
+    _x25 = R_c**(-1.0)
+    _x26 = _x11*_x25
+    _x27 = _x14**(-1.0)
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = numpy.sin(beta)
+    _x36 = _x35*dphi
+    _x37 = _x29*_x36
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x40
+    _x42 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x12*_x38*_x7 - _x12*_x39*_x5 + _x16*_x41 - _x17*_x41 + _x26*_x30*_x35 + _x29*_x35*dbeta*(2*_x13*_x27 - 1)
+    _x43 = _x12*_x18
+    _x44 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x42*_x43)*numpy.sign(_x21)/numpy.maximum(_x19, numpy.maximum(_x22, _x3*g_vmax**2))
+    _x45 = beta - xc0
+    _x46 = _x45*g_r1
+    _x47 = phi - xc1
+    _x48 = _x47*g_r2
+    _x54 = I_p + R_p**2*m_p
+    _x55 = _x54/h_step
+    _x56 = _x35*_x54
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x44 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x42 - _x43*_x44)
+    _s0 = -_vc0 + _x46 + dbeta
+    _s1 = -_vc1 + _x48 + dphi
+    _A0 = _x55
+    _A3 = _x13*_x55
+    _x49 = _vc0 - dbeta
+    _x50 = _x35*(_vc1 - _x48)
+    _x51 = _dvc0 + _x30*_x50 + _x49*g_r1
+    _x52 = _vc1 - dphi
+    _x53 = _x12*(_x12*(_dvc1 + _x52*g_r2) - _x36*(_vc0 - _x46) - _x50*dbeta)
+    _phi0 = _x51
+    _phi1 = _x51
+    _phi2 = _x53
+    _phi3 = _x53
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x29**2 + _x32**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x45**2 + _x47**2) + g_d3*numpy.sqrt(_x49**2 + _x52**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x10*_x36*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x19*_x36*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x12*_x56*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x30*_x56*dbeta - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -2839,63 +3127,83 @@ def smc_implicit_traj_1(y, ref, d, g, pc, pp, h):
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
-    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
     _x0 = (g_eps*g_eps)
-    _x1 = 1/(_x0 + 1)
-    _x2 = 1/R_c
-    _x3 = math.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = math.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = math.cos(beta)
-    _x11 = (_x10*_x10)
-    _x12 = 1/(_x0 + _x11)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = math.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x34 = I_p + (R_p*R_p)*m_p
-    _x35 = _x34/h_step
-    _x36 = _x22*_x34
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x19*_x22*_x9)
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _A0 = _x35
-    _A3 = _x11*_x35
-    _x29 = _vc0 - dbeta
-    _x30 = _x22*(_vc1 - _x28)
-    _x31 = _dvc0 + _x19*_x30 + _x29*g_r1
-    _x32 = _vc1 - dphi
-    _x33 = _x10*(_x10*(_dvc1 + _x32*g_r2) - _x23*(_vc0 - _x26) - _x30*dbeta)
-    _phi0 = _x31
-    _phi1 = _x31
-    _phi2 = _x33
-    _phi3 = _x33
+    _x1 = _x0 + 1
+    _x2 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x3 = R_c**(-2)
+    _x4 = _x1**(-2)
+    _x5 = math.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = math.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = math.cos(beta)
+    _x13 = (_x12*_x12)
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*((_x11*_x11)*_x4 + _x13*_x15*(_x18*_x18))
+    _x20 = R_c*math.sqrt(_x19)
+    _x21 = max(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/max(_x20, _x22, g_vmax) - 1
+    _x24 = _x23/_x1
+    _x25 = 1/R_c
+    _x26 = _x11*_x25
+    _x27 = 1/_x14
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = math.sin(beta)
+    _x36 = _x35*dphi
+    _x37 = _x29*_x36
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x40
+    _x42 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x12*_x38*_x7 - _x12*_x39*_x5 + _x16*_x41 - _x17*_x41 + _x26*_x30*_x35 + _x29*_x35*dbeta*(2*_x13*_x27 - 1)
+    _x43 = _x12*_x18
+    _x44 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x42*_x43)*(0.0 if _x21 == 0 else math.copysign(1, _x21))/max(_x19, _x22, _x3*(g_vmax*g_vmax))
+    _x45 = beta - xc0
+    _x46 = _x45*g_r1
+    _x47 = phi - xc1
+    _x48 = _x47*g_r2
+    _x54 = I_p + (R_p*R_p)*m_p
+    _x55 = _x54/h_step
+    _x56 = _x35*_x54
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x44 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x42 - _x43*_x44)
+    _s0 = -_vc0 + _x46 + dbeta
+    _s1 = -_vc1 + _x48 + dphi
+    _A0 = _x55
+    _A3 = _x13*_x55
+    _x49 = _vc0 - dbeta
+    _x50 = _x35*(_vc1 - _x48)
+    _x51 = _dvc0 + _x30*_x50 + _x49*g_r1
+    _x52 = _vc1 - dphi
+    _x53 = _x12*(_x12*(_dvc1 + _x52*g_r2) - _x36*(_vc0 - _x46) - _x50*dbeta)
+    _phi0 = _x51
+    _phi1 = _x51
+    _phi2 = _x53
+    _phi3 = _x53
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x29*_x29) + (_x32*_x32))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x10*_x36*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x19*_x36*dbeta - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x45*_x45) + (_x47*_x47)) + g_d3*math.sqrt((_x49*_x49) + (_x52*_x52))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x12*_x56*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x30*_x56*dbeta - dist2, _eta0)
 
 
 def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
@@ -2915,8 +3223,8 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2930,7 +3238,7 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 180
+    # Total ops: 245
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2969,6 +3277,7 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -2977,75 +3286,95 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
     _x0 = g_eps**2
-    _x1 = (_x0 + 1)**(-1.0)
-    _x2 = R_c**(-1.0)
-    _x3 = numpy.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = numpy.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = numpy.cos(beta)
-    _x11 = _x10**2
-    _x12 = (_x0 + _x11)**(-1.0)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = numpy.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x5
-    _x25 = _x10*_x3
-    _x26 = _x10*_x18
-    _x27 = beta - xc0
-    _x28 = _x27*g_r1
-    _x29 = phi - xc1
-    _x30 = _x29*g_r2
-    _x40 = g_gamma*h_step
-    _x41 = _x40*sp1
-    _x42 = _x40*sp2
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9)
-    _s0 = -_vc0 + _x28 + dbeta
-    _s1 = -_vc1 + _x30 + dphi
+    _x1 = _x0 + 1
+    _x2 = numpy.sign(g_vmax)
+    _x3 = R_c**(-2.0)
+    _x4 = _x1**(-2.0)
+    _x5 = numpy.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = numpy.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = numpy.cos(beta)
+    _x13 = _x12**2
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2.0)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*(_x11**2*_x4 + _x13*_x15*_x18**2)
+    _x20 = R_c*numpy.sqrt(_x19)
+    _x21 = numpy.maximum(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/numpy.maximum(_x20, numpy.maximum(_x22, g_vmax)) - 1
+    _x24 = _x23/_x1
+    _x25 = R_c**(-1.0)
+    _x26 = _x11*_x25
+    _x27 = _x14**(-1.0)
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = numpy.sin(beta)
+    _x36 = _x35*dphi
+    _x37 = _x29*_x36
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x7
+    _x42 = _x12*_x5
+    _x43 = _x12*_x40
+    _x44 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x16*_x43 - _x17*_x43 + _x26*_x30*_x35 + _x29*_x35*dbeta*(2*_x13*_x27 - 1) + _x38*_x41 - _x39*_x42
+    _x45 = _x12*_x18
+    _x46 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x44*_x45)*numpy.sign(_x21)/numpy.maximum(_x19, numpy.maximum(_x22, _x3*g_vmax**2))
+    _x47 = beta - xc0
+    _x48 = _x47*g_r1
+    _x49 = phi - xc1
+    _x50 = _x49*g_r2
+    _x60 = g_gamma*h_step
+    _x61 = _x60*sp1
+    _x62 = _x60*sp2
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x46 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x44 - _x45*_x46)
+    _s0 = -_vc0 + _x48 + dbeta
+    _s1 = -_vc1 + _x50 + dphi
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x31 = _vc0 - dbeta
-    _x32 = _x22*(_vc1 - _x30)
-    _x33 = _dvc0 + _x19*_x32 + _x31*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x10*(_x10*(_dvc1 + _x34*g_r2) - _x23*(_vc0 - _x28) - _x32*dbeta)
-    _x36 = _vn0*h_step
-    _x37 = R_p*_x36
-    _x38 = _vn1*h_step
-    _x39 = R_p*_x38
-    _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x35
-    _phi3 = _x35
+    _x51 = _vc0 - dbeta
+    _x52 = _x35*(_vc1 - _x50)
+    _x53 = _dvc0 + _x30*_x52 + _x51*g_r1
+    _x54 = _vc1 - dphi
+    _x55 = _x12*(_x12*(_dvc1 + _x54*g_r2) - _x36*(_vc0 - _x48) - _x52*dbeta)
+    _x56 = _vn0*h_step
+    _x57 = R_p*_x56
+    _x58 = _vn1*h_step
+    _x59 = R_p*_x58
+    _phi0 = _x53
+    _phi1 = _x53
+    _phi2 = _x55
+    _phi3 = _x55
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x31**2 + _x34**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x47**2 + _x49**2) + g_d3*numpy.sqrt(_x51**2 + _x54**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x24*_x39 + _x3*_x37 + x
-    _out[..., 1] = -_x25*_x39 + _x37*_x5 + y
-    _out[..., 2] = _x36 + beta
-    _out[..., 3] = _x38 + phi
-    _out[..., 4] = _x22*_x38 + psi
+    _out[..., 0] = _x41*_x59 + _x5*_x57 + x
+    _out[..., 1] = -_x42*_x59 + _x57*_x7 + y
+    _out[..., 2] = _x56 + beta
+    _out[..., 3] = _x58 + phi
+    _out[..., 4] = _x35*_x58 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = _vc1*h_step + xc1
-    _out[..., 9] = -_phi0*_x41 - _phi2*_x42 + xc2
-    _out[..., 10] = -_phi1*_x41 - _phi3*_x42 + xc3
+    _out[..., 9] = -_phi0*_x61 - _phi2*_x62 + xc2
+    _out[..., 10] = -_phi1*_x61 - _phi3*_x62 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -3056,70 +3385,90 @@ def smc_advance_traj_1(y, ref, d, g, pc, pp, h, sz):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
-    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = (g_eps*g_eps)
-    _x1 = 1/(_x0 + 1)
-    _x2 = 1/R_c
-    _x3 = math.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = math.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = math.cos(beta)
-    _x11 = (_x10*_x10)
-    _x12 = 1/(_x0 + _x11)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = math.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x5
-    _x25 = _x10*_x3
-    _x26 = _x10*_x18
-    _x27 = beta - xc0
-    _x28 = _x27*g_r1
-    _x29 = phi - xc1
-    _x30 = _x29*g_r2
-    _x40 = g_gamma*h_step
-    _x41 = _x40*sp1
-    _x42 = _x40*sp2
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x15*_x22*dbeta*(2*_x11*_x12 - 1) + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9)
-    _s0 = -_vc0 + _x28 + dbeta
-    _s1 = -_vc1 + _x30 + dphi
+    _x1 = _x0 + 1
+    _x2 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x3 = R_c**(-2)
+    _x4 = _x1**(-2)
+    _x5 = math.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = math.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = math.cos(beta)
+    _x13 = (_x12*_x12)
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*((_x11*_x11)*_x4 + _x13*_x15*(_x18*_x18))
+    _x20 = R_c*math.sqrt(_x19)
+    _x21 = max(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/max(_x20, _x22, g_vmax) - 1
+    _x24 = _x23/_x1
+    _x25 = 1/R_c
+    _x26 = _x11*_x25
+    _x27 = 1/_x14
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = math.sin(beta)
+    _x36 = _x35*dphi
+    _x37 = _x29*_x36
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x7
+    _x42 = _x12*_x5
+    _x43 = _x12*_x40
+    _x44 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x16*_x43 - _x17*_x43 + _x26*_x30*_x35 + _x29*_x35*dbeta*(2*_x13*_x27 - 1) + _x38*_x41 - _x39*_x42
+    _x45 = _x12*_x18
+    _x46 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x44*_x45)*(0.0 if _x21 == 0 else math.copysign(1, _x21))/max(_x19, _x22, _x3*(g_vmax*g_vmax))
+    _x47 = beta - xc0
+    _x48 = _x47*g_r1
+    _x49 = phi - xc1
+    _x50 = _x49*g_r2
+    _x60 = g_gamma*h_step
+    _x61 = _x60*sp1
+    _x62 = _x60*sp2
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x46 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x44 - _x45*_x46)
+    _s0 = -_vc0 + _x48 + dbeta
+    _s1 = -_vc1 + _x50 + dphi
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x31 = _vc0 - dbeta
-    _x32 = _x22*(_vc1 - _x30)
-    _x33 = _dvc0 + _x19*_x32 + _x31*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x10*(_x10*(_dvc1 + _x34*g_r2) - _x23*(_vc0 - _x28) - _x32*dbeta)
-    _x36 = _vn0*h_step
-    _x37 = R_p*_x36
-    _x38 = _vn1*h_step
-    _x39 = R_p*_x38
-    _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x35
-    _phi3 = _x35
+    _x51 = _vc0 - dbeta
+    _x52 = _x35*(_vc1 - _x50)
+    _x53 = _dvc0 + _x30*_x52 + _x51*g_r1
+    _x54 = _vc1 - dphi
+    _x55 = _x12*(_x12*(_dvc1 + _x54*g_r2) - _x36*(_vc0 - _x48) - _x52*dbeta)
+    _x56 = _vn0*h_step
+    _x57 = R_p*_x56
+    _x58 = _vn1*h_step
+    _x59 = R_p*_x58
+    _phi0 = _x53
+    _phi1 = _x53
+    _phi2 = _x55
+    _phi3 = _x55
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x31*_x31) + (_x34*_x34))
-    return (_x24*_x39 + _x3*_x37 + x, -_x25*_x39 + _x37*_x5 + y, _x36 + beta, _x38 + phi, _x22*_x38 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x41 - _phi2*_x42 + xc2, -_phi1*_x41 - _phi3*_x42 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x47*_x47) + (_x49*_x49)) + g_d3*math.sqrt((_x51*_x51) + (_x54*_x54))
+    return (_x41*_x59 + _x5*_x57 + x, -_x42*_x59 + _x57*_x7 + y, _x56 + beta, _x58 + phi, _x35*_x58 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x61 - _phi2*_x62 + xc2, -_phi1*_x61 - _phi3*_x62 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__circle(y, g, pc, pp):
@@ -3131,8 +3480,8 @@ def rhs_kinematic__circle(y, g, pc, pp):
     ----------
     y : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; state
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3142,7 +3491,7 @@ def rhs_kinematic__circle(y, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 44
+    # Total ops: 67
     _in_y = numpy.asarray(y, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
     _in_pc = numpy.asarray(pc, dtype=float)
@@ -3157,31 +3506,40 @@ def rhs_kinematic__circle(y, g, pc, pp):
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
-    _x3 = g_C*numpy.cos(beta)
+    _x3 = numpy.cos(beta)
+    _x8 = numpy.sign(g_vmax)
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _dq4 = g_C*numpy.sin(beta)
     _x2 = _x0*fx + _x1*fy
-    _x4 = fx**2 + fy**2
-    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
+    _x4 = R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k
+    _x5 = fx**2 + fy**2
+    _x6 = _x2**2
+    _x7 = _x5*g_eps**2 + _x6
+    _x9 = R_c*numpy.sqrt(g_C**2 + _x4**2*_x6/(R_c**2*_x7**2))
+    _x10 = _x8*numpy.maximum(0, _x9 - g_vmax)/numpy.maximum(_x9, numpy.maximum(g_vmax, 1 - _x8)) - 1
+    _vc0 = _x10*_x2*_x4/(R_c*_x7)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*numpy.sin(beta)
+    _x11 = _vc1*_x3
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x11)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x11)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = _vc0
-    _out[..., 3] = g_C
+    _out[..., 3] = _vc1
     _out[..., 4] = _dq4
     _out[..., 5] = numpy.nan
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
-    _out[..., 10] = g_C
-    _out[..., 11] = _x2/numpy.sqrt(_x4)
+    _out[..., 10] = _vc1
+    _out[..., 11] = _x2/numpy.sqrt(_x5)
     return _out
 
 
@@ -3189,22 +3547,30 @@ def rhs_kinematic__circle_1(y, g, pc, pp):
     """Scalar form of :func:`rhs_kinematic__circle`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, _, psi = _in_y
-    g_C, g_k, g_eps = g
+    g_C, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
-    _x3 = g_C*math.cos(beta)
+    _x3 = math.cos(beta)
+    _x8 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _dq4 = g_C*math.sin(beta)
     _x2 = _x0*fx + _x1*fy
-    _x4 = (fx*fx) + (fy*fy)
-    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*((_x2*_x2) + _x4*(g_eps*g_eps)))
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
-    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x2/math.sqrt(_x4))
+    _x4 = R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k
+    _x5 = (fx*fx) + (fy*fy)
+    _x6 = (_x2*_x2)
+    _x7 = _x5*(g_eps*g_eps) + _x6
+    _x9 = R_c*math.sqrt((g_C*g_C) + (_x4*_x4)*_x6/((R_c*R_c)*(_x7*_x7)))
+    _x10 = _x8*max(0, _x9 - g_vmax)/max(_x9, g_vmax, 1 - _x8) - 1
+    _vc0 = _x10*_x2*_x4/(R_c*_x7)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*math.sin(beta)
+    _x11 = _vc1*_x3
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x11)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x11)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, _x2/math.sqrt(_x5))
 
 
 def rhs_pd__circle(y, d, g, pc, pp, dP):
@@ -3218,8 +3584,8 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3231,7 +3597,7 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 136
+    # Total ops: 176
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3258,6 +3624,7 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -3266,48 +3633,67 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     I_p = _in_pp[..., 2]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x3 = g_eps**2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**2
+    _x2 = _x1**(-1.0)
+    _x3 = numpy.cos(psi)
+    _x4 = numpy.sin(psi)
     _x8 = numpy.cos(beta)
     _x9 = _x8*g_C
-    _x12 = numpy.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x17 = _x12*dphi
-    _x21 = I_c + R_c**2*m_c
-    _x24 = I_p + R_p**2*m_p
+    _x11 = g_eps**2
+    _x19 = 1 - _x0
+    _x26 = numpy.sin(beta)
+    _x27 = _x8*dphi
+    _x28 = _x27*_x4 + _x3*dbeta
+    _x29 = -_x27*_x3 + _x4*dbeta
+    _x32 = _x26*dphi
+    _x38 = I_c + _x1*m_c
+    _x41 = I_p + R_p**2*m_p
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _u1 = -g_Kv2*(dphi - g_C)
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = _x24
-    _m11 = _x24*_x8**2
-    _x2 = _x0*fx + _x1*fy
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
-    _x6 = (_x3*_x4 + _x5)**(-1.0)
-    _x7 = -_x0*fy + _x1*fx
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x16 = _x10*_x7
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x23 = _x8*(_u1*_x8 - 2*_x17*dbeta)
-    _vc0 = -_x11
-    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _dq0 = R_p*_x28
+    _dq1 = R_p*_x29
+    _dq4 = _x32
+    _m00 = _x41
+    _m11 = _x41*_x8**2
+    _x5 = _x3*fx + _x4*fy
+    _x6 = _x5**2
+    _x7 = -_x3*fy + _x4*fx
+    _x10 = R_c*_x7*_x9 + f*g_k
+    _x12 = fx**2 + fy**2
+    _x13 = _x11*_x12 + _x6
+    _x14 = _x13**(-2.0)
+    _x15 = _x10**2*_x14*_x2*_x6
+    _x16 = _x15 + g_C**2
+    _x17 = R_c*numpy.sqrt(_x16)
+    _x18 = numpy.maximum(0, _x17 - g_vmax)
+    _x20 = _x0*_x18/numpy.maximum(_x17, numpy.maximum(_x19, g_vmax)) - 1
+    _x21 = _x13**(-1.0)
+    _x22 = _x20*_x21
+    _x23 = _x10/R_c
+    _x24 = _x23*_x5
+    _x25 = _x20*g_C
+    _x30 = _x23*_x7
+    _x31 = 2*_x21
+    _x33 = _x4*_x5
+    _x34 = _x3*_x5
+    _x35 = _x24*_x31
+    _x36 = 2*R_c*_x28*(_x23*_x3 + _x33*_x9 - _x35*(_x11*fx + _x34)) - 2*R_c*_x29*(-_x23*_x4 + _x34*_x9 + _x35*(_x11*fy + _x33)) - _x26*_x5*_x7*dbeta*g_C + _x32*(_x30*_x31*_x6 - _x30 + _x6*_x9) + _x5*g_k*(_x28*fx + _x29*fy)
+    _x37 = -_x0*_x36*numpy.sign(_x18)/numpy.maximum(_x16, numpy.maximum(_x19, _x2*g_vmax**2))
+    _vc0 = _x22*_x24
+    _vc1 = -_x25
+    _dvc0 = -_x22*(-_x15*_x37 - _x36)
+    _dvc1 = -_x14*_x24*_x25*_x37
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x21*_x23
-    _r1 = _x23*dP1 + _x23*dP2 - dist2 + xc1
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _x39 = _u0 + _x26*_x8*dphi**2
+    _x40 = _x8*(_u1*_x8 - 2*_x32*dbeta)
+    _tc0 = _x38*_x39
+    _tc1 = _x38*_x40
+    _r0 = _x39*dP1 + _x39*dP2 - dist1 + xc0
+    _r1 = _x40*dP1 + _x40*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x22 = _u0 + _x12*_x8*dphi**2
-    _tc0 = _x21*_x22
-    _r0 = _x22*dP1 + _x22*dP2 - dist1 + xc0
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -3324,8 +3710,8 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     _out[..., 11] = _ldl_x0
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
-    _out[..., 14] = g_C
-    _out[..., 15] = _x2/numpy.sqrt(_x4)
+    _out[..., 14] = _vc1
+    _out[..., 15] = _x5/numpy.sqrt(_x12)
     return _out
 
 
@@ -3334,54 +3720,73 @@ def rhs_pd__circle_1(y, d, g, pc, pp, dP):
     _in_y = y
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x3 = (g_eps*g_eps)
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = (R_c*R_c)
+    _x2 = 1/_x1
+    _x3 = math.cos(psi)
+    _x4 = math.sin(psi)
     _x8 = math.cos(beta)
     _x9 = _x8*g_C
-    _x12 = math.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x17 = _x12*dphi
-    _x21 = I_c + (R_c*R_c)*m_c
-    _x24 = I_p + (R_p*R_p)*m_p
+    _x11 = (g_eps*g_eps)
+    _x19 = 1 - _x0
+    _x26 = math.sin(beta)
+    _x27 = _x8*dphi
+    _x28 = _x27*_x4 + _x3*dbeta
+    _x29 = -_x27*_x3 + _x4*dbeta
+    _x32 = _x26*dphi
+    _x38 = I_c + _x1*m_c
+    _x41 = I_p + (R_p*R_p)*m_p
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _u1 = -g_Kv2*(dphi - g_C)
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = _x24
-    _m11 = _x24*(_x8*_x8)
-    _x2 = _x0*fx + _x1*fy
-    _x4 = (fx*fx) + (fy*fy)
-    _x5 = (_x2*_x2)
-    _x6 = 1/(_x3*_x4 + _x5)
-    _x7 = -_x0*fy + _x1*fx
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x16 = _x10*_x7
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x23 = _x8*(_u1*_x8 - 2*_x17*dbeta)
-    _vc0 = -_x11
-    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _dq0 = R_p*_x28
+    _dq1 = R_p*_x29
+    _dq4 = _x32
+    _m00 = _x41
+    _m11 = _x41*(_x8*_x8)
+    _x5 = _x3*fx + _x4*fy
+    _x6 = (_x5*_x5)
+    _x7 = -_x3*fy + _x4*fx
+    _x10 = R_c*_x7*_x9 + f*g_k
+    _x12 = (fx*fx) + (fy*fy)
+    _x13 = _x11*_x12 + _x6
+    _x14 = _x13**(-2)
+    _x15 = (_x10*_x10)*_x14*_x2*_x6
+    _x16 = _x15 + (g_C*g_C)
+    _x17 = R_c*math.sqrt(_x16)
+    _x18 = max(0, _x17 - g_vmax)
+    _x20 = _x0*_x18/max(_x17, _x19, g_vmax) - 1
+    _x21 = 1/_x13
+    _x22 = _x20*_x21
+    _x23 = _x10/R_c
+    _x24 = _x23*_x5
+    _x25 = _x20*g_C
+    _x30 = _x23*_x7
+    _x31 = 2*_x21
+    _x33 = _x4*_x5
+    _x34 = _x3*_x5
+    _x35 = _x24*_x31
+    _x36 = 2*R_c*_x28*(_x23*_x3 + _x33*_x9 - _x35*(_x11*fx + _x34)) - 2*R_c*_x29*(-_x23*_x4 + _x34*_x9 + _x35*(_x11*fy + _x33)) - _x26*_x5*_x7*dbeta*g_C + _x32*(_x30*_x31*_x6 - _x30 + _x6*_x9) + _x5*g_k*(_x28*fx + _x29*fy)
+    _x37 = -_x0*_x36*(0.0 if _x18 == 0 else math.copysign(1, _x18))/max(_x16, _x19, _x2*(g_vmax*g_vmax))
+    _vc0 = _x22*_x24
+    _vc1 = -_x25
+    _dvc0 = -_x22*(-_x15*_x37 - _x36)
+    _dvc1 = -_x14*_x24*_x25*_x37
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x21*_x23
-    _r1 = _x23*dP1 + _x23*dP2 - dist2 + xc1
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _x39 = _u0 + _x26*_x8*(dphi*dphi)
+    _x40 = _x8*(_u1*_x8 - 2*_x32*dbeta)
+    _tc0 = _x38*_x39
+    _tc1 = _x38*_x40
+    _r0 = _x39*dP1 + _x39*dP2 - dist1 + xc0
+    _r1 = _x40*dP1 + _x40*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x22 = _u0 + _x12*_x8*(dphi*dphi)
-    _tc0 = _x21*_x22
-    _r0 = _x22*dP1 + _x22*dP2 - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x5/math.sqrt(_x12))
 
 
 def rhs_smc__circle(y, d, g, pc, pp):
@@ -3395,8 +3800,8 @@ def rhs_smc__circle(y, d, g, pc, pp):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3406,7 +3811,7 @@ def rhs_smc__circle(y, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 174
+    # Total ops: 216
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3440,65 +3845,84 @@ def rhs_smc__circle(y, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x3 = g_eps**2
-    _x8 = numpy.cos(beta)
-    _x9 = _x8*g_C
-    _x12 = numpy.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x17 = _x12*dphi
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x27 = -_x24 + g_C
-    _x28 = _x17*_x8
-    _x31 = I_p + R_p**2*m_p
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x7 = numpy.cos(beta)
+    _x8 = _x7*g_C
+    _x10 = g_eps**2
+    _x18 = 1 - _x0
+    _x25 = numpy.sin(beta)
+    _x26 = _x7*dphi
+    _x27 = _x2*dbeta + _x26*_x3
+    _x28 = -_x2*_x26 + _x3*dbeta
+    _x31 = _x25*dphi
+    _x37 = beta - xc0
+    _x38 = _x37*g_r1
+    _x39 = phi - xc1
+    _x40 = _x39*g_r2
+    _x43 = _x31*_x7
+    _x47 = I_p + R_p**2*m_p
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x24 + _x25
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = _x31
-    _m11 = _x31*_x8**2
-    _x2 = _x0*fx + _x1*fy
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
-    _x6 = (_x3*_x4 + _x5)**(-1.0)
-    _x7 = -_x0*fy + _x1*fx
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x16 = _x10*_x7
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _vc0 = -_x11
-    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _s0 = -_vc0 + _x22 + dbeta
-    _x26 = _vc0 - dbeta
-    _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
-    _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
+    _dq0 = R_p*_x27
+    _dq1 = R_p*_x28
+    _dq4 = _x31
+    _m00 = _x47
+    _m11 = _x47*_x7**2
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = fx**2 + fy**2
+    _x12 = _x10*_x11 + _x5
+    _x13 = _x12**(-2.0)
+    _x14 = _x1*_x13*_x5*_x9**2
+    _x15 = _x14 + g_C**2
+    _x16 = R_c*numpy.sqrt(_x15)
+    _x17 = numpy.maximum(0, _x16 - g_vmax)
+    _x19 = _x0*_x17/numpy.maximum(_x16, numpy.maximum(_x18, g_vmax)) - 1
+    _x20 = _x12**(-1.0)
+    _x21 = _x19*_x20
+    _x22 = _x9/R_c
+    _x23 = _x22*_x4
+    _x24 = _x19*g_C
+    _x29 = _x22*_x6
+    _x30 = 2*_x20
+    _x32 = _x3*_x4
+    _x33 = _x2*_x4
+    _x34 = _x23*_x30
+    _x35 = 2*R_c*_x27*(_x2*_x22 + _x32*_x8 - _x34*(_x10*fx + _x33)) - 2*R_c*_x28*(-_x22*_x3 + _x33*_x8 + _x34*(_x10*fy + _x32)) - _x25*_x4*_x6*dbeta*g_C + _x31*(_x29*_x30*_x5 - _x29 + _x5*_x8) + _x4*g_k*(_x27*fx + _x28*fy)
+    _x36 = -_x0*_x35*numpy.sign(_x17)/numpy.maximum(_x15, numpy.maximum(_x18, _x1*g_vmax**2))
+    _vc0 = _x21*_x23
+    _vc1 = -_x24
+    _dvc0 = -_x21*(-_x14*_x36 - _x35)
+    _dvc1 = -_x13*_x23*_x24*_x36
+    _s0 = -_vc0 + _x38 + dbeta
+    _s1 = -_vc1 + _x40 + dphi
+    _x41 = _vc0 - dbeta
+    _x42 = _vc1 - _x40
+    _x44 = _dvc0 + _x41*g_r1 + _x42*_x43
+    _x45 = _vc1 - dphi
+    _x46 = _x7*(-_x25*_x42*dbeta - _x31*(_vc0 - _x38) + _x7*(_dvc1 + _x45*g_r2))
+    _phi0 = _x44
+    _phi1 = _x44
+    _phi2 = _x46
+    _phi3 = _x46
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x26**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x37**2 + _x39**2) + g_d3*numpy.sqrt(_x41**2 + _x45**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x12*_x31*_x8*dphi**2 - dist1
-    _r1 = _tau1 + 2*_x28*_x31*dbeta - dist2
+    _r0 = _tau0 - _x25*_x47*_x7*dphi**2 - dist1
+    _r1 = _tau1 + 2*_x43*_x47*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -3510,7 +3934,7 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
-    _out[..., 8] = g_C
+    _out[..., 8] = _vc1
     _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
     _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
     _out[..., 11] = _tau0
@@ -3518,8 +3942,8 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _out[..., 13] = _ldl_x0
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x2/numpy.sqrt(_x4)
+    _out[..., 16] = _vc1
+    _out[..., 17] = _x4/numpy.sqrt(_x11)
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -3530,67 +3954,85 @@ def rhs_smc__circle_1(y, d, g, pc, pp):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x3 = (g_eps*g_eps)
-    _x8 = math.cos(beta)
-    _x9 = _x8*g_C
-    _x12 = math.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x17 = _x12*dphi
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x27 = -_x24 + g_C
-    _x28 = _x17*_x8
-    _x31 = I_p + (R_p*R_p)*m_p
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x7 = math.cos(beta)
+    _x8 = _x7*g_C
+    _x10 = (g_eps*g_eps)
+    _x18 = 1 - _x0
+    _x25 = math.sin(beta)
+    _x26 = _x7*dphi
+    _x27 = _x2*dbeta + _x26*_x3
+    _x28 = -_x2*_x26 + _x3*dbeta
+    _x31 = _x25*dphi
+    _x37 = beta - xc0
+    _x38 = _x37*g_r1
+    _x39 = phi - xc1
+    _x40 = _x39*g_r2
+    _x43 = _x31*_x7
+    _x47 = I_p + (R_p*R_p)*m_p
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x24 + _x25
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = _x31
-    _m11 = _x31*(_x8*_x8)
-    _x2 = _x0*fx + _x1*fy
-    _x4 = (fx*fx) + (fy*fy)
-    _x5 = (_x2*_x2)
-    _x6 = 1/(_x3*_x4 + _x5)
-    _x7 = -_x0*fy + _x1*fx
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x16 = _x10*_x7
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _vc0 = -_x11
-    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _s0 = -_vc0 + _x22 + dbeta
-    _x26 = _vc0 - dbeta
-    _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x8*(_x12*_x27*dbeta + _x17*(_vc0 - _x22) + _x25*_x8*g_r2)
-    _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
+    _dq0 = R_p*_x27
+    _dq1 = R_p*_x28
+    _dq4 = _x31
+    _m00 = _x47
+    _m11 = _x47*(_x7*_x7)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = (fx*fx) + (fy*fy)
+    _x12 = _x10*_x11 + _x5
+    _x13 = _x12**(-2)
+    _x14 = _x1*_x13*_x5*(_x9*_x9)
+    _x15 = _x14 + (g_C*g_C)
+    _x16 = R_c*math.sqrt(_x15)
+    _x17 = max(0, _x16 - g_vmax)
+    _x19 = _x0*_x17/max(_x16, _x18, g_vmax) - 1
+    _x20 = 1/_x12
+    _x21 = _x19*_x20
+    _x22 = _x9/R_c
+    _x23 = _x22*_x4
+    _x24 = _x19*g_C
+    _x29 = _x22*_x6
+    _x30 = 2*_x20
+    _x32 = _x3*_x4
+    _x33 = _x2*_x4
+    _x34 = _x23*_x30
+    _x35 = 2*R_c*_x27*(_x2*_x22 + _x32*_x8 - _x34*(_x10*fx + _x33)) - 2*R_c*_x28*(-_x22*_x3 + _x33*_x8 + _x34*(_x10*fy + _x32)) - _x25*_x4*_x6*dbeta*g_C + _x31*(_x29*_x30*_x5 - _x29 + _x5*_x8) + _x4*g_k*(_x27*fx + _x28*fy)
+    _x36 = -_x0*_x35*(0.0 if _x17 == 0 else math.copysign(1, _x17))/max(_x15, _x18, _x1*(g_vmax*g_vmax))
+    _vc0 = _x21*_x23
+    _vc1 = -_x24
+    _dvc0 = -_x21*(-_x14*_x36 - _x35)
+    _dvc1 = -_x13*_x23*_x24*_x36
+    _s0 = -_vc0 + _x38 + dbeta
+    _s1 = -_vc1 + _x40 + dphi
+    _x41 = _vc0 - dbeta
+    _x42 = _vc1 - _x40
+    _x44 = _dvc0 + _x41*g_r1 + _x42*_x43
+    _x45 = _vc1 - dphi
+    _x46 = _x7*(-_x25*_x42*dbeta - _x31*(_vc0 - _x38) + _x7*(_dvc1 + _x45*g_r2))
+    _phi0 = _x44
+    _phi1 = _x44
+    _phi2 = _x46
+    _phi3 = _x46
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x26*_x26))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x37*_x37) + (_x39*_x39)) + g_d3*math.sqrt((_x41*_x41) + (_x45*_x45))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x12*_x31*_x8*(dphi*dphi) - dist1
-    _r1 = _tau1 + 2*_x28*_x31*dbeta - dist2
+    _r0 = _tau0 - _x25*_x47*_x7*(dphi*dphi) - dist1
+    _r1 = _tau1 + 2*_x43*_x47*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x4/math.sqrt(_x11), _s0, _s1)
 
 
 def smc_implicit__circle(y, d, g, pc, pp, h):
@@ -3604,8 +4046,8 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3617,7 +4059,7 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 154
+    # Total ops: 196
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3650,64 +4092,83 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x3 = g_eps**2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
     _x7 = numpy.cos(beta)
     _x8 = _x7*g_C
-    _x11 = numpy.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x16 = _x11*dphi
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x26 = -_x23 + g_C
-    _x27 = _x16*_x7
-    _x30 = I_p + R_p**2*m_p
-    _x31 = _x30/h_step
+    _x10 = g_eps**2
+    _x17 = 1 - _x0
+    _x24 = numpy.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x30 = _x24*dphi
+    _x36 = beta - xc0
+    _x37 = _x36*g_r1
+    _x38 = phi - xc1
+    _x39 = _x38*g_r2
+    _x42 = _x30*_x7
+    _x46 = I_p + R_p**2*m_p
+    _x47 = _x46/h_step
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x23 + _x24
-    _A0 = _x31
-    _A3 = _x31*_x7**2
-    _x2 = _x0*fx + _x1*fy
-    _x4 = _x2**2
-    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
-    _x6 = -_x0*fy + _x1*fx
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x15 = _x6*_x9
-    _x17 = _x1*_x2
-    _x18 = _x0*_x2
-    _x19 = 2*_x10
-    _vc0 = -_x10
-    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x21 + dbeta
-    _x25 = _vc0 - dbeta
-    _x28 = _dvc0 + _x25*g_r1 + _x26*_x27
-    _x29 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
-    _phi0 = _x28
-    _phi1 = _x28
-    _phi2 = _x29
-    _phi3 = _x29
+    _A0 = _x47
+    _A3 = _x47*_x7**2
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = _x10*(fx**2 + fy**2) + _x5
+    _x12 = _x11**(-2.0)
+    _x13 = _x1*_x12*_x5*_x9**2
+    _x14 = _x13 + g_C**2
+    _x15 = R_c*numpy.sqrt(_x14)
+    _x16 = numpy.maximum(0, _x15 - g_vmax)
+    _x18 = _x0*_x16/numpy.maximum(_x15, numpy.maximum(_x17, g_vmax)) - 1
+    _x19 = _x11**(-1.0)
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x31 = _x3*_x4
+    _x32 = _x2*_x4
+    _x33 = _x22*_x29
+    _x34 = 2*R_c*_x26*(_x2*_x21 + _x31*_x8 - _x33*(_x10*fx + _x32)) - 2*R_c*_x27*(-_x21*_x3 + _x32*_x8 + _x33*(_x10*fy + _x31)) - _x24*_x4*_x6*dbeta*g_C + _x30*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x35 = -_x0*_x34*numpy.sign(_x16)/numpy.maximum(_x14, numpy.maximum(_x17, _x1*g_vmax**2))
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x35 - _x34)
+    _dvc1 = -_x12*_x22*_x23*_x35
+    _s0 = -_vc0 + _x37 + dbeta
+    _s1 = -_vc1 + _x39 + dphi
+    _x40 = _vc0 - dbeta
+    _x41 = _vc1 - _x39
+    _x43 = _dvc0 + _x40*g_r1 + _x41*_x42
+    _x44 = _vc1 - dphi
+    _x45 = _x7*(-_x24*_x41*dbeta - _x30*(_vc0 - _x37) + _x7*(_dvc1 + _x44*g_r2))
+    _phi0 = _x43
+    _phi1 = _x43
+    _phi2 = _x45
+    _phi3 = _x45
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x25**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x36**2 + _x38**2) + g_d3*numpy.sqrt(_x40**2 + _x44**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x11*_x30*_x7*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x27*_x30*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x24*_x46*_x7*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x42*_x46*dbeta - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -3717,59 +4178,77 @@ def smc_implicit__circle_1(y, d, g, pc, pp, h):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x3 = (g_eps*g_eps)
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
-    _x11 = math.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x16 = _x11*dphi
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x26 = -_x23 + g_C
-    _x27 = _x16*_x7
-    _x30 = I_p + (R_p*R_p)*m_p
-    _x31 = _x30/h_step
+    _x10 = (g_eps*g_eps)
+    _x17 = 1 - _x0
+    _x24 = math.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x30 = _x24*dphi
+    _x36 = beta - xc0
+    _x37 = _x36*g_r1
+    _x38 = phi - xc1
+    _x39 = _x38*g_r2
+    _x42 = _x30*_x7
+    _x46 = I_p + (R_p*R_p)*m_p
+    _x47 = _x46/h_step
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x23 + _x24
-    _A0 = _x31
-    _A3 = _x31*(_x7*_x7)
-    _x2 = _x0*fx + _x1*fy
-    _x4 = (_x2*_x2)
-    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
-    _x6 = -_x0*fy + _x1*fx
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x15 = _x6*_x9
-    _x17 = _x1*_x2
-    _x18 = _x0*_x2
-    _x19 = 2*_x10
-    _vc0 = -_x10
-    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x21 + dbeta
-    _x25 = _vc0 - dbeta
-    _x28 = _dvc0 + _x25*g_r1 + _x26*_x27
-    _x29 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
-    _phi0 = _x28
-    _phi1 = _x28
-    _phi2 = _x29
-    _phi3 = _x29
+    _A0 = _x47
+    _A3 = _x47*(_x7*_x7)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = _x10*((fx*fx) + (fy*fy)) + _x5
+    _x12 = _x11**(-2)
+    _x13 = _x1*_x12*_x5*(_x9*_x9)
+    _x14 = _x13 + (g_C*g_C)
+    _x15 = R_c*math.sqrt(_x14)
+    _x16 = max(0, _x15 - g_vmax)
+    _x18 = _x0*_x16/max(_x15, _x17, g_vmax) - 1
+    _x19 = 1/_x11
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x31 = _x3*_x4
+    _x32 = _x2*_x4
+    _x33 = _x22*_x29
+    _x34 = 2*R_c*_x26*(_x2*_x21 + _x31*_x8 - _x33*(_x10*fx + _x32)) - 2*R_c*_x27*(-_x21*_x3 + _x32*_x8 + _x33*(_x10*fy + _x31)) - _x24*_x4*_x6*dbeta*g_C + _x30*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x35 = -_x0*_x34*(0.0 if _x16 == 0 else math.copysign(1, _x16))/max(_x14, _x17, _x1*(g_vmax*g_vmax))
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x35 - _x34)
+    _dvc1 = -_x12*_x22*_x23*_x35
+    _s0 = -_vc0 + _x37 + dbeta
+    _s1 = -_vc1 + _x39 + dphi
+    _x40 = _vc0 - dbeta
+    _x41 = _vc1 - _x39
+    _x43 = _dvc0 + _x40*g_r1 + _x41*_x42
+    _x44 = _vc1 - dphi
+    _x45 = _x7*(-_x24*_x41*dbeta - _x30*(_vc0 - _x37) + _x7*(_dvc1 + _x44*g_r2))
+    _phi0 = _x43
+    _phi1 = _x43
+    _phi2 = _x45
+    _phi3 = _x45
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x25*_x25))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x11*_x30*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x27*_x30*dbeta - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x36*_x36) + (_x38*_x38)) + g_d3*math.sqrt((_x40*_x40) + (_x44*_x44))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x24*_x46*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x42*_x46*dbeta - dist2, _eta0)
 
 
 def smc_advance__circle(y, d, g, pc, pp, h, sz):
@@ -3783,8 +4262,8 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3798,7 +4277,7 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 175
+    # Total ops: 217
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3831,6 +4310,7 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -3838,70 +4318,88 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     sp2 = _in_sz[..., 1]
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x3 = g_eps**2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
     _x7 = numpy.cos(beta)
     _x8 = _x7*g_C
-    _x11 = numpy.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x16 = _x11*dphi
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x26 = -_x23 + g_C
-    _x33 = g_gamma*h_step
-    _x34 = _x33*sp1
-    _x35 = _x33*sp2
+    _x10 = g_eps**2
+    _x17 = 1 - _x0
+    _x24 = numpy.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x30 = _x24*dphi
+    _x36 = beta - xc0
+    _x37 = _x36*g_r1
+    _x38 = phi - xc1
+    _x39 = _x38*g_r2
+    _x49 = g_gamma*h_step
+    _x50 = _x49*sp1
+    _x51 = _x49*sp2
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x23 + _x24
-    _vn1 = -_s1 + dphi + sp2
-    _x2 = _x0*fx + _x1*fy
-    _x4 = _x2**2
-    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
-    _x6 = -_x0*fy + _x1*fx
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x15 = _x6*_x9
-    _x17 = _x1*_x2
-    _x18 = _x0*_x2
-    _x19 = 2*_x10
-    _x31 = _vn1*h_step
-    _x32 = R_p*_x31*_x7
-    _vc0 = -_x10
-    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x21 + dbeta
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = _x10*(fx**2 + fy**2) + _x5
+    _x12 = _x11**(-2.0)
+    _x13 = _x1*_x12*_x5*_x9**2
+    _x14 = _x13 + g_C**2
+    _x15 = R_c*numpy.sqrt(_x14)
+    _x16 = numpy.maximum(0, _x15 - g_vmax)
+    _x18 = _x0*_x16/numpy.maximum(_x15, numpy.maximum(_x17, g_vmax)) - 1
+    _x19 = _x11**(-1.0)
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x31 = _x3*_x4
+    _x32 = _x2*_x4
+    _x33 = _x22*_x29
+    _x34 = 2*R_c*_x26*(_x2*_x21 + _x31*_x8 - _x33*(_x10*fx + _x32)) - 2*R_c*_x27*(-_x21*_x3 + _x32*_x8 + _x33*(_x10*fy + _x31)) - _x24*_x4*_x6*dbeta*g_C + _x30*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x35 = -_x0*_x34*numpy.sign(_x16)/numpy.maximum(_x14, numpy.maximum(_x17, _x1*g_vmax**2))
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x35 - _x34)
+    _dvc1 = -_x12*_x22*_x23*_x35
+    _s0 = -_vc0 + _x37 + dbeta
+    _s1 = -_vc1 + _x39 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x25 = _vc0 - dbeta
-    _x27 = _dvc0 + _x16*_x26*_x7 + _x25*g_r1
-    _x28 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
-    _x29 = _vn0*h_step
-    _x30 = R_p*_x29
-    _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
+    _vn1 = -_s1 + dphi + sp2
+    _x40 = _vc0 - dbeta
+    _x41 = _vc1 - _x39
+    _x42 = _dvc0 + _x30*_x41*_x7 + _x40*g_r1
+    _x43 = _vc1 - dphi
+    _x44 = _x7*(-_x24*_x41*dbeta - _x30*(_vc0 - _x37) + _x7*(_dvc1 + _x43*g_r2))
+    _x45 = _vn0*h_step
+    _x46 = R_p*_x45
+    _x47 = _vn1*h_step
+    _x48 = R_p*_x47*_x7
+    _phi0 = _x42
+    _phi1 = _x42
+    _phi2 = _x44
+    _phi3 = _x44
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x25**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x36**2 + _x38**2) + g_d3*numpy.sqrt(_x40**2 + _x43**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x0*_x30 + _x1*_x32 + x
-    _out[..., 1] = -_x0*_x32 + _x1*_x30 + y
-    _out[..., 2] = _x29 + beta
-    _out[..., 3] = _x31 + phi
-    _out[..., 4] = _x11*_x31 + psi
+    _out[..., 0] = _x2*_x46 + _x3*_x48 + x
+    _out[..., 1] = -_x2*_x48 + _x3*_x46 + y
+    _out[..., 2] = _x45 + beta
+    _out[..., 3] = _x47 + phi
+    _out[..., 4] = _x24*_x47 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
-    _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x34 - _phi2*_x35 + xc2
-    _out[..., 10] = -_phi1*_x34 - _phi3*_x35 + xc3
+    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 9] = -_phi0*_x50 - _phi2*_x51 + xc2
+    _out[..., 10] = -_phi1*_x50 - _phi3*_x51 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -3911,64 +4409,82 @@ def smc_advance__circle_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__circle`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x3 = (g_eps*g_eps)
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
-    _x11 = math.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x16 = _x11*dphi
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x26 = -_x23 + g_C
-    _x33 = g_gamma*h_step
-    _x34 = _x33*sp1
-    _x35 = _x33*sp2
+    _x10 = (g_eps*g_eps)
+    _x17 = 1 - _x0
+    _x24 = math.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x30 = _x24*dphi
+    _x36 = beta - xc0
+    _x37 = _x36*g_r1
+    _x38 = phi - xc1
+    _x39 = _x38*g_r2
+    _x49 = g_gamma*h_step
+    _x50 = _x49*sp1
+    _x51 = _x49*sp2
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x23 + _x24
-    _vn1 = -_s1 + dphi + sp2
-    _x2 = _x0*fx + _x1*fy
-    _x4 = (_x2*_x2)
-    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
-    _x6 = -_x0*fy + _x1*fx
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x15 = _x6*_x9
-    _x17 = _x1*_x2
-    _x18 = _x0*_x2
-    _x19 = 2*_x10
-    _x31 = _vn1*h_step
-    _x32 = R_p*_x31*_x7
-    _vc0 = -_x10
-    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x17*_x8 - _x19*(_x18 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x18*_x8 + _x19*(_x17 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x16*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x21 + dbeta
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = _x10*((fx*fx) + (fy*fy)) + _x5
+    _x12 = _x11**(-2)
+    _x13 = _x1*_x12*_x5*(_x9*_x9)
+    _x14 = _x13 + (g_C*g_C)
+    _x15 = R_c*math.sqrt(_x14)
+    _x16 = max(0, _x15 - g_vmax)
+    _x18 = _x0*_x16/max(_x15, _x17, g_vmax) - 1
+    _x19 = 1/_x11
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x31 = _x3*_x4
+    _x32 = _x2*_x4
+    _x33 = _x22*_x29
+    _x34 = 2*R_c*_x26*(_x2*_x21 + _x31*_x8 - _x33*(_x10*fx + _x32)) - 2*R_c*_x27*(-_x21*_x3 + _x32*_x8 + _x33*(_x10*fy + _x31)) - _x24*_x4*_x6*dbeta*g_C + _x30*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x35 = -_x0*_x34*(0.0 if _x16 == 0 else math.copysign(1, _x16))/max(_x14, _x17, _x1*(g_vmax*g_vmax))
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x35 - _x34)
+    _dvc1 = -_x12*_x22*_x23*_x35
+    _s0 = -_vc0 + _x37 + dbeta
+    _s1 = -_vc1 + _x39 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x25 = _vc0 - dbeta
-    _x27 = _dvc0 + _x16*_x26*_x7 + _x25*g_r1
-    _x28 = -_x7*(_x11*_x26*dbeta + _x16*(_vc0 - _x21) + _x24*_x7*g_r2)
-    _x29 = _vn0*h_step
-    _x30 = R_p*_x29
-    _phi0 = _x27
-    _phi1 = _x27
-    _phi2 = _x28
-    _phi3 = _x28
+    _vn1 = -_s1 + dphi + sp2
+    _x40 = _vc0 - dbeta
+    _x41 = _vc1 - _x39
+    _x42 = _dvc0 + _x30*_x41*_x7 + _x40*g_r1
+    _x43 = _vc1 - dphi
+    _x44 = _x7*(-_x24*_x41*dbeta - _x30*(_vc0 - _x37) + _x7*(_dvc1 + _x43*g_r2))
+    _x45 = _vn0*h_step
+    _x46 = R_p*_x45
+    _x47 = _vn1*h_step
+    _x48 = R_p*_x47*_x7
+    _phi0 = _x42
+    _phi1 = _x42
+    _phi2 = _x44
+    _phi3 = _x44
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x25*_x25))
-    return (_x0*_x30 + _x1*_x32 + x, -_x0*_x32 + _x1*_x30 + y, _x29 + beta, _x31 + phi, _x11*_x31 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x34 - _phi2*_x35 + xc2, -_phi1*_x34 - _phi3*_x35 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x36*_x36) + (_x38*_x38)) + g_d3*math.sqrt((_x40*_x40) + (_x43*_x43))
+    return (_x2*_x46 + _x3*_x48 + x, -_x2*_x48 + _x3*_x46 + y, _x45 + beta, _x47 + phi, _x24*_x47 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x50 - _phi2*_x51 + xc2, -_phi1*_x50 - _phi3*_x51 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__line(y, g, pc, pp):
@@ -3980,8 +4496,8 @@ def rhs_kinematic__line(y, g, pc, pp):
     ----------
     y : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; state
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3991,7 +4507,7 @@ def rhs_kinematic__line(y, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 42
+    # Total ops: 69
     _in_y = numpy.asarray(y, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
     _in_pc = numpy.asarray(pc, dtype=float)
@@ -4006,27 +4522,37 @@ def rhs_kinematic__line(y, g, pc, pp):
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     _x0 = numpy.sin(psi)
     _x1 = numpy.cos(psi)
     _x2 = (1/2)*_x0 - _x1
-    _x3 = g_C*numpy.cos(beta)
+    _x3 = (_x0 - 2*_x1)**2
+    _x4 = _x3 + 5*g_eps**2
+    _x6 = numpy.cos(beta)
+    _x7 = R_c*_x6*g_C*(2*_x0 + _x1)
+    _x8 = numpy.sign(g_vmax)
     f = x - 1/2*y - 3
-    _vc0 = 4*_x2*((1/2)*R_c*_x3*(2*_x0 + _x1) + f*g_k)/(R_c*(5*g_eps**2 + (_x0 - 2*_x1)**2))
-    _dq0 = R_p*(_vc0*_x1 + _x0*_x3)
-    _dq1 = R_p*(_vc0*_x0 - _x1*_x3)
-    _dq4 = g_C*numpy.sin(beta)
+    _x5 = f*g_k
+    _x9 = R_c*numpy.sqrt(g_C**2 + _x3*(2*_x5 + _x7)**2/(R_c**2*_x4**2))
+    _x10 = _x8*numpy.maximum(0, _x9 - g_vmax)/numpy.maximum(_x9, numpy.maximum(g_vmax, 1 - _x8)) - 1
+    _vc0 = -4*_x10*_x2*(_x5 + (1/2)*_x7)/(R_c*_x4)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*numpy.sin(beta)
+    _x11 = _vc1*_x6
+    _dq0 = R_p*(_vc0*_x1 + _x0*_x11)
+    _dq1 = R_p*(_vc0*_x0 - _x1*_x11)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = _vc0
-    _out[..., 3] = g_C
+    _out[..., 3] = _vc1
     _out[..., 4] = _dq4
     _out[..., 5] = numpy.nan
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
-    _out[..., 10] = g_C
+    _out[..., 10] = _vc1
     _out[..., 11] = -2/5*numpy.sqrt(5)*_x2
     return _out
 
@@ -4035,19 +4561,28 @@ def rhs_kinematic__line_1(y, g, pc, pp):
     """Scalar form of :func:`rhs_kinematic__line`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, _, psi = _in_y
-    g_C, g_k, g_eps = g
+    g_C, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     _x0 = math.sin(psi)
     _x1 = math.cos(psi)
     _x2 = (1/2)*_x0 - _x1
-    _x3 = g_C*math.cos(beta)
+    _x3 = (_x0 - 2*_x1)**2
+    _x4 = _x3 + 5*(g_eps*g_eps)
+    _x6 = math.cos(beta)
+    _x7 = R_c*_x6*g_C*(2*_x0 + _x1)
+    _x8 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
     f = x - 1/2*y - 3
-    _vc0 = 4*_x2*((1/2)*R_c*_x3*(2*_x0 + _x1) + f*g_k)/(R_c*(5*(g_eps*g_eps) + (_x0 - 2*_x1)**2))
-    _dq0 = R_p*(_vc0*_x1 + _x0*_x3)
-    _dq1 = R_p*(_vc0*_x0 - _x1*_x3)
-    _dq4 = g_C*math.sin(beta)
-    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, -2/5*math.sqrt(5)*_x2)
+    _x5 = f*g_k
+    _x9 = R_c*math.sqrt((g_C*g_C) + _x3*(2*_x5 + _x7)**2/((R_c*R_c)*(_x4*_x4)))
+    _x10 = _x8*max(0, _x9 - g_vmax)/max(_x9, g_vmax, 1 - _x8) - 1
+    _vc0 = -4*_x10*_x2*(_x5 + (1/2)*_x7)/(R_c*_x4)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*math.sin(beta)
+    _x11 = _vc1*_x6
+    _dq0 = R_p*(_vc0*_x1 + _x0*_x11)
+    _dq1 = R_p*(_vc0*_x0 - _x1*_x11)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, -2/5*math.sqrt(5)*_x2)
 
 
 def rhs_pd__line(y, d, g, pc, pp, dP):
@@ -4061,8 +4596,8 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4074,7 +4609,7 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 120
+    # Total ops: 158
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4101,6 +4636,7 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -4109,47 +4645,66 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     I_p = _in_pp[..., 2]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(psi)
-    _x3 = (1/2)*_x1 - _x2
-    _x4 = 5*g_eps**2
-    _x5 = 2*_x2
-    _x6 = _x1 - _x5
-    _x7 = (_x4 + _x6**2)**(-1.0)
-    _x9 = 2*_x1
-    _x10 = _x2 + _x9
-    _x11 = numpy.cos(beta)
-    _x12 = _x11*g_C
-    _x13 = R_c*_x10*_x12
-    _x14 = numpy.sin(beta)
-    _x15 = _x1*dbeta
-    _x16 = _x11*dphi
-    _x17 = _x16*_x2
-    _x18 = _x6**2
-    _x19 = (_x18 + _x4)**(-1.0)
-    _x21 = _x14*dphi
-    _x22 = I_c + R_c**2*m_c
-    _x25 = I_p + R_p**2*m_p
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**2
+    _x2 = _x1**(-1.0)
+    _x3 = numpy.sin(psi)
+    _x4 = numpy.cos(psi)
+    _x5 = 2*_x4
+    _x6 = _x3 - _x5
+    _x7 = _x6**2
+    _x8 = 5*g_eps**2
+    _x9 = _x7 + _x8
+    _x11 = 2*_x3
+    _x12 = _x11 + _x4
+    _x13 = numpy.cos(beta)
+    _x14 = _x13*g_C
+    _x15 = R_c*_x12*_x14
+    _x21 = 1 - _x0
+    _x23 = R_c**(-1.0)
+    _x24 = (1/2)*_x3 - _x4
+    _x25 = _x9**(-1.0)
+    _x28 = numpy.sin(beta)
+    _x29 = _x25*_x6
+    _x30 = _x3*dbeta
+    _x31 = _x13*dphi
+    _x32 = _x31*_x4
+    _x33 = _x6**2
+    _x34 = (_x33 + _x8)**(-1.0)
+    _x36 = _x28*dphi
+    _x39 = I_c + _x1*m_c
+    _x42 = I_p + R_p**2*m_p
     f = x - 1/2*y - 3
-    _u1 = -g_Kv2*(dphi - g_C)
-    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
-    _dq1 = R_p*(_x15 - _x17)
-    _dq4 = _x21
-    _m00 = _x25
-    _m11 = _x11**2*_x25
-    _x8 = f*g_k
-    _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _x24 = _x11*(_u1*_x11 - 2*_x21*dbeta)
-    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
-    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
+    _dq0 = R_p*(_x3*_x31 + _x4*dbeta)
+    _dq1 = R_p*(_x30 - _x32)
+    _dq4 = _x36
+    _m00 = _x42
+    _m11 = _x13**2*_x42
+    _x10 = f*g_k
+    _x16 = 2*_x10 + _x15
+    _x17 = _x16**2*_x2*_x7/_x9**2
+    _x18 = _x17 + g_C**2
+    _x19 = R_c*numpy.sqrt(_x18)
+    _x20 = numpy.maximum(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/numpy.maximum(_x19, numpy.maximum(_x21, g_vmax)) - 1
+    _x26 = 4*_x23*_x24*_x25*(_x10 + (1/2)*_x15)
+    _x27 = _x22*g_C
+    _x35 = _x12*_x16*_x23
+    _x37 = _x12*_x28*_x29*dbeta*g_C - _x29*g_k*(_x11*_x31 - _x30 + _x32 + _x5*dbeta) + _x34*_x36*(_x14*_x33 + 2*_x33*_x34*_x35 - _x35)
+    _x38 = _x0*numpy.sign(_x20)/numpy.maximum(_x18, numpy.maximum(_x21, _x2*g_vmax**2))
+    _vc0 = -_x22*_x26
+    _vc1 = -_x27
+    _dvc0 = _x22*(-_x17*_x37*_x38 + _x37)
+    _dvc1 = -_x26*_x27*_x37*_x38
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x22*_x24
-    _r1 = _x24*dP1 + _x24*dP2 - dist2 + xc1
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _x40 = _u0 + _x13*_x28*dphi**2
+    _x41 = _x13*(_u1*_x13 - 2*_x36*dbeta)
+    _tc0 = _x39*_x40
+    _tc1 = _x39*_x41
+    _r0 = _x40*dP1 + _x40*dP2 - dist1 + xc0
+    _r1 = _x41*dP1 + _x41*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x23 = _u0 + _x11*_x14*dphi**2
-    _tc0 = _x22*_x23
-    _r0 = _x23*dP1 + _x23*dP2 - dist1 + xc0
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -4166,8 +4721,8 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     _out[..., 11] = _ldl_x0
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
-    _out[..., 14] = g_C
-    _out[..., 15] = -2/5*numpy.sqrt(5)*_x3
+    _out[..., 14] = _vc1
+    _out[..., 15] = -2/5*numpy.sqrt(5)*_x24
     return _out
 
 
@@ -4176,53 +4731,72 @@ def rhs_pd__line_1(y, d, g, pc, pp, dP):
     _in_y = y
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
-    _x0 = 1/R_c
-    _x1 = math.sin(psi)
-    _x2 = math.cos(psi)
-    _x3 = (1/2)*_x1 - _x2
-    _x4 = 5*(g_eps*g_eps)
-    _x5 = 2*_x2
-    _x6 = _x1 - _x5
-    _x7 = 1/(_x4 + (_x6*_x6))
-    _x9 = 2*_x1
-    _x10 = _x2 + _x9
-    _x11 = math.cos(beta)
-    _x12 = _x11*g_C
-    _x13 = R_c*_x10*_x12
-    _x14 = math.sin(beta)
-    _x15 = _x1*dbeta
-    _x16 = _x11*dphi
-    _x17 = _x16*_x2
-    _x18 = (_x6*_x6)
-    _x19 = 1/(_x18 + _x4)
-    _x21 = _x14*dphi
-    _x22 = I_c + (R_c*R_c)*m_c
-    _x25 = I_p + (R_p*R_p)*m_p
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = (R_c*R_c)
+    _x2 = 1/_x1
+    _x3 = math.sin(psi)
+    _x4 = math.cos(psi)
+    _x5 = 2*_x4
+    _x6 = _x3 - _x5
+    _x7 = (_x6*_x6)
+    _x8 = 5*(g_eps*g_eps)
+    _x9 = _x7 + _x8
+    _x11 = 2*_x3
+    _x12 = _x11 + _x4
+    _x13 = math.cos(beta)
+    _x14 = _x13*g_C
+    _x15 = R_c*_x12*_x14
+    _x21 = 1 - _x0
+    _x23 = 1/R_c
+    _x24 = (1/2)*_x3 - _x4
+    _x25 = 1/_x9
+    _x28 = math.sin(beta)
+    _x29 = _x25*_x6
+    _x30 = _x3*dbeta
+    _x31 = _x13*dphi
+    _x32 = _x31*_x4
+    _x33 = (_x6*_x6)
+    _x34 = 1/(_x33 + _x8)
+    _x36 = _x28*dphi
+    _x39 = I_c + _x1*m_c
+    _x42 = I_p + (R_p*R_p)*m_p
     f = x - 1/2*y - 3
-    _u1 = -g_Kv2*(dphi - g_C)
-    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
-    _dq1 = R_p*(_x15 - _x17)
-    _dq4 = _x21
-    _m00 = _x25
-    _m11 = (_x11*_x11)*_x25
-    _x8 = f*g_k
-    _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _x24 = _x11*(_u1*_x11 - 2*_x21*dbeta)
-    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
-    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
+    _dq0 = R_p*(_x3*_x31 + _x4*dbeta)
+    _dq1 = R_p*(_x30 - _x32)
+    _dq4 = _x36
+    _m00 = _x42
+    _m11 = (_x13*_x13)*_x42
+    _x10 = f*g_k
+    _x16 = 2*_x10 + _x15
+    _x17 = (_x16*_x16)*_x2*_x7/(_x9*_x9)
+    _x18 = _x17 + (g_C*g_C)
+    _x19 = R_c*math.sqrt(_x18)
+    _x20 = max(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/max(_x19, _x21, g_vmax) - 1
+    _x26 = 4*_x23*_x24*_x25*(_x10 + (1/2)*_x15)
+    _x27 = _x22*g_C
+    _x35 = _x12*_x16*_x23
+    _x37 = _x12*_x28*_x29*dbeta*g_C - _x29*g_k*(_x11*_x31 - _x30 + _x32 + _x5*dbeta) + _x34*_x36*(_x14*_x33 + 2*_x33*_x34*_x35 - _x35)
+    _x38 = _x0*(0.0 if _x20 == 0 else math.copysign(1, _x20))/max(_x18, _x21, _x2*(g_vmax*g_vmax))
+    _vc0 = -_x22*_x26
+    _vc1 = -_x27
+    _dvc0 = _x22*(-_x17*_x37*_x38 + _x37)
+    _dvc1 = -_x26*_x27*_x37*_x38
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x22*_x24
-    _r1 = _x24*dP1 + _x24*dP2 - dist2 + xc1
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _x40 = _u0 + _x13*_x28*(dphi*dphi)
+    _x41 = _x13*(_u1*_x13 - 2*_x36*dbeta)
+    _tc0 = _x39*_x40
+    _tc1 = _x39*_x41
+    _r0 = _x40*dP1 + _x40*dP2 - dist1 + xc0
+    _r1 = _x41*dP1 + _x41*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x23 = _u0 + _x11*_x14*(dphi*dphi)
-    _tc0 = _x22*_x23
-    _r0 = _x23*dP1 + _x23*dP2 - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2/5*math.sqrt(5)*_x24)
 
 
 def rhs_smc__line(y, d, g, pc, pp):
@@ -4236,8 +4810,8 @@ def rhs_smc__line(y, d, g, pc, pp):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4247,7 +4821,7 @@ def rhs_smc__line(y, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 157
+    # Total ops: 197
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4281,65 +4855,84 @@ def rhs_smc__line(y, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(psi)
-    _x3 = (1/2)*_x1 - _x2
-    _x4 = 5*g_eps**2
-    _x5 = 2*_x2
-    _x6 = _x1 - _x5
-    _x7 = (_x4 + _x6**2)**(-1.0)
-    _x9 = 2*_x1
-    _x10 = _x2 + _x9
-    _x11 = numpy.cos(beta)
-    _x12 = _x11*g_C
-    _x13 = R_c*_x10*_x12
-    _x14 = numpy.sin(beta)
-    _x15 = _x14*dbeta
-    _x16 = _x1*dbeta
-    _x17 = _x11*dphi
-    _x18 = _x17*_x2
-    _x19 = _x6**2
-    _x20 = (_x19 + _x4)**(-1.0)
-    _x22 = _x14*dphi
-    _x23 = beta - xc0
-    _x24 = _x23*g_r1
-    _x25 = phi - xc1
-    _x26 = _x25*g_r2
-    _x27 = dphi - g_C
-    _x29 = -_x26 + g_C
-    _x30 = _x11*_x22
-    _x33 = I_p + R_p**2*m_p
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = _x5**2
+    _x7 = 5*g_eps**2
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = numpy.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = R_c**(-1.0)
+    _x23 = (1/2)*_x2 - _x3
+    _x24 = _x8**(-1.0)
+    _x27 = numpy.sin(beta)
+    _x28 = _x27*dbeta
+    _x29 = _x24*_x5
+    _x30 = _x2*dbeta
+    _x31 = _x12*dphi
+    _x32 = _x3*_x31
+    _x33 = _x5**2
+    _x34 = (_x33 + _x7)**(-1.0)
+    _x36 = _x27*dphi
+    _x39 = beta - xc0
+    _x40 = _x39*g_r1
+    _x41 = phi - xc1
+    _x42 = _x41*g_r2
+    _x45 = _x12*_x36
+    _x49 = I_p + R_p**2*m_p
     f = x - 1/2*y - 3
-    _s1 = _x26 + _x27
-    _dq0 = R_p*(_x1*_x17 + _x2*dbeta)
-    _dq1 = R_p*(_x16 - _x18)
-    _dq4 = _x22
-    _m00 = _x33
-    _m11 = _x11**2*_x33
-    _x8 = f*g_k
-    _x21 = _x0*_x10*(_x13 + 2*_x8)
-    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
-    _dvc0 = -_x10*_x15*_x6*_x7*g_C - _x20*_x22*(_x12*_x19 + 2*_x19*_x20*_x21 - _x21) + _x6*_x7*g_k*(-_x16 + _x17*_x9 + _x18 + _x5*dbeta)
-    _s0 = -_vc0 + _x24 + dbeta
-    _x28 = _vc0 - dbeta
-    _x31 = _dvc0 + _x28*g_r1 + _x29*_x30
-    _x32 = -_x11*(_x11*_x27*g_r2 + _x15*_x29 + _x22*(_vc0 - _x24))
-    _phi0 = _x31
-    _phi1 = _x31
-    _phi2 = _x32
-    _phi3 = _x32
+    _dq0 = R_p*(_x2*_x31 + _x3*dbeta)
+    _dq1 = R_p*(_x30 - _x32)
+    _dq4 = _x36
+    _m00 = _x49
+    _m11 = _x12**2*_x49
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*_x15**2*_x6/_x8**2
+    _x17 = _x16 + g_C**2
+    _x18 = R_c*numpy.sqrt(_x17)
+    _x19 = numpy.maximum(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/numpy.maximum(_x18, numpy.maximum(_x20, g_vmax)) - 1
+    _x25 = 4*_x22*_x23*_x24*((1/2)*_x14 + _x9)
+    _x26 = _x21*g_C
+    _x35 = _x11*_x15*_x22
+    _x37 = _x11*_x28*_x29*g_C - _x29*g_k*(_x10*_x31 - _x30 + _x32 + _x4*dbeta) + _x34*_x36*(_x13*_x33 + 2*_x33*_x34*_x35 - _x35)
+    _x38 = _x0*numpy.sign(_x19)/numpy.maximum(_x17, numpy.maximum(_x20, _x1*g_vmax**2))
+    _vc0 = -_x21*_x25
+    _vc1 = -_x26
+    _dvc0 = _x21*(-_x16*_x37*_x38 + _x37)
+    _dvc1 = -_x25*_x26*_x37*_x38
+    _s0 = -_vc0 + _x40 + dbeta
+    _s1 = -_vc1 + _x42 + dphi
+    _x43 = _vc0 - dbeta
+    _x44 = _vc1 - _x42
+    _x46 = _dvc0 + _x43*g_r1 + _x44*_x45
+    _x47 = _vc1 - dphi
+    _x48 = _x12*(_x12*(_dvc1 + _x47*g_r2) - _x28*_x44 - _x36*(_vc0 - _x40))
+    _phi0 = _x46
+    _phi1 = _x46
+    _phi2 = _x48
+    _phi3 = _x48
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x23**2 + _x25**2) + g_d3*numpy.sqrt(_x27**2 + _x28**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x39**2 + _x41**2) + g_d3*numpy.sqrt(_x43**2 + _x47**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x11*_x14*_x33*dphi**2 - dist1
-    _r1 = _tau1 + 2*_x30*_x33*dbeta - dist2
+    _r0 = _tau0 - _x12*_x27*_x49*dphi**2 - dist1
+    _r1 = _tau1 + 2*_x45*_x49*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -4351,7 +4944,7 @@ def rhs_smc__line(y, d, g, pc, pp):
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
-    _out[..., 8] = g_C
+    _out[..., 8] = _vc1
     _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
     _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
     _out[..., 11] = _tau0
@@ -4359,8 +4952,8 @@ def rhs_smc__line(y, d, g, pc, pp):
     _out[..., 13] = _ldl_x0
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = -2/5*numpy.sqrt(5)*_x3
+    _out[..., 16] = _vc1
+    _out[..., 17] = -2/5*numpy.sqrt(5)*_x23
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -4371,67 +4964,85 @@ def rhs_smc__line_1(y, d, g, pc, pp):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
-    _x0 = 1/R_c
-    _x1 = math.sin(psi)
-    _x2 = math.cos(psi)
-    _x3 = (1/2)*_x1 - _x2
-    _x4 = 5*(g_eps*g_eps)
-    _x5 = 2*_x2
-    _x6 = _x1 - _x5
-    _x7 = 1/(_x4 + (_x6*_x6))
-    _x9 = 2*_x1
-    _x10 = _x2 + _x9
-    _x11 = math.cos(beta)
-    _x12 = _x11*g_C
-    _x13 = R_c*_x10*_x12
-    _x14 = math.sin(beta)
-    _x15 = _x14*dbeta
-    _x16 = _x1*dbeta
-    _x17 = _x11*dphi
-    _x18 = _x17*_x2
-    _x19 = (_x6*_x6)
-    _x20 = 1/(_x19 + _x4)
-    _x22 = _x14*dphi
-    _x23 = beta - xc0
-    _x24 = _x23*g_r1
-    _x25 = phi - xc1
-    _x26 = _x25*g_r2
-    _x27 = dphi - g_C
-    _x29 = -_x26 + g_C
-    _x30 = _x11*_x22
-    _x33 = I_p + (R_p*R_p)*m_p
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = (_x5*_x5)
+    _x7 = 5*(g_eps*g_eps)
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = math.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = 1/R_c
+    _x23 = (1/2)*_x2 - _x3
+    _x24 = 1/_x8
+    _x27 = math.sin(beta)
+    _x28 = _x27*dbeta
+    _x29 = _x24*_x5
+    _x30 = _x2*dbeta
+    _x31 = _x12*dphi
+    _x32 = _x3*_x31
+    _x33 = (_x5*_x5)
+    _x34 = 1/(_x33 + _x7)
+    _x36 = _x27*dphi
+    _x39 = beta - xc0
+    _x40 = _x39*g_r1
+    _x41 = phi - xc1
+    _x42 = _x41*g_r2
+    _x45 = _x12*_x36
+    _x49 = I_p + (R_p*R_p)*m_p
     f = x - 1/2*y - 3
-    _s1 = _x26 + _x27
-    _dq0 = R_p*(_x1*_x17 + _x2*dbeta)
-    _dq1 = R_p*(_x16 - _x18)
-    _dq4 = _x22
-    _m00 = _x33
-    _m11 = (_x11*_x11)*_x33
-    _x8 = f*g_k
-    _x21 = _x0*_x10*(_x13 + 2*_x8)
-    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
-    _dvc0 = -_x10*_x15*_x6*_x7*g_C - _x20*_x22*(_x12*_x19 + 2*_x19*_x20*_x21 - _x21) + _x6*_x7*g_k*(-_x16 + _x17*_x9 + _x18 + _x5*dbeta)
-    _s0 = -_vc0 + _x24 + dbeta
-    _x28 = _vc0 - dbeta
-    _x31 = _dvc0 + _x28*g_r1 + _x29*_x30
-    _x32 = -_x11*(_x11*_x27*g_r2 + _x15*_x29 + _x22*(_vc0 - _x24))
-    _phi0 = _x31
-    _phi1 = _x31
-    _phi2 = _x32
-    _phi3 = _x32
+    _dq0 = R_p*(_x2*_x31 + _x3*dbeta)
+    _dq1 = R_p*(_x30 - _x32)
+    _dq4 = _x36
+    _m00 = _x49
+    _m11 = (_x12*_x12)*_x49
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*(_x15*_x15)*_x6/(_x8*_x8)
+    _x17 = _x16 + (g_C*g_C)
+    _x18 = R_c*math.sqrt(_x17)
+    _x19 = max(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/max(_x18, _x20, g_vmax) - 1
+    _x25 = 4*_x22*_x23*_x24*((1/2)*_x14 + _x9)
+    _x26 = _x21*g_C
+    _x35 = _x11*_x15*_x22
+    _x37 = _x11*_x28*_x29*g_C - _x29*g_k*(_x10*_x31 - _x30 + _x32 + _x4*dbeta) + _x34*_x36*(_x13*_x33 + 2*_x33*_x34*_x35 - _x35)
+    _x38 = _x0*(0.0 if _x19 == 0 else math.copysign(1, _x19))/max(_x17, _x20, _x1*(g_vmax*g_vmax))
+    _vc0 = -_x21*_x25
+    _vc1 = -_x26
+    _dvc0 = _x21*(-_x16*_x37*_x38 + _x37)
+    _dvc1 = -_x25*_x26*_x37*_x38
+    _s0 = -_vc0 + _x40 + dbeta
+    _s1 = -_vc1 + _x42 + dphi
+    _x43 = _vc0 - dbeta
+    _x44 = _vc1 - _x42
+    _x46 = _dvc0 + _x43*g_r1 + _x44*_x45
+    _x47 = _vc1 - dphi
+    _x48 = _x12*(_x12*(_dvc1 + _x47*g_r2) - _x28*_x44 - _x36*(_vc0 - _x40))
+    _phi0 = _x46
+    _phi1 = _x46
+    _phi2 = _x48
+    _phi3 = _x48
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x23*_x23) + (_x25*_x25)) + g_d3*math.sqrt((_x27*_x27) + (_x28*_x28))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x39*_x39) + (_x41*_x41)) + g_d3*math.sqrt((_x43*_x43) + (_x47*_x47))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x11*_x14*_x33*(dphi*dphi) - dist1
-    _r1 = _tau1 + 2*_x30*_x33*dbeta - dist2
+    _r0 = _tau0 - _x12*_x27*_x49*(dphi*dphi) - dist1
+    _r1 = _tau1 + 2*_x45*_x49*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3, _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2/5*math.sqrt(5)*_x23, _s0, _s1)
 
 
 def smc_implicit__line(y, d, g, pc, pp, h):
@@ -4445,8 +5056,8 @@ def smc_implicit__line(y, d, g, pc, pp, h):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4458,7 +5069,7 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 130
+    # Total ops: 170
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4491,61 +5102,80 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(psi)
-    _x3 = 5*g_eps**2
-    _x4 = 2*_x2
-    _x5 = _x1 - _x4
-    _x6 = (_x3 + _x5**2)**(-1.0)
-    _x8 = 2*_x1
-    _x9 = _x2 + _x8
-    _x10 = numpy.cos(beta)
-    _x11 = _x10*g_C
-    _x12 = R_c*_x11*_x9
-    _x13 = numpy.sin(beta)
-    _x14 = _x10*dphi
-    _x15 = _x5**2
-    _x16 = (_x15 + _x3)**(-1.0)
-    _x18 = _x13*dphi
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x25 = _x13*(-_x22 + g_C)
-    _x28 = I_p + R_p**2*m_p
-    _x29 = _x28/h_step
-    _x30 = _x13*_x28
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = _x5**2
+    _x7 = 5*g_eps**2
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = numpy.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = R_c**(-1.0)
+    _x23 = _x8**(-1.0)
+    _x26 = numpy.sin(beta)
+    _x27 = _x23*_x5
+    _x28 = _x12*dphi
+    _x29 = _x5**2
+    _x30 = (_x29 + _x7)**(-1.0)
+    _x32 = _x26*dphi
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x44 = I_p + R_p**2*m_p
+    _x45 = _x44/h_step
+    _x46 = _x26*_x44
     f = x - 1/2*y - 3
-    _s1 = _x22 + _x23
-    _A0 = _x29
-    _A3 = _x10**2*_x29
-    _x7 = f*g_k
-    _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
-    _dvc0 = -_x13*_x5*_x6*_x9*dbeta*g_C - _x16*_x18*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
-    _s0 = -_vc0 + _x20 + dbeta
-    _x24 = _vc0 - dbeta
-    _x26 = _dvc0 + _x14*_x25 + _x24*g_r1
-    _x27 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
-    _phi0 = _x26
-    _phi1 = _x26
-    _phi2 = _x27
-    _phi3 = _x27
+    _A0 = _x45
+    _A3 = _x12**2*_x45
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*_x15**2*_x6/_x8**2
+    _x17 = _x16 + g_C**2
+    _x18 = R_c*numpy.sqrt(_x17)
+    _x19 = numpy.maximum(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/numpy.maximum(_x18, numpy.maximum(_x20, g_vmax)) - 1
+    _x24 = 4*_x22*_x23*((1/2)*_x14 + _x9)*((1/2)*_x2 - _x3)
+    _x25 = _x21*g_C
+    _x31 = _x11*_x15*_x22
+    _x33 = _x11*_x26*_x27*dbeta*g_C - _x27*g_k*(_x10*_x28 - _x2*dbeta + _x28*_x3 + _x4*dbeta) + _x30*_x32*(_x13*_x29 + 2*_x29*_x30*_x31 - _x31)
+    _x34 = _x0*numpy.sign(_x19)/numpy.maximum(_x17, numpy.maximum(_x20, _x1*g_vmax**2))
+    _vc0 = -_x21*_x24
+    _vc1 = -_x25
+    _dvc0 = _x21*(-_x16*_x33*_x34 + _x33)
+    _dvc1 = -_x24*_x25*_x33*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
+    _x39 = _vc0 - dbeta
+    _x40 = _x26*(_vc1 - _x38)
+    _x41 = _dvc0 + _x28*_x40 + _x39*g_r1
+    _x42 = _vc1 - dphi
+    _x43 = _x12*(_x12*(_dvc1 + _x42*g_r2) - _x32*(_vc0 - _x36) - _x40*dbeta)
+    _phi0 = _x41
+    _phi1 = _x41
+    _phi2 = _x43
+    _phi3 = _x43
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x24**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x35**2 + _x37**2) + g_d3*numpy.sqrt(_x39**2 + _x42**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x10*_x30*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x14*_x30*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x12*_x46*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x28*_x46*dbeta - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -4555,56 +5185,74 @@ def smc_implicit__line_1(y, d, g, pc, pp, h):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
-    _x0 = 1/R_c
-    _x1 = math.sin(psi)
-    _x2 = math.cos(psi)
-    _x3 = 5*(g_eps*g_eps)
-    _x4 = 2*_x2
-    _x5 = _x1 - _x4
-    _x6 = 1/(_x3 + (_x5*_x5))
-    _x8 = 2*_x1
-    _x9 = _x2 + _x8
-    _x10 = math.cos(beta)
-    _x11 = _x10*g_C
-    _x12 = R_c*_x11*_x9
-    _x13 = math.sin(beta)
-    _x14 = _x10*dphi
-    _x15 = (_x5*_x5)
-    _x16 = 1/(_x15 + _x3)
-    _x18 = _x13*dphi
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x25 = _x13*(-_x22 + g_C)
-    _x28 = I_p + (R_p*R_p)*m_p
-    _x29 = _x28/h_step
-    _x30 = _x13*_x28
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = (_x5*_x5)
+    _x7 = 5*(g_eps*g_eps)
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = math.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = 1/R_c
+    _x23 = 1/_x8
+    _x26 = math.sin(beta)
+    _x27 = _x23*_x5
+    _x28 = _x12*dphi
+    _x29 = (_x5*_x5)
+    _x30 = 1/(_x29 + _x7)
+    _x32 = _x26*dphi
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x44 = I_p + (R_p*R_p)*m_p
+    _x45 = _x44/h_step
+    _x46 = _x26*_x44
     f = x - 1/2*y - 3
-    _s1 = _x22 + _x23
-    _A0 = _x29
-    _A3 = (_x10*_x10)*_x29
-    _x7 = f*g_k
-    _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
-    _dvc0 = -_x13*_x5*_x6*_x9*dbeta*g_C - _x16*_x18*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
-    _s0 = -_vc0 + _x20 + dbeta
-    _x24 = _vc0 - dbeta
-    _x26 = _dvc0 + _x14*_x25 + _x24*g_r1
-    _x27 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
-    _phi0 = _x26
-    _phi1 = _x26
-    _phi2 = _x27
-    _phi3 = _x27
+    _A0 = _x45
+    _A3 = (_x12*_x12)*_x45
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*(_x15*_x15)*_x6/(_x8*_x8)
+    _x17 = _x16 + (g_C*g_C)
+    _x18 = R_c*math.sqrt(_x17)
+    _x19 = max(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/max(_x18, _x20, g_vmax) - 1
+    _x24 = 4*_x22*_x23*((1/2)*_x14 + _x9)*((1/2)*_x2 - _x3)
+    _x25 = _x21*g_C
+    _x31 = _x11*_x15*_x22
+    _x33 = _x11*_x26*_x27*dbeta*g_C - _x27*g_k*(_x10*_x28 - _x2*dbeta + _x28*_x3 + _x4*dbeta) + _x30*_x32*(_x13*_x29 + 2*_x29*_x30*_x31 - _x31)
+    _x34 = _x0*(0.0 if _x19 == 0 else math.copysign(1, _x19))/max(_x17, _x20, _x1*(g_vmax*g_vmax))
+    _vc0 = -_x21*_x24
+    _vc1 = -_x25
+    _dvc0 = _x21*(-_x16*_x33*_x34 + _x33)
+    _dvc1 = -_x24*_x25*_x33*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
+    _x39 = _vc0 - dbeta
+    _x40 = _x26*(_vc1 - _x38)
+    _x41 = _dvc0 + _x28*_x40 + _x39*g_r1
+    _x42 = _vc1 - dphi
+    _x43 = _x12*(_x12*(_dvc1 + _x42*g_r2) - _x32*(_vc0 - _x36) - _x40*dbeta)
+    _phi0 = _x41
+    _phi1 = _x41
+    _phi2 = _x43
+    _phi3 = _x43
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x24*_x24))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x10*_x30*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x14*_x30*dbeta - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x35*_x35) + (_x37*_x37)) + g_d3*math.sqrt((_x39*_x39) + (_x42*_x42))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x12*_x46*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x28*_x46*dbeta - dist2, _eta0)
 
 
 def smc_advance__line(y, d, g, pc, pp, h, sz):
@@ -4618,8 +5266,8 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4633,7 +5281,7 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 151
+    # Total ops: 191
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4666,6 +5314,7 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -4673,67 +5322,85 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     sp2 = _in_sz[..., 1]
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(psi)
-    _x3 = 5*g_eps**2
-    _x4 = 2*_x2
-    _x5 = _x1 - _x4
-    _x6 = (_x3 + _x5**2)**(-1.0)
-    _x8 = 2*_x1
-    _x9 = _x2 + _x8
-    _x10 = numpy.cos(beta)
-    _x11 = _x10*g_C
-    _x12 = R_c*_x11*_x9
-    _x13 = numpy.sin(beta)
-    _x14 = _x10*dphi
-    _x15 = _x5**2
-    _x16 = (_x15 + _x3)**(-1.0)
-    _x18 = _x13*dphi
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x25 = _x13*(-_x22 + g_C)
-    _x32 = g_gamma*h_step
-    _x33 = _x32*sp1
-    _x34 = _x32*sp2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = _x5**2
+    _x7 = 5*g_eps**2
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = numpy.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = R_c**(-1.0)
+    _x23 = _x8**(-1.0)
+    _x26 = numpy.sin(beta)
+    _x27 = _x23*_x5
+    _x28 = _x12*dphi
+    _x29 = _x5**2
+    _x30 = (_x29 + _x7)**(-1.0)
+    _x32 = _x26*dphi
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x48 = g_gamma*h_step
+    _x49 = _x48*sp1
+    _x50 = _x48*sp2
     f = x - 1/2*y - 3
-    _s1 = _x22 + _x23
-    _vn1 = -_s1 + dphi + sp2
-    _x7 = f*g_k
-    _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _x30 = _vn1*h_step
-    _x31 = R_p*_x10*_x30
-    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
-    _dvc0 = -_x13*_x5*_x6*_x9*dbeta*g_C - _x16*_x18*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
-    _s0 = -_vc0 + _x20 + dbeta
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*_x15**2*_x6/_x8**2
+    _x17 = _x16 + g_C**2
+    _x18 = R_c*numpy.sqrt(_x17)
+    _x19 = numpy.maximum(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/numpy.maximum(_x18, numpy.maximum(_x20, g_vmax)) - 1
+    _x24 = 4*_x22*_x23*((1/2)*_x14 + _x9)*((1/2)*_x2 - _x3)
+    _x25 = _x21*g_C
+    _x31 = _x11*_x15*_x22
+    _x33 = _x11*_x26*_x27*dbeta*g_C - _x27*g_k*(_x10*_x28 - _x2*dbeta + _x28*_x3 + _x4*dbeta) + _x30*_x32*(_x13*_x29 + 2*_x29*_x30*_x31 - _x31)
+    _x34 = _x0*numpy.sign(_x19)/numpy.maximum(_x17, numpy.maximum(_x20, _x1*g_vmax**2))
+    _vc0 = -_x21*_x24
+    _vc1 = -_x25
+    _dvc0 = _x21*(-_x16*_x33*_x34 + _x33)
+    _dvc1 = -_x24*_x25*_x33*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x24 = _vc0 - dbeta
-    _x26 = _dvc0 + _x14*_x25 + _x24*g_r1
-    _x27 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
-    _x28 = _vn0*h_step
-    _x29 = R_p*_x28
-    _phi0 = _x26
-    _phi1 = _x26
-    _phi2 = _x27
-    _phi3 = _x27
+    _vn1 = -_s1 + dphi + sp2
+    _x39 = _vc0 - dbeta
+    _x40 = _x26*(_vc1 - _x38)
+    _x41 = _dvc0 + _x28*_x40 + _x39*g_r1
+    _x42 = _vc1 - dphi
+    _x43 = _x12*(_x12*(_dvc1 + _x42*g_r2) - _x32*(_vc0 - _x36) - _x40*dbeta)
+    _x44 = _vn0*h_step
+    _x45 = R_p*_x44
+    _x46 = _vn1*h_step
+    _x47 = R_p*_x12*_x46
+    _phi0 = _x41
+    _phi1 = _x41
+    _phi2 = _x43
+    _phi3 = _x43
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x24**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x35**2 + _x37**2) + g_d3*numpy.sqrt(_x39**2 + _x42**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x1*_x31 + _x2*_x29 + x
-    _out[..., 1] = _x1*_x29 - _x2*_x31 + y
-    _out[..., 2] = _x28 + beta
-    _out[..., 3] = _x30 + phi
-    _out[..., 4] = _x13*_x30 + psi
+    _out[..., 0] = _x2*_x47 + _x3*_x45 + x
+    _out[..., 1] = _x2*_x45 - _x3*_x47 + y
+    _out[..., 2] = _x44 + beta
+    _out[..., 3] = _x46 + phi
+    _out[..., 4] = _x26*_x46 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
-    _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x33 - _phi2*_x34 + xc2
-    _out[..., 10] = -_phi1*_x33 - _phi3*_x34 + xc3
+    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 9] = -_phi0*_x49 - _phi2*_x50 + xc2
+    _out[..., 10] = -_phi1*_x49 - _phi3*_x50 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -4743,61 +5410,79 @@ def smc_advance__line_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__line`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
-    _x0 = 1/R_c
-    _x1 = math.sin(psi)
-    _x2 = math.cos(psi)
-    _x3 = 5*(g_eps*g_eps)
-    _x4 = 2*_x2
-    _x5 = _x1 - _x4
-    _x6 = 1/(_x3 + (_x5*_x5))
-    _x8 = 2*_x1
-    _x9 = _x2 + _x8
-    _x10 = math.cos(beta)
-    _x11 = _x10*g_C
-    _x12 = R_c*_x11*_x9
-    _x13 = math.sin(beta)
-    _x14 = _x10*dphi
-    _x15 = (_x5*_x5)
-    _x16 = 1/(_x15 + _x3)
-    _x18 = _x13*dphi
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x25 = _x13*(-_x22 + g_C)
-    _x32 = g_gamma*h_step
-    _x33 = _x32*sp1
-    _x34 = _x32*sp2
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = (_x5*_x5)
+    _x7 = 5*(g_eps*g_eps)
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = math.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = 1/R_c
+    _x23 = 1/_x8
+    _x26 = math.sin(beta)
+    _x27 = _x23*_x5
+    _x28 = _x12*dphi
+    _x29 = (_x5*_x5)
+    _x30 = 1/(_x29 + _x7)
+    _x32 = _x26*dphi
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x48 = g_gamma*h_step
+    _x49 = _x48*sp1
+    _x50 = _x48*sp2
     f = x - 1/2*y - 3
-    _s1 = _x22 + _x23
-    _vn1 = -_s1 + dphi + sp2
-    _x7 = f*g_k
-    _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _x30 = _vn1*h_step
-    _x31 = R_p*_x10*_x30
-    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
-    _dvc0 = -_x13*_x5*_x6*_x9*dbeta*g_C - _x16*_x18*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
-    _s0 = -_vc0 + _x20 + dbeta
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*(_x15*_x15)*_x6/(_x8*_x8)
+    _x17 = _x16 + (g_C*g_C)
+    _x18 = R_c*math.sqrt(_x17)
+    _x19 = max(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/max(_x18, _x20, g_vmax) - 1
+    _x24 = 4*_x22*_x23*((1/2)*_x14 + _x9)*((1/2)*_x2 - _x3)
+    _x25 = _x21*g_C
+    _x31 = _x11*_x15*_x22
+    _x33 = _x11*_x26*_x27*dbeta*g_C - _x27*g_k*(_x10*_x28 - _x2*dbeta + _x28*_x3 + _x4*dbeta) + _x30*_x32*(_x13*_x29 + 2*_x29*_x30*_x31 - _x31)
+    _x34 = _x0*(0.0 if _x19 == 0 else math.copysign(1, _x19))/max(_x17, _x20, _x1*(g_vmax*g_vmax))
+    _vc0 = -_x21*_x24
+    _vc1 = -_x25
+    _dvc0 = _x21*(-_x16*_x33*_x34 + _x33)
+    _dvc1 = -_x24*_x25*_x33*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x24 = _vc0 - dbeta
-    _x26 = _dvc0 + _x14*_x25 + _x24*g_r1
-    _x27 = -_x10*(_x10*_x23*g_r2 + _x18*(_vc0 - _x20) + _x25*dbeta)
-    _x28 = _vn0*h_step
-    _x29 = R_p*_x28
-    _phi0 = _x26
-    _phi1 = _x26
-    _phi2 = _x27
-    _phi3 = _x27
+    _vn1 = -_s1 + dphi + sp2
+    _x39 = _vc0 - dbeta
+    _x40 = _x26*(_vc1 - _x38)
+    _x41 = _dvc0 + _x28*_x40 + _x39*g_r1
+    _x42 = _vc1 - dphi
+    _x43 = _x12*(_x12*(_dvc1 + _x42*g_r2) - _x32*(_vc0 - _x36) - _x40*dbeta)
+    _x44 = _vn0*h_step
+    _x45 = R_p*_x44
+    _x46 = _vn1*h_step
+    _x47 = R_p*_x12*_x46
+    _phi0 = _x41
+    _phi1 = _x41
+    _phi2 = _x43
+    _phi3 = _x43
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x24*_x24))
-    return (_x1*_x31 + _x2*_x29 + x, _x1*_x29 - _x2*_x31 + y, _x28 + beta, _x30 + phi, _x13*_x30 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x33 - _phi2*_x34 + xc2, -_phi1*_x33 - _phi3*_x34 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x35*_x35) + (_x37*_x37)) + g_d3*math.sqrt((_x39*_x39) + (_x42*_x42))
+    return (_x2*_x47 + _x3*_x45 + x, _x2*_x45 - _x3*_x47 + y, _x44 + beta, _x46 + phi, _x26*_x46 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x49 - _phi2*_x50 + xc2, -_phi1*_x49 - _phi3*_x50 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__parabola(y, g, pc, pp):
@@ -4809,8 +5494,8 @@ def rhs_kinematic__parabola(y, g, pc, pp):
     ----------
     y : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; state
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4820,7 +5505,7 @@ def rhs_kinematic__parabola(y, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 49
+    # Total ops: 74
     _in_y = numpy.asarray(y, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
     _in_pc = numpy.asarray(pc, dtype=float)
@@ -4835,31 +5520,41 @@ def rhs_kinematic__parabola(y, g, pc, pp):
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     _x0 = numpy.cos(psi)
     _x2 = numpy.sin(psi)
-    _x4 = g_C*numpy.cos(beta)
+    _x5 = numpy.cos(beta)
+    _x10 = numpy.sign(g_vmax)
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _dq4 = g_C*numpy.sin(beta)
     _x1 = _x0*fx
     _x3 = _x1 - 1/2*_x2
-    _x5 = fx**2
-    _vc0 = -4*_x3*((1/2)*R_c*_x4*(_x0 + 2*_x2*fx) + f*g_k)/(R_c*(g_eps**2*(4*_x5 + 1) + (2*_x1 - _x2)**2))
-    _dq0 = R_p*(_vc0*_x0 + _x2*_x4)
-    _dq1 = R_p*(_vc0*_x2 - _x0*_x4)
+    _x4 = f*g_k
+    _x6 = R_c*_x5*g_C*(_x0 + 2*_x2*fx)
+    _x7 = fx**2
+    _x8 = (2*_x1 - _x2)**2
+    _x9 = _x8 + g_eps**2*(4*_x7 + 1)
+    _x11 = R_c*numpy.sqrt(g_C**2 + _x8*(2*_x4 + _x6)**2/(R_c**2*_x9**2))
+    _x12 = _x10*numpy.maximum(0, _x11 - g_vmax)/numpy.maximum(_x11, numpy.maximum(g_vmax, 1 - _x10)) - 1
+    _vc0 = 4*_x12*_x3*(_x4 + (1/2)*_x6)/(R_c*_x9)
+    _vc1 = -_x12*g_C
+    _dq4 = _vc1*numpy.sin(beta)
+    _x13 = _vc1*_x5
+    _dq0 = R_p*(_vc0*_x0 + _x13*_x2)
+    _dq1 = R_p*(_vc0*_x2 - _x0*_x13)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = _vc0
-    _out[..., 3] = g_C
+    _out[..., 3] = _vc1
     _out[..., 4] = _dq4
     _out[..., 5] = numpy.nan
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
-    _out[..., 10] = g_C
-    _out[..., 11] = _x3/numpy.sqrt(_x5 + 1/4)
+    _out[..., 10] = _vc1
+    _out[..., 11] = _x3/numpy.sqrt(_x7 + 1/4)
     return _out
 
 
@@ -4867,22 +5562,31 @@ def rhs_kinematic__parabola_1(y, g, pc, pp):
     """Scalar form of :func:`rhs_kinematic__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, _, psi = _in_y
-    g_C, g_k, g_eps = g
+    g_C, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     _x0 = math.cos(psi)
     _x2 = math.sin(psi)
-    _x4 = g_C*math.cos(beta)
+    _x5 = math.cos(beta)
+    _x10 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _dq4 = g_C*math.sin(beta)
     _x1 = _x0*fx
     _x3 = _x1 - 1/2*_x2
-    _x5 = (fx*fx)
-    _vc0 = -4*_x3*((1/2)*R_c*_x4*(_x0 + 2*_x2*fx) + f*g_k)/(R_c*((g_eps*g_eps)*(4*_x5 + 1) + (2*_x1 - _x2)**2))
-    _dq0 = R_p*(_vc0*_x0 + _x2*_x4)
-    _dq1 = R_p*(_vc0*_x2 - _x0*_x4)
-    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x3/math.sqrt(_x5 + 1/4))
+    _x4 = f*g_k
+    _x6 = R_c*_x5*g_C*(_x0 + 2*_x2*fx)
+    _x7 = (fx*fx)
+    _x8 = (2*_x1 - _x2)**2
+    _x9 = _x8 + (g_eps*g_eps)*(4*_x7 + 1)
+    _x11 = R_c*math.sqrt((g_C*g_C) + _x8*(2*_x4 + _x6)**2/((R_c*R_c)*(_x9*_x9)))
+    _x12 = _x10*max(0, _x11 - g_vmax)/max(_x11, g_vmax, 1 - _x10) - 1
+    _vc0 = 4*_x12*_x3*(_x4 + (1/2)*_x6)/(R_c*_x9)
+    _vc1 = -_x12*g_C
+    _dq4 = _vc1*math.sin(beta)
+    _x13 = _vc1*_x5
+    _dq0 = R_p*(_vc0*_x0 + _x13*_x2)
+    _dq1 = R_p*(_vc0*_x2 - _x0*_x13)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, _x3/math.sqrt(_x7 + 1/4))
 
 
 def rhs_pd__parabola(y, d, g, pc, pp, dP):
@@ -4896,8 +5600,8 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4909,7 +5613,7 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 135
+    # Total ops: 182
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4936,6 +5640,7 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -4944,51 +5649,75 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     I_p = _in_pp[..., 2]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.cos(psi)
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**2
+    _x2 = _x1**(-1.0)
     _x3 = numpy.sin(psi)
-    _x8 = numpy.cos(beta)
-    _x9 = _x8*g_C
-    _x11 = g_eps**2
-    _x16 = numpy.sin(beta)
-    _x17 = _x3*dbeta
-    _x18 = _x8*dphi
-    _x19 = _x1*_x18
-    _x20 = _x1*dbeta + _x18*_x3
-    _x24 = _x16*dphi
-    _x25 = I_c + R_c**2*m_c
-    _x28 = I_p + R_p**2*m_p
+    _x4 = numpy.cos(psi)
+    _x11 = numpy.cos(beta)
+    _x12 = _x11*g_C
+    _x15 = g_eps**2
+    _x23 = 1 - _x0
+    _x28 = R_c**(-1.0)
+    _x33 = _x11*dphi
+    _x34 = _x3*_x33 + _x4*dbeta
+    _x35 = 4*R_c*_x34
+    _x37 = numpy.sin(beta)
+    _x39 = _x3*dbeta
+    _x40 = _x33*_x4
+    _x43 = _x37*dphi
+    _x47 = I_c + _x1*m_c
+    _x50 = I_p + R_p**2*m_p
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _u1 = -g_Kv2*(dphi - g_C)
-    _dq0 = R_p*_x20
-    _dq1 = R_p*(_x17 - _x19)
-    _dq4 = _x24
-    _m00 = _x28
-    _m11 = _x28*_x8**2
-    _x2 = _x1*fx
-    _x4 = _x2 - 1/2*_x3
-    _x5 = f*g_k
-    _x6 = 2*fx
-    _x7 = _x1 + _x3*_x6
-    _x10 = R_c*_x7*_x9
-    _x12 = fx**2
-    _x13 = 2*_x2 - _x3
-    _x14 = _x13**2
-    _x15 = (_x11*(4*_x12 + 1) + _x14)**(-1.0)
-    _x21 = _x0*(_x10 + 2*_x5)
-    _x22 = _x21*_x7
-    _x23 = 2*_x15
-    _x27 = _x8*(_u1*_x8 - 2*_x24*dbeta)
-    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
-    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
+    _dq0 = R_p*_x34
+    _dq1 = R_p*(_x39 - _x40)
+    _dq4 = _x43
+    _m00 = _x50
+    _m11 = _x11**2*_x50
+    _x5 = _x4*fx
+    _x6 = -_x3 + 2*_x5
+    _x7 = _x6**2
+    _x8 = f*g_k
+    _x9 = 2*fx
+    _x10 = _x3*_x9 + _x4
+    _x13 = R_c*_x10*_x12
+    _x14 = _x13 + 2*_x8
+    _x16 = fx**2
+    _x17 = _x15*(4*_x16 + 1) + _x7
+    _x18 = _x17**(-2.0)
+    _x19 = _x14**2*_x18*_x2*_x7
+    _x20 = _x19 + g_C**2
+    _x21 = R_c*numpy.sqrt(_x20)
+    _x22 = numpy.maximum(0, _x21 - g_vmax)
+    _x24 = _x0*_x22/numpy.maximum(_x21, numpy.maximum(_x23, g_vmax)) - 1
+    _x25 = _x17**(-1.0)
+    _x26 = _x24*_x25
+    _x27 = -1/2*_x3 + _x5
+    _x29 = 4*_x27*_x28*((1/2)*_x13 + _x8)
+    _x30 = _x24*g_C
+    _x31 = _x14*_x28
+    _x32 = _x12*_x3*_x6 - 2*_x14*_x25*_x28*_x6*(_x15*_x9 + _x4*_x6) + _x31*_x4
+    _x36 = -_x32*_x35
+    _x38 = _x10*_x37*_x6*dbeta*g_C
+    _x41 = _x6*g_k*(_x34*_x9 - _x39 + _x40)
+    _x42 = _x10*_x31
+    _x44 = _x43*(_x12*_x7 + 2*_x25*_x42*_x7 - _x42)
+    _x45 = _x0*numpy.sign(_x22)/numpy.maximum(_x20, numpy.maximum(_x23, _x2*g_vmax**2))
+    _x46 = -_x38 + _x41 + _x44
+    _vc0 = _x26*_x29
+    _vc1 = -_x30
+    _dvc0 = _x26*(_x19*_x45*(_x36 + _x38 - _x41 - _x44) - _x36 + _x46)
+    _dvc1 = -_x18*_x29*_x30*_x45*(-_x32*_x35 - _x46)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x25*_x27
-    _r1 = _x27*dP1 + _x27*dP2 - dist2 + xc1
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _x48 = _u0 + _x11*_x37*dphi**2
+    _x49 = _x11*(_u1*_x11 - 2*_x43*dbeta)
+    _tc0 = _x47*_x48
+    _tc1 = _x47*_x49
+    _r0 = _x48*dP1 + _x48*dP2 - dist1 + xc0
+    _r1 = _x49*dP1 + _x49*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x26 = _u0 + _x16*_x8*dphi**2
-    _tc0 = _x25*_x26
-    _r0 = _x26*dP1 + _x26*dP2 - dist1 + xc0
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -5005,8 +5734,8 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     _out[..., 11] = _ldl_x0
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
-    _out[..., 14] = g_C
-    _out[..., 15] = _x4/numpy.sqrt(_x12 + 1/4)
+    _out[..., 14] = _vc1
+    _out[..., 15] = _x27/numpy.sqrt(_x16 + 1/4)
     return _out
 
 
@@ -5015,57 +5744,81 @@ def rhs_pd__parabola_1(y, d, g, pc, pp, dP):
     _in_y = y
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
-    _x0 = 1/R_c
-    _x1 = math.cos(psi)
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = (R_c*R_c)
+    _x2 = 1/_x1
     _x3 = math.sin(psi)
-    _x8 = math.cos(beta)
-    _x9 = _x8*g_C
-    _x11 = (g_eps*g_eps)
-    _x16 = math.sin(beta)
-    _x17 = _x3*dbeta
-    _x18 = _x8*dphi
-    _x19 = _x1*_x18
-    _x20 = _x1*dbeta + _x18*_x3
-    _x24 = _x16*dphi
-    _x25 = I_c + (R_c*R_c)*m_c
-    _x28 = I_p + (R_p*R_p)*m_p
+    _x4 = math.cos(psi)
+    _x11 = math.cos(beta)
+    _x12 = _x11*g_C
+    _x15 = (g_eps*g_eps)
+    _x23 = 1 - _x0
+    _x28 = 1/R_c
+    _x33 = _x11*dphi
+    _x34 = _x3*_x33 + _x4*dbeta
+    _x35 = 4*R_c*_x34
+    _x37 = math.sin(beta)
+    _x39 = _x3*dbeta
+    _x40 = _x33*_x4
+    _x43 = _x37*dphi
+    _x47 = I_c + _x1*m_c
+    _x50 = I_p + (R_p*R_p)*m_p
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _u1 = -g_Kv2*(dphi - g_C)
-    _dq0 = R_p*_x20
-    _dq1 = R_p*(_x17 - _x19)
-    _dq4 = _x24
-    _m00 = _x28
-    _m11 = _x28*(_x8*_x8)
-    _x2 = _x1*fx
-    _x4 = _x2 - 1/2*_x3
-    _x5 = f*g_k
-    _x6 = 2*fx
-    _x7 = _x1 + _x3*_x6
-    _x10 = R_c*_x7*_x9
-    _x12 = (fx*fx)
-    _x13 = 2*_x2 - _x3
-    _x14 = (_x13*_x13)
-    _x15 = 1/(_x11*(4*_x12 + 1) + _x14)
-    _x21 = _x0*(_x10 + 2*_x5)
-    _x22 = _x21*_x7
-    _x23 = 2*_x15
-    _x27 = _x8*(_u1*_x8 - 2*_x24*dbeta)
-    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
-    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
+    _dq0 = R_p*_x34
+    _dq1 = R_p*(_x39 - _x40)
+    _dq4 = _x43
+    _m00 = _x50
+    _m11 = (_x11*_x11)*_x50
+    _x5 = _x4*fx
+    _x6 = -_x3 + 2*_x5
+    _x7 = (_x6*_x6)
+    _x8 = f*g_k
+    _x9 = 2*fx
+    _x10 = _x3*_x9 + _x4
+    _x13 = R_c*_x10*_x12
+    _x14 = _x13 + 2*_x8
+    _x16 = (fx*fx)
+    _x17 = _x15*(4*_x16 + 1) + _x7
+    _x18 = _x17**(-2)
+    _x19 = (_x14*_x14)*_x18*_x2*_x7
+    _x20 = _x19 + (g_C*g_C)
+    _x21 = R_c*math.sqrt(_x20)
+    _x22 = max(0, _x21 - g_vmax)
+    _x24 = _x0*_x22/max(_x21, _x23, g_vmax) - 1
+    _x25 = 1/_x17
+    _x26 = _x24*_x25
+    _x27 = -1/2*_x3 + _x5
+    _x29 = 4*_x27*_x28*((1/2)*_x13 + _x8)
+    _x30 = _x24*g_C
+    _x31 = _x14*_x28
+    _x32 = _x12*_x3*_x6 - 2*_x14*_x25*_x28*_x6*(_x15*_x9 + _x4*_x6) + _x31*_x4
+    _x36 = -_x32*_x35
+    _x38 = _x10*_x37*_x6*dbeta*g_C
+    _x41 = _x6*g_k*(_x34*_x9 - _x39 + _x40)
+    _x42 = _x10*_x31
+    _x44 = _x43*(_x12*_x7 + 2*_x25*_x42*_x7 - _x42)
+    _x45 = _x0*(0.0 if _x22 == 0 else math.copysign(1, _x22))/max(_x20, _x23, _x2*(g_vmax*g_vmax))
+    _x46 = -_x38 + _x41 + _x44
+    _vc0 = _x26*_x29
+    _vc1 = -_x30
+    _dvc0 = _x26*(_x19*_x45*(_x36 + _x38 - _x41 - _x44) - _x36 + _x46)
+    _dvc1 = -_x18*_x29*_x30*_x45*(-_x32*_x35 - _x46)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc1 = _x25*_x27
-    _r1 = _x27*dP1 + _x27*dP2 - dist2 + xc1
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _x48 = _u0 + _x11*_x37*(dphi*dphi)
+    _x49 = _x11*(_u1*_x11 - 2*_x43*dbeta)
+    _tc0 = _x47*_x48
+    _tc1 = _x47*_x49
+    _r0 = _x48*dP1 + _x48*dP2 - dist1 + xc0
+    _r1 = _x49*dP1 + _x49*dP2 - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    _x26 = _u0 + _x16*_x8*(dphi*dphi)
-    _tc0 = _x25*_x26
-    _r0 = _x26*dP1 + _x26*dP2 - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4))
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x27/math.sqrt(_x16 + 1/4))
 
 
 def rhs_smc__parabola(y, d, g, pc, pp):
@@ -5079,8 +5832,8 @@ def rhs_smc__parabola(y, d, g, pc, pp):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -5090,7 +5843,7 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 173
+    # Total ops: 221
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5124,68 +5877,93 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.cos(psi)
-    _x3 = numpy.sin(psi)
-    _x8 = numpy.cos(beta)
-    _x9 = _x8*g_C
-    _x11 = g_eps**2
-    _x16 = numpy.sin(beta)
-    _x17 = _x3*dbeta
-    _x18 = _x8*dphi
-    _x19 = _x1*_x18
-    _x20 = _x1*dbeta + _x18*_x3
-    _x24 = _x16*dphi
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x29 = dphi - g_C
-    _x31 = -_x28 + g_C
-    _x32 = _x24*_x8
-    _x35 = I_p + R_p**2*m_p
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = g_eps**2
+    _x22 = 1 - _x0
+    _x27 = R_c**(-1.0)
+    _x32 = _x10*dphi
+    _x33 = _x2*_x32 + _x3*dbeta
+    _x34 = 4*R_c*_x33
+    _x36 = numpy.sin(beta)
+    _x37 = _x36*dbeta
+    _x39 = _x2*dbeta
+    _x40 = _x3*_x32
+    _x43 = _x36*dphi
+    _x47 = beta - xc0
+    _x48 = _x47*g_r1
+    _x49 = phi - xc1
+    _x50 = _x49*g_r2
+    _x53 = _x10*_x43
+    _x57 = I_p + R_p**2*m_p
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _s1 = _x28 + _x29
-    _dq0 = R_p*_x20
-    _dq1 = R_p*(_x17 - _x19)
-    _dq4 = _x24
-    _m00 = _x35
-    _m11 = _x35*_x8**2
-    _x2 = _x1*fx
-    _x4 = _x2 - 1/2*_x3
-    _x5 = f*g_k
-    _x6 = 2*fx
-    _x7 = _x1 + _x3*_x6
-    _x10 = R_c*_x7*_x9
-    _x12 = fx**2
-    _x13 = 2*_x2 - _x3
-    _x14 = _x13**2
-    _x15 = (_x11*(4*_x12 + 1) + _x14)**(-1.0)
-    _x21 = _x0*(_x10 + 2*_x5)
-    _x22 = _x21*_x7
-    _x23 = 2*_x15
-    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
-    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
-    _s0 = -_vc0 + _x26 + dbeta
-    _x30 = _vc0 - dbeta
-    _x33 = _dvc0 + _x30*g_r1 + _x31*_x32
-    _x34 = -_x8*(_x16*_x31*dbeta + _x24*(_vc0 - _x26) + _x29*_x8*g_r2)
-    _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x34
-    _phi3 = _x34
+    _dq0 = R_p*_x33
+    _dq1 = R_p*(_x39 - _x40)
+    _dq4 = _x43
+    _m00 = _x57
+    _m11 = _x10**2*_x57
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = _x5**2
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = fx**2
+    _x16 = _x14*(4*_x15 + 1) + _x6
+    _x17 = _x16**(-2.0)
+    _x18 = _x1*_x13**2*_x17*_x6
+    _x19 = _x18 + g_C**2
+    _x20 = R_c*numpy.sqrt(_x19)
+    _x21 = numpy.maximum(0, _x20 - g_vmax)
+    _x23 = _x0*_x21/numpy.maximum(_x20, numpy.maximum(_x22, g_vmax)) - 1
+    _x24 = _x16**(-1.0)
+    _x25 = _x23*_x24
+    _x26 = -1/2*_x2 + _x4
+    _x28 = 4*_x26*_x27*((1/2)*_x12 + _x7)
+    _x29 = _x23*g_C
+    _x30 = _x13*_x27
+    _x31 = _x11*_x2*_x5 - 2*_x13*_x24*_x27*_x5*(_x14*_x8 + _x3*_x5) + _x3*_x30
+    _x35 = -_x31*_x34
+    _x38 = _x37*_x5*_x9*g_C
+    _x41 = _x5*g_k*(_x33*_x8 - _x39 + _x40)
+    _x42 = _x30*_x9
+    _x44 = _x43*(_x11*_x6 + 2*_x24*_x42*_x6 - _x42)
+    _x45 = _x0*numpy.sign(_x21)/numpy.maximum(_x19, numpy.maximum(_x22, _x1*g_vmax**2))
+    _x46 = -_x38 + _x41 + _x44
+    _vc0 = _x25*_x28
+    _vc1 = -_x29
+    _dvc0 = _x25*(_x18*_x45*(_x35 + _x38 - _x41 - _x44) - _x35 + _x46)
+    _dvc1 = -_x17*_x28*_x29*_x45*(-_x31*_x34 - _x46)
+    _s0 = -_vc0 + _x48 + dbeta
+    _s1 = -_vc1 + _x50 + dphi
+    _x51 = _vc0 - dbeta
+    _x52 = _vc1 - _x50
+    _x54 = _dvc0 + _x51*g_r1 + _x52*_x53
+    _x55 = _vc1 - dphi
+    _x56 = _x10*(_x10*(_dvc1 + _x55*g_r2) - _x37*_x52 - _x43*(_vc0 - _x48))
+    _phi0 = _x54
+    _phi1 = _x54
+    _phi2 = _x56
+    _phi3 = _x56
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x29**2 + _x30**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x47**2 + _x49**2) + g_d3*numpy.sqrt(_x51**2 + _x55**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x16*_x35*_x8*dphi**2 - dist1
-    _r1 = _tau1 + 2*_x32*_x35*dbeta - dist2
+    _r0 = _tau0 - _x10*_x36*_x57*dphi**2 - dist1
+    _r1 = _tau1 + 2*_x53*_x57*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -5197,7 +5975,7 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
-    _out[..., 8] = g_C
+    _out[..., 8] = _vc1
     _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
     _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
     _out[..., 11] = _tau0
@@ -5205,8 +5983,8 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _out[..., 13] = _ldl_x0
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x4/numpy.sqrt(_x12 + 1/4)
+    _out[..., 16] = _vc1
+    _out[..., 17] = _x26/numpy.sqrt(_x15 + 1/4)
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -5217,70 +5995,94 @@ def rhs_smc__parabola_1(y, d, g, pc, pp):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
-    _x0 = 1/R_c
-    _x1 = math.cos(psi)
-    _x3 = math.sin(psi)
-    _x8 = math.cos(beta)
-    _x9 = _x8*g_C
-    _x11 = (g_eps*g_eps)
-    _x16 = math.sin(beta)
-    _x17 = _x3*dbeta
-    _x18 = _x8*dphi
-    _x19 = _x1*_x18
-    _x20 = _x1*dbeta + _x18*_x3
-    _x24 = _x16*dphi
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x29 = dphi - g_C
-    _x31 = -_x28 + g_C
-    _x32 = _x24*_x8
-    _x35 = I_p + (R_p*R_p)*m_p
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = (g_eps*g_eps)
+    _x22 = 1 - _x0
+    _x27 = 1/R_c
+    _x32 = _x10*dphi
+    _x33 = _x2*_x32 + _x3*dbeta
+    _x34 = 4*R_c*_x33
+    _x36 = math.sin(beta)
+    _x37 = _x36*dbeta
+    _x39 = _x2*dbeta
+    _x40 = _x3*_x32
+    _x43 = _x36*dphi
+    _x47 = beta - xc0
+    _x48 = _x47*g_r1
+    _x49 = phi - xc1
+    _x50 = _x49*g_r2
+    _x53 = _x10*_x43
+    _x57 = I_p + (R_p*R_p)*m_p
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _s1 = _x28 + _x29
-    _dq0 = R_p*_x20
-    _dq1 = R_p*(_x17 - _x19)
-    _dq4 = _x24
-    _m00 = _x35
-    _m11 = _x35*(_x8*_x8)
-    _x2 = _x1*fx
-    _x4 = _x2 - 1/2*_x3
-    _x5 = f*g_k
-    _x6 = 2*fx
-    _x7 = _x1 + _x3*_x6
-    _x10 = R_c*_x7*_x9
-    _x12 = (fx*fx)
-    _x13 = 2*_x2 - _x3
-    _x14 = (_x13*_x13)
-    _x15 = 1/(_x11*(4*_x12 + 1) + _x14)
-    _x21 = _x0*(_x10 + 2*_x5)
-    _x22 = _x21*_x7
-    _x23 = 2*_x15
-    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
-    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
-    _s0 = -_vc0 + _x26 + dbeta
-    _x30 = _vc0 - dbeta
-    _x33 = _dvc0 + _x30*g_r1 + _x31*_x32
-    _x34 = -_x8*(_x16*_x31*dbeta + _x24*(_vc0 - _x26) + _x29*_x8*g_r2)
-    _phi0 = _x33
-    _phi1 = _x33
-    _phi2 = _x34
-    _phi3 = _x34
+    _dq0 = R_p*_x33
+    _dq1 = R_p*(_x39 - _x40)
+    _dq4 = _x43
+    _m00 = _x57
+    _m11 = (_x10*_x10)*_x57
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = (_x5*_x5)
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = (fx*fx)
+    _x16 = _x14*(4*_x15 + 1) + _x6
+    _x17 = _x16**(-2)
+    _x18 = _x1*(_x13*_x13)*_x17*_x6
+    _x19 = _x18 + (g_C*g_C)
+    _x20 = R_c*math.sqrt(_x19)
+    _x21 = max(0, _x20 - g_vmax)
+    _x23 = _x0*_x21/max(_x20, _x22, g_vmax) - 1
+    _x24 = 1/_x16
+    _x25 = _x23*_x24
+    _x26 = -1/2*_x2 + _x4
+    _x28 = 4*_x26*_x27*((1/2)*_x12 + _x7)
+    _x29 = _x23*g_C
+    _x30 = _x13*_x27
+    _x31 = _x11*_x2*_x5 - 2*_x13*_x24*_x27*_x5*(_x14*_x8 + _x3*_x5) + _x3*_x30
+    _x35 = -_x31*_x34
+    _x38 = _x37*_x5*_x9*g_C
+    _x41 = _x5*g_k*(_x33*_x8 - _x39 + _x40)
+    _x42 = _x30*_x9
+    _x44 = _x43*(_x11*_x6 + 2*_x24*_x42*_x6 - _x42)
+    _x45 = _x0*(0.0 if _x21 == 0 else math.copysign(1, _x21))/max(_x19, _x22, _x1*(g_vmax*g_vmax))
+    _x46 = -_x38 + _x41 + _x44
+    _vc0 = _x25*_x28
+    _vc1 = -_x29
+    _dvc0 = _x25*(_x18*_x45*(_x35 + _x38 - _x41 - _x44) - _x35 + _x46)
+    _dvc1 = -_x17*_x28*_x29*_x45*(-_x31*_x34 - _x46)
+    _s0 = -_vc0 + _x48 + dbeta
+    _s1 = -_vc1 + _x50 + dphi
+    _x51 = _vc0 - dbeta
+    _x52 = _vc1 - _x50
+    _x54 = _dvc0 + _x51*g_r1 + _x52*_x53
+    _x55 = _vc1 - dphi
+    _x56 = _x10*(_x10*(_dvc1 + _x55*g_r2) - _x37*_x52 - _x43*(_vc0 - _x48))
+    _phi0 = _x54
+    _phi1 = _x54
+    _phi2 = _x56
+    _phi3 = _x56
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x29*_x29) + (_x30*_x30))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x47*_x47) + (_x49*_x49)) + g_d3*math.sqrt((_x51*_x51) + (_x55*_x55))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x16*_x35*_x8*(dphi*dphi) - dist1
-    _r1 = _tau1 + 2*_x32*_x35*dbeta - dist2
+    _r0 = _tau0 - _x10*_x36*_x57*(dphi*dphi) - dist1
+    _r1 = _tau1 + 2*_x53*_x57*dbeta - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x26/math.sqrt(_x15 + 1/4), _s0, _s1)
 
 
 def smc_implicit__parabola(y, d, g, pc, pp, h):
@@ -5294,8 +6096,8 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -5307,7 +6109,7 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 150
+    # Total ops: 198
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5340,64 +6142,89 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.cos(psi)
-    _x3 = numpy.sin(psi)
-    _x7 = numpy.cos(beta)
-    _x8 = _x7*g_C
-    _x10 = g_eps**2
-    _x14 = numpy.sin(beta)
-    _x15 = _x7*dphi
-    _x16 = _x1*dbeta + _x15*_x3
-    _x20 = _x14*dphi
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x27 = -_x24 + g_C
-    _x28 = _x20*_x7
-    _x31 = I_p + R_p**2*m_p
-    _x32 = _x31/h_step
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = g_eps**2
+    _x21 = 1 - _x0
+    _x25 = R_c**(-1.0)
+    _x30 = _x10*dphi
+    _x31 = _x2*_x30 + _x3*dbeta
+    _x32 = 4*R_c*_x31
+    _x34 = numpy.sin(beta)
+    _x35 = _x34*dbeta
+    _x39 = _x34*dphi
+    _x43 = beta - xc0
+    _x44 = _x43*g_r1
+    _x45 = phi - xc1
+    _x46 = _x45*g_r2
+    _x49 = _x10*_x39
+    _x53 = I_p + R_p**2*m_p
+    _x54 = _x53/h_step
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _s1 = _x24 + _x25
-    _A0 = _x32
-    _A3 = _x32*_x7**2
-    _x2 = _x1*fx
-    _x4 = f*g_k
-    _x5 = 2*fx
-    _x6 = _x1 + _x3*_x5
-    _x9 = R_c*_x6*_x8
-    _x11 = 2*_x2 - _x3
-    _x12 = _x11**2
-    _x13 = (_x10*(4*fx**2 + 1) + _x12)**(-1.0)
-    _x17 = _x0*(2*_x4 + _x9)
-    _x18 = _x17*_x6
-    _x19 = 2*_x13
-    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
-    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x20*(_x12*_x18*_x19 + _x12*_x8 - _x18))
-    _s0 = -_vc0 + _x22 + dbeta
-    _x26 = _vc0 - dbeta
-    _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
-    _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
+    _A0 = _x54
+    _A3 = _x10**2*_x54
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = _x5**2
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = _x14*(4*fx**2 + 1) + _x6
+    _x16 = _x15**(-2.0)
+    _x17 = _x1*_x13**2*_x16*_x6
+    _x18 = _x17 + g_C**2
+    _x19 = R_c*numpy.sqrt(_x18)
+    _x20 = numpy.maximum(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/numpy.maximum(_x19, numpy.maximum(_x21, g_vmax)) - 1
+    _x23 = _x15**(-1.0)
+    _x24 = _x22*_x23
+    _x26 = 4*_x25*((1/2)*_x12 + _x7)*(-1/2*_x2 + _x4)
+    _x27 = _x22*g_C
+    _x28 = _x13*_x25
+    _x29 = _x11*_x2*_x5 - 2*_x13*_x23*_x25*_x5*(_x14*_x8 + _x3*_x5) + _x28*_x3
+    _x33 = -_x29*_x32
+    _x36 = _x35*_x5*_x9*g_C
+    _x37 = _x5*g_k*(-_x2*dbeta + _x3*_x30 + _x31*_x8)
+    _x38 = _x28*_x9
+    _x40 = _x39*(_x11*_x6 + 2*_x23*_x38*_x6 - _x38)
+    _x41 = _x0*numpy.sign(_x20)/numpy.maximum(_x18, numpy.maximum(_x21, _x1*g_vmax**2))
+    _x42 = -_x36 + _x37 + _x40
+    _vc0 = _x24*_x26
+    _vc1 = -_x27
+    _dvc0 = _x24*(_x17*_x41*(_x33 + _x36 - _x37 - _x40) - _x33 + _x42)
+    _dvc1 = -_x16*_x26*_x27*_x41*(-_x29*_x32 - _x42)
+    _s0 = -_vc0 + _x44 + dbeta
+    _s1 = -_vc1 + _x46 + dphi
+    _x47 = _vc0 - dbeta
+    _x48 = _vc1 - _x46
+    _x50 = _dvc0 + _x47*g_r1 + _x48*_x49
+    _x51 = _vc1 - dphi
+    _x52 = _x10*(_x10*(_dvc1 + _x51*g_r2) - _x35*_x48 - _x39*(_vc0 - _x44))
+    _phi0 = _x50
+    _phi1 = _x50
+    _phi2 = _x52
+    _phi3 = _x52
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x26**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x43**2 + _x45**2) + g_d3*numpy.sqrt(_x47**2 + _x51**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x14*_x31*_x7*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x28*_x31*dbeta - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x10*_x34*_x53*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + 2*_x49*_x53*dbeta - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -5407,59 +6234,83 @@ def smc_implicit__parabola_1(y, d, g, pc, pp, h):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
-    _x0 = 1/R_c
-    _x1 = math.cos(psi)
-    _x3 = math.sin(psi)
-    _x7 = math.cos(beta)
-    _x8 = _x7*g_C
-    _x10 = (g_eps*g_eps)
-    _x14 = math.sin(beta)
-    _x15 = _x7*dphi
-    _x16 = _x1*dbeta + _x15*_x3
-    _x20 = _x14*dphi
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x27 = -_x24 + g_C
-    _x28 = _x20*_x7
-    _x31 = I_p + (R_p*R_p)*m_p
-    _x32 = _x31/h_step
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = (g_eps*g_eps)
+    _x21 = 1 - _x0
+    _x25 = 1/R_c
+    _x30 = _x10*dphi
+    _x31 = _x2*_x30 + _x3*dbeta
+    _x32 = 4*R_c*_x31
+    _x34 = math.sin(beta)
+    _x35 = _x34*dbeta
+    _x39 = _x34*dphi
+    _x43 = beta - xc0
+    _x44 = _x43*g_r1
+    _x45 = phi - xc1
+    _x46 = _x45*g_r2
+    _x49 = _x10*_x39
+    _x53 = I_p + (R_p*R_p)*m_p
+    _x54 = _x53/h_step
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _s1 = _x24 + _x25
-    _A0 = _x32
-    _A3 = _x32*(_x7*_x7)
-    _x2 = _x1*fx
-    _x4 = f*g_k
-    _x5 = 2*fx
-    _x6 = _x1 + _x3*_x5
-    _x9 = R_c*_x6*_x8
-    _x11 = 2*_x2 - _x3
-    _x12 = (_x11*_x11)
-    _x13 = 1/(_x10*(4*(fx*fx) + 1) + _x12)
-    _x17 = _x0*(2*_x4 + _x9)
-    _x18 = _x17*_x6
-    _x19 = 2*_x13
-    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
-    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x20*(_x12*_x18*_x19 + _x12*_x8 - _x18))
-    _s0 = -_vc0 + _x22 + dbeta
-    _x26 = _vc0 - dbeta
-    _x29 = _dvc0 + _x26*g_r1 + _x27*_x28
-    _x30 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
-    _phi0 = _x29
-    _phi1 = _x29
-    _phi2 = _x30
-    _phi3 = _x30
+    _A0 = _x54
+    _A3 = (_x10*_x10)*_x54
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = (_x5*_x5)
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = _x14*(4*(fx*fx) + 1) + _x6
+    _x16 = _x15**(-2)
+    _x17 = _x1*(_x13*_x13)*_x16*_x6
+    _x18 = _x17 + (g_C*g_C)
+    _x19 = R_c*math.sqrt(_x18)
+    _x20 = max(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/max(_x19, _x21, g_vmax) - 1
+    _x23 = 1/_x15
+    _x24 = _x22*_x23
+    _x26 = 4*_x25*((1/2)*_x12 + _x7)*(-1/2*_x2 + _x4)
+    _x27 = _x22*g_C
+    _x28 = _x13*_x25
+    _x29 = _x11*_x2*_x5 - 2*_x13*_x23*_x25*_x5*(_x14*_x8 + _x3*_x5) + _x28*_x3
+    _x33 = -_x29*_x32
+    _x36 = _x35*_x5*_x9*g_C
+    _x37 = _x5*g_k*(-_x2*dbeta + _x3*_x30 + _x31*_x8)
+    _x38 = _x28*_x9
+    _x40 = _x39*(_x11*_x6 + 2*_x23*_x38*_x6 - _x38)
+    _x41 = _x0*(0.0 if _x20 == 0 else math.copysign(1, _x20))/max(_x18, _x21, _x1*(g_vmax*g_vmax))
+    _x42 = -_x36 + _x37 + _x40
+    _vc0 = _x24*_x26
+    _vc1 = -_x27
+    _dvc0 = _x24*(_x17*_x41*(_x33 + _x36 - _x37 - _x40) - _x33 + _x42)
+    _dvc1 = -_x16*_x26*_x27*_x41*(-_x29*_x32 - _x42)
+    _s0 = -_vc0 + _x44 + dbeta
+    _s1 = -_vc1 + _x46 + dphi
+    _x47 = _vc0 - dbeta
+    _x48 = _vc1 - _x46
+    _x50 = _dvc0 + _x47*g_r1 + _x48*_x49
+    _x51 = _vc1 - dphi
+    _x52 = _x10*(_x10*(_dvc1 + _x51*g_r2) - _x35*_x48 - _x39*(_vc0 - _x44))
+    _phi0 = _x50
+    _phi1 = _x50
+    _phi2 = _x52
+    _phi3 = _x52
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x26*_x26))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x14*_x31*_x7*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x28*_x31*dbeta - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x43*_x43) + (_x45*_x45)) + g_d3*math.sqrt((_x47*_x47) + (_x51*_x51))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x10*_x34*_x53*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + 2*_x49*_x53*dbeta - dist2, _eta0)
 
 
 def smc_advance__parabola(y, d, g, pc, pp, h, sz):
@@ -5473,8 +6324,8 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -5488,7 +6339,7 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 171
+    # Total ops: 219
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5521,6 +6372,7 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -5528,70 +6380,94 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     sp2 = _in_sz[..., 1]
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.cos(psi)
-    _x3 = numpy.sin(psi)
-    _x7 = numpy.cos(beta)
-    _x8 = _x7*g_C
-    _x10 = g_eps**2
-    _x14 = numpy.sin(beta)
-    _x15 = _x7*dphi
-    _x16 = _x1*dbeta + _x15*_x3
-    _x20 = _x14*dphi
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x27 = -_x24 + g_C
-    _x34 = g_gamma*h_step
-    _x35 = _x34*sp1
-    _x36 = _x34*sp2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = g_eps**2
+    _x21 = 1 - _x0
+    _x25 = R_c**(-1.0)
+    _x30 = _x10*dphi
+    _x31 = _x2*_x30 + _x3*dbeta
+    _x32 = 4*R_c*_x31
+    _x34 = numpy.sin(beta)
+    _x35 = _x34*dbeta
+    _x39 = _x34*dphi
+    _x43 = beta - xc0
+    _x44 = _x43*g_r1
+    _x45 = phi - xc1
+    _x46 = _x45*g_r2
+    _x56 = g_gamma*h_step
+    _x57 = _x56*sp1
+    _x58 = _x56*sp2
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _s1 = _x24 + _x25
-    _vn1 = -_s1 + dphi + sp2
-    _x2 = _x1*fx
-    _x4 = f*g_k
-    _x5 = 2*fx
-    _x6 = _x1 + _x3*_x5
-    _x9 = R_c*_x6*_x8
-    _x11 = 2*_x2 - _x3
-    _x12 = _x11**2
-    _x13 = (_x10*(4*fx**2 + 1) + _x12)**(-1.0)
-    _x17 = _x0*(2*_x4 + _x9)
-    _x18 = _x17*_x6
-    _x19 = 2*_x13
-    _x32 = _vn1*h_step
-    _x33 = R_p*_x32*_x7
-    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
-    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x20*(_x12*_x18*_x19 + _x12*_x8 - _x18))
-    _s0 = -_vc0 + _x22 + dbeta
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = _x5**2
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = _x14*(4*fx**2 + 1) + _x6
+    _x16 = _x15**(-2.0)
+    _x17 = _x1*_x13**2*_x16*_x6
+    _x18 = _x17 + g_C**2
+    _x19 = R_c*numpy.sqrt(_x18)
+    _x20 = numpy.maximum(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/numpy.maximum(_x19, numpy.maximum(_x21, g_vmax)) - 1
+    _x23 = _x15**(-1.0)
+    _x24 = _x22*_x23
+    _x26 = 4*_x25*((1/2)*_x12 + _x7)*(-1/2*_x2 + _x4)
+    _x27 = _x22*g_C
+    _x28 = _x13*_x25
+    _x29 = _x11*_x2*_x5 - 2*_x13*_x23*_x25*_x5*(_x14*_x8 + _x3*_x5) + _x28*_x3
+    _x33 = -_x29*_x32
+    _x36 = _x35*_x5*_x9*g_C
+    _x37 = _x5*g_k*(-_x2*dbeta + _x3*_x30 + _x31*_x8)
+    _x38 = _x28*_x9
+    _x40 = _x39*(_x11*_x6 + 2*_x23*_x38*_x6 - _x38)
+    _x41 = _x0*numpy.sign(_x20)/numpy.maximum(_x18, numpy.maximum(_x21, _x1*g_vmax**2))
+    _x42 = -_x36 + _x37 + _x40
+    _vc0 = _x24*_x26
+    _vc1 = -_x27
+    _dvc0 = _x24*(_x17*_x41*(_x33 + _x36 - _x37 - _x40) - _x33 + _x42)
+    _dvc1 = -_x16*_x26*_x27*_x41*(-_x29*_x32 - _x42)
+    _s0 = -_vc0 + _x44 + dbeta
+    _s1 = -_vc1 + _x46 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x26 = _vc0 - dbeta
-    _x28 = _dvc0 + _x20*_x27*_x7 + _x26*g_r1
-    _x29 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
-    _x30 = _vn0*h_step
-    _x31 = R_p*_x30
-    _phi0 = _x28
-    _phi1 = _x28
-    _phi2 = _x29
-    _phi3 = _x29
+    _vn1 = -_s1 + dphi + sp2
+    _x47 = _vc0 - dbeta
+    _x48 = _vc1 - _x46
+    _x49 = _dvc0 + _x10*_x39*_x48 + _x47*g_r1
+    _x50 = _vc1 - dphi
+    _x51 = _x10*(_x10*(_dvc1 + _x50*g_r2) - _x35*_x48 - _x39*(_vc0 - _x44))
+    _x52 = _vn0*h_step
+    _x53 = R_p*_x52
+    _x54 = _vn1*h_step
+    _x55 = R_p*_x10*_x54
+    _phi0 = _x49
+    _phi1 = _x49
+    _phi2 = _x51
+    _phi3 = _x51
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x26**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x43**2 + _x45**2) + g_d3*numpy.sqrt(_x47**2 + _x50**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x1*_x31 + _x3*_x33 + x
-    _out[..., 1] = -_x1*_x33 + _x3*_x31 + y
-    _out[..., 2] = _x30 + beta
-    _out[..., 3] = _x32 + phi
-    _out[..., 4] = _x14*_x32 + psi
+    _out[..., 0] = _x2*_x55 + _x3*_x53 + x
+    _out[..., 1] = _x2*_x53 - _x3*_x55 + y
+    _out[..., 2] = _x52 + beta
+    _out[..., 3] = _x54 + phi
+    _out[..., 4] = _x34*_x54 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
-    _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x35 - _phi2*_x36 + xc2
-    _out[..., 10] = -_phi1*_x35 - _phi3*_x36 + xc3
+    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 9] = -_phi0*_x57 - _phi2*_x58 + xc2
+    _out[..., 10] = -_phi1*_x57 - _phi3*_x58 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -5601,61 +6477,85 @@ def smc_advance__parabola_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
-    _x0 = 1/R_c
-    _x1 = math.cos(psi)
-    _x3 = math.sin(psi)
-    _x7 = math.cos(beta)
-    _x8 = _x7*g_C
-    _x10 = (g_eps*g_eps)
-    _x14 = math.sin(beta)
-    _x15 = _x7*dphi
-    _x16 = _x1*dbeta + _x15*_x3
-    _x20 = _x14*dphi
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x27 = -_x24 + g_C
-    _x34 = g_gamma*h_step
-    _x35 = _x34*sp1
-    _x36 = _x34*sp2
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = (g_eps*g_eps)
+    _x21 = 1 - _x0
+    _x25 = 1/R_c
+    _x30 = _x10*dphi
+    _x31 = _x2*_x30 + _x3*dbeta
+    _x32 = 4*R_c*_x31
+    _x34 = math.sin(beta)
+    _x35 = _x34*dbeta
+    _x39 = _x34*dphi
+    _x43 = beta - xc0
+    _x44 = _x43*g_r1
+    _x45 = phi - xc1
+    _x46 = _x45*g_r2
+    _x56 = g_gamma*h_step
+    _x57 = _x56*sp1
+    _x58 = _x56*sp2
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _s1 = _x24 + _x25
-    _vn1 = -_s1 + dphi + sp2
-    _x2 = _x1*fx
-    _x4 = f*g_k
-    _x5 = 2*fx
-    _x6 = _x1 + _x3*_x5
-    _x9 = R_c*_x6*_x8
-    _x11 = 2*_x2 - _x3
-    _x12 = (_x11*_x11)
-    _x13 = 1/(_x10*(4*(fx*fx) + 1) + _x12)
-    _x17 = _x0*(2*_x4 + _x9)
-    _x18 = _x17*_x6
-    _x19 = 2*_x13
-    _x32 = _vn1*h_step
-    _x33 = R_p*_x32*_x7
-    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
-    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x20*(_x12*_x18*_x19 + _x12*_x8 - _x18))
-    _s0 = -_vc0 + _x22 + dbeta
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = (_x5*_x5)
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = _x14*(4*(fx*fx) + 1) + _x6
+    _x16 = _x15**(-2)
+    _x17 = _x1*(_x13*_x13)*_x16*_x6
+    _x18 = _x17 + (g_C*g_C)
+    _x19 = R_c*math.sqrt(_x18)
+    _x20 = max(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/max(_x19, _x21, g_vmax) - 1
+    _x23 = 1/_x15
+    _x24 = _x22*_x23
+    _x26 = 4*_x25*((1/2)*_x12 + _x7)*(-1/2*_x2 + _x4)
+    _x27 = _x22*g_C
+    _x28 = _x13*_x25
+    _x29 = _x11*_x2*_x5 - 2*_x13*_x23*_x25*_x5*(_x14*_x8 + _x3*_x5) + _x28*_x3
+    _x33 = -_x29*_x32
+    _x36 = _x35*_x5*_x9*g_C
+    _x37 = _x5*g_k*(-_x2*dbeta + _x3*_x30 + _x31*_x8)
+    _x38 = _x28*_x9
+    _x40 = _x39*(_x11*_x6 + 2*_x23*_x38*_x6 - _x38)
+    _x41 = _x0*(0.0 if _x20 == 0 else math.copysign(1, _x20))/max(_x18, _x21, _x1*(g_vmax*g_vmax))
+    _x42 = -_x36 + _x37 + _x40
+    _vc0 = _x24*_x26
+    _vc1 = -_x27
+    _dvc0 = _x24*(_x17*_x41*(_x33 + _x36 - _x37 - _x40) - _x33 + _x42)
+    _dvc1 = -_x16*_x26*_x27*_x41*(-_x29*_x32 - _x42)
+    _s0 = -_vc0 + _x44 + dbeta
+    _s1 = -_vc1 + _x46 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x26 = _vc0 - dbeta
-    _x28 = _dvc0 + _x20*_x27*_x7 + _x26*g_r1
-    _x29 = -_x7*(_x14*_x27*dbeta + _x20*(_vc0 - _x22) + _x25*_x7*g_r2)
-    _x30 = _vn0*h_step
-    _x31 = R_p*_x30
-    _phi0 = _x28
-    _phi1 = _x28
-    _phi2 = _x29
-    _phi3 = _x29
+    _vn1 = -_s1 + dphi + sp2
+    _x47 = _vc0 - dbeta
+    _x48 = _vc1 - _x46
+    _x49 = _dvc0 + _x10*_x39*_x48 + _x47*g_r1
+    _x50 = _vc1 - dphi
+    _x51 = _x10*(_x10*(_dvc1 + _x50*g_r2) - _x35*_x48 - _x39*(_vc0 - _x44))
+    _x52 = _vn0*h_step
+    _x53 = R_p*_x52
+    _x54 = _vn1*h_step
+    _x55 = R_p*_x10*_x54
+    _phi0 = _x49
+    _phi1 = _x49
+    _phi2 = _x51
+    _phi3 = _x51
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x26*_x26))
-    return (_x1*_x31 + _x3*_x33 + x, -_x1*_x33 + _x3*_x31 + y, _x30 + beta, _x32 + phi, _x14*_x32 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x35 - _phi2*_x36 + xc2, -_phi1*_x35 - _phi3*_x36 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x43*_x43) + (_x45*_x45)) + g_d3*math.sqrt((_x47*_x47) + (_x50*_x50))
+    return (_x2*_x55 + _x3*_x53 + x, _x2*_x53 - _x3*_x55 + y, _x52 + beta, _x54 + phi, _x34*_x54 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x57 - _phi2*_x58 + xc2, -_phi1*_x57 - _phi3*_x58 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)

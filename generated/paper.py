@@ -57,7 +57,10 @@ REGRESSOR_RANK = 2
 #: one, each one's gain names (the vector ``g``) and own states (after q and v in ``y``).
 CONTROLLERS = ('kinematic', 'pd', 'smc')
 DEFAULT_CONTROLLER = 'pd'
-GAINS = {'kinematic': ('C', 'k', 'eps'), 'pd': ('C', 'k', 'eps', 'Kv1', 'Kv2', 'Ktau1', 'Ktau2'), 'smc': ('C', 'k', 'eps', 'r1', 'r2', 'K1', 'K2', 'gamma', 'd1', 'd2', 'd3', 'width')}
+#: The model's own defaults of run-time settings (bhq.engine.config.SETTINGS names): a run
+#: takes them for every setting its user did not set (bhq.engine.config.with_model_defaults).
+RUN_DEFAULTS = {}
+GAINS = {'kinematic': ('C', 'k', 'eps', 'vmax'), 'pd': ('C', 'k', 'eps', 'Kv1', 'Kv2', 'Ktau1', 'Ktau2', 'vmax'), 'smc': ('C', 'k', 'eps', 'r1', 'r2', 'K1', 'K2', 'gamma', 'd1', 'd2', 'd3', 'width', 'vmax')}
 STATES = {'kinematic': (), 'pd': ('eps1', 'eps2'), 'smc': ('zd1', 'zd2', 'P_hat_R2_m', 'P_hat_I')}
 #: The tasks each controller's closed loop is generated for: ``path`` (``rhs_<controller>``,
 #: the law of Eqs. 20-26 on fv) and ``trajectory`` (``rhs_<controller>_traj``, the
@@ -1356,8 +1359,8 @@ def rhs_kinematic(y, fv, g, pc, pp):
         [x, y, beta, phi, psi]; state
     fv : array_like, shape (..., 6)
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -1367,7 +1370,7 @@ def rhs_kinematic(y, fv, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 38
+    # Total ops: 61
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -1384,28 +1387,37 @@ def rhs_kinematic(y, fv, g, pc, pp):
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = g_C*numpy.cos(beta)
-    _x4 = fx**2 + fy**2
-    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
-    _dq4 = g_C*numpy.sin(beta)
+    _x3 = numpy.cos(beta)
+    _x4 = R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k
+    _x5 = fx**2 + fy**2
+    _x6 = _x2**2
+    _x7 = _x5*g_eps**2 + _x6
+    _x8 = numpy.sign(g_vmax)
+    _x9 = R_c*numpy.sqrt(g_C**2 + _x4**2*_x6/(R_c**2*_x7**2))
+    _x10 = _x8*numpy.maximum(0, _x9 - g_vmax)/numpy.maximum(_x9, numpy.maximum(g_vmax, 1 - _x8)) - 1
+    _vc0 = _x10*_x2*_x4/(R_c*_x7)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*numpy.sin(beta)
+    _x11 = _vc1*_x3
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x11)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x11)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = _vc0
-    _out[..., 3] = g_C
+    _out[..., 3] = _vc1
     _out[..., 4] = _dq4
     _out[..., 5] = numpy.nan
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
-    _out[..., 10] = g_C
-    _out[..., 11] = _x2/numpy.sqrt(_x4)
+    _out[..., 10] = _vc1
+    _out[..., 11] = _x2/numpy.sqrt(_x5)
     return _out
 
 
@@ -1413,19 +1425,27 @@ def rhs_kinematic_1(y, fv, g, pc, pp):
     """Scalar form of :func:`rhs_kinematic`: sequences of floats in, a tuple out."""
     _, _, beta, _, psi = y
     f, fx, fy, _, _, _ = fv
-    g_C, g_k, g_eps = g
+    g_C, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
     _x2 = _x0*fx + _x1*fy
-    _x3 = g_C*math.cos(beta)
-    _x4 = (fx*fx) + (fy*fy)
-    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*((_x2*_x2) + _x4*(g_eps*g_eps)))
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
-    _dq4 = g_C*math.sin(beta)
-    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x2/math.sqrt(_x4))
+    _x3 = math.cos(beta)
+    _x4 = R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k
+    _x5 = (fx*fx) + (fy*fy)
+    _x6 = (_x2*_x2)
+    _x7 = _x5*(g_eps*g_eps) + _x6
+    _x8 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x9 = R_c*math.sqrt((g_C*g_C) + (_x4*_x4)*_x6/((R_c*R_c)*(_x7*_x7)))
+    _x10 = _x8*max(0, _x9 - g_vmax)/max(_x9, g_vmax, 1 - _x8) - 1
+    _vc0 = _x10*_x2*_x4/(R_c*_x7)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*math.sin(beta)
+    _x11 = _vc1*_x3
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x11)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x11)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, _x2/math.sqrt(_x5))
 
 
 def rhs_pd(y, fv, d, g, pc, pp, dP):
@@ -1443,8 +1463,8 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -1456,7 +1476,7 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 180
+    # Total ops: 220
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1488,6 +1508,7 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -1496,53 +1517,72 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     I_p = _in_pp[..., 2]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
-    _x6 = (_x3*_x4 + _x5)**(-1.0)
-    _x7 = -_x0*fy + _x1*fx
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**2
+    _x2 = _x1**(-1.0)
+    _x3 = numpy.cos(psi)
+    _x4 = numpy.sin(psi)
+    _x5 = _x3*fx + _x4*fy
+    _x6 = _x5**2
+    _x7 = -_x3*fy + _x4*fx
     _x8 = numpy.cos(beta)
     _x9 = _x8*g_C
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x12 = numpy.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x16 = _x10*_x7
-    _x17 = _x12*dphi
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x21 = R_c**2*m_c
-    _x22 = dphi**2
-    _x23 = _x8**2
-    _x24 = I_c*_x23
-    _x25 = _x12*_x8
-    _x26 = _x21*_x25
-    _x27 = -I_c + _x24 + _x26
-    _x28 = dbeta*dphi
-    _x29 = 2*I_c
-    _x30 = R_p**2
-    _x31 = _x17*dbeta
-    _vc0 = -_x11
-    _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _x10 = R_c*_x7*_x9 + f*g_k
+    _x11 = g_eps**2
+    _x12 = fx**2 + fy**2
+    _x13 = _x11*_x12 + _x6
+    _x14 = _x13**(-2.0)
+    _x15 = _x10**2*_x14*_x2*_x6
+    _x16 = _x15 + g_C**2
+    _x17 = R_c*numpy.sqrt(_x16)
+    _x18 = numpy.maximum(0, _x17 - g_vmax)
+    _x19 = 1 - _x0
+    _x20 = _x0*_x18/numpy.maximum(_x17, numpy.maximum(_x19, g_vmax)) - 1
+    _x21 = _x13**(-1.0)
+    _x22 = _x20*_x21
+    _x23 = _x10/R_c
+    _x24 = _x23*_x5
+    _x25 = _x20*g_C
+    _x26 = numpy.sin(beta)
+    _x27 = _x8*dphi
+    _x28 = _x27*_x4 + _x3*dbeta
+    _x29 = -_x27*_x3 + _x4*dbeta
+    _x30 = _x23*_x7
+    _x31 = 2*_x21
+    _x32 = _x26*dphi
+    _x33 = _x4*_x5
+    _x34 = _x3*_x5
+    _x35 = _x24*_x31
+    _x36 = R_c*(_x28*fxx + _x29*fxy)*(_x23*_x3 + _x33*_x9 - _x35*(_x11*fx + _x34)) - R_c*(_x28*fxy + _x29*fyy)*(-_x23*_x4 + _x34*_x9 + _x35*(_x11*fy + _x33)) - _x26*_x5*_x7*dbeta*g_C + _x32*(_x30*_x31*_x6 - _x30 + _x6*_x9) + _x5*g_k*(_x28*fx + _x29*fy)
+    _x37 = -_x0*_x36*numpy.sign(_x18)/numpy.maximum(_x16, numpy.maximum(_x19, _x2*g_vmax**2))
+    _x38 = _x1*m_c
+    _x39 = dphi**2
+    _x40 = _x8**2
+    _x41 = I_c*_x40
+    _x42 = _x26*_x8
+    _x43 = _x38*_x42
+    _x44 = -I_c + _x41 + _x43
+    _x45 = dbeta*dphi
+    _x46 = 2*I_c
+    _x47 = R_p**2
+    _x48 = _x32*dbeta
+    _vc0 = _x22*_x24
+    _vc1 = -_x25
+    _dvc0 = -_x22*(-_x15*_x37 - _x36)
+    _dvc1 = -_x14*_x24*_x25*_x37
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _u1 = -g_Kv2*(dphi - g_C)
-    _tc0 = _u0*(I_c + _x21) + _x22*_x27
-    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = I_p + _x30*m_p
-    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
-    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x38) + _x39*_x44
+    _tc1 = -_u1*(-_x38*_x40 + _x41 + _x42*_x46 - _x46) - _x44*_x45 + dbeta*dphi*(I_c*_x42 + I_c - 2*_x41 - _x43)
+    _dq0 = R_p*_x28
+    _dq1 = R_p*_x29
+    _dq4 = _x32
+    _m00 = I_p + _x47*m_p
+    _m11 = -I_p*_x40 - 2*I_p*_x42 + 2*I_p + _x40*_x47*m_p
+    _r0 = dP1*(_u0 + _x39*_x42) + dP2*(_u0 + _x39*_x40 - _x39) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    _x32 = 2*_u1
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
+    _x49 = 2*_u1
+    _r1 = _x8*dP1*(_u1*_x8 - 2*_x48) - dP2*(_u1*_x40 + 3*_x40*_x45 + _x42*_x49 - 2*_x45 - _x48*_x8 - _x49) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -1559,8 +1599,8 @@ def rhs_pd(y, fv, d, g, pc, pp, dP):
     _out[..., 11] = _ldl_x0
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
-    _out[..., 14] = g_C
-    _out[..., 15] = _x2/numpy.sqrt(_x4)
+    _out[..., 14] = _vc1
+    _out[..., 15] = _x5/numpy.sqrt(_x12)
     return _out
 
 
@@ -1569,59 +1609,78 @@ def rhs_pd_1(y, fv, d, g, pc, pp, dP):
     _, _, beta, _, psi, dbeta, dphi, xc0, xc1 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = (g_eps*g_eps)
-    _x4 = (fx*fx) + (fy*fy)
-    _x5 = (_x2*_x2)
-    _x6 = 1/(_x3*_x4 + _x5)
-    _x7 = -_x0*fy + _x1*fx
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = (R_c*R_c)
+    _x2 = 1/_x1
+    _x3 = math.cos(psi)
+    _x4 = math.sin(psi)
+    _x5 = _x3*fx + _x4*fy
+    _x6 = (_x5*_x5)
+    _x7 = -_x3*fy + _x4*fx
     _x8 = math.cos(beta)
     _x9 = _x8*g_C
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x12 = math.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x16 = _x10*_x7
-    _x17 = _x12*dphi
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x21 = (R_c*R_c)*m_c
-    _x22 = (dphi*dphi)
-    _x23 = (_x8*_x8)
-    _x24 = I_c*_x23
-    _x25 = _x12*_x8
-    _x26 = _x21*_x25
-    _x27 = -I_c + _x24 + _x26
-    _x28 = dbeta*dphi
-    _x29 = 2*I_c
-    _x30 = (R_p*R_p)
-    _x31 = _x17*dbeta
-    _vc0 = -_x11
-    _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _x10 = R_c*_x7*_x9 + f*g_k
+    _x11 = (g_eps*g_eps)
+    _x12 = (fx*fx) + (fy*fy)
+    _x13 = _x11*_x12 + _x6
+    _x14 = _x13**(-2)
+    _x15 = (_x10*_x10)*_x14*_x2*_x6
+    _x16 = _x15 + (g_C*g_C)
+    _x17 = R_c*math.sqrt(_x16)
+    _x18 = max(0, _x17 - g_vmax)
+    _x19 = 1 - _x0
+    _x20 = _x0*_x18/max(_x17, _x19, g_vmax) - 1
+    _x21 = 1/_x13
+    _x22 = _x20*_x21
+    _x23 = _x10/R_c
+    _x24 = _x23*_x5
+    _x25 = _x20*g_C
+    _x26 = math.sin(beta)
+    _x27 = _x8*dphi
+    _x28 = _x27*_x4 + _x3*dbeta
+    _x29 = -_x27*_x3 + _x4*dbeta
+    _x30 = _x23*_x7
+    _x31 = 2*_x21
+    _x32 = _x26*dphi
+    _x33 = _x4*_x5
+    _x34 = _x3*_x5
+    _x35 = _x24*_x31
+    _x36 = R_c*(_x28*fxx + _x29*fxy)*(_x23*_x3 + _x33*_x9 - _x35*(_x11*fx + _x34)) - R_c*(_x28*fxy + _x29*fyy)*(-_x23*_x4 + _x34*_x9 + _x35*(_x11*fy + _x33)) - _x26*_x5*_x7*dbeta*g_C + _x32*(_x30*_x31*_x6 - _x30 + _x6*_x9) + _x5*g_k*(_x28*fx + _x29*fy)
+    _x37 = -_x0*_x36*(0.0 if _x18 == 0 else math.copysign(1, _x18))/max(_x16, _x19, _x2*(g_vmax*g_vmax))
+    _x38 = _x1*m_c
+    _x39 = (dphi*dphi)
+    _x40 = (_x8*_x8)
+    _x41 = I_c*_x40
+    _x42 = _x26*_x8
+    _x43 = _x38*_x42
+    _x44 = -I_c + _x41 + _x43
+    _x45 = dbeta*dphi
+    _x46 = 2*I_c
+    _x47 = (R_p*R_p)
+    _x48 = _x32*dbeta
+    _vc0 = _x22*_x24
+    _vc1 = -_x25
+    _dvc0 = -_x22*(-_x15*_x37 - _x36)
+    _dvc1 = -_x14*_x24*_x25*_x37
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _u1 = -g_Kv2*(dphi - g_C)
-    _tc0 = _u0*(I_c + _x21) + _x22*_x27
-    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = I_p + _x30*m_p
-    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
-    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x38) + _x39*_x44
+    _tc1 = -_u1*(-_x38*_x40 + _x41 + _x42*_x46 - _x46) - _x44*_x45 + dbeta*dphi*(I_c*_x42 + I_c - 2*_x41 - _x43)
+    _dq0 = R_p*_x28
+    _dq1 = R_p*_x29
+    _dq4 = _x32
+    _m00 = I_p + _x47*m_p
+    _m11 = -I_p*_x40 - 2*I_p*_x42 + 2*I_p + _x40*_x47*m_p
+    _r0 = dP1*(_u0 + _x39*_x42) + dP2*(_u0 + _x39*_x40 - _x39) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    _x32 = 2*_u1
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
+    _x49 = 2*_u1
+    _r1 = _x8*dP1*(_u1*_x8 - 2*_x48) - dP2*(_u1*_x40 + 3*_x40*_x45 + _x42*_x49 - 2*_x45 - _x48*_x8 - _x49) - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x5/math.sqrt(_x12))
 
 
 def rhs_smc(y, fv, d, g, pc, pp):
@@ -1640,8 +1699,8 @@ def rhs_smc(y, fv, d, g, pc, pp):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -1651,7 +1710,7 @@ def rhs_smc(y, fv, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 207
+    # Total ops: 252
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1690,74 +1749,93 @@ def rhs_smc(y, fv, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
-    _x6 = (_x3*_x4 + _x5)**(-1.0)
-    _x7 = -_x0*fy + _x1*fx
-    _x8 = numpy.cos(beta)
-    _x9 = _x8*g_C
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x12 = numpy.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x16 = _x10*_x7
-    _x17 = _x12*dphi
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x26 = -_x24 + g_C
-    _x27 = _x26*dphi
-    _x28 = _x12*_x8
-    _x31 = _x8**2
-    _x32 = _x25*g_r2
-    _x33 = _x32*_x8
-    _x34 = _x26*dbeta
-    _x35 = _x12*_x34
-    _x37 = R_p**2
-    _x38 = _x37*m_p
-    _x39 = I_p*_x31
-    _x40 = 2*I_p
-    _x41 = _x28*_x38
-    _x42 = -I_p + _x39 + _x41
-    _x43 = dbeta*dphi
-    _vc0 = -_x11
-    _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _s0 = -_vc0 + _x22 + dbeta
-    _s1 = _x24 + _x25
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = I_p + _x38
-    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
-    _x29 = _vc0 - dbeta
-    _x30 = _dvc0 + _x29*g_r1
-    _x36 = dphi*(_vc0 - _x22)
-    _phi0 = _x27*_x28 + _x30
-    _phi1 = _x27*_x31 - _x27 + _x30
-    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
-    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
+    _x7 = numpy.cos(beta)
+    _x8 = _x7*g_C
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = g_eps**2
+    _x11 = fx**2 + fy**2
+    _x12 = _x10*_x11 + _x5
+    _x13 = _x12**(-2.0)
+    _x14 = _x1*_x13*_x5*_x9**2
+    _x15 = _x14 + g_C**2
+    _x16 = R_c*numpy.sqrt(_x15)
+    _x17 = numpy.maximum(0, _x16 - g_vmax)
+    _x18 = 1 - _x0
+    _x19 = _x0*_x17/numpy.maximum(_x16, numpy.maximum(_x18, g_vmax)) - 1
+    _x20 = _x12**(-1.0)
+    _x21 = _x19*_x20
+    _x22 = _x9/R_c
+    _x23 = _x22*_x4
+    _x24 = _x19*g_C
+    _x25 = numpy.sin(beta)
+    _x26 = _x7*dphi
+    _x27 = _x2*dbeta + _x26*_x3
+    _x28 = -_x2*_x26 + _x3*dbeta
+    _x29 = _x22*_x6
+    _x30 = 2*_x20
+    _x31 = _x25*dphi
+    _x32 = _x3*_x4
+    _x33 = _x2*_x4
+    _x34 = _x23*_x30
+    _x35 = R_c*(_x27*fxx + _x28*fxy)*(_x2*_x22 + _x32*_x8 - _x34*(_x10*fx + _x33)) - R_c*(_x27*fxy + _x28*fyy)*(-_x22*_x3 + _x33*_x8 + _x34*(_x10*fy + _x32)) - _x25*_x4*_x6*dbeta*g_C + _x31*(_x29*_x30*_x5 - _x29 + _x5*_x8) + _x4*g_k*(_x27*fx + _x28*fy)
+    _x36 = -_x0*_x35*numpy.sign(_x17)/numpy.maximum(_x15, numpy.maximum(_x18, _x1*g_vmax**2))
+    _x37 = beta - xc0
+    _x38 = _x37*g_r1
+    _x39 = phi - xc1
+    _x40 = _x39*g_r2
+    _x43 = _x25*_x7
+    _x46 = _x7**2
+    _x53 = R_p**2
+    _x54 = _x53*m_p
+    _x55 = I_p*_x46
+    _x56 = 2*I_p
+    _x57 = _x43*_x54
+    _x58 = -I_p + _x55 + _x57
+    _x59 = dbeta*dphi
+    _vc0 = _x21*_x23
+    _vc1 = -_x24
+    _dvc0 = -_x21*(-_x14*_x36 - _x35)
+    _dvc1 = -_x13*_x23*_x24*_x36
+    _s0 = -_vc0 + _x38 + dbeta
+    _s1 = -_vc1 + _x40 + dphi
+    _dq0 = R_p*_x27
+    _dq1 = R_p*_x28
+    _dq4 = _x31
+    _m00 = I_p + _x54
+    _m11 = 2*I_p - _x43*_x56 + _x46*_x53*m_p - _x55
+    _x41 = _vc1 - _x40
+    _x42 = _x41*dphi
+    _x44 = _vc0 - dbeta
+    _x45 = _dvc0 + _x44*g_r1
+    _x47 = _vc1 - dphi
+    _x48 = _x47*g_r2
+    _x49 = _dvc1 + _x48
+    _x50 = _x41*dbeta
+    _x51 = _x25*_x50
+    _x52 = dphi*(_vc0 - _x38)
+    _phi0 = _x42*_x43 + _x45
+    _phi1 = _x42*_x46 - _x42 + _x45
+    _phi2 = _x7*(-_x25*_x52 + _x49*_x7 - _x51)
+    _phi3 = 2*_dvc1 - 2*_x25*_x49*_x7 - _x46*_x49 - 2*_x46*_x50 - _x46*_x52 + 2*_x48 + _x50 + _x51*_x7 + _x52
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x29**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x37**2 + _x39**2) + g_d3*numpy.sqrt(_x44**2 + _x47**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x42*dphi**2 - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _r0 = _tau0 - _x58*dphi**2 - dist1
+    _r1 = _tau1 + _x58*_x59 - _x59*(I_p*_x43 + I_p - _x46*_x56 - _x57) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -1769,7 +1847,7 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
-    _out[..., 8] = g_C
+    _out[..., 8] = _vc1
     _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
     _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
     _out[..., 11] = _tau0
@@ -1777,8 +1855,8 @@ def rhs_smc(y, fv, d, g, pc, pp):
     _out[..., 13] = _ldl_x0
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x2/numpy.sqrt(_x4)
+    _out[..., 16] = _vc1
+    _out[..., 17] = _x4/numpy.sqrt(_x11)
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -1789,76 +1867,94 @@ def rhs_smc_1(y, fv, d, g, pc, pp):
     _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = (g_eps*g_eps)
-    _x4 = (fx*fx) + (fy*fy)
-    _x5 = (_x2*_x2)
-    _x6 = 1/(_x3*_x4 + _x5)
-    _x7 = -_x0*fy + _x1*fx
-    _x8 = math.cos(beta)
-    _x9 = _x8*g_C
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x12 = math.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x16 = _x10*_x7
-    _x17 = _x12*dphi
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x26 = -_x24 + g_C
-    _x27 = _x26*dphi
-    _x28 = _x12*_x8
-    _x31 = (_x8*_x8)
-    _x32 = _x25*g_r2
-    _x33 = _x32*_x8
-    _x34 = _x26*dbeta
-    _x35 = _x12*_x34
-    _x37 = (R_p*R_p)
-    _x38 = _x37*m_p
-    _x39 = I_p*_x31
-    _x40 = 2*I_p
-    _x41 = _x28*_x38
-    _x42 = -I_p + _x39 + _x41
-    _x43 = dbeta*dphi
-    _vc0 = -_x11
-    _dvc0 = _x6*(-R_c*(_x14*fxx + _x15*fxy)*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + R_c*(_x14*fxy + _x15*fyy)*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _s0 = -_vc0 + _x22 + dbeta
-    _s1 = _x24 + _x25
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = I_p + _x38
-    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
-    _x29 = _vc0 - dbeta
-    _x30 = _dvc0 + _x29*g_r1
-    _x36 = dphi*(_vc0 - _x22)
-    _phi0 = _x27*_x28 + _x30
-    _phi1 = _x27*_x31 - _x27 + _x30
-    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
-    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
+    _x7 = math.cos(beta)
+    _x8 = _x7*g_C
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = (g_eps*g_eps)
+    _x11 = (fx*fx) + (fy*fy)
+    _x12 = _x10*_x11 + _x5
+    _x13 = _x12**(-2)
+    _x14 = _x1*_x13*_x5*(_x9*_x9)
+    _x15 = _x14 + (g_C*g_C)
+    _x16 = R_c*math.sqrt(_x15)
+    _x17 = max(0, _x16 - g_vmax)
+    _x18 = 1 - _x0
+    _x19 = _x0*_x17/max(_x16, _x18, g_vmax) - 1
+    _x20 = 1/_x12
+    _x21 = _x19*_x20
+    _x22 = _x9/R_c
+    _x23 = _x22*_x4
+    _x24 = _x19*g_C
+    _x25 = math.sin(beta)
+    _x26 = _x7*dphi
+    _x27 = _x2*dbeta + _x26*_x3
+    _x28 = -_x2*_x26 + _x3*dbeta
+    _x29 = _x22*_x6
+    _x30 = 2*_x20
+    _x31 = _x25*dphi
+    _x32 = _x3*_x4
+    _x33 = _x2*_x4
+    _x34 = _x23*_x30
+    _x35 = R_c*(_x27*fxx + _x28*fxy)*(_x2*_x22 + _x32*_x8 - _x34*(_x10*fx + _x33)) - R_c*(_x27*fxy + _x28*fyy)*(-_x22*_x3 + _x33*_x8 + _x34*(_x10*fy + _x32)) - _x25*_x4*_x6*dbeta*g_C + _x31*(_x29*_x30*_x5 - _x29 + _x5*_x8) + _x4*g_k*(_x27*fx + _x28*fy)
+    _x36 = -_x0*_x35*(0.0 if _x17 == 0 else math.copysign(1, _x17))/max(_x15, _x18, _x1*(g_vmax*g_vmax))
+    _x37 = beta - xc0
+    _x38 = _x37*g_r1
+    _x39 = phi - xc1
+    _x40 = _x39*g_r2
+    _x43 = _x25*_x7
+    _x46 = (_x7*_x7)
+    _x53 = (R_p*R_p)
+    _x54 = _x53*m_p
+    _x55 = I_p*_x46
+    _x56 = 2*I_p
+    _x57 = _x43*_x54
+    _x58 = -I_p + _x55 + _x57
+    _x59 = dbeta*dphi
+    _vc0 = _x21*_x23
+    _vc1 = -_x24
+    _dvc0 = -_x21*(-_x14*_x36 - _x35)
+    _dvc1 = -_x13*_x23*_x24*_x36
+    _s0 = -_vc0 + _x38 + dbeta
+    _s1 = -_vc1 + _x40 + dphi
+    _dq0 = R_p*_x27
+    _dq1 = R_p*_x28
+    _dq4 = _x31
+    _m00 = I_p + _x54
+    _m11 = 2*I_p - _x43*_x56 + _x46*_x53*m_p - _x55
+    _x41 = _vc1 - _x40
+    _x42 = _x41*dphi
+    _x44 = _vc0 - dbeta
+    _x45 = _dvc0 + _x44*g_r1
+    _x47 = _vc1 - dphi
+    _x48 = _x47*g_r2
+    _x49 = _dvc1 + _x48
+    _x50 = _x41*dbeta
+    _x51 = _x25*_x50
+    _x52 = dphi*(_vc0 - _x38)
+    _phi0 = _x42*_x43 + _x45
+    _phi1 = _x42*_x46 - _x42 + _x45
+    _phi2 = _x7*(-_x25*_x52 + _x49*_x7 - _x51)
+    _phi3 = 2*_dvc1 - 2*_x25*_x49*_x7 - _x46*_x49 - 2*_x46*_x50 - _x46*_x52 + 2*_x48 + _x50 + _x51*_x7 + _x52
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x29*_x29))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x37*_x37) + (_x39*_x39)) + g_d3*math.sqrt((_x44*_x44) + (_x47*_x47))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x42*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _r0 = _tau0 - _x58*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x58*_x59 - _x59*(I_p*_x43 + I_p - _x46*_x56 - _x57) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x4/math.sqrt(_x11), _s0, _s1)
 
 
 def smc_implicit(y, fv, d, g, pc, pp, h):
@@ -1875,8 +1971,8 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -1888,7 +1984,7 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 188
+    # Total ops: 233
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -1926,71 +2022,90 @@ def smc_implicit(y, fv, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = _x2**2
-    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
-    _x6 = -_x0*fy + _x1*fx
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
     _x7 = numpy.cos(beta)
     _x8 = _x7*g_C
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x11 = numpy.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x15 = _x6*_x9
-    _x16 = _x1*_x2
-    _x17 = _x0*_x2
-    _x18 = 2*_x10
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x24 = -_x22 + g_C
-    _x25 = _x24*dphi
-    _x26 = _x11*_x7
-    _x29 = _x7**2
-    _x30 = _x23*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x24*dbeta
-    _x33 = _x11*_x32
-    _x35 = h_step**(-1.0)
-    _x36 = R_p**2*m_p
-    _x37 = 2*I_p
-    _x38 = I_p*_x29
-    _x39 = _x26*_x36
-    _x40 = -I_p + _x38 + _x39
-    _x41 = dbeta*dphi
-    _vc0 = -_x10
-    _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x20 + dbeta
-    _s1 = _x22 + _x23
-    _A0 = _x35*(I_p + _x36)
-    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
-    _x27 = _vc0 - dbeta
-    _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x20)
-    _phi0 = _x25*_x26 + _x28
-    _phi1 = _x25*_x29 - _x25 + _x28
-    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
-    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = g_eps**2
+    _x11 = _x10*(fx**2 + fy**2) + _x5
+    _x12 = _x11**(-2.0)
+    _x13 = _x1*_x12*_x5*_x9**2
+    _x14 = _x13 + g_C**2
+    _x15 = R_c*numpy.sqrt(_x14)
+    _x16 = numpy.maximum(0, _x15 - g_vmax)
+    _x17 = 1 - _x0
+    _x18 = _x0*_x16/numpy.maximum(_x15, numpy.maximum(_x17, g_vmax)) - 1
+    _x19 = _x11**(-1.0)
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x24 = numpy.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x3*_x4
+    _x31 = _x2*_x4
+    _x32 = _x22*_x29
+    _x33 = R_c*(_x26*fxx + _x27*fxy)*(_x2*_x21 + _x30*_x8 - _x32*(_x10*fx + _x31)) - R_c*(_x26*fxy + _x27*fyy)*(-_x21*_x3 + _x31*_x8 + _x32*(_x10*fy + _x30)) - _x24*_x4*_x6*dbeta*g_C + _x24*dphi*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x34 = -_x0*_x33*numpy.sign(_x16)/numpy.maximum(_x14, numpy.maximum(_x17, _x1*g_vmax**2))
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x41 = _x24*_x7
+    _x44 = _x7**2
+    _x51 = h_step**(-1.0)
+    _x52 = R_p**2*m_p
+    _x53 = 2*I_p
+    _x54 = I_p*_x44
+    _x55 = _x41*_x52
+    _x56 = -I_p + _x54 + _x55
+    _x57 = dbeta*dphi
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x34 - _x33)
+    _dvc1 = -_x12*_x22*_x23*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
+    _A0 = _x51*(I_p + _x52)
+    _A3 = -_x51*(_x41*_x53 - _x44*_x52 - _x53 + _x54)
+    _x39 = _vc1 - _x38
+    _x40 = _x39*dphi
+    _x42 = _vc0 - dbeta
+    _x43 = _dvc0 + _x42*g_r1
+    _x45 = _vc1 - dphi
+    _x46 = _x45*g_r2
+    _x47 = _dvc1 + _x46
+    _x48 = _x39*dbeta
+    _x49 = _x24*_x48
+    _x50 = dphi*(_vc0 - _x36)
+    _phi0 = _x40*_x41 + _x43
+    _phi1 = _x40*_x44 - _x40 + _x43
+    _phi2 = _x7*(-_x24*_x50 + _x47*_x7 - _x49)
+    _phi3 = 2*_dvc1 - 2*_x24*_x47*_x7 - _x44*_x47 - 2*_x44*_x48 - _x44*_x50 + 2*_x46 + _x48 + _x49*_x7 + _x50
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x27**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x35**2 + _x37**2) + g_d3*numpy.sqrt(_x42**2 + _x45**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x40*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x56*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x56*_x57 - _x57*(I_p*_x41 + I_p - _x44*_x53 - _x55) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -2000,66 +2115,84 @@ def smc_implicit_1(y, fv, d, g, pc, pp, h):
     _, _, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = y
     f, fx, fy, fxx, fxy, fyy = fv
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = (g_eps*g_eps)
-    _x4 = (_x2*_x2)
-    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
-    _x6 = -_x0*fy + _x1*fx
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x11 = math.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x15 = _x6*_x9
-    _x16 = _x1*_x2
-    _x17 = _x0*_x2
-    _x18 = 2*_x10
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x24 = -_x22 + g_C
-    _x25 = _x24*dphi
-    _x26 = _x11*_x7
-    _x29 = (_x7*_x7)
-    _x30 = _x23*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x24*dbeta
-    _x33 = _x11*_x32
-    _x35 = 1/h_step
-    _x36 = (R_p*R_p)*m_p
-    _x37 = 2*I_p
-    _x38 = I_p*_x29
-    _x39 = _x26*_x36
-    _x40 = -I_p + _x38 + _x39
-    _x41 = dbeta*dphi
-    _vc0 = -_x10
-    _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x20 + dbeta
-    _s1 = _x22 + _x23
-    _A0 = _x35*(I_p + _x36)
-    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
-    _x27 = _vc0 - dbeta
-    _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x20)
-    _phi0 = _x25*_x26 + _x28
-    _phi1 = _x25*_x29 - _x25 + _x28
-    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
-    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = (g_eps*g_eps)
+    _x11 = _x10*((fx*fx) + (fy*fy)) + _x5
+    _x12 = _x11**(-2)
+    _x13 = _x1*_x12*_x5*(_x9*_x9)
+    _x14 = _x13 + (g_C*g_C)
+    _x15 = R_c*math.sqrt(_x14)
+    _x16 = max(0, _x15 - g_vmax)
+    _x17 = 1 - _x0
+    _x18 = _x0*_x16/max(_x15, _x17, g_vmax) - 1
+    _x19 = 1/_x11
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x24 = math.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x3*_x4
+    _x31 = _x2*_x4
+    _x32 = _x22*_x29
+    _x33 = R_c*(_x26*fxx + _x27*fxy)*(_x2*_x21 + _x30*_x8 - _x32*(_x10*fx + _x31)) - R_c*(_x26*fxy + _x27*fyy)*(-_x21*_x3 + _x31*_x8 + _x32*(_x10*fy + _x30)) - _x24*_x4*_x6*dbeta*g_C + _x24*dphi*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x34 = -_x0*_x33*(0.0 if _x16 == 0 else math.copysign(1, _x16))/max(_x14, _x17, _x1*(g_vmax*g_vmax))
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x41 = _x24*_x7
+    _x44 = (_x7*_x7)
+    _x51 = 1/h_step
+    _x52 = (R_p*R_p)*m_p
+    _x53 = 2*I_p
+    _x54 = I_p*_x44
+    _x55 = _x41*_x52
+    _x56 = -I_p + _x54 + _x55
+    _x57 = dbeta*dphi
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x34 - _x33)
+    _dvc1 = -_x12*_x22*_x23*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
+    _A0 = _x51*(I_p + _x52)
+    _A3 = -_x51*(_x41*_x53 - _x44*_x52 - _x53 + _x54)
+    _x39 = _vc1 - _x38
+    _x40 = _x39*dphi
+    _x42 = _vc0 - dbeta
+    _x43 = _dvc0 + _x42*g_r1
+    _x45 = _vc1 - dphi
+    _x46 = _x45*g_r2
+    _x47 = _dvc1 + _x46
+    _x48 = _x39*dbeta
+    _x49 = _x24*_x48
+    _x50 = dphi*(_vc0 - _x36)
+    _phi0 = _x40*_x41 + _x43
+    _phi1 = _x40*_x44 - _x40 + _x43
+    _phi2 = _x7*(-_x24*_x50 + _x47*_x7 - _x49)
+    _phi3 = 2*_dvc1 - 2*_x24*_x47*_x7 - _x44*_x47 - 2*_x44*_x48 - _x44*_x50 + 2*_x46 + _x48 + _x49*_x7 + _x50
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x27*_x27))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x40*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x35*_x35) + (_x37*_x37)) + g_d3*math.sqrt((_x42*_x42) + (_x45*_x45))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x56*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x56*_x57 - _x57*(I_p*_x41 + I_p - _x44*_x53 - _x55) - dist2, _eta0)
 
 
 def smc_advance(y, fv, d, g, pc, pp, h, sz):
@@ -2076,8 +2209,8 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
         [f, fx, fy, fxx, fxy, fyy]; path [f, f_x, f_y, f_xx, f_xy, f_yy] at (x, y)
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2091,7 +2224,7 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 194
+    # Total ops: 239
     _in_y = numpy.asarray(y, dtype=float)
     _in_fv = numpy.asarray(fv, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2131,6 +2264,7 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -2138,72 +2272,90 @@ def smc_advance(y, fv, d, g, pc, pp, h, sz):
     sp2 = _in_sz[..., 1]
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = g_eps**2
-    _x4 = _x2**2
-    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
-    _x6 = -_x0*fy + _x1*fx
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
     _x7 = numpy.cos(beta)
     _x8 = _x7*g_C
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x11 = numpy.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x15 = _x6*_x9
-    _x16 = _x1*_x2
-    _x17 = _x0*_x2
-    _x18 = 2*_x10
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x24 = -_x22 + g_C
-    _x25 = _x24*dphi
-    _x28 = _x7**2
-    _x29 = _x23*g_r2
-    _x30 = _x29*_x7
-    _x31 = _x24*dbeta
-    _x32 = _x11*_x31
-    _x38 = g_gamma*h_step
-    _x39 = _x38*sp1
-    _x40 = _x38*sp2
-    _vc0 = -_x10
-    _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x20 + dbeta
-    _s1 = _x22 + _x23
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = g_eps**2
+    _x11 = _x10*(fx**2 + fy**2) + _x5
+    _x12 = _x11**(-2.0)
+    _x13 = _x1*_x12*_x5*_x9**2
+    _x14 = _x13 + g_C**2
+    _x15 = R_c*numpy.sqrt(_x14)
+    _x16 = numpy.maximum(0, _x15 - g_vmax)
+    _x17 = 1 - _x0
+    _x18 = _x0*_x16/numpy.maximum(_x15, numpy.maximum(_x17, g_vmax)) - 1
+    _x19 = _x11**(-1.0)
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x24 = numpy.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x3*_x4
+    _x31 = _x2*_x4
+    _x32 = _x22*_x29
+    _x33 = R_c*(_x26*fxx + _x27*fxy)*(_x2*_x21 + _x30*_x8 - _x32*(_x10*fx + _x31)) - R_c*(_x26*fxy + _x27*fyy)*(-_x21*_x3 + _x31*_x8 + _x32*(_x10*fy + _x30)) - _x24*_x4*_x6*dbeta*g_C + _x24*dphi*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x34 = -_x0*_x33*numpy.sign(_x16)/numpy.maximum(_x14, numpy.maximum(_x17, _x1*g_vmax**2))
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x43 = _x7**2
+    _x54 = g_gamma*h_step
+    _x55 = _x54*sp1
+    _x56 = _x54*sp2
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x34 - _x33)
+    _dvc1 = -_x12*_x22*_x23*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x26 = _vc0 - dbeta
-    _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x20)
-    _x34 = _vn0*h_step
-    _x35 = R_p*_x34
-    _x36 = _vn1*h_step
-    _x37 = R_p*_x36*_x7
-    _phi0 = _x11*_x25*_x7 + _x27
-    _phi1 = _x25*_x28 - _x25 + _x27
-    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
-    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
+    _x39 = _vc1 - _x38
+    _x40 = _x39*dphi
+    _x41 = _vc0 - dbeta
+    _x42 = _dvc0 + _x41*g_r1
+    _x44 = _vc1 - dphi
+    _x45 = _x44*g_r2
+    _x46 = _dvc1 + _x45
+    _x47 = _x39*dbeta
+    _x48 = _x24*_x47
+    _x49 = dphi*(_vc0 - _x36)
+    _x50 = _vn0*h_step
+    _x51 = R_p*_x50
+    _x52 = _vn1*h_step
+    _x53 = R_p*_x52*_x7
+    _phi0 = _x24*_x40*_x7 + _x42
+    _phi1 = _x40*_x43 - _x40 + _x42
+    _phi2 = _x7*(-_x24*_x49 + _x46*_x7 - _x48)
+    _phi3 = 2*_dvc1 - 2*_x24*_x46*_x7 - _x43*_x46 - 2*_x43*_x47 - _x43*_x49 + 2*_x45 + _x47 + _x48*_x7 + _x49
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x26**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x35**2 + _x37**2) + g_d3*numpy.sqrt(_x41**2 + _x44**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x0*_x35 + _x1*_x37 + x
-    _out[..., 1] = -_x0*_x37 + _x1*_x35 + y
-    _out[..., 2] = _x34 + beta
-    _out[..., 3] = _x36 + phi
-    _out[..., 4] = _x11*_x36 + psi
+    _out[..., 0] = _x2*_x51 + _x3*_x53 + x
+    _out[..., 1] = -_x2*_x53 + _x3*_x51 + y
+    _out[..., 2] = _x50 + beta
+    _out[..., 3] = _x52 + phi
+    _out[..., 4] = _x24*_x52 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
-    _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x39 - _phi2*_x40 + xc2
-    _out[..., 10] = -_phi1*_x39 - _phi3*_x40 + xc3
+    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 9] = -_phi0*_x55 - _phi2*_x56 + xc2
+    _out[..., 10] = -_phi1*_x55 - _phi3*_x56 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -2214,66 +2366,84 @@ def smc_advance_1(y, fv, d, g, pc, pp, h, sz):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     f, fx, fy, fxx, fxy, fyy = fv
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x2 = _x0*fx + _x1*fy
-    _x3 = (g_eps*g_eps)
-    _x4 = (_x2*_x2)
-    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
-    _x6 = -_x0*fy + _x1*fx
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x11 = math.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x15 = _x6*_x9
-    _x16 = _x1*_x2
-    _x17 = _x0*_x2
-    _x18 = 2*_x10
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x24 = -_x22 + g_C
-    _x25 = _x24*dphi
-    _x28 = (_x7*_x7)
-    _x29 = _x23*g_r2
-    _x30 = _x29*_x7
-    _x31 = _x24*dbeta
-    _x32 = _x11*_x31
-    _x38 = g_gamma*h_step
-    _x39 = _x38*sp1
-    _x40 = _x38*sp2
-    _vc0 = -_x10
-    _dvc0 = _x5*(-R_c*(_x13*fxx + _x14*fxy)*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + R_c*(_x13*fxy + _x14*fyy)*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x20 + dbeta
-    _s1 = _x22 + _x23
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x10 = (g_eps*g_eps)
+    _x11 = _x10*((fx*fx) + (fy*fy)) + _x5
+    _x12 = _x11**(-2)
+    _x13 = _x1*_x12*_x5*(_x9*_x9)
+    _x14 = _x13 + (g_C*g_C)
+    _x15 = R_c*math.sqrt(_x14)
+    _x16 = max(0, _x15 - g_vmax)
+    _x17 = 1 - _x0
+    _x18 = _x0*_x16/max(_x15, _x17, g_vmax) - 1
+    _x19 = 1/_x11
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x24 = math.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x3*_x4
+    _x31 = _x2*_x4
+    _x32 = _x22*_x29
+    _x33 = R_c*(_x26*fxx + _x27*fxy)*(_x2*_x21 + _x30*_x8 - _x32*(_x10*fx + _x31)) - R_c*(_x26*fxy + _x27*fyy)*(-_x21*_x3 + _x31*_x8 + _x32*(_x10*fy + _x30)) - _x24*_x4*_x6*dbeta*g_C + _x24*dphi*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x34 = -_x0*_x33*(0.0 if _x16 == 0 else math.copysign(1, _x16))/max(_x14, _x17, _x1*(g_vmax*g_vmax))
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x43 = (_x7*_x7)
+    _x54 = g_gamma*h_step
+    _x55 = _x54*sp1
+    _x56 = _x54*sp2
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x34 - _x33)
+    _dvc1 = -_x12*_x22*_x23*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x26 = _vc0 - dbeta
-    _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x20)
-    _x34 = _vn0*h_step
-    _x35 = R_p*_x34
-    _x36 = _vn1*h_step
-    _x37 = R_p*_x36*_x7
-    _phi0 = _x11*_x25*_x7 + _x27
-    _phi1 = _x25*_x28 - _x25 + _x27
-    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
-    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
+    _x39 = _vc1 - _x38
+    _x40 = _x39*dphi
+    _x41 = _vc0 - dbeta
+    _x42 = _dvc0 + _x41*g_r1
+    _x44 = _vc1 - dphi
+    _x45 = _x44*g_r2
+    _x46 = _dvc1 + _x45
+    _x47 = _x39*dbeta
+    _x48 = _x24*_x47
+    _x49 = dphi*(_vc0 - _x36)
+    _x50 = _vn0*h_step
+    _x51 = R_p*_x50
+    _x52 = _vn1*h_step
+    _x53 = R_p*_x52*_x7
+    _phi0 = _x24*_x40*_x7 + _x42
+    _phi1 = _x40*_x43 - _x40 + _x42
+    _phi2 = _x7*(-_x24*_x49 + _x46*_x7 - _x48)
+    _phi3 = 2*_dvc1 - 2*_x24*_x46*_x7 - _x43*_x46 - 2*_x43*_x47 - _x43*_x49 + 2*_x45 + _x47 + _x48*_x7 + _x49
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x26*_x26))
-    return (_x0*_x35 + _x1*_x37 + x, -_x0*_x37 + _x1*_x35 + y, _x34 + beta, _x36 + phi, _x11*_x36 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x39 - _phi2*_x40 + xc2, -_phi1*_x39 - _phi3*_x40 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x35*_x35) + (_x37*_x37)) + g_d3*math.sqrt((_x41*_x41) + (_x44*_x44))
+    return (_x2*_x51 + _x3*_x53 + x, -_x2*_x53 + _x3*_x51 + y, _x50 + beta, _x52 + phi, _x24*_x52 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x55 - _phi2*_x56 + xc2, -_phi1*_x55 - _phi3*_x56 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic_traj(y, ref, g, pc, pp):
@@ -2290,8 +2460,8 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
         [x, y, beta, phi, psi]; state
     ref : array_like, shape (..., 6)
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2301,7 +2471,7 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 52
+    # Total ops: 76
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -2320,22 +2490,29 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
     dyd = _in_ref[..., 3]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
-    _x0 = R_c**(-1.0)
-    _x1 = g_eps**2
+    _x0 = g_eps**2
+    _x1 = _x0 + 1
     _x2 = numpy.cos(psi)
     _x3 = numpy.sin(psi)
     _x4 = _x2*g_k
     _x5 = _x3*g_k
-    _x6 = numpy.cos(beta)
-    _x7 = _x6**2
-    _vc0 = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
-    _vc1 = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x7)
+    _x6 = _x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd
+    _x7 = numpy.sign(g_vmax)
+    _x8 = numpy.cos(beta)
+    _x9 = _x8**2
+    _x10 = _x0 + _x9
+    _x11 = -_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd
+    _x12 = R_c*numpy.sqrt((_x11**2*_x9/_x10**2 + _x6**2/_x1**2)/R_c**2)
+    _x13 = (_x7*numpy.maximum(0, _x12 - g_vmax)/numpy.maximum(_x12, numpy.maximum(g_vmax, 1 - _x7)) - 1)/R_c
+    _vc0 = -_x13*_x6/_x1
+    _vc1 = -_x11*_x13*_x8/_x10
     _dq4 = _vc1*numpy.sin(beta)
-    _x8 = _vc1*_x6
-    _dq0 = R_p*(_vc0*_x2 + _x3*_x8)
-    _dq1 = R_p*(_vc0*_x3 - _x2*_x8)
+    _x14 = _vc1*_x8
+    _dq0 = R_p*(_vc0*_x2 + _x14*_x3)
+    _dq1 = R_p*(_vc0*_x3 - _x14*_x2)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
@@ -2346,7 +2523,7 @@ def rhs_kinematic_traj(y, ref, g, pc, pp):
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
     _out[..., 10] = _vc1
-    _out[..., 11] = -2*_x6/(_x7 + 1)
+    _out[..., 11] = -2*_x8/(_x9 + 1)
     return _out
 
 
@@ -2355,24 +2532,30 @@ def rhs_kinematic_traj_1(y, ref, g, pc, pp):
     _in_y = y
     x, y, beta, _, psi = _in_y
     xd, yd, dxd, dyd, _, _ = ref
-    _, g_k, g_eps = g
+    _, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
-    _x0 = 1/R_c
-    _x1 = (g_eps*g_eps)
+    _x0 = (g_eps*g_eps)
+    _x1 = _x0 + 1
     _x2 = math.cos(psi)
     _x3 = math.sin(psi)
     _x4 = _x2*g_k
     _x5 = _x3*g_k
-    _x6 = math.cos(beta)
-    _x7 = (_x6*_x6)
-    _vc0 = _x0*(_x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd)/(_x1 + 1)
-    _vc1 = _x0*_x6*(-_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd)/(_x1 + _x7)
+    _x6 = _x2*dxd + _x3*dyd - _x4*x + _x4*xd - _x5*y + _x5*yd
+    _x7 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x8 = math.cos(beta)
+    _x9 = (_x8*_x8)
+    _x10 = _x0 + _x9
+    _x11 = -_x2*dyd + _x3*dxd + _x4*y - _x4*yd - _x5*x + _x5*xd
+    _x12 = R_c*math.sqrt(((_x11*_x11)*_x9/(_x10*_x10) + (_x6*_x6)/(_x1*_x1))/(R_c*R_c))
+    _x13 = (_x7*max(0, _x12 - g_vmax)/max(_x12, g_vmax, 1 - _x7) - 1)/R_c
+    _vc0 = -_x13*_x6/_x1
+    _vc1 = -_x11*_x13*_x8/_x10
     _dq4 = _vc1*math.sin(beta)
-    _x8 = _vc1*_x6
-    _dq0 = R_p*(_vc0*_x2 + _x3*_x8)
-    _dq1 = R_p*(_vc0*_x3 - _x2*_x8)
-    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, -2*_x6/(_x7 + 1))
+    _x14 = _vc1*_x8
+    _dq0 = R_p*(_vc0*_x2 + _x14*_x3)
+    _dq1 = R_p*(_vc0*_x3 - _x14*_x2)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, -2*_x8/(_x9 + 1))
 
 
 def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
@@ -2393,8 +2576,8 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2406,7 +2589,7 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 188
+    # Total ops: 252
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2439,6 +2622,7 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -2448,57 +2632,78 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
     _x0 = g_eps**2
-    _x1 = (_x0 + 1)**(-1.0)
-    _x2 = R_c**(-1.0)
-    _x3 = numpy.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = numpy.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = numpy.cos(beta)
-    _x11 = _x10**2
-    _x12 = (_x0 + _x11)**(-1.0)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = numpy.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = R_c**2*m_c
-    _x26 = dphi**2
-    _x27 = I_c*_x11
-    _x28 = _x10*_x22
-    _x29 = _x25*_x28
-    _x30 = -I_c + _x27 + _x29
-    _x31 = dbeta*dphi
-    _x32 = 2*I_c
-    _x33 = R_p**2
-    _x34 = _x23*dbeta
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
+    _x1 = _x0 + 1
+    _x2 = numpy.sign(g_vmax)
+    _x3 = R_c**2
+    _x4 = _x3**(-1.0)
+    _x5 = _x1**(-2.0)
+    _x6 = numpy.cos(psi)
+    _x7 = _x6*dxd
+    _x8 = numpy.sin(psi)
+    _x9 = _x8*dyd
+    _x10 = _x6*g_k
+    _x11 = _x8*g_k
+    _x12 = -_x10*x + _x10*xd - _x11*y + _x11*yd + _x7 + _x9
+    _x13 = numpy.cos(beta)
+    _x14 = _x13**2
+    _x15 = _x0 + _x14
+    _x16 = _x15**(-2.0)
+    _x17 = _x8*dxd
+    _x18 = _x6*dyd
+    _x19 = _x10*y - _x10*yd - _x11*x + _x11*xd + _x17 - _x18
+    _x20 = _x4*(_x12**2*_x5 + _x14*_x16*_x19**2)
+    _x21 = R_c*numpy.sqrt(_x20)
+    _x22 = numpy.maximum(0, _x21 - g_vmax)
+    _x23 = 1 - _x2
+    _x24 = _x2*_x22/numpy.maximum(_x21, numpy.maximum(_x23, g_vmax)) - 1
+    _x25 = _x24/_x1
+    _x26 = R_c**(-1.0)
+    _x27 = _x12*_x26
+    _x28 = _x15**(-1.0)
+    _x29 = _x24*_x28
+    _x30 = _x19*_x26
+    _x31 = _x13*dphi
+    _x32 = _x31*_x8 + _x6*dbeta
+    _x33 = _x10*_x32
+    _x34 = -_x31*_x6 + _x8*dbeta
+    _x35 = _x11*_x34
+    _x36 = numpy.sin(beta)
+    _x37 = _x36*dphi
+    _x38 = _x30*_x37
+    _x39 = _x26*ddxd
+    _x40 = _x26*ddyd
+    _x41 = _x26*g_k
+    _x42 = _x13*_x41
+    _x43 = _x10*_x13*_x34 - _x11*_x13*_x32 + _x13*_x27*_x37 + _x13*_x39*_x8 - _x13*_x40*_x6 + _x17*_x42 - _x18*_x42 + _x30*_x36*dbeta*(2*_x14*_x28 - 1)
+    _x44 = _x13*_x19
+    _x45 = _x2*_x4*(_x12*_x5*(-_x33 - _x35 - _x38 + _x39*_x6 + _x40*_x8 + _x41*_x7 + _x41*_x9) + _x16*_x43*_x44)*numpy.sign(_x22)/numpy.maximum(_x20, numpy.maximum(_x23, _x4*g_vmax**2))
+    _x46 = _x3*m_c
+    _x47 = dphi**2
+    _x48 = I_c*_x14
+    _x49 = _x13*_x36
+    _x50 = _x46*_x49
+    _x51 = -I_c + _x48 + _x50
+    _x52 = dbeta*dphi
+    _x53 = 2*I_c
+    _x54 = R_p**2
+    _x55 = _x37*dbeta
+    _vc0 = -_x25*_x27
+    _vc1 = -_x13*_x29*_x30
+    _dvc0 = -_x25*(-_x12*_x45 + _x26*_x6*ddxd + _x26*_x6*dxd*g_k + _x26*_x8*ddyd + _x26*_x8*dyd*g_k - _x33 - _x35 - _x38)
+    _dvc1 = -_x29*(_x43 - _x44*_x45)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
-    _tc0 = _u0*(I_c + _x25) + _x26*_x30
-    _tc1 = -_u1*(-_x11*_x25 + _x27 + _x28*_x32 - _x32) - _x30*_x31 + dbeta*dphi*(I_c*_x28 + I_c - 2*_x27 - _x29)
-    _dq0 = R_p*_x20
-    _dq1 = R_p*_x21
-    _dq4 = _x23
-    _m00 = I_p + _x33*m_p
-    _m11 = -I_p*_x11 - 2*I_p*_x28 + 2*I_p + _x11*_x33*m_p
-    _r0 = dP1*(_u0 + _x26*_x28) + dP2*(_u0 + _x11*_x26 - _x26) - dist1 + xc0
+    _tc0 = _u0*(I_c + _x46) + _x47*_x51
+    _tc1 = -_u1*(-_x14*_x46 + _x48 + _x49*_x53 - _x53) - _x51*_x52 + dbeta*dphi*(I_c*_x49 + I_c - 2*_x48 - _x50)
+    _dq0 = R_p*_x32
+    _dq1 = R_p*_x34
+    _dq4 = _x37
+    _m00 = I_p + _x54*m_p
+    _m11 = -I_p*_x14 - 2*I_p*_x49 + 2*I_p + _x14*_x54*m_p
+    _r0 = dP1*(_u0 + _x47*_x49) + dP2*(_u0 + _x14*_x47 - _x47) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    _x35 = 2*_u1
-    _r1 = _x10*dP1*(_u1*_x10 - 2*_x34) - dP2*(_u1*_x11 - _x10*_x34 + 3*_x11*_x31 + _x28*_x35 - 2*_x31 - _x35) - dist2 + xc1
+    _x56 = 2*_u1
+    _r1 = _x13*dP1*(_u1*_x13 - 2*_x55) - dP2*(_u1*_x14 - _x13*_x55 + 3*_x14*_x52 + _x49*_x56 - 2*_x52 - _x56) - dist2 + xc1
     _ldl_x1 = _r1/_m11
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
@@ -2516,7 +2721,7 @@ def rhs_pd_traj(y, ref, d, g, pc, pp, dP):
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
     _out[..., 14] = _vc1
-    _out[..., 15] = -2*_x10/(_x11 + 1)
+    _out[..., 15] = -2*_x13/(_x14 + 1)
     return _out
 
 
@@ -2526,64 +2731,85 @@ def rhs_pd_traj_1(y, ref, d, g, pc, pp, dP):
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
-    _, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    _, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
     _x0 = (g_eps*g_eps)
-    _x1 = 1/(_x0 + 1)
-    _x2 = 1/R_c
-    _x3 = math.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = math.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = math.cos(beta)
-    _x11 = (_x10*_x10)
-    _x12 = 1/(_x0 + _x11)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = math.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = (R_c*R_c)*m_c
-    _x26 = (dphi*dphi)
-    _x27 = I_c*_x11
-    _x28 = _x10*_x22
-    _x29 = _x25*_x28
-    _x30 = -I_c + _x27 + _x29
-    _x31 = dbeta*dphi
-    _x32 = 2*I_c
-    _x33 = (R_p*R_p)
-    _x34 = _x23*dbeta
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
+    _x1 = _x0 + 1
+    _x2 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x3 = (R_c*R_c)
+    _x4 = 1/_x3
+    _x5 = _x1**(-2)
+    _x6 = math.cos(psi)
+    _x7 = _x6*dxd
+    _x8 = math.sin(psi)
+    _x9 = _x8*dyd
+    _x10 = _x6*g_k
+    _x11 = _x8*g_k
+    _x12 = -_x10*x + _x10*xd - _x11*y + _x11*yd + _x7 + _x9
+    _x13 = math.cos(beta)
+    _x14 = (_x13*_x13)
+    _x15 = _x0 + _x14
+    _x16 = _x15**(-2)
+    _x17 = _x8*dxd
+    _x18 = _x6*dyd
+    _x19 = _x10*y - _x10*yd - _x11*x + _x11*xd + _x17 - _x18
+    _x20 = _x4*((_x12*_x12)*_x5 + _x14*_x16*(_x19*_x19))
+    _x21 = R_c*math.sqrt(_x20)
+    _x22 = max(0, _x21 - g_vmax)
+    _x23 = 1 - _x2
+    _x24 = _x2*_x22/max(_x21, _x23, g_vmax) - 1
+    _x25 = _x24/_x1
+    _x26 = 1/R_c
+    _x27 = _x12*_x26
+    _x28 = 1/_x15
+    _x29 = _x24*_x28
+    _x30 = _x19*_x26
+    _x31 = _x13*dphi
+    _x32 = _x31*_x8 + _x6*dbeta
+    _x33 = _x10*_x32
+    _x34 = -_x31*_x6 + _x8*dbeta
+    _x35 = _x11*_x34
+    _x36 = math.sin(beta)
+    _x37 = _x36*dphi
+    _x38 = _x30*_x37
+    _x39 = _x26*ddxd
+    _x40 = _x26*ddyd
+    _x41 = _x26*g_k
+    _x42 = _x13*_x41
+    _x43 = _x10*_x13*_x34 - _x11*_x13*_x32 + _x13*_x27*_x37 + _x13*_x39*_x8 - _x13*_x40*_x6 + _x17*_x42 - _x18*_x42 + _x30*_x36*dbeta*(2*_x14*_x28 - 1)
+    _x44 = _x13*_x19
+    _x45 = _x2*_x4*(_x12*_x5*(-_x33 - _x35 - _x38 + _x39*_x6 + _x40*_x8 + _x41*_x7 + _x41*_x9) + _x16*_x43*_x44)*(0.0 if _x22 == 0 else math.copysign(1, _x22))/max(_x20, _x23, _x4*(g_vmax*g_vmax))
+    _x46 = _x3*m_c
+    _x47 = (dphi*dphi)
+    _x48 = I_c*_x14
+    _x49 = _x13*_x36
+    _x50 = _x46*_x49
+    _x51 = -I_c + _x48 + _x50
+    _x52 = dbeta*dphi
+    _x53 = 2*I_c
+    _x54 = (R_p*R_p)
+    _x55 = _x37*dbeta
+    _vc0 = -_x25*_x27
+    _vc1 = -_x13*_x29*_x30
+    _dvc0 = -_x25*(-_x12*_x45 + _x26*_x6*ddxd + _x26*_x6*dxd*g_k + _x26*_x8*ddyd + _x26*_x8*dyd*g_k - _x33 - _x35 - _x38)
+    _dvc1 = -_x29*(_x43 - _x44*_x45)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
     _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
-    _tc0 = _u0*(I_c + _x25) + _x26*_x30
-    _tc1 = -_u1*(-_x11*_x25 + _x27 + _x28*_x32 - _x32) - _x30*_x31 + dbeta*dphi*(I_c*_x28 + I_c - 2*_x27 - _x29)
-    _dq0 = R_p*_x20
-    _dq1 = R_p*_x21
-    _dq4 = _x23
-    _m00 = I_p + _x33*m_p
-    _m11 = -I_p*_x11 - 2*I_p*_x28 + 2*I_p + _x11*_x33*m_p
-    _r0 = dP1*(_u0 + _x26*_x28) + dP2*(_u0 + _x11*_x26 - _x26) - dist1 + xc0
+    _tc0 = _u0*(I_c + _x46) + _x47*_x51
+    _tc1 = -_u1*(-_x14*_x46 + _x48 + _x49*_x53 - _x53) - _x51*_x52 + dbeta*dphi*(I_c*_x49 + I_c - 2*_x48 - _x50)
+    _dq0 = R_p*_x32
+    _dq1 = R_p*_x34
+    _dq4 = _x37
+    _m00 = I_p + _x54*m_p
+    _m11 = -I_p*_x14 - 2*I_p*_x49 + 2*I_p + _x14*_x54*m_p
+    _r0 = dP1*(_u0 + _x47*_x49) + dP2*(_u0 + _x14*_x47 - _x47) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    _x35 = 2*_u1
-    _r1 = _x10*dP1*(_u1*_x10 - 2*_x34) - dP2*(_u1*_x11 - _x10*_x34 + 3*_x11*_x31 + _x28*_x35 - 2*_x31 - _x35) - dist2 + xc1
+    _x56 = 2*_u1
+    _r1 = _x13*dP1*(_u1*_x13 - 2*_x55) - dP2*(_u1*_x14 - _x13*_x55 + 3*_x14*_x52 + _x49*_x56 - 2*_x52 - _x56) - dist2 + xc1
     _ldl_x1 = _r1/_m11
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x10/(_x11 + 1))
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x13/(_x14 + 1))
 
 
 def rhs_smc_traj(y, ref, d, g, pc, pp):
@@ -2605,8 +2831,8 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2616,7 +2842,7 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 219
+    # Total ops: 284
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2656,79 +2882,100 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     _x0 = g_eps**2
-    _x1 = (_x0 + 1)**(-1.0)
-    _x2 = R_c**(-1.0)
-    _x3 = numpy.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = numpy.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = numpy.cos(beta)
-    _x11 = _x10**2
-    _x12 = (_x0 + _x11)**(-1.0)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = numpy.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x31 = _x10*_x22
-    _x40 = R_p**2
-    _x41 = _x40*m_p
-    _x42 = I_p*_x11
-    _x43 = 2*I_p
-    _x44 = _x31*_x41
-    _x45 = -I_p + _x42 + _x44
-    _x46 = dbeta*dphi
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _dq0 = R_p*_x20
-    _dq1 = R_p*_x21
-    _dq4 = _x23
-    _m00 = I_p + _x41
-    _m11 = 2*I_p + _x11*_x40*m_p - _x31*_x43 - _x42
-    _x29 = _vc1 - _x28
-    _x30 = _x29*dphi
-    _x32 = _vc0 - dbeta
-    _x33 = _dvc0 + _x32*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x34*g_r2
-    _x36 = _dvc1 + _x35
-    _x37 = _x29*dbeta
-    _x38 = _x22*_x37
-    _x39 = dphi*(_vc0 - _x26)
-    _phi0 = _x30*_x31 + _x33
-    _phi1 = _x11*_x30 - _x30 + _x33
-    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
+    _x1 = _x0 + 1
+    _x2 = numpy.sign(g_vmax)
+    _x3 = R_c**(-2.0)
+    _x4 = _x1**(-2.0)
+    _x5 = numpy.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = numpy.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = numpy.cos(beta)
+    _x13 = _x12**2
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2.0)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*(_x11**2*_x4 + _x13*_x15*_x18**2)
+    _x20 = R_c*numpy.sqrt(_x19)
+    _x21 = numpy.maximum(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/numpy.maximum(_x20, numpy.maximum(_x22, g_vmax)) - 1
+    _x24 = _x23/_x1
+    _x25 = R_c**(-1.0)
+    _x26 = _x11*_x25
+    _x27 = _x14**(-1.0)
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = numpy.sin(beta)
+    _x36 = _x35*dphi
+    _x37 = _x29*_x36
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x40
+    _x42 = -_x10*_x12*_x31 + _x12*_x26*_x36 + _x12*_x33*_x9 + _x12*_x38*_x7 - _x12*_x39*_x5 + _x16*_x41 - _x17*_x41 + _x29*_x35*dbeta*(2*_x13*_x27 - 1)
+    _x43 = _x12*_x18
+    _x44 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x42*_x43)*numpy.sign(_x21)/numpy.maximum(_x19, numpy.maximum(_x22, _x3*g_vmax**2))
+    _x45 = beta - xc0
+    _x46 = _x45*g_r1
+    _x47 = phi - xc1
+    _x48 = _x47*g_r2
+    _x51 = _x12*_x35
+    _x60 = R_p**2
+    _x61 = _x60*m_p
+    _x62 = I_p*_x13
+    _x63 = 2*I_p
+    _x64 = _x51*_x61
+    _x65 = -I_p + _x62 + _x64
+    _x66 = dbeta*dphi
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x44 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x42 - _x43*_x44)
+    _s0 = -_vc0 + _x46 + dbeta
+    _s1 = -_vc1 + _x48 + dphi
+    _dq0 = R_p*_x31
+    _dq1 = R_p*_x33
+    _dq4 = _x36
+    _m00 = I_p + _x61
+    _m11 = 2*I_p + _x13*_x60*m_p - _x51*_x63 - _x62
+    _x49 = _vc1 - _x48
+    _x50 = _x49*dphi
+    _x52 = _vc0 - dbeta
+    _x53 = _dvc0 + _x52*g_r1
+    _x54 = _vc1 - dphi
+    _x55 = _x54*g_r2
+    _x56 = _dvc1 + _x55
+    _x57 = _x49*dbeta
+    _x58 = _x35*_x57
+    _x59 = dphi*(_vc0 - _x46)
+    _phi0 = _x50*_x51 + _x53
+    _phi1 = _x13*_x50 - _x50 + _x53
+    _phi2 = _x12*(_x12*_x56 - _x35*_x59 - _x58)
+    _phi3 = 2*_dvc1 - 2*_x12*_x35*_x56 + _x12*_x58 - _x13*_x56 - 2*_x13*_x57 - _x13*_x59 + 2*_x55 + _x57 + _x59
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x32**2 + _x34**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x45**2 + _x47**2) + g_d3*numpy.sqrt(_x52**2 + _x54**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x45*dphi**2 - dist1
-    _r1 = _tau1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x43 - _x44) - dist2
+    _r0 = _tau0 - _x65*dphi**2 - dist1
+    _r1 = _tau1 + _x65*_x66 - _x66*(I_p*_x51 + I_p - _x13*_x63 - _x64) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -2749,7 +2996,7 @@ def rhs_smc_traj(y, ref, d, g, pc, pp):
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
     _out[..., 16] = _vc1
-    _out[..., 17] = -2*_x10/(_x11 + 1)
+    _out[..., 17] = -2*_x12/(_x13 + 1)
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -2761,81 +3008,101 @@ def rhs_smc_traj_1(y, ref, d, g, pc, pp):
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
-    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     _x0 = (g_eps*g_eps)
-    _x1 = 1/(_x0 + 1)
-    _x2 = 1/R_c
-    _x3 = math.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = math.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = math.cos(beta)
-    _x11 = (_x10*_x10)
-    _x12 = 1/(_x0 + _x11)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = math.sin(beta)
-    _x23 = _x22*dphi
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x31 = _x10*_x22
-    _x40 = (R_p*R_p)
-    _x41 = _x40*m_p
-    _x42 = I_p*_x11
-    _x43 = 2*I_p
-    _x44 = _x31*_x41
-    _x45 = -I_p + _x42 + _x44
-    _x46 = dbeta*dphi
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(-_x15*_x23 + _x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x10*_x23*_x9 + _x13*_x24 - _x14*_x24 + _x15*_x22*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _dq0 = R_p*_x20
-    _dq1 = R_p*_x21
-    _dq4 = _x23
-    _m00 = I_p + _x41
-    _m11 = 2*I_p + _x11*_x40*m_p - _x31*_x43 - _x42
-    _x29 = _vc1 - _x28
-    _x30 = _x29*dphi
-    _x32 = _vc0 - dbeta
-    _x33 = _dvc0 + _x32*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x34*g_r2
-    _x36 = _dvc1 + _x35
-    _x37 = _x29*dbeta
-    _x38 = _x22*_x37
-    _x39 = dphi*(_vc0 - _x26)
-    _phi0 = _x30*_x31 + _x33
-    _phi1 = _x11*_x30 - _x30 + _x33
-    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
+    _x1 = _x0 + 1
+    _x2 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x3 = R_c**(-2)
+    _x4 = _x1**(-2)
+    _x5 = math.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = math.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = math.cos(beta)
+    _x13 = (_x12*_x12)
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*((_x11*_x11)*_x4 + _x13*_x15*(_x18*_x18))
+    _x20 = R_c*math.sqrt(_x19)
+    _x21 = max(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/max(_x20, _x22, g_vmax) - 1
+    _x24 = _x23/_x1
+    _x25 = 1/R_c
+    _x26 = _x11*_x25
+    _x27 = 1/_x14
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = math.sin(beta)
+    _x36 = _x35*dphi
+    _x37 = _x29*_x36
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x40
+    _x42 = -_x10*_x12*_x31 + _x12*_x26*_x36 + _x12*_x33*_x9 + _x12*_x38*_x7 - _x12*_x39*_x5 + _x16*_x41 - _x17*_x41 + _x29*_x35*dbeta*(2*_x13*_x27 - 1)
+    _x43 = _x12*_x18
+    _x44 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x42*_x43)*(0.0 if _x21 == 0 else math.copysign(1, _x21))/max(_x19, _x22, _x3*(g_vmax*g_vmax))
+    _x45 = beta - xc0
+    _x46 = _x45*g_r1
+    _x47 = phi - xc1
+    _x48 = _x47*g_r2
+    _x51 = _x12*_x35
+    _x60 = (R_p*R_p)
+    _x61 = _x60*m_p
+    _x62 = I_p*_x13
+    _x63 = 2*I_p
+    _x64 = _x51*_x61
+    _x65 = -I_p + _x62 + _x64
+    _x66 = dbeta*dphi
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x44 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x42 - _x43*_x44)
+    _s0 = -_vc0 + _x46 + dbeta
+    _s1 = -_vc1 + _x48 + dphi
+    _dq0 = R_p*_x31
+    _dq1 = R_p*_x33
+    _dq4 = _x36
+    _m00 = I_p + _x61
+    _m11 = 2*I_p + _x13*_x60*m_p - _x51*_x63 - _x62
+    _x49 = _vc1 - _x48
+    _x50 = _x49*dphi
+    _x52 = _vc0 - dbeta
+    _x53 = _dvc0 + _x52*g_r1
+    _x54 = _vc1 - dphi
+    _x55 = _x54*g_r2
+    _x56 = _dvc1 + _x55
+    _x57 = _x49*dbeta
+    _x58 = _x35*_x57
+    _x59 = dphi*(_vc0 - _x46)
+    _phi0 = _x50*_x51 + _x53
+    _phi1 = _x13*_x50 - _x50 + _x53
+    _phi2 = _x12*(_x12*_x56 - _x35*_x59 - _x58)
+    _phi3 = 2*_dvc1 - 2*_x12*_x35*_x56 + _x12*_x58 - _x13*_x56 - 2*_x13*_x57 - _x13*_x59 + 2*_x55 + _x57 + _x59
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x32*_x32) + (_x34*_x34))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x45*_x45) + (_x47*_x47)) + g_d3*math.sqrt((_x52*_x52) + (_x54*_x54))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x45*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x43 - _x44) - dist2
+    _r0 = _tau0 - _x65*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x65*_x66 - _x66*(I_p*_x51 + I_p - _x13*_x63 - _x64) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x10/(_x11 + 1), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2*_x12/(_x13 + 1), _s0, _s1)
 
 
 def smc_implicit_traj(y, ref, d, g, pc, pp, h):
@@ -2855,8 +3122,8 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -2868,7 +3135,7 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 198
+    # Total ops: 263
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -2907,78 +3174,99 @@ def smc_implicit_traj(y, ref, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
     _x0 = g_eps**2
-    _x1 = (_x0 + 1)**(-1.0)
-    _x2 = R_c**(-1.0)
-    _x3 = numpy.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = numpy.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = numpy.cos(beta)
-    _x11 = _x10**2
-    _x12 = (_x0 + _x11)**(-1.0)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = numpy.sin(beta)
-    _x23 = _x15*_x22
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x31 = _x10*_x22
-    _x40 = h_step**(-1.0)
-    _x41 = R_p**2*m_p
-    _x42 = 2*I_p
-    _x43 = I_p*_x11
-    _x44 = _x31*_x41
-    _x45 = -I_p + _x43 + _x44
-    _x46 = dbeta*dphi
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _A0 = _x40*(I_p + _x41)
-    _A3 = -_x40*(-_x11*_x41 + _x31*_x42 - _x42 + _x43)
-    _x29 = _vc1 - _x28
-    _x30 = _x29*dphi
-    _x32 = _vc0 - dbeta
-    _x33 = _dvc0 + _x32*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x34*g_r2
-    _x36 = _dvc1 + _x35
-    _x37 = _x29*dbeta
-    _x38 = _x22*_x37
-    _x39 = dphi*(_vc0 - _x26)
-    _phi0 = _x30*_x31 + _x33
-    _phi1 = _x11*_x30 - _x30 + _x33
-    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
+    _x1 = _x0 + 1
+    _x2 = numpy.sign(g_vmax)
+    _x3 = R_c**(-2.0)
+    _x4 = _x1**(-2.0)
+    _x5 = numpy.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = numpy.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = numpy.cos(beta)
+    _x13 = _x12**2
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2.0)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*(_x11**2*_x4 + _x13*_x15*_x18**2)
+    _x20 = R_c*numpy.sqrt(_x19)
+    _x21 = numpy.maximum(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/numpy.maximum(_x20, numpy.maximum(_x22, g_vmax)) - 1
+    _x24 = _x23/_x1
+    _x25 = R_c**(-1.0)
+    _x26 = _x11*_x25
+    _x27 = _x14**(-1.0)
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = numpy.sin(beta)
+    _x36 = _x29*_x35
+    _x37 = _x36*dphi
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x40
+    _x42 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x12*_x38*_x7 - _x12*_x39*_x5 + _x16*_x41 - _x17*_x41 + _x26*_x30*_x35 + _x36*dbeta*(2*_x13*_x27 - 1)
+    _x43 = _x12*_x18
+    _x44 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x42*_x43)*numpy.sign(_x21)/numpy.maximum(_x19, numpy.maximum(_x22, _x3*g_vmax**2))
+    _x45 = beta - xc0
+    _x46 = _x45*g_r1
+    _x47 = phi - xc1
+    _x48 = _x47*g_r2
+    _x51 = _x12*_x35
+    _x60 = h_step**(-1.0)
+    _x61 = R_p**2*m_p
+    _x62 = 2*I_p
+    _x63 = I_p*_x13
+    _x64 = _x51*_x61
+    _x65 = -I_p + _x63 + _x64
+    _x66 = dbeta*dphi
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x44 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x42 - _x43*_x44)
+    _s0 = -_vc0 + _x46 + dbeta
+    _s1 = -_vc1 + _x48 + dphi
+    _A0 = _x60*(I_p + _x61)
+    _A3 = -_x60*(-_x13*_x61 + _x51*_x62 - _x62 + _x63)
+    _x49 = _vc1 - _x48
+    _x50 = _x49*dphi
+    _x52 = _vc0 - dbeta
+    _x53 = _dvc0 + _x52*g_r1
+    _x54 = _vc1 - dphi
+    _x55 = _x54*g_r2
+    _x56 = _dvc1 + _x55
+    _x57 = _x49*dbeta
+    _x58 = _x35*_x57
+    _x59 = dphi*(_vc0 - _x46)
+    _phi0 = _x50*_x51 + _x53
+    _phi1 = _x13*_x50 - _x50 + _x53
+    _phi2 = _x12*(_x12*_x56 - _x35*_x59 - _x58)
+    _phi3 = 2*_dvc1 - 2*_x12*_x35*_x56 + _x12*_x58 - _x13*_x56 - 2*_x13*_x57 - _x13*_x59 + 2*_x55 + _x57 + _x59
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x32**2 + _x34**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x45**2 + _x47**2) + g_d3*numpy.sqrt(_x52**2 + _x54**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x45*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x42 - _x44) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x65*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x65*_x66 - _x66*(I_p*_x51 + I_p - _x13*_x62 - _x64) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -2989,73 +3277,93 @@ def smc_implicit_traj_1(y, ref, d, g, pc, pp, h):
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
     dist1, dist2 = d
-    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
     _x0 = (g_eps*g_eps)
-    _x1 = 1/(_x0 + 1)
-    _x2 = 1/R_c
-    _x3 = math.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = math.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = math.cos(beta)
-    _x11 = (_x10*_x10)
-    _x12 = 1/(_x0 + _x11)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = math.sin(beta)
-    _x23 = _x15*_x22
-    _x24 = _x10*_x18
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x31 = _x10*_x22
-    _x40 = 1/h_step
-    _x41 = (R_p*R_p)*m_p
-    _x42 = 2*I_p
-    _x43 = I_p*_x11
-    _x44 = _x31*_x41
-    _x45 = -I_p + _x43 + _x44
-    _x46 = dbeta*dphi
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
-    _dvc1 = _x12*(_x10*_x16*_x5 - _x10*_x17*_x3 - _x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x24 - _x14*_x24 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x26 + dbeta
-    _s1 = -_vc1 + _x28 + dphi
-    _A0 = _x40*(I_p + _x41)
-    _A3 = -_x40*(-_x11*_x41 + _x31*_x42 - _x42 + _x43)
-    _x29 = _vc1 - _x28
-    _x30 = _x29*dphi
-    _x32 = _vc0 - dbeta
-    _x33 = _dvc0 + _x32*g_r1
-    _x34 = _vc1 - dphi
-    _x35 = _x34*g_r2
-    _x36 = _dvc1 + _x35
-    _x37 = _x29*dbeta
-    _x38 = _x22*_x37
-    _x39 = dphi*(_vc0 - _x26)
-    _phi0 = _x30*_x31 + _x33
-    _phi1 = _x11*_x30 - _x30 + _x33
-    _phi2 = _x10*(_x10*_x36 - _x22*_x39 - _x38)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x36 + _x10*_x38 - _x11*_x36 - 2*_x11*_x37 - _x11*_x39 + 2*_x35 + _x37 + _x39
+    _x1 = _x0 + 1
+    _x2 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x3 = R_c**(-2)
+    _x4 = _x1**(-2)
+    _x5 = math.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = math.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = math.cos(beta)
+    _x13 = (_x12*_x12)
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*((_x11*_x11)*_x4 + _x13*_x15*(_x18*_x18))
+    _x20 = R_c*math.sqrt(_x19)
+    _x21 = max(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/max(_x20, _x22, g_vmax) - 1
+    _x24 = _x23/_x1
+    _x25 = 1/R_c
+    _x26 = _x11*_x25
+    _x27 = 1/_x14
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = math.sin(beta)
+    _x36 = _x29*_x35
+    _x37 = _x36*dphi
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x40
+    _x42 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x12*_x38*_x7 - _x12*_x39*_x5 + _x16*_x41 - _x17*_x41 + _x26*_x30*_x35 + _x36*dbeta*(2*_x13*_x27 - 1)
+    _x43 = _x12*_x18
+    _x44 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x42*_x43)*(0.0 if _x21 == 0 else math.copysign(1, _x21))/max(_x19, _x22, _x3*(g_vmax*g_vmax))
+    _x45 = beta - xc0
+    _x46 = _x45*g_r1
+    _x47 = phi - xc1
+    _x48 = _x47*g_r2
+    _x51 = _x12*_x35
+    _x60 = 1/h_step
+    _x61 = (R_p*R_p)*m_p
+    _x62 = 2*I_p
+    _x63 = I_p*_x13
+    _x64 = _x51*_x61
+    _x65 = -I_p + _x63 + _x64
+    _x66 = dbeta*dphi
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x44 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x42 - _x43*_x44)
+    _s0 = -_vc0 + _x46 + dbeta
+    _s1 = -_vc1 + _x48 + dphi
+    _A0 = _x60*(I_p + _x61)
+    _A3 = -_x60*(-_x13*_x61 + _x51*_x62 - _x62 + _x63)
+    _x49 = _vc1 - _x48
+    _x50 = _x49*dphi
+    _x52 = _vc0 - dbeta
+    _x53 = _dvc0 + _x52*g_r1
+    _x54 = _vc1 - dphi
+    _x55 = _x54*g_r2
+    _x56 = _dvc1 + _x55
+    _x57 = _x49*dbeta
+    _x58 = _x35*_x57
+    _x59 = dphi*(_vc0 - _x46)
+    _phi0 = _x50*_x51 + _x53
+    _phi1 = _x13*_x50 - _x50 + _x53
+    _phi2 = _x12*(_x12*_x56 - _x35*_x59 - _x58)
+    _phi3 = 2*_dvc1 - 2*_x12*_x35*_x56 + _x12*_x58 - _x13*_x56 - 2*_x13*_x57 - _x13*_x59 + 2*_x55 + _x57 + _x59
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x32*_x32) + (_x34*_x34))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x45*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x45*_x46 - _x46*(I_p*_x31 + I_p - _x11*_x42 - _x44) - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x45*_x45) + (_x47*_x47)) + g_d3*math.sqrt((_x52*_x52) + (_x54*_x54))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x65*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x65*_x66 - _x66*(I_p*_x51 + I_p - _x13*_x62 - _x64) - dist2, _eta0)
 
 
 def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
@@ -3075,8 +3383,8 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
         [xd, yd, dxd, dyd, ddxd, ddyd]; reference [xd, yd, dxd, dyd, ddxd, ddyd] at t
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3090,7 +3398,7 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 203
+    # Total ops: 268
     _in_y = numpy.asarray(y, dtype=float)
     _in_ref = numpy.asarray(ref, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
@@ -3129,6 +3437,7 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -3137,80 +3446,100 @@ def smc_advance_traj(y, ref, d, g, pc, pp, h, sz):
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
     _x0 = g_eps**2
-    _x1 = (_x0 + 1)**(-1.0)
-    _x2 = R_c**(-1.0)
-    _x3 = numpy.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = numpy.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = numpy.cos(beta)
-    _x11 = _x10**2
-    _x12 = (_x0 + _x11)**(-1.0)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = numpy.sin(beta)
-    _x23 = _x15*_x22
-    _x24 = _x10*_x5
-    _x25 = _x10*_x3
-    _x26 = _x10*_x18
-    _x27 = beta - xc0
-    _x28 = _x27*g_r1
-    _x29 = phi - xc1
-    _x30 = _x29*g_r2
-    _x45 = g_gamma*h_step
-    _x46 = _x45*sp1
-    _x47 = _x45*sp2
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
-    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x28 + dbeta
-    _s1 = -_vc1 + _x30 + dphi
+    _x1 = _x0 + 1
+    _x2 = numpy.sign(g_vmax)
+    _x3 = R_c**(-2.0)
+    _x4 = _x1**(-2.0)
+    _x5 = numpy.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = numpy.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = numpy.cos(beta)
+    _x13 = _x12**2
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2.0)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*(_x11**2*_x4 + _x13*_x15*_x18**2)
+    _x20 = R_c*numpy.sqrt(_x19)
+    _x21 = numpy.maximum(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/numpy.maximum(_x20, numpy.maximum(_x22, g_vmax)) - 1
+    _x24 = _x23/_x1
+    _x25 = R_c**(-1.0)
+    _x26 = _x11*_x25
+    _x27 = _x14**(-1.0)
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = numpy.sin(beta)
+    _x36 = _x29*_x35
+    _x37 = _x36*dphi
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x7
+    _x42 = _x12*_x5
+    _x43 = _x12*_x40
+    _x44 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x16*_x43 - _x17*_x43 + _x26*_x30*_x35 + _x36*dbeta*(2*_x13*_x27 - 1) + _x38*_x41 - _x39*_x42
+    _x45 = _x12*_x18
+    _x46 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x44*_x45)*numpy.sign(_x21)/numpy.maximum(_x19, numpy.maximum(_x22, _x3*g_vmax**2))
+    _x47 = beta - xc0
+    _x48 = _x47*g_r1
+    _x49 = phi - xc1
+    _x50 = _x49*g_r2
+    _x65 = g_gamma*h_step
+    _x66 = _x65*sp1
+    _x67 = _x65*sp2
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x46 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x44 - _x45*_x46)
+    _s0 = -_vc0 + _x48 + dbeta
+    _s1 = -_vc1 + _x50 + dphi
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x31 = _vc1 - _x30
-    _x32 = _x31*dphi
-    _x33 = _vc0 - dbeta
-    _x34 = _dvc0 + _x33*g_r1
-    _x35 = _vc1 - dphi
-    _x36 = _x35*g_r2
-    _x37 = _dvc1 + _x36
-    _x38 = _x31*dbeta
-    _x39 = _x22*_x38
-    _x40 = dphi*(_vc0 - _x28)
-    _x41 = _vn0*h_step
-    _x42 = R_p*_x41
-    _x43 = _vn1*h_step
-    _x44 = R_p*_x43
-    _phi0 = _x10*_x22*_x32 + _x34
-    _phi1 = _x11*_x32 - _x32 + _x34
-    _phi2 = _x10*(_x10*_x37 - _x22*_x40 - _x39)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x37 + _x10*_x39 - _x11*_x37 - 2*_x11*_x38 - _x11*_x40 + 2*_x36 + _x38 + _x40
+    _x51 = _vc1 - _x50
+    _x52 = _x51*dphi
+    _x53 = _vc0 - dbeta
+    _x54 = _dvc0 + _x53*g_r1
+    _x55 = _vc1 - dphi
+    _x56 = _x55*g_r2
+    _x57 = _dvc1 + _x56
+    _x58 = _x51*dbeta
+    _x59 = _x35*_x58
+    _x60 = dphi*(_vc0 - _x48)
+    _x61 = _vn0*h_step
+    _x62 = R_p*_x61
+    _x63 = _vn1*h_step
+    _x64 = R_p*_x63
+    _phi0 = _x12*_x35*_x52 + _x54
+    _phi1 = _x13*_x52 - _x52 + _x54
+    _phi2 = _x12*(_x12*_x57 - _x35*_x60 - _x59)
+    _phi3 = 2*_dvc1 - 2*_x12*_x35*_x57 + _x12*_x59 - _x13*_x57 - 2*_x13*_x58 - _x13*_x60 + 2*_x56 + _x58 + _x60
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x27**2 + _x29**2) + g_d3*numpy.sqrt(_x33**2 + _x35**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x47**2 + _x49**2) + g_d3*numpy.sqrt(_x53**2 + _x55**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x24*_x44 + _x3*_x42 + x
-    _out[..., 1] = -_x25*_x44 + _x42*_x5 + y
-    _out[..., 2] = _x41 + beta
-    _out[..., 3] = _x43 + phi
-    _out[..., 4] = _x22*_x43 + psi
+    _out[..., 0] = _x41*_x64 + _x5*_x62 + x
+    _out[..., 1] = -_x42*_x64 + _x62*_x7 + y
+    _out[..., 2] = _x61 + beta
+    _out[..., 3] = _x63 + phi
+    _out[..., 4] = _x35*_x63 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
     _out[..., 8] = _vc1*h_step + xc1
-    _out[..., 9] = -_phi0*_x46 - _phi2*_x47 + xc2
-    _out[..., 10] = -_phi1*_x46 - _phi3*_x47 + xc3
+    _out[..., 9] = -_phi0*_x66 - _phi2*_x67 + xc2
+    _out[..., 10] = -_phi1*_x66 - _phi3*_x67 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -3221,75 +3550,95 @@ def smc_advance_traj_1(y, ref, d, g, pc, pp, h, sz):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     xd, yd, dxd, dyd, ddxd, ddyd = ref
-    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    _, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
     _x0 = (g_eps*g_eps)
-    _x1 = 1/(_x0 + 1)
-    _x2 = 1/R_c
-    _x3 = math.cos(psi)
-    _x4 = _x3*dxd
-    _x5 = math.sin(psi)
-    _x6 = _x5*dyd
-    _x7 = _x3*g_k
-    _x8 = _x5*g_k
-    _x9 = _x2*(_x4 + _x6 - _x7*x + _x7*xd - _x8*y + _x8*yd)
-    _x10 = math.cos(beta)
-    _x11 = (_x10*_x10)
-    _x12 = 1/(_x0 + _x11)
-    _x13 = _x5*dxd
-    _x14 = _x3*dyd
-    _x15 = _x2*(_x13 - _x14 + _x7*y - _x7*yd - _x8*x + _x8*xd)
-    _x16 = _x2*ddxd
-    _x17 = _x2*ddyd
-    _x18 = _x2*g_k
-    _x19 = _x10*dphi
-    _x20 = _x19*_x5 + _x3*dbeta
-    _x21 = -_x19*_x3 + _x5*dbeta
-    _x22 = math.sin(beta)
-    _x23 = _x15*_x22
-    _x24 = _x10*_x5
-    _x25 = _x10*_x3
-    _x26 = _x10*_x18
-    _x27 = beta - xc0
-    _x28 = _x27*g_r1
-    _x29 = phi - xc1
-    _x30 = _x29*g_r2
-    _x45 = g_gamma*h_step
-    _x46 = _x45*sp1
-    _x47 = _x45*sp2
-    _vc0 = _x1*_x9
-    _vc1 = _x10*_x12*_x15
-    _dvc0 = _x1*(_x16*_x3 + _x17*_x5 + _x18*_x4 + _x18*_x6 - _x20*_x7 - _x21*_x8 - _x23*dphi)
-    _dvc1 = _x12*(-_x10*_x20*_x8 + _x10*_x21*_x7 + _x13*_x26 - _x14*_x26 + _x16*_x24 - _x17*_x25 + _x19*_x22*_x9 + _x23*dbeta*(2*_x11*_x12 - 1))
-    _s0 = -_vc0 + _x28 + dbeta
-    _s1 = -_vc1 + _x30 + dphi
+    _x1 = _x0 + 1
+    _x2 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x3 = R_c**(-2)
+    _x4 = _x1**(-2)
+    _x5 = math.cos(psi)
+    _x6 = _x5*dxd
+    _x7 = math.sin(psi)
+    _x8 = _x7*dyd
+    _x9 = _x5*g_k
+    _x10 = _x7*g_k
+    _x11 = -_x10*y + _x10*yd + _x6 + _x8 - _x9*x + _x9*xd
+    _x12 = math.cos(beta)
+    _x13 = (_x12*_x12)
+    _x14 = _x0 + _x13
+    _x15 = _x14**(-2)
+    _x16 = _x7*dxd
+    _x17 = _x5*dyd
+    _x18 = -_x10*x + _x10*xd + _x16 - _x17 + _x9*y - _x9*yd
+    _x19 = _x3*((_x11*_x11)*_x4 + _x13*_x15*(_x18*_x18))
+    _x20 = R_c*math.sqrt(_x19)
+    _x21 = max(0, _x20 - g_vmax)
+    _x22 = 1 - _x2
+    _x23 = _x2*_x21/max(_x20, _x22, g_vmax) - 1
+    _x24 = _x23/_x1
+    _x25 = 1/R_c
+    _x26 = _x11*_x25
+    _x27 = 1/_x14
+    _x28 = _x23*_x27
+    _x29 = _x18*_x25
+    _x30 = _x12*dphi
+    _x31 = _x30*_x7 + _x5*dbeta
+    _x32 = _x31*_x9
+    _x33 = -_x30*_x5 + _x7*dbeta
+    _x34 = _x10*_x33
+    _x35 = math.sin(beta)
+    _x36 = _x29*_x35
+    _x37 = _x36*dphi
+    _x38 = _x25*ddxd
+    _x39 = _x25*ddyd
+    _x40 = _x25*g_k
+    _x41 = _x12*_x7
+    _x42 = _x12*_x5
+    _x43 = _x12*_x40
+    _x44 = -_x10*_x12*_x31 + _x12*_x33*_x9 + _x16*_x43 - _x17*_x43 + _x26*_x30*_x35 + _x36*dbeta*(2*_x13*_x27 - 1) + _x38*_x41 - _x39*_x42
+    _x45 = _x12*_x18
+    _x46 = _x2*_x3*(_x11*_x4*(-_x32 - _x34 - _x37 + _x38*_x5 + _x39*_x7 + _x40*_x6 + _x40*_x8) + _x15*_x44*_x45)*(0.0 if _x21 == 0 else math.copysign(1, _x21))/max(_x19, _x22, _x3*(g_vmax*g_vmax))
+    _x47 = beta - xc0
+    _x48 = _x47*g_r1
+    _x49 = phi - xc1
+    _x50 = _x49*g_r2
+    _x65 = g_gamma*h_step
+    _x66 = _x65*sp1
+    _x67 = _x65*sp2
+    _vc0 = -_x24*_x26
+    _vc1 = -_x12*_x28*_x29
+    _dvc0 = -_x24*(-_x11*_x46 + _x25*_x5*ddxd + _x25*_x5*dxd*g_k + _x25*_x7*ddyd + _x25*_x7*dyd*g_k - _x32 - _x34 - _x37)
+    _dvc1 = -_x28*(_x44 - _x45*_x46)
+    _s0 = -_vc0 + _x48 + dbeta
+    _s1 = -_vc1 + _x50 + dphi
     _vn0 = -_s0 + dbeta + sp1
     _vn1 = -_s1 + dphi + sp2
-    _x31 = _vc1 - _x30
-    _x32 = _x31*dphi
-    _x33 = _vc0 - dbeta
-    _x34 = _dvc0 + _x33*g_r1
-    _x35 = _vc1 - dphi
-    _x36 = _x35*g_r2
-    _x37 = _dvc1 + _x36
-    _x38 = _x31*dbeta
-    _x39 = _x22*_x38
-    _x40 = dphi*(_vc0 - _x28)
-    _x41 = _vn0*h_step
-    _x42 = R_p*_x41
-    _x43 = _vn1*h_step
-    _x44 = R_p*_x43
-    _phi0 = _x10*_x22*_x32 + _x34
-    _phi1 = _x11*_x32 - _x32 + _x34
-    _phi2 = _x10*(_x10*_x37 - _x22*_x40 - _x39)
-    _phi3 = 2*_dvc1 - 2*_x10*_x22*_x37 + _x10*_x39 - _x11*_x37 - 2*_x11*_x38 - _x11*_x40 + 2*_x36 + _x38 + _x40
+    _x51 = _vc1 - _x50
+    _x52 = _x51*dphi
+    _x53 = _vc0 - dbeta
+    _x54 = _dvc0 + _x53*g_r1
+    _x55 = _vc1 - dphi
+    _x56 = _x55*g_r2
+    _x57 = _dvc1 + _x56
+    _x58 = _x51*dbeta
+    _x59 = _x35*_x58
+    _x60 = dphi*(_vc0 - _x48)
+    _x61 = _vn0*h_step
+    _x62 = R_p*_x61
+    _x63 = _vn1*h_step
+    _x64 = R_p*_x63
+    _phi0 = _x12*_x35*_x52 + _x54
+    _phi1 = _x13*_x52 - _x52 + _x54
+    _phi2 = _x12*(_x12*_x57 - _x35*_x60 - _x59)
+    _phi3 = 2*_dvc1 - 2*_x12*_x35*_x57 + _x12*_x59 - _x13*_x57 - 2*_x13*_x58 - _x13*_x60 + 2*_x56 + _x58 + _x60
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x27*_x27) + (_x29*_x29)) + g_d3*math.sqrt((_x33*_x33) + (_x35*_x35))
-    return (_x24*_x44 + _x3*_x42 + x, -_x25*_x44 + _x42*_x5 + y, _x41 + beta, _x43 + phi, _x22*_x43 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x46 - _phi2*_x47 + xc2, -_phi1*_x46 - _phi3*_x47 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x47*_x47) + (_x49*_x49)) + g_d3*math.sqrt((_x53*_x53) + (_x55*_x55))
+    return (_x41*_x64 + _x5*_x62 + x, -_x42*_x64 + _x62*_x7 + y, _x61 + beta, _x63 + phi, _x35*_x63 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x66 - _phi2*_x67 + xc2, -_phi1*_x66 - _phi3*_x67 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__circle(y, g, pc, pp):
@@ -3301,8 +3650,8 @@ def rhs_kinematic__circle(y, g, pc, pp):
     ----------
     y : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; state
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3312,7 +3661,7 @@ def rhs_kinematic__circle(y, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 44
+    # Total ops: 67
     _in_y = numpy.asarray(y, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
     _in_pc = numpy.asarray(pc, dtype=float)
@@ -3327,31 +3676,40 @@ def rhs_kinematic__circle(y, g, pc, pp):
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     _x0 = numpy.cos(psi)
     _x1 = numpy.sin(psi)
-    _x3 = g_C*numpy.cos(beta)
+    _x3 = numpy.cos(beta)
+    _x8 = numpy.sign(g_vmax)
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _dq4 = g_C*numpy.sin(beta)
     _x2 = _x0*fx + _x1*fy
-    _x4 = fx**2 + fy**2
-    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*(_x2**2 + _x4*g_eps**2))
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
+    _x4 = R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k
+    _x5 = fx**2 + fy**2
+    _x6 = _x2**2
+    _x7 = _x5*g_eps**2 + _x6
+    _x9 = R_c*numpy.sqrt(g_C**2 + _x4**2*_x6/(R_c**2*_x7**2))
+    _x10 = _x8*numpy.maximum(0, _x9 - g_vmax)/numpy.maximum(_x9, numpy.maximum(g_vmax, 1 - _x8)) - 1
+    _vc0 = _x10*_x2*_x4/(R_c*_x7)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*numpy.sin(beta)
+    _x11 = _vc1*_x3
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x11)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x11)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = _vc0
-    _out[..., 3] = g_C
+    _out[..., 3] = _vc1
     _out[..., 4] = _dq4
     _out[..., 5] = numpy.nan
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
-    _out[..., 10] = g_C
-    _out[..., 11] = _x2/numpy.sqrt(_x4)
+    _out[..., 10] = _vc1
+    _out[..., 11] = _x2/numpy.sqrt(_x5)
     return _out
 
 
@@ -3359,22 +3717,30 @@ def rhs_kinematic__circle_1(y, g, pc, pp):
     """Scalar form of :func:`rhs_kinematic__circle`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, _, psi = _in_y
-    g_C, g_k, g_eps = g
+    g_C, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     _x0 = math.cos(psi)
     _x1 = math.sin(psi)
-    _x3 = g_C*math.cos(beta)
+    _x3 = math.cos(beta)
+    _x8 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _dq4 = g_C*math.sin(beta)
     _x2 = _x0*fx + _x1*fy
-    _x4 = (fx*fx) + (fy*fy)
-    _vc0 = -_x2*(R_c*_x3*(-_x0*fy + _x1*fx) + f*g_k)/(R_c*((_x2*_x2) + _x4*(g_eps*g_eps)))
-    _dq0 = R_p*(_vc0*_x0 + _x1*_x3)
-    _dq1 = R_p*(_vc0*_x1 - _x0*_x3)
-    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x2/math.sqrt(_x4))
+    _x4 = R_c*_x3*g_C*(-_x0*fy + _x1*fx) + f*g_k
+    _x5 = (fx*fx) + (fy*fy)
+    _x6 = (_x2*_x2)
+    _x7 = _x5*(g_eps*g_eps) + _x6
+    _x9 = R_c*math.sqrt((g_C*g_C) + (_x4*_x4)*_x6/((R_c*R_c)*(_x7*_x7)))
+    _x10 = _x8*max(0, _x9 - g_vmax)/max(_x9, g_vmax, 1 - _x8) - 1
+    _vc0 = _x10*_x2*_x4/(R_c*_x7)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*math.sin(beta)
+    _x11 = _vc1*_x3
+    _dq0 = R_p*(_vc0*_x0 + _x1*_x11)
+    _dq1 = R_p*(_vc0*_x1 - _x0*_x11)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, _x2/math.sqrt(_x5))
 
 
 def rhs_pd__circle(y, d, g, pc, pp, dP):
@@ -3388,8 +3754,8 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3401,7 +3767,7 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 182
+    # Total ops: 222
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3428,6 +3794,7 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -3436,57 +3803,76 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     I_p = _in_pp[..., 2]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x3 = g_eps**2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**2
+    _x2 = _x1**(-1.0)
+    _x3 = numpy.cos(psi)
+    _x4 = numpy.sin(psi)
     _x8 = numpy.cos(beta)
     _x9 = _x8*g_C
-    _x12 = numpy.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x17 = _x12*dphi
-    _x21 = R_c**2*m_c
-    _x22 = dphi**2
-    _x23 = _x8**2
-    _x24 = I_c*_x23
-    _x25 = _x12*_x8
-    _x26 = _x21*_x25
-    _x27 = -I_c + _x24 + _x26
-    _x28 = dbeta*dphi
-    _x29 = 2*I_c
-    _x30 = R_p**2
-    _x31 = _x17*dbeta
+    _x11 = g_eps**2
+    _x19 = 1 - _x0
+    _x26 = numpy.sin(beta)
+    _x27 = _x8*dphi
+    _x28 = _x27*_x4 + _x3*dbeta
+    _x29 = -_x27*_x3 + _x4*dbeta
+    _x32 = _x26*dphi
+    _x38 = _x1*m_c
+    _x39 = dphi**2
+    _x40 = _x8**2
+    _x41 = I_c*_x40
+    _x42 = _x26*_x8
+    _x43 = _x38*_x42
+    _x44 = -I_c + _x41 + _x43
+    _x45 = dbeta*dphi
+    _x46 = 2*I_c
+    _x47 = R_p**2
+    _x48 = _x32*dbeta
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = I_p + _x30*m_p
-    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
-    _x2 = _x0*fx + _x1*fy
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
-    _x6 = (_x3*_x4 + _x5)**(-1.0)
-    _x7 = -_x0*fy + _x1*fx
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x16 = _x10*_x7
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x32 = 2*_u1
-    _vc0 = -_x11
-    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _dq0 = R_p*_x28
+    _dq1 = R_p*_x29
+    _dq4 = _x32
+    _m00 = I_p + _x47*m_p
+    _m11 = -I_p*_x40 - 2*I_p*_x42 + 2*I_p + _x40*_x47*m_p
+    _x5 = _x3*fx + _x4*fy
+    _x6 = _x5**2
+    _x7 = -_x3*fy + _x4*fx
+    _x10 = R_c*_x7*_x9 + f*g_k
+    _x12 = fx**2 + fy**2
+    _x13 = _x11*_x12 + _x6
+    _x14 = _x13**(-2.0)
+    _x15 = _x10**2*_x14*_x2*_x6
+    _x16 = _x15 + g_C**2
+    _x17 = R_c*numpy.sqrt(_x16)
+    _x18 = numpy.maximum(0, _x17 - g_vmax)
+    _x20 = _x0*_x18/numpy.maximum(_x17, numpy.maximum(_x19, g_vmax)) - 1
+    _x21 = _x13**(-1.0)
+    _x22 = _x20*_x21
+    _x23 = _x10/R_c
+    _x24 = _x23*_x5
+    _x25 = _x20*g_C
+    _x30 = _x23*_x7
+    _x31 = 2*_x21
+    _x33 = _x4*_x5
+    _x34 = _x3*_x5
+    _x35 = _x24*_x31
+    _x36 = 2*R_c*_x28*(_x23*_x3 + _x33*_x9 - _x35*(_x11*fx + _x34)) - 2*R_c*_x29*(-_x23*_x4 + _x34*_x9 + _x35*(_x11*fy + _x33)) - _x26*_x5*_x7*dbeta*g_C + _x32*(_x30*_x31*_x6 - _x30 + _x6*_x9) + _x5*g_k*(_x28*fx + _x29*fy)
+    _x37 = -_x0*_x36*numpy.sign(_x18)/numpy.maximum(_x16, numpy.maximum(_x19, _x2*g_vmax**2))
+    _vc0 = _x22*_x24
+    _vc1 = -_x25
+    _dvc0 = -_x22*(-_x15*_x37 - _x36)
+    _dvc1 = -_x14*_x24*_x25*_x37
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x21) + _x22*_x27
-    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
-    _ldl_x1 = _r1/_m11
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x38) + _x39*_x44
+    _tc1 = -_u1*(-_x38*_x40 + _x41 + _x42*_x46 - _x46) - _x44*_x45 + dbeta*dphi*(I_c*_x42 + I_c - 2*_x41 - _x43)
+    _r0 = dP1*(_u0 + _x39*_x42) + dP2*(_u0 + _x39*_x40 - _x39) - dist1 + xc0
     _ldl_x0 = _r0/_m00
+    _x49 = 2*_u1
+    _r1 = _x8*dP1*(_u1*_x8 - 2*_x48) - dP2*(_u1*_x40 + 3*_x40*_x45 + _x42*_x49 - 2*_x45 - _x48*_x8 - _x49) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
@@ -3502,8 +3888,8 @@ def rhs_pd__circle(y, d, g, pc, pp, dP):
     _out[..., 11] = _ldl_x0
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
-    _out[..., 14] = g_C
-    _out[..., 15] = _x2/numpy.sqrt(_x4)
+    _out[..., 14] = _vc1
+    _out[..., 15] = _x5/numpy.sqrt(_x12)
     return _out
 
 
@@ -3512,62 +3898,81 @@ def rhs_pd__circle_1(y, d, g, pc, pp, dP):
     _in_y = y
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x3 = (g_eps*g_eps)
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = (R_c*R_c)
+    _x2 = 1/_x1
+    _x3 = math.cos(psi)
+    _x4 = math.sin(psi)
     _x8 = math.cos(beta)
     _x9 = _x8*g_C
-    _x12 = math.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x17 = _x12*dphi
-    _x21 = (R_c*R_c)*m_c
-    _x22 = (dphi*dphi)
-    _x23 = (_x8*_x8)
-    _x24 = I_c*_x23
-    _x25 = _x12*_x8
-    _x26 = _x21*_x25
-    _x27 = -I_c + _x24 + _x26
-    _x28 = dbeta*dphi
-    _x29 = 2*I_c
-    _x30 = (R_p*R_p)
-    _x31 = _x17*dbeta
+    _x11 = (g_eps*g_eps)
+    _x19 = 1 - _x0
+    _x26 = math.sin(beta)
+    _x27 = _x8*dphi
+    _x28 = _x27*_x4 + _x3*dbeta
+    _x29 = -_x27*_x3 + _x4*dbeta
+    _x32 = _x26*dphi
+    _x38 = _x1*m_c
+    _x39 = (dphi*dphi)
+    _x40 = (_x8*_x8)
+    _x41 = I_c*_x40
+    _x42 = _x26*_x8
+    _x43 = _x38*_x42
+    _x44 = -I_c + _x41 + _x43
+    _x45 = dbeta*dphi
+    _x46 = 2*I_c
+    _x47 = (R_p*R_p)
+    _x48 = _x32*dbeta
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x21*_x23 + _x24 + _x25*_x29 - _x29) - _x27*_x28 + dbeta*dphi*(I_c*_x25 + I_c - 2*_x24 - _x26)
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = I_p + _x30*m_p
-    _m11 = -I_p*_x23 - 2*I_p*_x25 + 2*I_p + _x23*_x30*m_p
-    _x2 = _x0*fx + _x1*fy
-    _x4 = (fx*fx) + (fy*fy)
-    _x5 = (_x2*_x2)
-    _x6 = 1/(_x3*_x4 + _x5)
-    _x7 = -_x0*fy + _x1*fx
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x16 = _x10*_x7
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _x32 = 2*_u1
-    _vc0 = -_x11
-    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
+    _dq0 = R_p*_x28
+    _dq1 = R_p*_x29
+    _dq4 = _x32
+    _m00 = I_p + _x47*m_p
+    _m11 = -I_p*_x40 - 2*I_p*_x42 + 2*I_p + _x40*_x47*m_p
+    _x5 = _x3*fx + _x4*fy
+    _x6 = (_x5*_x5)
+    _x7 = -_x3*fy + _x4*fx
+    _x10 = R_c*_x7*_x9 + f*g_k
+    _x12 = (fx*fx) + (fy*fy)
+    _x13 = _x11*_x12 + _x6
+    _x14 = _x13**(-2)
+    _x15 = (_x10*_x10)*_x14*_x2*_x6
+    _x16 = _x15 + (g_C*g_C)
+    _x17 = R_c*math.sqrt(_x16)
+    _x18 = max(0, _x17 - g_vmax)
+    _x20 = _x0*_x18/max(_x17, _x19, g_vmax) - 1
+    _x21 = 1/_x13
+    _x22 = _x20*_x21
+    _x23 = _x10/R_c
+    _x24 = _x23*_x5
+    _x25 = _x20*g_C
+    _x30 = _x23*_x7
+    _x31 = 2*_x21
+    _x33 = _x4*_x5
+    _x34 = _x3*_x5
+    _x35 = _x24*_x31
+    _x36 = 2*R_c*_x28*(_x23*_x3 + _x33*_x9 - _x35*(_x11*fx + _x34)) - 2*R_c*_x29*(-_x23*_x4 + _x34*_x9 + _x35*(_x11*fy + _x33)) - _x26*_x5*_x7*dbeta*g_C + _x32*(_x30*_x31*_x6 - _x30 + _x6*_x9) + _x5*g_k*(_x28*fx + _x29*fy)
+    _x37 = -_x0*_x36*(0.0 if _x18 == 0 else math.copysign(1, _x18))/max(_x16, _x19, _x2*(g_vmax*g_vmax))
+    _vc0 = _x22*_x24
+    _vc1 = -_x25
+    _dvc0 = -_x22*(-_x15*_x37 - _x36)
+    _dvc1 = -_x14*_x24*_x25*_x37
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x21) + _x22*_x27
-    _r0 = dP1*(_u0 + _x22*_x25) + dP2*(_u0 + _x22*_x23 - _x22) - dist1 + xc0
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x31) - dP2*(_u1*_x23 + 3*_x23*_x28 + _x25*_x32 - 2*_x28 - _x31*_x8 - _x32) - dist2 + xc1
-    _ldl_x1 = _r1/_m11
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x38) + _x39*_x44
+    _tc1 = -_u1*(-_x38*_x40 + _x41 + _x42*_x46 - _x46) - _x44*_x45 + dbeta*dphi*(I_c*_x42 + I_c - 2*_x41 - _x43)
+    _r0 = dP1*(_u0 + _x39*_x42) + dP2*(_u0 + _x39*_x40 - _x39) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4))
+    _x49 = 2*_u1
+    _r1 = _x8*dP1*(_u1*_x8 - 2*_x48) - dP2*(_u1*_x40 + 3*_x40*_x45 + _x42*_x49 - 2*_x45 - _x48*_x8 - _x49) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x5/math.sqrt(_x12))
 
 
 def rhs_smc__circle(y, d, g, pc, pp):
@@ -3581,8 +3986,8 @@ def rhs_smc__circle(y, d, g, pc, pp):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3592,7 +3997,7 @@ def rhs_smc__circle(y, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 209
+    # Total ops: 254
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3626,77 +4031,96 @@ def rhs_smc__circle(y, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x3 = g_eps**2
-    _x8 = numpy.cos(beta)
-    _x9 = _x8*g_C
-    _x12 = numpy.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x17 = _x12*dphi
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x26 = -_x24 + g_C
-    _x27 = _x26*dphi
-    _x28 = _x12*_x8
-    _x31 = _x8**2
-    _x32 = _x25*g_r2
-    _x33 = _x32*_x8
-    _x34 = _x26*dbeta
-    _x35 = _x12*_x34
-    _x37 = R_p**2
-    _x38 = _x37*m_p
-    _x39 = I_p*_x31
-    _x40 = 2*I_p
-    _x41 = _x28*_x38
-    _x42 = -I_p + _x39 + _x41
-    _x43 = dbeta*dphi
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
+    _x7 = numpy.cos(beta)
+    _x8 = _x7*g_C
+    _x10 = g_eps**2
+    _x18 = 1 - _x0
+    _x25 = numpy.sin(beta)
+    _x26 = _x7*dphi
+    _x27 = _x2*dbeta + _x26*_x3
+    _x28 = -_x2*_x26 + _x3*dbeta
+    _x31 = _x25*dphi
+    _x37 = beta - xc0
+    _x38 = _x37*g_r1
+    _x39 = phi - xc1
+    _x40 = _x39*g_r2
+    _x43 = _x25*_x7
+    _x46 = _x7**2
+    _x53 = R_p**2
+    _x54 = _x53*m_p
+    _x55 = I_p*_x46
+    _x56 = 2*I_p
+    _x57 = _x43*_x54
+    _x58 = -I_p + _x55 + _x57
+    _x59 = dbeta*dphi
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x24 + _x25
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = I_p + _x38
-    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
-    _x2 = _x0*fx + _x1*fy
-    _x4 = fx**2 + fy**2
-    _x5 = _x2**2
-    _x6 = (_x3*_x4 + _x5)**(-1.0)
-    _x7 = -_x0*fy + _x1*fx
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x16 = _x10*_x7
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _vc0 = -_x11
-    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _s0 = -_vc0 + _x22 + dbeta
-    _x29 = _vc0 - dbeta
-    _x30 = _dvc0 + _x29*g_r1
-    _x36 = dphi*(_vc0 - _x22)
-    _phi0 = _x27*_x28 + _x30
-    _phi1 = _x27*_x31 - _x27 + _x30
-    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
-    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
+    _dq0 = R_p*_x27
+    _dq1 = R_p*_x28
+    _dq4 = _x31
+    _m00 = I_p + _x54
+    _m11 = 2*I_p - _x43*_x56 + _x46*_x53*m_p - _x55
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = fx**2 + fy**2
+    _x12 = _x10*_x11 + _x5
+    _x13 = _x12**(-2.0)
+    _x14 = _x1*_x13*_x5*_x9**2
+    _x15 = _x14 + g_C**2
+    _x16 = R_c*numpy.sqrt(_x15)
+    _x17 = numpy.maximum(0, _x16 - g_vmax)
+    _x19 = _x0*_x17/numpy.maximum(_x16, numpy.maximum(_x18, g_vmax)) - 1
+    _x20 = _x12**(-1.0)
+    _x21 = _x19*_x20
+    _x22 = _x9/R_c
+    _x23 = _x22*_x4
+    _x24 = _x19*g_C
+    _x29 = _x22*_x6
+    _x30 = 2*_x20
+    _x32 = _x3*_x4
+    _x33 = _x2*_x4
+    _x34 = _x23*_x30
+    _x35 = 2*R_c*_x27*(_x2*_x22 + _x32*_x8 - _x34*(_x10*fx + _x33)) - 2*R_c*_x28*(-_x22*_x3 + _x33*_x8 + _x34*(_x10*fy + _x32)) - _x25*_x4*_x6*dbeta*g_C + _x31*(_x29*_x30*_x5 - _x29 + _x5*_x8) + _x4*g_k*(_x27*fx + _x28*fy)
+    _x36 = -_x0*_x35*numpy.sign(_x17)/numpy.maximum(_x15, numpy.maximum(_x18, _x1*g_vmax**2))
+    _vc0 = _x21*_x23
+    _vc1 = -_x24
+    _dvc0 = -_x21*(-_x14*_x36 - _x35)
+    _dvc1 = -_x13*_x23*_x24*_x36
+    _s0 = -_vc0 + _x38 + dbeta
+    _s1 = -_vc1 + _x40 + dphi
+    _x41 = _vc1 - _x40
+    _x42 = _x41*dphi
+    _x44 = _vc0 - dbeta
+    _x45 = _dvc0 + _x44*g_r1
+    _x47 = _vc1 - dphi
+    _x48 = _x47*g_r2
+    _x49 = _dvc1 + _x48
+    _x50 = _x41*dbeta
+    _x51 = _x25*_x50
+    _x52 = dphi*(_vc0 - _x38)
+    _phi0 = _x42*_x43 + _x45
+    _phi1 = _x42*_x46 - _x42 + _x45
+    _phi2 = _x7*(-_x25*_x52 + _x49*_x7 - _x51)
+    _phi3 = 2*_dvc1 - 2*_x25*_x49*_x7 - _x46*_x49 - 2*_x46*_x50 - _x46*_x52 + 2*_x48 + _x50 + _x51*_x7 + _x52
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x21**2 + _x23**2) + g_d3*numpy.sqrt(_x25**2 + _x29**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x37**2 + _x39**2) + g_d3*numpy.sqrt(_x44**2 + _x47**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x42*dphi**2 - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _r0 = _tau0 - _x58*dphi**2 - dist1
+    _r1 = _tau1 + _x58*_x59 - _x59*(I_p*_x43 + I_p - _x46*_x56 - _x57) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -3708,7 +4132,7 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
-    _out[..., 8] = g_C
+    _out[..., 8] = _vc1
     _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
     _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
     _out[..., 11] = _tau0
@@ -3716,8 +4140,8 @@ def rhs_smc__circle(y, d, g, pc, pp):
     _out[..., 13] = _ldl_x0
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x2/numpy.sqrt(_x4)
+    _out[..., 16] = _vc1
+    _out[..., 17] = _x4/numpy.sqrt(_x11)
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -3728,79 +4152,97 @@ def rhs_smc__circle_1(y, d, g, pc, pp):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x3 = (g_eps*g_eps)
-    _x8 = math.cos(beta)
-    _x9 = _x8*g_C
-    _x12 = math.sin(beta)
-    _x13 = _x8*dphi
-    _x14 = _x0*dbeta + _x1*_x13
-    _x15 = -_x0*_x13 + _x1*dbeta
-    _x17 = _x12*dphi
-    _x21 = beta - xc0
-    _x22 = _x21*g_r1
-    _x23 = phi - xc1
-    _x24 = _x23*g_r2
-    _x25 = dphi - g_C
-    _x26 = -_x24 + g_C
-    _x27 = _x26*dphi
-    _x28 = _x12*_x8
-    _x31 = (_x8*_x8)
-    _x32 = _x25*g_r2
-    _x33 = _x32*_x8
-    _x34 = _x26*dbeta
-    _x35 = _x12*_x34
-    _x37 = (R_p*R_p)
-    _x38 = _x37*m_p
-    _x39 = I_p*_x31
-    _x40 = 2*I_p
-    _x41 = _x28*_x38
-    _x42 = -I_p + _x39 + _x41
-    _x43 = dbeta*dphi
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
+    _x7 = math.cos(beta)
+    _x8 = _x7*g_C
+    _x10 = (g_eps*g_eps)
+    _x18 = 1 - _x0
+    _x25 = math.sin(beta)
+    _x26 = _x7*dphi
+    _x27 = _x2*dbeta + _x26*_x3
+    _x28 = -_x2*_x26 + _x3*dbeta
+    _x31 = _x25*dphi
+    _x37 = beta - xc0
+    _x38 = _x37*g_r1
+    _x39 = phi - xc1
+    _x40 = _x39*g_r2
+    _x43 = _x25*_x7
+    _x46 = (_x7*_x7)
+    _x53 = (R_p*R_p)
+    _x54 = _x53*m_p
+    _x55 = I_p*_x46
+    _x56 = 2*I_p
+    _x57 = _x43*_x54
+    _x58 = -I_p + _x55 + _x57
+    _x59 = dbeta*dphi
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x24 + _x25
-    _dq0 = R_p*_x14
-    _dq1 = R_p*_x15
-    _dq4 = _x17
-    _m00 = I_p + _x38
-    _m11 = 2*I_p - _x28*_x40 + _x31*_x37*m_p - _x39
-    _x2 = _x0*fx + _x1*fy
-    _x4 = (fx*fx) + (fy*fy)
-    _x5 = (_x2*_x2)
-    _x6 = 1/(_x3*_x4 + _x5)
-    _x7 = -_x0*fy + _x1*fx
-    _x10 = (R_c*_x7*_x9 + f*g_k)/R_c
-    _x11 = _x10*_x2*_x6
-    _x16 = _x10*_x7
-    _x18 = _x1*_x2
-    _x19 = _x0*_x2
-    _x20 = 2*_x11
-    _vc0 = -_x11
-    _dvc0 = _x6*(-2*R_c*_x14*(_x0*_x10 + _x18*_x9 - _x20*(_x19 + _x3*fx)) + 2*R_c*_x15*(-_x1*_x10 + _x19*_x9 + _x20*(_x18 + _x3*fy)) + _x12*_x2*_x7*dbeta*g_C - _x17*(2*_x16*_x5*_x6 - _x16 + _x5*_x9) - _x2*g_k*(_x14*fx + _x15*fy))
-    _s0 = -_vc0 + _x22 + dbeta
-    _x29 = _vc0 - dbeta
-    _x30 = _dvc0 + _x29*g_r1
-    _x36 = dphi*(_vc0 - _x22)
-    _phi0 = _x27*_x28 + _x30
-    _phi1 = _x27*_x31 - _x27 + _x30
-    _phi2 = -_x8*(_x12*_x36 + _x33 + _x35)
-    _phi3 = 2*_x12*_x33 + _x31*_x32 - 2*_x31*_x34 - _x31*_x36 - 2*_x32 + _x34 + _x35*_x8 + _x36
+    _dq0 = R_p*_x27
+    _dq1 = R_p*_x28
+    _dq4 = _x31
+    _m00 = I_p + _x54
+    _m11 = 2*I_p - _x43*_x56 + _x46*_x53*m_p - _x55
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = (fx*fx) + (fy*fy)
+    _x12 = _x10*_x11 + _x5
+    _x13 = _x12**(-2)
+    _x14 = _x1*_x13*_x5*(_x9*_x9)
+    _x15 = _x14 + (g_C*g_C)
+    _x16 = R_c*math.sqrt(_x15)
+    _x17 = max(0, _x16 - g_vmax)
+    _x19 = _x0*_x17/max(_x16, _x18, g_vmax) - 1
+    _x20 = 1/_x12
+    _x21 = _x19*_x20
+    _x22 = _x9/R_c
+    _x23 = _x22*_x4
+    _x24 = _x19*g_C
+    _x29 = _x22*_x6
+    _x30 = 2*_x20
+    _x32 = _x3*_x4
+    _x33 = _x2*_x4
+    _x34 = _x23*_x30
+    _x35 = 2*R_c*_x27*(_x2*_x22 + _x32*_x8 - _x34*(_x10*fx + _x33)) - 2*R_c*_x28*(-_x22*_x3 + _x33*_x8 + _x34*(_x10*fy + _x32)) - _x25*_x4*_x6*dbeta*g_C + _x31*(_x29*_x30*_x5 - _x29 + _x5*_x8) + _x4*g_k*(_x27*fx + _x28*fy)
+    _x36 = -_x0*_x35*(0.0 if _x17 == 0 else math.copysign(1, _x17))/max(_x15, _x18, _x1*(g_vmax*g_vmax))
+    _vc0 = _x21*_x23
+    _vc1 = -_x24
+    _dvc0 = -_x21*(-_x14*_x36 - _x35)
+    _dvc1 = -_x13*_x23*_x24*_x36
+    _s0 = -_vc0 + _x38 + dbeta
+    _s1 = -_vc1 + _x40 + dphi
+    _x41 = _vc1 - _x40
+    _x42 = _x41*dphi
+    _x44 = _vc0 - dbeta
+    _x45 = _dvc0 + _x44*g_r1
+    _x47 = _vc1 - dphi
+    _x48 = _x47*g_r2
+    _x49 = _dvc1 + _x48
+    _x50 = _x41*dbeta
+    _x51 = _x25*_x50
+    _x52 = dphi*(_vc0 - _x38)
+    _phi0 = _x42*_x43 + _x45
+    _phi1 = _x42*_x46 - _x42 + _x45
+    _phi2 = _x7*(-_x25*_x52 + _x49*_x7 - _x51)
+    _phi3 = 2*_dvc1 - 2*_x25*_x49*_x7 - _x46*_x49 - 2*_x46*_x50 - _x46*_x52 + 2*_x48 + _x50 + _x51*_x7 + _x52
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x21*_x21) + (_x23*_x23)) + g_d3*math.sqrt((_x25*_x25) + (_x29*_x29))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x37*_x37) + (_x39*_x39)) + g_d3*math.sqrt((_x44*_x44) + (_x47*_x47))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x42*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x42*_x43 - _x43*(I_p*_x28 + I_p - _x31*_x40 - _x41) - dist2
+    _r0 = _tau0 - _x58*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x58*_x59 - _x59*(I_p*_x43 + I_p - _x46*_x56 - _x57) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x2/math.sqrt(_x4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x4/math.sqrt(_x11), _s0, _s1)
 
 
 def smc_implicit__circle(y, d, g, pc, pp, h):
@@ -3814,8 +4256,8 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -3827,7 +4269,7 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 190
+    # Total ops: 235
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -3860,74 +4302,93 @@ def smc_implicit__circle(y, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x3 = g_eps**2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
     _x7 = numpy.cos(beta)
     _x8 = _x7*g_C
-    _x11 = numpy.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x24 = -_x22 + g_C
-    _x25 = _x24*dphi
-    _x26 = _x11*_x7
-    _x29 = _x7**2
-    _x30 = _x23*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x24*dbeta
-    _x33 = _x11*_x32
-    _x35 = h_step**(-1.0)
-    _x36 = R_p**2*m_p
-    _x37 = 2*I_p
-    _x38 = I_p*_x29
-    _x39 = _x26*_x36
-    _x40 = -I_p + _x38 + _x39
-    _x41 = dbeta*dphi
+    _x10 = g_eps**2
+    _x17 = 1 - _x0
+    _x24 = numpy.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x41 = _x24*_x7
+    _x44 = _x7**2
+    _x51 = h_step**(-1.0)
+    _x52 = R_p**2*m_p
+    _x53 = 2*I_p
+    _x54 = I_p*_x44
+    _x55 = _x41*_x52
+    _x56 = -I_p + _x54 + _x55
+    _x57 = dbeta*dphi
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x22 + _x23
-    _A0 = _x35*(I_p + _x36)
-    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
-    _x2 = _x0*fx + _x1*fy
-    _x4 = _x2**2
-    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
-    _x6 = -_x0*fy + _x1*fx
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x15 = _x6*_x9
-    _x16 = _x1*_x2
-    _x17 = _x0*_x2
-    _x18 = 2*_x10
-    _vc0 = -_x10
-    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x20 + dbeta
-    _x27 = _vc0 - dbeta
-    _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x20)
-    _phi0 = _x25*_x26 + _x28
-    _phi1 = _x25*_x29 - _x25 + _x28
-    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
-    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _A0 = _x51*(I_p + _x52)
+    _A3 = -_x51*(_x41*_x53 - _x44*_x52 - _x53 + _x54)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = _x10*(fx**2 + fy**2) + _x5
+    _x12 = _x11**(-2.0)
+    _x13 = _x1*_x12*_x5*_x9**2
+    _x14 = _x13 + g_C**2
+    _x15 = R_c*numpy.sqrt(_x14)
+    _x16 = numpy.maximum(0, _x15 - g_vmax)
+    _x18 = _x0*_x16/numpy.maximum(_x15, numpy.maximum(_x17, g_vmax)) - 1
+    _x19 = _x11**(-1.0)
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x3*_x4
+    _x31 = _x2*_x4
+    _x32 = _x22*_x29
+    _x33 = 2*R_c*_x26*(_x2*_x21 + _x30*_x8 - _x32*(_x10*fx + _x31)) - 2*R_c*_x27*(-_x21*_x3 + _x31*_x8 + _x32*(_x10*fy + _x30)) - _x24*_x4*_x6*dbeta*g_C + _x24*dphi*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x34 = -_x0*_x33*numpy.sign(_x16)/numpy.maximum(_x14, numpy.maximum(_x17, _x1*g_vmax**2))
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x34 - _x33)
+    _dvc1 = -_x12*_x22*_x23*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
+    _x39 = _vc1 - _x38
+    _x40 = _x39*dphi
+    _x42 = _vc0 - dbeta
+    _x43 = _dvc0 + _x42*g_r1
+    _x45 = _vc1 - dphi
+    _x46 = _x45*g_r2
+    _x47 = _dvc1 + _x46
+    _x48 = _x39*dbeta
+    _x49 = _x24*_x48
+    _x50 = dphi*(_vc0 - _x36)
+    _phi0 = _x40*_x41 + _x43
+    _phi1 = _x40*_x44 - _x40 + _x43
+    _phi2 = _x7*(-_x24*_x50 + _x47*_x7 - _x49)
+    _phi3 = 2*_dvc1 - 2*_x24*_x47*_x7 - _x44*_x47 - 2*_x44*_x48 - _x44*_x50 + 2*_x46 + _x48 + _x49*_x7 + _x50
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x27**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x35**2 + _x37**2) + g_d3*numpy.sqrt(_x42**2 + _x45**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x40*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x56*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x56*_x57 - _x57*(I_p*_x41 + I_p - _x44*_x53 - _x55) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -3937,69 +4398,87 @@ def smc_implicit__circle_1(y, d, g, pc, pp, h):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x3 = (g_eps*g_eps)
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
-    _x11 = math.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x24 = -_x22 + g_C
-    _x25 = _x24*dphi
-    _x26 = _x11*_x7
-    _x29 = (_x7*_x7)
-    _x30 = _x23*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x24*dbeta
-    _x33 = _x11*_x32
-    _x35 = 1/h_step
-    _x36 = (R_p*R_p)*m_p
-    _x37 = 2*I_p
-    _x38 = I_p*_x29
-    _x39 = _x26*_x36
-    _x40 = -I_p + _x38 + _x39
-    _x41 = dbeta*dphi
+    _x10 = (g_eps*g_eps)
+    _x17 = 1 - _x0
+    _x24 = math.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x41 = _x24*_x7
+    _x44 = (_x7*_x7)
+    _x51 = 1/h_step
+    _x52 = (R_p*R_p)*m_p
+    _x53 = 2*I_p
+    _x54 = I_p*_x44
+    _x55 = _x41*_x52
+    _x56 = -I_p + _x54 + _x55
+    _x57 = dbeta*dphi
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x22 + _x23
-    _A0 = _x35*(I_p + _x36)
-    _A3 = -_x35*(_x26*_x37 - _x29*_x36 - _x37 + _x38)
-    _x2 = _x0*fx + _x1*fy
-    _x4 = (_x2*_x2)
-    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
-    _x6 = -_x0*fy + _x1*fx
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x15 = _x6*_x9
-    _x16 = _x1*_x2
-    _x17 = _x0*_x2
-    _x18 = 2*_x10
-    _vc0 = -_x10
-    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x20 + dbeta
-    _x27 = _vc0 - dbeta
-    _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x20)
-    _phi0 = _x25*_x26 + _x28
-    _phi1 = _x25*_x29 - _x25 + _x28
-    _phi2 = -_x7*(_x11*_x34 + _x31 + _x33)
-    _phi3 = 2*_x11*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _A0 = _x51*(I_p + _x52)
+    _A3 = -_x51*(_x41*_x53 - _x44*_x52 - _x53 + _x54)
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = _x10*((fx*fx) + (fy*fy)) + _x5
+    _x12 = _x11**(-2)
+    _x13 = _x1*_x12*_x5*(_x9*_x9)
+    _x14 = _x13 + (g_C*g_C)
+    _x15 = R_c*math.sqrt(_x14)
+    _x16 = max(0, _x15 - g_vmax)
+    _x18 = _x0*_x16/max(_x15, _x17, g_vmax) - 1
+    _x19 = 1/_x11
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x3*_x4
+    _x31 = _x2*_x4
+    _x32 = _x22*_x29
+    _x33 = 2*R_c*_x26*(_x2*_x21 + _x30*_x8 - _x32*(_x10*fx + _x31)) - 2*R_c*_x27*(-_x21*_x3 + _x31*_x8 + _x32*(_x10*fy + _x30)) - _x24*_x4*_x6*dbeta*g_C + _x24*dphi*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x34 = -_x0*_x33*(0.0 if _x16 == 0 else math.copysign(1, _x16))/max(_x14, _x17, _x1*(g_vmax*g_vmax))
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x34 - _x33)
+    _dvc1 = -_x12*_x22*_x23*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
+    _x39 = _vc1 - _x38
+    _x40 = _x39*dphi
+    _x42 = _vc0 - dbeta
+    _x43 = _dvc0 + _x42*g_r1
+    _x45 = _vc1 - dphi
+    _x46 = _x45*g_r2
+    _x47 = _dvc1 + _x46
+    _x48 = _x39*dbeta
+    _x49 = _x24*_x48
+    _x50 = dphi*(_vc0 - _x36)
+    _phi0 = _x40*_x41 + _x43
+    _phi1 = _x40*_x44 - _x40 + _x43
+    _phi2 = _x7*(-_x24*_x50 + _x47*_x7 - _x49)
+    _phi3 = 2*_dvc1 - 2*_x24*_x47*_x7 - _x44*_x47 - 2*_x44*_x48 - _x44*_x50 + 2*_x46 + _x48 + _x49*_x7 + _x50
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x27*_x27))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x40*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x40*_x41 - _x41*(I_p*_x26 + I_p - _x29*_x37 - _x39) - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x35*_x35) + (_x37*_x37)) + g_d3*math.sqrt((_x42*_x42) + (_x45*_x45))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x56*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x56*_x57 - _x57*(I_p*_x41 + I_p - _x44*_x53 - _x55) - dist2, _eta0)
 
 
 def smc_advance__circle(y, d, g, pc, pp, h, sz):
@@ -4013,8 +4492,8 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4028,7 +4507,7 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 196
+    # Total ops: 241
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4061,6 +4540,7 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -4068,75 +4548,93 @@ def smc_advance__circle(y, d, g, pc, pp, h, sz):
     sp2 = _in_sz[..., 1]
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
-    _x0 = numpy.cos(psi)
-    _x1 = numpy.sin(psi)
-    _x3 = g_eps**2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.cos(psi)
+    _x3 = numpy.sin(psi)
     _x7 = numpy.cos(beta)
     _x8 = _x7*g_C
-    _x11 = numpy.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x24 = -_x22 + g_C
-    _x25 = _x24*dphi
-    _x28 = _x7**2
-    _x29 = _x23*g_r2
-    _x30 = _x29*_x7
-    _x31 = _x24*dbeta
-    _x32 = _x11*_x31
-    _x38 = g_gamma*h_step
-    _x39 = _x38*sp1
-    _x40 = _x38*sp2
+    _x10 = g_eps**2
+    _x17 = 1 - _x0
+    _x24 = numpy.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x43 = _x7**2
+    _x54 = g_gamma*h_step
+    _x55 = _x54*sp1
+    _x56 = _x54*sp2
     f = x**2 + y**2 - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x22 + _x23
-    _vn1 = -_s1 + dphi + sp2
-    _x2 = _x0*fx + _x1*fy
-    _x4 = _x2**2
-    _x5 = (_x3*(fx**2 + fy**2) + _x4)**(-1.0)
-    _x6 = -_x0*fy + _x1*fx
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x15 = _x6*_x9
-    _x16 = _x1*_x2
-    _x17 = _x0*_x2
-    _x18 = 2*_x10
-    _x36 = _vn1*h_step
-    _x37 = R_p*_x36*_x7
-    _vc0 = -_x10
-    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x20 + dbeta
+    _x4 = _x2*fx + _x3*fy
+    _x5 = _x4**2
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = _x10*(fx**2 + fy**2) + _x5
+    _x12 = _x11**(-2.0)
+    _x13 = _x1*_x12*_x5*_x9**2
+    _x14 = _x13 + g_C**2
+    _x15 = R_c*numpy.sqrt(_x14)
+    _x16 = numpy.maximum(0, _x15 - g_vmax)
+    _x18 = _x0*_x16/numpy.maximum(_x15, numpy.maximum(_x17, g_vmax)) - 1
+    _x19 = _x11**(-1.0)
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x3*_x4
+    _x31 = _x2*_x4
+    _x32 = _x22*_x29
+    _x33 = 2*R_c*_x26*(_x2*_x21 + _x30*_x8 - _x32*(_x10*fx + _x31)) - 2*R_c*_x27*(-_x21*_x3 + _x31*_x8 + _x32*(_x10*fy + _x30)) - _x24*_x4*_x6*dbeta*g_C + _x24*dphi*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x34 = -_x0*_x33*numpy.sign(_x16)/numpy.maximum(_x14, numpy.maximum(_x17, _x1*g_vmax**2))
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x34 - _x33)
+    _dvc1 = -_x12*_x22*_x23*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x26 = _vc0 - dbeta
-    _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x20)
-    _x34 = _vn0*h_step
-    _x35 = R_p*_x34
-    _phi0 = _x11*_x25*_x7 + _x27
-    _phi1 = _x25*_x28 - _x25 + _x27
-    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
-    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
+    _vn1 = -_s1 + dphi + sp2
+    _x39 = _vc1 - _x38
+    _x40 = _x39*dphi
+    _x41 = _vc0 - dbeta
+    _x42 = _dvc0 + _x41*g_r1
+    _x44 = _vc1 - dphi
+    _x45 = _x44*g_r2
+    _x46 = _dvc1 + _x45
+    _x47 = _x39*dbeta
+    _x48 = _x24*_x47
+    _x49 = dphi*(_vc0 - _x36)
+    _x50 = _vn0*h_step
+    _x51 = R_p*_x50
+    _x52 = _vn1*h_step
+    _x53 = R_p*_x52*_x7
+    _phi0 = _x24*_x40*_x7 + _x42
+    _phi1 = _x40*_x43 - _x40 + _x42
+    _phi2 = _x7*(-_x24*_x49 + _x46*_x7 - _x48)
+    _phi3 = 2*_dvc1 - 2*_x24*_x46*_x7 - _x43*_x46 - 2*_x43*_x47 - _x43*_x49 + 2*_x45 + _x47 + _x48*_x7 + _x49
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x19**2 + _x21**2) + g_d3*numpy.sqrt(_x23**2 + _x26**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x35**2 + _x37**2) + g_d3*numpy.sqrt(_x41**2 + _x44**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x0*_x35 + _x1*_x37 + x
-    _out[..., 1] = -_x0*_x37 + _x1*_x35 + y
-    _out[..., 2] = _x34 + beta
-    _out[..., 3] = _x36 + phi
-    _out[..., 4] = _x11*_x36 + psi
+    _out[..., 0] = _x2*_x51 + _x3*_x53 + x
+    _out[..., 1] = -_x2*_x53 + _x3*_x51 + y
+    _out[..., 2] = _x50 + beta
+    _out[..., 3] = _x52 + phi
+    _out[..., 4] = _x24*_x52 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
-    _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x39 - _phi2*_x40 + xc2
-    _out[..., 10] = -_phi1*_x39 - _phi3*_x40 + xc3
+    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 9] = -_phi0*_x55 - _phi2*_x56 + xc2
+    _out[..., 10] = -_phi1*_x55 - _phi3*_x56 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -4146,69 +4644,87 @@ def smc_advance__circle_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__circle`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
-    _x0 = math.cos(psi)
-    _x1 = math.sin(psi)
-    _x3 = (g_eps*g_eps)
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.cos(psi)
+    _x3 = math.sin(psi)
     _x7 = math.cos(beta)
     _x8 = _x7*g_C
-    _x11 = math.sin(beta)
-    _x12 = _x7*dphi
-    _x13 = _x0*dbeta + _x1*_x12
-    _x14 = -_x0*_x12 + _x1*dbeta
-    _x19 = beta - xc0
-    _x20 = _x19*g_r1
-    _x21 = phi - xc1
-    _x22 = _x21*g_r2
-    _x23 = dphi - g_C
-    _x24 = -_x22 + g_C
-    _x25 = _x24*dphi
-    _x28 = (_x7*_x7)
-    _x29 = _x23*g_r2
-    _x30 = _x29*_x7
-    _x31 = _x24*dbeta
-    _x32 = _x11*_x31
-    _x38 = g_gamma*h_step
-    _x39 = _x38*sp1
-    _x40 = _x38*sp2
+    _x10 = (g_eps*g_eps)
+    _x17 = 1 - _x0
+    _x24 = math.sin(beta)
+    _x25 = _x7*dphi
+    _x26 = _x2*dbeta + _x25*_x3
+    _x27 = -_x2*_x25 + _x3*dbeta
+    _x35 = beta - xc0
+    _x36 = _x35*g_r1
+    _x37 = phi - xc1
+    _x38 = _x37*g_r2
+    _x43 = (_x7*_x7)
+    _x54 = g_gamma*h_step
+    _x55 = _x54*sp1
+    _x56 = _x54*sp2
     f = (x*x) + (y*y) - 16
     fx = 2*x
     fy = 2*y
-    _s1 = _x22 + _x23
-    _vn1 = -_s1 + dphi + sp2
-    _x2 = _x0*fx + _x1*fy
-    _x4 = (_x2*_x2)
-    _x5 = 1/(_x3*((fx*fx) + (fy*fy)) + _x4)
-    _x6 = -_x0*fy + _x1*fx
-    _x9 = (R_c*_x6*_x8 + f*g_k)/R_c
-    _x10 = _x2*_x5*_x9
-    _x15 = _x6*_x9
-    _x16 = _x1*_x2
-    _x17 = _x0*_x2
-    _x18 = 2*_x10
-    _x36 = _vn1*h_step
-    _x37 = R_p*_x36*_x7
-    _vc0 = -_x10
-    _dvc0 = _x5*(-2*R_c*_x13*(_x0*_x9 + _x16*_x8 - _x18*(_x17 + _x3*fx)) + 2*R_c*_x14*(-_x1*_x9 + _x17*_x8 + _x18*(_x16 + _x3*fy)) + _x11*_x2*_x6*dbeta*g_C - _x11*dphi*(2*_x15*_x4*_x5 - _x15 + _x4*_x8) - _x2*g_k*(_x13*fx + _x14*fy))
-    _s0 = -_vc0 + _x20 + dbeta
+    _x4 = _x2*fx + _x3*fy
+    _x5 = (_x4*_x4)
+    _x6 = -_x2*fy + _x3*fx
+    _x9 = R_c*_x6*_x8 + f*g_k
+    _x11 = _x10*((fx*fx) + (fy*fy)) + _x5
+    _x12 = _x11**(-2)
+    _x13 = _x1*_x12*_x5*(_x9*_x9)
+    _x14 = _x13 + (g_C*g_C)
+    _x15 = R_c*math.sqrt(_x14)
+    _x16 = max(0, _x15 - g_vmax)
+    _x18 = _x0*_x16/max(_x15, _x17, g_vmax) - 1
+    _x19 = 1/_x11
+    _x20 = _x18*_x19
+    _x21 = _x9/R_c
+    _x22 = _x21*_x4
+    _x23 = _x18*g_C
+    _x28 = _x21*_x6
+    _x29 = 2*_x19
+    _x30 = _x3*_x4
+    _x31 = _x2*_x4
+    _x32 = _x22*_x29
+    _x33 = 2*R_c*_x26*(_x2*_x21 + _x30*_x8 - _x32*(_x10*fx + _x31)) - 2*R_c*_x27*(-_x21*_x3 + _x31*_x8 + _x32*(_x10*fy + _x30)) - _x24*_x4*_x6*dbeta*g_C + _x24*dphi*(_x28*_x29*_x5 - _x28 + _x5*_x8) + _x4*g_k*(_x26*fx + _x27*fy)
+    _x34 = -_x0*_x33*(0.0 if _x16 == 0 else math.copysign(1, _x16))/max(_x14, _x17, _x1*(g_vmax*g_vmax))
+    _vc0 = _x20*_x22
+    _vc1 = -_x23
+    _dvc0 = -_x20*(-_x13*_x34 - _x33)
+    _dvc1 = -_x12*_x22*_x23*_x34
+    _s0 = -_vc0 + _x36 + dbeta
+    _s1 = -_vc1 + _x38 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x26 = _vc0 - dbeta
-    _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x20)
-    _x34 = _vn0*h_step
-    _x35 = R_p*_x34
-    _phi0 = _x11*_x25*_x7 + _x27
-    _phi1 = _x25*_x28 - _x25 + _x27
-    _phi2 = -_x7*(_x11*_x33 + _x30 + _x32)
-    _phi3 = 2*_x11*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x32*_x7 + _x33
+    _vn1 = -_s1 + dphi + sp2
+    _x39 = _vc1 - _x38
+    _x40 = _x39*dphi
+    _x41 = _vc0 - dbeta
+    _x42 = _dvc0 + _x41*g_r1
+    _x44 = _vc1 - dphi
+    _x45 = _x44*g_r2
+    _x46 = _dvc1 + _x45
+    _x47 = _x39*dbeta
+    _x48 = _x24*_x47
+    _x49 = dphi*(_vc0 - _x36)
+    _x50 = _vn0*h_step
+    _x51 = R_p*_x50
+    _x52 = _vn1*h_step
+    _x53 = R_p*_x52*_x7
+    _phi0 = _x24*_x40*_x7 + _x42
+    _phi1 = _x40*_x43 - _x40 + _x42
+    _phi2 = _x7*(-_x24*_x49 + _x46*_x7 - _x48)
+    _phi3 = 2*_dvc1 - 2*_x24*_x46*_x7 - _x43*_x46 - 2*_x43*_x47 - _x43*_x49 + 2*_x45 + _x47 + _x48*_x7 + _x49
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x19*_x19) + (_x21*_x21)) + g_d3*math.sqrt((_x23*_x23) + (_x26*_x26))
-    return (_x0*_x35 + _x1*_x37 + x, -_x0*_x37 + _x1*_x35 + y, _x34 + beta, _x36 + phi, _x11*_x36 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x39 - _phi2*_x40 + xc2, -_phi1*_x39 - _phi3*_x40 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x35*_x35) + (_x37*_x37)) + g_d3*math.sqrt((_x41*_x41) + (_x44*_x44))
+    return (_x2*_x51 + _x3*_x53 + x, -_x2*_x53 + _x3*_x51 + y, _x50 + beta, _x52 + phi, _x24*_x52 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x55 - _phi2*_x56 + xc2, -_phi1*_x55 - _phi3*_x56 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__line(y, g, pc, pp):
@@ -4220,8 +4736,8 @@ def rhs_kinematic__line(y, g, pc, pp):
     ----------
     y : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; state
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4231,7 +4747,7 @@ def rhs_kinematic__line(y, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 42
+    # Total ops: 69
     _in_y = numpy.asarray(y, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
     _in_pc = numpy.asarray(pc, dtype=float)
@@ -4246,27 +4762,37 @@ def rhs_kinematic__line(y, g, pc, pp):
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     _x0 = numpy.sin(psi)
     _x1 = numpy.cos(psi)
     _x2 = (1/2)*_x0 - _x1
-    _x3 = g_C*numpy.cos(beta)
+    _x3 = (_x0 - 2*_x1)**2
+    _x4 = _x3 + 5*g_eps**2
+    _x6 = numpy.cos(beta)
+    _x7 = R_c*_x6*g_C*(2*_x0 + _x1)
+    _x8 = numpy.sign(g_vmax)
     f = x - 1/2*y - 3
-    _vc0 = 4*_x2*((1/2)*R_c*_x3*(2*_x0 + _x1) + f*g_k)/(R_c*(5*g_eps**2 + (_x0 - 2*_x1)**2))
-    _dq0 = R_p*(_vc0*_x1 + _x0*_x3)
-    _dq1 = R_p*(_vc0*_x0 - _x1*_x3)
-    _dq4 = g_C*numpy.sin(beta)
+    _x5 = f*g_k
+    _x9 = R_c*numpy.sqrt(g_C**2 + _x3*(2*_x5 + _x7)**2/(R_c**2*_x4**2))
+    _x10 = _x8*numpy.maximum(0, _x9 - g_vmax)/numpy.maximum(_x9, numpy.maximum(g_vmax, 1 - _x8)) - 1
+    _vc0 = -4*_x10*_x2*(_x5 + (1/2)*_x7)/(R_c*_x4)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*numpy.sin(beta)
+    _x11 = _vc1*_x6
+    _dq0 = R_p*(_vc0*_x1 + _x0*_x11)
+    _dq1 = R_p*(_vc0*_x0 - _x1*_x11)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = _vc0
-    _out[..., 3] = g_C
+    _out[..., 3] = _vc1
     _out[..., 4] = _dq4
     _out[..., 5] = numpy.nan
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
-    _out[..., 10] = g_C
+    _out[..., 10] = _vc1
     _out[..., 11] = -2/5*numpy.sqrt(5)*_x2
     return _out
 
@@ -4275,19 +4801,28 @@ def rhs_kinematic__line_1(y, g, pc, pp):
     """Scalar form of :func:`rhs_kinematic__line`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, _, psi = _in_y
-    g_C, g_k, g_eps = g
+    g_C, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     _x0 = math.sin(psi)
     _x1 = math.cos(psi)
     _x2 = (1/2)*_x0 - _x1
-    _x3 = g_C*math.cos(beta)
+    _x3 = (_x0 - 2*_x1)**2
+    _x4 = _x3 + 5*(g_eps*g_eps)
+    _x6 = math.cos(beta)
+    _x7 = R_c*_x6*g_C*(2*_x0 + _x1)
+    _x8 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
     f = x - 1/2*y - 3
-    _vc0 = 4*_x2*((1/2)*R_c*_x3*(2*_x0 + _x1) + f*g_k)/(R_c*(5*(g_eps*g_eps) + (_x0 - 2*_x1)**2))
-    _dq0 = R_p*(_vc0*_x1 + _x0*_x3)
-    _dq1 = R_p*(_vc0*_x0 - _x1*_x3)
-    _dq4 = g_C*math.sin(beta)
-    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, -2/5*math.sqrt(5)*_x2)
+    _x5 = f*g_k
+    _x9 = R_c*math.sqrt((g_C*g_C) + _x3*(2*_x5 + _x7)**2/((R_c*R_c)*(_x4*_x4)))
+    _x10 = _x8*max(0, _x9 - g_vmax)/max(_x9, g_vmax, 1 - _x8) - 1
+    _vc0 = -4*_x10*_x2*(_x5 + (1/2)*_x7)/(R_c*_x4)
+    _vc1 = -_x10*g_C
+    _dq4 = _vc1*math.sin(beta)
+    _x11 = _vc1*_x6
+    _dq0 = R_p*(_vc0*_x1 + _x0*_x11)
+    _dq1 = R_p*(_vc0*_x0 - _x1*_x11)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, -2/5*math.sqrt(5)*_x2)
 
 
 def rhs_pd__line(y, d, g, pc, pp, dP):
@@ -4301,8 +4836,8 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4314,7 +4849,7 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 166
+    # Total ops: 204
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4341,6 +4876,7 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -4349,56 +4885,75 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     I_p = _in_pp[..., 2]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(psi)
-    _x3 = (1/2)*_x1 - _x2
-    _x4 = 5*g_eps**2
-    _x5 = 2*_x2
-    _x6 = _x1 - _x5
-    _x7 = (_x4 + _x6**2)**(-1.0)
-    _x9 = 2*_x1
-    _x10 = _x2 + _x9
-    _x11 = numpy.cos(beta)
-    _x12 = _x11*g_C
-    _x13 = R_c*_x10*_x12
-    _x14 = numpy.sin(beta)
-    _x15 = _x1*dbeta
-    _x16 = _x11*dphi
-    _x17 = _x16*_x2
-    _x18 = _x6**2
-    _x19 = (_x18 + _x4)**(-1.0)
-    _x21 = _x14*dphi
-    _x22 = R_c**2*m_c
-    _x23 = dphi**2
-    _x24 = _x11**2
-    _x25 = I_c*_x24
-    _x26 = _x11*_x14
-    _x27 = _x22*_x26
-    _x28 = -I_c + _x25 + _x27
-    _x29 = dbeta*dphi
-    _x30 = 2*I_c
-    _x31 = R_p**2
-    _x32 = _x21*dbeta
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**2
+    _x2 = _x1**(-1.0)
+    _x3 = numpy.sin(psi)
+    _x4 = numpy.cos(psi)
+    _x5 = 2*_x4
+    _x6 = _x3 - _x5
+    _x7 = _x6**2
+    _x8 = 5*g_eps**2
+    _x9 = _x7 + _x8
+    _x11 = 2*_x3
+    _x12 = _x11 + _x4
+    _x13 = numpy.cos(beta)
+    _x14 = _x13*g_C
+    _x15 = R_c*_x12*_x14
+    _x21 = 1 - _x0
+    _x23 = R_c**(-1.0)
+    _x24 = (1/2)*_x3 - _x4
+    _x25 = _x9**(-1.0)
+    _x28 = numpy.sin(beta)
+    _x29 = _x25*_x6
+    _x30 = _x3*dbeta
+    _x31 = _x13*dphi
+    _x32 = _x31*_x4
+    _x33 = _x6**2
+    _x34 = (_x33 + _x8)**(-1.0)
+    _x36 = _x28*dphi
+    _x39 = _x1*m_c
+    _x40 = dphi**2
+    _x41 = _x13**2
+    _x42 = I_c*_x41
+    _x43 = _x13*_x28
+    _x44 = _x39*_x43
+    _x45 = -I_c + _x42 + _x44
+    _x46 = dbeta*dphi
+    _x47 = 2*I_c
+    _x48 = R_p**2
+    _x49 = _x36*dbeta
     f = x - 1/2*y - 3
-    _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x22*_x24 + _x25 + _x26*_x30 - _x30) - _x28*_x29 + dbeta*dphi*(I_c*_x26 + I_c - 2*_x25 - _x27)
-    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
-    _dq1 = R_p*(_x15 - _x17)
-    _dq4 = _x21
-    _m00 = I_p + _x31*m_p
-    _m11 = -I_p*_x24 - 2*I_p*_x26 + 2*I_p + _x24*_x31*m_p
-    _x8 = f*g_k
-    _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _x33 = 2*_u1
-    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
-    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
+    _dq0 = R_p*(_x3*_x31 + _x4*dbeta)
+    _dq1 = R_p*(_x30 - _x32)
+    _dq4 = _x36
+    _m00 = I_p + _x48*m_p
+    _m11 = -I_p*_x41 - 2*I_p*_x43 + 2*I_p + _x41*_x48*m_p
+    _x10 = f*g_k
+    _x16 = 2*_x10 + _x15
+    _x17 = _x16**2*_x2*_x7/_x9**2
+    _x18 = _x17 + g_C**2
+    _x19 = R_c*numpy.sqrt(_x18)
+    _x20 = numpy.maximum(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/numpy.maximum(_x19, numpy.maximum(_x21, g_vmax)) - 1
+    _x26 = 4*_x23*_x24*_x25*(_x10 + (1/2)*_x15)
+    _x27 = _x22*g_C
+    _x35 = _x12*_x16*_x23
+    _x37 = _x12*_x28*_x29*dbeta*g_C - _x29*g_k*(_x11*_x31 - _x30 + _x32 + _x5*dbeta) + _x34*_x36*(_x14*_x33 + 2*_x33*_x34*_x35 - _x35)
+    _x38 = _x0*numpy.sign(_x20)/numpy.maximum(_x18, numpy.maximum(_x21, _x2*g_vmax**2))
+    _vc0 = -_x22*_x26
+    _vc1 = -_x27
+    _dvc0 = _x22*(-_x17*_x37*_x38 + _x37)
+    _dvc1 = -_x26*_x27*_x37*_x38
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x22) + _x23*_x28
-    _r0 = dP1*(_u0 + _x23*_x26) + dP2*(_u0 + _x23*_x24 - _x23) - dist1 + xc0
-    _r1 = _x11*dP1*(_u1*_x11 - 2*_x32) - dP2*(_u1*_x24 - _x11*_x32 + 3*_x24*_x29 + _x26*_x33 - 2*_x29 - _x33) - dist2 + xc1
-    _ldl_x1 = _r1/_m11
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x39) + _x40*_x45
+    _tc1 = -_u1*(-_x39*_x41 + _x42 + _x43*_x47 - _x47) - _x45*_x46 + dbeta*dphi*(I_c*_x43 + I_c - 2*_x42 - _x44)
+    _r0 = dP1*(_u0 + _x40*_x43) + dP2*(_u0 + _x40*_x41 - _x40) - dist1 + xc0
     _ldl_x0 = _r0/_m00
+    _x50 = 2*_u1
+    _r1 = _x13*dP1*(_u1*_x13 - 2*_x49) - dP2*(_u1*_x41 - _x13*_x49 + 3*_x41*_x46 + _x43*_x50 - 2*_x46 - _x50) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
@@ -4414,8 +4969,8 @@ def rhs_pd__line(y, d, g, pc, pp, dP):
     _out[..., 11] = _ldl_x0
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
-    _out[..., 14] = g_C
-    _out[..., 15] = -2/5*numpy.sqrt(5)*_x3
+    _out[..., 14] = _vc1
+    _out[..., 15] = -2/5*numpy.sqrt(5)*_x24
     return _out
 
 
@@ -4424,61 +4979,80 @@ def rhs_pd__line_1(y, d, g, pc, pp, dP):
     _in_y = y
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
-    _x0 = 1/R_c
-    _x1 = math.sin(psi)
-    _x2 = math.cos(psi)
-    _x3 = (1/2)*_x1 - _x2
-    _x4 = 5*(g_eps*g_eps)
-    _x5 = 2*_x2
-    _x6 = _x1 - _x5
-    _x7 = 1/(_x4 + (_x6*_x6))
-    _x9 = 2*_x1
-    _x10 = _x2 + _x9
-    _x11 = math.cos(beta)
-    _x12 = _x11*g_C
-    _x13 = R_c*_x10*_x12
-    _x14 = math.sin(beta)
-    _x15 = _x1*dbeta
-    _x16 = _x11*dphi
-    _x17 = _x16*_x2
-    _x18 = (_x6*_x6)
-    _x19 = 1/(_x18 + _x4)
-    _x21 = _x14*dphi
-    _x22 = (R_c*R_c)*m_c
-    _x23 = (dphi*dphi)
-    _x24 = (_x11*_x11)
-    _x25 = I_c*_x24
-    _x26 = _x11*_x14
-    _x27 = _x22*_x26
-    _x28 = -I_c + _x25 + _x27
-    _x29 = dbeta*dphi
-    _x30 = 2*I_c
-    _x31 = (R_p*R_p)
-    _x32 = _x21*dbeta
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = (R_c*R_c)
+    _x2 = 1/_x1
+    _x3 = math.sin(psi)
+    _x4 = math.cos(psi)
+    _x5 = 2*_x4
+    _x6 = _x3 - _x5
+    _x7 = (_x6*_x6)
+    _x8 = 5*(g_eps*g_eps)
+    _x9 = _x7 + _x8
+    _x11 = 2*_x3
+    _x12 = _x11 + _x4
+    _x13 = math.cos(beta)
+    _x14 = _x13*g_C
+    _x15 = R_c*_x12*_x14
+    _x21 = 1 - _x0
+    _x23 = 1/R_c
+    _x24 = (1/2)*_x3 - _x4
+    _x25 = 1/_x9
+    _x28 = math.sin(beta)
+    _x29 = _x25*_x6
+    _x30 = _x3*dbeta
+    _x31 = _x13*dphi
+    _x32 = _x31*_x4
+    _x33 = (_x6*_x6)
+    _x34 = 1/(_x33 + _x8)
+    _x36 = _x28*dphi
+    _x39 = _x1*m_c
+    _x40 = (dphi*dphi)
+    _x41 = (_x13*_x13)
+    _x42 = I_c*_x41
+    _x43 = _x13*_x28
+    _x44 = _x39*_x43
+    _x45 = -I_c + _x42 + _x44
+    _x46 = dbeta*dphi
+    _x47 = 2*I_c
+    _x48 = (R_p*R_p)
+    _x49 = _x36*dbeta
     f = x - 1/2*y - 3
-    _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x22*_x24 + _x25 + _x26*_x30 - _x30) - _x28*_x29 + dbeta*dphi*(I_c*_x26 + I_c - 2*_x25 - _x27)
-    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
-    _dq1 = R_p*(_x15 - _x17)
-    _dq4 = _x21
-    _m00 = I_p + _x31*m_p
-    _m11 = -I_p*_x24 - 2*I_p*_x26 + 2*I_p + _x24*_x31*m_p
-    _x8 = f*g_k
-    _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _x33 = 2*_u1
-    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
-    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
+    _dq0 = R_p*(_x3*_x31 + _x4*dbeta)
+    _dq1 = R_p*(_x30 - _x32)
+    _dq4 = _x36
+    _m00 = I_p + _x48*m_p
+    _m11 = -I_p*_x41 - 2*I_p*_x43 + 2*I_p + _x41*_x48*m_p
+    _x10 = f*g_k
+    _x16 = 2*_x10 + _x15
+    _x17 = (_x16*_x16)*_x2*_x7/(_x9*_x9)
+    _x18 = _x17 + (g_C*g_C)
+    _x19 = R_c*math.sqrt(_x18)
+    _x20 = max(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/max(_x19, _x21, g_vmax) - 1
+    _x26 = 4*_x23*_x24*_x25*(_x10 + (1/2)*_x15)
+    _x27 = _x22*g_C
+    _x35 = _x12*_x16*_x23
+    _x37 = _x12*_x28*_x29*dbeta*g_C - _x29*g_k*(_x11*_x31 - _x30 + _x32 + _x5*dbeta) + _x34*_x36*(_x14*_x33 + 2*_x33*_x34*_x35 - _x35)
+    _x38 = _x0*(0.0 if _x20 == 0 else math.copysign(1, _x20))/max(_x18, _x21, _x2*(g_vmax*g_vmax))
+    _vc0 = -_x22*_x26
+    _vc1 = -_x27
+    _dvc0 = _x22*(-_x17*_x37*_x38 + _x37)
+    _dvc1 = -_x26*_x27*_x37*_x38
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x22) + _x23*_x28
-    _r0 = dP1*(_u0 + _x23*_x26) + dP2*(_u0 + _x23*_x24 - _x23) - dist1 + xc0
-    _r1 = _x11*dP1*(_u1*_x11 - 2*_x32) - dP2*(_u1*_x24 - _x11*_x32 + 3*_x24*_x29 + _x26*_x33 - 2*_x29 - _x33) - dist2 + xc1
-    _ldl_x1 = _r1/_m11
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x39) + _x40*_x45
+    _tc1 = -_u1*(-_x39*_x41 + _x42 + _x43*_x47 - _x47) - _x45*_x46 + dbeta*dphi*(I_c*_x43 + I_c - 2*_x42 - _x44)
+    _r0 = dP1*(_u0 + _x40*_x43) + dP2*(_u0 + _x40*_x41 - _x40) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3)
+    _x50 = 2*_u1
+    _r1 = _x13*dP1*(_u1*_x13 - 2*_x49) - dP2*(_u1*_x41 - _x13*_x49 + 3*_x41*_x46 + _x43*_x50 - 2*_x46 - _x50) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2/5*math.sqrt(5)*_x24)
 
 
 def rhs_smc__line(y, d, g, pc, pp):
@@ -4492,8 +5066,8 @@ def rhs_smc__line(y, d, g, pc, pp):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4503,7 +5077,7 @@ def rhs_smc__line(y, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 193
+    # Total ops: 236
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4537,76 +5111,95 @@ def rhs_smc__line(y, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(psi)
-    _x3 = (1/2)*_x1 - _x2
-    _x4 = 5*g_eps**2
-    _x5 = 2*_x2
-    _x6 = _x1 - _x5
-    _x7 = (_x4 + _x6**2)**(-1.0)
-    _x9 = 2*_x1
-    _x10 = _x2 + _x9
-    _x11 = numpy.cos(beta)
-    _x12 = _x11*g_C
-    _x13 = R_c*_x10*_x12
-    _x14 = numpy.sin(beta)
-    _x15 = _x1*dbeta
-    _x16 = _x11*dphi
-    _x17 = _x16*_x2
-    _x18 = _x6**2
-    _x19 = (_x18 + _x4)**(-1.0)
-    _x21 = _x14*dphi
-    _x22 = beta - xc0
-    _x23 = _x22*g_r1
-    _x24 = phi - xc1
-    _x25 = _x24*g_r2
-    _x26 = dphi - g_C
-    _x27 = -_x25 + g_C
-    _x28 = _x27*dphi
-    _x29 = _x11*_x14
-    _x32 = _x11**2
-    _x33 = _x26*g_r2
-    _x34 = _x11*_x33
-    _x35 = _x27*dbeta
-    _x36 = _x14*_x35
-    _x38 = R_p**2
-    _x39 = _x38*m_p
-    _x40 = I_p*_x32
-    _x41 = 2*I_p
-    _x42 = _x29*_x39
-    _x43 = -I_p + _x40 + _x42
-    _x44 = dbeta*dphi
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = _x5**2
+    _x7 = 5*g_eps**2
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = numpy.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = R_c**(-1.0)
+    _x23 = (1/2)*_x2 - _x3
+    _x24 = _x8**(-1.0)
+    _x27 = numpy.sin(beta)
+    _x28 = _x24*_x5
+    _x29 = _x2*dbeta
+    _x30 = _x12*dphi
+    _x31 = _x3*_x30
+    _x32 = _x5**2
+    _x33 = (_x32 + _x7)**(-1.0)
+    _x35 = _x27*dphi
+    _x38 = beta - xc0
+    _x39 = _x38*g_r1
+    _x40 = phi - xc1
+    _x41 = _x40*g_r2
+    _x44 = _x12*_x27
+    _x47 = _x12**2
+    _x54 = R_p**2
+    _x55 = _x54*m_p
+    _x56 = I_p*_x47
+    _x57 = 2*I_p
+    _x58 = _x44*_x55
+    _x59 = -I_p + _x56 + _x58
+    _x60 = dbeta*dphi
     f = x - 1/2*y - 3
-    _s1 = _x25 + _x26
-    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
-    _dq1 = R_p*(_x15 - _x17)
-    _dq4 = _x21
-    _m00 = I_p + _x39
-    _m11 = 2*I_p - _x29*_x41 + _x32*_x38*m_p - _x40
-    _x8 = f*g_k
-    _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
-    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
-    _s0 = -_vc0 + _x23 + dbeta
-    _x30 = _vc0 - dbeta
-    _x31 = _dvc0 + _x30*g_r1
-    _x37 = dphi*(_vc0 - _x23)
-    _phi0 = _x28*_x29 + _x31
-    _phi1 = _x28*_x32 - _x28 + _x31
-    _phi2 = -_x11*(_x14*_x37 + _x34 + _x36)
-    _phi3 = _x11*_x36 + 2*_x14*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x37
+    _dq0 = R_p*(_x2*_x30 + _x3*dbeta)
+    _dq1 = R_p*(_x29 - _x31)
+    _dq4 = _x35
+    _m00 = I_p + _x55
+    _m11 = 2*I_p - _x44*_x57 + _x47*_x54*m_p - _x56
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*_x15**2*_x6/_x8**2
+    _x17 = _x16 + g_C**2
+    _x18 = R_c*numpy.sqrt(_x17)
+    _x19 = numpy.maximum(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/numpy.maximum(_x18, numpy.maximum(_x20, g_vmax)) - 1
+    _x25 = 4*_x22*_x23*_x24*((1/2)*_x14 + _x9)
+    _x26 = _x21*g_C
+    _x34 = _x11*_x15*_x22
+    _x36 = _x11*_x27*_x28*dbeta*g_C - _x28*g_k*(_x10*_x30 - _x29 + _x31 + _x4*dbeta) + _x33*_x35*(_x13*_x32 + 2*_x32*_x33*_x34 - _x34)
+    _x37 = _x0*numpy.sign(_x19)/numpy.maximum(_x17, numpy.maximum(_x20, _x1*g_vmax**2))
+    _vc0 = -_x21*_x25
+    _vc1 = -_x26
+    _dvc0 = _x21*(-_x16*_x36*_x37 + _x36)
+    _dvc1 = -_x25*_x26*_x36*_x37
+    _s0 = -_vc0 + _x39 + dbeta
+    _s1 = -_vc1 + _x41 + dphi
+    _x42 = _vc1 - _x41
+    _x43 = _x42*dphi
+    _x45 = _vc0 - dbeta
+    _x46 = _dvc0 + _x45*g_r1
+    _x48 = _vc1 - dphi
+    _x49 = _x48*g_r2
+    _x50 = _dvc1 + _x49
+    _x51 = _x42*dbeta
+    _x52 = _x27*_x51
+    _x53 = dphi*(_vc0 - _x39)
+    _phi0 = _x43*_x44 + _x46
+    _phi1 = _x43*_x47 - _x43 + _x46
+    _phi2 = _x12*(_x12*_x50 - _x27*_x53 - _x52)
+    _phi3 = 2*_dvc1 - 2*_x12*_x27*_x50 + _x12*_x52 - _x47*_x50 - 2*_x47*_x51 - _x47*_x53 + 2*_x49 + _x51 + _x53
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x22**2 + _x24**2) + g_d3*numpy.sqrt(_x26**2 + _x30**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x38**2 + _x40**2) + g_d3*numpy.sqrt(_x45**2 + _x48**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x43*dphi**2 - dist1
-    _r1 = _tau1 + _x43*_x44 - _x44*(I_p*_x29 + I_p - _x32*_x41 - _x42) - dist2
+    _r0 = _tau0 - _x59*dphi**2 - dist1
+    _r1 = _tau1 + _x59*_x60 - _x60*(I_p*_x44 + I_p - _x47*_x57 - _x58) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -4618,7 +5211,7 @@ def rhs_smc__line(y, d, g, pc, pp):
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
-    _out[..., 8] = g_C
+    _out[..., 8] = _vc1
     _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
     _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
     _out[..., 11] = _tau0
@@ -4626,8 +5219,8 @@ def rhs_smc__line(y, d, g, pc, pp):
     _out[..., 13] = _ldl_x0
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = -2/5*numpy.sqrt(5)*_x3
+    _out[..., 16] = _vc1
+    _out[..., 17] = -2/5*numpy.sqrt(5)*_x23
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -4638,78 +5231,96 @@ def rhs_smc__line_1(y, d, g, pc, pp):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
-    _x0 = 1/R_c
-    _x1 = math.sin(psi)
-    _x2 = math.cos(psi)
-    _x3 = (1/2)*_x1 - _x2
-    _x4 = 5*(g_eps*g_eps)
-    _x5 = 2*_x2
-    _x6 = _x1 - _x5
-    _x7 = 1/(_x4 + (_x6*_x6))
-    _x9 = 2*_x1
-    _x10 = _x2 + _x9
-    _x11 = math.cos(beta)
-    _x12 = _x11*g_C
-    _x13 = R_c*_x10*_x12
-    _x14 = math.sin(beta)
-    _x15 = _x1*dbeta
-    _x16 = _x11*dphi
-    _x17 = _x16*_x2
-    _x18 = (_x6*_x6)
-    _x19 = 1/(_x18 + _x4)
-    _x21 = _x14*dphi
-    _x22 = beta - xc0
-    _x23 = _x22*g_r1
-    _x24 = phi - xc1
-    _x25 = _x24*g_r2
-    _x26 = dphi - g_C
-    _x27 = -_x25 + g_C
-    _x28 = _x27*dphi
-    _x29 = _x11*_x14
-    _x32 = (_x11*_x11)
-    _x33 = _x26*g_r2
-    _x34 = _x11*_x33
-    _x35 = _x27*dbeta
-    _x36 = _x14*_x35
-    _x38 = (R_p*R_p)
-    _x39 = _x38*m_p
-    _x40 = I_p*_x32
-    _x41 = 2*I_p
-    _x42 = _x29*_x39
-    _x43 = -I_p + _x40 + _x42
-    _x44 = dbeta*dphi
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = (_x5*_x5)
+    _x7 = 5*(g_eps*g_eps)
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = math.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = 1/R_c
+    _x23 = (1/2)*_x2 - _x3
+    _x24 = 1/_x8
+    _x27 = math.sin(beta)
+    _x28 = _x24*_x5
+    _x29 = _x2*dbeta
+    _x30 = _x12*dphi
+    _x31 = _x3*_x30
+    _x32 = (_x5*_x5)
+    _x33 = 1/(_x32 + _x7)
+    _x35 = _x27*dphi
+    _x38 = beta - xc0
+    _x39 = _x38*g_r1
+    _x40 = phi - xc1
+    _x41 = _x40*g_r2
+    _x44 = _x12*_x27
+    _x47 = (_x12*_x12)
+    _x54 = (R_p*R_p)
+    _x55 = _x54*m_p
+    _x56 = I_p*_x47
+    _x57 = 2*I_p
+    _x58 = _x44*_x55
+    _x59 = -I_p + _x56 + _x58
+    _x60 = dbeta*dphi
     f = x - 1/2*y - 3
-    _s1 = _x25 + _x26
-    _dq0 = R_p*(_x1*_x16 + _x2*dbeta)
-    _dq1 = R_p*(_x15 - _x17)
-    _dq4 = _x21
-    _m00 = I_p + _x39
-    _m11 = 2*I_p - _x29*_x41 + _x32*_x38*m_p - _x40
-    _x8 = f*g_k
-    _x20 = _x0*_x10*(_x13 + 2*_x8)
-    _vc0 = 4*_x0*_x3*_x7*((1/2)*_x13 + _x8)
-    _dvc0 = -_x10*_x14*_x6*_x7*dbeta*g_C - _x19*_x21*(_x12*_x18 + 2*_x18*_x19*_x20 - _x20) + _x6*_x7*g_k*(-_x15 + _x16*_x9 + _x17 + _x5*dbeta)
-    _s0 = -_vc0 + _x23 + dbeta
-    _x30 = _vc0 - dbeta
-    _x31 = _dvc0 + _x30*g_r1
-    _x37 = dphi*(_vc0 - _x23)
-    _phi0 = _x28*_x29 + _x31
-    _phi1 = _x28*_x32 - _x28 + _x31
-    _phi2 = -_x11*(_x14*_x37 + _x34 + _x36)
-    _phi3 = _x11*_x36 + 2*_x14*_x34 + _x32*_x33 - 2*_x32*_x35 - _x32*_x37 - 2*_x33 + _x35 + _x37
+    _dq0 = R_p*(_x2*_x30 + _x3*dbeta)
+    _dq1 = R_p*(_x29 - _x31)
+    _dq4 = _x35
+    _m00 = I_p + _x55
+    _m11 = 2*I_p - _x44*_x57 + _x47*_x54*m_p - _x56
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*(_x15*_x15)*_x6/(_x8*_x8)
+    _x17 = _x16 + (g_C*g_C)
+    _x18 = R_c*math.sqrt(_x17)
+    _x19 = max(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/max(_x18, _x20, g_vmax) - 1
+    _x25 = 4*_x22*_x23*_x24*((1/2)*_x14 + _x9)
+    _x26 = _x21*g_C
+    _x34 = _x11*_x15*_x22
+    _x36 = _x11*_x27*_x28*dbeta*g_C - _x28*g_k*(_x10*_x30 - _x29 + _x31 + _x4*dbeta) + _x33*_x35*(_x13*_x32 + 2*_x32*_x33*_x34 - _x34)
+    _x37 = _x0*(0.0 if _x19 == 0 else math.copysign(1, _x19))/max(_x17, _x20, _x1*(g_vmax*g_vmax))
+    _vc0 = -_x21*_x25
+    _vc1 = -_x26
+    _dvc0 = _x21*(-_x16*_x36*_x37 + _x36)
+    _dvc1 = -_x25*_x26*_x36*_x37
+    _s0 = -_vc0 + _x39 + dbeta
+    _s1 = -_vc1 + _x41 + dphi
+    _x42 = _vc1 - _x41
+    _x43 = _x42*dphi
+    _x45 = _vc0 - dbeta
+    _x46 = _dvc0 + _x45*g_r1
+    _x48 = _vc1 - dphi
+    _x49 = _x48*g_r2
+    _x50 = _dvc1 + _x49
+    _x51 = _x42*dbeta
+    _x52 = _x27*_x51
+    _x53 = dphi*(_vc0 - _x39)
+    _phi0 = _x43*_x44 + _x46
+    _phi1 = _x43*_x47 - _x43 + _x46
+    _phi2 = _x12*(_x12*_x50 - _x27*_x53 - _x52)
+    _phi3 = 2*_dvc1 - 2*_x12*_x27*_x50 + _x12*_x52 - _x47*_x50 - 2*_x47*_x51 - _x47*_x53 + 2*_x49 + _x51 + _x53
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x22*_x22) + (_x24*_x24)) + g_d3*math.sqrt((_x26*_x26) + (_x30*_x30))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x38*_x38) + (_x40*_x40)) + g_d3*math.sqrt((_x45*_x45) + (_x48*_x48))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x43*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x43*_x44 - _x44*(I_p*_x29 + I_p - _x32*_x41 - _x42) - dist2
+    _r0 = _tau0 - _x59*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x59*_x60 - _x60*(I_p*_x44 + I_p - _x47*_x57 - _x58) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, -2/5*math.sqrt(5)*_x3, _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, -2/5*math.sqrt(5)*_x23, _s0, _s1)
 
 
 def smc_implicit__line(y, d, g, pc, pp, h):
@@ -4723,8 +5334,8 @@ def smc_implicit__line(y, d, g, pc, pp, h):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4736,7 +5347,7 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 167
+    # Total ops: 210
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4769,71 +5380,90 @@ def smc_implicit__line(y, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(psi)
-    _x3 = 5*g_eps**2
-    _x4 = 2*_x2
-    _x5 = _x1 - _x4
-    _x6 = (_x3 + _x5**2)**(-1.0)
-    _x8 = 2*_x1
-    _x9 = _x2 + _x8
-    _x10 = numpy.cos(beta)
-    _x11 = _x10*g_C
-    _x12 = R_c*_x11*_x9
-    _x13 = numpy.sin(beta)
-    _x14 = _x10*dphi
-    _x15 = _x5**2
-    _x16 = (_x15 + _x3)**(-1.0)
-    _x18 = beta - xc0
-    _x19 = _x18*g_r1
-    _x20 = phi - xc1
-    _x21 = _x20*g_r2
-    _x22 = dphi - g_C
-    _x23 = -_x21 + g_C
-    _x24 = _x23*dphi
-    _x25 = _x10*_x13
-    _x28 = _x10**2
-    _x29 = _x22*g_r2
-    _x30 = _x10*_x29
-    _x31 = _x23*dbeta
-    _x32 = _x13*_x31
-    _x34 = h_step**(-1.0)
-    _x35 = R_p**2*m_p
-    _x36 = 2*I_p
-    _x37 = I_p*_x28
-    _x38 = _x25*_x35
-    _x39 = -I_p + _x37 + _x38
-    _x40 = dbeta*dphi
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = _x5**2
+    _x7 = 5*g_eps**2
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = numpy.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = R_c**(-1.0)
+    _x23 = _x8**(-1.0)
+    _x26 = numpy.sin(beta)
+    _x27 = _x23*_x5
+    _x28 = _x12*dphi
+    _x29 = _x5**2
+    _x30 = (_x29 + _x7)**(-1.0)
+    _x34 = beta - xc0
+    _x35 = _x34*g_r1
+    _x36 = phi - xc1
+    _x37 = _x36*g_r2
+    _x40 = _x12*_x26
+    _x43 = _x12**2
+    _x50 = h_step**(-1.0)
+    _x51 = R_p**2*m_p
+    _x52 = 2*I_p
+    _x53 = I_p*_x43
+    _x54 = _x40*_x51
+    _x55 = -I_p + _x53 + _x54
+    _x56 = dbeta*dphi
     f = x - 1/2*y - 3
-    _s1 = _x21 + _x22
-    _A0 = _x34*(I_p + _x35)
-    _A3 = -_x34*(_x25*_x36 - _x28*_x35 - _x36 + _x37)
-    _x7 = f*g_k
-    _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
-    _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
-    _s0 = -_vc0 + _x19 + dbeta
-    _x26 = _vc0 - dbeta
-    _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x19)
-    _phi0 = _x24*_x25 + _x27
-    _phi1 = _x24*_x28 - _x24 + _x27
-    _phi2 = -_x10*(_x13*_x33 + _x30 + _x32)
-    _phi3 = _x10*_x32 + 2*_x13*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x33
+    _A0 = _x50*(I_p + _x51)
+    _A3 = -_x50*(_x40*_x52 - _x43*_x51 - _x52 + _x53)
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*_x15**2*_x6/_x8**2
+    _x17 = _x16 + g_C**2
+    _x18 = R_c*numpy.sqrt(_x17)
+    _x19 = numpy.maximum(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/numpy.maximum(_x18, numpy.maximum(_x20, g_vmax)) - 1
+    _x24 = 4*_x22*_x23*((1/2)*_x14 + _x9)*((1/2)*_x2 - _x3)
+    _x25 = _x21*g_C
+    _x31 = _x11*_x15*_x22
+    _x32 = _x11*_x26*_x27*dbeta*g_C + _x26*_x30*dphi*(_x13*_x29 + 2*_x29*_x30*_x31 - _x31) - _x27*g_k*(_x10*_x28 - _x2*dbeta + _x28*_x3 + _x4*dbeta)
+    _x33 = _x0*numpy.sign(_x19)/numpy.maximum(_x17, numpy.maximum(_x20, _x1*g_vmax**2))
+    _vc0 = -_x21*_x24
+    _vc1 = -_x25
+    _dvc0 = _x21*(-_x16*_x32*_x33 + _x32)
+    _dvc1 = -_x24*_x25*_x32*_x33
+    _s0 = -_vc0 + _x35 + dbeta
+    _s1 = -_vc1 + _x37 + dphi
+    _x38 = _vc1 - _x37
+    _x39 = _x38*dphi
+    _x41 = _vc0 - dbeta
+    _x42 = _dvc0 + _x41*g_r1
+    _x44 = _vc1 - dphi
+    _x45 = _x44*g_r2
+    _x46 = _dvc1 + _x45
+    _x47 = _x38*dbeta
+    _x48 = _x26*_x47
+    _x49 = dphi*(_vc0 - _x35)
+    _phi0 = _x39*_x40 + _x42
+    _phi1 = _x39*_x43 - _x39 + _x42
+    _phi2 = _x12*(_x12*_x46 - _x26*_x49 - _x48)
+    _phi3 = 2*_dvc1 - 2*_x12*_x26*_x46 + _x12*_x48 - _x43*_x46 - 2*_x43*_x47 - _x43*_x49 + 2*_x45 + _x47 + _x49
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x18**2 + _x20**2) + g_d3*numpy.sqrt(_x22**2 + _x26**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x34**2 + _x36**2) + g_d3*numpy.sqrt(_x41**2 + _x44**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x39*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x39*_x40 - _x40*(I_p*_x25 + I_p - _x28*_x36 - _x38) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x55*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x55*_x56 - _x56*(I_p*_x40 + I_p - _x43*_x52 - _x54) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -4843,66 +5473,84 @@ def smc_implicit__line_1(y, d, g, pc, pp, h):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
-    _x0 = 1/R_c
-    _x1 = math.sin(psi)
-    _x2 = math.cos(psi)
-    _x3 = 5*(g_eps*g_eps)
-    _x4 = 2*_x2
-    _x5 = _x1 - _x4
-    _x6 = 1/(_x3 + (_x5*_x5))
-    _x8 = 2*_x1
-    _x9 = _x2 + _x8
-    _x10 = math.cos(beta)
-    _x11 = _x10*g_C
-    _x12 = R_c*_x11*_x9
-    _x13 = math.sin(beta)
-    _x14 = _x10*dphi
-    _x15 = (_x5*_x5)
-    _x16 = 1/(_x15 + _x3)
-    _x18 = beta - xc0
-    _x19 = _x18*g_r1
-    _x20 = phi - xc1
-    _x21 = _x20*g_r2
-    _x22 = dphi - g_C
-    _x23 = -_x21 + g_C
-    _x24 = _x23*dphi
-    _x25 = _x10*_x13
-    _x28 = (_x10*_x10)
-    _x29 = _x22*g_r2
-    _x30 = _x10*_x29
-    _x31 = _x23*dbeta
-    _x32 = _x13*_x31
-    _x34 = 1/h_step
-    _x35 = (R_p*R_p)*m_p
-    _x36 = 2*I_p
-    _x37 = I_p*_x28
-    _x38 = _x25*_x35
-    _x39 = -I_p + _x37 + _x38
-    _x40 = dbeta*dphi
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = (_x5*_x5)
+    _x7 = 5*(g_eps*g_eps)
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = math.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = 1/R_c
+    _x23 = 1/_x8
+    _x26 = math.sin(beta)
+    _x27 = _x23*_x5
+    _x28 = _x12*dphi
+    _x29 = (_x5*_x5)
+    _x30 = 1/(_x29 + _x7)
+    _x34 = beta - xc0
+    _x35 = _x34*g_r1
+    _x36 = phi - xc1
+    _x37 = _x36*g_r2
+    _x40 = _x12*_x26
+    _x43 = (_x12*_x12)
+    _x50 = 1/h_step
+    _x51 = (R_p*R_p)*m_p
+    _x52 = 2*I_p
+    _x53 = I_p*_x43
+    _x54 = _x40*_x51
+    _x55 = -I_p + _x53 + _x54
+    _x56 = dbeta*dphi
     f = x - 1/2*y - 3
-    _s1 = _x21 + _x22
-    _A0 = _x34*(I_p + _x35)
-    _A3 = -_x34*(_x25*_x36 - _x28*_x35 - _x36 + _x37)
-    _x7 = f*g_k
-    _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
-    _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
-    _s0 = -_vc0 + _x19 + dbeta
-    _x26 = _vc0 - dbeta
-    _x27 = _dvc0 + _x26*g_r1
-    _x33 = dphi*(_vc0 - _x19)
-    _phi0 = _x24*_x25 + _x27
-    _phi1 = _x24*_x28 - _x24 + _x27
-    _phi2 = -_x10*(_x13*_x33 + _x30 + _x32)
-    _phi3 = _x10*_x32 + 2*_x13*_x30 + _x28*_x29 - 2*_x28*_x31 - _x28*_x33 - 2*_x29 + _x31 + _x33
+    _A0 = _x50*(I_p + _x51)
+    _A3 = -_x50*(_x40*_x52 - _x43*_x51 - _x52 + _x53)
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*(_x15*_x15)*_x6/(_x8*_x8)
+    _x17 = _x16 + (g_C*g_C)
+    _x18 = R_c*math.sqrt(_x17)
+    _x19 = max(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/max(_x18, _x20, g_vmax) - 1
+    _x24 = 4*_x22*_x23*((1/2)*_x14 + _x9)*((1/2)*_x2 - _x3)
+    _x25 = _x21*g_C
+    _x31 = _x11*_x15*_x22
+    _x32 = _x11*_x26*_x27*dbeta*g_C + _x26*_x30*dphi*(_x13*_x29 + 2*_x29*_x30*_x31 - _x31) - _x27*g_k*(_x10*_x28 - _x2*dbeta + _x28*_x3 + _x4*dbeta)
+    _x33 = _x0*(0.0 if _x19 == 0 else math.copysign(1, _x19))/max(_x17, _x20, _x1*(g_vmax*g_vmax))
+    _vc0 = -_x21*_x24
+    _vc1 = -_x25
+    _dvc0 = _x21*(-_x16*_x32*_x33 + _x32)
+    _dvc1 = -_x24*_x25*_x32*_x33
+    _s0 = -_vc0 + _x35 + dbeta
+    _s1 = -_vc1 + _x37 + dphi
+    _x38 = _vc1 - _x37
+    _x39 = _x38*dphi
+    _x41 = _vc0 - dbeta
+    _x42 = _dvc0 + _x41*g_r1
+    _x44 = _vc1 - dphi
+    _x45 = _x44*g_r2
+    _x46 = _dvc1 + _x45
+    _x47 = _x38*dbeta
+    _x48 = _x26*_x47
+    _x49 = dphi*(_vc0 - _x35)
+    _phi0 = _x39*_x40 + _x42
+    _phi1 = _x39*_x43 - _x39 + _x42
+    _phi2 = _x12*(_x12*_x46 - _x26*_x49 - _x48)
+    _phi3 = 2*_dvc1 - 2*_x12*_x26*_x46 + _x12*_x48 - _x43*_x46 - 2*_x43*_x47 - _x43*_x49 + 2*_x45 + _x47 + _x49
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x18*_x18) + (_x20*_x20)) + g_d3*math.sqrt((_x22*_x22) + (_x26*_x26))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x39*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x39*_x40 - _x40*(I_p*_x25 + I_p - _x28*_x36 - _x38) - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x34*_x34) + (_x36*_x36)) + g_d3*math.sqrt((_x41*_x41) + (_x44*_x44))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x55*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x55*_x56 - _x56*(I_p*_x40 + I_p - _x43*_x52 - _x54) - dist2, _eta0)
 
 
 def smc_advance__line(y, d, g, pc, pp, h, sz):
@@ -4916,8 +5564,8 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -4931,7 +5579,7 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 173
+    # Total ops: 216
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -4964,6 +5612,7 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -4971,72 +5620,90 @@ def smc_advance__line(y, d, g, pc, pp, h, sz):
     sp2 = _in_sz[..., 1]
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.sin(psi)
-    _x2 = numpy.cos(psi)
-    _x3 = 5*g_eps**2
-    _x4 = 2*_x2
-    _x5 = _x1 - _x4
-    _x6 = (_x3 + _x5**2)**(-1.0)
-    _x8 = 2*_x1
-    _x9 = _x2 + _x8
-    _x10 = numpy.cos(beta)
-    _x11 = _x10*g_C
-    _x12 = R_c*_x11*_x9
-    _x13 = numpy.sin(beta)
-    _x14 = _x10*dphi
-    _x15 = _x5**2
-    _x16 = (_x15 + _x3)**(-1.0)
-    _x18 = beta - xc0
-    _x19 = _x18*g_r1
-    _x20 = phi - xc1
-    _x21 = _x20*g_r2
-    _x22 = dphi - g_C
-    _x23 = -_x21 + g_C
-    _x24 = _x23*dphi
-    _x27 = _x10**2
-    _x28 = _x22*g_r2
-    _x29 = _x10*_x28
-    _x30 = _x23*dbeta
-    _x31 = _x13*_x30
-    _x37 = g_gamma*h_step
-    _x38 = _x37*sp1
-    _x39 = _x37*sp2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = _x5**2
+    _x7 = 5*g_eps**2
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = numpy.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = R_c**(-1.0)
+    _x23 = _x8**(-1.0)
+    _x26 = numpy.sin(beta)
+    _x27 = _x23*_x5
+    _x28 = _x12*dphi
+    _x29 = _x5**2
+    _x30 = (_x29 + _x7)**(-1.0)
+    _x34 = beta - xc0
+    _x35 = _x34*g_r1
+    _x36 = phi - xc1
+    _x37 = _x36*g_r2
+    _x42 = _x12**2
+    _x53 = g_gamma*h_step
+    _x54 = _x53*sp1
+    _x55 = _x53*sp2
     f = x - 1/2*y - 3
-    _s1 = _x21 + _x22
-    _vn1 = -_s1 + dphi + sp2
-    _x7 = f*g_k
-    _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _x35 = _vn1*h_step
-    _x36 = R_p*_x10*_x35
-    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
-    _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
-    _s0 = -_vc0 + _x19 + dbeta
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*_x15**2*_x6/_x8**2
+    _x17 = _x16 + g_C**2
+    _x18 = R_c*numpy.sqrt(_x17)
+    _x19 = numpy.maximum(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/numpy.maximum(_x18, numpy.maximum(_x20, g_vmax)) - 1
+    _x24 = 4*_x22*_x23*((1/2)*_x14 + _x9)*((1/2)*_x2 - _x3)
+    _x25 = _x21*g_C
+    _x31 = _x11*_x15*_x22
+    _x32 = _x11*_x26*_x27*dbeta*g_C + _x26*_x30*dphi*(_x13*_x29 + 2*_x29*_x30*_x31 - _x31) - _x27*g_k*(_x10*_x28 - _x2*dbeta + _x28*_x3 + _x4*dbeta)
+    _x33 = _x0*numpy.sign(_x19)/numpy.maximum(_x17, numpy.maximum(_x20, _x1*g_vmax**2))
+    _vc0 = -_x21*_x24
+    _vc1 = -_x25
+    _dvc0 = _x21*(-_x16*_x32*_x33 + _x32)
+    _dvc1 = -_x24*_x25*_x32*_x33
+    _s0 = -_vc0 + _x35 + dbeta
+    _s1 = -_vc1 + _x37 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x25 = _vc0 - dbeta
-    _x26 = _dvc0 + _x25*g_r1
-    _x32 = dphi*(_vc0 - _x19)
-    _x33 = _vn0*h_step
-    _x34 = R_p*_x33
-    _phi0 = _x10*_x13*_x24 + _x26
-    _phi1 = _x24*_x27 - _x24 + _x26
-    _phi2 = -_x10*(_x13*_x32 + _x29 + _x31)
-    _phi3 = _x10*_x31 + 2*_x13*_x29 + _x27*_x28 - 2*_x27*_x30 - _x27*_x32 - 2*_x28 + _x30 + _x32
+    _vn1 = -_s1 + dphi + sp2
+    _x38 = _vc1 - _x37
+    _x39 = _x38*dphi
+    _x40 = _vc0 - dbeta
+    _x41 = _dvc0 + _x40*g_r1
+    _x43 = _vc1 - dphi
+    _x44 = _x43*g_r2
+    _x45 = _dvc1 + _x44
+    _x46 = _x38*dbeta
+    _x47 = _x26*_x46
+    _x48 = dphi*(_vc0 - _x35)
+    _x49 = _vn0*h_step
+    _x50 = R_p*_x49
+    _x51 = _vn1*h_step
+    _x52 = R_p*_x12*_x51
+    _phi0 = _x12*_x26*_x39 + _x41
+    _phi1 = _x39*_x42 - _x39 + _x41
+    _phi2 = _x12*(_x12*_x45 - _x26*_x48 - _x47)
+    _phi3 = 2*_dvc1 - 2*_x12*_x26*_x45 + _x12*_x47 - _x42*_x45 - 2*_x42*_x46 - _x42*_x48 + 2*_x44 + _x46 + _x48
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x18**2 + _x20**2) + g_d3*numpy.sqrt(_x22**2 + _x25**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x34**2 + _x36**2) + g_d3*numpy.sqrt(_x40**2 + _x43**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x1*_x36 + _x2*_x34 + x
-    _out[..., 1] = _x1*_x34 - _x2*_x36 + y
-    _out[..., 2] = _x33 + beta
-    _out[..., 3] = _x35 + phi
-    _out[..., 4] = _x13*_x35 + psi
+    _out[..., 0] = _x2*_x52 + _x3*_x50 + x
+    _out[..., 1] = _x2*_x50 - _x3*_x52 + y
+    _out[..., 2] = _x49 + beta
+    _out[..., 3] = _x51 + phi
+    _out[..., 4] = _x26*_x51 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
-    _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x38 - _phi2*_x39 + xc2
-    _out[..., 10] = -_phi1*_x38 - _phi3*_x39 + xc3
+    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 9] = -_phi0*_x54 - _phi2*_x55 + xc2
+    _out[..., 10] = -_phi1*_x54 - _phi3*_x55 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -5046,66 +5713,84 @@ def smc_advance__line_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__line`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
-    _x0 = 1/R_c
-    _x1 = math.sin(psi)
-    _x2 = math.cos(psi)
-    _x3 = 5*(g_eps*g_eps)
-    _x4 = 2*_x2
-    _x5 = _x1 - _x4
-    _x6 = 1/(_x3 + (_x5*_x5))
-    _x8 = 2*_x1
-    _x9 = _x2 + _x8
-    _x10 = math.cos(beta)
-    _x11 = _x10*g_C
-    _x12 = R_c*_x11*_x9
-    _x13 = math.sin(beta)
-    _x14 = _x10*dphi
-    _x15 = (_x5*_x5)
-    _x16 = 1/(_x15 + _x3)
-    _x18 = beta - xc0
-    _x19 = _x18*g_r1
-    _x20 = phi - xc1
-    _x21 = _x20*g_r2
-    _x22 = dphi - g_C
-    _x23 = -_x21 + g_C
-    _x24 = _x23*dphi
-    _x27 = (_x10*_x10)
-    _x28 = _x22*g_r2
-    _x29 = _x10*_x28
-    _x30 = _x23*dbeta
-    _x31 = _x13*_x30
-    _x37 = g_gamma*h_step
-    _x38 = _x37*sp1
-    _x39 = _x37*sp2
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x4 = 2*_x3
+    _x5 = _x2 - _x4
+    _x6 = (_x5*_x5)
+    _x7 = 5*(g_eps*g_eps)
+    _x8 = _x6 + _x7
+    _x10 = 2*_x2
+    _x11 = _x10 + _x3
+    _x12 = math.cos(beta)
+    _x13 = _x12*g_C
+    _x14 = R_c*_x11*_x13
+    _x20 = 1 - _x0
+    _x22 = 1/R_c
+    _x23 = 1/_x8
+    _x26 = math.sin(beta)
+    _x27 = _x23*_x5
+    _x28 = _x12*dphi
+    _x29 = (_x5*_x5)
+    _x30 = 1/(_x29 + _x7)
+    _x34 = beta - xc0
+    _x35 = _x34*g_r1
+    _x36 = phi - xc1
+    _x37 = _x36*g_r2
+    _x42 = (_x12*_x12)
+    _x53 = g_gamma*h_step
+    _x54 = _x53*sp1
+    _x55 = _x53*sp2
     f = x - 1/2*y - 3
-    _s1 = _x21 + _x22
-    _vn1 = -_s1 + dphi + sp2
-    _x7 = f*g_k
-    _x17 = _x0*_x9*(_x12 + 2*_x7)
-    _x35 = _vn1*h_step
-    _x36 = R_p*_x10*_x35
-    _vc0 = 4*_x0*_x6*((1/2)*_x1 - _x2)*((1/2)*_x12 + _x7)
-    _dvc0 = -_x13*_x16*dphi*(_x11*_x15 + 2*_x15*_x16*_x17 - _x17) - _x13*_x5*_x6*_x9*dbeta*g_C + _x5*_x6*g_k*(-_x1*dbeta + _x14*_x2 + _x14*_x8 + _x4*dbeta)
-    _s0 = -_vc0 + _x19 + dbeta
+    _x9 = f*g_k
+    _x15 = _x14 + 2*_x9
+    _x16 = _x1*(_x15*_x15)*_x6/(_x8*_x8)
+    _x17 = _x16 + (g_C*g_C)
+    _x18 = R_c*math.sqrt(_x17)
+    _x19 = max(0, _x18 - g_vmax)
+    _x21 = _x0*_x19/max(_x18, _x20, g_vmax) - 1
+    _x24 = 4*_x22*_x23*((1/2)*_x14 + _x9)*((1/2)*_x2 - _x3)
+    _x25 = _x21*g_C
+    _x31 = _x11*_x15*_x22
+    _x32 = _x11*_x26*_x27*dbeta*g_C + _x26*_x30*dphi*(_x13*_x29 + 2*_x29*_x30*_x31 - _x31) - _x27*g_k*(_x10*_x28 - _x2*dbeta + _x28*_x3 + _x4*dbeta)
+    _x33 = _x0*(0.0 if _x19 == 0 else math.copysign(1, _x19))/max(_x17, _x20, _x1*(g_vmax*g_vmax))
+    _vc0 = -_x21*_x24
+    _vc1 = -_x25
+    _dvc0 = _x21*(-_x16*_x32*_x33 + _x32)
+    _dvc1 = -_x24*_x25*_x32*_x33
+    _s0 = -_vc0 + _x35 + dbeta
+    _s1 = -_vc1 + _x37 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x25 = _vc0 - dbeta
-    _x26 = _dvc0 + _x25*g_r1
-    _x32 = dphi*(_vc0 - _x19)
-    _x33 = _vn0*h_step
-    _x34 = R_p*_x33
-    _phi0 = _x10*_x13*_x24 + _x26
-    _phi1 = _x24*_x27 - _x24 + _x26
-    _phi2 = -_x10*(_x13*_x32 + _x29 + _x31)
-    _phi3 = _x10*_x31 + 2*_x13*_x29 + _x27*_x28 - 2*_x27*_x30 - _x27*_x32 - 2*_x28 + _x30 + _x32
+    _vn1 = -_s1 + dphi + sp2
+    _x38 = _vc1 - _x37
+    _x39 = _x38*dphi
+    _x40 = _vc0 - dbeta
+    _x41 = _dvc0 + _x40*g_r1
+    _x43 = _vc1 - dphi
+    _x44 = _x43*g_r2
+    _x45 = _dvc1 + _x44
+    _x46 = _x38*dbeta
+    _x47 = _x26*_x46
+    _x48 = dphi*(_vc0 - _x35)
+    _x49 = _vn0*h_step
+    _x50 = R_p*_x49
+    _x51 = _vn1*h_step
+    _x52 = R_p*_x12*_x51
+    _phi0 = _x12*_x26*_x39 + _x41
+    _phi1 = _x39*_x42 - _x39 + _x41
+    _phi2 = _x12*(_x12*_x45 - _x26*_x48 - _x47)
+    _phi3 = 2*_dvc1 - 2*_x12*_x26*_x45 + _x12*_x47 - _x42*_x45 - 2*_x42*_x46 - _x42*_x48 + 2*_x44 + _x46 + _x48
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x18*_x18) + (_x20*_x20)) + g_d3*math.sqrt((_x22*_x22) + (_x25*_x25))
-    return (_x1*_x36 + _x2*_x34 + x, _x1*_x34 - _x2*_x36 + y, _x33 + beta, _x35 + phi, _x13*_x35 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x38 - _phi2*_x39 + xc2, -_phi1*_x38 - _phi3*_x39 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x34*_x34) + (_x36*_x36)) + g_d3*math.sqrt((_x40*_x40) + (_x43*_x43))
+    return (_x2*_x52 + _x3*_x50 + x, _x2*_x50 - _x3*_x52 + y, _x49 + beta, _x51 + phi, _x26*_x51 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x54 - _phi2*_x55 + xc2, -_phi1*_x54 - _phi3*_x55 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
 
 
 def rhs_kinematic__parabola(y, g, pc, pp):
@@ -5117,8 +5802,8 @@ def rhs_kinematic__parabola(y, g, pc, pp):
     ----------
     y : array_like, shape (..., 5)
         [x, y, beta, phi, psi]; state
-    g : array_like, shape (..., 3)
-        [g_C, g_k, g_eps]; gains, see GAINS
+    g : array_like, shape (..., 4)
+        [g_C, g_k, g_eps, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -5128,7 +5813,7 @@ def rhs_kinematic__parabola(y, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 12)
     """
-    # Total ops: 49
+    # Total ops: 74
     _in_y = numpy.asarray(y, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
     _in_pc = numpy.asarray(pc, dtype=float)
@@ -5143,31 +5828,41 @@ def rhs_kinematic__parabola(y, g, pc, pp):
     g_C = _in_g[..., 0]
     g_k = _in_g[..., 1]
     g_eps = _in_g[..., 2]
+    g_vmax = _in_g[..., 3]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     _x0 = numpy.cos(psi)
     _x2 = numpy.sin(psi)
-    _x4 = g_C*numpy.cos(beta)
+    _x5 = numpy.cos(beta)
+    _x10 = numpy.sign(g_vmax)
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _dq4 = g_C*numpy.sin(beta)
     _x1 = _x0*fx
     _x3 = _x1 - 1/2*_x2
-    _x5 = fx**2
-    _vc0 = -4*_x3*((1/2)*R_c*_x4*(_x0 + 2*_x2*fx) + f*g_k)/(R_c*(g_eps**2*(4*_x5 + 1) + (2*_x1 - _x2)**2))
-    _dq0 = R_p*(_vc0*_x0 + _x2*_x4)
-    _dq1 = R_p*(_vc0*_x2 - _x0*_x4)
+    _x4 = f*g_k
+    _x6 = R_c*_x5*g_C*(_x0 + 2*_x2*fx)
+    _x7 = fx**2
+    _x8 = (2*_x1 - _x2)**2
+    _x9 = _x8 + g_eps**2*(4*_x7 + 1)
+    _x11 = R_c*numpy.sqrt(g_C**2 + _x8*(2*_x4 + _x6)**2/(R_c**2*_x9**2))
+    _x12 = _x10*numpy.maximum(0, _x11 - g_vmax)/numpy.maximum(_x11, numpy.maximum(g_vmax, 1 - _x10)) - 1
+    _vc0 = 4*_x12*_x3*(_x4 + (1/2)*_x6)/(R_c*_x9)
+    _vc1 = -_x12*g_C
+    _dq4 = _vc1*numpy.sin(beta)
+    _x13 = _vc1*_x5
+    _dq0 = R_p*(_vc0*_x0 + _x13*_x2)
+    _dq1 = R_p*(_vc0*_x2 - _x0*_x13)
     _out = numpy.zeros(_shape + (12,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
     _out[..., 2] = _vc0
-    _out[..., 3] = g_C
+    _out[..., 3] = _vc1
     _out[..., 4] = _dq4
     _out[..., 5] = numpy.nan
     _out[..., 6] = numpy.nan
     _out[..., 9] = _vc0
-    _out[..., 10] = g_C
-    _out[..., 11] = _x3/numpy.sqrt(_x5 + 1/4)
+    _out[..., 10] = _vc1
+    _out[..., 11] = _x3/numpy.sqrt(_x7 + 1/4)
     return _out
 
 
@@ -5175,22 +5870,31 @@ def rhs_kinematic__parabola_1(y, g, pc, pp):
     """Scalar form of :func:`rhs_kinematic__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, _, psi = _in_y
-    g_C, g_k, g_eps = g
+    g_C, g_k, g_eps, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     _x0 = math.cos(psi)
     _x2 = math.sin(psi)
-    _x4 = g_C*math.cos(beta)
+    _x5 = math.cos(beta)
+    _x10 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _dq4 = g_C*math.sin(beta)
     _x1 = _x0*fx
     _x3 = _x1 - 1/2*_x2
-    _x5 = (fx*fx)
-    _vc0 = -4*_x3*((1/2)*R_c*_x4*(_x0 + 2*_x2*fx) + f*g_k)/(R_c*((g_eps*g_eps)*(4*_x5 + 1) + (2*_x1 - _x2)**2))
-    _dq0 = R_p*(_vc0*_x0 + _x2*_x4)
-    _dq1 = R_p*(_vc0*_x2 - _x0*_x4)
-    return (_dq0, _dq1, _vc0, g_C, _dq4, math.nan, math.nan, 0, 0, _vc0, g_C, _x3/math.sqrt(_x5 + 1/4))
+    _x4 = f*g_k
+    _x6 = R_c*_x5*g_C*(_x0 + 2*_x2*fx)
+    _x7 = (fx*fx)
+    _x8 = (2*_x1 - _x2)**2
+    _x9 = _x8 + (g_eps*g_eps)*(4*_x7 + 1)
+    _x11 = R_c*math.sqrt((g_C*g_C) + _x8*(2*_x4 + _x6)**2/((R_c*R_c)*(_x9*_x9)))
+    _x12 = _x10*max(0, _x11 - g_vmax)/max(_x11, g_vmax, 1 - _x10) - 1
+    _vc0 = 4*_x12*_x3*(_x4 + (1/2)*_x6)/(R_c*_x9)
+    _vc1 = -_x12*g_C
+    _dq4 = _vc1*math.sin(beta)
+    _x13 = _vc1*_x5
+    _dq0 = R_p*(_vc0*_x0 + _x13*_x2)
+    _dq1 = R_p*(_vc0*_x2 - _x0*_x13)
+    return (_dq0, _dq1, _vc0, _vc1, _dq4, math.nan, math.nan, 0, 0, _vc0, _vc1, _x3/math.sqrt(_x7 + 1/4))
 
 
 def rhs_pd__parabola(y, d, g, pc, pp, dP):
@@ -5204,8 +5908,8 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 7)
-        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2]; gains, see GAINS
+    g : array_like, shape (..., 8)
+        [g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -5217,7 +5921,7 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     -------
     numpy.ndarray, shape (..., 16)
     """
-    # Total ops: 181
+    # Total ops: 228
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5244,6 +5948,7 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     g_Kv2 = _in_g[..., 4]
     g_Ktau1 = _in_g[..., 5]
     g_Ktau2 = _in_g[..., 6]
+    g_vmax = _in_g[..., 7]
     R_c = _in_pc[..., 0]
     m_c = _in_pc[..., 1]
     I_c = _in_pc[..., 2]
@@ -5252,60 +5957,84 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     I_p = _in_pp[..., 2]
     dP1 = _in_dP[..., 0]
     dP2 = _in_dP[..., 1]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.cos(psi)
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**2
+    _x2 = _x1**(-1.0)
     _x3 = numpy.sin(psi)
-    _x8 = numpy.cos(beta)
-    _x9 = _x8*g_C
-    _x11 = g_eps**2
-    _x16 = numpy.sin(beta)
-    _x17 = _x3*dbeta
-    _x18 = _x8*dphi
-    _x19 = _x1*_x18
-    _x20 = _x1*dbeta + _x18*_x3
-    _x24 = _x16*dphi
-    _x25 = R_c**2*m_c
-    _x26 = dphi**2
-    _x27 = _x8**2
-    _x28 = I_c*_x27
-    _x29 = _x16*_x8
-    _x30 = _x25*_x29
-    _x31 = -I_c + _x28 + _x30
-    _x32 = dbeta*dphi
-    _x33 = 2*I_c
-    _x34 = R_p**2
-    _x35 = _x24*dbeta
+    _x4 = numpy.cos(psi)
+    _x11 = numpy.cos(beta)
+    _x12 = _x11*g_C
+    _x15 = g_eps**2
+    _x23 = 1 - _x0
+    _x28 = R_c**(-1.0)
+    _x33 = _x11*dphi
+    _x34 = _x3*_x33 + _x4*dbeta
+    _x35 = 4*R_c*_x34
+    _x37 = numpy.sin(beta)
+    _x39 = _x3*dbeta
+    _x40 = _x33*_x4
+    _x43 = _x37*dphi
+    _x47 = _x1*m_c
+    _x48 = dphi**2
+    _x49 = _x11**2
+    _x50 = I_c*_x49
+    _x51 = _x11*_x37
+    _x52 = _x47*_x51
+    _x53 = -I_c + _x50 + _x52
+    _x54 = dbeta*dphi
+    _x55 = 2*I_c
+    _x56 = R_p**2
+    _x57 = _x43*dbeta
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x25*_x27 + _x28 + _x29*_x33 - _x33) - _x31*_x32 + dbeta*dphi*(I_c*_x29 + I_c - 2*_x28 - _x30)
-    _dq0 = R_p*_x20
-    _dq1 = R_p*(_x17 - _x19)
-    _dq4 = _x24
-    _m00 = I_p + _x34*m_p
-    _m11 = -I_p*_x27 - 2*I_p*_x29 + 2*I_p + _x27*_x34*m_p
-    _x2 = _x1*fx
-    _x4 = _x2 - 1/2*_x3
-    _x5 = f*g_k
-    _x6 = 2*fx
-    _x7 = _x1 + _x3*_x6
-    _x10 = R_c*_x7*_x9
-    _x12 = fx**2
-    _x13 = 2*_x2 - _x3
-    _x14 = _x13**2
-    _x15 = (_x11*(4*_x12 + 1) + _x14)**(-1.0)
-    _x21 = _x0*(_x10 + 2*_x5)
-    _x22 = _x21*_x7
-    _x23 = 2*_x15
-    _x36 = 2*_u1
-    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
-    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
+    _dq0 = R_p*_x34
+    _dq1 = R_p*(_x39 - _x40)
+    _dq4 = _x43
+    _m00 = I_p + _x56*m_p
+    _m11 = -I_p*_x49 - 2*I_p*_x51 + 2*I_p + _x49*_x56*m_p
+    _x5 = _x4*fx
+    _x6 = -_x3 + 2*_x5
+    _x7 = _x6**2
+    _x8 = f*g_k
+    _x9 = 2*fx
+    _x10 = _x3*_x9 + _x4
+    _x13 = R_c*_x10*_x12
+    _x14 = _x13 + 2*_x8
+    _x16 = fx**2
+    _x17 = _x15*(4*_x16 + 1) + _x7
+    _x18 = _x17**(-2.0)
+    _x19 = _x14**2*_x18*_x2*_x7
+    _x20 = _x19 + g_C**2
+    _x21 = R_c*numpy.sqrt(_x20)
+    _x22 = numpy.maximum(0, _x21 - g_vmax)
+    _x24 = _x0*_x22/numpy.maximum(_x21, numpy.maximum(_x23, g_vmax)) - 1
+    _x25 = _x17**(-1.0)
+    _x26 = _x24*_x25
+    _x27 = -1/2*_x3 + _x5
+    _x29 = 4*_x27*_x28*((1/2)*_x13 + _x8)
+    _x30 = _x24*g_C
+    _x31 = _x14*_x28
+    _x32 = _x12*_x3*_x6 - 2*_x14*_x25*_x28*_x6*(_x15*_x9 + _x4*_x6) + _x31*_x4
+    _x36 = -_x32*_x35
+    _x38 = _x10*_x37*_x6*dbeta*g_C
+    _x41 = _x6*g_k*(_x34*_x9 - _x39 + _x40)
+    _x42 = _x10*_x31
+    _x44 = _x43*(_x12*_x7 + 2*_x25*_x42*_x7 - _x42)
+    _x45 = _x0*numpy.sign(_x22)/numpy.maximum(_x20, numpy.maximum(_x23, _x2*g_vmax**2))
+    _x46 = -_x38 + _x41 + _x44
+    _vc0 = _x26*_x29
+    _vc1 = -_x30
+    _dvc0 = _x26*(_x19*_x45*(_x36 + _x38 - _x41 - _x44) - _x36 + _x46)
+    _dvc1 = -_x18*_x29*_x30*_x45*(-_x32*_x35 - _x46)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x25) + _x26*_x31
-    _r0 = dP1*(_u0 + _x26*_x29) + dP2*(_u0 + _x26*_x27 - _x26) - dist1 + xc0
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x35) - dP2*(_u1*_x27 + 3*_x27*_x32 + _x29*_x36 - 2*_x32 - _x35*_x8 - _x36) - dist2 + xc1
-    _ldl_x1 = _r1/_m11
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x47) + _x48*_x53
+    _tc1 = -_u1*(-_x47*_x49 + _x50 + _x51*_x55 - _x55) - _x53*_x54 + dbeta*dphi*(I_c*_x51 + I_c - 2*_x50 - _x52)
+    _r0 = dP1*(_u0 + _x48*_x51) + dP2*(_u0 + _x48*_x49 - _x48) - dist1 + xc0
     _ldl_x0 = _r0/_m00
+    _x58 = 2*_u1
+    _r1 = _x11*dP1*(_u1*_x11 - 2*_x57) - dP2*(_u1*_x49 - _x11*_x57 + 3*_x49*_x54 + _x51*_x58 - 2*_x54 - _x58) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
     _out = numpy.zeros(_shape + (16,))
     _out[..., 0] = _dq0
     _out[..., 1] = _dq1
@@ -5321,8 +6050,8 @@ def rhs_pd__parabola(y, d, g, pc, pp, dP):
     _out[..., 11] = _ldl_x0
     _out[..., 12] = _ldl_x1
     _out[..., 13] = _vc0
-    _out[..., 14] = g_C
-    _out[..., 15] = _x4/numpy.sqrt(_x12 + 1/4)
+    _out[..., 14] = _vc1
+    _out[..., 15] = _x27/numpy.sqrt(_x16 + 1/4)
     return _out
 
 
@@ -5331,65 +6060,89 @@ def rhs_pd__parabola_1(y, d, g, pc, pp, dP):
     _in_y = y
     x, y, beta, _, psi, dbeta, dphi, xc0, xc1 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2 = g
+    g_C, g_k, g_eps, g_Kv1, g_Kv2, g_Ktau1, g_Ktau2, g_vmax = g
     R_c, m_c, I_c = pc
     R_p, m_p, I_p = pp
     dP1, dP2 = dP
-    _x0 = 1/R_c
-    _x1 = math.cos(psi)
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = (R_c*R_c)
+    _x2 = 1/_x1
     _x3 = math.sin(psi)
-    _x8 = math.cos(beta)
-    _x9 = _x8*g_C
-    _x11 = (g_eps*g_eps)
-    _x16 = math.sin(beta)
-    _x17 = _x3*dbeta
-    _x18 = _x8*dphi
-    _x19 = _x1*_x18
-    _x20 = _x1*dbeta + _x18*_x3
-    _x24 = _x16*dphi
-    _x25 = (R_c*R_c)*m_c
-    _x26 = (dphi*dphi)
-    _x27 = (_x8*_x8)
-    _x28 = I_c*_x27
-    _x29 = _x16*_x8
-    _x30 = _x25*_x29
-    _x31 = -I_c + _x28 + _x30
-    _x32 = dbeta*dphi
-    _x33 = 2*I_c
-    _x34 = (R_p*R_p)
-    _x35 = _x24*dbeta
+    _x4 = math.cos(psi)
+    _x11 = math.cos(beta)
+    _x12 = _x11*g_C
+    _x15 = (g_eps*g_eps)
+    _x23 = 1 - _x0
+    _x28 = 1/R_c
+    _x33 = _x11*dphi
+    _x34 = _x3*_x33 + _x4*dbeta
+    _x35 = 4*R_c*_x34
+    _x37 = math.sin(beta)
+    _x39 = _x3*dbeta
+    _x40 = _x33*_x4
+    _x43 = _x37*dphi
+    _x47 = _x1*m_c
+    _x48 = (dphi*dphi)
+    _x49 = (_x11*_x11)
+    _x50 = I_c*_x49
+    _x51 = _x11*_x37
+    _x52 = _x47*_x51
+    _x53 = -I_c + _x50 + _x52
+    _x54 = dbeta*dphi
+    _x55 = 2*I_c
+    _x56 = (R_p*R_p)
+    _x57 = _x43*dbeta
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _u1 = -g_Kv2*(dphi - g_C)
-    _tc1 = -_u1*(-_x25*_x27 + _x28 + _x29*_x33 - _x33) - _x31*_x32 + dbeta*dphi*(I_c*_x29 + I_c - 2*_x28 - _x30)
-    _dq0 = R_p*_x20
-    _dq1 = R_p*(_x17 - _x19)
-    _dq4 = _x24
-    _m00 = I_p + _x34*m_p
-    _m11 = -I_p*_x27 - 2*I_p*_x29 + 2*I_p + _x27*_x34*m_p
-    _x2 = _x1*fx
-    _x4 = _x2 - 1/2*_x3
-    _x5 = f*g_k
-    _x6 = 2*fx
-    _x7 = _x1 + _x3*_x6
-    _x10 = R_c*_x7*_x9
-    _x12 = (fx*fx)
-    _x13 = 2*_x2 - _x3
-    _x14 = (_x13*_x13)
-    _x15 = 1/(_x11*(4*_x12 + 1) + _x14)
-    _x21 = _x0*(_x10 + 2*_x5)
-    _x22 = _x21*_x7
-    _x23 = 2*_x15
-    _x36 = 2*_u1
-    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
-    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
+    _dq0 = R_p*_x34
+    _dq1 = R_p*(_x39 - _x40)
+    _dq4 = _x43
+    _m00 = I_p + _x56*m_p
+    _m11 = -I_p*_x49 - 2*I_p*_x51 + 2*I_p + _x49*_x56*m_p
+    _x5 = _x4*fx
+    _x6 = -_x3 + 2*_x5
+    _x7 = (_x6*_x6)
+    _x8 = f*g_k
+    _x9 = 2*fx
+    _x10 = _x3*_x9 + _x4
+    _x13 = R_c*_x10*_x12
+    _x14 = _x13 + 2*_x8
+    _x16 = (fx*fx)
+    _x17 = _x15*(4*_x16 + 1) + _x7
+    _x18 = _x17**(-2)
+    _x19 = (_x14*_x14)*_x18*_x2*_x7
+    _x20 = _x19 + (g_C*g_C)
+    _x21 = R_c*math.sqrt(_x20)
+    _x22 = max(0, _x21 - g_vmax)
+    _x24 = _x0*_x22/max(_x21, _x23, g_vmax) - 1
+    _x25 = 1/_x17
+    _x26 = _x24*_x25
+    _x27 = -1/2*_x3 + _x5
+    _x29 = 4*_x27*_x28*((1/2)*_x13 + _x8)
+    _x30 = _x24*g_C
+    _x31 = _x14*_x28
+    _x32 = _x12*_x3*_x6 - 2*_x14*_x25*_x28*_x6*(_x15*_x9 + _x4*_x6) + _x31*_x4
+    _x36 = -_x32*_x35
+    _x38 = _x10*_x37*_x6*dbeta*g_C
+    _x41 = _x6*g_k*(_x34*_x9 - _x39 + _x40)
+    _x42 = _x10*_x31
+    _x44 = _x43*(_x12*_x7 + 2*_x25*_x42*_x7 - _x42)
+    _x45 = _x0*(0.0 if _x22 == 0 else math.copysign(1, _x22))/max(_x20, _x23, _x2*(g_vmax*g_vmax))
+    _x46 = -_x38 + _x41 + _x44
+    _vc0 = _x26*_x29
+    _vc1 = -_x30
+    _dvc0 = _x26*(_x19*_x45*(_x36 + _x38 - _x41 - _x44) - _x36 + _x46)
+    _dvc1 = -_x18*_x29*_x30*_x45*(-_x32*_x35 - _x46)
     _u0 = _dvc0 + g_Kv1*(_vc0 - dbeta)
-    _tc0 = _u0*(I_c + _x25) + _x26*_x31
-    _r0 = dP1*(_u0 + _x26*_x29) + dP2*(_u0 + _x26*_x27 - _x26) - dist1 + xc0
-    _r1 = _x8*dP1*(_u1*_x8 - 2*_x35) - dP2*(_u1*_x27 + 3*_x27*_x32 + _x29*_x36 - 2*_x32 - _x35*_x8 - _x36) - dist2 + xc1
-    _ldl_x1 = _r1/_m11
+    _u1 = _dvc1 + g_Kv2*(_vc1 - dphi)
+    _tc0 = _u0*(I_c + _x47) + _x48*_x53
+    _tc1 = -_u1*(-_x47*_x49 + _x50 + _x51*_x55 - _x55) - _x53*_x54 + dbeta*dphi*(I_c*_x51 + I_c - 2*_x50 - _x52)
+    _r0 = dP1*(_u0 + _x48*_x51) + dP2*(_u0 + _x48*_x49 - _x48) - dist1 + xc0
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4))
+    _x58 = 2*_u1
+    _r1 = _x11*dP1*(_u1*_x11 - 2*_x57) - dP2*(_u1*_x49 - _x11*_x57 + 3*_x49*_x54 + _x51*_x58 - 2*_x54 - _x58) - dist2 + xc1
+    _ldl_x1 = _r1/_m11
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0 + _u0, _ldl_x1 + _u1, -g_Ktau1*xc0, -g_Ktau2*xc1, _tc0 + xc0, _tc1 + xc1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x27/math.sqrt(_x16 + 1/4))
 
 
 def rhs_smc__parabola(y, d, g, pc, pp):
@@ -5403,8 +6156,8 @@ def rhs_smc__parabola(y, d, g, pc, pp):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -5414,7 +6167,7 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     -------
     numpy.ndarray, shape (..., 20)
     """
-    # Total ops: 208
+    # Total ops: 260
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5448,80 +6201,104 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
     g_width = _in_g[..., 11]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.cos(psi)
-    _x3 = numpy.sin(psi)
-    _x8 = numpy.cos(beta)
-    _x9 = _x8*g_C
-    _x11 = g_eps**2
-    _x16 = numpy.sin(beta)
-    _x17 = _x3*dbeta
-    _x18 = _x8*dphi
-    _x19 = _x1*_x18
-    _x20 = _x1*dbeta + _x18*_x3
-    _x24 = _x16*dphi
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x29 = dphi - g_C
-    _x30 = -_x28 + g_C
-    _x31 = _x30*dphi
-    _x32 = _x16*_x8
-    _x35 = _x8**2
-    _x36 = _x29*g_r2
-    _x37 = _x36*_x8
-    _x38 = _x30*dbeta
-    _x39 = _x16*_x38
-    _x41 = R_p**2
-    _x42 = _x41*m_p
-    _x43 = I_p*_x35
-    _x44 = 2*I_p
-    _x45 = _x32*_x42
-    _x46 = -I_p + _x43 + _x45
-    _x47 = dbeta*dphi
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = g_eps**2
+    _x22 = 1 - _x0
+    _x27 = R_c**(-1.0)
+    _x32 = _x10*dphi
+    _x33 = _x2*_x32 + _x3*dbeta
+    _x34 = 4*R_c*_x33
+    _x36 = numpy.sin(beta)
+    _x38 = _x2*dbeta
+    _x39 = _x3*_x32
+    _x42 = _x36*dphi
+    _x46 = beta - xc0
+    _x47 = _x46*g_r1
+    _x48 = phi - xc1
+    _x49 = _x48*g_r2
+    _x52 = _x10*_x36
+    _x55 = _x10**2
+    _x62 = R_p**2
+    _x63 = _x62*m_p
+    _x64 = I_p*_x55
+    _x65 = 2*I_p
+    _x66 = _x52*_x63
+    _x67 = -I_p + _x64 + _x66
+    _x68 = dbeta*dphi
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _s1 = _x28 + _x29
-    _dq0 = R_p*_x20
-    _dq1 = R_p*(_x17 - _x19)
-    _dq4 = _x24
-    _m00 = I_p + _x42
-    _m11 = 2*I_p - _x32*_x44 + _x35*_x41*m_p - _x43
-    _x2 = _x1*fx
-    _x4 = _x2 - 1/2*_x3
-    _x5 = f*g_k
-    _x6 = 2*fx
-    _x7 = _x1 + _x3*_x6
-    _x10 = R_c*_x7*_x9
-    _x12 = fx**2
-    _x13 = 2*_x2 - _x3
-    _x14 = _x13**2
-    _x15 = (_x11*(4*_x12 + 1) + _x14)**(-1.0)
-    _x21 = _x0*(_x10 + 2*_x5)
-    _x22 = _x21*_x7
-    _x23 = 2*_x15
-    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
-    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
-    _s0 = -_vc0 + _x26 + dbeta
-    _x33 = _vc0 - dbeta
-    _x34 = _dvc0 + _x33*g_r1
-    _x40 = dphi*(_vc0 - _x26)
-    _phi0 = _x31*_x32 + _x34
-    _phi1 = _x31*_x35 - _x31 + _x34
-    _phi2 = -_x8*(_x16*_x40 + _x37 + _x39)
-    _phi3 = 2*_x16*_x37 + _x35*_x36 - 2*_x35*_x38 - _x35*_x40 - 2*_x36 + _x38 + _x39*_x8 + _x40
+    _dq0 = R_p*_x33
+    _dq1 = R_p*(_x38 - _x39)
+    _dq4 = _x42
+    _m00 = I_p + _x63
+    _m11 = 2*I_p - _x52*_x65 + _x55*_x62*m_p - _x64
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = _x5**2
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = fx**2
+    _x16 = _x14*(4*_x15 + 1) + _x6
+    _x17 = _x16**(-2.0)
+    _x18 = _x1*_x13**2*_x17*_x6
+    _x19 = _x18 + g_C**2
+    _x20 = R_c*numpy.sqrt(_x19)
+    _x21 = numpy.maximum(0, _x20 - g_vmax)
+    _x23 = _x0*_x21/numpy.maximum(_x20, numpy.maximum(_x22, g_vmax)) - 1
+    _x24 = _x16**(-1.0)
+    _x25 = _x23*_x24
+    _x26 = -1/2*_x2 + _x4
+    _x28 = 4*_x26*_x27*((1/2)*_x12 + _x7)
+    _x29 = _x23*g_C
+    _x30 = _x13*_x27
+    _x31 = _x11*_x2*_x5 - 2*_x13*_x24*_x27*_x5*(_x14*_x8 + _x3*_x5) + _x3*_x30
+    _x35 = -_x31*_x34
+    _x37 = _x36*_x5*_x9*dbeta*g_C
+    _x40 = _x5*g_k*(_x33*_x8 - _x38 + _x39)
+    _x41 = _x30*_x9
+    _x43 = _x42*(_x11*_x6 + 2*_x24*_x41*_x6 - _x41)
+    _x44 = _x0*numpy.sign(_x21)/numpy.maximum(_x19, numpy.maximum(_x22, _x1*g_vmax**2))
+    _x45 = -_x37 + _x40 + _x43
+    _vc0 = _x25*_x28
+    _vc1 = -_x29
+    _dvc0 = _x25*(_x18*_x44*(_x35 + _x37 - _x40 - _x43) - _x35 + _x45)
+    _dvc1 = -_x17*_x28*_x29*_x44*(-_x31*_x34 - _x45)
+    _s0 = -_vc0 + _x47 + dbeta
+    _s1 = -_vc1 + _x49 + dphi
+    _x50 = _vc1 - _x49
+    _x51 = _x50*dphi
+    _x53 = _vc0 - dbeta
+    _x54 = _dvc0 + _x53*g_r1
+    _x56 = _vc1 - dphi
+    _x57 = _x56*g_r2
+    _x58 = _dvc1 + _x57
+    _x59 = _x50*dbeta
+    _x60 = _x36*_x59
+    _x61 = dphi*(_vc0 - _x47)
+    _phi0 = _x51*_x52 + _x54
+    _phi1 = _x51*_x55 - _x51 + _x54
+    _phi2 = _x10*(_x10*_x58 - _x36*_x61 - _x60)
+    _phi3 = 2*_dvc1 - 2*_x10*_x36*_x58 + _x10*_x60 - _x55*_x58 - 2*_x55*_x59 - _x55*_x61 + 2*_x57 + _x59 + _x61
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x25**2 + _x27**2) + g_d3*numpy.sqrt(_x29**2 + _x33**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x46**2 + _x48**2) + g_d3*numpy.sqrt(_x53**2 + _x56**2)
     _tau0 = -_eta0*_switch_np(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch_np(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x46*dphi**2 - dist1
-    _r1 = _tau1 + _x46*_x47 - _x47*(I_p*_x32 + I_p - _x35*_x44 - _x45) - dist2
+    _r0 = _tau0 - _x67*dphi**2 - dist1
+    _r1 = _tau1 + _x67*_x68 - _x68*(I_p*_x52 + I_p - _x55*_x65 - _x66) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
     _out = numpy.zeros(_shape + (20,))
@@ -5533,7 +6310,7 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _out[..., 5] = _ldl_x0
     _out[..., 6] = _ldl_x1
     _out[..., 7] = _vc0
-    _out[..., 8] = g_C
+    _out[..., 8] = _vc1
     _out[..., 9] = -g_gamma*(_phi0*_s0 + _phi2*_s1)
     _out[..., 10] = -g_gamma*(_phi1*_s0 + _phi3*_s1)
     _out[..., 11] = _tau0
@@ -5541,8 +6318,8 @@ def rhs_smc__parabola(y, d, g, pc, pp):
     _out[..., 13] = _ldl_x0
     _out[..., 14] = _ldl_x1
     _out[..., 15] = _vc0
-    _out[..., 16] = g_C
-    _out[..., 17] = _x4/numpy.sqrt(_x12 + 1/4)
+    _out[..., 16] = _vc1
+    _out[..., 17] = _x26/numpy.sqrt(_x15 + 1/4)
     _out[..., 18] = _s0
     _out[..., 19] = _s1
     return _out
@@ -5553,82 +6330,105 @@ def rhs_smc__parabola_1(y, d, g, pc, pp):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
-    _x0 = 1/R_c
-    _x1 = math.cos(psi)
-    _x3 = math.sin(psi)
-    _x8 = math.cos(beta)
-    _x9 = _x8*g_C
-    _x11 = (g_eps*g_eps)
-    _x16 = math.sin(beta)
-    _x17 = _x3*dbeta
-    _x18 = _x8*dphi
-    _x19 = _x1*_x18
-    _x20 = _x1*dbeta + _x18*_x3
-    _x24 = _x16*dphi
-    _x25 = beta - xc0
-    _x26 = _x25*g_r1
-    _x27 = phi - xc1
-    _x28 = _x27*g_r2
-    _x29 = dphi - g_C
-    _x30 = -_x28 + g_C
-    _x31 = _x30*dphi
-    _x32 = _x16*_x8
-    _x35 = (_x8*_x8)
-    _x36 = _x29*g_r2
-    _x37 = _x36*_x8
-    _x38 = _x30*dbeta
-    _x39 = _x16*_x38
-    _x41 = (R_p*R_p)
-    _x42 = _x41*m_p
-    _x43 = I_p*_x35
-    _x44 = 2*I_p
-    _x45 = _x32*_x42
-    _x46 = -I_p + _x43 + _x45
-    _x47 = dbeta*dphi
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = (g_eps*g_eps)
+    _x22 = 1 - _x0
+    _x27 = 1/R_c
+    _x32 = _x10*dphi
+    _x33 = _x2*_x32 + _x3*dbeta
+    _x34 = 4*R_c*_x33
+    _x36 = math.sin(beta)
+    _x38 = _x2*dbeta
+    _x39 = _x3*_x32
+    _x42 = _x36*dphi
+    _x46 = beta - xc0
+    _x47 = _x46*g_r1
+    _x48 = phi - xc1
+    _x49 = _x48*g_r2
+    _x52 = _x10*_x36
+    _x55 = (_x10*_x10)
+    _x62 = (R_p*R_p)
+    _x63 = _x62*m_p
+    _x64 = I_p*_x55
+    _x65 = 2*I_p
+    _x66 = _x52*_x63
+    _x67 = -I_p + _x64 + _x66
+    _x68 = dbeta*dphi
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _s1 = _x28 + _x29
-    _dq0 = R_p*_x20
-    _dq1 = R_p*(_x17 - _x19)
-    _dq4 = _x24
-    _m00 = I_p + _x42
-    _m11 = 2*I_p - _x32*_x44 + _x35*_x41*m_p - _x43
-    _x2 = _x1*fx
-    _x4 = _x2 - 1/2*_x3
-    _x5 = f*g_k
-    _x6 = 2*fx
-    _x7 = _x1 + _x3*_x6
-    _x10 = R_c*_x7*_x9
-    _x12 = (fx*fx)
-    _x13 = 2*_x2 - _x3
-    _x14 = (_x13*_x13)
-    _x15 = 1/(_x11*(4*_x12 + 1) + _x14)
-    _x21 = _x0*(_x10 + 2*_x5)
-    _x22 = _x21*_x7
-    _x23 = 2*_x15
-    _vc0 = -4*_x0*_x15*_x4*((1/2)*_x10 + _x5)
-    _dvc0 = _x15*(-4*R_c*_x20*(_x1*_x21 - _x13*_x21*_x23*(_x1*_x13 + _x11*_x6) + _x13*_x3*_x9) + _x13*_x16*_x7*dbeta*g_C - _x13*g_k*(-_x17 + _x19 + _x20*_x6) - _x24*(_x14*_x22*_x23 + _x14*_x9 - _x22))
-    _s0 = -_vc0 + _x26 + dbeta
-    _x33 = _vc0 - dbeta
-    _x34 = _dvc0 + _x33*g_r1
-    _x40 = dphi*(_vc0 - _x26)
-    _phi0 = _x31*_x32 + _x34
-    _phi1 = _x31*_x35 - _x31 + _x34
-    _phi2 = -_x8*(_x16*_x40 + _x37 + _x39)
-    _phi3 = 2*_x16*_x37 + _x35*_x36 - 2*_x35*_x38 - _x35*_x40 - 2*_x36 + _x38 + _x39*_x8 + _x40
+    _dq0 = R_p*_x33
+    _dq1 = R_p*(_x38 - _x39)
+    _dq4 = _x42
+    _m00 = I_p + _x63
+    _m11 = 2*I_p - _x52*_x65 + _x55*_x62*m_p - _x64
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = (_x5*_x5)
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = (fx*fx)
+    _x16 = _x14*(4*_x15 + 1) + _x6
+    _x17 = _x16**(-2)
+    _x18 = _x1*(_x13*_x13)*_x17*_x6
+    _x19 = _x18 + (g_C*g_C)
+    _x20 = R_c*math.sqrt(_x19)
+    _x21 = max(0, _x20 - g_vmax)
+    _x23 = _x0*_x21/max(_x20, _x22, g_vmax) - 1
+    _x24 = 1/_x16
+    _x25 = _x23*_x24
+    _x26 = -1/2*_x2 + _x4
+    _x28 = 4*_x26*_x27*((1/2)*_x12 + _x7)
+    _x29 = _x23*g_C
+    _x30 = _x13*_x27
+    _x31 = _x11*_x2*_x5 - 2*_x13*_x24*_x27*_x5*(_x14*_x8 + _x3*_x5) + _x3*_x30
+    _x35 = -_x31*_x34
+    _x37 = _x36*_x5*_x9*dbeta*g_C
+    _x40 = _x5*g_k*(_x33*_x8 - _x38 + _x39)
+    _x41 = _x30*_x9
+    _x43 = _x42*(_x11*_x6 + 2*_x24*_x41*_x6 - _x41)
+    _x44 = _x0*(0.0 if _x21 == 0 else math.copysign(1, _x21))/max(_x19, _x22, _x1*(g_vmax*g_vmax))
+    _x45 = -_x37 + _x40 + _x43
+    _vc0 = _x25*_x28
+    _vc1 = -_x29
+    _dvc0 = _x25*(_x18*_x44*(_x35 + _x37 - _x40 - _x43) - _x35 + _x45)
+    _dvc1 = -_x17*_x28*_x29*_x44*(-_x31*_x34 - _x45)
+    _s0 = -_vc0 + _x47 + dbeta
+    _s1 = -_vc1 + _x49 + dphi
+    _x50 = _vc1 - _x49
+    _x51 = _x50*dphi
+    _x53 = _vc0 - dbeta
+    _x54 = _dvc0 + _x53*g_r1
+    _x56 = _vc1 - dphi
+    _x57 = _x56*g_r2
+    _x58 = _dvc1 + _x57
+    _x59 = _x50*dbeta
+    _x60 = _x36*_x59
+    _x61 = dphi*(_vc0 - _x47)
+    _phi0 = _x51*_x52 + _x54
+    _phi1 = _x51*_x55 - _x51 + _x54
+    _phi2 = _x10*(_x10*_x58 - _x36*_x61 - _x60)
+    _phi3 = 2*_dvc1 - 2*_x10*_x36*_x58 + _x10*_x60 - _x55*_x58 - 2*_x55*_x59 - _x55*_x61 + 2*_x57 + _x59 + _x61
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x25*_x25) + (_x27*_x27)) + g_d3*math.sqrt((_x29*_x29) + (_x33*_x33))
+    _eta0 = g_d1 + g_d2*math.sqrt((_x46*_x46) + (_x48*_x48)) + g_d3*math.sqrt((_x53*_x53) + (_x56*_x56))
     _tau0 = -_eta0*_switch(_s0, g_width) + _fP0 - _s0*g_K1
     _tau1 = -_eta0*_switch(_s1, g_width) + _fP1 - _s1*g_K2
-    _r0 = _tau0 - _x46*(dphi*dphi) - dist1
-    _r1 = _tau1 + _x46*_x47 - _x47*(I_p*_x32 + I_p - _x35*_x44 - _x45) - dist2
+    _r0 = _tau0 - _x67*(dphi*dphi) - dist1
+    _r1 = _tau1 + _x67*_x68 - _x68*(I_p*_x52 + I_p - _x55*_x65 - _x66) - dist2
     _ldl_x1 = _r1/_m11
     _ldl_x0 = _r0/_m00
-    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, g_C, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, g_C, _x4/math.sqrt(_x12 + 1/4), _s0, _s1)
+    return (_dq0, _dq1, dbeta, dphi, _dq4, _ldl_x0, _ldl_x1, _vc0, _vc1, -g_gamma*(_phi0*_s0 + _phi2*_s1), -g_gamma*(_phi1*_s0 + _phi3*_s1), _tau0, _tau1, _ldl_x0, _ldl_x1, _vc0, _vc1, _x26/math.sqrt(_x15 + 1/4), _s0, _s1)
 
 
 def smc_implicit__parabola(y, d, g, pc, pp, h):
@@ -5642,8 +6442,8 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -5655,7 +6455,7 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     -------
     numpy.ndarray, shape (..., 7)
     """
-    # Total ops: 186
+    # Total ops: 238
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5688,74 +6488,98 @@ def smc_implicit__parabola(y, d, g, pc, pp, h):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     m_p = _in_pp[..., 1]
     I_p = _in_pp[..., 2]
     h_step = _in_h[..., 0]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.cos(psi)
-    _x3 = numpy.sin(psi)
-    _x7 = numpy.cos(beta)
-    _x8 = _x7*g_C
-    _x10 = g_eps**2
-    _x14 = numpy.sin(beta)
-    _x15 = _x7*dphi
-    _x16 = _x1*dbeta + _x15*_x3
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x25 = -_x23 + g_C
-    _x26 = _x25*dphi
-    _x27 = _x14*_x7
-    _x30 = _x7**2
-    _x31 = _x24*g_r2
-    _x32 = _x31*_x7
-    _x33 = _x25*dbeta
-    _x34 = _x14*_x33
-    _x36 = h_step**(-1.0)
-    _x37 = R_p**2*m_p
-    _x38 = 2*I_p
-    _x39 = I_p*_x30
-    _x40 = _x27*_x37
-    _x41 = -I_p + _x39 + _x40
-    _x42 = dbeta*dphi
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = g_eps**2
+    _x21 = 1 - _x0
+    _x25 = R_c**(-1.0)
+    _x30 = _x10*dphi
+    _x31 = _x2*_x30 + _x3*dbeta
+    _x32 = 4*R_c*_x31
+    _x34 = numpy.sin(beta)
+    _x41 = beta - xc0
+    _x42 = _x41*g_r1
+    _x43 = phi - xc1
+    _x44 = _x43*g_r2
+    _x47 = _x10*_x34
+    _x50 = _x10**2
+    _x57 = h_step**(-1.0)
+    _x58 = R_p**2*m_p
+    _x59 = 2*I_p
+    _x60 = I_p*_x50
+    _x61 = _x47*_x58
+    _x62 = -I_p + _x60 + _x61
+    _x63 = dbeta*dphi
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _s1 = _x23 + _x24
-    _A0 = _x36*(I_p + _x37)
-    _A3 = -_x36*(_x27*_x38 - _x30*_x37 - _x38 + _x39)
-    _x2 = _x1*fx
-    _x4 = f*g_k
-    _x5 = 2*fx
-    _x6 = _x1 + _x3*_x5
-    _x9 = R_c*_x6*_x8
-    _x11 = 2*_x2 - _x3
-    _x12 = _x11**2
-    _x13 = (_x10*(4*fx**2 + 1) + _x12)**(-1.0)
-    _x17 = _x0*(2*_x4 + _x9)
-    _x18 = _x17*_x6
-    _x19 = 2*_x13
-    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
-    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
-    _s0 = -_vc0 + _x21 + dbeta
-    _x28 = _vc0 - dbeta
-    _x29 = _dvc0 + _x28*g_r1
-    _x35 = dphi*(_vc0 - _x21)
-    _phi0 = _x26*_x27 + _x29
-    _phi1 = _x26*_x30 - _x26 + _x29
-    _phi2 = -_x7*(_x14*_x35 + _x32 + _x34)
-    _phi3 = 2*_x14*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x34*_x7 + _x35
+    _A0 = _x57*(I_p + _x58)
+    _A3 = -_x57*(_x47*_x59 - _x50*_x58 - _x59 + _x60)
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = _x5**2
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = _x14*(4*fx**2 + 1) + _x6
+    _x16 = _x15**(-2.0)
+    _x17 = _x1*_x13**2*_x16*_x6
+    _x18 = _x17 + g_C**2
+    _x19 = R_c*numpy.sqrt(_x18)
+    _x20 = numpy.maximum(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/numpy.maximum(_x19, numpy.maximum(_x21, g_vmax)) - 1
+    _x23 = _x15**(-1.0)
+    _x24 = _x22*_x23
+    _x26 = 4*_x25*((1/2)*_x12 + _x7)*(-1/2*_x2 + _x4)
+    _x27 = _x22*g_C
+    _x28 = _x13*_x25
+    _x29 = _x11*_x2*_x5 - 2*_x13*_x23*_x25*_x5*(_x14*_x8 + _x3*_x5) + _x28*_x3
+    _x33 = -_x29*_x32
+    _x35 = _x34*_x5*_x9*dbeta*g_C
+    _x36 = _x5*g_k*(-_x2*dbeta + _x3*_x30 + _x31*_x8)
+    _x37 = _x28*_x9
+    _x38 = _x34*dphi*(_x11*_x6 + 2*_x23*_x37*_x6 - _x37)
+    _x39 = _x0*numpy.sign(_x20)/numpy.maximum(_x18, numpy.maximum(_x21, _x1*g_vmax**2))
+    _x40 = -_x35 + _x36 + _x38
+    _vc0 = _x24*_x26
+    _vc1 = -_x27
+    _dvc0 = _x24*(_x17*_x39*(_x33 + _x35 - _x36 - _x38) - _x33 + _x40)
+    _dvc1 = -_x16*_x26*_x27*_x39*(-_x29*_x32 - _x40)
+    _s0 = -_vc0 + _x42 + dbeta
+    _s1 = -_vc1 + _x44 + dphi
+    _x45 = _vc1 - _x44
+    _x46 = _x45*dphi
+    _x48 = _vc0 - dbeta
+    _x49 = _dvc0 + _x48*g_r1
+    _x51 = _vc1 - dphi
+    _x52 = _x51*g_r2
+    _x53 = _dvc1 + _x52
+    _x54 = _x45*dbeta
+    _x55 = _x34*_x54
+    _x56 = dphi*(_vc0 - _x42)
+    _phi0 = _x46*_x47 + _x49
+    _phi1 = _x46*_x50 - _x46 + _x49
+    _phi2 = _x10*(_x10*_x53 - _x34*_x56 - _x55)
+    _phi3 = 2*_dvc1 - 2*_x10*_x34*_x53 + _x10*_x55 - _x50*_x53 - 2*_x50*_x54 - _x50*_x56 + 2*_x52 + _x54 + _x56
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x28**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x41**2 + _x43**2) + g_d3*numpy.sqrt(_x48**2 + _x51**2)
     _out = numpy.zeros(_shape + (7,))
     _out[..., 0] = _A0 + g_K1
     _out[..., 3] = _A3 + g_K2
-    _out[..., 4] = _A0*_s0 + _fP0 - _x41*dphi**2 - dist1
-    _out[..., 5] = _A3*_s1 + _fP1 + _x41*_x42 - _x42*(I_p*_x27 + I_p - _x30*_x38 - _x40) - dist2
+    _out[..., 4] = _A0*_s0 + _fP0 - _x62*dphi**2 - dist1
+    _out[..., 5] = _A3*_s1 + _fP1 + _x62*_x63 - _x63*(I_p*_x47 + I_p - _x50*_x59 - _x61) - dist2
     _out[..., 6] = _eta0
     return _out
 
@@ -5765,69 +6589,92 @@ def smc_implicit__parabola_1(y, d, g, pc, pp, h):
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
     dist1, dist2 = d
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, _, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, m_p, I_p = pp
     h_step, = h
-    _x0 = 1/R_c
-    _x1 = math.cos(psi)
-    _x3 = math.sin(psi)
-    _x7 = math.cos(beta)
-    _x8 = _x7*g_C
-    _x10 = (g_eps*g_eps)
-    _x14 = math.sin(beta)
-    _x15 = _x7*dphi
-    _x16 = _x1*dbeta + _x15*_x3
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x25 = -_x23 + g_C
-    _x26 = _x25*dphi
-    _x27 = _x14*_x7
-    _x30 = (_x7*_x7)
-    _x31 = _x24*g_r2
-    _x32 = _x31*_x7
-    _x33 = _x25*dbeta
-    _x34 = _x14*_x33
-    _x36 = 1/h_step
-    _x37 = (R_p*R_p)*m_p
-    _x38 = 2*I_p
-    _x39 = I_p*_x30
-    _x40 = _x27*_x37
-    _x41 = -I_p + _x39 + _x40
-    _x42 = dbeta*dphi
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = (g_eps*g_eps)
+    _x21 = 1 - _x0
+    _x25 = 1/R_c
+    _x30 = _x10*dphi
+    _x31 = _x2*_x30 + _x3*dbeta
+    _x32 = 4*R_c*_x31
+    _x34 = math.sin(beta)
+    _x41 = beta - xc0
+    _x42 = _x41*g_r1
+    _x43 = phi - xc1
+    _x44 = _x43*g_r2
+    _x47 = _x10*_x34
+    _x50 = (_x10*_x10)
+    _x57 = 1/h_step
+    _x58 = (R_p*R_p)*m_p
+    _x59 = 2*I_p
+    _x60 = I_p*_x50
+    _x61 = _x47*_x58
+    _x62 = -I_p + _x60 + _x61
+    _x63 = dbeta*dphi
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _s1 = _x23 + _x24
-    _A0 = _x36*(I_p + _x37)
-    _A3 = -_x36*(_x27*_x38 - _x30*_x37 - _x38 + _x39)
-    _x2 = _x1*fx
-    _x4 = f*g_k
-    _x5 = 2*fx
-    _x6 = _x1 + _x3*_x5
-    _x9 = R_c*_x6*_x8
-    _x11 = 2*_x2 - _x3
-    _x12 = (_x11*_x11)
-    _x13 = 1/(_x10*(4*(fx*fx) + 1) + _x12)
-    _x17 = _x0*(2*_x4 + _x9)
-    _x18 = _x17*_x6
-    _x19 = 2*_x13
-    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
-    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
-    _s0 = -_vc0 + _x21 + dbeta
-    _x28 = _vc0 - dbeta
-    _x29 = _dvc0 + _x28*g_r1
-    _x35 = dphi*(_vc0 - _x21)
-    _phi0 = _x26*_x27 + _x29
-    _phi1 = _x26*_x30 - _x26 + _x29
-    _phi2 = -_x7*(_x14*_x35 + _x32 + _x34)
-    _phi3 = 2*_x14*_x32 + _x30*_x31 - 2*_x30*_x33 - _x30*_x35 - 2*_x31 + _x33 + _x34*_x7 + _x35
+    _A0 = _x57*(I_p + _x58)
+    _A3 = -_x57*(_x47*_x59 - _x50*_x58 - _x59 + _x60)
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = (_x5*_x5)
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = _x14*(4*(fx*fx) + 1) + _x6
+    _x16 = _x15**(-2)
+    _x17 = _x1*(_x13*_x13)*_x16*_x6
+    _x18 = _x17 + (g_C*g_C)
+    _x19 = R_c*math.sqrt(_x18)
+    _x20 = max(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/max(_x19, _x21, g_vmax) - 1
+    _x23 = 1/_x15
+    _x24 = _x22*_x23
+    _x26 = 4*_x25*((1/2)*_x12 + _x7)*(-1/2*_x2 + _x4)
+    _x27 = _x22*g_C
+    _x28 = _x13*_x25
+    _x29 = _x11*_x2*_x5 - 2*_x13*_x23*_x25*_x5*(_x14*_x8 + _x3*_x5) + _x28*_x3
+    _x33 = -_x29*_x32
+    _x35 = _x34*_x5*_x9*dbeta*g_C
+    _x36 = _x5*g_k*(-_x2*dbeta + _x3*_x30 + _x31*_x8)
+    _x37 = _x28*_x9
+    _x38 = _x34*dphi*(_x11*_x6 + 2*_x23*_x37*_x6 - _x37)
+    _x39 = _x0*(0.0 if _x20 == 0 else math.copysign(1, _x20))/max(_x18, _x21, _x1*(g_vmax*g_vmax))
+    _x40 = -_x35 + _x36 + _x38
+    _vc0 = _x24*_x26
+    _vc1 = -_x27
+    _dvc0 = _x24*(_x17*_x39*(_x33 + _x35 - _x36 - _x38) - _x33 + _x40)
+    _dvc1 = -_x16*_x26*_x27*_x39*(-_x29*_x32 - _x40)
+    _s0 = -_vc0 + _x42 + dbeta
+    _s1 = -_vc1 + _x44 + dphi
+    _x45 = _vc1 - _x44
+    _x46 = _x45*dphi
+    _x48 = _vc0 - dbeta
+    _x49 = _dvc0 + _x48*g_r1
+    _x51 = _vc1 - dphi
+    _x52 = _x51*g_r2
+    _x53 = _dvc1 + _x52
+    _x54 = _x45*dbeta
+    _x55 = _x34*_x54
+    _x56 = dphi*(_vc0 - _x42)
+    _phi0 = _x46*_x47 + _x49
+    _phi1 = _x46*_x50 - _x46 + _x49
+    _phi2 = _x10*(_x10*_x53 - _x34*_x56 - _x55)
+    _phi3 = 2*_dvc1 - 2*_x10*_x34*_x53 + _x10*_x55 - _x50*_x53 - 2*_x50*_x54 - _x50*_x56 + 2*_x52 + _x54 + _x56
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x28*_x28))
-    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x41*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x41*_x42 - _x42*(I_p*_x27 + I_p - _x30*_x38 - _x40) - dist2, _eta0)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x41*_x41) + (_x43*_x43)) + g_d3*math.sqrt((_x48*_x48) + (_x51*_x51))
+    return (_A0 + g_K1, 0, 0, _A3 + g_K2, _A0*_s0 + _fP0 - _x62*(dphi*dphi) - dist1, _A3*_s1 + _fP1 + _x62*_x63 - _x63*(I_p*_x47 + I_p - _x50*_x59 - _x61) - dist2, _eta0)
 
 
 def smc_advance__parabola(y, d, g, pc, pp, h, sz):
@@ -5841,8 +6688,8 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
         [x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3]; state
     d : array_like, shape (..., 2)
         [dist1, dist2]; disturbance on the inputs (N m)
-    g : array_like, shape (..., 12)
-        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width]; gains, see GAINS
+    g : array_like, shape (..., 13)
+        [g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, g_width, g_vmax]; gains, see GAINS
     pc : array_like, shape (..., 3)
         [R_c, m_c, I_c]; the controller's parameters
     pp : array_like, shape (..., 3)
@@ -5856,7 +6703,7 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     -------
     numpy.ndarray, shape (..., 13)
     """
-    # Total ops: 192
+    # Total ops: 244
     _in_y = numpy.asarray(y, dtype=float)
     _in_d = numpy.asarray(d, dtype=float)
     _in_g = numpy.asarray(g, dtype=float)
@@ -5889,6 +6736,7 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     g_d1 = _in_g[..., 8]
     g_d2 = _in_g[..., 9]
     g_d3 = _in_g[..., 10]
+    g_vmax = _in_g[..., 12]
     R_c = _in_pc[..., 0]
     R_p = _in_pp[..., 0]
     h_step = _in_h[..., 0]
@@ -5896,75 +6744,98 @@ def smc_advance__parabola(y, d, g, pc, pp, h, sz):
     sp2 = _in_sz[..., 1]
     zeta1 = _in_sz[..., 2]
     zeta2 = _in_sz[..., 3]
-    _x0 = R_c**(-1.0)
-    _x1 = numpy.cos(psi)
-    _x3 = numpy.sin(psi)
-    _x7 = numpy.cos(beta)
-    _x8 = _x7*g_C
-    _x10 = g_eps**2
-    _x14 = numpy.sin(beta)
-    _x15 = _x7*dphi
-    _x16 = _x1*dbeta + _x15*_x3
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x25 = -_x23 + g_C
-    _x26 = _x25*dphi
-    _x29 = _x7**2
-    _x30 = _x24*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x25*dbeta
-    _x33 = _x14*_x32
-    _x39 = g_gamma*h_step
-    _x40 = _x39*sp1
-    _x41 = _x39*sp2
+    _x0 = numpy.sign(g_vmax)
+    _x1 = R_c**(-2.0)
+    _x2 = numpy.sin(psi)
+    _x3 = numpy.cos(psi)
+    _x10 = numpy.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = g_eps**2
+    _x21 = 1 - _x0
+    _x25 = R_c**(-1.0)
+    _x30 = _x10*dphi
+    _x31 = _x2*_x30 + _x3*dbeta
+    _x32 = 4*R_c*_x31
+    _x34 = numpy.sin(beta)
+    _x41 = beta - xc0
+    _x42 = _x41*g_r1
+    _x43 = phi - xc1
+    _x44 = _x43*g_r2
+    _x49 = _x10**2
+    _x60 = g_gamma*h_step
+    _x61 = _x60*sp1
+    _x62 = _x60*sp2
     f = x**2 - 1/2*y - 16
     fx = 2*x
-    _s1 = _x23 + _x24
-    _vn1 = -_s1 + dphi + sp2
-    _x2 = _x1*fx
-    _x4 = f*g_k
-    _x5 = 2*fx
-    _x6 = _x1 + _x3*_x5
-    _x9 = R_c*_x6*_x8
-    _x11 = 2*_x2 - _x3
-    _x12 = _x11**2
-    _x13 = (_x10*(4*fx**2 + 1) + _x12)**(-1.0)
-    _x17 = _x0*(2*_x4 + _x9)
-    _x18 = _x17*_x6
-    _x19 = 2*_x13
-    _x37 = _vn1*h_step
-    _x38 = R_p*_x37*_x7
-    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
-    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
-    _s0 = -_vc0 + _x21 + dbeta
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = _x5**2
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = _x14*(4*fx**2 + 1) + _x6
+    _x16 = _x15**(-2.0)
+    _x17 = _x1*_x13**2*_x16*_x6
+    _x18 = _x17 + g_C**2
+    _x19 = R_c*numpy.sqrt(_x18)
+    _x20 = numpy.maximum(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/numpy.maximum(_x19, numpy.maximum(_x21, g_vmax)) - 1
+    _x23 = _x15**(-1.0)
+    _x24 = _x22*_x23
+    _x26 = 4*_x25*((1/2)*_x12 + _x7)*(-1/2*_x2 + _x4)
+    _x27 = _x22*g_C
+    _x28 = _x13*_x25
+    _x29 = _x11*_x2*_x5 - 2*_x13*_x23*_x25*_x5*(_x14*_x8 + _x3*_x5) + _x28*_x3
+    _x33 = -_x29*_x32
+    _x35 = _x34*_x5*_x9*dbeta*g_C
+    _x36 = _x5*g_k*(-_x2*dbeta + _x3*_x30 + _x31*_x8)
+    _x37 = _x28*_x9
+    _x38 = _x34*dphi*(_x11*_x6 + 2*_x23*_x37*_x6 - _x37)
+    _x39 = _x0*numpy.sign(_x20)/numpy.maximum(_x18, numpy.maximum(_x21, _x1*g_vmax**2))
+    _x40 = -_x35 + _x36 + _x38
+    _vc0 = _x24*_x26
+    _vc1 = -_x27
+    _dvc0 = _x24*(_x17*_x39*(_x33 + _x35 - _x36 - _x38) - _x33 + _x40)
+    _dvc1 = -_x16*_x26*_x27*_x39*(-_x29*_x32 - _x40)
+    _s0 = -_vc0 + _x42 + dbeta
+    _s1 = -_vc1 + _x44 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x27 = _vc0 - dbeta
-    _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x21)
-    _x35 = _vn0*h_step
-    _x36 = R_p*_x35
-    _phi0 = _x14*_x26*_x7 + _x28
-    _phi1 = _x26*_x29 - _x26 + _x28
-    _phi2 = -_x7*(_x14*_x34 + _x31 + _x33)
-    _phi3 = 2*_x14*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _vn1 = -_s1 + dphi + sp2
+    _x45 = _vc1 - _x44
+    _x46 = _x45*dphi
+    _x47 = _vc0 - dbeta
+    _x48 = _dvc0 + _x47*g_r1
+    _x50 = _vc1 - dphi
+    _x51 = _x50*g_r2
+    _x52 = _dvc1 + _x51
+    _x53 = _x45*dbeta
+    _x54 = _x34*_x53
+    _x55 = dphi*(_vc0 - _x42)
+    _x56 = _vn0*h_step
+    _x57 = R_p*_x56
+    _x58 = _vn1*h_step
+    _x59 = R_p*_x10*_x58
+    _phi0 = _x10*_x34*_x46 + _x48
+    _phi1 = _x46*_x49 - _x46 + _x48
+    _phi2 = _x10*(_x10*_x52 - _x34*_x55 - _x54)
+    _phi3 = 2*_dvc1 - 2*_x10*_x34*_x52 + _x10*_x54 - _x49*_x52 - 2*_x49*_x53 - _x49*_x55 + 2*_x51 + _x53 + _x55
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*numpy.sqrt(_x20**2 + _x22**2) + g_d3*numpy.sqrt(_x24**2 + _x27**2)
+    _eta0 = g_d1 + g_d2*numpy.sqrt(_x41**2 + _x43**2) + g_d3*numpy.sqrt(_x47**2 + _x50**2)
     _out = numpy.zeros(_shape + (13,))
-    _out[..., 0] = _x1*_x36 + _x3*_x38 + x
-    _out[..., 1] = -_x1*_x38 + _x3*_x36 + y
-    _out[..., 2] = _x35 + beta
-    _out[..., 3] = _x37 + phi
-    _out[..., 4] = _x14*_x37 + psi
+    _out[..., 0] = _x2*_x59 + _x3*_x57 + x
+    _out[..., 1] = _x2*_x57 - _x3*_x59 + y
+    _out[..., 2] = _x56 + beta
+    _out[..., 3] = _x58 + phi
+    _out[..., 4] = _x34*_x58 + psi
     _out[..., 5] = _vn0
     _out[..., 6] = _vn1
     _out[..., 7] = _vc0*h_step + xc0
-    _out[..., 8] = g_C*h_step + xc1
-    _out[..., 9] = -_phi0*_x40 - _phi2*_x41 + xc2
-    _out[..., 10] = -_phi1*_x40 - _phi3*_x41 + xc3
+    _out[..., 8] = _vc1*h_step + xc1
+    _out[..., 9] = -_phi0*_x61 - _phi2*_x62 + xc2
+    _out[..., 10] = -_phi1*_x61 - _phi3*_x62 + xc3
     _out[..., 11] = -_eta0*zeta1 + _fP0 - g_K1*sp1
     _out[..., 12] = -_eta0*zeta2 + _fP1 - g_K2*sp2
     return _out
@@ -5974,66 +6845,89 @@ def smc_advance__parabola_1(y, d, g, pc, pp, h, sz):
     """Scalar form of :func:`smc_advance__parabola`: sequences of floats in, a tuple out."""
     _in_y = y
     x, y, beta, phi, psi, dbeta, dphi, xc0, xc1, xc2, xc3 = _in_y
-    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _ = g
+    g_C, g_k, g_eps, g_r1, g_r2, g_K1, g_K2, g_gamma, g_d1, g_d2, g_d3, _, g_vmax = g
     R_c, _, _ = pc
     R_p, _, _ = pp
     h_step, = h
     sp1, sp2, zeta1, zeta2 = sz
-    _x0 = 1/R_c
-    _x1 = math.cos(psi)
-    _x3 = math.sin(psi)
-    _x7 = math.cos(beta)
-    _x8 = _x7*g_C
-    _x10 = (g_eps*g_eps)
-    _x14 = math.sin(beta)
-    _x15 = _x7*dphi
-    _x16 = _x1*dbeta + _x15*_x3
-    _x20 = beta - xc0
-    _x21 = _x20*g_r1
-    _x22 = phi - xc1
-    _x23 = _x22*g_r2
-    _x24 = dphi - g_C
-    _x25 = -_x23 + g_C
-    _x26 = _x25*dphi
-    _x29 = (_x7*_x7)
-    _x30 = _x24*g_r2
-    _x31 = _x30*_x7
-    _x32 = _x25*dbeta
-    _x33 = _x14*_x32
-    _x39 = g_gamma*h_step
-    _x40 = _x39*sp1
-    _x41 = _x39*sp2
+    _x0 = (0.0 if g_vmax == 0 else math.copysign(1, g_vmax))
+    _x1 = R_c**(-2)
+    _x2 = math.sin(psi)
+    _x3 = math.cos(psi)
+    _x10 = math.cos(beta)
+    _x11 = _x10*g_C
+    _x14 = (g_eps*g_eps)
+    _x21 = 1 - _x0
+    _x25 = 1/R_c
+    _x30 = _x10*dphi
+    _x31 = _x2*_x30 + _x3*dbeta
+    _x32 = 4*R_c*_x31
+    _x34 = math.sin(beta)
+    _x41 = beta - xc0
+    _x42 = _x41*g_r1
+    _x43 = phi - xc1
+    _x44 = _x43*g_r2
+    _x49 = (_x10*_x10)
+    _x60 = g_gamma*h_step
+    _x61 = _x60*sp1
+    _x62 = _x60*sp2
     f = (x*x) - 1/2*y - 16
     fx = 2*x
-    _s1 = _x23 + _x24
-    _vn1 = -_s1 + dphi + sp2
-    _x2 = _x1*fx
-    _x4 = f*g_k
-    _x5 = 2*fx
-    _x6 = _x1 + _x3*_x5
-    _x9 = R_c*_x6*_x8
-    _x11 = 2*_x2 - _x3
-    _x12 = (_x11*_x11)
-    _x13 = 1/(_x10*(4*(fx*fx) + 1) + _x12)
-    _x17 = _x0*(2*_x4 + _x9)
-    _x18 = _x17*_x6
-    _x19 = 2*_x13
-    _x37 = _vn1*h_step
-    _x38 = R_p*_x37*_x7
-    _vc0 = -4*_x0*_x13*(_x2 - 1/2*_x3)*(_x4 + (1/2)*_x9)
-    _dvc0 = _x13*(-4*R_c*_x16*(_x1*_x17 - _x11*_x17*_x19*(_x1*_x11 + _x10*_x5) + _x11*_x3*_x8) + _x11*_x14*_x6*dbeta*g_C - _x11*g_k*(_x1*_x15 + _x16*_x5 - _x3*dbeta) - _x14*dphi*(_x12*_x18*_x19 + _x12*_x8 - _x18))
-    _s0 = -_vc0 + _x21 + dbeta
+    _x4 = _x3*fx
+    _x5 = -_x2 + 2*_x4
+    _x6 = (_x5*_x5)
+    _x7 = f*g_k
+    _x8 = 2*fx
+    _x9 = _x2*_x8 + _x3
+    _x12 = R_c*_x11*_x9
+    _x13 = _x12 + 2*_x7
+    _x15 = _x14*(4*(fx*fx) + 1) + _x6
+    _x16 = _x15**(-2)
+    _x17 = _x1*(_x13*_x13)*_x16*_x6
+    _x18 = _x17 + (g_C*g_C)
+    _x19 = R_c*math.sqrt(_x18)
+    _x20 = max(0, _x19 - g_vmax)
+    _x22 = _x0*_x20/max(_x19, _x21, g_vmax) - 1
+    _x23 = 1/_x15
+    _x24 = _x22*_x23
+    _x26 = 4*_x25*((1/2)*_x12 + _x7)*(-1/2*_x2 + _x4)
+    _x27 = _x22*g_C
+    _x28 = _x13*_x25
+    _x29 = _x11*_x2*_x5 - 2*_x13*_x23*_x25*_x5*(_x14*_x8 + _x3*_x5) + _x28*_x3
+    _x33 = -_x29*_x32
+    _x35 = _x34*_x5*_x9*dbeta*g_C
+    _x36 = _x5*g_k*(-_x2*dbeta + _x3*_x30 + _x31*_x8)
+    _x37 = _x28*_x9
+    _x38 = _x34*dphi*(_x11*_x6 + 2*_x23*_x37*_x6 - _x37)
+    _x39 = _x0*(0.0 if _x20 == 0 else math.copysign(1, _x20))/max(_x18, _x21, _x1*(g_vmax*g_vmax))
+    _x40 = -_x35 + _x36 + _x38
+    _vc0 = _x24*_x26
+    _vc1 = -_x27
+    _dvc0 = _x24*(_x17*_x39*(_x33 + _x35 - _x36 - _x38) - _x33 + _x40)
+    _dvc1 = -_x16*_x26*_x27*_x39*(-_x29*_x32 - _x40)
+    _s0 = -_vc0 + _x42 + dbeta
+    _s1 = -_vc1 + _x44 + dphi
     _vn0 = -_s0 + dbeta + sp1
-    _x27 = _vc0 - dbeta
-    _x28 = _dvc0 + _x27*g_r1
-    _x34 = dphi*(_vc0 - _x21)
-    _x35 = _vn0*h_step
-    _x36 = R_p*_x35
-    _phi0 = _x14*_x26*_x7 + _x28
-    _phi1 = _x26*_x29 - _x26 + _x28
-    _phi2 = -_x7*(_x14*_x34 + _x31 + _x33)
-    _phi3 = 2*_x14*_x31 + _x29*_x30 - 2*_x29*_x32 - _x29*_x34 - 2*_x30 + _x32 + _x33*_x7 + _x34
+    _vn1 = -_s1 + dphi + sp2
+    _x45 = _vc1 - _x44
+    _x46 = _x45*dphi
+    _x47 = _vc0 - dbeta
+    _x48 = _dvc0 + _x47*g_r1
+    _x50 = _vc1 - dphi
+    _x51 = _x50*g_r2
+    _x52 = _dvc1 + _x51
+    _x53 = _x45*dbeta
+    _x54 = _x34*_x53
+    _x55 = dphi*(_vc0 - _x42)
+    _x56 = _vn0*h_step
+    _x57 = R_p*_x56
+    _x58 = _vn1*h_step
+    _x59 = R_p*_x10*_x58
+    _phi0 = _x10*_x34*_x46 + _x48
+    _phi1 = _x46*_x49 - _x46 + _x48
+    _phi2 = _x10*(_x10*_x52 - _x34*_x55 - _x54)
+    _phi3 = 2*_dvc1 - 2*_x10*_x34*_x52 + _x10*_x54 - _x49*_x52 - 2*_x49*_x53 - _x49*_x55 + 2*_x51 + _x53 + _x55
     _fP0 = _phi0*xc2 + _phi1*xc3
     _fP1 = _phi2*xc2 + _phi3*xc3
-    _eta0 = g_d1 + g_d2*math.sqrt((_x20*_x20) + (_x22*_x22)) + g_d3*math.sqrt((_x24*_x24) + (_x27*_x27))
-    return (_x1*_x36 + _x3*_x38 + x, -_x1*_x38 + _x3*_x36 + y, _x35 + beta, _x37 + phi, _x14*_x37 + psi, _vn0, _vn1, _vc0*h_step + xc0, g_C*h_step + xc1, -_phi0*_x40 - _phi2*_x41 + xc2, -_phi1*_x40 - _phi3*_x41 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)
+    _eta0 = g_d1 + g_d2*math.sqrt((_x41*_x41) + (_x43*_x43)) + g_d3*math.sqrt((_x47*_x47) + (_x50*_x50))
+    return (_x2*_x59 + _x3*_x57 + x, _x2*_x57 - _x3*_x59 + y, _x56 + beta, _x58 + phi, _x34*_x58 + psi, _vn0, _vn1, _vc0*h_step + xc0, _vc1*h_step + xc1, -_phi0*_x61 - _phi2*_x62 + xc2, -_phi1*_x61 - _phi3*_x62 + xc3, -_eta0*zeta1 + _fP0 - g_K1*sp1, -_eta0*zeta2 + _fP1 - g_K2*sp2)

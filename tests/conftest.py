@@ -77,11 +77,19 @@ def one_line(capsys, rc_expected: int, *argv: str) -> str:
     capsys.readouterr()
     rc = bhq_main(*argv)
     cap = capsys.readouterr()
-    lines = cap.err.strip().splitlines()
+    lines = error_lines(cap.err)
     assert rc == rc_expected, (rc, cap.err)
     assert len(lines) == 1, cap.err
     assert "Traceback" not in cap.err
     return lines[0]
+
+
+def error_lines(err: str) -> list[str]:
+    """The lines of ``err`` but bhq's progress reports (work over 2 s reports on stderr:
+    :data:`bhq.engine.run.progress.REPORT_LINE`)."""
+    from bhq.engine.run.progress import REPORT_LINE
+
+    return [ln for ln in err.strip().splitlines() if not REPORT_LINE.match(ln)]
 
 
 def group_members(pgid: int) -> list[int]:

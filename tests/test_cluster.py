@@ -26,7 +26,7 @@ from bhq.engine.sweep.specs import build_specs
 from bhq.engine.sweep.step import plan
 from bhq.engine.sweep.store import sweep_to_folder
 from bhq.engine.sweep.workfolder import WorkFolder
-from tests.conftest import ROOT, run_bhq
+from tests.conftest import ROOT, error_lines, run_bhq
 
 #: The sweep of these tests, as settings and as `bhq sweep` options.
 SETTINGS = {
@@ -344,7 +344,7 @@ def test_interrupted_sweep_resumes_to_the_same_runs_csv(executor, reference, tmp
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130
-    lines = err.strip().splitlines()
+    lines = error_lines(err)
     assert len(lines) == 1 and "interrupted by SIGINT" in lines[0] and "--resume" in lines[0]
     assert not (tmp_path / "out").exists()
     _no_temporaries(tmp_path)
@@ -377,7 +377,7 @@ def test_sigterm_ends_the_sweep_and_every_child_within_2_s(executor, tmp_path):
     while _alive(children) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _alive(children)
-    lines = err.strip().splitlines()
+    lines = error_lines(err)
     assert len(lines) == 1 and "interrupted by SIGTERM" in lines[0]
     _no_temporaries(tmp_path)
     assert not list((tmp_path / "tmp").iterdir())  # the cluster's scratch folder is gone
@@ -485,7 +485,7 @@ def test_summary_statistics_are_streamed_exactly(planned, tmp_path):
         assert d["final_abs_e_p_quantiles_ok"] == want
     assert {p.name for p in (tmp_path / "s").iterdir()} == {
         ".bhq-output", "runs.csv", "summary.json", "success_vs_amplitude.png",
-        "final_error_hist.png",
+        "final_error_hist.png", "success_vs_parameters.png",
     }  # fmt: skip
 
 

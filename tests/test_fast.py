@@ -318,12 +318,13 @@ def test_radau_samples_are_as_accurate_as_its_step_ends_on_the_boundary_layer():
     checked in turn keep every sample within 3x the step ends' error.  Measured on an AVX2
     machine: 1.46 against 1.49 units (0.98x); with the middle alone 34 units, at t = 8.64 in
     dbeta, 1 ms before a kink of f (the SMC gain's velocity-error norm near zero, at 0.994
-    of the step), whose middle it did not see.  Without the check 34 units (23x; 63x on
-    another machine), so the test can fail."""
+    of the step), whose middle it did not see.  Without the check 18-34 units (19x since the
+    laws carry the speed-limit form of v_c, which moves the kinks a little; 23x before, 63x
+    on another machine): an order of magnitude, so the test can fail."""
     grid, ends = _scaled_errors(True, _BOUNDARY_LAYER, "Radau")
     assert grid <= 3 * ends
     grid0, ends0 = _scaled_errors(False, _BOUNDARY_LAYER, "Radau")
-    assert grid0 > 20 * ends0
+    assert grid0 > 10 * ends0
 
 
 def test_bhq_sim_with_dop853_does_not_import_scipy():

@@ -120,7 +120,8 @@ def test_every_module_describes_itself(derivations, name):
         assert callable(getattr(mod, fn)) and callable(getattr(mod, f"{fn}_1")), fn
     for c in set(LOOPS) - set(mod.CONTROLLERS):
         assert not any(hasattr(mod, f) for f in LOOPS[c]), c
-    assert mod.GAINS["kinematic"] == ("C", "k", "eps")
+    # the law's gains, then the saturation of its demand (speed_limit)
+    assert mod.GAINS["kinematic"] == ("C", "k", "eps", "vmax")
 
 
 def test_every_carried_controller_declares_its_scheme():

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bhq.engine.config import SimConfig, load_toml, merge
+from bhq.engine.config import SimConfig, load_toml, merge, with_model_defaults
 from bhq.engine.model.load import load_model
 from bhq.engine.run.folders import (
     MARKER,
@@ -107,7 +107,9 @@ def test_csv_metrics_and_record(tmp_path, model, controller):
     assert m["status"] == "ok" and m["model"] == model and m["controller"] == controller
     assert m["max_constraint_residual"] < 1e-9
 
-    assert load_toml(out / "config.toml") == cfg
+    # The settings the run used: the given ones, the model's run defaults where none is.
+    assert load_toml(out / "config.toml") == res.config
+    assert res.config == with_model_defaults(cfg, load_model(model))
     assert (out / "command.txt").read_text() == (
         f"bhq sim --path circle --model {model} --note 'a b'\n"
     )

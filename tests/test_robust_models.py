@@ -319,7 +319,7 @@ def test_validation_companion_every_real_model_passes():
     """Companion: the built-ins, the tests' own models and a jointed model pass."""
     from bhq.codegen.models import load_model
 
-    for name in ("ball", "paper", "bhq1", str(ROOT / "tests" / "models" / "offset_ball.py")):
+    for name in ("ball", "paper", "bhq1", str(ROOT / "docs" / "examples" / "my_ball.py")):
         validate(load_model(name))
     validate(_spec(joints=(_joint(),)))
     validate(_spec(params=_STD + (_par("e", 0.002, positive=True), _par("Iz"))))

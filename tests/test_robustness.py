@@ -967,8 +967,9 @@ def test_paper_figures_nothing_cut_off_covered_or_unexplained():
     assert (
         any(t.startswith("×") for t in texts) and sum("gimbal_lock at t" in t for t in texts) == 3
     )
-    assert len(fig9.axes) == 5  # path, zoom, distance, torques, start-up
-    tau_axes = fig9.axes[3]
+    # path, zoom, distance; velocities dbeta, dphi, speed; torques, P_hat
+    assert len(fig9.axes) == 8
+    tau_axes = fig9.axes[6]
     peak = max(float(np.nanmax(np.abs(r.res.tau))) for r in runs9)
     assert tau_axes.get_ylim()[1] < 0.5 * peak
     styles = {ln.get_linestyle() for ln in tau_axes.lines if len(ln.get_xdata()) > 2}

@@ -156,7 +156,8 @@ def test_summary_and_figures(tmp_path):
     recs = run_sweep(specs, workers=1)
     files = render_sweep(recs, specs, plot=True)
     assert set(files) == {
-        "runs.csv", "summary.json", "success_vs_amplitude.png", "final_error_hist.png"
+        "runs.csv", "summary.json", "success_vs_amplitude.png", "final_error_hist.png",
+        "success_vs_parameters.png",
     }  # fmt: skip
     s = json.loads(files["summary.json"])
     for c in ("pd", "kinematic"):

@@ -1,6 +1,6 @@
 """Any model runs: a model file outside the repository, end to end (issue "Any model runs").
 
-The model (tests/models/offset_ball.py, copied to a temporary folder) is the shell with
+The model (docs/examples/my_ball.py, copied to a temporary folder) is the shell with
 anisotropic inertia diag(Ix, Iy, Iz) and its centre of mass offset by e along X_b, so that
 gravity enters Ḡ.  It is shown, generated and checked, simulated with every controller on
 the parabola from the paper's start, swept over Iz, and run again from its generated
@@ -19,14 +19,14 @@ import pytest
 
 from .conftest import ROOT, run_bhq
 
-SOURCE = ROOT / "tests" / "models" / "offset_ball.py"
+SOURCE = ROOT / "docs" / "examples" / "my_ball.py"
 
 
 @pytest.fixture(scope="module")
 def work(tmp_path_factory):
     """A folder outside the repository with the model file and an empty model cache."""
     d = tmp_path_factory.mktemp("user")
-    shutil.copy(SOURCE, d / "offset_ball.py")
+    shutil.copy(SOURCE, d / "my_ball.py")
     return d
 
 
@@ -34,9 +34,9 @@ def work(tmp_path_factory):
 def generated_file(work) -> Path:
     """The model's generated module, written by `bhq generate --model FILE --out DIR`."""
     out = work / "gen"
-    r = _run(work, "generate", "--model", "offset_ball.py", "--out", str(out))
+    r = _run(work, "generate", "--model", "my_ball.py", "--out", str(out))
     assert r.returncode == 0, r.stderr
-    return out / "offset_ball.py"
+    return out / "my_ball.py"
 
 
 def _run(work: Path, *args: str) -> subprocess.CompletedProcess:
@@ -51,7 +51,7 @@ def _one_line_error(r: subprocess.CompletedProcess) -> str:
 
 
 def test_show_prints_a_gravity_term_in_Gbar(work):
-    r = _run(work, "show", "--model", "offset_ball.py")
+    r = _run(work, "show", "--model", "my_ball.py")
     assert r.returncode == 0, r.stderr
     gbar = r.stdout.split("Ḡ = SᵀG")[1].split("φ(q")[0]
     assert "e" in gbar and "m" in gbar  # Ḡ = m g e (…): not zero
@@ -60,7 +60,7 @@ def test_show_prints_a_gravity_term_in_Gbar(work):
 @pytest.mark.slow
 def test_generate_and_check_pass_every_proof(work, generated_file):
     out = generated_file.parent
-    r = _run(work, "check", "--model", "offset_ball.py", "--out", str(out), "--states", "60")
+    r = _run(work, "check", "--model", "my_ball.py", "--out", str(out), "--states", "60")
     assert r.returncode == 0, r.stdout + r.stderr
     for name in ("Property 2", "Property 3", "Lagrange-multiplier", "conserve", "motors' work"):
         assert any(name in ln and ln.startswith("ok") for ln in r.stdout.splitlines()), name
@@ -68,18 +68,18 @@ def test_generate_and_check_pass_every_proof(work, generated_file):
 
 @pytest.mark.slow
 def test_sim_generates_on_first_use_then_reuses_the_cache(work):
-    r = _run(work, "sim", "--model", "offset_ball.py", "--controller", "kinematic", "--t-end", "20")
+    r = _run(work, "sim", "--model", "my_ball.py", "--controller", "kinematic", "--t-end", "20")
     assert r.returncode == 0, r.stderr
     assert "(first use)" in r.stderr and str(work / "cache") in r.stderr
-    cached = list((work / "cache" / "models").glob("offset_ball-*.py"))
+    cached = list((work / "cache" / "models").glob("my_ball-*.py"))
     assert len(cached) == 1
-    r = _run(work, "sim", "--model", "offset_ball.py", "--controller", "kinematic", "--t-end", "20")
+    r = _run(work, "sim", "--model", "my_ball.py", "--controller", "kinematic", "--t-end", "20")
     assert r.returncode == 0 and "first use" not in r.stderr
 
 
 @pytest.mark.slow
 def test_an_edited_source_is_generated_again(tmp_path):
-    src = tmp_path / "offset_ball.py"
+    src = tmp_path / "my_ball.py"
     shutil.copy(SOURCE, src)
     env = {"BHQ_CACHE_DIR": str(tmp_path / "cache")}
     args = ("sim", "--model", str(src), "--controller", "kinematic", "--t-end", "1", "--no-plot")
@@ -94,7 +94,7 @@ def _metrics(work: Path, out: str) -> dict:
 
 
 def test_pd_converges_on_the_parabola_from_the_papers_start(work):
-    r = _run(work, "sim", "--model", "offset_ball.py", "--controller", "pd", "--out", "pd")
+    r = _run(work, "sim", "--model", "my_ball.py", "--controller", "pd", "--out", "pd")
     assert r.returncode == 0, r.stderr
     m = _metrics(work, "pd")
     assert m["status"] == "ok" and m["converged"]
@@ -106,19 +106,19 @@ def test_smc_stops_with_the_documented_reason(work):
     """The SMC's switching gain η = d1 + d2|e| + d3|ė| is about 150 N m at the parabola's
     start (v_c(0) ≈ 14 rad/s): its torque leaves tau_max; on the circle the uncancelled
     switching meets the gimbal lock of this ball-like model at β → −π/2, as for `ball`."""
-    r = _run(work, "sim", "--model", "offset_ball.py", "--controller", "smc", "--out", "smc")
+    r = _run(work, "sim", "--model", "my_ball.py", "--controller", "smc", "--out", "smc")
     assert r.returncode == 1
     m = _metrics(work, "smc")
     assert m["status"] in ("diverged", "gimbal_lock")
     assert "tau_max" in m["message"] or "accel_max" in m["message"]
-    r = _run(work, "sim", "--model", "offset_ball.py", "--controller", "smc", "--path", "circle",
+    r = _run(work, "sim", "--model", "my_ball.py", "--controller", "smc", "--path", "circle",
              "--t-end", "5", "--out", "smc-circle", "--no-plot")  # fmt: skip
     m = _metrics(work, "smc-circle")
     assert m["status"] == "gimbal_lock" and abs(abs(m["beta_stop"]) - 1.5708) < 0.05
 
 
 def test_sweep_varies_a_parameter_of_the_model(work):
-    r = _run(work, "sweep", "--model", "offset_ball.py", "--controller", "pd", "--n", "12",
+    r = _run(work, "sweep", "--model", "my_ball.py", "--controller", "pd", "--n", "12",
              "--vary", "Iz=6e-4..1e-3", "--t-end", "10", "--out", "sw", "--workers", "1",
              "--no-plot")  # fmt: skip
     assert r.returncode == 0, r.stderr
@@ -166,5 +166,5 @@ def test_bad_model_files_and_parameters_are_one_line_errors(work, generated_file
         ("sim", ("--plant", "m=0"), ("must be positive",)),
         ("sweep", ("--vary", "Iq=1..2"), ("no parameter or start 'Iq'", "Iz")),
     ):
-        line = _one_line_error(_run(work, cmd, "--model", "offset_ball.py", *args))
+        line = _one_line_error(_run(work, cmd, "--model", "my_ball.py", *args))
         assert all(w in line for w in words), line

@@ -38,6 +38,8 @@ __all__ = [
     "COMMANDS",
     "CHECKS",
     "LAW_GAIN_SOURCES",
+    "SPEED_GAIN",
+    "SPEED_LIMIT",
     "Scheme",
     "setting",
     "Controller",
@@ -51,12 +53,17 @@ COMMANDS = ("sim", "sweep", "paper")
 #: validators of the same names (:mod:`bhq.engine.config`).
 CHECKS = ("positive", "positive_all", "nonneg", "finite_all")
 #: The gains of the kinematic law (Eq. 23 and its damping), shared by every controller that
-#: uses the law: the settings C, k and eps (the run time's own rows).
+#: uses the law: the settings C, k and eps (the run time's own rows), and the saturation of
+#: its demand, ``vmax`` from ``speed_limit`` (declared with the kinematic controller, the
+#: law's own: :data:`SPEED_LIMIT`).
 LAW_GAIN_SOURCES: dict[str, tuple[str, int | None]] = {
     "C": ("C", None),
     "k": ("k", None),
     "eps": ("eps", None),
+    "vmax": ("speed_limit", None),
 }
+#: The gain that saturates the law's demand (:func:`bhq.codegen.closedloop.speed_limited`).
+SPEED_GAIN = "vmax"
 
 
 @dataclass(frozen=True)
@@ -133,6 +140,15 @@ def setting(
         "name": name, "default": default, "kind": kind, "unit": unit, "help": help,
         "check": check, "length": length, "commands": tuple(commands), "controller": None,
     }  # fmt: skip
+
+
+#: The law's speed limit: R |v_c| never above it (absent: no limit; every controller that
+#: imposes the kinematic law's demand has the gain :data:`SPEED_GAIN`).
+SPEED_LIMIT = setting(
+    "speed_limit", None, "float", "m/s", "saturate the kinematic law's demand so that the "
+    "rolling speed R|v_c| never exceeds this (direction kept; kinematic, pd, smc); absent: no "
+    "limit", "positive",
+)  # fmt: skip
 
 
 class Controller(ABC):

@@ -6,17 +6,18 @@ import sympy as sp
 
 from ..closedloop import Ctx, closed_loop, flat, named
 from ..emit import Function
-from .base import Controller, Scheme
+from .base import SPEED_GAIN, SPEED_LIMIT, Controller, Scheme
 
-#: Gain names of the generated loop: the law's (Eq. 23 and its damping, §2.1).
-GAINS = ("C", "k", "eps")
+#: Gain names of the generated loop: the law's (Eq. 23 and its damping, §2.1) and the
+#: saturation of its demand (``speed_limit``).
+GAINS = ("C", "k", "eps", SPEED_GAIN)
 
 
 def kinematic_function(cx: Ctx) -> Function:
     """``rhs_kinematic(y, fv, g, pc, pp)``: q̇ = Sₚ(q) v with v[LAW_V] = v_c, the rest 0 (Step 1)."""
     d = cx.d
     g = cx.gains(GAINS)
-    vc, _, den = cx.law(g)
+    vc, _, den = cx.law(g, limit=g[3])
     vc_named, vcs = named("vc", vc)
     v = sp.zeros(cx.nv, 1)
     v[d.law_v[0]], v[d.law_v[1]] = vcs[0], vcs[1]
@@ -40,6 +41,7 @@ class Kinematic(Controller):
     gains = GAINS
     scheme = Scheme("smooth", "DOP853")
     tasks = ("path", "trajectory")
+    settings = (SPEED_LIMIT,)
 
     def states(self, d) -> tuple[str, ...]:
         return ()

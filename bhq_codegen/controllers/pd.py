@@ -6,10 +6,11 @@ import sympy as sp
 
 from ..closedloop import Ctx, closed_loop, flat, fully_actuated, named, plant_stage
 from ..emit import Function
-from .base import Controller, Scheme, setting
+from .base import SPEED_GAIN, Controller, Scheme, setting
 
-#: Gain names of the generated loop: the law's, then diag(K_v) (Eq. 28), diag(K_tau) (Eq. 29).
-GAINS = ("C", "k", "eps", "Kv1", "Kv2", "Ktau1", "Ktau2")
+#: Gain names of the generated loop: the law's, then diag(K_v) (Eq. 28), diag(K_tau) (Eq. 29)
+#: and the saturation of the law's demand (``speed_limit``).
+GAINS = ("C", "k", "eps", "Kv1", "Kv2", "Ktau1", "Ktau2", SPEED_GAIN)
 
 
 def pd_function(cx: Ctx) -> Function:
@@ -18,7 +19,7 @@ def pd_function(cx: Ctx) -> Function:
     g = cx.gains(GAINS)
     Kv, Kt = sp.diag(g[3], g[4]), sp.diag(g[5], g[6])
     eps = cx.states(2)
-    vc, dvc, den = cx.law(g)
+    vc, dvc, den = cx.law(g, limit=g[7])
     vc_named, vcs = named("vc", vc)
     dvc_named, dvcs = named("dvc", dvc)
     u_named, u = named("u", dvcs + Kv * (vcs - cx.v))

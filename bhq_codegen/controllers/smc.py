@@ -7,11 +7,12 @@ import sympy as sp
 
 from ..closedloop import Ctx, closed_loop, flat, fully_actuated, named, p_hat_name, plant_stage
 from ..emit import Arg, Function, Switch
-from .base import Controller, Scheme, setting
+from .base import SPEED_GAIN, Controller, Scheme, setting
 
 #: Gain names of the generated loops: the law's, diag(r) (Eq. 41), diag(K) (Eq. 50), the
-#: adaptation gain (Eq. 51), eta's coefficients (Eqs. 57-58) and the boundary layer's width.
-GAINS = ("C", "k", "eps", "r1", "r2", "K1", "K2", "gamma", "d1", "d2", "d3", "width")
+#: adaptation gain (Eq. 51), eta's coefficients (Eqs. 57-58), the boundary layer's width and
+#: the saturation of the law's demand (``speed_limit``).
+GAINS = ("C", "k", "eps", "r1", "r2", "K1", "K2", "gamma", "d1", "d2", "d3", "width", SPEED_GAIN)
 
 
 def _smc_pieces(cx: Ctx):
@@ -25,7 +26,7 @@ def _smc_pieces(cx: Ctx):
     xs = cx.states(2 + L)
     zd, Ph = xs[:2, :], xs[2:, :]
     z = sp.Matrix([cx.q[_coord_of(d, 0)], cx.q[_coord_of(d, 1)]])
-    vc, dvc, den = cx.law(g)
+    vc, dvc, den = cx.law(g, limit=g[12])
     vc_named, vcs = named("vc", vc)
     dvc_named, dvcs = named("dvc", dvc)
     e = z - zd

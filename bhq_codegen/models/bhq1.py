@@ -52,6 +52,15 @@ the pendulum about the shaft's y axis, reaction on the shaft).  The dynamics com
 the bodies' energies through the same pipeline as every model (docs/derivation.md §8).
 Its default controller is ``pendulum`` (the paper's law steered by the pendulum,
 docs/pendulum-control.md).
+
+Run defaults: the paper's forward rate C = 0.05 rad/s suits the paper's models, whose law
+decays e_p at k = 1 1/s whatever C; bhq1 steers by leaning while it rolls, and its law's
+decay rate is k_eff = min(k, ½ κ₀ |C| sin β_max, K_he/4) (docs/pendulum-control.md §2,
+κ₀ = 0.667, β_max = 0.5 rad): 0.008 1/s at C = 0.05, |e_p| down to 1 % only after
+ln(100)/0.008 ≈ 580 s.  At C = 1 rad/s (rolling at R C = 0.1 m/s, which the mass's
+m_p g l = 0.29 N m drives) k_eff = 0.16 1/s: 1 % after 29 s, inside t_end = 60 s with
+twice the margin.  Measured (``bhq sim --model bhq1 --path parabola``): |e_p| 8.5 → 0.002 m,
+converged.
 """
 
 import sympy as sp
@@ -93,4 +102,6 @@ MODEL = ModelSpec(
     ),
     no_spin=False,
     default_controller="pendulum",
+    # See the docstring: the forward rate that makes the law converge within the run.
+    run_defaults={"C": 1.0, "t_end": 60.0},
 )

@@ -8,8 +8,11 @@ parameters (the radius, the lengths of the internal bodies), its status and titl
 What is drawn (one figure per frame, four panels):
 
 * **the plane**, from above: the reference path f(x, y) = 0 (the zero contour of f over the
-  window), the trace of the contact point up to the frame's time, the robot and its
-  direction of forward rolling; the time in the title;
+  window; a path made of pieces each segment where the robot may follow it, as in
+  ``path.png``), or a trajectory's reference p_d(t) or a goal's planned rolls (an open loop
+  follows none), the trace of the contact point up to the frame's time, the robot and its
+  direction of forward rolling; the time in the title; the legend below the panel (outside
+  it: it covers no part of the run);
 * **close-ups** following the robot, ±1.6 R about its centre: from **above** (ground x, y),
   from the **side** (the vertical plane of forward rolling, t = (sin ψ, −cos ψ, 0) to the right)
   and from **behind** (the vertical plane of the shaft's heading n = (cos ψ, sin ψ, 0): the
@@ -104,6 +107,8 @@ class RunData:
     fixed: list[tuple[str, np.ndarray, float]] = field(default_factory=list)  # shell bodies
     title: str = ""
     note: str = ""
+    #: A trajectory's reference or a goal's planned rolls: (x, y, label), or None.
+    reference: tuple[np.ndarray, np.ndarray, str] | None = None
 
     @property
     def n(self) -> int:
@@ -263,7 +268,6 @@ def load_run(folder: str | Path) -> RunData:
         without the shell's columns, or one with no rows (no frames).
     """
     from bhq.engine.config import load_toml
-    from bhq.engine.tasks.paths import load_path
 
     d = Path(folder)
     _run_files(d)
@@ -279,16 +283,38 @@ def load_run(folder: str | Path) -> RunData:
         if any(c not in _NEED and c in names for c in ("theta", "alpha")):
             note = note or "no model source: internal bodies not drawn"
     joints = [j for j in joints if j.coordinate in cols]
-    try:
-        path = load_path(cfg.path)
-    except BhqError:
-        path = None
     ctrl = metrics.get("controller") or cfg.controller or ""
+    path, reference, what = _followed(cfg, metrics, cols, ctrl)
     status = metrics.get("status", "")
-    title = f"{metrics.get('path', cfg.path)} — {ctrl}, model {model_name}"
+    title = f"{what} — {ctrl}, model {model_name}"
     if status and status != "ok":
         title += f" [{status}]"
-    return RunData(d, cols["t"], cols, model_name, radius, path, joints, fixed, title, note)
+    return RunData(d, cols["t"], cols, model_name, radius, path, joints, fixed, title, note,
+                   reference)  # fmt: skip
+
+
+def _followed(cfg: Any, metrics: dict[str, Any], cols: dict[str, np.ndarray], ctrl: str):
+    """What the run followed, for the plane: (the path or None, the reference or None,
+    its name for the title).  A path task's path (None if it cannot be loaded); a
+    trajectory's reference p_d(t) or a goal's planned rolls from their columns; an open
+    loop follows nothing (its path only measured e_p)."""
+    from bhq.engine.model.loop import OPEN_LOOP
+    from bhq.engine.tasks.paths import load_path
+
+    task = metrics.get("task", "path")
+    name = metrics.get("path", cfg.path)
+    if ctrl == OPEN_LOOP:
+        return None, None, f"inputs {metrics.get('inputs', cfg.inputs or '')}"
+    if task != "path":
+        ref = None
+        if "xd" in cols and "yd" in cols:
+            label = "reference p_d(t)" if task == "trajectory" else "planned rolls"
+            ref = (cols["xd"], cols["yd"], label)
+        return None, ref, name
+    try:
+        return load_path(cfg.path), None, name
+    except BhqError:
+        return None, None, name
 
 
 # -- orientations --------------------------------------------------------------------------
@@ -417,11 +443,51 @@ def _figure(run: RunData):
 
     fig = Figure(figsize=(10.0, 6.0), dpi=_DPI)
     FigureCanvasAgg(fig)
-    gs = fig.add_gridspec(3, 2, width_ratios=(2.3, 1.0), left=0.07, right=0.99, bottom=0.08,
+    # the bottom 17 % holds the plane's axis labels and, below them, its legend (outside
+    # the axes: a legend inside would cover the robot wherever the run passes under it)
+    gs = fig.add_gridspec(3, 2, width_ratios=(2.3, 1.0), left=0.07, right=0.99, bottom=0.17,
                           top=0.92, wspace=0.08, hspace=0.3)  # fmt: skip
     plane = fig.add_subplot(gs[:, 0])
     views = [fig.add_subplot(gs[k, 1]) for k in range(3)]
     return fig, plane, views
+
+
+def _path_fields(path: Any, xy: np.ndarray) -> list[np.ndarray]:
+    """The path's f on the grid ``xy``, one field a curve to draw: a path made of pieces
+    gives each segment's f where the robot may follow it (from its switch on, until its
+    own condition holds: NaN there), as in ``path.png``; a single path its f."""
+    segs = getattr(path, "segments", ())
+    with np.errstate(all="ignore"):
+        if len(segs) < 2:
+            return [np.asarray(path.f(xy), dtype=float)]
+        out = []
+        for seg in segs:
+            F = np.asarray(seg.path.f(xy), dtype=float)
+            if seg.g is not None:
+                F[np.asarray(seg.g(xy)) < 0] = np.nan
+            out.append(F)
+    return out
+
+
+def _draw_path(ax: Any, path: Any, window: tuple[float, float, float]) -> bool:
+    """The path on the plane (a polyline through its waypoints, else the zero contours of
+    :func:`_path_fields` over the ``window`` (cx, cy, half)); whether anything was drawn."""
+    style = {"color": "tab:gray", "ls": "--", "lw": 1.2}
+    wp = getattr(path, "waypoints", None)
+    if wp is not None:
+        ax.plot(wp[:, 0], wp[:, 1], marker="D", ms=3, **style)
+        return True
+    cx, cy, half = window
+    X, Y = np.meshgrid(np.linspace(cx - half, cx + half, 161),
+                       np.linspace(cy - half, cy + half, 161))  # fmt: skip
+    drawn = False
+    for F in _path_fields(path, np.stack([X, Y], axis=-1)):
+        ok = np.isfinite(F)
+        if ok.any() and np.min(F[ok]) < 0 < np.max(F[ok]):
+            ax.contour(X, Y, np.ma.masked_invalid(F), levels=[0.0], colors=style["color"],
+                       linestyles=style["ls"], linewidths=style["lw"])  # fmt: skip
+            drawn = True
+    return drawn
 
 
 class _Scene:
@@ -443,6 +509,8 @@ class _Scene:
             self.fig.text(0.01, 0.01, run.note, fontsize=7, color="0.4")
         # Blitting: the static figure is drawn once; a frame redraws only what moves.
         self.dynamic = [self.trace, self.dot, self.arrow, self.title]
+        if self.ref_line is not None:  # a robot on its reference would hide it
+            self.dynamic.insert(1, self.ref_line)
         for a in self.art:
             self.dynamic += [a["meridian"], a["pole"], *a["shafts"], *a["links"], *a["masses"]]
             self.dynamic += [a["trail"]] if "trail" in a else []
@@ -452,20 +520,22 @@ class _Scene:
         self.background = self.fig.canvas.copy_from_bbox(self.fig.bbox)
 
     def _draw_plane(self) -> None:
-        """The plane from above: the path's zero contour, the whole trace faint, and the
-        artists that move (the trace so far, the robot, its rolling direction, the title)."""
+        """The plane from above: the path's zero contour (or a trajectory's reference, a
+        goal's plan), the whole trace faint, the artists that move (the trace so far, the
+        robot, its rolling direction, the title) and the legend below the panel."""
+        from bhq.engine.figures.kit import fit
+
         run, ax = self.run, self.plane
         x, y = run.columns["x"], run.columns["y"]
         cx, cy, half = _window(x, y)
-        if run.path is not None:
-            X, Y = np.meshgrid(np.linspace(cx - half, cx + half, 161),
-                               np.linspace(cy - half, cy + half, 161))  # fmt: skip
-            with np.errstate(all="ignore"):
-                F = run.path.f(np.stack([X, Y], axis=-1))
-            if np.isfinite(F).any() and np.nanmin(F) < 0 < np.nanmax(F):
-                ax.contour(X, Y, F, levels=[0.0], colors="tab:gray", linestyles="--",
-                           linewidths=1.2)  # fmt: skip
-                ax.plot([], [], "--", color="tab:gray", label=f"path f = 0: {run.path.formula}")
+        if run.path is not None and _draw_path(ax, run.path, (cx, cy, half)):
+            ax.plot([], [], "--", color="tab:gray",
+                    label=fit(f"path f = 0: {run.path.formula}", 3.2, 8))  # fmt: skip
+        self.ref_line = None
+        if run.reference is not None:  # above the trace (redrawn after it each frame)
+            xr, yr, label = run.reference
+            (self.ref_line,) = ax.plot(xr, yr, color="k", ls=(0, (4, 2.5)), lw=1.1, zorder=3,
+                                       label=label)  # fmt: skip
         ax.plot(x, y, color="tab:blue", lw=0.6, alpha=0.25)
         (self.trace,) = ax.plot([], [], color="tab:blue", lw=1.6, label="trace")
         (self.dot,) = ax.plot([], [], "o", color="tab:red", ms=7, label="robot")
@@ -476,9 +546,21 @@ class _Scene:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
+        self.legend = self._legend_below()
         self.arrow_len = 0.08 * half
         self.title = ax.set_title("", fontsize=10)
+
+    def _legend_below(self) -> Any:
+        """The plane's legend in one row under its axis label (centred on the panel, in
+        the figure's bottom band: outside every panel)."""
+        from matplotlib.transforms import blended_transform_factory
+
+        ax = self.plane
+        handles, labels = ax.get_legend_handles_labels()
+        where = blended_transform_factory(ax.transAxes, self.fig.transFigure)
+        return ax.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.045),
+                         bbox_transform=where, ncol=len(labels), fontsize=8, frameon=False,
+                         borderaxespad=0.0)  # fmt: skip
 
     def _draw_view(self, k: int, v: Any, s: np.ndarray) -> dict[str, Any]:
         """Close-up ``k`` (:attr:`VIEWS`) on axes ``v``: the shell's outline (``s``: the
@@ -788,7 +870,10 @@ def animate_run(
         for (w, _), (tmp, _) in zip(writers, tmps, strict=True):
             w.setup(scene.fig, str(tmp), dpi=_DPI)
         t_frames = time.perf_counter()
-        drawn = _draw_frames(scene, writers, rows, deadline)
+        from bhq.engine.run.progress import progress
+
+        with progress(f"animating {rows.size} frames") as shown:
+            drawn = _draw_frames(scene, writers, rows, deadline, shown.update)
         for w, _ in writers:
             w.finish()
         t_frames = time.perf_counter() - t_frames
@@ -843,10 +928,12 @@ def _temporaries(writers: list[tuple[Any, Path]], tmps: list[tuple[Path, Path]])
 
 
 def _draw_frames(
-    scene: _Scene, writers: list[tuple[Any, Path]], rows: np.ndarray, deadline: float | None
-) -> int:
+    scene: _Scene, writers: list[tuple[Any, Path]], rows: np.ndarray, deadline: float | None,
+    done: Any = None,
+) -> int:  # fmt: skip
     """Blit each row's frame and hand it to every writer until the rows or the time run
-    out (at least one frame is drawn); the number of frames drawn."""
+    out (at least one frame is drawn); the number of frames drawn.  ``done(fraction)``
+    after each frame (the progress line)."""
     drawn = 0
     for i in rows:
         if deadline is not None and drawn and time.monotonic() > deadline:
@@ -861,6 +948,8 @@ def _draw_frames(
         for w, _ in writers:
             w.grab_frame()
         drawn += 1
+        if done is not None:
+            done(drawn / rows.size)
     return drawn
 
 

@@ -11,22 +11,25 @@ Figures of a run
     disturbance and the model error.
 ``error.png``
     e_p(t) = f(x, y) (Eq. 20), and |e_p| on a log scale with 1 % of |e_p(0)|.
-    A path made of pieces: each segment's curve in its own colour (a polyline: its
+    A path made of pieces: each segment's curve in its own colour wherever the robot may
+    follow it (from its switch on, until its own condition holds; a polyline: its
     waypoints), the trace coloured by the segment followed, the switch points marked; a
-    trajectory: the reference p_d(t) over the run; a goal: the goal, the planned rolls.
+    trajectory: the reference p_d(t) over the run; a goal: the goal, the planned rolls
+    (the references above the trace); an open loop follows no path: the trace alone.
     In ``error.png`` a trajectory shows |p − p_d|, a goal the distance to it (and the
-    attitude error in a third panel); switch times and re-plans are vertical lines.
+    attitude error in a third panel); switch times and re-plans are vertical lines.  An
+    open loop has no ``error.png``: it follows no path.
 ``velocity.png``
-    v = [β̇, φ̇] against the law's v_c = [β̇_c, C] (Eq. 26).
+    v = [β̇, φ̇] against the law's v_c = [β̇_c, C] (Eq. 26) (an open loop: v alone).
 ``torque.png``
     τ(t) (dynamic controllers only), with the start-up at full scale beside it.
 ``P_hat.png``
     The adaptive controller's estimate P̂(t) (Eq. 51) against the plant's true P, and the
     sliding variable |s(t)| (Eq. 41) on a log scale (a law with ``P_hat_`` states).
 
-Which figures a run has follows from its data alone (:func:`figure_names`): a torque
-figure where the run has torques, a P̂ figure where its controller has ``P_hat_`` states;
-no law is named here.
+Which figures a run has follows from its data alone (:func:`figure_names`): an error
+figure where a law follows a task, a torque figure where the run has torques, a P̂ figure
+where its controller has ``P_hat_`` states; no law is named here.
 """
 
 from __future__ import annotations
@@ -112,43 +115,56 @@ def _stop(res: Any) -> dict[str, Any] | None:
     return {"status": res.status, "t": float(res.t_stop)}
 
 
-class _InRegion:
-    """Segment ``k`` of a path made of pieces where it is the one followed (its region:
-    the earlier segments' conditions hold there, its own does not), for :func:`zero_lines`:
-    outside its region it has no zero."""
+class _Region:
+    """Segment ``k`` of a path made of pieces where the robot may follow it, for
+    :func:`zero_lines`: from its switch on (the earlier conditions held once, wherever the
+    robot then goes) until its own condition holds; so its curve is drawn wherever its
+    own condition does not hold (the last segment's everywhere), and has no zero beyond."""
 
     def __init__(self, path: Any, k: int) -> None:
-        self.path, self.k, self.seg = path, k, path.segments[k].path
+        seg = path.segments[k]
+        self.seg, self.g = seg.path, seg.g
 
     def f(self, xy: np.ndarray) -> np.ndarray:
         """The segment's f on a grid (its zero set is cut to the region by ``__call__``)."""
         return self.seg.f(xy)
 
     def __call__(self, xy: np.ndarray) -> np.ndarray:
-        """Rows (f, f_x, f_y) of the segment at points ``xy``; f = inf outside its region."""
+        """Rows (f, f_x, f_y) of the segment at points ``xy``; f = inf where its own
+        condition holds (the robot has left it there)."""
         fv = np.array(self.seg(xy), dtype=float)
-        fv[self.path.region(xy) != self.k, 0] = np.inf
+        if self.g is not None:
+            with np.errstate(all="ignore"):
+                fv[np.asarray(self.g(xy)) < 0, 0] = np.inf
         return fv
 
 
-def _task_marks(res: Any, t: np.ndarray, xy: np.ndarray, i: np.ndarray, view: dict) -> dict:
-    """What path.png shows of a task (docs/tracking.md): the segments of a path made of
-    pieces (their curves or waypoints, the mode of each drawn sample, the switches), the
-    reference of a trajectory or the planned rolls of a goal, and the goal."""
+def _open_loop(res: Any) -> bool:
+    """Whether the run is an open loop (inputs given as functions of t: no law, so no
+    path followed and no commanded v_c)."""
+    from bhq.engine.model.loop import OPEN_LOOP
+
+    return res.metrics.get("controller") == OPEN_LOOP
+
+
+def _task_marks(res: Any, path: Any, t: np.ndarray, i: np.ndarray, view: dict) -> dict:
+    """What path.png shows of a task (docs/tracking.md): the segments of ``path`` if it is
+    made of pieces (their curves or waypoints, the mode of each drawn sample, the
+    switches), the reference of a trajectory or the planned rolls of a goal, and the goal."""
     out: dict[str, Any] = {"segments": [], "modes": None, "switches": [], "reference": None,
                            "goal": None}  # fmt: skip
     task = getattr(res, "task", None)
     kind = getattr(task, "kind", "path")
     extra = getattr(res, "extra", None) or {}
-    segs = getattr(res.path, "segments", ()) if res.path is not None else ()
+    segs = getattr(path, "segments", ()) if path is not None else ()
     if len(segs) > 1:
-        wp = getattr(res.path, "waypoints", None)
+        wp = getattr(path, "waypoints", None)
         if wp is not None:
             out["waypoints"] = np.asarray(wp, dtype=float)
         else:
             for k, seg in enumerate(segs):
                 until = f" until {seg.until}" if seg.until else ""
-                own = _InRegion(res.path, k)
+                own = _Region(path, k)
                 out["segments"].append({
                     "label": f"segment {k + 1}: {seg.path.formula}{until}",
                     "lines": zero_lines(own, view["window"]),
@@ -183,20 +199,23 @@ def figure_data(res: Any) -> dict[str, Any]:
     -------
     dict
         ``title``, ``subtitle``, ``stop`` (or None), ``t_end``, and one entry per figure:
-        ``path``, ``error``, ``velocity``, ``torque`` (a run with torques), ``P_hat`` (a law
-        with ``P_hat_`` states); :func:`figure_names` lists the figures they make.
+        ``path``, ``error`` (a run with a law: an open loop follows no path), ``velocity``,
+        ``torque`` (a run with torques), ``P_hat`` (a law with ``P_hat_`` states);
+        :func:`figure_names` lists the figures they make.
     """
     t = np.asarray(res.t, dtype=float)
     title, subtitle, formula = _titles(res)
+    open_loop = _open_loop(res)
     d: dict[str, Any] = {
         "title": title,
         "subtitle": subtitle,
         "stop": _stop(res),
         "t_end": float(t[-1]) if t.size else 0.0,
-        "path": _path_data(res, t, formula),
-        "error": _error_data(res, t),
+        "path": _path_data(res, t, formula, None if open_loop else res.path),
         "velocity": _velocity_data(res, t),
     }
+    if not open_loop:  # an open loop follows no path: its e_p would measure nothing
+        d["error"] = _error_data(res, t)
     if res.dynamic and np.isfinite(res.tau).any():
         d["torque"] = _torque_data(res, t)
     p_hat = _p_hat_data(res, t)
@@ -214,15 +233,20 @@ def _titles(res: Any) -> tuple[str, list[str], str]:
     path_txt = f"f = {formula}" if name == formula else f"{name}, f = {formula}"
     if getattr(getattr(res, "task", None), "kind", "path") != "path":
         path_txt = name  # a trajectory or a goal: its name says it (no f)
+    elif len(getattr(res.path, "segments", ())) > 1:
+        path_txt = name  # pieces: the legend gives each segment's f
     status = "" if res.status == "ok" else f" [{res.status} at t = {res.t_stop:.3g} s]"
+    if _open_loop(res):  # no path followed: the inputs say what the run is
+        path_txt = f"inputs {mt.get('inputs', '')}"
     title = f"{path_txt} — {mt.get('controller', '')}, model {mt.get('model', '')}{status}"
     subtitle = [disturbance_text(mt.get("disturbance")), model_error_text(mt)]
     return title, subtitle, formula
 
 
-def _path_data(res: Any, t: np.ndarray, formula: str) -> dict[str, Any]:
-    """``path.png``: the decimated trace, its start and end, the window (:func:`path_view`)
-    and the task's marks (:func:`_task_marks`)."""
+def _path_data(res: Any, t: np.ndarray, formula: str, path: Any) -> dict[str, Any]:
+    """``path.png``: the decimated trace, its start and end, the window (:func:`path_view`
+    of the path followed, ``path``: None for a trajectory, a goal or an open loop), the
+    path's formula (None without a path) and the task's marks (:func:`_task_marks`)."""
     xy = np.asarray(res.q[:, :2], dtype=float)
     i = decimate(xy)
     p: dict[str, Any] = {
@@ -230,11 +254,20 @@ def _path_data(res: Any, t: np.ndarray, formula: str) -> dict[str, Any]:
         "start": xy[0].tolist(),
         "end": xy[-1].tolist(),
         "t_end": float(t[-1]),
-        "formula": formula,
-        "view": path_view(res.path, xy),
+        "formula": formula if path is not None else None,
+        "view": path_view(path, _shown(res, xy)),
     }
-    p.update(_task_marks(res, t, xy, i, p["view"]))
+    p.update(_task_marks(res, path, t, i, p["view"]))
     return p
+
+
+def _shown(res: Any, xy: np.ndarray) -> np.ndarray:
+    """The points the (x, y) panels must show: the run's and, for a goal, the goal (a run
+    stopped short of it would otherwise leave it off the figure)."""
+    task = getattr(res, "task", None)
+    if getattr(task, "kind", "path") != "goal":
+        return xy
+    return np.vstack([xy, np.asarray(task.goal.position[:2], dtype=float)[None]])
 
 
 def _error_data(res: Any, t: np.ndarray) -> dict[str, Any]:
@@ -262,14 +295,16 @@ def _error_data(res: Any, t: np.ndarray) -> dict[str, Any]:
 
 
 def _velocity_data(res: Any, t: np.ndarray) -> list[dict[str, Any]]:
-    """``velocity.png``: each commanded velocity ``X_c`` beside the measured ``X``."""
+    """``velocity.png``: each commanded velocity ``X_c`` beside the measured ``X`` (``vc``
+    None where the run has no command: an open loop's are NaN throughout)."""
     vel = []
     for k, cname in enumerate(res.names["vc"]):
         vname = cname[:-2]
         j = list(res.names["v"]).index(vname)
         both = np.column_stack([res.v[:, j], res.vc[:, k]])
         idx = decimate(both)
-        vel.append({"name": vname, "t": t[idx], "v": both[idx, 0], "vc": both[idx, 1]})
+        vc = both[idx, 1] if np.isfinite(both[:, 1]).any() else None
+        vel.append({"name": vname, "t": t[idx], "v": both[idx, 0], "vc": vc})
     return vel
 
 
@@ -314,12 +349,12 @@ def _p_hat_data(res: Any, t: np.ndarray) -> dict[str, Any] | None:
 
 
 #: The entry of :func:`figure_data` each figure needs (the others need ``path``).
-_NEEDS = {"torque.png": "torque", "P_hat.png": "P_hat"}
+_NEEDS = {"error.png": "error", "torque.png": "torque", "P_hat.png": "P_hat"}
 
 
 def figure_names(d: dict[str, Any]) -> list[str]:
-    """The figures the data ``d`` make (no torque figure for a kinematic run, P_hat only
-    for a law that estimates P).
+    """The figures the data ``d`` make (no error figure for an open loop, no torque figure
+    for a kinematic run, P_hat only for a law that estimates P).
 
     Parameters
     ----------

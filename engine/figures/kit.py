@@ -43,6 +43,7 @@ __all__ = [
     "log_axis",
     "fit",
     "wrap",
+    "title_lines",
     "title_height",
     "titles",
     "legend_layout",
@@ -278,14 +279,20 @@ def wrap(parts: list[str], width_in: float, size: float) -> list[str]:
     list of str
         The lines.
     """
+    return [fit(ln, width_in, size) for ln in _pack(parts, "; ", width_in, size)]
+
+
+def _pack(pieces: list[str], sep: str, width_in: float, size: float) -> list[str]:
+    """``pieces`` joined by ``sep`` into as few lines of at most ``width_in`` as they go
+    (a character taken as 0.6 of the font size wide; a piece is never broken)."""
     n = int(width_in * 72.0 / (0.6 * size))
     lines: list[str] = []
-    for p in parts:
-        if lines and len(lines[-1]) + 2 + len(p) <= n:
-            lines[-1] += "; " + p
+    for p in pieces:
+        if lines and len(lines[-1]) + len(sep) + len(p) <= n:
+            lines[-1] += sep + p
         else:
             lines.append(p)
-    return [fit(ln, width_in, size) for ln in lines]
+    return lines
 
 
 #: Height (in) of one title line, and of the band above panels that have titles of their own.
@@ -293,7 +300,30 @@ TITLE_LINE = 0.21
 PANEL_TITLE = 0.28
 
 
-def title_height(fig_width: float, title: str, sub: list[str]) -> float:  # noqa: ARG001
+def title_lines(title: str, width_in: float, size: float = 9.5) -> list[str]:
+    """``title`` broken at spaces into the lines that fit ``width_in`` (never shortened
+    with '…': a title says what the figure is; only a single word wider than the line,
+    which cannot be broken, is fitted).
+
+    Parameters
+    ----------
+    title : str
+        The title.
+    width_in : float
+        The room (in).
+    size : float
+        The font size (pt).
+
+    Returns
+    -------
+    list of str
+        The lines (at least one).
+    """
+    lines = _pack(title.split(" "), " ", width_in, size)
+    return [fit(ln, width_in, size) for ln in lines] or [""]
+
+
+def title_height(fig_width: float, title: str, sub: list[str]) -> float:
     """Height (in) of the title block of :func:`titles` (with a margin below it).
 
     Parameters
@@ -301,7 +331,7 @@ def title_height(fig_width: float, title: str, sub: list[str]) -> float:  # noqa
     fig_width : float
         The figure's width (in).
     title : str
-        The title (one line, whatever its length: :func:`fit` shortens it).
+        The title (wrapped by :func:`title_lines`).
     sub : list of str
         The subtitle's parts (wrapped by :func:`wrap`).
 
@@ -310,7 +340,8 @@ def title_height(fig_width: float, title: str, sub: list[str]) -> float:  # noqa
     float
         The height (in).
     """
-    return 0.2 + TITLE_LINE * (1 + len(wrap(sub or [], fig_width - 0.3, 8.5)))
+    n_title = len(title_lines(title, fig_width - 0.3))
+    return 0.2 + TITLE_LINE * (n_title + len(wrap(sub or [], fig_width - 0.3, 8.5)))
 
 
 def legend_layout(labels: list[str], width_in: float, size: float = 8.0) -> tuple[int, float]:
@@ -366,22 +397,25 @@ def legend_below(fig: Any, handles: list, labels: list[str], height_in: float, n
 
 
 def titles(fig: Any, title: str, sub: list[str] | None = None) -> None:
-    """A centred title line at the top and the ``sub`` parts wrapped below it.
+    """The centred title at the top (wrapped, never cut) and the ``sub`` parts wrapped
+    below it.
 
     Parameters
     ----------
     fig : matplotlib.figure.Figure
         The figure (its top :func:`title_height` inches are the title block's).
     title : str
-        The title line.
+        The title (wrapped by :func:`title_lines`).
     sub : list of str, optional
         The subtitle's parts.
     """
     w, h = fig.get_size_inches()
-    fig.text(0.5, 1 - 0.08 / h, fit(title, w - 0.3, 9.5), ha="center", va="top", fontsize=9.5)
+    head = title_lines(title, w - 0.3)
+    for k, line in enumerate(head):
+        fig.text(0.5, 1 - (0.08 + TITLE_LINE * k) / h, line, ha="center", va="top", fontsize=9.5)
     for k, line in enumerate(wrap(sub or [], w - 0.3, 8.5)):
-        fig.text(0.5, 1 - (0.08 + TITLE_LINE * (k + 1)) / h, line, ha="center", va="top",
-                 fontsize=8.5, color="0.25")  # fmt: skip
+        fig.text(0.5, 1 - (0.08 + TITLE_LINE * (k + len(head))) / h, line, ha="center",
+                 va="top", fontsize=8.5, color="0.25")  # fmt: skip
 
 
 def legend_handle(**kw: Any) -> Any:

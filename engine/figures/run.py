@@ -46,6 +46,11 @@ def _seg_style(j: int) -> dict[str, Any]:
     return {"color": SEG_COLORS[j % len(SEG_COLORS)], "ls": "--", "lw": 1.1, "alpha": 0.7}
 
 
+#: A trajectory's reference p_d(t) or a goal's planned rolls: black, dashed, drawn above
+#: the trace (a robot on its reference would otherwise hide it).
+_REF_STYLE = {"color": "k", "ls": (0, (4, 2.5)), "lw": 1.2, "zorder": 3.0}
+
+
 def _seg_color(m: Any) -> str:
     """The colour of the trace where the robot follows segment ``m``."""
     return SEG_COLORS[int(m) % len(SEG_COLORS)]
@@ -65,7 +70,7 @@ def _path_legend(p: dict[str, Any], stop: dict | None, zoom: bool) -> tuple[list
         handles.append(handle)
 
     segs, modes = p.get("segments", []), p.get("modes")
-    if not (segs or "waypoints" in p):
+    if p.get("formula") is not None and not (segs or "waypoints" in p):
         add(fit(f"path f = 0: {p['formula']}", 5.5, 8), legend_handle(**PATH_STYLE))
     for j, sg in enumerate(segs):
         add(fit(sg["label"], 5.5, 8), legend_handle(**_seg_style(j)))
@@ -85,7 +90,7 @@ def _path_legend(p: dict[str, Any], stop: dict | None, zoom: bool) -> tuple[list
     if p.get("switches"):
         add("switch (its time beside it)", legend_handle(marker="X", color="k", ms=8, ls=""))
     if p.get("reference"):
-        add(fit(p["reference"]["label"], 5.5, 8), legend_handle(**PATH_STYLE))
+        add(fit(p["reference"]["label"], 5.5, 8), legend_handle(**_REF_STYLE))
     if p.get("goal"):
         add(f"goal ({p['goal'][0]:g}, {p['goal'][1]:g})",
             legend_handle(marker="*", color=COLORS[1], ms=14, ls=""))  # fmt: skip
@@ -110,7 +115,7 @@ def _path_panel(ax: Any, p: dict[str, Any], lines: list, which: str, stop: dict 
         ax.plot(w[:, 0], w[:, 1], marker="D", ms=4, **PATH_STYLE)
     if p.get("reference"):
         r = p["reference"]["xy"]
-        ax.plot(r[:, 0], r[:, 1], **PATH_STYLE)
+        ax.plot(r[:, 0], r[:, 1], **_REF_STYLE)
     if modes is None:
         ax.plot(xy[:, 0], xy[:, 1], color=COLORS[0], lw=1.6)
     else:
@@ -119,7 +124,7 @@ def _path_panel(ax: Any, p: dict[str, Any], lines: list, which: str, stop: dict 
             lo, hi = sel[0], min(sel[-1] + 2, len(xy))  # join the pieces of the trace
             ax.plot(xy[lo:hi, 0], xy[lo:hi, 1], color=_seg_color(m), lw=1.6)
     for ts, pt in p.get("switches", []):
-        ax.plot(*pt, "X", color="k", ms=8)
+        ax.plot(*pt, "X", color="k", ms=8, zorder=4.0)
         ax.annotate(f"t = {ts:.4g} s", pt, textcoords="offset points", xytext=(6, -12),
                     fontsize=7)  # fmt: skip
     if p.get("goal"):
@@ -129,6 +134,16 @@ def _path_panel(ax: Any, p: dict[str, Any], lines: list, which: str, stop: dict 
         ax.plot(*p["end"], "x", color=COLORS[3], ms=9, mew=2.2)
     else:
         ax.plot(*p["end"], "s", color=COLORS[3], ms=6)
+
+
+def _panel_title(p: dict[str, Any]) -> str:
+    """What the first (x, y) panel shows: a path near the run, a trajectory's reference or
+    a goal's plan near it, or (an open loop) the run alone."""
+    if p.get("formula") is not None or p.get("segments") or "waypoints" in p:
+        return "the path near the run"
+    if p.get("goal"):
+        return "the goal and the planned rolls"
+    return "the run and its reference" if p.get("reference") else "the run (x, y)"
 
 
 def _draw_path(d: dict[str, Any]) -> Any:
@@ -158,7 +173,7 @@ def _draw_path(d: dict[str, Any]) -> Any:
         ax.set_xlabel("x (m)")
         if k == 0:
             ax.set_ylabel("y (m)")
-        ax.set_title("the path near the run" if k == 0 else "zoom on the run")
+        ax.set_title(_panel_title(p) if k == 0 else "zoom on the run")
     if zoom:
         z = view["zoom"]
         panels[0][0].add_patch(
@@ -245,28 +260,29 @@ def _draw_error(d: dict[str, Any]) -> Any:
 
 
 def _draw_velocity(d: dict[str, Any]) -> Any:
-    """``velocity.png``: each measured velocity against the law's command."""
+    """``velocity.png``: each measured velocity against the law's command (an open loop
+    has no command: its velocities alone)."""
     vel = d["velocity"]
-    labels = ["measured v", "commanded v_c (the law, Eq. 26)"]
+    commanded = any(v["vc"] is not None for v in vel)
+    labels = ["measured v"] + (["commanded v_c (the law, Eq. 26)"] if commanded else [])
+    handles = [legend_handle(color=COLORS[0], lw=2.2)]
+    if commanded:
+        handles.append(legend_handle(color=COLORS[1], ls="--", lw=1.4))
     stop = d["stop"]
     if stop:
         labels.append(_stop_label(stop))
+        handles.append(legend_handle(marker="x", color="k", ms=8, mew=2, ls=""))
     ncol, band = legend_layout(labels, 6.0)
     top = title_height(6.4, d["title"], d["subtitle"])
     fig, axes = stacked(len(vel), 6.4, band, 1.95, top)
     titles(fig, d["title"], d["subtitle"])
     for ax, v in zip(axes, vel, strict=True):
         ax.plot(v["t"], v["v"], color=COLORS[0], lw=2.2)
-        ax.plot(v["t"], v["vc"], color=COLORS[1], ls="--", lw=1.4)
+        if v["vc"] is not None:
+            ax.plot(v["t"], v["vc"], color=COLORS[1], ls="--", lw=1.4)
         ax.set_ylabel(f"{v['name']} (rad/s)")
         if stop:
             _mark_stop(ax, v["t"], v["v"], "k")
-    handles = [
-        legend_handle(color=COLORS[0], lw=2.2),
-        legend_handle(color=COLORS[1], ls="--", lw=1.4),
-    ]
-    if stop:
-        handles.append(legend_handle(marker="x", color="k", ms=8, mew=2, ls=""))
     legend_below(fig, handles, labels, band, ncol)
     return fig
 

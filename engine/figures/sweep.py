@@ -1,6 +1,10 @@
 """The figures of a sweep: ``success_vs_amplitude.png`` (the success rate per disturbance
-amplitude with its 95 % Wilson interval, per controller) and ``final_error_hist.png``
-(the final path error of every robot, bins from :mod:`bhq.engine.figures.histograms`).
+amplitude with its 95 % Wilson interval, per controller), ``final_error_hist.png``
+(the final path error of every robot, bins from :mod:`bhq.engine.figures.histograms`) and,
+when something is sampled (``--vary``), ``success_vs_parameters.png`` (a panel per varied
+quantity and controller: in bins of its value, the robots' fractions that succeeded and
+that failed by each cause, the success rate with its Wilson interval, the robots per bin;
+from summary.json's ``by_vary``).
 
 As for a run, the data half (:func:`sweep_data`, NumPy only) and the drawing half
 (:func:`draw_sweep`) are apart; :func:`sweep_figures` does both.
@@ -27,7 +31,55 @@ from bhq.engine.figures.kit import (
     titles,
 )
 
-__all__ = ["sweep_data", "draw_sweep", "sweep_figures"]
+__all__ = ["sweep_data", "vary_data", "draw_sweep", "sweep_figures"]
+
+#: The colour of success and of each failure cause (other causes: the remaining colours).
+CAUSE_COLORS = {"success": COLORS[2], "not_converged": COLORS[1], "diverged": COLORS[3],
+                "gimbal_lock": COLORS[4], "error": "0.55"}  # fmt: skip
+
+
+def _drawn_from(v: dict[str, Any]) -> str:
+    """How a quantity was sampled, in words (summary.json's ``vary`` entry)."""
+    if v["kind"] == "uniform":
+        return f"uniform on [{v['a']:g}, {v['b']:g}], bins of equal width"
+    return f"normal N({v['a']:g}, {v['b']:g}²), bins of equal probability"
+
+
+def vary_data(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """What ``success_vs_parameters.png`` shows: per varied quantity and controller, its bins.
+
+    Parameters
+    ----------
+    summary : dict
+        The sweep's summary (``vary``, and per controller ``by_vary``).
+
+    Returns
+    -------
+    list of dict
+        One entry per panel: ``name``, ``controller``, ``label`` (how it was drawn),
+        ``edges``, ``n``, ``success``, ``rate`` (NaN for an empty bin), ``ci`` (n_bins, 2),
+        ``fractions`` (cause → fraction of each bin's robots, ``success`` first).
+    """
+    how = {v["name"]: _drawn_from(v) for v in summary.get("vary") or []}
+    how["amplitude"] = "of the disturbance a sin(omega t), N m; a bin per level"
+    out = []
+    for name in how:
+        for c, d in summary["controllers"].items():
+            tab = (d.get("by_vary") or {}).get(name)
+            if tab is None:
+                continue
+            n = np.asarray(tab["n"], dtype=float)
+            per = np.where(n > 0, n, 1.0)
+            counts = {"success": tab["success"], **tab["causes"]}
+            out.append({
+                "name": name, "controller": c, "label": how[name],
+                "edges": np.asarray(tab["edges"], dtype=float), "n": tab["n"],
+                "success": tab["success"],
+                "rate": np.array([np.nan if r is None else r for r in tab["rate"]]),
+                "ci": np.asarray(tab["ci95"], dtype=float).reshape(-1, 2),
+                "fractions": {k: np.asarray(v, dtype=float) / per for k, v in counts.items()},
+            })  # fmt: skip
+    return out
 
 
 def sweep_data(
@@ -42,8 +94,8 @@ def sweep_data(
     records : list of dict or None
         The robots' records (``controller``, ``final_abs_e_p``), if in memory.
     summary : dict
-        The sweep's summary (``controllers`` with ``by_amplitude`` rates, ``path``,
-        ``model``, ``n``, ``t_end``).
+        The sweep's summary (``controllers`` with ``by_amplitude`` rates and ``by_vary``
+        bins, ``vary``, ``path``, ``model``, ``n``, ``t_end``).
     hist : tuple, optional
         (edges, log, counts by controller) of the finite final |e_p| when the records are
         not in memory (a streamed sweep counts them chunk by chunk); otherwise they come
@@ -53,7 +105,7 @@ def sweep_data(
     -------
     dict
         ``title``, ``controllers`` (per controller: amplitudes, rates, intervals, counts),
-        ``edges``, ``log``.
+        ``edges``, ``log``, ``vary`` (:func:`vary_data`).
     """
     if hist is None:
         es = {
@@ -83,7 +135,8 @@ def sweep_data(
     title = f"{what}, model {summary['model']}, n = {summary['n']} robots per controller"
     if summary.get("t_end") is not None:
         title += f", t_end = {summary['t_end']:g} s"
-    return {"title": title, "controllers": ctrl, "edges": edges, "log": log}
+    return {"title": title, "controllers": ctrl, "edges": edges, "log": log,
+            "vary": vary_data(summary)}  # fmt: skip
 
 
 def _draw_success(d: dict[str, Any]) -> Any:
@@ -143,6 +196,61 @@ def _draw_hist(d: dict[str, Any]) -> Any:
     return fig
 
 
+def _cause_colors(panels: list[dict[str, Any]]) -> dict[str, Any]:
+    """success and every failure cause of the panels → its colour (the same in every panel)."""
+    names = list(dict.fromkeys(k for p in panels for k in p["fractions"]))
+    spare = iter(c for c in COLORS if c not in CAUSE_COLORS.values())
+    return {k: CAUSE_COLORS.get(k) or next(spare, "0.3") for k in names}
+
+
+def _draw_vary_panel(ax: Any, p: dict[str, Any], colors: dict[str, Any]) -> Any:
+    """One panel: stacked fractions per bin, the success rate's interval, robots per bin."""
+    e = p["edges"]
+    left, width = e[:-1], np.diff(e)
+    width = np.where(width > 0, width, 1e-3 * max(abs(e[0]), 1.0))  # one value: still a bar
+    bottom = np.zeros(left.size)
+    for k, f in p["fractions"].items():
+        ax.bar(left, f, width=width, bottom=bottom, align="edge", color=colors[k],
+               alpha=0.75, ec="white", lw=0.6)  # fmt: skip
+        bottom = bottom + f
+    mid = left + 0.5 * width
+    r, ci = p["rate"], p["ci"]
+    h = ax.errorbar(mid, r, yerr=[r - ci[:, 0], ci[:, 1] - r], fmt="o", ms=3.5, color="k",
+                    capsize=2.5, lw=1.0)  # fmt: skip
+    for x, n in zip(mid, p["n"], strict=True):
+        ax.text(x, 1.03, f"{n}", ha="center", va="bottom", fontsize=7, color="0.3")
+    ax.set_xlim(e[0], e[0] + float(np.sum(width)))
+    ax.set_ylim(0.0, 1.16)
+    ax.set_yticks([0.0, 0.25, 0.5, 0.75, 1.0])
+    ax.set_xlabel(f"{p['name']} ({p['label']})", fontsize=8)
+    ax.set_ylabel("fraction of the bin")
+    ax.set_title(f"{p['controller']}: success against {p['name']} (numbers: robots per bin)",
+                 fontsize=8.5)  # fmt: skip
+    return h
+
+
+def _draw_vary(d: dict[str, Any]) -> Any:
+    """``success_vs_parameters.png``: a panel per varied quantity and controller, stacked."""
+    from matplotlib.patches import Patch
+
+    panels = d["vary"]
+    colors = _cause_colors(panels)
+    labels = [("success" if k == "success" else f"failed: {k}") for k in colors]
+    labels.append("success rate, 95 % Wilson interval")
+    ncol, band = legend_layout(labels, 6.0)
+    width, panel_h, gap = 6.4, 2.2, 0.95
+    title = "success and failure causes against each varied quantity"
+    top = title_height(width, title, [d["title"]])
+    fig = new_figure(width, top + len(panels) * (panel_h + gap) + band)
+    titles(fig, title, [d["title"]])
+    handles = [Patch(color=c, alpha=0.75) for c in colors.values()]
+    for i, p in enumerate(panels):
+        bottom = band + gap - 0.3 + (len(panels) - 1 - i) * (panel_h + gap)
+        h = _draw_vary_panel(add_axes(fig, 0.85, bottom, width - 1.15, panel_h), p, colors)
+    legend_below(fig, [*handles, h], labels, band, ncol)
+    return fig
+
+
 def draw_sweep(d: dict[str, Any]) -> dict[str, Any]:
     """The sweep figures from :func:`sweep_data`.
 
@@ -157,10 +265,13 @@ def draw_sweep(d: dict[str, Any]) -> dict[str, Any]:
         File name → Matplotlib Figure.
     """
     with rc():
-        return {
+        figs = {
             "success_vs_amplitude.png": _draw_success(d),
             "final_error_hist.png": _draw_hist(d),
         }
+        if d.get("vary"):
+            figs["success_vs_parameters.png"] = _draw_vary(d)
+        return figs
 
 
 def sweep_figures(
@@ -168,7 +279,8 @@ def sweep_figures(
     summary: dict[str, Any],
     hist: tuple[np.ndarray, bool, dict[str, np.ndarray]] | None = None,
 ) -> dict[str, bytes]:
-    """``success_vs_amplitude.png`` and ``final_error_hist.png`` of a sweep, as PNG bytes.
+    """``success_vs_amplitude.png``, ``final_error_hist.png`` and (something varied)
+    ``success_vs_parameters.png`` of a sweep, as PNG bytes.
 
     Parameters
     ----------

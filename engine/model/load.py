@@ -145,6 +145,12 @@ class Model:
         return self.module.DEFAULT_CONTROLLER
 
     @property
+    def run_defaults(self) -> dict[str, Any]:
+        """The model's own defaults of run-time settings (``RUN_DEFAULTS``; a module
+        generated before they existed has none): :func:`bhq.engine.config.with_model_defaults`."""
+        return dict(getattr(self.module, "RUN_DEFAULTS", {}))
+
+    @property
     def n_q(self) -> int:
         return len(self.module.Q_NAMES)
 
@@ -459,14 +465,19 @@ def derive_source(
     def work(emit: Any) -> tuple[str, str]:  # runs in the child
         return derive_model(path, emit, command)
 
-    def event(ev: Any) -> None:
-        if on_loaded is not None and ev[0] == "loaded":
-            on_loaded(ev[1])
+    from bhq.engine.run.progress import progress
 
     limit = default_derive_time_limit() if time_limit is None else float(time_limit)
-    return run_model_file(
-        path, work, limit, timeout_message, on_event=event, note=" (nothing was written)"
-    )
+    with progress(f"deriving {path.name}") as shown:  # a tick from the child each second
+
+        def event(ev: Any) -> None:
+            if on_loaded is not None and ev[0] == "loaded":
+                on_loaded(ev[1])  # its notice before any progress line
+            shown.update()
+
+        return run_model_file(
+            path, work, limit, timeout_message, on_event=event, note=" (nothing was written)"
+        )
 
 
 # == The model cache ====================================================================

@@ -69,7 +69,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bhq.engine.config import SETTINGS, SimConfig, to_toml
+from bhq.engine.config import SETTINGS, SimConfig, to_toml, with_model_defaults
 from bhq.engine.run.outputs import render_outputs
 from bhq.errors import BhqError
 
@@ -115,8 +115,9 @@ def path_slug(name: str) -> str:
     return slug or "path"
 
 
-def _non_defaults(cfg: SimConfig) -> dict[str, Any]:
-    base = SimConfig()
+def _non_defaults(cfg: SimConfig, model: Any) -> dict[str, Any]:
+    # The settings the run uses against the model's defaults: those name no folder.
+    cfg, base = with_model_defaults(cfg, model), with_model_defaults(SimConfig(), model)
     skip = {"path", "controller", "out", "plot", "animate", "model"}
     return {
         s.name: getattr(cfg, s.name)
@@ -162,7 +163,7 @@ def default_run_dir(cfg: SimConfig, model: Any, root: str | Path = "out") -> Pat
         formula = cfg.path.strip().lower().replace("_", "-") not in builtin_names()
     if cfg.model != "ball":
         parts.append(path_slug(model.name))
-    extra = _non_defaults(cfg)
+    extra = _non_defaults(cfg, model)
     if traj is not None or goal is not None:
         extra.pop("trajectory", None), extra.pop("goal", None)
     if extra or formula or cfg.model not in ("ball", model.name):

@@ -15,6 +15,7 @@ __all__ = [
     "compute_metrics",
     "converged",
     "saturation_metrics",
+    "band_times",
     "not_converged",
     "run_metrics",
 ]
@@ -30,6 +31,55 @@ def _total_variation(tau: np.ndarray) -> float | None:
     if ok.sum() < 2:
         return None
     return float(np.sum(np.abs(np.diff(tau[ok], axis=0))))
+
+
+def _entry(t: np.ndarray, ae: np.ndarray, tol: float, k: int) -> float:
+    """When |e| enters the band between samples k − 1 (outside) and k (inside): linear in |e|
+    between the two samples (sample k's time when there is no finite sample before it)."""
+    if k == 0 or not np.isfinite(ae[k - 1]) or ae[k - 1] == ae[k]:
+        return float(t[k])
+    w = (ae[k - 1] - tol) / (ae[k - 1] - ae[k])
+    return float(t[k - 1] + min(max(w, 0.0), 1.0) * (t[k] - t[k - 1]))
+
+
+def band_times(
+    t: np.ndarray, e: np.ndarray, fraction: float = CONVERGENCE_FRACTION
+) -> tuple[float | None, float | None]:
+    """When |e| first enters the band |e| < ``fraction`` · |e(0)|, and when it enters it for
+    the last time (settles).
+
+    A sample is inside when |e_k| < fraction · |e_0| (a NaN is outside).  Both times are
+    interpolated between the last sample outside and the first inside, linearly in |e|.
+    The settling time is the entry after which every sample is inside to the end of the
+    record; with the last sample outside the run has not settled.
+
+    Parameters
+    ----------
+    t : ndarray (N,)
+        The sample times (increasing).
+    e : ndarray (N,)
+        The error at those times.
+    fraction : float
+        The band's half-width as a fraction of |e(0)|.
+
+    Returns
+    -------
+    t_first : float or None
+        The first entry (None if no sample is inside).
+    t_settle : float or None
+        The last entry (None if the last sample is outside).
+    """
+    ae = np.abs(np.asarray(e, dtype=float))
+    t = np.asarray(t, dtype=float)
+    tol = fraction * ae[0]
+    inside = ae < tol
+    if not inside.any():
+        return None, None
+    first = _entry(t, ae, tol, int(np.argmax(inside)))
+    if not inside[-1]:
+        return first, None
+    outside = np.nonzero(~inside)[0]
+    return first, _entry(t, ae, tol, int(outside[-1]) + 1 if outside.size else 0)
 
 
 def converged(res: SimResult) -> bool:
@@ -69,7 +119,9 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
     """The run's metrics (written to ``metrics.json``).
 
     Keys: ``final_abs_e_p``, ``rms_e_p`` (time-weighted over the run), ``t_1pct`` (first
-    time |e_p| < 1 % of |e_p(0)|, None if never), ``converged`` (:func:`converged`),
+    time |e_p| < 1 % of |e_p(0)|, None if never) and ``t_settle`` (the last entry into that
+    band, after which |e_p| stays in it to the end; None if outside at the end), both
+    interpolated between samples (:func:`band_times`), ``converged`` (:func:`converged`),
     ``max_abs_tau`` (None for the kinematic loop), ``max_constraint_residual``
     (max |A(q) q̇| with the generated A and q̇ = S(q) v), ``singular_events`` and
     ``singular_times``, ``torque_total_variation`` (Σ‖Δτ‖₁ over the output samples),
@@ -94,8 +146,7 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
     ae = np.abs(e)
     T = float(t[-1] - t[0])
     rms = float(np.sqrt(np.trapezoid(e * e, t) / T)) if T > 0 else float(ae[0])
-    below = np.nonzero(ae < 0.01 * ae[0])[0]
-    t1 = float(t[below[0]]) if below.size else None
+    t1, t_settle = band_times(t, e)
     mod = model.module
     qd = np.einsum("nij,nj->ni", mod.S(res.q, p_plant), res.v)
     resid = np.abs(np.einsum("nij,nj->ni", mod.A(res.q, p_plant), qd))
@@ -110,6 +161,7 @@ def compute_metrics(res: SimResult, model: Any, p_plant: np.ndarray) -> dict[str
         "final_abs_e_p": float(ae[-1]),
         "rms_e_p": rms,
         "t_1pct": t1,
+        "t_settle": t_settle,
         "converged": converged(res),
         "max_abs_tau": max_tau if res.dynamic else None,
         "torque_total_variation": _total_variation(res.tau) if res.dynamic else None,

@@ -25,7 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from bhq.engine.config import SimConfig, check_run_method, gain_vector, validate
+from bhq.engine.config import (
+    SimConfig,
+    check_run_method,
+    gain_vector,
+    validate,
+    with_model_defaults,
+)
 from bhq.engine.integrate.adaptive import AdaptiveSettings, Integration, integrate_adaptive
 from bhq.engine.model.disturbance import parse_disturbance
 from bhq.engine.model.load import Model, load_model
@@ -151,7 +157,9 @@ def _inputs(cfg: SimConfig, model: Model, controller: str) -> Any:
 def build(
     cfg: SimConfig, *, model: Model | None = None, quiet: bool = False, command: str = "sim"
 ) -> Built:
-    """Assemble model, path, loop and initial state of a run (validates ``cfg``).
+    """Assemble model, path, loop and initial state of a run (validates ``cfg``); the run's
+    configuration (``Built.cfg``) is ``cfg`` with the model's run defaults
+    (:func:`bhq.engine.config.with_model_defaults`).
 
     Parameters
     ----------
@@ -179,6 +187,7 @@ def build(
     """
     validate(cfg, command)
     model = model or load_model(cfg.model, quiet=quiet, time_limit=cfg.derive_time_limit)
+    cfg = validate(with_model_defaults(cfg, model), command)
     controller = controller_of(cfg, model)
     check_controller(model, controller)  # before its gains are looked up
     pc = model.parameter_vector(cfg.param)
@@ -416,7 +425,7 @@ def run_sim(cfg: SimConfig, *, progress: bool | None = False, deadline: float | 
     res.metrics = compute_metrics(res, b.model, b.pp)
     if res.status == "ok" and b.loop.controller != OPEN_LOOP and not res.metrics["converged"]:
         res.status = res.metrics["status"] = "not_converged"
-        res.message = res.metrics["message"] = not_converged(res, cfg)
-    res.metrics.update(run_metrics(cfg, b, res, info))
+        res.message = res.metrics["message"] = not_converged(res, b.cfg)
+    res.metrics.update(run_metrics(b.cfg, b, res, info))
     res.metrics["backend"] = backend  # which arithmetic ran: numpy, numba or python
     return res

@@ -320,7 +320,9 @@ def build_specs(cfg: Any, controllers: tuple[str, ...]) -> list[SweepSpec]:
     Returns
     -------
     list of SweepSpec
-        One per controller, in the order given, not yet planned (``dt = 0``).
+        One per controller, in the order given, not yet planned (``dt = 0``); their
+        ``cfg`` is ``cfg`` with the model's run defaults
+        (:func:`bhq.engine.config.with_model_defaults`).
 
     Raises
     ------
@@ -329,11 +331,13 @@ def build_specs(cfg: Any, controllers: tuple[str, ...]) -> list[SweepSpec]:
         controller, a bad ``--vary`` (or one given twice), bad amplitudes, a start of the
         wrong length, or a path or start the loop cannot be built on.
     """
+    from bhq.engine.config import with_model_defaults
     from bhq.engine.integrate.compiled.backend import resolve
     from bhq.engine.model.load import load_model
 
     resolve(cfg.backend, batch=True)  # numba asked for but not installed: one line, now
     model = load_model(cfg.model)
+    cfg = with_model_defaults(cfg, model)  # the specs carry the settings the runs use
     n = cfg.n
     if isinstance(n, bool) or not isinstance(n, int) or n <= 0:
         raise BhqError(f"--n must be a positive integer, got {n!r}")

@@ -1,7 +1,9 @@
 """Statistics of a sweep computed chunk by chunk, in memory independent of the robot count.
 
 :class:`Tally` adds up what ``summary.json`` reports (counts, success, status counts, the
-per-amplitude counts, the range of log10 |e_p| for the histogram) one chunk at a time.
+per-amplitude counts, the range of log10 |e_p| for the histogram) one chunk at a time; given
+the sweep's spec, also per varied quantity the success and the failure causes in bins of
+its value (:class:`Binned`, the robots' values drawn again from their numbers).
 
 Quantiles are exact, not estimated: :func:`order_statistics` finds the k-th smallest of
 values that are only ever seen chunk by chunk (read back from the chunk files) by radix
@@ -25,11 +27,20 @@ __all__ = [
     "order_statistics",
     "quantiles",
     "histogram",
+    "failure_causes",
+    "vary_edges",
+    "Binned",
     "QUANTILES",
+    "NOT_CONVERGED",
 ]
 
 #: Quantiles of final |e_p| reported in summary.json.
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+#: The failure cause of a robot that ran to t_end (status ok) without success.
+NOT_CONVERGED = "not_converged"
+#: Most bins per varied quantity.
+MAX_BINS = 10
 
 _SIGN = np.uint64(1 << 63)
 _DIGITS = 16
@@ -180,9 +191,12 @@ class Tally:
     ----------
     levels : int
         Disturbance amplitude levels; robot i has level ``i mod levels``.
+    spec : SweepSpec, optional
+        The controller's sweep: with it, the success and failure causes in bins of every
+        varied quantity (``by_vary``, a :class:`Binned`; None without it or nothing varied).
     """
 
-    def __init__(self, levels: int) -> None:
+    def __init__(self, levels: int, spec: Any = None) -> None:
         self.levels = levels
         self.n = 0
         self.success = 0
@@ -194,6 +208,7 @@ class Tally:
         self.finite = 0
         self.lo = math.inf  # finite final |e_p|: range (the histogram's bins)
         self.hi = -math.inf
+        self.by_vary = _binned(spec) if spec is not None else None
 
     def add(self, index: Any, status: Any, success: Any, e: Any) -> None:
         """One chunk: robot numbers, status names, success flags and final |e_p|."""
@@ -219,3 +234,161 @@ class Tally:
         if fin.size:
             self.lo = min(self.lo, float(fin.min()))
             self.hi = max(self.hi, float(fin.max()))
+        if self.by_vary is not None:
+            self.by_vary.add(index, status, success)
+
+
+def _binned(spec: Any) -> Binned | None:
+    """The :class:`Binned` of a spec's varied quantities (None if none varies): each
+    ``--vary`` quantity that varies (:func:`vary_edges`) and, with more than one level, the
+    disturbance amplitude (a bin per level)."""
+    from bhq.engine.sweep.specs import sample
+
+    edges, ends = {}, {}
+    for v in spec.vary:
+        e = vary_edges(v.kind, v.a, v.b, spec.n)
+        if e is not None:
+            edges[v.name] = e
+            if v.kind == "uniform":
+                ends[v.name] = (v.a, v.b)
+    levels = np.unique(np.asarray(spec.amplitudes, dtype=float))
+    if levels.size > 1:
+        half = 0.5 * float(np.min(np.diff(levels)))
+        edges["amplitude"] = 0.5 * (levels[1:] + levels[:-1])
+        ends["amplitude"] = (float(levels[0]) - half, float(levels[-1]) + half)
+    if not edges:
+        return None
+    return Binned(edges, lambda index: sample(spec, index), ends)
+
+
+def failure_causes(status: np.ndarray, success: np.ndarray) -> np.ndarray:
+    """Why each robot failed: its status if it stopped (``diverged``, ``gimbal_lock``,
+    ``error``), :data:`NOT_CONVERGED` if it ran to the end without success, ``""`` if it
+    succeeded.
+
+    Parameters
+    ----------
+    status : numpy.ndarray of str
+        The robots' statuses.
+    success : numpy.ndarray of bool
+        Their success flags.
+
+    Returns
+    -------
+    numpy.ndarray of str
+        One cause per robot.
+    """
+    status = np.asarray(status, dtype=str)
+    cause = np.where(status == "ok", NOT_CONVERGED, status).astype(object)
+    cause[np.asarray(success, dtype=bool)] = ""
+    return cause.astype(str)
+
+
+def vary_edges(kind: str, a: float, b: float, n: int) -> np.ndarray | None:
+    """The inner bin edges of a sampled quantity, fixed before any robot is seen.
+
+    ``round(sqrt(n / 2))`` bins, at most :data:`MAX_BINS` (about as many robots per bin as
+    bins): a uniform draw on [a, b] in bins of equal width; a normal draw N(a, b²) in bins
+    of equal probability (edges a + b Φ⁻¹(k / bins)), the two end bins open.
+
+    Parameters
+    ----------
+    kind : str
+        ``"uniform"``, ``"normal"`` or ``"fixed"`` (:class:`bhq.engine.sweep.vary.Vary`).
+    a, b : float
+        Its numbers (lo, hi or mean, std).
+    n : int
+        The robots.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        The edges between bins (empty for one bin); None for a quantity that does not vary.
+    """
+    from statistics import NormalDist
+
+    if kind == "fixed" or (kind == "uniform" and a >= b) or (kind == "normal" and b <= 0):
+        return None
+    bins = int(min(MAX_BINS, max(1, round(math.sqrt(n / 2)))))
+    if kind == "uniform":
+        return np.linspace(a, b, bins + 1)[1:-1]
+    nd = NormalDist(a, b)
+    return np.array([nd.inv_cdf(k / bins) for k in range(1, bins)], dtype=float)
+
+
+class Binned:
+    """Per varied quantity, robots, successes and failure causes in bins of its value,
+    added chunk by chunk (memory: a few arrays of at most :data:`MAX_BINS`).
+
+    Parameters
+    ----------
+    edges : dict of str to numpy.ndarray
+        Per quantity its inner edges (:func:`vary_edges`); a value v is in bin
+        ``searchsorted(edges, v, side="right")``.
+    values : callable
+        Robot numbers → per quantity their values (the sweep's draws).
+    ends : dict of str to (float, float), optional
+        Per quantity the end bins' outer ends where they are known in advance (a uniform
+        draw's range); otherwise the values' range.
+    """
+
+    def __init__(
+        self,
+        edges: dict[str, np.ndarray],
+        values: Callable[[Any], dict],
+        ends: dict[str, tuple[float, float]] | None = None,
+    ) -> None:
+        self.edges = edges
+        self.values = values
+        self.ends = dict(ends or {})
+        self.n = {k: np.zeros(e.size + 1, dtype=np.int64) for k, e in edges.items()}
+        self.success = {k: np.zeros(e.size + 1, dtype=np.int64) for k, e in edges.items()}
+        self.causes: dict[str, dict[str, np.ndarray]] = {k: {} for k in edges}
+        self.lo = dict.fromkeys(edges, math.inf)  # the values' range: the end bins' ends
+        self.hi = dict.fromkeys(edges, -math.inf)
+
+    def add(self, index: np.ndarray, status: np.ndarray, success: np.ndarray) -> None:
+        """One chunk: robot numbers, status names and success flags."""
+        if not np.size(index):
+            return
+        vals = self.values(index)
+        cause = failure_causes(status, success)
+        names = sorted(set(cause.tolist()) - {""})
+        for k, e in self.edges.items():
+            v = np.asarray(vals[k], dtype=float)
+            b = np.searchsorted(e, v, side="right")
+            m = e.size + 1
+            self.n[k] += np.bincount(b, minlength=m)
+            self.success[k] += np.bincount(b[np.asarray(success, dtype=bool)], minlength=m)
+            for c in names:
+                got = self.causes[k].setdefault(c, np.zeros(m, dtype=np.int64))
+                got += np.bincount(b[cause == c], minlength=m)
+            self.lo[k] = min(self.lo[k], float(v.min()))
+            self.hi[k] = max(self.hi[k], float(v.max()))
+
+    def table(self, name: str) -> dict[str, Any]:
+        """One quantity's bins: ``edges`` (the end bins closed at the values' range),
+        ``n``, ``success`` and per failure cause its counts (causes by total, then name).
+
+        Parameters
+        ----------
+        name : str
+            The quantity.
+
+        Returns
+        -------
+        dict
+            Plain lists (JSON).
+        """
+        e = self.edges[name]
+        lo, hi = self.ends.get(name, (self.lo[name], self.hi[name]))
+        if e.size:  # an open end bin that no robot reached: still a bin
+            lo, hi = min(lo, float(e[0])), max(hi, float(e[-1]))
+        causes = self.causes[name]
+        order = sorted(causes, key=lambda c: (-int(causes[c].sum()), c))
+        return {
+            "edges": [lo, *(float(x) for x in e), hi],
+            "n": self.n[name].tolist(),
+            "success": self.success[name].tolist(),
+            "causes": {c: causes[c].tolist() for c in order},
+        }

@@ -95,11 +95,15 @@ def plan(spec: SweepSpec) -> SweepSpec:
     pilots = distinct_pilots(spec, pilot_indices(spec))
     s = sample(spec, pilots)
     backend = backend_of(spec)  # the step check's backend, decided once: the chunks'
-    dt, info = choose_dt(
-        loop_of(spec), robots_of(spec, s), cfg.t_end, tol=cfg.tol, smc_tol=cfg.smc_tol,
-        smc_rtol=cfg.smc_rtol, bounds=bounds_of(cfg), backend=backend,
-        threads=os.cpu_count() or 1,  # the pilots run before the chunks: every core is free
-    )  # fmt: skip
+    from bhq.engine.run.progress import progress
+
+    first = " (numba; compiles on first use)" if backend == "numba" else ""
+    with progress(f"step check of {spec.controller}{first}", beat=1.0):  # one long call
+        dt, info = choose_dt(
+            loop_of(spec), robots_of(spec, s), cfg.t_end, tol=cfg.tol, smc_tol=cfg.smc_tol,
+            smc_rtol=cfg.smc_rtol, bounds=bounds_of(cfg), backend=backend,
+            threads=os.cpu_count() or 1,  # the pilots run before the chunks: every core is free
+        )  # fmt: skip
     info["backend"] = backend
     info["pilots"] = pilots
     return replace(spec, dt=dt, dt_info=info, dt_reach=float(info.get("dt_reach", 0.0)))

@@ -187,7 +187,7 @@ def _statistics(
     failed chunks, from the chunk files (read one at a time)."""
     tallies, quants, errors = [], [], []
     for k, spec in enumerate(specs):
-        t = Tally(len(spec.amplitudes))
+        t = Tally(len(spec.amplitudes), spec)
         for lo, hi, z in _iter_chunk_data(work, k, spans.get(k, [])):
             t.add(np.arange(lo, hi), z["status"], z["success"], z["e"])
             err = str(z["error"])

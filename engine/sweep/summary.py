@@ -1,5 +1,6 @@
 """summary.json: per controller the success rate with its Wilson interval, the rates per
-disturbance amplitude, the status counts, the quantiles of final |e_p| and the step.
+disturbance amplitude and per bin of every varied quantity, the status counts and the
+failure causes, the quantiles of final |e_p| and the step.
 
 The success rate k/n is given with a Wilson score interval (95 %, :func:`wilson`).  The
 counts come from :class:`bhq.engine.sweep.statistics.Tally` (records in memory,
@@ -17,9 +18,17 @@ import numpy as np
 
 from bhq.engine.sweep.identity import identity, identity_id
 from bhq.engine.sweep.specs import SweepSpec, backend_of, set_valued
-from bhq.engine.sweep.statistics import QUANTILES, Tally, quantiles
+from bhq.engine.sweep.statistics import NOT_CONVERGED, QUANTILES, Tally, quantiles
 
-__all__ = ["wilson", "summary_doc", "record_arrays", "tallies", "summarize"]
+__all__ = [
+    "wilson",
+    "causes_of",
+    "causes_text",
+    "summary_doc",
+    "record_arrays",
+    "tallies",
+    "summarize",
+]
 
 
 def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -60,6 +69,56 @@ def _by_amplitude(spec: SweepSpec, t: Tally) -> list[dict[str, Any]]:
     return per_amp
 
 
+def causes_of(t: Tally) -> dict[str, int]:
+    """Why the robots that failed failed: each stopping status, and :data:`NOT_CONVERGED`
+    for those that ran to t_end without success; most frequent first.
+
+    Parameters
+    ----------
+    t : Tally
+        A controller's counts.
+
+    Returns
+    -------
+    dict of str to int
+        Cause → robots (causes of no robot left out).
+    """
+    out = {s: c for s, c in t.statuses.items() if s != "ok" and c}
+    if t.ok - t.success:
+        out[NOT_CONVERGED] = t.ok - t.success
+    return dict(sorted(out.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
+def causes_text(causes: dict[str, int]) -> str:
+    """``"2 diverged, 1 not_converged"`` (empty for no failure).
+
+    Parameters
+    ----------
+    causes : dict of str to int
+        :func:`causes_of`.
+
+    Returns
+    -------
+    str
+        The counts and causes, in their order.
+    """
+    return ", ".join(f"{n} {c}" for c, n in causes.items())
+
+
+def _by_vary(t: Tally) -> dict[str, Any]:
+    """Per varied quantity its bins (:meth:`bhq.engine.sweep.statistics.Binned.table`) with
+    each bin's success rate and Wilson interval."""
+    if t.by_vary is None:
+        return {}
+    out = {}
+    for name in t.by_vary.edges:
+        tab = t.by_vary.table(name)
+        tab["rate"] = [k / n if n else None for k, n in zip(tab["success"], tab["n"], strict=True)]
+        tab["ci95"] = [list(wilson(k, n)) for k, n in zip(tab["success"], tab["n"], strict=True)]
+        out[name] = tab
+    return out
+
+
 def _controller(spec: SweepSpec, t: Tally, qs: dict[str, float] | None) -> dict[str, Any]:
     """One controller's entry of summary.json."""
     n, k = t.n, t.success
@@ -71,8 +130,10 @@ def _controller(spec: SweepSpec, t: Tally, qs: dict[str, float] | None) -> dict[
         "success_rate": k / n if n else None,
         "success_rate_ci95": [lo, hi],
         "status_counts": dict(t.statuses),
+        "failure_causes": causes_of(t),
         "final_abs_e_p_quantiles_ok": qs,
         "by_amplitude": _by_amplitude(spec, t),
+        "by_vary": _by_vary(t),
         "dt": spec.dt,
         "backend": spec.dt_info.get("backend", backend_of(spec)),
         "dt_reach": spec.dt_reach if sv else None,
@@ -104,8 +165,9 @@ def summary_doc(
     -------
     dict
         The success definition, the sweep's settings, per controller its entry (success
-        rate with its Wilson 95 % interval, per-amplitude rates, status counts, the step),
-        the failed chunks, and the sweep's identity (what ``--resume`` compares).
+        rate with its Wilson 95 % interval, per-amplitude rates, status counts, failure
+        causes, per varied quantity the success in bins of its value, the step), the failed
+        chunks, and the sweep's identity (what ``--resume`` compares).
     """
     s0 = specs[0]
     out: dict[str, Any] = {
@@ -181,7 +243,7 @@ def tallies(
     out_t, out_q = [], []
     for spec in specs:
         idx, st, su, e = record_arrays(records, spec.controller)
-        t = Tally(len(spec.amplitudes))
+        t = Tally(len(spec.amplitudes), spec)
         t.add(idx, st, su, e)
         ok = e[st == "ok"]
         if t.ok_nan:

@@ -1,6 +1,10 @@
-"""An edited model a user would write: the shell's central inertia made anisotropic,
-diag(Ix, Iy, Iz), and its centre of mass offset by ``e`` along the shaft axis X_b, so that
-gravity enters Ḡ.  Used by tests/test_user_model.py from a copy outside the repository."""
+"""An edited model a user would write (README, "Your own model"): ``bhq_codegen/models/ball.py``
+with the shell's central inertia made anisotropic, diag(Ix, Iy, Iz), and its centre of mass
+offset by ``e`` along the shaft axis X_b, so that gravity enters Ḡ.
+
+Run it with ``bhq sim --model docs/examples/my_ball.py``: it is derived on first use into the
+cache.  tests/test_user_model.py runs it from a copy outside the repository, and
+tests/test_readme.py runs the README's commands on it."""
 
 import sympy as sp
 
@@ -9,7 +13,7 @@ from bhq.codegen.model import Body, ModelSpec, Parameter
 R, m, Ix, Iy, Iz, e = sp.symbols("R m Ix Iy Iz e", positive=True)
 
 MODEL = ModelSpec(
-    name="offset_ball",
+    name="my_ball",
     description=(
         "ball with anisotropic inertia diag(Ix, Iy, Iz) and its centre of mass offset by e "
         "along the shaft X_b (gravity enters Gbar)"
