@@ -32,9 +32,10 @@ MODEL = "paper"
 
 def _args(mod, loop: str):
     """A state and arguments of the closed loop ``loop`` (lists), off the path."""
+    from bhq.engine.config import SimConfig, gain_vector
+
     y = [3.2, 2.9, 0.3, 0.7, 0.4, 0.2, 0.06]
-    g = {"pd": [0.05, 1.0, 0.01, 5.0, 5.0, 10.0, 20.0],
-         "smc": [0.05, 1.0, 0.01, 1.0, 1.0, 1.0, 1.0, 1.0, 10.0, 10.0, 10.0, 0.0]}[loop]  # fmt: skip
+    g = gain_vector(SimConfig(), mod.GAINS[loop])  # the run's defaults, in the loop's order
     p = mod.parameters().tolist()
     pp = mod.parameters(m=2.4).tolist()
     d = [0.3, -0.2]
