@@ -463,34 +463,11 @@ FAIL_TAIL = 0.1
 TWIN_FLOOR = 1e-16
 
 
-class _Applies:
-    """Segment ``k`` of a path made of pieces where it can be followed: once switched to, a
-    segment is followed wherever the robot goes until its own condition holds (never
-    back), so the last segment everywhere and an earlier one where its condition does not
-    hold; for :func:`bhq.engine.figures.view.zero_lines`."""
-
-    def __init__(self, path: Any, k: int) -> None:
-        self.seg = path.segments[k]
-
-    def f(self, xy: Any) -> Any:
-        """The segment's f on a grid."""
-        return self.seg.path.f(xy)
-
-    def __call__(self, xy: Any) -> Any:
-        """Rows (f, f_x, f_y); f = inf where the segment's own condition holds."""
-        import numpy as np
-
-        fv = np.array(self.seg.path(xy), dtype=float)
-        if self.seg.g is not None:
-            with np.errstate(all="ignore"):
-                fv[np.asarray(self.seg.g(xy)) < 0, 0] = np.inf
-        return fv
-
-
 def _segments(path: Any, windows: dict[str, Any]) -> list[dict[str, Any]]:
     """The curves of a path made of pieces in each of ``windows`` (name → window or
-    None), each segment where it applies (:class:`_Applies`); [] for a single path."""
-    from bhq.engine.figures.view import zero_lines
+    None), each segment where it applies
+    (:class:`bhq.engine.figures.view.SegmentRegion`); [] for a single path."""
+    from bhq.engine.figures.view import SegmentRegion, zero_lines
 
     segs = getattr(path, "segments", ())
     if len(segs) < 2 or getattr(path, "waypoints", None) is not None:
@@ -498,7 +475,7 @@ def _segments(path: Any, windows: dict[str, Any]) -> list[dict[str, Any]]:
     out = []
     for k, seg in enumerate(segs):
         until = f" until {seg.until}" if seg.until else " (after its switch, everywhere)"
-        own = _Applies(path, k)
+        own = SegmentRegion(path, k)
         row = {"label": f"segment {k + 1}: {seg.path.formula}{until}"}
         for name, w in windows.items():
             row[name] = zero_lines(own, w, 241) if w is not None else []

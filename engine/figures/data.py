@@ -39,7 +39,13 @@ from typing import Any
 
 import numpy as np
 
-from bhq.engine.figures.view import decimate, path_view, startup_split, zero_lines
+from bhq.engine.figures.view import (
+    SegmentRegion,
+    decimate,
+    path_view,
+    startup_split,
+    zero_lines,
+)
 
 __all__ = [
     "FIGURES",
@@ -115,30 +121,6 @@ def _stop(res: Any) -> dict[str, Any] | None:
     return {"status": res.status, "t": float(res.t_stop)}
 
 
-class _Region:
-    """Segment ``k`` of a path made of pieces where the robot may follow it, for
-    :func:`zero_lines`: from its switch on (the earlier conditions held once, wherever the
-    robot then goes) until its own condition holds; so its curve is drawn wherever its
-    own condition does not hold (the last segment's everywhere), and has no zero beyond."""
-
-    def __init__(self, path: Any, k: int) -> None:
-        seg = path.segments[k]
-        self.seg, self.g = seg.path, seg.g
-
-    def f(self, xy: np.ndarray) -> np.ndarray:
-        """The segment's f on a grid (its zero set is cut to the region by ``__call__``)."""
-        return self.seg.f(xy)
-
-    def __call__(self, xy: np.ndarray) -> np.ndarray:
-        """Rows (f, f_x, f_y) of the segment at points ``xy``; f = inf where its own
-        condition holds (the robot has left it there)."""
-        fv = np.array(self.seg(xy), dtype=float)
-        if self.g is not None:
-            with np.errstate(all="ignore"):
-                fv[np.asarray(self.g(xy)) < 0, 0] = np.inf
-        return fv
-
-
 def _open_loop(res: Any) -> bool:
     """Whether the run is an open loop (inputs given as functions of t: no law, so no
     path followed and no commanded v_c)."""
@@ -164,7 +146,7 @@ def _task_marks(res: Any, path: Any, t: np.ndarray, i: np.ndarray, view: dict) -
         else:
             for k, seg in enumerate(segs):
                 until = f" until {seg.until}" if seg.until else ""
-                own = _Region(path, k)
+                own = SegmentRegion(path, k)
                 out["segments"].append({
                     "label": f"segment {k + 1}: {seg.path.formula}{until}",
                     "lines": zero_lines(own, view["window"]),

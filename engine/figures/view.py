@@ -20,7 +20,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["N_BUCKETS", "SEARCH_HALF", "decimate", "zero_lines", "path_view", "startup_split"]
+__all__ = [
+    "N_BUCKETS",
+    "SEARCH_HALF",
+    "SegmentRegion",
+    "decimate",
+    "zero_lines",
+    "path_view",
+    "startup_split",
+]
 
 #: Decimation buckets: more than the widest panel has pixel columns.
 N_BUCKETS = 800
@@ -61,6 +69,30 @@ def decimate(y: np.ndarray, n: int = N_BUCKETS) -> np.ndarray:
         parts.append(base + np.where(bad, -np.inf, col).argmax(axis=1))
     idx = np.unique(np.concatenate(parts))
     return idx[idx < m]
+
+
+class SegmentRegion:
+    """Segment ``k`` of a path made of pieces where the robot may follow it, for
+    :func:`zero_lines`: from its switch on (the earlier conditions held once, wherever the
+    robot then goes) until its own condition holds; so its curve is drawn wherever its
+    own condition does not hold (the last segment's everywhere), and has no zero beyond."""
+
+    def __init__(self, path: Any, k: int) -> None:
+        seg = path.segments[k]
+        self.seg, self.g = seg.path, seg.g
+
+    def f(self, xy: np.ndarray) -> np.ndarray:
+        """The segment's f on a grid (its zero set is cut to the region by ``__call__``)."""
+        return self.seg.f(xy)
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        """Rows (f, f_x, f_y) of the segment at points ``xy``; f = inf where its own
+        condition holds (the robot has left it there)."""
+        fv = np.array(self.seg(xy), dtype=float)
+        if self.g is not None:
+            with np.errstate(all="ignore"):
+                fv[np.asarray(self.g(xy)) < 0, 0] = np.inf
+        return fv
 
 
 def zero_lines(path: Any, window: tuple[float, float, float, float], n: int = 201) -> list:
