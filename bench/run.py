@@ -24,6 +24,7 @@ SECTIONS = (
     ("bench_cluster", "a sweep on a Dask LocalCluster against the local pool; memory against n"),
     ("bench_figures", "end to end with figures, against the import floor"),
     ("bench_bhq1_control", "bhq1 path following (pendulum controller) and its animation"),
+    ("bench_friction", "bhq1 on a floor of finite friction against the same run without"),
     ("bench_tracking", "trajectory tracking and point stabilisation against path following"),
     ("bench_codegen", "generated code against sympy.lambdify(cse=True), and compiled"),
     ("bench_sim", "one run: the 60 s parabola integration, bhq sim and bhq paper end to end"),

@@ -245,7 +245,7 @@ RESERVED_NAMES: frozenset[str] = frozenset(
     HEADING IDENTIFIABLE INPUT_NAMES LAW_Q LAW_V M Mbar NAME NO_SPIN P PARAMETERS P_NAMES
     Parameter Q_NAMES Q_UNITS RADIUS REGRESSOR_RANK RUN_DEFAULTS S SCHEMES SINGULAR_SET STATES
     Sdot TASKS V_NAMES contact_force dv slope slope_dir dw S_slide Mbar_slide Vbar_slide
-    Gbar_slide Bbar_slide slip_jacobian contact_force_slide
+    Gbar_slide Bbar_slide slip_jacobian contact_force_slide slide_terms
     Vbar attitude attitude_1 d dP ddxd ddyd denominator dvc dvc_traj dxd dyd dzr energy eps f
     fv fx fxx fxy fy fyy g gains h h_step k key kinetic_energy kwargs math namedtuple np numpy
     overrides p par parameters pc plant plant_1 pos pp q ref regressor s singular_margin

@@ -305,7 +305,18 @@ def sliding_functions(d: Derivation) -> list[Function]:
         Function("Bbar_slide", (q, p), s.Bbar, "Sliding: B̄_s = S_sᵀ B."),
         Function("slip_jacobian", (q, p), s.J, "Slip velocity of the contact point u_s = J_s(q) w (the rolling rows of A times S_s);\nJ_sᵀ F is the generalised force of a force F at the contact point."),
         Function("contact_force_slide", (q, w, dw, p), s.force, "Sliding: the floor's force [F_x, F_y, N] = M a_G − M g on q̇ = S_s w, q̈ = Ṡ_s w + S_s ẇ."),
+        Function("slide_terms", (q, w, p), slide_terms(s), "Sliding, one state's terms at once (what a run steps on, engine/run/sliding.py), flat:\nM̄_s (row-major), B̄_s (row-major), V̄_s w + Ḡ_s, J_s (row-major), n₀ and n₁ of\nN = n₀ + n₁·ẇ (the momentum balance's normal force, affine in ẇ)."),
     ]  # fmt: skip
+
+
+def slide_terms(s: sliding.Sliding) -> sp.Matrix:
+    """The flat column of ``slide_terms``: M̄_s, B̄_s, V̄_s w + Ḡ_s, J_s, n₀, n₁ (row-major)."""
+    w = sp.Matrix(s.w)
+    N = s.force[2]
+    zero = {d: 0 for d in s.dw}
+    n1 = [sp.diff(N, d) for d in s.dw]
+    parts = [*s.Mbar, *s.Bbar, *(s.Vbar * w + s.Gbar), *s.J, N.subs(zero), *n1]
+    return sp.Matrix(parts)
 
 
 _PREAMBLE = '''

@@ -65,12 +65,17 @@ _PANEL_OF: dict[str, str] = {
         + ("t_end", "q0", "v0"),
         "Task",
     ),
-    **dict.fromkeys(("model", "param", "plant", "disturbance"), "Model and parameters"),
+    **dict.fromkeys(
+        ("model", "param", "plant", "disturbance", "slope", "slope_dir", "friction")
+        + ("friction_kinetic",),
+        "Model and parameters",
+    ),
     **dict.fromkeys(
         ("controller", "torque", "C", "k", "eps", "eps_sing", "tau0", "inputs"), "Controller"
     ),
     **dict.fromkeys(
-        ("method", "rtol", "atol", "max_step", "tol", "backend", "backend_min_t"), "Integration"
+        ("method", "rtol", "atol", "max_step", "tol", "backend", "backend_min_t", "slip_step"),
+        "Integration",
     ),
     **dict.fromkeys(("out", "plot", "animate", "dt_out"), "Output"),
     **dict.fromkeys(

@@ -118,10 +118,13 @@ def _report(res: Any, out: Path, term: _Terminal) -> None:
         lo, hi = d["success_rate_ci95"]
         reach = f", reaching substep {d['dt_reach']:.3g} s" if d.get("dt_reach") else ""
         why = causes_text(d.get("failure_causes") or {})
+        step = f"dt = {d['dt']:.3g} s{reach}"
+        if (d.get("dt_check") or {}).get("friction"):  # robots one by one, as bhq sim runs them
+            step = f"one robot at a time on a slipping floor (sliding step {d['dt']:.3g} s)"
         typer.echo(
             f"{c}: success {d['success']}/{d['n']} = {d['success_rate']:.3f} "
             f"(95 % CI {lo:.3f}-{hi:.3f}{'; failed: ' + why if why else ''}), "
-            f"dt = {d['dt']:.3g} s{reach}; backend {d['backend']}"
+            f"{step}; backend {d['backend']}"
         )
     if res.errors:
         typer.echo(f"{len(res.errors)} chunk(s) failed; their robots have status error in runs.csv")

@@ -428,6 +428,13 @@ _RUN: tuple[Setting, ...] = (
        slope_angle),
     _S("slope_dir", 0.0, "float", "deg", "downhill direction on the inclined floor, from its x axis",
        finite),
+    _S("friction", None, "float", "-", "static friction coefficient of the floor: where the rolling "
+       "motion needs more (mu_req > friction) the shell slides (Coulomb friction) until the slip "
+       "stops; default unlimited (it always rolls)", positive),
+    _S("friction_kinetic", None, "float", "-", "kinetic friction coefficient while sliding "
+       "(at most --friction); default --friction", positive),
+    _S("slip_step", 1e-4, "float", "s", "time step of the sliding phases (semi-implicit Euler, "
+       "the friction implicit) on a floor of finite --friction", positive),
 )  # fmt: skip
 #: The run's own settings after the laws'.
 _RUN_AFTER: tuple[Setting, ...] = (
@@ -538,6 +545,9 @@ class SimConfig:
     disturbance: str = "none"
     slope: float = 0.0
     slope_dir: float = 0.0
+    friction: float | None = None
+    friction_kinetic: float | None = None
+    slip_step: float = 1e-4
     # -- the laws' own settings (their rows: bhq.generated.controllers.SETTINGS) -----------
     speed_limit: float | None = None
     Kv: tuple[float, ...] = (5.0, 5.0)

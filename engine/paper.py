@@ -238,6 +238,8 @@ def _summarise(sc: Scenario, res: SimResult) -> dict[str, Any]:
         "method": mt.get("integrator_method"),
         "min_abs_den": float(np.nanmin(np.abs(res.den))),
         "den_stop": float(res.den[-1]),
+        "max_mu_req": mt.get("max_mu_req"),  # the floor's friction the motion needs
+        "t_max_mu_req": mt.get("t_max_mu_req"),
     }
     t_end = float(sc.settings["t_end"])
     lo = t_end - 10.0 if t_end <= 30.0 else 30.0
@@ -279,12 +281,24 @@ def _after_switch_peaks(res: SimResult, switches: list, segments: list) -> dict[
         "peak_speed_after": float(np.max(_speed(res)[sel])),
         "peak_demand_after": float(R * np.max(np.hypot(res.vc[sel, 0], res.vc[sel, 1]))),
         "peak_tau_after": float(np.nanmax(np.abs(res.tau[sel]))) if res.dynamic else None,
+        "peak_mu_req_after": _peak(res.extra.get("mu_req"), sel),
     }
     last = segments[-1] if segments else {}
     tc = last.get("t_converged") if last.get("converged") else None
     out["t_converge_after"] = None if tc is None else float(tc) - float(switches[0])
     out["t_converged_last"] = tc
     return out
+
+
+def _peak(a: Any, sel: Any) -> float | None:
+    """The largest finite value of ``a[sel]`` (None where there is none)."""
+    import numpy as np
+
+    if a is None:
+        return None
+    x = np.asarray(a, dtype=float)[sel]
+    x = x[np.isfinite(x)]
+    return float(np.max(x)) if x.size else None
 
 
 def run_paper(
@@ -927,10 +941,10 @@ def _figure_section(fig: int, runs: dict[str, PaperRun]) -> list[str]:
     lines = [f"## Fig. {fig}", "", f"Paper: {_CLAIMS[fig]}", ""]
     lines.append(
         "| run | outcome | max distance in window (m) | final distance (m) | max abs τ (N m) "
-        "| max abs τ in window | τ total variation: run / window (N m) | integrator | wall (s) "
-        "| RHS evals |"
+        "| max abs τ in window | τ total variation: run / window (N m) | max μ_req (at t, s) "
+        "| integrator | wall (s) | RHS evals |"
     )
-    lines.append("|---|---|---|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in runs.values():
         if r.scenario.fig != fig:
             continue
@@ -938,7 +952,8 @@ def _figure_section(fig: int, runs: dict[str, PaperRun]) -> list[str]:
         lines.append(
             f"| {r.scenario.label} | {_outcome(s)} | {_g(s['max_distance_window'])} | "
             f"{_g(s['final_distance'])} | {_g(s['max_abs_tau'])} | {_g(s['max_abs_tau_window'])} | "
-            f"{_g(s['tv'])} / {_g(s['tv_window'])} | {s['method']} | {_g(s['wall'], '.3f')} | {s['nfev']} |"
+            f"{_g(s['tv'])} / {_g(s['tv_window'])} | {_mu_text(s)} | {s['method']} | "
+            f"{_g(s['wall'], '.3f')} | {s['nfev']} |"
         )
     pk = [r for r in runs.values() if r.scenario.fig == fig and "P_hat_final" in r.summary]
     if pk:
@@ -1016,6 +1031,13 @@ def render_report(runs: dict[str, PaperRun], wall_runs: float, wall_total: float
     return "\n".join(lines)
 
 
+def _mu_text(s: dict[str, Any]) -> str:
+    """The friction a run needs: its largest μ_req and when."""
+    if s.get("max_mu_req") is None:
+        return "—"
+    return f"{_g(s['max_mu_req'])} ({_g(s['t_max_mu_req'], '.4g')})"
+
+
 def _fig8_text(runs: list[PaperRun]) -> list[str]:
     """What Fig. 8 changed and why, with the measured switch and per-segment numbers."""
     out = [
@@ -1049,7 +1071,8 @@ def _fig8_text(runs: list[PaperRun]) -> list[str]:
             f"{conv}; on the line the distance is ≤ {_g(s['max_distance_window'])} m over "
             f"[{s['window'][0]:.4g}, {s['window'][1]:.4g}] s; after the switch peak speed "
             f"{s.get('peak_speed_after', float('nan')):.3g} m/s, peak \\|τ\\| "
-            f"{_g(s.get('peak_tau_after'))} N m. No stall."
+            f"{_g(s.get('peak_tau_after'))} N m, peak μ_req {_g(s.get('peak_mu_req_after'))} "
+            "(the friction the floor must supply after the switch, docs/contact.md). No stall."
         )
     return out
 

@@ -1289,6 +1289,91 @@ def _contact_force_slide_1(q, w, dw, p):
     return numpy.array([m*(-_x0*math.cos(slope_dir) + ddx), m*(-_x0*math.sin(slope_dir) + ddy), 9.81*m*math.cos(slope)], dtype=float)
 
 
+def slide_terms(q, w, p):
+    """Sliding, one state's terms at once (what a run steps on, engine/run/sliding.py), flat:
+    M̄_s (row-major), B̄_s (row-major), V̄_s w + Ḡ_s, J_s (row-major), n₀ and n₁ of
+    N = n₀ + n₁·ẇ (the momentum balance's normal force, affine in ẇ).
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 5)
+        [x, y, beta, phi, psi]; configuration: x (m), y (m), beta (rad), phi (rad), psi (rad)
+    w : array_like, shape (..., 4)
+        [dx, dy, dbeta, dphi]; sliding velocity: (dx, dy), then the rates of v
+    p : array_like, shape (..., 5)
+        [R, m, I, slope, slope_dir]; parameters, see PARAMETERS
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 41)
+    """
+    # Total ops: 38
+    _in_q = numpy.asarray(q, dtype=float)
+    _in_w = numpy.asarray(w, dtype=float)
+    _in_p = numpy.asarray(p, dtype=float)
+    if _in_q.ndim == 1 and _in_w.ndim == 1 and _in_p.ndim == 1:
+        return _slide_terms_1(_in_q, _in_w, _in_p)
+    _shape = numpy.broadcast_shapes(_in_q.shape[:-1], _in_w.shape[:-1], _in_p.shape[:-1])
+    beta = _in_q[..., 2]
+    psi = _in_q[..., 4]
+    dbeta = _in_w[..., 2]
+    dphi = _in_w[..., 3]
+    R = _in_p[..., 0]
+    m = _in_p[..., 1]
+    I = _in_p[..., 2]
+    slope = _in_p[..., 3]
+    slope_dir = _in_p[..., 4]
+    _x0 = numpy.cos(beta)
+    _x1 = _x0**2
+    _x2 = _x0*numpy.sin(beta)
+    _x3 = 9.81*m
+    _x4 = _x3*numpy.sin(slope)
+    _x5 = R*numpy.cos(psi)
+    _x6 = R*numpy.sin(psi)
+    _out = numpy.zeros(_shape + (41,))
+    _out[..., 0] = m
+    _out[..., 5] = m
+    _out[..., 10] = I
+    _out[..., 15] = I*(-_x1 - 2*_x2 + 2)
+    _out[..., 20] = 1
+    _out[..., 23] = 1
+    _out[..., 24] = -_x4*numpy.cos(slope_dir)
+    _out[..., 25] = -_x4*numpy.sin(slope_dir)
+    _out[..., 26] = I*dphi**2*(_x1 - 1)
+    _out[..., 27] = I*dbeta*dphi*(-3*_x1 + _x2 + 2)
+    _out[..., 28] = 1
+    _out[..., 30] = -_x5
+    _out[..., 31] = -_x0*_x6
+    _out[..., 33] = 1
+    _out[..., 34] = -_x6
+    _out[..., 35] = _x0*_x5
+    _out[..., 36] = _x3*numpy.cos(slope)
+    return _out
+
+
+def _slide_terms_1(q, w, p):
+    _in_q = q.tolist()
+    _in_w = w.tolist()
+    _in_p = p.tolist()
+    beta = _in_q[2]
+    psi = _in_q[4]
+    dbeta = _in_w[2]
+    dphi = _in_w[3]
+    R = _in_p[0]
+    m = _in_p[1]
+    I = _in_p[2]
+    slope = _in_p[3]
+    slope_dir = _in_p[4]
+    _x0 = math.cos(beta)
+    _x1 = (_x0*_x0)
+    _x2 = _x0*math.sin(beta)
+    _x3 = 9.81*m
+    _x4 = _x3*math.sin(slope)
+    _x5 = R*math.cos(psi)
+    _x6 = R*math.sin(psi)
+    return numpy.array([m, 0, 0, 0, 0, m, 0, 0, 0, 0, I, 0, 0, 0, 0, I*(-_x1 - 2*_x2 + 2), 0, 0, 0, 0, 1, 0, 0, 1, -_x4*math.cos(slope_dir), -_x4*math.sin(slope_dir), I*(dphi*dphi)*(_x1 - 1), I*dbeta*dphi*(-3*_x1 + _x2 + 2), 1, 0, -_x5, -_x0*_x6, 0, 1, -_x6, _x0*_x5, _x3*math.cos(slope), 0, 0, 0, 0], dtype=float)
+
+
 def vc(q, fv, gains, p):
     """Desired velocity v_c = [beta_c, C] of the kinematic law (Eqs. 22, 23, 26), any path f.
 

@@ -86,3 +86,25 @@ def test_sliding_dissipates_exactly_the_friction_work():
     T = np.array([0.5 * w @ gen.Mbar_slide(q, p) @ w for q, w in zip(res.q, res.w, strict=True)])
     assert res.work[-1] > 0.05 * T.max()  # friction did work
     assert np.max(np.abs(E + res.work - E[0])) < 1e-9 * T.max()
+
+
+@pytest.mark.parametrize("name", ["ball", "paper", "bhq1"])
+def test_slide_terms_are_the_sliding_functions_at_once(name):
+    """``slide_terms`` (one call, what a run steps on) equals the separate generated
+    functions: M̄_s, B̄_s, V̄_s w + Ḡ_s, J_s, and N = n₀ + n₁·ẇ of ``contact_force_slide``."""
+    from bhq.engine.run.sliding import terms
+
+    gen = _module(name)
+    rng = np.random.default_rng(7)
+    p = gen.parameters(slope=0.2, slope_dir=0.7)
+    nq, nw = len(gen.Q_NAMES), len(gen.V_NAMES) + 2
+    for _ in range(5):
+        q, w, dw = rng.normal(size=nq) * 0.5, rng.normal(size=nw), rng.normal(size=nw)
+        T = terms(gen, q, w, p)
+        np.testing.assert_allclose(T.M, gen.Mbar_slide(q, p), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(T.B, gen.Bbar_slide(q, p), rtol=1e-12, atol=1e-14)
+        VG = gen.Vbar_slide(q, w, p) @ w + gen.Gbar_slide(q, p)
+        np.testing.assert_allclose(T.VG, VG, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(T.J, gen.slip_jacobian(q, p), rtol=1e-12, atol=1e-14)
+        N = gen.contact_force_slide(q, w, dw, p)[2]
+        assert T.n0 + T.n1 @ dw == pytest.approx(N, rel=1e-11, abs=1e-11)

@@ -165,7 +165,7 @@ def test_bad_model_files_and_parameters_are_one_line_errors(work, generated_file
         ("sim", ("--param", "Iz=abc"), ("must be a number",)),
         ("sim", ("--param", "Iz=-1e-4"), ("must be positive",)),
         ("sim", ("--plant", "m=0"), ("must be positive",)),
-        ("sweep", ("--vary", "Iq=1..2"), ("no parameter or start 'Iq'", "Iz")),
+        ("sweep", ("--vary", "Iq=1..2"), ("no parameter, start or friction 'Iq'", "Iz")),
     ):
         line = _one_line_error(_run(work, cmd, "--model", "my_ball.py", *args))
         assert all(w in line for w in words), line

@@ -23,12 +23,19 @@ Figures of a run
     v = [β̇, φ̇] against the law's v_c = [β̇_c, C] (Eq. 26) (an open loop: v alone).
 ``torque.png``
     τ(t) (dynamic controllers only), with the start-up at full scale beside it.
+``contact.png``
+    The floor's force on the shell (a run whose model has dynamics): the normal force N(t)
+    and the tangential force |F_t|(t) (with μ_k N, the kinetic bound, on a floor of finite
+    friction), the friction the motion needs μ_req(t) = |F_t|/N against the friction
+    coefficient with the sliding intervals shaded and the largest μ_req marked, and (with
+    friction) the slip speed |u_s|(t); the start-up beside the whole run when it is short.
 ``P_hat.png``
     The adaptive controller's estimate P̂(t) (Eq. 51) against the plant's true P, and the
     sliding variable |s(t)| (Eq. 41) on a log scale (a law with ``P_hat_`` states).
 
 Which figures a run has follows from its data alone (:func:`figure_names`): an error
-figure where a law follows a task, a torque figure where the run has torques, a P̂ figure
+figure where a law follows a task, a torque figure where the run has torques, a contact figure where it has a finite
+normal force (a model with dynamics), a P̂ figure
 where its controller has ``P_hat_`` states; no law is named here.
 """
 
@@ -57,7 +64,7 @@ __all__ = [
 ]
 
 #: File names of the figures of a run.
-FIGURES = ("path.png", "error.png", "velocity.png", "torque.png", "P_hat.png")
+FIGURES = ("path.png", "error.png", "velocity.png", "torque.png", "contact.png", "P_hat.png")
 #: Statuses of a run that ended before t_end (marked × where its data end).
 STOPPED = ("diverged", "gimbal_lock", "stalled", "interrupted", "failed", "lift_off")
 
@@ -182,7 +189,8 @@ def figure_data(res: Any) -> dict[str, Any]:
     dict
         ``title``, ``subtitle``, ``stop`` (or None), ``t_end``, and one entry per figure:
         ``path``, ``error`` (a run with a law: an open loop follows no path), ``velocity``,
-        ``torque`` (a run with torques), ``P_hat`` (a law with ``P_hat_`` states);
+        ``torque`` (a run with torques), ``contact`` (a run with a finite normal force N),
+        ``P_hat`` (a law with ``P_hat_`` states);
         :func:`figure_names` lists the figures they make.
     """
     t = np.asarray(res.t, dtype=float)
@@ -200,6 +208,9 @@ def figure_data(res: Any) -> dict[str, Any]:
         d["error"] = _error_data(res, t)
     if res.dynamic and np.isfinite(res.tau).any():
         d["torque"] = _torque_data(res, t)
+    contact = _contact_data(res, t)
+    if contact is not None:
+        d["contact"] = contact
     p_hat = _p_hat_data(res, t)
     if p_hat is not None:
         d["P_hat"] = p_hat
@@ -302,6 +313,109 @@ def _torque_data(res: Any, t: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _contact_data(res: Any, t: np.ndarray) -> dict[str, Any] | None:
+    """``contact.png``: N, |F_t| and μ_req (decimated together), the friction coefficients
+    (None: unlimited friction), the least N and the largest μ_req with their times, the
+    slips (:func:`_slips`) and the start-up window (:func:`_contact_window`); None for a
+    run without a finite normal force (a kinematic model has none)."""
+    extra = getattr(res, "extra", None) or {}
+    if not getattr(res, "dynamic", False) or "N" not in extra:
+        return None
+    N = np.asarray(extra["N"], dtype=float)
+    if not np.isfinite(N).any():
+        return None
+    t = t[: len(N)]
+    Ft = np.abs(np.asarray(extra["F_t"], dtype=float))
+    mu = np.asarray(extra["mu_req"], dtype=float)
+    mt = res.metrics
+    mu_s = mt.get("friction")
+    mu_k = mt.get("friction_kinetic", mu_s)
+    idx = decimate(np.column_stack([N, Ft, mu]))
+    c: dict[str, Any] = {
+        "t": t[idx], "N": N[idx], "F_t": Ft[idx], "mu_req": mu[idx],
+        "mu_s": None if mu_s is None else float(mu_s),
+        "mu_k": None if mu_k is None else float(mu_k),
+        "min_N": _extreme(t, N, mt.get("min_N"), mt.get("t_min_N"), np.argmin),
+        "max_mu": _extreme(t, mu, mt.get("max_mu_req"), mt.get("t_max_mu_req"), np.argmax),
+        "slip": _slips(res, t),
+    }  # fmt: skip
+    c["split"] = _contact_window(t, mu, c["slip"])
+    return c
+
+
+def _extreme(t: np.ndarray, y: np.ndarray, value: Any, when: Any, arg: Any) -> list | None:
+    """[time, value] of the run's extreme of ``y``: the metrics' (``value`` at ``when``)
+    where they are finite, else ``arg`` (argmin or argmax) of the finite samples."""
+    if value is not None and when is not None and math.isfinite(value):
+        return [float(when), float(value)]
+    ok = np.flatnonzero(np.isfinite(y))
+    if not ok.size:
+        return None
+    k = ok[arg(y[ok])]
+    return [float(t[k]), float(y[k])]
+
+
+def _slips(res: Any, t: np.ndarray) -> dict[str, Any] | None:
+    """On a floor of finite friction: the slip speed |u_s| (decimated), the slip metrics
+    and the sliding intervals: the first slips' [start, end] as the run located them
+    (``first_slips``) and, beyond those, each run of sliding samples widened by half a
+    sample either way; None with unlimited friction."""
+    mt, extra = res.metrics, getattr(res, "extra", None) or {}
+    if mt.get("friction") is None or "slipping" not in extra:
+        return None
+    n = len(t)
+    on = np.asarray(extra["slipping"], dtype=float)[:n] > 0.5
+    us = np.abs(np.asarray(extra.get("u_s", np.zeros(n)), dtype=float))[:n]
+    first = [[float(a), float(b)] for a, b in mt.get("first_slips") or []]
+    events = int(mt.get("slip_events", len(first)))
+    intervals = list(first)
+    if events > len(first):  # the metrics name only the first ones: the rest from samples
+        after = first[-1][1] if first else -math.inf
+        intervals += [iv for iv in _sample_runs(t, on) if iv[0] > after]
+    iu = decimate(us)
+    return {"t": t[iu], "u_s": us[iu], "events": events, "intervals": intervals,
+            "time": float(mt.get("time_slipping", 0.0)),
+            "distance": float(mt.get("distance_slipped", 0.0))}  # fmt: skip
+
+
+def _sample_runs(t: np.ndarray, on: np.ndarray) -> list[list[float]]:
+    """[start, end] of each run of consecutive samples where ``on`` holds, widened by half
+    a sample spacing either way (within the run's times)."""
+    if not on.any():
+        return []
+    h = 0.5 * float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    edges = np.diff(np.concatenate([[0], on.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [[max(float(t[a]) - h, float(t[0])), min(float(t[b]) + h, float(t[-1]))]
+            for a, b in zip(starts, ends, strict=True)]  # fmt: skip
+
+
+#: The contact figure's start-up: where μ_req exceeds this fraction of its peak.
+_MU_HIGH = 0.1
+
+
+def _contact_window(t: np.ndarray, mu: np.ndarray, slip: dict | None) -> dict | None:
+    """The contact figure's start-up panel, or None: the first max(1.25 × the last slip's
+    end, 20 samples) seconds of a run that slips, else of max(2.5 × the last time μ_req
+    exceeds a tenth of its peak, 20 samples) (while sliding μ_req is the friction acting,
+    not a peak of the motion's need), if that is at most a quarter of the run (else the
+    whole run shows it); ``marks``: few samples in it (they are drawn)."""
+    if len(t) < 3 or not t[-1] > t[0]:
+        return None
+    dt = float(np.median(np.diff(t)))
+    ends = [20.0 * dt]
+    fin = np.isfinite(mu)
+    if slip and slip["intervals"]:
+        ends.append(1.25 * (max(b for _, b in slip["intervals"]) - float(t[0])))
+    elif fin.any() and mu[fin].max() > 0:
+        high = np.flatnonzero(fin & (mu > _MU_HIGH * mu[fin].max()))
+        ends.append(2.5 * float(t[high[-1]] - t[0]))
+    window = max(ends)
+    if window > 0.25 * float(t[-1] - t[0]):
+        return None
+    return {"t_window": window, "marks": bool(window / dt <= 80)}
+
+
 def _p_hat_data(res: Any, t: np.ndarray) -> dict[str, Any] | None:
     """``P_hat.png``: the estimates P̂ (the ``P_hat_`` states, Eq. 51) against the plant's
     true P and, where the run recorded it, |s| (Eq. 41) with s = 0 drawn a decade below
@@ -331,12 +445,13 @@ def _p_hat_data(res: Any, t: np.ndarray) -> dict[str, Any] | None:
 
 
 #: The entry of :func:`figure_data` each figure needs (the others need ``path``).
-_NEEDS = {"error.png": "error", "torque.png": "torque", "P_hat.png": "P_hat"}
+_NEEDS = {"error.png": "error", "torque.png": "torque", "contact.png": "contact",
+          "P_hat.png": "P_hat"}  # fmt: skip
 
 
 def figure_names(d: dict[str, Any]) -> list[str]:
-    """The figures the data ``d`` make (no error figure for an open loop, no torque figure
-    for a kinematic run, P_hat only for a law that estimates P).
+    """The figures the data ``d`` make (no error figure for an open loop, no torque or
+    contact figure for a kinematic run, P_hat only for a law that estimates P).
 
     Parameters
     ----------

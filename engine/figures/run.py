@@ -1,6 +1,6 @@
 """The figures of a run drawn from their data (:func:`bhq.engine.figures.data.figure_data`):
-``path.png``, ``error.png``, ``velocity.png``, ``torque.png``, ``P_hat.png`` (what each
-shows: :mod:`bhq.engine.figures.data`), with the layout kit of
+``path.png``, ``error.png``, ``velocity.png``, ``torque.png``, ``contact.png``,
+``P_hat.png`` (what each shows: :mod:`bhq.engine.figures.data`), with the layout kit of
 :mod:`bhq.engine.figures.kit`.
 
 :func:`draw_run` gives Matplotlib figures (the tests measure their layout),
@@ -10,6 +10,7 @@ call), :func:`render_plots` both halves in this process.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -21,12 +22,14 @@ from bhq.engine.figures.kit import (
     PATH_STYLE,
     SEG_COLORS,
     STYLES,
+    TITLE_LINE,
     add_axes,
     fit,
     legend_below,
     legend_handle,
     legend_layout,
     log_axis,
+    log_label,
     new_figure,
     png,
     rc,
@@ -35,6 +38,7 @@ from bhq.engine.figures.kit import (
     startup_titles,
     tau_style,
     title_height,
+    title_lines,
     titles,
 )
 
@@ -378,11 +382,266 @@ def _draw_p_hat(d: dict[str, Any]) -> Any:
     return fig
 
 
+#: The contact figure's sliding intervals: shaded, edged so that a short one still shows.
+_SLIDE_STYLE = {"color": COLORS[3], "alpha": 0.15, "lw": 0.6, "zorder": 0.5}
+#: Its friction coefficient's line (μ_s solid, μ_k dashed where it differs).
+_MU_STYLE = {"color": "k", "lw": 1.1}
+#: Its marks: the least N and the largest μ_req.
+_MIN_N = {"marker": "v", "color": COLORS[0], "ms": 8, "mec": "k", "mew": 0.6}
+_MAX_MU = {"marker": "*", "color": COLORS[2], "ms": 12, "mec": "k", "mew": 0.6}
+#: A log panel of the contact figure shows at most this many decades below its top.
+_DECADES = 4
+
+
+def _decade(v: float) -> float:
+    """The power of ten at or below ``v`` > 0."""
+    return 10.0 ** math.floor(math.log10(v))
+
+
+def _y_scale(ys: list) -> dict[str, Any]:
+    """How a panel of non-negative curves ``ys`` is scaled: on a log axis where their
+    positive values span more than two decades, from a ``floor`` (the decade of the least
+    positive value, a decade lower if some are 0, but at most 10⁻⁴ below the top) at
+    which the values below it are drawn; else linear from 0."""
+    v = np.concatenate([np.ravel(np.asarray(y, dtype=float)) for y in ys] or [np.zeros(0)])
+    v = v[np.isfinite(v)]
+    pos = v[v > 0]
+    if not pos.size or pos.max() <= 100.0 * pos.min():
+        return {"log": False, "top": float(pos.max()) if pos.size else 1.0}
+    top, least = float(pos.max()), float(pos.min())
+    floor = _decade(least) / (10.0 if (v <= 0).any() else 1.0)
+    floor = max(floor, _decade(top * 10.0**-_DECADES))
+    return {"log": True, "top": top, "floor": floor, "clamped": bool((v < floor).any())}
+
+
+def _scale_note(sc: dict[str, Any]) -> str:
+    """What a panel's title says of its scale: a log axis, and the floor if values were
+    raised to it."""
+    if not sc["log"]:
+        return ""
+    floor = log_label(sc["floor"])
+    return f" (log; values below {floor} drawn at {floor})" if sc["clamped"] else " (log)"
+
+
+def _scaled(y: Any, sc: dict[str, Any]) -> Any:
+    """The values drawn: on a log panel those below its floor at the floor."""
+    return np.maximum(y, sc["floor"]) if sc["log"] else y
+
+
+def _apply_scale(axes: list, sc: dict[str, Any]) -> None:
+    """The panels' y axis: a log axis from just below the floor, or linear from 0."""
+    for a in axes:
+        if sc["log"]:
+            log_axis(a)
+            a.set_ylim(sc["floor"] / 1.6, sc["top"] * 2.5)
+        else:
+            a.set_ylim(0.0, 1.08 * sc["top"])
+
+
+def _curves(axes: list, t: np.ndarray, curves: list, sc: dict, marks: bool) -> None:
+    """Each (y, style, is-data) curve on every panel of a row (the start-up panel marks
+    the samples of the data curves where there are few)."""
+    for k, a in enumerate(axes):
+        for y, st, data in curves:
+            dots = {"marker": ".", "ms": 5} if k and marks and data else {}
+            a.plot(t, _scaled(y, sc), **st, **dots)
+
+
+def _shade(axes: list, slip: dict | None) -> None:
+    """The sliding intervals, shaded on every panel of a row."""
+    for iv in (slip or {}).get("intervals", []):
+        for a in axes:
+            a.axvspan(iv[0], iv[1], **_SLIDE_STYLE)
+
+
+def _mark(axes: list, pt: list | None, sc: dict, style: dict) -> None:
+    """A point (t, value) on every panel of a row whose time range has it (drawn whole
+    on an edge: the largest μ_req is often at t = 0)."""
+    for a in axes if pt is not None else ():
+        lo, hi = a.get_xlim()
+        if lo <= pt[0] <= hi:
+            a.plot(pt[0], _scaled(pt[1], sc), ls="", zorder=4.0, clip_on=False, **style)
+
+
+def _stop_marks(axes: list, t: np.ndarray, ys: list, sc: dict, stop: dict | None) -> None:
+    """The × of a run that stopped early, on the last sample of each data curve."""
+    for a in axes if stop else ():
+        for y in ys:
+            _mark_stop(a, t, _scaled(y, sc), "k")
+
+
+def _force_curves(c: dict) -> list:
+    """The force panel's (y, style, is-data) curves: N, |F_t| and, with friction, μ_k N
+    (and μ_s N where it differs)."""
+    N = c["N"]
+    curves = [(N, {"color": COLORS[0], "lw": 1.6}, True), (c["F_t"], {"color": COLORS[1]}, True)]
+    if c["mu_s"] is not None:
+        curves.append((c["mu_k"] * N, {"color": COLORS[1], "ls": "--", "lw": 1.0}, False))
+        if c["mu_s"] != c["mu_k"]:
+            curves.append((c["mu_s"] * N, {"color": COLORS[1], "ls": ":", "lw": 1.2}, False))
+    return curves
+
+
+def _contact_rows(c: dict) -> list[tuple]:
+    """(draw, scale, title) of each row of ``contact.png``, top first."""
+    sc_f = _y_scale([y for y, _, _ in _force_curves(c)])
+    mus = [m for m in (c["mu_s"], c["mu_k"]) if m is not None]
+    sc_m = _y_scale([c["mu_req"], np.asarray(mus, dtype=float)])
+    rows = [(_force_row, sc_f, "the floor's force on the shell" + _scale_note(sc_f)),
+            (_mu_row, sc_m, "the friction the motion needs, μ_req = |F_t| / N"
+             + _scale_note(sc_m))]  # fmt: skip
+    s = c["slip"]
+    if s is not None:  # |u_s| is 0 while rolling: a linear axis from 0
+        top = float(np.nanmax(s["u_s"])) if len(s["u_s"]) else 0.0
+        n = s["events"]
+        title = f"slip speed: {n} slip{'' if n == 1 else 's'}, {s['time']:.3g} s slipping in all"
+        rows.append((_slip_row, {"log": False, "top": top if top > 0 else 1.0}, title))
+    return rows
+
+
+def _force_row(axes: list, c: dict, sc: dict, stop: dict | None, marks: bool) -> None:
+    """The floor's force (:func:`_force_curves`), the least N marked."""
+    _shade(axes, c["slip"])
+    _curves(axes, c["t"], _force_curves(c), sc, marks)
+    _mark(axes, c["min_N"], sc, _MIN_N)
+    _stop_marks(axes, c["t"], [c["N"], c["F_t"]], sc, stop)
+    axes[0].set_ylabel("force (N)")
+
+
+def _mu_row(axes: list, c: dict, sc: dict, stop: dict | None, marks: bool) -> None:
+    """The friction needed μ_req against the friction coefficient (μ_s, μ_k dashed where
+    it differs), the largest μ_req marked."""
+    _shade(axes, c["slip"])
+    _curves(axes, c["t"], [(c["mu_req"], {"color": COLORS[2]}, True)], sc, marks)
+    for a in axes if c["mu_s"] is not None else ():
+        a.axhline(c["mu_s"], **_MU_STYLE)
+        if c["mu_k"] != c["mu_s"]:
+            a.axhline(c["mu_k"], ls="--", **_MU_STYLE)
+    _mark(axes, c["max_mu"], sc, _MAX_MU)
+    _stop_marks(axes, c["t"], [c["mu_req"]], sc, stop)
+    axes[0].set_ylabel("μ_req")
+
+
+def _slip_row(axes: list, c: dict, sc: dict, stop: dict | None, marks: bool) -> None:
+    """The slip speed |u_s| (0 while rolling)."""
+    s = c["slip"]
+    _shade(axes, s)
+    _curves(axes, s["t"], [(s["u_s"], {"color": COLORS[4]}, True)], sc, marks)
+    _stop_marks(axes, s["t"], [s["u_s"]], sc, stop)
+    axes[0].set_ylabel("|u_s| (m/s)")
+
+
+def _contact_legend(c: dict, stop: dict | None) -> tuple[list[str], list]:
+    """The labels and handles of ``contact.png``'s legend, in the rows' order."""
+    from matplotlib.patches import Patch
+
+    fr, slip = c["mu_s"] is not None, c["slip"]
+    out = [("normal force N", legend_handle(color=COLORS[0], lw=1.6)),
+           ("tangential force |F_t|", legend_handle(color=COLORS[1]))]  # fmt: skip
+    if fr:
+        out.append((f"μ_k N: the kinetic friction bound on |F_t| (μ_k = {c['mu_k']:g})",
+                    legend_handle(color=COLORS[1], ls="--", lw=1.0)))  # fmt: skip
+        if c["mu_s"] != c["mu_k"]:
+            out.append((f"μ_s N: the static bound (μ_s = {c['mu_s']:g})",
+                        legend_handle(color=COLORS[1], ls=":", lw=1.2)))  # fmt: skip
+    if c["min_N"] is not None:
+        tm, v = c["min_N"]
+        out.append((f"least N: {v:.3g} N at t = {tm:.3g} s", legend_handle(ls="", **_MIN_N)))
+    sliding = " (while sliding: the friction acting)" if slip and slip["intervals"] else ""
+    out.append(("μ_req = |F_t| / N" + sliding, legend_handle(color=COLORS[2])))
+    if fr:
+        out.append((f"friction coefficient μ_s = {c['mu_s']:g}", legend_handle(**_MU_STYLE)))
+        if c["mu_k"] != c["mu_s"]:
+            out.append((f"kinetic μ_k = {c['mu_k']:g}", legend_handle(ls="--", **_MU_STYLE)))
+    if c["max_mu"] is not None:
+        tm, v = c["max_mu"]
+        out.append((f"largest μ_req: {v:.3g} at t = {tm:.3g} s", legend_handle(ls="", **_MAX_MU)))
+    if slip and slip["intervals"]:
+        out.append(("sliding (shaded)", Patch(fc=COLORS[3], alpha=0.15, ec=COLORS[3], lw=0.6)))
+    if slip:
+        lab = f"slip speed |u_s| ({slip['distance']:.3g} m slipped in all)"
+        out.append((lab, legend_handle(color=COLORS[4])))
+    if stop:
+        out.append((_stop_label(stop), legend_handle(marker="x", color="k", ms=8, mew=2, ls="")))
+    return [lab for lab, _ in out], [h for _, h in out]
+
+
+#: The contact figure's panels (in): main and start-up panel widths, panel height, the
+#: gap between rows.
+_CONTACT_GEO = {"main_w": 5.25, "side_w": 2.3, "panel_h": 1.9, "gap": 0.15}
+
+
+def _contact_axes(fig: Any, heads: list[float], bottom: float, split: dict | None) -> list:
+    """The rows of panels, top first, each under its title band (``heads``, in): a main
+    panel (the whole run) and, with a start-up, one beside it; shared time axes, tick
+    labels on the bottom row only."""
+    g = _CONTACT_GEO
+    rows: list = []
+    b = bottom + sum(heads[1:]) + (len(heads) - 1) * (g["panel_h"] + g["gap"])
+    for k in range(len(heads)):
+        if k:
+            b -= heads[k] + g["panel_h"] + g["gap"]
+        share = [{"sharex": a} for a in rows[0]] if rows else [{}, {}]
+        row = [add_axes(fig, 0.85, b, g["main_w"], g["panel_h"], **share[0])]
+        if split:
+            x = 0.85 + g["main_w"] + 0.75
+            row.append(add_axes(fig, x, b, g["side_w"], g["panel_h"], **share[1]))
+        for a in row if k < len(heads) - 1 else ():
+            a.tick_params(labelbottom=False)
+        rows.append(row)
+    for a in rows[-1]:
+        a.set_xlabel("t (s)")
+    return rows
+
+
+def _side_title(split: dict | None) -> str:
+    """The start-up panel's title."""
+    if not split:
+        return ""
+    dots = "; dots: samples" if split["marks"] else ""
+    return f"start-up: the first {split['t_window']:.3g} s{dots}"
+
+
+def _draw_contact(d: dict[str, Any]) -> Any:
+    """``contact.png``: the floor's force, the friction the motion needs and (with
+    friction) the slip speed, a row each, the start-up beside the whole run if it is short."""
+    c, stop, split = d["contact"], d["stop"], d["contact"]["split"]
+    g = _CONTACT_GEO
+    rows = _contact_rows(c)
+    width = 0.85 + g["main_w"] + (0.75 + g["side_w"] if split else 0.0) + 0.35
+    labels, handles = _contact_legend(c, stop)
+    ncol, band = legend_layout(labels, width - 0.4)
+    heads = [title_lines(title, g["main_w"], 9.0) for _, _, title in rows]
+    side = title_lines(_side_title(split), g["side_w"], 9.0) if split else [""]
+    n_lines = [max(len(h), len(side) if k == 0 else 1) for k, h in enumerate(heads)]
+    bands = [PANEL_TITLE + TITLE_LINE * (m - 1) for m in n_lines]
+    top = title_height(width, d["title"], d["subtitle"])
+    n = len(rows)
+    height = top + sum(bands) + n * g["panel_h"] + (n - 1) * g["gap"] + 0.5 + band
+    fig = new_figure(width, height)
+    titles(fig, d["title"], d["subtitle"])
+    axes = _contact_axes(fig, bands, band + 0.5, split)
+    t0, t1 = float(c["t"][0]), float(c["t"][-1])
+    for row, (draw, sc, _), head in zip(axes, rows, heads, strict=True):
+        if t1 > t0:  # the time ranges first: a mark is drawn where its panel has it
+            row[0].set_xlim(t0, t1 + (0.015 * (t1 - t0) if stop else 0.0))  # room for ×
+        if split:
+            row[1].set_xlim(t0, t0 + split["t_window"])
+        draw(row, c, sc, stop, bool(split and split["marks"]))
+        _apply_scale(row, sc)
+        row[0].set_title("\n".join(head))
+    if split:
+        axes[0][1].set_title("\n".join(side))
+    legend_below(fig, handles, labels, band, ncol)
+    return fig
+
+
 _DRAW = {
     "path.png": _draw_path,
     "error.png": _draw_error,
     "velocity.png": _draw_velocity,
     "torque.png": _draw_torque,
+    "contact.png": _draw_contact,
     "P_hat.png": _draw_p_hat,
 }
 

@@ -35,7 +35,7 @@ __all__ = ["sweep_data", "vary_data", "draw_sweep", "sweep_figures"]
 
 #: The colour of success and of each failure cause (other causes: the remaining colours).
 CAUSE_COLORS = {"success": COLORS[2], "not_converged": COLORS[1], "diverged": COLORS[3],
-                "gimbal_lock": COLORS[4], "error": "0.55"}  # fmt: skip
+                "gimbal_lock": COLORS[4], "lift_off": COLORS[5], "error": "0.55"}  # fmt: skip
 
 
 def _drawn_from(v: dict[str, Any]) -> str:

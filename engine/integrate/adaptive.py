@@ -89,6 +89,7 @@ __all__ = [
     "Integration",
     "AdaptiveSettings",
     "integrate_adaptive",
+    "first_time",
     "STALL_WINDOW",
     "STALL_FRACTION",
 ]
@@ -114,6 +115,7 @@ class AdaptiveSettings:
     eps_sing: float = 1e-2
     dense_check: bool = True
     backend: str = "numpy"
+    t0: float = 0.0  # where the run starts (a later phase of a hybrid run: a slip's end)
 
     @classmethod
     def of(cls, cfg: Any, method: Any = None, **changes: Any) -> AdaptiveSettings:
@@ -207,12 +209,12 @@ def _probe_factory(loop: Loop, inp=None, counter: dict | None = None):
 class _Samples:
     """The run's output: its samples on the grid t_k = k dt_out (and where it ended)."""
 
-    def __init__(self, t_end: float, dt_out: float, y0: np.ndarray) -> None:
+    def __init__(self, t_end: float, dt_out: float, y0: np.ndarray, t0: float = 0.0) -> None:
         self.n_out = int(math.floor(t_end / dt_out + 1e-9))
         self.t_grid = np.arange(self.n_out + 1) * dt_out
-        self.ts: list[np.ndarray] = [self.t_grid[:1]]
+        self.ts: list[np.ndarray] = [np.array([t0])]
         self.ys: list[np.ndarray] = [y0[:, None]]
-        self.k_next = 1
+        self.k_next = int(np.searchsorted(self.t_grid, t0 * (1 + 1e-14), side="right"))
 
     def due(self, t_hi: float, include_end: bool) -> np.ndarray:
         """The grid times not yet sampled up to ``t_hi`` (and ``t_hi`` itself with
@@ -242,8 +244,10 @@ class _Driver:
     method; the settings are one :class:`AdaptiveSettings`.
     """
 
-    def __init__(self, loop: Loop, y0: np.ndarray, st: AdaptiveSettings, state: Any) -> None:
+    def __init__(self, loop: Loop, y0: np.ndarray, st: AdaptiveSettings, state: Any,
+                 stop: Callable[[float, Any, tuple], float] | None = None) -> None:  # fmt: skip
         self.loop, self.y0, self.st, self.t_end = loop, y0, st, st.t_end
+        self.stop = stop
         self.ts_state = loop.task.start(0.0, y0[None, :]) if state is None else state
         self.rhs, self.probe, self.counter = _probe_factory(loop, self.ts_state.scalar_input(0))
         self.g_fn = self.ts_state.switch_scalar(0)
@@ -308,12 +312,14 @@ class _Driver:
         self.kwargs: dict[str, Any] = {"rtol": st.rtol, "atol": st.atol}
         if st.max_step is not None:
             self.kwargs["max_step"] = st.max_step
-        self.out = _Samples(self.t_end, st.dt_out, y0)
-        self.in_band = abs(self.probe(0.0, y0)[3]) < st.eps_sing
+        t0 = st.t0
+        self.out = _Samples(self.t_end, st.dt_out, y0, t0)
+        self.in_band = abs(self.probe(t0, y0)[3]) < st.eps_sing
         self.wall0 = time.perf_counter()
-        self.solver = self.new_solver(0.0, y0)
-        self.prev_rzero = self.probe(0.0, y0)[2]
-        self.y_last, self.t_last = y0, 0.0
+        self.solver = self.new_solver(t0, y0)
+        self.prev_rzero = self.probe(t0, y0)[2]
+        self.y_last, self.t_last = y0, t0
+        self.t_window = t0
         return None
 
     def _solver_class(self) -> Any:
@@ -436,6 +442,9 @@ class _Driver:
         if self.g_fn is not None and not self.g_fn(y_new) >= 0:
             self.switch(sol, t_old, t_new, progress)
             return True
+        if self.stop is not None and not self.stop_value(t_new, y_key) >= 0:
+            self.stopped(sol, t_old, t_new)
+            return False
         self.emit(sol, t_old, self.y_last, t_new, include_end=False)
         self.y_last, self.t_last = y_new, t_new
         if progress is not None:
@@ -495,6 +504,19 @@ class _Driver:
         if progress is not None:
             progress(t_sw)
 
+    def stop_value(self, t: float, y: Any) -> float:
+        """The stop event's value at (t, y), given the loop's output there."""
+        self.probe(t, y)
+        return self.stop(t, y, self.rhs.list.cache["out"])
+
+    def stopped(self, sol: Any, t_old: float, t_new: float) -> None:
+        """The caller's stop event within the step: the run ends at its first crossing
+        (status ``"event"``), the samples emitted up to it."""
+        t_ev = first_time(lambda t: self.stop_value(t, sol(t)), t_old, t_new)
+        self.emit(sol, t_old, self.y_last, t_ev, include_end=False)
+        self.y_last, self.t_last = np.array(sol(t_ev)), t_ev
+        self.status, self.t_stop, self.message = "event", t_ev, f"stop event at t = {t_ev:.6g} s"
+
     def going_on(self, t_new: float, y_new: np.ndarray, deadline: float | None) -> bool:
         """Whether the run goes on after the step to ``t_new``: not past its wall-clock
         deadline, not stalled (:data:`STALL_WINDOW` steps covering less than
@@ -542,8 +564,9 @@ def integrate_adaptive(
     progress: Callable[[float], None] | None = None,
     deadline: float | None = None,
     state: Any = None,
+    stop: Callable[[float, Any, tuple], float] | None = None,
 ) -> Integration:
-    """Integrate ``loop`` from ``y0`` over [0, st.t_end] (see the module docstring).
+    """Integrate ``loop`` from ``y0`` over [st.t0, st.t_end] (see the module docstring).
 
     Parameters
     ----------
@@ -560,6 +583,11 @@ def integrate_adaptive(
         ``"interrupted"`` (the wall-clock bound of a run), keeping its data.
     state : TaskState, optional
         The task's discrete state of this robot (default ``loop.task.start(0, y0)``).
+    stop : callable, optional
+        ``stop(t, y, out) -> float`` (``out``: the loop's flat output at (t, y)): a terminal event; the run ends at the first crossing of
+        ``stop < 0`` on the dense output, with status ``"event"`` and its state there the
+        last sample (a run on a floor of finite friction: the onset of slip,
+        :mod:`bhq.engine.run.slipping`).
 
     Returns
     -------
@@ -571,7 +599,7 @@ def integrate_adaptive(
     ValueError
         If the initial state is already beyond the divergence bounds.
     """
-    run = _Driver(loop, np.asarray(y0, dtype=float), st, state)
+    run = _Driver(loop, np.asarray(y0, dtype=float), st, state, stop)
     early = run.start()
     if early is not None:
         return early
@@ -579,19 +607,34 @@ def integrate_adaptive(
     return run.result()
 
 
-def _first_crossing(sol, t_old: float, t_new: float, g_fn) -> float:
-    """The first time in (t_old, t_new] where g < 0 on the dense output (bisection; g ≥ 0 at
-    t_old).  Returns a time on the g < 0 side (within rounding of the crossing)."""
+def first_time(g: Callable[[float], float], t_old: float, t_new: float) -> float:
+    """The first time in (t_old, t_new] where g(t) < 0, on the g < 0 side.
+
+    Parameters
+    ----------
+    g : callable
+        ``g(t) -> float``, ≥ 0 at ``t_old`` and < 0 at ``t_new`` (a step's dense output).
+    t_old, t_new : float
+        The step.
+
+    Returns
+    -------
+    float
+        The crossing, by bisection to the spacing of floats.
+    """
     lo, hi = t_old, t_new
     for _ in range(80):
         mid = 0.5 * (lo + hi)
         if mid <= lo or mid >= hi:
             break
-        if g_fn(sol(mid)) >= 0:
-            lo = mid
-        else:
-            hi = mid
+        lo, hi = (mid, hi) if g(mid) >= 0 else (lo, mid)
     return hi
+
+
+def _first_crossing(sol, t_old: float, t_new: float, g_fn) -> float:
+    """The first time in (t_old, t_new] where g < 0 on the dense output (bisection; g ≥ 0 at
+    t_old).  Returns a time on the g < 0 side (within rounding of the crossing)."""
+    return first_time(lambda t: g_fn(sol(t)), t_old, t_new)
 
 
 def _find_lock(

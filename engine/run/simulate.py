@@ -41,6 +41,7 @@ from bhq.engine.model.schemes import SET_VALUED, set_valued_laws
 from bhq.engine.run.contact import contact_records, lift_off, plant_acceleration
 from bhq.engine.run.metrics import compute_metrics, not_converged, run_metrics
 from bhq.engine.run.result import SimResult
+from bhq.engine.run.slipping import check_friction, integrate_on_friction, slip_records
 from bhq.engine.tasks.paths import PathFunction
 from bhq.engine.tasks.task import PathTask, Task, kind_of, make_task, tasks_key
 from bhq.errors import BhqError
@@ -399,6 +400,22 @@ def _result(b: Built, integ: Integration, limit: float | None) -> SimResult:
     )  # fmt: skip
 
 
+def _integrate_on_friction(b: Built, friction: Any, progress: bool | None,
+                           deadline: float | None) -> tuple[Integration, Any]:  # fmt: skip
+    """The run on a floor of finite friction (:mod:`bhq.engine.run.slipping`)."""
+    from bhq.engine.run.progress import Progress
+
+    bar = Progress(b.cfg.t_end, enabled=progress)
+    st = AdaptiveSettings.of(b.cfg, b.method, backend="numpy")
+    try:
+        return integrate_on_friction(b.loop, b.y0, st, friction,
+                                     bar.update if bar.enabled else None, deadline)  # fmt: skip
+    except ValueError as exc:
+        raise BhqError(str(exc)) from None
+    finally:
+        bar.close()
+
+
 def _cut_at_lift_off(res: SimResult) -> None:
     """End the run where the floor would have to pull (N ≤ 0): status ``lift_off``, the
     data up to there kept (:func:`bhq.engine.run.contact.lift_off`)."""
@@ -450,13 +467,23 @@ def run_sim(cfg: SimConfig, *, progress: bool | None = False, deadline: float | 
     global _DEADLINE
     _DEADLINE = deadline
     b = build(cfg, model=model)
-    integ, info, backend = _integrate(b, _backend(b, deadline), progress, deadline)
+    friction = check_friction(b.cfg, b.loop, b.method)
+    if friction is None:
+        integ, info, backend = _integrate(b, _backend(b, deadline), progress, deadline)
+    else:
+        integ, slips = _integrate_on_friction(b, friction, progress, deadline)
+        info, backend = {}, "numpy"
     res = _result(b, integ, limit)
+    slip = {} if friction is None else slip_records(res.extra, slips, b.model.module, res.q,
+                                                    res.v, b.pp)  # fmt: skip
     _cut_at_lift_off(res)
     res.metrics = compute_metrics(res, b.model, b.pp)
     if res.status == "ok" and b.loop.controller != OPEN_LOOP and not res.metrics["converged"]:
         res.status = res.metrics["status"] = "not_converged"
         res.message = res.metrics["message"] = not_converged(res, b.cfg)
     res.metrics.update(run_metrics(b.cfg, b, res, info))
+    if friction is not None:
+        res.metrics.update({"friction": friction.mu_s, "friction_kinetic": friction.mu_k,
+                            "slip_step": friction.step, **slip})  # fmt: skip
     res.metrics["backend"] = backend  # which arithmetic ran: numpy, numba or python
     return res

@@ -1,11 +1,13 @@
-"""One chunk of a sweep: robots ``lo ≤ i < hi`` of one spec, integrated as one batch.
+"""One chunk of a sweep: robots ``lo ≤ i < hi`` of one spec, integrated as one batch (a
+friction sweep's one by one, each its ``bhq sim --friction`` run:
+:mod:`bhq.engine.sweep.friction`).
 
 Success
 -------
-A robot *succeeds* when its status is ``ok`` (no divergence, no gimbal lock) and
-|e_p(t_end)| ≤ ``success_tol`` · |e_p(0)| (e_p is the task's error: f of the segment
-followed, or the distance to a trajectory's reference); a goal's robot when it ends within
-the goal's tolerances (``goal_tol``, ``goal_tol_attitude``).
+A robot *succeeds* when its status is ``ok`` (no divergence, no gimbal lock, no lift-off)
+and |e_p(t_end)| ≤ ``success_tol`` · |e_p(0)| (e_p is the task's error: f of the segment
+followed, or the distance to a trajectory's reference); a goal's robot when it ends
+within the goal's tolerances (``goal_tol``, ``goal_tol_attitude``).
 
 Distribution
 ------------
@@ -25,10 +27,12 @@ from typing import Any
 
 import numpy as np
 
+from bhq.engine.sweep.friction import SLIP_COLUMNS, robot_config, run_robot, slip_columns
 from bhq.engine.sweep.specs import (
     SweepSpec,
     backend_of,
     bounds_of,
+    friction_sweep,
     loop_of,
     robots_of,
     sample,
@@ -37,6 +41,7 @@ from bhq.errors import BhqError
 
 __all__ = [
     "COLUMNS",
+    "extra_columns",
     "columns",
     "format_value",
     "run_chunk",
@@ -48,24 +53,51 @@ __all__ = [
     "compute_chunk",
 ]
 
-#: Columns of runs.csv after the sampled values.
+#: Columns of runs.csv after the sampled values (a task's and a friction sweep's own
+#: columns, :func:`extra_columns`, go before ``success``).
 COLUMNS = ("e_p0", "final_abs_e_p", "rms_e_p", "max_abs_tau", "t_stop", "status", "success")
 
 
-def columns(spec: SweepSpec) -> list[str]:
-    """runs.csv's header.
+def extra_columns(spec: SweepSpec) -> list[str]:
+    """The columns a spec's robots add before ``success``: its task's
+    (:func:`task_columns`) and a friction sweep's
+    (:data:`~bhq.engine.sweep.friction.SLIP_COLUMNS`).
 
     Parameters
     ----------
     spec : SweepSpec
-        Any spec of the sweep (they sample the same names).
+        The sweep of one controller.
 
     Returns
     -------
     list of str
-        ``index``, ``controller``, the sampled values, :data:`COLUMNS`.
+        Column names, in runs.csv's order.
     """
-    return ["index", "controller", *(k for k in sample(spec, []) if k != "index"), *COLUMNS]
+    task = loop_of(spec).task
+    out = []
+    if task.kind == "path" and len(task.segments) > 1:
+        out.append("segment_final")
+    if task.kind == "goal" and task.goal.attitude is not None:
+        out.append("final_attitude_error_deg")
+    return out + (list(SLIP_COLUMNS) if friction_sweep(spec) else [])
+
+
+def columns(spec: SweepSpec) -> list[str]:
+    """runs.csv's header: the keys of every record, in their order.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        Any spec of the sweep (they sample the same names and follow the same task).
+
+    Returns
+    -------
+    list of str
+        ``index``, ``controller``, the sampled values, :data:`COLUMNS` with
+        :func:`extra_columns` before ``success``.
+    """
+    sampled = [k for k in sample(spec, []) if k != "index"]
+    return ["index", "controller", *sampled, *COLUMNS[:-1], *extra_columns(spec), "success"]
 
 
 def format_value(v: Any) -> str:
@@ -93,7 +125,9 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
 
     A pure function of picklable inputs, so any executor can map it.  The backend is
     decided here, once for the chunk (:func:`bhq.engine.sweep.specs.backend_of`), and
-    :func:`bhq.engine.integrate.batch.integrate` obeys it.
+    :func:`bhq.engine.integrate.batch.integrate` obeys it.  A friction sweep's robots run
+    one by one instead, each its ``bhq sim --friction`` run
+    (:mod:`bhq.engine.sweep.friction`).
 
     Parameters
     ----------
@@ -106,8 +140,8 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
     -------
     list of dict
         Per robot: the sampled values, ``e_p0``, ``final_abs_e_p``, ``rms_e_p``,
-        ``max_abs_tau`` (NaN for the kinematic loop), ``t_stop``, ``status``, the task's
-        columns (:func:`task_columns`) and ``success``.
+        ``max_abs_tau`` (NaN for the kinematic loop), ``t_stop``, ``status``, the
+        :func:`extra_columns` (the task's, a friction sweep's slip columns) and ``success``.
 
     Raises
     ------
@@ -118,43 +152,84 @@ def run_chunk(spec: SweepSpec, indices: Any) -> list[dict[str, Any]]:
 
     if spec.dt <= 0:
         raise BhqError("run_chunk needs spec.dt > 0 (use plan() to choose the step)")
-    backend = backend_of(spec)
     s = sample(spec, indices)
+    if friction_sweep(spec):
+        return _records(spec, s, _friction_outcome(spec, s))
+    backend = backend_of(spec)
     res = integrate(
         loop_of(spec), robots_of(spec, s), spec.cfg.t_end, spec.dt, bounds_of(spec.cfg),
         dt_reach=spec.dt_reach if spec.dt_reach > 0 else None, backend=backend,
     )  # fmt: skip
-    return _records(spec, s, res)
+    return _records(spec, s, _batch_outcome(spec, res))
 
 
-def _records(spec: SweepSpec, s: dict[str, Any], res: Any) -> list[dict[str, Any]]:
-    """The records of a chunk's batch result ``res`` for the sampled values ``s``."""
+#: A chunk's outcome per robot: :data:`COLUMNS` but ``success`` (``status`` as names), the
+#: extra columns, and ``success`` where the task decides it (None: the sweep's rule).
+Outcome = dict[str, list[Any]]
+
+
+def _batch_outcome(spec: SweepSpec, res: Any) -> Outcome:
+    """The outcome of a chunk's batch result."""
     from bhq.engine.integrate.stop import STATUS_NAMES
 
+    out: Outcome = {k: [float(x) for x in getattr(res, k)] for k in COLUMNS[:-2]}
+    out["status"] = [STATUS_NAMES[int(c)] for c in res.status]
+    out.update(task_columns(loop_of(spec).task, res))
+    return out
+
+
+def _friction_outcome(spec: SweepSpec, s: dict[str, Any]) -> Outcome:
+    """The outcome of a friction sweep's chunk: robot by robot, each its ``bhq sim`` run
+    (a run that raises fails the chunk, as a batch that raises does)."""
+    out: Outcome = {k: [] for k in (*COLUMNS[:-1], *extra_columns(spec), "success")}
+    for j in range(len(s["index"])):
+        row = _friction_row(spec, {k: v[j] for k, v in s.items()})
+        for k, col in out.items():
+            col.append(row.get(k, None if k == "success" else math.nan))
+    return out
+
+
+def _friction_row(spec: SweepSpec, values: dict[str, Any]) -> dict[str, Any]:
+    """One robot of a friction sweep: its run's numbers (and the task's success rule)."""
+    from types import SimpleNamespace
+
+    model = loop_of(spec).model
+    res = run_robot(robot_config(spec.cfg, spec.controller, model, values), model)
+    mt = res.metrics
+    tau = mt.get("max_abs_tau")
+    row = {
+        "e_p0": float(mt["e_p0"]), "final_abs_e_p": float(mt["final_abs_e_p"]),
+        "rms_e_p": float(mt["rms_e_p"]), "max_abs_tau": math.nan if tau is None else float(tau),
+        "t_stop": float(res.t_stop),
+        # ran to t_end: "ok", as a batch robot's (bhq sim's not_converged is its own rule)
+        "status": "ok" if res.status in ("ok", "not_converged") else res.status,
+        **slip_columns(mt),
+    }  # fmt: skip
+    y = np.concatenate([res.q[-1], res.v[-1], res.xc[-1]])[None, :]
+    cols = task_columns(res.task, SimpleNamespace(state=res.state, y=y))
+    row.update({k: v[0] for k, v in cols.items()})
+    return row
+
+
+def _records(spec: SweepSpec, s: dict[str, Any], out: Outcome) -> list[dict[str, Any]]:
+    """The records of a chunk's outcome ``out`` for the sampled values ``s``, their keys
+    :func:`columns`'s."""
     names = [k for k in s if k != "index"]
     tol = spec.cfg.success_tol
-    task_cols = task_columns(loop_of(spec).task, res)
+    extra = extra_columns(spec)
     recs = []
     for j in range(len(s["index"])):
-        st = STATUS_NAMES[int(res.status[j])]
-        fe, e0 = float(res.final_abs_e_p[j]), float(res.e_p0[j])
-        extra = {k: v[j] for k, v in task_cols.items() if k != "success"}
-        ok = task_cols["success"][j] if "success" in task_cols else fe <= tol * abs(e0)
-        recs.append(
-            {
-                "index": int(s["index"][j]),
-                "controller": spec.controller,
-                **{k: float(s[k][j]) for k in names},
-                "e_p0": e0,
-                "final_abs_e_p": fe,
-                "rms_e_p": float(res.rms_e_p[j]),
-                "max_abs_tau": float(res.max_abs_tau[j]),
-                "t_stop": float(res.t_stop[j]),
-                "status": st,
-                **extra,
-                "success": bool(st == "ok" and ok),
-            }
-        )
+        st = out["status"][j]
+        fe, e0 = out["final_abs_e_p"][j], out["e_p0"][j]
+        told = out["success"][j] if "success" in out else None
+        ok = fe <= tol * abs(e0) if told is None else told
+        recs.append({
+            "index": int(s["index"][j]), "controller": spec.controller,
+            **{k: float(s[k][j]) for k in names},
+            **{k: out[k][j] for k in COLUMNS[:-1]},
+            **{k: out[k][j] if k in out else math.nan for k in extra},
+            "success": bool(st == "ok" and ok),
+        })  # fmt: skip
     return recs
 
 
@@ -213,12 +288,12 @@ def error_records(spec: SweepSpec, lo: int, hi: int) -> list[dict[str, Any]]:
         s = sample(spec, range(lo, hi))
     except Exception:  # the sampling may be what failed
         s = {}
+    sampled = cols[2 : cols.index(COLUMNS[0])]
     recs = []
     for j, i in enumerate(range(lo, hi)):
-        r: dict[str, Any] = {"index": i, "controller": spec.controller}
-        for c in cols[2 : len(cols) - len(COLUMNS)]:
-            r[c] = float(s[c][j]) if c in s else float("nan")
-        r.update(dict.fromkeys(COLUMNS, float("nan")))
+        r: dict[str, Any] = dict.fromkeys(cols, float("nan"))
+        r["index"], r["controller"] = i, spec.controller
+        r.update({c: float(s[c][j]) if c in s else float("nan") for c in sampled})
         r["status"], r["success"] = "error", False
         recs.append(r)
     return recs

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from bhq.engine.sweep.chunks import COLUMNS, chunk_records, error_records, format_value
-from bhq.engine.sweep.specs import SweepSpec
+from bhq.engine.sweep.specs import SweepSpec, chunk_limit
 from bhq.engine.sweep.statistics import histogram
 from bhq.engine.sweep.summary import record_arrays, summary_doc, tallies
 
@@ -42,7 +42,8 @@ def run_sweep(
     workers : int or None
         Local processes (default: the machine's cores; 1 runs in this process).
     chunk_size : int or None
-        Robots per chunk (default n / workers, at most 2500).
+        Robots per chunk (default n / workers, at most 2500; a friction sweep's at most
+        :data:`~bhq.engine.sweep.friction.FRICTION_CHUNK`).
     progress : callable or None
         Called with the number of robots of each finished chunk.
     scheduler : str or None
@@ -60,10 +61,11 @@ def run_sweep(
 
     results: dict[tuple[int, int], list[dict[str, Any]]] = {}
     with open_executor(scheduler, workers) as ex:
+        sizes = [chunk_size or default_chunk(s.n, ex.slots, chunk_limit(s)) for s in specs]
         tasks = [
-            (k, i, min(s.n, i + (chunk_size or default_chunk(s.n, ex.slots))))
+            (k, i, min(s.n, i + sizes[k]))
             for k, s in enumerate(specs)
-            for i in range(0, s.n, chunk_size or default_chunk(s.n, ex.slots))
+            for i in range(0, s.n, sizes[k])
         ]
         for item in ex.map(chunk_records, specs, tasks):
             if item is None:

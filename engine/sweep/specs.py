@@ -11,6 +11,12 @@ Sampling
 Every varied name draws from its own stream ``numpy.random.default_rng([seed,
 crc32(name)])`` and robot i always gets the i-th draw, so adding a ``--vary`` leaves the
 other columns unchanged and the result does not depend on the chunking (:func:`sample`).
+
+Friction
+--------
+A sweep with ``--vary friction=…`` (or the setting ``friction``) runs its robots on a floor
+of finite friction, one by one (:mod:`bhq.engine.sweep.friction`); ``sample`` then gives
+each robot's ``friction`` too, and its backend is NumPy (:func:`backend_of`).
 """
 
 from __future__ import annotations
@@ -23,7 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from bhq.engine.sweep.vary import Vary, parse_amplitudes, parse_vary
+from bhq.engine.sweep.friction import (
+    FRICTION_CHUNK,
+    FRICTION_COST,
+    check_sweep_friction,
+    on_friction,
+)
+from bhq.engine.sweep.vary import FRICTION, Vary, parse_amplitudes, parse_vary
 from bhq.errors import BhqError
 
 __all__ = [
@@ -35,6 +47,8 @@ __all__ = [
     "bounds_of",
     "set_valued",
     "backend_of",
+    "friction_sweep",
+    "chunk_limit",
     "build_specs",
     "estimate",
 ]
@@ -153,8 +167,8 @@ def sample(spec: SweepSpec, indices: Any = None) -> dict[str, Any]:
     Returns
     -------
     dict of str to numpy.ndarray
-        ``index``, every parameter of the model, ``<q>0`` and ``amplitude``, one value per
-        robot.
+        ``index``, every parameter of the model, ``<q>0``, ``friction`` (a friction sweep
+        only: :func:`friction_sweep`) and ``amplitude``, one value per robot.
 
     Raises
     ------
@@ -169,6 +183,8 @@ def sample(spec: SweepSpec, indices: Any = None) -> dict[str, Any]:
     m_needed = int(idx.max()) + 1 if idx.size else 0
     base = dict(zip(m.parameter_names, lp.pp.tolist(), strict=True))
     base.update({f"{q}0": v for q, v in zip(m.q_names, spec.q0, strict=True)})
+    if friction_sweep(spec):
+        base[FRICTION] = spec.cfg.friction  # None where every robot draws its own
     by_name = {v.name: v for v in spec.vary}
     out: dict[str, Any] = {"index": idx}
     for name in base:
@@ -260,7 +276,7 @@ def backend_of(spec: SweepSpec) -> str:
     -------
     str
         ``"numpy"`` or ``"numba"`` (``auto`` is numba where it is installed and the loop is
-        one the kernels take).
+        one the kernels take); ``"numpy"`` for a friction sweep.
 
     Raises
     ------
@@ -270,6 +286,8 @@ def backend_of(spec: SweepSpec) -> str:
     from bhq.engine.integrate.compiled.backend import choose_backend
     from bhq.engine.integrate.schemes import scheme_of
 
+    if friction_sweep(spec):
+        return "numpy"  # its robots run as bhq sim --friction runs (the hybrid: NumPy)
     loop, cfg = loop_of(spec), spec.cfg
     return choose_backend(
         loop,
@@ -281,6 +299,41 @@ def backend_of(spec: SweepSpec) -> str:
         progress=False,
         record=False,
     )
+
+
+def friction_sweep(spec: SweepSpec) -> bool:
+    """Whether the spec's robots roll on a floor of finite friction (one by one, each a
+    ``bhq sim --friction`` run: :mod:`bhq.engine.sweep.friction`).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep of one controller.
+
+    Returns
+    -------
+    bool
+        True if ``friction`` is sampled (``--vary friction=…``) or set.
+    """
+    return on_friction(spec.cfg, spec.vary)
+
+
+def chunk_limit(spec: SweepSpec) -> int:
+    """The largest default chunk of a spec
+    (:func:`bhq.engine.sweep.executors.default_chunk`'s ``limit``).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The sweep of one controller.
+
+    Returns
+    -------
+    int
+        :data:`~bhq.engine.sweep.friction.FRICTION_CHUNK` robots for a friction sweep (each
+        robot a run of its own), else 2500 (a batch).
+    """
+    return FRICTION_CHUNK if friction_sweep(spec) else 2500
 
 
 def _controllers(cfg: Any, model: Any, controllers: tuple[str, ...]) -> tuple[str, ...]:
@@ -329,7 +382,9 @@ def build_specs(cfg: Any, controllers: tuple[str, ...]) -> list[SweepSpec]:
     BhqError
         ``numba`` asked for but not installed, ``n`` not a positive integer, an unknown
         controller, a bad ``--vary`` (or one given twice), bad amplitudes, a start of the
-        wrong length, or a path or start the loop cannot be built on.
+        wrong length, a path or start the loop cannot be built on, or a friction sweep
+        ``bhq sim --friction`` would refuse
+        (:func:`bhq.engine.sweep.friction.check_sweep_friction`).
     """
     from bhq.engine.config import with_model_defaults
     from bhq.engine.integrate.compiled.backend import resolve
@@ -357,7 +412,14 @@ def build_specs(cfg: Any, controllers: tuple[str, ...]) -> list[SweepSpec]:
         for c in controllers
     ]
     loop_of(specs[0])  # fail now (not in a worker) on an unknown path or a bad start
+    check_sweep_friction(cfg, model, controllers, parsed, amps)
     return specs
+
+
+def _cost_note(specs: list[SweepSpec]) -> str:
+    if not any(friction_sweep(s) for s in specs):
+        return ""
+    return f", x {FRICTION_COST:g} on a floor of finite friction: its robots run one by one"
 
 
 def estimate(specs: list[SweepSpec], budget: float) -> dict[str, float]:
@@ -373,19 +435,22 @@ def estimate(specs: list[SweepSpec], budget: float) -> dict[str, float]:
     Returns
     -------
     dict of str to float
-        ``robot_seconds`` (robots × simulated seconds, summed over the controllers) and
-        ``records_mb`` (about 600 bytes a record in memory).
+        ``robot_seconds`` (robots × simulated seconds, summed over the controllers; a
+        friction sweep's robot, which runs alone, counts
+        :data:`~bhq.engine.sweep.friction.FRICTION_COST` times) and ``records_mb`` (about
+        600 bytes a record in memory).
 
     Raises
     ------
     BhqError
         More robot-seconds than ``budget`` (one line naming the limit and how to raise it).
     """
-    robot_s = sum(s.n * s.cfg.t_end for s in specs)
+    robot_s = sum(s.n * s.cfg.t_end * (FRICTION_COST if friction_sweep(s) else 1.0) for s in specs)
     records_mb = sum(s.n for s in specs) * 600 / 1e6  # one record ≈ 600 bytes in memory
     if robot_s > budget:
         raise BhqError(
-            f"the sweep is {robot_s:.3g} robot-seconds ({len(specs)} controller(s) x n x t_end), "
+            f"the sweep is {robot_s:.3g} robot-seconds ({len(specs)} controller(s) x n x t_end"
+            f"{_cost_note(specs)}), "
             f"more than --budget {budget:.3g} (about {budget / 2e4:.0f} s of work on 2 cores, "
             f"{records_mb:.0f} MB of records); raise --budget to run it"
         )

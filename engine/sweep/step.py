@@ -3,7 +3,9 @@
 The pilots are the first robots and the extremes of every sampled quantity
 (:func:`pilot_indices`), of which only those that differ run (:func:`distinct_pilots`);
 the scheme's own check (:func:`bhq.engine.integrate.batch.choose_dt`) halves the step
-until the runs at dt and dt/2 agree, on the backend the chunks will use.
+until the runs at dt and dt/2 agree, on the backend the chunks will use.  A friction
+sweep's robots run on ``bhq sim``'s adaptive integrator (:mod:`bhq.engine.sweep.friction`):
+no step to check.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from bhq.engine.sweep.specs import (
     SweepSpec,
     backend_of,
     bounds_of,
+    friction_sweep,
     loop_of,
     robots_of,
     sample,
@@ -87,11 +90,17 @@ def plan(spec: SweepSpec) -> SweepSpec:
     SweepSpec
         ``spec`` with ``dt`` (and for the set-valued scheme ``dt_reach``) from
         :func:`bhq.engine.integrate.batch.choose_dt`, and ``dt_info``: the check's record,
-        the ``backend`` it ran on and the ``pilots``.
+        the ``backend`` it ran on and the ``pilots``.  A friction sweep: ``dt`` the sliding
+        phases' step (``slip_step``), ``dt_info`` the robots' integrator, no check.
     """
     from bhq.engine.integrate.batch import choose_dt
 
     cfg = spec.cfg
+    if friction_sweep(spec):
+        info = {"method": f"bhq sim's, one robot at a time: adaptive rolling (rtol {cfg.rtol:g}, "
+                          f"atol {cfg.atol:g}), semi-implicit Euler sliding (h = {cfg.slip_step:g} s)",
+                "friction": True, "converged": True, "backend": "numpy", "pilots": []}  # fmt: skip
+        return replace(spec, dt=float(cfg.slip_step), dt_info=info, dt_reach=0.0)
     pilots = distinct_pilots(spec, pilot_indices(spec))
     s = sample(spec, pilots)
     backend = backend_of(spec)  # the step check's backend, decided once: the chunks'

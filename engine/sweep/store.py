@@ -49,7 +49,7 @@ from bhq.engine.run.folders import check_output
 from bhq.engine.sweep import step
 from bhq.engine.sweep.chunks import columns, compute_chunk, error_records, pack
 from bhq.engine.sweep.identity import identity, identity_difference, identity_id
-from bhq.engine.sweep.specs import SweepSpec
+from bhq.engine.sweep.specs import SweepSpec, chunk_limit
 from bhq.engine.sweep.statistics import QUANTILES, Tally, histogram, quantiles
 from bhq.engine.sweep.summary import summary_doc
 from bhq.engine.sweep.workfolder import FORMAT, WorkFolder
@@ -368,7 +368,8 @@ class _Stream:
         for k, lo, hi, _err in work.failed():
             work.drop(k, lo, hi)
         gaps = work.missing([s.n for s in self.specs])
-        sizes = [self.settings.chunk_size or default_chunk(s.n, slots) for s in self.specs]
+        sizes = [self.settings.chunk_size or default_chunk(s.n, slots, chunk_limit(s))
+                 for s in self.specs]  # fmt: skip
         tasks = _tasks(gaps, sizes)
         self.reused = self.total - sum(hi - lo for _k, lo, hi in tasks)
         return tasks

@@ -172,7 +172,7 @@ def summary_doc(
     s0 = specs[0]
     out: dict[str, Any] = {
         "success_definition": (
-            "status ok (no divergence, no gimbal lock) and |e_p(t_end)| <= "
+            "status ok (no divergence, no gimbal lock, no lift-off) and |e_p(t_end)| <= "
             f"{s0.cfg.success_tol:g} * |e_p(0)|"
         ),
         "confidence_interval": "Wilson score interval, 95 %",

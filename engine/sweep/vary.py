@@ -5,9 +5,11 @@ Sampling (``vary``)
 ``NAME=MEAN:STD``  normal N(MEAN, STD²);  ``NAME=LO..HI``  uniform on [LO, HI];
 ``NAME=VALUE``  fixed.  Names: every parameter of the model (the plant's: the controller
 keeps its nominal values, so a spread is a model error) and the start, ``<q>0`` for every
-coordinate (``x0``, ``y0``, ``beta0``, …).  The draws themselves are
+coordinate (``x0``, ``y0``, ``beta0``, …), and ``friction``: the floor's static friction
+coefficient μ (:data:`FRICTION`; its robots run one by one on the slipping plant of
+``bhq sim --friction``, :mod:`bhq.engine.sweep.friction`).  The draws themselves are
 :func:`bhq.engine.sweep.specs.sample`'s.  A spread that could give a non-positive value of a
-positive parameter (mass, length, inertia) is *rejected* (not clipped): normal with
+positive quantity (mass, length, inertia, friction) is *rejected* (not clipped): normal with
 MEAN − 6·STD ≤ 0, or a range with LO ≤ 0.
 
 Disturbance (``disturbance_amplitude``)
@@ -27,7 +29,10 @@ import numpy as np
 
 from bhq.errors import BhqError
 
-__all__ = ["Vary", "vary_names", "parse_vary", "parse_amplitudes"]
+__all__ = ["FRICTION", "Vary", "vary_names", "parse_vary", "parse_amplitudes", "lowest"]
+
+#: The name of the floor's static friction coefficient among the sampled quantities.
+FRICTION = "friction"
 
 
 @dataclass(frozen=True)
@@ -62,11 +67,32 @@ def vary_names(model: Any) -> dict[str, bool]:
     Returns
     -------
     dict of str to bool
-        Every parameter and every start ``<q>0`` → whether its value must stay positive.
+        Every parameter, every start ``<q>0`` and :data:`FRICTION` → whether its value
+        must stay positive.
     """
     out = {p.name: bool(p.positive) for p in model.module.PARAMETERS}
     out.update({f"{q}0": False for q in model.q_names})
+    out[FRICTION] = True
     return out
+
+
+def lowest(v: Vary) -> float:
+    """The smallest value a sampled quantity is taken to reach (what the positivity check
+    bounds): a range's LO, a normal draw's mean − 6 std, a fixed value.
+
+    Parameters
+    ----------
+    v : Vary
+        The sampled quantity.
+
+    Returns
+    -------
+    float
+        Its lowest value.
+    """
+    if v.kind == "normal":
+        return v.a - 6 * v.b
+    return v.a
 
 
 def _uniform(name: str, val: str, what: str, positive: bool) -> Vary:
@@ -119,7 +145,8 @@ def parse_vary(text: str, model: Any) -> Vary:
     names = vary_names(model)
     if name not in names:
         raise BhqError(
-            f"--vary: model {model.name} has no parameter or start {name!r}; valid: {', '.join(names)}"
+            f"--vary: model {model.name} has no parameter, start or friction {name!r}; "
+            f"valid: {', '.join(names)}"
         )
     positive = names[name]
     what = f"--vary {text}"

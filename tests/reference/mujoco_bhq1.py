@@ -60,6 +60,15 @@ scenarios of ``tests/test_mujoco_reference.py``:
   given; ``implicitfast`` instead of RK4 loses 1.3e-6 J in 2 s of rocking.
 
 Cost: about 26 µs of wall time per step, i.e. 1 s of simulated time in 0.05 s.
+
+Sliding
+-------
+For a contact that slips, pass ``solver={"noslip_iterations": 0, "friction": μ}`` (the
+no-slip post-solve would hold it) and, for a sliding start, ``centre_velocity``. While it
+slides the soft contact chatters: the convex cone turns the friction's reference
+acceleration into a normal push, so the shell hops (1e-6 m at μ = 0.02 and 0.8 m/s of slip)
+and N at a sample jumps between 0 and a few M g. Its impulse (output ``impulse``, from the
+momentum balance) is what to compare. The measurements are in tests/test_mujoco_sliding.py.
 """
 
 from __future__ import annotations
@@ -131,6 +140,22 @@ def _nums(values) -> str:
     return " ".join(_num(v) for v in values)
 
 
+def scene_settings(s: Mapping[str, object], g: np.ndarray) -> tuple[str, str]:
+    """The ``<option>`` element and a geom's contact attributes of solver settings ``s``
+    (:data:`SOLVER`'s keys) with gravity ``g``: shared by every reference model."""
+    contact = (
+        f'condim="3" friction="{_num(s["friction"])} 0 0" '
+        f'solref="{_nums(s["solref"])}" solimp="{_nums(s["solimp"])}"'
+    )
+    option = (
+        f'<option timestep="{_num(s["timestep"])}" integrator="{s["integrator"]}"\n'
+        f'          gravity="{_nums(g)}" cone="{s["cone"]}"\n'
+        f'          noslip_iterations="{int(s["noslip_iterations"])}"\n'
+        f'          iterations="{int(s["iterations"])}" tolerance="{_num(s["tolerance"])}"/>'
+    )
+    return option, contact
+
+
 def build_mjcf(params: Mapping[str, float], *, solver: Mapping[str, object] | None = None) -> str:
     """MJCF XML of bhq1.
 
@@ -151,15 +176,9 @@ def build_mjcf(params: Mapping[str, float], *, solver: Mapping[str, object] | No
     """
     p = {**PARAMETERS, **params}
     s = {**SOLVER, **(solver or {})}
-    contact = (
-        f'condim="3" friction="{_num(s["friction"])} 0 0" '
-        f'solref="{_nums(s["solref"])}" solimp="{_nums(s["solimp"])}"'
-    )
+    option, contact = scene_settings(s, gravity(p))
     return f"""<mujoco model="bhq1">
-  <option timestep="{_num(s["timestep"])}" integrator="{s["integrator"]}"
-          gravity="{_nums(gravity(p))}" cone="{s["cone"]}"
-          noslip_iterations="{int(s["noslip_iterations"])}"
-          iterations="{int(s["iterations"])}" tolerance="{_num(s["tolerance"])}"/>
+  {option}
   <worldbody>
     <geom name="ground" type="plane" size="0 0 1" {contact}/>
     <body name="shell" pos="0 0 {_num(p["R"])}">
@@ -200,7 +219,10 @@ def _frozen(d: Mapping[str, object]) -> tuple:
 @functools.lru_cache(maxsize=32)
 def _settle(pkey: tuple, skey: tuple) -> float:
     p = dict(pkey)
-    model = mujoco.MjModel.from_xml_string(build_mjcf(p, solver=dict(skey)))
+    # On a level floor under the slope's normal load g cos(slope): on the slope itself the
+    # robot would move while it settles (and a sliding contact chatters).
+    level = {**p, "g": p["g"] * np.cos(p["slope"]), "slope": 0.0}
+    model = mujoco.MjModel.from_xml_string(build_mjcf(level, solver=dict(skey)))
     data = mujoco.MjData(model)
     mujoco.mj_step(model, data, nstep=int(round(0.5 / model.opt.timestep)))
     return float(p["R"] - data.qpos[2])
@@ -212,7 +234,8 @@ def static_penetration(
     """Depth of the shell in the ground at rest, measured.
 
     The robot is dropped from contact (centre at height ``R``, at rest, τ = 0)
-    and settled for 0.5 s (250 contact time constants); the result is cached.
+    and settled for 0.5 s (250 contact time constants); the result is cached. On a
+    slope it is settled on a level floor under the normal load, gravity ``g cos(slope)``.
 
     Parameters
     ----------
@@ -332,6 +355,7 @@ def simulate(
     params: Mapping[str, float] | None = None,
     *,
     solver: Mapping[str, object] | None = None,
+    centre_velocity: tuple[float, float] | None = None,
 ) -> dict[str, np.ndarray]:
     """Simulate bhq1 in MuJoCo from a state in bhq1 coordinates.
 
@@ -342,7 +366,8 @@ def simulate(
     the centre's velocity is set by rolling at MuJoCo's contact point,
     ``ṗ = ω × (h e_z)`` with ``h = R - δ/2`` (the contact point lies midway
     between the sphere's lowest point and the plane), which differs from
-    ``ω × (R e_z)`` by the relative amount ``δ/2R ≈ 2.5e-6``.
+    ``ω × (R e_z)`` by the relative amount ``δ/2R ≈ 2.5e-6``. With
+    ``centre_velocity`` given, the centre's velocity is that instead (a sliding start).
 
     Parameters
     ----------
@@ -359,7 +384,10 @@ def simulate(
     params : mapping, optional
         Physical parameters, defaults :data:`PARAMETERS`.
     solver : mapping, optional
-        Overrides of :data:`SOLVER`.
+        Overrides of :data:`SOLVER` (for sliding: ``{"noslip_iterations": 0, "friction": μ}``,
+        the no-slip post-solve off so that the contact can slip at the cone's edge).
+    centre_velocity : (float, float), optional
+        ``(ẋ, ẏ)`` of the centre at the start, in place of rolling's ``ω × (h e_z)``.
 
     Returns
     -------
@@ -386,7 +414,12 @@ def simulate(
             ``T`` alone (J);
         ``force`` (n, 3)
             the floor's force on the shell, summed over the contacts, in the plane's
-            frame: ``[F_x, F_y, N]`` (MuJoCo's ``mj_contactForce``).
+            frame: ``[F_x, F_y, N]`` (MuJoCo's ``mj_contactForce``);
+        ``impulse`` (n, 3)
+            the floor's impulse ``∫₀ᵗ F dt`` from the momentum balance,
+            ``M v_G(t) − M v_G(0) − M g t`` (``v_G`` the whole robot's centre of mass,
+            ``mj_subtreeVel``): the floor's action on the motion where its force at a
+            sample chatters (a sliding contact, tests/test_mujoco_sliding.py).
     """
     p = {**PARAMETERS, **(params or {})}
     s = {**SOLVER, **(solver or {})}
@@ -409,7 +442,10 @@ def simulate(
     quat = quat_from_zyx(beta, phi, psi)
     omega = _omega_world(beta, psi, dbeta, dphi, dpsi)
     data.qpos[:] = [x, y, z0, *quat, theta, alpha]
-    data.qvel[0:3] = np.cross(omega, [0.0, 0.0, 0.5 * (R + z0)])
+    if centre_velocity is None:
+        data.qvel[0:3] = np.cross(omega, [0.0, 0.0, 0.5 * (R + z0)])
+    else:
+        data.qvel[0:3] = [*centre_velocity, 0.0]
     data.qvel[3:6] = _rotmat(quat).T @ omega  # free-joint ω is in the body frame
     data.qvel[6:8] = [dtheta, dalpha]
 
@@ -424,6 +460,7 @@ def simulate(
         "energy": np.zeros(n),
         "kinetic": np.zeros(n),
         "force": np.zeros((n, 3)),
+        "impulse": np.zeros((n, 3)),
     }
     gvec = gravity(p)
     for k in range(n):
@@ -453,6 +490,9 @@ def simulate(
         out["kinetic"][k] = kinetic
         out["force"][k] = _floor_force(model, data)
         out["energy"][k] = kinetic + potential
+        mujoco.mj_subtreeVel(model, data)  # the whole robot's momentum, less gravity's impulse
+        out["impulse"][k] = model.body_subtreemass[0] * (data.subtree_linvel[0] - data.time * gvec)
+    out["impulse"] -= out["impulse"][0]
 
     for i in (3, 4):  # φ, ψ: continuous, starting at the given angle (not reduced mod 2π)
         ang = np.unwrap(out["q"][:, i])
