@@ -64,7 +64,24 @@ def sliding_acceleration(module: Any, q: np.ndarray, w: np.ndarray, tau: np.ndar
 
 def accelerate(T: Terms, w: np.ndarray, tau: np.ndarray, mu_k: float,
                direction: np.ndarray | None = None) -> tuple[np.ndarray, float]:  # fmt: skip
-    """:func:`sliding_acceleration` from a state's :class:`Terms`: (ẇ, N)."""
+    """:func:`sliding_acceleration` from a state's :class:`Terms`.
+
+    Parameters
+    ----------
+    T : Terms
+        The state's terms (:func:`terms`).
+    w, tau : ndarray
+        The sliding velocity and the inputs.
+    mu_k : float
+        The kinetic friction coefficient.
+    direction : ndarray (2,), optional
+        The slip direction where the slip velocity is zero.
+
+    Returns
+    -------
+    tuple
+        (ẇ, N).
+    """
     us = T.J @ w
     speed = float(np.hypot(us[0], us[1]))
     if speed > 0:
