@@ -38,15 +38,16 @@ def test_edited_model_generates_and_passes_every_proof(aniso_file, tmp_path):
     assert rep.ok
     mod = _load(out / "aniso.py")
     assert mod.API == 4 and mod.NAME == "aniso"
-    assert [p.name for p in mod.PARAMETERS] == ["R", "m", "Ix", "Iy", "Iz"]
-    assert all(p.positive for p in mod.PARAMETERS)
+    assert [p.name for p in mod.PARAMETERS] == ["R", "m", "Ix", "Iy", "Iz", "slope", "slope_dir"]
+    assert all(p.positive for p in mod.PARAMETERS[:5])  # the floor's angles may be 0
     assert mod.Q_NAMES == ("x", "y", "beta", "phi", "psi") and mod.V_NAMES == ("dbeta", "dphi")
-    # the regressor has more columns than the isotropic ball's two
-    assert len(mod.P_NAMES) == 4
+    # the regressor has more columns than the isotropic ball's three (R²m, Rm: gravity on a
+    # slope, I): one inertia per axis
+    assert mod.P_NAMES == ("R**2*m", "R*m", "Ix", "Iy", "Iz")
     assert mod.regressor(
         [0, 0, 0.3, 0.1, 0.2], [0.1, 0.2], [1, 2], [3, 4], mod.parameters()
-    ).shape == (2, 4)
-    assert mod.REGRESSOR_RANK == 3
+    ).shape == (2, 5)
+    assert mod.REGRESSOR_RANK == 4
     # fully actuated like the ball: it carries every controller, with the law generated on its S
     assert mod.CONTROLLERS == ("kinematic", "pd", "smc")
     q, fv, g = np.array([3.0, 3.0, 0.2, 0.0, 0.1]), np.array([2.0, 6, 6, 2, 0, 2]), [0.05, 1, 0]
