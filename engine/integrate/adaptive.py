@@ -89,6 +89,7 @@ __all__ = [
     "Integration",
     "AdaptiveSettings",
     "integrate_adaptive",
+    "beyond_bounds",
     "first_time",
     "STALL_WINDOW",
     "STALL_FRACTION",
@@ -276,14 +277,7 @@ class _Driver:
         tau, _, _, _, vn = self.probe(t, y)
         if tau is not None and not all(map(math.isfinite, tau)):
             return nonfinite_cause(self.loop, self.rhs.list, t, y) or "the input tau is not finite"
-        st = self.st
-        if not vn <= st.v_max:
-            return f"|v| = {vn:.3g} rad/s exceeds v_max = {st.v_max:g}"
-        if tau is not None:
-            tn = max(map(abs, tau), default=0.0)
-            if not tn <= st.tau_max:
-                return f"|tau| = {tn:.3g} N m exceeds tau_max = {st.tau_max:g}"
-        return None
+        return beyond_bounds(vn, tau, self.st)
 
     def start(self) -> Integration | None:
         """The checks at t = 0 and the first solver; an :class:`Integration` if the run ends
@@ -605,6 +599,32 @@ def integrate_adaptive(
         return early
     run.run(progress, deadline)
     return run.result()
+
+
+def beyond_bounds(vn: float, tau: Any, st: AdaptiveSettings) -> str | None:
+    """Why a state is beyond the run's divergence bounds, or None.
+
+    Parameters
+    ----------
+    vn : float
+        max |v| of the state (rad/s).
+    tau : sequence of float or None
+        The inputs there (None: a loop without torques).
+    st : AdaptiveSettings
+        ``v_max`` and ``tau_max``.
+
+    Returns
+    -------
+    str or None
+        The bound exceeded, in words.
+    """
+    if not vn <= st.v_max:
+        return f"|v| = {vn:.3g} rad/s exceeds v_max = {st.v_max:g}"
+    if tau is not None:
+        tn = max(map(abs, tau), default=0.0)
+        if not tn <= st.tau_max:
+            return f"|tau| = {tn:.3g} N m exceeds tau_max = {st.tau_max:g}"
+    return None
 
 
 def first_time(g: Callable[[float], float], t_old: float, t_new: float) -> float:

@@ -211,7 +211,6 @@ def _coulomb_force(W: np.ndarray, u_free: np.ndarray, N_free: float, c: np.ndarr
     c1, c2 = float(c[0]), float(c[1])
     norm = math.hypot(u1, u2) or 1e-300
     e1, e2 = u1 / norm, u2 / norm
-    s = mu_k * N_free
     for _ in range(20):
         s = mu_k * N_free / (1.0 + mu_k * (c1 * e1 + c2 * e2))
         hs1, hs2 = h * s * o1, h * s * o2

@@ -34,6 +34,7 @@ import numpy as np
 from bhq.engine.integrate.adaptive import (
     AdaptiveSettings,
     Integration,
+    beyond_bounds,
     first_time,
     integrate_adaptive,
 )
@@ -221,16 +222,21 @@ class _Hybrid:
         """The grid samples in (t0, t1] of a sliding step, linearly interpolated."""
         lo, hi = np.searchsorted(self.grid, [t0 * (1 + 1e-14), t1 * (1 + 1e-14)], side="right")
         lo = 0 if not self.ts else lo  # slipping from the start: its first sample too
-        rec = self.rec
         for tk in self.grid[lo:hi]:
             s = (tk - t0) / (t1 - t0)
-            rec.index.append(len(self.ts))
-            self.ts.append(float(tk))
-            self.ys.append((1 - s) * y0 + s * y1)
-            rec.w.append((1 - s) * w[0] + s * w[1])
-            rec.work_at.append(rec.work)
-            for lst, val in zip((rec.slipping, rec.speed, rec.N, rec.Ft), info, strict=True):
-                lst.append(val)
+            self.record(tk, (1 - s) * y0 + s * y1, info, (1 - s) * w[0] + s * w[1], self.rec.work)
+
+    def record(self, t: float, y: np.ndarray, info: tuple, w: np.ndarray, work: float) -> None:
+        """One sliding sample: its time and state (rolling layout), and in the record its
+        slip flag, slip speed, N and |F_t| (``info``), its w and the friction work so far."""
+        rec = self.rec
+        rec.index.append(len(self.ts))
+        self.ts.append(float(t))
+        self.ys.append(y)
+        for lst, val in zip((rec.slipping, rec.speed, rec.N, rec.Ft), info, strict=True):
+            lst.append(val)
+        rec.w.append(w)
+        rec.work_at.append(work)
 
     def slide(self, t: float, y: np.ndarray, state: Any) -> tuple[float, np.ndarray, str]:
         """Sliding steps from the onset (t, y) until the contact has stuck for DWELL, the
@@ -343,18 +349,11 @@ class _Hybrid:
     def glide_samples(self, g: _Glide, dense: Any, t_lo: float, t_hi: float) -> None:
         """The grid samples of a glide's step (t_lo, t_hi], from its dense output."""
         lo, hi = np.searchsorted(self.grid, [t_lo * (1 + 1e-14), t_hi * (1 + 1e-14)], side="right")
-        rec = self.rec
         for tk in self.grid[lo:hi]:
             yk = np.asarray(dense(float(tk)))
             _, N, speed, _ = g.at(float(tk), yk)
-            rec.index.append(len(self.ts))
-            self.ts.append(float(tk))
-            self.ys.append(g.rolling(yk))
-            for lst, val in zip((rec.slipping, rec.speed, rec.N, rec.Ft),
-                                (1.0, speed, N, self.fr.mu_k * N), strict=True):  # fmt: skip
-                lst.append(val)
-            rec.w.append(yk[g.nq : g.nq + g.nw])
-            rec.work_at.append(rec.work + float(yk[-2]))
+            self.record(tk, g.rolling(yk), (1.0, speed, N, self.fr.mu_k * N),
+                        yk[g.nq : g.nq + g.nw], self.rec.work + float(yk[-2]))  # fmt: skip
 
     def glide_end(self, now: _Now, g: _Glide, y: np.ndarray, t: float, why: str) -> str:
         """Where a glide ended: ``now`` there, its work and distance in the record."""
@@ -380,16 +379,10 @@ class _Hybrid:
 
     def bad(self, t: float, w: np.ndarray, tau: np.ndarray) -> str | None:
         """Why the sliding run diverges here (the rolling integrator's bounds), or None."""
-        st = self.st
         if not (np.all(np.isfinite(w)) and np.all(np.isfinite(tau))):
             return "diverged: the state or the input is not finite"
-        vn = float(np.max(np.abs(w[2:]), initial=0.0))
-        if vn > st.v_max:
-            return f"diverged: |v| = {vn:.3g} rad/s exceeds v_max = {st.v_max:g}"
-        tn = float(np.max(np.abs(tau), initial=0.0))
-        if tn > st.tau_max:
-            return f"diverged: |tau| = {tn:.3g} N m exceeds tau_max = {st.tau_max:g}"
-        return None
+        why = beyond_bounds(float(np.max(np.abs(w[2:]), initial=0.0)), tau.tolist(), self.st)
+        return None if why is None else f"diverged: {why}"
 
     def run(self, y0: np.ndarray) -> Integration:
         """The phases in turn from (0, y0) (see the module docstring)."""
@@ -416,14 +409,12 @@ class _Hybrid:
         """How a sliding phase ended the run: (status, message, t_stop); its last state is
         the last sample."""
         if why != "end" and (not self.ts or self.ts[-1] < t):
-            self.ts.append(t)
-            self.ys.append(y)
-            rec = self.rec
-            rec.index.append(len(self.ts) - 1)
-            for lst in (rec.slipping, rec.speed, rec.N, rec.Ft):
-                lst.append(lst[-1] if lst else math.nan)
-            rec.w.append(rec.w[-1] if rec.w else np.full(self.nv + 2, math.nan))
-            rec.work_at.append(rec.work)
+            rec = self.rec  # the last step's record, where the run stopped
+            info = tuple(
+                lst[-1] if lst else math.nan for lst in (rec.slipping, rec.speed, rec.N, rec.Ft)
+            )
+            w = rec.w[-1] if rec.w else np.full(self.nv + 2, math.nan)
+            self.record(t, y, info, w, rec.work)
         if why == "end":
             return "ok", f"reached t_end = {self.st.t_end:g} s", self.st.t_end
         if why == "lift_off":
